@@ -1,0 +1,46 @@
+cmake_minimum_required(VERSION 3.18)
+project(nanoscan LANGUAGES C)
+
+set(CMAKE_C_STANDARD 99)
+set(CMAKE_C_STANDARD_REQUIRED ON)
+set(CMAKE_C_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+option(NS_BUILD_TESTS "Build the C unit tests" OFF)
+option(NS_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+  add_compile_options(-Wall -Wextra)
+endif()
+if(NS_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+# The C99 core: every .c in csrc/src is part of it (one object per file, one header per object).
+file(GLOB NS_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/csrc/src/*.c)
+add_library(nanoscan_core STATIC ${NS_CORE_SOURCES})
+target_include_directories(nanoscan_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/csrc/include)
+find_library(NS_LIBM m)
+if(NS_LIBM)
+  target_link_libraries(nanoscan_core PUBLIC ${NS_LIBM})
+endif()
+
+if(SKBUILD)
+  # Python extension over the CPython C API (see docs/architecture.md for why not nanobind).
+  find_package(Python COMPONENTS Interpreter Development.Module REQUIRED)
+  python_add_library(_core MODULE ${CMAKE_CURRENT_SOURCE_DIR}/csrc/python/_core.c WITH_SOABI)
+  target_link_libraries(_core PRIVATE nanoscan_core)
+  install(TARGETS _core DESTINATION nanoscan)
+endif()
+
+if(NS_BUILD_TESTS)
+  enable_testing()
+  file(GLOB NS_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/csrc/tests/test_*.c)
+  foreach(src ${NS_TEST_SOURCES})
+    get_filename_component(name ${src} NAME_WE)
+    add_executable(${name} ${src})
+    target_link_libraries(${name} PRIVATE nanoscan_core)
+    add_test(NAME ${name} COMMAND ${name})
+  endforeach()
+endif()

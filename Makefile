@@ -1,0 +1,44 @@
+# nanoscan: the two commands a new user needs are `make run` and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip
+OUT    ?= out/paper
+
+.PHONY: run test test-c test-py test-sanitize test-browser bench install clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet "scikit-build-core>=0.10"
+
+# Install the package (non-editable: the tests run against what a user gets).
+install: $(PY)
+	$(PIP) install --quiet --no-build-isolation ".[test]"
+
+run: install
+	$(VENV)/bin/nanoscan reproduce --out $(OUT)
+
+test-c:
+	cmake -S . -B build/ctest -DNS_BUILD_TESTS=ON -DCMAKE_BUILD_TYPE=Debug >/dev/null
+	cmake --build build/ctest -j 2
+	cd build/ctest && ctest --output-on-failure
+
+test-sanitize:
+	cmake -S . -B build/csan -DNS_BUILD_TESTS=ON -DNS_SANITIZE=ON -DCMAKE_BUILD_TYPE=Debug >/dev/null
+	cmake --build build/csan -j 2
+	cd build/csan && ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 ctest --output-on-failure
+
+test-py: install
+	$(PY) -m pytest -q -m "not browser"
+
+test: test-c test-py
+
+test-browser: install
+	$(PY) -m pytest -q -m browser
+
+bench: install
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf build dist out *.egg-info

@@ -1,0 +1,5 @@
+import sys
+
+from nanoscan.cli import main
+
+sys.exit(main())

@@ -1,0 +1,4 @@
+"""Identification: FRF data and file I/O, the FRF experiment, subspace fitting, reduction."""
+from nanoscan.ident.frf_io import FRF, read_frf_csv, write_frf_csv
+
+__all__ = ["FRF", "read_frf_csv", "write_frf_csv"]

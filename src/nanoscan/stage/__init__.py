@@ -1,0 +1,8 @@
+"""The stage: description format, loader, linear model and exact FRF.
+
+``load("yong2009")`` returns the paper's stage; ``load(path)`` a user's TOML file.
+"""
+from nanoscan.stage.loader import dumps, load, loads, presets, save
+from nanoscan.stage.model import AXES, ModalForm, Mode, Stage
+
+__all__ = ["AXES", "ModalForm", "Mode", "Stage", "dumps", "load", "loads", "presets", "save"]

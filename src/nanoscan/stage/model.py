@@ -1,0 +1,312 @@
+"""The XY stage: its description (dataclasses), linear model, exact FRF and modal form.
+
+Signal chain of one output a (docs/stage-format.md):
+
+    u_b --A_b(s)--> [ sum_i g_ai M_i(s) over modes excited by b  +  D_ab ] --> p_a / sensor gain
+        --S_a(s)--> e^{-s tau_a} --> v_a
+
+A_b: first-order amplifier low-pass; M_i(s) = w_i^2 / (s^2 + 2 z_i w_i s + w_i^2);
+S_a: Butterworth sensor low-pass; tau_a: sensor transport delay. Nonlinear effects
+(hysteresis, creep, drift, noise, quantization, saturation) act in the simulator.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+AXES = ("x", "y")
+
+
+@dataclass(frozen=True)
+class Amplifier:
+    """Drive amplifier of one axis: actuator voltage = bias_v + gain * u, clipped to [v_min, v_max]."""
+
+    drive: str            # "charge" or "voltage"
+    gain: float           # equivalent voltage gain [V/V], sign included
+    bias_v: float         # actuator bias [V]
+    v_min: float          # actuator voltage limits [V]
+    v_max: float
+    lowpass_hz: float     # first-order small-signal bandwidth [Hz]
+
+    def u_limits(self) -> tuple[float, float]:
+        """Return (u_lo, u_hi): the amplifier-input range [V] that keeps the actuator in limits."""
+        a = (self.v_min - self.bias_v) / self.gain
+        b = (self.v_max - self.bias_v) / self.gain
+        return (min(a, b), max(a, b))
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Capacitive sensor of one axis: v = S(s) e^{-s delay} p / gain_m_per_v + noise."""
+
+    gain_m_per_v: float
+    lowpass_hz: float
+    lowpass_order: int
+    delay_s: float
+    noise_m_per_rthz: float
+
+
+@dataclass(frozen=True)
+class Hysteresis:
+    """Rate-independent hysteresis of one actuator (Prandtl-Ishlinskii play operators).
+
+    ``loop_width`` is the loop's largest width as a fraction of the output span for a
+    cycle over the full actuator range [v_min, v_max].
+    """
+
+    model: str
+    loop_width: float
+    operators: int
+
+
+@dataclass(frozen=True)
+class Creep:
+    """Logarithmic creep: after a step, the response grows by ``per_decade`` of the step
+    per decade of time, from ``tau_min_s`` to ``tau_max_s`` after the step."""
+
+    per_decade: float
+    tau_min_s: float
+    tau_max_s: float
+
+
+@dataclass(frozen=True)
+class Drift:
+    """Thermal drift: a linear rate plus an Ornstein-Uhlenbeck wander (sigma ``random_m``,
+    correlation time ``tau_s``), both seeded."""
+
+    rate_m_per_s: float
+    random_m: float
+    tau_s: float
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One positioning axis: amplifier, sensor, travel and its nonlinear effects."""
+
+    travel_m: float
+    amplifier: Amplifier
+    sensor: Sensor
+    hysteresis: Hysteresis
+    creep: Creep
+    drift: Drift
+
+
+@dataclass(frozen=True)
+class Mode:
+    """A structural mode excited by input ``input`` and seen by both sensors."""
+
+    name: str
+    input: str            # "x" or "y": the amplifier whose force excites this mode
+    freq_hz: float
+    damping: float
+    gain_to_x: float      # modal gain into v_x [V/V]
+    gain_to_y: float      # modal gain into v_y [V/V]
+
+    def gain_to(self, axis: str) -> float:
+        """Return the modal gain into output ``axis`` ('x' or 'y')."""
+        return self.gain_to_x if axis == "x" else self.gain_to_y
+
+
+@dataclass(frozen=True)
+class Converters:
+    """DAC/ADC and the digital loop: bits, +-range_v, sample rate, computation delay."""
+
+    bits: int
+    range_v: float
+    sample_rate_hz: float
+    computation_delay_samples: int
+
+    @property
+    def dt(self) -> float:
+        """Sample period [s]."""
+        return 1.0 / self.sample_rate_hz
+
+    @property
+    def lsb_v(self) -> float:
+        """One converter step [V]."""
+        return 2.0 * self.range_v / 2**self.bits
+
+
+@dataclass(frozen=True)
+class ModalForm:
+    """The stage's linear part in block-diagonal modal form, for the simulator.
+
+    Oscillator i (2 states, q = [position-like, velocity-like]) obeys
+    q'' + 2 zeta_i omega_i q' + omega_i^2 q = omega_i^2 w_b, with w_b the output of the
+    amplifier low-pass of input b = input_index[i]; the pre-sensor signal of output a is
+    m_a = sum_i gain[i, a] q_i + sum_b D[a, b] w_b. Output a is then filtered by the
+    sensor low-pass (continuous state space ``sensor_ss[a]`` = (A, B, C, D)) and delayed
+    by ``delay_s[a]``.
+    """
+
+    omega: np.ndarray          # (n,) rad/s
+    zeta: np.ndarray           # (n,)
+    input_index: np.ndarray    # (n,) int, 0 = x, 1 = y
+    gain: np.ndarray           # (n, 2) modal gains into outputs x, y [V/V]
+    D: np.ndarray              # (2, 2) feed-through [V/V]
+    amp_omega: np.ndarray      # (2,) rad/s, first-order amplifier poles (inf = ideal)
+    sensor_ss: tuple           # per output: (A, B, C, D) of the sensor low-pass
+    delay_s: np.ndarray        # (2,) sensor transport delays [s]
+
+
+def butterworth_ss(f_hz: float, order: int):
+    """Return (A, B, C, D) of a unity-DC-gain Butterworth low-pass (order 0 = wire)."""
+    if order == 0:
+        return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)))
+    w = 2 * np.pi * f_hz
+    k = np.arange(1, order + 1)
+    poles = w * np.exp(1j * np.pi * (2 * k + order - 1) / (2 * order))
+    den = np.real(np.poly(poles))
+    # Controllable canonical form of w^n / den(s).
+    n = order
+    A = np.zeros((n, n))
+    A[:-1, 1:] = np.eye(n - 1)
+    A[-1, :] = -den[:0:-1]
+    B = np.zeros((n, 1))
+    B[-1, 0] = 1.0
+    C = np.zeros((1, n))
+    C[0, 0] = den[-1]
+    return (A, B, C, np.zeros((1, 1)))
+
+
+def butterworth_frf(f_hz: float, order: int, s: np.ndarray) -> np.ndarray:
+    """Return the Butterworth low-pass response at Laplace points ``s``."""
+    if order == 0:
+        return np.ones_like(s)
+    w = 2 * np.pi * f_hz
+    k = np.arange(1, order + 1)
+    poles = w * np.exp(1j * np.pi * (2 * k + order - 1) / (2 * order))
+    out = np.ones_like(s)
+    for p in poles:
+        out = out * (-p) / (s - p)
+    return out
+
+
+def pade_ss(delay_s: float, order: int):
+    """Return a well-scaled ``StateSpace`` of the order-``order`` Pade approximant of e^{-s delay}.
+
+    Realized for a unit delay, then time-scaled (A, B divided by the delay), which avoids
+    the 1e25-sized polynomial coefficients of a direct transfer-function realization.
+    """
+    import control as ct
+
+    num, den = ct.pade(1.0, order)
+    unit = ct.tf2ss(ct.tf(num, den))
+    return ct.ss(unit.A / delay_s, unit.B / delay_s, unit.C, unit.D)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A 2-input 2-output piezo flexure stage (see module docstring for the chain)."""
+
+    name: str
+    description: str
+    converters: Converters
+    axes: dict                    # {"x": Axis, "y": Axis}
+    modes: tuple                  # tuple[Mode, ...]
+    feedthrough: tuple            # ((xx, xy), (yx, yy)): feedthrough[a][b] = D_ab [V/V]
+    source: str = field(default="", compare=False)
+
+    # -- convenience -------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """Controller sample period [s]."""
+        return self.converters.dt
+
+    @property
+    def fs(self) -> float:
+        """Controller sample rate [Hz]."""
+        return self.converters.sample_rate_hz
+
+    def sensor_gain(self, axis: str) -> float:
+        """Return the sensor gain of ``axis`` [m/V]."""
+        return self.axes[axis].sensor.gain_m_per_v
+
+    def modes_of(self, axis: str) -> tuple:
+        """Return the modes excited by input ``axis``, by increasing frequency."""
+        return tuple(sorted((m for m in self.modes if m.input == axis), key=lambda m: m.freq_hz))
+
+    # -- linear model ------------------------------------------------------------
+    def frf(self, freq_hz) -> np.ndarray:
+        """Return the exact 2x2 FRF at ``freq_hz``: shape (n, 2, 2), G[:, a, b] = v_a / u_b.
+
+        Evaluated in closed form with the exact transport delay e^{-j w tau}.
+        """
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        if f.ndim != 1 or not np.all(np.isfinite(f)) or np.any(f < 0):
+            raise ValueError("freq_hz must be a 1-D array of finite frequencies >= 0")
+        s = 2j * np.pi * f
+        G = np.zeros((f.size, 2, 2), dtype=complex)
+        for b, ax_b in enumerate(AXES):
+            amp = self.axes[ax_b].amplifier
+            A = 1.0 if not np.isfinite(amp.lowpass_hz) else (2 * np.pi * amp.lowpass_hz) / (s + 2 * np.pi * amp.lowpass_hz)
+            for a, ax_a in enumerate(AXES):
+                mech = np.full(f.size, self.feedthrough[a][b], dtype=complex)
+                for m in self.modes_of(ax_b):
+                    w = 2 * np.pi * m.freq_hz
+                    mech += m.gain_to(ax_a) * w**2 / (s**2 + 2 * m.damping * w * s + w**2)
+                sen = self.axes[ax_a].sensor
+                S = butterworth_frf(sen.lowpass_hz, sen.lowpass_order, s) * np.exp(-s * sen.delay_s)
+                G[:, a, b] = S * mech * A
+        return G
+
+    def dc_gain(self) -> np.ndarray:
+        """Return the 2x2 static gain [V/V] of the linear model."""
+        return self.frf([0.0])[0].real
+
+    def modal(self) -> ModalForm:
+        """Return the block-diagonal modal form used by the simulator."""
+        modes = [m for ax in AXES for m in self.modes_of(ax)]
+        omega = np.array([2 * np.pi * m.freq_hz for m in modes])
+        zeta = np.array([m.damping for m in modes])
+        idx = np.array([AXES.index(m.input) for m in modes], dtype=np.int64)
+        gain = np.array([[m.gain_to_x, m.gain_to_y] for m in modes]).reshape(-1, 2)
+        amp_omega = np.array([2 * np.pi * self.axes[a].amplifier.lowpass_hz for a in AXES])
+        sensor_ss = tuple(butterworth_ss(self.axes[a].sensor.lowpass_hz, self.axes[a].sensor.lowpass_order) for a in AXES)
+        delay = np.array([self.axes[a].sensor.delay_s for a in AXES])
+        return ModalForm(omega=omega, zeta=zeta, input_index=idx, gain=gain, D=np.array(self.feedthrough, dtype=float),
+                         amp_omega=amp_omega, sensor_ss=sensor_ss, delay_s=delay)
+
+    def linear(self, *, pade_order: int = 6):
+        """Return the 2x2 continuous LTI u [V] -> v [V] as a python-control ``StateSpace``.
+
+        Inputs are named ``u_x, u_y``, outputs ``v_x, v_y``. The sensor delays enter as
+        Pade approximants of order ``pade_order`` (0 drops them); ``frf`` is exact.
+        States: amplifier poles, the modal oscillators, then per output the sensor low-pass
+        and the Pade delay.
+        """
+        import control as ct
+        from scipy.linalg import block_diag
+
+        if not isinstance(pade_order, int) or pade_order < 0 or pade_order > 12:
+            raise ValueError(f"pade_order must be an integer in [0, 12]; got {pade_order!r}")
+        mf = self.modal()
+        # Amplifier low-passes: w = amp(u).
+        amps = []
+        for b in range(2):
+            wa = mf.amp_omega[b]
+            amps.append(ct.ss([[-wa]], [[wa]], [[1.0]], [[0.0]]) if np.isfinite(wa) else ct.ss([], [], [], [[1.0]]))
+        amp = ct.append(*amps)
+        # Modal mechanics: m = M(w).
+        n = mf.omega.size
+        A = np.zeros((2 * n, 2 * n))
+        B = np.zeros((2 * n, 2))
+        C = np.zeros((2, 2 * n))
+        for i in range(n):
+            w, z = mf.omega[i], mf.zeta[i]
+            A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * z * w]]
+            B[2 * i + 1, mf.input_index[i]] = w
+            C[:, 2 * i] = mf.gain[i]
+        mech = ct.ss(A, B, C, mf.D)
+        # Sensors: v = delay(S(m)).
+        sens = []
+        for a in range(2):
+            Sa = ct.ss(*mf.sensor_ss[a])
+            if pade_order > 0 and mf.delay_s[a] > 0:
+                Sa = ct.series(Sa, pade_ss(mf.delay_s[a], pade_order))
+            sens.append(Sa)
+        sen = ct.append(*sens)
+        sys = ct.series(amp, mech, sen)
+        return ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=["u_x", "u_y"], outputs=["v_x", "v_y"],
+                     name=f"stage_{self.name}")
