@@ -34,6 +34,11 @@ if(SKBUILD)
   install(TARGETS _core DESTINATION nanoscan)
 endif()
 
+option(NS_BUILD_RT "Build the reference real-time loop (csrc/rt, Linux)" OFF)
+if(NS_BUILD_RT AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/csrc/rt/CMakeLists.txt)
+  add_subdirectory(csrc/rt)
+endif()
+
 if(NS_BUILD_TESTS)
   enable_testing()
   file(GLOB NS_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/csrc/tests/test_*.c)

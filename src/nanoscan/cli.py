@@ -11,6 +11,8 @@ import importlib
 import importlib.util
 import sys
 
+from nanoscan.errors import NanoscanError
+
 # Modules providing subcommands; a part not built yet is listed by `nanoscan --help`.
 _PARTS = [
     "nanoscan.stage.cli",
@@ -62,6 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         # ConfigError / FormatError subclass ValueError: one line, exit code 2.
         print(f"nanoscan {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except NanoscanError as exc:
+        # DesignError / SimulationError: the work could not be done; say why in one line.
+        print(f"nanoscan {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
