@@ -1,0 +1,146 @@
+"""``nanoscan stage ...``: show a stage, write its exact FRF, dump a preset to edit."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from nanoscan.stage.loader import dumps, load, presets
+from nanoscan.stage.model import AXES
+
+
+def stage_summary(stage) -> dict:
+    """Return the summary printed by ``nanoscan stage show`` (JSON-ready, SI plus Hz/dB)."""
+    dc = stage.dc_gain()
+    G100 = stage.frf([100.0])[0]
+    out = {
+        "name": stage.name,
+        "description": stage.description,
+        "source": stage.source,
+        "modes_hz": {ax: [m.freq_hz for m in stage.modes_of(ax)] for ax in AXES},
+        "damping": {ax: [m.damping for m in stage.modes_of(ax)] for ax in AXES},
+        "dc_gain": {"xx": dc[0, 0], "xy": dc[0, 1], "yx": dc[1, 0], "yy": dc[1, 1]},
+        # Cross-coupling relative to the direct path of the same input: |G_yx/G_xx| (input x), |G_xy/G_yy| (input y).
+        "cross_coupling_db_100hz": {
+            "yx": 20 * math.log10(abs(G100[1, 0] / G100[0, 0])),
+            "xy": 20 * math.log10(abs(G100[0, 1] / G100[1, 1])),
+        },
+        "converters": {
+            "bits": stage.converters.bits,
+            "range_v": stage.converters.range_v,
+            "sample_rate_hz": stage.converters.sample_rate_hz,
+            "computation_delay_samples": stage.converters.computation_delay_samples,
+        },
+        "axes": {},
+    }
+    for ax in AXES:
+        a = stage.axes[ax]
+        out["axes"][ax] = {
+            "drive": a.amplifier.drive, "amplifier_gain": a.amplifier.gain, "bias_v": a.amplifier.bias_v,
+            "v_range": [a.amplifier.v_min, a.amplifier.v_max], "u_range_v": list(a.amplifier.u_limits()),
+            "travel_m": a.travel_m, "sensor_gain_m_per_v": a.sensor.gain_m_per_v,
+            "sensor_lowpass_hz": a.sensor.lowpass_hz, "sensor_delay_s": a.sensor.delay_s,
+            "noise_m_per_rthz": a.sensor.noise_m_per_rthz,
+            "noise_sigma_m": a.sensor.noise_m_per_rthz * math.sqrt(stage.fs / 2),
+            "hysteresis_loop_width": a.hysteresis.loop_width, "creep_per_decade": a.creep.per_decade,
+            "drift_rate_m_per_s": a.drift.rate_m_per_s,
+        }
+    return out
+
+
+def _show(args) -> int:
+    stage = load(args.stage)
+    s = stage_summary(stage)
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"stage {s['name']}: {s['description']}")
+    print(f"  source: {s['source']}")
+    c = s["converters"]
+    print(f"  converters: {c['bits']} bit, +-{c['range_v']:g} V, {c['sample_rate_hz'] / 1e3:g} kHz, "
+          f"{c['computation_delay_samples']} sample computation delay")
+    for ax in AXES:
+        a = s["axes"][ax]
+        modes = ", ".join(f"{f / 1e3:.3f} kHz (zeta {z:.4f})" for f, z in zip(s["modes_hz"][ax], s["damping"][ax]))
+        print(f"  axis {ax}: {a['drive']} drive, gain {a['amplifier_gain']:g}, bias {a['bias_v']:g} V, "
+              f"actuator {a['v_range'][0]:g}..{a['v_range'][1]:g} V (u in {a['u_range_v'][0]:.2f}..{a['u_range_v'][1]:.2f} V), "
+              f"travel {a['travel_m'] * 1e6:g} um")
+        print(f"    modes excited by u_{ax}: {modes}")
+        print(f"    DC gain v_{ax}/u_{ax} = {s['dc_gain'][ax + ax]:.4f} V/V")
+        print(f"    sensor: {a['sensor_gain_m_per_v'] * 1e6:g} um/V, low-pass {a['sensor_lowpass_hz'] / 1e3:g} kHz, "
+              f"delay {a['sensor_delay_s'] * 1e6:g} us, noise {a['noise_m_per_rthz'] * 1e12:.1f} pm/rtHz "
+              f"({a['noise_sigma_m'] * 1e9:.2f} nm RMS at fs/2)")
+        print(f"    hysteresis {a['hysteresis_loop_width'] * 100:g} % of span, creep {a['creep_per_decade'] * 100:g} %/decade, "
+              f"drift {a['drift_rate_m_per_s'] * 1e9:g} nm/s")
+    cc = s["cross_coupling_db_100hz"]
+    print(f"  cross-coupling at 100 Hz: |G_yx/G_xx| = {cc['yx']:.1f} dB, |G_xy/G_yy| = {cc['xy']:.1f} dB")
+    return 0
+
+
+def _positive(name):
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise ValueError(f"--{name} must be a number; got {text!r}") from None
+        if not math.isfinite(v) or v <= 0:
+            raise ValueError(f"--{name} must be a finite number > 0; got {text}")
+        return v
+    return conv
+
+
+def _frf(args) -> int:
+    from nanoscan.ident.frf_io import FRF, write_frf_csv
+
+    fmin, fmax = _positive("fmin")(args.fmin), _positive("fmax")(args.fmax)
+    if not fmin < fmax:
+        raise ValueError(f"--fmax must exceed --fmin = {fmin:g}; got {fmax:g}")
+    if not 2 <= args.points <= 1_000_000:
+        raise ValueError(f"--points must be in [2, 1000000]; got {args.points}")
+    stage = load(args.stage)
+    f = np.geomspace(fmin, fmax, args.points)
+    frf = FRF(freq_hz=f, G=stage.frf(f), meta={"stage": stage.name})
+    write_frf_csv(args.out, frf, form=args.form, comments=[f"exact FRF of stage {stage.name} ({stage.source})"])
+    print(f"wrote {args.out}: {args.points} points, {fmin:g}..{fmax:g} Hz")
+    return 0
+
+
+def _dump(args) -> int:
+    from nanoscan._io import write_text_atomic
+
+    stage = load(args.stage)
+    text = dumps(stage)
+    if args.out:
+        write_text_atomic(args.out, text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
+def register(sub) -> None:
+    """Add the ``stage`` command group to the CLI."""
+    p = sub.add_parser("stage", help="show a stage, write its exact FRF, dump a preset",
+                       description=f"Stage descriptions: built-in presets ({', '.join(presets())}) or TOML files (docs/stage-format.md).")
+    ssub = p.add_subparsers(dest="stage_command", metavar="SUBCOMMAND")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    show = ssub.add_parser("show", help="modes, gains, cross-coupling, drive and sensor settings")
+    show.add_argument("stage", metavar="PRESET|FILE")
+    show.add_argument("--json", action="store_true", help="print JSON")
+    show.set_defaults(func=_show)
+
+    frf = ssub.add_parser("frf", help="write the exact 2x2 FRF as CSV (docs/frf-format.md)")
+    frf.add_argument("stage", metavar="PRESET|FILE")
+    frf.add_argument("--out", required=True, help="output CSV")
+    frf.add_argument("--fmin", default="10", help="lowest frequency [Hz] (default 10)")
+    frf.add_argument("--fmax", default="10000", help="highest frequency [Hz] (default 10000)")
+    frf.add_argument("--points", type=int, default=2000, help="log-spaced points (default 2000)")
+    frf.add_argument("--form", choices=("reim", "dbdeg"), default="reim", help="column form (default reim)")
+    frf.set_defaults(func=_frf)
+
+    dump = ssub.add_parser("dump", help="print a stage (e.g. a preset) as TOML, to start your own description")
+    dump.add_argument("stage", metavar="PRESET|FILE")
+    dump.add_argument("--out", help="write to this file instead of stdout")
+    dump.set_defaults(func=_dump)

@@ -1,0 +1,164 @@
+"""The stage model and the yong2009 preset against the paper (acceptance of issue #2)."""
+import math
+
+import numpy as np
+import pytest
+
+import nanoscan.stage as st
+from nanoscan import paper
+from nanoscan.errors import ConfigError
+
+F1 = {"x": np.sqrt(2.84e8) / (2 * np.pi), "y": np.sqrt(2.905e8) / (2 * np.pi)}  # poles of Eq. (2)/(3)
+
+
+@pytest.fixture(scope="module")
+def stage():
+    return st.load("yong2009")
+
+
+def _peak(stage, a, f1):
+    f = np.linspace(0.97 * f1, 1.03 * f1, 20001)
+    g = np.abs(stage.frf(f)[:, a, a])
+    return f[np.argmax(g)], g.max()
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_first_resonance_at_poles_of_eq2_eq3(stage, axis):
+    a = "xy".index(axis)
+    fpk, _ = _peak(stage, a, F1[axis])
+    assert fpk == pytest.approx(F1[axis], rel=0.01)
+    assert stage.modes_of(axis)[0].freq_hz == pytest.approx(F1[axis], rel=0.01)
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_further_modes_at_6_and_7_6_khz(stage, axis):
+    f = [m.freq_hz for m in stage.modes_of(axis)]
+    assert f[1] == pytest.approx(6.0e3, rel=0.01) and f[2] == pytest.approx(7.6e3, rel=0.01)
+
+
+@pytest.mark.parametrize("axis,eq", [("x", paper.gxx), ("y", paper.gyy)])
+def test_direct_paths_match_eq2_eq3(stage, axis, eq):
+    a = "xy".index(axis)
+    f = np.geomspace(10, 4000, 4000)
+    f = f[np.abs(f / F1[axis] - 1) > 0.03]
+    ratio = stage.frf(f)[:, a, a] / eq()(2j * np.pi * f)
+    assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) < 1.5
+    assert np.max(np.abs(np.degrees(np.angle(ratio)))) < 10.0
+    # within +-3 % of the resonance: peak frequency within 1 %, peak within 3 dB
+    fpk, gpk = _peak(stage, a, F1[axis])
+    fe = np.linspace(0.97 * F1[axis], 1.03 * F1[axis], 20001)
+    ge = np.abs(eq()(2j * np.pi * fe))
+    assert fpk == pytest.approx(fe[np.argmax(ge)], rel=0.01)
+    assert abs(20 * np.log10(gpk / ge.max())) < 3.0
+
+
+def test_cross_coupling_35_db_below_direct_at_low_frequency(stage):
+    f = np.geomspace(10, 500, 500)
+    G = stage.frf(f)
+    assert np.max(20 * np.log10(np.abs(G[:, 1, 0] / G[:, 0, 0]))) < -35
+    assert np.max(20 * np.log10(np.abs(G[:, 0, 1] / G[:, 1, 1]))) < -35
+
+
+@pytest.mark.parametrize("b,a", [(0, 1), (1, 0)])
+def test_cross_coupling_peaks_at_all_three_modes(stage, b, a):
+    ax = "xy"[b]
+    for m in stage.modes_of(ax):
+        f = np.linspace(0.9 * m.freq_hz, 1.1 * m.freq_hz, 4001)
+        g = np.abs(stage.frf(f)[:, a, b])
+        k = np.argmax(g)
+        assert abs(f[k] / m.freq_hz - 1) < 0.005, f"no cross-coupling peak at {m.freq_hz} Hz"
+        # a real peak: well above the response 5 % either side
+        assert g[k] > 2 * g[0] and g[k] > 2 * g[-1]
+
+
+def test_y_gain_negative_x_positive(stage):
+    dc = stage.dc_gain()
+    assert dc[0, 0] > 0 and dc[1, 1] < 0
+
+
+def test_linear_model_matches_exact_frf(stage):
+    sys = stage.linear(pade_order=8)
+    assert sys.input_labels == ["u_x", "u_y"] and sys.output_labels == ["v_x", "v_y"]
+    f = np.geomspace(10, 8000, 200)
+    Gss = np.moveaxis(sys(2j * np.pi * f), -1, 0)
+    assert np.max(np.abs(Gss - stage.frf(f)) / np.abs(stage.frf(f)).max()) < 1e-5
+    assert np.all(np.real(sys.poles()) < 0)
+
+
+def test_modal_form_reproduces_frf(stage):
+    """The simulator's modal data, assembled independently here, gives the same FRF."""
+    mf = stage.modal()
+    f = np.geomspace(10, 9000, 300)
+    s = 2j * np.pi * f
+    G = np.zeros((f.size, 2, 2), complex)
+    for b in range(2):
+        amp = mf.amp_omega[b] / (s + mf.amp_omega[b])
+        for a in range(2):
+            m = np.full(f.size, mf.D[a, b], complex)
+            for i in np.flatnonzero(mf.input_index == b):
+                w, z = mf.omega[i], mf.zeta[i]
+                m += mf.gain[i, a] * w**2 / (s**2 + 2 * z * w * s + w**2)
+            A, B, C, D = mf.sensor_ss[a]
+            S = np.array([(C @ np.linalg.solve(si * np.eye(A.shape[0]) - A, B) + D)[0, 0] for si in s])
+            G[:, a, b] = amp * m * S * np.exp(-s * mf.delay_s[a])
+    assert np.allclose(G, stage.frf(f), rtol=1e-10, atol=1e-12)
+
+
+def test_toml_round_trip(stage, tmp_path):
+    p = tmp_path / "s.toml"
+    st.save(stage, p)
+    again = st.load(p)
+    assert again == stage
+    assert np.allclose(again.frf([100.0, 2700.0]), stage.frf([100.0, 2700.0]), rtol=0, atol=0)
+
+
+def test_u_limits_from_bias_and_gain(stage):
+    # X: 40 V bias, gain 20, 0..100 V -> u in [-2, 3]; Y: gain -20 -> u in [-3, 2]
+    assert stage.axes["x"].amplifier.u_limits() == pytest.approx((-2.0, 3.0))
+    assert stage.axes["y"].amplifier.u_limits() == pytest.approx((-3.0, 2.0))
+
+
+def _preset_text():
+    return st.dumps(st.load("yong2009"))
+
+
+@pytest.mark.parametrize("old,new,match", [
+    ("bits = 16", "bits = 40", r"converters\.bits: must be in \[4, 32\]; got 40"),
+    ("sample_rate_hz = 40000.0", "sample_rate_hz = -1.0", r"converters\.sample_rate_hz: must be in .*got -1\.0"),
+    ('drive = "charge"', 'drive = "current"', r"axes\.x\.amplifier\.drive: must be one of 'charge', 'voltage'; got 'current'"),
+    ("loop_width = 0.015", "loop_width = 0.9", r"axes\.x\.hysteresis\.loop_width: must be in \[0, 0\.5\]; got 0\.9"),
+    ("travel_m = 2.5e-05", "travel_m = 2.5e-05\ncolour = 1", r"axes\.x\.colour: unknown key"),
+    ("damping = 0.0101", "damping = 1.5", r"modes\[0\]\.damping: must be in \(0, 1\); got 1\.5"),
+    ("xx = -0.1831", "", r"feedthrough\.xx: missing field"),
+    ("v_max = 100.0", "v_max = -5.0", r"axes\.x\.amplifier\.v_max: must exceed v_min"),
+    ("gain_to_x = 2.2651", 'gain_to_x = "big"', r"modes\[0\]\.gain_to_x: must be a number .*got 'big'"),
+])
+def test_loader_rejects_bad_fields_naming_the_key(old, new, match):
+    text = _preset_text()
+    assert old in text, old
+    with pytest.raises(ConfigError, match=match):
+        st.loads(text.replace(old, new, 1))
+
+
+def test_loader_rejects_unknown_top_level_key_and_bad_toml():
+    with pytest.raises(ConfigError, match="extra: unknown key"):
+        st.loads(_preset_text() + "\nextra = 1\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        st.loads("format = ")
+
+
+def test_load_unknown_name_says_what_exists():
+    with pytest.raises(FileNotFoundError, match="yong2009"):
+        st.load("no-such-stage")
+
+
+def test_every_preset_number_has_a_source_comment():
+    from importlib import resources
+    text = (resources.files("nanoscan.stage") / "presets" / "yong2009.toml").read_text()
+    for i, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if "=" in s and not s.startswith("#") and not s.startswith("["):
+            key, val = s.split("=", 1)
+            literal = val.split("#")[0].strip()
+            if not literal.startswith('"') and any(ch.isdigit() for ch in literal):
+                assert "#" in val, f"line {i} has a number without its source: {line!r}"
