@@ -1,0 +1,1 @@
+"""The paper pipeline behind ``nanoscan reproduce``."""
