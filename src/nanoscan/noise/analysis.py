@@ -1,0 +1,358 @@
+"""Noise characterization and resolution, as in Sec. 7 of the paper, and beyond it.
+
+1. Record the open-loop sensor output with the stage at rest (simulated: zero drive, only
+   drift and creep off: sensor noise, quantization and the rest stay on).
+2. Feed that record, as sensor noise, into a model of the closed loop (the stage linear
+   model discretized by zero-order hold at the controller rate, the controller, the
+   computation delay) whose output is the *true* position: the "projected" displacement.
+3. Resolution = 6 sigma of the projected position; supported lines = range / resolution.
+4. Beyond the paper: the closed-loop simulation at rest knows the true position; its sigma
+   checks the projection. A white-noise H2 figure of the same model is a third check.
+
+``docs/noise.md`` explains the conventions.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nanoscan.stage.model import AXES
+
+#: Effects switched off for the records at rest: drift wanders without bound (not
+#: stationary) and creep needs a drive; everything else (noise, quantization, hysteresis,
+#: saturation, the computation delay) stays on.
+NONSTATIONARY_EFFECTS = ("drift", "creep")
+#: Resolution convention: resolution = RESOLUTION_SIGMAS x sigma (+-3 sigma band).
+RESOLUTION_SIGMAS = 6.0
+
+
+@dataclass(frozen=True, eq=False)
+class NoiseResult:
+    """The noise analysis of one closed loop; lengths in metres.
+
+    Scalar sigmas refer to ``axis`` (default Y, the axis that steps between scan lines);
+    ``per_axis`` holds the same figures for both axes.
+
+    Attributes
+    ----------
+    measured_sigma_m : float
+        Sigma of the open-loop sensor reading at rest (what the sensor shows).
+    projected_sigma_m : float
+        Sigma of the true position obtained by feeding that record through the closed-loop
+        model (the paper's "projected closed-loop displacement").
+    projected_sigma_white_m : float
+        The same from the closed-loop model's H2 norm, taking the noise as white with the
+        record's sigma (a check that needs no record).
+    true_sigma_m : float
+        Sigma of the true position in a closed-loop simulation at rest (simulation only).
+    closed_loop_measured_sigma_m : float
+        Sigma of the sensor reading in that closed-loop simulation.
+    resolution_m : float
+        6 x projected_sigma_m.
+    measured_resolution_m : float
+        6 x measured_sigma_m (what the sensor alone would claim).
+    supported_lines : int
+        range_m / resolution_m rounded down to a power of two (image sizes).
+    supported_lines_exact : int
+        floor(range_m / resolution_m).
+    """
+
+    axis: str
+    measured_sigma_m: float
+    projected_sigma_m: float
+    projected_sigma_white_m: float
+    true_sigma_m: float
+    closed_loop_measured_sigma_m: float
+    resolution_m: float
+    measured_resolution_m: float
+    supported_lines: int
+    supported_lines_exact: int
+    range_m: float
+    seconds: float
+    seed: int
+    fs: float
+    per_axis: dict = field(default_factory=dict)
+    t: np.ndarray = field(default=None, repr=False)
+    measured_m: np.ndarray = field(default=None, repr=False)      # (N, 2) open-loop sensor record
+    projected_m: np.ndarray = field(default=None, repr=False)     # (N, 2) projected true position
+    true_m: np.ndarray = field(default=None, repr=False)          # (N, 2) simulated true position
+    settle_samples: int = 0
+
+    def to_dict_nm(self) -> dict:
+        """Return the scalar results as a JSON-ready dict, lengths in nm (keys end in ``_nm``)."""
+        out = {"axis": self.axis}
+        for key in ("measured_sigma", "projected_sigma", "projected_sigma_white", "true_sigma",
+                    "closed_loop_measured_sigma", "resolution", "measured_resolution"):
+            out[f"{key}_nm"] = getattr(self, f"{key}_m") * 1e9
+        out["supported_lines"] = int(self.supported_lines)
+        out["supported_lines_exact"] = int(self.supported_lines_exact)
+        out["range_nm"] = self.range_m * 1e9
+        out["seconds"] = self.seconds
+        out["seed"] = self.seed
+        out["per_axis"] = {ax: {k: v * 1e9 for k, v in d.items()} for ax, d in self.per_axis.items()}
+        out["per_axis"] = {ax: {f"{k[:-2]}_nm": v for k, v in d.items()} for ax, d in out["per_axis"].items()}
+        return out
+
+
+def _plant_with_true_output(stage, pade_order: int = 6):
+    """Return the continuous 4x2 model u [V] -> [m_x, m_y, v_x, v_y] [V].
+
+    m is the stage's motion in sensor volts before the sensor chain (position = sensor
+    gain x m), v the sensor output (low-pass and transport delay, the latter as a Pade
+    approximant). Built from ``stage.modal()`` exactly as ``Stage.linear`` chains it.
+    """
+    import control as ct
+    from nanoscan.stage.model import pade_ss
+
+    mf = stage.modal()
+    amps = []
+    for b in range(2):
+        wa = mf.amp_omega[b]
+        amps.append(ct.ss([[-wa]], [[wa]], [[1.0]], [[0.0]]) if np.isfinite(wa) else ct.ss([], [], [], [[1.0]]))
+    amp = ct.append(*amps)
+    n = mf.omega.size
+    A = np.zeros((2 * n, 2 * n))
+    B = np.zeros((2 * n, 2))
+    C = np.zeros((2, 2 * n))
+    for i in range(n):
+        w, z = mf.omega[i], mf.zeta[i]
+        A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * z * w]]
+        B[2 * i + 1, mf.input_index[i]] = w
+        C[:, 2 * i] = mf.gain[i]
+    mech = ct.series(amp, ct.ss(A, B, C, mf.D))           # u -> m
+    sens = []
+    for a in range(2):
+        Sa = ct.ss(*mf.sensor_ss[a])
+        if pade_order > 0 and mf.delay_s[a] > 0:
+            Sa = ct.series(Sa, pade_ss(mf.delay_s[a], pade_order))
+        sens.append(Sa)
+    sen = ct.append(*sens)                                  # m -> v
+    # [m; v] = [I; S] m
+    Am, Bm, Cm, Dm = (np.atleast_2d(mech.A), np.atleast_2d(mech.B), np.atleast_2d(mech.C), np.atleast_2d(mech.D))
+    As, Bs, Cs, Ds = (np.atleast_2d(sen.A), np.atleast_2d(sen.B), np.atleast_2d(sen.C), np.atleast_2d(sen.D))
+    nm, ns = Am.shape[0], As.shape[0]
+    Aa = np.block([[Am, np.zeros((nm, ns))], [Bs @ Cm, As]])
+    Ba = np.vstack([Bm, Bs @ Dm])
+    Ca = np.vstack([np.hstack([Cm, np.zeros((2, ns))]), np.hstack([Ds @ Cm, Cs])])
+    Da = np.vstack([Dm, Ds @ Dm])
+    return ct.ss(Aa, Ba, Ca, Da)
+
+
+def _controller_ss(controller, dt: float, delay_samples: int):
+    """Return the discrete 2x2 controller e -> u including ``delay_samples`` of computation delay."""
+    import control as ct
+
+    if controller.is_mimo:
+        K = ct.ss(controller.xy)
+    else:
+        K = ct.append(ct.ss(controller.x), ct.ss(controller.y))
+    K = ct.ss(K.A, K.B, K.C, K.D, dt)
+    if delay_samples > 0:
+        d = delay_samples
+        # z^-d on each channel: a shift register of d samples
+        Ad = np.zeros((d, d))
+        Ad[1:, :-1] = np.eye(d - 1)
+        Bd = np.zeros((d, 1))
+        Bd[0, 0] = 1.0
+        Cd = np.zeros((1, d))
+        Cd[0, -1] = 1.0
+        z = ct.ss(Ad, Bd, Cd, np.zeros((1, 1)), dt)
+        K = ct.series(K, ct.append(z, z))
+    return K
+
+
+def noise_model(stage, controller, *, pade_order: int = 6):
+    """Return the discrete closed-loop model from sensor noise to position, for the projection.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+    controller : nanoscan.controller.Controller
+        Sampled at ``stage.fs``; acts as u = K e on e = r/sensor_gain - v.
+    pade_order : int
+        Order of the Pade approximants of the sensor delays.
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete (dt = stage.dt), inputs n_x, n_y (sensor noise [V], added to the sampled
+        sensor outputs), outputs p_x, p_y (true position [m]) and y_x, y_y (the sensor
+        reading, noise included [m]); reference zero. The stage part is the ZOH
+        discretization of the linear model (exact for the DAC's held input), the
+        controller output is delayed by ``stage.converters.computation_delay_samples``.
+    """
+    import control as ct
+
+    _check_controller(stage, controller)
+    dt = stage.dt
+    Pd = ct.c2d(_plant_with_true_output(stage, pade_order), dt, method="zoh")
+    K = _controller_ss(controller, dt, int(stage.converters.computation_delay_samples))
+    A, B = Pd.A, Pd.B
+    Cm, Cv = Pd.C[:2], Pd.C[2:]
+    Dm, Dv = Pd.D[:2], Pd.D[2:]
+    Ak, Bk, Ck, Dk = K.A, K.B, K.C, K.D
+    nx, nk = A.shape[0], Ak.shape[0]
+    # e = -(v + n), v = Cv x + Dv u, u = Ck xk + Dk e  =>  (I + Dk Dv) u = Ck xk - Dk Cv x - Dk n
+    M = np.linalg.inv(np.eye(2) + Dk @ Dv)
+    Ux = M @ np.hstack([-Dk @ Cv, Ck])
+    Un = -M @ Dk
+    Cv0 = np.hstack([Cv, np.zeros((2, nk))])
+    Ex = -(Cv0 + Dv @ Ux)
+    En = -(Dv @ Un + np.eye(2))
+    Acl = np.block([[A, np.zeros((nx, nk))], [np.zeros((nk, nx)), Ak]])
+    Acl = Acl + np.vstack([B @ Ux, Bk @ Ex])
+    Bcl = np.vstack([B @ Un, Bk @ En])
+    Cm0 = np.hstack([Cm, np.zeros((2, nk))])
+    g = np.array([stage.sensor_gain(a) for a in AXES])
+    Cp = g[:, None] * (Cm0 + Dm @ Ux)
+    Dp = g[:, None] * (Dm @ Un)
+    Cy = g[:, None] * (Cv0 + Dv @ Ux)
+    Dy = g[:, None] * (Dv @ Un + np.eye(2))
+    return ct.ss(Acl, Bcl, np.vstack([Cp, Cy]), np.vstack([Dp, Dy]), dt,
+                 inputs=["n_x", "n_y"], outputs=["p_x", "p_y", "y_x", "y_y"], name="noise_to_position")
+
+
+def _check_controller(stage, controller) -> None:
+    from nanoscan.controller import Controller
+
+    if not isinstance(controller, Controller):
+        raise ValueError(f"controller must be a nanoscan.controller.Controller; got {type(controller).__name__}")
+    if not math.isclose(controller.fs_hz, stage.fs, rel_tol=1e-9):
+        raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {controller.fs_hz:g}")
+
+
+def project(model, noise_v: np.ndarray) -> np.ndarray:
+    """Return the (N, 4) response of ``noise_model(...)`` to a noise record ``noise_v`` (N, 2) [V].
+
+    Columns: true position x, y [m], sensor reading x, y [m]; zero initial state.
+    """
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (model.A, model.B, model.C, model.D))
+    u = np.ascontiguousarray(noise_v, dtype=float)
+    n = u.shape[0]
+    # state recursion x[k+1] = A x[k] + B u[k]; done in blocks with a precomputed input term
+    Bu = u @ B.T
+    X = np.empty((n, A.shape[0]))
+    x = np.zeros(A.shape[0])
+    AT = A.T
+    for k in range(n):
+        X[k] = x
+        x = x @ AT + Bu[k]
+    return X @ C.T + u @ D.T
+
+
+def h2_sigma(model, noise_sigma_v, *, max_doublings: int = 60) -> np.ndarray:
+    """Return the output sigmas of discrete ``model`` driven by independent white noises.
+
+    ``noise_sigma_v`` holds one sigma per input. The state covariance P = sum_k A^k Q A'^k
+    is summed by doubling (Smith's method: P <- P + A P A', A <- A^2), which only adds
+    positive semidefinite terms and so stays accurate where a Kronecker or bilinear
+    Lyapunov solve loses digits on the stage's badly scaled matrices.
+    """
+    from scipy.linalg import matrix_balance
+
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (model.A, model.B, model.C, model.D))
+    if np.max(np.abs(np.linalg.eigvals(A)), initial=0.0) >= 1.0:
+        raise ValueError("model must be stable (all poles inside the unit circle) for a noise sigma")
+    _, (scale, _) = matrix_balance(A, permute=False, separate=True)
+    A = A * (1.0 / scale)[:, None] * scale[None, :]
+    B = B / scale[:, None]
+    C = C * scale[None, :]
+    W = np.diag(np.asarray(noise_sigma_v, dtype=float) ** 2)
+    P = B @ W @ B.T
+    Ak = A
+    for _ in range(max_doublings):
+        step = Ak @ P @ Ak.T
+        P = P + step
+        Ak = Ak @ Ak
+        if np.max(np.abs(step)) <= 1e-16 * np.max(np.abs(P)) and np.max(np.abs(Ak)) < 1e-8:
+            break
+    cov = C @ P @ C.T + D @ W @ D.T
+    return np.sqrt(np.clip(np.diag(cov), 0, None))
+
+
+def _floor_pow2(n: int) -> int:
+    return 0 if n < 1 else 1 << (int(n).bit_length() - 1)
+
+
+def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, range_m: float = 10e-6,
+                   axis: str = "y", settle_fraction: float = 0.1) -> "NoiseResult":
+    """Return the :class:`NoiseResult` of ``controller`` on ``stage``.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+    controller : nanoscan.controller.Controller
+    seconds : float
+        Length of each record [s], in (0, 60].
+    seed : int
+        Seed of the simulator's noise; the closed-loop run at rest uses ``seed + 1`` so its
+        noise is independent of the recorded one.
+    range_m : float
+        Scan range over which lines are counted [m].
+    axis : {"x", "y"}
+        Axis of the scalar figures (Y steps between lines, so it sets the line pitch).
+    settle_fraction : float
+        Leading fraction of every record left out of the sigmas (the projection and the
+        closed-loop run start from rest), in [0, 0.5).
+    """
+    from nanoscan.sim import simulate
+
+    _check_controller(stage, controller)
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not (0 < seconds <= 60):
+        raise ValueError(f"seconds must be in (0, 60]; got {seconds!r}")
+    if axis not in AXES:
+        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+    if not (isinstance(range_m, (int, float)) and math.isfinite(range_m) and range_m > 0):
+        raise ValueError(f"range_m must be in (0, inf); got {range_m!r}")
+    if not (0 <= settle_fraction < 0.5):
+        raise ValueError(f"settle_fraction must be in [0, 0.5); got {settle_fraction!r}")
+    n = int(round(seconds * stage.fs))
+    if n < 100:
+        raise ValueError(f"seconds must give at least 100 samples at {stage.fs:g} Hz; got {seconds!r}")
+    effects = {name: (name not in NONSTATIONARY_EFFECTS) for name in _effect_names()}
+    rest = np.zeros((n, 2))
+    ol = simulate(stage, rest, None, seed=seed, effects=effects)
+    cl = simulate(stage, rest, controller, seed=seed + 1, effects=effects)
+    g = np.array([stage.sensor_gain(a) for a in AXES])
+    noise_v = np.asarray(ol.measured_v, dtype=float)
+    noise_v = noise_v - noise_v.mean(axis=0)     # the record's offset is not noise
+    model = noise_model(stage, controller)
+    resp = project(model, noise_v)
+    k0 = int(settle_fraction * n)
+    measured = noise_v * g
+    projected = resp[:, :2]
+    true = np.asarray(cl.position, dtype=float)
+    cl_meas = np.asarray(cl.measured, dtype=float)
+    white = h2_sigma(model, noise_v[k0:].std(axis=0))
+    per_axis = {}
+    for i, ax in enumerate(AXES):
+        per_axis[ax] = {
+            "measured_sigma_m": float(measured[k0:, i].std()),
+            "projected_sigma_m": float(projected[k0:, i].std()),
+            "projected_sigma_white_m": float(white[i]),
+            "true_sigma_m": float(true[k0:, i].std()),
+            "closed_loop_measured_sigma_m": float(cl_meas[k0:, i].std()),
+        }
+    a = per_axis[axis]
+    resolution = RESOLUTION_SIGMAS * a["projected_sigma_m"]
+    exact = int(math.floor(range_m / resolution)) if resolution > 0 else 0
+    return NoiseResult(
+        axis=axis, measured_sigma_m=a["measured_sigma_m"], projected_sigma_m=a["projected_sigma_m"],
+        projected_sigma_white_m=a["projected_sigma_white_m"], true_sigma_m=a["true_sigma_m"],
+        closed_loop_measured_sigma_m=a["closed_loop_measured_sigma_m"], resolution_m=resolution,
+        measured_resolution_m=RESOLUTION_SIGMAS * a["measured_sigma_m"],
+        supported_lines=_floor_pow2(exact), supported_lines_exact=exact, range_m=float(range_m),
+        seconds=float(seconds), seed=int(seed), fs=float(stage.fs), per_axis=per_axis,
+        t=np.arange(n) / stage.fs, measured_m=measured, projected_m=projected, true_m=true,
+        settle_samples=k0,
+    )
+
+
+def _effect_names():
+    try:
+        from nanoscan.sim import EFFECTS
+        return tuple(EFFECTS)
+    except ImportError:  # pragma: no cover - depends on the simulator's version
+        return ("hysteresis", "creep", "drift", "noise", "quantization", "saturation", "delay")

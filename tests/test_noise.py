@@ -1,0 +1,88 @@
+"""Noise projection and resolution (nanoscan.noise)."""
+import control as ct
+import numpy as np
+import pytest
+
+from nanoscan.controller import Controller
+from nanoscan.noise import h2_sigma, noise_model, project
+from nanoscan.noise.analysis import _floor_pow2
+from nanoscan.stage import load
+
+
+@pytest.fixture(scope="module")
+def stage():
+    return load("yong2009")
+
+
+def integral_controller(stage, crossover_hz=50.0):
+    """A plain discrete integrator per axis, k dt / (z - 1), crossing over near ``crossover_hz``."""
+    dt = stage.dt
+    dc = stage.dc_gain()
+
+    def integ(k):
+        return ct.ss([[1.0]], [[dt]], [[k]], [[0.0]], dt)
+
+    return Controller(fs_hz=stage.fs, x=integ(2 * np.pi * crossover_hz / dc[0, 0]),
+                      y=integ(2 * np.pi * crossover_hz / dc[1, 1]))
+
+
+def test_noise_model_is_stable_and_discrete(stage):
+    M = noise_model(stage, integral_controller(stage))
+    assert M.dt == pytest.approx(stage.dt)
+    assert (M.ninputs, M.noutputs) == (2, 4)
+    assert np.abs(np.linalg.eigvals(M.A)).max() < 1
+
+
+def test_sensor_reading_output_is_the_sensitivity_built_by_python_control(stage):
+    # oracle: S = (I + P K z^-1)^-1 from python-control's own c2d, series and feedback
+    K = integral_controller(stage)
+    M = noise_model(stage, K)
+    dt = stage.dt
+    P = ct.c2d(stage.linear(pade_order=6), dt, method="zoh")
+    delay = ct.tf([1.0], [1.0, 0.0], dt)
+    Kd = ct.append(ct.ss(K.x), ct.ss(K.y)) * ct.append(ct.ss(delay), ct.ss(delay))
+    S = ct.feedback(ct.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), np.eye(2), dt), P * Kd)
+    g = stage.sensor_gain("x")
+    for f in (3.0, 120.0, 2700.0, 9000.0):
+        z = np.exp(2j * np.pi * f * dt)
+        ours = M(z)[2:, :] / g
+        np.testing.assert_allclose(ours, S(z), rtol=1e-7, atol=1e-9)
+
+
+def test_true_position_follows_the_noise_at_dc_with_unit_gain(stage):
+    # an integrating loop drives v to -n at DC; sensor DC gain 1 => p = -gain * n
+    M = noise_model(stage, integral_controller(stage))
+    H = M(1.0 + 1e-12)
+    np.testing.assert_allclose(H[:2, :], -stage.sensor_gain("x") * np.eye(2), rtol=1e-6, atol=1e-9)
+
+
+def test_h2_sigma_equals_the_impulse_response_energy(stage):
+    M = noise_model(stage, integral_controller(stage))
+    n = 40_000
+    energy = np.zeros(4)
+    for j in range(2):
+        imp = np.zeros((n, 2))
+        imp[0, j] = 1.0
+        energy += (project(M, imp) ** 2).sum(axis=0)
+    np.testing.assert_allclose(h2_sigma(M, [1.0, 1.0]), np.sqrt(energy), rtol=1e-6)
+
+
+def test_projection_of_white_noise_has_the_h2_sigma(stage):
+    M = noise_model(stage, integral_controller(stage))
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 1.8e-3, (120_000, 2))
+    out = project(M, noise)[12_000:]
+    # sigma of 108k samples of a ~100 Hz-wide signal: a few per cent statistical spread
+    np.testing.assert_allclose(out.std(axis=0), h2_sigma(M, [1.8e-3, 1.8e-3]), rtol=0.06)
+
+
+def test_rejects_controller_of_another_sample_rate(stage):
+    dt = 1 / 20e3
+    integ = ct.ss([[1.0]], [[dt]], [[1.0]], [[0.0]], dt)
+    K = Controller(fs_hz=20e3, x=integ, y=integ)
+    with pytest.raises(ValueError, match=r"controller fs_hz must equal the stage's sample rate 40000 Hz; got 20000"):
+        noise_model(stage, K)
+
+
+def test_line_count_rounds_down_to_a_power_of_two():
+    assert [_floor_pow2(n) for n in (0, 1, 2, 3, 511, 512, 513, 3000)] == [0, 1, 2, 2, 256, 512, 512, 2048]
