@@ -1,0 +1,46 @@
+/* nanoscan: N controller samples of the stage in a digital loop (ns_sim_run).
+ *
+ * At each sample k = 0..n-1 (T = cfg->dt_s):
+ *     ns_stage_sample           -> v[k] (ADC, sensor volts), p[k] (true position, m)
+ *     e[k]  = r[k] - v[k]                          (r: targets in sensor volts = r_m / sensor gain)
+ *     c[k]  = uff[k] + K e[k]                      (K: per-axis SISO kx, ky, or one 2x2 kxy; none = open loop)
+ *     applied at k:  c[k]     if the loop has no computation delay,
+ *                    c[k - 1] with NS_FX_DELAY (c[-1] = 0: the actuators rest at their bias)
+ *     ns_stage_step(applied)    -> u_dac[k] (the DAC value actually converted)
+ * K is evaluated as y = C x + D e, x <- A x + B e (ns_ss.h). Outputs pos, meas_v, u_dac are
+ * n x 2 row-major arrays (x, y per row); r, uff may be NULL (zeros).
+ * Status: NS_ERR_NONFINITE when the stage output or the controller output stops being finite;
+ * *fail_index is then the sample where it happened (outputs are valid before it).
+ */
+#ifndef NANOSCAN_NS_SIM_H
+#define NANOSCAN_NS_SIM_H
+
+#include <stddef.h>
+#include "nanoscan/ns_common.h"
+#include "nanoscan/ns_ss.h"
+#include "nanoscan/ns_stage.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+typedef struct {
+    ns_ss *kx, *ky;      /* per-axis SISO controllers (both or neither) */
+    ns_ss *kxy;          /* or one 2-in 2-out controller */
+    int delay;           /* 1: one-sample computation delay */
+} ns_loop;
+
+typedef struct {
+    size_t fail_index;        /* sample of a non-finite value (n if none) */
+    long saturated[2];        /* samples where DAC range or actuator limits clipped */
+    long adc_clipped[2];      /* samples where the ADC range clipped */
+} ns_sim_stats;
+
+/* Run n samples from the stage's current state (call ns_stage_reset first for a fresh run). */
+ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const double *uff, size_t n,
+                     double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats);
+
+#ifdef __cplusplus
+}
+#endif
+#endif

@@ -1,0 +1,138 @@
+/* nanoscan: the simulated XY stage as a step-wise object (DAC in, ADC out).
+ *
+ * One controller sample k (period T = dt_s) is two calls, in this order:
+ *     ns_stage_sample(st, v_adc, pos_m);   ADC reading v[k] and true position p[k] at t = kT
+ *     ns_stage_step(st, u, u_dac, sat);    DAC value u held over [kT, (k+1)T), advance to k+1
+ * (calling them out of order returns NS_ERR_ARG). A real-time loop reads with _sample,
+ * computes, writes with _step; ns_sim_run (ns_sim.h) does exactly that.
+ *
+ * Per axis a (0 = x, 1 = y), in ns_stage_step (flags select the effects, NS_FX_*):
+ *   DAC          q   = clip(u, -R, R - lsb) rounded to lsb        (QUANTIZATION; R = dac_range_v)
+ *                      clip(u, -R, R) only                          (SATURATION without QUANTIZATION)
+ *   amplifier    V   = bias + gain*q, clipped to [v_min, v_max]   (SATURATION; counted with the DAC clip)
+ *                d   = V - bias
+ *   hysteresis   y_j <- max(d - r_j, min(d + r_j, y_j)),  h = sum_j w_j y_j   (HYSTERESIS, else h = d)
+ *                (Prandtl-Ishlinskii play operators, thresholds r_j [V], weights w_j)
+ *   creep        z_i <- z_i + alpha_i (e - z_i),  e = h / gain,
+ *                w   = e + sum_i a_i z_i           (CREEP, else w = e)
+ *                (relaxations with alpha_i = 1 - exp(-T / tau_i); w is held over the period)
+ *   linear part  M substeps (M = oversample) of the block-diagonal, exactly ZOH-discretized
+ *                system, x <- Phi x + Gamma w  (Phi block diagonal: blocks of block_size[b]).
+ * and in ns_stage_sample, at t = kT (just before the new DAC value takes effect):
+ *   s_a[j]       = c_v[a,:] x + d_v[a,:] w_held   at every substep j (kept in a ring buffer)
+ *   v_a          = s_a[kM - delay_sub[a]] + drift_a / sensor_gain_a        (sensor delay)
+ *                + noise_sigma_v * N(0,1)                                    (NOISE)
+ *   ADC          v_adc = v_a rounded to adc_lsb, clipped to [-R, R - lsb]    (QUANTIZATION, SATURATION)
+ *   position     p_a = c_p[a,:] x + d_p[a,:] w_held + drift_a                 [m]
+ *   drift        drift_a = rate_a * kT + o_a,  o_a <- phi_a o_a + innov_a N(0,1)  (DRIFT; o_a starts
+ *                at stationary sigma_a N(0,1))
+ * Random streams: noise and drift have separate xoshiro256** generators seeded from
+ * splitmix64(seed): one normal per axis per sample, x then y, only when the effect is on.
+ *
+ * Memory: the cfg (coefficients) and the work buffer (ns_stage_work_len doubles) belong to
+ * the caller and must outlive the stage; nothing is allocated.
+ */
+#ifndef NANOSCAN_NS_STAGE_H
+#define NANOSCAN_NS_STAGE_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include "nanoscan/ns_common.h"
+#include "nanoscan/ns_rng.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define NS_FX_HYSTERESIS   (1u << 0)
+#define NS_FX_CREEP        (1u << 1)
+#define NS_FX_DRIFT        (1u << 2)
+#define NS_FX_NOISE        (1u << 3)
+#define NS_FX_QUANTIZATION (1u << 4)
+#define NS_FX_SATURATION   (1u << 5)
+#define NS_FX_DELAY        (1u << 6)   /* used by ns_sim_run: one-sample computation delay */
+#define NS_FX_ALL          (0x7Fu)
+
+#define NS_STAGE_MAX_DELAY 4096        /* substeps */
+#define NS_STAGE_MAX_OVERSAMPLE 256
+
+/* One axis: converters, amplifier, actuator nonlinearity, sensor, drift. */
+typedef struct {
+    double dac_range_v, dac_lsb_v;             /* DAC: +-range, one step */
+    double amp_gain, amp_bias_v, v_min, v_max; /* V = bias + gain*u in [v_min, v_max] */
+    int n_play;                                /* play operators (0 = none) */
+    const double *play_r;                      /* thresholds [V of d], n_play */
+    const double *play_w;                      /* weights, n_play */
+    int n_creep;                               /* creep relaxations (0 = none) */
+    const double *creep_a;                     /* weights, n_creep */
+    const double *creep_alpha;                 /* 1 - exp(-T/tau_i), n_creep */
+    double sensor_gain_m_per_v;                /* m/V */
+    double noise_sigma_v;                      /* at the ADC [V] */
+    double adc_range_v, adc_lsb_v;
+    double drift_rate_m_per_s;                 /* linear drift */
+    double drift_phi;                          /* OU: exp(-T/tau) */
+    double drift_sigma_m;                      /* OU stationary sigma */
+    double drift_innov_m;                      /* OU: sigma*sqrt(1 - phi^2) */
+} ns_axis_cfg;
+
+/* The whole stage. Linear part: n_states states in n_blocks diagonal blocks. */
+typedef struct {
+    double dt_s;               /* controller period T [s] */
+    int oversample;            /* M >= 1 substeps per T */
+    int n_states, n_blocks;
+    const int *block_size;     /* n_blocks, sizes >= 1 summing to n_states */
+    const double *phi;         /* concatenated row-major blocks, sum block_size^2 */
+    const double *gamma;       /* n_states x 2, row-major (inputs w_x, w_y) */
+    const double *c_v;         /* 2 x n_states: pre-delay sensor output [V] */
+    const double *c_p;         /* 2 x n_states: true position [m] (without drift) */
+    double d_v[4], d_p[4];     /* 2x2 row-major feed-through from the held drive */
+    int delay_sub[2];          /* sensor transport delay of each output [substeps] */
+    ns_axis_cfg axis[2];
+} ns_stage_cfg;
+
+typedef struct {
+    const ns_stage_cfg *cfg;
+    unsigned flags;
+    double *x;                 /* n_states */
+    double *xn;                /* scratch, max block size */
+    double *ring;              /* 2 x ring_len */
+    double *play[2];           /* n_play per axis */
+    double *creep[2];          /* n_creep per axis */
+    int ring_len, head;
+    double w[2];               /* drive held over the current period */
+    double ou[2];
+    uint64_t k;                /* samples taken */
+    int sampled;               /* 1 after _sample, 0 after _step */
+    int adc_clip;              /* bit a: ADC of axis a clipped at the last _sample */
+    ns_rng rng_noise, rng_drift;
+} ns_stage;
+
+/* Return the number of doubles of work buffer ns_stage_init needs (0 if cfg is invalid). */
+size_t ns_stage_work_len(const ns_stage_cfg *cfg);
+
+/* Check cfg (sizes, pointers, finite coefficients): NS_OK or NS_ERR_ARG. */
+ns_status ns_stage_check(const ns_stage_cfg *cfg);
+
+/* Bind cfg and work, and reset with seed and flags (NS_FX_*). */
+ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, size_t work_len,
+                        uint64_t seed, unsigned flags);
+
+/* Back to rest (zero state, actuator at its bias, t = 0), re-seeded. */
+ns_status ns_stage_reset(ns_stage *st, uint64_t seed);
+
+/* ADC reading v_adc[2] [V] and true position pos_m[2] [m] at the current sample. Either
+ * output may be NULL. NS_ERR_NONFINITE if the stage output is not finite. */
+ns_status ns_stage_sample(ns_stage *st, double *v_adc, double *pos_m);
+
+/* Apply DAC values u[2] [V] for one period and advance one sample. u_dac (may be NULL)
+ * receives the value actually converted; saturated (may be NULL) gets 1 per axis where
+ * the DAC range or the actuator limits clipped. NS_ERR_NONFINITE if u is not finite. */
+ns_status ns_stage_step(ns_stage *st, const double *u, double *u_dac, int *saturated);
+
+/* ADC clip flags of the last _sample (bit a set: axis a clipped). */
+int ns_stage_adc_clipped(const ns_stage *st);
+
+#ifdef __cplusplus
+}
+#endif
+#endif

@@ -1,0 +1,56 @@
+#include <math.h>
+#include "nanoscan/ns_sim.h"
+
+ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const double *uff, size_t n,
+                     double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats) {
+    ns_ss *kx = NULL, *ky = NULL, *kxy = NULL;
+    int delay = 0, a;
+    size_t k;
+    double pending[2] = {0.0, 0.0};
+    if (!st || !st->cfg || !pos || !meas_v || !u_dac || !stats) return NS_ERR_ARG;
+    stats->fail_index = n;
+    stats->saturated[0] = stats->saturated[1] = 0;
+    stats->adc_clipped[0] = stats->adc_clipped[1] = 0;
+    if (loop) {
+        kx = loop->kx; ky = loop->ky; kxy = loop->kxy;
+        delay = loop->delay != 0;
+        if ((kx == NULL) != (ky == NULL) || (kxy && kx)) return NS_ERR_ARG;
+        if (kx && (kx->nu != 1 || kx->ny != 1 || ky->nu != 1 || ky->ny != 1)) return NS_ERR_ARG;
+        if (kxy && (kxy->nu != 2 || kxy->ny != 2)) return NS_ERR_ARG;
+    }
+    for (k = 0; k < n; ++k) {
+        double v[2], c[2], e[2];
+        int sat[2];
+        ns_status s = ns_stage_sample(st, v, pos + 2 * k);
+        if (s != NS_OK) { stats->fail_index = k; return s; }
+        meas_v[2 * k] = v[0];
+        meas_v[2 * k + 1] = v[1];
+        a = ns_stage_adc_clipped(st);
+        stats->adc_clipped[0] += a & 1;
+        stats->adc_clipped[1] += (a >> 1) & 1;
+        c[0] = uff ? uff[2 * k] : 0.0;
+        c[1] = uff ? uff[2 * k + 1] : 0.0;
+        e[0] = (r ? r[2 * k] : 0.0) - v[0];
+        e[1] = (r ? r[2 * k + 1] : 0.0) - v[1];
+        if (kx) {
+            double y;
+            ns_ss_step(kx, e, &y); c[0] += y;
+            ns_ss_step(ky, e + 1, &y); c[1] += y;
+        } else if (kxy) {
+            double y[2];
+            ns_ss_step(kxy, e, y);
+            c[0] += y[0]; c[1] += y[1];
+        }
+        if (!isfinite(c[0]) || !isfinite(c[1])) { stats->fail_index = k; return NS_ERR_NONFINITE; }
+        if (delay) {
+            s = ns_stage_step(st, pending, u_dac + 2 * k, sat);
+            pending[0] = c[0]; pending[1] = c[1];
+        } else {
+            s = ns_stage_step(st, c, u_dac + 2 * k, sat);
+        }
+        if (s != NS_OK) { stats->fail_index = k; return s; }
+        stats->saturated[0] += sat[0];
+        stats->saturated[1] += sat[1];
+    }
+    return NS_OK;
+}

@@ -1,0 +1,21 @@
+"""Closed-loop simulation of the XY stage: a thin, validating wrapper over the C core.
+
+    simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None)
+    simulate_drive(stage, u, *, seed=0, effects=None, oversample=None)
+
+Sample k (period T = stage.dt): the ADC reads v[k] at t = kT; the controller computes
+u from e[k] = r[k]/sensor_gain - v[k]; with the "delay" effect on that u is applied at
+k+1 (held by the DAC's zero-order hold over [(k+1)T, (k+2)T)), else over [kT, (k+1)T).
+``simulate_drive`` applies u[k] over [kT, (k+1)T) (the drive is the DAC output itself, no
+loop computes it). See docs/simulator.md for the physics and the C API.
+"""
+from __future__ import annotations
+
+from nanoscan.sim.coeffs import StageCoefficients, default_oversample, stage_coefficients
+from nanoscan.sim.core import EFFECTS, SimResult, simulate, simulate_drive
+from nanoscan.sim.hysteresis import PlayOperators, pi_apply, pi_operators
+
+__all__ = [
+    "EFFECTS", "PlayOperators", "SimResult", "StageCoefficients", "default_oversample", "pi_apply",
+    "pi_operators", "simulate", "simulate_drive", "stage_coefficients",
+]

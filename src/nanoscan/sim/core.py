@@ -1,0 +1,235 @@
+"""simulate / simulate_drive: validate at the boundary, then one call into C (GIL released)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nanoscan.errors import SimulationError
+from nanoscan.stage.model import AXES
+
+EFFECTS = ("hysteresis", "creep", "drift", "noise", "quantization", "saturation", "delay")
+_FLAG = {name: 1 << i for i, name in enumerate(EFFECTS)}   # = NS_FX_* in ns_stage.h
+
+_NS_OK, _NS_ERR_NONFINITE = 0, -2
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """One simulated run, arrays indexed by controller sample k (t = k dt)."""
+
+    t: np.ndarray                   # (N,) s
+    ref: np.ndarray                 # (N, 2) m (zeros for simulate_drive)
+    position: np.ndarray            # (N, 2) true position m (includes drift)
+    measured: np.ndarray            # (N, 2) m: ADC reading x sensor gain
+    measured_v: np.ndarray          # (N, 2) V: ADC reading
+    control: np.ndarray             # (N, 2) V: the DAC output actually applied over [k, k+1)
+    saturated_samples: np.ndarray   # (2,) int: samples where the DAC range or actuator limits clipped
+    adc_clipped_samples: np.ndarray  # (2,) int: samples where the ADC range clipped
+    effects: dict = field(default_factory=dict)
+    seed: int = 0
+    oversample: int = 1
+    closed_loop: bool = False
+
+    @property
+    def error(self) -> np.ndarray:
+        """Return ref - position [m] (tracking error of the true position)."""
+        return self.ref - self.position
+
+
+def _effects(effects) -> dict:
+    out = {name: True for name in EFFECTS}
+    if effects is None:
+        return out
+    if not isinstance(effects, dict):
+        raise ValueError(f"effects must be None or a dict {{name: bool}} with names in {', '.join(EFFECTS)}; "
+                         f"got {type(effects).__name__}")
+    unknown = [k for k in effects if k not in out]
+    if unknown:
+        raise ValueError(f"effects: unknown name(s) {', '.join(map(repr, unknown))}; allowed: {', '.join(EFFECTS)}")
+    for k, v in effects.items():
+        if not isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"effects[{k!r}] must be True or False; got {v!r}")
+        out[k] = bool(v)
+    return out
+
+
+def _flags(eff: dict) -> int:
+    return sum(_FLAG[k] for k, on in eff.items() if on)
+
+
+def _seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2**64:
+        raise ValueError(f"seed must be an integer in [0, 2**64); got {seed!r}")
+    return int(seed)
+
+
+def _array_n2(x, name: str, unit: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an (N, 2) array of {unit}; got {type(x).__name__}") from None
+    if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] < 1:
+        raise ValueError(f"{name} must be an (N, 2) array of {unit} (N >= 1, columns x, y); got shape {a.shape}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        k, c = np.argwhere(bad)[0]
+        raise ValueError(f"{name} must be finite; got {a[k, c]!r} at sample {k}, axis {AXES[c]}")
+    return np.ascontiguousarray(a)
+
+
+def _check_stage(stage):
+    from nanoscan.stage.model import Stage
+    if not isinstance(stage, Stage):
+        raise ValueError(f"stage must be a nanoscan.stage.Stage (nanoscan.stage.load); got {type(stage).__name__}")
+
+
+def _as_discrete_ss(K, name: str, dt: float, shape: tuple):
+    import control as ct
+    if isinstance(K, ct.TransferFunction):
+        K = ct.ss(K)
+    if not isinstance(K, ct.StateSpace):
+        raise ValueError(f"{name} must be a discrete python-control StateSpace or TransferFunction; got {type(K).__name__}")
+    if (K.noutputs, K.ninputs) != shape:
+        raise ValueError(f"{name} must have {shape[1]} input(s) and {shape[0]} output(s) ({shape[0]}x{shape[1]}); "
+                         f"got {K.noutputs}x{K.ninputs}")
+    if K.dt is None or K.dt is True or K.dt == 0:
+        raise ValueError(f"{name} must be discrete time with dt = stage.dt = {dt:g} s; got dt = {K.dt!r}")
+    if not math.isclose(float(K.dt), dt, rel_tol=1e-9):
+        raise ValueError(f"{name} must have dt = stage.dt = {dt:g} s; got dt = {float(K.dt):g} s")
+    mats = [np.ascontiguousarray(np.asarray(getattr(K, m), dtype=float)) for m in "ABCD"]
+    for m, M in zip("ABCD", mats):
+        if not np.all(np.isfinite(M)):
+            raise ValueError(f"{name}.{m} has a non-finite coefficient")
+    nx = mats[0].shape[0]
+    return (int(nx), shape[1], shape[0], mats[0].reshape(nx, nx), mats[1].reshape(nx, shape[1]),
+            mats[2].reshape(shape[0], nx), mats[3].reshape(shape))
+
+
+def _controller(controller, dt: float) -> tuple:
+    """Return () / (kxy,) / (kx, ky) as tuples for _core.sim_run."""
+    import control as ct
+    from nanoscan.controller import Controller
+
+    if controller is None:
+        return ()
+    if isinstance(controller, Controller):
+        if not math.isclose(controller.fs_hz * dt, 1.0, rel_tol=1e-9):
+            raise ValueError(f"controller.fs_hz must equal the stage's sample rate {1 / dt:g} Hz; got {controller.fs_hz:g} Hz")
+        if controller.is_mimo:
+            return (_as_discrete_ss(controller.xy, "controller.xy", dt, (2, 2)),)
+        return (_as_discrete_ss(controller.x, "controller.x", dt, (1, 1)),
+                _as_discrete_ss(controller.y, "controller.y", dt, (1, 1)))
+    if isinstance(controller, dict):
+        if set(controller) != {"x", "y"}:
+            raise ValueError(f"controller dict must have exactly the keys 'x' and 'y'; got {sorted(map(str, controller))}")
+        return (_as_discrete_ss(controller["x"], "controller['x']", dt, (1, 1)),
+                _as_discrete_ss(controller["y"], "controller['y']", dt, (1, 1)))
+    if isinstance(controller, (ct.StateSpace, ct.TransferFunction)):
+        return (_as_discrete_ss(controller, "controller", dt, (2, 2)),)
+    raise ValueError("controller must be None, {'x': Kx, 'y': Ky} (SISO), a 2x2 discrete StateSpace, "
+                     f"or a nanoscan.controller.Controller; got {type(controller).__name__}")
+
+
+def _oversample(oversample):
+    if oversample is None:
+        return None
+    if isinstance(oversample, bool) or not isinstance(oversample, (int, np.integer)) or not 1 <= int(oversample) <= 256:
+        raise ValueError(f"oversample must be None or an integer in [1, 256]; got {oversample!r}")
+    return int(oversample)
+
+
+_COEF_CACHE: dict = {}
+
+
+def _coefficients(stage, oversample):
+    """Cached: the coefficients depend only on the (frozen, hashable-by-id) stage and M."""
+    from nanoscan.sim.coeffs import stage_coefficients
+    key = (id(stage), oversample)
+    hit = _COEF_CACHE.get(key)
+    if hit is not None and hit[0] is stage:
+        return hit[1]
+    co = stage_coefficients(stage, oversample=oversample)
+    if len(_COEF_CACHE) > 32:
+        _COEF_CACHE.clear()
+    _COEF_CACHE[key] = (stage, co)
+    return co
+
+
+def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n):
+    from nanoscan import _core
+    co = _coefficients(stage, oversample)
+    pos = np.empty((n, 2))
+    meas = np.empty((n, 2))
+    udac = np.empty((n, 2))
+    status, fail, sx, sy, ax, ay = _core.sim_run(co.cfg_dict(), ctrl, r_v, uff, pos, meas, udac, n, seed, _flags(eff))
+    if status == _NS_ERR_NONFINITE:
+        raise SimulationError(f"simulation diverged at sample {fail} (t = {fail * stage.dt:.6g} s): "
+                              "a stage or controller value became non-finite")
+    if status != _NS_OK:
+        raise SimulationError(f"C core returned status {status} at sample {fail}")
+    return co, pos, meas, udac, np.array([sx, sy]), np.array([ax, ay])
+
+
+def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None) -> SimResult:
+    """Return the ``SimResult`` of tracking ``reference`` with ``controller`` on ``stage``.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+    reference : (N, 2) array
+        X/Y target positions [m] at the controller rate ``stage.fs``.
+    controller : None, dict, StateSpace or nanoscan.controller.Controller
+        None: open loop, u = r / (sensor_gain * G_aa(0)) per axis (diagonal DC inversion).
+        ``{"x": Kx, "y": Ky}``: discrete SISO controllers; a 2x2 discrete StateSpace; or a
+        ``Controller``. dt must equal ``stage.dt``. u = K e with e = r/sensor_gain - v [V].
+    seed : int
+        Seed of the noise and drift streams (splitmix64 -> xoshiro256**, ziggurat normals).
+    effects : dict, optional
+        ``{name: bool}`` overriding the defaults (all on); names in ``EFFECTS``.
+    oversample : int, optional
+        Substeps of the continuous stage per controller period (default: smallest making
+        the sensor delays whole substeps; see ``default_oversample``).
+    """
+    _check_stage(stage)
+    eff = _effects(effects)
+    seed = _seed(seed)
+    M = _oversample(oversample)
+    ref = _array_n2(reference, "reference", "positions in metres")
+    ctrl = _controller(controller, stage.dt)
+    n = ref.shape[0]
+    sg = np.array([stage.sensor_gain(a) for a in AXES])
+    r_v = np.ascontiguousarray(ref / sg)
+    if ctrl:
+        uff = None
+    else:
+        g0 = np.diag(stage.dc_gain())
+        if np.any(g0 == 0):
+            raise SimulationError(f"open loop needs a nonzero DC gain on both axes; got G_xx(0) = {g0[0]:g}, G_yy(0) = {g0[1]:g}")
+        uff = np.ascontiguousarray(r_v / g0)
+        r_v = None
+    co, pos, meas, udac, sat, adc = _run(stage, r_v, uff, ctrl, seed, eff, M, n)
+    return SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=meas * sg, measured_v=meas,
+                     control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff, seed=seed,
+                     oversample=co.oversample, closed_loop=bool(ctrl))
+
+
+def simulate_drive(stage, u, *, seed=0, effects=None, oversample=None) -> SimResult:
+    """Return the open-loop ``SimResult`` of driving ``stage`` with DAC voltages ``u`` (N, 2) [V].
+
+    u[k] is converted by the DAC (quantized and clipped when those effects are on) and held
+    over [kT, (k+1)T); the "delay" effect does not apply (no loop computes u).
+    """
+    _check_stage(stage)
+    eff = _effects(effects)
+    seed = _seed(seed)
+    M = _oversample(oversample)
+    uu = _array_n2(u, "u", "DAC volts")
+    n = uu.shape[0]
+    sg = np.array([stage.sensor_gain(a) for a in AXES])
+    run_eff = dict(eff, delay=False)
+    co, pos, meas, udac, sat, adc = _run(stage, None, uu, (), seed, run_eff, M, n)
+    return SimResult(t=np.arange(n) * stage.dt, ref=np.zeros((n, 2)), position=pos, measured=meas * sg,
+                     measured_v=meas, control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff,
+                     seed=seed, oversample=co.oversample, closed_loop=False)
