@@ -1,0 +1,54 @@
+"""``nanoscan export-c``: a controller file in, allocation-free C99 out."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    """Add the ``export-c`` subcommand."""
+    p = subparsers.add_parser(
+        "export-c",
+        help="generate allocation-free C99 (NAME.h, NAME.c) from a controller file",
+        description="Write DIR/NAME.h and DIR/NAME.c: the controller as a modal delta-form state space "
+                    "(or second-order sections), with output saturation and integrator anti-windup.",
+    )
+    p.add_argument("controller", help="controller file (nanoscan.controller/1 JSON)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--prefix", default="ns_ctrl", help="C identifier prefix of every name (default ns_ctrl)")
+    prec = p.add_mutually_exclusive_group()
+    prec.add_argument("--float32", dest="single", action="store_true", help="float32 arithmetic and API")
+    prec.add_argument("--float64", dest="single", action="store_false", help="float64 arithmetic and API (default)")
+    p.add_argument("--form", default="ss", choices=["ss", "sos"],
+                   help="ss: modal delta-form state space (default); sos: second-order sections, integrator separate")
+    p.add_argument("--stage", default="yong2009",
+                   help="stage preset or TOML file: sample-rate check and output limits (default yong2009)")
+    p.add_argument("--integrator-hz", type=float, default=0.5,
+                   help="real poles within this frequency of z = 1 are integrators for the anti-windup (default 0.5)")
+    p.add_argument("--vectors", nargs="?", type=int, const=20000, default=0, metavar="N",
+                   help="also write NAME_vectors.csv: N samples (default 20000) of inputs and expected outputs")
+    p.set_defaults(func=_run, single=False)
+
+
+def _run(args) -> int:
+    from nanoscan import controller as ctl
+    from nanoscan import stage as st
+    from nanoscan.export.codegen import check_prefix
+    from nanoscan.export.exporter import export_c
+
+    check_prefix(args.prefix)
+    ctrl = ctl.load(args.controller)
+    stage = st.load(args.stage)
+    res = export_c(ctrl, args.out, prefix=args.prefix, single=args.single, form=args.form, stage=stage,
+                   integrator_hz=args.integrator_hz, vectors=args.vectors,
+                   source_name=Path(args.controller).name)
+    kind = "float32" if res.single else "float64"
+    print(f"wrote {res.header_path} and {res.source_path} ({kind}, form {res.form}, {res.n_states} states, "
+          f"fs {ctrl.fs_hz:g} Hz)")
+    print(f"output limits: u_x in [{res.u_min[0]:g}, {res.u_max[0]:g}] V, u_y in [{res.u_min[1]:g}, {res.u_max[1]:g}] V")
+    if res.error_bound is not None:
+        b = res.error_bound
+        print(f"float32 error bound: {b.bound_v[0]:.3g} V (x), {b.bound_v[1]:.3g} V (y) = {b.relative:.2e} of the "
+              f"output range ({b.scenario})")
+    if res.vectors_path is not None:
+        print(f"wrote {res.vectors_path}")
+    return 0

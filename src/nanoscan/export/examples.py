@@ -1,0 +1,59 @@
+"""Example discrete controllers for tests, benchmarks and docs (not designs: see nanoscan.design).
+
+``integral_notch(fs_hz)`` is an 8-state-per-axis controller with the features that make a
+40 kHz realization hard: an integrator at z = 1, a lag pole at a few Hz (z = 1 - 5e-4) and
+lightly damped poles at the 2.7 kHz resonance. ``integral(fs_hz, ki)`` is a pure integral
+controller, stabilizing on the yong2009 stage for small ``ki``.
+"""
+from __future__ import annotations
+
+import math
+
+import control as ct
+
+from nanoscan.controller import Controller
+
+
+def _axis_8(f_res_hz: float, sign: float, ki: float):
+    w = 2 * math.pi * f_res_hz
+    s = ct.tf("s")
+    integ = ki / s
+    lag = (s / (2 * math.pi * 300) + 1) / (s / (2 * math.pi * 3.16) + 1)          # W_p-like, pole at 3.16 Hz
+    res = (s**2 + 2 * 0.3 * w * s + w**2) / (s**2 + 2 * 0.01 * w * s + w**2)      # lightly damped poles at f_res
+    w2 = 2 * math.pi * 6000.0
+    notch = (s**2 + 2 * 0.05 * w2 * s + w2**2) / (s**2 + 2 * 0.5 * w2 * s + w2**2)
+    wl = 2 * math.pi * 9000.0
+    roll = wl**2 / (s**2 + 2 * 0.7 * wl * s + wl**2)
+    # series of small state spaces: a single 8th-order transfer function would put its
+    # coefficients over 30 decades (a numerical trap of its own)
+    sys = ct.ss(sign * integ)
+    for f in (lag, res, notch, roll):
+        sys = ct.series(sys, ct.ss(f))
+    return sys
+
+
+def integral_notch(fs_hz: float = 40000.0, *, ki: float = 300.0, method: str = "tustin") -> Controller:
+    """Return an 8-state-per-axis discrete controller (integrator, lag, resonant pair, notch, roll-off)."""
+    kx = ct.sample_system(_axis_8(2682.13, 1.0, ki), 1.0 / fs_hz, method=method)
+    ky = ct.sample_system(_axis_8(2712.65, -1.0, ki), 1.0 / fs_hz, method=method)
+    return Controller(fs_hz=fs_hz, x=kx, y=ky,
+                      meta={"design": "nanoscan.export.examples.integral_notch (test controller, not a design)"})
+
+
+def integral(fs_hz: float = 40000.0, *, ki: float = 300.0) -> Controller:
+    """Return the per-axis integral controller u = +-ki/s e (forward Euler; sign follows the stage's gain)."""
+    dt = 1.0 / fs_hz
+    kx = ct.ss([[1.0]], [[1.0]], [[ki * dt]], [[0.0]], dt)
+    ky = ct.ss([[1.0]], [[1.0]], [[-ki * dt]], [[0.0]], dt)
+    return Controller(fs_hz=fs_hz, x=kx, y=ky, meta={"design": "integral ki = %g /s" % ki})
+
+
+def mimo_from(ctrl: Controller) -> Controller:
+    """Return the per-axis controller ``ctrl`` as one 2x2 controller with a small cross term."""
+    Kx, Ky = ctrl.x, ctrl.y
+    K = ct.append(Kx, Ky)
+    import numpy as np
+    B = np.array(K.B, float)
+    B[: Kx.nstates, 1] = 0.05 * B[: Kx.nstates, 0]        # x controller also sees e_y a little
+    Km = ct.ss(K.A, B, K.C, K.D, K.dt)
+    return Controller(fs_hz=ctrl.fs_hz, xy=Km, meta=dict(ctrl.meta, coupling="0.05 cross term"))
