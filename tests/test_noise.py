@@ -29,7 +29,7 @@ def integral_controller(stage, crossover_hz=50.0):
 def test_noise_model_is_stable_and_discrete(stage):
     M = noise_model(stage, integral_controller(stage))
     assert M.dt == pytest.approx(stage.dt)
-    assert (M.ninputs, M.noutputs) == (2, 4)
+    assert (M.ninputs, M.noutputs) == (4, 4)
     assert np.abs(np.linalg.eigvals(M.A)).max() < 1
 
 
@@ -45,7 +45,7 @@ def test_sensor_reading_output_is_the_sensitivity_built_by_python_control(stage)
     g = stage.sensor_gain("x")
     for f in (3.0, 120.0, 2700.0, 9000.0):
         z = np.exp(2j * np.pi * f * dt)
-        ours = M(z)[2:, :] / g
+        ours = M(z)[2:, :2] / g
         np.testing.assert_allclose(ours, S(z), rtol=1e-7, atol=1e-9)
 
 
@@ -53,7 +53,7 @@ def test_true_position_follows_the_noise_at_dc_with_unit_gain(stage):
     # an integrating loop drives v to -n at DC; sensor DC gain 1 => p = -gain * n
     M = noise_model(stage, integral_controller(stage))
     H = M(1.0 + 1e-12)
-    np.testing.assert_allclose(H[:2, :], -stage.sensor_gain("x") * np.eye(2), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(H[:2, :2], -stage.sensor_gain("x") * np.eye(2), rtol=1e-6, atol=1e-9)
 
 
 def test_h2_sigma_equals_the_impulse_response_energy(stage):
@@ -86,3 +86,46 @@ def test_rejects_controller_of_another_sample_rate(stage):
 
 def test_line_count_rounds_down_to_a_power_of_two():
     assert [_floor_pow2(n) for n in (0, 1, 2, 3, 511, 512, 513, 3000)] == [0, 1, 2, 2, 256, 512, 512, 2048]
+
+
+# -- the analysis with the simulator ------------------------------------------------------
+
+def test_measured_sigma_is_the_presets_sensor_noise(stage):
+    from nanoscan.noise import noise_analysis
+
+    res = noise_analysis(stage, integral_controller(stage), seconds=1.0, seed=5)
+    # preset: white noise density at the ADC; sigma = density * sqrt(fs / 2)
+    for ax in ("x", "y"):
+        expected = stage.axes[ax].sensor.noise_m_per_rthz * np.sqrt(stage.fs / 2)
+        assert res.per_axis[ax]["measured_sigma_m"] == pytest.approx(expected, rel=0.03)
+    assert res.measured_sigma_m == res.per_axis["y"]["measured_sigma_m"]
+    assert res.resolution_m == pytest.approx(6 * res.projected_sigma_m, rel=1e-12)
+    assert res.supported_lines <= res.supported_lines_exact < 2 * res.supported_lines
+    assert res.supported_lines_exact == int(np.floor(10e-6 / res.resolution_m))
+
+
+def test_projection_predicts_the_simulated_true_position_of_the_linear_loop(stage):
+    # with the two nonlinear effects that act at rest off (DAC quantization, hysteresis), the
+    # projected sigma (Pade model, python) and the C simulation's true sigma must agree
+    from nanoscan.noise import noise_analysis
+
+    res = noise_analysis(stage, integral_controller(stage), seconds=3.0, seed=2,
+                         effects={"quantization": False, "hysteresis": False})
+    for ax in ("x", "y"):
+        d = res.per_axis[ax]
+        assert d["true_sigma_m"] == pytest.approx(d["projected_sigma_m"], rel=0.08)
+        assert d["projected_sigma_white_m"] == pytest.approx(d["projected_sigma_m"], rel=0.08)
+        assert d["projected_sigma_with_dac_m"] == d["projected_sigma_white_m"]
+        assert d["projected_sigma_m"] < d["measured_sigma_m"] / 4
+
+
+def test_noise_analysis_rejects_bad_arguments(stage):
+    from nanoscan.noise import noise_analysis
+
+    K = integral_controller(stage)
+    with pytest.raises(ValueError, match=r"seconds must be in \(0, 60\]; got 0"):
+        noise_analysis(stage, K, seconds=0)
+    with pytest.raises(ValueError, match=r"axis must be 'x' or 'y'; got 'z'"):
+        noise_analysis(stage, K, axis="z")
+    with pytest.raises(ValueError, match=r"controller must be a nanoscan.controller.Controller; got NoneType"):
+        noise_analysis(stage, None)

@@ -45,6 +45,9 @@ class NoiseResult:
     projected_sigma_white_m : float
         The same from the closed-loop model's H2 norm, taking the noise as white with the
         record's sigma (a check that needs no record).
+    projected_sigma_with_dac_m : float
+        The white-noise figure with the DAC's quantization added as white noise of
+        LSB^2/12 at the DAC output (beyond the paper, which projects sensor noise only).
     true_sigma_m : float
         Sigma of the true position in a closed-loop simulation at rest (simulation only).
     closed_loop_measured_sigma_m : float
@@ -63,6 +66,7 @@ class NoiseResult:
     measured_sigma_m: float
     projected_sigma_m: float
     projected_sigma_white_m: float
+    projected_sigma_with_dac_m: float
     true_sigma_m: float
     closed_loop_measured_sigma_m: float
     resolution_m: float
@@ -74,6 +78,7 @@ class NoiseResult:
     seed: int
     fs: float
     per_axis: dict = field(default_factory=dict)
+    effects: dict = field(default_factory=dict)
     t: np.ndarray = field(default=None, repr=False)
     measured_m: np.ndarray = field(default=None, repr=False)      # (N, 2) open-loop sensor record
     projected_m: np.ndarray = field(default=None, repr=False)     # (N, 2) projected true position
@@ -83,7 +88,7 @@ class NoiseResult:
     def to_dict_nm(self) -> dict:
         """Return the scalar results as a JSON-ready dict, lengths in nm (keys end in ``_nm``)."""
         out = {"axis": self.axis}
-        for key in ("measured_sigma", "projected_sigma", "projected_sigma_white", "true_sigma",
+        for key in ("measured_sigma", "projected_sigma", "projected_sigma_white", "projected_sigma_with_dac", "true_sigma",
                     "closed_loop_measured_sigma", "resolution", "measured_resolution"):
             out[f"{key}_nm"] = getattr(self, f"{key}_m") * 1e9
         out["supported_lines"] = int(self.supported_lines)
@@ -91,8 +96,8 @@ class NoiseResult:
         out["range_nm"] = self.range_m * 1e9
         out["seconds"] = self.seconds
         out["seed"] = self.seed
-        out["per_axis"] = {ax: {k: v * 1e9 for k, v in d.items()} for ax, d in self.per_axis.items()}
-        out["per_axis"] = {ax: {f"{k[:-2]}_nm": v for k, v in d.items()} for ax, d in out["per_axis"].items()}
+        out["per_axis"] = {ax: {f"{k[:-2]}_nm": v * 1e9 for k, v in d.items()} for ax, d in self.per_axis.items()}
+        out["effects"] = dict(self.effects)
         return out
 
 
@@ -178,7 +183,8 @@ def noise_model(stage, controller, *, pade_order: int = 6):
     -------
     control.StateSpace
         Discrete (dt = stage.dt), inputs n_x, n_y (sensor noise [V], added to the sampled
-        sensor outputs), outputs p_x, p_y (true position [m]) and y_x, y_y (the sensor
+        sensor outputs) and d_x, d_y (an error added to the DAC output [V], e.g. its
+        quantization), outputs p_x, p_y (true position [m]) and y_x, y_y (the sensor
         reading, noise included [m]); reference zero. The stage part is the ZOH
         discretization of the linear model (exact for the DAC's held input), the
         controller output is delayed by ``stage.converters.computation_delay_samples``.
@@ -194,24 +200,27 @@ def noise_model(stage, controller, *, pade_order: int = 6):
     Dm, Dv = Pd.D[:2], Pd.D[2:]
     Ak, Bk, Ck, Dk = K.A, K.B, K.C, K.D
     nx, nk = A.shape[0], Ak.shape[0]
-    # e = -(v + n), v = Cv x + Dv u, u = Ck xk + Dk e  =>  (I + Dk Dv) u = Ck xk - Dk Cv x - Dk n
-    M = np.linalg.inv(np.eye(2) + Dk @ Dv)
+    I2, Z2 = np.eye(2), np.zeros((2, 2))
+    # applied u = Ck xk + Dk e + d, e = -(v + n), v = Cv x + Dv u
+    #   =>  (I + Dk Dv) u = Ck xk - Dk Cv x - Dk n + d
+    M = np.linalg.inv(I2 + Dk @ Dv)
     Ux = M @ np.hstack([-Dk @ Cv, Ck])
-    Un = -M @ Dk
+    Uw = np.hstack([-M @ Dk, M])                 # w = [n; d]
     Cv0 = np.hstack([Cv, np.zeros((2, nk))])
     Ex = -(Cv0 + Dv @ Ux)
-    En = -(Dv @ Un + np.eye(2))
+    Ew = -(Dv @ Uw + np.hstack([I2, Z2]))
     Acl = np.block([[A, np.zeros((nx, nk))], [np.zeros((nk, nx)), Ak]])
     Acl = Acl + np.vstack([B @ Ux, Bk @ Ex])
-    Bcl = np.vstack([B @ Un, Bk @ En])
+    Bcl = np.vstack([B @ Uw, Bk @ Ew])
     Cm0 = np.hstack([Cm, np.zeros((2, nk))])
     g = np.array([stage.sensor_gain(a) for a in AXES])
     Cp = g[:, None] * (Cm0 + Dm @ Ux)
-    Dp = g[:, None] * (Dm @ Un)
+    Dp = g[:, None] * (Dm @ Uw)
     Cy = g[:, None] * (Cv0 + Dv @ Ux)
-    Dy = g[:, None] * (Dv @ Un + np.eye(2))
+    Dy = g[:, None] * (Dv @ Uw + np.hstack([I2, Z2]))
     return ct.ss(Acl, Bcl, np.vstack([Cp, Cy]), np.vstack([Dp, Dy]), dt,
-                 inputs=["n_x", "n_y"], outputs=["p_x", "p_y", "y_x", "y_y"], name="noise_to_position")
+                 inputs=["n_x", "n_y", "d_x", "d_y"], outputs=["p_x", "p_y", "y_x", "y_y"],
+                 name="noise_to_position")
 
 
 def _check_controller(stage, controller) -> None:
@@ -224,12 +233,19 @@ def _check_controller(stage, controller) -> None:
 
 
 def project(model, noise_v: np.ndarray) -> np.ndarray:
-    """Return the (N, 4) response of ``noise_model(...)`` to a noise record ``noise_v`` (N, 2) [V].
+    """Return the (N, 4) response of ``noise_model(...)`` to a noise record ``noise_v`` [V].
 
-    Columns: true position x, y [m], sensor reading x, y [m]; zero initial state.
+    ``noise_v`` is (N, 2) sensor noise (the DAC inputs are then zero) or (N, 4) with the
+    DAC errors too. Columns: true position x, y [m], sensor reading x, y [m]; zero
+    initial state.
     """
     A, B, C, D = (np.asarray(m, dtype=float) for m in (model.A, model.B, model.C, model.D))
-    u = np.ascontiguousarray(noise_v, dtype=float)
+    u = np.asarray(noise_v, dtype=float)
+    if u.ndim != 2 or u.shape[1] not in (2, B.shape[1]):
+        raise ValueError(f"noise_v must have shape (N, 2) or (N, {B.shape[1]}); got {u.shape}")
+    if u.shape[1] < B.shape[1]:
+        u = np.hstack([u, np.zeros((u.shape[0], B.shape[1] - u.shape[1]))])
+    u = np.ascontiguousarray(u)
     n = u.shape[0]
     # state recursion x[k+1] = A x[k] + B u[k]; done in blocks with a precomputed input term
     Bu = u @ B.T
@@ -245,7 +261,7 @@ def project(model, noise_v: np.ndarray) -> np.ndarray:
 def h2_sigma(model, noise_sigma_v, *, max_doublings: int = 60) -> np.ndarray:
     """Return the output sigmas of discrete ``model`` driven by independent white noises.
 
-    ``noise_sigma_v`` holds one sigma per input. The state covariance P = sum_k A^k Q A'^k
+    ``noise_sigma_v`` holds one sigma per input (missing trailing inputs: zero). The state covariance P = sum_k A^k Q A'^k
     is summed by doubling (Smith's method: P <- P + A P A', A <- A^2), which only adds
     positive semidefinite terms and so stays accurate where a Kronecker or bilinear
     Lyapunov solve loses digits on the stage's badly scaled matrices.
@@ -259,7 +275,10 @@ def h2_sigma(model, noise_sigma_v, *, max_doublings: int = 60) -> np.ndarray:
     A = A * (1.0 / scale)[:, None] * scale[None, :]
     B = B / scale[:, None]
     C = C * scale[None, :]
-    W = np.diag(np.asarray(noise_sigma_v, dtype=float) ** 2)
+    sig = np.zeros(B.shape[1])
+    given = np.asarray(noise_sigma_v, dtype=float).ravel()
+    sig[:given.size] = given
+    W = np.diag(sig**2)
     P = B @ W @ B.T
     Ak = A
     for _ in range(max_doublings):
@@ -277,7 +296,7 @@ def _floor_pow2(n: int) -> int:
 
 
 def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, range_m: float = 10e-6,
-                   axis: str = "y", settle_fraction: float = 0.1) -> "NoiseResult":
+                   axis: str = "y", settle_fraction: float = 0.1, effects: dict | None = None) -> "NoiseResult":
     """Return the :class:`NoiseResult` of ``controller`` on ``stage``.
 
     Parameters
@@ -296,6 +315,13 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     settle_fraction : float
         Leading fraction of every record left out of the sigmas (the projection and the
         closed-loop run start from rest), in [0, 0.5).
+    effects : dict, optional
+        Overrides ``{name: bool}`` of the simulator effects for both records; by default
+        drift and creep are off (``NONSTATIONARY_EFFECTS``) and everything else is on.
+
+    Returns
+    -------
+    NoiseResult
     """
     from nanoscan.sim import simulate
 
@@ -311,10 +337,14 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     n = int(round(seconds * stage.fs))
     if n < 100:
         raise ValueError(f"seconds must give at least 100 samples at {stage.fs:g} Hz; got {seconds!r}")
-    effects = {name: (name not in NONSTATIONARY_EFFECTS) for name in _effect_names()}
+    eff = {name: (name not in NONSTATIONARY_EFFECTS) for name in _effect_names()}
+    if effects is not None:
+        if not isinstance(effects, dict):
+            raise ValueError(f"effects must be None or a dict {{name: bool}}; got {type(effects).__name__}")
+        eff.update(effects)          # the simulator checks the names
     rest = np.zeros((n, 2))
-    ol = simulate(stage, rest, None, seed=seed, effects=effects)
-    cl = simulate(stage, rest, controller, seed=seed + 1, effects=effects)
+    ol = simulate(stage, rest, None, seed=seed, effects=eff)
+    cl = simulate(stage, rest, controller, seed=seed + 1, effects=eff)
     g = np.array([stage.sensor_gain(a) for a in AXES])
     noise_v = np.asarray(ol.measured_v, dtype=float)
     noise_v = noise_v - noise_v.mean(axis=0)     # the record's offset is not noise
@@ -326,12 +356,16 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     true = np.asarray(cl.position, dtype=float)
     cl_meas = np.asarray(cl.measured, dtype=float)
     white = h2_sigma(model, noise_v[k0:].std(axis=0))
+    # DAC quantization as white noise of LSB^2/12 at the DAC output (when that effect is on)
+    q = stage.converters.lsb_v / math.sqrt(12.0) if eff.get("quantization", True) else 0.0
+    white_dac = h2_sigma(model, np.concatenate([noise_v[k0:].std(axis=0), [q, q]]))
     per_axis = {}
     for i, ax in enumerate(AXES):
         per_axis[ax] = {
             "measured_sigma_m": float(measured[k0:, i].std()),
             "projected_sigma_m": float(projected[k0:, i].std()),
             "projected_sigma_white_m": float(white[i]),
+            "projected_sigma_with_dac_m": float(white_dac[i]),
             "true_sigma_m": float(true[k0:, i].std()),
             "closed_loop_measured_sigma_m": float(cl_meas[k0:, i].std()),
         }
@@ -340,19 +374,18 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     exact = int(math.floor(range_m / resolution)) if resolution > 0 else 0
     return NoiseResult(
         axis=axis, measured_sigma_m=a["measured_sigma_m"], projected_sigma_m=a["projected_sigma_m"],
-        projected_sigma_white_m=a["projected_sigma_white_m"], true_sigma_m=a["true_sigma_m"],
+        projected_sigma_white_m=a["projected_sigma_white_m"],
+        projected_sigma_with_dac_m=a["projected_sigma_with_dac_m"], true_sigma_m=a["true_sigma_m"],
         closed_loop_measured_sigma_m=a["closed_loop_measured_sigma_m"], resolution_m=resolution,
         measured_resolution_m=RESOLUTION_SIGMAS * a["measured_sigma_m"],
         supported_lines=_floor_pow2(exact), supported_lines_exact=exact, range_m=float(range_m),
-        seconds=float(seconds), seed=int(seed), fs=float(stage.fs), per_axis=per_axis,
+        seconds=float(seconds), seed=int(seed), fs=float(stage.fs), per_axis=per_axis, effects=dict(eff),
         t=np.arange(n) / stage.fs, measured_m=measured, projected_m=projected, true_m=true,
         settle_samples=k0,
     )
 
 
 def _effect_names():
-    try:
-        from nanoscan.sim import EFFECTS
-        return tuple(EFFECTS)
-    except ImportError:  # pragma: no cover - depends on the simulator's version
-        return ("hysteresis", "creep", "drift", "noise", "quantization", "saturation", "delay")
+    from nanoscan.sim import EFFECTS
+
+    return tuple(EFFECTS)

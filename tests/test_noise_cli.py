@@ -1,0 +1,50 @@
+"""`nanoscan noise` as a user runs it (subprocess)."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from test_scan_cli import write_integral_controller
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "nanoscan", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_noise_prints_json_with_the_resolution_and_line_count(tmp_path):
+    k = write_integral_controller(tmp_path / "controller.json")
+    fig = tmp_path / "noise.png"
+    p = run("noise", "yong2009", "--controller", str(k), "--seconds", "0.5", "--seed", "1", "--json",
+            "--plot", str(fig))
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["axis"] == "y" and doc["seed"] == 1
+    assert doc["resolution_nm"] == pytest.approx(6 * doc["projected_sigma_nm"], rel=1e-12)
+    lines = doc["supported_lines"]
+    assert lines & (lines - 1) == 0 and lines <= doc["supported_lines_exact"] < 2 * lines
+    assert doc["projected_sigma_nm"] < doc["measured_sigma_nm"]
+    assert set(doc["per_axis"]) == {"x", "y"}
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_noise_prints_a_summary(tmp_path):
+    k = write_integral_controller(tmp_path / "controller.json")
+    p = run("noise", "yong2009", "--controller", str(k), "--seconds", "0.5")
+    assert p.returncode == 0, p.stderr
+    assert "resolution (6 sigma, projected)" in p.stdout
+    assert "supported lines over 10 um" in p.stdout
+
+
+def test_noise_rejects_a_too_long_record(tmp_path):
+    k = write_integral_controller(tmp_path / "controller.json")
+    p = run("noise", "yong2009", "--controller", str(k), "--seconds", "100")
+    assert p.returncode == 2
+    assert "seconds must be in (0, 60]; got 100" in p.stderr
+
+
+def test_noise_rejects_controller_for_another_sample_rate(tmp_path):
+    k = write_integral_controller(tmp_path / "k.json", fs=20e3)
+    p = run("noise", "yong2009", "--controller", str(k))
+    assert p.returncode == 2
+    assert "controller fs_hz must equal the stage's sample rate 40000 Hz; got 20000" in p.stderr

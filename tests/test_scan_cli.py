@@ -1,0 +1,86 @@
+"""`nanoscan scan` as a user runs it (subprocess)."""
+import json
+import subprocess
+import sys
+
+import control as ct
+import numpy as np
+import pytest
+
+from nanoscan import controller as ctl
+from nanoscan.stage import load
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "nanoscan", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
+def write_integral_controller(path, fs=40e3, crossover_hz=50.0):
+    dt = 1 / fs
+    dc = load("yong2009").dc_gain()
+
+    def integ(k):
+        return ct.ss([[1.0]], [[dt]], [[k]], [[0.0]], dt)
+
+    ctl.save(ctl.Controller(fs_hz=fs, x=integ(2 * np.pi * crossover_hz / dc[0, 0]),
+                            y=integ(2 * np.pi * crossover_hz / dc[1, 1]), meta={"kind": "integrator"}), path)
+    return path
+
+
+def test_open_loop_scan_prints_json_and_writes_npz_and_figures(tmp_path):
+    out = tmp_path / "scan.npz"
+    p = run("scan", "yong2009", "--controller", "none", "--rate", "100", "--lines", "16", "--range", "10e-6",
+            "--seed", "2", "--out", str(out), "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["loop"] == "open" and doc["samples"] == 6400
+    m = doc["metrics_nm"]
+    for key in ("y_line_rms_measured_nm", "y_line_rms_true_nm", "x_rms_measured_nm", "x_rms_true_nm",
+                "y_line_peak_measured_nm", "x_peak_true_nm"):
+        assert key in m and m[key] > 0
+    assert out.exists()
+    for fig in ("scan_raster.png", "scan_traces.png"):
+        assert (tmp_path / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with np.load(out) as z:
+        assert z["position"].shape == (6400, 2)
+
+
+def test_closed_loop_scan_prints_a_table(tmp_path):
+    k = write_integral_controller(tmp_path / "controller.json")
+    p = run("scan", "yong2009", "--controller", str(k), "--rate", "40", "--lines", "8", "--out",
+            str(tmp_path / "cl.npz"), "--no-plots")
+    assert p.returncode == 0, p.stderr
+    assert "closed-loop raster on yong2009: 8 lines x 10 um at 40 Hz" in p.stdout
+    assert "Y line RMS (Table 1)" in p.stdout
+    assert not (tmp_path / "cl_raster.png").exists()
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--rate", "5000"], "rate_hz must be in (0, 4000]"),
+        (["--lines", "0"], "lines must be an integer in [1, 65536]; got 0"),
+        (["--range", "30e-6"], "range_m must be in (0, 2e-05] m"),
+        (["--disable", "friction"], "--disable: unknown effect 'friction'"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, args, match):
+    p = run("scan", "yong2009", "--controller", "none", "--out", str(tmp_path / "s.npz"), *args)
+    assert p.returncode == 2
+    assert match in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "s.npz").exists()
+
+
+def test_controller_for_another_sample_rate_exits_2(tmp_path):
+    k = write_integral_controller(tmp_path / "k20.json", fs=20e3)
+    p = run("scan", "yong2009", "--controller", str(k), "--lines", "4", "--out", str(tmp_path / "s.npz"))
+    assert p.returncode == 2
+    assert "controller fs_hz must equal the stage's sample rate 40000 Hz; got 20000" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_missing_controller_file_exits_2(tmp_path):
+    p = run("scan", "yong2009", "--controller", str(tmp_path / "nope.json"), "--out", str(tmp_path / "s.npz"))
+    assert p.returncode == 2 and "controller file not found" in p.stderr
