@@ -52,19 +52,19 @@ def plot_raster(result, path, *, lines_shown: int = 6) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
     for ax, data, title in ((axes[0], result.measured, "as the sensor sees it"),
                             (axes[1], result.position, "true motion (simulation only)")):
-        for k in sel_lines:
+        for j, k in enumerate(sel_lines):
             w = r.x_central & (r.line == k)
             idx = np.flatnonzero(w)
-            # trace and retrace as separate strokes (no line across the turnaround)
+            # trace and retrace as separate strokes (no line across the turnaround), one colour per line
             breaks = np.flatnonzero(np.diff(idx) > 1) + 1
             for seg in np.split(idx, breaks):
                 ax.plot(r.reference[seg, 0] * 1e6, (r.reference[seg, 1] - y0) * 1e9, "k--", lw=0.8)
-                ax.plot(data[seg, 0] * 1e6, (data[seg, 1] - y0) * 1e9, lw=0.9)
+                ax.plot(data[seg, 0] * 1e6, (data[seg, 1] - y0) * 1e9, lw=0.9, color=f"C{j % 10}")
         ax.set_xlabel("X [um]")
         ax.set_title(title, fontsize=10)
         ax.set_xlim(-r.central_fraction * r.range_m / 2e-6, r.central_fraction * r.range_m / 2e-6)
         ax.grid(True, alpha=0.3)
-    axes[0].set_ylabel(f"Y - {y0 * 1e9:.0f} nm [nm]")
+    axes[0].set_ylabel("Y [nm]" if abs(y0) < 0.5e-9 else f"Y - {y0 * 1e9:.0f} nm [nm]")
     loop = "closed loop" if result.loop == "closed" else "open loop"
     fig.suptitle(f"{loop} raster at {r.rate_hz:g} Hz: {len(sel_lines)} of {r.lines} lines, "
                  f"{r.pitch_m * 1e9:.1f} nm apart; reference dashed", fontsize=11)
@@ -93,7 +93,7 @@ def plot_traces(result, path, *, periods: int = 3) -> Path:
     ax_y.plot(t, (r.reference[w, 1] - y0) * 1e9, "k--", lw=0.9)
     ax_y.plot(t, (result.measured[w, 1] - y0) * 1e9, lw=0.9)
     ax_y.plot(t, (result.position[w, 1] - y0) * 1e9, ":", lw=0.9)
-    ax_y.set_ylabel(f"Y - {y0 * 1e9:.0f} nm [nm]")
+    ax_y.set_ylabel("Y [nm]" if abs(y0) < 0.5e-9 else f"Y - {y0 * 1e9:.0f} nm [nm]")
     ax_y.set_xlabel("time [ms]")
     for ax in (ax_x, ax_y):
         ax.grid(True, alpha=0.3)
