@@ -153,6 +153,7 @@ static int fill_stage(views *vs, PyObject *d, ns_stage_cfg *c) {
     axes = item(d, "axis");
     if (!delays || !axes) return -1;
     if (!PyArg_ParseTuple(delays, "ii", &c->delay_sub[0], &c->delay_sub[1])) return -1;
+    if (get_i(d, "drift_decim", &c->drift_decim)) return -1;
     if (!PyTuple_Check(axes) || PyTuple_GET_SIZE(axes) != 2) { PyErr_SetString(PyExc_TypeError, "axis must be a 2-tuple"); return -1; }
     if (fill_axis(vs, PyTuple_GET_ITEM(axes, 0), &c->axis[0]) || fill_axis(vs, PyTuple_GET_ITEM(axes, 1), &c->axis[1]))
         return -1;
@@ -160,12 +161,12 @@ static int fill_stage(views *vs, PyObject *d, ns_stage_cfg *c) {
     return 0;
 }
 
-/* Controller tuple (nx, nu, ny, A, B, C, D) -> ns_ss; state buffers from `mem` (2*nx doubles). */
+/* Controller tuple (nx, nu, ny, A, B, C, D, hess) -> ns_ss; state buffers from `mem` (2*nx doubles). */
 static int fill_ss(views *vs, PyObject *t, ns_ss *ss, double *mem) {
-    int nx, nu, ny;
+    int nx, nu, ny, hess;
     PyObject *A, *B, *C, *D;
     const double *a = NULL, *b = NULL, *c = NULL, *dd;
-    if (!PyArg_ParseTuple(t, "iiiOOOO", &nx, &nu, &ny, &A, &B, &C, &D)) return -1;
+    if (!PyArg_ParseTuple(t, "iiiOOOOp", &nx, &nu, &ny, &A, &B, &C, &D, &hess)) return -1;
     if (nx < 0 || nx > 100000 || nu < 1 || nu > 2 || ny < 1 || ny > 2) { PyErr_SetString(PyExc_ValueError, "bad controller sizes"); return -1; }
     if (nx > 0) {
         if (!(a = get_buf(vs, A, "controller A", 'd', (Py_ssize_t)nx * nx, 0))) return -1;
@@ -173,7 +174,7 @@ static int fill_ss(views *vs, PyObject *t, ns_ss *ss, double *mem) {
         if (!(c = get_buf(vs, C, "controller C", 'd', (Py_ssize_t)ny * nx, 0))) return -1;
     }
     if (!(dd = get_buf(vs, D, "controller D", 'd', (Py_ssize_t)ny * nu, 0))) return -1;
-    if (ns_ss_init(ss, nx, nu, ny, a, b, c, dd, nx ? mem : NULL, nx ? mem + nx : NULL) != NS_OK) {
+    if ((hess ? ns_ss_init_hessenberg : ns_ss_init)(ss, nx, nu, ny, a, b, c, dd, nx ? mem : NULL, nx ? mem + nx : NULL) != NS_OK) {
         PyErr_SetString(PyExc_ValueError, "controller rejected by ns_ss_init");
         return -1;
     }
@@ -181,7 +182,7 @@ static int fill_ss(views *vs, PyObject *t, ns_ss *ss, double *mem) {
 }
 
 static Py_ssize_t ctrl_nx(PyObject *t) {
-    if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) != 7) return -1;
+    if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) != 8) return -1;
     return PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 0));
 }
 

@@ -1,5 +1,7 @@
 #include <math.h>
 #include "nanoscan/ns_sim.h"
+#include "ns_ss_impl.h"
+#include "ns_stage_impl.h"
 
 ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const double *uff, size_t n,
                      double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats) {
@@ -21,11 +23,11 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
     for (k = 0; k < n; ++k) {
         double v[2], c[2], e[2];
         int sat[2];
-        ns_status s = ns_stage_sample(st, v, pos + 2 * k);
+        ns_status s = ns_stage_sample_fast(st, v, pos + 2 * k);
         if (s != NS_OK) { stats->fail_index = k; return s; }
         meas_v[2 * k] = v[0];
         meas_v[2 * k + 1] = v[1];
-        a = ns_stage_adc_clipped(st);
+        a = st->adc_clip;
         stats->adc_clipped[0] += a & 1;
         stats->adc_clipped[1] += (a >> 1) & 1;
         c[0] = uff ? uff[2 * k] : 0.0;
@@ -34,21 +36,20 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         e[1] = (r ? r[2 * k + 1] : 0.0) - v[1];
         if (kx) {
             double y;
-            ns_ss_step(kx, e, &y); c[0] += y;
-            ns_ss_step(ky, e + 1, &y); c[1] += y;
+            ns_ss_step_fast(kx, e, &y); c[0] += y;
+            ns_ss_step_fast(ky, e + 1, &y); c[1] += y;
         } else if (kxy) {
             double y[2];
-            ns_ss_step(kxy, e, y);
+            ns_ss_step_fast(kxy, e, y);
             c[0] += y[0]; c[1] += y[1];
         }
         if (!isfinite(c[0]) || !isfinite(c[1])) { stats->fail_index = k; return NS_ERR_NONFINITE; }
         if (delay) {
-            s = ns_stage_step(st, pending, u_dac + 2 * k, sat);
+            ns_stage_step_fast(st, pending, u_dac + 2 * k, sat);
             pending[0] = c[0]; pending[1] = c[1];
         } else {
-            s = ns_stage_step(st, c, u_dac + 2 * k, sat);
+            ns_stage_step_fast(st, c, u_dac + 2 * k, sat);
         }
-        if (s != NS_OK) { stats->fail_index = k; return s; }
         stats->saturated[0] += sat[0];
         stats->saturated[1] += sat[1];
     }

@@ -1,6 +1,7 @@
 #include <math.h>
 #include <string.h>
 #include "nanoscan/ns_stage.h"
+#include "ns_stage_impl.h"
 
 static int finite_arr(const double *a, size_t n) {
     size_t i;
@@ -39,6 +40,7 @@ ns_status ns_stage_check(const ns_stage_cfg *c) {
     if (!c) return NS_ERR_ARG;
     if (!(c->dt_s > 0) || !isfinite(c->dt_s)) return NS_ERR_ARG;
     if (c->oversample < 1 || c->oversample > NS_STAGE_MAX_OVERSAMPLE) return NS_ERR_ARG;
+    if (c->drift_decim < 1 || c->drift_decim > 1000000) return NS_ERR_ARG;
     if (c->n_states < 0 || c->n_blocks < 0 || c->n_blocks > c->n_states) return NS_ERR_ARG;
     if (c->n_states > 0 && (!c->block_size || !c->phi || !c->gamma || !c->c_v || !c->c_p)) return NS_ERR_ARG;
     for (b = 0; b < c->n_blocks; ++b) {
@@ -120,8 +122,19 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
     /* Two independent streams: noise from splitmix64(seed) output 1, drift from output 2. */
     ns_rng_reset(&st->rng_noise, ns_splitmix64_next(&sm));
     ns_rng_reset(&st->rng_drift, ns_splitmix64_next(&sm));
-    for (a = 0; a < 2; ++a)
-        st->ou[a] = (st->flags & NS_FX_DRIFT) ? c->axis[a].drift_sigma_m * ns_rng_normal(&st->rng_drift) : 0.0;
+    for (a = 0; a < 2; ++a) {
+        st->ou[a] = st->ou_next[a] = st->ou_slope[a] = 0.0;
+        if (st->flags & NS_FX_DRIFT) st->ou[a] = c->axis[a].drift_sigma_m * ns_rng_normal(&st->rng_drift);
+    }
+    if (st->flags & NS_FX_DRIFT) ns_stage_drift_knot(st);
+    st->out[0] = st->out[1] = st->out[2] = st->out[3] = 0.0;
+    for (a = 0; a < 2; ++a) {
+        st->inv_dac_lsb[a] = 1.0 / c->axis[a].dac_lsb_v;
+        st->inv_adc_lsb[a] = 1.0 / c->axis[a].adc_lsb_v;
+        st->inv_gain[a] = 1.0 / c->axis[a].amp_gain;
+        st->inv_sensor_gain[a] = 1.0 / c->axis[a].sensor_gain_m_per_v;
+    }
+    st->ou_j = 0;
     st->head = 0;
     st->k = 0;
     st->sampled = 0;
@@ -129,176 +142,26 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
     return NS_OK;
 }
 
-/* Pre-delay sensor outputs s (2) from the state and the held drive. */
-static void sensor_out(const ns_stage *st, double *s) {
-    const ns_stage_cfg *c = st->cfg;
-    const int n = c->n_states;
-    const double *x = st->x;
-    double s0 = c->d_v[0] * st->w[0] + c->d_v[1] * st->w[1];
-    double s1 = c->d_v[2] * st->w[0] + c->d_v[3] * st->w[1];
-    int j;
-    for (j = 0; j < n; ++j) {
-        s0 += c->c_v[j] * x[j];
-        s1 += c->c_v[n + j] * x[j];
-    }
-    s[0] = s0;
-    s[1] = s1;
-}
-
-static void ring_push(ns_stage *st, const double *s) {
-    st->head = (st->head + 1 == st->ring_len) ? 0 : st->head + 1;
-    st->ring[st->head] = s[0];
-    st->ring[st->ring_len + st->head] = s[1];
-}
-
-static double ring_at(const ns_stage *st, int a, int back) {
-    int i = st->head - back;
-    if (i < 0) i += st->ring_len;
-    return st->ring[a * st->ring_len + i];
-}
-
-static double quantize(double v, double lsb) { return lsb * floor(v / lsb + 0.5); }
-
 ns_status ns_stage_sample(ns_stage *st, double *v_adc, double *pos_m) {
-    const ns_stage_cfg *c;
-    double s[2];
-    int a;
+    double v[2], p[2];
+    ns_status s;
     if (!st || !st->cfg || st->sampled) return NS_ERR_ARG;
-    c = st->cfg;
-    sensor_out(st, s);
-    if (!isfinite(s[0]) || !isfinite(s[1])) return NS_ERR_NONFINITE;
-    ring_push(st, s);
-    st->adc_clip = 0;
-    for (a = 0; a < 2; ++a) {
-        const ns_axis_cfg *ax = &c->axis[a];
-        const double t = (double)st->k * c->dt_s;
-        double drift = 0.0, v;
-        if (st->flags & NS_FX_DRIFT) drift = ax->drift_rate_m_per_s * t + st->ou[a];
-        v = ring_at(st, a, c->delay_sub[a]) + drift / ax->sensor_gain_m_per_v;
-        if (st->flags & NS_FX_NOISE) v += ax->noise_sigma_v * ns_rng_normal(&st->rng_noise);
-        if (st->flags & NS_FX_QUANTIZATION) {
-            v = quantize(v, ax->adc_lsb_v);
-            if (v > ax->adc_range_v - ax->adc_lsb_v) { v = ax->adc_range_v - ax->adc_lsb_v; st->adc_clip |= 1 << a; }
-            if (v < -ax->adc_range_v) { v = -ax->adc_range_v; st->adc_clip |= 1 << a; }
-        } else if (st->flags & NS_FX_SATURATION) {
-            if (v > ax->adc_range_v) { v = ax->adc_range_v; st->adc_clip |= 1 << a; }
-            if (v < -ax->adc_range_v) { v = -ax->adc_range_v; st->adc_clip |= 1 << a; }
-        }
-        if (v_adc) v_adc[a] = v;
-        if (pos_m) {
-            const int n = c->n_states;
-            const double *cp = c->c_p + (size_t)a * n;
-            double p = c->d_p[2 * a] * st->w[0] + c->d_p[2 * a + 1] * st->w[1] + drift;
-            int j;
-            for (j = 0; j < n; ++j) p += cp[j] * st->x[j];
-            pos_m[a] = p;
-        }
-    }
-    if (st->flags & NS_FX_DRIFT)
-        for (a = 0; a < 2; ++a)
-            st->ou[a] = c->axis[a].drift_phi * st->ou[a] + c->axis[a].drift_innov_m * ns_rng_normal(&st->rng_drift);
-    st->sampled = 1;
+    s = ns_stage_sample_fast(st, v, p);
+    if (s != NS_OK) return s;
+    if (v_adc) { v_adc[0] = v[0]; v_adc[1] = v[1]; }
+    if (pos_m) { pos_m[0] = p[0]; pos_m[1] = p[1]; }
     return NS_OK;
 }
 
 int ns_stage_adc_clipped(const ns_stage *st) { return st ? st->adc_clip : 0; }
 
-/* Actuator of axis a: DAC, amplifier, hysteresis, creep. Returns the drive w (u units). */
-static double actuator(ns_stage *st, int a, double u, double *u_dac, int *sat) {
-    const ns_axis_cfg *ax = &st->cfg->axis[a];
-    const unsigned fl = st->flags;
-    double q = u, V, d, h, e;
-    int clipped = 0, i;
-    if (fl & NS_FX_QUANTIZATION) {
-        q = quantize(q, ax->dac_lsb_v);
-        if (q > ax->dac_range_v - ax->dac_lsb_v) { q = ax->dac_range_v - ax->dac_lsb_v; clipped = 1; }
-        if (q < -ax->dac_range_v) { q = -ax->dac_range_v; clipped = 1; }
-    } else if (fl & NS_FX_SATURATION) {
-        if (q > ax->dac_range_v) { q = ax->dac_range_v; clipped = 1; }
-        if (q < -ax->dac_range_v) { q = -ax->dac_range_v; clipped = 1; }
-    }
-    if (!(fl & NS_FX_SATURATION)) clipped = 0;   /* quantization alone: DAC codes, no count */
-    V = ax->amp_bias_v + ax->amp_gain * q;
-    if (fl & NS_FX_SATURATION) {
-        if (V > ax->v_max) { V = ax->v_max; clipped = 1; }
-        if (V < ax->v_min) { V = ax->v_min; clipped = 1; }
-    }
-    d = V - ax->amp_bias_v;
-    if ((fl & NS_FX_HYSTERESIS) && ax->n_play > 0) {
-        double *y = st->play[a];
-        h = 0.0;
-        for (i = 0; i < ax->n_play; ++i) {
-            const double r = ax->play_r[i];
-            double yi = y[i];
-            if (yi < d - r) yi = d - r;
-            if (yi > d + r) yi = d + r;
-            y[i] = yi;
-            h += ax->play_w[i] * yi;
-        }
-    } else {
-        h = d;
-    }
-    e = h / ax->amp_gain;
-    if ((fl & NS_FX_CREEP) && ax->n_creep > 0) {
-        double *z = st->creep[a], c = 0.0;
-        for (i = 0; i < ax->n_creep; ++i) {
-            z[i] += ax->creep_alpha[i] * (e - z[i]);
-            c += ax->creep_a[i] * z[i];
-        }
-        e += c;
-    }
-    if (u_dac) u_dac[a] = q;
-    if (sat) sat[a] = clipped;
-    return e;
-}
-
-/* One substep of the block-diagonal linear part: x <- Phi x + Gamma w. */
-static void linear_substep(ns_stage *st) {
-    const ns_stage_cfg *c = st->cfg;
-    const double *phi = c->phi, *g = c->gamma;
-    const double w0 = st->w[0], w1 = st->w[1];
-    double *x = st->x;
-    int b, off = 0;
-    for (b = 0; b < c->n_blocks; ++b) {
-        const int m = c->block_size[b];
-        if (m == 2) {
-            const double x0 = x[off], x1 = x[off + 1];
-            x[off] = phi[0] * x0 + phi[1] * x1 + g[0] * w0 + g[1] * w1;
-            x[off + 1] = phi[2] * x0 + phi[3] * x1 + g[2] * w0 + g[3] * w1;
-            phi += 4;
-        } else if (m == 1) {
-            x[off] = phi[0] * x[off] + g[0] * w0 + g[1] * w1;
-            phi += 1;
-        } else {
-            int i, j;
-            double *xn = st->xn;
-            for (i = 0; i < m; ++i) {
-                double acc = g[2 * i] * w0 + g[2 * i + 1] * w1;
-                for (j = 0; j < m; ++j) acc += phi[i * m + j] * x[off + j];
-                xn[i] = acc;
-            }
-            for (i = 0; i < m; ++i) x[off + i] = xn[i];
-            phi += (size_t)m * m;
-        }
-        g += 2 * m;
-        off += m;
-    }
-}
-
 ns_status ns_stage_step(ns_stage *st, const double *u, double *u_dac, int *saturated) {
-    int a, j;
+    double q[2];
+    int sat[2];
     if (!st || !st->cfg || !u || !st->sampled) return NS_ERR_ARG;
     if (!isfinite(u[0]) || !isfinite(u[1])) return NS_ERR_NONFINITE;
-    for (a = 0; a < 2; ++a) st->w[a] = actuator(st, a, u[a], u_dac, saturated);
-    for (j = 0; j < st->cfg->oversample; ++j) {
-        linear_substep(st);
-        if (j + 1 < st->cfg->oversample) {   /* intermediate substep: into the delay line */
-            double s[2];
-            sensor_out(st, s);
-            ring_push(st, s);
-        }
-    }
-    st->k++;
-    st->sampled = 0;
+    ns_stage_step_fast(st, u, q, sat);
+    if (u_dac) { u_dac[0] = q[0]; u_dac[1] = q[1]; }
+    if (saturated) { saturated[0] = sat[0]; saturated[1] = sat[1]; }
     return NS_OK;
 }

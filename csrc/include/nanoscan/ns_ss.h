@@ -6,6 +6,9 @@
  * A (nx x nx), B (nx x nu), C (ny x nx), D (ny x nu) are row-major arrays owned by the
  * caller and read only; x (nx) and a scratch vector (nx) are caller-owned and written.
  * nx = 0 is a static gain (A, B, C, x, work may then be NULL).
+ * ns_ss_init_hessenberg declares A upper Hessenberg (A[i][j] = 0 for j < i - 1, as
+ * scipy.linalg.hessenberg returns it after an orthogonal similarity): the step then skips
+ * those zeros, about half the work of a dense A for the same input-output behaviour.
  */
 #ifndef NANOSCAN_NS_SS_H
 #define NANOSCAN_NS_SS_H
@@ -21,6 +24,7 @@ extern "C" {
 
 typedef struct {
     int nx, nu, ny;
+    int hess;      /* 1: A is upper Hessenberg */
     const double *A, *B, *C, *D;
     double *x;     /* state, nx */
     double *work;  /* scratch, nx */
@@ -31,6 +35,10 @@ typedef struct {
  * needed pointer is NULL. */
 ns_status ns_ss_init(ns_ss *ss, int nx, int nu, int ny, const double *A, const double *B,
                      const double *C, const double *D, double *x, double *work);
+
+/* As ns_ss_init, with A upper Hessenberg (entries below the first subdiagonal are not read). */
+ns_status ns_ss_init_hessenberg(ns_ss *ss, int nx, int nu, int ny, const double *A, const double *B,
+                                const double *C, const double *D, double *x, double *work);
 
 /* Zero the state. */
 ns_status ns_ss_reset(ns_ss *ss);

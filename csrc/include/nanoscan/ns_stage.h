@@ -24,8 +24,10 @@
  *                + noise_sigma_v * N(0,1)                                    (NOISE)
  *   ADC          v_adc = v_a rounded to adc_lsb, clipped to [-R, R - lsb]    (QUANTIZATION, SATURATION)
  *   position     p_a = c_p[a,:] x + d_p[a,:] w_held + drift_a                 [m]
- *   drift        drift_a = rate_a * kT + o_a,  o_a <- phi_a o_a + innov_a N(0,1)  (DRIFT; o_a starts
- *                at stationary sigma_a N(0,1))
+ *   drift        drift_a = rate_a * kT + o_a(kT)                               (DRIFT)
+ *                o_a: Ornstein-Uhlenbeck knots every D = drift_decim samples,
+ *                o_a[K+1] = phi_a o_a[K] + innov_a N(0,1) (phi, innov for the interval D*T, exact),
+ *                o_a[0] = sigma_a N(0,1) (stationary), linear between knots
  * Random streams: noise and drift have separate xoshiro256** generators seeded from
  * splitmix64(seed): one normal per axis per sample, x then y, only when the effect is on.
  *
@@ -87,6 +89,8 @@ typedef struct {
     const double *c_p;         /* 2 x n_states: true position [m] (without drift) */
     double d_v[4], d_p[4];     /* 2x2 row-major feed-through from the held drive */
     int delay_sub[2];          /* sensor transport delay of each output [substeps] */
+    int drift_decim;           /* D >= 1: the OU wander is drawn every D samples (drift_phi and
+                                  drift_innov_m are for D*T) and interpolated linearly between */
     ns_axis_cfg axis[2];
 } ns_stage_cfg;
 
@@ -100,10 +104,13 @@ typedef struct {
     double *creep[2];          /* n_creep per axis */
     int ring_len, head;
     double w[2];               /* drive held over the current period */
-    double ou[2];
+    double out[4];             /* s_x, s_y (pre-delay), p_x, p_y (no drift) at the current instant */
+    double ou[2], ou_next[2], ou_slope[2]; /* OU knots and the slope per sample between them */
+    int ou_j;                  /* samples since the last knot */
     uint64_t k;                /* samples taken */
     int sampled;               /* 1 after _sample, 0 after _step */
     int adc_clip;              /* bit a: ADC of axis a clipped at the last _sample */
+    double inv_dac_lsb[2], inv_adc_lsb[2], inv_gain[2], inv_sensor_gain[2];
     ns_rng rng_noise, rng_drift;
 } ns_stage;
 

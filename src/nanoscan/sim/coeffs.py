@@ -61,6 +61,7 @@ class StageCoefficients:
     d_p: np.ndarray          # (2, 2)
     delay_sub: tuple         # (2,) substeps
     delay_error_s: np.ndarray  # (2,) rounding of the sensor delays [s]
+    drift_decim: int         # OU knots every drift_decim samples (linear in between)
     axis: tuple              # two dicts of ns_axis_cfg fields
     meta: dict = field(default_factory=dict)
 
@@ -76,7 +77,8 @@ class StageCoefficients:
             "block_size": self.block_size, "phi": self.phi, "gamma": self.gamma,
             "c_v": self.c_v, "c_p": self.c_p,
             "d_v": tuple(self.d_v.ravel()), "d_p": tuple(self.d_p.ravel()),
-            "delay_sub": tuple(int(d) for d in self.delay_sub), "axis": self.axis,
+            "delay_sub": tuple(int(d) for d in self.delay_sub), "drift_decim": int(self.drift_decim),
+            "axis": self.axis,
         }
 
 
@@ -298,6 +300,10 @@ def stage_coefficients(stage, *, oversample: int | None = None) -> StageCoeffici
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     delays = np.array([stage.axes[a].sensor.delay_s for a in AXES])
     dsub = np.rint(delays / h).astype(int)
+    # OU knots at most tau/1e4 apart (an OU increment over that is 1.4 % of sigma; the
+    # straight line between knots is then far below the sensor noise), at most 64 samples.
+    tau_min_drift = min(stage.axes[a].drift.tau_s for a in AXES)
+    decim = int(max(1, min(64, math.floor(tau_min_drift / 1e4 / dt))))
     axis = []
     conv = stage.converters
     for a in AXES:
@@ -306,7 +312,7 @@ def stage_coefficients(stage, *, oversample: int | None = None) -> StageCoeffici
         span = amp.v_max - amp.v_min
         ops = pi_operators(ax.hysteresis.loop_width, ax.hysteresis.operators, span)
         ca, calpha, _ = creep_terms(ax.creep.per_decade, ax.creep.tau_min_s, ax.creep.tau_max_s, dt)
-        phi = math.exp(-dt / ax.drift.tau_s)
+        phi = math.exp(-decim * dt / ax.drift.tau_s)
         axis.append({
             "dac_range_v": conv.range_v, "dac_lsb_v": conv.lsb_v,
             "amp_gain": amp.gain, "amp_bias_v": amp.bias_v, "v_min": amp.v_min, "v_max": amp.v_max,
@@ -325,7 +331,7 @@ def stage_coefficients(stage, *, oversample: int | None = None) -> StageCoeffici
         gamma=np.ascontiguousarray(np.vstack(gams)) if gams else np.zeros((0, 2)),
         c_v=np.ascontiguousarray(blocks.Cv), c_p=np.ascontiguousarray(blocks.Cm * sg[:, None]),
         d_v=np.ascontiguousarray(blocks.Dv), d_p=np.ascontiguousarray(blocks.Dm * sg[:, None]),
-        delay_sub=(int(dsub[0]), int(dsub[1])), delay_error_s=dsub * h - delays,
+        delay_sub=(int(dsub[0]), int(dsub[1])), delay_error_s=dsub * h - delays, drift_decim=decim,
         axis=tuple(axis),
         meta={"decoupled": blocks.decoupled, "frf_check": blocks.frf_check, "stage": stage.name},
     )

@@ -5,6 +5,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 
 from nanoscan.errors import SimulationError
 from nanoscan.stage.model import AXES
@@ -103,8 +104,16 @@ def _as_discrete_ss(K, name: str, dt: float, shape: tuple):
         if not np.all(np.isfinite(M)):
             raise ValueError(f"{name}.{m} has a non-finite coefficient")
     nx = mats[0].shape[0]
-    return (int(nx), shape[1], shape[0], mats[0].reshape(nx, nx), mats[1].reshape(nx, shape[1]),
-            mats[2].reshape(shape[0], nx), mats[3].reshape(shape))
+    A, B, C, D = mats[0].reshape(nx, nx), mats[1].reshape(nx, shape[1]), mats[2].reshape(shape[0], nx), mats[3].reshape(shape)
+    hess = False
+    if nx > 2:
+        # Orthogonal similarity to upper Hessenberg form: same input-output map to rounding,
+        # about half the multiply-adds per step in C (ns_ss_init_hessenberg).
+        H, Q = sla.hessenberg(A, calc_q=True)
+        A, B, C = np.triu(H, -1), Q.T @ B, C @ Q
+        hess = True
+    return (int(nx), shape[1], shape[0], np.ascontiguousarray(A), np.ascontiguousarray(B),
+            np.ascontiguousarray(C), np.ascontiguousarray(D), hess)
 
 
 def _controller(controller, dt: float) -> tuple:

@@ -1,0 +1,236 @@
+/* Internal: the hot paths of ns_stage (no argument checks), shared by ns_stage.c and
+ * ns_sim.c so that ns_sim_run inlines them. The equations are those of ns_stage.h. */
+#ifndef NANOSCAN_NS_STAGE_IMPL_H
+#define NANOSCAN_NS_STAGE_IMPL_H
+
+#include <math.h>
+#include "nanoscan/ns_stage.h"
+
+/* Round to the nearest multiple of lsb (ties to even), exact for |v/lsb| < 2^51: adding and
+ * subtracting 1.5 * 2^52 rounds in the default IEEE mode without a libm call (needs IEEE
+ * semantics: do not build the core with -ffast-math). Beyond 2^51 steps v is returned. */
+static inline double ns_round_lsb(double v, double lsb, double inv_lsb) {
+    const double big = 6755399441055744.0;
+    const double q = v * inv_lsb;
+    if (!(fabs(q) < 2251799813685248.0)) return v;
+    return ((q + big) - big) * lsb;
+}
+
+static inline void ns_stage_drift_knot(ns_stage *st) {
+    const ns_stage_cfg *c = st->cfg;
+    int a;
+    for (a = 0; a < 2; ++a) {
+        const ns_axis_cfg *ax = &c->axis[a];
+        st->ou_next[a] = ax->drift_phi * st->ou[a] + ax->drift_innov_m * ns_rng_normal(&st->rng_drift);
+        st->ou_slope[a] = (st->ou_next[a] - st->ou[a]) / (double)c->drift_decim;
+    }
+}
+
+static inline void ns_stage_ring_push(ns_stage *st, double s0, double s1) {
+    const int h = (st->head + 1 == st->ring_len) ? 0 : st->head + 1;
+    st->head = h;
+    st->ring[h] = s0;
+    st->ring[st->ring_len + h] = s1;
+}
+
+static inline double ns_stage_ring_at(const ns_stage *st, int a, int back) {
+    int i = st->head - back;
+    if (i < 0) i += st->ring_len;
+    return st->ring[a * st->ring_len + i];
+}
+
+/* ns_stage_sample without checks: v[2] ADC volts, p[2] positions. */
+static inline ns_status ns_stage_sample_fast(ns_stage *st, double *v, double *p) {
+    const ns_stage_cfg *c = st->cfg;
+    const unsigned fl = st->flags;
+    const double s0 = st->out[0], s1 = st->out[1];
+    int a, clip = 0;
+    if (!isfinite(s0) || !isfinite(s1)) return NS_ERR_NONFINITE;
+    ns_stage_ring_push(st, s0, s1);
+    for (a = 0; a < 2; ++a) {
+        const ns_axis_cfg *ax = &c->axis[a];
+        double drift = 0.0, va;
+        if (fl & NS_FX_DRIFT)
+            drift = ax->drift_rate_m_per_s * ((double)st->k * c->dt_s) + st->ou[a] + st->ou_slope[a] * (double)st->ou_j;
+        va = ns_stage_ring_at(st, a, c->delay_sub[a]) + drift * st->inv_sensor_gain[a];
+        if (fl & NS_FX_NOISE) va += ax->noise_sigma_v * ns_rng_normal(&st->rng_noise);
+        if (fl & NS_FX_QUANTIZATION) {
+            const double hi = ax->adc_range_v - ax->adc_lsb_v;
+            va = ns_round_lsb(va, ax->adc_lsb_v, st->inv_adc_lsb[a]);
+            if (va > hi) { va = hi; clip |= 1 << a; }
+            if (va < -ax->adc_range_v) { va = -ax->adc_range_v; clip |= 1 << a; }
+        } else if (fl & NS_FX_SATURATION) {
+            if (va > ax->adc_range_v) { va = ax->adc_range_v; clip |= 1 << a; }
+            if (va < -ax->adc_range_v) { va = -ax->adc_range_v; clip |= 1 << a; }
+        }
+        v[a] = va;
+        p[a] = st->out[2 + a] + drift;
+    }
+    st->adc_clip = clip;
+    if ((fl & NS_FX_DRIFT) && ++st->ou_j == c->drift_decim) {
+        st->ou[0] = st->ou_next[0];
+        st->ou[1] = st->ou_next[1];
+        st->ou_j = 0;
+        ns_stage_drift_knot(st);
+    }
+    st->sampled = 1;
+    return NS_OK;
+}
+
+/* Actuator of axis a (DAC, amplifier, hysteresis, creep): returns the drive w [u volts]. */
+static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_out, int *sat) {
+    const ns_axis_cfg *ax = &st->cfg->axis[a];
+    const unsigned fl = st->flags;
+    const double bias = ax->amp_bias_v;
+    double q = u, V, d, e;
+    int clipped = 0;
+    if (fl & NS_FX_QUANTIZATION) {
+        const double hi = ax->dac_range_v - ax->dac_lsb_v;
+        q = ns_round_lsb(q, ax->dac_lsb_v, st->inv_dac_lsb[a]);
+        if (q > hi) { q = hi; clipped = 1; }
+        if (q < -ax->dac_range_v) { q = -ax->dac_range_v; clipped = 1; }
+    } else if (fl & NS_FX_SATURATION) {
+        if (q > ax->dac_range_v) { q = ax->dac_range_v; clipped = 1; }
+        if (q < -ax->dac_range_v) { q = -ax->dac_range_v; clipped = 1; }
+    }
+    if (!(fl & NS_FX_SATURATION)) clipped = 0;   /* quantization alone: codes, no count */
+    V = bias + ax->amp_gain * q;
+    if (fl & NS_FX_SATURATION) {
+        if (V > ax->v_max) { V = ax->v_max; clipped = 1; }
+        if (V < ax->v_min) { V = ax->v_min; clipped = 1; }
+    }
+    d = V - bias;
+    if ((fl & NS_FX_HYSTERESIS) && ax->n_play > 0) {
+        double *restrict y = st->play[a];
+        const double *restrict r = ax->play_r;
+        const double *restrict w = ax->play_w;
+        const int n = ax->n_play;
+        double h0 = 0.0, h1 = 0.0;
+        int i;
+        for (i = 0; i + 1 < n; i += 2) {
+            double y0 = y[i], y1 = y[i + 1];
+            const double lo0 = d - r[i], hi0 = d + r[i], lo1 = d - r[i + 1], hi1 = d + r[i + 1];
+            y0 = y0 < lo0 ? lo0 : y0;
+            y0 = y0 > hi0 ? hi0 : y0;
+            y1 = y1 < lo1 ? lo1 : y1;
+            y1 = y1 > hi1 ? hi1 : y1;
+            y[i] = y0;
+            y[i + 1] = y1;
+            h0 += w[i] * y0;
+            h1 += w[i + 1] * y1;
+        }
+        if (i < n) {
+            double y0 = y[i];
+            const double lo0 = d - r[i], hi0 = d + r[i];
+            y0 = y0 < lo0 ? lo0 : y0;
+            y0 = y0 > hi0 ? hi0 : y0;
+            y[i] = y0;
+            h0 += w[i] * y0;
+        }
+        d = h0 + h1;
+    }
+    e = d * st->inv_gain[a];
+    if ((fl & NS_FX_CREEP) && ax->n_creep > 0) {
+        double *restrict z = st->creep[a];
+        const double *restrict al = ax->creep_alpha;
+        const double *restrict wa = ax->creep_a;
+        const int n = ax->n_creep;
+        double c0 = 0.0, c1 = 0.0;
+        int i;
+        for (i = 0; i + 1 < n; i += 2) {
+            const double z0 = z[i] + al[i] * (e - z[i]);
+            const double z1 = z[i + 1] + al[i + 1] * (e - z[i + 1]);
+            z[i] = z0;
+            z[i + 1] = z1;
+            c0 += wa[i] * z0;
+            c1 += wa[i + 1] * z1;
+        }
+        if (i < n) {
+            const double z0 = z[i] + al[i] * (e - z[i]);
+            z[i] = z0;
+            c0 += wa[i] * z0;
+        }
+        e += c0 + c1;
+    }
+    q_out[a] = q;
+    sat[a] = clipped;
+    return e;
+}
+
+/* One substep x <- Phi x + Gamma w fused with out = [c_v; c_p] x + [d_v; d_p] w at its end. */
+static inline void ns_stage_substep(ns_stage *st) {
+    const ns_stage_cfg *c = st->cfg;
+    const int n = c->n_states, nb = c->n_blocks;
+    const int *restrict bs = c->block_size;
+    const double *restrict phi = c->phi;
+    const double *restrict g = c->gamma;
+    const double *restrict cv0 = c->c_v, *restrict cv1 = c->c_v + n;
+    const double *restrict cp0 = c->c_p, *restrict cp1 = c->c_p + n;
+    const double w0 = st->w[0], w1 = st->w[1];
+    double *restrict x = st->x;
+    double a0 = 0, a1 = 0, a2 = 0, a3 = 0;
+    int b, off = 0;
+    for (b = 0; b < nb; ++b) {
+        const int m = bs[b];
+        if (m == 2) {
+            const double x0 = x[off], x1 = x[off + 1];
+            const double y0 = (phi[0] * x0 + phi[1] * x1) + (g[0] * w0 + g[1] * w1);
+            const double y1 = (phi[2] * x0 + phi[3] * x1) + (g[2] * w0 + g[3] * w1);
+            x[off] = y0;
+            x[off + 1] = y1;
+            a0 += cv0[off] * y0 + cv0[off + 1] * y1;
+            a1 += cv1[off] * y0 + cv1[off + 1] * y1;
+            a2 += cp0[off] * y0 + cp0[off + 1] * y1;
+            a3 += cp1[off] * y0 + cp1[off + 1] * y1;
+            phi += 4;
+        } else if (m == 1) {
+            const double y0 = phi[0] * x[off] + (g[0] * w0 + g[1] * w1);
+            x[off] = y0;
+            a0 += cv0[off] * y0;
+            a1 += cv1[off] * y0;
+            a2 += cp0[off] * y0;
+            a3 += cp1[off] * y0;
+            phi += 1;
+        } else {
+            double *restrict xn = st->xn;
+            int i, j;
+            for (i = 0; i < m; ++i) {
+                double acc = g[2 * i] * w0 + g[2 * i + 1] * w1;
+                for (j = 0; j < m; ++j) acc += phi[i * m + j] * x[off + j];
+                xn[i] = acc;
+            }
+            for (i = 0; i < m; ++i) {
+                const double y0 = xn[i];
+                x[off + i] = y0;
+                a0 += cv0[off + i] * y0;
+                a1 += cv1[off + i] * y0;
+                a2 += cp0[off + i] * y0;
+                a3 += cp1[off + i] * y0;
+            }
+            phi += (size_t)m * m;
+        }
+        g += 2 * m;
+        off += m;
+    }
+    st->out[0] = a0 + (c->d_v[0] * w0 + c->d_v[1] * w1);
+    st->out[1] = a1 + (c->d_v[2] * w0 + c->d_v[3] * w1);
+    st->out[2] = a2 + (c->d_p[0] * w0 + c->d_p[1] * w1);
+    st->out[3] = a3 + (c->d_p[2] * w0 + c->d_p[3] * w1);
+}
+
+/* ns_stage_step without checks (u finite): q[2] DAC values, sat[2] clip flags. */
+static inline void ns_stage_step_fast(ns_stage *st, const double *u, double *q, int *sat) {
+    const int M = st->cfg->oversample;
+    int j;
+    st->w[0] = ns_stage_actuator(st, 0, u[0], q, sat);
+    st->w[1] = ns_stage_actuator(st, 1, u[1], q, sat);
+    ns_stage_substep(st);
+    for (j = 1; j < M; ++j) {              /* intermediate substeps go into the delay line */
+        ns_stage_ring_push(st, st->out[0], st->out[1]);
+        ns_stage_substep(st);
+    }
+    st->k++;
+    st->sampled = 0;
+}
+
+#endif
