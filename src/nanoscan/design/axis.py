@@ -1,0 +1,206 @@
+"""Per-axis H-infinity design (the paper's Sec. 5): ``hinf_axis`` and its result ``HinfDesign``.
+
+The loop delay of the digital implementation (``delay_samples`` of computation plus half a
+sample of ZOH, at ``fs``) is in the design model as a Pade approximant: designing without it
+and discretizing afterwards leaves |S| at the X resonance at only -6 dB (issue #5).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nanoscan.design.discretize import discretize
+from nanoscan.design.plant import DEFAULT_EPS, DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model
+from nanoscan.design.synth import SynthesisResult, hinfsyn
+from nanoscan.design.verify import Verification, verify
+from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights
+from nanoscan.errors import DesignError
+
+
+@dataclass(frozen=True)
+class HinfDesign:
+    """One axis's H-infinity design: controllers, gamma, achieved norm, weights and every check's figures."""
+
+    axis: str
+    controller: object            # continuous K = I(s) K_h (exact 1/s), u = K e, e = r/sensor_gain - v [V]
+    controller_d: object          # discrete controller at fs (Tustin pre-warped at the first resonance)
+    k_hinf: object                # the synthesized K_h (continuous, without the integrator)
+    gamma: float                  # level of the central controller (the guaranteed bound)
+    gamma_opt: float              # smallest feasible gamma of the bisection
+    achieved_norm: float          # ||F_l(P, K_h)||_inf, computed independently
+    weights: Weights
+    plant: GeneralizedPlant
+    synthesis: SynthesisResult
+    verification: Verification
+    fs_hz: float
+    delay_samples: int
+    first_resonance_hz: float
+    design_time_s: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def riccati(self) -> dict:
+        """Condition figures of the final Riccati solutions."""
+        return self.synthesis.riccati
+
+    def record(self) -> dict:
+        """Return the JSON-able design record (the controller file's ``meta.<axis>``)."""
+        loops = {k: v.to_dict() for k, v in self.verification.loops.items()}
+        main = self.verification.loops.get("design model, digital")
+        rec = {
+            "method": "hinf",
+            "gamma": self.gamma,
+            "gamma_opt": self.gamma_opt,
+            "achieved_norm": self.achieved_norm,
+            "achieved_norm_sweep": self.verification.achieved_norm_sweep,
+            "norm_peak_hz": self.verification.peak_hz,
+            "w_u": self.weights.w_u,
+            "weights": self.weights.name,
+            "integrator_route": self.plant.integrator,
+            "eps_rad_s": self.plant.eps_rad_s,
+            "w_di": self.plant.w_di,
+            "design_delay_s": self.plant.delay_s,
+            "pade_order": self.plant.pade_order,
+            "delay_samples": self.delay_samples,
+            "controller_order": int(self.controller_d.nstates),
+            "first_resonance_hz": self.first_resonance_hz,
+            "time_scale_rad_s": self.synthesis.time_scale_rad_s,
+            "bisection_iterations": self.synthesis.iterations,
+            "riccati": _jsonable(self.synthesis.riccati),
+            "preflight": _jsonable(self.synthesis.preflight),
+            "loops": loops,
+            "design_time_s": self.design_time_s,
+        }
+        if main is not None:
+            rec.update({"gain_margin_db": main.gain_margin_db, "phase_margin_deg": main.phase_margin_deg,
+                        "delay_margin_s": main.delay_margin_s, "s_bandwidth_hz": main.s_bandwidth_hz,
+                        "t_bandwidth_hz": main.t_bandwidth_hz, "s_peak_db": main.s_peak_db,
+                        "t_peak_db": main.t_peak_db, "ks_peak_db": main.ks_peak_db})
+        rec.update(_jsonable(self.extra))
+        return _jsonable(rec)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    return obj
+
+
+def first_resonance_hz(G) -> float:
+    """Return the frequency [Hz] of the most lightly damped pole pair of ``G`` (its first resonance)."""
+    import control as ct
+
+    p = ct.ss(G).poles()
+    p = p[p.imag > 0]
+    if p.size == 0:
+        return float("nan")
+    zeta = -p.real / np.abs(p)
+    light = p[zeta < 0.3]
+    if light.size == 0:
+        light = p
+    return float(np.min(np.abs(light)) / (2 * np.pi))
+
+
+def _resolve_weights(weights, axis, wu):
+    if isinstance(weights, str):
+        if weights != "paper":
+            raise ValueError(f"weights must be 'paper' or a Weights object for hinf_axis; got {weights!r}")
+        w = paper_weights(axis, DEFAULT_WU if wu is None else wu)
+    elif isinstance(weights, Weights):
+        w = weights if wu is None else weights.with_wu(wu)
+    else:
+        raise ValueError(f"weights must be 'paper' or a Weights object; got {type(weights).__name__}")
+    return w
+
+
+def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = True,
+              integrator_route: str = "shift", wu: float | None = None, delay_samples: int = 1,
+              fs: float = 40e3, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005, eps: float = DEFAULT_EPS,
+              w_di: float = DEFAULT_W_DI, pade_order: int = 2, zoh_in_design: bool = True,
+              discretization: str = "tustin", verify_models: dict | None = None,
+              rtol: float = 0.01) -> HinfDesign:
+    """Return the verified ``HinfDesign`` of one axis on the SISO design model ``model``.
+
+    Parameters
+    ----------
+    model : LTI, SISO, continuous
+        Design model u [V] -> v [V], e.g. Eq. (2) (``nanoscan.paper.gxx()``).
+    weights : "paper" or Weights
+        "paper": W_bp of the axis (Eq. 4/5) and W_p (Eq. 6); W_u from ``wu`` (default 1e-3).
+    axis : {"x", "y"}
+    integrator : bool
+        Cascade an integrator with the plant (Fig. 9); the implemented controller has the exact 1/s.
+    integrator_route : {"shift", "disturbance"}
+        How the integrator enters the synthesis (see ``nanoscan.design.plant``).
+    wu : float, optional
+        Constant control-effort weight W_u (> 0); overrides the one in ``weights``.
+    delay_samples : int
+        Computation delay of the digital loop in samples (>= 0); put into the design model with the
+        ZOH half sample (``zoh_in_design``) as a Pade approximant of order ``pade_order``.
+    fs : float
+        Sample rate of the digital loop [Hz].
+    gamma_tol, gamma_max, backoff : float
+        Bisection tolerance, the largest gamma tried, and the final gamma as a multiple of the optimum.
+    eps : float
+        Integrator shift [rad/s] of the "shift" route.
+    discretization : {"tustin", "zoh"}
+        Tustin is pre-warped at the first resonance of ``model``.
+    verify_models : dict, optional
+        Further SISO models {name: LTI} (e.g. the high-order identified diagonal element, the
+        stage's true linear model) the discrete loop must also be stable on.
+    rtol : float
+        Tolerance of the achieved-norm check.
+
+    Raises
+    ------
+    DesignError
+        A pre-flight check, the synthesis, or a verification check failed (message names it).
+    ValueError
+        Bad arguments (wrong model shape, improper weight, W_u <= 0, ...).
+    """
+    t0 = time.perf_counter()
+    if axis not in ("x", "y"):
+        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+    G = check_siso_model(model, "model")
+    if not (isinstance(delay_samples, (int, np.integer)) and 0 <= delay_samples <= 16):
+        raise ValueError(f"delay_samples must be an integer in [0, 16]; got {delay_samples!r}")
+    if not (np.isfinite(fs) and fs > 0):
+        raise ValueError(f"fs must be a sample rate > 0 Hz; got {fs!r}")
+    if wu is not None and (not np.isfinite(wu) or wu <= 0):
+        raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized and "
+                         f"D12 rank deficient); got {wu!r}")
+    if integrator_route not in ("shift", "disturbance"):
+        raise ValueError(f"integrator_route must be 'shift' or 'disturbance'; got {integrator_route!r}")
+    W = _resolve_weights(weights, axis, wu)
+    route = integrator_route if integrator else "none"
+    delay_s = delay_samples / fs + (0.5 / fs if zoh_in_design else 0.0)
+    gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s, pade_order=pade_order, w_di=w_di)
+    syn = hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol, gamma_max=gamma_max, backoff=backoff)
+    import control as ct
+
+    Kh = syn.controller
+    K = ct.series(Kh, ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]])) if integrator else Kh
+    f1 = first_resonance_hz(G)
+    pre = f1 if np.isfinite(f1) and f1 < fs / 2 else None
+    Kd = discretize(K, fs, method=discretization, prewarp_hz=pre if discretization == "tustin" else None)
+    loops = [dict(G=G, K=Kd, fs=fs, delay_samples=delay_samples, name="design model, digital", first_resonance_hz=f1)]
+    for name, Gm in (verify_models or {}).items():
+        loops.append(dict(G=check_siso_model(Gm, f"verify_models[{name!r}]"), K=Kd, fs=fs,
+                          delay_samples=delay_samples, name=name, first_resonance_hz=f1))
+    ver = verify(gp.P, Kh, syn.gamma, nmeas=gp.nmeas, ncon=gp.ncon, gamma_lower=syn.gamma_infeasible,
+                 rtol=rtol, loops=loops)
+    return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=Kh, gamma=syn.gamma, gamma_opt=syn.gamma_opt,
+                      achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn, verification=ver,
+                      fs_hz=float(fs), delay_samples=int(delay_samples), first_resonance_hz=f1,
+                      design_time_s=time.perf_counter() - t0)

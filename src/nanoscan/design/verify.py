@@ -1,0 +1,257 @@
+"""Verification of a design, run on every design (it cannot be skipped).
+
+* ``verify``: the closed-loop H-infinity norm of the lower LFT F_l(P, K), computed twice and
+  independently of the synthesis (Bruinsma-Steinbuch level set ``hinf_norm``, and a refined
+  frequency sweep ``sweep_norm``), must equal the claimed gamma within ``rtol`` (1 %): above it
+  means the controller does not achieve what is claimed, below the proven-infeasible level means
+  the bisection was wrong. The closed loop must be internally stable.
+* ``siso_loop`` / ``mimo_loop``: the digital loop (plant discretized with ZOH, the computation
+  delay z^-d, the discrete controller) or a continuous loop: closed-loop stability, gain, phase and
+  delay margins, peaks of |S|, |T|, |KS|, and the bandwidths (|S| crossing -3 dB; |T| falling
+  to -3 dB). Loop conventions: e = r - v, u = K e, L = G K, S = 1/(1 + L), T = L S.
+
+A failing check raises ``DesignError`` naming the check and the figures.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nanoscan.design.hinfnorm import hinf_norm, sweep_norm
+from nanoscan.errors import DesignError
+
+
+@dataclass(frozen=True)
+class LoopFigures:
+    """Figures of one closed loop (SISO, or one axis of a 2x2 loop)."""
+
+    name: str
+    stable: bool
+    pole_margin: float            # discrete: 1 - max|z|; continuous: -max Re(s) [rad/s]
+    gain_margin_db: float         # inf when the phase never crosses -180 deg
+    gain_margin_hz: float
+    phase_margin_deg: float
+    crossover_hz: float
+    delay_margin_s: float
+    s_peak_db: float
+    t_peak_db: float
+    ks_peak_db: float
+    s_bandwidth_hz: float         # |S| first rises to -3 dB
+    t_bandwidth_hz: float         # |T| first falls below -3 dB
+    s_at_first_resonance_db: float = float("nan")
+
+    def to_dict(self) -> dict:
+        """Return the figures as a JSON-able dict (inf and nan as None)."""
+        out = {}
+        for k, v in self.__dict__.items():
+            if isinstance(v, float) and not np.isfinite(v):
+                v = None
+            out[k] = bool(v) if isinstance(v, (bool, np.bool_)) else v
+        return out
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Result of ``verify``: the independently computed closed-loop norm and the loop figures."""
+
+    gamma: float
+    achieved_norm: float          # Bruinsma-Steinbuch
+    achieved_norm_sweep: float    # refined frequency sweep
+    peak_hz: float
+    closed_loop_pole_margin: float
+    loops: dict = field(default_factory=dict)      # name -> LoopFigures
+
+    def to_dict(self) -> dict:
+        """Return a JSON-able dict."""
+        return {"gamma": self.gamma, "achieved_norm": self.achieved_norm,
+                "achieved_norm_sweep": self.achieved_norm_sweep, "peak_hz": self.peak_hz,
+                "closed_loop_pole_margin": self.closed_loop_pole_margin,
+                "loops": {k: v.to_dict() for k, v in self.loops.items()}}
+
+
+def frf(sys, f_hz):
+    """Return the complex frequency response of ``sys`` at ``f_hz``: shape (n, ny, nu)."""
+    import control as ct
+
+    if not isinstance(sys, ct.StateSpace):
+        sys = ct.ss(sys)
+    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
+    w = 2 * np.pi * np.asarray(f_hz, dtype=float)
+    s = np.exp(1j * w * float(sys.dt)) if sys.dt else 1j * w
+    n = A.shape[0] if A.size else 0
+    if n == 0:
+        return np.broadcast_to(D.astype(complex), (w.size,) + D.shape).copy()
+    M = s[:, None, None] * np.eye(n)[None] - A[None]
+    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (w.size,) + B.shape))
+    return C[None] @ X + D[None]
+
+
+def _first_crossing(f, mag_db, level, rising):
+    """Return the first frequency where ``mag_db`` crosses ``level`` upward (or downward), log-interpolated."""
+    above = mag_db >= level
+    for i in range(1, f.size):
+        if (rising and not above[i - 1] and above[i]) or (not rising and above[i - 1] and not above[i]):
+            t = (level - mag_db[i - 1]) / (mag_db[i] - mag_db[i - 1])
+            return float(np.exp(np.log(max(f[i - 1], 1e-12)) + t * (np.log(f[i]) - np.log(max(f[i - 1], 1e-12)))))
+    return float("nan")
+
+
+def grid_hz(fs=None, f_hi=None, n=4000):
+    """Return the analysis grid: log-spaced from 0.1 Hz to 0.999 Nyquist (or ``f_hi``)."""
+    top = 0.999 * fs / 2 if fs else (f_hi or 1e5)
+    return np.logspace(-1, np.log10(top), n)
+
+
+def margins(L, f):
+    """Return (gm_db, gm_hz, pm_deg, wc_hz, dm_s) of the loop FRF ``L`` sampled at ``f`` (Hz)."""
+    mag = np.abs(L)
+    ph = np.unwrap(np.angle(L))
+    gm, gm_f = np.inf, float("nan")
+    # Phase crossovers: phase = -180 deg (mod 360).
+    k = (ph + np.pi) / (2 * np.pi)
+    for i in range(1, f.size):
+        if np.floor(k[i - 1]) != np.floor(k[i]):
+            t = (np.round(max(k[i - 1], k[i])) - k[i - 1]) / (k[i] - k[i - 1]) if k[i] != k[i - 1] else 0.0
+            t = min(max(t, 0.0), 1.0)
+            m = np.exp(np.log(mag[i - 1]) + t * (np.log(mag[i]) - np.log(mag[i - 1])))
+            g = -20 * np.log10(m)
+            if abs(g) < abs(gm):
+                gm, gm_f = float(g), float(f[i - 1] + t * (f[i] - f[i - 1]))
+    pm, wc, dm = np.inf, float("nan"), np.inf
+    for i in range(1, f.size):
+        if (mag[i - 1] - 1.0) * (mag[i] - 1.0) < 0:
+            t = -np.log(mag[i - 1]) / (np.log(mag[i]) - np.log(mag[i - 1]))
+            fc = f[i - 1] + t * (f[i] - f[i - 1])
+            p = ph[i - 1] + t * (ph[i] - ph[i - 1])
+            # Angular distance of the crossing to -180 deg, either way round the circle.
+            pmi = abs(np.degrees(np.angle(np.exp(1j * (p + np.pi)))))
+            if pmi < pm:
+                pm, wc = float(pmi), float(fc)
+            # Extra lag (delay) that would rotate this crossing onto -180 deg.
+            lag = np.mod(p + np.pi, 2 * np.pi)
+            dm = min(dm, lag / (2 * np.pi * fc))
+    return gm, gm_f, pm, wc, float(dm)
+
+
+def digital_plant(G, fs, delay_samples):
+    """Return the discrete plant seen by a digital controller: ZOH of ``G`` times z^-delay_samples."""
+    import control as ct
+
+    Gd = ct.c2d(ct.ss(G), 1.0 / fs, method="zoh")
+    if delay_samples:
+        n = G.ninputs
+        Dz = ct.ss(np.zeros((delay_samples * n, delay_samples * n)), np.zeros((delay_samples * n, n)),
+                   np.zeros((n, delay_samples * n)), np.zeros((n, n)), 1.0 / fs)
+        A = np.zeros((delay_samples * n, delay_samples * n))
+        for j in range(1, delay_samples):
+            A[j * n:(j + 1) * n, (j - 1) * n:j * n] = np.eye(n)
+        B = np.zeros((delay_samples * n, n))
+        B[:n] = np.eye(n)
+        C = np.zeros((n, delay_samples * n))
+        C[:, (delay_samples - 1) * n:] = np.eye(n)
+        Dz = ct.ss(A, B, C, np.zeros((n, n)), 1.0 / fs)
+        Gd = ct.series(Dz, Gd)
+    return Gd
+
+
+def _poles_margin(sys):
+    p = sys.poles()
+    if p.size == 0:
+        return True, 1.0 if sys.dt else np.inf
+    if sys.dt:
+        m = 1.0 - float(np.max(np.abs(p)))
+    else:
+        m = -float(np.max(p.real))
+    return m > 0, m
+
+
+def siso_loop(G, K, *, fs=None, delay_samples: int = 0, name: str = "loop", first_resonance_hz=None,
+              f_hz=None) -> LoopFigures:
+    """Return the ``LoopFigures`` of the SISO loop G, K (digital when ``fs`` is given and K discrete)."""
+    import control as ct
+
+    G = ct.ss(G)
+    K = ct.ss(K)
+    if fs and not K.dt:
+        raise ValueError("a digital loop needs a discrete controller (dt = 1/fs)")
+    Gl = digital_plant(G, fs, delay_samples) if fs else G
+    L = ct.series(K, Gl)
+    cl = ct.feedback(L, 1, sign=-1)
+    stable, pm_pole = _poles_margin(cl)
+    f = f_hz if f_hz is not None else grid_hz(fs, f_hi=None if fs else 1e5)
+    Lf = frf(L, f)[:, 0, 0]
+    Kf = frf(K, f)[:, 0, 0]
+    S = 1.0 / (1.0 + Lf)
+    T = Lf * S
+    gm, gmf, pm, wc, dm = margins(Lf, f)
+    sdb = 20 * np.log10(np.abs(S))
+    tdb = 20 * np.log10(np.abs(T))
+    s_res = float("nan")
+    if first_resonance_hz:
+        s_res = float(20 * np.log10(np.abs(1.0 / (1.0 + frf(L, [first_resonance_hz])[0, 0, 0]))))
+    return LoopFigures(
+        name=name, stable=bool(stable), pole_margin=float(pm_pole), gain_margin_db=gm, gain_margin_hz=gmf,
+        phase_margin_deg=pm, crossover_hz=wc, delay_margin_s=dm, s_peak_db=float(sdb.max()),
+        t_peak_db=float(tdb.max()), ks_peak_db=float(20 * np.log10(np.max(np.abs(Kf * S)))),
+        s_bandwidth_hz=_first_crossing(f, sdb, -3.0, rising=True),
+        t_bandwidth_hz=_first_crossing(f, tdb, -3.0, rising=False), s_at_first_resonance_db=s_res)
+
+
+def require_stable(fig: LoopFigures, *, min_pole_margin: float = 0.0):
+    """Raise ``DesignError`` if the loop of ``fig`` is not stable."""
+    if not fig.stable or fig.pole_margin <= min_pole_margin:
+        raise DesignError(f"check 'closed-loop stability on {fig.name}' failed: "
+                          + (f"largest closed-loop pole |z| = {1 - fig.pole_margin:.6f} >= 1"
+                             if np.isfinite(fig.pole_margin) and fig.pole_margin < 1 and fig.name.find("continuous") < 0
+                             else f"pole margin {fig.pole_margin:.4g}")
+                          + f" (phase margin {fig.phase_margin_deg:.1f} deg, gain margin {fig.gain_margin_db:.1f} dB)")
+
+
+def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: float = 0.0, rtol: float = 0.01,
+           loops=None) -> Verification:
+    """Return the ``Verification`` of controller ``K`` on generalized plant ``P`` claiming ``gamma``.
+
+    Raises ``DesignError`` when the closed loop F_l(P, K) is unstable, when its H-infinity norm
+    (two independent computations, which must agree to 0.1 %) differs from ``gamma`` by more than
+    ``rtol`` (relative), is below the proven-infeasible level ``gamma_lower``, or when a loop in
+    ``loops`` is unstable. ``loops`` is a list of dicts with keys ``G``, ``K``, ``fs``,
+    ``delay_samples``, ``name`` (and optional ``first_resonance_hz``) passed to ``siso_loop``.
+    """
+    from nanoscan.design.synth import lft_lower
+
+    if not (np.isfinite(gamma) and gamma > 0):
+        raise ValueError(f"gamma must be a finite number > 0; got {gamma!r}")
+    cl = lft_lower(P, K, nmeas, ncon)
+    stable, pmargin = _poles_margin(cl)
+    if not stable:
+        p = cl.poles()
+        worst = p[np.argmax(np.abs(p) if cl.dt else p.real)]
+        raise DesignError(f"check 'closed-loop stability of F_l(P, K)' failed: pole at {worst.real:.4g}{worst.imag:+.4g}j "
+                          f"(claimed gamma {gamma:.4g})")
+    n_bs, w_bs = hinf_norm(cl)
+    n_sw, _ = sweep_norm(cl)
+    if abs(n_bs - n_sw) > 1e-3 * max(n_bs, n_sw):
+        raise DesignError(f"check 'norm cross-check' failed: level-set norm {n_bs:.6g} and sweep norm {n_sw:.6g} "
+                          f"differ by {100 * abs(n_bs - n_sw) / max(n_bs, n_sw):.3g} % (> 0.1 %)")
+    achieved = max(n_bs, n_sw)
+    if achieved > gamma * (1.0 + rtol):
+        raise DesignError(f"check 'achieved norm <= gamma' failed: closed-loop H-inf norm {achieved:.6g} is "
+                          f"{100 * (achieved / gamma - 1):.3g} % above the claimed gamma {gamma:.6g} (tolerance "
+                          f"{100 * rtol:g} %): the synthesis result cannot be trusted (badly scaled plant?)")
+    if achieved < gamma * (1.0 - rtol):
+        raise DesignError(f"check 'achieved norm = gamma' failed: closed-loop H-inf norm {achieved:.6g} is "
+                          f"{100 * (1 - achieved / gamma):.3g} % below the claimed gamma {gamma:.6g} (tolerance "
+                          f"{100 * rtol:g} %): gamma is not the level this controller was synthesized at")
+    if gamma_lower and achieved < gamma_lower * (1.0 - rtol):
+        raise DesignError(f"check 'achieved norm >= infeasible level' failed: {achieved:.6g} is below gamma "
+                          f"{gamma_lower:.6g}, proven infeasible; the bisection is inconsistent")
+    figs = {}
+    for spec in loops or []:
+        fig = siso_loop(spec["G"], spec["K"], fs=spec.get("fs"), delay_samples=spec.get("delay_samples", 0),
+                        name=spec["name"], first_resonance_hz=spec.get("first_resonance_hz"))
+        require_stable(fig)
+        figs[fig.name] = fig
+    return Verification(gamma=float(gamma), achieved_norm=float(n_bs), achieved_norm_sweep=float(n_sw),
+                        peak_hz=float(w_bs / (2 * np.pi)) if np.isfinite(w_bs) else float(w_bs),
+                        closed_loop_pole_margin=float(pmargin), loops=figs)

@@ -1,0 +1,94 @@
+"""Per-axis H-infinity design on the paper's Eq. (2)/(3) models with the paper's weights."""
+import numpy as np
+import pytest
+import control as ct
+
+from nanoscan import paper
+from nanoscan.design import hinf_axis, hinf_norm, lft_lower, paper_weights, Weights
+from nanoscan.design.verify import siso_loop
+from nanoscan.errors import DesignError
+
+
+@pytest.fixture(scope="module")
+def design_x():
+    return hinf_axis(paper.gxx(), "paper", axis="x", wu=1e-3)
+
+
+def test_x_design_achieves_its_gamma_within_one_percent(design_x):
+    d = design_x
+    assert abs(d.achieved_norm / d.gamma - 1) < 0.01
+    # Independent recomputation from the returned objects.
+    cl = lft_lower(d.plant.P, d.k_hinf)
+    assert hinf_norm(cl)[0] == pytest.approx(d.achieved_norm, rel=1e-6)
+    # Issue #5: with W_u = 1e-3 the paper's weights give gamma about 2.5.
+    assert 2.0 < d.gamma < 3.2
+
+
+def test_x_digital_loop_is_stable_with_delay_and_fast_enough(design_x):
+    fig = design_x.verification.loops["design model, digital"]
+    assert fig.stable
+    assert fig.s_bandwidth_hz >= 250.0
+    assert fig.phase_margin_deg > 30.0
+    assert fig.gain_margin_db > 6.0
+    # Re-derived outside the design: ZOH plant, one-sample delay, the discrete controller.
+    again = siso_loop(paper.gxx(), design_x.controller_d, fs=40e3, delay_samples=1, name="again")
+    assert again.s_bandwidth_hz == pytest.approx(fig.s_bandwidth_hz, rel=1e-9)
+
+
+def test_controller_contains_exact_integrator(design_x):
+    Kd = design_x.controller_d
+    assert np.min(np.abs(Kd.poles() - 1.0)) < 1e-12
+    assert Kd.dt == pytest.approx(1 / 40e3)
+
+
+@pytest.mark.parametrize("axis,G", [("x", paper.gxx()), ("y", paper.gyy())])
+def test_both_integrator_routes_give_the_same_design(axis, G):
+    a = hinf_axis(G, "paper", axis=axis, integrator_route="shift")
+    b = hinf_axis(G, "paper", axis=axis, integrator_route="disturbance")
+    assert b.gamma == pytest.approx(a.gamma, rel=0.02)
+    fa, fb = a.verification.loops["design model, digital"], b.verification.loops["design model, digital"]
+    assert fb.s_bandwidth_hz == pytest.approx(fa.s_bandwidth_hz, rel=0.05)
+    assert b.plant.integrator == "disturbance" and b.plant.w_di > 0
+    assert a.plant.integrator == "shift" and a.plant.eps_rad_s > 0
+
+
+def test_delay_in_design_makes_the_digital_loop_keep_the_designed_sensitivity():
+    # With the computation delay + ZOH in the design model (Pade), the |S| peak the continuous design
+    # predicts is what the digital loop gets; designed without it, the digital loop is worse than promised.
+    from nanoscan.design.plant import pade_ss
+
+    mismatch = {}
+    for with_delay in (True, False):
+        d = hinf_axis(paper.gxx(), "paper", axis="x", delay_samples=1 if with_delay else 0, zoh_in_design=with_delay)
+        Gc = ct.series(pade_ss(d.plant.delay_s, 2), paper.gxx()) if with_delay else paper.gxx()
+        predicted = siso_loop(Gc, d.controller, name="continuous design loop")
+        digital = siso_loop(paper.gxx(), d.controller_d, fs=40e3, delay_samples=1, name="digital")
+        mismatch[with_delay] = digital.s_peak_db - predicted.s_peak_db
+    assert abs(mismatch[True]) < 0.5
+    assert mismatch[False] > mismatch[True] + 0.3
+
+
+def test_rejects_zero_wu():
+    with pytest.raises(ValueError, match="wu must be a finite constant > 0"):
+        hinf_axis(paper.gxx(), "paper", wu=0.0)
+    with pytest.raises(ValueError, match="w_u must be a finite constant > 0"):
+        paper_weights("x", 0.0)
+
+
+def test_rejects_wrong_model_shape():
+    G2 = ct.ss(np.diag([-1.0, -2.0]), np.eye(2), np.eye(2), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="SISO"):
+        hinf_axis(G2, "paper")
+
+
+def test_rejects_improper_weight():
+    with pytest.raises(ValueError, match="improper"):
+        Weights(w_p=ct.tf([1.0, 0.0, 1.0], [1.0, 1.0]), w_bp=paper.w_bpx(), w_u=1e-3)
+
+
+def test_infeasible_weights_raise_design_error():
+    # A performance weight demanding |S| < 1e-2 up to 10 kHz cannot be met with a 37.5 us loop delay
+    # at any gamma below 10: the bisection range holds no feasible gamma.
+    W = Weights(w_p=ct.tf([100.0, 100.0 * 6e4], [1.0, 6e4 * 0.01]), w_bp=paper.w_bpx(), w_u=1e-3)
+    with pytest.raises(DesignError, match="no feasible gamma up to gamma_max = 10"):
+        hinf_axis(paper.gxx(), W, axis="x", gamma_max=10.0)

@@ -1,0 +1,113 @@
+"""Our H-infinity synthesis: closed-form optimum, pre-flight checks, and the verifier refusing bad results."""
+import numpy as np
+import pytest
+import control as ct
+
+from nanoscan import paper
+from nanoscan.design import hinfsyn, lft_lower, hinf_norm, verify, paper_weights
+from nanoscan.design.plant import axis_plant
+from nanoscan.design.synth import preflight
+from nanoscan.errors import DesignError
+
+
+def _sensitivity_plant(G, W, rho):
+    """z1 = W (r - G u), z2 = rho u, y = r - G u: weighted-sensitivity problem."""
+    G = ct.ss(G, inputs=["u"], outputs=["v"])
+    W = ct.ss(W, inputs=["e"], outputs=["z1"])
+    Wu = ct.ss([], [], [], [[rho]], inputs=["u"], outputs=["z2"])
+    sm = ct.summing_junction(inputs=["r", "-v"], output="e")
+    P = ct.interconnect([G, W, Wu, sm], inplist=["r", "u"], outlist=["z1", "z2", "e"])
+    return ct.ss(P.A, P.B, P.C, P.D)
+
+
+def test_gamma_matches_interpolation_bound_of_rhp_zero():
+    # A plant with a right-half-plane zero at s = zr forces S(zr) = 1, so inf ||W S|| = |W(zr)|
+    # (closed form, Zames/Francis); a small control weight rho only raises it slightly.
+    zr = 3.0
+    G = ct.tf([-1.0, zr], [1.0, 2.0, 1.0])
+    W = ct.tf([0.5, 2.0], [1.0, 0.02])
+    P = _sensitivity_plant(G, W, 1e-4)
+    res = hinfsyn(P, 1, 1, gamma_tol=1e-4)
+    bound = abs(float(np.real(ct.evalfr(W, zr))))
+    assert bound <= res.gamma_opt <= bound * 1.01
+    cl = lft_lower(P, res.controller)
+    assert hinf_norm(cl)[0] <= res.gamma * (1 + 1e-6)
+
+
+def test_gamma_matches_closed_loop_norm_on_paper_axis():
+    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-3), integrator="shift", eps_rad_s=1.0, delay_s=37.5e-6)
+    res = hinfsyn(gp.P, 1, 1, backoff=1.005)
+    achieved = hinf_norm(lft_lower(gp.P, res.controller))[0]
+    assert achieved <= res.gamma * (1 + 1e-6)
+    assert achieved >= res.gamma_infeasible
+    assert abs(achieved / res.gamma - 1) < 0.01
+    assert res.gamma_infeasible < res.gamma_opt <= res.gamma_infeasible * (1 + 2e-3)
+
+
+def test_gamma_is_invariant_to_time_units():
+    # The same problem in milliseconds (s -> s/1000 rescaling of the realization) gives the same gamma.
+    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-3), integrator="shift", eps_rad_s=1.0, delay_s=37.5e-6)
+    a = hinfsyn(gp.P, 1, 1).gamma_opt
+    b = hinfsyn(gp.P, 1, 1, time_scale_rad_s=1.0).gamma_opt
+    assert b == pytest.approx(a, rel=2e-3)
+
+
+def test_matches_python_control_hinfsyn_where_slycot_checks_out():
+    pytest.importorskip("slycot")
+    zr = 3.0
+    P = _sensitivity_plant(ct.tf([-1.0, zr], [1.0, 2.0, 1.0]), ct.tf([0.5, 2.0], [1.0, 0.02]), 1e-2)
+    K, CL, gam, _ = ct.hinfsyn(P, 1, 1)
+    ours = hinfsyn(P, 1, 1, gamma_tol=1e-4)
+    if abs(hinf_norm(CL)[0] / gam - 1) < 0.01:
+        assert ours.gamma_opt == pytest.approx(gam, rel=0.01)
+
+
+def test_preflight_rejects_zero_control_weight():
+    # Strictly proper plant and rho = 0: u reaches no performance output directly.
+    P = _sensitivity_plant(ct.tf([3.0], [1.0, 2.0, 1.0]), ct.tf([0.5, 2.0], [1.0, 0.02]), 0.0)
+    with pytest.raises(DesignError, match="rank D12"):
+        preflight(P)
+
+
+def test_preflight_rejects_plant_integrator_without_disturbance_channel():
+    gp = axis_plant(paper.gxx(), paper_weights("x"), integrator="disturbance", delay_s=37.5e-6)
+    P = gp.P
+    # Drop the d_i input: the exact 1/s is then not excited from w.
+    keep = [0, 1, 3]
+    P2 = ct.ss(P.A, P.B[:, keep], P.C, P.D[:, keep])
+    with pytest.raises(DesignError, match="imaginary-axis zeros of w -> y"):
+        preflight(P2)
+    preflight(P)      # with d_i it passes
+
+
+def test_infeasible_range_raises_with_advice():
+    gp = axis_plant(paper.gxx(), paper_weights("x"), integrator="shift", delay_s=37.5e-6)
+    with pytest.raises(DesignError, match="no feasible gamma up to gamma_max = 1.5"):
+        hinfsyn(gp.P, 1, 1, gamma_max=1.5)
+
+
+def test_verifier_refuses_broken_controller():
+    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-3), integrator="shift", delay_s=37.5e-6)
+    res = hinfsyn(gp.P, 1, 1, backoff=1.005)
+    verify(gp.P, res.controller, res.gamma)          # the real one passes
+    broken = ct.ss(res.controller.A, res.controller.B, res.controller.C * 3.0, res.controller.D * 3.0)
+    with pytest.raises(DesignError, match="closed-loop stability|achieved norm"):
+        verify(gp.P, broken, res.gamma)
+    with pytest.raises(DesignError, match="below the claimed gamma"):
+        verify(gp.P, res.controller, res.gamma * 1.5)
+    flipped = ct.ss(res.controller.A, res.controller.B, -res.controller.C, -res.controller.D)
+    with pytest.raises(DesignError, match="closed-loop stability"):
+        verify(gp.P, flipped, res.gamma)
+
+
+def test_verifier_refuses_unscaled_slycot_result():
+    pytest.importorskip("slycot")
+    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-3), integrator="shift", eps_rad_s=1.0)
+    try:
+        K, CL, gam, _ = ct.hinfsyn(gp.P, 1, 1)
+    except Exception:   # SB10AD may refuse outright; then there is nothing to pass on
+        return
+    true = hinf_norm(lft_lower(gp.P, K))[0]
+    if abs(true / gam - 1) > 0.01:
+        with pytest.raises(DesignError):
+            verify(gp.P, K, gam)
