@@ -26,6 +26,8 @@ def register(subparsers) -> None:
                    help="real poles within this frequency of z = 1 are integrators for the anti-windup (default 0.5)")
     p.add_argument("--vectors", nargs="?", type=int, const=20000, default=0, metavar="N",
                    help="also write NAME_vectors.csv: N samples (default 20000) of inputs and expected outputs")
+    p.add_argument("--sim-stage", action="store_true",
+                   help="also write NAME_stage.h/.c: the simulated stage for the real-time loop's sim backend (csrc/rt)")
     p.set_defaults(func=_run, single=False)
 
 
@@ -39,7 +41,7 @@ def _run(args) -> int:
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     res = export_c(ctrl, args.out, prefix=args.prefix, single=args.single, form=args.form, stage=stage,
-                   integrator_hz=args.integrator_hz, vectors=args.vectors,
+                   integrator_hz=args.integrator_hz, vectors=args.vectors, sim_stage=args.sim_stage,
                    source_name=Path(args.controller).name)
     kind = "float32" if res.single else "float64"
     print(f"wrote {res.header_path} and {res.source_path} ({kind}, form {res.form}, {res.n_states} states, "
@@ -51,4 +53,6 @@ def _run(args) -> int:
               f"output range ({b.scenario})")
     if res.vectors_path is not None:
         print(f"wrote {res.vectors_path}")
+    if res.stage_paths is not None:
+        print(f"wrote {res.stage_paths[0]} and {res.stage_paths[1]} (simulated stage {stage.name} for csrc/rt)")
     return 0

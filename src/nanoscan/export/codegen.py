@@ -197,6 +197,9 @@ def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_
     h.append(f"#define {PU}_FS_HZ {_lit(fs, False)}")
     h.append(f"#define {PU}_SINGLE {1 if single else 0}          /* 1: float32, 0: float64 */")
     h.append(f"#define {PU}_ENONFINITE (-1)")
+    if gx is not None:
+        h.append(f"#define {PU}_SENSOR_GAIN_X_M_PER_V {_lit(gx, False)}   /* r_v = r_m / sensor gain */")
+        h.append(f"#define {PU}_SENSOR_GAIN_Y_M_PER_V {_lit(gy, False)}")
     h.append("")
     h.append(f"typedef {T} {P}_real_t;")
     h.append("")

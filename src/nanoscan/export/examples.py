@@ -57,3 +57,24 @@ def mimo_from(ctrl: Controller) -> Controller:
     B[: Kx.nstates, 1] = 0.05 * B[: Kx.nstates, 0]        # x controller also sees e_y a little
     Km = ct.ss(K.A, B, K.C, K.D, K.dt)
     return Controller(fs_hz=ctrl.fs_hz, xy=Km, meta=dict(ctrl.meta, coupling="0.05 cross term"))
+
+
+def notch_integral(fs_hz: float = 40000.0, *, ki: float = 1500.0, method: str = "tustin") -> Controller:
+    """Return a stabilizing per-axis controller for yong2009: integrator, notch on the first mode, roll-off.
+
+    ``+-ki/s * notch(f1, zeta 0.02 -> 0.7) * lowpass(6 kHz, 2nd order)`` per axis, Tustin at ``fs_hz``,
+    sign following the axis' DC gain. A baseline to exercise the exported code in closed loop,
+    not the paper's H-infinity design.
+    """
+    out = {}
+    for ax, f1, sign in (("x", 2682.13, 1.0), ("y", 2712.65, -1.0)):
+        s = ct.tf("s")
+        w = 2 * math.pi * f1
+        wl = 2 * math.pi * 6000.0
+        sys = ct.ss(sign * ki / s)
+        for f in ((s**2 + 2 * 0.02 * w * s + w**2) / (s**2 + 2 * 0.7 * w * s + w**2),
+                  wl**2 / (s**2 + 2 * 0.7 * wl * s + wl**2)):
+            sys = ct.series(sys, ct.ss(f))
+        out[ax] = ct.sample_system(sys, 1.0 / fs_hz, method=method)
+    return Controller(fs_hz=fs_hz, x=out["x"], y=out["y"],
+                      meta={"design": f"nanoscan.export.examples.notch_integral ki = {ki:g} /s (baseline, not a design)"})

@@ -22,6 +22,7 @@ class ExportResult:
     header_path: Path
     source_path: Path
     vectors_path: Path | None
+    stage_paths: tuple | None
     prefix: str
     single: bool
     form: str
@@ -102,7 +103,7 @@ def write_vectors(path, real, prefix, u_min, u_max, n_samples: int, *, single: b
 
 
 def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, form: str = "ss",
-             stage=None, integrator_hz: float = 0.5, vectors: int = 0,
+             stage=None, integrator_hz: float = 0.5, vectors: int = 0, sim_stage: bool = False,
              source_name: str = "controller.json") -> ExportResult:
     """Return the ``ExportResult`` of writing ``out_dir/prefix.h`` and ``out_dir/prefix.c``.
 
@@ -125,6 +126,9 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
         Real poles within this continuous-time frequency of z = 1 are integrators (anti-windup).
     vectors : int
         When > 0, also write ``prefix_vectors.csv`` with this many samples.
+    sim_stage : bool
+        Also write ``prefix_stage.h`` / ``prefix_stage.c``: the simulated stage for the
+        reference real-time loop's in-process backend (csrc/rt).
     """
     check_prefix(prefix)
     if form not in FORMS:
@@ -170,6 +174,13 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
         else:
             vp = write_vectors(out_dir / f"{prefix}_vectors.csv", real, prefix, u_min, u_max, vectors,
                                single=single, tolerance=tol)
-    return ExportResult(header_path=hp, source_path=cp, vectors_path=vp, prefix=prefix, single=single,
+    sp = None
+    if sim_stage:
+        from nanoscan.export.stagegen import generate_stage_c
+        ss = generate_stage_c(stage, prefix)
+        sp = (out_dir / f"{prefix}_stage.h", out_dir / f"{prefix}_stage.c")
+        write_text_atomic(sp[0], ss.header)
+        write_text_atomic(sp[1], ss.source)
+    return ExportResult(header_path=hp, source_path=cp, vectors_path=vp, stage_paths=sp, prefix=prefix, single=single,
                         form=form, n_states=n_states, u_min=tuple(u_min), u_max=tuple(u_max),
                         realization=real, error_bound=bound)

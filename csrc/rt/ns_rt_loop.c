@@ -1,0 +1,367 @@
+/* nanoscan reference real-time loop (Linux): a generated controller at a fixed rate.
+ *
+ * Build: see csrc/rt/CMakeLists.txt (the controller is bound at compile time with
+ *   -DNS_RT_PREFIX=<prefix> -DNS_RT_HEADER="\"<prefix>.h\"" -DNS_RT_STAGE_HEADER="\"<prefix>_stage.h\"").
+ *
+ * Each cycle k, paced by absolute deadlines t_k = t_0 + k T on CLOCK_MONOTONIC:
+ *     clock_nanosleep(TIMER_ABSTIME, t_k)        wake-up latency = t_wake - t_k
+ *     io.read_sensors(v)                         v[k]
+ *     r[k] = reference (X triangle, Y still)     sensor volts
+ *     PREFIX_step(r, v, u)                       compute time = its duration
+ *     io.write_drives(u)
+ *     log latency, compute and cycle work (preallocated, locked buffers)
+ * A cycle whose work ends after t_{k+1} is an overrun: the deadlines already past are
+ * skipped (counted as missed) and the loop resumes at the next one, keeping the phase of
+ * the time base; it never bursts through a backlog.
+ * --spin-us U sleeps only to U us before each deadline and polls the clock for the rest:
+ * for kernels or VMs whose timer wake-up latency is a large part of the 25 us period
+ * (one core is then busy; on PREEMPT_RT with isolcpus, plain sleeping is the norm).
+ *
+ * Real-time setup (each step reports clearly when it is not permitted, and the run goes on):
+ *   mlockall(MCL_CURRENT | MCL_FUTURE) and pre-faulted buffers (no page faults in the loop),
+ *   SCHED_FIFO at --priority, optional --cpu affinity. Needs root or CAP_SYS_NICE and
+ *   CAP_IPC_LOCK (or rtprio / memlock limits in /etc/security/limits.conf).
+ *
+ * --replay IN --out OUT runs the simulated backend without sleeping over a reference file
+ * (N x 2 float64 r in sensor volts) and writes N x 8 float64 rows
+ * [pos_x pos_y v_x v_y u_x u_y udac_x udac_y]: the closed loop with the generated code in it.
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <math.h>
+#include <sched.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
+#include <time.h>
+
+#include "ns_rt_io.h"
+#include "ns_rt_sim.h"
+
+#if !defined(NS_RT_PREFIX) || !defined(NS_RT_PREFIX_UPPER) || !defined(NS_RT_HEADER) || !defined(NS_RT_STAGE_HEADER)
+#error "define NS_RT_PREFIX, NS_RT_PREFIX_UPPER, NS_RT_HEADER and NS_RT_STAGE_HEADER (see CMakeLists.txt)"
+#endif
+#include NS_RT_HEADER
+#include NS_RT_STAGE_HEADER
+
+#define NS_RT_CAT_(a, b) a##b
+#define NS_RT_CAT(a, b) NS_RT_CAT_(a, b)
+#define CTRL(name) NS_RT_CAT(NS_RT_PREFIX, name)
+#define CTRLU(name) NS_RT_CAT(NS_RT_PREFIX_UPPER, name)
+#define NS_RT_STR_(x) #x
+#define NS_RT_STR(x) NS_RT_STR_(x)
+
+typedef CTRL(_t) ctrl_t;
+typedef CTRL(_real_t) real_t;
+
+void ns_rt_card_io(ns_rt_io *io);
+
+static int64_t ts_ns(const struct timespec *t) { return (int64_t)t->tv_sec * 1000000000LL + t->tv_nsec; }
+
+static int64_t now_ns(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return ts_ns(&t);
+}
+
+static void ts_add(struct timespec *t, long ns)
+{
+    t->tv_nsec += ns;
+    while (t->tv_nsec >= 1000000000L) {
+        t->tv_nsec -= 1000000000L;
+        t->tv_sec++;
+    }
+}
+
+static int cmp_i64(const void *a, const void *b)
+{
+    int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
+    return (x > y) - (x < y);
+}
+
+/* Percentile q in [0, 1] of a sorted array (nearest rank). */
+static int64_t pct(const int64_t *s, long n, double q)
+{
+    long i;
+    if (n <= 0) return 0;
+    i = (long)ceil(q * (double)n) - 1;
+    if (i < 0) i = 0;
+    if (i >= n) i = n - 1;
+    return s[i];
+}
+
+static void report(const char *what, const char *key, int64_t *a, long n, double unit, const char *uname)
+{
+    qsort(a, (size_t)n, sizeof *a, cmp_i64);
+    printf("%-22s p50 %9.3f  p90 %9.3f  p99 %9.3f  p99.9 %9.3f  max %9.3f %s\n", what,
+           pct(a, n, 0.5) / unit, pct(a, n, 0.9) / unit, pct(a, n, 0.99) / unit, pct(a, n, 0.999) / unit,
+           (double)a[n - 1] / unit, uname);
+    printf("summary %s_p50_ns=%lld %s_p99_ns=%lld %s_max_ns=%lld\n", key, (long long)pct(a, n, 0.5), key,
+           (long long)pct(a, n, 0.99), key, (long long)a[n - 1]);
+}
+
+static void usage(const char *argv0)
+{
+    fprintf(stderr,
+            "usage: %s [--seconds S] [--backend sim|card] [--scan-hz F] [--amp-um A] [--log FILE]\n"
+            "          [--priority P] [--cpu N] [--no-rt] [--spin-us U] [--seed N] [--effects MASK] [--delay 0|1]\n"
+            "       %s --replay IN.bin --out OUT.bin [--seed N] [--effects MASK] [--delay 0|1]\n",
+            argv0, argv0);
+}
+
+static int step_ctrl(ctrl_t *c, const double r[2], const double v[2], double u[2])
+{
+    real_t rr[2], vv[2], uu[2];
+    int st;
+    rr[0] = (real_t)r[0]; rr[1] = (real_t)r[1];
+    vv[0] = (real_t)v[0]; vv[1] = (real_t)v[1];
+    st = CTRL(_step)(c, rr, vv, uu);
+    u[0] = (double)uu[0];
+    u[1] = (double)uu[1];
+    return st;
+}
+
+static int replay(const char *in, const char *out, uint64_t seed, unsigned flags, int delay)
+{
+    static ctrl_t c;
+    ns_rt_sim sim;
+    ns_rt_io io;
+    FILE *fi, *fo;
+    double r[2], row[8], u[2];
+    long k = 0;
+    int st;
+    if (ns_rt_sim_init(&sim, &io, CTRL(_stage_cfg)(), seed, flags, delay) != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: the simulated stage configuration is invalid\n");
+        return 2;
+    }
+    if (io.open(io.ctx, CTRLU(_FS_HZ)) != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: controller rate %g Hz is not the stage's\n", (double)CTRLU(_FS_HZ));
+        return 2;
+    }
+    fi = fopen(in, "rb");
+    fo = fopen(out, "wb");
+    if (!fi || !fo) {
+        fprintf(stderr, "ns_rt_loop: cannot open %s or %s: %s\n", in, out, strerror(errno));
+        return 2;
+    }
+    CTRL(_init)(&c);
+    st = NS_RT_OK;
+    while (fread(r, sizeof(double), 2, fi) == 2) {
+        if ((st = io.read_sensors(io.ctx, row + 2)) != NS_RT_OK) break;
+        row[0] = sim.pos[0];
+        row[1] = sim.pos[1];
+        step_ctrl(&c, r, row + 2, u);
+        row[4] = u[0];
+        row[5] = u[1];
+        row[6] = k > 0 ? sim.u_dac[0] : 0.0;  /* DAC value converted over the previous period */
+        row[7] = k > 0 ? sim.u_dac[1] : 0.0;
+        if ((st = io.write_drives(io.ctx, u)) != NS_RT_OK) break;
+        if (fwrite(row, sizeof(double), 8, fo) != 8) { st = NS_RT_EIO; break; }
+        k++;
+    }
+    fclose(fi);
+    fclose(fo);
+    io.close(io.ctx);
+    ns_rt_sim_free(&sim);
+    if (st != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: replay stopped at sample %ld (status %d)\n", k, st);
+        return 1;
+    }
+    printf("replayed %ld samples\n", k);
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    double seconds = 10.0, scan_hz = 100.0, amp_um = 4.5;
+    const char *backend = "sim", *log_path = NULL, *replay_in = NULL, *replay_out = NULL;
+    int priority = 80, cpu = -1, try_rt = 1, delay = 1, i, st = NS_RT_OK;
+    long spin_ns = 0;
+    uint64_t seed = 0;
+    unsigned flags = NS_FX_ALL & ~NS_FX_DELAY;
+    static ctrl_t c;
+    ns_rt_sim sim;
+    ns_rt_io io;
+    const double fs = CTRLU(_FS_HZ);
+    const long period_ns = (long)llround(1e9 / fs);
+    long n, k, overruns = 0, missed = 0;
+    int64_t *lat, *comp, *work;
+    int locked = 0, fifo = 0;
+    struct timespec next;
+
+    for (i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        const char *val = i + 1 < argc ? argv[i + 1] : NULL;
+        if (!strcmp(a, "--no-rt")) { try_rt = 0; continue; }
+        if (!val) { usage(argv[0]); return 2; }
+        if (!strcmp(a, "--seconds")) seconds = atof(val);
+        else if (!strcmp(a, "--backend")) backend = val;
+        else if (!strcmp(a, "--scan-hz")) scan_hz = atof(val);
+        else if (!strcmp(a, "--amp-um")) amp_um = atof(val);
+        else if (!strcmp(a, "--log")) log_path = val;
+        else if (!strcmp(a, "--priority")) priority = atoi(val);
+        else if (!strcmp(a, "--cpu")) cpu = atoi(val);
+        else if (!strcmp(a, "--seed")) seed = strtoull(val, NULL, 10);
+        else if (!strcmp(a, "--effects")) flags = (unsigned)strtoul(val, NULL, 0);
+        else if (!strcmp(a, "--delay")) delay = atoi(val);
+        else if (!strcmp(a, "--spin-us")) spin_ns = (long)llround(atof(val) * 1e3);
+        else if (!strcmp(a, "--replay")) replay_in = val;
+        else if (!strcmp(a, "--out")) replay_out = val;
+        else { usage(argv[0]); return 2; }
+        i++;
+    }
+    if (replay_in || replay_out) {
+        if (!replay_in || !replay_out) { usage(argv[0]); return 2; }
+        return replay(replay_in, replay_out, seed, flags, delay);
+    }
+    if (!(seconds > 0 && seconds <= 3600)) {
+        fprintf(stderr, "ns_rt_loop: --seconds must be in (0, 3600]; got %g\n", seconds);
+        return 2;
+    }
+    if (!(priority >= 1 && priority <= 99)) {
+        fprintf(stderr, "ns_rt_loop: --priority must be in [1, 99]; got %d\n", priority);
+        return 2;
+    }
+    n = (long)llround(seconds * fs);
+
+    if (!strcmp(backend, "sim")) {
+        if (ns_rt_sim_init(&sim, &io, CTRL(_stage_cfg)(), seed, flags, delay) != NS_RT_OK) {
+            fprintf(stderr, "ns_rt_loop: the simulated stage configuration is invalid\n");
+            return 2;
+        }
+    } else if (!strcmp(backend, "card")) {
+        ns_rt_card_io(&io);
+    } else {
+        fprintf(stderr, "ns_rt_loop: --backend must be sim or card; got '%s'\n", backend);
+        return 2;
+    }
+
+    lat = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
+    comp = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
+    work = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
+    if (!lat || !comp || !work) {
+        fprintf(stderr, "ns_rt_loop: cannot allocate the log for %ld cycles\n", n);
+        return 2;
+    }
+    if (try_rt) {
+        if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0) locked = 1;
+        else
+            printf("note: memory NOT locked (mlockall: %s); page faults may add latency. "
+                   "Run as root, or grant CAP_IPC_LOCK / raise 'memlock' in limits.conf.\n", strerror(errno));
+        if (cpu >= 0) {
+            cpu_set_t set;
+            CPU_ZERO(&set);
+            CPU_SET(cpu, &set);
+            if (sched_setaffinity(0, sizeof set, &set) != 0)
+                printf("note: cannot pin to CPU %d (%s)\n", cpu, strerror(errno));
+        }
+        {
+            struct sched_param sp;
+            memset(&sp, 0, sizeof sp);
+            sp.sched_priority = priority;
+            if (sched_setscheduler(0, SCHED_FIFO, &sp) == 0) fifo = 1;
+            else
+                printf("note: SCHED_FIFO NOT permitted (%s): running under SCHED_OTHER, so the latencies "
+                       "below are not real-time figures. Run as root, or grant CAP_SYS_NICE / 'rtprio' in "
+                       "limits.conf.\n", strerror(errno));
+        }
+    }
+    /* pre-fault every page the loop touches */
+    memset(lat, 0, sizeof(int64_t) * (size_t)n);
+    memset(comp, 0, sizeof(int64_t) * (size_t)n);
+    memset(work, 0, sizeof(int64_t) * (size_t)n);
+
+    if ((st = io.open(io.ctx, fs)) != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: backend %s: open failed (status %d%s)\n", io.name, st,
+                st == NS_RT_ENOTIMPL ? ": fill in csrc/rt/ns_rt_card.c for your converter card" : "");
+        return 1;
+    }
+    CTRL(_init)(&c);
+    printf("ns_rt_loop: controller %s (%s, %d states), backend %s, %.0f Hz, %.3g s = %ld cycles\n",
+           NS_RT_STR(NS_RT_PREFIX), CTRLU(_SINGLE) ? "float32" : "float64", (int)CTRLU(_NX), io.name, fs,
+           seconds, n);
+    printf("scheduling: %s; memory: %s\n", fifo ? "SCHED_FIFO" : "SCHED_OTHER", locked ? "locked" : "not locked");
+
+    {
+        const double ax = amp_um * 1e-6 / CTRLU(_SENSOR_GAIN_X_M_PER_V);
+        const double per = fs / scan_hz;
+        double r[2] = {0.0, 0.0}, v[2], u[2];
+        clock_gettime(CLOCK_MONOTONIC, &next);
+        ts_add(&next, 1000000L);   /* start 1 ms from now */
+        for (k = 0; k < n; k++) {
+            int64_t t_dead, t_wake, t0, t1, t_end;
+            double ph;
+            t_dead = ts_ns(&next);
+            if (spin_ns > 0) {
+                /* sleep to spin_ns before the deadline, then poll the clock up to it */
+                struct timespec early = next;
+                early.tv_nsec -= spin_ns % 1000000000L;
+                early.tv_sec -= spin_ns / 1000000000L;
+                if (early.tv_nsec < 0) { early.tv_nsec += 1000000000L; early.tv_sec--; }
+                if (ts_ns(&early) > now_ns())
+                    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &early, NULL) == EINTR) { }
+                while ((t_wake = now_ns()) < t_dead) { }
+            } else {
+                while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL) == EINTR) { }
+                t_wake = now_ns();
+            }
+            if ((st = io.read_sensors(io.ctx, v)) != NS_RT_OK) break;
+            ph = fmod((double)k / per, 1.0);
+            r[0] = ax * (ph < 0.5 ? 4.0 * ph - 1.0 : 3.0 - 4.0 * ph);
+            t0 = now_ns();
+            step_ctrl(&c, r, v, u);
+            t1 = now_ns();
+            if ((st = io.write_drives(io.ctx, u)) != NS_RT_OK) break;
+            t_end = now_ns();
+            lat[k] = t_wake - t_dead;
+            comp[k] = t1 - t0;
+            work[k] = t_end - t_wake;
+            ts_add(&next, period_ns);
+            if (t_end > ts_ns(&next)) {
+                /* overrun: skip the deadlines already past (keep the phase of the time base) */
+                const int64_t late = t_end - ts_ns(&next);
+                const long skip = (long)(late / period_ns) + 1;
+                overruns++;
+                missed += skip;
+                ts_add(&next, skip * period_ns);
+            }
+        }
+        if (st != NS_RT_OK) {
+            double zero[2] = {0.0, 0.0};
+            io.write_drives(io.ctx, zero);
+            fprintf(stderr, "ns_rt_loop: backend %s failed at cycle %ld (status %d); drives set to 0 V\n",
+                    io.name, k, st);
+        }
+    }
+    io.close(io.ctx);
+    if (log_path) {
+        FILE *f = fopen(log_path, "w");
+        if (f) {
+            fprintf(f, "k,latency_ns,compute_ns,work_ns\n");
+            for (i = 0; i < k; i++) fprintf(f, "%d,%lld,%lld,%lld\n", i, (long long)lat[i], (long long)comp[i],
+                                          (long long)work[i]);
+            fclose(f);
+        } else {
+            fprintf(stderr, "ns_rt_loop: cannot write %s: %s\n", log_path, strerror(errno));
+        }
+    }
+    if (k > 0) {
+        report("wake-up latency [us]", "latency", lat, k, 1e3, "us");
+        report("step compute [ns]", "compute", comp, k, 1.0, "ns");
+        report("cycle work [us]", "work", work, k, 1e3, "us");
+        printf("overruns: %ld of %ld cycles ended after the next deadline; %ld deadlines skipped\n", overruns, k,
+               missed);
+        printf("summary cycles=%ld overruns=%ld missed=%ld fifo=%d locked=%d\n", k, overruns, missed, fifo, locked);
+        if (!strcmp(io.name, "sim"))
+            printf("stage at the end: x %.4g um, y %.4g um; DAC/actuator saturated samples x %ld, y %ld\n",
+                   sim.pos[0] * 1e6, sim.pos[1] * 1e6, sim.saturated[0], sim.saturated[1]);
+    }
+    if (!strcmp(io.name, "sim")) ns_rt_sim_free(&sim);
+    free(lat);
+    free(comp);
+    free(work);
+    return st == NS_RT_OK ? 0 : 1;
+}

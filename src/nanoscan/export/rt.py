@@ -1,0 +1,142 @@
+"""Build and run the reference real-time loop (csrc/rt) from Python: tests, benchmarks, checks.
+
+``build_rt(gen_dir, prefix, csrc_dir)`` compiles csrc/rt with the generated controller and
+stage (``nanoscan export-c --sim-stage``) and the C core, with the same strict flags as the
+exported code. ``RtLoop.replay(reference_v)`` runs the closed loop offline (no sleeping) and
+returns the trajectories; ``RtLoop.run(seconds)`` runs it in real time and parses the
+latency and compute-time percentiles it prints.
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nanoscan.export.harness import STRICT_FLAGS, find_cc
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """Closed-loop trajectories of a replay, (N, 2) each: true position [m], ADC [V], controller output [V]."""
+
+    position: np.ndarray
+    measured_v: np.ndarray
+    control: np.ndarray
+    dac: np.ndarray
+
+
+@dataclass(frozen=True)
+class RtRun:
+    """Percentiles [ns] printed by a real-time run, and how it was scheduled."""
+
+    latency_ns: dict       # p50, p99, max
+    compute_ns: dict
+    work_ns: dict
+    cycles: int
+    overruns: int
+    missed: int
+    fifo: bool
+    locked: bool
+    stdout: str
+
+
+@dataclass(frozen=True)
+class RtLoop:
+    """A compiled ``ns_rt_loop`` executable."""
+
+    exe: Path
+
+    def replay(self, reference_v, *, seed: int = 0, flags: int | None = None, delay: bool = True) -> ReplayResult:
+        """Return the ``ReplayResult`` of the closed loop over ``reference_v`` (N, 2) sensor volts."""
+        ref = np.ascontiguousarray(np.asarray(reference_v, dtype="<f8"))
+        if ref.ndim != 2 or ref.shape[1] != 2:
+            raise ValueError(f"reference_v must have shape (N, 2); got {ref.shape}")
+        with tempfile.TemporaryDirectory() as td:
+            fi, fo = Path(td) / "r.bin", Path(td) / "o.bin"
+            ref.tofile(fi)
+            cmd = [str(self.exe), "--replay", str(fi), "--out", str(fo), "--seed", str(int(seed)),
+                   "--delay", "1" if delay else "0"]
+            if flags is not None:
+                cmd += ["--effects", str(int(flags))]
+            subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=900)
+            out = np.fromfile(fo, dtype="<f8").reshape(-1, 8)
+        return ReplayResult(position=out[:, 0:2], measured_v=out[:, 2:4], control=out[:, 4:6], dac=out[:, 6:8])
+
+    def run(self, seconds: float = 10.0, *, extra=()) -> RtRun:
+        """Return the ``RtRun`` of a real-time run of ``seconds`` on the simulated backend."""
+        p = subprocess.run([str(self.exe), "--seconds", repr(float(seconds)), *extra], check=True,
+                           capture_output=True, text=True, timeout=seconds * 4 + 120)
+        vals = {}
+        for m in re.finditer(r"(\w+)=(-?\d+)", "\n".join(l for l in p.stdout.splitlines() if l.startswith("summary"))):
+            vals[m.group(1)] = int(m.group(2))
+
+        def grab(key):
+            return {q: vals[f"{key}_{q}_ns"] for q in ("p50", "p99", "max")}
+
+        return RtRun(latency_ns=grab("latency"), compute_ns=grab("compute"), work_ns=grab("work"),
+                     cycles=vals["cycles"], overruns=vals["overruns"], missed=vals["missed"], fifo=bool(vals["fifo"]),
+                     locked=bool(vals["locked"]), stdout=p.stdout)
+
+
+def build_rt(gen_dir, prefix: str, csrc_dir, out_dir=None, *, opt: str = "-O2") -> RtLoop:
+    """Return the ``RtLoop`` compiled from csrc/rt, the C core and the generated sources in ``gen_dir``."""
+    cc = find_cc()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC, or install gcc)")
+    gen_dir, csrc_dir = Path(gen_dir), Path(csrc_dir)
+    out_dir = Path(out_dir) if out_dir is not None else gen_dir
+    for f in (gen_dir / f"{prefix}.c", gen_dir / f"{prefix}_stage.c", csrc_dir / "rt" / "ns_rt_loop.c"):
+        if not f.exists():
+            raise FileNotFoundError(f"{f} not found (export with --sim-stage; csrc_dir is the repository's csrc/)")
+    srcs = [csrc_dir / "rt" / n for n in ("ns_rt_loop.c", "ns_rt_sim.c", "ns_rt_card.c")]
+    srcs += sorted((csrc_dir / "src").glob("*.c"))
+    srcs += [gen_dir / f"{prefix}.c", gen_dir / f"{prefix}_stage.c"]
+    exe = out_dir / f"{prefix}_rt_loop"
+    # the loop itself needs POSIX/GNU APIs (it defines _GNU_SOURCE); -pedantic stays off for it
+    flags = [f for f in STRICT_FLAGS if f != "-pedantic"]
+    cmd = [cc, *flags, opt, "-I", str(csrc_dir / "include"), "-I", str(csrc_dir / "rt"), "-I", str(gen_dir),
+           f"-DNS_RT_PREFIX={prefix}", f"-DNS_RT_PREFIX_UPPER={prefix.upper()}",
+           f'-DNS_RT_HEADER="{prefix}.h"', f'-DNS_RT_STAGE_HEADER="{prefix}_stage.h"',
+           *map(str, srcs), "-o", str(exe), "-lm"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"building the RT loop failed:\n{' '.join(cmd)}\n{p.stderr}")
+    return RtLoop(exe=exe)
+
+
+@dataclass(frozen=True)
+class ReplayScan:
+    """A raster scan run through the compiled loop: its metrics and trajectories."""
+
+    metrics: object          # nanoscan.scan.ScanMetrics
+    replay: ReplayResult
+    lead_in_samples: int
+
+
+def replay_scan(loop: RtLoop, stage, *, rate_hz: float = 100.0, lines: int = 256, range_m: float = 10e-6,
+                seed: int = 0, lead_in_s: float = 0.05) -> ReplayScan:
+    """Return the ``ReplayScan`` of the raster ``nanoscan.scan.run_scan`` would scan, all effects on.
+
+    The reference (lead-in from rest, then the raster) is built exactly as ``run_scan`` builds
+    it; the loop runs the generated controller against the same C stage with the same seed,
+    so the two differ only by the controller implementation.
+    """
+    from types import SimpleNamespace
+
+    from nanoscan.scan.metrics import scan_metrics
+    from nanoscan.scan.run import lead_in, make_raster
+    from nanoscan.sim.core import EFFECTS
+
+    r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs=stage.fs)
+    pre = lead_in(r.reference[0], stage.fs, lead_in_s)
+    ref = np.vstack([pre, r.reference])
+    sg = np.array([stage.sensor_gain("x"), stage.sensor_gain("y")])
+    flags = (1 << len(EFFECTS)) - 1
+    rep = loop.replay(ref / sg, seed=seed, flags=flags, delay=True)      # "delay" is among the effects
+    k0 = pre.shape[0]
+    m = scan_metrics(SimpleNamespace(position=rep.position[k0:], measured=rep.measured_v[k0:] * sg), r)
+    return ReplayScan(metrics=m, replay=rep, lead_in_samples=k0)

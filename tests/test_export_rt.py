@@ -1,0 +1,101 @@
+"""The reference real-time loop (csrc/rt) with the generated controller in it.
+
+Oracle for the closed loop: ``nanoscan.scan.run_scan`` / ``nanoscan.sim.simulate``, which
+run the design's own (A, B, C, D) through the C core's dense state space (ns_ss) against
+the same C stage with the same seed. The comparison isolates the generated controller
+(realization, float32, saturation logic) and the loop's sample ordering; it says nothing
+about how well the stage model matches the paper's hardware.
+"""
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nanoscan.stage as st
+from nanoscan.export import examples, export_c
+from nanoscan.export.harness import find_cc
+from nanoscan.export.rt import build_rt, replay_scan
+
+pytestmark = pytest.mark.skipif(find_cc() is None, reason="no C compiler (gcc/cc) on PATH: cannot build csrc/rt")
+
+CSRC = Path(__file__).resolve().parents[1] / "csrc"
+
+
+@pytest.fixture(scope="module")
+def stage():
+    return st.load("yong2009")
+
+
+@pytest.fixture(scope="module")
+def ctrl():
+    return examples.notch_integral(ki=1500.0)
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["float64", "float32"])
+def loop(request, ctrl, stage, tmp_path_factory):
+    d = tmp_path_factory.mktemp("rt64" if not request.param else "rt32")
+    export_c(ctrl, d, prefix="kc", single=request.param, stage=stage, sim_stage=True)
+    return request.param, build_rt(d, "kc", CSRC)
+
+
+def test_replay_of_float64_export_reproduces_the_python_simulator(loop, ctrl, stage):
+    from nanoscan.scan.run import run_scan
+
+    single, rt = loop
+    if single:
+        pytest.skip("trajectory identity is a float64 property; float32 is checked on the scan figures")
+    py = run_scan(stage, ctrl, rate_hz=100.0, lines=16, seed=3)
+    c = replay_scan(rt, stage, rate_hz=100.0, lines=16, seed=3)
+    pos = c.replay.position[c.lead_in_samples:]
+    scale = np.abs(py.position).max()
+    assert np.abs(pos - py.position).max() <= 1e-12 * scale
+    # the DAC value over period k (py.control[k]) is reported by the replay at sample k + 1
+    dac = c.replay.dac[c.lead_in_samples + 1:]
+    assert np.abs(dac - py.control[:-1]).max() <= 1e-12
+
+
+@pytest.mark.parametrize("rate_hz", [40.0, 60.0, 100.0])       # Table 1's scan rates
+def test_closed_loop_scan_with_generated_controller_gives_same_table1_figures_within_1pct(loop, ctrl, stage, rate_hz):
+    from nanoscan.scan.run import run_scan
+
+    _, rt = loop
+    py = run_scan(stage, ctrl, rate_hz=rate_hz, seed=1).metrics
+    c = replay_scan(rt, stage, rate_hz=rate_hz, seed=1).metrics
+    for name in ("y_line_rms_measured", "y_line_rms_true", "x_rms_true", "x_rms_measured"):
+        a, b = getattr(py, name), getattr(c, name)
+        assert abs(b - a) <= 0.01 * abs(a), f"{name}: python {a * 1e9:.4f} nm, generated C {b * 1e9:.4f} nm"
+
+
+def test_rt_loop_runs_at_40khz_and_reports_percentiles(loop):
+    single, rt = loop
+    run = rt.run(0.2, extra=("--no-rt",))
+    assert run.cycles == 8000
+    assert 0 < run.compute_ns["p50"] <= run.compute_ns["p99"] <= run.compute_ns["max"]
+    assert 0 <= run.latency_ns["p50"] <= run.latency_ns["p99"] <= run.latency_ns["max"]
+    assert ("float32" if single else "float64") in run.stdout
+    assert "wake-up latency" in run.stdout and "step compute" in run.stdout
+
+
+def test_rt_loop_logs_every_cycle(loop, tmp_path):
+    _, rt = loop
+    log = tmp_path / "log.csv"
+    rt.run(0.05, extra=("--no-rt", "--log", str(log)))
+    data = np.loadtxt(log, delimiter=",", skiprows=1)
+    assert data.shape == (2000, 4) and np.array_equal(data[:, 0], np.arange(2000))
+    assert np.all(data[:, 2] > 0)
+
+
+def test_card_backend_refuses_to_run_until_filled_in(loop):
+    _, rt = loop
+    p = subprocess.run([str(rt.exe), "--backend", "card", "--seconds", "0.01", "--no-rt"],
+                       capture_output=True, text=True)
+    assert p.returncode == 1 and "ns_rt_card.c" in p.stderr
+
+
+def test_rt_loop_rejects_bad_arguments(loop):
+    _, rt = loop
+    p = subprocess.run([str(rt.exe), "--seconds", "0"], capture_output=True, text=True)
+    assert p.returncode == 2 and "--seconds must be in (0, 3600]; got 0" in p.stderr
+    p = subprocess.run([str(rt.exe), "--backend", "usb"], capture_output=True, text=True)
+    assert p.returncode == 2 and "--backend must be sim or card; got 'usb'" in p.stderr
