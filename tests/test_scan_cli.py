@@ -63,6 +63,7 @@ def test_closed_loop_scan_prints_a_table(tmp_path):
         (["--lines", "0"], "lines must be an integer in [1, 65536]; got 0"),
         (["--range", "30e-6"], "range_m must be in (0, 2e-05] m"),
         (["--disable", "friction"], "--disable: unknown effect 'friction'"),
+        (["--lead-in", "-1"], "lead_in_s must be in [0, 10] s; got -1.0"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path, args, match):

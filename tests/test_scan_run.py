@@ -91,6 +91,7 @@ def test_save_and_load_round_trip(stage, tmp_path):
     np.testing.assert_array_equal(back.reference, res.reference)
     assert back.metrics == res.metrics
     assert back.loop == "open" and back.stage_name == "yong2009"
+    assert back.effects == res.effects and set(back.effects) == set(EFFECTS)
     assert [p.name for p in path.parent.iterdir()] == ["scan.npz"]     # no temporary left
 
 

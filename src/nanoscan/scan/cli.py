@@ -45,7 +45,7 @@ def _scan(args) -> int:
     ctrl = load_controller_arg(args.controller)
     effects = parse_effects(args.disable)
     res = run_scan(stage, ctrl, rate_hz=args.rate, lines=args.lines, range_m=args.range, seed=args.seed,
-                   effects=effects, shape=args.shape)
+                   effects=effects, shape=args.shape, lead_in_s=args.lead_in)
     out = Path(args.out)
     save_scan(res, out)
     figs = []
@@ -92,6 +92,8 @@ def register(subparsers) -> None:
     p.add_argument("--range", type=float, default=10e-6, help="scan range in metres (default 10e-6)")
     p.add_argument("--shape", choices=("triangle", "smoothed"), default="triangle", help="X waveform")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--lead-in", type=float, default=0.05, metavar="S",
+                   help="approach from rest to the start corner and hold, in s, before the raster (default 0.05)")
     p.add_argument("--disable", action="append", metavar="EFFECT",
                    help="switch a simulator effect off (repeatable or comma-separated: hysteresis, creep, ...)")
     p.add_argument("--out", default="scan.npz", help="NPZ file of the time series (default scan.npz)")

@@ -160,7 +160,7 @@ def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256
     return ScanResult(raster=r, metrics=metrics, t=r.t, position=pos, measured=meas, control=ctrl,
                       saturated_samples=np.asarray(sim.saturated_samples, dtype=np.int64),
                       loop="open" if controller is None else "closed", stage_name=stage.name, seed=int(seed),
-                      effects=dict(effects) if isinstance(effects, dict) else ({} if effects is None else {"effects": list(effects)}),
+                      effects=dict(sim.effects) if isinstance(getattr(sim, "effects", None), dict) else {},
                       lead_in_samples=k0)
 
 
