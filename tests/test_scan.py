@@ -117,7 +117,7 @@ def test_perfect_tracking_scores_zero():
     r = raster(lines=8, rate_hz=100)
     m = scan_metrics(FakeSim(r.reference.copy(), r.reference.copy()), r)
     assert isinstance(m, ScanMetrics)
-    for name in ("y_line_rms", "y_ref_rms", "x_rms", "y_line_peak", "y_peak", "x_peak"):
+    for name in ("y_line_rms", "y_ref_rms", "x_rms", "y_peak", "y_ref_peak", "x_peak"):
         # round-off of the per-line mean only: 1e-18 m = 1e-9 nm
         assert getattr(m, f"{name}_measured") < 1e-18
         assert getattr(m, f"{name}_true") < 1e-18
@@ -141,9 +141,9 @@ def test_line_rms_ignores_line_offsets_but_ref_rms_counts_them():
     pos[:, 1] += pattern
     m = scan_metrics(FakeSim(position=pos, measured=r.reference.copy()), r)
     assert m.y_line_rms_true == pytest.approx(a, rel=1e-9)
-    assert m.y_line_peak_true == pytest.approx(a, rel=1e-9)
+    assert m.y_peak_true == pytest.approx(a, rel=1e-9)
     assert m.y_ref_rms_true == pytest.approx(np.sqrt(a**2 + np.mean(offsets**2)), rel=1e-9)
-    assert m.y_peak_true == pytest.approx(np.max(np.abs(offsets)) + a, rel=1e-9)
+    assert m.y_ref_peak_true == pytest.approx(np.max(np.abs(offsets)) + a, rel=1e-9)
     assert m.y_line_rms_measured < 1e-18     # round-off of the per-line mean only
 
 

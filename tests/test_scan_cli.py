@@ -37,7 +37,7 @@ def test_open_loop_scan_prints_json_and_writes_npz_and_figures(tmp_path):
     assert doc["loop"] == "open" and doc["samples"] == 6400
     m = doc["metrics_nm"]
     for key in ("y_line_rms_measured_nm", "y_line_rms_true_nm", "x_rms_measured_nm", "x_rms_true_nm",
-                "y_line_peak_measured_nm", "x_peak_true_nm"):
+                "y_peak_measured_nm", "x_peak_true_nm"):
         assert key in m and m[key] > 0
     assert out.exists()
     for fig in ("scan_raster.png", "scan_traces.png"):

@@ -67,8 +67,8 @@ def _scan(args) -> int:
           f"({r.n_samples} samples, lines {r.pitch_m * 1e9:.1f} nm apart, {args.shape})")
     print(f"  window: X reference in the central {r.central_fraction * 100:g} % ({m['samples_used']} samples)")
     print(f"  {'[nm]':28s} {'sensor':>9s} {'true':>9s}")
-    rows = [("Y line RMS (Table 1)", "y_line_rms"), ("Y line peak", "y_line_peak"),
-            ("Y vs reference RMS", "y_ref_rms"), ("Y vs reference peak", "y_peak"),
+    rows = [("Y line RMS (Table 1)", "y_line_rms"), ("Y line peak", "y_peak"),
+            ("Y vs reference RMS", "y_ref_rms"), ("Y vs reference peak", "y_ref_peak"),
             ("X tracking RMS", "x_rms"), ("X tracking peak", "x_peak")]
     for label, key in rows:
         print(f"  {label:28s} {m[key + '_measured_nm']:9.2f} {m[key + '_true_nm']:9.2f}")

@@ -23,12 +23,12 @@ class ScanMetrics:
     ----------
     y_line_rms_measured, y_line_rms_true : float
         RMS deviation of Y from each line's own mean over the window (Table 1's figure).
-    y_line_peak_measured, y_line_peak_true : float
+    y_peak_measured, y_peak_true : float
         Largest absolute deviation of Y from its line's mean over the window.
     y_ref_rms_measured, y_ref_rms_true : float
         RMS deviation of Y from the staircase reference over the window (line offsets,
         i.e. creep/drift of the whole line, included).
-    y_peak_measured, y_peak_true : float
+    y_ref_peak_measured, y_ref_peak_true : float
         Largest absolute deviation of Y from the staircase reference over the window.
     x_rms_measured, x_rms_true : float
         RMS X tracking error (reference minus position) over the window.
@@ -42,12 +42,12 @@ class ScanMetrics:
 
     y_line_rms_measured: float
     y_line_rms_true: float
-    y_line_peak_measured: float
-    y_line_peak_true: float
-    y_ref_rms_measured: float
-    y_ref_rms_true: float
     y_peak_measured: float
     y_peak_true: float
+    y_ref_rms_measured: float
+    y_ref_rms_true: float
+    y_ref_peak_measured: float
+    y_ref_peak_true: float
     x_rms_measured: float
     x_rms_true: float
     x_peak_measured: float
@@ -123,9 +123,9 @@ def scan_metrics(sim_result, raster: Raster, *, skip_lines: int = 0) -> ScanMetr
         y_ref_err = arr[:, 1] - ref[:, 1]
         x_err = ref[:, 0] - arr[:, 0]
         out[f"y_line_rms_{tag}"] = float(np.sqrt(np.mean(y_dev**2)))
-        out[f"y_line_peak_{tag}"] = float(np.max(np.abs(y_dev)))
+        out[f"y_peak_{tag}"] = float(np.max(np.abs(y_dev)))
         out[f"y_ref_rms_{tag}"] = float(np.sqrt(np.mean(y_ref_err**2)))
-        out[f"y_peak_{tag}"] = float(np.max(np.abs(y_ref_err)))
+        out[f"y_ref_peak_{tag}"] = float(np.max(np.abs(y_ref_err)))
         out[f"x_rms_{tag}"] = float(np.sqrt(np.mean(x_err**2)))
         out[f"x_peak_{tag}"] = float(np.max(np.abs(x_err)))
     return ScanMetrics(lines_used=int(np.unique(line).size), samples_used=int(window.sum()), **out)
