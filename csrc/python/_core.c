@@ -8,6 +8,7 @@
 #include <Python.h>
 #include <string.h>
 #include "nanoscan/ns_common.h"
+#include "nanoscan/ns_modal.h"
 #include "nanoscan/ns_rng.h"
 #include "nanoscan/ns_sim.h"
 #include "nanoscan/ns_ss.h"
@@ -166,7 +167,8 @@ static int fill_ss(views *vs, PyObject *t, ns_ss *ss, double *mem) {
     int nx, nu, ny, hess;
     PyObject *A, *B, *C, *D;
     const double *a = NULL, *b = NULL, *c = NULL, *dd;
-    if (!PyArg_ParseTuple(t, "iiiOOOOp", &nx, &nu, &ny, &A, &B, &C, &D, &hess)) return -1;
+    const char *kind;
+    if (!PyArg_ParseTuple(t, "siiiOOOOp", &kind, &nx, &nu, &ny, &A, &B, &C, &D, &hess)) return -1;
     if (nx < 0 || nx > 100000 || nu < 1 || nu > 2 || ny < 1 || ny > 2) { PyErr_SetString(PyExc_ValueError, "bad controller sizes"); return -1; }
     if (nx > 0) {
         if (!(a = get_buf(vs, A, "controller A", 'd', (Py_ssize_t)nx * nx, 0))) return -1;
@@ -181,9 +183,36 @@ static int fill_ss(views *vs, PyObject *t, ns_ss *ss, double *mem) {
     return 0;
 }
 
-static Py_ssize_t ctrl_nx(PyObject *t) {
-    if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) != 8) return -1;
-    return PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 0));
+/* Modal tuple ("modal", n1, n2, coef, d) -> ns_modal; state from `mem` (n1 + 2 n2 doubles). */
+static int fill_modal(views *vs, PyObject *t, ns_modal *m, double *mem) {
+    const char *kind;
+    int n1, n2;
+    PyObject *co;
+    double d;
+    const double *coef = NULL;
+    if (!PyArg_ParseTuple(t, "siiOd", &kind, &n1, &n2, &co, &d)) return -1;
+    if (n1 < 0 || n2 < 0 || n1 > 100000 || n2 > 100000) { PyErr_SetString(PyExc_ValueError, "bad modal sizes"); return -1; }
+    if (n1 + n2 > 0 && !(coef = get_buf(vs, co, "modal coef", 'd', 3 * (Py_ssize_t)n1 + 8 * (Py_ssize_t)n2, 0))) return -1;
+    if (ns_modal_init(m, n1, n2, coef, d, mem) != NS_OK) { PyErr_SetString(PyExc_ValueError, "ns_modal_init failed"); return -1; }
+    return 0;
+}
+
+/* Number of state doubles a controller tuple needs (2 nx for ss, n1 + 2 n2 for modal), -1 if malformed. */
+static Py_ssize_t ctrl_mem(PyObject *t, int *is_modal) {
+    PyObject *k;
+    const char *kind;
+    if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) < 1) return -1;
+    k = PyTuple_GET_ITEM(t, 0);
+    if (!PyUnicode_Check(k) || !(kind = PyUnicode_AsUTF8(k))) return -1;
+    if (strcmp(kind, "ss") == 0 && PyTuple_GET_SIZE(t) == 9) {
+        *is_modal = 0;
+        return 2 * PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 1));
+    }
+    if (strcmp(kind, "modal") == 0 && PyTuple_GET_SIZE(t) == 5) {
+        *is_modal = 1;
+        return PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 1)) + 2 * PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 2));
+    }
+    return -1;
 }
 
 PyDoc_STRVAR(sim_run_doc,
@@ -201,6 +230,8 @@ static PyObject *core_sim_run(PyObject *self, PyObject *args) {
     ns_stage_cfg cfg;
     ns_stage st;
     ns_ss ks[2];
+    ns_modal ms[2];
+    int modal0 = 0, modal1 = 0;
     ns_loop loop;
     ns_sim_stats stats;
     const double *r = NULL, *uff = NULL;
@@ -222,17 +253,27 @@ static PyObject *core_sim_run(PyObject *self, PyObject *args) {
     if (!(ud = get_buf(&vs, co, "u_dac", 'd', 2 * n, 1))) goto done;
     nk = PyTuple_GET_SIZE(ctrl);
     if (nk > 2) { PyErr_SetString(PyExc_ValueError, "ctrl must hold 0, 1 or 2 controllers"); goto done; }
-    if (nk >= 1 && (kx0 = ctrl_nx(PyTuple_GET_ITEM(ctrl, 0))) < 0) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "bad controller tuple"); goto done; }
-    if (nk == 2 && (kx1 = ctrl_nx(PyTuple_GET_ITEM(ctrl, 1))) < 0) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "bad controller tuple"); goto done; }
+    if (nk >= 1 && (kx0 = ctrl_mem(PyTuple_GET_ITEM(ctrl, 0), &modal0)) < 0) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "bad controller tuple"); goto done; }
+    if (nk == 2 && (kx1 = ctrl_mem(PyTuple_GET_ITEM(ctrl, 1), &modal1)) < 0) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "bad controller tuple"); goto done; }
+    if ((nk == 1 && modal0) || (nk == 2 && modal0 != modal1)) { PyErr_SetString(PyExc_ValueError, "modal controllers must be a per-axis pair"); goto done; }
     wl = ns_stage_work_len(&cfg);
     work = PyMem_Malloc(wl * sizeof(double));
-    kmem = PyMem_Malloc((size_t)(2 * (kx0 + kx1) + 1) * sizeof(double));
+    kmem = PyMem_Malloc((size_t)(kx0 + kx1 + 1) * sizeof(double));
     if (!work || !kmem) { PyErr_NoMemory(); goto done; }
     memset(&loop, 0, sizeof loop);
     loop.delay = (flags & NS_FX_DELAY) != 0;
-    if (nk >= 1 && fill_ss(&vs, PyTuple_GET_ITEM(ctrl, 0), &ks[0], kmem)) goto done;
-    if (nk == 2 && fill_ss(&vs, PyTuple_GET_ITEM(ctrl, 1), &ks[1], kmem + 2 * kx0)) goto done;
-    if (nk == 1) {
+    if (nk == 2 && modal0) {
+        if (fill_modal(&vs, PyTuple_GET_ITEM(ctrl, 0), &ms[0], kmem)) goto done;
+        if (fill_modal(&vs, PyTuple_GET_ITEM(ctrl, 1), &ms[1], kmem + kx0)) goto done;
+        loop.mx = &ms[0];
+        loop.my = &ms[1];
+    } else {
+        if (nk >= 1 && fill_ss(&vs, PyTuple_GET_ITEM(ctrl, 0), &ks[0], kmem)) goto done;
+        if (nk == 2 && fill_ss(&vs, PyTuple_GET_ITEM(ctrl, 1), &ks[1], kmem + kx0)) goto done;
+    }
+    if (nk == 2 && modal0) {
+        /* bound above */
+    } else if (nk == 1) {
         if (ks[0].nu != 2 || ks[0].ny != 2) { PyErr_SetString(PyExc_ValueError, "a single controller must be 2x2"); goto done; }
         loop.kxy = &ks[0];
     } else if (nk == 2) {
@@ -296,7 +337,22 @@ static PyObject *core_rand_u64(PyObject *self, PyObject *args) {
     return lst;
 }
 
+static PyObject *core_stage_work_len(PyObject *self, PyObject *args) {
+    PyObject *cfgd;
+    views vs;
+    ns_stage_cfg cfg;
+    size_t n;
+    (void)self;
+    vs.n = 0;
+    if (!PyArg_ParseTuple(args, "O!", &PyDict_Type, &cfgd)) return NULL;
+    if (fill_stage(&vs, cfgd, &cfg)) { views_release(&vs); return NULL; }
+    n = ns_stage_work_len(&cfg);
+    views_release(&vs);
+    return PyLong_FromSize_t(n);
+}
+
 static PyMethodDef core_methods[] = {
+    {"stage_work_len", core_stage_work_len, METH_VARARGS, "stage_work_len(cfg): ns_stage_work_len of the cfg dict."},
     {"version", core_version, METH_NOARGS, "Version of the C core."},
     {"sim_run", core_sim_run, METH_VARARGS, sim_run_doc},
     {"randn", core_randn, METH_VARARGS, "randn(seed, out): fill float64 buffer out with N(0,1) (ziggurat, xoshiro256**)."},

@@ -1,11 +1,19 @@
+/* GCC's -O3 vectorizers pack the short fixed-shape recursions of the step paths into
+ * shuffles and spills that cost more than they save (yong2009 stage, measured: 56 -> 37 ns
+ * per sample without them); the step paths are therefore compiled without them. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("no-tree-vectorize")
+#endif
 #include <math.h>
 #include "nanoscan/ns_sim.h"
+#include "ns_modal_impl.h"
 #include "ns_ss_impl.h"
 #include "ns_stage_impl.h"
 
 ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const double *uff, size_t n,
                      double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats) {
     ns_ss *kx = NULL, *ky = NULL, *kxy = NULL;
+    ns_modal *mx = NULL, *my = NULL;
     int delay = 0, a;
     size_t k;
     double pending[2] = {0.0, 0.0};
@@ -14,9 +22,10 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
     stats->saturated[0] = stats->saturated[1] = 0;
     stats->adc_clipped[0] = stats->adc_clipped[1] = 0;
     if (loop) {
-        kx = loop->kx; ky = loop->ky; kxy = loop->kxy;
+        kx = loop->kx; ky = loop->ky; kxy = loop->kxy; mx = loop->mx; my = loop->my;
         delay = loop->delay != 0;
-        if ((kx == NULL) != (ky == NULL) || (kxy && kx)) return NS_ERR_ARG;
+        if ((kx == NULL) != (ky == NULL) || (mx == NULL) != (my == NULL)) return NS_ERR_ARG;
+        if ((kxy != NULL) + (kx != NULL) + (mx != NULL) > 1) return NS_ERR_ARG;
         if (kx && (kx->nu != 1 || kx->ny != 1 || ky->nu != 1 || ky->ny != 1)) return NS_ERR_ARG;
         if (kxy && (kxy->nu != 2 || kxy->ny != 2)) return NS_ERR_ARG;
     }
@@ -34,7 +43,10 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         c[1] = uff ? uff[2 * k + 1] : 0.0;
         e[0] = (r ? r[2 * k] : 0.0) - v[0];
         e[1] = (r ? r[2 * k + 1] : 0.0) - v[1];
-        if (kx) {
+        if (mx) {
+            c[0] += ns_modal_step_fast(mx, e[0]);
+            c[1] += ns_modal_step_fast(my, e[1]);
+        } else if (kx) {
             double y;
             ns_ss_step_fast(kx, e, &y); c[0] += y;
             ns_ss_step_fast(ky, e + 1, &y); c[1] += y;

@@ -1,3 +1,9 @@
+/* GCC's -O3 vectorizers pack the short fixed-shape recursions of the step paths into
+ * shuffles and spills that cost more than they save (yong2009 stage, measured: 56 -> 37 ns
+ * per sample without them); the step paths are therefore compiled without them. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("no-tree-vectorize")
+#endif
 #include <math.h>
 #include <string.h>
 #include "nanoscan/ns_stage.h"
@@ -45,6 +51,7 @@ ns_status ns_stage_check(const ns_stage_cfg *c) {
     if (c->n_states > 0 && (!c->block_size || !c->phi || !c->gamma || !c->c_v || !c->c_p)) return NS_ERR_ARG;
     for (b = 0; b < c->n_blocks; ++b) {
         if (c->block_size[b] < 1) return NS_ERR_ARG;
+        if (b > 0 && c->block_size[b] < c->block_size[b - 1]) return NS_ERR_ARG;   /* sorted by size */
         sum += c->block_size[b];
         if (sum > c->n_states) return NS_ERR_ARG;
     }
@@ -70,14 +77,50 @@ static int max_block(const ns_stage_cfg *c) {
     return m;
 }
 
+static int count_blocks(const ns_stage_cfg *c, int size) {
+    int b, n = 0;
+    for (b = 0; b < c->n_blocks; ++b) n += c->block_size[b] == size;
+    return n;
+}
+
 static int ring_len_of(const ns_stage_cfg *c) {
     int d = c->delay_sub[0] > c->delay_sub[1] ? c->delay_sub[0] : c->delay_sub[1];
     return d + 1;
 }
 
+/* Repack the 1x1 and 2x2 blocks (they come first: blocks are sorted by size) into one
+ * contiguous stream, in the order the substep reads them:
+ *   1x1: phi, g_x, g_y, cv_x, cv_y, cp_x, cp_y
+ *   2x2: phi00, phi01, phi10, phi11, g0x, g0y, g1x, g1y, cv_x0, cv_x1, cv_y0, cv_y1, cp_x0, cp_x1, cp_y0, cp_y1 */
+static void pack_blocks(ns_stage *st) {
+    const ns_stage_cfg *c = st->cfg;
+    const int n = c->n_states;
+    double *pk = st->pack;
+    int b, off = 0, i;
+    for (b = 0; b < st->n1; ++b, ++off) {
+        *pk++ = c->phi[off];
+        *pk++ = c->gamma[2 * off];
+        *pk++ = c->gamma[2 * off + 1];
+        *pk++ = c->c_v[off];
+        *pk++ = c->c_v[n + off];
+        *pk++ = c->c_p[off];
+        *pk++ = c->c_p[n + off];
+    }
+    for (b = 0; b < st->n2; ++b, off += 2) {
+        const double *ph = c->phi + st->n1 + 4 * b;
+        for (i = 0; i < 4; ++i) *pk++ = ph[i];
+        for (i = 0; i < 4; ++i) *pk++ = c->gamma[2 * off + i];
+        *pk++ = c->c_v[off]; *pk++ = c->c_v[off + 1];
+        *pk++ = c->c_v[n + off]; *pk++ = c->c_v[n + off + 1];
+        *pk++ = c->c_p[off]; *pk++ = c->c_p[off + 1];
+        *pk++ = c->c_p[n + off]; *pk++ = c->c_p[n + off + 1];
+    }
+}
+
 size_t ns_stage_work_len(const ns_stage_cfg *c) {
     if (ns_stage_check(c) != NS_OK) return 0;
     return (size_t)c->n_states + (size_t)max_block(c) + 2 * (size_t)ring_len_of(c) +
+           7 * (size_t)count_blocks(c, 1) + 16 * (size_t)count_blocks(c, 2) +
            (size_t)c->axis[0].n_play + (size_t)c->axis[1].n_play + (size_t)c->axis[0].n_creep +
            (size_t)c->axis[1].n_creep + 1;
 }
@@ -101,6 +144,11 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
     st->ring = p; p += 2 * st->ring_len;
     for (a = 0; a < 2; ++a) { st->play[a] = p; p += cfg->axis[a].n_play; }
     for (a = 0; a < 2; ++a) { st->creep[a] = p; p += cfg->axis[a].n_creep; }
+    st->n1 = count_blocks(cfg, 1);
+    st->n2 = count_blocks(cfg, 2);
+    st->pack = p;
+    pack_blocks(st);
+    p += 7 * st->n1 + 16 * st->n2;
     ns_rng_init(&st->rng_noise, 0);
     ns_rng_init(&st->rng_drift, 0);
     return ns_stage_reset(st, seed);

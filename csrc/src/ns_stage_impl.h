@@ -157,42 +157,43 @@ static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_
     return e;
 }
 
-/* One substep x <- Phi x + Gamma w fused with out = [c_v; c_p] x + [d_v; d_p] w at its end. */
+/* One substep x <- Phi x + Gamma w fused with out = [c_v; c_p] x + [d_v; d_p] w at its end.
+ * 1x1 and 2x2 blocks stream through the repacked coefficients (see pack_blocks in ns_stage.c);
+ * larger blocks (fallbacks) use the cfg arrays. */
 static inline void ns_stage_substep(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
-    const int n = c->n_states, nb = c->n_blocks;
-    const int *restrict bs = c->block_size;
-    const double *restrict phi = c->phi;
-    const double *restrict g = c->gamma;
-    const double *restrict cv0 = c->c_v, *restrict cv1 = c->c_v + n;
-    const double *restrict cp0 = c->c_p, *restrict cp1 = c->c_p + n;
+    const int n = c->n_states, nb = c->n_blocks, n1 = st->n1, n2 = st->n2;
+    const double *restrict pk = st->pack;
     const double w0 = st->w[0], w1 = st->w[1];
     double *restrict x = st->x;
     double a0 = 0, a1 = 0, a2 = 0, a3 = 0;
-    int b, off = 0;
-    for (b = 0; b < nb; ++b) {
-        const int m = bs[b];
-        if (m == 2) {
-            const double x0 = x[off], x1 = x[off + 1];
-            const double y0 = (phi[0] * x0 + phi[1] * x1) + (g[0] * w0 + g[1] * w1);
-            const double y1 = (phi[2] * x0 + phi[3] * x1) + (g[2] * w0 + g[3] * w1);
-            x[off] = y0;
-            x[off + 1] = y1;
-            a0 += cv0[off] * y0 + cv0[off + 1] * y1;
-            a1 += cv1[off] * y0 + cv1[off + 1] * y1;
-            a2 += cp0[off] * y0 + cp0[off + 1] * y1;
-            a3 += cp1[off] * y0 + cp1[off + 1] * y1;
-            phi += 4;
-        } else if (m == 1) {
-            const double y0 = phi[0] * x[off] + (g[0] * w0 + g[1] * w1);
-            x[off] = y0;
-            a0 += cv0[off] * y0;
-            a1 += cv1[off] * y0;
-            a2 += cp0[off] * y0;
-            a3 += cp1[off] * y0;
-            phi += 1;
-        } else {
-            double *restrict xn = st->xn;
+    int b, off;
+    for (b = 0; b < n1; ++b, pk += 7) {
+        const double y0 = pk[0] * x[b] + (pk[1] * w0 + pk[2] * w1);
+        x[b] = y0;
+        a0 += pk[3] * y0;
+        a1 += pk[4] * y0;
+        a2 += pk[5] * y0;
+        a3 += pk[6] * y0;
+    }
+    off = n1;
+    for (b = 0; b < n2; ++b, pk += 16, off += 2) {
+        const double x0 = x[off], x1 = x[off + 1];
+        const double y0 = (pk[0] * x0 + pk[1] * x1) + (pk[4] * w0 + pk[5] * w1);
+        const double y1 = (pk[2] * x0 + pk[3] * x1) + (pk[6] * w0 + pk[7] * w1);
+        x[off] = y0;
+        x[off + 1] = y1;
+        a0 += pk[8] * y0 + pk[9] * y1;
+        a1 += pk[10] * y0 + pk[11] * y1;
+        a2 += pk[12] * y0 + pk[13] * y1;
+        a3 += pk[14] * y0 + pk[15] * y1;
+    }
+    if (n1 + n2 < nb) {
+        const double *restrict phi = c->phi + n1 + 4 * n2;
+        const double *restrict g = c->gamma + 2 * off;
+        double *restrict xn = st->xn;
+        for (b = n1 + n2; b < nb; ++b) {
+            const int m = c->block_size[b];
             int i, j;
             for (i = 0; i < m; ++i) {
                 double acc = g[2 * i] * w0 + g[2 * i + 1] * w1;
@@ -202,15 +203,15 @@ static inline void ns_stage_substep(ns_stage *st) {
             for (i = 0; i < m; ++i) {
                 const double y0 = xn[i];
                 x[off + i] = y0;
-                a0 += cv0[off + i] * y0;
-                a1 += cv1[off + i] * y0;
-                a2 += cp0[off + i] * y0;
-                a3 += cp1[off + i] * y0;
+                a0 += c->c_v[off + i] * y0;
+                a1 += c->c_v[n + off + i] * y0;
+                a2 += c->c_p[off + i] * y0;
+                a3 += c->c_p[n + off + i] * y0;
             }
             phi += (size_t)m * m;
+            g += 2 * m;
+            off += m;
         }
-        g += 2 * m;
-        off += m;
     }
     st->out[0] = a0 + (c->d_v[0] * w0 + c->d_v[1] * w1);
     st->out[1] = a1 + (c->d_v[2] * w0 + c->d_v[3] * w1);

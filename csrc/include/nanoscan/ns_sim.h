@@ -3,7 +3,7 @@
  * At each sample k = 0..n-1 (T = cfg->dt_s):
  *     ns_stage_sample           -> v[k] (ADC, sensor volts), p[k] (true position, m)
  *     e[k]  = r[k] - v[k]                          (r: targets in sensor volts = r_m / sensor gain)
- *     c[k]  = uff[k] + K e[k]                      (K: per-axis SISO kx, ky, or one 2x2 kxy; none = open loop)
+ *     c[k]  = uff[k] + K e[k]      (K: per-axis SISO kx, ky (ns_ss) or mx, my (ns_modal), or one 2x2 kxy; none = open loop)
  *     applied at k:  c[k]     if the loop has no computation delay,
  *                    c[k - 1] with NS_FX_DELAY (c[-1] = 0: the actuators rest at their bias)
  *     ns_stage_step(applied)    -> u_dac[k] (the DAC value actually converted)
@@ -17,6 +17,7 @@
 
 #include <stddef.h>
 #include "nanoscan/ns_common.h"
+#include "nanoscan/ns_modal.h"
 #include "nanoscan/ns_ss.h"
 #include "nanoscan/ns_stage.h"
 
@@ -26,6 +27,7 @@ extern "C" {
 
 typedef struct {
     ns_ss *kx, *ky;      /* per-axis SISO controllers (both or neither) */
+    ns_modal *mx, *my;   /* or per-axis SISO controllers in modal form (both or neither) */
     ns_ss *kxy;          /* or one 2-in 2-out controller */
     int delay;           /* 1: one-sample computation delay */
 } ns_loop;

@@ -82,7 +82,7 @@ typedef struct {
     double dt_s;               /* controller period T [s] */
     int oversample;            /* M >= 1 substeps per T */
     int n_states, n_blocks;
-    const int *block_size;     /* n_blocks, sizes >= 1 summing to n_states */
+    const int *block_size;     /* n_blocks, sizes >= 1 in non-decreasing order, summing to n_states */
     const double *phi;         /* concatenated row-major blocks, sum block_size^2 */
     const double *gamma;       /* n_states x 2, row-major (inputs w_x, w_y) */
     const double *c_v;         /* 2 x n_states: pre-delay sensor output [V] */
@@ -103,6 +103,8 @@ typedef struct {
     double *play[2];           /* n_play per axis */
     double *creep[2];          /* n_creep per axis */
     int ring_len, head;
+    int n1, n2;                /* leading 1x1 and 2x2 blocks, repacked into pack */
+    double *pack;              /* 7 n1 + 16 n2 coefficients in step order */
     double w[2];               /* drive held over the current period */
     double out[4];             /* s_x, s_y (pre-delay), p_x, p_y (no drift) at the current instant */
     double ou[2], ou_next[2], ou_slope[2]; /* OU knots and the slope per sample between them */

@@ -43,7 +43,8 @@ def work_len(co: StageCoefficients) -> int:
     ring = max(co.delay_sub) + 1
     n_play = sum(int(a["n_play"]) for a in co.axis)
     n_creep = sum(int(a["n_creep"]) for a in co.axis)
-    return int(co.n_states + (nb.max() if nb.size else 0) + 2 * ring + n_play + n_creep + 1)
+    n1, n2 = int(np.sum(nb == 1)), int(np.sum(nb == 2))
+    return int(co.n_states + (nb.max() if nb.size else 0) + 2 * ring + 7 * n1 + 16 * n2 + n_play + n_creep + 1)
 
 
 def c_header(stage, *, prefix: str | None = None, oversample: int | None = None) -> str:

@@ -104,16 +104,96 @@ def _as_discrete_ss(K, name: str, dt: float, shape: tuple):
         if not np.all(np.isfinite(M)):
             raise ValueError(f"{name}.{m} has a non-finite coefficient")
     nx = mats[0].shape[0]
-    A, B, C, D = mats[0].reshape(nx, nx), mats[1].reshape(nx, shape[1]), mats[2].reshape(shape[0], nx), mats[3].reshape(shape)
+    return (mats[0].reshape(nx, nx), mats[1].reshape(nx, shape[1]), mats[2].reshape(shape[0], nx),
+            mats[3].reshape(shape))
+
+
+MODAL_COND_MAX = 1e6     # eigenvector condition number accepted for the modal form
+MODAL_CHECK_RTOL = 1e-10  # impulse-response agreement demanded of the modal form
+
+
+def _ss_tuple(A, B, C, D):
+    """Return ("ss", ...) for _core.sim_run, in upper Hessenberg form when nx > 2."""
+    nx, nu, ny = A.shape[0], B.shape[1], C.shape[0]
     hess = False
     if nx > 2:
-        # Orthogonal similarity to upper Hessenberg form: same input-output map to rounding,
-        # about half the multiply-adds per step in C (ns_ss_init_hessenberg).
+        # Orthogonal similarity: same input-output map to rounding, about half the
+        # multiply-adds per step in C (ns_ss_init_hessenberg).
         H, Q = sla.hessenberg(A, calc_q=True)
         A, B, C = np.triu(H, -1), Q.T @ B, C @ Q
         hess = True
-    return (int(nx), shape[1], shape[0], np.ascontiguousarray(A), np.ascontiguousarray(B),
+    return ("ss", int(nx), int(nu), int(ny), np.ascontiguousarray(A), np.ascontiguousarray(B),
             np.ascontiguousarray(C), np.ascontiguousarray(D), hess)
+
+
+def _impulse(A, B, C, n):
+    out = np.empty(n)
+    x = B[:, 0].copy()
+    for k in range(n):
+        out[k] = C[0] @ x
+        x = A @ x
+    return out
+
+
+def modal_form(A, B, C, D):
+    """Return ("modal", n1, n2, coef, d) of a SISO (A, B, C, D), or None if ill-conditioned.
+
+    Real modal form by eigen-decomposition: real poles give 1x1 blocks, complex pairs
+    sigma +- j omega give [[sigma, omega], [-omega, sigma]] blocks (basis Re v, Im v). Kept only
+    if the eigenvector matrix has a condition number below MODAL_COND_MAX and the first
+    200 impulse-response samples agree with the original to MODAL_CHECK_RTOL.
+    """
+    nx = A.shape[0]
+    if nx == 0:
+        return ("modal", 0, 0, np.zeros(0), float(D[0, 0]))
+    lam, V = np.linalg.eig(A)
+    if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MODAL_COND_MAX:
+        return None
+    tol = 1e-12 * max(1.0, float(np.max(np.abs(lam))))
+    real = [i for i in range(nx) if abs(lam[i].imag) <= tol]
+    cplx = [i for i in range(nx) if lam[i].imag > tol]
+    if len(real) + 2 * len(cplx) != nx:
+        return None
+    cols = [V[:, i].real / np.linalg.norm(V[:, i].real) for i in real]
+    for i in cplx:
+        cols += [V[:, i].real, V[:, i].imag]
+    T = np.column_stack(cols)
+    if np.linalg.cond(T) > MODAL_COND_MAX:
+        return None
+    Am = np.linalg.solve(T, A @ T)
+    Bm = np.linalg.solve(T, B)
+    Cm = C @ T
+    n1, n2 = len(real), len(cplx)
+    coef = []
+    for i in range(n1):
+        coef += [Am[i, i], Bm[i, 0], Cm[0, i]]
+    for j in range(n2):
+        o = n1 + 2 * j
+        coef += [Am[o, o], Am[o, o + 1], Am[o + 1, o], Am[o + 1, o + 1], Bm[o, 0], Bm[o + 1, 0], Cm[0, o], Cm[0, o + 1]]
+    # The form keeps only the diagonal blocks: check that nothing else was there.
+    mask = np.zeros_like(Am, dtype=bool)
+    for i in range(n1):
+        mask[i, i] = True
+    for j in range(n2):
+        o = n1 + 2 * j
+        mask[o:o + 2, o:o + 2] = True
+    scale = max(1.0, float(np.max(np.abs(Am))))
+    if np.max(np.abs(np.where(mask, 0.0, Am)), initial=0.0) > 1e-12 * scale:
+        return None
+    Ab = np.where(mask, Am, 0.0)
+    h0 = _impulse(A, B, C, 200)
+    h1 = _impulse(Ab, Bm, Cm, 200)
+    if np.max(np.abs(h1 - h0)) > MODAL_CHECK_RTOL * max(np.max(np.abs(h0)), 1e-300):
+        return None
+    return ("modal", n1, n2, np.ascontiguousarray(np.array(coef, dtype=float)), float(D[0, 0]))
+
+
+def _per_axis(kx, ky) -> tuple:
+    """Both in modal form when both allow it (ns_modal), else both Hessenberg ns_ss."""
+    mx, my = modal_form(*kx), modal_form(*ky)
+    if mx is not None and my is not None:
+        return (mx, my)
+    return (_ss_tuple(*kx), _ss_tuple(*ky))
 
 
 def _controller(controller, dt: float) -> tuple:
@@ -127,16 +207,16 @@ def _controller(controller, dt: float) -> tuple:
         if not math.isclose(controller.fs_hz * dt, 1.0, rel_tol=1e-9):
             raise ValueError(f"controller.fs_hz must equal the stage's sample rate {1 / dt:g} Hz; got {controller.fs_hz:g} Hz")
         if controller.is_mimo:
-            return (_as_discrete_ss(controller.xy, "controller.xy", dt, (2, 2)),)
-        return (_as_discrete_ss(controller.x, "controller.x", dt, (1, 1)),
-                _as_discrete_ss(controller.y, "controller.y", dt, (1, 1)))
+            return (_ss_tuple(*_as_discrete_ss(controller.xy, "controller.xy", dt, (2, 2))),)
+        return _per_axis(_as_discrete_ss(controller.x, "controller.x", dt, (1, 1)),
+                         _as_discrete_ss(controller.y, "controller.y", dt, (1, 1)))
     if isinstance(controller, dict):
         if set(controller) != {"x", "y"}:
             raise ValueError(f"controller dict must have exactly the keys 'x' and 'y'; got {sorted(map(str, controller))}")
-        return (_as_discrete_ss(controller["x"], "controller['x']", dt, (1, 1)),
-                _as_discrete_ss(controller["y"], "controller['y']", dt, (1, 1)))
+        return _per_axis(_as_discrete_ss(controller["x"], "controller['x']", dt, (1, 1)),
+                         _as_discrete_ss(controller["y"], "controller['y']", dt, (1, 1)))
     if isinstance(controller, (ct.StateSpace, ct.TransferFunction)):
-        return (_as_discrete_ss(controller, "controller", dt, (2, 2)),)
+        return (_ss_tuple(*_as_discrete_ss(controller, "controller", dt, (2, 2))),)
     raise ValueError("controller must be None, {'x': Kx, 'y': Ky} (SISO), a 2x2 discrete StateSpace, "
                      f"or a nanoscan.controller.Controller; got {type(controller).__name__}")
 
