@@ -129,3 +129,31 @@ def test_noise_analysis_rejects_bad_arguments(stage):
         noise_analysis(stage, K, axis="z")
     with pytest.raises(ValueError, match=r"controller must be a nanoscan.controller.Controller; got NoneType"):
         noise_analysis(stage, None)
+
+
+def test_a_2x2_controller_gives_the_same_model_as_the_same_per_axis_pair(stage):
+    K = integral_controller(stage)
+    Kxy = Controller(fs_hz=stage.fs, xy=ct.append(ct.ss(K.x), ct.ss(K.y)))
+    M1, M2 = noise_model(stage, K), noise_model(stage, Kxy)
+    for f in (10.0, 2700.0):
+        z = np.exp(2j * np.pi * f * stage.dt)
+        np.testing.assert_allclose(M2(z), M1(z), rtol=1e-10, atol=1e-18)
+
+
+def test_direct_feedthrough_controller_without_computation_delay_matches_feedback(stage):
+    # no delay and a controller with D != 0 (a PI): the D_K terms of the loop algebra are used;
+    # oracle: python-control's feedback of the same discrete pieces
+    import dataclasses
+
+    st0 = dataclasses.replace(stage, converters=dataclasses.replace(stage.converters, computation_delay_samples=0))
+    dt = stage.dt
+    pi = ct.ss([[1.0]], [[dt]], [[2.0]], [[0.05]], dt)        # PI: 0.05 + 2 dt / (z - 1)
+    K = Controller(fs_hz=stage.fs, x=pi, y=-pi)
+    M = noise_model(st0, K)
+    P = ct.c2d(stage.linear(pade_order=6), dt, method="zoh")
+    S = ct.feedback(ct.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), np.eye(2), dt),
+                    P * ct.append(pi, -pi))
+    g = stage.sensor_gain("x")
+    for f in (5.0, 300.0, 2700.0):
+        z = np.exp(2j * np.pi * f * dt)
+        np.testing.assert_allclose(M(z)[2:, :2] / g, S(z), rtol=1e-7, atol=1e-9)
