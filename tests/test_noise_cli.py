@@ -3,9 +3,25 @@ import json
 import subprocess
 import sys
 
+import control as ct
+import numpy as np
 import pytest
 
-from test_scan_cli import write_integral_controller
+from nanoscan import controller as ctl
+from nanoscan.stage import load
+
+
+def write_integral_controller(path, fs=40e3, crossover_hz=50.0):
+    """Write a plain integrator per axis, k dt / (z - 1), crossing over near ``crossover_hz``."""
+    dt = 1 / fs
+    dc = load("yong2009").dc_gain()
+
+    def integ(k):
+        return ct.ss([[1.0]], [[dt]], [[k]], [[0.0]], dt)
+
+    ctl.save(ctl.Controller(fs_hz=fs, x=integ(2 * np.pi * crossover_hz / dc[0, 0]),
+                            y=integ(2 * np.pi * crossover_hz / dc[1, 1])), path)
+    return path
 
 
 def run(*args):
