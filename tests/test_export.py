@@ -260,3 +260,61 @@ def test_export_rejects_bad_form_and_stage_without_output_range(tmp_path):
         export_c(examples.integral(), tmp_path, form="df2")
     stage = st.load("yong2009")
     assert stage.fs == 40000.0
+
+
+# --------------------------------------------------------------------------- --form sos
+
+
+def test_sos_form_matches_python_controller_float64_1e12_float32_1e4_of_range(case):
+    ctrl, r, v, y, d = case
+    for single, tol in ((False, None), (True, 1e-4 * 5.0)):
+        res = export_c(ctrl, d, prefix="kq", single=single, form="sos")
+        u, sat = build_harness(d, "kq").run(r, v, wide=True)
+        assert not sat.any()
+        if single:
+            assert np.abs(u - y).max() <= tol
+        else:
+            assert np.abs(u - y).max() / np.abs(y).max() <= 1e-12
+        assert res.form == "sos"
+
+
+def test_sos_form_saturation_and_antiwindup_follow_its_reference(tmp_path):
+    from nanoscan.export.sos import run_sos_reference
+
+    ctrl = examples.notch_integral()
+    res = export_c(ctrl, tmp_path, prefix="kq", single=False, form="sos", vectors=6000)
+    data = np.loadtxt(res.vectors_path, delimiter=",", comments="#", skiprows=4)
+    r, v = data[:, 1:3], data[:, 3:5]
+    r = r.copy()
+    r[3000:4500] += 5.0                                   # a long push into the upper x limit
+    r[4500:] -= 5.0
+    ref = run_sos_reference(res.realization, r, v, res.u_min, res.u_max)
+    assert ref.sat.any()
+    u, sat = build_harness(tmp_path, "kq").run(r, v)
+    assert np.array_equal(sat, ref.sat)
+    assert np.abs(u - ref.u).max() <= 1e-12 * 3.0
+    # the integrator held while saturated: after the push reverses, x leaves the limit within 100 samples
+    k_rev = 4500
+    assert sat[k_rev - 1] & 1 and not np.all(sat[k_rev:k_rev + 100] & 1)
+
+
+def test_sos_form_rejects_shifted_integrator_with_one_line(tmp_path):
+    import control as ct
+    from nanoscan.errors import DesignError
+
+    dt = 1 / 40000.0
+    k = ct.ss([[1 - 1e-7]], [[1.0]], [[0.01]], [[0.0]], dt)
+    ctrl = ctl.Controller(fs_hz=40000.0, x=k, y=k)
+    with pytest.raises(DesignError, match="shifted integrator pole z = 0.9999999"):
+        export_c(ctrl, tmp_path, form="sos")
+    export_c(ctrl, tmp_path, form="sos", integrator_hz=0.0)   # as an ordinary pole it exports
+
+
+def test_cli_export_c_form_sos(run_cli, tmp_path):
+    cf = tmp_path / "c.json"
+    ctl.save(examples.notch_integral(), cf)
+    p = run_cli("export-c", cf, "--out", tmp_path / "g", "--form", "sos", "--prefix", "kq", check=True)
+    assert "form sos" in p.stdout
+    h = (tmp_path / "g" / "kq.h").read_text()
+    assert "biquad" in h and "accumulator" in h
+    build_harness(tmp_path / "g", "kq")

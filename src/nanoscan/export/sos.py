@@ -1,0 +1,383 @@
+"""Second-order-section form of the exported controller (``--form sos``), integrator separate.
+
+Each nonzero SISO channel K_ji (e_i -> u_j) is written
+
+    K_ji(z) = z^-d * S(z) * 1 / (1 - z^-1)^m
+
+* ``S``: a cascade of biquads (Direct Form II transposed, a0 = 1) from the channel's
+  zeros, its non-integrator poles and its gain (``scipy.signal.zpk2sos``, pairing
+  "nearest"); the channel is first reduced to its controllable and observable modes
+  using the modal realization, so no pole-zero pair cancels inside a section;
+* ``1 / (1 - z^-1)^m``: the m integrator poles as accumulators ``y[k] = w[k-1] + x[k]``,
+  last in the cascade, so conditional integration acts on the accumulators that feed the
+  output directly: while the output is saturated and the last accumulator's input pushes
+  it further, ``w`` holds;
+* ``z^-d``: the pure delay of a strictly proper channel (d = poles - zeros).
+
+Zeros are the finite generalized eigenvalues of the channel's Rosenbrock pencil (never
+polynomial roots). This form is what CMSIS-DSP's biquad cascade and most DSP libraries
+expect; it is more sensitive to float32 rounding near z = 1 than the modal delta form
+(a biquad stores ``a1 = -(p1 + p2)``, ``a2 = p1 p2``), which stays the default.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.signal as sps
+
+from nanoscan.errors import DesignError
+from nanoscan.export.realize import realize
+
+
+@dataclass(frozen=True)
+class SosChannel:
+    """One SISO channel e_i -> u_j: biquads ``sos`` (k, 6), ``n_int`` accumulators, delay ``delay``."""
+
+    out: int
+    inp: int
+    sos: np.ndarray
+    n_int: int
+    delay: int
+    gain: float
+
+
+@dataclass(frozen=True)
+class SosRealization:
+    """The channels of the controller in second-order sections, plus the direct term per output."""
+
+    fs_hz: float
+    channels: tuple
+    mimo: bool
+    integrator_hz: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_states(self) -> int:
+        """Number of state variables (2 per biquad, 1 per accumulator and per delay)."""
+        return sum(2 * c.sos.shape[0] + c.n_int + c.delay for c in self.channels)
+
+
+def _channel_zpk(real, j, i):
+    """Return (zeros, poles, gain, n_int) of channel (j, i) from the modal realization."""
+    keep, poles, n_int = [], [], 0
+    # a block takes part in the channel when both its input and output couplings are
+    # nonzero beyond rounding (the modal transform leaves ~1e-17 where the design has 0)
+    weight = [np.linalg.norm(real.B[b.start:b.start + b.size, i]) * np.linalg.norm(real.C[j, b.start:b.start + b.size])
+              for b in real.blocks]
+    top = max(weight, default=0.0)
+    for b, wb in zip(real.blocks, weight):
+        if wb > 1e-14 * top and wb > 0:
+            keep.extend(range(b.start, b.start + b.size))
+            poles.extend(b.poles)
+            if b.integrator:
+                n_int += b.size
+    keep = np.array(keep, dtype=int)
+    A = real.A[np.ix_(keep, keep)] if keep.size else np.zeros((0, 0))
+    B = real.B[keep, i:i + 1]
+    C = real.C[j:j + 1, keep]
+    D = real.D[j, i]
+    n = keep.size
+    if n == 0:
+        return np.zeros(0), np.zeros(0), float(D), 0, (A, B, C, D)
+    M = np.block([[A, B], [C, np.array([[D]])]])
+    N = np.zeros_like(M)
+    N[:n, :n] = np.eye(n)
+    w = sla.eigvals(M, N)
+    zeros = w[np.isfinite(w) & (np.abs(w) < 1e8)]
+    zeros = np.where(np.abs(zeros.imag) <= 1e-12 * np.maximum(1, np.abs(zeros)), zeros.real + 0j, zeros)
+    return zeros, np.array(poles, dtype=complex), None, n_int, (A, B, C, D)
+
+
+def _h(A, B, C, D, z):
+    n = A.shape[0]
+    return (C @ np.linalg.solve(z * np.eye(n) - A, B))[0, 0] + D if n else D
+
+
+def realize_sos(ctrl, *, integrator_hz: float = 0.5) -> SosRealization:
+    """Return the ``SosRealization`` of a ``nanoscan.controller.Controller``."""
+    real = realize(ctrl, integrator_hz=integrator_hz)
+    pairs = [(0, 0), (1, 1)] + ([(0, 1), (1, 0)] if real.mimo else [])
+    chans = []
+    # channel sizes on a frequency grid (off z = 1): a channel zero up to rounding is left out
+    zgrid = np.exp(1j * np.linspace(0.05, 3.1, 16))
+    An = real.A
+    size = {}
+    for j, i in pairs:
+        size[(j, i)] = max(abs(_h(An, real.B[:, i:i + 1], real.C[j:j + 1], real.D[j, i], z)) for z in zgrid)
+    top = max(size.values())
+    for j, i in pairs:
+        if size[(j, i)] <= 1e-12 * top:
+            continue
+        zeros, poles, k0, n_int, (A, B, C, D) = _channel_zpk(real, j, i)
+        if poles.size == 0:
+            if k0:
+                chans.append(SosChannel(j, i, np.array([[k0, 0, 0, 1, 0, 0]], float), 0, 0, float(k0)))
+            continue
+        integ = np.array([abs(p.imag) == 0 and p.real > 0 and
+                          abs(math.log(p.real)) * real.fs_hz / (2 * math.pi) <= integrator_hz for p in poles])
+        rest = poles[~integ]
+        p_int = poles[integ]
+        if np.any(np.abs(p_int - 1.0) > 0):
+            raise DesignError(f"--form sos keeps integrators as exact accumulators (z = 1); channel "
+                              f"u{'xy'[j]}/e{'xy'[i]} has a shifted integrator pole z = {p_int[0].real:.15g}: "
+                              "use --form ss, or --integrator-hz 0 to treat it as an ordinary pole")
+        # gain: match the channel's response at a point away from poles and zeros
+        for z0 in (np.exp(1j * 2.0), -1.0 + 0j, np.exp(1j * 1.0), np.exp(1j * 2.8)):
+            den = np.prod(z0 - poles)
+            num = np.prod(z0 - zeros) if zeros.size else 1.0
+            if abs(num) > 1e-12 and abs(den) > 1e-12:
+                break
+        k = _h(A, B, C, D, z0) * den / num
+        if abs(k.imag) > 1e-6 * abs(k):
+            raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]}: complex gain {k:.3g} (zeros not in conjugate pairs)")
+        k = float(k.real)
+        d = poles.size - zeros.size
+        if d < 0:
+            raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]} has more zeros than poles (improper)")
+        if rest.size == 0 and zeros.size == 0:
+            sos = np.array([[k, 0.0, 0.0, 1.0, 0.0, 0.0]])
+        else:
+            sos = sps.zpk2sos(zeros, rest, k, pairing="nearest")
+        # zpk2sos pads to equal length with roots at the origin: S = R z^(len(rest) - len(zeros)),
+        # so K = S z^-(len(rest) - len(zeros)) z^-m / (1 - z^-1)^m = S z^-d / (1 - z^-1)^m
+        chans.append(SosChannel(out=j, inp=i, sos=np.asarray(sos, float), n_int=int(integ.sum()), delay=int(d),
+                                gain=k))
+        for name, M in (("sos", sos),):
+            if not np.all(np.isfinite(M)):
+                raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]}: non-finite {name} coefficient")
+    return SosRealization(fs_hz=real.fs_hz, channels=tuple(chans), mimo=real.mimo, integrator_hz=integrator_hz,
+                          meta=dict(ctrl.meta))
+
+
+def run_sos_reference(real: SosRealization, r, v, u_min, u_max):
+    """Return (u (N, 2), sat (N,)): the generated SOS step modelled in float64 Python."""
+    from nanoscan.export.reference import ReferenceRun
+
+    r = np.asarray(r, float)
+    v = np.asarray(v, float)
+    E = r - v
+    N = E.shape[0]
+    lo, hi = np.asarray(u_min, float), np.asarray(u_max, float)
+    st = [np.zeros((c.sos.shape[0], 2)) for c in real.channels]
+    acc = [np.zeros(c.n_int) for c in real.channels]
+    dl = [np.zeros(c.delay) for c in real.channels]
+    U = np.empty((N, 2))
+    S = np.zeros(N, dtype=np.int8)
+    for k in range(N):
+        e = E[k]
+        if not np.all(np.isfinite(e)):
+            U[k] = np.clip(0.0, lo, hi)
+            S[k] = -1
+            continue
+        y = np.zeros(2)
+        pending = []
+        for ci, c in enumerate(real.channels):
+            x = e[c.inp]
+            if c.delay:
+                xd = dl[ci][-1]
+                dl[ci][1:] = dl[ci][:-1]
+                dl[ci][0] = x
+                x = xd
+            for q, (b0, b1, b2, _, a1, a2) in enumerate(c.sos):
+                s1, s2 = st[ci][q]
+                yq = b0 * x + s1
+                st[ci][q] = (b1 * x - a1 * yq + s2, b2 * x - a2 * yq)
+                x = yq
+            # accumulators without delay: y[k] = w[k-1] + x[k]; w[k] = y[k] unless held
+            incs = []
+            for m in range(c.n_int):
+                incs.append(x)
+                x = acc[ci][m] + x
+            pending.append((ci, incs))
+            y[c.out] += x
+        u = np.clip(y, lo, hi)
+        direction = np.where(y > hi, 1, np.where(y < lo, -1, 0))
+        for ci, incs in pending:
+            c = real.channels[ci]
+            if not incs:
+                continue
+            last = incs[-1]
+            hold = (direction[c.out] > 0 and last > 0) or (direction[c.out] < 0 and last < 0)
+            if not hold:
+                acc[ci] += np.array(incs)
+        U[k] = u
+        S[k] = int(direction[0] != 0) | (int(direction[1] != 0) << 1)
+    return ReferenceRun(u=U, sat=S, x=np.zeros(0))
+
+
+def generate_sos(real: SosRealization, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_per_v=(None, None),
+                 source_name: str = "controller.json"):
+    """Return the ``Generated`` C sources of the second-order-section realization ``real``."""
+    from nanoscan.export.codegen import Generated, _lit, _meta_lines, _wrap, check_prefix
+
+    check_prefix(prefix)
+    P, PU = prefix, prefix.upper()
+    T = "float" if single else "double"
+    L = lambda x: _lit(x, single)  # noqa: E731
+    nsec = sum(c.sos.shape[0] for c in real.channels)
+    nacc = sum(c.n_int for c in real.channels)
+    ndl = sum(c.delay for c in real.channels)
+    fs = real.fs_hz
+    gx, gy = sensor_gain_m_per_v
+    h = [f"/* {P}.h: discrete {'2x2 (MIMO)' if real.mimo else 'per-axis SISO'} controller for an XY nanopositioner,",
+         f" * generated by `nanoscan export-c --form sos` from {source_name}. Do not edit: regenerate.",
+         " *",
+         f" * Sample rate {fs:.10g} Hz (dt = {1e6 / fs:.10g} us). Arithmetic: {'float32' if single else 'float64'}.",
+         f" * Realization: per channel e_i -> u_j, z^-d * (biquad cascade, Direct Form II transposed)",
+         " *   * 1/(1 - z^-1)^m (integrators as accumulators, last); "
+         f"{nsec} biquads, {nacc} accumulators, {ndl} delays.",
+         " *", " * Design record:"]
+    h += [f" *   {line}" for line in _meta_lines(real.meta)]
+    gtxt = "" if gx is None else f" (position [m] / sensor gain: x {gx:.6g} m/V, y {gy:.6g} m/V)"
+    h += [" *", " * Signals (volts): r[2] reference in sensor volts" + gtxt + ", v[2] sensor readings,",
+          " *   u[2] amplifier-input drives.", " *",
+          " * Difference equations, sample k, for each channel (x = e_i = r_i - v_i):",
+          " *   delay:      x <- x[k - d]",
+          " *   biquad q:   y = b0 x + s1;  s1 = b1 x - a1 y + s2;  s2 = b2 x - a2 y;  x <- y",
+          " *   accumulator: y = w + x (w: sum of past inputs);  x <- y",
+          " *   u_j += x over the channels of output j;  u = min(max(u, u_min), u_max)",
+          " *   anti-windup (conditional integration): w += (accumulator input) unless output j is",
+          " *   saturated and the last accumulator's input pushes it further (then w holds).",
+          " *", " * Channels:"]
+    for c in real.channels:
+        h.append(f" *   u_{'xy'[c.out]} <- e_{'xy'[c.inp]}: {c.sos.shape[0]} biquads, {c.n_int} integrator(s), "
+                 f"delay {c.delay}, gain {c.gain:.6g}")
+    h.append(f" * Output limits [V]: u_x in [{u_min[0]:.6g}, {u_max[0]:.6g}], u_y in [{u_min[1]:.6g}, {u_max[1]:.6g}].")
+    if single:
+        h += [" *", " * float32: biquads near z = 1 are sensitive to coefficient rounding (a1 = -(p1 + p2));",
+              " *   prefer --form ss (modal delta form) when the controller has slow poles. The",
+              " *   accumulators use compensated (Kahan) summation: compile WITHOUT -ffast-math."]
+    h += [" *", f" * Usage: {P}_t c; {P}_init(&c); every sample: {P}_step(&c, r, v, u); returns the mask of",
+          f" *   saturated outputs (1: u_x, 2: u_y) or {PU}_ENONFINITE (u = 0 clipped, state kept).", " */",
+          f"#ifndef {PU}_H", f"#define {PU}_H", "", "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
+          f"#define {PU}_NSEC {nsec}", f"#define {PU}_NACC {nacc}", f"#define {PU}_NDELAY {ndl}",
+          f"#define {PU}_NX {2 * nsec + nacc + ndl}            /* state variables */",
+          f"#define {PU}_FS_HZ {_lit(fs, False)}", f"#define {PU}_SINGLE {1 if single else 0}",
+          f"#define {PU}_ENONFINITE (-1)"]
+    if gx is not None:
+        h += [f"#define {PU}_SENSOR_GAIN_X_M_PER_V {_lit(gx, False)}",
+              f"#define {PU}_SENSOR_GAIN_Y_M_PER_V {_lit(gy, False)}"]
+    h += ["", f"typedef {T} {P}_real_t;", "", "typedef struct {",
+          f"    {T} sos[{max(nsec, 1)}][5];   /* b0 b1 b2 a1 a2 per biquad (a0 = 1) */",
+          f"    {T} u_min[2];", f"    {T} u_max[2];",
+          f"    {T} s[{max(nsec, 1)}][2];     /* biquad states */",
+          f"    {T} w[{max(nacc, 1)}];        /* accumulators */"]
+    if single:
+        h.append(f"    {T} wc[{max(nacc, 1)}];       /* accumulator compensation */")
+    h += [f"    {T} dl[{max(ndl, 1)}];       /* delay lines */", f"}} {P}_t;", "",
+          f"void {P}_init({P}_t *s);", f"void {P}_reset({P}_t *s);",
+          f"/* Load the state: x = [s (2 per biquad), w (accumulators), dl (delays)], {PU}_NX values. */",
+          f"int {P}_set_state({P}_t *s, const {T} x[]);",
+          f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2]);", "",
+          "#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {PU}_H */", ""]
+    c = [f"/* {P}.c: generated by `nanoscan export-c --form sos`; see {P}.h. */", f'#include "{P}.h"', "",
+         "#include <math.h>", ""]
+    if single:
+        c += ["#if defined(__FAST_MATH__)",
+              '#error "compensated summation needs IEEE arithmetic: do not compile with -ffast-math"', "#endif", ""]
+    rows = [f"    {{{L(q[0])}, {L(q[1])}, {L(q[2])}, {L(q[4])}, {L(q[5])}}}" for ch in real.channels for q in ch.sos]
+    c += [f"static const {T} {P}_sos0[{max(nsec, 1)}][5] = {{", ",\n".join(rows) if rows else f"    {{{L(0)}}}", "};", ""]
+    c += [f"void {P}_reset({P}_t *s)", "{", "    int i;",
+          f"    for (i = 0; i < {max(nsec, 1)}; i++) s->s[i][0] = s->s[i][1] = {L(0)};",
+          f"    for (i = 0; i < {max(nacc, 1)}; i++) {{ s->w[i] = {L(0)};" + (f" s->wc[i] = {L(0)};" if single else "") + " }",
+          f"    for (i = 0; i < {max(ndl, 1)}; i++) s->dl[i] = {L(0)};", "}", "",
+          f"void {P}_init({P}_t *s)", "{", "    int i, j;",
+          f"    for (i = 0; i < {max(nsec, 1)}; i++) for (j = 0; j < 5; j++) s->sos[i][j] = {P}_sos0[i][j];"]
+    for j in range(2):
+        c += [f"    s->u_min[{j}] = {L(u_min[j])};", f"    s->u_max[{j}] = {L(u_max[j])};"]
+    c += [f"    {P}_reset(s);", "}", "",
+          f"int {P}_set_state({P}_t *s, const {T} x[])", "{", "    int i;",
+          f"    for (i = 0; i < {PU}_NX; i++) if (!isfinite(x[i])) return {PU}_ENONFINITE;",
+          f"    for (i = 0; i < {nsec}; i++) {{ s->s[i][0] = x[2 * i]; s->s[i][1] = x[2 * i + 1]; }}",
+          f"    for (i = 0; i < {nacc}; i++) {{ s->w[i] = x[{2 * nsec} + i];" + (f" s->wc[i] = {L(0)};" if single else "") + " }",
+          f"    for (i = 0; i < {ndl}; i++) s->dl[i] = x[{2 * nsec + nacc} + i];", "    return 0;", "}", "",
+          f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2])", "{",
+          f"    const {T} e0 = r[0] - v[0], e1 = r[1] - v[1];",
+          f"    {T} y0 = {L(0)}, y1 = {L(0)}, x, y;",
+          "    int sat = 0, dir0 = 0, dir1 = 0;"]
+    # per-channel increments kept for the anti-windup
+    acc_incs = []
+    for ci, ch in enumerate(real.channels):
+        if ch.n_int:
+            c.append(f"    {T} " + ", ".join(f"inc{ci}_{m}" for m in range(ch.n_int)) + ";")
+    c += ["    if (!isfinite(e0) || !isfinite(e1)) {"]
+    for j in range(2):
+        c.append(f"        u[{j}] = {L(0)} > s->u_max[{j}] ? s->u_max[{j}] : ({L(0)} < s->u_min[{j}] ? s->u_min[{j}] : {L(0)});")
+    c += [f"        return {PU}_ENONFINITE;", "    }"]
+    qoff = aoff = doff = 0
+    for ci, ch in enumerate(real.channels):
+        c.append(f"    /* channel u_{'xy'[ch.out]} <- e_{'xy'[ch.inp]} */")
+        c.append(f"    x = e{ch.inp};")
+        if ch.delay:
+            c.append(f"    y = s->dl[{doff + ch.delay - 1}];")
+            for m in range(ch.delay - 1, 0, -1):
+                c.append(f"    s->dl[{doff + m}] = s->dl[{doff + m - 1}];")
+            c.append(f"    s->dl[{doff}] = x;")
+            c.append("    x = y;")
+        for q in range(ch.sos.shape[0]):
+            k = qoff + q
+            c.append(f"    y = s->sos[{k}][0] * x + s->s[{k}][0];")
+            c.append(f"    s->s[{k}][0] = s->sos[{k}][1] * x - s->sos[{k}][3] * y + s->s[{k}][1];")
+            c.append(f"    s->s[{k}][1] = s->sos[{k}][2] * x - s->sos[{k}][4] * y;")
+            c.append("    x = y;")
+        for m in range(ch.n_int):
+            c.append(f"    inc{ci}_{m} = x;")
+            c.append(f"    x = s->w[{aoff + m}] + x;")
+        c.append(f"    y{ch.out} += x;")
+        acc_incs.append((ci, ch, aoff))
+        qoff += ch.sos.shape[0]
+        aoff += ch.n_int
+        doff += ch.delay
+    for j in range(2):
+        c += [f"    if (y{j} > s->u_max[{j}]) {{ u[{j}] = s->u_max[{j}]; dir{j} = 1; sat |= {1 << j}; }}",
+              f"    else if (y{j} < s->u_min[{j}]) {{ u[{j}] = s->u_min[{j}]; dir{j} = -1; sat |= {1 << j}; }}",
+              f"    else u[{j}] = y{j};"]
+    for ci, ch, a0 in acc_incs:
+        if not ch.n_int:
+            continue
+        last = f"inc{ci}_{ch.n_int - 1}"
+        d = f"dir{ch.out}"
+        c.append(f"    if (!(({d} > 0 && {last} > {L(0)}) || ({d} < 0 && {last} < {L(0)}))) {{  /* anti-windup */")
+        for m in range(ch.n_int):
+            if single:
+                c += ["        {", f"            const {T} yk = inc{ci}_{m} - s->wc[{a0 + m}];",
+                      f"            const {T} t = s->w[{a0 + m}] + yk;",
+                      f"            s->wc[{a0 + m}] = (t - s->w[{a0 + m}]) - yk;", f"            s->w[{a0 + m}] = t;", "        }"]
+            else:
+                c.append(f"        s->w[{a0 + m}] += inc{ci}_{m};")
+        c.append("    }")
+    c += ["    (void)dir0;", "    (void)dir1;", "    (void)x;", "    (void)y;", "    return sat;", "}"]
+    _ = _wrap
+    return Generated(prefix=P, header="\n".join(h), source="\n".join(c) + "\n", single=single, form="sos")
+
+
+def write_sos_vectors(path, real: SosRealization, prefix, u_min, u_max, n_samples: int, *, single: bool,
+                      tolerance: str):
+    """Write the test-vector CSV of the SOS export (expected outputs from ``run_sos_reference``)."""
+    from pathlib import Path
+
+    from nanoscan._io import write_text_atomic
+
+    rng = np.random.default_rng(7)
+    r = rng.standard_normal((n_samples, 2))
+    v = rng.standard_normal((n_samples, 2))
+    wide = (-np.inf, -np.inf), (np.inf, np.inf)
+    lin = run_sos_reference(real, r, v, *wide).u
+    peak = np.abs(lin).max(axis=0)
+    room = 0.8 * np.minimum(np.abs(u_min), np.abs(u_max))
+    scale = float(np.min(np.where(peak > 0, room / np.where(peak > 0, peak, 1.0), 1.0)))
+    r *= scale
+    v *= scale
+    ref = run_sos_reference(real, r, v, u_min, u_max)
+    lines = [f"# nanoscan export-c --form sos test vectors for {prefix} ({'float32' if single else 'float64'} build)",
+             f"# run {prefix}_init once, then {prefix}_step(r, v) on each row in order; compare u and the mask",
+             f"# fs_hz = {real.fs_hz:.10g}; expected u: float64 reference of the exported step; tolerance: {tolerance}",
+             "k,r_x,r_y,v_x,v_y,u_x,u_y,sat"]
+    rows = np.column_stack([r, v, ref.u]).tolist()
+    for k, row in enumerate(rows):
+        lines.append(f"{k}," + ",".join(repr(x) for x in row) + f",{int(ref.sat[k])}")
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return Path(path)
