@@ -1,4 +1,5 @@
 """Identification: FRF data and file I/O, the FRF experiment, subspace fitting, reduction."""
 from nanoscan.ident.frf_io import FRF, read_frf_csv, write_frf_csv
+from nanoscan.ident.identify import IdentResult, fit_metrics, identify, reduce_to_design
 
-__all__ = ["FRF", "read_frf_csv", "write_frf_csv"]
+__all__ = ["FRF", "read_frf_csv", "write_frf_csv", "IdentResult", "fit_metrics", "identify", "reduce_to_design"]

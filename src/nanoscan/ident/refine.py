@@ -1,0 +1,238 @@
+"""Weighted nonlinear least-squares refinement of a modal model (Levenberg-Marquardt).
+
+Minimizes sum_k,a,j W[k,a,j]^2 |G_model(s_k)[a,j] - G[k,a,j]|^2 over all poles, the
+rank-one residue factors c_i, b_i and D of a :class:`~nanoscan.ident.modal.ModalModel`,
+with the analytic Jacobian, by a Levenberg-Marquardt loop on the scaled normal equations (scipy's MINPACK
+``least_squares(method="lm")`` reaches the same minimum but was ~5x slower per iteration on
+16 000 x 80 Jacobians, because its QR is unblocked; a LAPACK QR was slower still here). The
+rank-one factorization c_i b_i^T is defined up to a complex scale; it is fixed by holding
+the largest entry of each b_i real and constant, so the Jacobian has full rank.
+With W = 1/sigma (sigma the standard deviation of the FRF estimate, from the coherence)
+this is the maximum-likelihood fit for Gaussian FRF errors.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nanoscan.ident.modal import ModalModel
+
+
+@dataclass
+class RefineResult:
+    """Refined model, cost before/after, iterations and a status message."""
+
+    model: ModalModel
+    cost_initial: float
+    cost_final: float
+    nfev: int
+    message: str
+    reflected: int
+
+
+class _Packer:
+    """Map a ModalModel to and from the free-parameter vector."""
+
+    def __init__(self, model: ModalModel, feedthrough: bool):
+        self.ref = model.normalized()
+        self.np_, self.nr = self.ref.lam.size, self.ref.lam_r.size
+        self.p, self.m = self.ref.D.shape
+        self.fix = np.array([int(np.argmax(np.abs(self.ref.b[i]))) for i in range(self.np_)], dtype=int)
+        self.fix_r = np.array([int(np.argmax(np.abs(self.ref.b_r[i]))) for i in range(self.nr)], dtype=int)
+        self.free = np.ones((self.np_, self.m), bool)
+        self.free[np.arange(self.np_), self.fix] = False
+        self.free_r = np.ones((self.nr, self.m), bool)
+        self.free_r[np.arange(self.nr), self.fix_r] = False
+        self.feedthrough = feedthrough
+
+    def pack(self, md: ModalModel) -> np.ndarray:
+        parts = [md.lam.real, md.lam.imag, md.c.real.ravel(), md.c.imag.ravel(),
+                 md.b.real[self.free], md.b.imag[self.free],
+                 md.lam_r, md.c_r.ravel(), md.b_r[self.free_r]]
+        if self.feedthrough:
+            parts.append(md.D.ravel())
+        return np.concatenate(parts)
+
+    def unpack(self, x: np.ndarray) -> ModalModel:
+        npr, nr, p, m = self.np_, self.nr, self.p, self.m
+        i = 0
+
+        def take(k):
+            nonlocal i
+            out = x[i:i + k]
+            i += k
+            return out
+
+        lam = take(npr) + 1j * take(npr)
+        c = (take(p * npr) + 1j * take(p * npr)).reshape(p, npr) if npr else np.zeros((p, 0), complex)
+        nfree = int(self.free.sum())
+        b = self.ref.b.copy()
+        bre, bim = take(nfree), take(nfree)
+        b[self.free] = bre + 1j * bim
+        lam_r = take(nr).copy()
+        c_r = take(p * nr).reshape(p, nr) if nr else np.zeros((p, 0))
+        b_r = self.ref.b_r.copy()
+        b_r[self.free_r] = take(int(self.free_r.sum()))
+        D = take(p * m).reshape(p, m) if self.feedthrough else np.zeros((p, m))
+        return ModalModel(lam, c, b, lam_r, c_r, b_r, D, self.ref.w0)
+
+    def jac(self, md: ModalModel, s: np.ndarray) -> np.ndarray:
+        """Return dG/dx as a complex (K, p, m, P) array, in the order of :meth:`pack`."""
+        K, p, m = s.size, self.p, self.m
+        npr, nr = self.np_, self.nr
+        out = []
+        eye_p = np.eye(p)
+        if npr:
+            h = 1.0 / (s[:, None] - md.lam[None, :])             # (K, npr)
+            hb = 1.0 / (s[:, None] - np.conj(md.lam)[None, :])
+            T1 = np.einsum("ai,ij->aji", md.c, md.b)              # (p, m, npr)
+            T2 = np.conj(T1)
+            t1 = T1[None] * (h**2)[:, None, None, :]
+            t2 = T2[None] * (hb**2)[:, None, None, :]
+            out += [t1 + t2, 1j * (t1 - t2)]                       # d/dRe lam, d/dIm lam
+            # d/dc[a, i]: row a gets b_i h_i + conj(b_i) hb_i (Re) or j(b_i h_i - conj(b_i) hb_i) (Im)
+            bh = md.b.T[None, :, :] * h[:, None, :]                # (K, m, npr)
+            bhb = np.conj(md.b).T[None, :, :] * hb[:, None, :]
+            for q in (bh + bhb, 1j * (bh - bhb)):
+                d = eye_p[None, :, None, :, None] * q[:, None, :, None, :]   # (K, p, m, a, i)
+                out.append(d.reshape(K, p, m, p * npr))
+            # d/db[i, j] for the free entries: column j gets c_i h_i + conj(c_i) hb_i (Re) or j(...) (Im)
+            ii, jj = np.nonzero(self.free)
+            if ii.size:
+                ch = md.c[None, :, ii] * h[:, None, ii]            # (K, p, nf)
+                chb = np.conj(md.c)[None, :, ii] * hb[:, None, ii]
+                sel = np.eye(m)[jj].T                              # (m, nf)
+                for q in (ch + chb, 1j * (ch - chb)):
+                    out.append(q[:, :, None, :] * sel[None, None, :, :])
+            else:
+                out += [np.zeros((K, p, m, 0), complex)] * 2
+        else:
+            out += [np.zeros((K, p, m, 0), complex)] * 6
+        if nr:
+            hr = 1.0 / (s[:, None] - md.lam_r[None, :])
+            Tr = np.einsum("ai,ij->aji", md.c_r, md.b_r)
+            out.append(Tr[None] * (hr**2)[:, None, None, :])
+            q = md.b_r.T[None, :, :] * hr[:, None, :]              # (K, m, nr)
+            d = eye_p[None, :, None, :, None] * q[:, None, :, None, :]
+            out.append(d.reshape(K, p, m, p * nr))
+            ii, jj = np.nonzero(self.free_r)
+            if ii.size:
+                q = md.c_r[None, :, ii] * hr[:, None, ii]
+                out.append(q[:, :, None, :] * np.eye(m)[jj].T[None, None, :, :])
+        if self.feedthrough:
+            out.append(np.broadcast_to(np.eye(p * m).reshape(1, p, m, p * m), (K, p, m, p * m)).astype(complex))
+        return np.concatenate(out, axis=-1)
+
+
+def _solve_damped(JtJ, g, damp):
+    """Return the step solving (J^T J + diag(damp)) step = -g (column-scaled Cholesky)."""
+    d = np.sqrt(np.diag(JtJ) + damp)
+    d[d == 0] = 1.0
+    M = JtJ / np.outer(d, d) + np.diag(damp / d**2)
+    try:
+        L = np.linalg.cholesky(M)
+        y = np.linalg.solve(L, -g / d)
+        return np.linalg.solve(L.T, y) / d
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(M, -g / d, rcond=None)[0] / d
+
+
+def _lm(fun, jac, x0, *, max_iter, ftol, xtol):
+    """Return (x, cost0, cost, nfev, message): Levenberg-Marquardt with Marquardt scaling.
+
+    Each iteration forms the scaled normal equations once (one BLAS product), so trial steps
+    with a larger damping cost only a small P x P solve and a function call.
+    Damping update of Nielsen (1999); stops on a relative cost decrease below ``ftol`` on
+    three accepted steps in a row, a relative step below ``xtol``, or ``max_iter``.
+    """
+    x = x0.copy()
+    r = fun(x)
+    cost = 0.5 * float(r @ r)
+    cost0 = cost
+    nfev = 1
+    J = jac(x)
+    dscale = np.linalg.norm(J, axis=0)
+    dscale[dscale == 0] = 1.0
+    mu, nu = None, 2.0
+    small = 0
+    message = f"max_iter={max_iter} reached"
+    for _ in range(max_iter):
+        dscale = np.maximum(dscale, np.linalg.norm(J, axis=0))
+        JtJ = J.T @ J
+        g = J.T @ r
+        if mu is None:
+            mu = 1e-3 * float(np.max(np.diag(JtJ) / dscale**2))
+        accepted = False
+        while True:
+            step = _solve_damped(JtJ, g, mu * dscale**2)
+            pred = -(g @ step) - 0.5 * float(step @ (JtJ @ step))
+            xn = x + step
+            rn = fun(xn)
+            nfev += 1
+            cn = 0.5 * float(rn @ rn)
+            rho = (cost - cn) / pred if pred > 0 else -1.0
+            if rho > 0 and np.isfinite(cn):
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                accepted = True
+                break
+            mu *= nu
+            nu *= 2.0
+            if mu > 1e30 or nu > 1e30:
+                break
+        if not accepted:
+            message = "no further decrease of the cost"
+            break
+        rel = (cost - cn) / max(cost, 1e-300)
+        dx = np.linalg.norm(dscale * step) / max(np.linalg.norm(dscale * x), 1e-300)
+        x, r, cost = xn, rn, cn
+        if cost == 0.0:
+            message = "exact fit"
+            break
+        small = small + 1 if rel < ftol else 0
+        if small >= 3:
+            message = f"relative cost decrease below ftol={ftol:g}"
+            break
+        if dx < xtol:
+            message = f"relative step below xtol={xtol:g}"
+            break
+        J = jac(x)
+    return x, cost0, cost, nfev, message
+
+
+def refine(model: ModalModel, s_norm, G, W=None, *, feedthrough=True, max_iter=60,
+           ftol=1e-6, xtol=1e-10) -> RefineResult:
+    """Return the :class:`RefineResult` of the weighted LM refinement of ``model``.
+
+    ``s_norm`` are the normalized Laplace points (j w / w0) of the data ``G`` (K, p, m);
+    ``W`` (K, p, m) the weights (default 1). Unstable poles after refinement are reflected.
+    """
+    s = np.asarray(s_norm, dtype=complex)
+    G = np.asarray(G, dtype=complex)
+    W = np.ones(G.shape) if W is None else np.asarray(W, dtype=float)
+    pk = _Packer(model, feedthrough)
+    x0 = pk.pack(pk.ref)
+
+    def fun(x):
+        E = (pk.unpack(x).frf(s) - G) * W
+        return np.concatenate([E.real.ravel(), E.imag.ravel()])
+
+    def jac(x):
+        J = pk.jac(pk.unpack(x), s) * W[..., None]
+        J = J.reshape(-1, J.shape[-1])
+        return np.concatenate([J.real, J.imag])
+
+    if x0.size == 0:
+        r0 = fun(x0)
+        c0 = 0.5 * float(r0 @ r0)
+        return RefineResult(pk.ref, c0, c0, 1, "nothing to refine", 0)
+    x, cost0, cost1, nfev, message = _lm(fun, jac, x0, max_iter=max_iter, ftol=ftol, xtol=xtol)
+    md = pk.unpack(x)
+    if not cost1 <= cost0:  # never return a worse model than the start
+        md, cost1 = pk.ref, cost0
+    nref = int(np.sum(md.lam.real > 0) + np.sum(md.lam_r > 0))
+    if nref:
+        md = ModalModel(np.where(md.lam.real > 0, -np.conj(md.lam), md.lam), md.c, md.b,
+                        -np.abs(md.lam_r), md.c_r, md.b_r, md.D, md.w0)
+    return RefineResult(md, cost0, cost1, nfev, message, nref)

@@ -1,0 +1,153 @@
+"""Frequency-domain subspace identification (McKelvey, Akcay & Ljung, IEEE TAC 41(7), 1996).
+
+Continuous time through the bilinear map. With a frequency scale ``w0`` [rad/s] and
+``s_norm = j w / w0``, each measured point is mapped to the unit circle,
+
+    z_k = (1 + s_k) / (1 - s_k)          (|z_k| = 1; s = (z - 1)/(z + 1) in units of w0),
+
+where the rational G(s) becomes the discrete G_d(z) = G(s(z)) of the same order. The steps
+(the paper's Algorithm 1 for arbitrary frequency points, with real and imaginary parts
+stacked so that the realization comes out real):
+
+1. Data matrices with q block rows: ``Y`` (q p x K m) with block column k
+   [G_k; z_k G_k; ...; z_k^(q-1) G_k] and ``U`` (q m x K m) with [I; z_k I; ...; z_k^(q-1) I],
+   so that Y = O_q X + Gamma_q U (O_q the extended observability matrix of (A_d, C_d)).
+   Optional per-input-column weights scale matching columns of Y and U alike.
+2. Real stacking: Y_r = [Re Y, Im Y], U_r = [Re U, Im U].
+3. QR (an LQ factorization) of [U_r; Y_r] = L Q^T; L_22 spans Y_r projected onto the
+   orthogonal complement of the row space of U_r.
+4. SVD L_22 = U_s S V^T: the singular values S (printed, plotted) reveal the order n;
+   O_q is estimated by the first n columns of U_s.
+5. C_d = first block row of O_q; A_d from the shift invariance O_up A_d = O_down
+   (least squares).
+6. Back to continuous time: A = (A_d - I)(A_d + I)^-1, C = C_d (A_d + I)^-1 (units of w0;
+   a scalar factor of C is a state scaling and is dropped).
+7. Modal coordinates; any unstable pole is reflected into the left half plane
+   (sigma -> -sigma) and reported.
+8. B and D by weighted linear least squares on the data, in continuous time
+   (equivalent to the discrete step since G_d(z_k) = G(s_k) exactly).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nanoscan.ident.modal import ModalModel, modal_from_ac, solve_b_d
+
+
+@dataclass
+class SubspaceFit:
+    """Result of :func:`subspace_fit`: the modal model, singular values and notes."""
+
+    model: ModalModel
+    singular_values: np.ndarray
+    order: int
+    block_rows: int
+    w0: float
+    reflected: int = 0
+    order_errors: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+
+def default_block_rows(order: int) -> int:
+    """Return the number of block rows q used for ``order`` states: q = n + max(5, n // 2)."""
+    return order + max(5, order // 2)
+
+
+def min_points(block_rows: int, m: int = 2, p: int = 2) -> int:
+    """Return the fewest frequency points the QR step needs: 2 K m >= q (m + p)."""
+    return int(np.ceil(block_rows * (m + p) / (2 * m)))
+
+
+def _lq_singular(z, G, wcol, q):
+    """Return (Us, sv) of the projected data matrix (steps 1-4)."""
+    K, p, m = G.shape
+    # Powers z^0..z^(q-1): (q, K)
+    zp = z[None, :] ** np.arange(q)[:, None]
+    # Y block (i, a) x (k, j): z_k^i G_k[a, j] * w[k, j]
+    Y = zp[:, None, :, None] * G.transpose(1, 0, 2)[None, :, :, :] * wcol[None, None, :, :]
+    Y = Y.reshape(q * p, K * m)
+    eye = np.eye(m)
+    Uc = zp[:, None, :, None] * eye[None, :, None, :] * wcol[None, None, :, :]
+    Uc = Uc.reshape(q * m, K * m)
+    H = np.concatenate([np.concatenate([Uc.real, Uc.imag], axis=1),
+                        np.concatenate([Y.real, Y.imag], axis=1)], axis=0)
+    # Scale the U rows and Y rows to comparable norms (does not change the projection).
+    R = np.linalg.qr(H.T, mode="r")
+    L = R.T
+    L22 = L[q * m:, q * m:]
+    Us, sv, _ = np.linalg.svd(L22)
+    return Us, sv
+
+
+def _realize(Us, n, p):
+    Ob = Us[:, :n]
+    Cd = Ob[:p]
+    Ad = np.linalg.lstsq(Ob[:-p], Ob[p:], rcond=None)[0]
+    I = np.eye(n)
+    Mi = np.linalg.inv(Ad + I)
+    A = (Ad - I) @ Mi
+    C = Cd @ Mi
+    return A, C
+
+
+def _model_from_ac(A, C, s, G, W, w0):
+    lam, c, lam_r, c_r = modal_from_ac(A, C, w0)
+    nref = int(np.sum(lam.real > 0) + np.sum(lam_r > 0))
+    lam = np.where(lam.real > 0, -np.conj(lam), lam)
+    lam_r = -np.abs(lam_r)
+    return solve_b_d(lam, c, lam_r, c_r, s, G, W, w0), nref
+
+
+def weighted_error(model: ModalModel, s, G, W) -> float:
+    """Return the weighted relative error ||W (G_model - G)|| / ||W G||."""
+    E = (model.frf(s) - G) * W
+    return float(np.linalg.norm(E) / np.linalg.norm(G * W))
+
+
+def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order=None):
+    """Return a :class:`SubspaceFit` of the p x m FRF ``G`` (K, p, m) at ``omega`` [rad/s].
+
+    ``order`` is an int or ``"auto"``: the smallest order whose weighted relative error is
+    within 10 % (plus 1e-9, the round-off floor) of the best error over orders 1..max_order (a validation rule on the same data;
+    the singular values are reported for the user to judge). ``W`` (K, p, m) are the
+    least-squares weights (default 1). ``w0`` [rad/s] is the bilinear frequency scale
+    (default: the mean of ``omega``, which spreads a linear grid over the unit circle).
+    """
+    omega = np.asarray(omega, dtype=float)
+    G = np.asarray(G, dtype=complex)
+    K, p, m = G.shape
+    W = np.ones(G.shape) if W is None else np.asarray(W, dtype=float)
+    if w0 is None:
+        w0 = float(np.mean(omega))
+    s = 1j * omega / w0
+    z = (1 + s) / (1 - s)
+    # Column weights for the subspace step: the rms over outputs of the LS weights.
+    wcol = np.sqrt(np.mean(W**2, axis=1))
+    wcol = wcol / np.max(wcol)
+    if order == "auto":
+        if max_order is None:
+            max_order = 40
+        q = block_rows or (max_order + 1)
+        Us, sv = _lq_singular(z, G, wcol, q)
+        errors, models = {}, {}
+        for n in range(1, min(max_order, (q - 1) * p) + 1):
+            A, C = _realize(Us, n, p)
+            mdl, nref = _model_from_ac(A, C, s, G, W, w0)
+            errors[n] = weighted_error(mdl, s, G, W)
+            models[n] = (mdl, nref)
+        best = min(errors.values())
+        n = min(k for k, e in errors.items() if e <= 1.1 * best + 1e-9)
+        mdl, nref = models[n]
+        fit = SubspaceFit(mdl, sv, n, q, w0, nref, errors)
+    else:
+        n = int(order)
+        q = block_rows or default_block_rows(n)
+        Us, sv = _lq_singular(z, G, wcol, q)
+        A, C = _realize(Us, n, p)
+        mdl, nref = _model_from_ac(A, C, s, G, W, w0)
+        fit = SubspaceFit(mdl, sv, n, q, w0, nref, {n: weighted_error(mdl, s, G, W)})
+    if fit.reflected:
+        fit.warnings.append(f"subspace fit: {fit.reflected} unstable pole(s) reflected into the left half plane")
+    return fit
