@@ -76,7 +76,7 @@ def _array_n2(x, name: str, unit: str) -> np.ndarray:
     bad = ~np.isfinite(a)
     if bad.any():
         k, c = np.argwhere(bad)[0]
-        raise ValueError(f"{name} must be finite; got {a[k, c]!r} at sample {k}, axis {AXES[c]}")
+        raise ValueError(f"{name} must be finite; got {float(a[k, c])!r} at sample {k}, axis {AXES[c]}")
     return np.ascontiguousarray(a)
 
 
@@ -160,27 +160,21 @@ def modal_form(A, B, C, D):
     T = np.column_stack(cols)
     if np.linalg.cond(T) > MODAL_COND_MAX:
         return None
-    Am = np.linalg.solve(T, A @ T)
     Bm = np.linalg.solve(T, B)
     Cm = C @ T
     n1, n2 = len(real), len(cplx)
+    # The blocks come from the eigenvalues themselves (exactly block diagonal); the impulse
+    # check below measures what the transformation's rounding did to the input-output map.
+    Ab = np.zeros((nx, nx))
     coef = []
     for i in range(n1):
-        coef += [Am[i, i], Bm[i, 0], Cm[0, i]]
+        Ab[i, i] = lam[real[i]].real
+        coef += [Ab[i, i], Bm[i, 0], Cm[0, i]]
     for j in range(n2):
         o = n1 + 2 * j
-        coef += [Am[o, o], Am[o, o + 1], Am[o + 1, o], Am[o + 1, o + 1], Bm[o, 0], Bm[o + 1, 0], Cm[0, o], Cm[0, o + 1]]
-    # The form keeps only the diagonal blocks: check that nothing else was there.
-    mask = np.zeros_like(Am, dtype=bool)
-    for i in range(n1):
-        mask[i, i] = True
-    for j in range(n2):
-        o = n1 + 2 * j
-        mask[o:o + 2, o:o + 2] = True
-    scale = max(1.0, float(np.max(np.abs(Am))))
-    if np.max(np.abs(np.where(mask, 0.0, Am)), initial=0.0) > 1e-12 * scale:
-        return None
-    Ab = np.where(mask, Am, 0.0)
+        sr, wi = lam[cplx[j]].real, lam[cplx[j]].imag
+        Ab[o:o + 2, o:o + 2] = [[sr, wi], [-wi, sr]]
+        coef += [sr, wi, -wi, sr, Bm[o, 0], Bm[o + 1, 0], Cm[0, o], Cm[0, o + 1]]
     h0 = _impulse(A, B, C, 200)
     h1 = _impulse(Ab, Bm, Cm, 200)
     if np.max(np.abs(h1 - h0)) > MODAL_CHECK_RTOL * max(np.max(np.abs(h0)), 1e-300):

@@ -1,0 +1,374 @@
+"""Closed-loop simulator (nanoscan.sim over the C core), checked against independent oracles."""
+import math
+
+import control as ct
+import numpy as np
+import pytest
+import scipy.signal as sig
+
+import nanoscan.stage as stage_mod
+from nanoscan.errors import SimulationError
+from nanoscan.sim import EFFECTS, pi_apply, pi_operators, simulate, simulate_drive, stage_coefficients
+from nanoscan.sim import core as sim_core
+
+OFF = {k: False for k in EFFECTS}
+
+
+@pytest.fixture(scope="module")
+def st():
+    return stage_mod.load("yong2009")
+
+
+def only(*names):
+    return dict(OFF, **{n: True for n in names})
+
+
+def lowpass_controller(dt, gain, poles_hz):
+    """A stable SISO discrete controller: a gain-scaled cascade of real first-order lags."""
+    K = ct.tf([gain], [1.0], dt)
+    for f in poles_hz:
+        p = math.exp(-2 * math.pi * f * dt)
+        K = K * ct.tf([1 - p, 0.0], [1.0, -p], dt)
+    return ct.ss(K)
+
+
+def integral_controller(dt, ki):
+    """u[k] = u[k-1] + ki e[k]: a discrete integrator (pole at z = 1)."""
+    return ct.ss(ct.tf([ki, 0.0], [1.0, -1.0], dt))
+
+
+def triangle(n, period, lo, hi):
+    ph = (np.arange(n) / period) % 1.0
+    return lo + (hi - lo) * (1.0 - np.abs(2.0 * ph - 1.0))
+
+
+def closed_loop_oracle(st, Kx, Ky, delay_samples):
+    """Closed loop r_v -> (v, u) built with python-control from the continuous stage.
+
+    Stage: exact ZOH discretization (ct.c2d) of stage.linear(pade_order=0), then the
+    sensor's transport delay as z^-d per output (50 us = 2 samples). Loop: u = K (r - v),
+    plus z^-1 on u when the computation delay is on.
+    """
+    dt = st.dt
+    G = ct.c2d(st.linear(pade_order=0), dt, method="zoh")
+    d = [round(st.axes[a].sensor.delay_s / dt) for a in ("x", "y")]
+    z_inv = lambda n: ct.ss(ct.tf([1.0], [1.0] + [0.0] * n, dt)) if n else ct.ss([], [], [], [[1.0]], dt)
+    Gd = ct.series(G, ct.append(z_inv(d[0]), z_inv(d[1])))
+    K = ct.append(Kx, Ky)
+    if delay_samples:
+        K = ct.series(K, ct.append(z_inv(delay_samples), z_inv(delay_samples)))
+    U = ct.feedback(K, Gd)                     # r -> u
+    V = ct.series(U, Gd)                       # r -> v
+    return U, V
+
+
+# ---------------------------------------------------------------------------- linear exactness
+
+@pytest.mark.parametrize("delay", [False, True])
+def test_linear_closed_loop_matches_dlsim_of_independent_model(st, delay):
+    dt = st.dt
+    Kx = lowpass_controller(dt, 0.05, [200.0, 3000.0])
+    Ky = lowpass_controller(dt, -0.05, [150.0])
+    n = 4000
+    t = np.arange(n) * dt
+    ref = np.c_[2e-6 * triangle(n, 400, -1, 1), 1e-6 * np.sin(2 * np.pi * 100 * t)]
+    res = simulate(st, ref, {"x": Kx, "y": Ky}, effects=dict(OFF, delay=delay))
+    U, V = closed_loop_oracle(st, Kx, Ky, 1 if delay else 0)
+    r_v = ref / np.array([st.sensor_gain("x"), st.sensor_gain("y")])
+    _, u_ref, _ = sig.dlsim((U.A, U.B, U.C, U.D, dt), r_v)
+    _, v_ref, _ = sig.dlsim((V.A, V.B, V.C, V.D, dt), r_v)
+    # The simulator reports the DAC value applied at k; with the delay that is u computed at k-1.
+    np.testing.assert_allclose(res.measured_v, v_ref, rtol=0, atol=1e-9 * np.max(np.abs(v_ref)))
+    np.testing.assert_allclose(res.control, u_ref, rtol=0, atol=1e-9 * np.max(np.abs(u_ref)))
+
+
+def test_open_loop_drive_matches_dlsim_of_c2d_model(st):
+    n = 3000
+    rng = np.random.default_rng(3)
+    u = np.cumsum(rng.normal(size=(n, 2)), axis=0) * 0.01
+    res = simulate_drive(st, u, effects=OFF)
+    G = ct.c2d(st.linear(pade_order=0), st.dt, method="zoh")
+    _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, st.dt), u)
+    v_ref = np.zeros_like(y)
+    v_ref[2:] = y[:-2]                          # 50 us sensor delay = 2 samples at 40 kHz
+    np.testing.assert_allclose(res.measured_v, v_ref, rtol=0, atol=1e-9 * np.max(np.abs(v_ref)))
+
+
+def test_oversampling_does_not_change_an_exact_zoh_result(st):
+    n = 2000
+    u = np.c_[triangle(n, 300, -0.5, 0.5), triangle(n, 170, 0.3, -0.2)]
+    a = simulate_drive(st, u, effects=OFF)
+    b = simulate_drive(st, u, effects=OFF, oversample=4)
+    assert a.oversample == 1 and b.oversample == 4
+    np.testing.assert_allclose(b.measured_v, a.measured_v, rtol=0, atol=1e-12 * np.max(np.abs(a.measured_v)))
+    np.testing.assert_allclose(b.position, a.position, rtol=0, atol=1e-12 * np.max(np.abs(a.position)))
+
+
+def test_open_loop_settles_at_the_diagonal_dc_inversion(st):
+    n = 8000                                    # 0.2 s: the modes (1 % damping) have settled
+    ref = np.zeros((n, 2))
+    ref[:, 0] = 1e-6
+    res = simulate(st, ref, effects=OFF)
+    G0 = st.dc_gain()
+    assert res.position[-1, 0] == pytest.approx(1e-6, rel=1e-9)
+    # cross-coupling: the y sensor sees G_yx(0) u_x with u_x = r / (s_g G_xx(0))
+    assert res.position[-1, 1] == pytest.approx(1e-6 * G0[1, 0] / G0[0, 0], rel=1e-6)
+
+
+def test_position_is_sensor_gain_times_undelayed_sensor_signal(st):
+    n = 4000
+    u = np.c_[np.full(n, 0.4), np.zeros(n)]
+    res = simulate_drive(st, u, effects=OFF)
+    # at DC, true position = sensor gain x G(0) u, and the sensor reads the same
+    assert res.position[-1, 0] == pytest.approx(st.sensor_gain("x") * st.dc_gain()[0, 0] * 0.4, rel=1e-9)
+    assert res.measured[-1, 0] == pytest.approx(res.position[-1, 0], rel=1e-9)
+
+
+def test_modal_and_hessenberg_controller_paths_agree(st, monkeypatch):
+    dt = st.dt
+    K = {"x": lowpass_controller(dt, 0.05, [100, 400, 900, 2000]), "y": lowpass_controller(dt, -0.05, [300, 800])}
+    assert [k[0] for k in sim_core._controller(K, dt)] == ["modal", "modal"]
+    n = 3000
+    ref = np.c_[1e-6 * triangle(n, 400, 0, 1), np.zeros(n)]
+    a = simulate(st, ref, K, effects=OFF)
+    monkeypatch.setattr(sim_core, "modal_form", lambda *args: None)
+    assert [k[0] for k in sim_core._controller(K, dt)] == ["ss", "ss"]
+    b = simulate(st, ref, K, effects=OFF)
+    np.testing.assert_allclose(a.control, b.control, rtol=0, atol=1e-10 * np.max(np.abs(b.control)))
+
+
+def test_integrator_with_repeated_poles_falls_back_to_hessenberg(st):
+    dt = st.dt
+    I2 = ct.ss(ct.tf([1e-3, 0, 0], [1, -2, 1], dt))    # double integrator: a Jordan block
+    assert sim_core.modal_form(*sim_core._as_discrete_ss(I2, "k", dt, (1, 1))) is None
+
+
+def test_mimo_controller_and_controller_object_are_accepted(st):
+    from nanoscan.controller import Controller
+    dt = st.dt
+    Kx, Ky = integral_controller(dt, 0.002), integral_controller(dt, -0.002)
+    n = 5000
+    ref = np.c_[np.full(n, 1e-6), np.full(n, -1e-6)]
+    a = simulate(st, ref, {"x": Kx, "y": Ky}, effects=OFF)
+    b = simulate(st, ref, ct.append(Kx, Ky), effects=OFF)
+    c = simulate(st, ref, Controller(fs_hz=st.fs, x=Kx, y=Ky), effects=OFF)
+    d = simulate(st, ref, {"x": ct.tf(Kx), "y": ct.tf(Ky)}, effects=OFF)
+    for r in (b, c, d):
+        np.testing.assert_allclose(r.control, a.control, rtol=0, atol=1e-12)
+    assert abs(a.measured[-1, 0] - 1e-6) < 2e-9      # integral action removes the static error
+
+
+# ---------------------------------------------------------------------------- nonlinear effects
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_hysteresis_loop_width_matches_the_preset(st, axis):
+    a = "xy".index(axis)
+    lo, hi = st.axes[axis].amplifier.u_limits()
+    n, period = 80000, 40000                    # two 1 Hz cycles over the full actuator range
+    u = np.zeros((n, 2))
+    u[:, a] = triangle(n, period, lo, hi) if st.axes[axis].amplifier.gain > 0 else triangle(n, period, hi, lo)
+    res = simulate_drive(st, u, effects=only("hysteresis"))
+    cyc = slice(period, n)                      # second cycle: the loop is closed
+    uu, p = u[cyc, a], res.position[cyc, a]
+    k = np.argmax(uu) if st.axes[axis].amplifier.gain > 0 else np.argmin(uu)
+    up, down = (slice(0, k), slice(k, None)) if st.axes[axis].amplifier.gain > 0 else (slice(k, None), slice(0, k))
+    mid = 0.5 * (lo + hi)
+    order_up = np.argsort(uu[up])
+    order_down = np.argsort(uu[down])
+    p_up = np.interp(mid, uu[up][order_up], p[up][order_up])
+    p_down = np.interp(mid, uu[down][order_down], p[down][order_down])
+    width = abs(p_down - p_up) / (p.max() - p.min())
+    expected = st.axes[axis].hysteresis.loop_width
+    assert width == pytest.approx(expected, rel=0.10)
+    # the large-signal gain (span) is unchanged by the hysteresis: same span as without it
+    lin = simulate_drive(st, u, effects=OFF).position[cyc, a]
+    assert (p.max() - p.min()) == pytest.approx(lin.max() - lin.min(), rel=1e-3)
+
+
+def test_reference_play_operators_have_the_requested_width_and_span():
+    span = 100.0
+    ops = pi_operators(0.12, 10, span)
+    d = np.concatenate([np.linspace(0, -40, 401), np.linspace(-40, 60, 1001), np.linspace(60, -40, 1001)])
+    h = pi_apply(d, ops)
+    up, down = h[401:1402], h[1402:][::-1]
+    x = d[401:1402]
+    width = np.max(down - up) / (h[401:].max() - h[401:].min())
+    assert width == pytest.approx(0.12, rel=1e-9)
+    assert h[401:].max() - h[401:].min() == pytest.approx(span, rel=1e-12)
+    assert np.argmax(down - up) == pytest.approx(np.argmin(np.abs(x - 10.0)), abs=2)   # widest at mid-range
+
+
+def test_play_operator_weights_reject_an_unreachable_width():
+    with pytest.raises(ValueError, match=r"loop_width must be < 0\.\d+ with 10 play operators; got 0\.45"):
+        pi_operators(0.45, 10, 100.0)
+
+
+def test_creep_grows_by_per_decade_after_a_step(st):
+    n = 4 * 40000                               # 4 s after the step
+    u = np.c_[np.full(n, 0.5), np.zeros(n)]
+    res = simulate_drive(st, u, effects=only("creep"))
+    p0 = st.sensor_gain("x") * st.dc_gain()[0, 0] * 0.5       # the step without creep
+    t = res.t
+    i1, i2 = np.searchsorted(t, 0.04), np.searchsorted(t, 4.0 - st.dt)
+    per_decade = (res.position[i2, 0] - res.position[i1, 0]) / p0 / math.log10(t[i2] / t[i1])
+    assert per_decade == pytest.approx(st.axes["x"].creep.per_decade, rel=0.10)
+
+
+def test_same_seed_repeats_and_other_seed_differs(st):
+    n = 5000
+    u = np.zeros((n, 2))
+    a = simulate_drive(st, u, seed=7, effects=only("noise", "drift"))
+    b = simulate_drive(st, u, seed=7, effects=only("noise", "drift"))
+    c = simulate_drive(st, u, seed=8, effects=only("noise", "drift"))
+    np.testing.assert_array_equal(a.measured_v, b.measured_v)
+    assert not np.allclose(a.measured_v, c.measured_v)
+    assert abs(np.corrcoef(a.measured_v[:, 0], c.measured_v[:, 0])[0, 1]) < 0.05
+
+
+def test_sensor_noise_has_the_specified_density(st):
+    n = 200000
+    res = simulate_drive(st, np.zeros((n, 2)), seed=1, effects=only("noise"))
+    for a, ax in enumerate("xy"):
+        sigma = st.axes[ax].sensor.noise_m_per_rthz * math.sqrt(st.fs / 2)
+        assert np.std(res.measured[:, a]) == pytest.approx(sigma, rel=0.01)
+        assert abs(np.mean(res.measured[:, a])) < 4 * sigma / math.sqrt(n)
+        f, P = sig.welch(res.measured[:, a], fs=st.fs, nperseg=4096)
+        # one-sided PSD of white noise: density^2 (the density is quoted one-sided)
+        assert np.sqrt(np.median(P)) == pytest.approx(st.axes[ax].sensor.noise_m_per_rthz, rel=0.05)
+    # noise is on the measurement only: the true position does not move
+    assert np.all(res.position == 0.0)
+
+
+def test_drift_follows_its_rate_with_a_bounded_wander(st):
+    n = 4 * 40000
+    res = simulate_drive(st, np.zeros((n, 2)), seed=2, effects=only("drift"))
+    for a, ax in enumerate("xy"):
+        dr = st.axes[ax].drift
+        detrended = res.position[:, a] - dr.rate_m_per_s * res.t
+        # OU wander: stationary sigma random_m; over 4 s << tau it moves by ~sigma sqrt(2 T / tau)
+        assert np.max(np.abs(detrended)) < 5 * dr.random_m
+        assert np.ptp(detrended) < 5 * dr.random_m * math.sqrt(2 * 4.0 / dr.tau_s) + 1e-12
+    np.testing.assert_allclose(res.measured, res.position, rtol=0, atol=1e-15)
+
+
+def test_quantization_puts_dac_and_adc_on_their_codes(st):
+    n = 500
+    u = np.c_[np.linspace(-0.3, 0.7, n), np.linspace(0.2, -0.1, n)]
+    res = simulate_drive(st, u, effects=only("quantization"))
+    lsb = st.converters.lsb_v
+    for arr in (res.control, res.measured_v):
+        np.testing.assert_allclose(arr / lsb, np.round(arr / lsb), rtol=0, atol=1e-9)
+    assert np.max(np.abs(res.control - u)) <= lsb / 2 + 1e-15
+
+
+def test_saturation_clips_at_the_actuator_limits_and_counts(st):
+    n = 8000
+    u = np.zeros((n, 2))
+    u[1000:3000, 0] = 5.0                       # X: 40 V + 20 * 5 V = 140 V > 100 V
+    u[:, 1] = 0.1
+    res = simulate_drive(st, u, effects=only("saturation"))
+    assert res.saturated_samples.tolist() == [2000, 0]
+    lim = simulate_drive(st, np.where(u == 5.0, 3.0, u), effects=OFF)   # 3 V = exactly 100 V
+    np.testing.assert_allclose(res.position[:, 0], lim.position[:, 0], rtol=0, atol=1e-15)
+    free = simulate_drive(st, u, effects=OFF)
+    assert free.position[2999, 0] > 1.6 * res.position[2999, 0]
+    dac = simulate_drive(st, np.c_[np.full(10, 12.0), np.zeros(10)], effects=only("saturation"))
+    assert dac.control[0, 0] == 10.0 and dac.saturated_samples[0] == 10
+
+
+def test_computation_delay_shifts_the_applied_drive_by_one_sample(st):
+    n = 100
+    ref = np.c_[np.linspace(0, 1e-6, n), np.zeros(n)]
+    a = simulate(st, ref, effects=OFF)
+    b = simulate(st, ref, effects=only("delay"))
+    np.testing.assert_array_equal(b.control[1:], a.control[:-1])
+    assert b.control[0, 0] == 0.0
+
+
+def test_all_effects_on_tracks_with_integral_control(st):
+    dt = st.dt
+    K = {"x": integral_controller(dt, 0.002), "y": integral_controller(dt, -0.002)}
+    n = 20000
+    ref = np.c_[np.full(n, 2e-6), np.full(n, -1e-6)]
+    res = simulate(st, ref, K, seed=3)
+    tail = slice(n - 4000, n)
+    assert abs(np.mean(res.position[tail, 0]) - 2e-6) < 2e-9
+    assert abs(np.mean(res.position[tail, 1]) + 1e-6) < 2e-9
+    assert res.effects == {k: True for k in EFFECTS}
+    assert res.saturated_samples.tolist() == [0, 0]
+
+
+# ---------------------------------------------------------------------------- errors
+
+def test_diverging_loop_stops_naming_the_sample(st):
+    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt), "y": ct.ss([], [], [], [[-50.0]], st.dt)}   # positive feedback
+    ref = np.full((200000, 2), 1e-7)
+    with pytest.raises(SimulationError, match=r"diverged at sample \d+ \(t = [0-9.e-]+ s\)"):
+        simulate(st, ref, K, effects=OFF)
+
+
+@pytest.mark.parametrize("ref, match", [
+    (np.zeros((10, 3)), r"reference must be an \(N, 2\) array of positions in metres .*got shape \(10, 3\)"),
+    (np.zeros(10), r"reference must be an \(N, 2\) array .*got shape \(10,\)"),
+    (np.zeros((0, 2)), r"N >= 1.*got shape \(0, 2\)"),
+    (np.array([[0.0, np.nan]]), r"reference must be finite; got nan at sample 0, axis y"),
+    ("abc", r"reference must be an \(N, 2\) array"),
+])
+def test_rejects_bad_reference(st, ref, match):
+    with pytest.raises(ValueError, match=match):
+        simulate(st, ref)
+
+
+def test_rejects_bad_drive(st):
+    with pytest.raises(ValueError, match=r"u must be finite; got inf at sample 1, axis x"):
+        simulate_drive(st, np.array([[0.0, 0.0], [np.inf, 0.0]]))
+
+
+def test_rejects_unknown_effect_listing_the_names(st):
+    with pytest.raises(ValueError, match=r"unknown name\(s\) 'friction'; allowed: hysteresis, creep, drift, noise, "
+                                         r"quantization, saturation, delay"):
+        simulate(st, np.zeros((5, 2)), effects={"friction": True})
+    with pytest.raises(ValueError, match=r"effects\['noise'\] must be True or False; got 1"):
+        simulate(st, np.zeros((5, 2)), effects={"noise": 1})
+
+
+def test_rejects_controller_of_wrong_shape_or_rate(st):
+    dt = st.dt
+    k2 = ct.ss([], [], [], np.eye(2), dt)
+    with pytest.raises(ValueError, match=r"controller\['x'\] must have 1 input\(s\) and 1 output\(s\) \(1x1\); got 2x2"):
+        simulate(st, np.zeros((5, 2)), {"x": k2, "y": k2})
+    with pytest.raises(ValueError, match=r"controller must have 2 input\(s\) and 2 output\(s\) \(2x2\); got 1x1"):
+        simulate(st, np.zeros((5, 2)), ct.ss([], [], [], [[1.0]], dt))
+    with pytest.raises(ValueError, match=r"controller\['y'\] must have dt = stage.dt = 2.5e-05 s; got dt = 5e-05 s"):
+        simulate(st, np.zeros((5, 2)), {"x": ct.ss([], [], [], [[1.0]], dt), "y": ct.ss([], [], [], [[1.0]], 2 * dt)})
+    with pytest.raises(ValueError, match=r"must be discrete time"):
+        simulate(st, np.zeros((5, 2)), {"x": ct.ss([], [], [], [[1.0]]), "y": ct.ss([], [], [], [[1.0]])})
+    with pytest.raises(ValueError, match=r"exactly the keys 'x' and 'y'; got \['x'\]"):
+        simulate(st, np.zeros((5, 2)), {"x": ct.ss([], [], [], [[1.0]], dt)})
+    with pytest.raises(ValueError, match=r"controller must be None, .* got str"):
+        simulate(st, np.zeros((5, 2)), "pid")
+
+
+def test_rejects_bad_seed_and_oversample(st):
+    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*64\); got -1"):
+        simulate(st, np.zeros((5, 2)), seed=-1)
+    with pytest.raises(ValueError, match=r"oversample must be None or an integer in \[1, 256\]; got 0"):
+        simulate(st, np.zeros((5, 2)), oversample=0)
+    with pytest.raises(ValueError, match=r"stage must be a nanoscan.stage.Stage"):
+        simulate("yong2009", np.zeros((5, 2)))
+
+
+def test_c_core_rejects_malformed_cfg_without_crashing(st):
+    from nanoscan import _core
+    co = stage_coefficients(st)
+    cfg = co.cfg_dict()
+    out = [np.empty((4, 2)) for _ in range(3)]
+    bad = dict(cfg, phi=np.zeros(3))
+    with pytest.raises(ValueError, match="phi must hold"):
+        _core.sim_run(bad, (), None, None, *out, 4, 0, 0)
+    bad = dict(cfg, gamma=np.zeros((co.n_states, 2), dtype=np.float32))
+    with pytest.raises(TypeError, match="gamma must hold float64"):
+        _core.sim_run(bad, (), None, None, *out, 4, 0, 0)
+    with pytest.raises(ValueError, match="pos must hold 8 items"):
+        _core.sim_run(cfg, (), None, None, np.empty((3, 2)), out[1], out[2], 4, 0, 0)
+    assert _core.stage_work_len(cfg) > co.n_states
