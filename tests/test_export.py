@@ -318,3 +318,25 @@ def test_cli_export_c_form_sos(run_cli, tmp_path):
     h = (tmp_path / "g" / "kq.h").read_text()
     assert "biquad" in h and "accumulator" in h
     build_harness(tmp_path / "g", "kq")
+
+
+@pytest.mark.parametrize("single,form", [(False, "ss"), (True, "ss"), (True, "sos")])
+def test_generated_check_program_passes_on_the_exported_vectors(tmp_path, single, form):
+    ctrl = examples.notch_integral()
+    res = export_c(ctrl, tmp_path, prefix="kk", single=single, form=form, vectors=4000)
+    exe = tmp_path / "kk_check"
+    subprocess.run([find_cc(), *STRICT_FLAGS, "-O2", str(tmp_path / "kk.c"), str(tmp_path / "kk_check.c"),
+                    "-o", str(exe), "-lm"], check=True, capture_output=True)
+    p = subprocess.run([str(exe)], stdin=open(res.vectors_path), capture_output=True, text=True)
+    assert p.returncode == 0 and "PASS" in p.stdout and "0 saturation-flag mismatches" in p.stdout, p.stdout
+    # and it does fail when the controller differs: perturb one coefficient of the source
+    src = (tmp_path / "kk.c").read_text()
+    table = "kk_sos0[" if form == "sos" else "kk_c0["       # first entry: b0 of a biquad / C of the integrator
+    first = src.index("{", src.index("{", src.index(table)) + 1) + 1
+    body = src[first:]
+    num_end = min(i for i in (body.find(","), body.find("}")) if i >= 0)
+    (tmp_path / "kk.c").write_text(src[:first] + body[:num_end] + " * 1.01" + body[num_end:])
+    subprocess.run([find_cc(), "-std=c99", "-O2", str(tmp_path / "kk.c"), str(tmp_path / "kk_check.c"),
+                    "-o", str(exe), "-lm"], check=True, capture_output=True)
+    p = subprocess.run([str(exe)], stdin=open(res.vectors_path), capture_output=True, text=True)
+    assert p.returncode == 1 and "FAIL" in p.stdout

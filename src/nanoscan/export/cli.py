@@ -52,7 +52,9 @@ def _run(args) -> int:
         print(f"float32 error bound: {b.bound_v[0]:.3g} V (x), {b.bound_v[1]:.3g} V (y) = {b.relative:.2e} of the "
               f"output range ({b.scenario})")
     if res.vectors_path is not None:
-        print(f"wrote {res.vectors_path}")
+        check = res.vectors_path.with_name(f"{res.prefix}_check.c")
+        print(f"wrote {res.vectors_path} and {check.name} "
+              f"(cc -std=c99 {res.prefix}.c {check.name} -lm && ./a.out < {res.vectors_path.name})")
     if res.stage_paths is not None:
         print(f"wrote {res.stage_paths[0]} and {res.stage_paths[1]} (simulated stage {stage.name} for csrc/rt)")
     return 0
