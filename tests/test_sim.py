@@ -24,12 +24,13 @@ def only(*names):
 
 
 def lowpass_controller(dt, gain, poles_hz):
-    """A stable SISO discrete controller: a gain-scaled cascade of real first-order lags."""
-    K = ct.tf([gain], [1.0], dt)
+    """A stable SISO discrete controller: a gain-scaled series of real first-order lags
+    (state-space sections in series, as a designer would realize it)."""
+    K = ct.ss([], [], [], [[gain]], dt)
     for f in poles_hz:
         p = math.exp(-2 * math.pi * f * dt)
-        K = K * ct.tf([1 - p, 0.0], [1.0, -p], dt)
-    return ct.ss(K)
+        K = ct.series(K, ct.ss(ct.tf([1 - p, 0.0], [1.0, -p], dt)))
+    return K
 
 
 def integral_controller(dt, ki):
@@ -131,7 +132,7 @@ def test_modal_and_hessenberg_controller_paths_agree(st, monkeypatch):
     n = 3000
     ref = np.c_[1e-6 * triangle(n, 400, 0, 1), np.zeros(n)]
     a = simulate(st, ref, K, effects=OFF)
-    monkeypatch.setattr(sim_core, "modal_form", lambda *args: None)
+    monkeypatch.setattr(sim_core, "_modal_cached", lambda *args: None)
     assert [k[0] for k in sim_core._controller(K, dt)] == ["ss", "ss"]
     b = simulate(st, ref, K, effects=OFF)
     np.testing.assert_allclose(a.control, b.control, rtol=0, atol=1e-10 * np.max(np.abs(b.control)))

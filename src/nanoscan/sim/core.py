@@ -108,8 +108,9 @@ def _as_discrete_ss(K, name: str, dt: float, shape: tuple):
             mats[3].reshape(shape))
 
 
-MODAL_COND_MAX = 1e6     # eigenvector condition number accepted for the modal form
-MODAL_CHECK_RTOL = 1e-10  # impulse-response agreement demanded of the modal form
+MODAL_COND_MAX = 1e8     # eigenvector condition number accepted for the modal form
+MODAL_CHECK_RTOL = 1e-9   # impulse-response agreement (relative to its peak) demanded of it
+MODAL_CHECK_SAMPLES = 2000
 
 
 def _ss_tuple(A, B, C, D):
@@ -127,12 +128,13 @@ def _ss_tuple(A, B, C, D):
 
 
 def _impulse(A, B, C, n):
-    out = np.empty(n)
-    x = B[:, 0].copy()
-    for k in range(n):
-        out[k] = C[0] @ x
-        x = A @ x
-    return out
+    """Return h[k] = C A^k B, k < n (SISO), by doubling: [B, AB, ..] grows by A^(2^j)."""
+    X = B[:, :1].astype(float)
+    P = A.astype(float)
+    while X.shape[1] < n:
+        X = np.hstack([X, P @ X])
+        P = P @ P
+    return (C[:1] @ X[:, :n]).ravel()
 
 
 def modal_form(A, B, C, D):
@@ -140,13 +142,17 @@ def modal_form(A, B, C, D):
 
     Real modal form by eigen-decomposition: real poles give 1x1 blocks, complex pairs
     sigma +- j omega give [[sigma, omega], [-omega, sigma]] blocks (basis Re v, Im v). Kept only
-    if the eigenvector matrix has a condition number below MODAL_COND_MAX and the first
-    200 impulse-response samples agree with the original to MODAL_CHECK_RTOL.
+    if the eigenvector matrix (of the diagonally balanced A) has a condition number below
+    MODAL_COND_MAX and the first 2000 impulse-response samples agree with the original's to
+    MODAL_CHECK_RTOL of their peak; otherwise the caller keeps a Hessenberg realization.
     """
     nx = A.shape[0]
     if nx == 0:
         return ("modal", 0, 0, np.zeros(0), float(D[0, 0]))
-    lam, V = np.linalg.eig(A)
+    # Diagonal balancing first (companion forms from transfer functions are badly scaled).
+    Ab0, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)
+    Bb0, Cb0 = B / sc[:, None], C * sc[None, :]
+    lam, V = np.linalg.eig(Ab0)
     if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MODAL_COND_MAX:
         return None
     tol = 1e-12 * max(1.0, float(np.max(np.abs(lam))))
@@ -160,8 +166,8 @@ def modal_form(A, B, C, D):
     T = np.column_stack(cols)
     if np.linalg.cond(T) > MODAL_COND_MAX:
         return None
-    Bm = np.linalg.solve(T, B)
-    Cm = C @ T
+    Bm = np.linalg.solve(T, Bb0)
+    Cm = Cb0 @ T
     n1, n2 = len(real), len(cplx)
     # The blocks come from the eigenvalues themselves (exactly block diagonal); the impulse
     # check below measures what the transformation's rounding did to the input-output map.
@@ -175,16 +181,28 @@ def modal_form(A, B, C, D):
         sr, wi = lam[cplx[j]].real, lam[cplx[j]].imag
         Ab[o:o + 2, o:o + 2] = [[sr, wi], [-wi, sr]]
         coef += [sr, wi, -wi, sr, Bm[o, 0], Bm[o + 1, 0], Cm[0, o], Cm[0, o + 1]]
-    h0 = _impulse(A, B, C, 200)
-    h1 = _impulse(Ab, Bm, Cm, 200)
+    h0 = _impulse(A, B, C, MODAL_CHECK_SAMPLES)
+    h1 = _impulse(Ab, Bm, Cm, MODAL_CHECK_SAMPLES)
     if np.max(np.abs(h1 - h0)) > MODAL_CHECK_RTOL * max(np.max(np.abs(h0)), 1e-300):
         return None
     return ("modal", n1, n2, np.ascontiguousarray(np.array(coef, dtype=float)), float(D[0, 0]))
 
 
+_MODAL_CACHE: dict = {}
+
+
+def _modal_cached(A, B, C, D):
+    key = (A.shape, A.tobytes(), B.tobytes(), C.tobytes(), D.tobytes())
+    if key not in _MODAL_CACHE:
+        if len(_MODAL_CACHE) > 64:
+            _MODAL_CACHE.clear()
+        _MODAL_CACHE[key] = modal_form(A, B, C, D)
+    return _MODAL_CACHE[key]
+
+
 def _per_axis(kx, ky) -> tuple:
     """Both in modal form when both allow it (ns_modal), else both Hessenberg ns_ss."""
-    mx, my = modal_form(*kx), modal_form(*ky)
+    mx, my = _modal_cached(*kx), _modal_cached(*ky)
     if mx is not None and my is not None:
         return (mx, my)
     return (_ss_tuple(*kx), _ss_tuple(*ky))
