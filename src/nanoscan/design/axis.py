@@ -14,7 +14,7 @@ import numpy as np
 from nanoscan.design.discretize import discretize
 from nanoscan.design.plant import DEFAULT_EPS, DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model
 from nanoscan.design.synth import SynthesisResult, hinfsyn
-from nanoscan.design.verify import Verification, verify
+from nanoscan.design.verification import Verification, verify
 from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights
 from nanoscan.errors import DesignError
 
@@ -39,6 +39,7 @@ class HinfDesign:
     first_resonance_hz: float
     design_time_s: float
     extra: dict = field(default_factory=dict)
+    design_model: object = None   # the SISO design model (continuous)
 
     @property
     def riccati(self) -> dict:
@@ -203,4 +204,164 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=Kh, gamma=syn.gamma, gamma_opt=syn.gamma_opt,
                       achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn, verification=ver,
                       fs_hz=float(fs), delay_samples=int(delay_samples), first_resonance_hz=f1,
-                      design_time_s=time.perf_counter() - t0)
+                      design_time_s=time.perf_counter() - t0, design_model=G)
+
+
+# --------------------------------------------------------------------------------------------
+# The W_u rule
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class WuRule:
+    """Limits of the W_u rule (``choose_wu``); SI units."""
+
+    scan_rate_hz: float = 100.0          # the fastest scan of the paper (Sec. 6)
+    scan_range_m: float = 10e-6          # 10 um x 10 um raster (Sec. 4/6)
+    sensor_gain_m_per_v: float = 2.5e-6  # Sec. 3
+    u_limit_v: float = 2.0               # drive headroom around the bias point [V] (yong2009: min(|u_lo|, u_hi))
+    noise_v_per_rthz: float = 1.28e-5    # sensor noise at the ADC [V/sqrt(Hz)] (yong2009: 3.2e-11 m / 2.5e-6 m/V)
+    noise_fraction: float = 0.05         # 6 sigma of the noise-driven drive <= this fraction of u_limit_v
+    ks_max_db: float = 20.0              # |KS| peak bound: sensor noise amplified at most 10x into the drive
+    min_gain_margin_db: float = 6.0      # robustness floors on every verification loop
+    min_phase_margin_deg: float = 30.0
+    grid: tuple = tuple(10.0 ** np.arange(-4.5, -1.99, 0.25))    # candidate W_u, most aggressive first
+
+
+def triangle_drive_peak(ks_fn, rate_hz, amplitude_v, fs):
+    """Return the peak |u(t)| of a triangle of ``amplitude_v`` (half peak-to-peak) at ``rate_hz`` through KS.
+
+    ``ks_fn(f_hz)`` returns the complex KS at frequencies ``f_hz``; the triangle is summed over its
+    odd harmonics up to Nyquist: tri(t) = 8A/pi^2 sum_k (-1)^((k-1)/2) sin(k w t)/k^2.
+    """
+    k = np.arange(1, int(fs / 2 / rate_hz) + 1, 2)
+    c = 8 * amplitude_v / np.pi**2 * (-1.0) ** ((k - 1) // 2) / k**2
+    H = ks_fn(k * rate_hz)
+    t = np.linspace(0, 1 / rate_hz, 801)
+    u = np.imag(np.exp(1j * 2 * np.pi * rate_hz * np.outer(t, k)) @ (c * H))
+    return float(np.max(np.abs(u)))
+
+
+def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
+    """Return (passes, figures) of the W_u rule for the digital controller Kd."""
+    import control as ct
+
+    from nanoscan.design.verification import grid_hz, siso_loop, frf
+
+    figs = {}
+    ok = True
+    for name, Gm in [("design model", G)] + list(extra_models.items()):
+        lf = siso_loop(Gm, Kd, fs=fs, delay_samples=delay_samples, name=name)
+        figs[name] = {"stable": lf.stable, "gain_margin_db": lf.gain_margin_db, "phase_margin_deg": lf.phase_margin_deg,
+                      "s_bandwidth_hz": lf.s_bandwidth_hz}
+        ok &= lf.stable and lf.gain_margin_db >= rule.min_gain_margin_db and lf.phase_margin_deg >= rule.min_phase_margin_deg
+
+    Gp = G                           # a DigitalPlant prepared by choose_wu
+
+    def ks_fn(f):
+        from nanoscan.design.verification import loop_frf
+
+        Gf, Kf = loop_frf(Gp.G, Kd, np.asarray(f, dtype=float), fs=fs, delay_samples=delay_samples)
+        return Kf[:, 0, 0] / (1.0 + Gf[:, 0, 0] * Kf[:, 0, 0])
+
+    f = Gp.f
+    Kf = frf(Kd, f)[:, 0, 0]
+    ks = np.abs(Kf / (1.0 + Gp.Gf[:, 0, 0] * Kf))
+    del grid_hz
+    amp = rule.scan_range_m / rule.sensor_gain_m_per_v / 2
+    peak = triangle_drive_peak(ks_fn, rule.scan_rate_hz, amp, fs)
+    sigma = rule.noise_v_per_rthz * np.sqrt(np.trapezoid(ks**2, f))
+    figs.update({"drive_peak_v": peak, "drive_limit_v": rule.u_limit_v, "ks_peak_db": float(20 * np.log10(ks.max())),
+                 "noise_drive_rms_v": float(sigma)})
+    ok &= peak <= rule.u_limit_v and 6 * sigma <= rule.noise_fraction * rule.u_limit_v \
+        and 20 * np.log10(ks.max()) <= rule.ks_max_db
+    return bool(ok), figs
+
+
+def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, extra_models: dict | None = None,
+              fs: float = 40e3, delay_samples: int = 1, **design_kw):
+    """Return ``(w_u, table)``: the W_u of the documented rule and the figures of every candidate tried.
+
+    The rule (issue #5; the paper does not print W_u): the smallest constant W_u -- i.e. the largest
+    |KS| -- for which, on the digital loop with the computation delay,
+
+    1. the drive of a full-range (``scan_range_m``) triangle at ``scan_rate_hz`` through KS stays
+       within ``u_limit_v`` of the bias point,
+    2. sensor noise is amplified boundedly: |KS| peak <= ``ks_max_db`` and 6 sigma of the
+       noise-driven drive <= ``noise_fraction`` x ``u_limit_v``,
+    3. every verification loop (design model and ``extra_models``) is stable with gain margin
+       >= 6 dB and phase margin >= 30 deg.
+
+    Candidates are ``rule.grid`` (quarter decades from 10^-4.5 to 10^-2); the search bisects the
+    grid assuming the criteria hold above some W_u (they do on Eq. 2/3), then confirms the pick.
+    """
+    import control as ct
+
+    from nanoscan.design.verification import DigitalPlant
+
+    rule = rule or WuRule()
+    G = check_siso_model(model)
+    # Discretize every verification plant once; each candidate only adds its controller.
+    Gp = DigitalPlant(G, fs, delay_samples)
+    extra_p = {k: DigitalPlant(check_siso_model(v, k), fs, delay_samples) for k, v in (extra_models or {}).items()}
+    grid = list(rule.grid)
+    table = {}
+
+    def passes(i):
+        wu = grid[i]
+        if wu in table:
+            return table[wu]["passes"]
+        try:
+            W = _resolve_weights(weights, axis, wu)
+            route = design_kw.get("integrator_route", "shift")
+            delay_s = delay_samples / fs + 0.5 / fs
+            gp = axis_plant(G, W, integrator=route, eps_rad_s=design_kw.get("eps", DEFAULT_EPS), delay_s=delay_s,
+                            pade_order=design_kw.get("pade_order", 2), w_di=design_kw.get("w_di", DEFAULT_W_DI))
+            syn = hinfsyn(gp.P, 1, 1, gamma_tol=1e-2, backoff=1.01)
+            K = ct.series(syn.controller, ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]]))
+            f1 = first_resonance_hz(G)
+            Kd = discretize(K, fs, prewarp_hz=f1 if np.isfinite(f1) and f1 < fs / 2 else None)
+            ok, figs = _rule_figures(Gp, Kd, fs, delay_samples, rule, extra_p)
+            figs["gamma"] = syn.gamma
+        except DesignError as exc:
+            ok, figs = False, {"error": str(exc)}
+        figs["passes"] = ok
+        table[wu] = figs
+        return ok
+
+    lo, hi = 0, len(grid) - 1
+    if not passes(hi):
+        raise DesignError(f"W_u rule: even the most conservative W_u = {grid[hi]:g} fails the rule "
+                          f"({_why(table[grid[hi]], rule)}); check the design model and the limits")
+    if passes(lo):
+        return grid[lo], table
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if passes(mid):
+            hi = mid
+        else:
+            lo = mid
+    return grid[hi], table
+
+
+def _why(figs, rule):
+    if "error" in figs:
+        return figs["error"]
+    bits = []
+    if figs.get("drive_peak_v", 0) > rule.u_limit_v:
+        bits.append(f"drive peak {figs['drive_peak_v']:.3g} V > {rule.u_limit_v:g} V")
+    for k, v in figs.items():
+        if isinstance(v, dict) and "gain_margin_db" in v:
+            if not v["stable"]:
+                bits.append(f"{k} unstable")
+            elif v["gain_margin_db"] < rule.min_gain_margin_db or v["phase_margin_deg"] < rule.min_phase_margin_deg:
+                bits.append(f"{k} margins {v['gain_margin_db']:.1f} dB / {v['phase_margin_deg']:.0f} deg")
+    return "; ".join(bits) or "noise bound"
+
+
+def rule_from_stage(stage, axis: str) -> WuRule:
+    """Return the ``WuRule`` with the limits of ``stage`` (drive headroom, sensor gain and noise)."""
+    ax = stage.axes[axis]
+    lo, hi = ax.amplifier.u_limits()
+    lim = min(abs(lo), abs(hi), stage.converters.range_v)
+    g = ax.sensor.gain_m_per_v
+    return WuRule(sensor_gain_m_per_v=g, u_limit_v=lim, noise_v_per_rthz=ax.sensor.noise_m_per_rthz / g)

@@ -6,7 +6,7 @@
 * ``"zoh"``: zero-order-hold equivalent (matrix exponential).
 
 Both keep an exact integrator exactly at z = 1. The discrete loop is verified with the
-computation delay by the caller (``nanoscan.design.verify.siso_loop``).
+computation delay by the caller (``nanoscan.design.verification.siso_loop``).
 """
 from __future__ import annotations
 

@@ -19,8 +19,9 @@ Steps, in order (each undone on the controller at the end):
            B = [B1 B2], D1. = [D11 D12], R = D1.' D1. - diag(gamma^2 I, 0)
        Y:  the dual with (A', [C1; C2], B1, [D11; D21])
 
-   have stabilizing solutions X, Y >= 0 (solved by ``scipy.linalg.solve_continuous_are``,
-   the Hamiltonians checked for imaginary-axis eigenvalues first, residuals checked after),
+   have stabilizing solutions X, Y >= 0 (Laub's ordered-Schur method during the bisection, and
+   ``scipy.linalg.solve_continuous_are`` at the final gamma, which must agree with it; the
+   Hamiltonians checked for imaginary-axis eigenvalues first, residuals checked after),
    and rho(X Y) < gamma^2;
 5. the central controller at ``backoff`` times the smallest feasible gamma found.
 """
@@ -234,8 +235,30 @@ def _rebalance(N: "_Normalized", X, Y):
     N.T = N.T * t
 
 
-def _stab_are(H_blocks, A, Bm, Q, R, S, gamma_name):
-    """Solve A'X + XA + Q - (XB + S) R^-1 (B'X + S') = 0 for the stabilizing X; return (X, figs) or (None, reason)."""
+def _care_schur(H, n):
+    """Return (X, cond_U11) from the stable invariant subspace of the Hamiltonian H (Laub's Schur method).
+
+    Ordered real Schur form by LAPACK (``scipy.linalg.schur``, gees with eigenvalue sorting):
+    H Z = Z T with the n stable eigenvalues first; X = U21 U11^-1 for Z[:, :n] = [U11; U21].
+    """
+    T, Z, k = sla.schur(H, output="real", sort="lhp")
+    if k != n:
+        raise np.linalg.LinAlgError(f"the Hamiltonian has {k} stable eigenvalues, not {n}")
+    U11, U21 = Z[:n, :n], Z[n:, :n]
+    c = float(np.linalg.cond(U11))
+    if not np.isfinite(c) or c > 1e12:
+        raise np.linalg.LinAlgError(f"the stable subspace has no graph form (cond U11 = {c:.3g}): X is unbounded")
+    X = np.linalg.solve(U11.T, U21.T).T
+    return X, c
+
+
+def _stab_are(final, A, Bm, Q, R, S, gamma_name):
+    """Solve A'X + XA + Q - (XB + S) R^-1 (B'X + S') = 0 for the stabilizing X; return (X, figs) or (None, reason).
+
+    The bisection uses Laub's Schur method on the Hamiltonian (``_care_schur``); the final gamma
+    (``final=True``) is solved again by ``scipy.linalg.solve_continuous_are`` (QZ on the extended
+    pencil) and the two solutions must agree -- their relative difference is a reported figure.
+    """
     n = A.shape[0]
     Ri = np.linalg.inv(R)
     Ah = A - Bm @ Ri @ S.T
@@ -246,9 +269,20 @@ def _stab_are(H_blocks, A, Bm, Q, R, S, gamma_name):
     if axis_dist < 1e-9:
         return None, f"{gamma_name} Hamiltonian has eigenvalues on the imaginary axis (relative distance {axis_dist:.2g})"
     try:
-        X = sla.solve_continuous_are(A, Bm, Q, R, s=S)
+        X, cond_u11 = _care_schur(H, n)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        return None, f"{gamma_name} Riccati solver failed: {exc}"
+        return None, f"{gamma_name} Riccati (Schur) failed: {exc}"
+    solver_diff = None
+    if final:
+        try:
+            X2 = sla.solve_continuous_are(A, Bm, Q, R, s=S)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            return None, f"{gamma_name} Riccati (scipy solve_continuous_are) failed: {exc}"
+        solver_diff = float(np.linalg.norm(X2 - X, 2) / max(1.0, np.linalg.norm(X2, 2)))
+        if solver_diff > 1e-6:
+            return None, (f"{gamma_name} Riccati solutions of the Schur method and of solve_continuous_are differ by "
+                          f"{solver_diff:.2g} (relative): ill-conditioned at this gamma")
+        X = X2
     if not np.all(np.isfinite(X)):
         return None, f"{gamma_name} Riccati solution is not finite"
     X = 0.5 * (X + X.T)
@@ -261,7 +295,8 @@ def _stab_are(H_blocks, A, Bm, Q, R, S, gamma_name):
     Acl = A - Bm @ Ri @ (Bm.T @ X + S.T)
     max_re = float(np.max(np.linalg.eigvals(Acl).real)) if n else -1.0
     figs = {"hamiltonian_axis_distance": axis_dist, "residual": rel_res, "min_eig_rel": min_eig,
-            "norm": float(np.linalg.norm(X, 2)), "closed_loop_max_real": max_re}
+            "norm": float(np.linalg.norm(X, 2)), "closed_loop_max_real": max_re, "cond_u11": cond_u11,
+            "schur_vs_scipy": solver_diff}
     if rel_res > 1e-6:
         return None, f"{gamma_name} Riccati residual {rel_res:.2g} > 1e-6"
     if max_re >= 0:
@@ -273,7 +308,7 @@ def _stab_are(H_blocks, A, Bm, Q, R, S, gamma_name):
     return (X, figs), ""
 
 
-def _test_gamma(N: _Normalized, g: float):
+def _test_gamma(N: _Normalized, g: float, final: bool = False):
     """Return (X, Y, figs) if the central controller exists at gamma g, else (None, reason)."""
     if g <= N.gamma_d11 * (1.0 + 1e-9):
         return None, f"gamma {g:.6g} <= |D11| bound {N.gamma_d11:.6g}"
@@ -282,13 +317,13 @@ def _test_gamma(N: _Normalized, g: float):
     Bm = np.hstack([B1, B2])
     D1 = np.hstack([N.D11, N.D12])
     R = D1.T @ D1 - np.diag(np.r_[np.full(nw, g * g), np.zeros(nu)])
-    rx, why = _stab_are(None, A, Bm, C1.T @ C1, R, C1.T @ D1, "X")
+    rx, why = _stab_are(final, A, Bm, C1.T @ C1, R, C1.T @ D1, "X")
     if rx is None:
         return None, why
     Cm = np.vstack([C1, C2])
     Dd1 = np.vstack([N.D11, N.D21])
     Rt = Dd1 @ Dd1.T - np.diag(np.r_[np.full(nz, g * g), np.zeros(ny)])
-    ry, why = _stab_are(None, A.T, Cm.T, B1 @ B1.T, Rt, B1 @ Dd1.T, "Y")
+    ry, why = _stab_are(final, A.T, Cm.T, B1 @ B1.T, Rt, B1 @ Dd1.T, "Y")
     if ry is None:
         return None, why
     X, fx = rx
@@ -391,9 +426,9 @@ def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_
     N = _Normalized(P, nmeas, ncon, w0, balance)
     trace = []
 
-    def feasible(g):
+    def feasible(g, final=False):
         try:
-            out, why = _test_gamma(N, g)
+            out, why = _test_gamma(N, g, final)
         except (np.linalg.LinAlgError, ValueError) as exc:
             out, why = None, f"linear algebra failed at this gamma: {exc}"
         trace.append((float(g), out is not None, why))
@@ -431,7 +466,7 @@ def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_
         else:
             lo = mid
     g_f = hi * backoff
-    sol = feasible(g_f)
+    sol = feasible(g_f, final=True)
     if sol is None:
         raise DesignError(f"synthesis: gamma = {g_f:.6g} ({backoff:g} x the optimum {hi:.6g}) failed its own test: "
                           f"{trace[-1][2]}")

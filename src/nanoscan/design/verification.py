@@ -82,9 +82,26 @@ def frf(sys, f_hz):
     n = A.shape[0] if A.size else 0
     if n == 0:
         return np.broadcast_to(D.astype(complex), (w.size,) + D.shape).copy()
-    M = s[:, None, None] * np.eye(n)[None] - A[None]
-    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (w.size,) + B.shape))
-    return C[None] @ X + D[None]
+    # Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned; dense
+    # solves otherwise (defective or nearly defective A).
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) < 1e8:
+        CV = C @ V
+        VB = np.linalg.solve(V, B.astype(complex))
+        R = 1.0 / (s[:, None] - lam[None, :])
+        out = np.empty((w.size,) + D.shape, dtype=complex)
+        for i in range(D.shape[0]):
+            for j in range(D.shape[1]):
+                out[:, i, j] = R @ (CV[i] * VB[:, j]) + D[i, j]
+        if np.all(np.isfinite(out)):
+            return out
+    out = np.empty((w.size,) + D.shape, dtype=complex)
+    for i0 in range(0, w.size, 256):       # chunks keep the batched solve's memory small
+        sl = slice(i0, i0 + 256)
+        M = s[sl, None, None] * np.eye(n)[None] - A[None]
+        X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (M.shape[0],) + B.shape))
+        out[sl] = C[None] @ X + D[None]
+    return out
 
 
 def _first_crossing(f, mag_db, level, rising):
@@ -97,7 +114,7 @@ def _first_crossing(f, mag_db, level, rising):
     return float("nan")
 
 
-def grid_hz(fs=None, f_hi=None, n=4000):
+def grid_hz(fs=None, f_hi=None, n=3000):
     """Return the analysis grid: log-spaced from 0.1 Hz to 0.999 Nyquist (or ``f_hi``)."""
     top = 0.999 * fs / 2 if fs else (f_hi or 1e5)
     return np.logspace(-1, np.log10(top), n)
@@ -166,34 +183,89 @@ def _poles_margin(sys):
     return m > 0, m
 
 
-def siso_loop(G, K, *, fs=None, delay_samples: int = 0, name: str = "loop", first_resonance_hz=None,
-              f_hz=None) -> LoopFigures:
-    """Return the ``LoopFigures`` of the SISO loop G, K (digital when ``fs`` is given and K discrete)."""
+def loop_frf(G, K, f_hz, *, fs=None, delay_samples: int = 0):
+    """Return (Gf, Kf): FRFs of the plant as the controller sees it and of the controller at ``f_hz``.
+
+    Digital loop (``fs`` given): Gf is the ZOH equivalent of ``G`` times e^{-j w T d} (the computation
+    delay), Kf the discrete controller on the unit circle. Closed-loop FRFs are formed from these
+    (S = (I + Gf Kf)^-1, ...), never from a closed-loop realization whose pole-zero cancellations
+    make modal evaluation ill conditioned.
+    """
     import control as ct
 
-    G = ct.ss(G)
+    f = np.asarray(f_hz, dtype=float)
+    if fs:
+        Gd = ct.c2d(ct.ss(G), 1.0 / fs, method="zoh")
+        Gf = frf(Gd, f) * np.exp(-2j * np.pi * f * delay_samples / fs)[:, None, None]
+    else:
+        Gf = frf(G, f)
+    return Gf, frf(K, f)
+
+
+class DigitalPlant:
+    """A plant prepared once for many loop evaluations: ZOH + delay realization and its FRF on a grid."""
+
+    def __init__(self, G, fs, delay_samples, f_hz=None):
+        import control as ct
+
+        self.G = ct.ss(G)
+        self.fs, self.delay_samples = fs, int(delay_samples)
+        self.f = np.asarray(f_hz if f_hz is not None else grid_hz(fs), dtype=float)
+        self.Gd = digital_plant(self.G, fs, delay_samples)
+        Gz = ct.c2d(self.G, 1.0 / fs, method="zoh")
+        self.Gf = frf(Gz, self.f) * np.exp(-2j * np.pi * self.f * delay_samples / fs)[:, None, None]
+
+
+def siso_loop(G, K, *, fs=None, delay_samples: int = 0, name: str = "loop", first_resonance_hz=None,
+              f_hz=None) -> LoopFigures:
+    """Return the ``LoopFigures`` of the SISO loop G, K (digital when ``fs`` is given and K discrete).
+
+    ``G`` may be a ``DigitalPlant`` prepared with the same ``fs`` and ``delay_samples`` (faster when
+    many controllers are checked on one plant).
+    """
+    import control as ct
+
     K = ct.ss(K)
     if fs and not K.dt:
         raise ValueError("a digital loop needs a discrete controller (dt = 1/fs)")
-    Gl = digital_plant(G, fs, delay_samples) if fs else G
-    L = ct.series(K, Gl)
-    cl = ct.feedback(L, 1, sign=-1)
+    if isinstance(G, DigitalPlant):
+        if not fs or G.fs != fs or G.delay_samples != delay_samples:
+            raise ValueError("the DigitalPlant was prepared for another fs or delay")
+        Gl, f0, Gf0 = G.Gd, G.f, G.Gf
+    else:
+        G = ct.ss(G)
+        Gl = digital_plant(G, fs, delay_samples) if fs else G
+        f0, Gf0 = None, None
+    cl = ct.feedback(ct.series(K, Gl), 1, sign=-1)
     stable, pm_pole = _poles_margin(cl)
-    f = f_hz if f_hz is not None else grid_hz(fs, f_hi=None if fs else 1e5)
-    Lf = frf(L, f)[:, 0, 0]
-    Kf = frf(K, f)[:, 0, 0]
+    if f0 is not None and f_hz is None:
+        f, Gfv = f0, Gf0[:, 0, 0]
+        Kfv = frf(K, f)[:, 0, 0]
+        if first_resonance_hz and np.isfinite(first_resonance_hz):
+            Gr, Kr = loop_frf(G.G, K, [first_resonance_hz], fs=fs, delay_samples=delay_samples)
+            f = np.append(f, first_resonance_hz)
+            Gfv, Kfv = np.append(Gfv, Gr[0, 0, 0]), np.append(Kfv, Kr[0, 0, 0])
+    else:
+        f = f_hz if f_hz is not None else grid_hz(fs, f_hi=None if fs else 1e5)
+        if first_resonance_hz and np.isfinite(first_resonance_hz):
+            f = np.append(f, first_resonance_hz)
+        Gf, Kf = loop_frf(G.G if isinstance(G, DigitalPlant) else G, K, f, fs=fs, delay_samples=delay_samples)
+        Gfv, Kfv = Gf[:, 0, 0], Kf[:, 0, 0]
+    Lf = Gfv * Kfv
     S = 1.0 / (1.0 + Lf)
     T = Lf * S
+    KS = Kfv * S
+    s_res = float("nan")
+    if first_resonance_hz and np.isfinite(first_resonance_hz):
+        s_res = float(20 * np.log10(np.abs(S[-1])))
+        f, Lf, S, T, KS = f[:-1], Lf[:-1], S[:-1], T[:-1], KS[:-1]
     gm, gmf, pm, wc, dm = margins(Lf, f)
     sdb = 20 * np.log10(np.abs(S))
     tdb = 20 * np.log10(np.abs(T))
-    s_res = float("nan")
-    if first_resonance_hz:
-        s_res = float(20 * np.log10(np.abs(1.0 / (1.0 + frf(L, [first_resonance_hz])[0, 0, 0]))))
     return LoopFigures(
         name=name, stable=bool(stable), pole_margin=float(pm_pole), gain_margin_db=gm, gain_margin_hz=gmf,
         phase_margin_deg=pm, crossover_hz=wc, delay_margin_s=dm, s_peak_db=float(sdb.max()),
-        t_peak_db=float(tdb.max()), ks_peak_db=float(20 * np.log10(np.max(np.abs(Kf * S)))),
+        t_peak_db=float(tdb.max()), ks_peak_db=float(20 * np.log10(np.max(np.abs(KS)))),
         s_bandwidth_hz=_first_crossing(f, sdb, -3.0, rising=True),
         t_bandwidth_hz=_first_crossing(f, tdb, -3.0, rising=False), s_at_first_resonance_db=s_res)
 

@@ -1,0 +1,53 @@
+"""``nanoscan design MODEL.json|STAGE [--weights paper|auto] [--wu VALUE] [--method ...] --out controller.json``."""
+from __future__ import annotations
+
+import argparse
+
+
+def _positive(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--wu must be a number > 0; got {text!r}") from None
+    return v
+
+
+def register(subparsers) -> None:
+    """Add the ``design`` subcommand."""
+    p = subparsers.add_parser(
+        "design", help="design and verify the H-infinity (or baseline) controllers of both axes",
+        description="Design both axes on the design models of MODEL.json (nanoscan.lti/1 with meta.design_models) "
+                    "or of a STAGE (preset name or TOML), verify them (closed-loop norm = gamma, stability with ZOH "
+                    "and the computation delay on the design, identified and true models), and write "
+                    "nanoscan.controller/1.")
+    p.add_argument("source", metavar="MODEL.json|STAGE")
+    p.add_argument("--weights", choices=["paper", "auto"], default="paper",
+                   help="paper: Eq. (4)-(6) verbatim; auto: band-pass placed on the coupling resonances (Fig. 12)")
+    p.add_argument("--wu", type=_positive, default=None,
+                   help="constant control-effort weight W_u (> 0); default: chosen by the documented W_u rule")
+    p.add_argument("--method", choices=["hinf", "pi", "notch-pi", "hinf-mimo"], default="hinf")
+    p.add_argument("--stage", default=None, help="true stage (preset or TOML) to verify a MODEL.json design on")
+    p.add_argument("--integrator-route", choices=["shift", "disturbance"], default="shift")
+    p.add_argument("--order", type=int, default=None, help="reduce each axis controller to this order (hinf)")
+    p.add_argument("--out", required=True, help="controller file to write (nanoscan.controller/1 JSON)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Run ``nanoscan design``; return the exit code."""
+    from nanoscan import controller as ctl
+    from nanoscan.design.stage_design import design_stage
+    from nanoscan.stage import load as load_stage
+
+    if args.wu is not None and not (args.wu > 0 and args.wu < float("inf")):
+        raise ValueError(f"--wu must be a finite number > 0; got {args.wu!r}")
+    if args.order is not None and args.order < 1:
+        raise ValueError(f"--order must be an integer >= 1; got {args.order}")
+    stage = load_stage(args.stage) if args.stage else None
+    res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
+                       integrator_route=args.integrator_route, controller_order=args.order)
+    ctl.save(res.controller, args.out)
+    for line in res.summary_lines():
+        print(line)
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,121 @@
+"""Balanced truncation (square-root method) for continuous and discrete models alike.
+
+python-control's ``balred`` treats every model as continuous; here the Gramians come from
+``scipy.linalg.solve_continuous_lyapunov`` or ``solve_discrete_lyapunov`` by the model's dt.
+Unstable and marginal modes (an integrator, z = 1) are split off exactly (ordered real Schur
+form + Sylvester equation) and kept; only the stable part is truncated. The cut is never put
+between the two Hankel singular values of one lightly damped mode (they come in nearly equal
+pairs): the order is raised by one when sigma_r and sigma_{r+1} differ by less than 5 %.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """Result of ``balanced_truncation``."""
+
+    model: object                 # control.StateSpace of the reduced order, same dt
+    order: int                    # total order kept (unstable part + stable part)
+    n_unstable: int               # modes kept exactly (unstable or marginal)
+    hankel: np.ndarray            # Hankel singular values of the stable part
+    error_bound: float            # 2 x sum of the discarded Hankel singular values (H-inf bound)
+
+
+def _split_stable(A, B, C, dt, tol=1e-9):
+    """Return (As, Bs, Cs, Au, Bu, Cu): A = blockdiag(As, Au) in a similarity, As stable."""
+    n = A.shape[0]
+    if dt:
+        def unstable(re, im=None):
+            lam = re if im is None else re + 1j * im
+            return np.abs(lam) >= 1.0 - tol
+        T, Z, k = sla.schur(A, output="real", sort=lambda x, y: bool(np.abs(x + 1j * y) < 1.0 - tol))
+    else:
+        T, Z, k = sla.schur(A, output="real", sort=lambda x, y: bool(x < -tol * max(1.0, np.hypot(x, y))))
+    # T = [[T11, T12], [0, T22]], T11 (k x k) stable. Solve T11 X - X T22 + T12 = 0 to decouple.
+    T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
+    if 0 < k < n:
+        X = sla.solve_sylvester(T11, -T22, -T12)
+    else:
+        X = np.zeros((k, n - k))
+    Bz, Cz = Z.T @ B, C @ Z
+    # x = [I X; 0 I] x~ :  B~ = [B1 - X B2; B2],  C~ = [C1, C1 X + C2]
+    Bs = Bz[:k] - X @ Bz[k:]
+    Bu = Bz[k:]
+    Cs = Cz[:, :k]
+    Cu = Cz[:, :k] @ X + Cz[:, k:]
+    return T11, Bs, Cs, T22, Bu, Cu
+
+
+def _sqrt_psd(M):
+    """Return L with L L' = M for a symmetric PSD M (Cholesky, or eigen-based if semidefinite)."""
+    M = 0.5 * (M + M.T)
+    try:
+        return np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(M)
+        return V * np.sqrt(np.maximum(w, 0.0))[None, :]
+
+
+def balanced_truncation(sys, order: int | None = None, *, rtol: float | None = None) -> Reduction:
+    """Return the ``Reduction`` of ``sys`` to ``order`` states (or the smallest order with bound <= rtol x norm).
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Continuous or discrete LTI model.
+    order : int, optional
+        Total number of states to keep (including the exactly kept unstable/marginal modes).
+    rtol : float, optional
+        Instead of ``order``: keep the smallest order whose H-inf error bound 2 sum(sigma_discarded)
+        is below ``rtol`` x the largest Hankel singular value.
+    """
+    import control as ct
+
+    sys = ct.ss(sys)
+    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
+    n = A.shape[0] if A.size else 0
+    dt = sys.dt if sys.dt and sys.dt is not True else (1.0 if sys.dt is True else 0)
+    if order is None and rtol is None:
+        raise ValueError("give order (states to keep) or rtol (relative error bound)")
+    if order is not None and not (isinstance(order, (int, np.integer)) and 0 <= order <= n):
+        raise ValueError(f"order must be an integer in [0, {n}]; got {order!r}")
+    As, Bs, Cs, Au, Bu, Cu = _split_stable(A, B, C, dt)
+    nu = Au.shape[0]
+    ns = As.shape[0]
+    if ns == 0:
+        return Reduction(model=sys, order=n, n_unstable=nu, hankel=np.zeros(0), error_bound=0.0)
+    if dt:
+        P = sla.solve_discrete_lyapunov(As, Bs @ Bs.T)
+        Q = sla.solve_discrete_lyapunov(As.T, Cs.T @ Cs)
+    else:
+        P = sla.solve_continuous_lyapunov(As, -Bs @ Bs.T)
+        Q = sla.solve_continuous_lyapunov(As.T, -Cs.T @ Cs)
+    Lc, Lo = _sqrt_psd(P), _sqrt_psd(Q)
+    U, sv, Vt = np.linalg.svd(Lo.T @ Lc)
+    if order is not None:
+        r = max(0, order - nu)
+        r = min(r, ns)
+    else:
+        tail = 2 * np.cumsum(sv[::-1])[::-1]          # tail[i] = 2 sum_{j >= i} sv_j
+        r = next((i for i in range(ns + 1) if (tail[i] if i < ns else 0.0) <= rtol * sv[0]), ns)
+    # Never cut inside a nearly equal pair (one lightly damped mode).
+    while 0 < r < ns and (sv[r - 1] - sv[r]) <= 0.05 * sv[r - 1]:
+        r += 1
+    r = int(r)
+    keep = sv[:r] > 1e-300
+    r = int(np.count_nonzero(keep))
+    S = np.diag(1.0 / np.sqrt(sv[:r]))
+    T = Lc @ Vt[:r].T @ S
+    Ti = S @ U[:, :r].T @ Lo.T
+    Ar, Br, Cr = Ti @ As @ T, Ti @ Bs, Cs @ T
+    Afull = sla.block_diag(Ar, Au) if nu else Ar
+    Bfull = np.vstack([Br, Bu]) if nu else Br
+    Cfull = np.hstack([Cr, Cu]) if nu else Cr
+    red = ct.ss(Afull, Bfull, Cfull, D, sys.dt)
+    return Reduction(model=red, order=r + nu, n_unstable=nu, hankel=sv,
+                     error_bound=float(2 * np.sum(sv[r:])))

@@ -1,0 +1,382 @@
+"""Design both axes of a stage or an identified model: ``design_stage`` -> ``DesignResult``.
+
+Inputs: a ``Stage`` (or preset name / TOML path), or a ``nanoscan.lti/1`` MODEL.json holding the
+2x2 identified model with ``meta.design_models = {"x": lti, "y": lti}`` (per-axis 2nd-order,
+continuous). Each axis is designed on its design model and verified -- with ZOH and the
+computation delay of the digital loop -- on the design model, on the 2x2 high-order model, and
+on the stage's true linear model when a stage is given, each axis alone and as the 2x2 loop.
+The cross-coupling figure is the closed-loop off-diagonal FRF from (r_x, r_y) to (v_x, v_y)
+against the open-loop one normalized to unit DC gain (G_ab / G_bb(0)), at the open-loop
+coupling peak near the first resonance (Fig. 14).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nanoscan.errors import DesignError
+
+METHODS = ("hinf", "pi", "notch-pi", "hinf-mimo")
+AXES = ("x", "y")
+
+
+@dataclass(frozen=True)
+class DesignResult:
+    """Result of ``design_stage``: the controller file's content and every figure behind it."""
+
+    controller: object            # nanoscan.controller.Controller (discrete at the stage's fs)
+    method: str
+    axes: dict                    # {"x": record, "y": record}: gamma, achieved_norm, margins, bandwidths, ...
+    designs: dict                 # {"x": HinfDesign | BaselineDesign, "y": ...}; {"xy": MimoDesign} for hinf-mimo
+    design_models: dict           # {"x": SISO ct.StateSpace, "y": ...}
+    model: object                 # 2x2 high-order model (ct.StateSpace) or None
+    stage: object                 # nanoscan.stage.Stage or None
+    weights: dict                 # {"x": Weights, "y": Weights}
+    coupling: dict                # {"xy": {...}, "yx": {...}} closed vs open loop at the first resonance
+    mimo_loops: dict              # {"high-order model": {...}, "true stage": {...}} 2x2 loop figures
+    fs_hz: float
+    delay_samples: int
+    design_time_s: float
+    wu_rule: dict = field(default_factory=dict)
+
+    def summary_lines(self) -> list:
+        """Return the lines the CLI prints (gamma, norm, bandwidths, margins, coupling in dB)."""
+        out = [f"method {self.method}, fs {self.fs_hz / 1e3:g} kHz, computation delay {self.delay_samples} sample(s), "
+               f"design time {self.design_time_s:.2f} s"]
+        for ax in AXES:
+            r = self.axes[ax]
+            g = r.get("gamma")
+            head = (f"  {ax}: gamma {g:.4g}, achieved norm {r['achieved_norm']:.4g}" if g is not None
+                    else f"  {ax}: {r.get('method')} (k_i {r.get('ki', float('nan')):.4g} /s)")
+            if r.get("w_u") is not None:
+                head += f", W_u {r['w_u']:.3g}"
+            out.append(head)
+            out.append(f"     |S| crosses -3 dB at {_f(r.get('s_bandwidth_hz'))} Hz, |T| falls to -3 dB at "
+                       f"{_f(r.get('t_bandwidth_hz'))} Hz; gain margin {_f(r.get('gain_margin_db'), 1)} dB, "
+                       f"phase margin {_f(r.get('phase_margin_deg'), 1)} deg, delay margin "
+                       f"{_f(1e6 * r['delay_margin_s'] if r.get('delay_margin_s') else None)} us")
+        for key, c in self.coupling.items():
+            out.append(f"  coupling {key[0]}<-{key[1]} at {c['freq_hz']:.0f} Hz ({c['plant']}): open loop "
+                       f"{c['open_db']:.1f} dB, closed loop {c['closed_db']:.1f} dB, reduction {c['reduction_db']:.1f} dB "
+                       f"(relative to the direct channel: {c['relative_open_db']:.1f} -> {c['relative_closed_db']:.1f} dB)")
+        for name, m in self.mimo_loops.items():
+            out.append(f"  2x2 loop on {name}: {'stable' if m['stable'] else 'UNSTABLE'} "
+                       f"(pole margin {m['pole_margin']:.2e})")
+        return out
+
+
+def _f(v, nd=0):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "n/a"
+    return f"{v:.{nd}f}"
+
+
+def siso_of(G2, a: int, b: int):
+    """Return the SISO channel u_b -> v_a of a 2x2 ``StateSpace``."""
+    import control as ct
+
+    return ct.ss(G2.A, np.asarray(G2.B)[:, [b]], np.asarray(G2.C)[[a], :], np.asarray(G2.D)[[a]][:, [b]], G2.dt)
+
+
+def _load_inputs(src, stage):
+    """Return (model_2x2 or None, design_models or None, stage or None, meta)."""
+    import control as ct
+
+    from nanoscan import lti
+    from nanoscan.stage import Stage
+    from nanoscan.stage import load as load_stage
+
+    model, dms, meta = None, None, {}
+    if isinstance(src, Stage):
+        stage = src
+    elif isinstance(src, ct.StateSpace):
+        model = src
+        meta = dict(getattr(src, "nanoscan_meta", {}))
+    elif isinstance(src, (str, Path)):
+        p = Path(src)
+        if p.suffix.lower() == ".json" or (p.exists() and p.read_text(encoding="utf-8")[:200].lstrip().startswith("{")):
+            model = lti.load(p)
+            meta = dict(getattr(model, "nanoscan_meta", {}))
+        else:
+            stage = load_stage(src) if stage is None else stage
+    else:
+        raise ValueError(f"design input must be a Stage, a StateSpace, a preset name, a stage TOML or a model JSON; "
+                         f"got {type(src).__name__}")
+    if model is not None:
+        if (model.noutputs, model.ninputs) != (2, 2):
+            raise ValueError(f"the model must be the 2x2 u -> v model (2 inputs, 2 outputs); got "
+                             f"{model.noutputs} outputs x {model.ninputs} inputs")
+        if model.dt:
+            raise ValueError("the 2x2 model must be continuous time (dt = null)")
+        raw = meta.get("design_models")
+        if raw is not None:
+            if not isinstance(raw, dict) or set(raw) < {"x", "y"}:
+                raise ValueError("meta.design_models must be an object with keys 'x' and 'y' (nanoscan.lti/1 each)")
+            dms = {ax: lti.from_dict(raw[ax], where=f"meta.design_models.{ax}") for ax in AXES}
+        if stage is None and isinstance(meta.get("stage"), str):
+            try:
+                stage = load_stage(meta["stage"])
+            except (FileNotFoundError, ValueError):
+                stage = None
+    return model, dms, stage, meta
+
+
+def _reduce(G2):
+    from nanoscan.ident import reduce_to_design
+
+    return reduce_to_design(G2)
+
+
+def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
+    """Return (figures, T, Gf): stability of the digital 2x2 loop and its closed-loop FRF r -> v at ``f_hz``."""
+    import control as ct
+
+    from nanoscan.design.verification import digital_plant, frf, loop_frf
+
+    Gd = digital_plant(G2, fs, delay_samples)
+    cl = ct.feedback(ct.series(K2d, Gd), np.eye(2), sign=-1)
+    p = cl.poles()
+    pm = 1.0 - float(np.max(np.abs(p)))
+    Gf, Kf = loop_frf(G2, K2d, f_hz, fs=fs, delay_samples=delay_samples)
+    L = Gf @ Kf
+    T = np.linalg.solve(np.eye(2)[None] + L, L)
+    del frf
+    return {"stable": bool(pm > 0), "pole_margin": pm}, T, Gf
+
+
+def _diag_controller(Kx, Ky):
+    import control as ct
+
+    return ct.append(ct.ss(Kx), ct.ss(Ky))
+
+
+def coupling_figures(T, Gf, f, f1_by_input):
+    """Return {"xy": ..., "yx": ...}: closed vs open-loop off-diagonal magnitudes at the coupling peak."""
+    out = {}
+    dc = np.abs(Gf[0].diagonal())           # the grid starts at a low frequency: DC gain of each input
+    for a, b, key in ((0, 1, "xy"), (1, 0, "yx")):
+        f1 = f1_by_input[b]
+        band = (f >= 0.8 * f1) & (f <= 1.25 * f1)
+        if not np.any(band):
+            continue
+        open_n = np.abs(Gf[:, a, b]) / dc[b]
+        idx = np.flatnonzero(band)
+        k = idx[np.argmax(open_n[idx])]
+        od = 20 * np.log10(open_n[k])
+        cd = 20 * np.log10(np.abs(T[k, a, b]))
+        # Relative to the direct channel at the same frequency: does the loop decouple, or merely
+        # not pass the reference at 2.7 kHz? (|T_ab / T_bb| against |G_ab / G_bb|.)
+        rel_o = 20 * np.log10(np.abs(Gf[k, a, b] / Gf[k, b, b]))
+        rel_c = 20 * np.log10(np.abs(T[k, a, b] / T[k, b, b]))
+        out[key] = {"freq_hz": float(f[k]), "open_db": float(od), "closed_db": float(cd),
+                    "reduction_db": float(od - cd), "relative_open_db": float(rel_o),
+                    "relative_closed_db": float(rel_c),
+                    "closed_worst_in_band_db": float(20 * np.log10(np.max(np.abs(T[idx, a, b]))))}
+    return out
+
+
+def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
+                 integrator_route: str = "shift", fs: float | None = None, delay_samples: int | None = None,
+                 controller_order: int | None = None, mimo_order: int = 12) -> DesignResult:
+    """Return the verified ``DesignResult`` of both axes.
+
+    Parameters
+    ----------
+    stage_or_model_json : Stage, str or Path, or control.StateSpace
+        A stage (object, preset name, TOML path) or an identified model (``nanoscan.lti/1`` JSON
+        path, or the 2x2 continuous ``StateSpace``) with ``meta.design_models``.
+    weights : {"paper", "auto"}
+        "paper": Eq. (4)/(5)/(6) verbatim. "auto": the band-pass weight placed on the coupling
+        resonances of the 2x2 model's off-diagonal FRF (Fig. 12), W_p of Eq. (6).
+    wu : float, optional
+        Constant W_u for both axes; by default chosen per axis by the W_u rule (``choose_wu``).
+    method : {"hinf", "pi", "notch-pi", "hinf-mimo"}
+    stage : Stage, optional
+        The true stage, for verification, when the first argument is a model.
+    controller_order : int, optional
+        Reduce each axis controller to this order by balanced truncation (verification re-run).
+    """
+    import control as ct
+
+    from nanoscan.controller import Controller
+    from nanoscan.design.axis import choose_wu, first_resonance_hz, hinf_axis, rule_from_stage, WuRule, _jsonable
+    from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
+    from nanoscan.design.verification import frf, grid_hz
+    from nanoscan.design.weights import Weights, auto_bandpass, paper_weights
+    from nanoscan import paper
+
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    if weights not in ("paper", "auto"):
+        raise ValueError(f"weights must be 'paper' or 'auto'; got {weights!r}")
+    if wu is not None and (isinstance(wu, bool) or not np.isfinite(wu) or wu <= 0):
+        raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized); got {wu!r}")
+    model, dms, stage, meta = _load_inputs(stage_or_model_json, stage)
+    true2 = stage.linear() if stage is not None else None
+    if model is None:
+        model = true2
+    if dms is None:
+        dms = _reduce(model)
+    for ax in AXES:
+        G = ct.ss(dms[ax])
+        if (G.noutputs, G.ninputs) != (1, 1) or G.dt:
+            raise ValueError(f"design model {ax!r} must be continuous SISO; got {G.noutputs}x{G.ninputs}, dt={G.dt}")
+        dms[ax] = G
+    if fs is None:
+        fs = stage.fs if stage is not None else float(meta.get("fs_hz", paper.SAMPLE_RATE_HZ))
+    if delay_samples is None:
+        delay_samples = int(stage.converters.computation_delay_samples) if stage is not None else int(meta.get("computation_delay_samples", 1))
+    f = grid_hz(fs)
+    # Weights per axis.
+    W = {}
+    for i, ax in enumerate(AXES):
+        if weights == "paper":
+            W[ax] = paper_weights(ax, wu if wu is not None else 1e-3)
+        else:
+            other = 1 - i
+            H = frf(model, f)
+            coup = H[:, i, other] / abs(H[0, other, other])
+            W[ax] = Weights(w_p=paper.w_p(), w_bp=auto_bandpass(f, coup), w_u=wu if wu is not None else 1e-3, name="auto")
+    verify_models = {ax: {} for ax in AXES}
+    for i, ax in enumerate(AXES):
+        if model is not true2:
+            verify_models[ax]["high-order model"] = siso_of(model, i, i)
+        if true2 is not None:
+            verify_models[ax]["true stage"] = siso_of(true2, i, i)
+    rule_tables = {}
+    designs, records = {}, {}
+    if method in ("hinf", "pi", "notch-pi"):
+        for ax in AXES:
+            w_ax = wu
+            if w_ax is None:
+                rule = rule_from_stage(stage, ax) if stage is not None else WuRule()
+                w_ax, table = choose_wu(dms[ax], W[ax], axis=ax, rule=rule, extra_models=verify_models[ax], fs=fs,
+                                        delay_samples=delay_samples, integrator_route=integrator_route)
+                rule_tables[ax] = {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
+                                   "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
+            W[ax] = W[ax].with_wu(w_ax)
+            d = hinf_axis(dms[ax], W[ax], axis=ax, integrator_route=integrator_route, fs=fs,
+                          delay_samples=delay_samples, verify_models=verify_models[ax])
+            if controller_order is not None and method == "hinf":
+                d = reduce_design(d, controller_order, verify_models[ax])
+            if method == "hinf":
+                designs[ax] = d
+                records[ax] = d.record()
+            else:
+                pm = d.verification.loops["design model, digital"].phase_margin_deg
+                fn = pi_axis if method == "pi" else notch_pi_axis
+                b = fn(dms[ax], axis=ax, target_pm_deg=pm, fs=fs, delay_samples=delay_samples,
+                       verify_models=verify_models[ax])
+                designs[ax] = b
+                records[ax] = b.record()
+                records[ax]["hinf_reference"] = {"gamma": d.gamma, "phase_margin_deg": pm,
+                                                 "s_bandwidth_hz": d.verification.loops["design model, digital"].s_bandwidth_hz}
+        K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
+        ctrl_parts = {"x": designs["x"].controller_d, "y": designs["y"].controller_d}
+    else:
+        for ax in AXES:
+            if wu is None:
+                W[ax] = W[ax].with_wu(3e-4)
+        md = hinf_mimo(model if true2 is None or model is not true2 else true2, W["x"], W["y"], order=mimo_order,
+                       fs=fs, delay_samples=delay_samples)
+        designs["xy"] = md
+        K2d = md.controller_d
+        ctrl_parts = {"xy": md.controller_d}
+        for i, ax in enumerate(AXES):
+            rec = md.record()
+            records[ax] = dict(rec)
+    # 2x2 verification and cross-coupling.
+    mimo_loops = {}
+    T_true = None
+    for name, G2 in (("high-order model", model if model is not true2 else None), ("true stage", true2)):
+        if G2 is None:
+            continue
+        figs, T, Gf = mimo_figures(G2, K2d, fs, delay_samples, f)
+        mimo_loops[name] = figs
+        if not figs["stable"]:
+            raise DesignError(f"check 'closed-loop stability of the 2x2 loop on the {name}' failed: largest closed-loop "
+                              f"pole |z| = {1 - figs['pole_margin']:.6f} >= 1 (both axes closed, with ZOH and "
+                              f"{delay_samples} sample(s) of delay)")
+        T_true = (T, Gf, name)
+    f1 = [first_resonance_hz(dms[ax]) for ax in AXES]
+    coupling = {}
+    if T_true is not None:
+        coupling = coupling_figures(T_true[0], T_true[1], f, f1)
+        for c in coupling.values():
+            c["plant"] = T_true[2]
+    for ax in AXES:
+        records[ax]["w_u"] = W[ax].w_u
+        records[ax]["wu"] = W[ax].w_u
+        records[ax]["bandwidth_s_hz"] = records[ax].get("s_bandwidth_hz")
+        records[ax]["bandwidth_t_hz"] = records[ax].get("t_bandwidth_hz")
+    if method == "hinf-mimo":
+        # Per-axis loop figures of the 2x2 controller with the other loop closed are not SISO margins;
+        # report the bandwidths from the diagonal of the closed-loop FRF on the truest plant.
+        T = T_true[0] if T_true is not None else None
+        if T is not None:
+            for i, ax in enumerate(AXES):
+                S = 1 - T[:, i, i]
+                from nanoscan.design.verification import _first_crossing
+                records[ax]["s_bandwidth_hz"] = records[ax]["bandwidth_s_hz"] = _first_crossing(
+                    f, 20 * np.log10(np.abs(S)), -3.0, True)
+                records[ax]["t_bandwidth_hz"] = records[ax]["bandwidth_t_hz"] = _first_crossing(
+                    f, 20 * np.log10(np.abs(T[:, i, i])), -3.0, False)
+    dt_total = time.perf_counter() - t0
+    meta_out = {"method": method, "weights": weights, "x": _jsonable(records["x"]), "y": _jsonable(records["y"]),
+                "coupling": _jsonable(coupling), "mimo_loops": _jsonable(mimo_loops),
+                "computation_delay_samples": int(delay_samples), "design_time_s": dt_total,
+                "source": str(stage_or_model_json) if isinstance(stage_or_model_json, (str, Path)) else type(stage_or_model_json).__name__}
+    if stage is not None:
+        meta_out["stage"] = stage.name
+    if rule_tables:
+        meta_out["wu_rule"] = _jsonable(rule_tables)
+    ctrl = Controller(fs_hz=float(fs), meta=meta_out, **ctrl_parts)
+    return DesignResult(controller=ctrl, method=method, axes={ax: meta_out[ax] for ax in AXES}, designs=designs,
+                        design_models=dms, model=model, stage=stage, weights=W, coupling=coupling,
+                        mimo_loops=mimo_loops, fs_hz=float(fs), delay_samples=int(delay_samples),
+                        design_time_s=dt_total, wu_rule=rule_tables)
+
+
+def reduce_design(d, order: int, verify_models: dict):
+    """Return ``d`` with its controller reduced to ``order`` states by balanced truncation, re-verified.
+
+    The integrator (pole at z = 1) is kept exactly; the digital loops are verified again on the
+    design model and on ``verify_models`` (a failure raises ``DesignError``). The record gains
+    ``reduced_from`` and the reduction's error bound.
+    """
+    import dataclasses
+
+    from nanoscan.design.reduce import balanced_truncation
+    from nanoscan.design.verification import require_stable, siso_loop
+
+    red = balanced_truncation(d.controller_d, order)
+    loops = {}
+    for name, Gm in [("design model, digital", d.design_model)] + list(verify_models.items()):
+        fig = siso_loop(Gm, red.model, fs=d.fs_hz, delay_samples=d.delay_samples, name=name,
+                        first_resonance_hz=d.first_resonance_hz)
+        require_stable(fig)
+        loops[name] = fig
+    ver = dataclasses.replace(d.verification, loops=loops)
+    extra = dict(d.extra)
+    extra.update({"reduced_from": int(d.controller_d.nstates), "reduction_error_bound": red.error_bound})
+    return dataclasses.replace(d, controller_d=red.model, verification=ver, extra=extra)
+
+
+def load_stage_if_known(name):
+    """Return the stage named ``name`` (preset or TOML path), or None."""
+    from nanoscan.stage import load as load_stage
+
+    try:
+        return load_stage(name)
+    except (FileNotFoundError, ValueError, OSError):
+        return None
+
+
+def read_model_meta(path) -> dict:
+    """Return the ``meta`` of a model JSON file (empty if none)."""
+    return json.loads(Path(path).read_text(encoding="utf-8")).get("meta", {})
