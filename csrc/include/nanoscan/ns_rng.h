@@ -20,6 +20,7 @@
 #ifndef NANOSCAN_NS_RNG_H
 #define NANOSCAN_NS_RNG_H
 
+#include <stddef.h>
 #include <stdint.h>
 #include "nanoscan/ns_common.h"
 
