@@ -373,3 +373,24 @@ def test_c_core_rejects_malformed_cfg_without_crashing(st):
     with pytest.raises(ValueError, match="pos must hold 8 items"):
         _core.sim_run(cfg, (), None, None, np.empty((3, 2)), out[1], out[2], 4, 0, 0)
     assert _core.stage_work_len(cfg) > co.n_states
+
+
+def test_discrete_frf_matches_c2d_model_and_is_zoh_of_stage_frf(st):
+    from nanoscan.sim import discrete_frf
+    f = np.array([1.0, 50.0, 500.0, 2682.13, 6000.0, 15000.0])
+    H = discrete_frf(st, f)
+    G = ct.c2d(st.linear(pade_order=0), st.dt, method="zoh")
+    z = np.exp(2j * np.pi * f * st.dt)
+    ref = np.array([G.C @ np.linalg.solve(zi * np.eye(G.nstates) - G.A, G.B) + G.D for zi in z]) * z[:, None, None] ** -2
+    np.testing.assert_allclose(H, ref, rtol=1e-9, atol=1e-12)
+    low = f <= 500
+    zoh = st.frf(f[low]) * np.exp(-1j * np.pi * f[low] * st.dt)[:, None, None]
+    np.testing.assert_allclose(H[low], zoh, rtol=2e-3, atol=1e-4)
+    # and a simulated sine at 500 Hz measures it
+    n = 8000
+    k = np.arange(n)
+    u = np.c_[0.1 * np.sin(2 * np.pi * 500 * k * st.dt), np.zeros(n)]
+    v = simulate_drive(st, u, effects=OFF).measured_v[4000:, 0]
+    ph = np.exp(-2j * np.pi * 500 * k[4000:] * st.dt)
+    est = 2 * np.mean(v * ph) / (0.1 * 2 * np.mean(np.sin(2 * np.pi * 500 * k[4000:] * st.dt) * ph))
+    assert est == pytest.approx(H[2, 0, 0], rel=1e-6)

@@ -11,11 +11,11 @@ loop computes it). See docs/simulator.md for the physics and the C API.
 """
 from __future__ import annotations
 
-from nanoscan.sim.coeffs import StageCoefficients, default_oversample, stage_coefficients
+from nanoscan.sim.coeffs import StageCoefficients, default_oversample, discrete_frf, stage_coefficients
 from nanoscan.sim.core import EFFECTS, SimResult, simulate, simulate_drive
 from nanoscan.sim.hysteresis import PlayOperators, pi_apply, pi_operators
 
 __all__ = [
-    "EFFECTS", "PlayOperators", "SimResult", "StageCoefficients", "default_oversample", "pi_apply",
+    "EFFECTS", "PlayOperators", "SimResult", "StageCoefficients", "default_oversample", "discrete_frf", "pi_apply",
     "pi_operators", "simulate", "simulate_drive", "stage_coefficients",
 ]

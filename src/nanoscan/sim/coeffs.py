@@ -335,3 +335,36 @@ def stage_coefficients(stage, *, oversample: int | None = None) -> StageCoeffici
         axis=tuple(axis),
         meta={"decoupled": blocks.decoupled, "frf_check": blocks.frf_check, "stage": stage.name},
     )
+
+
+def discrete_frf(stage, freq_hz) -> np.ndarray:
+    """Return the FRF the simulator realizes from DAC u[k] to ADC v[k], shape (n, 2, 2).
+
+    With every nonlinear effect off, ``simulate_drive`` is exactly the LTI system
+    H(z) = z^-d [Cv (zI - Phi)^-1 Gamma + Dv z^-1] (d = sensor delay in samples), the
+    zero-order-hold equivalent of ``stage.frf``: at low frequency H(e^{jwT}) ~
+    stage.frf(f) e^{-jwT/2} (the hold's half-sample lag), with the hold's sinc and aliasing
+    above. Identification against a simulated stage should compare with this, not with
+    ``stage.frf``. Needs whole-sample sensor delays (oversample 1), as in yong2009.
+    """
+    f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+    if f.ndim != 1 or not np.all(np.isfinite(f)) or np.any(f < 0) or np.any(f > stage.fs / 2):
+        raise ValueError(f"freq_hz must be a 1-D array of frequencies in [0, fs/2 = {stage.fs / 2:g}] Hz")
+    if default_oversample(stage) != 1:
+        raise ValueError("discrete_frf needs sensor delays that are whole controller samples; "
+                         f"got {[stage.axes[a].sensor.delay_s for a in AXES]} s at fs = {stage.fs:g} Hz")
+    co = stage_coefficients(stage, oversample=1)
+    z = np.exp(2j * np.pi * f * co.dt_s)
+    H = np.zeros((f.size, 2, 2), dtype=complex)
+    off, poff = 0, 0
+    for m in co.block_size:
+        P = co.phi[poff:poff + m * m].reshape(m, m)
+        G = co.gamma[off:off + m]
+        for i, zi in enumerate(z):
+            X = np.linalg.solve(zi * np.eye(m) - P, G)
+            H[i] += co.c_v[:, off:off + m] @ X
+        off += m
+        poff += m * m
+    H += co.d_v[None] / z[:, None, None]
+    d = np.array(co.delay_sub)
+    return H * (z[:, None, None] ** -d[None, :, None])
