@@ -1,0 +1,98 @@
+"""Discretization, balanced truncation, automatic band-pass weights and the figures."""
+import numpy as np
+import pytest
+import control as ct
+
+from nanoscan import paper
+from nanoscan.design import hinf_axis, hinf_norm, design_stage
+from nanoscan.design.discretize import discretize
+from nanoscan.design.reduce import balanced_truncation
+from nanoscan.design.weights import auto_bandpass
+
+
+@pytest.fixture(scope="module")
+def kx():
+    return hinf_axis(paper.gxx(), "paper", axis="x", wu=1e-3)
+
+
+def test_tustin_prewarp_matches_python_control(kx):
+    f1 = kx.first_resonance_hz
+    ours = discretize(kx.controller, 40e3, method="tustin", prewarp_hz=f1)
+    ref = ct.sample_system(kx.controller, 1 / 40e3, method="tustin", prewarp_frequency=2 * np.pi * f1)
+    z = np.exp(2j * np.pi * np.logspace(0, 4.2, 60) / 40e3)
+    a = np.array([ours(zz) for zz in z]).ravel()
+    b = np.array([ref(zz) for zz in z]).ravel()
+    assert np.allclose(a, b, rtol=1e-7)
+    # Pre-warping puts the controller's response at f1 exactly where the continuous one is.
+    assert ours(np.exp(2j * np.pi * f1 / 40e3)) == pytest.approx(kx.controller(2j * np.pi * f1), rel=1e-9)
+
+
+def test_zoh_matches_python_control(kx):
+    ours = discretize(kx.controller, 40e3, method="zoh")
+    ref = ct.sample_system(kx.controller, 1 / 40e3, method="zoh")
+    assert np.allclose(ours.A, ref.A, atol=1e-10) and np.allclose(ours.B, ref.B, rtol=1e-8, atol=1e-14)
+
+
+def test_balanced_truncation_keeps_integrator_and_meets_bound(kx):
+    for K in (kx.controller, kx.controller_d):
+        red = balanced_truncation(K, 6)
+        assert red.n_unstable == 1                        # the exact integrator is kept
+        p = red.model.poles()
+        assert np.min(np.abs(p - (1.0 if K.dt else 0.0))) < 1e-9
+        # H-inf error bound of the stable part: compare on a grid (the integrator cancels exactly).
+        f = np.logspace(0, 4.2, 400)
+        s = np.exp(2j * np.pi * f * K.dt) if K.dt else 2j * np.pi * f
+        err = max(abs(K(x) - red.model(x)) for x in s)
+        assert err <= red.error_bound * (1 + 1e-6)
+
+
+def test_balanced_truncation_is_the_same_in_continuous_and_discrete_time(kx):
+    # Tustin maps Hankel singular values exactly: the discrete controller's must equal the continuous ones.
+    Kd = discretize(kx.controller, 40e3, method="tustin")
+    hc = balanced_truncation(kx.controller, 4).hankel
+    hd = balanced_truncation(Kd, 4).hankel
+    assert np.allclose(hc, hd, rtol=1e-6)
+
+
+def test_truncation_never_splits_a_lightly_damped_pair():
+    # Two modes in modal form (1 kHz and 3 kHz, zeta = 0.01); their Hankel singular values come in
+    # nearly equal pairs.
+    blocks = []
+    for f0, g in ((1e3, 1.0), (3e3, 0.3)):
+        w = 2 * np.pi * f0
+        blocks.append(ct.ss([[0.0, w], [-w, -2 * 0.01 * w]], [[0.0], [w]], [[g, 0.0]], [[0.0]]))
+    G = ct.parallel(*blocks)
+    red = balanced_truncation(G, 1)
+    assert abs(red.hankel[0] - red.hankel[1]) < 0.05 * red.hankel[0]
+    assert red.order == 2                 # asked for 1: raised to keep the pair of the 1 kHz mode
+    assert np.abs(red.model.poles()[0]) == pytest.approx(2 * np.pi * 1e3, rel=0.02)
+
+
+def test_auto_bandpass_peaks_on_the_coupling_resonance():
+    f = np.logspace(2, 4.2, 4000)
+    G = paper.gxx() * 0.05
+    H = np.array([G(2j * np.pi * fi) for fi in f])
+    W = auto_bandpass(f, H, n_peaks=1)
+    mags = np.abs([W(2j * np.pi * fi) for fi in f])
+    f_peak = f[np.argmax(mags)]
+    assert f_peak == pytest.approx(2682, rel=0.02)
+    assert np.max(mags) == pytest.approx(np.max(np.abs(H)), rel=0.1)
+    with pytest.raises(ValueError, match="no coupling resonance"):
+        auto_bandpass(f, np.ones_like(f))
+
+
+def test_auto_weights_design_on_the_stage_is_verified():
+    res = design_stage("yong2009", weights="auto", wu=1e-3)
+    for ax in ("x", "y"):
+        assert res.weights[ax].name == "auto"
+        assert abs(res.axes[ax]["achieved_norm"] / res.axes[ax]["gamma"] - 1) < 0.01
+    assert res.mimo_loops["true stage"]["stable"]
+
+
+def test_figures_are_written(tmp_path):
+    from nanoscan.design import plots
+
+    res = design_stage("yong2009", wu=1e-3)
+    for fn in ("plot_weights", "plot_controllers", "plot_closed_loop"):
+        out = getattr(plots, fn)(res, tmp_path / f"{fn}.png")
+        assert out.exists() and out.stat().st_size > 10_000
