@@ -89,14 +89,17 @@ static int ring_len_of(const ns_stage_cfg *c) {
 }
 
 /* Repack the 1x1 and 2x2 blocks (they come first: blocks are sorted by size) into one
- * contiguous stream, in the order the substep reads them:
+ * contiguous stream, in the order the substep reads them (pairs = one SSE2 register):
  *   1x1: phi, g_x, g_y, cv_x, cv_y, cp_x, cp_y
- *   2x2: phi00, phi01, phi10, phi11, g0x, g0y, g1x, g1y, cv_x0, cv_x1, cv_y0, cv_y1, cp_x0, cp_x1, cp_y0, cp_y1 */
+ *   2x2: (phi00, phi10), (phi01, phi11), (g0x, g1x), (g0y, g1y),
+ *        (cv_x0, cv_y0), (cv_x1, cv_y1), (cp_x0, cp_y0), (cp_x1, cp_y1)
+ * where phi_ij, g_ia are the block's entries and cv_aj, cp_aj the output weights of its
+ * state j in output a. */
 static void pack_blocks(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
     const int n = c->n_states;
     double *pk = st->pack;
-    int b, off = 0, i;
+    int b, off = 0;
     for (b = 0; b < st->n1; ++b, ++off) {
         *pk++ = c->phi[off];
         *pk++ = c->gamma[2 * off];
@@ -107,13 +110,15 @@ static void pack_blocks(ns_stage *st) {
         *pk++ = c->c_p[n + off];
     }
     for (b = 0; b < st->n2; ++b, off += 2) {
-        const double *ph = c->phi + st->n1 + 4 * b;
-        for (i = 0; i < 4; ++i) *pk++ = ph[i];
-        for (i = 0; i < 4; ++i) *pk++ = c->gamma[2 * off + i];
-        *pk++ = c->c_v[off]; *pk++ = c->c_v[off + 1];
-        *pk++ = c->c_v[n + off]; *pk++ = c->c_v[n + off + 1];
-        *pk++ = c->c_p[off]; *pk++ = c->c_p[off + 1];
-        *pk++ = c->c_p[n + off]; *pk++ = c->c_p[n + off + 1];
+        const double *ph = c->phi + st->n1 + 4 * b, *g = c->gamma + 2 * off;
+        *pk++ = ph[0]; *pk++ = ph[2];
+        *pk++ = ph[1]; *pk++ = ph[3];
+        *pk++ = g[0]; *pk++ = g[2];
+        *pk++ = g[1]; *pk++ = g[3];
+        *pk++ = c->c_v[off]; *pk++ = c->c_v[n + off];
+        *pk++ = c->c_v[off + 1]; *pk++ = c->c_v[n + off + 1];
+        *pk++ = c->c_p[off]; *pk++ = c->c_p[n + off];
+        *pk++ = c->c_p[off + 1]; *pk++ = c->c_p[n + off + 1];
     }
 }
 

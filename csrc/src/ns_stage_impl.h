@@ -6,6 +6,16 @@
 #include <math.h>
 #include "nanoscan/ns_stage.h"
 
+/* SSE2 (baseline on x86-64) pairs two lanes of the recursions; every SIMD path adds in the
+ * same order as the scalar path below it, so both give bit-identical results (tested by
+ * csrc/tests/test_simd.c, which builds the scalar path with NS_NO_SIMD). */
+#if defined(__SSE2__) && !defined(NS_NO_SIMD)
+#include <emmintrin.h>
+#define NS_USE_SSE2 1
+#else
+#define NS_USE_SSE2 0
+#endif
+
 /* Round to the nearest multiple of lsb (ties to even), exact for |v/lsb| < 2^51: adding and
  * subtracting 1.5 * 2^52 rounds in the default IEEE mode without a libm call (needs IEEE
  * semantics: do not build the core with -ffast-math). Beyond 2^51 steps v is returned. */
@@ -106,24 +116,40 @@ static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_
         const double *restrict w = ax->play_w;
         const int n = ax->n_play;
         double h0 = 0.0, h1 = 0.0;
-        int i;
-        for (i = 0; i + 1 < n; i += 2) {
+        int i = 0;
+#if NS_USE_SSE2
+        {
+            const __m128d dv = _mm_set1_pd(d);
+            __m128d hv = _mm_setzero_pd();
+            for (; i + 1 < n; i += 2) {
+                const __m128d rv = _mm_loadu_pd(r + i);
+                __m128d yv = _mm_loadu_pd(y + i);
+                yv = _mm_min_pd(_mm_max_pd(yv, _mm_sub_pd(dv, rv)), _mm_add_pd(dv, rv));
+                _mm_storeu_pd(y + i, yv);
+                hv = _mm_add_pd(hv, _mm_mul_pd(_mm_loadu_pd(w + i), yv));
+            }
+            h0 = _mm_cvtsd_f64(hv);
+            h1 = _mm_cvtsd_f64(_mm_unpackhi_pd(hv, hv));
+        }
+#else
+        for (; i + 1 < n; i += 2) {
             double y0 = y[i], y1 = y[i + 1];
             const double lo0 = d - r[i], hi0 = d + r[i], lo1 = d - r[i + 1], hi1 = d + r[i + 1];
-            y0 = y0 < lo0 ? lo0 : y0;
-            y0 = y0 > hi0 ? hi0 : y0;
-            y1 = y1 < lo1 ? lo1 : y1;
-            y1 = y1 > hi1 ? hi1 : y1;
+            y0 = y0 > lo0 ? y0 : lo0;
+            y0 = y0 < hi0 ? y0 : hi0;
+            y1 = y1 > lo1 ? y1 : lo1;
+            y1 = y1 < hi1 ? y1 : hi1;
             y[i] = y0;
             y[i + 1] = y1;
             h0 += w[i] * y0;
             h1 += w[i + 1] * y1;
         }
+#endif
         if (i < n) {
             double y0 = y[i];
             const double lo0 = d - r[i], hi0 = d + r[i];
-            y0 = y0 < lo0 ? lo0 : y0;
-            y0 = y0 > hi0 ? hi0 : y0;
+            y0 = y0 > lo0 ? y0 : lo0;
+            y0 = y0 < hi0 ? y0 : hi0;
             y[i] = y0;
             h0 += w[i] * y0;
         }
@@ -136,8 +162,22 @@ static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_
         const double *restrict wa = ax->creep_a;
         const int n = ax->n_creep;
         double c0 = 0.0, c1 = 0.0;
-        int i;
-        for (i = 0; i + 1 < n; i += 2) {
+        int i = 0;
+#if NS_USE_SSE2
+        {
+            const __m128d ev = _mm_set1_pd(e);
+            __m128d cv = _mm_setzero_pd();
+            for (; i + 1 < n; i += 2) {
+                __m128d zv = _mm_loadu_pd(z + i);
+                zv = _mm_add_pd(zv, _mm_mul_pd(_mm_loadu_pd(al + i), _mm_sub_pd(ev, zv)));
+                _mm_storeu_pd(z + i, zv);
+                cv = _mm_add_pd(cv, _mm_mul_pd(_mm_loadu_pd(wa + i), zv));
+            }
+            c0 = _mm_cvtsd_f64(cv);
+            c1 = _mm_cvtsd_f64(_mm_unpackhi_pd(cv, cv));
+        }
+#else
+        for (; i + 1 < n; i += 2) {
             const double z0 = z[i] + al[i] * (e - z[i]);
             const double z1 = z[i + 1] + al[i + 1] * (e - z[i + 1]);
             z[i] = z0;
@@ -145,6 +185,7 @@ static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_
             c0 += wa[i] * z0;
             c1 += wa[i + 1] * z1;
         }
+#endif
         if (i < n) {
             const double z0 = z[i] + al[i] * (e - z[i]);
             z[i] = z0;
@@ -158,15 +199,17 @@ static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_
 }
 
 /* One substep x <- Phi x + Gamma w fused with out = [c_v; c_p] x + [d_v; d_p] w at its end.
- * 1x1 and 2x2 blocks stream through the repacked coefficients (see pack_blocks in ns_stage.c);
- * larger blocks (fallbacks) use the cfg arrays. */
+ * 1x1 and 2x2 blocks stream through the repacked coefficients (pack_blocks in ns_stage.c);
+ * larger blocks (fallbacks) use the cfg arrays. Sums: out = ((1x1 part) + (2x2 part) +
+ * (larger blocks)) + feed-through, each part accumulated block by block. */
 static inline void ns_stage_substep(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
     const int n = c->n_states, nb = c->n_blocks, n1 = st->n1, n2 = st->n2;
     const double *restrict pk = st->pack;
     const double w0 = st->w[0], w1 = st->w[1];
     double *restrict x = st->x;
-    double a0 = 0, a1 = 0, a2 = 0, a3 = 0;
+    double a0 = 0, a1 = 0, a2 = 0, a3 = 0;      /* 1x1 part: v_x, v_y, p_x, p_y */
+    double b0, b1, b2, b3;                      /* 2x2 part */
     int b, off;
     for (b = 0; b < n1; ++b, pk += 7) {
         const double y0 = pk[0] * x[b] + (pk[1] * w0 + pk[2] * w1);
@@ -177,21 +220,43 @@ static inline void ns_stage_substep(ns_stage *st) {
         a3 += pk[6] * y0;
     }
     off = n1;
+#if NS_USE_SSE2
+    {
+        const __m128d w0b = _mm_set1_pd(w0), w1b = _mm_set1_pd(w1);
+        __m128d av = _mm_setzero_pd(), ap = _mm_setzero_pd();   /* (v_x, v_y), (p_x, p_y) */
+        for (b = 0; b < n2; ++b, pk += 16, off += 2) {
+            const __m128d xv = _mm_loadu_pd(x + off);
+            const __m128d x0 = _mm_unpacklo_pd(xv, xv), x1 = _mm_unpackhi_pd(xv, xv);
+            const __m128d gw = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 4), w0b), _mm_mul_pd(_mm_loadu_pd(pk + 6), w1b));
+            const __m128d y = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk), x0), _mm_mul_pd(_mm_loadu_pd(pk + 2), x1)), gw);
+            const __m128d y0 = _mm_unpacklo_pd(y, y), y1 = _mm_unpackhi_pd(y, y);
+            _mm_storeu_pd(x + off, y);
+            av = _mm_add_pd(av, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 8), y0), _mm_mul_pd(_mm_loadu_pd(pk + 10), y1)));
+            ap = _mm_add_pd(ap, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 12), y0), _mm_mul_pd(_mm_loadu_pd(pk + 14), y1)));
+        }
+        b0 = _mm_cvtsd_f64(av); b1 = _mm_cvtsd_f64(_mm_unpackhi_pd(av, av));
+        b2 = _mm_cvtsd_f64(ap); b3 = _mm_cvtsd_f64(_mm_unpackhi_pd(ap, ap));
+    }
+#else
+    b0 = b1 = b2 = b3 = 0.0;
     for (b = 0; b < n2; ++b, pk += 16, off += 2) {
         const double x0 = x[off], x1 = x[off + 1];
-        const double y0 = (pk[0] * x0 + pk[1] * x1) + (pk[4] * w0 + pk[5] * w1);
-        const double y1 = (pk[2] * x0 + pk[3] * x1) + (pk[6] * w0 + pk[7] * w1);
+        const double y0 = (pk[0] * x0 + pk[2] * x1) + (pk[4] * w0 + pk[6] * w1);
+        const double y1 = (pk[1] * x0 + pk[3] * x1) + (pk[5] * w0 + pk[7] * w1);
         x[off] = y0;
         x[off + 1] = y1;
-        a0 += pk[8] * y0 + pk[9] * y1;
-        a1 += pk[10] * y0 + pk[11] * y1;
-        a2 += pk[12] * y0 + pk[13] * y1;
-        a3 += pk[14] * y0 + pk[15] * y1;
+        b0 += pk[8] * y0 + pk[10] * y1;
+        b1 += pk[9] * y0 + pk[11] * y1;
+        b2 += pk[12] * y0 + pk[14] * y1;
+        b3 += pk[13] * y0 + pk[15] * y1;
     }
+#endif
+    a0 += b0; a1 += b1; a2 += b2; a3 += b3;
     if (n1 + n2 < nb) {
         const double *restrict phi = c->phi + n1 + 4 * n2;
         const double *restrict g = c->gamma + 2 * off;
         double *restrict xn = st->xn;
+        double e0 = 0, e1 = 0, e2 = 0, e3 = 0;
         for (b = n1 + n2; b < nb; ++b) {
             const int m = c->block_size[b];
             int i, j;
@@ -203,15 +268,16 @@ static inline void ns_stage_substep(ns_stage *st) {
             for (i = 0; i < m; ++i) {
                 const double y0 = xn[i];
                 x[off + i] = y0;
-                a0 += c->c_v[off + i] * y0;
-                a1 += c->c_v[n + off + i] * y0;
-                a2 += c->c_p[off + i] * y0;
-                a3 += c->c_p[n + off + i] * y0;
+                e0 += c->c_v[off + i] * y0;
+                e1 += c->c_v[n + off + i] * y0;
+                e2 += c->c_p[off + i] * y0;
+                e3 += c->c_p[n + off + i] * y0;
             }
             phi += (size_t)m * m;
             g += 2 * m;
             off += m;
         }
+        a0 += e0; a1 += e1; a2 += e2; a3 += e3;
     }
     st->out[0] = a0 + (c->d_v[0] * w0 + c->d_v[1] * w1);
     st->out[1] = a1 + (c->d_v[2] * w0 + c->d_v[3] * w1);
