@@ -101,13 +101,14 @@ def test_verifier_refuses_broken_controller():
 
 
 def test_verifier_refuses_unscaled_slycot_result():
+    # Issue #5's trap: SB10AD on the paper's weights in seconds and rad/s reports a gamma its
+    # controller does not achieve. The verifier must refuse exactly those results.
     pytest.importorskip("slycot")
-    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-3), integrator="shift", eps_rad_s=1.0)
-    try:
-        K, CL, gam, _ = ct.hinfsyn(gp.P, 1, 1)
-    except Exception:   # SB10AD may refuse outright; then there is nothing to pass on
-        return
+    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-2), integrator="shift", eps_rad_s=1.0, delay_s=37.5e-6)
+    K, CL, gam, _ = ct.hinfsyn(gp.P, 1, 1)
     true = hinf_norm(lft_lower(gp.P, K))[0]
-    if abs(true / gam - 1) > 0.01:
-        with pytest.raises(DesignError):
-            verify(gp.P, K, gam)
+    assert true > 10 * gam          # the reported gamma is far from what the controller does
+    with pytest.raises(DesignError, match="above the claimed gamma|closed-loop stability"):
+        verify(gp.P, K, gam)
+    ours = hinfsyn(gp.P, 1, 1)
+    verify(gp.P, ours.controller, ours.gamma)

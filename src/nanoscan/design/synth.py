@@ -23,7 +23,9 @@ Steps, in order (each undone on the controller at the end):
    ``scipy.linalg.solve_continuous_are`` at the final gamma, which must agree with it; the
    Hamiltonians checked for imaginary-axis eigenvalues first, residuals checked after),
    and rho(X Y) < gamma^2;
-5. the central controller at ``backoff`` times the smallest feasible gamma found.
+5. the central controller at ``backoff`` (1.005 by default) times the smallest feasible gamma
+   found: close enough that the achieved norm is within 1 % of the reported gamma, far enough
+   from the optimum that I - gamma^-2 Y X stays well conditioned (its condition number is reported).
 """
 from __future__ import annotations
 
@@ -384,7 +386,7 @@ def _undo(N: _Normalized, Ak, Bk, Ck, Dk):
 
 
 def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_max: float = 1e6,
-            backoff: float = 1.05, time_scale_rad_s: float | None = None, balance: bool = True,
+            backoff: float = 1.005, time_scale_rad_s: float | None = None, balance: bool = True,
             check: bool = True) -> SynthesisResult:
     """Return the ``SynthesisResult`` of H-infinity synthesis on the continuous plant ``P``.
 
