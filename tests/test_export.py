@@ -166,19 +166,41 @@ def test_set_state_and_reset_act_on_realization_coordinates(tmp_path):
     assert list(u) == [0.0, 0.0]
 
 
-def test_realization_is_modal_with_integrators_separate_and_exact():
+def test_realization_is_block_diagonal_with_integrators_exact_and_slow_poles_kept_together():
     real = realize(examples.integral_notch())
     assert real.basis == "modal,modal"
     integ = [b for b in real.blocks if b.integrator]
-    assert [b.axis for b in integ] == ["x", "y"] and all(b.size == 1 for b in integ)
+    assert [b.axis for b in integ] == ["x", "y"]
     for b in integ:
-        assert real.Ad[b.start, b.start] == 0.0            # z = 1 stored exactly
-    assert all(b.size <= 2 for b in real.blocks)
+        # the integrator (z = 1) and the 3.16 Hz lag (z = 0.9995) are 5e-4 apart: one
+        # upper-triangular block, the integrator state first and stored exactly at z = 1
+        assert b.size == 2 and b.integrator_states == (b.start,)
+        assert real.Ad[b.start, b.start] == 0.0 and real.Ad[b.start + 1, b.start] == 0.0
+        assert real.Ad[b.start + 1, b.start + 1] == pytest.approx(np.exp(-2 * np.pi * 3.16 / 40000) - 1, rel=1e-3)
+    others = [b for b in real.blocks if not b.integrator]
+    assert all(b.size == 2 and real.Ad[b.start, b.start] == real.Ad[b.start + 1, b.start + 1] for b in others)
     # poles are the controller's: compare with the eigenvalues of the original A
     A, *_ = stacked_ss(examples.integral_notch())
     got = np.sort_complex(np.linalg.eigvals(real.A))
     want = np.sort_complex(np.linalg.eigvals(A))
     assert np.allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_paper_hinf_design_exports_within_1e12_float64_and_1e4_float32(tmp_path):
+    """The paper's H-inf design (nanoscan.design, Eq. 2-6 weights): the controller this is for."""
+    design = pytest.importorskip("nanoscan.design")
+    from nanoscan import paper
+
+    dx = design.hinf_axis(paper.gxx(), axis="x")
+    dy = design.hinf_axis(paper.gyy(), axis="y")
+    ctrl = ctl.Controller(fs_hz=40000.0, x=dx.controller_d, y=dy.controller_d, meta={"gamma": dx.gamma})
+    r, v, y = _linear_inputs(ctrl)
+    export_c(ctrl, tmp_path, prefix="kp", single=False)
+    u, _ = build_harness(tmp_path, "kp").run(r, v, wide=True)
+    assert np.abs(u - y).max() / np.abs(y).max() <= 1e-12
+    export_c(ctrl, tmp_path, prefix="kp32", single=True)
+    u, _ = build_harness(tmp_path, "kp32").run(r, v, wide=True)
+    assert np.abs(u - y).max() <= 1e-4 * 5.0
 
 
 def test_header_carries_difference_equation_rate_and_design_record(tmp_path):
@@ -267,6 +289,10 @@ def test_export_rejects_bad_form_and_stage_without_output_range(tmp_path):
 
 def test_sos_form_matches_python_controller_float64_1e12_float32_1e4_of_range(case):
     ctrl, r, v, y, d = case
+    if ctrl.is_mimo:
+        with pytest.raises(ValueError, match="--form sos supports per-axis"):
+            export_c(ctrl, d, prefix="kq", form="sos")
+        return
     for single, tol in ((False, None), (True, 1e-4 * 5.0)):
         res = export_c(ctrl, d, prefix="kq", single=single, form="sos")
         u, sat = build_harness(d, "kq").run(r, v, wide=True)

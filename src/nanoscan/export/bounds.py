@@ -8,10 +8,10 @@ and Stability of Numerical Algorithms*, ch. 3) evaluated along the float64 traje
 * the float32 inputs r, v (rounded from double) and ``e = r - v`` add ``u (|r| + |v| + |e|)``;
 * the compensated accumulation ``x + dx`` adds at most ``2 u |dx|`` to the state and the
   uncompensated read of ``x`` at most ``u |x|`` to the output;
-* an error injected into block b at sample k reaches the output at sample k + 1 + m
-  through ``C_b A_b^m``, and ``||A_b^m||_2 = |z_b|^m`` exactly for a 1x1 block and for a
-  2x2 block ``[[s, w], [-w, s]]`` (a scaled rotation). So the accumulated error of block b
-  is the scalar recursion ``acc[k+1] = |z_b| acc[k] + eps_b[k]``.
+* an error vector injected into block b at sample k reaches output j at sample k + 1 + m
+  through ``C_jb A_b^m``, so output j's share is ``sum_k ||C_jb A_b^m||_2 eps_b[k]``
+  (a convolution; ``||C_jb A_b^m|| = |C_jb| |z_b|^m`` exactly for a 1x1 block and for a
+  2x2 block ``[[s, w], [-w, s]]``, a scaled rotation; other blocks are powered out).
 
 The bound holds to first order in u (terms in u^2 dropped) while no output saturates.
 For an integrator (|z| = 1) the accumulated error grows with time; in closed loop the
@@ -43,8 +43,14 @@ def linear_trajectory(real, e):
     return x, y
 
 
-def running_error_bound(real, r, v) -> np.ndarray:
-    """Return the (N, 2) first-order bound [V] on |u_float32 - u_exact| for inputs r, v (N, 2)."""
+def running_error_bound(real, r, v, *, part: str = "all") -> np.ndarray:
+    """Return the (N, 2) first-order bound [V] on |u_float32 - u_exact| for inputs r, v (N, 2).
+
+    ``part``: "all"; "stable" (the output rounding and the blocks without integrator states);
+    or "integrators" (the blocks holding integrator states: the share that grows with time).
+    """
+    if part not in ("all", "stable", "integrators"):
+        raise ValueError(f"part must be 'all', 'stable' or 'integrators'; got {part!r}")
     r = np.asarray(r, float)
     v = np.asarray(v, float)
     e = r - v
@@ -56,17 +62,31 @@ def running_error_bound(real, r, v) -> np.ndarray:
     dX = X @ Ad.T + e @ B.T
     bound = np.zeros((N, 2))
     for b in real.blocks:
+        if (part == "stable" and b.integrator) or (part == "integrators" and not b.integrator):
+            continue
         sl = slice(b.start, b.start + b.size)
         nb = int(np.count_nonzero(np.any(B[sl] != 0, axis=0)))
         g = _gamma(b.size + nb + 1)
         eps = (g * (absX[:, sl] @ np.abs(Ad[sl, sl]).T + absE @ np.abs(B[sl]).T)
                + de @ np.abs(B[sl]).T + 2.0 * U32 * np.abs(dX[:, sl]))
         eps_b = np.sqrt(np.sum(eps ** 2, axis=1))
+        # g_j[m] = ||C_jb A_b^m||_2: the largest output j error from a unit error vector in
+        # block b m samples earlier (exactly |C_jb| |z|^m for 1x1 and scaled-rotation blocks)
         Ab = Ad[sl, sl] + np.eye(b.size)
-        rho = float(np.linalg.norm(Ab, 2)) if b.size > 2 or not _is_scaled_rotation(Ab) else float(abs(b.poles[0]))
-        acc = sps.lfilter([0.0, 1.0], [1.0, -rho], eps_b)   # acc[k] = sum_{j<k} rho^(k-1-j) eps_b[j]
-        bound += np.outer(acc, np.linalg.norm(C[:, sl], axis=1))
-    for j in range(2):
+        g = np.empty((N, 2))
+        row = C[:, sl].copy()
+        if _is_scaled_rotation(Ab):
+            rho = float(abs(b.poles[0]))
+            with np.errstate(under="ignore"):
+                g[:] = np.linalg.norm(row, axis=1)[None, :] * rho ** np.arange(N)[:, None]
+        else:
+            for m in range(N):
+                g[m] = np.linalg.norm(row, axis=1)
+                row = row @ Ab
+        for j in range(2):
+            acc = sps.fftconvolve(eps_b, g[:, j])[:N] if N > 1 else np.zeros(1)
+            bound[1:, j] += np.maximum(acc[:-1], 0.0)      # an error at sample k shows from k + 1 on
+    for j in range(2 if part != "integrators" else 0):
         nterms = int(np.count_nonzero(C[j])) + int(np.count_nonzero(D[j]))
         g = _gamma(nterms + 1)
         mag = absX @ np.abs(C[j]) + absE @ np.abs(D[j])
@@ -82,17 +102,25 @@ def _is_scaled_rotation(M) -> bool:
 
 @dataclass(frozen=True)
 class FloatErrorBound:
-    """The float32 bound for a reference scenario, and the poles' float32 displacement."""
+    """The float32 bound for a reference scenario, split into its stable and integrator shares."""
 
-    bound_v: tuple            # max over the scenario of the bound per output [V]
+    bound_v: tuple            # max over the scenario of the whole bound per output [V]
+    stable_v: tuple           # output rounding + blocks without integrators [V]
+    integrator_v: tuple       # blocks with integrator states, at the end of the scenario [V]
     range_v: tuple            # output range per axis [V]
     scenario: str
+    seconds: float
     max_pole_shift_hz: float  # largest continuous-equivalent pole displacement from float32 rounding
 
     @property
     def relative(self) -> float:
-        """Largest bound as a fraction of the output range."""
+        """Largest whole bound as a fraction of the output range."""
         return max(b / r for b, r in zip(self.bound_v, self.range_v))
+
+    @property
+    def stable_relative(self) -> float:
+        """Largest stable-part bound as a fraction of the output range."""
+        return max(b / r for b, r in zip(self.stable_v, self.range_v))
 
     def lines(self) -> list:
         """Return the header-comment lines describing the bound."""
@@ -100,7 +128,11 @@ class FloatErrorBound:
             "float32 error bound (first-order running error analysis, see nanoscan.export.bounds):",
             f"  {self.scenario}:",
             f"  |u32 - u_exact| <= {self.bound_v[0]:.3g} V (x), {self.bound_v[1]:.3g} V (y)"
-            f" = {self.relative:.2e} of the output range",
+            f" = {self.relative:.2e} of the output range, of which",
+            f"  stable modes and output rounding {self.stable_v[0]:.3g} V (x), {self.stable_v[1]:.3g} V (y)"
+            f" = {self.stable_relative:.2e} of the range, and the",
+            f"  integrators' open-loop accumulation {self.integrator_v[0]:.3g} V (x), {self.integrator_v[1]:.3g} V (y)"
+            f" after {self.seconds:g} s (worst case, linear in time; the feedback removes it in closed loop)",
             f"  largest pole displacement from rounding the coefficients to float32: {self.max_pole_shift_hz:.3g} Hz",
         ]
 
@@ -138,8 +170,13 @@ def float32_error_bound(real, u_min, u_max, *, seconds: float = 1.0, seed: int =
     peak = np.max(np.abs(y), axis=0)
     room = 0.8 * np.minimum(np.abs(np.asarray(u_min)), np.abs(np.asarray(u_max)))
     scale = float(np.min(np.where(peak > 0, room / np.where(peak > 0, peak, 1.0), 1.0)))
-    bound = running_error_bound(real, r * scale, v * scale)
+    r, v = r * scale, v * scale
+    bound = running_error_bound(real, r, v)
+    stable = running_error_bound(real, r, v, part="stable")
+    integ = running_error_bound(real, r, v, part="integrators")
     rng_v = tuple(float(h - l) for h, l in zip(u_max, u_min))
-    return FloatErrorBound(bound_v=tuple(float(b) for b in bound.max(axis=0)), range_v=rng_v,
+    return FloatErrorBound(bound_v=tuple(float(b) for b in bound.max(axis=0)),
+                           stable_v=tuple(float(b) for b in stable.max(axis=0)),
+                           integrator_v=tuple(float(b) for b in integ[-1]), range_v=rng_v,
                            scenario=f"white r, v over {seconds:g} s ({N} samples), linear output peak 80 % of the limit",
-                           max_pole_shift_hz=pole_shift_hz(real))
+                           seconds=float(seconds), max_pole_shift_hz=pole_shift_hz(real))

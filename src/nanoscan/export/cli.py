@@ -49,8 +49,8 @@ def _run(args) -> int:
     print(f"output limits: u_x in [{res.u_min[0]:g}, {res.u_max[0]:g}] V, u_y in [{res.u_min[1]:g}, {res.u_max[1]:g}] V")
     if res.error_bound is not None:
         b = res.error_bound
-        print(f"float32 error bound: {b.bound_v[0]:.3g} V (x), {b.bound_v[1]:.3g} V (y) = {b.relative:.2e} of the "
-              f"output range ({b.scenario})")
+        print(f"float32 error bound ({b.scenario}): stable modes {max(b.stable_v):.3g} V = {b.stable_relative:.2e} of "
+              f"the output range; integrators' open-loop worst case {max(b.integrator_v):.3g} V after {b.seconds:g} s")
     if res.vectors_path is not None:
         check = res.vectors_path.with_name(f"{res.prefix}_check.c")
         print(f"wrote {res.vectors_path} and {check.name} "

@@ -14,10 +14,13 @@ The exported controller is a 2-input (e_x, e_y), 2-output (u_x, u_y) state space
   at z = 1 is stored as ``Ad = 0`` exactly, so it stays at z = 1 after rounding; a
   shifted integrator ``z = 1 - d`` keeps its ``-d`` (the export never moves a pole).
 
-Per-axis controllers are transformed axis by axis, so the x and y states never mix. When
-the eigenvector basis is ill-conditioned (repeated or clustered poles) the realization
-falls back to an orthogonal real Schur basis split into an integrator group and a rest
-group decoupled by one Sylvester equation; those groups become dense blocks.
+Per-axis controllers are transformed axis by axis, so the x and y states never mix.
+Poles closer than ``CLUSTER_GAP`` to each other (an integrator at z = 1 next to a 3 Hz lag
+pole at z = 0.9995, or the x and y resonances of a 2x2 design) share one real Schur block
+with the integrator states first: splitting them would amplify rounding by ||A|| over
+their distance (measured: 7e-12 relative error on the paper's H-infinity design when the
+integrator and the W_p pole were split, 1e-14 kept together). The clusters are decoupled by
+ordered Schur splits and Sylvester equations, all after an exact power-of-two balancing.
 """
 from __future__ import annotations
 
@@ -29,9 +32,6 @@ import scipy.linalg as sla
 
 from nanoscan.errors import DesignError
 
-#: Largest condition number of the modal basis accepted before the Schur fallback.
-MODAL_COND_MAX = 1e6
-
 
 @dataclass(frozen=True)
 class Block:
@@ -40,8 +40,9 @@ class Block:
     start: int
     size: int
     poles: tuple            # eigenvalues (z-plane) of this block
-    integrator: bool        # True: every pole within integrator_hz of z = 1 (anti-windup acts here)
+    integrator: bool        # True: the block holds integrator states (anti-windup acts on them)
     axis: str               # "x", "y" or "xy": which controller the block belongs to
+    integrator_states: tuple = ()   # global indices of its integrator states (poles within integrator_hz of 1)
 
     def describe(self, fs_hz: float) -> str:
         """Return a one-line description (pole, continuous frequency and damping)."""
@@ -95,8 +96,8 @@ class Realization:
 
     @property
     def integrator_states(self) -> list:
-        """Indices of the states that belong to integrator blocks."""
-        return [i for b in self.blocks if b.integrator for i in range(b.start, b.start + b.size)]
+        """Indices of the integrator states (the anti-windup holds these)."""
+        return [i for b in self.blocks for i in b.integrator_states]
 
 
 def _is_integrator(z: complex, fs_hz: float, integrator_hz: float) -> bool:
@@ -110,129 +111,240 @@ def _pow2(x: float) -> float:
     return 2.0 ** round(math.log2(x)) if x > 0 and math.isfinite(x) else 1.0
 
 
-def _modal(A, B, C, fs_hz, integrator_hz):
-    """Return (T, blocks) with T^-1 A T real block diagonal (1x1 and 2x2 blocks), or None."""
-    n = A.shape[0]
-    w, V = np.linalg.eig(A)
-    # order: integrators, other real poles by frequency, complex pairs by frequency
-    def key(k):
-        z = w[k]
-        integ = _is_integrator(z, fs_hz, integrator_hz)
-        f = abs(np.log(z)) if z != 0 else np.inf
-        return (0 if integ else (1 if z.imag == 0 else 2), f, -z.imag)
-    # treat numerically real eigenvalues as real
-    w = np.where(np.abs(w.imag) <= 1e-14 * np.maximum(1.0, np.abs(w)), w.real + 0j, w)
-    cols, blocks, used = [], [], set()
-    order = sorted(range(n), key=key)
-    for k in order:
-        if k in used:
+def _clusters(w, gap):
+    """Return clusters (lists of eigenvalues, conjugates included) of w, single linkage at ``gap``."""
+    units = []
+    for z in w:
+        if z.imag < 0:
             continue
-        z = w[k]
-        if z.imag == 0:
-            used.add(k)
-            v = V[:, k].real
-            cols.append(v / np.linalg.norm(v))
-            blocks.append((1, (complex(z.real, 0.0),)))
-        else:
-            # find its conjugate partner
-            partner = min((j for j in range(n) if j not in used and j != k),
-                          key=lambda j: abs(w[j] - np.conj(z)), default=None)
-            if partner is None or abs(w[partner] - np.conj(z)) > 1e-8 * max(1.0, abs(z)):
-                return None
-            used.update((k, partner))
-            v = V[:, k] if z.imag > 0 else V[:, partner]
-            zp = z if z.imag > 0 else w[partner]
-            nv = np.linalg.norm(np.concatenate([v.real, v.imag]))
-            cols.extend([v.real / nv, v.imag / nv])
-            blocks.append((2, (complex(zp), complex(np.conj(zp)))))
-    T = np.column_stack(cols) if cols else np.zeros((0, 0))
-    if n and np.linalg.cond(T) > MODAL_COND_MAX:
+        units.append([complex(z)] if z.imag == 0 else [complex(z), complex(np.conj(z))])
+    parent = list(range(len(units)))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+    for i in range(len(units)):
+        for j in range(i + 1, len(units)):
+            d = min(abs(a - b) for a in units[i] for b in units[j])
+            if d < gap:
+                parent[find(i)] = find(j)
+    groups = {}
+    for i, u in enumerate(units):
+        groups.setdefault(find(i), []).extend(u)
+    return list(groups.values())
+
+
+def _standard_pair(M):
+    """Return (t, w) with diag(1, t)^-1 M diag(1, t) = [[a, w], [-w, a]], or None if M is not standardized."""
+    a, b, c, d = M[0, 0], M[0, 1], M[1, 0], M[1, 1]
+    if abs(a - d) > 1e-14 * max(1.0, abs(a)) or not b * c < 0:
         return None
-    return T, blocks
+    t = math.sqrt(-c / b)
+    return t, math.copysign(math.sqrt(-b * c), b)
 
 
-def _schur_split(A, fs_hz, integrator_hz):
-    """Return (T, blocks): orthogonal Schur basis, integrator group decoupled from the rest."""
+def _block_decompose(A, fs_hz, integrator_hz, gap):
+    """Return (T, blocks): T^-1 A T = blockdiag of blocks, each (M, poles, integrator_local_states).
+
+    Eigenvalues closer than ``gap`` (z-plane distance, single linkage) share one block: a
+    near-repeated or clustered group (an integrator next to a 3 Hz lag pole) is kept in
+    one real Schur block, because separating it would amplify rounding by ||A|| / distance.
+    Clusters are decoupled from each other by ordered Schur splits and Sylvester equations
+    (Bavely-Stewart); within a cluster a single real pole is 1x1, a single complex pair the
+    2x2 ``[[s, w], [-w, s]]``, anything else an upper quasi-triangular Schur block with the
+    integrator-like poles first.
+    """
     n = A.shape[0]
-    sel = lambda re, im: (im == 0) & (re > 0) & (  # noqa: E731
-        np.abs(np.log(np.where(re > 0, re, 1.0))) * fs_hz / (2 * math.pi) <= integrator_hz)
-    S, Z, k = sla.schur(A, output="real", sort=sel)
-    T = Z
-    if 0 < k < n:
-        # decouple: S = [[S11, S12], [0, S22]]; X solves S11 X - X S22 = -S12
-        X = sla.solve_sylvester(S[:k, :k], -S[k:, k:], -S[:k, k:])
-        W = np.eye(n)
-        W[:k, k:] = X
-        T = Z @ W
-    blocks = []
-    if k:
-        blocks.append((k, tuple(complex(z) for z in np.linalg.eigvals(S[:k, :k]))))
-    if n - k:
-        blocks.append((n - k, tuple(complex(z) for z in np.linalg.eigvals(S[k:, k:]))))
-    return T, blocks
+    w = np.linalg.eigvals(A)
+    w = np.where(np.abs(w.imag) <= 1e-14 * np.maximum(1.0, np.abs(w)), w.real + 0j, w)
+    cl = _clusters(w, gap)
+
+    def has_int(c):
+        return any(_is_integrator(z, fs_hz, integrator_hz) for z in c)
+    cl.sort(key=lambda c: (0 if has_int(c) else 1, min(abs(np.log(z)) if z != 0 else np.inf for z in c)))
+    tol = gap / 4
+    basis = np.eye(n)
+    R = A.copy()
+    out_T, out_blocks = [], []
+    for ci, members in enumerate(cl):
+        mem = np.array(members)
+        if ci < len(cl) - 1:
+            sel = lambda re, im, mem=mem: bool(np.min(np.abs(mem - complex(re, im))) <= tol)  # noqa: E731
+            S, Z, k = sla.schur(R, output="real", sort=sel)
+            if k != mem.size:
+                raise DesignError(f"block-diagonal realization: a cluster of {mem.size} poles split as {k}")
+            X = sla.solve_sylvester(S[:k, :k], -S[k:, k:], -S[:k, k:])
+            W = np.eye(R.shape[0])
+            W[:k, k:] = X
+            B_all = basis @ (Z @ W)
+            Tc, basis, R, Mc = B_all[:, :k], B_all[:, k:], S[k:, k:], S[:k, :k]
+        else:
+            Tc, Mc = basis, R
+        # standard form inside the cluster
+        m = Mc.shape[0]
+        integ_local = ()
+        if m == 2 and abs(mem[0].imag) > 0:
+            if _standard_pair(Mc) is None:
+                S2, Z2 = sla.schur(Mc, output="real")
+                Mc, Tc = S2, Tc @ Z2
+            std = _standard_pair(Mc)
+            if std is not None:
+                t, wv = std
+                Tc = Tc * np.array([1.0, t])
+                Mc = np.array([[Mc[0, 0], wv], [-wv, Mc[0, 0]]])
+        elif m > 1:
+            isel = lambda re, im: bool(im == 0 and re > 0 and  # noqa: E731
+                                       abs(math.log(re)) * fs_hz / (2 * math.pi) <= integrator_hz)
+            S2, Z2, kint = sla.schur(Mc, output="real", sort=isel)
+            Mc, Tc = S2, Tc @ Z2
+            Mc = np.triu(Mc, -1)
+            integ_local = tuple(range(kint))
+        if m == 1 and _is_integrator(complex(Mc[0, 0]), fs_hz, integrator_hz):
+            integ_local = (0,)
+        for i in integ_local:
+            if abs(Mc[i, i] - 1.0) <= 1e-13:
+                Mc[i, i] = 1.0              # an integrator within rounding of z = 1 is stored exactly at 1
+        poles = tuple(sorted((complex(z) for z in np.linalg.eigvals(Mc)), key=lambda z: (-abs(z.imag) > 0, -z.imag)))
+        out_T.append(Tc)
+        out_blocks.append((Mc, poles, integ_local))
+    T = np.column_stack(out_T) if out_T else np.zeros((0, 0))
+    return T, out_blocks
+
+
+LD = np.longdouble
+
+
+def _ld_solve(M, R):
+    """Return M^-1 R in extended precision (Gaussian elimination with partial pivoting)."""
+    M = np.array(M, dtype=LD)
+    R = np.array(R, dtype=LD)
+    vec = R.ndim == 1
+    if vec:
+        R = R[:, None]
+    n = M.shape[0]
+    for k in range(n):
+        p = k + int(np.argmax(np.abs(M[k:, k])))
+        if M[p, k] == 0:
+            raise DesignError("block-diagonal realization: singular transformation")
+        if p != k:
+            M[[k, p]] = M[[p, k]]
+            R[[k, p]] = R[[p, k]]
+        f = M[k + 1:, k] / M[k, k]
+        M[k + 1:, k:] -= f[:, None] * M[k, k:][None, :]
+        R[k + 1:] -= f[:, None] * R[k][None, :]
+    X = np.zeros_like(R)
+    for k in range(n - 1, -1, -1):
+        X[k] = (R[k] - M[k, k + 1:] @ X[k + 1:]) / M[k, k]
+    return X[:, 0] if vec else X
+
+
+def _refine(A, T0, sizes, integ_local, iters: int = 2):
+    """Return (T, M) in extended precision: T^-1 A T = M block diagonal (``sizes``), refined from T0.
+
+    Each iteration removes the off-block part F of T^-1 A T by T <- T (I + X) with
+    M_i X_ij - X_ij M_j = -F_ij (Newton step of the block diagonalization), so the final
+    coefficients are correct to float64 rounding instead of to eps ||A|| / (pole distance).
+    """
+    n = A.shape[0]
+    Al = np.array(A, dtype=LD)
+    T = np.array(T0, dtype=LD)
+    starts = np.cumsum([0] + list(sizes))
+    sl = [slice(starts[i], starts[i + 1]) for i in range(len(sizes))]
+    for _ in range(iters):
+        E = _ld_solve(T, Al @ T)
+        X = np.zeros((n, n), dtype=LD)
+        for i, si in enumerate(sl):
+            for j, sj in enumerate(sl):
+                if i == j:
+                    continue
+                Mi, Mj, F = E[si, si], E[sj, sj], E[si, sj]
+                mi, mj = Mi.shape[0], Mj.shape[0]
+                K = np.kron(np.eye(mj, dtype=LD), Mi) - np.kron(Mj.T, np.eye(mi, dtype=LD))
+                x = _ld_solve(K, -F.reshape(-1, order="F"))
+                X[si, sj] = x.reshape(mi, mj, order="F")
+        T = T @ (np.eye(n, dtype=LD) + X)
+    E = _ld_solve(T, Al @ T)
+    # standard forms in extended precision: pairs [[s, w], [-w, s]], upper-triangular clusters
+    for i, si in enumerate(sl):
+        Mb = E[si, si]
+        if sizes[i] == 2 and not integ_local[i]:
+            a, b, c, d = Mb[0, 0], Mb[0, 1], Mb[1, 0], Mb[1, 1]
+            disc = -(b * c) - ((a - d) / 2) ** 2
+            if disc > 0 and b != 0:
+                sre = (a + d) / 2
+                w = np.sqrt(disc)
+                V = np.array([[b, 0], [sre - a, w]], dtype=LD)
+                T[:, si] = T[:, si] @ V
+    E = _ld_solve(T, Al @ T)
+    M = np.zeros((n, n), dtype=LD)
+    for i, si in enumerate(sl):
+        M[si, si] = E[si, si]
+        if sizes[i] == 2 and not integ_local[i]:
+            Mb = E[si, si]
+            sre, w = (Mb[0, 0] + Mb[1, 1]) / 2, (Mb[0, 1] - Mb[1, 0]) / 2
+            M[si, si] = np.array([[sre, w], [-w, sre]], dtype=LD)
+        elif sizes[i] > 2 or integ_local[i]:
+            blk = M[si, si]
+            M[si, si] = np.triu(blk, -1)
+    return T, M
+
+
+#: Poles closer than this (z-plane distance) share one block (see ``_block_decompose``).
+CLUSTER_GAP = 0.05
 
 
 def _realize_one(K, fs_hz, integrator_hz, axis):
     A, B, C, D = (np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
     n = A.shape[0]
+    if n == 0:
+        return (np.zeros((0, 0)), np.zeros((0, B.shape[1])), np.zeros((C.shape[0], 0)), D, np.zeros((0, 0)), [],
+                "modal", 1.0)
     # exact (power-of-two) diagonal balancing first: companion forms from transfer functions
-    # have coefficients spread over 30 decades, which would make any eigenbasis look singular
-    if n:
-        _, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)
-        Db = sc.astype(float)
-    else:
-        Db = np.ones(0)
+    # have coefficients spread over 30 decades, which would make any basis look singular
+    _, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)
+    Db = sc.astype(float)
     Ab = (A * Db[None, :]) / Db[:, None]          # diag(Db)^-1 A diag(Db), exact
-    res = _modal(Ab, None, None, fs_hz, integrator_hz)
-    basis = "modal"
-    if res is None:
-        res = _schur_split(Ab, fs_hz, integrator_hz)
-        basis = "schur"
-    Tb, raw_blocks = res
-    cond_basis = float(np.linalg.cond(Tb)) if n else 1.0
-    T = Db[:, None] * Tb if n else Tb
-    if n:
-        Tbi = np.linalg.inv(Tb)
-        Am, Bm, Cm = Tbi @ Ab @ Tb, Tbi @ (B / Db[:, None]), (C * Db[None, :]) @ Tb
-        # scale each block by a power of two so that |B rows| ~ |C columns| (exact in binary)
-        start = 0
-        S = np.ones(n)
-        for size, _ in raw_blocks:
-            sl = slice(start, start + size)
-            nb, nc = np.linalg.norm(Bm[sl]), np.linalg.norm(Cm[:, sl])
-            S[sl] = _pow2(math.sqrt(nb / nc)) if nb > 0 and nc > 0 else 1.0
-            start += size
-        T = T * S
-        # a scalar scaling per block leaves Am unchanged
-        Bm = Bm / S[:, None]
-        Cm = Cm * S[None, :]
-        Ad = Am - np.eye(n)
-        # zero everything outside the diagonal blocks (it is rounding of exact zeros)
-        mask = np.zeros((n, n), dtype=bool)
-        start = 0
-        for size, _ in raw_blocks:
-            mask[start:start + size, start:start + size] = True
-            start += size
-        off = np.abs(Ad[~mask]).max(initial=0.0)
-        if off > 1e-9 * max(1.0, np.abs(A).max()):
-            raise DesignError(f"controller {axis!r}: block-diagonal realization failed (off-block residue {off:.2e})")
-        Ad = np.where(mask, Ad, 0.0)
-        # store the poles themselves: 1x1 blocks as z - 1, 2x2 blocks as [[s-1, w], [-w, s-1]]
-        start = 0
-        for size, poles in raw_blocks:
-            if size == 1:
-                Ad[start, start] = poles[0].real - 1.0
-            elif size == 2 and basis == "modal":
-                z = poles[0]
-                Ad[start:start + 2, start:start + 2] = [[z.real - 1.0, z.imag], [-z.imag, z.real - 1.0]]
-            start += size
-    else:
-        Ad, Bm, Cm, T = np.zeros((0, 0)), B.reshape(0, B.shape[1]), C.reshape(C.shape[0], 0), np.zeros((0, 0))
-    blocks, start = [], 0
-    for size, poles in raw_blocks:
-        integ = all(_is_integrator(z, fs_hz, integrator_hz) for z in poles)
-        blocks.append(Block(start=start, size=size, poles=poles, integrator=integ, axis=axis))
+    Tb, raw = _block_decompose(Ab, fs_hz, integrator_hz, CLUSTER_GAP)
+    sizes = [M.shape[0] for M, _, _ in raw]
+    T_ld, M_ld = _refine(Ab, Tb, sizes, [il for _, _, il in raw])
+    Tb = np.array(T_ld, dtype=float)
+    cond_basis = float(np.linalg.cond(Tb))
+    Bm_ld = _ld_solve(T_ld, np.array(B / Db[:, None], dtype=LD))
+    Cm_ld = np.array(C * Db[None, :], dtype=LD) @ T_ld
+    # scale each block by a power of two so that |B rows| ~ |C columns| (exact in binary)
+    S = np.ones(n)
+    start = 0
+    for size in sizes:
+        sl = slice(start, start + size)
+        nb, nc = float(np.linalg.norm(np.array(Bm_ld[sl], float))), float(np.linalg.norm(np.array(Cm_ld[:, sl], float)))
+        S[sl] = _pow2(math.sqrt(nb / nc)) if nb > 0 and nc > 0 else 1.0
         start += size
+    Tb = Tb * S
+    Bm = np.array(Bm_ld / np.array(S, dtype=LD)[:, None], dtype=float)
+    Cm = np.array(Cm_ld * np.array(S, dtype=LD)[None, :], dtype=float)
+    T = Db[:, None] * Tb
+    # Ad = M - I computed in extended precision, then rounded once
+    Ad = np.array(M_ld - np.eye(n, dtype=LD), dtype=float)
+    blocks, start = [], 0
+    for (M0, _, integ_local), size in zip(raw, sizes):
+        sl = slice(start, start + size)
+        if size > 2 or integ_local:
+            # structural zeros of the (quasi-)triangular Schur block stay exact zeros
+            blk = Ad[sl, sl]
+            blk[(M0 == 0) & ~np.eye(size, dtype=bool)] = 0.0
+        for i in integ_local:
+            if abs(Ad[start + i, start + i]) <= 1e-13:
+                Ad[start + i, start + i] = 0.0      # an integrator within rounding of z = 1 is stored exactly at 1
+        Mb = Ad[sl, sl] + np.eye(size)
+        poles = tuple(sorted((complex(z) for z in np.linalg.eigvals(Mb)), key=lambda z: (-abs(z.imag) > 0, -z.imag)))
+        if size == 1:
+            poles = (complex(1.0 + Ad[start, start]),)
+        blocks.append(Block(start=start, size=size, poles=poles, integrator=bool(integ_local), axis=axis,
+                            integrator_states=tuple(start + i for i in integ_local)))
+        start += size
+    basis = "modal" if all(b.size <= 2 for b in blocks) else "modal+schur"
     return Ad, Bm, Cm, D, T, blocks, basis, cond_basis
 
 
@@ -266,7 +378,8 @@ def realize(ctrl, *, integrator_hz: float = 0.5) -> Realization:
         C[1:2, nx:] = ry[2]
         D = np.diag([float(rx[3][0, 0]), float(ry[3][0, 0])])
         T = sla.block_diag(rx[4], ry[4]) if n else np.zeros((0, 0))
-        blocks = list(rx[5]) + [Block(b.start + nx, b.size, b.poles, b.integrator, b.axis) for b in ry[5]]
+        blocks = list(rx[5]) + [Block(b.start + nx, b.size, b.poles, b.integrator, b.axis,
+                                      tuple(i + nx for i in b.integrator_states)) for b in ry[5]]
         basis = f"{rx[6]},{ry[6]}"
         cond = max(rx[7], ry[7])
     return Realization(fs_hz=float(ctrl.fs_hz), Ad=Ad, B=np.asarray(B, float), C=np.asarray(C, float),

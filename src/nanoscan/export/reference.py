@@ -34,7 +34,7 @@ def run_reference(real, r, v, u_min, u_max, x0=None) -> ReferenceRun:
     lo = np.asarray(u_min, float)
     hi = np.asarray(u_max, float)
     x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
-    integ = [np.arange(b.start, b.start + b.size) for b in real.blocks if b.integrator]
+    integ = [np.array(b.integrator_states) for b in real.blocks if b.integrator]
     N = r.shape[0]
     U = np.empty((N, 2))
     S = np.zeros(N, dtype=np.int8)

@@ -62,7 +62,7 @@ class SosRealization:
 
 def _channel_zpk(real, j, i):
     """Return (zeros, poles, gain, n_int) of channel (j, i) from the modal realization."""
-    keep, poles, n_int = [], [], 0
+    keep, poles = [], []
     # a block takes part in the channel when both its input and output couplings are
     # nonzero beyond rounding (the modal transform leaves ~1e-17 where the design has 0)
     weight = [np.linalg.norm(real.B[b.start:b.start + b.size, i]) * np.linalg.norm(real.C[j, b.start:b.start + b.size])
@@ -72,8 +72,6 @@ def _channel_zpk(real, j, i):
         if wb > 1e-14 * top and wb > 0:
             keep.extend(range(b.start, b.start + b.size))
             poles.extend(b.poles)
-            if b.integrator:
-                n_int += b.size
     keep = np.array(keep, dtype=int)
     A = real.A[np.ix_(keep, keep)] if keep.size else np.zeros((0, 0))
     B = real.B[keep, i:i + 1]
@@ -88,7 +86,18 @@ def _channel_zpk(real, j, i):
     w = sla.eigvals(M, N)
     zeros = w[np.isfinite(w) & (np.abs(w) < 1e8)]
     zeros = np.where(np.abs(zeros.imag) <= 1e-12 * np.maximum(1, np.abs(zeros)), zeros.real + 0j, zeros)
-    return zeros, np.array(poles, dtype=complex), None, n_int, (A, B, C, D)
+    # cancel pole-zero pairs that coincide to rounding: modes of a shared block that this
+    # channel neither excites nor sees (2x2 designs), which would otherwise become sections
+    poles = list(poles)
+    zl = list(zeros)
+    kept_p = []
+    for p in poles:
+        d = [abs(z - p) for z in zl]
+        if d and min(d) <= 1e-7 * max(1.0, abs(p)):
+            zl.pop(int(np.argmin(d)))
+        else:
+            kept_p.append(p)
+    return np.array(zl, dtype=complex), np.array(kept_p, dtype=complex), None, 0, (A, B, C, D)
 
 
 def _h(A, B, C, D, z):
@@ -97,7 +106,15 @@ def _h(A, B, C, D, z):
 
 
 def realize_sos(ctrl, *, integrator_hz: float = 0.5) -> SosRealization:
-    """Return the ``SosRealization`` of a ``nanoscan.controller.Controller``."""
+    """Return the ``SosRealization`` of a per-axis ``nanoscan.controller.Controller``.
+
+    A 2x2 controller is refused: its four channels share modes, and splitting them into
+    SISO cascades needs pole-zero cancellations that cost ~1e-9 relative accuracy (measured);
+    the modal form (``--form ss``) has no such step.
+    """
+    if ctrl.is_mimo:
+        raise ValueError("--form sos supports per-axis (x, y) controllers only; a 2x2 controller's channels "
+                         "share modes: use --form ss")
     real = realize(ctrl, integrator_hz=integrator_hz)
     pairs = [(0, 0), (1, 1)] + ([(0, 1), (1, 0)] if real.mimo else [])
     chans = []
