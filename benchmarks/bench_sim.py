@@ -51,12 +51,15 @@ def controller_8(dt: float, gain: float):
 
 
 def raster(st, lines: int = 256, rate_hz: float = 100.0, range_m: float = 9e-6):
-    """X: triangle at rate_hz; Y: a staircase, one step per line (half a triangle period)."""
-    n = int(round(lines / (2 * rate_hz) * st.fs * 2))       # 256 lines at 100 Hz: 2.56 s
+    """X: triangle at rate_hz (one line = one period, trace and retrace); Y: a staircase, one
+    step per line.
+
+    Both from 0 (the stage at rest at its bias) to range_m, so the scan starts where it is."""
+    n = int(round(lines / rate_hz * st.fs))                  # 256 lines at 100 Hz: 2.56 s
     t = np.arange(n) / st.fs
     ph = (t * rate_hz) % 1.0
-    x = range_m * (1 - np.abs(2 * ph - 1)) - range_m / 2
-    y = (np.floor(t * 2 * rate_hz) / lines - 0.5) * range_m
+    x = range_m * (1 - np.abs(2 * ph - 1))
+    y = np.floor(t * rate_hz) / lines * range_m
     return np.c_[x, y]
 
 
@@ -125,7 +128,8 @@ def main():
     err = ref - res.position
     print(f"yong2009 closed loop, 8-state SISO controller per axis, {n} samples "
           f"(256-line raster at 100 Hz, {n / st.fs:.2f} s), controller form: {sim_core._controller(K, dt)[0][0]}")
-    print(f"  sanity: RMS X error {np.sqrt(np.mean(err[:, 0] ** 2)) * 1e9:.1f} nm, saturated {res.saturated_samples.tolist()}")
+    print(f"  sanity: RMS error X {np.sqrt(np.mean(err[:, 0] ** 2)) * 1e9:.0f} nm (a ~40 Hz loop on a 100 Hz triangle), "
+          f"Y {np.sqrt(np.mean(err[:, 1] ** 2)) * 1e9:.1f} nm; saturated samples {res.saturated_samples.tolist()}")
 
     run_all, _ = core_call(st, ref, K, None)
     t_core = best(run_all, 15)

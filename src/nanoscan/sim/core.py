@@ -258,12 +258,18 @@ def _coefficients(stage, oversample):
     return co
 
 
-def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n):
+def _buffers(n: int) -> np.ndarray:
+    """One (5, n, 2) block for input, position, ADC volts, DAC volts, ADC metres.
+
+    A single large allocation is mapped with few (huge) pages; five separate ones cost
+    several times more in page faults than the whole C run on a VM."""
+    return np.empty((5, n, 2))
+
+
+def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n, buf):
     from nanoscan import _core
     co = _coefficients(stage, oversample)
-    pos = np.empty((n, 2))
-    meas = np.empty((n, 2))
-    udac = np.empty((n, 2))
+    pos, meas, udac = buf[1], buf[2], buf[3]
     status, fail, sx, sy, ax, ay = _core.sim_run(co.cfg_dict(), ctrl, r_v, uff, pos, meas, udac, n, seed, _flags(eff))
     if status == _NS_ERR_NONFINITE:
         raise SimulationError(f"simulation diverged at sample {fail} (t = {fail * stage.dt:.6g} s): "
@@ -301,17 +307,20 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     ctrl = _controller(controller, stage.dt)
     n = ref.shape[0]
     sg = np.array([stage.sensor_gain(a) for a in AXES])
-    r_v = np.ascontiguousarray(ref / sg)
+    buf = _buffers(n)
+    r_v = buf[0]
     if ctrl:
+        np.divide(ref, sg, out=r_v)
         uff = None
     else:
         g0 = np.diag(stage.dc_gain())
         if np.any(g0 == 0):
             raise SimulationError(f"open loop needs a nonzero DC gain on both axes; got G_xx(0) = {g0[0]:g}, G_yy(0) = {g0[1]:g}")
-        uff = np.ascontiguousarray(r_v / g0)
-        r_v = None
-    co, pos, meas, udac, sat, adc = _run(stage, r_v, uff, ctrl, seed, eff, M, n)
-    return SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=meas * sg, measured_v=meas,
+        np.divide(ref, sg * g0, out=r_v)
+        uff, r_v = r_v, None
+    co, pos, meas, udac, sat, adc = _run(stage, r_v, uff, ctrl, seed, eff, M, n, buf)
+    measured = np.multiply(meas, sg, out=buf[4])
+    return SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=measured, measured_v=meas,
                      control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff, seed=seed,
                      oversample=co.oversample, closed_loop=bool(ctrl))
 
@@ -330,7 +339,10 @@ def simulate_drive(stage, u, *, seed=0, effects=None, oversample=None) -> SimRes
     n = uu.shape[0]
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     run_eff = dict(eff, delay=False)
-    co, pos, meas, udac, sat, adc = _run(stage, None, uu, (), seed, run_eff, M, n)
-    return SimResult(t=np.arange(n) * stage.dt, ref=np.zeros((n, 2)), position=pos, measured=meas * sg,
+    buf = _buffers(n)
+    co, pos, meas, udac, sat, adc = _run(stage, None, uu, (), seed, run_eff, M, n, buf)
+    buf[0].fill(0.0)
+    measured = np.multiply(meas, sg, out=buf[4])
+    return SimResult(t=np.arange(n) * stage.dt, ref=buf[0], position=pos, measured=measured,
                      measured_v=meas, control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff,
                      seed=seed, oversample=co.oversample, closed_loop=False)
