@@ -366,3 +366,15 @@ def test_generated_check_program_passes_on_the_exported_vectors(tmp_path, single
                     "-o", str(exe), "-lm"], check=True, capture_output=True)
     p = subprocess.run([str(exe)], stdin=open(res.vectors_path), capture_output=True, text=True)
     assert p.returncode == 1 and "FAIL" in p.stdout
+
+
+def test_header_prints_per_axis_design_record_without_bulky_subrecords(tmp_path):
+    base = examples.integral_notch()
+    rec = {"method": "hinf", "gamma": 2.5839, "gain_margin_db": 9.18, "phase_margin_deg": 71.8,
+           "s_bandwidth_hz": 308.3, "loops": {"design model": {"s_peak_db": 3.7}}, "riccati": {"cond": 1e3}}
+    ctrl = ctl.Controller(fs_hz=base.fs_hz, x=base.x, y=base.y, meta={"x": rec, "y": dict(rec, gamma=4.78)})
+    export_c(ctrl, tmp_path, prefix="kr", single=False)
+    h = (tmp_path / "kr.h").read_text()
+    assert "x: method = hinf, gamma = 2.5839" in h and "y: method = hinf, gamma = 4.78" in h
+    assert "phase_margin_deg = 71.8" in h and "s_bandwidth_hz = 308.3" in h
+    assert "loops" not in h and "riccati" not in h

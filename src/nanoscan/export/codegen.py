@@ -67,20 +67,46 @@ class Generated:
     form: str
 
 
+_RECORD_KEYS = ["method", "gamma", "gamma_opt", "achieved_norm", "margins", "gain_margin_db", "phase_margin_deg",
+                "delay_margin_s", "bandwidth_hz", "bandwidth", "s_bandwidth_hz", "t_bandwidth_hz", "s_peak_db",
+                "t_peak_db", "controller_order", "weights", "design", "source"]
+
+
+def _fmt_meta(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k}: {_fmt_meta(x)}" for k, x in v.items()) + "}"
+    return str(v)
+
+
 def _meta_lines(meta: dict) -> list:
+    """Return header lines of the design record: the known figures first, per axis when nested."""
     lines = []
-    keys = ["gamma", "achieved_norm", "margins", "gain_margin_db", "phase_margin_deg",
-            "bandwidth_hz", "bandwidth", "method", "design", "source"]
-    seen = set()
-    for k in keys + sorted(meta):
-        if k in meta and k not in seen:
-            seen.add(k)
-            v = meta[k]
-            if isinstance(v, float):
-                v = f"{v:.6g}"
-            text = f"{k} = {v}"
-            text = text.replace("*/", "* /")
-            lines.append(text if len(text) < 200 else text[:197] + "...")
+
+    def add(prefix, d, only_known):
+        items = []
+        keys = _RECORD_KEYS + ([] if only_known else sorted(d))
+        seen = set()
+        for k in keys:
+            if k in d and k not in seen and not (k in ("x", "y", "xy") and isinstance(d[k], dict)):
+                seen.add(k)
+                if isinstance(d[k], (list, dict)) and k not in _RECORD_KEYS:
+                    continue                      # bulky sub-records (loops, riccati...) stay in the JSON
+                items.append(f"{k} = {_fmt_meta(d[k])}".replace("*/", "* /"))
+        cur = prefix
+        for it in items:
+            it = it if len(it) < 150 else it[:147] + "..."
+            if len(cur) + len(it) + 2 > 100 and cur.strip() != prefix.strip():
+                lines.append(cur.rstrip(", "))
+                cur = " " * len(prefix)
+            cur += it + ", "
+        if cur.strip():
+            lines.append(cur.rstrip(", "))
+    add("", meta, False)
+    for ax in ("x", "y", "xy"):
+        if isinstance(meta.get(ax), dict):
+            add(f"{ax}: ", meta[ax], True)
     return lines or ["(no design record in the controller file)"]
 
 
