@@ -1,6 +1,7 @@
 #include <math.h>
 #include <stddef.h>
 #include "nanoscan/ns_rng.h"
+#include "ns_rng_impl.h"
 
 #define ZIG_R 3.442619855899              /* start of the tail, 128 layers */
 #define ZIG_V 9.91256303526217e-3         /* area of each layer */
@@ -67,11 +68,11 @@ static double normal_tail(ns_rng *rng, double x_min, int negative) {
     return negative ? x - x_min : x_min - x;
 }
 
-double ns_rng_normal(ns_rng *rng) {
+/* The draw `bits` missed its layer's rectangle: finish it (wedge or tail), then redraw
+ * until accepted. Same algorithm and draw order as a single loop over all paths. */
+double ns_rng_normal_slow(ns_rng *rng, uint64_t bits) {
     for (;;) {
-        const uint64_t bits = ns_rng_next_u64(rng);
         const unsigned i = (unsigned)(bits & (NS_RNG_ZIG_LAYERS - 1));
-        /* u uniform in (-1, 1) from the top 53 bits (independent of the layer bits). */
         const double u = 2.0 * (((double)(bits >> 11) + 0.5) * (1.0 / 9007199254740992.0)) - 1.0;
         double x, f0, f1;
         if (fabs(u) < rng->zig_r[i]) return u * rng->zig_x[i];     /* inside the rectangle */
@@ -80,8 +81,11 @@ double ns_rng_normal(ns_rng *rng) {
         f0 = exp(-0.5 * (rng->zig_x[i] * rng->zig_x[i] - x * x));
         f1 = exp(-0.5 * (rng->zig_x[i + 1] * rng->zig_x[i + 1] - x * x));
         if (f1 + ns_rng_uniform(rng) * (f0 - f1) < 1.0) return x;
+        bits = ns_rng_next_u64(rng);
     }
 }
+
+double ns_rng_normal(ns_rng *rng) { return ns_rng_normal_fast(rng); }
 
 ns_status ns_rng_fill_normal(ns_rng *rng, double *out, size_t n) {
     size_t k;

@@ -5,6 +5,7 @@
 
 #include <math.h>
 #include "nanoscan/ns_stage.h"
+#include "ns_rng_impl.h"
 
 /* SSE2 (baseline on x86-64) pairs two lanes of the recursions; every SIMD path adds in the
  * same order as the scalar path below it, so both give bit-identical results (tested by
@@ -63,7 +64,7 @@ static inline ns_status ns_stage_sample_fast(ns_stage *st, double *v, double *p)
         if (fl & NS_FX_DRIFT)
             drift = ax->drift_rate_m_per_s * ((double)st->k * c->dt_s) + st->ou[a] + st->ou_slope[a] * (double)st->ou_j;
         va = ns_stage_ring_at(st, a, c->delay_sub[a]) + drift * st->inv_sensor_gain[a];
-        if (fl & NS_FX_NOISE) va += ax->noise_sigma_v * ns_rng_normal(&st->rng_noise);
+        if (fl & NS_FX_NOISE) va += ax->noise_sigma_v * ns_rng_normal_fast(&st->rng_noise);
         if (fl & NS_FX_QUANTIZATION) {
             const double hi = ax->adc_range_v - ax->adc_lsb_v;
             va = ns_round_lsb(va, ax->adc_lsb_v, st->inv_adc_lsb[a]);
