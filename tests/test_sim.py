@@ -394,3 +394,81 @@ def test_discrete_frf_matches_c2d_model_and_is_zoh_of_stage_frf(st):
     ph = np.exp(-2j * np.pi * 500 * k[4000:] * st.dt)
     est = 2 * np.mean(v * ph) / (0.1 * 2 * np.mean(np.sin(2 * np.pi * 500 * k[4000:] * st.dt) * ph))
     assert est == pytest.approx(H[2, 0, 0], rel=1e-6)
+
+
+# ---------------------------------------------------------------------------- other stages
+
+def variant(st, **axis_changes):
+    """yong2009 with the same change to both axes' amplifier/sensor (dataclasses.replace)."""
+    import dataclasses
+    axes = {}
+    for a, ax in st.axes.items():
+        amp = dataclasses.replace(ax.amplifier, **axis_changes.get("amplifier", {}))
+        sen = dataclasses.replace(ax.sensor, **axis_changes.get("sensor", {}))
+        axes[a] = dataclasses.replace(ax, amplifier=amp, sensor=sen)
+    return dataclasses.replace(st, axes=axes, name="variant")
+
+
+def test_feedthrough_stage_reads_the_adc_before_the_new_dac_value(st):
+    # ideal amplifier, no sensor filter, no delay: v = G(s) u has a feed-through D
+    sv = variant(st, amplifier={"lowpass_hz": math.inf}, sensor={"lowpass_order": 0, "delay_s": 0.0})
+    G = ct.c2d(sv.linear(pade_order=0), sv.dt, method="zoh")
+    assert np.max(np.abs(G.D)) > 0.1
+    n = 1500
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=(n, 2)) * 0.1
+    res = simulate_drive(sv, u, effects=OFF)
+    _, y, x = sig.dlsim((G.A, G.B, G.C, G.D, sv.dt), u)
+    # the sample at k sees the drive held before kT: y[k] = C x[k] + D u[k-1]
+    expect = x @ G.C.T
+    expect[1:] += u[:-1] @ G.D.T
+    np.testing.assert_allclose(res.measured_v, expect, rtol=0, atol=1e-9 * np.max(np.abs(expect)))
+
+
+def test_fractional_sensor_delay_is_resolved_by_the_default_oversampling(st):
+    from nanoscan.sim import default_oversample
+    sv = variant(st, sensor={"delay_s": 30e-6})               # 1.2 samples at 40 kHz
+    M = default_oversample(sv)
+    assert M == 5
+    n = 1200
+    u = np.c_[triangle(n, 80, -0.3, 0.3), triangle(n, 50, 0.2, -0.2)]
+    res = simulate_drive(sv, u, effects=OFF)
+    assert res.oversample == 5
+    # oracle: ZOH at T/5 with each input held for 5 substeps, delay of 6 substeps, every 5th sample
+    h = sv.dt / 5
+    G = ct.c2d(sv.linear(pade_order=0), h, method="zoh")
+    _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, h), np.repeat(u, 5, axis=0))
+    yd = np.zeros_like(y)
+    yd[6:] = y[:-6]
+    np.testing.assert_allclose(res.measured_v, yd[::5], rtol=0, atol=1e-9 * np.max(np.abs(yd)))
+
+
+def test_sensor_pole_on_a_mode_falls_back_to_one_dense_block(st):
+    import dataclasses
+    bad = dataclasses.replace(st.modes[0], freq_hz=9000.0, damping=1 / math.sqrt(2))   # = the sensor's poles
+    sv = dataclasses.replace(st, modes=(bad,) + st.modes[1:], name="degenerate")
+    co = stage_coefficients(sv)
+    assert not co.meta["decoupled"] and co.block_size.tolist() == [co.n_states]
+    n = 1500
+    u = np.c_[triangle(n, 90, -0.3, 0.3), np.zeros(n)]
+    res = simulate_drive(sv, u, effects=OFF)
+    G = ct.c2d(sv.linear(pade_order=0), sv.dt, method="zoh")
+    _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, sv.dt), u)
+    v_ref = np.zeros_like(y)
+    v_ref[2:] = y[:-2]
+    np.testing.assert_allclose(res.measured_v, v_ref, rtol=0, atol=1e-9 * np.max(np.abs(v_ref)))
+
+
+def test_controller_file_round_trip_runs_the_same_loop(st, tmp_path):
+    from nanoscan import controller as ctrl_mod
+    dt = st.dt
+    K = ctrl_mod.Controller(fs_hz=st.fs, x=lowpass_controller(dt, 0.05, [300.0]), y=lowpass_controller(dt, -0.05, [300.0]))
+    ctrl_mod.save(K, tmp_path / "k.json")
+    n = 1000
+    ref = np.c_[np.full(n, 5e-7), np.full(n, -5e-7)]
+    a = simulate(st, ref, K, seed=4)
+    b = simulate(st, ref, ctrl_mod.load(tmp_path / "k.json"), seed=4)
+    np.testing.assert_allclose(b.control, a.control, rtol=0, atol=1e-12)
+    wrong = ctrl_mod.Controller(fs_hz=20000.0, x=ct.ss([], [], [], [[1.0]], 5e-5), y=ct.ss([], [], [], [[1.0]], 5e-5))
+    with pytest.raises(ValueError, match=r"controller.fs_hz must equal the stage's sample rate 40000 Hz; got 20000 Hz"):
+        simulate(st, ref, wrong)
