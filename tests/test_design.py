@@ -41,15 +41,37 @@ def test_controller_contains_exact_integrator(design_x):
     assert Kd.dt == pytest.approx(1 / 40e3)
 
 
+def _step_error_after(Kd, G, t_s):
+    from nanoscan.design.verification import digital_plant
+
+    S = ct.feedback(1, ct.series(Kd, digital_plant(G, 40e3, 1)))
+    n = int(round(t_s * 40e3))
+    _, y = ct.step_response(S, np.arange(n + 1) / 40e3)
+    return float(np.abs(np.squeeze(y)[-1]))
+
+
 @pytest.mark.parametrize("axis,G", [("x", paper.gxx()), ("y", paper.gyy())])
-def test_both_integrator_routes_give_the_same_design(axis, G):
-    a = hinf_axis(G, "paper", axis=axis, integrator_route="shift")
-    b = hinf_axis(G, "paper", axis=axis, integrator_route="disturbance")
-    assert b.gamma == pytest.approx(a.gamma, rel=0.02)
+def test_both_integrator_routes_give_integral_action_and_similar_loops(axis, G):
+    a = hinf_axis(G, "paper", axis=axis, integrator_route="shift", wu=3e-4)
+    b = hinf_axis(G, "paper", axis=axis, integrator_route="disturbance", wu=3e-4)
+    assert a.plant.integrator == "shift" and a.plant.eps_rad_s == pytest.approx(19.87)
+    assert b.plant.integrator == "disturbance" and b.plant.w_di > 0
+    # Different problems (shifted pole vs disturbance channel), nearly the same loop.
+    assert b.gamma == pytest.approx(a.gamma, rel=0.05)
     fa, fb = a.verification.loops["design model, digital"], b.verification.loops["design model, digital"]
     assert fb.s_bandwidth_hz == pytest.approx(fa.s_bandwidth_hz, rel=0.05)
-    assert b.plant.integrator == "disturbance" and b.plant.w_di > 0
-    assert a.plant.integrator == "shift" and a.plant.eps_rad_s > 0
+    # Both implement the exact integrator: a step is tracked with no slow tail.
+    for d in (a, b):
+        assert _step_error_after(d.controller_d, G, 0.05) < 1e-4
+
+
+def test_small_integrator_shift_leaves_a_slow_tail():
+    # The reason eps defaults to W_p's pole: eps = 1 rad/s leaves a closed-loop pole near -1 rad/s
+    # with a visible residue (about 0.5 % of a step after 50 ms on Eq. 2).
+    slow = hinf_axis(paper.gxx(), "paper", axis="x", wu=3e-4, eps=1.0)
+    good = hinf_axis(paper.gxx(), "paper", axis="x", wu=3e-4)
+    assert _step_error_after(slow.controller_d, paper.gxx(), 0.05) > 1e-3
+    assert _step_error_after(good.controller_d, paper.gxx(), 0.05) < 1e-4
 
 
 def test_delay_in_design_makes_the_digital_loop_keep_the_designed_sensitivity():

@@ -51,7 +51,8 @@ def test_balanced_truncation_is_the_same_in_continuous_and_discrete_time(kx):
     Kd = discretize(kx.controller, 40e3, method="tustin")
     hc = balanced_truncation(kx.controller, 4).hankel
     hd = balanced_truncation(Kd, 4).hankel
-    assert np.allclose(hc, hd, rtol=1e-6)
+    # (Hankel singular values are accurate relative to the largest one.)
+    assert np.allclose(hc, hd, rtol=1e-6, atol=1e-5 * hc[0])
 
 
 def test_truncation_never_splits_a_lightly_damped_pair():

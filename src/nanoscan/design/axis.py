@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nanoscan.design.discretize import discretize
-from nanoscan.design.plant import DEFAULT_EPS, DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model
+from nanoscan.design.plant import DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model, default_eps
 from nanoscan.design.synth import SynthesisResult, hinfsyn
 from nanoscan.design.verification import Verification, verify
 from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights
@@ -127,7 +127,7 @@ def _resolve_weights(weights, axis, wu):
 
 def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = True,
               integrator_route: str = "shift", wu: float | None = None, delay_samples: int = 1,
-              fs: float = 40e3, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005, eps: float = DEFAULT_EPS,
+              fs: float = 40e3, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005, eps: float | None = None,
               w_di: float = DEFAULT_W_DI, pade_order: int = 2, zoh_in_design: bool = True,
               discretization: str = "tustin", verify_models: dict | None = None,
               rtol: float = 0.01) -> HinfDesign:
@@ -153,8 +153,8 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
         Sample rate of the digital loop [Hz].
     gamma_tol, gamma_max, backoff : float
         Bisection tolerance, the largest gamma tried, and the final gamma as a multiple of the optimum.
-    eps : float
-        Integrator shift [rad/s] of the "shift" route.
+    eps : float, optional
+        Integrator shift [rad/s] of the "shift" route; default W_p's slowest pole (``default_eps``).
     discretization : {"tustin", "zoh"}
         Tustin is pre-warped at the first resonance of ``model``.
     verify_models : dict, optional
@@ -186,6 +186,8 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     W = _resolve_weights(weights, axis, wu)
     route = integrator_route if integrator else "none"
     delay_s = delay_samples / fs + (0.5 / fs if zoh_in_design else 0.0)
+    if eps is None:
+        eps = default_eps(W)
     gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s, pade_order=pade_order, w_di=w_di)
     syn = hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol, gamma_max=gamma_max, backoff=backoff)
     import control as ct
@@ -314,7 +316,8 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
             W = _resolve_weights(weights, axis, wu)
             route = design_kw.get("integrator_route", "shift")
             delay_s = delay_samples / fs + 0.5 / fs
-            gp = axis_plant(G, W, integrator=route, eps_rad_s=design_kw.get("eps", DEFAULT_EPS), delay_s=delay_s,
+            eps = design_kw.get("eps") or default_eps(W)
+            gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s,
                             pade_order=design_kw.get("pade_order", 2), w_di=design_kw.get("w_di", DEFAULT_W_DI))
             syn = hinfsyn(gp.P, 1, 1, gamma_tol=1e-2, backoff=1.01)
             K = ct.series(syn.controller, ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]]))

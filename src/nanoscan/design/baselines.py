@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nanoscan.design.discretize import discretize
-from nanoscan.design.plant import DEFAULT_EPS, check_siso_model, pade_ss
+from nanoscan.design.plant import DEFAULT_EPS, check_siso_model, default_eps, pade_ss
 from nanoscan.design.verification import DigitalPlant, LoopFigures, require_stable, siso_loop
 from nanoscan.errors import DesignError
 
@@ -174,7 +174,7 @@ def mimo_plant(G2, weights_x, weights_y, *, eps_rad_s=DEFAULT_EPS, delay_s=0.0, 
     return ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=ins, outputs=outs)
 
 
-def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs=40e3, delay_samples=1, eps=DEFAULT_EPS,
+def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs=40e3, delay_samples=1, eps=None,
               gamma_tol=1e-3, backoff=1.005) -> MimoDesign:
     """Return the 2x2 H-infinity design on ``G2`` reduced to ``order`` states (see module docstring)."""
     import control as ct
@@ -189,6 +189,8 @@ def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs=40e3, delay_sampl
         raise ValueError(f"hinf-mimo needs a continuous 2x2 model; got {G2.noutputs}x{G2.ninputs}, dt={G2.dt}")
     Gr = balanced_truncation(G2, min(order, G2.nstates)).model if G2.nstates > order else G2
     delay_s = delay_samples / fs + 0.5 / fs
+    if eps is None:
+        eps = default_eps(weights_x)
     P = mimo_plant(Gr, weights_x, weights_y, eps_rad_s=eps, delay_s=delay_s)
     syn = hinfsyn(P, 2, 2, gamma_tol=gamma_tol, backoff=backoff)
     Kh = syn.controller

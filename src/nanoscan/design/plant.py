@@ -17,10 +17,12 @@ so D12 has full rank); with the integrator this bounds the drive's rate |s K S|.
 Integral action, two routes:
 
 * ``"shift"``: synthesis on I = 1/(s + eps), the implemented controller uses the exact 1/s.
-  ``eps`` (rad/s) must sit well below the W_p corner (19.87 rad/s) and the bandwidth; 1 rad/s by default.
+  ``eps`` (rad/s) must sit far below the bandwidth; by default it is W_p's pole (19.87 rad/s for
+  Eq. 6, see ``default_eps``), which leaves no slow closed-loop tail.
 * ``"disturbance"``: the exact 1/s stays in the plant and an input disturbance d_i, weighted by
-  ``w_di``, enters the integrator so its mode is excited from w (the second imaginary-axis
-  condition then holds).
+  ``w_di`` (100 by default), enters the integrator so its mode is excited from w (the second
+  imaginary-axis condition then holds). A small w_di (1) leaves a slow tail (0.4 % of a step
+  after 0.2 s on Eq. 2); 100 removes it at the cost of 2.5 % in gamma.
 """
 from __future__ import annotations
 
@@ -28,10 +30,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Default integrator shift eps of the "shift" route [rad/s].
-DEFAULT_EPS = 1.0
+#: Integrator shift eps of the "shift" route [rad/s] when W_p has no pole to take it from.
+DEFAULT_EPS = 20.0
 #: Default weight of the input-disturbance channel of the "disturbance" route [(V/s) per unit].
-DEFAULT_W_DI = 1.0
+DEFAULT_W_DI = 100.0
+
+
+def default_eps(weights) -> float:
+    """Return the integrator shift eps [rad/s] for ``weights``: the slowest pole of W_p (19.87 rad/s for Eq. 6).
+
+    Why there: the synthesis answers the shifted pole -eps with a controller zero near -eps; with the
+    exact 1/s put back that zero leaves a closed-loop pole near -eps. Its residue vanishes when -eps is
+    W_p's own pole, so the implemented loop has no slow tail. On Eq. (2) with W_u = 3e-4, eps = 1 rad/s
+    leaves 0.5 % of a step after 50 ms; eps = 19.87 rad/s leaves 2e-8.
+    """
+    p = np.abs(np.linalg.eigvals(weights.w_p.A)) if weights.w_p.nstates else np.zeros(0)
+    p = p[p > 0]
+    return float(min(p.min(), 100.0)) if p.size else DEFAULT_EPS
 
 
 @dataclass(frozen=True)

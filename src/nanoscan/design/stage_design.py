@@ -144,8 +144,18 @@ def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
     Gf, Kf = loop_frf(G2, K2d, f_hz, fs=fs, delay_samples=delay_samples)
     L = Gf @ Kf
     T = np.linalg.solve(np.eye(2)[None] + L, L)
+    # Loop-at-a-time margins at the plant inputs (break u_i, the other loop closed):
+    # l_i = 1 / [(I + K G)^-1]_ii - 1.
+    Li = Kf @ Gf
+    Si = np.linalg.inv(np.eye(2)[None] + Li)
+    lat = {}
+    for i, ax in enumerate(AXES):
+        from nanoscan.design.verification import margins
+
+        gm, gmf, pmg, wc, dm = margins(1.0 / Si[:, i, i] - 1.0, f_hz)
+        lat[ax] = {"gain_margin_db": gm, "phase_margin_deg": pmg, "crossover_hz": wc, "delay_margin_s": dm}
     del frf
-    return {"stable": bool(pm > 0), "pole_margin": pm}, T, Gf
+    return {"stable": bool(pm > 0), "pole_margin": pm, "loop_at_a_time": lat}, T, Gf
 
 
 def _diag_controller(Kx, Ky):
@@ -279,9 +289,15 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
         ctrl_parts = {"x": designs["x"].controller_d, "y": designs["y"].controller_d}
     else:
+        # The 2x2 design uses each axis's W_u from the SISO rule (or the one given).
         for ax in AXES:
             if wu is None:
-                W[ax] = W[ax].with_wu(3e-4)
+                rule = rule_from_stage(stage, ax) if stage is not None else WuRule()
+                w_ax, table = choose_wu(dms[ax], W[ax], axis=ax, rule=rule, extra_models=verify_models[ax], fs=fs,
+                                        delay_samples=delay_samples, integrator_route=integrator_route)
+                rule_tables[ax] = {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
+                                   "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
+                W[ax] = W[ax].with_wu(w_ax)
         md = hinf_mimo(model if true2 is None or model is not true2 else true2, W["x"], W["y"], order=mimo_order,
                        fs=fs, delay_samples=delay_samples)
         designs["xy"] = md
@@ -319,7 +335,10 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         # report the bandwidths from the diagonal of the closed-loop FRF on the truest plant.
         T = T_true[0] if T_true is not None else None
         if T is not None:
+            lat = mimo_loops[T_true[2]]["loop_at_a_time"]
             for i, ax in enumerate(AXES):
+                records[ax].update({k: lat[ax][k] for k in ("gain_margin_db", "phase_margin_deg", "delay_margin_s")})
+                records[ax]["margins_note"] = f"loop-at-a-time at the plant input, on the {T_true[2]}"
                 S = 1 - T[:, i, i]
                 from nanoscan.design.verification import _first_crossing
                 records[ax]["s_bandwidth_hz"] = records[ax]["bandwidth_s_hz"] = _first_crossing(

@@ -1,8 +1,9 @@
 """Verification of a design, run on every design (it cannot be skipped).
 
 * ``verify``: the closed-loop H-infinity norm of the lower LFT F_l(P, K), computed twice and
-  independently of the synthesis (Bruinsma-Steinbuch level set ``hinf_norm``, and a refined
-  frequency sweep ``sweep_norm``), must equal the claimed gamma within ``rtol`` (1 %): above it
+  independently of the synthesis (Bruinsma-Steinbuch level set ``hinf_norm`` on the closed-loop
+  realization, and a refined frequency sweep ``lft_sweep_norm`` of the LFT formed from the FRFs of
+  P and K), must equal the claimed gamma within ``rtol`` (1 %): above it
   means the controller does not achieve what is claimed, below the proven-infeasible level means
   the bisection was wrong. The closed loop must be internally stable.
 * ``siso_loop`` / ``mimo_loop``: the digital loop (plant discretized with ZOH, the computation
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nanoscan.design.hinfnorm import hinf_norm, sweep_norm
+from nanoscan.design.hinfnorm import hinf_norm
 from nanoscan.errors import DesignError
 
 
@@ -280,6 +281,52 @@ def require_stable(fig: LoopFigures, *, min_pole_margin: float = 0.0):
                           + f" (phase margin {fig.phase_margin_deg:.1f} deg, gain margin {fig.gain_margin_db:.1f} dB)")
 
 
+def lft_sweep_norm(P, K, nmeas: int = 1, ncon: int = 1, *, n_grid: int = 3000, refine: int = 8):
+    """Return ``(norm, peak_hz)`` of F_l(P, K) from the FRFs of P and K, never from a closed-loop realization.
+
+    T(jw) = P11 + P12 K (I - P22 K)^-1 P21 evaluated per frequency: the closed loop's own
+    realization carries the pole-zero cancellations of the central controller (nearly defective
+    A), which spoil a direct evaluation near the cancelled poles. Log grid over three decades
+    beyond the poles of P and K, refined by bounded maximization around the highest peaks.
+    """
+    from scipy.optimize import minimize_scalar
+
+    nz = P.noutputs - nmeas
+    nw = P.ninputs - ncon
+    dt = P.dt or 0
+
+    def sig(f_hz):
+        f_hz = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        Pf = frf(P, f_hz)
+        Kf = frf(K, f_hz)
+        P11, P12, P21, P22 = Pf[:, :nz, :nw], Pf[:, :nz, nw:], Pf[:, nz:, :nw], Pf[:, nz:, nw:]
+        M = np.eye(ncon)[None] - Kf @ P22
+        T = P11 + P12 @ np.linalg.solve(M, Kf @ P21)
+        return np.linalg.svd(T, compute_uv=False)[:, 0]
+
+    if dt:
+        f = np.concatenate([[0.0], np.logspace(np.log10(0.5 / dt) - 7, np.log10(0.5 / dt), n_grid)])
+    else:
+        mags = np.concatenate([np.abs(np.linalg.eigvals(np.asarray(M.A))) for M in (P, K) if M.nstates])
+        mags = mags[mags > 0] if mags.size and np.any(mags > 0) else np.array([1.0])
+        lo, hi = mags.min() * 1e-3 / (2 * np.pi), mags.max() * 1e3 / (2 * np.pi)
+        extra = np.concatenate([np.abs(np.linalg.eigvals(np.asarray(M.A)).imag) for M in (P, K) if M.nstates]) / (2 * np.pi)
+        # DC itself unless P or K has a pole there (the plant-side exact integrator); then just above it.
+        allm = np.concatenate([np.abs(np.linalg.eigvals(np.asarray(M.A))) for M in (P, K) if M.nstates])
+        dc = 0.0 if not allm.size or allm.min() > 1e-9 * allm.max() else lo * 1e-4
+        f = np.unique(np.concatenate([[dc], np.logspace(np.log10(lo), np.log10(hi), n_grid), extra[extra > lo]]))
+    v = sig(f)
+    k = int(np.argmax(v))
+    g, fp = float(v[k]), float(f[k])
+    idx = [i for i in range(1, f.size - 1) if v[i] >= v[i - 1] and v[i] >= v[i + 1]]
+    for i in sorted(idx, key=lambda i: -v[i])[:refine]:
+        res = minimize_scalar(lambda x: -float(sig([x])[0]), bounds=(f[i - 1], f[i + 1]), method="bounded",
+                              options={"xatol": max(1e-12, 1e-10 * f[i + 1])})
+        if -res.fun > g:
+            g, fp = float(-res.fun), float(res.x)
+    return g, fp
+
+
 def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: float = 0.0, rtol: float = 0.01,
            loops=None) -> Verification:
     """Return the ``Verification`` of controller ``K`` on generalized plant ``P`` claiming ``gamma``.
@@ -302,7 +349,7 @@ def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: fl
         raise DesignError(f"check 'closed-loop stability of F_l(P, K)' failed: pole at {worst.real:.4g}{worst.imag:+.4g}j "
                           f"(claimed gamma {gamma:.4g})")
     n_bs, w_bs = hinf_norm(cl)
-    n_sw, _ = sweep_norm(cl)
+    n_sw, _ = lft_sweep_norm(P, K, nmeas, ncon)
     if abs(n_bs - n_sw) > 1e-3 * max(n_bs, n_sw):
         raise DesignError(f"check 'norm cross-check' failed: level-set norm {n_bs:.6g} and sweep norm {n_sw:.6g} "
                           f"differ by {100 * abs(n_bs - n_sw) / max(n_bs, n_sw):.3g} % (> 0.1 %)")
