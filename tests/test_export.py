@@ -340,7 +340,7 @@ def test_cli_export_c_form_sos(run_cli, tmp_path):
     cf = tmp_path / "c.json"
     ctl.save(examples.notch_integral(), cf)
     p = run_cli("export-c", cf, "--out", tmp_path / "g", "--form", "sos", "--prefix", "kq", check=True)
-    assert "form sos" in p.stdout
+    assert "form sos" in p.stdout and "max relative deviation" in p.stdout and "warning" not in p.stdout
     h = (tmp_path / "g" / "kq.h").read_text()
     assert "biquad" in h and "accumulator" in h
     build_harness(tmp_path / "g", "kq")
@@ -378,3 +378,19 @@ def test_header_prints_per_axis_design_record_without_bulky_subrecords(tmp_path)
     assert "x: method = hinf, gamma = 2.5839" in h and "y: method = hinf, gamma = 4.78" in h
     assert "phase_margin_deg = 71.8" in h and "s_bandwidth_hz = 308.3" in h
     assert "loops" not in h and "riccati" not in h
+
+
+def test_slow_poles_need_the_delta_form_in_float32(run_cli, tmp_path):
+    """Poles at 1 and 2 Hz: one biquad stores a1 = -1.99953 (float32 ruins it), the delta form -1.6e-4."""
+    ctrl = examples.slow_lags()
+    cf = tmp_path / "lags.json"
+    ctl.save(ctrl, cf)
+    p = run_cli("export-c", cf, "--out", tmp_path / "g", "--form", "sos", "--float32", check=True)
+    assert "warning: second-order sections lose accuracy" in p.stdout and "--form ss" in p.stdout
+    p = run_cli("export-c", cf, "--out", tmp_path / "g2", "--float32", check=True)
+    assert "warning" not in p.stdout
+    r, v, y = _linear_inputs(ctrl, n=40_000)
+    u, _ = build_harness(tmp_path / "g2", "ns_ctrl").run(r, v, wide=True)
+    assert np.abs(u - y).max() <= 1e-4 * 5.0               # the ss export meets the float32 requirement
+    u, _ = build_harness(tmp_path / "g", "ns_ctrl").run(r, v, wide=True)
+    assert np.abs(u - y).max() > 1e-4 * 5.0                # the biquads do not (that is what the warning says)

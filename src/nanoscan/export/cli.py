@@ -47,6 +47,14 @@ def _run(args) -> int:
     print(f"wrote {res.header_path} and {res.source_path} ({kind}, form {res.form}, {res.n_states} states, "
           f"fs {ctrl.fs_hz:g} Hz)")
     print(f"output limits: u_x in [{res.u_min[0]:g}, {res.u_max[0]:g}] V, u_y in [{res.u_min[1]:g}, {res.u_max[1]:g}] V")
+    if res.form == "sos":
+        sr = res.realization
+        err = sr.tf_error32 if res.single else sr.tf_error64
+        print(f"sections' response vs the design, 1 Hz .. {0.475 * ctrl.fs_hz / 1e3:g} kHz: max relative deviation "
+              f"{err:.2e} ({'float32' if res.single else 'float64'} coefficients)")
+        if err > (1e-4 if res.single else 1e-11):
+            print("warning: second-order sections lose accuracy on this controller (poles near z = 1); "
+                  "--form ss keeps it (see docs/deployment.md)")
     if res.error_bound is not None:
         b = res.error_bound
         print(f"float32 error bound ({b.scenario}): stable modes {max(b.stable_v):.3g} V = {b.stable_relative:.2e} of "

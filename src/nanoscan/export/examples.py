@@ -78,3 +78,21 @@ def notch_integral(fs_hz: float = 40000.0, *, ki: float = 1500.0, method: str = 
         out[ax] = ct.sample_system(sys, 1.0 / fs_hz, method=method)
     return Controller(fs_hz=fs_hz, x=out["x"], y=out["y"],
                       meta={"design": f"nanoscan.export.examples.notch_integral ki = {ki:g} /s (baseline, not a design)"})
+
+
+def slow_lags(fs_hz: float = 40000.0, *, ki: float = 300.0) -> Controller:
+    """Return a per-axis integrator with two lag-lead pairs whose poles sit at 1 Hz and 2 Hz.
+
+    At 40 kHz these poles are z = 0.99984 and 0.99969: a biquad holding both stores
+    a1 = -1.99953, a2 = 0.99953, which float32 cannot represent to better than a few
+    percent of the response; the modal delta form stores -1.6e-4 and -3.1e-4 instead.
+    """
+    s = ct.tf("s")
+    out = {}
+    for ax, sign in (("x", 1.0), ("y", -1.0)):
+        sys = ct.ss(sign * ki / s)
+        for f in ((s / (2 * math.pi * 100) + 1) / (s / (2 * math.pi * 1.0) + 1),
+                  (s / (2 * math.pi * 200) + 1) / (s / (2 * math.pi * 2.0) + 1)):
+            sys = ct.series(sys, ct.ss(f))
+        out[ax] = ct.sample_system(sys, 1.0 / fs_hz, method="tustin")
+    return Controller(fs_hz=fs_hz, x=out["x"], y=out["y"], meta={"design": "nanoscan.export.examples.slow_lags"})

@@ -53,6 +53,8 @@ class SosRealization:
     mimo: bool
     integrator_hz: float
     meta: dict = field(default_factory=dict)
+    tf_error64: float = 0.0   # max relative deviation of the sections' response from the design's, 1 Hz..0.475 fs
+    tf_error32: float = 0.0   # the same with every coefficient rounded to float32
 
     @property
     def n_states(self) -> int:
@@ -165,8 +167,37 @@ def realize_sos(ctrl, *, integrator_hz: float = 0.5) -> SosRealization:
         for name, M in (("sos", sos),):
             if not np.all(np.isfinite(M)):
                 raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]}: non-finite {name} coefficient")
-    return SosRealization(fs_hz=real.fs_hz, channels=tuple(chans), mimo=real.mimo, integrator_hz=integrator_hz,
-                          meta=dict(ctrl.meta))
+    out = SosRealization(fs_hz=real.fs_hz, channels=tuple(chans), mimo=real.mimo, integrator_hz=integrator_hz,
+                         meta=dict(ctrl.meta))
+    e64, e32 = _tf_errors(out, real)
+    return SosRealization(fs_hz=out.fs_hz, channels=out.channels, mimo=out.mimo, integrator_hz=integrator_hz,
+                          meta=out.meta, tf_error64=e64, tf_error32=e32)
+
+
+def sos_response(ch: SosChannel, z: np.ndarray, single: bool = False) -> np.ndarray:
+    """Return the channel's frequency response at points z (coefficients rounded to float32 if ``single``)."""
+    sos = ch.sos.astype(np.float32).astype(float) if single else ch.sos
+    zi = 1.0 / z
+    H = np.ones_like(z, dtype=complex)
+    for b0, b1, b2, _, a1, a2 in sos:
+        H *= (b0 + b1 * zi + b2 * zi**2) / (1 + a1 * zi + a2 * zi**2)
+    return H * zi**ch.delay / (1 - zi) ** ch.n_int
+
+
+def _tf_errors(sreal: SosRealization, real) -> tuple:
+    """Return the (float64, float32) max relative response deviation of the sections from the design."""
+    f = np.geomspace(1.0, 0.475 * real.fs_hz, 300)
+    z = np.exp(2j * np.pi * f / real.fs_hz)
+    worst64 = worst32 = 0.0
+    for ch in sreal.channels:
+        H = np.array([_h(real.A, real.B[:, ch.inp:ch.inp + 1], real.C[ch.out:ch.out + 1], real.D[ch.out, ch.inp], zk)
+                      for zk in z])
+        scale = np.abs(H).max()
+        if scale == 0:
+            continue
+        worst64 = max(worst64, float(np.abs(sos_response(ch, z) - H).max() / scale))
+        worst32 = max(worst32, float(np.abs(sos_response(ch, z, True) - H).max() / scale))
+    return worst64, worst32
 
 
 def run_sos_reference(real: SosRealization, r, v, u_min, u_max):
