@@ -7,7 +7,7 @@ Prints, for one run on this machine:
   2. the linear-only case (all effects off) against scipy.signal.dlsim of the same closed loop
      (target: >= 50x faster);
   3. the cost per sample [ns] for stages of 2, 6, 12 and 24 modes.
-Times are the best of several repeats (the machine may be shared).
+Times are the best of several repeats in thread CPU time (the machine may be shared).
 
     .venv/bin/python benchmarks/bench_sim.py
 """
@@ -64,11 +64,13 @@ def raster(st, lines: int = 256, rate_hz: float = 100.0, range_m: float = 9e-6):
 
 
 def best(f, repeat: int = 7):
+    """Best of `repeat` runs, in thread CPU time (robust to being descheduled on a shared
+    machine; the C core releases the GIL but runs on the calling thread)."""
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         f()
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.thread_time() - t0)
     return min(ts)
 
 
@@ -159,7 +161,7 @@ def main():
         co = stage_coefficients(sm)
         f_lin, _ = core_call(sm, ref, K, OFF)
         f_all, _ = core_call(sm, ref, K, None)
-        print(f"  {m:5d}  {co.n_states:6d}  {best(f_lin, 9) / n * 1e9:11.1f}  {best(f_all, 9) / n * 1e9:11.1f}")
+        print(f"  {m:5d}  {co.n_states:6d}  {best(f_lin, 15) / n * 1e9:11.1f}  {best(f_all, 15) / n * 1e9:11.1f}")
 
 
 if __name__ == "__main__":
