@@ -16,9 +16,11 @@ from nanoscan.ident.subspace import default_block_rows, min_points, subspace_fit
 
 INPUTS = ["u_x", "u_y"]
 OUTPUTS = ["v_x", "v_y"]
-MAX_AUTO_ORDER = 40
-#: Coherence is clipped to [COH_MIN, COH_MAX] when it is turned into 1/sigma weights.
-COH_MIN, COH_MAX = 1e-3, 1.0 - 1e-6
+MAX_AUTO_ORDER = 32
+#: Coherence is clipped to [COH_MIN, COH_MAX] when it is turned into 1/sigma weights: the upper
+#: bound caps the weight at a 1 % standard deviation (model error and nonlinearity, which the
+#: coherence does not see, dominate below that), the lower one keeps weights finite.
+COH_MIN, COH_MAX = 1e-3, 0.9999
 
 
 @dataclass
@@ -128,8 +130,11 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
     frf : FRF
         The measured 2x2 frequency response (``G[k, a, b] = v_a / u_b``).
     order : int or "auto"
-        Model order (number of states). ``"auto"`` takes the smallest order whose subspace
-        fit's weighted error is within 10 % of the best over orders 1..max_order.
+        Model order (number of states). ``"auto"``: n_sv = the number of singular values
+        above the noise floor (:func:`nanoscan.ident.subspace.signal_order`); then, with
+        ``refine``, the orders n_sv, n_sv + 2, ..., n_sv + 8 are refined briefly (15 LM
+        iterations) and the smallest whose relative error ||G_hat - G|| / ||G|| is within 10 %
+        (+1e-9) of the best of them is kept and refined fully.
     fmin, fmax : float, optional
         Fit band [Hz]; default: all points.
     weight : {"none", "coherence"}
@@ -140,7 +145,7 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
         Number of block rows q of the subspace data matrices (default n + max(5, n // 2);
         for "auto", max_order + 1).
     max_order : int, optional
-        Largest order tried by "auto" (default 40, or what the data supports).
+        Largest order tried by "auto" (default 32, or what the data supports).
     """
     if not isinstance(frf, FRF):
         raise TypeError(f"frf must be an nanoscan.ident.FRF; got {type(frf).__name__}")
@@ -184,13 +189,35 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
     omega = 2 * np.pi * f
     warnings: list[str] = []
     sf = subspace_fit(omega, G, order=order, W=W, block_rows=block_rows, max_order=mo if order == "auto" else None)
-    warnings += sf.warnings
     s = 1j * omega / sf.w0
-    sub = sf.model
+    order_errors = dict(sf.order_errors)
+    if order == "auto" and refine:
+        # Candidates n_sv, n_sv + 2, ..., n_sv + 8: the lag of the measurement chain needs states
+        # that the noise hides in the singular values; a short refinement of each shows them.
+        q = sf.block_rows
+        cands = [n for n in range(sf.order, sf.order + 9, 2) if n <= mo]
+        trials = {}
+        for n in cands:
+            sfn = sf if n == sf.order else subspace_fit(omega, G, order=n, W=W, block_rows=q, w0=sf.w0)
+            rr = _refine(sfn.model, s, G, W, max_iter=15)
+            trials[n] = (sfn, rr)
+            order_errors[n] = float(np.linalg.norm(rr.model.frf(s) - G) / np.linalg.norm(G))
+        best = min(order_errors[n] for n in cands)
+        n_pick = min(n for n in cands if order_errors[n] <= 1.1 * best + 1e-9)
+        sf, rr0 = trials[n_pick]
+        sf.order_errors = order_errors
+        warnings += sf.warnings
+        sub = sf.model
+        rr = _refine(rr0.model, s, G, W)
+        rr = type(rr)(rr.model, rr0.cost_initial, rr.cost_final, rr0.nfev + rr.nfev, rr.message,
+                      rr0.reflected + rr.reflected)
+    else:
+        warnings += sf.warnings
+        sub = sf.model
+        rr = _refine(sub, s, G, W) if refine else None
     final = sub
     cost = ()
-    if refine:
-        rr = _refine(sub, s, G, W)
+    if rr is not None:
         final = rr.model
         cost = (rr.cost_initial, rr.cost_final)
         if rr.reflected:
@@ -206,7 +233,7 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
         order=sf.order, poles_hz=ph_f, damping=z_f, subspace_poles_hz=ph_s, subspace_damping=z_s,
         fit_percent=fit_f, rel_error=rel_f, subspace_fit_percent=fit_s, subspace_rel_error=rel_s,
         fmin_hz=float(f[0]), fmax_hz=float(f[-1]), weight=weight, refined=bool(refine),
-        warnings=warnings, modal=final, subspace_modal=sub, order_errors=sf.order_errors,
+        warnings=warnings, modal=final, subspace_modal=sub, order_errors=order_errors,
         block_rows=sf.block_rows, refine_cost=cost,
     )
 
@@ -227,7 +254,7 @@ def reduce_to_design(model_or_result, *, order: int = 2) -> dict:
     |r| / |Re lam|) is kept with its complex residue r, and the rest is replaced by the
     constant that keeps the DC gain (modal truncation with DC matching):
 
-        G_r(s) = D_r + 2 Re(r) s - 2 Re(r conj(lam))) / (s^2 - 2 Re(lam) s + |lam|^2),
+        G_r(s) = D_r + (2 Re(r) s - 2 Re(r conj(lam))) / (s^2 - 2 Re(lam) s + |lam|^2),
         D_r = G_aa(0) + 2 Re(r conj(lam)) / |lam|^2,
 
     i.e. (b2 s^2 + b1 s + b0) / (s^2 + a1 s + a0) as in Eq. (2)/(3): the complex residue

@@ -100,6 +100,21 @@ def _model_from_ac(A, C, s, G, W, w0):
     return solve_b_d(lam, c, lam_r, c_r, s, G, W, w0), nref
 
 
+def signal_order(sv: np.ndarray, max_order: int) -> int:
+    """Return the number of singular values above the noise floor (the "auto" order rule).
+
+    floor = median of the smaller half of the singular values; the order is the smallest n
+    with sigma_(n+1) < max(3 floor, 1e-10 sigma_1), capped at ``max_order``. On noise-free
+    data of a rational system the floor is round-off and n is its exact order.
+    """
+    sv = np.asarray(sv, dtype=float)
+    floor = float(np.median(sv[sv.size // 2:]))
+    thr = max(3.0 * floor, 1e-10 * sv[0])
+    below = np.nonzero(sv < thr)[0]
+    n = int(below[0]) if below.size else sv.size
+    return int(min(max(n, 1), max_order))
+
+
 def weighted_error(model: ModalModel, s, G, W) -> float:
     """Return the weighted relative error ||W (G_model - G)|| / ||W G||."""
     E = (model.frf(s) - G) * W
@@ -109,9 +124,8 @@ def weighted_error(model: ModalModel, s, G, W) -> float:
 def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order=None):
     """Return a :class:`SubspaceFit` of the p x m FRF ``G`` (K, p, m) at ``omega`` [rad/s].
 
-    ``order`` is an int or ``"auto"``: the smallest order whose weighted relative error is
-    within 10 % (plus 1e-9, the round-off floor) of the best error over orders 1..max_order (a validation rule on the same data;
-    the singular values are reported for the user to judge). ``W`` (K, p, m) are the
+    ``order`` is an int or ``"auto"`` (:func:`signal_order` of the singular values, at most
+    ``max_order``, default 32). ``W`` (K, p, m) are the
     least-squares weights (default 1). ``w0`` [rad/s] is the bilinear frequency scale
     (default: the mean of ``omega``, which spreads a linear grid over the unit circle).
     """
@@ -128,19 +142,13 @@ def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order
     wcol = wcol / np.max(wcol)
     if order == "auto":
         if max_order is None:
-            max_order = 40
+            max_order = 32
         q = block_rows or (max_order + 1)
         Us, sv = _lq_singular(z, G, wcol, q)
-        errors, models = {}, {}
-        for n in range(1, min(max_order, (q - 1) * p) + 1):
-            A, C = _realize(Us, n, p)
-            mdl, nref = _model_from_ac(A, C, s, G, W, w0)
-            errors[n] = weighted_error(mdl, s, G, W)
-            models[n] = (mdl, nref)
-        best = min(errors.values())
-        n = min(k for k, e in errors.items() if e <= 1.1 * best + 1e-9)
-        mdl, nref = models[n]
-        fit = SubspaceFit(mdl, sv, n, q, w0, nref, errors)
+        n = signal_order(sv, max_order)
+        A, C = _realize(Us, n, p)
+        mdl, nref = _model_from_ac(A, C, s, G, W, w0)
+        fit = SubspaceFit(mdl, sv, n, q, w0, nref, {n: weighted_error(mdl, s, G, np.ones(G.shape))})
     else:
         n = int(order)
         q = block_rows or default_block_rows(n)

@@ -1,0 +1,195 @@
+"""The H1 FRF estimator (Welch averaging) for 2-input 2-output time records.
+
+With segments k (Hann window, 50 % overlap by default, mean removed), DFTs U_k (2,) and V_k (2,)
+per frequency, and averages over segments written <.>:
+
+    one input excited at a time ("siso"):  G_ab = <V_a conj(U_b)> / <|U_b|^2>,
+        ordinary coherence g2_ab = |<V_a conj(U_b)>|^2 / (<|U_b|^2> <|V_a|^2>),
+        over the segments in which only input b is excited;
+    both inputs excited ("mimo"):  G = S_vu S_uu^-1 with S_vu = <V U^H>, S_uu = <U U^H>,
+        multiple coherence of output a: g2_a = S_vu[a] S_uu^-1 S_vu[a]^H / <|V_a|^2>,
+        stored in both columns of row a.
+
+Note: ``scipy.signal.csd(x, y)`` is <conj(X) Y>, so S_vu[a, b] = csd(u_b, v_a) and
+S_uu[b, c] = csd(u_c, u_b); taken naively the matrices come out transposed. Here the
+spectra are formed directly from the segment DFTs, which also lets "auto" classify the
+segments of a log where the inputs were excited one after the other.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from nanoscan.ident.frf_io import FRF
+
+#: An input counts as excited in a segment if its power is above this fraction of its
+#: largest segment power (-40 dB).
+ACTIVE_FRACTION = 1e-4
+
+
+def _fs_from(t_or_fs, n: int) -> float:
+    arr = np.asarray(t_or_fs, dtype=float)
+    if arr.ndim == 0:
+        fs = float(arr)
+        if not np.isfinite(fs) or fs <= 0:
+            raise ValueError(f"fs must be a finite sample rate > 0 Hz; got {t_or_fs!r}")
+        return fs
+    if arr.shape != (n,):
+        raise ValueError(f"t must have one time per sample, shape ({n},); got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("t must be finite (no NaN or inf)")
+    d = np.diff(arr)
+    dt = float(np.median(d))
+    if dt <= 0:
+        raise ValueError(f"t must increase; median step is {dt}")
+    dev = float(np.max(np.abs(d - dt)))
+    if dev > 1e-3 * dt:
+        k = int(np.argmax(np.abs(d - dt)))
+        raise ValueError(f"t must be uniformly sampled (step {dt:g} s); step {k} is {d[k]:g} s")
+    return 1.0 / dt
+
+
+def default_nperseg(n: int) -> int:
+    """Return the default segment length: the largest power of 2 <= n / 32, within [256, 65536]."""
+    if n < 64:
+        return 32
+    return int(min(max(2 ** int(np.floor(np.log2(n / 32))), 256), 65536))
+
+
+def _segments(x: np.ndarray, nperseg: int, step: int) -> np.ndarray:
+    nseg = 1 + (x.shape[0] - nperseg) // step
+    idx = np.arange(nperseg)[None, :] + step * np.arange(nseg)[:, None]
+    return x[idx]  # (nseg, nperseg, 2)
+
+
+def segment_spectra(fs, u, v, *, nperseg, noverlap=None, window="hann"):
+    """Return (freq_hz, U, V): windowed segment DFTs, U, V of shape (nseg, F, 2), F bins > 0 Hz."""
+    from scipy.signal import get_window
+
+    if noverlap is None:
+        noverlap = nperseg // 2
+    if not 0 <= noverlap < nperseg:
+        raise ValueError(f"noverlap must be in [0, {nperseg - 1}]; got {noverlap}")
+    step = nperseg - noverlap
+    win = get_window(window, nperseg)[None, :, None]
+    us = _segments(u, nperseg, step)
+    vs = _segments(v, nperseg, step)
+    us = (us - us.mean(axis=1, keepdims=True)) * win
+    vs = (vs - vs.mean(axis=1, keepdims=True)) * win
+    U = np.fft.rfft(us, axis=1)[:, 1:, :]
+    V = np.fft.rfft(vs, axis=1)[:, 1:, :]
+    f = np.fft.rfftfreq(nperseg, 1.0 / fs)[1:]
+    return f, U, V
+
+
+def classify_segments(U: np.ndarray) -> np.ndarray:
+    """Return (nseg,) int codes: 0 = only u_x excited, 1 = only u_y, 2 = both, -1 = neither."""
+    P = np.sum(np.abs(U) ** 2, axis=1)  # (nseg, 2)
+    top = P.max(axis=0)
+    act = P > ACTIVE_FRACTION * np.where(top > 0, top, np.inf)
+    code = np.full(P.shape[0], -1)
+    code[act[:, 0] & ~act[:, 1]] = 0
+    code[~act[:, 0] & act[:, 1]] = 1
+    code[act[:, 0] & act[:, 1]] = 2
+    return code
+
+
+def h1_siso(U, V, code):
+    """Return (G, coh, averages): column b from the segments where only input b is excited."""
+    nseg, F, _ = U.shape
+    G = np.zeros((F, 2, 2), complex)
+    coh = np.zeros((F, 2, 2))
+    navg = []
+    for b in range(2):
+        sel = code == b
+        if sel.sum() < 1:
+            raise ValueError(f"no segment excites u_{'xy'[b]} alone; one-at-a-time estimation needs at least one "
+                             "(use mode='mimo' for simultaneous excitation)")
+        Ub = U[sel, :, b]
+        Suu = np.mean(np.abs(Ub) ** 2, axis=0)
+        for a in range(2):
+            Va = V[sel, :, a]
+            Svu = np.mean(Va * np.conj(Ub), axis=0)
+            Svv = np.mean(np.abs(Va) ** 2, axis=0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                G[:, a, b] = np.where(Suu > 0, Svu / np.where(Suu > 0, Suu, 1.0), 0.0)
+                c = np.abs(Svu) ** 2 / (Suu * Svv)
+            coh[:, a, b] = np.nan_to_num(c, nan=0.0)
+        navg.append(int(sel.sum()))
+    return G, np.clip(coh, 0.0, 1.0), navg
+
+
+def h1_mimo(U, V):
+    """Return (G, coh, averages) of the matrix H1 estimate G = S_vu S_uu^-1 over all segments."""
+    nseg = U.shape[0]
+    Suu = np.einsum("kfb,kfc->fbc", U, np.conj(U)) / nseg      # <U U^H>
+    Svu = np.einsum("kfa,kfb->fab", V, np.conj(U)) / nseg      # <V U^H>
+    Svv = np.mean(np.abs(V) ** 2, axis=0)                      # (F, 2)
+    cond = np.linalg.cond(Suu)
+    bad = ~(cond < 1e8)
+    if np.any(bad):
+        raise ValueError(f"the inputs are not jointly excited: the input cross-spectral matrix is singular at "
+                         f"{int(bad.sum())} of {bad.size} frequencies (condition > 1e8); excite both inputs with "
+                         "uncorrelated signals, or use mode='siso' for one input at a time")
+    G = np.linalg.solve(np.transpose(Suu, (0, 2, 1)), np.transpose(Svu, (0, 2, 1)))
+    G = np.transpose(G, (0, 2, 1))                             # G Suu = Svu
+    # Multiple coherence of output a: G[a] Suu G[a]^H / Svv[a] (= Svu[a] Suu^-1 Svu[a]^H / Svv[a]).
+    num = np.real(np.einsum("fab,fbc,fac->fa", G, Suu, np.conj(G)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g2 = np.nan_to_num(num / Svv, nan=0.0)
+    coh = np.repeat(np.clip(g2, 0.0, 1.0)[:, :, None], 2, axis=2)
+    return G, coh, [nseg, nseg]
+
+
+def estimate_frf(t_or_fs, u, v, *, nperseg=None, mode="auto", noverlap=None, window="hann") -> FRF:
+    """Return the H1 estimate of the 2x2 FRF (with coherence) from time records u, v.
+
+    Parameters
+    ----------
+    t_or_fs : float or array (N,)
+        The sample rate [Hz], or the sample times [s] (uniform).
+    u, v : array (N, 2)
+        Inputs u_x, u_y [V] and outputs v_x, v_y [V].
+    nperseg : int, optional
+        Segment length (default :func:`default_nperseg`: largest power of 2 <= N / 32).
+    mode : {"auto", "siso", "mimo"}
+        "siso": inputs excited one at a time (segments where only input b is excited give
+        column b); "mimo": both at once, matrix form; "auto": "siso" when each input has
+        segments of its own and they outnumber the segments with both, else "mimo".
+    noverlap : int, optional
+        Overlap in samples (default nperseg // 2).
+    window : str
+        Any ``scipy.signal.get_window`` name (default "hann"; "boxcar" for periodic signals
+        with one period per segment).
+    """
+    u = np.asarray(u, dtype=float)
+    v = np.asarray(v, dtype=float)
+    if u.ndim != 2 or u.shape[1] != 2:
+        raise ValueError(f"u must have shape (N, 2) (columns u_x, u_y); got {u.shape}")
+    if v.shape != u.shape:
+        raise ValueError(f"v must have the shape of u {u.shape}; got {v.shape}")
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
+        raise ValueError("u and v must be finite (no NaN or inf)")
+    if mode not in ("auto", "siso", "mimo"):
+        raise ValueError(f"mode must be 'auto', 'siso' or 'mimo'; got {mode!r}")
+    n = u.shape[0]
+    fs = _fs_from(t_or_fs, n)
+    if nperseg is None:
+        nperseg = default_nperseg(n)
+    if isinstance(nperseg, bool) or not isinstance(nperseg, (int, np.integer)) or not 16 <= nperseg <= n:
+        raise ValueError(f"nperseg must be an integer in [16, {n}] (the record length); got {nperseg!r}")
+    f, U, V = segment_spectra(fs, u, v, nperseg=int(nperseg), noverlap=noverlap, window=window)
+    code = classify_segments(U)
+    counts = {k: int(np.sum(code == c)) for k, c in (("x", 0), ("y", 1), ("both", 2), ("none", -1))}
+    if mode == "auto":
+        single = counts["x"] > 0 and counts["y"] > 0 and counts["x"] + counts["y"] > counts["both"]
+        mode_used = "siso" if single else "mimo"
+    else:
+        mode_used = mode
+    if mode_used == "siso":
+        G, coh, navg = h1_siso(U, V, code)
+    else:
+        G, coh, navg = h1_mimo(U, V)
+    meta = {"estimator": "H1", "mode": mode_used, "nperseg": int(nperseg), "fs_hz": fs, "window": window,
+            "noverlap": int(nperseg // 2 if noverlap is None else noverlap), "averages": navg,
+            "segments": counts}
+    return FRF(freq_hz=f, G=G, coherence=coh, meta=meta)
