@@ -43,11 +43,12 @@ def linear_trajectory(real, e):
     return x, y
 
 
-def running_error_bound(real, r, v, *, part: str = "all") -> np.ndarray:
+def running_error_bound(real, r, v, *, part: str = "all", trajectory=None) -> np.ndarray:
     """Return the (N, 2) first-order bound [V] on |u_float32 - u_exact| for inputs r, v (N, 2).
 
     ``part``: "all"; "stable" (the output rounding and the blocks without integrator states);
     or "integrators" (the blocks holding integrator states: the share that grows with time).
+    ``trajectory``: the (x, y) of ``linear_trajectory(real, r - v)`` when already computed.
     """
     if part not in ("all", "stable", "integrators"):
         raise ValueError(f"part must be 'all', 'stable' or 'integrators'; got {part!r}")
@@ -55,7 +56,7 @@ def running_error_bound(real, r, v, *, part: str = "all") -> np.ndarray:
     v = np.asarray(v, float)
     e = r - v
     de = U32 * (np.abs(r) + np.abs(v) + np.abs(e))
-    X, Y = linear_trajectory(real, e)
+    X, Y = linear_trajectory(real, e) if trajectory is None else trajectory
     N, n = X.shape
     Ad, B, C, D = real.Ad, real.B, real.C, real.D
     absX, absE = np.abs(X), np.abs(e)
@@ -80,9 +81,13 @@ def running_error_bound(real, r, v, *, part: str = "all") -> np.ndarray:
             with np.errstate(under="ignore"):
                 g[:] = np.linalg.norm(row, axis=1)[None, :] * rho ** np.arange(N)[:, None]
         else:
-            for m in range(N):
-                g[m] = np.linalg.norm(row, axis=1)
-                row = row @ Ab
+            # rows C_b A_b^m for m = 0..N-1 by doubling: R[k:2k] = R[0:k] A_b^k
+            R = row[None, :, :]                       # (m, 2, size)
+            P = Ab.copy()
+            while R.shape[0] < N:
+                R = np.concatenate([R, R @ P], axis=0)
+                P = P @ P
+            g[:] = np.linalg.norm(R[:N], axis=2)
         for j in range(2):
             acc = sps.fftconvolve(eps_b, g[:, j])[:N] if N > 1 else np.zeros(1)
             bound[1:, j] += np.maximum(acc[:-1], 0.0)      # an error at sample k shows from k + 1 on
@@ -171,9 +176,10 @@ def float32_error_bound(real, u_min, u_max, *, seconds: float = 1.0, seed: int =
     room = 0.8 * np.minimum(np.abs(np.asarray(u_min)), np.abs(np.asarray(u_max)))
     scale = float(np.min(np.where(peak > 0, room / np.where(peak > 0, peak, 1.0), 1.0)))
     r, v = r * scale, v * scale
-    bound = running_error_bound(real, r, v)
-    stable = running_error_bound(real, r, v, part="stable")
-    integ = running_error_bound(real, r, v, part="integrators")
+    traj = linear_trajectory(real, r - v)
+    stable = running_error_bound(real, r, v, part="stable", trajectory=traj)
+    integ = running_error_bound(real, r, v, part="integrators", trajectory=traj)
+    bound = stable + integ
     rng_v = tuple(float(h - l) for h, l in zip(u_max, u_min))
     return FloatErrorBound(bound_v=tuple(float(b) for b in bound.max(axis=0)),
                            stable_v=tuple(float(b) for b in stable.max(axis=0)),
