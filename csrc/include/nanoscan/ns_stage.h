@@ -7,9 +7,11 @@
  * computes, writes with _step; ns_sim_run (ns_sim.h) does exactly that.
  *
  * Per axis a (0 = x, 1 = y), in ns_stage_step (flags select the effects, NS_FX_*):
- *   DAC          q   = clip(u, -R, R - lsb) rounded to lsb        (QUANTIZATION; R = dac_range_v)
- *                      clip(u, -R, R) only                          (SATURATION without QUANTIZATION)
- *   amplifier    V   = bias + gain*q, clipped to [v_min, v_max]   (SATURATION; counted with the DAC clip)
+ *   DAC          q   = u rounded to lsb (ties to even), then within the codes [-R, R - lsb]
+ *                                                                  (QUANTIZATION; R = dac_range_v)
+ *                q   = clip(u, -R, R)                              (SATURATION without QUANTIZATION)
+ *   amplifier    V   = bias + gain*q, clipped to [v_min, v_max]   (SATURATION)
+ *                sat[a] = 1 when the DAC range or the actuator limits clipped (SATURATION on)
  *                d   = V - bias
  *   hysteresis   y_j <- max(d - r_j, min(d + r_j, y_j)),  h = sum_j w_j y_j   (HYSTERESIS, else h = d)
  *                (Prandtl-Ishlinskii play operators, thresholds r_j [V], weights w_j)
@@ -22,7 +24,9 @@
  *   s_a[j]       = c_v[a,:] x + d_v[a,:] w_held   at every substep j (kept in a ring buffer)
  *   v_a          = s_a[kM - delay_sub[a]] + drift_a / sensor_gain_a        (sensor delay)
  *                + noise_sigma_v * N(0,1)                                    (NOISE)
- *   ADC          v_adc = v_a rounded to adc_lsb, clipped to [-R, R - lsb]    (QUANTIZATION, SATURATION)
+ *   ADC          v_adc = v_a rounded to adc_lsb within the codes [-R, R - lsb] (QUANTIZATION),
+ *                or clipped to [-R, R]                                        (SATURATION only)
+ *                (w_held: the drive of the period that ends at kT)
  *   position     p_a = c_p[a,:] x + d_p[a,:] w_held + drift_a                 [m]
  *   drift        drift_a = rate_a * kT + o_a(kT)                               (DRIFT)
  *                o_a: Ornstein-Uhlenbeck knots every D = drift_decim samples,
