@@ -472,3 +472,20 @@ def test_controller_file_round_trip_runs_the_same_loop(st, tmp_path):
     wrong = ctrl_mod.Controller(fs_hz=20000.0, x=ct.ss([], [], [], [[1.0]], 5e-5), y=ct.ss([], [], [], [[1.0]], 5e-5))
     with pytest.raises(ValueError, match=r"controller.fs_hz must equal the stage's sample rate 40000 Hz; got 20000 Hz"):
         simulate(st, ref, wrong)
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_c_hysteresis_equals_the_python_reference_at_settled_levels(st, axis):
+    a = "xy".index(axis)
+    ax = st.axes[axis]
+    lo, hi = ax.amplifier.u_limits()
+    levels = np.array([0.0, 0.6, 0.2, 0.9, -0.5, 0.4, 0.1, 1.0, -1.0, 0.3]) * min(-lo, hi)
+    hold = 4000                                  # 0.1 s per level: the modes have settled
+    u = np.zeros((levels.size * hold, 2))
+    u[:, a] = np.repeat(levels, hold)
+    res = simulate_drive(st, u, effects=only("hysteresis"))
+    settled = res.position[hold - 1::hold, a]
+    ops = pi_operators(ax.hysteresis.loop_width, ax.hysteresis.operators, ax.amplifier.v_max - ax.amplifier.v_min)
+    h = pi_apply(ax.amplifier.gain * levels, ops) / ax.amplifier.gain      # back in u volts
+    expected = st.sensor_gain(axis) * st.dc_gain()[a, a] * h
+    np.testing.assert_allclose(settled, expected, rtol=1e-6, atol=1e-15)
