@@ -394,3 +394,20 @@ def test_slow_poles_need_the_delta_form_in_float32(run_cli, tmp_path):
     assert np.abs(u - y).max() <= 1e-4 * 5.0               # the ss export meets the float32 requirement
     u, _ = build_harness(tmp_path / "g", "ns_ctrl").run(r, v, wide=True)
     assert np.abs(u - y).max() > 1e-4 * 5.0                # the biquads do not (that is what the warning says)
+
+
+@pytest.mark.parametrize("form", ["ss", "sos"])
+def test_generated_code_is_clean_under_address_and_undefined_behaviour_sanitizers(tmp_path, form):
+    ctrl = examples.notch_integral()
+    res = export_c(ctrl, tmp_path, prefix="ka", single=True, form=form, vectors=3000)
+    probe = subprocess.run([find_cc(), "-fsanitize=address,undefined", "-x", "c", "-", "-o", str(tmp_path / "p")],
+                           input="int main(void){return 0;}", capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip("the C compiler has no ASan/UBSan runtime")
+    h = build_harness(tmp_path, "ka", opt="-O1",
+                      extra_flags=("-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"))
+    data = np.loadtxt(res.vectors_path, delimiter=",", comments="#", skiprows=4)
+    r, v = data[:, 1:3], data[:, 3:5]
+    r[100, 0] = np.nan                                    # the non-finite path too
+    u, sat = h.run(r, v)                                  # check=True: a sanitizer report fails the run
+    assert sat[100] == -1 and np.all(np.isfinite(u))

@@ -139,12 +139,15 @@ static int replay(const char *in, const char *out, uint64_t seed, unsigned flags
     }
     if (io.open(io.ctx, CTRLU(_FS_HZ)) != NS_RT_OK) {
         fprintf(stderr, "ns_rt_loop: controller rate %g Hz is not the stage's\n", (double)CTRLU(_FS_HZ));
+        ns_rt_sim_free(&sim);
         return 2;
     }
     fi = fopen(in, "rb");
-    fo = fopen(out, "wb");
+    fo = fi ? fopen(out, "wb") : NULL;
     if (!fi || !fo) {
         fprintf(stderr, "ns_rt_loop: cannot open %s or %s: %s\n", in, out, strerror(errno));
+        if (fi) fclose(fi);
+        ns_rt_sim_free(&sim);
         return 2;
     }
     CTRL(_init)(&c);
@@ -188,7 +191,7 @@ int main(int argc, char **argv)
     const double fs = CTRLU(_FS_HZ);
     const long period_ns = (long)llround(1e9 / fs);
     long n, k, overruns = 0, missed = 0;
-    int64_t *lat, *comp, *work;
+    int64_t *lat = NULL, *comp = NULL, *work = NULL;
     int locked = 0, fifo = 0;
     struct timespec next;
 
@@ -244,7 +247,8 @@ int main(int argc, char **argv)
     work = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
     if (!lat || !comp || !work) {
         fprintf(stderr, "ns_rt_loop: cannot allocate the log for %ld cycles\n", n);
-        return 2;
+        st = 2;
+        goto done;
     }
     if (try_rt) {
         if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0) locked = 1;
@@ -277,7 +281,8 @@ int main(int argc, char **argv)
     if ((st = io.open(io.ctx, fs)) != NS_RT_OK) {
         fprintf(stderr, "ns_rt_loop: backend %s: open failed (status %d%s)\n", io.name, st,
                 st == NS_RT_ENOTIMPL ? ": fill in csrc/rt/ns_rt_card.c for your converter card" : "");
-        return 1;
+        st = 1;
+        goto done;
     }
     CTRL(_init)(&c);
     printf("ns_rt_loop: controller %s (%s, %d states), backend %s, %.0f Hz, %.3g s = %ld cycles\n",
@@ -359,9 +364,11 @@ int main(int argc, char **argv)
             printf("stage at the end: x %.4g um, y %.4g um; DAC/actuator saturated samples x %ld, y %ld\n",
                    sim.pos[0] * 1e6, sim.pos[1] * 1e6, sim.saturated[0], sim.saturated[1]);
     }
+    st = st == NS_RT_OK ? 0 : 1;
+done:
     if (!strcmp(io.name, "sim")) ns_rt_sim_free(&sim);
     free(lat);
     free(comp);
     free(work);
-    return st == NS_RT_OK ? 0 : 1;
+    return st;
 }
