@@ -227,6 +227,7 @@ class WuRule:
     min_gain_margin_db: float = 6.0      # robustness floors on every verification loop
     min_phase_margin_deg: float = 30.0
     grid: tuple = tuple(10.0 ** np.arange(-4.5, -1.99, 0.25))    # candidate W_u, most aggressive first
+    refine_steps: int = 2               # geometric bisections after the grid search (to 1/16 decade)
 
 
 def triangle_drive_peak(ks_fn, rate_hz, amplitude_v, fs):
@@ -294,7 +295,8 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
        >= 6 dB and phase margin >= 30 deg.
 
     Candidates are ``rule.grid`` (quarter decades from 10^-4.5 to 10^-2); the search bisects the
-    grid assuming the criteria hold above some W_u (they do on Eq. 2/3), then confirms the pick.
+    grid assuming the criteria hold above some W_u (they do on Eq. 2/3), then refines between the
+    last failing and the first passing value by ``rule.refine_steps`` geometric bisections.
     """
     import control as ct
 
@@ -319,7 +321,8 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
             eps = design_kw.get("eps") or default_eps(W)
             gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s,
                             pade_order=design_kw.get("pade_order", 2), w_di=design_kw.get("w_di", DEFAULT_W_DI))
-            syn = hinfsyn(gp.P, 1, 1, gamma_tol=1e-2, backoff=1.01)
+            # Same synthesis settings as hinf_axis, so the pick is exactly the controller the rule checked.
+            syn = hinfsyn(gp.P, 1, 1, gamma_tol=design_kw.get("gamma_tol", 1e-3), backoff=design_kw.get("backoff", 1.005))
             K = ct.series(syn.controller, ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]]))
             f1 = first_resonance_hz(G)
             Kd = discretize(K, fs, prewarp_hz=f1 if np.isfinite(f1) and f1 < fs / 2 else None)
@@ -343,7 +346,16 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
             hi = mid
         else:
             lo = mid
-    return grid[hi], table
+    # Refine between the last failing and the first passing candidate (geometric midpoints).
+    w_fail, w_pass = grid[lo], grid[hi]
+    for _ in range(rule.refine_steps):
+        mid = float(np.sqrt(w_fail * w_pass))
+        grid.append(mid)
+        if passes(len(grid) - 1):
+            w_pass = mid
+        else:
+            w_fail = mid
+    return w_pass, table
 
 
 def _why(figs, rule):
