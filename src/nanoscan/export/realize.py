@@ -58,7 +58,8 @@ class Block:
                 parts.append(f"z = {z.real:.9g} +- {z.imag:.9g}j ({f:.6g} Hz, zeta {zeta:.4g})")
             else:
                 parts.append(f"z = {z.real:.12g} ({f:.6g} Hz)")
-        kind = "integrator" if self.integrator else "mode"
+        kind = ("integrator" if self.size == 1 else "integrator cluster, triangular") if self.integrator else \
+            ("mode" if self.size == 1 or (self.size == 2 and abs(self.poles[0].imag) > 0) else "cluster, triangular")
         return f"{kind} ({self.axis}): " + "; ".join(parts)
 
 
