@@ -39,12 +39,11 @@ def loop(request, ctrl, stage, tmp_path_factory):
     return request.param, build_rt(d, "kc", CSRC)
 
 
-def test_replay_of_float64_export_reproduces_the_python_simulator(loop, ctrl, stage):
+def test_replay_of_float64_export_reproduces_the_python_simulator(ctrl, stage, tmp_path):
     from nanoscan.scan.run import run_scan
 
-    single, rt = loop
-    if single:
-        pytest.skip("trajectory identity is a float64 property; float32 is checked on the scan figures")
+    export_c(ctrl, tmp_path, prefix="kc", single=False, stage=stage, sim_stage=True)
+    rt = build_rt(tmp_path, "kc", CSRC)
     py = run_scan(stage, ctrl, rate_hz=100.0, lines=16, seed=3)
     c = replay_scan(rt, stage, rate_hz=100.0, lines=16, seed=3)
     pos = c.replay.position[c.lead_in_samples:]
