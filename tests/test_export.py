@@ -277,11 +277,25 @@ def test_cli_rejects_prefix_that_is_not_a_c_identifier(run_cli, tmp_path, prefix
     assert not (tmp_path / "o").exists()
 
 
-def test_export_rejects_bad_form_and_stage_without_output_range(tmp_path):
+def test_cli_rejects_out_that_is_a_file_and_bad_numbers(run_cli, tmp_path):
+    cf = tmp_path / "c.json"
+    ctl.save(examples.integral(), cf)
+    _one_line_error(run_cli("export-c", cf, "--out", cf), "--out must be a directory")
+    _one_line_error(run_cli("export-c", cf, "--out", tmp_path / "o", "--vectors", "-5"),
+                    "vectors must be an integer number of samples in [0, 1e7]; got -5")
+    _one_line_error(run_cli("export-c", cf, "--out", tmp_path / "o", "--integrator-hz", "-1"),
+                    "integrator_hz must be in [0, fs/2 = 20000); got -1.0")
+    _one_line_error(run_cli("export-c", tmp_path / "missing.json", "--out", tmp_path / "o"), "not found")
+
+
+def test_export_rejects_bad_form_and_a_stage_with_another_sample_rate(tmp_path):
     with pytest.raises(ValueError, match="form must be one of ss, sos; got 'df2'"):
         export_c(examples.integral(), tmp_path, form="df2")
-    stage = st.load("yong2009")
-    assert stage.fs == 40000.0
+    text = st.dumps(st.load("yong2009")).replace("sample_rate_hz = 40000.0", "sample_rate_hz = 20000.0")
+    assert "sample_rate_hz = 20000.0" in text
+    slow = st.loads(text)
+    with pytest.raises(ValueError, match=r"controller fs_hz = 40000 Hz differs from the stage's sample rate 20000 Hz"):
+        export_c(examples.integral(), tmp_path, stage=slow)
 
 
 # --------------------------------------------------------------------------- --form sos

@@ -38,6 +38,9 @@ def _run(args) -> int:
     from nanoscan.export.exporter import export_c
 
     check_prefix(args.prefix)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out must be a directory; got the existing file {out}")
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     res = export_c(ctrl, args.out, prefix=args.prefix, single=args.single, form=args.form, stage=stage,
