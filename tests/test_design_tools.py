@@ -97,3 +97,28 @@ def test_figures_are_written(tmp_path):
     for fn in ("plot_weights", "plot_controllers", "plot_closed_loop"):
         out = getattr(plots, fn)(res, tmp_path / f"{fn}.png")
         assert out.exists() and out.stat().st_size > 10_000
+
+
+def test_auto_weights_from_a_measured_frf_csv(tmp_path, run_cli):
+    from nanoscan.ident import FRF, write_frf_csv
+    from nanoscan.stage import load as load_stage
+
+    st = load_stage("yong2009")
+    f = np.logspace(1, np.log10(15e3), 1500)
+    write_frf_csv(tmp_path / "frf.csv", FRF(freq_hz=f, G=st.frf(f)))
+    res = design_stage(st, weights="auto", wu=1e-3, frf=tmp_path / "frf.csv")
+    # The x-loop weight peaks on the coupling resonance of G_xy (the y mode near 2.7 kHz).
+    fw = np.logspace(3, 4, 3000)
+    w = np.abs([res.weights["x"].w_bp(2j * np.pi * fi) for fi in fw])
+    assert 2500 < fw[np.argmax(w)] < 2900
+    out = tmp_path / "c.json"
+    proc = run_cli("design", "yong2009", "--weights", "auto", "--frf", tmp_path / "frf.csv", "--wu", "1e-3", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_mimo_controller_figures(tmp_path):
+    from nanoscan.design import plots
+
+    res = design_stage("yong2009", method="hinf-mimo", wu=3e-4)
+    for fn in ("plot_controllers", "plot_closed_loop"):
+        assert getattr(plots, fn)(res, tmp_path / f"{fn}.png").exists()

@@ -191,7 +191,7 @@ def coupling_figures(T, Gf, f, f1_by_input):
 
 def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
                  integrator_route: str = "shift", fs: float | None = None, delay_samples: int | None = None,
-                 controller_order: int | None = None, mimo_order: int = 12) -> DesignResult:
+                 controller_order: int | None = None, mimo_order: int = 12, frf=None) -> DesignResult:
     """Return the verified ``DesignResult`` of both axes.
 
     Parameters
@@ -209,13 +209,15 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         The true stage, for verification, when the first argument is a model.
     controller_order : int, optional
         Reduce each axis controller to this order by balanced truncation (verification re-run).
+    frf : nanoscan.ident.FRF or path, optional
+        Measured 2x2 FRF for ``weights="auto"`` (default: the FRF of the 2x2 model).
     """
     import control as ct
 
     from nanoscan.controller import Controller
     from nanoscan.design.axis import choose_wu, first_resonance_hz, hinf_axis, rule_from_stage, WuRule, _jsonable
     from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
-    from nanoscan.design.verification import frf, grid_hz
+    from nanoscan.design.verification import frf as frf_eval, grid_hz
     from nanoscan.design.weights import Weights, auto_bandpass, paper_weights
     from nanoscan import paper
 
@@ -227,6 +229,13 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     if wu is not None and (isinstance(wu, bool) or not np.isfinite(wu) or wu <= 0):
         raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized); got {wu!r}")
     model, dms, stage, meta = _load_inputs(stage_or_model_json, stage)
+    frf_data = frf
+    if frf_data is not None and not hasattr(frf_data, "G"):
+        from nanoscan.ident import read_frf_csv
+
+        frf_data = read_frf_csv(frf_data)
+    if frf_data is not None and np.asarray(frf_data.G).shape[1:] != (2, 2):
+        raise ValueError(f"frf must be a 2x2 FRF; got shape {np.asarray(frf_data.G).shape}")
     true2 = stage.linear() if stage is not None else None
     if model is None:
         model = true2
@@ -244,14 +253,20 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     f = grid_hz(fs)
     # Weights per axis.
     W = {}
+    if weights == "auto":
+        if frf_data is not None:
+            fa, H = np.asarray(frf_data.freq_hz, dtype=float), np.asarray(frf_data.G)
+        else:
+            fa, H = f, frf_eval(model, f)
     for i, ax in enumerate(AXES):
         if weights == "paper":
             W[ax] = paper_weights(ax, wu if wu is not None else 1e-3)
         else:
+            # Fig. 12: W_bp of the x loop sits on the coupling G_xy into x from the y input.
             other = 1 - i
-            H = frf(model, f)
             coup = H[:, i, other] / abs(H[0, other, other])
-            W[ax] = Weights(w_p=paper.w_p(), w_bp=auto_bandpass(f, coup), w_u=wu if wu is not None else 1e-3, name="auto")
+            W[ax] = Weights(w_p=paper.w_p(), w_bp=auto_bandpass(fa, coup, fmax_hz=0.45 * fs),
+                            w_u=wu if wu is not None else 1e-3, name="auto")
     verify_models = {ax: {} for ax in AXES}
     for i, ax in enumerate(AXES):
         if model is not true2:
