@@ -158,6 +158,11 @@ def test_set_state_and_reset_act_on_realization_coordinates(tmp_path):
     # the same state in the design's coordinates gives the same output through the design's C
     A, B, C, D = stacked_ss(ctrl)
     assert np.allclose(list(u), C @ (res.realization.T @ x), rtol=1e-10, atol=0)
+    xd = np.random.default_rng(3).standard_normal(n) * 1e-13     # a design-coordinate state (C has entries ~1e9)
+    assert lib.ks_set_state(buf, (ctypes.c_double * n)(*res.realization.state_from_design(xd))) == 0
+    lib.ks_step(buf, dbl2(0.0, 0.0), dbl2(0.0, 0.0), u)
+    assert -2.0 < u[0] < 3.0 and -3.0 < u[1] < 2.0 and abs(u[0]) > 1e-6    # linear region, not trivial
+    assert np.allclose(list(u), C @ xd, rtol=1e-9, atol=0)
     bad = x.copy()
     bad[3] = np.inf
     assert lib.ks_set_state(buf, (ctypes.c_double * n)(*bad)) == -1

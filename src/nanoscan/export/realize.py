@@ -95,6 +95,16 @@ class Realization:
         """The state matrix ``Ad + I``."""
         return self.Ad + np.eye(self.n)
 
+    def state_from_design(self, x_design) -> np.ndarray:
+        """Return the realization state (for ``NAME_set_state``) equal to the design's stacked state.
+
+        ``x_design`` stacks the x then y controller states (per-axis) or is the 2x2 design's state.
+        """
+        x = np.asarray(x_design, dtype=float).ravel()
+        if x.size != self.n:
+            raise ValueError(f"x_design must have {self.n} entries (the design's states); got {x.size}")
+        return np.linalg.solve(self.T, x)
+
     @property
     def integrator_states(self) -> list:
         """Indices of the integrator states (the anti-windup holds these)."""
