@@ -112,3 +112,15 @@ def test_verifier_refuses_unscaled_slycot_result():
         verify(gp.P, K, gam)
     ours = hinfsyn(gp.P, 1, 1)
     verify(gp.P, ours.controller, ours.gamma)
+
+
+def test_closed_loop_norm_matches_slycot_ab13dd_when_installed():
+    slycot = pytest.importorskip("slycot")
+    gp = axis_plant(paper.gxx(), paper_weights("x", 3e-4), integrator="shift", eps_rad_s=19.87, delay_s=37.5e-6)
+    res = hinfsyn(gp.P, 1, 1)
+    cl = lft_lower(gp.P, res.controller)
+    A, B, C, D = (np.asarray(m, float) for m in (cl.A, cl.B, cl.C, cl.D))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    ref = slycot.ab13dd("C", "I", "S", "D", n, m, p, A, np.eye(n), B, C, D)[0]
+    assert hinf_norm(cl)[0] == pytest.approx(ref, rel=1e-4)
+    assert ref <= res.gamma * 1.01
