@@ -114,3 +114,9 @@ def test_infeasible_weights_raise_design_error():
     W = Weights(w_p=ct.tf([100.0, 100.0 * 6e4], [1.0, 6e4 * 0.01]), w_bp=paper.w_bpx(), w_u=1e-3)
     with pytest.raises(DesignError, match="no feasible gamma up to gamma_max = 10"):
         hinf_axis(paper.gxx(), W, axis="x", gamma_max=10.0)
+
+
+def test_design_refuses_a_loop_it_destabilizes():
+    # The stage's gain three times the design model's: the digital loop on it must be checked and refused.
+    with pytest.raises(DesignError, match="closed-loop stability on plant with 3x gain"):
+        hinf_axis(paper.gxx(), "paper", axis="x", wu=3e-4, verify_models={"plant with 3x gain": 3.0 * paper.gxx()})

@@ -11,7 +11,6 @@ coupling peak near the first resonance (Fig. 14).
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -399,18 +398,3 @@ def reduce_design(d, order: int, verify_models: dict):
     extra = dict(d.extra)
     extra.update({"reduced_from": int(d.controller_d.nstates), "reduction_error_bound": red.error_bound})
     return dataclasses.replace(d, controller_d=red.model, verification=ver, extra=extra)
-
-
-def load_stage_if_known(name):
-    """Return the stage named ``name`` (preset or TOML path), or None."""
-    from nanoscan.stage import load as load_stage
-
-    try:
-        return load_stage(name)
-    except (FileNotFoundError, ValueError, OSError):
-        return None
-
-
-def read_model_meta(path) -> dict:
-    """Return the ``meta`` of a model JSON file (empty if none)."""
-    return json.loads(Path(path).read_text(encoding="utf-8")).get("meta", {})

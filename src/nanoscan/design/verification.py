@@ -271,14 +271,14 @@ def siso_loop(G, K, *, fs=None, delay_samples: int = 0, name: str = "loop", firs
         t_bandwidth_hz=_first_crossing(f, tdb, -3.0, rising=False), s_at_first_resonance_db=s_res)
 
 
-def require_stable(fig: LoopFigures, *, min_pole_margin: float = 0.0):
-    """Raise ``DesignError`` if the loop of ``fig`` is not stable."""
-    if not fig.stable or fig.pole_margin <= min_pole_margin:
-        raise DesignError(f"check 'closed-loop stability on {fig.name}' failed: "
-                          + (f"largest closed-loop pole |z| = {1 - fig.pole_margin:.6f} >= 1"
-                             if np.isfinite(fig.pole_margin) and fig.pole_margin < 1 and fig.name.find("continuous") < 0
-                             else f"pole margin {fig.pole_margin:.4g}")
-                          + f" (phase margin {fig.phase_margin_deg:.1f} deg, gain margin {fig.gain_margin_db:.1f} dB)")
+def require_stable(fig: LoopFigures, *, discrete: bool = True):
+    """Raise ``DesignError`` if the loop of ``fig`` is not stable (``discrete``: pole margin is 1 - max|z|)."""
+    if fig.stable and fig.pole_margin > 0:
+        return
+    where = (f"largest closed-loop pole |z| = {1 - fig.pole_margin:.6f} >= 1" if discrete
+             else f"closed-loop pole with real part {-fig.pole_margin:.4g} rad/s >= 0")
+    raise DesignError(f"check 'closed-loop stability on {fig.name}' failed: {where} "
+                      f"(phase margin {fig.phase_margin_deg:.1f} deg, gain margin {fig.gain_margin_db:.1f} dB)")
 
 
 def lft_sweep_norm(P, K, nmeas: int = 1, ncon: int = 1, *, n_grid: int = 3000, refine: int = 8):
@@ -369,7 +369,7 @@ def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: fl
     for spec in loops or []:
         fig = siso_loop(spec["G"], spec["K"], fs=spec.get("fs"), delay_samples=spec.get("delay_samples", 0),
                         name=spec["name"], first_resonance_hz=spec.get("first_resonance_hz"))
-        require_stable(fig)
+        require_stable(fig, discrete=bool(spec.get("fs")))
         figs[fig.name] = fig
     return Verification(gamma=float(gamma), achieved_norm=float(n_bs), achieved_norm_sweep=float(n_sw),
                         peak_hz=float(w_bs / (2 * np.pi)) if np.isfinite(w_bs) else float(w_bs),
