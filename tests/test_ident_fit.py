@@ -181,3 +181,25 @@ def test_rejects_bad_weight_and_band():
         identify(frf, weight="sigma")
     with pytest.raises(ValueError, match="fmin < fmax; got fmin=5000.0, fmax=100.0"):
         identify(frf, fmin=5000, fmax=100)
+
+
+def test_unstable_poles_are_reflected_with_a_warning():
+    sys = six_state_system()
+    A = np.array(sys.A)
+    A[2:4, 2:4] = [[0.0, 2 * np.pi * 2300], [-2 * np.pi * 2300, +2 * 0.02 * 2 * np.pi * 2300]]  # RHP pair
+    bad = ct.ss(A, sys.B, sys.C, sys.D)
+    f = np.linspace(10, 8000, 400)
+    res = identify(FRF(f, frf_of(bad, f)), order=6)
+    assert any("unstable pole(s) reflected" in w for w in res.warnings)
+    assert np.all(np.linalg.eigvals(res.model.A).real < 0)
+    assert np.all(np.linalg.eigvals(res.subspace_model.A).real < 0)
+
+
+def test_log_spaced_exact_frf_of_yong2009_is_fitted():
+    stage = load("yong2009")
+    f = np.geomspace(10, 10000, 2000)
+    res = identify(FRF(f, stage.frf(f)), order=20)
+    assert min(res.fit_percent.values()) > 99
+    fz, _ = est_pairs(res.poles_hz, res.damping, fmin=1000)
+    for m in stage.modes:
+        assert np.min(np.abs(fz / m.freq_hz - 1)) < 1e-4

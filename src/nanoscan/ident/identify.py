@@ -12,7 +12,7 @@ import numpy as np
 from nanoscan.ident.frf_io import CHANNELS, FRF, _INDEX
 from nanoscan.ident.modal import ModalModel
 from nanoscan.ident.refine import refine as _refine
-from nanoscan.ident.subspace import default_block_rows, min_points, subspace_fit
+from nanoscan.ident.subspace import default_block_rows, min_points, subspace_fit, subspace_fits
 
 INPUTS = ["u_x", "u_y"]
 OUTPUTS = ["v_x", "v_y"]
@@ -197,8 +197,9 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
         q = sf.block_rows
         cands = [n for n in range(sf.order, sf.order + 9, 2) if n <= mo]
         trials = {}
+        fits = subspace_fits(omega, G, cands, W=W, w0=sf.w0, block_rows=q)
         for n in cands:
-            sfn = sf if n == sf.order else subspace_fit(omega, G, order=n, W=W, block_rows=q, w0=sf.w0)
+            sfn = fits[n]
             rr = _refine(sfn.model, s, G, W, max_iter=15)
             trials[n] = (sfn, rr)
             order_errors[n] = float(np.linalg.norm(rr.model.frf(s) - G) / np.linalg.norm(G))

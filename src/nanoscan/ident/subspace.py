@@ -121,6 +121,30 @@ def weighted_error(model: ModalModel, s, G, W) -> float:
     return float(np.linalg.norm(E) / np.linalg.norm(G * W))
 
 
+def subspace_fits(omega, G, orders, *, W=None, w0=None, block_rows):
+    """Return {n: SubspaceFit} for several orders from one QR and SVD (same q and w0)."""
+    omega = np.asarray(omega, dtype=float)
+    G = np.asarray(G, dtype=complex)
+    W = np.ones(G.shape) if W is None else np.asarray(W, dtype=float)
+    p = G.shape[1]
+    if w0 is None:
+        w0 = float(np.mean(omega))
+    s = 1j * omega / w0
+    z = (1 + s) / (1 - s)
+    wcol = np.sqrt(np.mean(W**2, axis=1))
+    wcol = wcol / np.max(wcol)
+    Us, sv = _lq_singular(z, G, wcol, block_rows)
+    out = {}
+    for n in orders:
+        A, C = _realize(Us, n, p)
+        mdl, nref = _model_from_ac(A, C, s, G, W, w0)
+        fit = SubspaceFit(mdl, sv, n, block_rows, w0, nref, {n: weighted_error(mdl, s, G, np.ones(G.shape))})
+        if nref:
+            fit.warnings.append(f"subspace fit: {nref} unstable pole(s) reflected into the left half plane")
+        out[n] = fit
+    return out
+
+
 def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order=None):
     """Return a :class:`SubspaceFit` of the p x m FRF ``G`` (K, p, m) at ``omega`` [rad/s].
 
