@@ -203,3 +203,13 @@ def test_log_spaced_exact_frf_of_yong2009_is_fitted():
     fz, _ = est_pairs(res.poles_hz, res.damping, fmin=1000)
     for m in stage.modes:
         assert np.min(np.abs(fz / m.freq_hz - 1)) < 1e-4
+
+
+def test_reduction_rejects_discrete_and_non_2x2_models():
+    sys = six_state_system()
+    with pytest.raises(ValueError, match=r"model must be a continuous 2x2 StateSpace; got 2x2, dt=2.5e-05"):
+        reduce_to_design(ct.c2d(sys, 2.5e-5))
+    with pytest.raises(ValueError, match=r"model must be a continuous 2x2 StateSpace; got 1x2"):
+        reduce_to_design(sys[0, :])
+    with pytest.raises(ValueError, match="order must be 2"):
+        reduce_to_design(sys, order=4)
