@@ -178,10 +178,12 @@ def test_realization_is_block_diagonal_with_integrators_exact_and_slow_poles_kep
     assert [b.axis for b in integ] == ["x", "y"]
     for b in integ:
         # the integrator (z = 1) and the 3.16 Hz lag (z = 0.9995) are 5e-4 apart: one
-        # upper-triangular block, the integrator state first and stored exactly at z = 1
-        assert b.size == 2 and b.integrator_states == (b.start,)
-        assert real.Ad[b.start, b.start] == 0.0 and real.Ad[b.start + 1, b.start] == 0.0
-        assert real.Ad[b.start + 1, b.start + 1] == pytest.approx(np.exp(-2 * np.pi * 3.16 / 40000) - 1, rel=1e-3)
+        # upper-triangular block, the integrator stored exactly at z = 1; both are below the
+        # default 10 Hz, so both are anti-windup states
+        assert b.size == 2 and b.integrator_states == (b.start, b.start + 1)
+        d = sorted([real.Ad[b.start, b.start], real.Ad[b.start + 1, b.start + 1]])
+        assert d[1] == 0.0 and real.Ad[b.start + 1, b.start] == 0.0
+        assert d[0] == pytest.approx(np.exp(-2 * np.pi * 3.16 / 40000) - 1, rel=1e-3)
     others = [b for b in real.blocks if not b.integrator]
     assert all(b.size == 2 and real.Ad[b.start, b.start] == real.Ad[b.start + 1, b.start + 1] for b in others)
     # poles are the controller's: compare with the eigenvalues of the original A
@@ -288,8 +290,8 @@ def test_cli_rejects_out_that_is_a_file_and_bad_numbers(run_cli, tmp_path):
     _one_line_error(run_cli("export-c", cf, "--out", cf), "--out must be a directory")
     _one_line_error(run_cli("export-c", cf, "--out", tmp_path / "o", "--vectors", "-5"),
                     "vectors must be an integer number of samples in [0, 1e7]; got -5")
-    _one_line_error(run_cli("export-c", cf, "--out", tmp_path / "o", "--integrator-hz", "-1"),
-                    "integrator_hz must be in [0, fs/2 = 20000); got -1.0")
+    _one_line_error(run_cli("export-c", cf, "--out", tmp_path / "o", "--antiwindup-hz", "-1"),
+                    "antiwindup_hz must be in [0, fs/2 = 20000); got -1.0")
     _one_line_error(run_cli("export-c", tmp_path / "missing.json", "--out", tmp_path / "o"), "not found")
 
 
@@ -343,16 +345,18 @@ def test_sos_form_saturation_and_antiwindup_follow_its_reference(tmp_path):
     assert sat[k_rev - 1] & 1 and not np.all(sat[k_rev:k_rev + 100] & 1)
 
 
-def test_sos_form_rejects_shifted_integrator_with_one_line(tmp_path):
+def test_sos_form_keeps_a_shifted_integrator_as_an_ordinary_pole(tmp_path):
     import control as ct
-    from nanoscan.errors import DesignError
 
     dt = 1 / 40000.0
     k = ct.ss([[1 - 1e-7]], [[1.0]], [[0.01]], [[0.0]], dt)
     ctrl = ctl.Controller(fs_hz=40000.0, x=k, y=k)
-    with pytest.raises(DesignError, match="shifted integrator pole z = 0.9999999"):
-        export_c(ctrl, tmp_path, form="sos")
-    export_c(ctrl, tmp_path, form="sos", integrator_hz=0.0)   # as an ordinary pole it exports
+    res = export_c(ctrl, tmp_path, prefix="kz", form="sos")
+    assert all(ch.n_int == 0 for ch in res.realization.channels)     # only z = 1 exactly is an accumulator
+    r = np.ones((20_000, 2)) * 1e-3
+    u, _ = build_harness(tmp_path, "kz").run(r, np.zeros_like(r))
+    _, y, _ = sps.dlsim((k.A, k.B, k.C, k.D, dt), r[:, :1])
+    assert np.abs(u[:, 0] - y[:, 0]).max() <= 1e-12 * np.abs(y).max()
 
 
 def test_cli_export_c_form_sos(run_cli, tmp_path):

@@ -102,3 +102,49 @@ def test_rt_loop_rejects_bad_arguments(loop):
     assert p.returncode == 2 and "--seconds must be in (0, 3600]; got 0" in p.stderr
     p = subprocess.run([str(rt.exe), "--backend", "usb"], capture_output=True, text=True)
     assert p.returncode == 2 and "--backend must be sim or card; got 'usb'" in p.stderr
+
+
+def _unreachable_step(stage, ctrl, tmp_path):
+    """Return (positions without, with anti-windup) for 14 um on X (out of reach) for 0.1 s, then 5 um."""
+    from nanoscan.sim import simulate
+    from nanoscan.sim.core import EFFECTS
+
+    export_c(ctrl, tmp_path, prefix="ka", single=False, stage=stage, sim_stage=True)
+    rt = build_rt(tmp_path, "ka", CSRC)
+    eff = {k: k in ("saturation", "quantization", "delay") for k in EFFECTS}
+    flags = sum(1 << i for i, k in enumerate(EFFECTS) if eff[k])
+    ref = np.zeros((16000, 2))
+    ref[400:4400, 0] = 14e-6                 # u_x <= 3 V moves the stage ~12.7 um: the output saturates
+    ref[4400:, 0] = 5e-6
+    plain = simulate(stage, ref, ctrl, effects=eff).position[:, 0]
+    aw = rt.replay(ref / stage.sensor_gain("x"), flags=flags, delay=True).position[:, 0]
+    assert plain[4000:4400].max() == pytest.approx(aw[4000:4400].max(), rel=1e-3)   # both at the limit
+    return plain, aw
+
+
+def _settle_ms(p):
+    out = np.flatnonzero(np.abs(p[4400:] - 5e-6) > 0.02 * 5e-6)
+    return (out.max() + 1) / 40.0 if out.size else 0.0
+
+
+def test_antiwindup_recovers_from_an_unreachable_reference_faster_than_without(ctrl, stage, tmp_path):
+    """Oracle without anti-windup: the simulator's own dense controller (ns_ss), which
+    integrates through the saturation. Measured: 14.8 ms against 32.9 ms to settle within 2 %."""
+    plain, aw = _unreachable_step(stage, ctrl, tmp_path)
+    assert _settle_ms(aw) < 0.6 * _settle_ms(plain)
+
+
+def test_antiwindup_on_the_paper_design_settles_faster_with_less_undershoot(stage, tmp_path):
+    """The paper's H-inf design: its W_p pole (3.2 Hz) winds up like the integrator, so the
+    default anti-windup set (poles below 10 Hz) includes it. Measured: 3.9 ms and 430 nm
+    undershoot against 21.6 ms and 741 nm without anti-windup."""
+    design = pytest.importorskip("nanoscan.design")
+    from nanoscan import paper
+    from nanoscan.controller import Controller
+
+    dx = design.hinf_axis(paper.gxx(), axis="x")
+    dy = design.hinf_axis(paper.gyy(), axis="y")
+    ctrl = Controller(fs_hz=40000.0, x=dx.controller_d, y=dy.controller_d)
+    plain, aw = _unreachable_step(stage, ctrl, tmp_path)
+    assert _settle_ms(aw) < 0.5 * _settle_ms(plain)
+    assert (5e-6 - aw[4400:].min()) < (5e-6 - plain[4400:].min())

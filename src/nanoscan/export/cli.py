@@ -22,8 +22,9 @@ def register(subparsers) -> None:
                    help="ss: modal delta-form state space (default); sos: second-order sections, integrator separate")
     p.add_argument("--stage", default="yong2009",
                    help="stage preset or TOML file: sample-rate check and output limits (default yong2009)")
-    p.add_argument("--integrator-hz", type=float, default=0.5,
-                   help="real poles within this frequency of z = 1 are integrators for the anti-windup (default 0.5)")
+    p.add_argument("--antiwindup-hz", type=float, default=10.0,
+                   help="the anti-windup holds the integrators and every real pole below this frequency "
+                        "(default 10 Hz: slow lags wind up like integrators within a saturation)")
     p.add_argument("--vectors", nargs="?", type=int, const=20000, default=0, metavar="N",
                    help="also write NAME_vectors.csv: N samples (default 20000) of inputs and expected outputs")
     p.add_argument("--sim-stage", action="store_true",
@@ -44,7 +45,7 @@ def _run(args) -> int:
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     res = export_c(ctrl, args.out, prefix=args.prefix, single=args.single, form=args.form, stage=stage,
-                   integrator_hz=args.integrator_hz, vectors=args.vectors, sim_stage=args.sim_stage,
+                   antiwindup_hz=args.antiwindup_hz, vectors=args.vectors, sim_stage=args.sim_stage,
                    source_name=Path(args.controller).name)
     kind = "float32" if res.single else "float64"
     print(f"wrote {res.header_path} and {res.source_path} ({kind}, form {res.form}, {res.n_states} states, "

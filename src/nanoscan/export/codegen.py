@@ -184,10 +184,10 @@ def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_
     h.append(" *   dx[k]    = Ad x[k] + B e[k]          Ad = A - I, block diagonal: one block per pole or")
     h.append(" *                                        pole pair ([[s-1, w], [-w, s-1]] for z = s +- jw), or")
     h.append(" *                                        an upper-triangular block for poles closer than 0.05")
-    h.append(" *   anti-windup (conditional integration): for the integrator states I of each block, if an")
-    h.append(" *              output j is saturated and sum_{i in I} C[j][i] dx_i[k] would push y_j further")
-    h.append(" *              past its limit, then dx_I[k] = 0 (the integrator holds; all other states are")
-    h.append(" *              stable and run on).")
+    h.append(" *   anti-windup (conditional integration): for the anti-windup states I of each block, if an")
+    h.append(" *              output j is saturated and their error input sum_{i in I} C[j][i] (B e)_i would")
+    h.append(" *              push y_j further past its limit, then dx_I[k] = (Ad x)_I only: these states stop")
+    h.append(" *              receiving the error (an integrator holds, a slow lag relaxes); the rest runs on.")
     acc = "compensated (Kahan) summation, xc[] holds the rounding residue" if single else "plain addition"
     h.append(f" *   x[k+1]   = x[k] + dx[k]                 ({acc})")
     h.append(" *")
@@ -196,7 +196,8 @@ def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_
         h.append(f" *   states {b.start}..{b.start + b.size - 1}: {b.describe(fs)}")
     if not real.blocks:
         h.append(" *   (none: a static gain)")
-    h.append(f" * Integrators: real poles within {real.integrator_hz:g} Hz of z = 1.")
+    h.append(f" * Anti-windup set: the integrators and the real poles below {real.antiwindup_hz:g} Hz (they wind up like")
+    h.append(" *   integrators within a saturation of a few ms).")
     h.append(f" * Output limits [V]: u_x in [{u_min[0]:.6g}, {u_max[0]:.6g}], u_y in [{u_min[1]:.6g}, {u_max[1]:.6g}].")
     if single:
         h.append(" *")
@@ -326,6 +327,9 @@ def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_
     c.append(f"    {T} y0, y1;")
     if n:
         c.append(f"    {T} dx[{n}];")
+    aw_states = [i for b in real.blocks for i in b.integrator_states]
+    if aw_states:
+        c.append(f"    {T} " + ", ".join(f"own{i}, in{i}" for i in aw_states) + ";")
     c.append("    int sat = 0, dir0 = 0, dir1 = 0;")
     c.append("    if (!isfinite(e0) || !isfinite(e1)) {")
     for j in range(2):
@@ -347,31 +351,33 @@ def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_
         c.append(f"    if (y{j} > s->u_max[{j}]) {{ u[{j}] = s->u_max[{j}]; dir{j} = 1; sat |= {1 << j}; }}")
         c.append(f"    else if (y{j} < s->u_min[{j}]) {{ u[{j}] = s->u_min[{j}]; dir{j} = -1; sat |= {1 << j}; }}")
         c.append(f"    else u[{j}] = y{j};")
-    # state increments
+    # state increments; anti-windup states keep their input term apart (own dynamics + input)
     for b, off in zip(real.blocks, ad_off):
         c.append(f"    /* states {b.start}..{b.start + b.size - 1}: {b.describe(fs)} */")
+        aw = set(b.integrator_states)
         for r in range(b.size):
             i = b.start + r
-            terms = []
-            for cc in range(b.size):  # every in-block coefficient: the block pattern is structural
-                k = off + r * b.size + cc
-                terms.append(f"s->ad[{k}] * s->x[{b.start + cc}]")
-            for jj, ev in ((0, "e0"), (1, "e1")):
-                if struct_b[i, jj]:
-                    terms.append(f"s->b[{i}][{jj}] * {ev}")
-            c.append(f"    dx[{i}] = {_wrap(' + '.join(terms), 8)};")
+            own = [f"s->ad[{off + r * b.size + cc}] * s->x[{b.start + cc}]" for cc in range(b.size)]
+            inp = [f"s->b[{i}][{jj}] * {ev}" for jj, ev in ((0, "e0"), (1, "e1")) if struct_b[i, jj]]
+            if i in aw:
+                c.append(f"    own{i} = {_wrap(' + '.join(own), 8)};")
+                c.append(f"    in{i} = {_wrap(' + '.join(inp) if inp else L(0), 8)};")
+                c.append(f"    dx[{i}] = own{i} + in{i};")
+            else:
+                c.append(f"    dx[{i}] = {_wrap(' + '.join(own + inp), 8)};")
         if b.integrator:
-            c.append("    if (sat) {  /* anti-windup: hold this integrator if it pushes a saturated output further */")
+            c.append("    if (sat) {  /* anti-windup: stop feeding the error to these states while it pushes a")
+            c.append("                   saturated output further; their own (stable or integrating) dynamics run on */")
             conds = []
             for j in range(2):
-                cterms = [f"s->c[{j}][{i}] * dx[{i}]" for i in b.integrator_states if struct_c[j, i]]
+                cterms = [f"s->c[{j}][{i}] * in{i}" for i in b.integrator_states if struct_c[j, i]]
                 if cterms:
                     c.append(f"        const {T} du{j} = {' + '.join(cterms)};")
                     conds.append(f"(dir{j} > 0 && du{j} > {L(0)}) || (dir{j} < 0 && du{j} < {L(0)})")
             if conds:
                 c.append(f"        if ({' || '.join(conds)}) {{")
                 for i in b.integrator_states:
-                    c.append(f"            dx[{i}] = {L(0)};")
+                    c.append(f"            dx[{i}] = own{i};")
                 c.append("        }")
             c.append("    }")
     # accumulate

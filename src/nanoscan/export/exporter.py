@@ -159,7 +159,7 @@ def write_check_source(path, prefix: str, tol_abs_v: float, tol_text: str) -> Pa
 
 
 def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, form: str = "ss",
-             stage=None, integrator_hz: float = 0.5, vectors: int = 0, sim_stage: bool = False,
+             stage=None, antiwindup_hz: float = 10.0, vectors: int = 0, sim_stage: bool = False,
              source_name: str = "controller.json") -> ExportResult:
     """Return the ``ExportResult`` of writing ``out_dir/prefix.h`` and ``out_dir/prefix.c``.
 
@@ -178,8 +178,8 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
     stage : nanoscan.stage.Stage or None
         The stage the controller runs on (default: preset ``yong2009``): sample rate check and
         output limits (converter range cut to the actuator limits).
-    integrator_hz : float
-        Real poles within this continuous-time frequency of z = 1 are integrators (anti-windup).
+    antiwindup_hz : float
+        The anti-windup holds the integrators and the real poles below this frequency [Hz].
     vectors : int
         When > 0, also write ``prefix_vectors.csv`` with this many samples.
     sim_stage : bool
@@ -200,13 +200,13 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
     out_dir = Path(out_dir)
     if form == "sos":
         from nanoscan.export.sos import generate_sos, realize_sos
-        real = realize_sos(ctrl, integrator_hz=integrator_hz)
+        real = realize_sos(ctrl, antiwindup_hz=antiwindup_hz)
         bound = None
         gen = generate_sos(real, prefix, single=single, u_min=u_min, u_max=u_max,
                            sensor_gain_m_per_v=gains, source_name=source_name)
         n_states = real.n_states
     else:
-        real = realize(ctrl, integrator_hz=integrator_hz)
+        real = realize(ctrl, antiwindup_hz=antiwindup_hz)
         bound = None
         if single:
             from nanoscan.export.bounds import float32_error_bound

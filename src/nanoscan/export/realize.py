@@ -9,10 +9,14 @@ The exported controller is a 2-input (e_x, e_y), 2-output (u_x, u_y) state space
   stored, never ``A`` itself. A slow pole ``z = 1 - d`` is stored as ``-d`` (relative
   error 2^-24 in float32) instead of ``1 - d`` (absolute error 2^-24, i.e. a relative
   error of 2^-24/d in the pole's distance from 1: 6 % for a 1 Hz pole at 40 kHz);
-* **integrators kept separate**: a real pole with ``|ln z| fs / 2 pi <= integrator_hz``
-  is an integrator block, and the anti-windup acts on these blocks only. A pole exactly
-  at z = 1 is stored as ``Ad = 0`` exactly, so it stays at z = 1 after rounding; a
-  shifted integrator ``z = 1 - d`` keeps its ``-d`` (the export never moves a pole).
+* **integrators exact**: a pole within rounding (1e-13) of z = 1 is stored as ``Ad = 0``
+  exactly, so it stays at z = 1 after rounding; a shifted integrator ``z = 1 - d`` keeps
+  its ``-d`` (the export never moves a pole).
+* **an anti-windup set**: the integrators and every real pole whose continuous-time
+  equivalent ``|ln z| fs / 2 pi`` is at most ``antiwindup_hz`` (default 10 Hz: the paper's
+  W_p pole at 3.2 Hz winds up like an integrator during a saturation of a few ms). Their
+  states come first in their blocks, and the generated step holds them while they would
+  push a saturated output further.
 
 Per-axis controllers are transformed axis by axis, so the x and y states never mix.
 Poles closer than ``CLUSTER_GAP`` to each other (an integrator at z = 1 next to a 3 Hz lag
@@ -40,9 +44,9 @@ class Block:
     start: int
     size: int
     poles: tuple            # eigenvalues (z-plane) of this block
-    integrator: bool        # True: the block holds integrator states (anti-windup acts on them)
+    integrator: bool        # True: the block holds anti-windup states (integrators, slow real poles)
     axis: str               # "x", "y" or "xy": which controller the block belongs to
-    integrator_states: tuple = ()   # global indices of its integrator states (poles within integrator_hz of 1)
+    integrator_states: tuple = ()   # global indices of its anti-windup states (integrators, poles < antiwindup_hz)
 
     def describe(self, fs_hz: float) -> str:
         """Return a one-line description (pole, continuous frequency and damping)."""
@@ -58,8 +62,13 @@ class Block:
                 parts.append(f"z = {z.real:.9g} +- {z.imag:.9g}j ({f:.6g} Hz, zeta {zeta:.4g})")
             else:
                 parts.append(f"z = {z.real:.12g} ({f:.6g} Hz)")
-        kind = ("integrator" if self.size == 1 else "integrator cluster, triangular") if self.integrator else \
-            ("mode" if self.size == 1 or (self.size == 2 and abs(self.poles[0].imag) > 0) else "cluster, triangular")
+        exact = any(z == 1.0 for z in self.poles)
+        if self.integrator:
+            kind = ("integrator" if exact else "slow pole") if self.size == 1 else \
+                ("integrator" if exact else "slow") + " cluster, triangular"
+            kind += ", anti-windup"
+        else:
+            kind = "mode" if self.size == 1 or (self.size == 2 and abs(self.poles[0].imag) > 0) else "cluster, triangular"
         return f"{kind} ({self.axis}): " + "; ".join(parts)
 
 
@@ -81,7 +90,7 @@ class Realization:
     T: np.ndarray
     cond_T: float
     mimo: bool
-    integrator_hz: float
+    antiwindup_hz: float
     basis: str = "modal"    # "modal" or "schur" (fallback) per controller, joined by ","
     meta: dict = field(default_factory=dict)
 
@@ -111,10 +120,10 @@ class Realization:
         return [i for b in self.blocks for i in b.integrator_states]
 
 
-def _is_integrator(z: complex, fs_hz: float, integrator_hz: float) -> bool:
+def _is_integrator(z: complex, fs_hz: float, antiwindup_hz: float) -> bool:
     if abs(z.imag) > 0 or z.real <= 0:
         return False
-    return abs(math.log(z.real)) * fs_hz / (2 * math.pi) <= integrator_hz
+    return abs(math.log(z.real)) * fs_hz / (2 * math.pi) <= antiwindup_hz
 
 
 def _pow2(x: float) -> float:
@@ -156,7 +165,7 @@ def _standard_pair(M):
     return t, math.copysign(math.sqrt(-b * c), b)
 
 
-def _block_decompose(A, fs_hz, integrator_hz, gap):
+def _block_decompose(A, fs_hz, antiwindup_hz, gap):
     """Return (T, blocks): T^-1 A T = blockdiag of blocks, each (M, poles, integrator_local_states).
 
     Eigenvalues closer than ``gap`` (z-plane distance, single linkage) share one block: a
@@ -173,7 +182,7 @@ def _block_decompose(A, fs_hz, integrator_hz, gap):
     cl = _clusters(w, gap)
 
     def has_int(c):
-        return any(_is_integrator(z, fs_hz, integrator_hz) for z in c)
+        return any(_is_integrator(z, fs_hz, antiwindup_hz) for z in c)
     cl.sort(key=lambda c: (0 if has_int(c) else 1, min(abs(np.log(z)) if z != 0 else np.inf for z in c)))
     tol = gap / 4
     basis = np.eye(n)
@@ -207,12 +216,12 @@ def _block_decompose(A, fs_hz, integrator_hz, gap):
                 Mc = np.array([[Mc[0, 0], wv], [-wv, Mc[0, 0]]])
         elif m > 1:
             isel = lambda re, im: bool(im == 0 and re > 0 and  # noqa: E731
-                                       abs(math.log(re)) * fs_hz / (2 * math.pi) <= integrator_hz)
+                                       abs(math.log(re)) * fs_hz / (2 * math.pi) <= antiwindup_hz)
             S2, Z2, kint = sla.schur(Mc, output="real", sort=isel)
             Mc, Tc = S2, Tc @ Z2
             Mc = np.triu(Mc, -1)
             integ_local = tuple(range(kint))
-        if m == 1 and _is_integrator(complex(Mc[0, 0]), fs_hz, integrator_hz):
+        if m == 1 and _is_integrator(complex(Mc[0, 0]), fs_hz, antiwindup_hz):
             integ_local = (0,)
         for i in integ_local:
             if abs(Mc[i, i] - 1.0) <= 1e-13:
@@ -306,7 +315,7 @@ def _refine(A, T0, sizes, integ_local, iters: int = 2):
 CLUSTER_GAP = 0.05
 
 
-def _realize_one(K, fs_hz, integrator_hz, axis):
+def _realize_one(K, fs_hz, antiwindup_hz, axis):
     A, B, C, D = (np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
     n = A.shape[0]
     if n == 0:
@@ -317,7 +326,7 @@ def _realize_one(K, fs_hz, integrator_hz, axis):
     _, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)
     Db = sc.astype(float)
     Ab = (A * Db[None, :]) / Db[:, None]          # diag(Db)^-1 A diag(Db), exact
-    Tb, raw = _block_decompose(Ab, fs_hz, integrator_hz, CLUSTER_GAP)
+    Tb, raw = _block_decompose(Ab, fs_hz, antiwindup_hz, CLUSTER_GAP)
     sizes = [M.shape[0] for M, _, _ in raw]
     T_ld, M_ld = _refine(Ab, Tb, sizes, [il for _, _, il in raw])
     Tb = np.array(T_ld, dtype=float)
@@ -359,25 +368,25 @@ def _realize_one(K, fs_hz, integrator_hz, axis):
     return Ad, Bm, Cm, D, T, blocks, basis, cond_basis
 
 
-def realize(ctrl, *, integrator_hz: float = 0.5) -> Realization:
+def realize(ctrl, *, antiwindup_hz: float = 10.0) -> Realization:
     """Return the modal delta-form ``Realization`` of a ``nanoscan.controller.Controller``.
 
     Parameters
     ----------
     ctrl : nanoscan.controller.Controller
         Discrete per-axis SISO or 2x2 controller.
-    integrator_hz : float
-        Real poles whose continuous-time equivalent ``|ln z| fs / 2 pi`` is at most this
-        frequency are integrators: stored exactly at z = 1 and clamped by the anti-windup.
+    antiwindup_hz : float
+        The anti-windup holds the integrators and every real pole whose continuous-time
+        equivalent ``|ln z| fs / 2 pi`` is at most this frequency [Hz].
     """
-    if not (math.isfinite(integrator_hz) and 0 <= integrator_hz < ctrl.fs_hz / 2):
-        raise ValueError(f"integrator_hz must be in [0, fs/2 = {ctrl.fs_hz / 2:g}); got {integrator_hz!r}")
+    if not (math.isfinite(antiwindup_hz) and 0 <= antiwindup_hz < ctrl.fs_hz / 2):
+        raise ValueError(f"antiwindup_hz must be in [0, fs/2 = {ctrl.fs_hz / 2:g}); got {antiwindup_hz!r}")
     if ctrl.is_mimo:
-        Ad, B, C, D, T, blocks, basis, cond = _realize_one(ctrl.xy, ctrl.fs_hz, integrator_hz, "xy")
+        Ad, B, C, D, T, blocks, basis, cond = _realize_one(ctrl.xy, ctrl.fs_hz, antiwindup_hz, "xy")
         n = Ad.shape[0]
     else:
-        rx = _realize_one(ctrl.x, ctrl.fs_hz, integrator_hz, "x")
-        ry = _realize_one(ctrl.y, ctrl.fs_hz, integrator_hz, "y")
+        rx = _realize_one(ctrl.x, ctrl.fs_hz, antiwindup_hz, "x")
+        ry = _realize_one(ctrl.y, ctrl.fs_hz, antiwindup_hz, "y")
         nx, ny = rx[0].shape[0], ry[0].shape[0]
         n = nx + ny
         Ad = sla.block_diag(rx[0], ry[0]) if n else np.zeros((0, 0))
@@ -395,7 +404,7 @@ def realize(ctrl, *, integrator_hz: float = 0.5) -> Realization:
         cond = max(rx[7], ry[7])
     return Realization(fs_hz=float(ctrl.fs_hz), Ad=Ad, B=np.asarray(B, float), C=np.asarray(C, float),
                        D=np.asarray(D, float), blocks=tuple(blocks), T=T, cond_T=cond,
-                       mimo=ctrl.is_mimo, integrator_hz=float(integrator_hz), basis=basis,
+                       mimo=ctrl.is_mimo, antiwindup_hz=float(antiwindup_hz), basis=basis,
                        meta=dict(ctrl.meta))
 
 

@@ -48,12 +48,14 @@ def run_reference(real, r, v, u_min, u_max, x0=None) -> ReferenceRun:
         y = C @ x + D @ e
         u = np.clip(y, lo, hi)
         direction = np.where(y > hi, 1, np.where(y < lo, -1, 0))
-        dx = Ad @ x + B @ e
+        own = Ad @ x
+        inp = B @ e
+        dx = own + inp
         if direction.any():
             for idx in integ:
-                du = C[:, idx] @ dx[idx]
+                du = C[:, idx] @ inp[idx]
                 if np.any((direction > 0) & (du > 0)) or np.any((direction < 0) & (du < 0)):
-                    dx[idx] = 0.0
+                    dx[idx] = own[idx]
         x = x + dx
         U[k] = u
         S[k] = int(direction[0] != 0) | (int(direction[1] != 0) << 1)

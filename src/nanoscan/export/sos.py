@@ -51,7 +51,7 @@ class SosRealization:
     fs_hz: float
     channels: tuple
     mimo: bool
-    integrator_hz: float
+    antiwindup_hz: float
     meta: dict = field(default_factory=dict)
     tf_error64: float = 0.0   # max relative deviation of the sections' response from the design's, 1 Hz..0.475 fs
     tf_error32: float = 0.0   # the same with every coefficient rounded to float32
@@ -107,7 +107,7 @@ def _h(A, B, C, D, z):
     return (C @ np.linalg.solve(z * np.eye(n) - A, B))[0, 0] + D if n else D
 
 
-def realize_sos(ctrl, *, integrator_hz: float = 0.5) -> SosRealization:
+def realize_sos(ctrl, *, antiwindup_hz: float = 10.0) -> SosRealization:
     """Return the ``SosRealization`` of a per-axis ``nanoscan.controller.Controller``.
 
     A 2x2 controller is refused: its four channels share modes, and splitting them into
@@ -117,7 +117,7 @@ def realize_sos(ctrl, *, integrator_hz: float = 0.5) -> SosRealization:
     if ctrl.is_mimo:
         raise ValueError("--form sos supports per-axis (x, y) controllers only; a 2x2 controller's channels "
                          "share modes: use --form ss")
-    real = realize(ctrl, integrator_hz=integrator_hz)
+    real = realize(ctrl, antiwindup_hz=antiwindup_hz)
     pairs = [(0, 0), (1, 1)] + ([(0, 1), (1, 0)] if real.mimo else [])
     chans = []
     # channel sizes on a frequency grid (off z = 1): a channel zero up to rounding is left out
@@ -135,14 +135,10 @@ def realize_sos(ctrl, *, integrator_hz: float = 0.5) -> SosRealization:
             if k0:
                 chans.append(SosChannel(j, i, np.array([[k0, 0, 0, 1, 0, 0]], float), 0, 0, float(k0)))
             continue
-        integ = np.array([abs(p.imag) == 0 and p.real > 0 and
-                          abs(math.log(p.real)) * real.fs_hz / (2 * math.pi) <= integrator_hz for p in poles])
+        # the accumulators are the exact integrators (stored at z = 1); every other pole,
+        # slow or not, goes into the biquads
+        integ = np.array([p == 1.0 for p in poles])
         rest = poles[~integ]
-        p_int = poles[integ]
-        if np.any(np.abs(p_int - 1.0) > 0):
-            raise DesignError(f"--form sos keeps integrators as exact accumulators (z = 1); channel "
-                              f"u{'xy'[j]}/e{'xy'[i]} has a shifted integrator pole z = {p_int[0].real:.15g}: "
-                              "use --form ss, or --integrator-hz 0 to treat it as an ordinary pole")
         # gain: match the channel's response at a point away from poles and zeros
         for z0 in (np.exp(1j * 2.0), -1.0 + 0j, np.exp(1j * 1.0), np.exp(1j * 2.8)):
             den = np.prod(z0 - poles)
@@ -167,10 +163,10 @@ def realize_sos(ctrl, *, integrator_hz: float = 0.5) -> SosRealization:
         for name, M in (("sos", sos),):
             if not np.all(np.isfinite(M)):
                 raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]}: non-finite {name} coefficient")
-    out = SosRealization(fs_hz=real.fs_hz, channels=tuple(chans), mimo=real.mimo, integrator_hz=integrator_hz,
+    out = SosRealization(fs_hz=real.fs_hz, channels=tuple(chans), mimo=real.mimo, antiwindup_hz=antiwindup_hz,
                          meta=dict(ctrl.meta))
     e64, e32 = _tf_errors(out, real)
-    return SosRealization(fs_hz=out.fs_hz, channels=out.channels, mimo=out.mimo, integrator_hz=integrator_hz,
+    return SosRealization(fs_hz=out.fs_hz, channels=out.channels, mimo=out.mimo, antiwindup_hz=antiwindup_hz,
                           meta=out.meta, tf_error64=e64, tf_error32=e32)
 
 
