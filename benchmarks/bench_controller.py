@@ -124,6 +124,23 @@ def main(argv=None) -> int:
               f"{dense / res[False]:.2f}x")
         worst = max(res.values())
         print(f"  target <= 100 ns median: {'met' if worst <= 100 else 'NOT met'} (worst {worst:.1f} ns)")
+        try:
+            from nanoscan import paper
+            from nanoscan.controller import Controller
+            from nanoscan.design import hinf_axis
+            dx, dy = hinf_axis(paper.gxx(), axis="x"), hinf_axis(paper.gyy(), axis="y")
+            hinf = Controller(fs_hz=40000.0, x=dx.controller_d, y=dy.controller_d)
+            Ah, Bh, Ch, Dh = stacked_ss(hinf)
+            hres = {}
+            for single in (True, False):
+                d = td / ("h32" if single else "h64")
+                export_c(hinf, d, prefix="kh", single=single)
+                hres[single] = build_harness(d, "kh").bench(steps, batches)
+            hd = bench_dense_c(Ah, Bh, Ch, Dh, td, steps, batches)
+            print(f"  paper H-inf design ({Ah.shape[0]} states): generated float32 {hres[True]:.1f} ns, "
+                  f"float64 {hres[False]:.1f} ns, dense ns_ss {hd:.1f} ns")
+        except ImportError:
+            pass
 
         loop = build_rt(td / "f32", "kb", CSRC)
         print(f"\nreal-time loop csrc/rt, float32 controller, simulated stage, 40 kHz, {args.seconds:g} s per mode")
