@@ -148,3 +148,29 @@ def test_antiwindup_on_the_paper_design_settles_faster_with_less_undershoot(stag
     plain, aw = _unreachable_step(stage, ctrl, tmp_path)
     assert _settle_ms(aw) < 0.5 * _settle_ms(plain)
     assert (5e-6 - aw[4400:].min()) < (5e-6 - plain[4400:].min())
+
+
+@pytest.fixture(scope="module")
+def hinf_loop32(stage, tmp_path_factory):
+    design = pytest.importorskip("nanoscan.design")
+    from nanoscan import paper
+    from nanoscan.controller import Controller
+
+    dx = design.hinf_axis(paper.gxx(), axis="x")
+    dy = design.hinf_axis(paper.gyy(), axis="y")
+    ctrl = Controller(fs_hz=40000.0, x=dx.controller_d, y=dy.controller_d)
+    d = tmp_path_factory.mktemp("rt_hinf32")
+    export_c(ctrl, d, prefix="kp", single=True, stage=stage, sim_stage=True)
+    return ctrl, build_rt(d, "kp", CSRC)
+
+
+@pytest.mark.parametrize("rate_hz", [40.0, 60.0, 100.0])
+def test_paper_design_in_float32_c_gives_the_same_table1_figures_within_1pct(hinf_loop32, stage, rate_hz):
+    from nanoscan.scan.run import run_scan
+
+    ctrl, rt = hinf_loop32
+    py = run_scan(stage, ctrl, rate_hz=rate_hz, seed=2).metrics
+    c = replay_scan(rt, stage, rate_hz=rate_hz, seed=2).metrics
+    for name in ("y_line_rms_measured", "x_rms_true", "x_rms_measured"):
+        a, b = getattr(py, name), getattr(c, name)
+        assert abs(b - a) <= 0.01 * abs(a), f"{name}: python {a * 1e9:.4f} nm, generated C {b * 1e9:.4f} nm"
