@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 OUT    ?= out/paper
 
-.PHONY: run test test-c test-py test-sanitize test-browser bench install clean
+.PHONY: run test test-c test-py test-sanitize test-browser bench bench-rt rt install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,16 @@ test-browser: install
 
 bench: install
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# The reference real-time loop (csrc/rt) with a generated controller and the simulated stage.
+CONTROLLER ?= out/paper/controller.json
+rt: install
+	$(VENV)/bin/nanoscan export-c $(CONTROLLER) --out build/rt-gen --prefix ns_ctrl --float32 --sim-stage
+	cmake -S . -B build/rt -DNS_BUILD_RT=ON -DNS_RT_GEN_DIR=$(CURDIR)/build/rt-gen -DNS_RT_PREFIX=ns_ctrl >/dev/null
+	cmake --build build/rt --target ns_rt_loop
+
+bench-rt: rt
+	build/rt/csrc/rt/ns_rt_loop --seconds 10
 
 clean:
 	rm -rf build dist out *.egg-info
