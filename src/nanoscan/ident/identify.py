@@ -132,7 +132,7 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
     order : int or "auto"
         Model order (number of states). ``"auto"``: n_sv = the number of singular values
         above the noise floor (:func:`nanoscan.ident.subspace.signal_order`); then, with
-        ``refine``, the orders n_sv, n_sv + 2, ..., n_sv + 8 are refined briefly (15 LM
+        ``refine``, the orders n_sv, n_sv + 2, ..., n_sv + 8 are refined briefly (10 LM
         iterations) and the smallest whose relative error ||G_hat - G|| / ||G|| is within 10 %
         (+1e-9) of the best of them is kept and refined fully.
     fmin, fmax : float, optional
@@ -200,7 +200,7 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
         fits = subspace_fits(omega, G, cands, W=W, w0=sf.w0, block_rows=q)
         for n in cands:
             sfn = fits[n]
-            rr = _refine(sfn.model, s, G, W, max_iter=15)
+            rr = _refine(sfn.model, s, G, W, max_iter=10)
             trials[n] = (sfn, rr)
             order_errors[n] = float(np.linalg.norm(rr.model.frf(s) - G) / np.linalg.norm(G))
         best = min(order_errors[n] for n in cands)

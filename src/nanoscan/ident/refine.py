@@ -201,7 +201,7 @@ def _lm(fun, jac, x0, *, max_iter, ftol, xtol):
     return x, cost0, cost, nfev, message
 
 
-def refine(model: ModalModel, s_norm, G, W=None, *, feedthrough=True, max_iter=60,
+def refine(model: ModalModel, s_norm, G, W=None, *, feedthrough=True, max_iter=40,
            ftol=1e-6, xtol=1e-10) -> RefineResult:
     """Return the :class:`RefineResult` of the weighted LM refinement of ``model``.
 
