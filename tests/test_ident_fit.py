@@ -213,3 +213,25 @@ def test_reduction_rejects_discrete_and_non_2x2_models():
         reduce_to_design(sys[0, :])
     with pytest.raises(ValueError, match="order must be 2"):
         reduce_to_design(sys, order=4)
+
+
+def test_refinement_jacobian_matches_finite_differences():
+    from nanoscan.ident.refine import _Packer
+
+    rng = np.random.default_rng(5)
+    A = np.array(six_state_system().A)
+    A7 = np.zeros((7, 7))
+    A7[:6, :6] = A
+    A7[6, 6] = -2 * np.pi * 3000.0  # one real pole as well
+    sys = ct.ss(A7, rng.normal(size=(7, 2)) * 6000, rng.normal(size=(2, 7)), rng.normal(size=(2, 2)))
+    f = np.linspace(10, 8000, 60)
+    fit = subspace_fit(2 * np.pi * f, frf_of(sys, f), order=7)
+    assert fit.model.lam.size == 3 and fit.model.lam_r.size == 1
+    pk = _Packer(fit.model, True)
+    x0 = pk.pack(pk.ref)
+    s = 2j * np.pi * f / fit.w0
+    J = pk.jac(pk.unpack(x0), s).reshape(-1, x0.size)
+    h = 1e-6
+    Jn = np.stack([(pk.unpack(x0 + h * e).frf(s) - pk.unpack(x0 - h * e).frf(s)).ravel() / (2 * h)
+                   for e in np.eye(x0.size)], axis=-1)
+    assert np.max(np.abs(J - Jn)) < 1e-6 * np.max(np.abs(J))

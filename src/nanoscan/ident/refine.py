@@ -77,52 +77,70 @@ class _Packer:
         D = take(p * m).reshape(p, m) if self.feedthrough else np.zeros((p, m))
         return ModalModel(lam, c, b, lam_r, c_r, b_r, D, self.ref.w0)
 
+    def nparams(self) -> int:
+        """Number of free parameters."""
+        P = 2 * self.np_ + 2 * self.p * self.np_ + 2 * int(self.free.sum())
+        P += self.nr + self.p * self.nr + int(self.free_r.sum())
+        return P + (self.p * self.m if self.feedthrough else 0)
+
     def jac(self, md: ModalModel, s: np.ndarray) -> np.ndarray:
-        """Return dG/dx as a complex (K, p, m, P) array, in the order of :meth:`pack`."""
+        """Return dG/dx as a complex (K, p, m, P) array, in the order of :meth:`pack`.
+
+        Filled block by block into one preallocated array (the c-derivatives touch one output
+        row, the b-derivatives one input column, so most of the array stays zero)."""
         K, p, m = s.size, self.p, self.m
         npr, nr = self.np_, self.nr
-        out = []
-        eye_p = np.eye(p)
+        J = np.zeros((K, p, m, self.nparams()), complex)
+        col = 0
         if npr:
             h = 1.0 / (s[:, None] - md.lam[None, :])             # (K, npr)
             hb = 1.0 / (s[:, None] - np.conj(md.lam)[None, :])
             T1 = np.einsum("ai,ij->aji", md.c, md.b)              # (p, m, npr)
-            T2 = np.conj(T1)
             t1 = T1[None] * (h**2)[:, None, None, :]
-            t2 = T2[None] * (hb**2)[:, None, None, :]
-            out += [t1 + t2, 1j * (t1 - t2)]                       # d/dRe lam, d/dIm lam
+            t2 = np.conj(T1)[None] * (hb**2)[:, None, None, :]
+            J[..., col:col + npr] = t1 + t2                        # d/dRe lam
+            J[..., col + npr:col + 2 * npr] = 1j * (t1 - t2)       # d/dIm lam
+            col += 2 * npr
             # d/dc[a, i]: row a gets b_i h_i + conj(b_i) hb_i (Re) or j(b_i h_i - conj(b_i) hb_i) (Im)
             bh = md.b.T[None, :, :] * h[:, None, :]                # (K, m, npr)
             bhb = np.conj(md.b).T[None, :, :] * hb[:, None, :]
             for q in (bh + bhb, 1j * (bh - bhb)):
-                d = eye_p[None, :, None, :, None] * q[:, None, :, None, :]   # (K, p, m, a, i)
-                out.append(d.reshape(K, p, m, p * npr))
+                for a in range(p):
+                    J[:, a, :, col + a * npr:col + (a + 1) * npr] = q
+                col += p * npr
             # d/db[i, j] for the free entries: column j gets c_i h_i + conj(c_i) hb_i (Re) or j(...) (Im)
             ii, jj = np.nonzero(self.free)
-            if ii.size:
+            nf = ii.size
+            if nf:
                 ch = md.c[None, :, ii] * h[:, None, ii]            # (K, p, nf)
                 chb = np.conj(md.c)[None, :, ii] * hb[:, None, ii]
-                sel = np.eye(m)[jj].T                              # (m, nf)
                 for q in (ch + chb, 1j * (ch - chb)):
-                    out.append(q[:, :, None, :] * sel[None, None, :, :])
-            else:
-                out += [np.zeros((K, p, m, 0), complex)] * 2
-        else:
-            out += [np.zeros((K, p, m, 0), complex)] * 6
+                    for j in range(m):
+                        f = np.nonzero(jj == j)[0]
+                        J[:, :, j, col + f] = q[:, :, f]
+                    col += nf
         if nr:
             hr = 1.0 / (s[:, None] - md.lam_r[None, :])
             Tr = np.einsum("ai,ij->aji", md.c_r, md.b_r)
-            out.append(Tr[None] * (hr**2)[:, None, None, :])
+            J[..., col:col + nr] = Tr[None] * (hr**2)[:, None, None, :]
+            col += nr
             q = md.b_r.T[None, :, :] * hr[:, None, :]              # (K, m, nr)
-            d = eye_p[None, :, None, :, None] * q[:, None, :, None, :]
-            out.append(d.reshape(K, p, m, p * nr))
+            for a in range(p):
+                J[:, a, :, col + a * nr:col + (a + 1) * nr] = q
+            col += p * nr
             ii, jj = np.nonzero(self.free_r)
             if ii.size:
                 q = md.c_r[None, :, ii] * hr[:, None, ii]
-                out.append(q[:, :, None, :] * np.eye(m)[jj].T[None, None, :, :])
+                for j in range(m):
+                    f = np.nonzero(jj == j)[0]
+                    J[:, :, j, col + f] = q[:, :, f]
+                col += ii.size
         if self.feedthrough:
-            out.append(np.broadcast_to(np.eye(p * m).reshape(1, p, m, p * m), (K, p, m, p * m)).astype(complex))
-        return np.concatenate(out, axis=-1)
+            for a in range(p):
+                for j in range(m):
+                    J[:, a, j, col + a * m + j] = 1.0
+            col += p * m
+        return J
 
 
 def _solve_damped(JtJ, g, damp):
@@ -219,7 +237,8 @@ def refine(model: ModalModel, s_norm, G, W=None, *, feedthrough=True, max_iter=4
         return np.concatenate([E.real.ravel(), E.imag.ravel()])
 
     def jac(x):
-        J = pk.jac(pk.unpack(x), s) * W[..., None]
+        J = pk.jac(pk.unpack(x), s)
+        J *= W[..., None]
         J = J.reshape(-1, J.shape[-1])
         return np.concatenate([J.real, J.imag])
 
