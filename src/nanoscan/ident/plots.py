@@ -34,12 +34,12 @@ def plot_frf_fit(result, frf, path, *, design_models=None) -> Path:
     """Write the data-vs-fit figure to ``path`` (PNG/PDF/SVG by suffix); return the path.
 
     Magnitude [dB] and phase [deg, wrapped to (-180, 180]] of each channel G_xx, G_xy, G_yx, G_yy over the FRF's
-    frequencies: measured (dashed), subspace fit (dotted), refined fit (solid) and, on the
+    frequencies: measured (dots), subspace fit (dotted), refined fit (solid) and, on the
     direct channels, the 2nd-order design models (dash-dot) if given (``{"x": ss, "y": ss}``).
     """
     plt = _plt()
     f = frf.freq_hz
-    curves = [("measured", frf.G, dict(ls="--", color="0.35", lw=1.0))]
+    curves = [("measured", frf.G, dict(ls="none", marker=".", ms=1.5, color="0.35"))]
     curves.append(("subspace", model_frf(result.subspace_model, f), dict(ls=":", color="tab:orange", lw=1.3)))
     if result.refined:
         curves.append(("refined", model_frf(result.model, f), dict(ls="-", color="tab:blue", lw=1.0)))
@@ -85,7 +85,10 @@ def plot_singular_values(result, path) -> Path:
     n = np.arange(1, sv.size + 1)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.semilogy(n, sv / sv[0], "o-", ms=3, lw=0.8)
+    from nanoscan.ident.subspace import order_threshold
+
     ax.axvline(result.order + 0.5, color="tab:red", ls="--", lw=1, label=f"order {result.order}")
+    ax.axhline(order_threshold(sv) / sv[0], color="0.5", ls=":", lw=1, label="3 x noise floor (auto rule)")
     ax.set_xlabel("index n")
     ax.set_ylabel("sigma_n / sigma_1")
     ax.set_title("Subspace singular values (the order is where they meet the noise floor)")

@@ -100,6 +100,13 @@ def _model_from_ac(A, C, s, G, W, w0):
     return solve_b_d(lam, c, lam_r, c_r, s, G, W, w0), nref
 
 
+def order_threshold(sv: np.ndarray) -> float:
+    """Return the singular-value threshold of the "auto" rule: max(3 floor, 1e-10 sigma_1),
+    floor = median of the smaller half of the singular values."""
+    sv = np.asarray(sv, dtype=float)
+    return max(3.0 * float(np.median(sv[sv.size // 2:])), 1e-10 * float(sv[0]))
+
+
 def signal_order(sv: np.ndarray, max_order: int) -> int:
     """Return the number of singular values above the noise floor (the "auto" order rule).
 
@@ -108,8 +115,7 @@ def signal_order(sv: np.ndarray, max_order: int) -> int:
     data of a rational system the floor is round-off and n is its exact order.
     """
     sv = np.asarray(sv, dtype=float)
-    floor = float(np.median(sv[sv.size // 2:]))
-    thr = max(3.0 * floor, 1e-10 * sv[0])
+    thr = order_threshold(sv)
     below = np.nonzero(sv < thr)[0]
     n = int(below[0]) if below.size else sv.size
     return int(min(max(n, 1), max_order))
