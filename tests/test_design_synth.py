@@ -124,3 +124,32 @@ def test_closed_loop_norm_matches_slycot_ab13dd_when_installed():
     ref = slycot.ab13dd("C", "I", "S", "D", n, m, p, A, np.eye(n), B, C, D)[0]
     assert hinf_norm(cl)[0] == pytest.approx(ref, rel=1e-4)
     assert ref <= res.gamma * 1.01
+
+
+def _random_plant(rng):
+    n = int(rng.integers(2, 7))
+    A = rng.standard_normal((n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) + rng.uniform(-0.5, 0.5)) * np.eye(n)   # some open-loop unstable
+    B, C = rng.standard_normal((n, 3)), rng.standard_normal((3, n))
+    D = np.zeros((3, 3))
+    D[:2, :2] = 0.3 * rng.standard_normal((2, 2))     # general D11
+    D[0, 2] = 0.2 * rng.standard_normal()              # D12 not orthogonal to D11's rows
+    D[1, 2] = 1.0
+    D[2, 1] = 1.0
+    return ct.ss(A, B, C, D)
+
+
+@pytest.mark.slow   # SB10AD (started at gamma = 1e100 by python-control) takes ~1 s per plant
+def test_random_plants_achieve_gamma_and_match_sb10ad_where_it_checks_out():
+    pytest.importorskip("slycot")
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(20):
+        P = _random_plant(rng)
+        ours = hinfsyn(P, 1, 1, gamma_tol=1e-4)
+        assert abs(hinf_norm(lft_lower(P, ours.controller))[0] / ours.gamma - 1) < 0.01
+        K, _, gam, _ = ct.hinfsyn(P, 1, 1)
+        if abs(hinf_norm(lft_lower(P, K))[0] / gam - 1) < 0.01:     # SB10AD's own result checks out
+            checked += 1
+            assert ours.gamma_opt == pytest.approx(gam, rel=0.01)
+    assert checked >= 10
