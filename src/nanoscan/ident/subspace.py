@@ -101,18 +101,23 @@ def _model_from_ac(A, C, s, G, W, w0):
 
 
 def order_threshold(sv: np.ndarray) -> float:
-    """Return the singular-value threshold of the "auto" rule: max(3 floor, 1e-10 sigma_1),
-    floor = median of the smaller half of the singular values."""
+    """Return the singular-value threshold of the "auto" rule: max(3 floor, 1e-10 sigma_1).
+
+    floor = median of the second quarter of the singular values (indices len/4 .. len/2):
+    past the signal, before the tail that falls off when the frequency points cover only an
+    arc of the unit circle (a narrow band makes the powers z^i nearly collinear).
+    """
     sv = np.asarray(sv, dtype=float)
-    return max(3.0 * float(np.median(sv[sv.size // 2:])), 1e-10 * float(sv[0]))
+    lo, hi = sv.size // 4, max(sv.size // 2, sv.size // 4 + 1)
+    return max(3.0 * float(np.median(sv[lo:hi])), 1e-10 * float(sv[0]))
 
 
 def signal_order(sv: np.ndarray, max_order: int) -> int:
     """Return the number of singular values above the noise floor (the "auto" order rule).
 
-    floor = median of the smaller half of the singular values; the order is the smallest n
-    with sigma_(n+1) < max(3 floor, 1e-10 sigma_1), capped at ``max_order``. On noise-free
-    data of a rational system the floor is round-off and n is its exact order.
+    The order is the smallest n with sigma_(n+1) below :func:`order_threshold`, capped at
+    ``max_order``. On noise-free data of a rational system the floor is round-off and n is
+    its exact order.
     """
     sv = np.asarray(sv, dtype=float)
     thr = order_threshold(sv)
