@@ -104,6 +104,40 @@ def main() -> int:
     if have_slycot:
         print(f"gamma vs SB10AD where SB10AD checks out: {compared - mismatches}/{compared} agree within 1 %")
 
+    # Random plants with a general D11 (some open-loop unstable), as in tests/test_design_synth.py.
+    rng = np.random.default_rng(1)
+    n_rand, ours_ok, sb_ok, agree = 30, 0, 0, 0
+    t_o = t_s = 0.0
+    for _ in range(n_rand):
+        n = int(rng.integers(2, 7))
+        A = rng.standard_normal((n, n))
+        A -= (np.max(np.linalg.eigvals(A).real) + rng.uniform(-0.5, 0.5)) * np.eye(n)
+        B, C = rng.standard_normal((n, 3)), rng.standard_normal((3, n))
+        D = np.zeros((3, 3))
+        D[:2, :2] = 0.3 * rng.standard_normal((2, 2))
+        D[0, 2] = 0.2 * rng.standard_normal()
+        D[1, 2] = D[2, 1] = 1.0
+        P = ct.ss(A, B, C, D)
+        t0 = time.perf_counter()
+        o = hinfsyn(P, 1, 1)
+        t_o += time.perf_counter() - t0
+        ours_ok += abs(hinf_norm(lft_lower(P, o.controller))[0] / o.gamma - 1) < 0.01
+        if have_slycot:
+            t0 = time.perf_counter()
+            try:
+                K, _, gam, _ = ct.hinfsyn(P, 1, 1)
+            except Exception:
+                continue
+            t_s += time.perf_counter() - t0
+            if abs(hinf_norm(lft_lower(P, K))[0] / gam - 1) < 0.01:
+                sb_ok += 1
+                agree += abs(o.gamma_opt / gam - 1) < 0.01
+    print(f"random plants ({n_rand}, general D11): ours achieves its gamma in {ours_ok}/{n_rand} "
+          f"({1e3 * t_o / n_rand:.0f} ms each)" + (f"; SB10AD checks out in {sb_ok}/{n_rand} ({1e3 * t_s / n_rand:.0f} ms "
+                                                   f"each), gammas agree within 1 % in {agree}/{sb_ok}" if have_slycot else ""))
+    bad_ours += n_rand - ours_ok
+    mismatches += sb_ok - agree
+
     design_stage("yong2009", wu=3e-4)          # warm up imports and caches
     t0 = time.perf_counter()
     design_stage("yong2009", wu=3e-4)
