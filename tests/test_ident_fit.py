@@ -235,3 +235,12 @@ def test_refinement_jacobian_matches_finite_differences():
     Jn = np.stack([(pk.unpack(x0 + h * e).frf(s) - pk.unpack(x0 - h * e).frf(s)).ravel() / (2 * h)
                    for e in np.eye(x0.size)], axis=-1)
     assert np.max(np.abs(J - Jn)) < 1e-6 * np.max(np.abs(J))
+
+
+def test_rejects_block_rows_not_above_the_order():
+    sys = six_state_system()
+    f = np.linspace(10, 8000, 200)
+    with pytest.raises(ValueError, match="block_rows must exceed the order 6 .*got 6"):
+        identify(FRF(f, frf_of(sys, f)), order=6, block_rows=6)
+    res = identify(FRF(f, frf_of(sys, f)), order=6, block_rows=7)
+    assert res.block_rows == 7 and res.rel_error["xx"] < 1e-9

@@ -88,6 +88,9 @@ def register(sub) -> None:
     i.add_argument("--fmin", type=float, default=None, help="fit band low edge [Hz]")
     i.add_argument("--fmax", type=float, default=None, help="fit band high edge [Hz]")
     i.add_argument("--weight", choices=("none", "coherence"), default="none")
+    i.add_argument("--max-order", type=int, default=None, help="largest order tried by auto (default 32)")
+    i.add_argument("--block-rows", type=int, default=None,
+                   help="subspace block rows q (default n + max(5, n/2); auto: max-order + 1)")
     i.add_argument("--reduce", type=int, choices=(0, 2), default=2,
                    help="2: add the per-axis 2nd-order design models (default); 0: none")
     i.add_argument("--no-refine", action="store_true", help="subspace fit only")
@@ -231,8 +234,10 @@ def _identify(args) -> int:
     from nanoscan.ident.identify import identify, reduce_to_design
 
     frf = read_frf_csv(args.frf)
+    if args.block_rows is not None and args.block_rows < 2:
+        raise ValueError(f"--block-rows must be an integer >= 2; got {args.block_rows}")
     res = identify(frf, order=args.order, fmin=args.fmin, fmax=args.fmax, weight=args.weight,
-                   refine=not args.no_refine)
+                   refine=not args.no_refine, block_rows=args.block_rows, max_order=args.max_order)
     red = reduce_to_design(res) if args.reduce == 2 else None
     meta = result_meta(res, source=str(args.frf), design_models=red)
     out = Path(args.out)

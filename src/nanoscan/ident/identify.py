@@ -180,6 +180,15 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
         if order < 1 or order > nmax:
             raise ValueError(f"order must be in [1, {nmax}] for {K} frequency points in "
                              f"[{lo:g}, {hi:g}] Hz; got {order}")
+    if block_rows is not None:
+        if isinstance(block_rows, bool) or not isinstance(block_rows, (int, np.integer)) or block_rows < 2:
+            raise ValueError(f"block_rows must be an integer >= 2; got {block_rows!r}")
+        if min_points(block_rows) > K:
+            raise ValueError(f"block_rows must be <= {K} for {K} frequency points; got {block_rows}")
+        n_req = mo if order == "auto" else order
+        if block_rows <= n_req:
+            raise ValueError(f"block_rows must exceed the {'max_order' if order == 'auto' else 'order'} "
+                             f"{n_req} (q > n); got {block_rows}")
     if weight == "coherence":
         if frf.coherence is None:
             raise ValueError("weight='coherence' needs an FRF with coherence (coh_ab columns); this one has none")
