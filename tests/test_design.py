@@ -120,3 +120,10 @@ def test_design_refuses_a_loop_it_destabilizes():
     # The stage's gain three times the design model's: the digital loop on it must be checked and refused.
     with pytest.raises(DesignError, match="closed-loop stability on plant with 3x gain"):
         hinf_axis(paper.gxx(), "paper", axis="x", wu=3e-4, verify_models={"plant with 3x gain": 3.0 * paper.gxx()})
+
+
+def test_without_integrator_and_a_flat_wu_the_unimplementable_controller_is_refused():
+    # No integrator: W_u weights u itself and does not roll the controller off; its fastest poles
+    # land above Nyquist and the digital loop (verified, not assumed) is unstable.
+    with pytest.raises(DesignError, match="above Nyquist"):
+        hinf_axis(paper.gxx(), "paper", axis="x", integrator=False, wu=1.0)

@@ -201,8 +201,16 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     for name, Gm in (verify_models or {}).items():
         loops.append(dict(G=check_siso_model(Gm, f"verify_models[{name!r}]"), K=Kd, fs=fs,
                           delay_samples=delay_samples, name=name, first_resonance_hz=f1))
-    ver = verify(gp.P, Kh, syn.gamma, nmeas=gp.nmeas, ncon=gp.ncon, gamma_lower=syn.gamma_infeasible,
-                 rtol=rtol, loops=loops)
+    fastest_hz = float(np.max(np.abs(K.poles())) / (2 * np.pi)) if K.nstates else 0.0
+    try:
+        ver = verify(gp.P, Kh, syn.gamma, nmeas=gp.nmeas, ncon=gp.ncon, gamma_lower=syn.gamma_infeasible,
+                     rtol=rtol, loops=loops)
+    except DesignError as exc:
+        if "closed-loop stability on" in str(exc) and fastest_hz > fs / 2:
+            raise DesignError(f"{exc}; the continuous design is stable, but its controller has poles up to "
+                              f"{fastest_hz / 1e3:.3g} kHz, above Nyquist ({fs / 2e3:g} kHz), which no discretization "
+                              f"keeps: penalize high-frequency effort (larger W_u, or the integrator route)") from None
+        raise
     return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=Kh, gamma=syn.gamma, gamma_opt=syn.gamma_opt,
                       achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn, verification=ver,
                       fs_hz=float(fs), delay_samples=int(delay_samples), first_resonance_hz=f1,
