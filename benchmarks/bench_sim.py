@@ -115,8 +115,10 @@ def stage_with_modes(st, n_modes: int):
     for ax in ("x", "y"):
         for i, f in enumerate(np.geomspace(2700.0, 9000.0, per)):
             g = 2.0 / (i + 1) * (1 if ax == "x" else -1)
-            modes.append(Mode(name=f"{ax}{i}", input=ax, freq_hz=float(f), damping=0.01,
-                              gain_to_x=g if ax == "x" else 0.1 * g, gain_to_y=0.1 * g if ax == "x" else g))
+            b = "xy".index(ax)
+            col = (g, 0.1 * g) if ax == "x" else (0.1 * g, g)   # modal gains into (v_x, v_y) from input ax
+            gain = tuple(tuple(col[a] if bb == b else 0.0 for bb in range(2)) for a in range(2))
+            modes.append(Mode(name=f"{ax}{i}", freq_hz=float(f), damping=0.01, gain=gain))
     return dataclasses.replace(st, modes=tuple(modes), name=f"modes{n_modes}")
 
 

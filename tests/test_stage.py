@@ -61,14 +61,35 @@ def test_cross_coupling_35_db_below_direct_at_low_frequency(stage):
 
 @pytest.mark.parametrize("b,a", [(0, 1), (1, 0)])
 def test_cross_coupling_peaks_at_all_three_modes(stage, b, a):
-    ax = "xy"[b]
-    for m in stage.modes_of(ax):
-        f = np.linspace(0.9 * m.freq_hz, 1.1 * m.freq_hz, 4001)
+    """Sec. 4: the cross-coupling FRFs peak at the three resonances, 2.7, 6 and 7.6 kHz.
+
+    The first X and Y modes (2682 / 2713 Hz) overlap within their half-power bandwidths, so the
+    cross path shows their shared peak between them, at the paper's 2.7 kHz.
+    """
+    assert len(stage.modes_of("xy"[b])) == 3
+    for f0 in paper.MODES_HZ:
+        f = np.linspace(0.9 * f0, 1.1 * f0, 4001)
         g = np.abs(stage.frf(f)[:, a, b])
         k = np.argmax(g)
-        assert abs(f[k] / m.freq_hz - 1) < 0.005, f"no cross-coupling peak at {m.freq_hz} Hz"
-        # a real peak: well above the response 5 % either side
+        assert abs(f[k] / f0 - 1) < 0.01, f"no cross-coupling peak near {f0} Hz (largest at {f[k]:.0f} Hz)"
+        # a real peak: well above the response 10 % either side
         assert g[k] > 2 * g[0] and g[k] > 2 * g[-1]
+
+
+def test_first_modes_have_rank_one_gain_matrices(stage):
+    """A physical mode shape phi and actuator participation b give gain = phi b^T (rank one)."""
+    for m in stage.modes:
+        g = np.array(m.gain)
+        s = np.linalg.svd(g, compute_uv=False)
+        assert s[1] <= 2e-3 * s[0], (m.name, s)
+
+
+def test_cross_coupling_cancels_between_the_first_modes(stage):
+    """The rotated near-degenerate pair: strong at resonance, weak on the mass line (1 kHz)."""
+    G = stage.frf([1000.0, 2700.0])
+    rel_1k = abs(G[0, 1, 0] / G[0, 0, 0])
+    rel_res = abs(G[1, 1, 0] / G[1, 0, 0])
+    assert 20 * np.log10(rel_1k) < -50 and 20 * np.log10(rel_res) > -25
 
 
 def test_y_gain_negative_x_positive(stage):
@@ -131,7 +152,7 @@ def _preset_text():
     ("damping = 0.0101", "damping = 1.5", r"modes\[0\]\.damping: must be in \(0, 1\); got 1\.5"),
     ("xx = -0.1831", "", r"feedthrough\.xx: missing field"),
     ("v_max = 100.0", "v_max = -5.0", r"axes\.x\.amplifier\.v_max: must exceed v_min"),
-    ("gain_to_x = 2.2651", 'gain_to_x = "big"', r"modes\[0\]\.gain_to_x: must be a number .*got 'big'"),
+    ("gain_xx = 2.2301", 'gain_xx = "big"', r"modes\[0\]\.gain_xx: must be a number .*got 'big'"),
 ])
 def test_loader_rejects_bad_fields_naming_the_key(old, new, match):
     text = _preset_text()

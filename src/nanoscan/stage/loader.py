@@ -76,11 +76,12 @@ SCHEMA = {
     },
     "mode": {
         "name": "string",
-        "input": ("x", "y"),
         "freq_hz": _spec_num(0, 1e7, lo_open=True),
         "damping": _spec_num(0, 1, lo_open=True, hi_open=True),
-        "gain_to_x": _spec_num(-1e4, 1e4),
-        "gain_to_y": _spec_num(-1e4, 1e4),
+        "gain_xx": _spec_num(-1e4, 1e4),
+        "gain_xy": _spec_num(-1e4, 1e4),
+        "gain_yx": _spec_num(-1e4, 1e4),
+        "gain_yy": _spec_num(-1e4, 1e4),
     },
     "feedthrough": {ab: _spec_num(-1e4, 1e4) for ab in ("xx", "xy", "yx", "yy")},
 }
@@ -188,16 +189,18 @@ def parse_stage(doc: dict, *, source: str = "") -> Stage:
     modes = []
     names = set()
     for i, m in enumerate(modes_doc):
-        mode = Mode(**_check_table(m, SCHEMA["mode"], f"modes[{i}]"))
+        t = _check_table(m, SCHEMA["mode"], f"modes[{i}]")
+        mode = Mode(name=t["name"], freq_hz=t["freq_hz"], damping=t["damping"],
+                    gain=((t["gain_xx"], t["gain_xy"]), (t["gain_yx"], t["gain_yy"])))
         if mode.name in names:
             raise ConfigError(f"modes[{i}].name: duplicate mode name {mode.name!r}")
         names.add(mode.name)
         if mode.freq_hz >= conv.sample_rate_hz * 4:
             raise ConfigError(f"modes[{i}].freq_hz: must be below 4 x sample_rate_hz = {conv.sample_rate_hz * 4:g}; got {mode.freq_hz:g}")
         modes.append(mode)
-    for ax in AXES:
-        if not any(m.input == ax for m in modes):
-            raise ConfigError(f"modes: no mode is excited by input {ax!r}; each axis needs at least one")
+    for b, ax in enumerate(AXES):
+        if not any(m.gain[0][b] != 0 or m.gain[1][b] != 0 for m in modes):
+            raise ConfigError(f"modes: no mode is excited by input {ax!r} (all gain_x{ax}, gain_y{ax} are 0); each input needs at least one")
     ft = _check_table(doc["feedthrough"], SCHEMA["feedthrough"], "feedthrough")
     D = ((ft["xx"], ft["xy"]), (ft["yx"], ft["yy"]))
     stage = Stage(name=doc["name"], description=doc["description"], converters=conv, axes=axes,
@@ -205,7 +208,7 @@ def parse_stage(doc: dict, *, source: str = "") -> Stage:
     dc = stage.dc_gain()
     for a, ax in enumerate(AXES):
         if abs(dc[a, a]) < 1e-9:
-            raise ConfigError(f"axis {ax}: the direct DC gain (sum of gain_to_{ax} of its modes + feedthrough.{ax}{ax}) is zero; the stage cannot be driven")
+            raise ConfigError(f"axis {ax}: the direct DC gain (sum of gain_{ax}{ax} of the modes + feedthrough.{ax}{ax}) is zero; the stage cannot be driven")
     return stage
 
 
@@ -263,9 +266,10 @@ def dumps(stage: Stage) -> str:
             for k in SCHEMA[sub]:
                 lines.append(f"{k} = {_fmt(getattr(obj, k))}")
     for m in stage.modes:
-        lines += ["", "[[modes]]"]
-        for k in SCHEMA["mode"]:
-            lines.append(f"{k} = {_fmt(getattr(m, k))}")
+        lines += ["", "[[modes]]", f"name = {_fmt(m.name)}", f"freq_hz = {_fmt(m.freq_hz)}",
+                  f"damping = {_fmt(m.damping)}"]
+        for ab, (a, b) in (("xx", (0, 0)), ("xy", (0, 1)), ("yx", (1, 0)), ("yy", (1, 1))):
+            lines.append(f"gain_{ab} = {_fmt(m.gain[a][b])}")
     lines += ["", "[feedthrough]"]
     for ab, (a, b) in (("xx", (0, 0)), ("xy", (0, 1)), ("yx", (1, 0)), ("yy", (1, 1))):
         lines.append(f"{ab} = {_fmt(stage.feedthrough[a][b])}")

@@ -94,18 +94,26 @@ class Axis:
 
 @dataclass(frozen=True)
 class Mode:
-    """A structural mode excited by input ``input`` and seen by both sensors."""
+    """A structural mode and its modal gains for every input -> output pair.
+
+    ``gain[a][b]`` [V/V] is the mode's contribution to G_ab = v_a / u_b at DC, i.e.
+    G_ab contains gain[a][b] * w^2 / (s^2 + 2 zeta w s + w^2). For a single mode shape
+    phi and actuator participation b, gain = phi b^T has rank one.
+    """
 
     name: str
-    input: str            # "x" or "y": the amplifier whose force excites this mode
     freq_hz: float
     damping: float
-    gain_to_x: float      # modal gain into v_x [V/V]
-    gain_to_y: float      # modal gain into v_y [V/V]
+    gain: tuple           # ((xx, xy), (yx, yy))
 
-    def gain_to(self, axis: str) -> float:
-        """Return the modal gain into output ``axis`` ('x' or 'y')."""
-        return self.gain_to_x if axis == "x" else self.gain_to_y
+    def gain_ab(self, a: int, b: int) -> float:
+        """Return the modal gain from input b to output a (0 = x, 1 = y)."""
+        return self.gain[a][b]
+
+    @property
+    def axis(self) -> str:
+        """The axis whose direct path this mode dominates ('x' or 'y')."""
+        return "x" if abs(self.gain[0][0]) >= abs(self.gain[1][1]) else "y"
 
 
 @dataclass(frozen=True)
@@ -132,7 +140,7 @@ class Converters:
 class ModalForm:
     """The stage's linear part in block-diagonal modal form, for the simulator.
 
-    Oscillator i (2 states, q = [position-like, velocity-like]) obeys
+    Oscillator i (one per mode and driving input; 2 states, q = [position-like, velocity-like]) obeys
     q'' + 2 zeta_i omega_i q' + omega_i^2 q = omega_i^2 w_b, with w_b the output of the
     amplifier low-pass of input b = input_index[i]; the pre-sensor signal of output a is
     m_a = sum_i gain[i, a] q_i + sum_b D[a, b] w_b. Output a is then filtered by the
@@ -224,8 +232,8 @@ class Stage:
         return self.axes[axis].sensor.gain_m_per_v
 
     def modes_of(self, axis: str) -> tuple:
-        """Return the modes excited by input ``axis``, by increasing frequency."""
-        return tuple(sorted((m for m in self.modes if m.input == axis), key=lambda m: m.freq_hz))
+        """Return the modes of ``axis`` (those dominating its direct path), by increasing frequency."""
+        return tuple(sorted((m for m in self.modes if m.axis == axis), key=lambda m: m.freq_hz))
 
     # -- linear model ------------------------------------------------------------
     def frf(self, freq_hz) -> np.ndarray:
@@ -243,9 +251,9 @@ class Stage:
             A = 1.0 if not np.isfinite(amp.lowpass_hz) else (2 * np.pi * amp.lowpass_hz) / (s + 2 * np.pi * amp.lowpass_hz)
             for a, ax_a in enumerate(AXES):
                 mech = np.full(f.size, self.feedthrough[a][b], dtype=complex)
-                for m in self.modes_of(ax_b):
+                for m in self.modes:
                     w = 2 * np.pi * m.freq_hz
-                    mech += m.gain_to(ax_a) * w**2 / (s**2 + 2 * m.damping * w * s + w**2)
+                    mech += m.gain[a][b] * w**2 / (s**2 + 2 * m.damping * w * s + w**2)
                 sen = self.axes[ax_a].sensor
                 S = butterworth_frf(sen.lowpass_hz, sen.lowpass_order, s) * np.exp(-s * sen.delay_s)
                 G[:, a, b] = S * mech * A
@@ -257,11 +265,13 @@ class Stage:
 
     def modal(self) -> ModalForm:
         """Return the block-diagonal modal form used by the simulator."""
-        modes = [m for ax in AXES for m in self.modes_of(ax)]
-        omega = np.array([2 * np.pi * m.freq_hz for m in modes])
-        zeta = np.array([m.damping for m in modes])
-        idx = np.array([AXES.index(m.input) for m in modes], dtype=np.int64)
-        gain = np.array([[m.gain_to_x, m.gain_to_y] for m in modes]).reshape(-1, 2)
+        # One oscillator per (mode, input) with a nonzero column of modal gains, inputs x first.
+        osc = [(m, b) for b in range(2) for m in sorted(self.modes, key=lambda m: m.freq_hz)
+               if m.gain[0][b] != 0.0 or m.gain[1][b] != 0.0]
+        omega = np.array([2 * np.pi * m.freq_hz for m, _ in osc])
+        zeta = np.array([m.damping for m, _ in osc])
+        idx = np.array([b for _, b in osc], dtype=np.int64)
+        gain = np.array([[m.gain[0][b], m.gain[1][b]] for m, b in osc]).reshape(-1, 2)
         amp_omega = np.array([2 * np.pi * self.axes[a].amplifier.lowpass_hz for a in AXES])
         sensor_ss = tuple(butterworth_ss(self.axes[a].sensor.lowpass_hz, self.axes[a].sensor.lowpass_order) for a in AXES)
         delay = np.array([self.axes[a].sensor.delay_s for a in AXES])
