@@ -190,7 +190,7 @@ def coupling_figures(T, Gf, f, f1_by_input):
 
 def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
                  integrator_route: str = "shift", fs: float | None = None, delay_samples: int | None = None,
-                 controller_order: int | None = None, mimo_order: int = 12, frf=None) -> DesignResult:
+                 controller_order: int | None = None, mimo_order: int = 16, frf=None) -> DesignResult:
     """Return the verified ``DesignResult`` of both axes.
 
     Parameters
@@ -312,8 +312,30 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
                 rule_tables[ax] = {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
                                    "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
                 W[ax] = W[ax].with_wu(w_ax)
-        md = hinf_mimo(model if true2 is None or model is not true2 else true2, W["x"], W["y"], order=mimo_order,
-                       fs=fs, delay_samples=delay_samples)
+        # W_u of the 2x2 design: the per-axis rule's (or the one given); when the rule chose it, raised
+        # by quarter decades until the 2x2 digital loop on every verification plant is stable with
+        # loop-at-a-time margins >= 6 dB / 30 deg (the SISO rule's floors).
+        plants2 = [G2 for G2 in (model if model is not true2 else None, true2) if G2 is not None]
+        steps = [0.0] if wu is not None else [0.25 * k for k in range(9)]
+        md, tried = None, []
+        for st_ in steps:
+            Wm = {ax: W[ax].with_wu(W[ax].w_u * 10 ** st_) for ax in AXES}
+            cand = hinf_mimo(model, Wm["x"], Wm["y"], order=mimo_order, fs=fs, delay_samples=delay_samples)
+            ok = True
+            for G2 in plants2:
+                figs2, _, _ = mimo_figures(G2, cand.controller_d, fs, delay_samples, f)
+                lat = figs2["loop_at_a_time"]
+                ok &= figs2["stable"] and all(lat[a]["gain_margin_db"] >= 6.0 and lat[a]["phase_margin_deg"] >= 30.0
+                                              for a in AXES)
+            tried.append({"w_u": {ax: Wm[ax].w_u for ax in AXES}, "passes": bool(ok)})
+            if ok or wu is not None:
+                md = cand
+                W = Wm
+                break
+        if md is None:
+            raise DesignError(f"hinf-mimo: no W_u up to {10 ** steps[-1]:g} x the per-axis rule's gives a stable 2x2 "
+                              f"digital loop with 6 dB / 30 deg loop-at-a-time margins")
+        rule_tables["xy"] = {"tried": tried}
         designs["xy"] = md
         K2d = md.controller_d
         ctrl_parts = {"xy": md.controller_d}
