@@ -122,3 +122,21 @@ def test_mimo_controller_figures(tmp_path):
     res = design_stage("yong2009", method="hinf-mimo", wu=3e-4)
     for fn in ("plot_controllers", "plot_closed_loop"):
         assert getattr(plots, fn)(res, tmp_path / f"{fn}.png").exists()
+
+
+def test_auto_bandpass_on_the_stage_resembles_the_papers_eq4():
+    # Eq. (4) was tuned by hand on the measured G_xy; the rule reads the same FRF: main peak on the
+    # first mode, the lifting section's zero between modes 1 and 2, its pole between modes 2 and 3.
+    from nanoscan.stage import load as load_stage
+
+    st = load_stage("yong2009")
+    f = np.logspace(2, np.log10(18e3), 6000)
+    G = st.frf(f)
+    W = auto_bandpass(f, G[:, 0, 1] / abs(G[0, 1, 1]))
+    z = np.sort(np.abs(W.zeros()))
+    p = np.sort(np.abs(W.poles()))
+    ref_p = np.sort(np.abs(ct.ss(paper.w_bpx()).poles()))
+    ref_z = np.sort(np.abs(ct.ss(paper.w_bpx()).zeros()))
+    assert p[0] / (2 * np.pi) == pytest.approx(ref_p[0] / (2 * np.pi), rel=0.03)      # 2.7 kHz
+    assert p[-1] == pytest.approx(ref_p[-1], rel=0.15)                                 # 7 kHz
+    assert z[-1] == pytest.approx(ref_z[-1], rel=0.15)                                 # 3.75 kHz

@@ -84,13 +84,20 @@ def paper_weights(axis: str = "x", w_u: float = DEFAULT_WU) -> Weights:
     return Weights(w_p=paper.w_p(), w_bp=w_bp, w_u=w_u, name="paper")
 
 
-def auto_bandpass(freq_hz, coupling, *, n_peaks: int = 2, zeta: float | None = None, fmax_hz: float | None = None):
-    """Return a band-pass weight (``StateSpace``) whose peaks sit on the coupling resonances of an FRF.
+def auto_bandpass(freq_hz, coupling, *, n_peaks: int = 3, zeta: float | None = None, fmax_hz: float | None = None):
+    """Return a band-pass weight (``StateSpace``) placed on the coupling resonances of an FRF (Fig. 12).
 
-    The Fig. 12 construction: a differentiating 2nd-order band-pass k s / (s^2 + 2 z1 w1 s + w1^2) at
-    the largest coupling peak, times (s^2 + 2 zn wn s + wn^2)/(s^2 + 2 zd wd s + wd^2) sections for each
-    further peak (a lead-lag lifting the weight over that peak), the gain set so the weight touches the
-    coupling magnitude at the first peak. ``coupling`` is the complex off-diagonal FRF at ``freq_hz``.
+    The construction of Eq. (4)/(5), read off the FRF instead of by hand:
+
+    * k s / (s^2 + 2 z1 w1 s + w1^2) on the largest coupling peak w1, with z1 = 2.5x the peak's
+      half-power damping (Eq. 4: 0.025 on a mode of damping 0.010);
+    * when further peaks w2 < w3 exist, (s^2 + 2 0.045 wa s + wa^2)/(s^2 + 2 0.1 wb s + wb^2) with
+      wa = sqrt(w1 w2) (the valley between the first two modes) and wb = sqrt(w2 w3) (or 1.15 w2
+      with only two peaks): it lifts the weight over the higher modes (Eq. 4: 3.75 and 7.0 kHz for
+      modes at 2.7, 6.0 and 7.6 kHz; this rule gives 4.0 and 6.8 kHz);
+    * k such that the weight touches the coupling magnitude at w1.
+
+    ``coupling`` is the complex off-diagonal FRF at ``freq_hz`` (any normalization).
     """
     import control as ct
     from scipy.signal import find_peaks
@@ -105,25 +112,26 @@ def auto_bandpass(freq_hz, coupling, *, n_peaks: int = 2, zeta: float | None = N
     pk, _ = find_peaks(20 * np.log10(np.maximum(mag, 1e-300)), prominence=3.0)
     if pk.size == 0:
         raise ValueError("no coupling resonance found in the FRF (no peak with 3 dB prominence)")
-    pk = pk[np.argsort(-mag[pk])][:n_peaks]
-    pk = np.sort(pk)
-    fp = f[pk]
-    # Half-power width of the first peak gives its damping; the weight is 2.5x wider (as Eq. 4/5 are).
-    i0 = pk[0]
-    half = mag[i0] / np.sqrt(2)
-    lo = i0
+    main = pk[np.argmax(mag[pk])]
+    higher = np.sort(pk[f[pk] > f[main] * 1.2])
+    higher = higher[np.argsort(-mag[higher])][: max(0, n_peaks - 1)] if higher.size else higher
+    higher = np.sort(higher)
+    # Half-power width of the main peak gives its damping.
+    half = mag[main] / np.sqrt(2)
+    lo = main
     while lo > 0 and mag[lo] > half:
         lo -= 1
-    hi = i0
+    hi = main
     while hi < f.size - 1 and mag[hi] > half:
         hi += 1
-    z_meas = max((f[hi] - f[lo]) / (2 * fp[0]), 1e-3)
+    z_meas = max((f[hi] - f[lo]) / (2 * f[main]), 1e-3)
     z1 = zeta if zeta is not None else min(0.5, 2.5 * z_meas)
-    w1 = 2 * np.pi * fp[0]
+    w1 = 2 * np.pi * f[main]
     W = ct.tf([1.0, 0.0], [1.0, 2 * z1 * w1, w1 * w1])
-    for fk in fp[1:]:
-        wn = 2 * np.pi * fk
-        W = W * ct.tf([1.0, 2 * 0.045 * wn, wn * wn], [1.0, 2 * 0.1 * 1.6 * wn, (1.6 * wn) ** 2])
-    # Gain: touch the coupling magnitude at the first peak (Fig. 12).
-    k = mag[i0] / float(np.abs(ct.evalfr(W, 1j * w1)))
+    if higher.size:
+        w2 = 2 * np.pi * f[higher[0]]
+        wa = np.sqrt(w1 * w2)
+        wb = np.sqrt(w2 * 2 * np.pi * f[higher[1]]) if higher.size > 1 else 1.15 * w2
+        W = W * ct.tf([1.0, 2 * 0.045 * wa, wa * wa], [1.0, 2 * 0.1 * wb, wb * wb])
+    k = mag[main] / float(np.abs(ct.evalfr(W, 1j * w1)))
     return ct.ss(W * k)
