@@ -81,3 +81,11 @@ def test_matches_slycot_ab13dd_when_installed():
         n = A.shape[0]
         ref = slycot.ab13dd("C", "I", "N", "D", n, 2, 2, A, np.eye(n), B, C, D)[0]
         assert hinf_norm(sys)[0] == pytest.approx(ref, rel=1e-6)
+
+
+def test_discrete_pole_near_nyquist_is_handled():
+    # z = -0.999: a lightly damped Nyquist-frequency mode; the norm is 1/(1 - 0.999) at theta = pi.
+    sys = ct.ss([[-0.999]], [[1.0]], [[1.0]], [[0.0]], 1e-3)
+    norm, w = hinf_norm(sys)
+    assert norm == pytest.approx(1000.0, rel=1e-6)
+    assert w == pytest.approx(np.pi / 1e-3, rel=1e-6)

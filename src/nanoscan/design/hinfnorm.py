@@ -141,7 +141,12 @@ def hinf_norm(sys, *, rtol: float = 1e-7):
     if not _is_stable(A, dt):
         return float("inf"), float("nan")
     if dt:
-        Ac, Bc, Cc, Dc = _d2c_bilinear(A, B, C, D)
+        try:
+            Ac, Bc, Cc, Dc = _d2c_bilinear(A, B, C, D)
+        except np.linalg.LinAlgError:
+            # A stable pole at z = -1 exactly cannot occur (|z| < 1 checked); near it the map is
+            # ill conditioned: fall back to the refined sweep.
+            return sweep_norm(sys)
         g, w = _bs_scaled(Ac, Bc, Cc, Dc, rtol)
         theta = np.pi if not np.isfinite(w) else 2.0 * np.arctan(w)
         return g, float(theta / dt)
