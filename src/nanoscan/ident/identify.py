@@ -133,8 +133,10 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
         Model order (number of states). ``"auto"``: n_sv = the number of singular values
         above the noise floor (:func:`nanoscan.ident.subspace.signal_order`); then, with
         ``refine``, the orders n_sv, n_sv + 2, ..., n_sv + 8 are refined briefly (10 LM
-        iterations) and the smallest whose relative error ||G_hat - G|| / ||G|| is within 10 %
-        (+1e-9) of the best of them is kept and refined fully.
+        iterations) and the smallest whose relative error ||G_hat - G|| / ||G|| is, in every
+        channel, within 10 % (+1e-9) of that channel's best over the candidates is kept (if
+        none is, the one with the smallest worst-channel ratio) and refined fully.
+        ``order_errors`` holds, per candidate, that worst-channel ratio.
     fmin, fmax : float, optional
         Fit band [Hz]; default: all points.
     weight : {"none", "coherence"}
@@ -211,9 +213,14 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
             sfn = fits[n]
             rr = _refine(sfn.model, s, G, W, max_iter=10)
             trials[n] = (sfn, rr)
-            order_errors[n] = float(np.linalg.norm(rr.model.frf(s) - G) / np.linalg.norm(G))
-        best = min(order_errors[n] for n in cands)
-        n_pick = min(n for n in cands if order_errors[n] <= 1.1 * best + 1e-9)
+            order_errors[n] = (np.linalg.norm(rr.model.frf(s) - G, axis=0) / np.linalg.norm(G, axis=0)).ravel()
+        # Every channel within 10 % (+1e-9) of its best error over the candidates; if no
+        # candidate is, the one whose worst channel is closest to its best.
+        best = np.min([order_errors[n] for n in cands], axis=0)
+        ok = [n for n in cands if np.all(order_errors[n] <= 1.1 * best + 1e-9)]
+        for n in cands:
+            order_errors[n] = float(np.max((order_errors[n] + 1e-9) / (best + 1e-9)))
+        n_pick = min(ok) if ok else min(cands, key=lambda n: order_errors[n])
         sf, rr0 = trials[n_pick]
         sf.order_errors = order_errors
         warnings += sf.warnings

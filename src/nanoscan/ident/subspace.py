@@ -16,8 +16,9 @@ stacked so that the realization comes out real):
 2. Real stacking: Y_r = [Re Y, Im Y], U_r = [Re U, Im U].
 3. QR (an LQ factorization) of [U_r; Y_r] = L Q^T; L_22 spans Y_r projected onto the
    orthogonal complement of the row space of U_r.
-4. SVD L_22 = U_s S V^T: the singular values S (printed, plotted) reveal the order n;
-   O_q is estimated by the first n columns of U_s.
+4. SVD of M^-1 L_22 = U_s S V^T, with M M^T the covariance of the noise in the rows of Y_r
+   (block Toeplitz; from the weights W = 1/sigma, uniform if none): the singular values S
+   (printed, plotted) reveal the order n; O_q is estimated by the first n columns of M U_s.
 5. C_d = first block row of O_q; A_d from the shift invariance O_up A_d = O_down
    (least squares).
 6. Back to continuous time: A = (A_d - I)(A_d + I)^-1, C = C_d (A_d + I)^-1 (units of w0;
@@ -60,8 +61,34 @@ def min_points(block_rows: int, m: int = 2, p: int = 2) -> int:
     return int(np.ceil(block_rows * (m + p) / (2 * m)))
 
 
-def _lq_singular(z, G, wcol, q):
-    """Return (Us, sv) of the projected data matrix (steps 1-4)."""
+def noise_weight(z, wcol, sig2, q, p):
+    """Return the lower Cholesky factor M of the noise covariance of the rows of [Re Y, Im Y].
+
+    The noise e_kj on column j of G_k (covariance diag(sig2[k, :, j])) enters column (k, j) of Y
+    as W_q(z_k) (x) e_kj, W_q(z) = [1, z, ..., z^(q-1)]^T; summed over the real-stacked columns
+    (scaled by wcol) its covariance is K = sum_kj wcol_kj^2 Re[W_q W_q^H (x) diag(sig2_kj)],
+    block Toeplitz since |z_k| = 1: K[(i, a), (i', a)] = sum_k Re(z_k^(i - i')) s_ka.
+    """
+    s_ka = np.einsum("kj,kaj->ka", wcol**2, sig2)                 # (K, p)
+    d = np.arange(-(q - 1), q)
+    c = np.real(z[None, :] ** d[:, None]) @ s_ka                  # (2q - 1, p)
+    i = np.arange(q)
+    Kc = np.zeros((q, p, q, p))
+    lag = i[:, None] - i[None, :] + q - 1                         # (q, q)
+    for a in range(p):
+        Kc[:, a, :, a] = c[lag, a]
+    Kc = Kc.reshape(q * p, q * p)
+    return np.linalg.cholesky(Kc / np.max(np.diag(Kc)))
+
+
+def _lq_singular(z, G, wcol, q, sig2=None):
+    """Return (basis, sv): the weighted left singular basis M U_s of L22 and its singular values.
+
+    Steps 1-4. The SVD is taken of M^-1 L22 with M M^T the noise covariance of the rows
+    (:func:`noise_weight`, McKelvey et al.'s weighting that makes the estimate consistent
+    under frequency-dependent noise); the observability basis is M U_s. Falls back to M = I
+    when the covariance is not positive definite (too few distinct points).
+    """
     K, p, m = G.shape
     # Powers z^0..z^(q-1): (q, K)
     zp = z[None, :] ** np.arange(q)[:, None]
@@ -73,12 +100,23 @@ def _lq_singular(z, G, wcol, q):
     Uc = Uc.reshape(q * m, K * m)
     H = np.concatenate([np.concatenate([Uc.real, Uc.imag], axis=1),
                         np.concatenate([Y.real, Y.imag], axis=1)], axis=0)
-    # Scale the U rows and Y rows to comparable norms (does not change the projection).
     R = np.linalg.qr(H.T, mode="r")
     L = R.T
     L22 = L[q * m:, q * m:]
-    Us, sv, _ = np.linalg.svd(L22)
-    return Us, sv
+    if sig2 is None:
+        sig2 = np.ones(G.shape)
+    try:
+        M = noise_weight(z, wcol, sig2, q, p)
+    except np.linalg.LinAlgError:
+        M = np.eye(q * p)
+    Us, sv, _ = np.linalg.svd(np.linalg.solve(M, L22))
+    return M @ Us, sv
+
+
+def _sig2(W):
+    """Return the noise variances 1/W^2 implied by the least-squares weights (zeros floored)."""
+    W = np.maximum(W, 1e-12 * np.max(W))
+    return 1.0 / W**2
 
 
 def _realize(Us, n, p):
@@ -101,7 +139,7 @@ def _model_from_ac(A, C, s, G, W, w0):
 
 
 def order_threshold(sv: np.ndarray) -> float:
-    """Return the singular-value threshold of the "auto" rule: max(3 floor, 1e-10 sigma_1).
+    """Return the singular-value threshold of the "auto" rule: max(3 floor, 1e-8 sigma_1).
 
     floor = median of the second quarter of the singular values (indices len/4 .. len/2):
     past the signal, before the tail that falls off when the frequency points cover only an
@@ -109,7 +147,8 @@ def order_threshold(sv: np.ndarray) -> float:
     """
     sv = np.asarray(sv, dtype=float)
     lo, hi = sv.size // 4, max(sv.size // 2, sv.size // 4 + 1)
-    return max(3.0 * float(np.median(sv[lo:hi])), 1e-10 * float(sv[0]))
+    # 1e-8: the round-off level of the noise-weighted SVD (cond(M) eps) on noise-free data.
+    return max(3.0 * float(np.median(sv[lo:hi])), 1e-8 * float(sv[0]))
 
 
 def signal_order(sv: np.ndarray, max_order: int) -> int:
@@ -144,7 +183,7 @@ def subspace_fits(omega, G, orders, *, W=None, w0=None, block_rows):
     z = (1 + s) / (1 - s)
     wcol = np.sqrt(np.mean(W**2, axis=1))
     wcol = wcol / np.max(wcol)
-    Us, sv = _lq_singular(z, G, wcol, block_rows)
+    Us, sv = _lq_singular(z, G, wcol, block_rows, _sig2(W))
     out = {}
     for n in orders:
         A, C = _realize(Us, n, p)
@@ -179,7 +218,7 @@ def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order
         if max_order is None:
             max_order = 32
         q = block_rows or (max_order + 1)
-        Us, sv = _lq_singular(z, G, wcol, q)
+        Us, sv = _lq_singular(z, G, wcol, q, _sig2(W))
         n = signal_order(sv, max_order)
         A, C = _realize(Us, n, p)
         mdl, nref = _model_from_ac(A, C, s, G, W, w0)
@@ -187,7 +226,7 @@ def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order
     else:
         n = int(order)
         q = block_rows or default_block_rows(n)
-        Us, sv = _lq_singular(z, G, wcol, q)
+        Us, sv = _lq_singular(z, G, wcol, q, _sig2(W))
         A, C = _realize(Us, n, p)
         mdl, nref = _model_from_ac(A, C, s, G, W, w0)
         fit = SubspaceFit(mdl, sv, n, q, w0, nref, {n: weighted_error(mdl, s, G, W)})
