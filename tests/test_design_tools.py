@@ -140,3 +140,16 @@ def test_auto_bandpass_on_the_stage_resembles_the_papers_eq4():
     assert p[0] / (2 * np.pi) == pytest.approx(ref_p[0] / (2 * np.pi), rel=0.03)      # 2.7 kHz
     assert p[-1] == pytest.approx(ref_p[-1], rel=0.15)                                 # 7 kHz
     assert z[-1] == pytest.approx(ref_z[-1], rel=0.15)                                 # 3.75 kHz
+
+
+def test_frf_evaluation_matches_the_stages_closed_form():
+    # stage.linear() is nearly defective (near-degenerate mode pair) and badly scaled; the evaluator
+    # must still reproduce the exact FRF (Pade-6 sensor delay: exact to 1e-9 below 3 kHz).
+    from nanoscan.design.verification import FrfEvaluator
+    from nanoscan.stage import load as load_stage
+
+    st = load_stage("yong2009")
+    f = np.logspace(0, np.log10(3000), 400)
+    got = FrfEvaluator(st.linear())(f)
+    ref = st.frf(f)
+    assert np.max(np.abs(got - ref)) < 1e-6 * np.max(np.abs(ref))

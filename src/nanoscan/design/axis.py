@@ -198,9 +198,12 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     pre = f1 if np.isfinite(f1) and f1 < fs / 2 else None
     Kd = discretize(K, fs, method=discretization, prewarp_hz=pre if discretization == "tustin" else None)
     loops = [dict(G=G, K=Kd, fs=fs, delay_samples=delay_samples, name="design model, digital", first_resonance_hz=f1)]
+    from nanoscan.design.verification import DigitalPlant
+
     for name, Gm in (verify_models or {}).items():
-        loops.append(dict(G=check_siso_model(Gm, f"verify_models[{name!r}]"), K=Kd, fs=fs,
-                          delay_samples=delay_samples, name=name, first_resonance_hz=f1))
+        if not isinstance(Gm, DigitalPlant):
+            Gm = check_siso_model(Gm, f"verify_models[{name!r}]")
+        loops.append(dict(G=Gm, K=Kd, fs=fs, delay_samples=delay_samples, name=name, first_resonance_hz=f1))
     fastest_hz = float(np.max(np.abs(K.poles())) / (2 * np.pi)) if K.nstates else 0.0
     try:
         ver = verify(gp.P, Kh, syn.gamma, nmeas=gp.nmeas, ncon=gp.ncon, gamma_lower=syn.gamma_infeasible,
@@ -268,14 +271,17 @@ def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
 
     Gp = G                           # a DigitalPlant prepared by choose_wu
 
-    def ks_fn(f):
-        from nanoscan.design.verification import loop_frf
+    from nanoscan.design.verification import FrfEvaluator
 
-        Gf, Kf = loop_frf(Gp.G, Kd, np.asarray(f, dtype=float), fs=fs, delay_samples=delay_samples)
-        return Kf[:, 0, 0] / (1.0 + Gf[:, 0, 0] * Kf[:, 0, 0])
+    Ke = FrfEvaluator(Kd)
+
+    def ks_fn(f):
+        g = Gp.eval(f)[:, 0, 0]
+        k = Ke(f)[:, 0, 0]
+        return k / (1.0 + g * k)
 
     f = Gp.f
-    Kf = frf(Kd, f)[:, 0, 0]
+    Kf = Ke(f)[:, 0, 0]
     ks = np.abs(Kf / (1.0 + Gp.Gf[:, 0, 0] * Kf))
     del grid_hz
     amp = rule.scan_range_m / rule.sensor_gain_m_per_v / 2
@@ -314,7 +320,8 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
     G = check_siso_model(model)
     # Discretize every verification plant once; each candidate only adds its controller.
     Gp = DigitalPlant(G, fs, delay_samples)
-    extra_p = {k: DigitalPlant(check_siso_model(v, k), fs, delay_samples) for k, v in (extra_models or {}).items()}
+    extra_p = {k: v if isinstance(v, DigitalPlant) else DigitalPlant(check_siso_model(v, k), fs, delay_samples)
+               for k, v in (extra_models or {}).items()}
     grid = list(rule.grid)
     table = {}
 

@@ -266,12 +266,16 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
             coup = H[:, i, other] / abs(H[0, other, other])
             W[ax] = Weights(w_p=paper.w_p(), w_bp=auto_bandpass(fa, coup, fmax_hz=0.45 * fs),
                             w_u=wu if wu is not None else 1e-3, name="auto")
+    from nanoscan.design.verification import DigitalPlant
+
+    # Every verification plant discretized (ZOH + delay) and its FRF computed once, reused by the
+    # W_u rule, the designs and the baselines.
     verify_models = {ax: {} for ax in AXES}
     for i, ax in enumerate(AXES):
         if model is not true2:
-            verify_models[ax]["high-order model"] = siso_of(model, i, i)
+            verify_models[ax]["high-order model"] = DigitalPlant(siso_of(model, i, i), fs, delay_samples, f)
         if true2 is not None:
-            verify_models[ax]["true stage"] = siso_of(true2, i, i)
+            verify_models[ax]["true stage"] = DigitalPlant(siso_of(true2, i, i), fs, delay_samples, f)
     rule_tables = {}
     designs, records = {}, {}
     if method in ("hinf", "pi", "notch-pi"):

@@ -71,38 +71,106 @@ class Verification:
                 "loops": {k: v.to_dict() for k, v in self.loops.items()}}
 
 
-def frf(sys, f_hz):
-    """Return the complex frequency response of ``sys`` at ``f_hz``: shape (n, ny, nu)."""
-    import control as ct
+class FrfEvaluator:
+    """Frequency response of one LTI model, prepared once (eigendecomposition) for many evaluations.
 
-    if not isinstance(sys, ct.StateSpace):
-        sys = ct.ss(sys)
-    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
-    w = 2 * np.pi * np.asarray(f_hz, dtype=float)
-    s = np.exp(1j * w * float(sys.dt)) if sys.dt else 1j * w
-    n = A.shape[0] if A.size else 0
-    if n == 0:
-        return np.broadcast_to(D.astype(complex), (w.size,) + D.shape).copy()
-    # Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned; dense
-    # solves otherwise (defective or nearly defective A).
-    lam, V = np.linalg.eig(A)
-    if np.linalg.cond(V) < 1e8:
-        CV = C @ V
-        VB = np.linalg.solve(V, B.astype(complex))
-        R = 1.0 / (s[:, None] - lam[None, :])
-        out = np.empty((w.size,) + D.shape, dtype=complex)
-        for i in range(D.shape[0]):
-            for j in range(D.shape[1]):
-                out[:, i, j] = R @ (CV[i] * VB[:, j]) + D[i, j]
-        if np.all(np.isfinite(out)):
+    Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8);
+    otherwise (defective or nearly defective A) batched dense LU solves of (sI - A) X = B for up to
+    24 states -- no similarity transform, so the LFT's low-frequency cancellations stay accurate --
+    and, above, a Hessenberg solve (O(n^2) per frequency) after balancing.
+    """
+
+    def __init__(self, sys, *, allow_hessenberg: bool = True):
+        import control as ct
+
+        if not isinstance(sys, ct.StateSpace):
+            sys = ct.ss(sys)
+        self.A, self.B, self.C, self.D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
+        self.dt = float(sys.dt) if sys.dt else 0.0
+        self.n = self.A.shape[0] if self.A.size else 0
+        self.modal = None
+        self.hess = None
+        if self.n:
+            lam, V = np.linalg.eig(self.A)
+            if np.linalg.cond(V) < 1e8:
+                self.modal = (lam, self.C @ V, np.linalg.solve(V, self.B.astype(complex)))
+            elif self.n > 24 and allow_hessenberg:
+                import scipy.linalg as sla
+
+                # Balance first (diagonal similarity in powers of 2): an orthogonal Hessenberg
+                # reduction of a badly scaled A (entries 1e-2 .. 1e13) loses the small entries.
+                Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
+                H, Q = sla.hessenberg(Ab, calc_q=True)
+                self.hess = (H, Q.T @ (self.B / sc[:, None]), (self.C * sc[None, :]) @ Q)
+
+    def __call__(self, f_hz):
+        """Return the response at ``f_hz`` [Hz]: shape (n, ny, nu)."""
+        w = 2 * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float))
+        s = np.exp(1j * w * self.dt) if self.dt else 1j * w
+        D = self.D
+        if self.n == 0:
+            return np.broadcast_to(D.astype(complex), (w.size,) + D.shape).copy()
+        if self.modal is not None:
+            lam, CV, VB = self.modal
+            R = 1.0 / (s[:, None] - lam[None, :])
+            out = np.empty((w.size,) + D.shape, dtype=complex)
+            for i in range(D.shape[0]):
+                for j in range(D.shape[1]):
+                    out[:, i, j] = R @ (CV[i] * VB[:, j]) + D[i, j]
+            if np.all(np.isfinite(out)):
+                return out
+        if self.hess is not None:
+            H, QB, CQ = self.hess
+            out = np.empty((w.size,) + D.shape, dtype=complex)
+            for i0 in range(0, w.size, 512):   # chunks keep the work arrays small
+                sl = slice(i0, i0 + 512)
+                X = _hessenberg_solve(H, QB, s[sl])
+                out[sl] = CQ[None] @ X + D[None]
             return out
-    out = np.empty((w.size,) + D.shape, dtype=complex)
-    for i0 in range(0, w.size, 256):       # chunks keep the batched solve's memory small
-        sl = slice(i0, i0 + 256)
-        M = s[sl, None, None] * np.eye(n)[None] - A[None]
-        X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (M.shape[0],) + B.shape))
-        out[sl] = C[None] @ X + D[None]
-    return out
+        A, B, C, n = self.A, self.B, self.C, self.n
+        out = np.empty((w.size,) + D.shape, dtype=complex)
+        for i0 in range(0, w.size, 256):       # chunks keep the batched solve's memory small
+            sl = slice(i0, i0 + 256)
+            M = s[sl, None, None] * np.eye(n)[None] - A[None]
+            X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (M.shape[0],) + B.shape))
+            out[sl] = C[None] @ X + D[None]
+        return out
+
+
+def _hessenberg_solve(H, b, s):
+    """Return X[f] = (s_f I - H)^-1 b for an upper Hessenberg H, vectorized over the points s (O(n^2) each).
+
+    Gaussian elimination of the single subdiagonal with partial pivoting between rows k and k+1
+    (chosen per frequency), then back substitution.
+    """
+    n = H.shape[0]
+    F = s.size
+    M = np.broadcast_to(-H.astype(complex), (F, n, n)).copy()
+    idx = np.arange(n)
+    M[:, idx, idx] += s[:, None]
+    R = np.broadcast_to(b.astype(complex), (F,) + b.shape).copy()
+    for k in range(n - 1):
+        swap = np.abs(M[:, k + 1, k]) > np.abs(M[:, k, k])
+        if np.any(swap):
+            rk, rk1 = M[swap, k, k:].copy(), M[swap, k + 1, k:].copy()
+            M[swap, k, k:], M[swap, k + 1, k:] = rk1, rk
+            bk, bk1 = R[swap, k].copy(), R[swap, k + 1].copy()
+            R[swap, k], R[swap, k + 1] = bk1, bk
+        piv = M[:, k, k]
+        piv = np.where(piv == 0, 1e-300, piv)
+        lk = M[:, k + 1, k] / piv
+        M[:, k + 1, k:] -= lk[:, None] * M[:, k, k:]
+        R[:, k + 1] -= lk[:, None] * R[:, k]
+    X = np.empty_like(R)
+    for k in range(n - 1, -1, -1):
+        acc = R[:, k] - np.einsum("fj,fjm->fm", M[:, k, k + 1:], X[:, k + 1:]) if k < n - 1 else R[:, k]
+        X[:, k] = acc / M[:, k, k][:, None]
+    return X
+
+
+def frf(sys, f_hz):
+    """Return the complex frequency response of ``sys`` at ``f_hz`` [Hz]: shape (n, ny, nu)."""
+    return FrfEvaluator(sys)(f_hz)
 
 
 def _first_crossing(f, mag_db, level, rising):
@@ -213,8 +281,13 @@ class DigitalPlant:
         self.fs, self.delay_samples = fs, int(delay_samples)
         self.f = np.asarray(f_hz if f_hz is not None else grid_hz(fs), dtype=float)
         self.Gd = digital_plant(self.G, fs, delay_samples)
-        Gz = ct.c2d(self.G, 1.0 / fs, method="zoh")
-        self.Gf = frf(Gz, self.f) * np.exp(-2j * np.pi * self.f * delay_samples / fs)[:, None, None]
+        self._Gz = FrfEvaluator(ct.c2d(self.G, 1.0 / fs, method="zoh"))
+        self.Gf = self.eval(self.f)
+
+    def eval(self, f_hz):
+        """Return the plant's digital FRF (ZOH, times the computation delay) at ``f_hz``."""
+        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        return self._Gz(f) * np.exp(-2j * np.pi * f * self.delay_samples / self.fs)[:, None, None]
 
 
 def siso_loop(G, K, *, fs=None, delay_samples: int = 0, name: str = "loop", first_resonance_hz=None,
@@ -243,9 +316,9 @@ def siso_loop(G, K, *, fs=None, delay_samples: int = 0, name: str = "loop", firs
         f, Gfv = f0, Gf0[:, 0, 0]
         Kfv = frf(K, f)[:, 0, 0]
         if first_resonance_hz and np.isfinite(first_resonance_hz):
-            Gr, Kr = loop_frf(G.G, K, [first_resonance_hz], fs=fs, delay_samples=delay_samples)
             f = np.append(f, first_resonance_hz)
-            Gfv, Kfv = np.append(Gfv, Gr[0, 0, 0]), np.append(Kfv, Kr[0, 0, 0])
+            Gfv = np.append(Gfv, G.eval([first_resonance_hz])[0, 0, 0])
+            Kfv = np.append(Kfv, frf(K, [first_resonance_hz])[0, 0, 0])
     else:
         f = f_hz if f_hz is not None else grid_hz(fs, f_hi=None if fs else 1e5)
         if first_resonance_hz and np.isfinite(first_resonance_hz):
@@ -295,10 +368,14 @@ def lft_sweep_norm(P, K, nmeas: int = 1, ncon: int = 1, *, n_grid: int = 3000, r
     nw = P.ninputs - ncon
     dt = P.dt or 0
 
+    # Dense LU for P when it is not diagonalizable: the LFT cancels P11 against P12 P22^-1 P21 at low
+    # frequency, and an orthogonal (Hessenberg) reduction's rounding would be amplified by it.
+    Pe, Ke = FrfEvaluator(P, allow_hessenberg=False), FrfEvaluator(K, allow_hessenberg=False)
+
     def sig(f_hz):
         f_hz = np.atleast_1d(np.asarray(f_hz, dtype=float))
-        Pf = frf(P, f_hz)
-        Kf = frf(K, f_hz)
+        Pf = Pe(f_hz)
+        Kf = Ke(f_hz)
         P11, P12, P21, P22 = Pf[:, :nz, :nw], Pf[:, :nz, nw:], Pf[:, nz:, :nw], Pf[:, nz:, nw:]
         M = np.eye(ncon)[None] - Kf @ P22
         T = P11 + P12 @ np.linalg.solve(M, Kf @ P21)
