@@ -130,7 +130,7 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
               fs: float = 40e3, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005, eps: float | None = None,
               w_di: float = DEFAULT_W_DI, pade_order: int = 2, zoh_in_design: bool = True,
               discretization: str = "tustin", verify_models: dict | None = None,
-              rtol: float = 0.01) -> HinfDesign:
+              rtol: float = 0.01, synthesis: SynthesisResult | None = None) -> HinfDesign:
     """Return the verified ``HinfDesign`` of one axis on the SISO design model ``model``.
 
     Parameters
@@ -162,6 +162,9 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
         stage's true linear model) the discrete loop must also be stable on.
     rtol : float
         Tolerance of the achieved-norm check.
+    synthesis : SynthesisResult, optional
+        A synthesis already run on exactly this generalized plant (``choose_wu`` keeps them);
+        the verification is run all the same.
 
     Raises
     ------
@@ -189,7 +192,8 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     if eps is None:
         eps = default_eps(W)
     gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s, pade_order=pade_order, w_di=w_di)
-    syn = hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol, gamma_max=gamma_max, backoff=backoff)
+    syn = synthesis if synthesis is not None else hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol,
+                                                          gamma_max=gamma_max, backoff=backoff)
     import control as ct
 
     Kh = syn.controller
@@ -295,7 +299,7 @@ def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
 
 
 def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, extra_models: dict | None = None,
-              fs: float = 40e3, delay_samples: int = 1, **design_kw):
+              fs: float = 40e3, delay_samples: int = 1, cache: dict | None = None, **design_kw):
     """Return ``(w_u, table)``: the W_u of the documented rule and the figures of every candidate tried.
 
     The rule (issue #5; the paper does not print W_u): the smallest constant W_u -- i.e. the largest
@@ -311,6 +315,7 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
     Candidates are ``rule.grid`` (quarter decades from 10^-4.5 to 10^-2); the search bisects the
     grid assuming the criteria hold above some W_u (they do on Eq. 2/3), then refines between the
     last failing and the first passing value by ``rule.refine_steps`` geometric bisections.
+    ``cache``, when given, receives {W_u: SynthesisResult} of every candidate (for ``hinf_axis``).
     """
     import control as ct
 
@@ -337,30 +342,39 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
             gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s,
                             pade_order=design_kw.get("pade_order", 2), w_di=design_kw.get("w_di", DEFAULT_W_DI))
             # Same synthesis settings as hinf_axis, so the pick is exactly the controller the rule checked.
-            syn = hinfsyn(gp.P, 1, 1, gamma_tol=design_kw.get("gamma_tol", 1e-3), backoff=design_kw.get("backoff", 1.005))
+            # gamma grows with W_u: the candidates already done bracket this one.
+            below = [v["gamma"] for k, v in table.items() if k < wu and "gamma" in v]
+            above = [v["gamma"] for k, v in table.items() if k > wu and "gamma" in v]
+            hint = (max(below) / 1.006, min(above)) if below and above else None
+            syn = hinfsyn(gp.P, 1, 1, gamma_tol=design_kw.get("gamma_tol", 1e-3), backoff=design_kw.get("backoff", 1.005),
+                          gamma_hint=hint)
             K = ct.series(syn.controller, ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]]))
             f1 = first_resonance_hz(G)
             Kd = discretize(K, fs, prewarp_hz=f1 if np.isfinite(f1) and f1 < fs / 2 else None)
             ok, figs = _rule_figures(Gp, Kd, fs, delay_samples, rule, extra_p)
             figs["gamma"] = syn.gamma
+            if cache is not None:
+                cache[wu] = syn
         except DesignError as exc:
             ok, figs = False, {"error": str(exc)}
         figs["passes"] = ok
         table[wu] = figs
         return ok
 
-    lo, hi = 0, len(grid) - 1
-    if not passes(hi):
-        raise DesignError(f"W_u rule: even the most conservative W_u = {grid[hi]:g} fails the rule "
-                          f"({_why(table[grid[hi]], rule)}); check the design model and the limits")
-    if passes(lo):
-        return grid[lo], table
+    # Smallest passing index by bisection over [-1, n-1] (index n-1, the most conservative, is
+    # assumed to pass and checked at the end if nothing else did).
+    lo, hi = -1, len(grid) - 1
     while hi - lo > 1:
         mid = (lo + hi) // 2
         if passes(mid):
             hi = mid
         else:
             lo = mid
+    if not passes(hi):
+        raise DesignError(f"W_u rule: even the most conservative W_u = {grid[hi]:g} fails the rule "
+                          f"({_why(table[grid[hi]], rule)}); check the design model and the limits")
+    if lo < 0:
+        return grid[hi], table
     # Refine between the last failing and the first passing candidate (geometric midpoints).
     w_fail, w_pass = grid[lo], grid[hi]
     for _ in range(rule.refine_steps):

@@ -281,15 +281,16 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     if method in ("hinf", "pi", "notch-pi"):
         for ax in AXES:
             w_ax = wu
+            syn_cache = {}
             if w_ax is None:
                 rule = rule_from_stage(stage, ax) if stage is not None else WuRule()
                 w_ax, table = choose_wu(dms[ax], W[ax], axis=ax, rule=rule, extra_models=verify_models[ax], fs=fs,
-                                        delay_samples=delay_samples, integrator_route=integrator_route)
+                                        delay_samples=delay_samples, integrator_route=integrator_route, cache=syn_cache)
                 rule_tables[ax] = {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
                                    "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
             W[ax] = W[ax].with_wu(w_ax)
             d = hinf_axis(dms[ax], W[ax], axis=ax, integrator_route=integrator_route, fs=fs,
-                          delay_samples=delay_samples, verify_models=verify_models[ax])
+                          delay_samples=delay_samples, verify_models=verify_models[ax], synthesis=syn_cache.get(w_ax))
             if controller_order is not None and method == "hinf":
                 d = reduce_design(d, controller_order, verify_models[ax])
             if method == "hinf":

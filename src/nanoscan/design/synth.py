@@ -387,7 +387,7 @@ def _undo(N: _Normalized, Ak, Bk, Ck, Dk):
 
 def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_max: float = 1e6,
             backoff: float = 1.005, time_scale_rad_s: float | None = None, balance: bool = True,
-            check: bool = True) -> SynthesisResult:
+            check: bool = True, gamma_hint: tuple | None = None) -> SynthesisResult:
     """Return the ``SynthesisResult`` of H-infinity synthesis on the continuous plant ``P``.
 
     Parameters
@@ -406,6 +406,8 @@ def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_
         w0 of the time scaling s = w0 p; default: the fastest pole of ``P``.
     check : bool
         Run ``preflight`` first (recommended; disabling it is for benchmarks only).
+    gamma_hint : (float, float), optional
+        A guessed bracket (e.g. from a neighbouring W_u); each end is tested before it is used.
     """
     import control as ct
 
@@ -438,9 +440,25 @@ def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_
 
     lo = N.gamma_d11 * (1.0 + 1e-6)
     g = max(2.0 * lo, 1e-3)
+    if gamma_hint is not None:
+        # A bracket guessed from a neighbouring problem: used only as far as the tests confirm it.
+        h_lo, h_hi = (float(v) for v in gamma_hint)
+        if h_hi > lo:
+            g = h_hi
     # Walk down from an initial guess to bracket the optimum quickly, then up if needed.
     first = feasible(g)
-    if first is not None:
+    if first is not None and gamma_hint is not None and lo < h_lo < g:
+        if balance and N.n:
+            _rebalance(N, first[0], first[1])
+        hi = g
+        if feasible(h_lo) is None:
+            lo = h_lo
+        else:
+            hi = h_lo
+            while hi / 2.0 > lo and feasible(hi / 2.0) is not None:
+                hi /= 2.0
+            lo = max(lo, hi / 2.0) if hi / 2.0 > lo else lo
+    elif first is not None:
         if balance and N.n:
             _rebalance(N, first[0], first[1])
         hi = g
