@@ -153,3 +153,12 @@ def test_random_plants_achieve_gamma_and_match_sb10ad_where_it_checks_out():
             checked += 1
             assert ours.gamma_opt == pytest.approx(gam, rel=0.01)
     assert checked >= 10
+
+
+@pytest.mark.parametrize("hint", [(0.5, 0.8), (10.0, 20.0), (2.0, 3.0), (2.55, 2.6)])
+def test_gamma_hint_never_changes_the_answer(hint):
+    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-3), integrator="shift", eps_rad_s=19.87, delay_s=37.5e-6)
+    ref = hinfsyn(gp.P, 1, 1)
+    got = hinfsyn(gp.P, 1, 1, gamma_hint=hint)
+    assert got.gamma_opt == pytest.approx(ref.gamma_opt, rel=2e-3)
+    assert hinf_norm(lft_lower(gp.P, got.controller))[0] <= got.gamma * (1 + 1e-6)
