@@ -127,7 +127,8 @@ size_t ns_stage_work_len(const ns_stage_cfg *c) {
     return (size_t)c->n_states + (size_t)max_block(c) + 2 * (size_t)ring_len_of(c) +
            7 * (size_t)count_blocks(c, 1) + 16 * (size_t)count_blocks(c, 2) +
            (size_t)c->axis[0].n_play + (size_t)c->axis[1].n_play + (size_t)c->axis[0].n_creep +
-           (size_t)c->axis[1].n_creep + 1;
+           (size_t)c->axis[1].n_creep + 2 * ((size_t)c->axis[0].n_play + 1) +
+           2 * ((size_t)c->axis[1].n_play + 1) + 1;
 }
 
 ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, size_t work_len,
@@ -149,6 +150,19 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
     st->ring = p; p += 2 * st->ring_len;
     for (a = 0; a < 2; ++a) { st->play[a] = p; p += cfg->axis[a].n_play; }
     for (a = 0; a < 2; ++a) { st->creep[a] = p; p += cfg->axis[a].n_creep; }
+    for (a = 0; a < 2; ++a) {          /* prefix sums of the play weights (lazy hysteresis) */
+        const ns_axis_cfg *ax = &cfg->axis[a];
+        int j;
+        st->play_wsum[a] = p; p += ax->n_play + 1;
+        st->play_wrsum[a] = p; p += ax->n_play + 1;
+        st->play_wsum[a][0] = st->play_wrsum[a][0] = 0.0;
+        st->hyst_lazy[a] = 1;
+        for (j = 0; j < ax->n_play; ++j) {
+            st->play_wsum[a][j + 1] = st->play_wsum[a][j] + ax->play_w[j];
+            st->play_wrsum[a][j + 1] = st->play_wrsum[a][j] + ax->play_w[j] * ax->play_r[j];
+            if (ax->play_r[j] < 0 || (j > 0 && ax->play_r[j] < ax->play_r[j - 1])) st->hyst_lazy[a] = 0;
+        }
+    }
     st->n1 = count_blocks(cfg, 1);
     st->n2 = count_blocks(cfg, 2);
     st->pack = p;
@@ -171,6 +185,8 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
         for (i = 0; i < c->axis[a].n_play; ++i) st->play[a][i] = 0.0;
         for (i = 0; i < c->axis[a].n_creep; ++i) st->creep[a][i] = 0.0;
         st->w[a] = 0.0;
+        st->hyst_p[a] = st->hyst_s[a] = 0;
+        st->hyst_d[a] = st->hyst_tail[a] = st->hyst_h[a] = 0.0;
     }
     /* Two independent streams: noise from splitmix64(seed) output 1, drift from output 2. */
     ns_rng_reset(&st->rng_noise, ns_splitmix64_next(&sm));

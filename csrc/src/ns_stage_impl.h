@@ -88,6 +88,49 @@ static inline ns_status ns_stage_sample_fast(ns_stage *st, double *v, double *p)
     return NS_OK;
 }
 
+/* sum_{j >= from} w_j y_j, in increasing j. */
+static inline double ns_stage_play_tail(const double *w, const double *y, int from, int n) {
+    double t = 0.0;
+    int j;
+    for (j = from; j < n; ++j) t += w[j] * y[j];
+    return t;
+}
+
+/* The play operators of axis a, lazily (sorted thresholds; ns_stage.h): returns h. */
+static inline double ns_stage_play_lazy(ns_stage *st, int a, double d) {
+    const ns_axis_cfg *ax = &st->cfg->axis[a];
+    const double *restrict r = ax->play_r;
+    double *restrict y = st->play[a];
+    const double hd = st->hyst_d[a];
+    const int n = ax->n_play;
+    int P = st->hyst_p[a], s = st->hyst_s[a], changed = 0;
+    double h;
+    if (d == hd) return st->hyst_h[a];            /* nothing moves */
+    if ((d > hd ? 1 : -1) != s) {                 /* reversal: the dragged operators stop */
+        int j;
+        if (s > 0)
+            for (j = 0; j < P; ++j) y[j] = hd - r[j];
+        else
+            for (j = 0; j < P; ++j) y[j] = hd + r[j];
+        s = d > hd ? 1 : -1;
+        P = 0;
+        changed = 1;
+    }
+    if (s > 0) {
+        while (P < n && d - r[P] > y[P]) { ++P; changed = 1; }
+    } else {
+        while (P < n && d + r[P] < y[P]) { ++P; changed = 1; }
+    }
+    if (changed) st->hyst_tail[a] = ns_stage_play_tail(ax->play_w, y, P, n);
+    h = st->play_wsum[a][P] * d;
+    h = (s > 0 ? h - st->play_wrsum[a][P] : h + st->play_wrsum[a][P]) + st->hyst_tail[a];
+    st->hyst_p[a] = P;
+    st->hyst_s[a] = s;
+    st->hyst_d[a] = d;
+    st->hyst_h[a] = h;
+    return h;
+}
+
 /* Actuator of axis a (DAC, amplifier, hysteresis, creep): returns the drive w [u volts]. */
 static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_out, int *sat) {
     const ns_axis_cfg *ax = &st->cfg->axis[a];
@@ -111,7 +154,9 @@ static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_
         if (V < ax->v_min) { V = ax->v_min; clipped = 1; }
     }
     d = V - bias;
-    if ((fl & NS_FX_HYSTERESIS) && ax->n_play > 0) {
+    if ((fl & NS_FX_HYSTERESIS) && ax->n_play > 0 && st->hyst_lazy[a]) {
+        d = ns_stage_play_lazy(st, a, d);
+    } else if ((fl & NS_FX_HYSTERESIS) && ax->n_play > 0) {
         double *restrict y = st->play[a];
         const double *restrict r = ax->play_r;
         const double *restrict w = ax->play_w;

@@ -15,6 +15,14 @@
  *                d   = V - bias
  *   hysteresis   y_j <- max(d - r_j, min(d + r_j, y_j)),  h = sum_j w_j y_j   (HYSTERESIS, else h = d)
  *                (Prandtl-Ishlinskii play operators, thresholds r_j [V], weights w_j)
+ *                Evaluated lazily when 0 <= r_0 <= r_1 <= ... (the usual case): a move of d
+ *                in direction s drags a prefix j < P of the operators (y_j = d - s r_j: the
+ *                play recursion's values, bit for bit) and leaves the rest unchanged, so
+ *                h = (W_P d - s S_P) + sum_{j>=P} w_j y_j with the prefix sums W_P = sum_{j<P} w_j,
+ *                S_P = sum_{j<P} w_j r_j; P grows while d - s r_P passes y_P (same comparison
+ *                as the recursion), a reversal of s writes the dragged y_j back and restarts at
+ *                P = 0, and an unchanged d leaves h unchanged. Equal to the recursion up to
+ *                the rounding of the sums; unsorted thresholds run the plain recursion.
  *   creep        z_i <- z_i + alpha_i (e - z_i),  e = h / gain,
  *                w   = e + sum_i a_i z_i           (CREEP, else w = e)
  *                (relaxations with alpha_i = 1 - exp(-T / tau_i); w is held over the period)
@@ -104,7 +112,15 @@ typedef struct {
     double *x;                 /* n_states */
     double *xn;                /* scratch, max block size */
     double *ring;              /* 2 x ring_len */
-    double *play[2];           /* n_play per axis */
+    double *play[2];           /* n_play per axis (entries below hyst_p[a] are stale, see below) */
+    double *play_wsum[2];      /* n_play + 1 per axis: sum_{j<P} w_j */
+    double *play_wrsum[2];     /* n_play + 1 per axis: sum_{j<P} w_j r_j */
+    int hyst_lazy[2];          /* 1: thresholds sorted, 0 <= r_0 <= r_1 <= ...: lazy play update */
+    int hyst_p[2];             /* operators 0..P-1 are dragged: y_j = d - s r_j */
+    int hyst_s[2];             /* s: direction of the current move (+1, -1; 0 at rest) */
+    double hyst_d[2];          /* last actuator input d */
+    double hyst_tail[2];       /* sum_{j>=P} w_j y_j */
+    double hyst_h[2];          /* last output h */
     double *creep[2];          /* n_creep per axis */
     int ring_len, head;
     int n1, n2;                /* leading 1x1 and 2x2 blocks, repacked into pack */

@@ -44,7 +44,9 @@ def work_len(co: StageCoefficients) -> int:
     n_play = sum(int(a["n_play"]) for a in co.axis)
     n_creep = sum(int(a["n_creep"]) for a in co.axis)
     n1, n2 = int(np.sum(nb == 1)), int(np.sum(nb == 2))
-    return int(co.n_states + (nb.max() if nb.size else 0) + 2 * ring + 7 * n1 + 16 * n2 + n_play + n_creep + 1)
+    play_sums = sum(2 * (int(a["n_play"]) + 1) for a in co.axis)      # prefix sums (lazy hysteresis)
+    return int(co.n_states + (nb.max() if nb.size else 0) + 2 * ring + 7 * n1 + 16 * n2 + n_play + n_creep
+               + play_sums + 1)
 
 
 def c_header(stage, *, prefix: str | None = None, oversample: int | None = None) -> str:
