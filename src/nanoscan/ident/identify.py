@@ -239,7 +239,7 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
         cost = (rr.cost_initial, rr.cost_final)
         if rr.reflected:
             warnings.append(f"refinement: {rr.reflected} unstable pole(s) reflected into the left half plane")
-        if rr.cost_final >= rr.cost_initial:
+        if rr.cost_initial > 0 and rr.cost_final >= rr.cost_initial:
             warnings.append("refinement did not lower the weighted cost; the subspace model is kept")
     fit_s, rel_s = fit_metrics(sub.frf(s), G)
     fit_f, rel_f = fit_metrics(final.frf(s), G)
