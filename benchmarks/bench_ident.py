@@ -103,7 +103,7 @@ def speed():
     print(f"  subspace only          {min(times_sub):6.3f} s")
     print(f"  subspace + LM refine   {min(times):6.3f} s   (target < 2 s: {'PASS' if min(times) < 2 else 'FAIL'}),"
           f" fit xx {res.fit_percent['xx']:.2f} %")
-    print(f"  SK peer, 30 iterations {t_sk:6.3f} s")
+    print(f"  SK peer, 30 iterations {t_sk:6.3f} s   (ratio SK / ours: {t_sk / min(times):.2f})")
 
 
 def accuracy():
