@@ -13,10 +13,11 @@ def stage():
     return load("yong2009")
 
 
-@pytest.fixture(scope="module")
-def measured(stage):
-    # Defaults: 20 s, 30 mV peak random noise 10 Hz - 10 kHz, one input at a time, all effects on.
-    return frf_experiment(stage)
+@pytest.fixture(scope="module", params=["one-at-a-time", "both"])
+def measured(request, stage):
+    # Defaults: 20 s, 30 mV peak random noise 10 Hz - 10 kHz, all effects on; the paper measured
+    # one input at a time, "both" exercises the matrix H1 and the multiple coherence.
+    return frf_experiment(stage, excite=request.param)
 
 
 @pytest.fixture(scope="module", params=["none", "coherence"])
