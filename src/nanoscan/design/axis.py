@@ -59,6 +59,7 @@ class HinfDesign:
             "norm_peak_hz": self.verification.peak_hz,
             "w_u": self.weights.w_u,
             "weights": self.weights.name,
+            "weights_tf": self.weights.to_dict(),
             "integrator_route": self.plant.integrator,
             "eps_rad_s": self.plant.eps_rad_s,
             "w_di": self.plant.w_di,

@@ -66,10 +66,20 @@ class Weights:
         import control as ct
 
         def zpk(w):
-            tf = ct.tf(w)
-            num = np.atleast_1d(np.squeeze(tf.num[0][0]))
-            den = np.atleast_1d(np.squeeze(tf.den[0][0]))
-            return {"num": [float(c) for c in num], "den": [float(c) for c in den]}
+            # Zeros, poles and high-frequency-free gain (numerically clean, unlike ss -> tf
+            # polynomial coefficients spanning 18 decades).
+            z = np.asarray(ct.ss(w).zeros())
+            p = np.asarray(ct.ss(w).poles())
+            if p.size:
+                s0 = 1j * float(np.exp(np.mean(np.log(np.abs(p)))))     # where the weight is well above rounding
+                k = float(np.real(ct.evalfr(w, s0) * np.prod(s0 - p) / np.prod(s0 - z)))
+            else:
+                k = float(w.D[0, 0])
+
+            def pts(v):
+                return [[float(f"{c.real:.10g}"), float(f"{c.imag:.10g}")] for c in sorted(v, key=lambda c: (abs(c), c.imag))]
+
+            return {"zeros": pts(z), "poles": pts(p), "gain": float(f"{k:.10g}")}
 
         return {"name": self.name, "w_p": zpk(self.w_p), "w_bp": zpk(self.w_bp), "w_u": self.w_u}
 
