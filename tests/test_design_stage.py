@@ -142,8 +142,10 @@ def test_rejects_bad_inputs(tmp_path):
 
 def test_cli_writes_controller_and_prints_figures(run_cli, tmp_path):
     out = tmp_path / "c.json"
-    proc = run_cli("design", "yong2009", "--wu", "3e-4", "--out", out)
+    proc = run_cli("design", "yong2009", "--wu", "3e-4", "--out", out, "--figures", tmp_path / "fig")
     assert proc.returncode == 0, proc.stderr
+    for name in ("design_weights.png", "design_controllers.png", "design_closed_loop.png"):
+        assert (tmp_path / "fig" / name).stat().st_size > 10_000
     assert "gamma" in proc.stdout and "|S| crosses -3 dB" in proc.stdout and "reduction" in proc.stdout
     c = ctl.load(out)
     assert c.meta["x"]["gamma"] > 0 and c.meta["y"]["achieved_norm"] > 0

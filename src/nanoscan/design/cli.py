@@ -30,6 +30,8 @@ def register(subparsers) -> None:
     p.add_argument("--integrator-route", choices=["shift", "disturbance"], default="shift")
     p.add_argument("--order", type=int, default=None, help="reduce each axis controller to this order (hinf)")
     p.add_argument("--frf", default=None, help="measured FRF CSV for --weights auto (default: the model's FRF)")
+    p.add_argument("--figures", default=None, metavar="DIR",
+                   help="also write design_weights.png, design_controllers.png, design_closed_loop.png (Fig. 12-14)")
     p.add_argument("--out", required=True, help="controller file to write (nanoscan.controller/1 JSON)")
     p.set_defaults(func=run)
 
@@ -51,4 +53,13 @@ def run(args) -> int:
     for line in res.summary_lines():
         print(line)
     print(f"wrote {args.out}")
+    if args.figures:
+        from pathlib import Path
+
+        from nanoscan.design import plots
+
+        d = Path(args.figures)
+        for name, fn in (("design_weights.png", plots.plot_weights), ("design_controllers.png", plots.plot_controllers),
+                         ("design_closed_loop.png", plots.plot_closed_loop)):
+            print(f"wrote {fn(res, d / name)}")
     return 0
