@@ -157,3 +157,11 @@ def test_cli_bad_input_exits_with_one_line(run_cli, tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1
     proc = run_cli("design", tmp_path / "missing.json", "--out", tmp_path / "c.json")
     assert proc.returncode == 2 and "not found" in proc.stderr
+
+
+def test_zoh_discretized_design_is_verified_too(stage):
+    res = design_stage(stage, wu=3e-4, discretization="zoh")
+    for ax in ("x", "y"):
+        assert res.axes[ax]["discretization"] == "zoh"
+        assert res.axes[ax]["loops"]["true stage"]["stable"]
+    assert res.mimo_loops["true stage"]["stable"]

@@ -67,6 +67,7 @@ class HinfDesign:
             "pade_order": self.plant.pade_order,
             "delay_samples": self.delay_samples,
             "controller_order": int(self.controller_d.nstates),
+            "discretization": self.extra.get("discretization", "tustin"),
             "first_resonance_hz": self.first_resonance_hz,
             "time_scale_rad_s": self.synthesis.time_scale_rad_s,
             "bisection_iterations": self.synthesis.iterations,
@@ -222,7 +223,8 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=Kh, gamma=syn.gamma, gamma_opt=syn.gamma_opt,
                       achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn, verification=ver,
                       fs_hz=float(fs), delay_samples=int(delay_samples), first_resonance_hz=f1,
-                      design_time_s=time.perf_counter() - t0, design_model=G)
+                      design_time_s=time.perf_counter() - t0, design_model=G,
+                      extra={"discretization": discretization, "prewarp_hz": pre if discretization == "tustin" else None})
 
 
 # --------------------------------------------------------------------------------------------

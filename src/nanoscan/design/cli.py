@@ -28,6 +28,8 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=["hinf", "pi", "notch-pi", "hinf-mimo"], default="hinf")
     p.add_argument("--stage", default=None, help="true stage (preset or TOML) to verify a MODEL.json design on")
     p.add_argument("--integrator-route", choices=["shift", "disturbance"], default="shift")
+    p.add_argument("--discretization", choices=["tustin", "zoh"], default="tustin",
+                   help="tustin (pre-warped at the first resonance) or zoh")
     p.add_argument("--order", type=int, default=None, help="reduce each axis controller to this order (hinf)")
     p.add_argument("--frf", default=None, help="measured FRF CSV for --weights auto (default: the model's FRF)")
     p.add_argument("--figures", default=None, metavar="DIR",
@@ -48,7 +50,8 @@ def run(args) -> int:
         raise ValueError(f"--order must be an integer >= 1; got {args.order}")
     stage = load_stage(args.stage) if args.stage else None
     res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
-                       integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf)
+                       integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf,
+                       discretization=args.discretization)
     ctl.save(res.controller, args.out)
     for line in res.summary_lines():
         print(line)

@@ -190,7 +190,8 @@ def coupling_figures(T, Gf, f, f1_by_input):
 
 def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
                  integrator_route: str = "shift", fs: float | None = None, delay_samples: int | None = None,
-                 controller_order: int | None = None, mimo_order: int = 16, frf=None) -> DesignResult:
+                 controller_order: int | None = None, mimo_order: int = 16, frf=None,
+                 discretization: str = "tustin") -> DesignResult:
     """Return the verified ``DesignResult`` of both axes.
 
     Parameters
@@ -210,6 +211,8 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         Reduce each axis controller to this order by balanced truncation (verification re-run).
     frf : nanoscan.ident.FRF or path, optional
         Measured 2x2 FRF for ``weights="auto"`` (default: the FRF of the 2x2 model).
+    discretization : {"tustin", "zoh"}
+        Of the H-infinity controllers (Tustin pre-warped at each axis's first resonance).
     """
     import control as ct
 
@@ -223,6 +226,8 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     t0 = time.perf_counter()
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    if discretization not in ("tustin", "zoh"):
+        raise ValueError(f"discretization must be 'tustin' or 'zoh'; got {discretization!r}")
     if weights not in ("paper", "auto"):
         raise ValueError(f"weights must be 'paper' or 'auto'; got {weights!r}")
     if wu is not None and (isinstance(wu, bool) or not np.isfinite(wu) or wu <= 0):
@@ -290,7 +295,8 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
                                    "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
             W[ax] = W[ax].with_wu(w_ax)
             d = hinf_axis(dms[ax], W[ax], axis=ax, integrator_route=integrator_route, fs=fs,
-                          delay_samples=delay_samples, verify_models=verify_models[ax], synthesis=syn_cache.get(w_ax))
+                          delay_samples=delay_samples, verify_models=verify_models[ax], synthesis=syn_cache.get(w_ax),
+                          discretization=discretization)
             if controller_order is not None and method == "hinf":
                 d = reduce_design(d, controller_order, verify_models[ax])
             if method == "hinf":
