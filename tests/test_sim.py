@@ -181,9 +181,25 @@ def test_hysteresis_loop_width_matches_the_preset(st, axis):
     width = abs(p_down - p_up) / (p.max() - p.min())
     expected = st.axes[axis].hysteresis.loop_width
     assert width == pytest.approx(expected, rel=0.10)
-    # the large-signal gain (span) is unchanged by the hysteresis: same span as without it
+    # large signals see the larger average slope 1 + beta s_s / span of the play operators
     lin = simulate_drive(st, u, effects=OFF).position[cyc, a]
-    assert (p.max() - p.min()) == pytest.approx(lin.max() - lin.min(), rel=1e-3)
+    ops = pi_operators(expected, st.axes[axis].hysteresis.operators, 100.0)
+    slope = float(np.sum(ops.w * (100.0 - 2 * ops.r))) / 100.0       # output span / input span
+    assert slope > 1
+    assert (p.max() - p.min()) == pytest.approx((lin.max() - lin.min()) * slope, rel=1e-3)
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_hysteresis_keeps_the_small_signal_gain_of_the_linear_model(st, axis):
+    """The linear model is a small-signal measurement (the paper's 30 mV FRF): a 30 mV drive
+    through the hysteresis must move the stage exactly as the linear model does."""
+    a = "xy".index(axis)
+    rng = np.random.default_rng(3)
+    u = np.zeros((8000, 2))
+    u[:, a] = 0.03 * np.clip(rng.normal(size=8000), -1, 1)
+    hyst = simulate_drive(st, u, effects=only("hysteresis")).position[:, a]
+    lin = simulate_drive(st, u, effects=OFF).position[:, a]
+    np.testing.assert_allclose(hyst, lin, rtol=0, atol=1e-12 * np.abs(lin).max())
 
 
 def test_reference_play_operators_have_the_requested_width_and_span():
@@ -195,7 +211,8 @@ def test_reference_play_operators_have_the_requested_width_and_span():
     x = d[401:1402]
     width = np.max(down - up) / (h[401:].max() - h[401:].min())
     assert width == pytest.approx(0.12, rel=1e-9)
-    assert h[401:].max() - h[401:].min() == pytest.approx(span, rel=1e-12)
+    assert ops.w[0] == 1.0                                            # small-signal gain 1
+    assert h[401:].max() - h[401:].min() == pytest.approx(np.sum(ops.w * (span - 2 * ops.r)), rel=1e-12)
     assert np.argmax(down - up) == pytest.approx(np.argmin(np.abs(x - 10.0)), abs=2)   # widest at mid-range
 
 

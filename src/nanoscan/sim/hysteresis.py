@@ -11,9 +11,12 @@ in the middle of a full-range cycle, and the weights are ``w_0 = c`` (the elasti
 
     loop width at mid-range = sum_j w_j 2 r_j,        output span = sum_j w_j (span - 2 r_j),
 
-so ``beta`` sets the width ratio to ``loop_width`` and ``c`` makes the output span equal the
-input span (the average slope, hence the large-signal DC gain, is unchanged). Small signals
-see only the elastic part: their gain is ``w_0 < 1``, as in a real piezo stack.
+so ``beta`` sets the width ratio to ``loop_width``, and ``c = 1``: the elastic weight, which is
+all that small signals see, is exactly 1, so the small-signal gain is the stage's linear model.
+That model (Eq. 2/3 of the paper, and any FRF a lab measures) is a small-signal measurement:
+the paper's FRF used 30 mV of noise, far below the smallest threshold. Large signals then
+see a larger average slope, ``1 + beta * s_s / span`` (1.04 for a 1.5 % loop, 1.45 for 12 %,
+with 10 operators), as real stacks do: their large-signal d33 exceeds the small-signal one.
 With one operator (n = 1) the single threshold is chosen for the width (no elastic part).
 """
 from __future__ import annotations
@@ -62,6 +65,8 @@ def pi_operators(loop_width: float, operators: int, span_v: float) -> PlayOperat
         if L == 0.0:
             return PlayOperators(r=np.zeros(1), w=np.ones(1))
         # width 2r, span (span - 2r):  2r / (span - 2r) = L  ->  r = L span / (2 (1 + L))
+        # A single play operator has no elastic part: it is the small-signal gain's only
+        # exception (zero gain for reversals below 2r); its weight keeps the full-range span.
         r = L * span_v / (2.0 * (1.0 + L))
         return PlayOperators(r=np.array([r]), w=np.array([span_v / (span_v - 2.0 * r)]))
     R = span_v / 4.0
@@ -75,8 +80,7 @@ def pi_operators(loop_width: float, operators: int, span_v: float) -> PlayOperat
         raise ConfigError(f"hysteresis.loop_width must be < {lmax:.3f} with {n} play operators; got {L!r}")
     beta = L * span_v / denom
     w = np.full(n, beta)
-    w[0] = 1.0
-    w *= span_v / (span_v + beta * s_s)
+    w[0] = 1.0                                # small-signal gain = the linear model's
     return PlayOperators(r=r, w=w)
 
 
