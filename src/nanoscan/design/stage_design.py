@@ -131,29 +131,26 @@ def _reduce(G2):
 
 
 def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
-    """Return (figures, T, Gf): stability of the digital 2x2 loop and its closed-loop FRF r -> v at ``f_hz``."""
+    """Return (figures, T, Gf): stability of the digital 2x2 loop and its closed-loop FRF r -> v at ``f_hz``.
+
+    figures: ``stable``, ``pole_margin`` (1 - max|z|) and loop-at-a-time margins at the plant
+    inputs (break u_i with the other loop closed: l_i = 1 / [(I + K G)^-1]_ii - 1).
+    """
     import control as ct
 
-    from nanoscan.design.verification import digital_plant, frf, loop_frf
+    from nanoscan.design.verification import digital_plant, loop_frf, margins
 
     Gd = digital_plant(G2, fs, delay_samples)
     cl = ct.feedback(ct.series(K2d, Gd), np.eye(2), sign=-1)
-    p = cl.poles()
-    pm = 1.0 - float(np.max(np.abs(p)))
+    pm = 1.0 - float(np.max(np.abs(cl.poles())))
     Gf, Kf = loop_frf(G2, K2d, f_hz, fs=fs, delay_samples=delay_samples)
     L = Gf @ Kf
     T = np.linalg.solve(np.eye(2)[None] + L, L)
-    # Loop-at-a-time margins at the plant inputs (break u_i, the other loop closed):
-    # l_i = 1 / [(I + K G)^-1]_ii - 1.
-    Li = Kf @ Gf
-    Si = np.linalg.inv(np.eye(2)[None] + Li)
+    Si = np.linalg.inv(np.eye(2)[None] + Kf @ Gf)
     lat = {}
     for i, ax in enumerate(AXES):
-        from nanoscan.design.verification import margins
-
-        gm, gmf, pmg, wc, dm = margins(1.0 / Si[:, i, i] - 1.0, f_hz)
+        gm, _, pmg, wc, dm = margins(1.0 / Si[:, i, i] - 1.0, f_hz)
         lat[ax] = {"gain_margin_db": gm, "phase_margin_deg": pmg, "crossover_hz": wc, "delay_margin_s": dm}
-    del frf
     return {"stable": bool(pm > 0), "pole_margin": pm, "loop_at_a_time": lat}, T, Gf
 
 
