@@ -4,6 +4,9 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 OUT    ?= out/paper
+# Small matrices: one BLAS thread is faster, and spinning threads stall a busy 2-core machine.
+OPENBLAS_NUM_THREADS ?= 1
+export OPENBLAS_NUM_THREADS
 
 .PHONY: run test test-c test-py test-sanitize test-browser bench bench-rt rt install clean
 

@@ -24,7 +24,7 @@ def register(sub) -> None:
                        description="Measure the FRF, identify, reduce, design with the paper's weights, scan at "
                                    "40/60/100 Hz open and closed loop, analyse noise; write report.html and metrics.json.")
     p.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
-    p.add_argument("--fast", action="store_true", help="fewer lines and a shorter FRF record (<= 15 s)")
+    p.add_argument("--fast", action="store_true", help="shorter FRF and noise records (<= 15 s); the scans keep their 256 lines")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=_reproduce)

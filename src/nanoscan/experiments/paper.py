@@ -31,7 +31,7 @@ class StepError(NanoscanError, RuntimeError):
 
 @dataclass
 class Settings:
-    """What ``reproduce`` runs; ``fast`` trades fidelity for time (fewer lines, a shorter FRF record)."""
+    """What ``reproduce`` runs; ``fast`` trades fidelity for time (shorter FRF and noise records)."""
 
     out: Path
     fast: bool = False
@@ -47,7 +47,10 @@ class Settings:
     def make(cls, out, fast=False, seed=0, stage="yong2009"):
         s = cls(out=Path(out), fast=fast, seed=seed, stage=stage)
         if fast:
-            s.lines, s.frf_seconds, s.noise_seconds = 32, 4.0, 0.5
+            # Fewer lines would enlarge the Y steps (range / lines) and with them the staircase's
+            # transient, changing what Table 1 measures; the scans are cheap, so --fast keeps
+            # 256 lines and shortens the FRF and noise records instead.
+            s.frf_seconds, s.noise_seconds = 4.0, 0.5
         return s
 
 
@@ -106,7 +109,7 @@ def step_measure_frf(st: State) -> str:
     coh = frf.coherence
     sec = st.report.section("FRF experiment")
     sec.text(f"Band-limited random noise of 30 mV peak (10 Hz-10 kHz) into one input at a time, "
-             f"{st.settings.frf_seconds:g} s per input, sensor noise and 16-bit converters on (Sec. 4). "
+             f"{st.settings.frf_seconds:g} s of record in all ({st.settings.frf_seconds / 2:g} s per input), sensor noise and 16-bit converters on (Sec. 4). "
              f"H1 estimate, Welch with a Hann window and 50 % overlap. Median coherence of the direct "
              f"channels: {np.median(coh[:, 0, 0]):.3f} (xx), {np.median(coh[:, 1, 1]):.3f} (yy).")
     sec.figure(fig, "Measured FRF (dots) over the stage's exact FRF (lines); compare the paper's Fig. 6.")
@@ -123,7 +126,9 @@ def step_identify(st: State) -> str:
     st.data["ident"] = res
     models = reduce_to_design(res, order=2)
     st.data["design_models"] = models
-    meta = {"order": int(res.order), "design_models": {ax: lti.to_dict(models[ax]) for ax in ("x", "y")}}
+    from nanoscan.ident.cli import result_meta
+
+    meta = result_meta(res, source=str(st.settings.out / "frf.csv"), design_models=models)
     lti.save(res.model, st.settings.out / "model.json", meta=meta)
     fig_fit = st.figdir / "ident_fit.png"
     fig_sv = st.figdir / "ident_singular_values.png"
@@ -298,7 +303,7 @@ def reproduce(out="out/paper", *, fast: bool = False, seed: int = 0, progress: b
     rep = Report("nanoscan: the paper reproduced",
                  subtitle="Yong, Liu & Moheimani, H-infinity control for reducing cross-coupling in a compliant XY "
                           f"nanopositioning stage, on the built-in stage '{s.stage}'"
-                          + (" (--fast: fewer lines, shorter FRF record)" if fast else ""))
+                          + (" (--fast: shorter FRF and noise records)" if fast else ""))
     st = State(settings=s, figdir=figdir, report=rep)
     pr = Progress(len(STEPS), enabled=progress)
     failure = None
