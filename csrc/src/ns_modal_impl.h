@@ -3,12 +3,15 @@
 #define NANOSCAN_NS_MODAL_IMPL_H
 
 #include "nanoscan/ns_modal.h"
+#if defined(__SSE2__) && !defined(NS_NO_SIMD)
+#include <emmintrin.h>
+#endif
 
 static inline double ns_modal_step_fast(ns_modal *m, double e) {
     const double *restrict p = m->coef;
     double *restrict x = m->x;
     const int n1 = m->n1, n2 = m->n2;
-    double y0 = m->d * e, y1 = 0.0;
+    double y0 = 0.0, y1 = 0.0;
     int i;
     for (i = 0; i < n1; ++i, p += 3) {
         const double xi = x[i];
@@ -22,7 +25,74 @@ static inline double ns_modal_step_fast(ns_modal *m, double e) {
         x[0] = (p[0] * x0 + p[1] * x1) + p[4] * e;
         x[1] = (p[2] * x0 + p[3] * x1) + p[5] * e;
     }
-    return y0 + y1;
+    return (y0 + y1) + m->d * e;                /* e enters last: one multiply-add of latency */
+}
+
+/* Two SISO controllers of the same shape (n1, n2) stepped together, x in lane 0 and y in
+ * lane 1 of SSE2 pairs (ns_sim_run). pack: per 1x1 block (phi, b, c) and per 2x2 block
+ * (p00, p01, p10, p11, b0, b1, c0, c1), each as an (x, y) pair (6 n1 + 16 n2 doubles); x2:
+ * the two states interleaved. Each lane does the operations of ns_modal_step_fast in its
+ * order, so the outputs are bit-identical to two ns_modal_step calls. */
+#define NS_MODAL_PAIR_MAX 1024                     /* doubles of pack (and of x2) */
+
+static inline int ns_modal_pair_ok(const ns_modal *mx, const ns_modal *my) {
+    return mx->n1 == my->n1 && mx->n2 == my->n2 && 6 * mx->n1 + 16 * mx->n2 <= NS_MODAL_PAIR_MAX;
+}
+
+static inline void ns_modal_pair_pack(const ns_modal *mx, const ns_modal *my, double *pack, double *x2) {
+    const int n = 3 * mx->n1 + 8 * mx->n2, ns = mx->n1 + 2 * mx->n2;
+    int i;
+    for (i = 0; i < n; ++i) { pack[2 * i] = mx->coef[i]; pack[2 * i + 1] = my->coef[i]; }
+    for (i = 0; i < ns; ++i) { x2[2 * i] = mx->x[i]; x2[2 * i + 1] = my->x[i]; }
+}
+
+static inline void ns_modal_pair_unpack(ns_modal *mx, ns_modal *my, const double *x2) {
+    const int ns = mx->n1 + 2 * mx->n2;
+    int i;
+    for (i = 0; i < ns; ++i) { mx->x[i] = x2[2 * i]; my->x[i] = x2[2 * i + 1]; }
+}
+
+static inline void ns_modal_pair_step(const double *restrict p, int n1, int n2, double dx, double dy,
+                                      double *restrict x, const double *e, double *y) {
+    int i;
+#if defined(__SSE2__) && !defined(NS_NO_SIMD)
+    const __m128d ev = _mm_loadu_pd(e);
+    __m128d y0 = _mm_setzero_pd(), y1 = _mm_setzero_pd();
+    for (i = 0; i < n1; ++i, p += 6, x += 2) {
+        const __m128d xi = _mm_loadu_pd(x);
+        y0 = _mm_add_pd(y0, _mm_mul_pd(_mm_loadu_pd(p + 4), xi));
+        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xi), _mm_mul_pd(_mm_loadu_pd(p + 2), ev)));
+    }
+    for (i = 0; i < n2; ++i, p += 16, x += 4) {
+        const __m128d x0 = _mm_loadu_pd(x), x1 = _mm_loadu_pd(x + 2);
+        y1 = _mm_add_pd(y1, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 12), x0), _mm_mul_pd(_mm_loadu_pd(p + 14), x1)));
+        _mm_storeu_pd(x, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), x0), _mm_mul_pd(_mm_loadu_pd(p + 2), x1)),
+                                    _mm_mul_pd(_mm_loadu_pd(p + 8), ev)));
+        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 4), x0), _mm_mul_pd(_mm_loadu_pd(p + 6), x1)),
+                                        _mm_mul_pd(_mm_loadu_pd(p + 10), ev)));
+    }
+    _mm_storeu_pd(y, _mm_add_pd(_mm_add_pd(y0, y1), _mm_mul_pd(_mm_set_pd(dy, dx), ev)));
+#else
+    double y0x = 0.0, y0y = 0.0, y1x = 0.0, y1y = 0.0;
+    for (i = 0; i < n1; ++i, p += 6, x += 2) {
+        const double xx = x[0], xy = x[1];
+        y0x += p[4] * xx;
+        y0y += p[5] * xy;
+        x[0] = p[0] * xx + p[2] * e[0];
+        x[1] = p[1] * xy + p[3] * e[1];
+    }
+    for (i = 0; i < n2; ++i, p += 16, x += 4) {
+        const double a0 = x[0], b0 = x[1], a1 = x[2], b1 = x[3];
+        y1x += p[12] * a0 + p[14] * a1;
+        y1y += p[13] * b0 + p[15] * b1;
+        x[0] = (p[0] * a0 + p[2] * a1) + p[8] * e[0];
+        x[1] = (p[1] * b0 + p[3] * b1) + p[9] * e[1];
+        x[2] = (p[4] * a0 + p[6] * a1) + p[10] * e[0];
+        x[3] = (p[5] * b0 + p[7] * b1) + p[11] * e[1];
+    }
+    y[0] = (y0x + y1x) + dx * e[0];
+    y[1] = (y0y + y1y) + dy * e[1];
+#endif
 }
 
 #endif

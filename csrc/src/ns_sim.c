@@ -17,6 +17,9 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
     int delay = 0, a;
     size_t k;
     double pending[2] = {0.0, 0.0};
+    double mpack[NS_MODAL_PAIR_MAX], mx2[NS_MODAL_PAIR_MAX];   /* paired modal controllers */
+    int paired = 0;
+    ns_status s = NS_OK;
     if (!st || !st->cfg || !pos || !meas_v || !u_dac || !stats) return NS_ERR_ARG;
     stats->fail_index = n;
     stats->saturated[0] = stats->saturated[1] = 0;
@@ -29,11 +32,15 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         if (kx && (kx->nu != 1 || kx->ny != 1 || ky->nu != 1 || ky->ny != 1)) return NS_ERR_ARG;
         if (kxy && (kxy->nu != 2 || kxy->ny != 2)) return NS_ERR_ARG;
     }
+    if (mx && ns_modal_pair_ok(mx, my)) {
+        paired = 1;
+        ns_modal_pair_pack(mx, my, mpack, mx2);
+    }
     for (k = 0; k < n; ++k) {
         double v[2], c[2], e[2];
         int sat[2];
-        ns_status s = ns_stage_sample_fast(st, v, pos + 2 * k);
-        if (s != NS_OK) { stats->fail_index = k; return s; }
+        s = ns_stage_sample_fast(st, v, pos + 2 * k);
+        if (s != NS_OK) { stats->fail_index = k; break; }
         meas_v[2 * k] = v[0];
         meas_v[2 * k + 1] = v[1];
         a = st->adc_clip;
@@ -43,7 +50,11 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         c[1] = uff ? uff[2 * k + 1] : 0.0;
         e[0] = (r ? r[2 * k] : 0.0) - v[0];
         e[1] = (r ? r[2 * k + 1] : 0.0) - v[1];
-        if (mx) {
+        if (paired) {
+            double y[2];
+            ns_modal_pair_step(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
+            c[0] += y[0]; c[1] += y[1];
+        } else if (mx) {
             c[0] += ns_modal_step_fast(mx, e[0]);
             c[1] += ns_modal_step_fast(my, e[1]);
         } else if (kx) {
@@ -55,7 +66,7 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
             ns_ss_step_fast(kxy, e, y);
             c[0] += y[0]; c[1] += y[1];
         }
-        if (!isfinite(c[0]) || !isfinite(c[1])) { stats->fail_index = k; return NS_ERR_NONFINITE; }
+        if (!isfinite(c[0]) || !isfinite(c[1])) { stats->fail_index = k; s = NS_ERR_NONFINITE; break; }
         if (delay) {
             ns_stage_step_fast(st, pending, u_dac + 2 * k, sat);
             pending[0] = c[0]; pending[1] = c[1];
@@ -65,5 +76,6 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         stats->saturated[0] += sat[0];
         stats->saturated[1] += sat[1];
     }
-    return NS_OK;
+    if (paired) ns_modal_pair_unpack(mx, my, mx2);
+    return s;
 }

@@ -89,12 +89,24 @@ static int ring_len_of(const ns_stage_cfg *c) {
 }
 
 /* Repack the 1x1 and 2x2 blocks (they come first: blocks are sorted by size) into one
- * contiguous stream, in the order the substep reads them (pairs = one SSE2 register):
+ * contiguous stream, in the order the substep reads them:
  *   1x1: phi, g_x, g_y, cv_x, cv_y, cp_x, cp_y
- *   2x2: (phi00, phi10), (phi01, phi11), (g0x, g1x), (g0y, g1y),
+ *   2x2, as 8 coefficient pairs (one SSE2 register each):
+ *        (phi00, phi10), (phi01, phi11), (g0x, g1x), (g0y, g1y),
  *        (cv_x0, cv_y0), (cv_x1, cv_y1), (cp_x0, cp_y0), (cp_x1, cp_y1)
- * where phi_ij, g_ia are the block's entries and cv_aj, cp_aj the output weights of its
- * state j in output a. */
+ *        where phi_ij, g_ia are the block's entries and cv_aj, cp_aj the output weights of
+ *        its state j in output a. Blocks go in twos: pair q of block 2m, then pair q of
+ *        block 2m + 1 (4 doubles, one AVX register), q = 0..7; an odd last block alone. */
+static void pack_2x2(const ns_stage_cfg *c, int n1, int b, int off, double *pk, int stride) {
+    const int n = c->n_states;
+    const double *ph = c->phi + n1 + 4 * b, *g = c->gamma + 2 * off;
+    const double v[16] = {ph[0], ph[2], ph[1], ph[3], g[0], g[2], g[1], g[3],
+                          c->c_v[off], c->c_v[n + off], c->c_v[off + 1], c->c_v[n + off + 1],
+                          c->c_p[off], c->c_p[n + off], c->c_p[off + 1], c->c_p[n + off + 1]};
+    int q;
+    for (q = 0; q < 8; ++q) { pk[q * stride] = v[2 * q]; pk[q * stride + 1] = v[2 * q + 1]; }
+}
+
 static void pack_blocks(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
     const int n = c->n_states;
@@ -109,25 +121,51 @@ static void pack_blocks(ns_stage *st) {
         *pk++ = c->c_p[off];
         *pk++ = c->c_p[n + off];
     }
-    for (b = 0; b < st->n2; ++b, off += 2) {
-        const double *ph = c->phi + st->n1 + 4 * b, *g = c->gamma + 2 * off;
-        *pk++ = ph[0]; *pk++ = ph[2];
-        *pk++ = ph[1]; *pk++ = ph[3];
-        *pk++ = g[0]; *pk++ = g[2];
-        *pk++ = g[1]; *pk++ = g[3];
-        *pk++ = c->c_v[off]; *pk++ = c->c_v[n + off];
-        *pk++ = c->c_v[off + 1]; *pk++ = c->c_v[n + off + 1];
-        *pk++ = c->c_p[off]; *pk++ = c->c_p[n + off];
-        *pk++ = c->c_p[off + 1]; *pk++ = c->c_p[n + off + 1];
+    for (b = 0; b + 1 < st->n2; b += 2, off += 4, pk += 32) {
+        pack_2x2(c, st->n1, b, off, pk, 4);
+        pack_2x2(c, st->n1, b + 1, off + 2, pk + 2, 4);
     }
+    if (b < st->n2) pack_2x2(c, st->n1, b, off, pk, 2);
+}
+
+/* The AVX kernel of the 2x2 blocks (ns_stage_impl.h: ns_stage_2x2), compiled for AVX and
+ * used when the CPU has it; same operations in the same order as the SSE2 kernel. */
+#if NS_HAVE_AVX_KERNEL
+__attribute__((target("avx"))) void ns_stage_2x2_avx(const double *restrict pk, int n2, double *restrict x, double w0,
+                                                     double w1, double *acc) {
+    const __m256d w0b = _mm256_set1_pd(w0), w1b = _mm256_set1_pd(w1);
+    __m256d av = _mm256_setzero_pd(), ap = _mm256_setzero_pd();
+    __m128d v, p;
+    int b;
+    for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
+        const __m256d xv = _mm256_loadu_pd(x);
+        const __m256d x0 = _mm256_unpacklo_pd(xv, xv), x1 = _mm256_unpackhi_pd(xv, xv);
+        const __m256d gw = _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 8), w0b), _mm256_mul_pd(_mm256_loadu_pd(pk + 12), w1b));
+        const __m256d y = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk), x0),
+                                                      _mm256_mul_pd(_mm256_loadu_pd(pk + 4), x1)), gw);
+        const __m256d y0 = _mm256_unpacklo_pd(y, y), y1 = _mm256_unpackhi_pd(y, y);
+        _mm256_storeu_pd(x, y);
+        av = _mm256_add_pd(av, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 16), y0), _mm256_mul_pd(_mm256_loadu_pd(pk + 20), y1)));
+        ap = _mm256_add_pd(ap, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 24), y0), _mm256_mul_pd(_mm256_loadu_pd(pk + 28), y1)));
+    }
+    v = _mm_add_pd(_mm256_castpd256_pd128(av), _mm256_extractf128_pd(av, 1));   /* even + odd blocks */
+    p = _mm_add_pd(_mm256_castpd256_pd128(ap), _mm256_extractf128_pd(ap, 1));
+    if (b < n2) ns_stage_2x2_one(pk, 2, x, _mm_set1_pd(w0), _mm_set1_pd(w1), &v, &p);
+    _mm_storeu_pd(acc, v);
+    _mm_storeu_pd(acc + 2, p);
+}
+#endif
+
+static int max_creep(const ns_stage_cfg *c) {
+    return c->axis[0].n_creep > c->axis[1].n_creep ? c->axis[0].n_creep : c->axis[1].n_creep;
 }
 
 size_t ns_stage_work_len(const ns_stage_cfg *c) {
     if (ns_stage_check(c) != NS_OK) return 0;
     return (size_t)c->n_states + (size_t)max_block(c) + 2 * (size_t)ring_len_of(c) +
            7 * (size_t)count_blocks(c, 1) + 16 * (size_t)count_blocks(c, 2) +
-           (size_t)c->axis[0].n_play + (size_t)c->axis[1].n_play + (size_t)c->axis[0].n_creep +
-           (size_t)c->axis[1].n_creep + 2 * ((size_t)c->axis[0].n_play + 1) +
+           (size_t)c->axis[0].n_play + (size_t)c->axis[1].n_play + 6 * (size_t)max_creep(c) +
+           2 * ((size_t)c->axis[0].n_play + 1) +
            2 * ((size_t)c->axis[1].n_play + 1) + 1;
 }
 
@@ -149,7 +187,21 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
     st->ring_len = ring_len_of(cfg);
     st->ring = p; p += 2 * st->ring_len;
     for (a = 0; a < 2; ++a) { st->play[a] = p; p += cfg->axis[a].n_play; }
-    for (a = 0; a < 2; ++a) { st->creep[a] = p; p += cfg->axis[a].n_creep; }
+    st->n_creep2 = max_creep(cfg);
+    st->creep_z = p; p += 2 * st->n_creep2;
+    st->creep_c = p; p += 4 * st->n_creep2;
+    {
+        int i;
+        st->creep_gsum[0] = st->creep_gsum[1] = 0.0;
+        for (i = 0; i < st->n_creep2; ++i)
+            for (a = 0; a < 2; ++a) {
+                const ns_axis_cfg *ax = &cfg->axis[a];
+                const int on = i < ax->n_creep;           /* padding: beta = 1, gamma = 0 */
+                st->creep_c[4 * i + a] = on ? 1.0 - ax->creep_alpha[i] : 1.0;
+                st->creep_c[4 * i + 2 + a] = on ? ax->creep_a[i] * ax->creep_alpha[i] : 0.0;
+                st->creep_gsum[a] += st->creep_c[4 * i + 2 + a];
+            }
+    }
     for (a = 0; a < 2; ++a) {          /* prefix sums of the play weights (lazy hysteresis) */
         const ns_axis_cfg *ax = &cfg->axis[a];
         int j;
@@ -168,6 +220,10 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
     st->pack = p;
     pack_blocks(st);
     p += 7 * st->n1 + 16 * st->n2;
+#if NS_HAVE_AVX_KERNEL
+    __builtin_cpu_init();
+    st->avx = __builtin_cpu_supports("avx") ? 1 : 0;
+#endif
     ns_rng_init(&st->rng_noise, 0);
     ns_rng_init(&st->rng_drift, 0);
     return ns_stage_reset(st, seed);
@@ -183,7 +239,6 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
     memset(st->ring, 0, 2 * (size_t)st->ring_len * sizeof(double));
     for (a = 0; a < 2; ++a) {
         for (i = 0; i < c->axis[a].n_play; ++i) st->play[a][i] = 0.0;
-        for (i = 0; i < c->axis[a].n_creep; ++i) st->creep[a][i] = 0.0;
         st->w[a] = 0.0;
         st->hyst_p[a] = st->hyst_s[a] = 0;
         st->hyst_d[a] = st->hyst_tail[a] = st->hyst_h[a] = 0.0;
@@ -196,12 +251,21 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
         if (st->flags & NS_FX_DRIFT) st->ou[a] = c->axis[a].drift_sigma_m * ns_rng_normal(&st->rng_drift);
     }
     if (st->flags & NS_FX_DRIFT) ns_stage_drift_knot(st);
+    for (i = 0; i < 2 * st->n_creep2; ++i) st->creep_z[i] = 0.0;
     st->out[0] = st->out[1] = st->out[2] = st->out[3] = 0.0;
     for (a = 0; a < 2; ++a) {
         st->inv_dac_lsb[a] = 1.0 / c->axis[a].dac_lsb_v;
         st->inv_adc_lsb[a] = 1.0 / c->axis[a].adc_lsb_v;
         st->inv_gain[a] = 1.0 / c->axis[a].amp_gain;
         st->inv_sensor_gain[a] = 1.0 / c->axis[a].sensor_gain_m_per_v;
+        st->act_lsb[a] = c->axis[a].dac_lsb_v;
+        st->act_qhi[a] = c->axis[a].dac_range_v - c->axis[a].dac_lsb_v;
+        st->act_hi[a] = c->axis[a].dac_range_v;
+        st->act_lo[a] = -c->axis[a].dac_range_v;
+        st->act_gain[a] = c->axis[a].amp_gain;
+        st->act_bias[a] = c->axis[a].amp_bias_v;
+        st->act_vmin[a] = c->axis[a].v_min;
+        st->act_vmax[a] = c->axis[a].v_max;
     }
     st->ou_j = 0;
     st->head = 0;

@@ -17,6 +17,15 @@
 #define NS_USE_SSE2 0
 #endif
 
+/* An AVX kernel of the 2x2 blocks (ns_stage.c), chosen at run time (ns_stage.avx). */
+#if NS_USE_SSE2 && defined(__GNUC__) && defined(__x86_64__) && !defined(NS_NO_AVX)
+#define NS_HAVE_AVX_KERNEL 1
+#include <immintrin.h>
+void ns_stage_2x2_avx(const double *pk, int n2, double *x, double w0, double w1, double *acc);
+#else
+#define NS_HAVE_AVX_KERNEL 0
+#endif
+
 /* Round to the nearest multiple of lsb (ties to even), exact for |v/lsb| < 2^51: adding and
  * subtracting 1.5 * 2^52 rounds in the default IEEE mode without a libm call (needs IEEE
  * semantics: do not build the core with -ffast-math). Beyond 2^51 steps v is returned. */
@@ -131,123 +140,204 @@ static inline double ns_stage_play_lazy(ns_stage *st, int a, double d) {
     return h;
 }
 
-/* Actuator of axis a (DAC, amplifier, hysteresis, creep): returns the drive w [u volts]. */
-static inline double ns_stage_actuator(ns_stage *st, int a, double u, double *q_out, int *sat) {
+/* The play recursion itself (unsorted thresholds): returns h. */
+static inline double ns_stage_play_plain(ns_stage *st, int a, double d) {
     const ns_axis_cfg *ax = &st->cfg->axis[a];
-    const unsigned fl = st->flags;
-    const double bias = ax->amp_bias_v;
-    double q = u, V, d, e;
-    int clipped = 0;
-    if (fl & NS_FX_QUANTIZATION) {
-        const double hi = ax->dac_range_v - ax->dac_lsb_v;
-        q = ns_round_lsb(q, ax->dac_lsb_v, st->inv_dac_lsb[a]);
-        if (q > hi) { q = hi; clipped = 1; }
-        if (q < -ax->dac_range_v) { q = -ax->dac_range_v; clipped = 1; }
-    } else if (fl & NS_FX_SATURATION) {
-        if (q > ax->dac_range_v) { q = ax->dac_range_v; clipped = 1; }
-        if (q < -ax->dac_range_v) { q = -ax->dac_range_v; clipped = 1; }
+    double *restrict y = st->play[a];
+    const double *restrict r = ax->play_r;
+    const double *restrict w = ax->play_w;
+    double h = 0.0;
+    int i;
+    for (i = 0; i < ax->n_play; ++i) {
+        double y0 = y[i];
+        const double lo0 = d - r[i], hi0 = d + r[i];
+        y0 = y0 > lo0 ? y0 : lo0;
+        y0 = y0 < hi0 ? y0 : hi0;
+        y[i] = y0;
+        h += w[i] * y0;
     }
-    if (!(fl & NS_FX_SATURATION)) clipped = 0;   /* quantization alone: codes, no count */
-    V = bias + ax->amp_gain * q;
-    if (fl & NS_FX_SATURATION) {
-        if (V > ax->v_max) { V = ax->v_max; clipped = 1; }
-        if (V < ax->v_min) { V = ax->v_min; clipped = 1; }
-    }
-    d = V - bias;
-    if ((fl & NS_FX_HYSTERESIS) && ax->n_play > 0 && st->hyst_lazy[a]) {
-        d = ns_stage_play_lazy(st, a, d);
-    } else if ((fl & NS_FX_HYSTERESIS) && ax->n_play > 0) {
-        double *restrict y = st->play[a];
-        const double *restrict r = ax->play_r;
-        const double *restrict w = ax->play_w;
-        const int n = ax->n_play;
-        double h0 = 0.0, h1 = 0.0;
-        int i = 0;
-#if NS_USE_SSE2
-        {
-            const __m128d dv = _mm_set1_pd(d);
-            __m128d hv = _mm_setzero_pd();
-            for (; i + 1 < n; i += 2) {
-                const __m128d rv = _mm_loadu_pd(r + i);
-                __m128d yv = _mm_loadu_pd(y + i);
-                yv = _mm_min_pd(_mm_max_pd(yv, _mm_sub_pd(dv, rv)), _mm_add_pd(dv, rv));
-                _mm_storeu_pd(y + i, yv);
-                hv = _mm_add_pd(hv, _mm_mul_pd(_mm_loadu_pd(w + i), yv));
-            }
-            h0 = _mm_cvtsd_f64(hv);
-            h1 = _mm_cvtsd_f64(_mm_unpackhi_pd(hv, hv));
-        }
-#else
-        for (; i + 1 < n; i += 2) {
-            double y0 = y[i], y1 = y[i + 1];
-            const double lo0 = d - r[i], hi0 = d + r[i], lo1 = d - r[i + 1], hi1 = d + r[i + 1];
-            y0 = y0 > lo0 ? y0 : lo0;
-            y0 = y0 < hi0 ? y0 : hi0;
-            y1 = y1 > lo1 ? y1 : lo1;
-            y1 = y1 < hi1 ? y1 : hi1;
-            y[i] = y0;
-            y[i + 1] = y1;
-            h0 += w[i] * y0;
-            h1 += w[i + 1] * y1;
-        }
-#endif
-        if (i < n) {
-            double y0 = y[i];
-            const double lo0 = d - r[i], hi0 = d + r[i];
-            y0 = y0 > lo0 ? y0 : lo0;
-            y0 = y0 < hi0 ? y0 : hi0;
-            y[i] = y0;
-            h0 += w[i] * y0;
-        }
-        d = h0 + h1;
-    }
-    e = d * st->inv_gain[a];
-    if ((fl & NS_FX_CREEP) && ax->n_creep > 0) {
-        double *restrict z = st->creep[a];
-        const double *restrict al = ax->creep_alpha;
-        const double *restrict wa = ax->creep_a;
-        const int n = ax->n_creep;
-        double c0 = 0.0, c1 = 0.0;
-        int i = 0;
-#if NS_USE_SSE2
-        {
-            const __m128d ev = _mm_set1_pd(e);
-            __m128d cv = _mm_setzero_pd();
-            for (; i + 1 < n; i += 2) {
-                __m128d zv = _mm_loadu_pd(z + i);
-                zv = _mm_add_pd(zv, _mm_mul_pd(_mm_loadu_pd(al + i), _mm_sub_pd(ev, zv)));
-                _mm_storeu_pd(z + i, zv);
-                cv = _mm_add_pd(cv, _mm_mul_pd(_mm_loadu_pd(wa + i), zv));
-            }
-            c0 = _mm_cvtsd_f64(cv);
-            c1 = _mm_cvtsd_f64(_mm_unpackhi_pd(cv, cv));
-        }
-#else
-        for (; i + 1 < n; i += 2) {
-            const double z0 = z[i] + al[i] * (e - z[i]);
-            const double z1 = z[i + 1] + al[i + 1] * (e - z[i + 1]);
-            z[i] = z0;
-            z[i + 1] = z1;
-            c0 += wa[i] * z0;
-            c1 += wa[i + 1] * z1;
-        }
-#endif
-        if (i < n) {
-            const double z0 = z[i] + al[i] * (e - z[i]);
-            z[i] = z0;
-            c0 += wa[i] * z0;
-        }
-        e += c0 + c1;
-    }
-    q_out[a] = q;
-    sat[a] = clipped;
-    return e;
+    return h;
 }
+
+/* The actuators of both axes (DAC, amplifier, hysteresis, creep) for DAC inputs u[2]: sets
+ * st->w (the drives [u volts]), q_out[2] (DAC values) and sat[2]. Both axes go through
+ * the same operations, x in lane 0 and y in lane 1 of SSE2 pairs (the scalar path does the
+ * same per axis: bit-identical). Creep in scaled form, zeta_i = a_i z_i:
+ *     w = e + ((sum_i beta_i zeta_i) + G e),  G = sum_i gamma_i   (the sum in increasing i)
+ *     zeta_i <- beta_i zeta_i + gamma_i e,  beta_i = 1 - alpha_i, gamma_i = a_i alpha_i
+ * (w = e + sum_i zeta_i(new), arranged so that e enters w through one multiply-add)
+ * with the axes' terms interleaved (the shorter axis padded with beta = 1, gamma = 0). */
+static inline void ns_stage_actuator2(ns_stage *st, const double *u, double *q_out, int *sat) {
+    const ns_stage_cfg *c = st->cfg;
+    const unsigned fl = st->flags;
+    double d[2], e[2];
+    int clip, a;
+#if NS_USE_SSE2
+    {
+        __m128d q = _mm_loadu_pd(u), m = _mm_setzero_pd(), V;
+        const __m128d bias = _mm_loadu_pd(st->act_bias);
+        if (fl & NS_FX_QUANTIZATION) {
+            const __m128d big = _mm_set1_pd(6755399441055744.0), lsb = _mm_loadu_pd(st->act_lsb);
+            const __m128d sc = _mm_mul_pd(q, _mm_loadu_pd(st->inv_dac_lsb));
+            const __m128d ok = _mm_cmplt_pd(_mm_andnot_pd(_mm_set1_pd(-0.0), sc), _mm_set1_pd(2251799813685248.0));
+            const __m128d rq = _mm_mul_pd(_mm_sub_pd(_mm_add_pd(sc, big), big), lsb);
+            const __m128d hi = _mm_loadu_pd(st->act_qhi), lo = _mm_loadu_pd(st->act_lo);
+            q = _mm_or_pd(_mm_and_pd(ok, rq), _mm_andnot_pd(ok, q));
+            m = _mm_cmpgt_pd(q, hi);
+            q = _mm_min_pd(q, hi);
+            m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
+            q = _mm_max_pd(q, lo);
+        } else if (fl & NS_FX_SATURATION) {
+            const __m128d hi = _mm_loadu_pd(st->act_hi), lo = _mm_loadu_pd(st->act_lo);
+            m = _mm_cmpgt_pd(q, hi);
+            q = _mm_min_pd(q, hi);
+            m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
+            q = _mm_max_pd(q, lo);
+        }
+        V = _mm_add_pd(bias, _mm_mul_pd(_mm_loadu_pd(st->act_gain), q));
+        if (fl & NS_FX_SATURATION) {
+            const __m128d vh = _mm_loadu_pd(st->act_vmax), vl = _mm_loadu_pd(st->act_vmin);
+            m = _mm_or_pd(m, _mm_cmpgt_pd(V, vh));
+            V = _mm_min_pd(V, vh);
+            m = _mm_or_pd(m, _mm_cmplt_pd(V, vl));
+            V = _mm_max_pd(V, vl);
+            clip = _mm_movemask_pd(m);
+        } else {
+            clip = 0;                                  /* quantization alone: codes, no count */
+        }
+        _mm_storeu_pd(q_out, q);
+        _mm_storeu_pd(d, _mm_sub_pd(V, bias));
+    }
+#else
+    clip = 0;
+    for (a = 0; a < 2; ++a) {
+        const ns_axis_cfg *ax = &c->axis[a];
+        double q = u[a], V;
+        int m = 0;
+        if (fl & NS_FX_QUANTIZATION) {
+            q = ns_round_lsb(q, ax->dac_lsb_v, st->inv_dac_lsb[a]);
+            if (q > st->act_qhi[a]) { m = 1; q = st->act_qhi[a]; }
+            if (q < st->act_lo[a]) { m = 1; q = st->act_lo[a]; }
+        } else if (fl & NS_FX_SATURATION) {
+            if (q > st->act_hi[a]) { m = 1; q = st->act_hi[a]; }
+            if (q < st->act_lo[a]) { m = 1; q = st->act_lo[a]; }
+        }
+        V = st->act_bias[a] + st->act_gain[a] * q;
+        if (fl & NS_FX_SATURATION) {
+            if (V > st->act_vmax[a]) { m = 1; V = st->act_vmax[a]; }
+            if (V < st->act_vmin[a]) { m = 1; V = st->act_vmin[a]; }
+            clip |= m << a;
+        }
+        q_out[a] = q;
+        d[a] = V - st->act_bias[a];
+    }
+#endif
+    sat[0] = clip & 1;
+    sat[1] = (clip >> 1) & 1;
+    if (fl & NS_FX_HYSTERESIS) {
+        for (a = 0; a < 2; ++a) {
+            if (c->axis[a].n_play == 0) continue;
+            d[a] = st->hyst_lazy[a] ? ns_stage_play_lazy(st, a, d[a]) : ns_stage_play_plain(st, a, d[a]);
+        }
+    }
+    e[0] = d[0] * st->inv_gain[0];
+    e[1] = d[1] * st->inv_gain[1];
+    if ((fl & NS_FX_CREEP) && st->n_creep2 > 0) {
+        const double *restrict cb = st->creep_c;
+        double *restrict z = st->creep_z;
+        const int n = st->n_creep2;
+        int i;
+#if NS_USE_SSE2
+        const __m128d ev = _mm_loadu_pd(e);
+        __m128d cv = _mm_setzero_pd();
+        for (i = 0; i < n; ++i, cb += 4, z += 2) {
+            const __m128d bz = _mm_mul_pd(_mm_loadu_pd(cb), _mm_loadu_pd(z));
+            _mm_storeu_pd(z, _mm_add_pd(bz, _mm_mul_pd(_mm_loadu_pd(cb + 2), ev)));
+            cv = _mm_add_pd(cv, bz);
+        }
+        _mm_storeu_pd(st->w, _mm_add_pd(ev, _mm_add_pd(cv, _mm_mul_pd(_mm_loadu_pd(st->creep_gsum), ev))));
+#else
+        double c0 = 0.0, c1 = 0.0;
+        for (i = 0; i < n; ++i, cb += 4, z += 2) {
+            const double b0 = cb[0] * z[0], b1 = cb[1] * z[1];
+            z[0] = b0 + cb[2] * e[0];
+            z[1] = b1 + cb[3] * e[1];
+            c0 += b0;
+            c1 += b1;
+        }
+        st->w[0] = e[0] + (c0 + st->creep_gsum[0] * e[0]);
+        st->w[1] = e[1] + (c1 + st->creep_gsum[1] * e[1]);
+#endif
+    } else {
+        st->w[0] = e[0];
+        st->w[1] = e[1];
+    }
+}
+
+/* One 2x2 block: its 8 coefficient pairs at pk + q s (q = 0..7), state x[0..1]:
+ *   y = (P_0 x_0 + P_1 x_1) + (P_2 w_x + P_3 w_y),  x <- y,
+ *   v += P_4 y_0 + P_5 y_1  (v_x, v_y),  p += P_6 y_0 + P_7 y_1  (p_x, p_y). */
+#if NS_USE_SSE2
+static inline void ns_stage_2x2_one(const double *pk, int s, double *x, __m128d w0b, __m128d w1b, __m128d *v,
+                                    __m128d *p) {
+    const __m128d xv = _mm_loadu_pd(x);
+    const __m128d x0 = _mm_unpacklo_pd(xv, xv), x1 = _mm_unpackhi_pd(xv, xv);
+    const __m128d gw = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 2 * s), w0b), _mm_mul_pd(_mm_loadu_pd(pk + 3 * s), w1b));
+    const __m128d y = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk), x0), _mm_mul_pd(_mm_loadu_pd(pk + s), x1)), gw);
+    const __m128d y0 = _mm_unpacklo_pd(y, y), y1 = _mm_unpackhi_pd(y, y);
+    _mm_storeu_pd(x, y);
+    *v = _mm_add_pd(*v, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 4 * s), y0), _mm_mul_pd(_mm_loadu_pd(pk + 5 * s), y1)));
+    *p = _mm_add_pd(*p, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 6 * s), y0), _mm_mul_pd(_mm_loadu_pd(pk + 7 * s), y1)));
+}
+
+/* The n2 2x2 blocks (packed as in ns_stage.c): acc = (v_x, v_y, p_x, p_y) summed as
+ * (even blocks + odd blocks) + the last block when n2 is odd. */
+static inline void ns_stage_2x2_sse(const double *pk, int n2, double *x, double w0, double w1, double *acc) {
+    const __m128d w0b = _mm_set1_pd(w0), w1b = _mm_set1_pd(w1);
+    __m128d ve = _mm_setzero_pd(), pe = _mm_setzero_pd(), vo = _mm_setzero_pd(), po = _mm_setzero_pd(), v, p;
+    int b;
+    for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
+        ns_stage_2x2_one(pk, 4, x, w0b, w1b, &ve, &pe);
+        ns_stage_2x2_one(pk + 2, 4, x + 2, w0b, w1b, &vo, &po);
+    }
+    v = _mm_add_pd(ve, vo);
+    p = _mm_add_pd(pe, po);
+    if (b < n2) ns_stage_2x2_one(pk, 2, x, w0b, w1b, &v, &p);
+    _mm_storeu_pd(acc, v);
+    _mm_storeu_pd(acc + 2, p);
+}
+#else
+static inline void ns_stage_2x2_one(const double *pk, int s, double *x, double w0, double w1, double *v, double *p) {
+    const double x0 = x[0], x1 = x[1];
+    const double y0 = (pk[0] * x0 + pk[s] * x1) + (pk[2 * s] * w0 + pk[3 * s] * w1);
+    const double y1 = (pk[1] * x0 + pk[s + 1] * x1) + (pk[2 * s + 1] * w0 + pk[3 * s + 1] * w1);
+    x[0] = y0;
+    x[1] = y1;
+    v[0] += pk[4 * s] * y0 + pk[5 * s] * y1;
+    v[1] += pk[4 * s + 1] * y0 + pk[5 * s + 1] * y1;
+    p[0] += pk[6 * s] * y0 + pk[7 * s] * y1;
+    p[1] += pk[6 * s + 1] * y0 + pk[7 * s + 1] * y1;
+}
+
+static inline void ns_stage_2x2_sse(const double *pk, int n2, double *x, double w0, double w1, double *acc) {
+    double ve[2] = {0, 0}, pe[2] = {0, 0}, vo[2] = {0, 0}, po[2] = {0, 0}, v[2], p[2];
+    int b;
+    for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
+        ns_stage_2x2_one(pk, 4, x, w0, w1, ve, pe);
+        ns_stage_2x2_one(pk + 2, 4, x + 2, w0, w1, vo, po);
+    }
+    v[0] = ve[0] + vo[0]; v[1] = ve[1] + vo[1];
+    p[0] = pe[0] + po[0]; p[1] = pe[1] + po[1];
+    if (b < n2) ns_stage_2x2_one(pk, 2, x, w0, w1, v, p);
+    acc[0] = v[0]; acc[1] = v[1]; acc[2] = p[0]; acc[3] = p[1];
+}
+#endif
 
 /* One substep x <- Phi x + Gamma w fused with out = [c_v; c_p] x + [d_v; d_p] w at its end.
  * 1x1 and 2x2 blocks stream through the repacked coefficients (pack_blocks in ns_stage.c);
  * larger blocks (fallbacks) use the cfg arrays. Sums: out = ((1x1 part) + (2x2 part) +
- * (larger blocks)) + feed-through, each part accumulated block by block. */
+ * (larger blocks)) + feed-through, each part accumulated block by block (the 2x2 part as
+ * in ns_stage_2x2_sse). */
 static inline void ns_stage_substep(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
     const int n = c->n_states, nb = c->n_blocks, n1 = st->n1, n2 = st->n2;
@@ -266,37 +356,16 @@ static inline void ns_stage_substep(ns_stage *st) {
         a3 += pk[6] * y0;
     }
     off = n1;
-#if NS_USE_SSE2
     {
-        const __m128d w0b = _mm_set1_pd(w0), w1b = _mm_set1_pd(w1);
-        __m128d av = _mm_setzero_pd(), ap = _mm_setzero_pd();   /* (v_x, v_y), (p_x, p_y) */
-        for (b = 0; b < n2; ++b, pk += 16, off += 2) {
-            const __m128d xv = _mm_loadu_pd(x + off);
-            const __m128d x0 = _mm_unpacklo_pd(xv, xv), x1 = _mm_unpackhi_pd(xv, xv);
-            const __m128d gw = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 4), w0b), _mm_mul_pd(_mm_loadu_pd(pk + 6), w1b));
-            const __m128d y = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk), x0), _mm_mul_pd(_mm_loadu_pd(pk + 2), x1)), gw);
-            const __m128d y0 = _mm_unpacklo_pd(y, y), y1 = _mm_unpackhi_pd(y, y);
-            _mm_storeu_pd(x + off, y);
-            av = _mm_add_pd(av, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 8), y0), _mm_mul_pd(_mm_loadu_pd(pk + 10), y1)));
-            ap = _mm_add_pd(ap, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 12), y0), _mm_mul_pd(_mm_loadu_pd(pk + 14), y1)));
-        }
-        b0 = _mm_cvtsd_f64(av); b1 = _mm_cvtsd_f64(_mm_unpackhi_pd(av, av));
-        b2 = _mm_cvtsd_f64(ap); b3 = _mm_cvtsd_f64(_mm_unpackhi_pd(ap, ap));
-    }
-#else
-    b0 = b1 = b2 = b3 = 0.0;
-    for (b = 0; b < n2; ++b, pk += 16, off += 2) {
-        const double x0 = x[off], x1 = x[off + 1];
-        const double y0 = (pk[0] * x0 + pk[2] * x1) + (pk[4] * w0 + pk[6] * w1);
-        const double y1 = (pk[1] * x0 + pk[3] * x1) + (pk[5] * w0 + pk[7] * w1);
-        x[off] = y0;
-        x[off + 1] = y1;
-        b0 += pk[8] * y0 + pk[10] * y1;
-        b1 += pk[9] * y0 + pk[11] * y1;
-        b2 += pk[12] * y0 + pk[14] * y1;
-        b3 += pk[13] * y0 + pk[15] * y1;
-    }
+        double acc[4];
+#if NS_HAVE_AVX_KERNEL
+        if (st->avx) ns_stage_2x2_avx(pk, n2, x + off, w0, w1, acc);
+        else
 #endif
+            ns_stage_2x2_sse(pk, n2, x + off, w0, w1, acc);
+        b0 = acc[0]; b1 = acc[1]; b2 = acc[2]; b3 = acc[3];
+        off += 2 * n2;
+    }
     a0 += b0; a1 += b1; a2 += b2; a3 += b3;
     if (n1 + n2 < nb) {
         const double *restrict phi = c->phi + n1 + 4 * n2;
@@ -335,8 +404,7 @@ static inline void ns_stage_substep(ns_stage *st) {
 static inline void ns_stage_step_fast(ns_stage *st, const double *u, double *q, int *sat) {
     const int M = st->cfg->oversample;
     int j;
-    st->w[0] = ns_stage_actuator(st, 0, u[0], q, sat);
-    st->w[1] = ns_stage_actuator(st, 1, u[1], q, sat);
+    ns_stage_actuator2(st, u, q, sat);
     ns_stage_substep(st);
     for (j = 1; j < M; ++j) {              /* intermediate substeps go into the delay line */
         ns_stage_ring_push(st, st->out[0], st->out[1]);

@@ -25,7 +25,9 @@
  *                the rounding of the sums; unsorted thresholds run the plain recursion.
  *   creep        z_i <- z_i + alpha_i (e - z_i),  e = h / gain,
  *                w   = e + sum_i a_i z_i           (CREEP, else w = e)
- *                (relaxations with alpha_i = 1 - exp(-T / tau_i); w is held over the period)
+ *                (relaxations with alpha_i = 1 - exp(-T / tau_i); w is held over the period;
+ *                evaluated as zeta_i = a_i z_i <- (1 - alpha_i) zeta_i + a_i alpha_i e,
+ *                w = e + sum_i zeta_i in increasing i)
  *   linear part  M substeps (M = oversample) of the block-diagonal, exactly ZOH-discretized
  *                system, x <- Phi x + Gamma w  (Phi block diagonal: blocks of block_size[b]).
  * and in ns_stage_sample, at t = kT (just before the new DAC value takes effect):
@@ -121,7 +123,10 @@ typedef struct {
     double hyst_d[2];          /* last actuator input d */
     double hyst_tail[2];       /* sum_{j>=P} w_j y_j */
     double hyst_h[2];          /* last output h */
-    double *creep[2];          /* n_creep per axis */
+    double *creep_z;           /* 2 n_creep2: scaled creep states zeta_i, (x, y) interleaved */
+    double *creep_c;           /* 4 n_creep2: (beta_x, beta_y, gamma_x, gamma_y) per term */
+    int n_creep2;              /* max of the axes' n_creep */
+    double creep_gsum[2];      /* sum_i gamma_i per axis */
     int ring_len, head;
     int n1, n2;                /* leading 1x1 and 2x2 blocks, repacked into pack */
     double *pack;              /* 7 n1 + 16 n2 coefficients in step order */
@@ -133,7 +138,11 @@ typedef struct {
     int sampled;               /* 1 after _sample, 0 after _step */
     int adc_clip;              /* bit a: ADC of axis a clipped at the last _sample */
     double inv_dac_lsb[2], inv_adc_lsb[2], inv_gain[2], inv_sensor_gain[2];
+    double act_lsb[2], act_qhi[2], act_hi[2], act_lo[2];   /* DAC: lsb, R - lsb, R, -R */
+    double act_gain[2], act_bias[2], act_vmin[2], act_vmax[2];
     ns_rng rng_noise, rng_drift;
+    int avx;                   /* 1: the 2x2 blocks run in the AVX kernel (set by ns_stage_init
+                                  when the CPU has AVX; bit-identical to the SSE2/scalar paths) */
 } ns_stage;
 
 /* Return the number of doubles of work buffer ns_stage_init needs (0 if cfg is invalid). */
