@@ -162,3 +162,17 @@ def test_gamma_hint_never_changes_the_answer(hint):
     got = hinfsyn(gp.P, 1, 1, gamma_hint=hint)
     assert got.gamma_opt == pytest.approx(ref.gamma_opt, rel=2e-3)
     assert hinf_norm(lft_lower(gp.P, got.controller))[0] <= got.gamma * (1 + 1e-6)
+
+
+def test_preflight_names_an_unstabilizable_and_an_undetectable_mode():
+    # x1' = x1 + w (unstable, u does not reach it), x2' = -x2 + u; z = [x1 + x2; u]; y = x2 + w.
+    A = np.diag([1.0, -1.0])
+    B = np.array([[1.0, 0.0], [0.0, 1.0]])
+    C = np.array([[1.0, 1.0], [0.0, 0.0], [0.0, 1.0]])
+    D = np.array([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    with pytest.raises(DesignError, match="stabilizability.*1\\+0j rad/s"):
+        preflight(ct.ss(A, B, C, D))
+    # Now u reaches x1 but y does not see it.
+    B2 = np.array([[1.0, 1.0], [0.0, 1.0]])
+    with pytest.raises(DesignError, match="detectability.*1\\+0j rad/s"):
+        preflight(ct.ss(A, B2, C, D))
