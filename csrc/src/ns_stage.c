@@ -90,19 +90,23 @@ static int ring_len_of(const ns_stage_cfg *c) {
 
 /* Repack the 1x1 and 2x2 blocks (they come first: blocks are sorted by size) into one
  * contiguous stream, in the order the substep reads them:
- *   1x1: phi, g_x, g_y, cv_x, cv_y, cp_x, cp_y
+ *   1x1: phi, g_x, g_y, cv_x phi, cv_y phi, cp_x phi, cp_y phi
  *   2x2, as 8 coefficient pairs (one SSE2 register each):
  *        (phi00, phi10), (phi01, phi11), (g0x, g1x), (g0y, g1y),
- *        (cv_x0, cv_y0), (cv_x1, cv_y1), (cp_x0, cp_y0), (cp_x1, cp_y1)
- *        where phi_ij, g_ia are the block's entries and cv_aj, cp_aj the output weights of
- *        its state j in output a. Blocks go in twos: pair q of block 2m, then pair q of
+ *        (fv_x0, fv_y0), (fv_x1, fv_y1), (fp_x0, fp_y0), (fp_x1, fp_y1)
+ *        where phi_ij, g_ia are the block's entries and f = C Phi the output weights of
+ *        its state j before the step (C: c_v, c_p of the block). Blocks go in twos: pair q of block 2m, then pair q of
  *        block 2m + 1 (4 doubles, one AVX register), q = 0..7; an odd last block alone. */
 static void pack_2x2(const ns_stage_cfg *c, int n1, int b, int off, double *pk, int stride) {
     const int n = c->n_states;
     const double *ph = c->phi + n1 + 4 * b, *g = c->gamma + 2 * off;
+    const double *cvx = c->c_v + off, *cvy = c->c_v + n + off, *cpx = c->c_p + off, *cpy = c->c_p + n + off;
+    /* output weights of the state before the step: C Phi (column j = 0, 1) */
     const double v[16] = {ph[0], ph[2], ph[1], ph[3], g[0], g[2], g[1], g[3],
-                          c->c_v[off], c->c_v[n + off], c->c_v[off + 1], c->c_v[n + off + 1],
-                          c->c_p[off], c->c_p[n + off], c->c_p[off + 1], c->c_p[n + off + 1]};
+                          cvx[0] * ph[0] + cvx[1] * ph[2], cvy[0] * ph[0] + cvy[1] * ph[2],
+                          cvx[0] * ph[1] + cvx[1] * ph[3], cvy[0] * ph[1] + cvy[1] * ph[3],
+                          cpx[0] * ph[0] + cpx[1] * ph[2], cpy[0] * ph[0] + cpy[1] * ph[2],
+                          cpx[0] * ph[1] + cpx[1] * ph[3], cpy[0] * ph[1] + cpy[1] * ph[3]};
     int q;
     for (q = 0; q < 8; ++q) { pk[q * stride] = v[2 * q]; pk[q * stride + 1] = v[2 * q + 1]; }
 }
@@ -116,16 +120,30 @@ static void pack_blocks(ns_stage *st) {
         *pk++ = c->phi[off];
         *pk++ = c->gamma[2 * off];
         *pk++ = c->gamma[2 * off + 1];
-        *pk++ = c->c_v[off];
-        *pk++ = c->c_v[n + off];
-        *pk++ = c->c_p[off];
-        *pk++ = c->c_p[n + off];
+        *pk++ = c->c_v[off] * c->phi[off];
+        *pk++ = c->c_v[n + off] * c->phi[off];
+        *pk++ = c->c_p[off] * c->phi[off];
+        *pk++ = c->c_p[n + off] * c->phi[off];
     }
     for (b = 0; b + 1 < st->n2; b += 2, off += 4, pk += 32) {
         pack_2x2(c, st->n1, b, off, pk, 4);
         pack_2x2(c, st->n1, b + 1, off + 2, pk + 2, 4);
     }
     if (b < st->n2) pack_2x2(c, st->n1, b, off, pk, 2);
+    /* the drive's share of the outputs at the end of the step: D + sum C_b Gamma_b (1x1, 2x2) */
+    {
+        int a, j, i;
+        for (a = 0; a < 2; ++a)
+            for (j = 0; j < 2; ++j) {
+                double hv = c->d_v[2 * a + j], hp = c->d_p[2 * a + j];
+                for (i = 0; i < st->n1 + 2 * st->n2; ++i) {
+                    hv += c->c_v[a * n + i] * c->gamma[2 * i + j];
+                    hp += c->c_p[a * n + i] * c->gamma[2 * i + j];
+                }
+                st->hw_v[2 * j + a] = hv;          /* column-major: (x, y) pairs per input */
+                st->hw_p[2 * j + a] = hp;
+            }
+    }
 }
 
 /* The AVX kernel of the 2x2 blocks (ns_stage_impl.h: ns_stage_2x2), compiled for AVX and
@@ -143,10 +161,9 @@ __attribute__((target("avx"))) void ns_stage_2x2_avx(const double *restrict pk, 
         const __m256d gw = _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 8), w0b), _mm256_mul_pd(_mm256_loadu_pd(pk + 12), w1b));
         const __m256d y = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk), x0),
                                                       _mm256_mul_pd(_mm256_loadu_pd(pk + 4), x1)), gw);
-        const __m256d y0 = _mm256_unpacklo_pd(y, y), y1 = _mm256_unpackhi_pd(y, y);
+        av = _mm256_add_pd(av, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 16), x0), _mm256_mul_pd(_mm256_loadu_pd(pk + 20), x1)));
+        ap = _mm256_add_pd(ap, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 24), x0), _mm256_mul_pd(_mm256_loadu_pd(pk + 28), x1)));
         _mm256_storeu_pd(x, y);
-        av = _mm256_add_pd(av, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 16), y0), _mm256_mul_pd(_mm256_loadu_pd(pk + 20), y1)));
-        ap = _mm256_add_pd(ap, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 24), y0), _mm256_mul_pd(_mm256_loadu_pd(pk + 28), y1)));
     }
     v = _mm_add_pd(_mm256_castpd256_pd128(av), _mm256_extractf128_pd(av, 1));   /* even + odd blocks */
     p = _mm_add_pd(_mm256_castpd256_pd128(ap), _mm256_extractf128_pd(ap, 1));

@@ -275,8 +275,8 @@ static inline void ns_stage_actuator2(ns_stage *st, const double *u, double *q_o
 }
 
 /* One 2x2 block: its 8 coefficient pairs at pk + q s (q = 0..7), state x[0..1]:
- *   y = (P_0 x_0 + P_1 x_1) + (P_2 w_x + P_3 w_y),  x <- y,
- *   v += P_4 y_0 + P_5 y_1  (v_x, v_y),  p += P_6 y_0 + P_7 y_1  (p_x, p_y). */
+ *   v += P_4 x_0 + P_5 x_1  (v_x, v_y),  p += P_6 x_0 + P_7 x_1  (p_x, p_y)   (C Phi x)
+ *   y = (P_0 x_0 + P_1 x_1) + (P_2 w_x + P_3 w_y),  x <- y. */
 #if NS_USE_SSE2
 static inline void ns_stage_2x2_one(const double *pk, int s, double *x, __m128d w0b, __m128d w1b, __m128d *v,
                                     __m128d *p) {
@@ -284,10 +284,9 @@ static inline void ns_stage_2x2_one(const double *pk, int s, double *x, __m128d 
     const __m128d x0 = _mm_unpacklo_pd(xv, xv), x1 = _mm_unpackhi_pd(xv, xv);
     const __m128d gw = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 2 * s), w0b), _mm_mul_pd(_mm_loadu_pd(pk + 3 * s), w1b));
     const __m128d y = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk), x0), _mm_mul_pd(_mm_loadu_pd(pk + s), x1)), gw);
-    const __m128d y0 = _mm_unpacklo_pd(y, y), y1 = _mm_unpackhi_pd(y, y);
+    *v = _mm_add_pd(*v, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 4 * s), x0), _mm_mul_pd(_mm_loadu_pd(pk + 5 * s), x1)));
+    *p = _mm_add_pd(*p, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 6 * s), x0), _mm_mul_pd(_mm_loadu_pd(pk + 7 * s), x1)));
     _mm_storeu_pd(x, y);
-    *v = _mm_add_pd(*v, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 4 * s), y0), _mm_mul_pd(_mm_loadu_pd(pk + 5 * s), y1)));
-    *p = _mm_add_pd(*p, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 6 * s), y0), _mm_mul_pd(_mm_loadu_pd(pk + 7 * s), y1)));
 }
 
 /* The n2 2x2 blocks (packed as in ns_stage.c): acc = (v_x, v_y, p_x, p_y) summed as
@@ -311,12 +310,12 @@ static inline void ns_stage_2x2_one(const double *pk, int s, double *x, double w
     const double x0 = x[0], x1 = x[1];
     const double y0 = (pk[0] * x0 + pk[s] * x1) + (pk[2 * s] * w0 + pk[3 * s] * w1);
     const double y1 = (pk[1] * x0 + pk[s + 1] * x1) + (pk[2 * s + 1] * w0 + pk[3 * s + 1] * w1);
+    v[0] += pk[4 * s] * x0 + pk[5 * s] * x1;
+    v[1] += pk[4 * s + 1] * x0 + pk[5 * s + 1] * x1;
+    p[0] += pk[6 * s] * x0 + pk[7 * s] * x1;
+    p[1] += pk[6 * s + 1] * x0 + pk[7 * s + 1] * x1;
     x[0] = y0;
     x[1] = y1;
-    v[0] += pk[4 * s] * y0 + pk[5 * s] * y1;
-    v[1] += pk[4 * s + 1] * y0 + pk[5 * s + 1] * y1;
-    p[0] += pk[6 * s] * y0 + pk[7 * s] * y1;
-    p[1] += pk[6 * s + 1] * y0 + pk[7 * s + 1] * y1;
 }
 
 static inline void ns_stage_2x2_sse(const double *pk, int n2, double *x, double w0, double w1, double *acc) {
@@ -348,12 +347,12 @@ static inline void ns_stage_substep(ns_stage *st) {
     double b0, b1, b2, b3;                      /* 2x2 part */
     int b, off;
     for (b = 0; b < n1; ++b, pk += 7) {
-        const double y0 = pk[0] * x[b] + (pk[1] * w0 + pk[2] * w1);
-        x[b] = y0;
-        a0 += pk[3] * y0;
-        a1 += pk[4] * y0;
-        a2 += pk[5] * y0;
-        a3 += pk[6] * y0;
+        const double xb = x[b];
+        x[b] = pk[0] * xb + (pk[1] * w0 + pk[2] * w1);
+        a0 += pk[3] * xb;
+        a1 += pk[4] * xb;
+        a2 += pk[5] * xb;
+        a3 += pk[6] * xb;
     }
     off = n1;
     {
@@ -394,10 +393,10 @@ static inline void ns_stage_substep(ns_stage *st) {
         }
         a0 += e0; a1 += e1; a2 += e2; a3 += e3;
     }
-    st->out[0] = a0 + (c->d_v[0] * w0 + c->d_v[1] * w1);
-    st->out[1] = a1 + (c->d_v[2] * w0 + c->d_v[3] * w1);
-    st->out[2] = a2 + (c->d_p[0] * w0 + c->d_p[1] * w1);
-    st->out[3] = a3 + (c->d_p[2] * w0 + c->d_p[3] * w1);
+    st->out[0] = a0 + (st->hw_v[0] * w0 + st->hw_v[2] * w1);
+    st->out[1] = a1 + (st->hw_v[1] * w0 + st->hw_v[3] * w1);
+    st->out[2] = a2 + (st->hw_p[0] * w0 + st->hw_p[2] * w1);
+    st->out[3] = a3 + (st->hw_p[1] * w0 + st->hw_p[3] * w1);
 }
 
 /* ns_stage_step without checks (u finite): q[2] DAC values, sat[2] clip flags. */

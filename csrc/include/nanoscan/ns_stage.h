@@ -29,7 +29,11 @@
  *                evaluated as zeta_i = a_i z_i <- (1 - alpha_i) zeta_i + a_i alpha_i e,
  *                w = e + sum_i zeta_i in increasing i)
  *   linear part  M substeps (M = oversample) of the block-diagonal, exactly ZOH-discretized
- *                system, x <- Phi x + Gamma w  (Phi block diagonal: blocks of block_size[b]).
+ *                system, x <- Phi x + Gamma w  (Phi block diagonal: blocks of block_size[b]);
+ *                the outputs at the end of a substep, C x_new + D w, are evaluated as
+ *                sum_b (C_b Phi_b) x_b,old + (D + sum_b C_b Gamma_b) w for the 1x1 and 2x2
+ *                blocks (the drive then reaches the outputs through one multiply-add) and as
+ *                C_b x_b,new for larger blocks.
  * and in ns_stage_sample, at t = kT (just before the new DAC value takes effect):
  *   s_a[j]       = c_v[a,:] x + d_v[a,:] w_held   at every substep j (kept in a ring buffer)
  *   v_a          = s_a[kM - delay_sub[a]] + drift_a / sensor_gain_a        (sensor delay)
@@ -132,6 +136,7 @@ typedef struct {
     double *pack;              /* 7 n1 + 16 n2 coefficients in step order */
     double w[2];               /* drive held over the current period */
     double out[4];             /* s_x, s_y (pre-delay), p_x, p_y (no drift) at the current instant */
+    double hw_v[4], hw_p[4];   /* D + sum_b C_b Gamma_b over the 1x1 and 2x2 blocks, (x, y) per input */
     double ou[2], ou_next[2], ou_slope[2]; /* OU knots and the slope per sample between them */
     int ou_j;                  /* samples since the last knot */
     uint64_t k;                /* samples taken */
