@@ -165,3 +165,11 @@ def test_zoh_discretized_design_is_verified_too(stage):
         assert res.axes[ax]["discretization"] == "zoh"
         assert res.axes[ax]["loops"]["true stage"]["stable"]
     assert res.mimo_loops["true stage"]["stable"]
+
+
+def test_reduction_that_costs_the_margins_is_refused(stage):
+    # W_u = 3.16e-4 leaves 6.3 dB of gain margin on X; 8 states lose 0.8 dB of it.
+    with pytest.raises(DesignError, match="margins after reduction.*ask for a higher order"):
+        design_stage(stage, wu=3.16e-4, controller_order=8)
+    res = design_stage(stage, wu=3.16e-4, controller_order=10)
+    assert res.axes["x"]["gain_margin_db"] >= 5.5

@@ -423,6 +423,16 @@ def reduce_design(d, order: int, verify_models: dict):
         fig = siso_loop(Gm, red.model, fs=d.fs_hz, delay_samples=d.delay_samples, name=name,
                         first_resonance_hz=d.first_resonance_hz)
         require_stable(fig)
+        # The reduced controller must keep the robustness the W_u rule asked of the full one
+        # (6 dB / 30 deg, or the full design's own margins if they were lower), within 0.5 dB / 3 deg.
+        full = d.verification.loops.get(name)
+        gm_floor = min(6.0, full.gain_margin_db if full else 6.0) - 0.5
+        pm_floor = min(30.0, full.phase_margin_deg if full else 30.0) - 3.0
+        if fig.gain_margin_db < gm_floor or fig.phase_margin_deg < pm_floor:
+            raise DesignError(
+                f"check 'margins after reduction' failed on {name}: {red.order} states give gain margin "
+                f"{fig.gain_margin_db:.2f} dB (floor {gm_floor:.2f}) and phase margin {fig.phase_margin_deg:.1f} deg "
+                f"(floor {pm_floor:.1f}); the full controller has {d.controller_d.nstates} states: ask for a higher order")
         loops[name] = fig
     ver = dataclasses.replace(d.verification, loops=loops)
     extra = dict(d.extra)
