@@ -146,6 +146,24 @@ static void pack_blocks(ns_stage *st) {
     }
 }
 
+/* The AVX kernel of the creep terms (ns_stage_impl.h: ns_stage_creep); same operations in
+ * the same order as the SSE2 kernel. */
+#if NS_HAVE_AVX_KERNEL
+__attribute__((target("avx"))) void ns_stage_creep_avx(const double *restrict cb, int n, double *restrict z,
+                                                       const double *e, double *c) {
+    const __m128d e2 = _mm_loadu_pd(e);
+    const __m256d ev = _mm256_insertf128_pd(_mm256_castpd128_pd256(e2), e2, 1);
+    __m256d cq = _mm256_setzero_pd();
+    int i;
+    for (i = 0; i < n; i += 2, cb += 8, z += 4) {
+        const __m256d bz = _mm256_mul_pd(_mm256_loadu_pd(cb), _mm256_loadu_pd(z));
+        _mm256_storeu_pd(z, _mm256_add_pd(bz, _mm256_mul_pd(_mm256_loadu_pd(cb + 4), ev)));
+        cq = _mm256_add_pd(cq, bz);
+    }
+    _mm_storeu_pd(c, _mm_add_pd(_mm256_castpd256_pd128(cq), _mm256_extractf128_pd(cq, 1)));
+}
+#endif
+
 /* The AVX kernel of the 2x2 blocks (ns_stage_impl.h: ns_stage_2x2), compiled for AVX and
  * used when the CPU has it; same operations in the same order as the SSE2 kernel. */
 #if NS_HAVE_AVX_KERNEL
@@ -173,8 +191,10 @@ __attribute__((target("avx"))) void ns_stage_2x2_avx(const double *restrict pk, 
 }
 #endif
 
+/* Creep terms per axis in the interleaved form: the larger count, rounded up to even. */
 static int max_creep(const ns_stage_cfg *c) {
-    return c->axis[0].n_creep > c->axis[1].n_creep ? c->axis[0].n_creep : c->axis[1].n_creep;
+    const int m = c->axis[0].n_creep > c->axis[1].n_creep ? c->axis[0].n_creep : c->axis[1].n_creep;
+    return m + (m & 1);
 }
 
 size_t ns_stage_work_len(const ns_stage_cfg *c) {
@@ -214,9 +234,11 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
             for (a = 0; a < 2; ++a) {
                 const ns_axis_cfg *ax = &cfg->axis[a];
                 const int on = i < ax->n_creep;           /* padding: beta = 1, gamma = 0 */
-                st->creep_c[4 * i + a] = on ? 1.0 - ax->creep_alpha[i] : 1.0;
-                st->creep_c[4 * i + 2 + a] = on ? ax->creep_a[i] * ax->creep_alpha[i] : 0.0;
-                st->creep_gsum[a] += st->creep_c[4 * i + 2 + a];
+                /* terms 2m, 2m + 1: (beta_x, beta_y) of both, then (gamma_x, gamma_y) of both */
+                double *cb = st->creep_c + 8 * (i / 2) + 2 * (i & 1) + a;
+                cb[0] = on ? 1.0 - ax->creep_alpha[i] : 1.0;
+                cb[4] = on ? ax->creep_a[i] * ax->creep_alpha[i] : 0.0;
+                st->creep_gsum[a] += cb[4];
             }
     }
     for (a = 0; a < 2; ++a) {          /* prefix sums of the play weights (lazy hysteresis) */

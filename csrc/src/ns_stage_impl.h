@@ -22,6 +22,7 @@
 #define NS_HAVE_AVX_KERNEL 1
 #include <immintrin.h>
 void ns_stage_2x2_avx(const double *pk, int n2, double *x, double w0, double w1, double *acc);
+void ns_stage_creep_avx(const double *cb, int n, double *z, const double *e, double *c);
 #else
 #define NS_HAVE_AVX_KERNEL 0
 #endif
@@ -159,14 +160,48 @@ static inline double ns_stage_play_plain(ns_stage *st, int a, double d) {
     return h;
 }
 
+/* Creep terms in twos (n even; layout in ns_stage.c): zeta_i <- beta_i zeta_i + gamma_i e
+ * and c = (sum over even i of beta_i zeta_i) + (sum over odd i), per axis, each sum in
+ * increasing i (zeta before the update). */
+static inline void ns_stage_creep_sse(const double *restrict cb, int n, double *restrict z, const double *e, double *c) {
+    int i;
+#if NS_USE_SSE2
+    const __m128d ev = _mm_loadu_pd(e);
+    __m128d ce = _mm_setzero_pd(), co = _mm_setzero_pd();
+    for (i = 0; i < n; i += 2, cb += 8, z += 4) {
+        const __m128d b0 = _mm_mul_pd(_mm_loadu_pd(cb), _mm_loadu_pd(z));
+        const __m128d b1 = _mm_mul_pd(_mm_loadu_pd(cb + 2), _mm_loadu_pd(z + 2));
+        _mm_storeu_pd(z, _mm_add_pd(b0, _mm_mul_pd(_mm_loadu_pd(cb + 4), ev)));
+        _mm_storeu_pd(z + 2, _mm_add_pd(b1, _mm_mul_pd(_mm_loadu_pd(cb + 6), ev)));
+        ce = _mm_add_pd(ce, b0);
+        co = _mm_add_pd(co, b1);
+    }
+    _mm_storeu_pd(c, _mm_add_pd(ce, co));
+#else
+    double ce[2] = {0.0, 0.0}, co[2] = {0.0, 0.0};
+    int a;
+    for (i = 0; i < n; i += 2, cb += 8, z += 4)
+        for (a = 0; a < 2; ++a) {
+            const double b0 = cb[a] * z[a], b1 = cb[2 + a] * z[2 + a];
+            z[a] = b0 + cb[4 + a] * e[a];
+            z[2 + a] = b1 + cb[6 + a] * e[a];
+            ce[a] += b0;
+            co[a] += b1;
+        }
+    c[0] = ce[0] + co[0];
+    c[1] = ce[1] + co[1];
+#endif
+}
+
 /* The actuators of both axes (DAC, amplifier, hysteresis, creep) for DAC inputs u[2]: sets
  * st->w (the drives [u volts]), q_out[2] (DAC values) and sat[2]. Both axes go through
  * the same operations, x in lane 0 and y in lane 1 of SSE2 pairs (the scalar path does the
  * same per axis: bit-identical). Creep in scaled form, zeta_i = a_i z_i:
- *     w = e + ((sum_i beta_i zeta_i) + G e),  G = sum_i gamma_i   (the sum in increasing i)
+ *     w = e + ((sum_i beta_i zeta_i) + G e),  G = sum_i gamma_i   (the sum as in ns_stage_creep_sse)
  *     zeta_i <- beta_i zeta_i + gamma_i e,  beta_i = 1 - alpha_i, gamma_i = a_i alpha_i
  * (w = e + sum_i zeta_i(new), arranged so that e enters w through one multiply-add)
- * with the axes' terms interleaved (the shorter axis padded with beta = 1, gamma = 0). */
+ * with the axes' terms interleaved (the shorter axis, and an odd count, padded with beta = 1,
+ * gamma = 0: such a term stays exactly 0). */
 static inline void ns_stage_actuator2(ns_stage *st, const double *u, double *q_out, int *sat) {
     const ns_stage_cfg *c = st->cfg;
     const unsigned fl = st->flags;
@@ -243,31 +278,14 @@ static inline void ns_stage_actuator2(ns_stage *st, const double *u, double *q_o
     e[0] = d[0] * st->inv_gain[0];
     e[1] = d[1] * st->inv_gain[1];
     if ((fl & NS_FX_CREEP) && st->n_creep2 > 0) {
-        const double *restrict cb = st->creep_c;
-        double *restrict z = st->creep_z;
-        const int n = st->n_creep2;
-        int i;
-#if NS_USE_SSE2
-        const __m128d ev = _mm_loadu_pd(e);
-        __m128d cv = _mm_setzero_pd();
-        for (i = 0; i < n; ++i, cb += 4, z += 2) {
-            const __m128d bz = _mm_mul_pd(_mm_loadu_pd(cb), _mm_loadu_pd(z));
-            _mm_storeu_pd(z, _mm_add_pd(bz, _mm_mul_pd(_mm_loadu_pd(cb + 2), ev)));
-            cv = _mm_add_pd(cv, bz);
-        }
-        _mm_storeu_pd(st->w, _mm_add_pd(ev, _mm_add_pd(cv, _mm_mul_pd(_mm_loadu_pd(st->creep_gsum), ev))));
-#else
-        double c0 = 0.0, c1 = 0.0;
-        for (i = 0; i < n; ++i, cb += 4, z += 2) {
-            const double b0 = cb[0] * z[0], b1 = cb[1] * z[1];
-            z[0] = b0 + cb[2] * e[0];
-            z[1] = b1 + cb[3] * e[1];
-            c0 += b0;
-            c1 += b1;
-        }
-        st->w[0] = e[0] + (c0 + st->creep_gsum[0] * e[0]);
-        st->w[1] = e[1] + (c1 + st->creep_gsum[1] * e[1]);
+        double cs[2];
+#if NS_HAVE_AVX_KERNEL
+        if (st->avx) ns_stage_creep_avx(st->creep_c, st->n_creep2, st->creep_z, e, cs);
+        else
 #endif
+            ns_stage_creep_sse(st->creep_c, st->n_creep2, st->creep_z, e, cs);
+        st->w[0] = e[0] + (cs[0] + st->creep_gsum[0] * e[0]);
+        st->w[1] = e[1] + (cs[1] + st->creep_gsum[1] * e[1]);
     } else {
         st->w[0] = e[0];
         st->w[1] = e[1];

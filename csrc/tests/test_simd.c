@@ -14,7 +14,7 @@ int main(void) {
     int bs[NS1 + NS2 + 1];
     double phi[NS1 + 4 * NS2 + 9], gamma[2 * NSTATES], cv[2 * NSTATES], cp[2 * NSTATES];
     const double r[5] = {0.0, 0.3, 0.6, 0.9, 1.2}, w[5] = {0.5, 0.1, 0.1, 0.1, 0.1};
-    const double ca[3] = {0.01, 0.01, 0.01}, al[3] = {0.1, 0.01, 0.001};
+    const double ca[3] = {0.01, 0.01, 0.01}, al[3] = {0.1, 0.01, 0.001};   /* odd count: padded */
     ns_stage_cfg c;
     ns_stage s1, s2, s3;
     static double w1[512], w2[512], w3[512];

@@ -42,7 +42,8 @@ def work_len(co: StageCoefficients) -> int:
     nb = co.block_size
     ring = max(co.delay_sub) + 1
     n_play = sum(int(a["n_play"]) for a in co.axis)
-    n_creep = 6 * max(int(a["n_creep"]) for a in co.axis)                # interleaved states + coefficients
+    m = max(int(a["n_creep"]) for a in co.axis)
+    n_creep = 6 * (m + (m & 1))                 # interleaved states + coefficients, an even count
     n1, n2 = int(np.sum(nb == 1)), int(np.sum(nb == 2))
     play_sums = sum(2 * (int(a["n_play"]) + 1) for a in co.axis)      # prefix sums (lazy hysteresis)
     return int(co.n_states + (nb.max() if nb.size else 0) + 2 * ring + 7 * n1 + 16 * n2 + n_play + n_creep
