@@ -104,6 +104,9 @@ def test_linear_model_matches_exact_frf(stage):
     Gss = np.moveaxis(sys(2j * np.pi * f), -1, 0)
     assert np.max(np.abs(Gss - stage.frf(f)) / np.abs(stage.frf(f)).max()) < 1e-5
     assert np.all(np.real(sys.poles()) < 0)
+    # balanced: A's entries stay on the scale of its fastest pole, and the resolvent is well conditioned
+    assert np.abs(sys.A).max() < 10 * np.max(np.abs(sys.poles()))
+    assert np.linalg.cond(2j * np.pi * 100 * np.eye(sys.nstates) - sys.A) < 1e6
 
 
 def test_modal_form_reproduces_frf(stage):

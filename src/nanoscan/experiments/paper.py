@@ -129,6 +129,7 @@ def step_identify(st: State) -> str:
     from nanoscan.ident.cli import result_meta
 
     meta = result_meta(res, source=str(st.settings.out / "frf.csv"), design_models=models)
+    meta["stage"] = st.data["stage"].name     # lets `nanoscan design model.json` verify on the true stage
     lti.save(res.model, st.settings.out / "model.json", meta=meta)
     fig_fit = st.figdir / "ident_fit.png"
     fig_sv = st.figdir / "ident_singular_values.png"

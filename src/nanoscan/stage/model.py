@@ -318,5 +318,13 @@ class Stage:
             sens.append(Sa)
         sen = ct.append(*sens)
         sys = ct.series(amp, mech, sen)
-        return ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=["u_x", "u_y"], outputs=["v_x", "v_y"],
+        # Diagonal similarity balancing (LAPACK gebal): the sensor filters and Pade blocks put
+        # entries of 1e4..1e14 side by side; balancing brings A's rows and columns to like norms
+        # so that frequency responses and Riccati solves on this model stay accurate.
+        from scipy.linalg import matrix_balance
+
+        A, (sc, _) = matrix_balance(sys.A, permute=False, separate=True)
+        B = sys.B / sc[:, None]
+        C = sys.C * sc[None, :]
+        return ct.ss(A, B, C, sys.D, inputs=["u_x", "u_y"], outputs=["v_x", "v_y"],
                      name=f"stage_{self.name}")
