@@ -56,7 +56,7 @@ static inline void ns_modal_pair_step(const double *restrict p, int n1, int n2, 
                                       double *restrict x, const double *e, double *y) {
     int i;
 #if defined(__SSE2__) && !defined(NS_NO_SIMD)
-    const __m128d ev = _mm_loadu_pd(e);
+    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
     __m128d y0 = _mm_setzero_pd(), y1 = _mm_setzero_pd();
     for (i = 0; i < n1; ++i, p += 6, x += 2) {
         const __m128d xi = _mm_loadu_pd(x);

@@ -151,7 +151,7 @@ static void pack_blocks(ns_stage *st) {
 #if NS_HAVE_AVX_KERNEL
 __attribute__((target("avx"))) void ns_stage_creep_avx(const double *restrict cb, int n, double *restrict z,
                                                        const double *e, double *c) {
-    const __m128d e2 = _mm_loadu_pd(e);
+    const __m128d e2 = _mm_set_pd(e[1], e[0]);   /* e was written as two scalars: no 16-byte load */
     const __m256d ev = _mm256_insertf128_pd(_mm256_castpd128_pd256(e2), e2, 1);
     __m256d cq = _mm256_setzero_pd();
     int i;
@@ -305,6 +305,12 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
         st->act_bias[a] = c->axis[a].amp_bias_v;
         st->act_vmin[a] = c->axis[a].v_min;
         st->act_vmax[a] = c->axis[a].v_max;
+        st->adc_lsb[a] = c->axis[a].adc_lsb_v;
+        st->adc_qhi[a] = c->axis[a].adc_range_v - c->axis[a].adc_lsb_v;
+        st->adc_hi[a] = c->axis[a].adc_range_v;
+        st->adc_lo[a] = -c->axis[a].adc_range_v;
+        st->drift_rate[a] = c->axis[a].drift_rate_m_per_s;
+        st->noise_sigma[a] = c->axis[a].noise_sigma_v;
     }
     st->ou_j = 0;
     st->head = 0;

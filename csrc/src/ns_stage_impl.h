@@ -65,28 +65,68 @@ static inline ns_status ns_stage_sample_fast(ns_stage *st, double *v, double *p)
     const ns_stage_cfg *c = st->cfg;
     const unsigned fl = st->flags;
     const double s0 = st->out[0], s1 = st->out[1];
-    int a, clip = 0;
+    int clip = 0;
+    double drift[2] = {0.0, 0.0}, va[2];
     if (!isfinite(s0) || !isfinite(s1)) return NS_ERR_NONFINITE;
     ns_stage_ring_push(st, s0, s1);
-    for (a = 0; a < 2; ++a) {
-        const ns_axis_cfg *ax = &c->axis[a];
-        double drift = 0.0, va;
-        if (fl & NS_FX_DRIFT)
-            drift = ax->drift_rate_m_per_s * ((double)st->k * c->dt_s) + st->ou[a] + st->ou_slope[a] * (double)st->ou_j;
-        va = ns_stage_ring_at(st, a, c->delay_sub[a]) + drift * st->inv_sensor_gain[a];
-        if (fl & NS_FX_NOISE) va += ax->noise_sigma_v * ns_rng_normal_fast(&st->rng_noise);
-        if (fl & NS_FX_QUANTIZATION) {
-            const double hi = ax->adc_range_v - ax->adc_lsb_v;
-            va = ns_round_lsb(va, ax->adc_lsb_v, st->inv_adc_lsb[a]);
-            if (va > hi) { va = hi; clip |= 1 << a; }
-            if (va < -ax->adc_range_v) { va = -ax->adc_range_v; clip |= 1 << a; }
-        } else if (fl & NS_FX_SATURATION) {
-            if (va > ax->adc_range_v) { va = ax->adc_range_v; clip |= 1 << a; }
-            if (va < -ax->adc_range_v) { va = -ax->adc_range_v; clip |= 1 << a; }
-        }
-        v[a] = va;
-        p[a] = st->out[2 + a] + drift;
+    if (fl & NS_FX_DRIFT) {
+        const double t = (double)st->k * c->dt_s, j = (double)st->ou_j;
+        drift[0] = st->drift_rate[0] * t + st->ou[0] + st->ou_slope[0] * j;
+        drift[1] = st->drift_rate[1] * t + st->ou[1] + st->ou_slope[1] * j;
     }
+    va[0] = ns_stage_ring_at(st, 0, c->delay_sub[0]) + drift[0] * st->inv_sensor_gain[0];
+    va[1] = ns_stage_ring_at(st, 1, c->delay_sub[1]) + drift[1] * st->inv_sensor_gain[1];
+    if (fl & NS_FX_NOISE) {
+        const double n0 = ns_rng_normal_fast(&st->rng_noise);
+        const double n1 = ns_rng_normal_fast(&st->rng_noise);
+        va[0] += st->noise_sigma[0] * n0;
+        va[1] += st->noise_sigma[1] * n1;
+    }
+    p[0] = st->out[2] + drift[0];
+    p[1] = st->out[3] + drift[1];
+#if NS_USE_SSE2
+    if (fl & (NS_FX_QUANTIZATION | NS_FX_SATURATION)) {
+        __m128d q = _mm_set_pd(va[1], va[0]), m;
+        const __m128d lo = _mm_loadu_pd(st->adc_lo);
+        __m128d hi;
+        if (fl & NS_FX_QUANTIZATION) {
+            const __m128d big = _mm_set1_pd(6755399441055744.0);
+            const __m128d sc = _mm_mul_pd(q, _mm_loadu_pd(st->inv_adc_lsb));
+            const __m128d ok = _mm_cmplt_pd(_mm_andnot_pd(_mm_set1_pd(-0.0), sc), _mm_set1_pd(2251799813685248.0));
+            const __m128d rq = _mm_mul_pd(_mm_sub_pd(_mm_add_pd(sc, big), big), _mm_loadu_pd(st->adc_lsb));
+            q = _mm_or_pd(_mm_and_pd(ok, rq), _mm_andnot_pd(ok, q));
+            hi = _mm_loadu_pd(st->adc_qhi);
+        } else {
+            hi = _mm_loadu_pd(st->adc_hi);
+        }
+        m = _mm_cmpgt_pd(q, hi);
+        q = _mm_min_pd(q, hi);
+        m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
+        q = _mm_max_pd(q, lo);
+        clip = _mm_movemask_pd(m);
+        _mm_storeu_pd(v, q);
+    } else {
+        v[0] = va[0];
+        v[1] = va[1];
+    }
+#else
+    {
+        int a;
+        for (a = 0; a < 2; ++a) {
+            double x = va[a];
+            if (fl & (NS_FX_QUANTIZATION | NS_FX_SATURATION)) {
+                double hi = st->adc_hi[a];
+                if (fl & NS_FX_QUANTIZATION) {
+                    x = ns_round_lsb(x, st->adc_lsb[a], st->inv_adc_lsb[a]);
+                    hi = st->adc_qhi[a];
+                }
+                if (x > hi) { x = hi; clip |= 1 << a; }
+                if (x < st->adc_lo[a]) { x = st->adc_lo[a]; clip |= 1 << a; }
+            }
+            v[a] = x;
+        }
+    }
+#endif
     st->adc_clip = clip;
     if ((fl & NS_FX_DRIFT) && ++st->ou_j == c->drift_decim) {
         st->ou[0] = st->ou_next[0];
@@ -166,7 +206,7 @@ static inline double ns_stage_play_plain(ns_stage *st, int a, double d) {
 static inline void ns_stage_creep_sse(const double *restrict cb, int n, double *restrict z, const double *e, double *c) {
     int i;
 #if NS_USE_SSE2
-    const __m128d ev = _mm_loadu_pd(e);
+    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
     __m128d ce = _mm_setzero_pd(), co = _mm_setzero_pd();
     for (i = 0; i < n; i += 2, cb += 8, z += 4) {
         const __m128d b0 = _mm_mul_pd(_mm_loadu_pd(cb), _mm_loadu_pd(z));
@@ -209,7 +249,7 @@ static inline void ns_stage_actuator2(ns_stage *st, const double *u, double *q_o
     int clip, a;
 #if NS_USE_SSE2
     {
-        __m128d q = _mm_loadu_pd(u), m = _mm_setzero_pd(), V;
+        __m128d q = _mm_set_pd(u[1], u[0]), m = _mm_setzero_pd(), V;   /* u: two scalar stores */
         const __m128d bias = _mm_loadu_pd(st->act_bias);
         if (fl & NS_FX_QUANTIZATION) {
             const __m128d big = _mm_set1_pd(6755399441055744.0), lsb = _mm_loadu_pd(st->act_lsb);

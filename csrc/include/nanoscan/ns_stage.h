@@ -145,6 +145,8 @@ typedef struct {
     double inv_dac_lsb[2], inv_adc_lsb[2], inv_gain[2], inv_sensor_gain[2];
     double act_lsb[2], act_qhi[2], act_hi[2], act_lo[2];   /* DAC: lsb, R - lsb, R, -R */
     double act_gain[2], act_bias[2], act_vmin[2], act_vmax[2];
+    double adc_lsb[2], adc_qhi[2], adc_hi[2], adc_lo[2];   /* ADC: lsb, R - lsb, R, -R */
+    double drift_rate[2], noise_sigma[2];
     ns_rng rng_noise, rng_drift;
     int avx;                   /* 1: the 2x2 blocks run in the AVX kernel (set by ns_stage_init
                                   when the CPU has AVX; bit-identical to the SSE2/scalar paths) */
