@@ -106,43 +106,9 @@ def _plant_with_true_output(stage, pade_order: int = 6):
 
     m is the stage's motion in sensor volts before the sensor chain (position = sensor
     gain x m), v the sensor output (low-pass and transport delay, the latter as a Pade
-    approximant). Built from ``stage.modal()`` exactly as ``Stage.linear`` chains it.
+    approximant): ``Stage.linear(with_motion=True)``.
     """
-    import control as ct
-    from nanoscan.stage.model import pade_ss
-
-    mf = stage.modal()
-    amps = []
-    for b in range(2):
-        wa = mf.amp_omega[b]
-        amps.append(ct.ss([[-wa]], [[wa]], [[1.0]], [[0.0]]) if np.isfinite(wa) else ct.ss([], [], [], [[1.0]]))
-    amp = ct.append(*amps)
-    n = mf.omega.size
-    A = np.zeros((2 * n, 2 * n))
-    B = np.zeros((2 * n, 2))
-    C = np.zeros((2, 2 * n))
-    for i in range(n):
-        w, z = mf.omega[i], mf.zeta[i]
-        A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * z * w]]
-        B[2 * i + 1, mf.input_index[i]] = w
-        C[:, 2 * i] = mf.gain[i]
-    mech = ct.series(amp, ct.ss(A, B, C, mf.D))           # u -> m
-    sens = []
-    for a in range(2):
-        Sa = ct.ss(*mf.sensor_ss[a])
-        if pade_order > 0 and mf.delay_s[a] > 0:
-            Sa = ct.series(Sa, pade_ss(mf.delay_s[a], pade_order))
-        sens.append(Sa)
-    sen = ct.append(*sens)                                  # m -> v
-    # [m; v] = [I; S] m
-    Am, Bm, Cm, Dm = (np.atleast_2d(mech.A), np.atleast_2d(mech.B), np.atleast_2d(mech.C), np.atleast_2d(mech.D))
-    As, Bs, Cs, Ds = (np.atleast_2d(sen.A), np.atleast_2d(sen.B), np.atleast_2d(sen.C), np.atleast_2d(sen.D))
-    nm, ns = Am.shape[0], As.shape[0]
-    Aa = np.block([[Am, np.zeros((nm, ns))], [Bs @ Cm, As]])
-    Ba = np.vstack([Bm, Bs @ Dm])
-    Ca = np.vstack([np.hstack([Cm, np.zeros((2, ns))]), np.hstack([Ds @ Cm, Cs])])
-    Da = np.vstack([Dm, Ds @ Dm])
-    return ct.ss(Aa, Ba, Ca, Da)
+    return stage.linear(pade_order=pade_order, with_motion=True)
 
 
 def _controller_ss(controller, dt: float, delay_samples: int):

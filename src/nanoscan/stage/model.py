@@ -278,11 +278,13 @@ class Stage:
         return ModalForm(omega=omega, zeta=zeta, input_index=idx, gain=gain, D=np.array(self.feedthrough, dtype=float),
                          amp_omega=amp_omega, sensor_ss=sensor_ss, delay_s=delay)
 
-    def linear(self, *, pade_order: int = 6):
+    def linear(self, *, pade_order: int = 6, with_motion: bool = False):
         """Return the 2x2 continuous LTI u [V] -> v [V] as a python-control ``StateSpace``.
 
         Inputs are named ``u_x, u_y``, outputs ``v_x, v_y``. The sensor delays enter as
         Pade approximants of order ``pade_order`` (0 drops them); ``frf`` is exact.
+        ``with_motion=True`` prepends the outputs ``m_x, m_y``: the stage's motion before
+        the sensor chain, in sensor volts (true position = sensor gain x m).
         States: amplifier poles, the modal oscillators, then per output the sensor low-pass
         and the Pade delay.
         """
@@ -317,7 +319,13 @@ class Stage:
                 Sa = ct.series(Sa, pade_ss(mf.delay_s[a], pade_order))
             sens.append(Sa)
         sen = ct.append(*sens)
-        sys = ct.series(amp, mech, sen)
+        mech = ct.series(amp, mech)                                  # u -> m
+        names = ["v_x", "v_y"]
+        if with_motion:                                              # [m; v] = [I; S] m
+            sen = ct.ss(sen.A, sen.B, np.vstack([np.zeros((2, sen.nstates)), sen.C]),
+                        np.vstack([np.eye(2), sen.D]))
+            names = ["m_x", "m_y"] + names
+        sys = ct.series(mech, sen)
         # Diagonal similarity balancing (LAPACK gebal): the sensor filters and Pade blocks put
         # entries of 1e4..1e14 side by side; balancing brings A's rows and columns to like norms
         # so that frequency responses and Riccati solves on this model stay accurate.
@@ -326,5 +334,4 @@ class Stage:
         A, (sc, _) = matrix_balance(sys.A, permute=False, separate=True)
         B = sys.B / sc[:, None]
         C = sys.C * sc[None, :]
-        return ct.ss(A, B, C, sys.D, inputs=["u_x", "u_y"], outputs=["v_x", "v_y"],
-                     name=f"stage_{self.name}")
+        return ct.ss(A, B, C, sys.D, inputs=["u_x", "u_y"], outputs=names, name=f"stage_{self.name}")
