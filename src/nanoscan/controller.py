@@ -7,15 +7,13 @@ e_x, e_y; outputs u_x, u_y). The design record lives in ``meta``.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from nanoscan import lti
-from nanoscan._io import write_json_atomic
+from nanoscan._io import read_json, write_json_atomic
 from nanoscan.errors import FormatError
 
 FORMAT = "nanoscan.controller/1"
@@ -94,13 +92,7 @@ def from_dict(doc: dict, *, where: str = "controller") -> Controller:
 
 def load(path) -> Controller:
     """Return the controller stored at ``path``."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"controller file not found: {path}")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise FormatError(f"{path}: not valid JSON: {exc}") from None
+    doc = read_json(path, "controller file")
     return from_dict(doc, where=str(path))
 
 

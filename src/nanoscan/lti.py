@@ -7,13 +7,11 @@ to and from python-control ``StateSpace``.
 """
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import write_json_atomic
+from nanoscan._io import read_json, write_json_atomic
 from nanoscan.errors import FormatError
 
 FORMAT = "nanoscan.lti/1"
@@ -108,13 +106,7 @@ def to_dict(sys, *, meta: dict | None = None) -> dict:
 
 def load(path):
     """Return the ``StateSpace`` stored in the ``nanoscan.lti/1`` JSON file at ``path``."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"model file not found: {path}")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise FormatError(f"{path}: not valid JSON: {exc}") from None
+    doc = read_json(path, "model file")
     return from_dict(doc, where=str(path))
 
 

@@ -264,9 +264,7 @@ def triangle_drive_peak(ks_fn, rate_hz, amplitude_v, fs):
 
 def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
     """Return (passes, figures) of the W_u rule for the digital controller Kd."""
-    import control as ct
-
-    from nanoscan.design.verification import grid_hz, siso_loop, frf
+    from nanoscan.design.verification import grid_hz, siso_loop
 
     figs = {}
     ok = True

@@ -7,8 +7,6 @@ named in the error and the report, and everything finished before it stays on di
 """
 from __future__ import annotations
 
-import json
-import math
 import time
 import traceback
 from dataclasses import dataclass, field

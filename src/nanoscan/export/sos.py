@@ -21,7 +21,6 @@ expect; it is more sensitive to float32 rounding near z = 1 than the modal delta
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np

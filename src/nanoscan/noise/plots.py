@@ -6,8 +6,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from nanoscan._io import atomic_path
 from nanoscan.stage.model import AXES
 

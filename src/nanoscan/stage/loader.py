@@ -11,7 +11,6 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
 
 from nanoscan.errors import ConfigError
 from nanoscan.stage.model import (

@@ -289,7 +289,6 @@ class Stage:
         and the Pade delay.
         """
         import control as ct
-        from scipy.linalg import block_diag
 
         if not isinstance(pade_order, int) or pade_order < 0 or pade_order > 12:
             raise ValueError(f"pade_order must be an integer in [0, 12]; got {pade_order!r}")
