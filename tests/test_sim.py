@@ -10,6 +10,7 @@ import nanoscan.stage as stage_mod
 from nanoscan.errors import SimulationError
 from nanoscan.sim import EFFECTS, pi_apply, pi_operators, simulate, simulate_drive, stage_coefficients
 from nanoscan.sim import core as sim_core
+from nanoscan.sim.coeffs import creep_terms
 
 OFF = {k: False for k in EFFECTS}
 
@@ -230,6 +231,15 @@ def test_creep_grows_by_per_decade_after_a_step(st):
     i1, i2 = np.searchsorted(t, 0.04), np.searchsorted(t, 4.0 - st.dt)
     per_decade = (res.position[i2, 0] - res.position[i1, 0]) / p0 / math.log10(t[i2] / t[i1])
     assert per_decade == pytest.approx(st.axes["x"].creep.per_decade, rel=0.10)
+
+
+@pytest.mark.parametrize("tau_max", [1000.0, 500.0, 37.0])
+def test_creep_terms_grow_by_per_decade_for_any_span_of_time_constants(tau_max):
+    a, alpha, tau = creep_terms(0.01, 0.01, tau_max, 2.5e-5)
+    assert np.all(np.diff(np.log10(tau)) <= 0.5 + 1e-12)             # at least two per decade
+    step = lambda t: float(np.sum(a * (1.0 - np.exp(-t / tau))))     # closed-form step response
+    for t in (0.1, max(0.1, tau_max / 1000)):                        # decades well inside [tau_min, tau_max]
+        assert (step(10 * t) - step(t)) == pytest.approx(0.01, rel=0.01)
 
 
 def test_same_seed_repeats_and_other_seed_differs(st):

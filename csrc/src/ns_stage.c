@@ -91,32 +91,53 @@ static int ring_len_of(const ns_stage_cfg *c) {
 /* Repack the 1x1 and 2x2 blocks (they come first: blocks are sorted by size) into one
  * contiguous stream, in the order the substep reads them:
  *   1x1: phi, g_x, g_y, cv_x phi, cv_y phi, cp_x phi, cp_y phi
+ *        (only when n1 is odd; for even n1 the 1x1 blocks go in twos as 2x2 blocks with a
+ *        diagonal Phi, ahead of the 2x2 blocks)
  *   2x2, as 8 coefficient pairs (one SSE2 register each):
  *        (phi00, phi10), (phi01, phi11), (g0x, g1x), (g0y, g1y),
  *        (fv_x0, fv_y0), (fv_x1, fv_y1), (fp_x0, fp_y0), (fp_x1, fp_y1)
  *        where phi_ij, g_ia are the block's entries and f = C Phi the output weights of
  *        its state j before the step (C: c_v, c_p of the block). Blocks go in twos: pair q of block 2m, then pair q of
  *        block 2m + 1 (4 doubles, one AVX register), q = 0..7; an odd last block alone. */
-static void pack_2x2(const ns_stage_cfg *c, int n1, int b, int off, double *pk, int stride) {
-    const int n = c->n_states;
-    const double *ph = c->phi + n1 + 4 * b, *g = c->gamma + 2 * off;
-    const double *cvx = c->c_v + off, *cvy = c->c_v + n + off, *cpx = c->c_p + off, *cpy = c->c_p + n + off;
-    /* output weights of the state before the step: C Phi (column j = 0, 1) */
-    const double v[16] = {ph[0], ph[2], ph[1], ph[3], g[0], g[2], g[1], g[3],
-                          cvx[0] * ph[0] + cvx[1] * ph[2], cvy[0] * ph[0] + cvy[1] * ph[2],
-                          cvx[0] * ph[1] + cvx[1] * ph[3], cvy[0] * ph[1] + cvy[1] * ph[3],
-                          cpx[0] * ph[0] + cpx[1] * ph[2], cpy[0] * ph[0] + cpy[1] * ph[2],
-                          cpx[0] * ph[1] + cpx[1] * ph[3], cpy[0] * ph[1] + cpy[1] * ph[3]};
+/* Write 16 coefficients (8 pairs) of one 2x2 kernel block at pk, pair q at pk + q stride. */
+static void put_2x2(const double *v, double *pk, int stride) {
     int q;
     for (q = 0; q < 8; ++q) { pk[q * stride] = v[2 * q]; pk[q * stride + 1] = v[2 * q + 1]; }
 }
 
+/* Coefficients of kernel block kb: a 2x2 block of the cfg, or (the first n1/2 kernel blocks,
+ * when n1 is even) two 1x1 blocks as one 2x2 block with a diagonal Phi. */
+static void kernel_block(const ns_stage_cfg *c, int n1, int npseudo, int kb, double *v) {
+    const int n = c->n_states;
+    if (kb < npseudo) {
+        const int i = 2 * kb;
+        const double pa = c->phi[i], pb = c->phi[i + 1], *g = c->gamma + 2 * i;
+        const double w[16] = {pa, 0.0, 0.0, pb, g[0], g[2], g[1], g[3],
+                              c->c_v[i] * pa, c->c_v[n + i] * pa, c->c_v[i + 1] * pb, c->c_v[n + i + 1] * pb,
+                              c->c_p[i] * pa, c->c_p[n + i] * pa, c->c_p[i + 1] * pb, c->c_p[n + i + 1] * pb};
+        memcpy(v, w, sizeof w);
+    } else {
+        const int b = kb - npseudo, off = n1 + 2 * b;
+        const double *ph = c->phi + n1 + 4 * b, *g = c->gamma + 2 * off;
+        const double *cvx = c->c_v + off, *cvy = c->c_v + n + off, *cpx = c->c_p + off, *cpy = c->c_p + n + off;
+        /* output weights of the state before the step: C Phi (column j = 0, 1) */
+        const double w[16] = {ph[0], ph[2], ph[1], ph[3], g[0], g[2], g[1], g[3],
+                              cvx[0] * ph[0] + cvx[1] * ph[2], cvy[0] * ph[0] + cvy[1] * ph[2],
+                              cvx[0] * ph[1] + cvx[1] * ph[3], cvy[0] * ph[1] + cvy[1] * ph[3],
+                              cpx[0] * ph[0] + cpx[1] * ph[2], cpy[0] * ph[0] + cpy[1] * ph[2],
+                              cpx[0] * ph[1] + cpx[1] * ph[3], cpy[0] * ph[1] + cpy[1] * ph[3]};
+        memcpy(v, w, sizeof w);
+    }
+}
+
 static void pack_blocks(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
-    const int n = c->n_states;
-    double *pk = st->pack;
+    const int n = c->n_states, npseudo = st->n1 % 2 == 0 ? st->n1 / 2 : 0;
+    double *pk = st->pack, v[16], v2[16];
     int b, off = 0;
-    for (b = 0; b < st->n1; ++b, ++off) {
+    st->n1s = npseudo ? 0 : st->n1;
+    st->n2k = npseudo + st->n2;
+    for (b = 0; b < st->n1s; ++b, ++off) {
         *pk++ = c->phi[off];
         *pk++ = c->gamma[2 * off];
         *pk++ = c->gamma[2 * off + 1];
@@ -125,11 +146,16 @@ static void pack_blocks(ns_stage *st) {
         *pk++ = c->c_p[off] * c->phi[off];
         *pk++ = c->c_p[n + off] * c->phi[off];
     }
-    for (b = 0; b + 1 < st->n2; b += 2, off += 4, pk += 32) {
-        pack_2x2(c, st->n1, b, off, pk, 4);
-        pack_2x2(c, st->n1, b + 1, off + 2, pk + 2, 4);
+    for (b = 0; b + 1 < st->n2k; b += 2, pk += 32) {
+        kernel_block(c, st->n1, npseudo, b, v);
+        kernel_block(c, st->n1, npseudo, b + 1, v2);
+        put_2x2(v, pk, 4);
+        put_2x2(v2, pk + 2, 4);
     }
-    if (b < st->n2) pack_2x2(c, st->n1, b, off, pk, 2);
+    if (b < st->n2k) {
+        kernel_block(c, st->n1, npseudo, b, v);
+        put_2x2(v, pk, 2);
+    }
     /* the drive's share of the outputs at the end of the step: D + sum C_b Gamma_b (1x1, 2x2) */
     {
         int a, j, i;
@@ -200,7 +226,7 @@ static int max_creep(const ns_stage_cfg *c) {
 size_t ns_stage_work_len(const ns_stage_cfg *c) {
     if (ns_stage_check(c) != NS_OK) return 0;
     return (size_t)c->n_states + (size_t)max_block(c) + 2 * (size_t)ring_len_of(c) +
-           7 * (size_t)count_blocks(c, 1) + 16 * (size_t)count_blocks(c, 2) +
+           8 * (size_t)count_blocks(c, 1) + 16 * (size_t)count_blocks(c, 2) +
            (size_t)c->axis[0].n_play + (size_t)c->axis[1].n_play + 6 * (size_t)max_creep(c) +
            2 * ((size_t)c->axis[0].n_play + 1) +
            2 * ((size_t)c->axis[1].n_play + 1) + 1;
@@ -258,7 +284,7 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
     st->n2 = count_blocks(cfg, 2);
     st->pack = p;
     pack_blocks(st);
-    p += 7 * st->n1 + 16 * st->n2;
+    p += 8 * st->n1 + 16 * st->n2;          /* 7 per lone 1x1 block, 16 per pair of them */
 #if NS_HAVE_AVX_KERNEL
     __builtin_cpu_init();
     st->avx = __builtin_cpu_supports("avx") ? 1 : 0;

@@ -397,14 +397,14 @@ static inline void ns_stage_2x2_sse(const double *pk, int n2, double *x, double 
  * in ns_stage_2x2_sse). */
 static inline void ns_stage_substep(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
-    const int n = c->n_states, nb = c->n_blocks, n1 = st->n1, n2 = st->n2;
+    const int n = c->n_states, nb = c->n_blocks, n1 = st->n1, n2 = st->n2, n1s = st->n1s, n2k = st->n2k;
     const double *restrict pk = st->pack;
     const double w0 = st->w[0], w1 = st->w[1];
     double *restrict x = st->x;
     double a0 = 0, a1 = 0, a2 = 0, a3 = 0;      /* 1x1 part: v_x, v_y, p_x, p_y */
     double b0, b1, b2, b3;                      /* 2x2 part */
     int b, off;
-    for (b = 0; b < n1; ++b, pk += 7) {
+    for (b = 0; b < n1s; ++b, pk += 7) {
         const double xb = x[b];
         x[b] = pk[0] * xb + (pk[1] * w0 + pk[2] * w1);
         a0 += pk[3] * xb;
@@ -412,16 +412,15 @@ static inline void ns_stage_substep(ns_stage *st) {
         a2 += pk[5] * xb;
         a3 += pk[6] * xb;
     }
-    off = n1;
     {
         double acc[4];
 #if NS_HAVE_AVX_KERNEL
-        if (st->avx) ns_stage_2x2_avx(pk, n2, x + off, w0, w1, acc);
+        if (st->avx) ns_stage_2x2_avx(pk, n2k, x + n1s, w0, w1, acc);
         else
 #endif
-            ns_stage_2x2_sse(pk, n2, x + off, w0, w1, acc);
+            ns_stage_2x2_sse(pk, n2k, x + n1s, w0, w1, acc);
         b0 = acc[0]; b1 = acc[1]; b2 = acc[2]; b3 = acc[3];
-        off += 2 * n2;
+        off = n1 + 2 * n2;
     }
     a0 += b0; a1 += b1; a2 += b2; a3 += b3;
     if (n1 + n2 < nb) {

@@ -2,6 +2,7 @@
  * where the CPU has it) and the scalar paths (this file, built with NS_NO_SIMD) give
  * bit-identical results: same operations, same order of additions. */
 #define NS_NO_SIMD 1
+#include <stdlib.h>
 #include <string.h>
 #include "../src/ns_stage_impl.h"   /* internal header: the scalar paths */
 #include "ns_check.h"
@@ -17,7 +18,8 @@ int main(void) {
     const double ca[3] = {0.01, 0.01, 0.01}, al[3] = {0.1, 0.01, 0.001};   /* odd count: padded */
     ns_stage_cfg c;
     ns_stage s1, s2, s3;
-    static double w1[512], w2[512], w3[512];
+    double *w1, *w2, *w3;                 /* exactly ns_stage_work_len: ASan sees any overrun */
+    size_t wl;
     int i, k, a;
     unsigned seed = 12345u;
     memset(&c, 0, sizeof c);
@@ -42,9 +44,13 @@ int main(void) {
         ax->sensor_gain_m_per_v = 2.5e-6; ax->noise_sigma_v = 1e-3;
         ax->drift_rate_m_per_s = 1e-9; ax->drift_phi = 0.999; ax->drift_sigma_m = 1e-9; ax->drift_innov_m = 4e-11;
     }
-    CHECK(ns_stage_init(&s1, &c, w1, 512, 5, NS_FX_ALL) == NS_OK);
-    CHECK(ns_stage_init(&s2, &c, w2, 512, 5, NS_FX_ALL) == NS_OK);
-    CHECK(ns_stage_init(&s3, &c, w3, 512, 5, NS_FX_ALL) == NS_OK);
+    wl = ns_stage_work_len(&c);
+    CHECK(wl > 0);
+    w1 = malloc(wl * sizeof(double)); w2 = malloc(wl * sizeof(double)); w3 = malloc(wl * sizeof(double));
+    if (!w1 || !w2 || !w3) return 1;
+    CHECK(ns_stage_init(&s1, &c, w1, wl, 5, NS_FX_ALL) == NS_OK);
+    CHECK(ns_stage_init(&s2, &c, w2, wl, 5, NS_FX_ALL) == NS_OK);
+    CHECK(ns_stage_init(&s3, &c, w3, wl, 5, NS_FX_ALL) == NS_OK);
     s3.avx = 0;                                                /* library, SSE2 kernel only */
     for (k = 0; k < 5000; ++k) {
         double v1[2], p1[2], v2[2], p2[2], v3[2], p3[2], q1[2], q2[2], q3[2], u[2];
@@ -74,5 +80,6 @@ int main(void) {
             break;
         }
     }
+    free(w1); free(w2); free(w3);
     CHECK_DONE("test_simd");
 }

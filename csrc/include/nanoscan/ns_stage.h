@@ -133,6 +133,7 @@ typedef struct {
     double creep_gsum[2];      /* sum_i gamma_i per axis */
     int ring_len, head;
     int n1, n2;                /* leading 1x1 and 2x2 blocks, repacked into pack */
+    int n1s, n2k;              /* of which 1x1 blocks stepped alone, and 2x2 kernel blocks */
     double *pack;              /* 7 n1 + 16 n2 coefficients in step order */
     double w[2];               /* drive held over the current period */
     double out[4];             /* s_x, s_y (pre-delay), p_x, p_y (no drift) at the current instant */

@@ -46,7 +46,7 @@ def work_len(co: StageCoefficients) -> int:
     n_creep = 6 * (m + (m & 1))                 # interleaved states + coefficients, an even count
     n1, n2 = int(np.sum(nb == 1)), int(np.sum(nb == 2))
     play_sums = sum(2 * (int(a["n_play"]) + 1) for a in co.axis)      # prefix sums (lazy hysteresis)
-    return int(co.n_states + (nb.max() if nb.size else 0) + 2 * ring + 7 * n1 + 16 * n2 + n_play + n_creep
+    return int(co.n_states + (nb.max() if nb.size else 0) + 2 * ring + 8 * n1 + 16 * n2 + n_play + n_creep
                + play_sums + 1)
 
 

@@ -260,8 +260,9 @@ def default_oversample(stage) -> int:
 def creep_terms(per_decade: float, tau_min_s: float, tau_max_s: float, dt_s: float, per_decade_terms: int = 2):
     """Return (a, alpha, tau): weights, per-sample factors 1 - exp(-dt/tau), time constants.
 
-    Relaxations log-spaced ``per_decade_terms`` per decade from tau_min to tau_max with equal
-    weights a = per_decade / per_decade_terms: for tau_min << t << tau_max the step response
+    Relaxations log-spaced at least ``per_decade_terms`` per decade from tau_min to tau_max
+    (n terms, spacing s = log10(tau_max/tau_min)/(n-1) decades) with equal weights
+    a = per_decade s: for tau_min << t << tau_max the step response
     sum_i a (1 - exp(-t/tau_i)) grows by ``per_decade`` per decade of t.
     """
     if per_decade == 0:
@@ -269,7 +270,7 @@ def creep_terms(per_decade: float, tau_min_s: float, tau_max_s: float, dt_s: flo
     decades = math.log10(tau_max_s / tau_min_s)
     n = max(1, int(math.ceil(decades * per_decade_terms - 1e-9))) + 1
     tau = tau_min_s * np.logspace(0.0, decades, n)
-    a = np.full(n, per_decade / per_decade_terms)
+    a = np.full(n, per_decade * decades / (n - 1))          # weight = rate x spacing in decades
     alpha = -np.expm1(-dt_s / tau)
     return a, alpha, tau
 
