@@ -306,7 +306,7 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
         for (i = 0; i < c->axis[a].n_play; ++i) st->play[a][i] = 0.0;
         st->w[a] = 0.0;
         st->hyst_p[a] = st->hyst_s[a] = 0;
-        st->hyst_d[a] = st->hyst_tail[a] = st->hyst_h[a] = 0.0;
+        st->hyst_d[a] = st->hyst_tail[a] = st->hyst_h[a] = st->hyst_gw[a] = st->hyst_c[a] = 0.0;
     }
     /* Two independent streams: noise from splitmix64(seed) output 1, drift from output 2. */
     ns_rng_reset(&st->rng_noise, ns_splitmix64_next(&sm));

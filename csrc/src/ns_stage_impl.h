@@ -70,7 +70,7 @@ static inline ns_status ns_stage_sample_fast(ns_stage *st, double *v, double *p)
     if (!isfinite(s0) || !isfinite(s1)) return NS_ERR_NONFINITE;
     ns_stage_ring_push(st, s0, s1);
     if (fl & NS_FX_DRIFT) {
-        const double t = (double)st->k * c->dt_s, j = (double)st->ou_j;
+        const double t = (double)(int64_t)st->k * c->dt_s, j = (double)st->ou_j;   /* k < 2^63: one conversion */
         drift[0] = st->drift_rate[0] * t + st->ou[0] + st->ou_slope[0] * j;
         drift[1] = st->drift_rate[1] * t + st->ou[1] + st->ou_slope[1] * j;
     }
@@ -146,7 +146,9 @@ static inline double ns_stage_play_tail(const double *w, const double *y, int fr
     return t;
 }
 
-/* The play operators of axis a, lazily (sorted thresholds; ns_stage.h): returns h. */
+/* The play operators of axis a, lazily (sorted thresholds; ns_stage.h): returns h.
+ * h = hyst_gw d + hyst_c with hyst_gw = W_P and hyst_c = (tail -+ S_P), refreshed when P, s
+ * or the tail change. */
 static inline double ns_stage_play_lazy(ns_stage *st, int a, double d) {
     const ns_axis_cfg *ax = &st->cfg->axis[a];
     const double *restrict r = ax->play_r;
@@ -171,11 +173,15 @@ static inline double ns_stage_play_lazy(ns_stage *st, int a, double d) {
     } else {
         while (P < n && d + r[P] < y[P]) { ++P; changed = 1; }
     }
-    if (changed) st->hyst_tail[a] = ns_stage_play_tail(ax->play_w, y, P, n);
-    h = st->play_wsum[a][P] * d;
-    h = (s > 0 ? h - st->play_wrsum[a][P] : h + st->play_wrsum[a][P]) + st->hyst_tail[a];
-    st->hyst_p[a] = P;
-    st->hyst_s[a] = s;
+    if (changed) {
+        const double tail = ns_stage_play_tail(ax->play_w, y, P, n);
+        st->hyst_tail[a] = tail;
+        st->hyst_gw[a] = st->play_wsum[a][P];
+        st->hyst_c[a] = s > 0 ? tail - st->play_wrsum[a][P] : tail + st->play_wrsum[a][P];
+        st->hyst_p[a] = P;
+        st->hyst_s[a] = s;
+    }
+    h = st->hyst_gw[a] * d + st->hyst_c[a];
     st->hyst_d[a] = d;
     st->hyst_h[a] = h;
     return h;

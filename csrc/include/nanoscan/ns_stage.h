@@ -18,7 +18,7 @@
  *                Evaluated lazily when 0 <= r_0 <= r_1 <= ... (the usual case): a move of d
  *                in direction s drags a prefix j < P of the operators (y_j = d - s r_j: the
  *                play recursion's values, bit for bit) and leaves the rest unchanged, so
- *                h = (W_P d - s S_P) + sum_{j>=P} w_j y_j with the prefix sums W_P = sum_{j<P} w_j,
+ *                h = W_P d + (sum_{j>=P} w_j y_j - s S_P) with the prefix sums W_P = sum_{j<P} w_j,
  *                S_P = sum_{j<P} w_j r_j; P grows while d - s r_P passes y_P (same comparison
  *                as the recursion), a reversal of s writes the dragged y_j back and restarts at
  *                P = 0, and an unchanged d leaves h unchanged. Equal to the recursion up to
@@ -127,6 +127,7 @@ typedef struct {
     double hyst_d[2];          /* last actuator input d */
     double hyst_tail[2];       /* sum_{j>=P} w_j y_j */
     double hyst_h[2];          /* last output h */
+    double hyst_gw[2], hyst_c[2]; /* h = hyst_gw d + hyst_c while P and s hold */
     double *creep_z;           /* 2 n_creep2: scaled creep states zeta_i, (x, y) interleaved */
     double *creep_c;           /* 4 n_creep2: (beta_x, beta_y, gamma_x, gamma_y) per term */
     int n_creep2;              /* max of the axes' n_creep */
