@@ -5,6 +5,10 @@
 #pragma GCC optimize("no-tree-vectorize")
 #endif
 #include <math.h>
+#if defined(__SSE2__) && !defined(NS_NO_SIMD)
+#include <xmmintrin.h>
+#define NS_HAVE_MXCSR 1
+#endif
 #include "nanoscan/ns_sim.h"
 #include "ns_modal_impl.h"
 #include "ns_ss_impl.h"
@@ -36,6 +40,13 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         paired = 1;
         ns_modal_pair_pack(mx, my, mpack, mx2);
     }
+#ifdef NS_HAVE_MXCSR
+    /* Flush subnormals to zero for the run (FTZ | DAZ), restored below: decaying states of a
+     * quiet stage pass through subnormal numbers, which cost ~100 cycles per operation on
+     * x86; values below 2.2e-308 are nothing here (positions are ~1e-9 m, volts ~1e-4). */
+    const unsigned int ns_csr = _mm_getcsr();
+    _mm_setcsr(ns_csr | 0x8040u);
+#endif
     for (k = 0; k < n; ++k) {
         double v[2], c[2], e[2];
         int sat[2];
@@ -77,5 +88,8 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         stats->saturated[1] += sat[1];
     }
     if (paired) ns_modal_pair_unpack(mx, my, mx2);
+#ifdef NS_HAVE_MXCSR
+    _mm_setcsr(ns_csr);
+#endif
     return s;
 }
