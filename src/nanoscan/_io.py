@@ -55,3 +55,14 @@ def read_json(path, what: str = "file"):
         return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise FormatError(f"{path}: not valid JSON: {exc}") from None
+
+
+def save_figure(fig, path, *, dpi: int = 110) -> Path:
+    """Write a matplotlib figure to ``path`` atomically (format from the suffix), close it; return the path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+    plt.close(fig)
+    return path

@@ -5,7 +5,6 @@ The data come from ``closed_loop_frf`` / ``coupling_frf``, which return plain ar
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -52,14 +51,9 @@ def closed_loop_frf(res, f_hz):
 
 
 def _save(fig, path):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from nanoscan._io import atomic_path
+    from nanoscan._io import save_figure
 
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format=path.suffix.lstrip(".") or "png")
-    _plt().close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
 
 
 def plot_weights(res, path):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import atomic_path
+from nanoscan._io import save_figure
 from nanoscan.ident.frf_io import CHANNELS, _INDEX
 
 
@@ -71,11 +71,7 @@ def plot_frf_fit(result, frf, path, *, design_models=None) -> Path:
     band = "" if (result.fmin_hz <= f[0] and result.fmax_hz >= f[-1]) else " (shaded: fitted band)"
     fig.suptitle(f"Identified model, order {result.order}{band}")
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_singular_values(result, path) -> Path:
@@ -95,8 +91,4 @@ def plot_singular_values(result, path) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from nanoscan._io import atomic_path
+from nanoscan._io import save_figure
 from nanoscan.stage.model import AXES
 
 
@@ -45,8 +45,4 @@ def plot_noise(result, path, *, window_s: float = 0.2) -> Path:
     fig.suptitle(f"{result.axis.upper()} noise: resolution 6 sigma = {result.resolution_m * 1e9:.1f} nm, "
                  f"{result.supported_lines} lines over {result.range_m * 1e6:g} um (dashed: +-3 sigma)", fontsize=11)
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import atomic_path
+from nanoscan._io import save_figure
 
 
 def _pyplot():
@@ -22,13 +22,7 @@ def _pyplot():
 
 
 def _save(fig, path) -> Path:
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _middle_lines(n_lines: int, count: int) -> np.ndarray:

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from nanoscan.sim.hysteresis import pi_operators
-from nanoscan.stage.model import AXES, butterworth_frf
+from nanoscan.stage.model import AXES
 
 MAX_OVERSAMPLE = 16          # auto-selection searches 1..16
 DELAY_TOL = 1e-6             # relative: a delay is "an integer number of substeps" within this

@@ -35,5 +35,6 @@ def plot_stage_frf(stage, path, *, fmin=10.0, fmax=10e3, points=1500, measured=N
         ax_m.legend(fontsize=7)
     fig.suptitle(f"Stage {stage.name}: open-loop frequency responses")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from nanoscan._io import save_figure
+
+    save_figure(fig, path)
