@@ -244,3 +244,18 @@ def test_rejects_block_rows_not_above_the_order():
         identify(FRF(f, frf_of(sys, f)), order=6, block_rows=6)
     res = identify(FRF(f, frf_of(sys, f)), order=6, block_rows=7)
     assert res.block_rows == 7 and res.rel_error["xx"] < 1e-9
+
+
+def test_an_order_far_above_the_noise_floor_is_warned_about():
+    """A fixed order well beyond the singular values above the noise floor fits noise: say so."""
+    from nanoscan.stage import load
+
+    stage = load("yong2009")
+    f = np.geomspace(10, 10000, 600)
+    rng = np.random.default_rng(0)
+    G = stage.frf(f)
+    G = G * (1 + 0.01 * (rng.normal(size=G.shape) + 1j * rng.normal(size=G.shape)))
+    res = identify(FRF(f, G), order=60, refine=False)
+    assert any("far above" in w and "noise floor" in w for w in res.warnings), res.warnings
+    ok = identify(FRF(f, G), order=16, refine=False)
+    assert not any("far above" in w for w in ok.warnings), ok.warnings

@@ -12,7 +12,7 @@ import numpy as np
 from nanoscan.ident.frf_io import CHANNELS, FRF, _INDEX
 from nanoscan.ident.modal import ModalModel
 from nanoscan.ident.refine import refine as _refine
-from nanoscan.ident.subspace import default_block_rows, min_points, subspace_fit, subspace_fits
+from nanoscan.ident.subspace import default_block_rows, min_points, signal_order, subspace_fit, subspace_fits
 
 INPUTS = ["u_x", "u_y"]
 OUTPUTS = ["v_x", "v_y"]
@@ -230,6 +230,10 @@ def identify(frf: FRF, *, order="auto", fmin=None, fmax=None, weight="none", ref
                       rr0.reflected + rr.reflected)
     else:
         warnings += sf.warnings
+        n_sig = signal_order(sf.singular_values, nmax)
+        if order > n_sig + 8:
+            warnings.append(f"order {order} is far above the {n_sig} singular values over the noise floor: "
+                            f"the extra states fit noise (try --order auto, or an order near {n_sig})")
         sub = sf.model
         rr = _refine(sub, s, G, W) if refine else None
     final = sub
