@@ -11,12 +11,21 @@ static inline double ns_modal_step_fast(ns_modal *m, double e) {
     const double *restrict p = m->coef;
     double *restrict x = m->x;
     const int n1 = m->n1, n2 = m->n2;
-    double y0 = 0.0, y1 = 0.0;
+    double ye = 0.0, yo = 0.0, y0, y1 = 0.0;
     int i;
-    for (i = 0; i < n1; ++i, p += 3) {
+    for (i = 0; i + 1 < n1; i += 2, p += 6) {  /* 1x1 blocks in twos: even and odd sums */
+        const double xa = x[i], xb = x[i + 1];
+        ye += p[2] * xa;
+        yo += p[5] * xb;
+        x[i] = p[0] * xa + p[1] * e;
+        x[i + 1] = p[3] * xb + p[4] * e;
+    }
+    y0 = ye + yo;
+    if (i < n1) {                               /* an odd last one */
         const double xi = x[i];
         y0 += p[2] * xi;
         x[i] = p[0] * xi + p[1] * e;
+        p += 3;
     }
     x += n1;
     for (i = 0; i < n2; ++i, p += 8, x += 2) {
@@ -29,10 +38,12 @@ static inline double ns_modal_step_fast(ns_modal *m, double e) {
 }
 
 /* Two SISO controllers of the same shape (n1, n2) stepped together, x in lane 0 and y in
- * lane 1 of SSE2 pairs (ns_sim_run). pack: per 1x1 block (phi, b, c) and per 2x2 block
- * (p00, p01, p10, p11, b0, b1, c0, c1), each as an (x, y) pair (6 n1 + 16 n2 doubles); x2:
- * the two states interleaved. Each lane does the operations of ns_modal_step_fast in its
- * order, so the outputs are bit-identical to two ns_modal_step calls. */
+ * lane 1 of SSE2 pairs (ns_sim_run). pack (6 n1 + 16 n2 doubles): the 1x1 blocks in twos,
+ * (phi, b, c) each as (x_i, y_i, x_i+1, y_i+1), an odd last one as (x, y) pairs of (phi, b, c);
+ * per 2x2 block (p00, p01, p10, p11, b0, b1, c0, c1), each as an (x, y) pair; x2: the two
+ * states interleaved. Each lane does the operations of ns_modal_step_fast in its order (the
+ * 1x1 outputs summed as (even blocks + odd blocks) + an odd last block), so the outputs are
+ * bit-identical to two ns_modal_step calls. */
 #define NS_MODAL_PAIR_MAX 1024                     /* doubles of pack (and of x2) */
 
 static inline int ns_modal_pair_ok(const ns_modal *mx, const ns_modal *my) {
@@ -40,9 +51,17 @@ static inline int ns_modal_pair_ok(const ns_modal *mx, const ns_modal *my) {
 }
 
 static inline void ns_modal_pair_pack(const ns_modal *mx, const ns_modal *my, double *pack, double *x2) {
-    const int n = 3 * mx->n1 + 8 * mx->n2, ns = mx->n1 + 2 * mx->n2;
-    int i;
-    for (i = 0; i < n; ++i) { pack[2 * i] = mx->coef[i]; pack[2 * i + 1] = my->coef[i]; }
+    const int n1 = mx->n1, n = 3 * mx->n1 + 8 * mx->n2, ns = mx->n1 + 2 * mx->n2;
+    int i, j, q;
+    /* 1x1 blocks in twos (i, i + 1): (phi, b, c) each as (x_i, y_i, x_i+1, y_i+1); an odd last
+     * block as (phi, b, c) pairs; then the 2x2 blocks, each coefficient as an (x, y) pair */
+    for (i = 0; i + 1 < n1; i += 2)
+        for (q = 0; q < 3; ++q)
+            for (j = 0; j < 2; ++j) {
+                pack[6 * i + 4 * q + 2 * j] = mx->coef[3 * (i + j) + q];
+                pack[6 * i + 4 * q + 2 * j + 1] = my->coef[3 * (i + j) + q];
+            }
+    for (i = 3 * i; i < n; ++i) { pack[2 * i] = mx->coef[i]; pack[2 * i + 1] = my->coef[i]; }
     for (i = 0; i < ns; ++i) { x2[2 * i] = mx->x[i]; x2[2 * i + 1] = my->x[i]; }
 }
 
@@ -57,11 +76,20 @@ static inline void ns_modal_pair_step(const double *restrict p, int n1, int n2, 
     int i;
 #if defined(__SSE2__) && !defined(NS_NO_SIMD)
     const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
-    __m128d y0 = _mm_setzero_pd(), y1 = _mm_setzero_pd();
-    for (i = 0; i < n1; ++i, p += 6, x += 2) {
+    __m128d ye = _mm_setzero_pd(), yo = _mm_setzero_pd(), y0, y1 = _mm_setzero_pd();
+    for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
+        const __m128d xa = _mm_loadu_pd(x), xb = _mm_loadu_pd(x + 2);
+        ye = _mm_add_pd(ye, _mm_mul_pd(_mm_loadu_pd(p + 8), xa));
+        yo = _mm_add_pd(yo, _mm_mul_pd(_mm_loadu_pd(p + 10), xb));
+        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xa), _mm_mul_pd(_mm_loadu_pd(p + 4), ev)));
+        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 2), xb), _mm_mul_pd(_mm_loadu_pd(p + 6), ev)));
+    }
+    y0 = _mm_add_pd(ye, yo);
+    if (i < n1) {
         const __m128d xi = _mm_loadu_pd(x);
         y0 = _mm_add_pd(y0, _mm_mul_pd(_mm_loadu_pd(p + 4), xi));
         _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xi), _mm_mul_pd(_mm_loadu_pd(p + 2), ev)));
+        p += 6; x += 2;
     }
     for (i = 0; i < n2; ++i, p += 16, x += 4) {
         const __m128d x0 = _mm_loadu_pd(x), x1 = _mm_loadu_pd(x + 2);
@@ -73,13 +101,24 @@ static inline void ns_modal_pair_step(const double *restrict p, int n1, int n2, 
     }
     _mm_storeu_pd(y, _mm_add_pd(_mm_add_pd(y0, y1), _mm_mul_pd(_mm_set_pd(dy, dx), ev)));
 #else
-    double y0x = 0.0, y0y = 0.0, y1x = 0.0, y1y = 0.0;
-    for (i = 0; i < n1; ++i, p += 6, x += 2) {
+    double yex = 0.0, yey = 0.0, yox = 0.0, yoy = 0.0, y0x, y0y, y1x = 0.0, y1y = 0.0;
+    for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
+        const double ax = x[0], ay = x[1], bx = x[2], by = x[3];
+        yex += p[8] * ax; yey += p[9] * ay;
+        yox += p[10] * bx; yoy += p[11] * by;
+        x[0] = p[0] * ax + p[4] * e[0];
+        x[1] = p[1] * ay + p[5] * e[1];
+        x[2] = p[2] * bx + p[6] * e[0];
+        x[3] = p[3] * by + p[7] * e[1];
+    }
+    y0x = yex + yox; y0y = yey + yoy;
+    if (i < n1) {
         const double xx = x[0], xy = x[1];
         y0x += p[4] * xx;
         y0y += p[5] * xy;
         x[0] = p[0] * xx + p[2] * e[0];
         x[1] = p[1] * xy + p[3] * e[1];
+        p += 6; x += 2;
     }
     for (i = 0; i < n2; ++i, p += 16, x += 4) {
         const double a0 = x[0], b0 = x[1], a1 = x[2], b1 = x[3];
@@ -94,5 +133,15 @@ static inline void ns_modal_pair_step(const double *restrict p, int n1, int n2, 
     y[1] = (y0y + y1y) + dy * e[1];
 #endif
 }
+
+/* The same step with the 1x1 blocks in AVX registers (two blocks of both axes at once; same
+ * operations in the same order), in ns_modal.c, used when the CPU has AVX (ns_stage.avx). */
+#if defined(__SSE2__) && !defined(NS_NO_SIMD) && defined(__GNUC__) && defined(__x86_64__) && !defined(NS_NO_AVX)
+#define NS_MODAL_HAVE_AVX 1
+__attribute__((visibility("hidden"))) void ns_modal_pair_step_avx(const double *p, int n1, int n2, double dx, double dy,
+                                                                 double *x, const double *e, double *y);
+#else
+#define NS_MODAL_HAVE_AVX 0
+#endif
 
 #endif

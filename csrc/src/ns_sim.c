@@ -63,7 +63,11 @@ ns_status ns_sim_run(ns_stage *st, const ns_loop *loop, const double *r, const d
         e[1] = (r ? r[2 * k + 1] : 0.0) - v[1];
         if (paired) {
             double y[2];
-            ns_modal_pair_step(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
+#if NS_MODAL_HAVE_AVX
+            if (st->avx) ns_modal_pair_step_avx(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
+            else
+#endif
+                ns_modal_pair_step(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
             c[0] += y[0]; c[1] += y[1];
         } else if (mx) {
             c[0] += ns_modal_step_fast(mx, e[0]);

@@ -21,8 +21,11 @@
 #if NS_USE_SSE2 && defined(__GNUC__) && defined(__x86_64__) && !defined(NS_NO_AVX)
 #define NS_HAVE_AVX_KERNEL 1
 #include <immintrin.h>
-void ns_stage_2x2_avx(const double *pk, int n2, double *x, double w0, double w1, double *acc);
-void ns_stage_creep_avx(const double *cb, int n, double *z, const double *e, double *c);
+/* hidden: called directly, not through the PLT of the extension module */
+__attribute__((visibility("hidden"))) void ns_stage_2x2_avx(const double *pk, int n2, double *x, double w0, double w1,
+                                                           double *acc);
+__attribute__((visibility("hidden"))) void ns_stage_creep_avx(const double *cb, int n, double *z, const double *e,
+                                                             double *c);
 #else
 #define NS_HAVE_AVX_KERNEL 0
 #endif

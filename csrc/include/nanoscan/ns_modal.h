@@ -4,7 +4,8 @@
  *     1x1 block i:  phi_i, b_i, c_i                                   (3 doubles)
  *     2x2 block j:  p00, p01, p10, p11, b0, b1, c0, c1                (8 doubles, row-major P)
  * Difference equation of one call of ns_modal_step (input e, output y):
- *     y[k]   = (sum_i c_i x_i[k] + sum_j (c0 x_j0[k] + c1 x_j1[k])) + d e[k]   (in this order)
+ *     y[k]   = (sum_i c_i x_i[k] + sum_j (c0 x_j0[k] + c1 x_j1[k])) + d e[k]   (in this order;
+ *              sum_i as (sum over even i + sum over odd i) + the last i when n1 is odd)
  *     x_i[k+1] = phi_i x_i[k] + b_i e[k]
  *     [x_j0; x_j1][k+1] = P_j [x_j0; x_j1][k] + [b0; b1] e[k]
  * The cost is 3 n1 + 8 n2 multiply-adds per step instead of nx^2 for a dense A.
