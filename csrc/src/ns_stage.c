@@ -172,48 +172,16 @@ static void pack_blocks(ns_stage *st) {
     }
 }
 
-/* The AVX kernel of the creep terms (ns_stage_impl.h: ns_stage_creep); same operations in
- * the same order as the SSE2 kernel. */
+/* The out-of-line AVX kernels (bodies in ns_stage_impl.h), for the SSE2 build of the step
+ * paths; the AVX build of ns_sim_run (ns_sim_avx.c) inlines them. */
 #if NS_HAVE_AVX_KERNEL
 __attribute__((target("avx"))) void ns_stage_creep_avx(const double *restrict cb, int n, double *restrict z,
                                                        const double *e, double *c) {
-    const __m128d e2 = _mm_set_pd(e[1], e[0]);   /* e was written as two scalars: no 16-byte load */
-    const __m256d ev = _mm256_insertf128_pd(_mm256_castpd128_pd256(e2), e2, 1);
-    __m256d cq = _mm256_setzero_pd();
-    int i;
-    for (i = 0; i < n; i += 2, cb += 8, z += 4) {
-        const __m256d bz = _mm256_mul_pd(_mm256_loadu_pd(cb), _mm256_loadu_pd(z));
-        _mm256_storeu_pd(z, _mm256_add_pd(bz, _mm256_mul_pd(_mm256_loadu_pd(cb + 4), ev)));
-        cq = _mm256_add_pd(cq, bz);
-    }
-    _mm_storeu_pd(c, _mm_add_pd(_mm256_castpd256_pd128(cq), _mm256_extractf128_pd(cq, 1)));
+    ns_stage_creep_avx_inl(cb, n, z, e, c);
 }
-#endif
-
-/* The AVX kernel of the 2x2 blocks (ns_stage_impl.h: ns_stage_2x2), compiled for AVX and
- * used when the CPU has it; same operations in the same order as the SSE2 kernel. */
-#if NS_HAVE_AVX_KERNEL
 __attribute__((target("avx"))) void ns_stage_2x2_avx(const double *restrict pk, int n2, double *restrict x, double w0,
                                                      double w1, double *acc) {
-    const __m256d w0b = _mm256_set1_pd(w0), w1b = _mm256_set1_pd(w1);
-    __m256d av = _mm256_setzero_pd(), ap = _mm256_setzero_pd();
-    __m128d v, p;
-    int b;
-    for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
-        const __m256d xv = _mm256_loadu_pd(x);
-        const __m256d x0 = _mm256_unpacklo_pd(xv, xv), x1 = _mm256_unpackhi_pd(xv, xv);
-        const __m256d gw = _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 8), w0b), _mm256_mul_pd(_mm256_loadu_pd(pk + 12), w1b));
-        const __m256d y = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk), x0),
-                                                      _mm256_mul_pd(_mm256_loadu_pd(pk + 4), x1)), gw);
-        av = _mm256_add_pd(av, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 16), x0), _mm256_mul_pd(_mm256_loadu_pd(pk + 20), x1)));
-        ap = _mm256_add_pd(ap, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 24), x0), _mm256_mul_pd(_mm256_loadu_pd(pk + 28), x1)));
-        _mm256_storeu_pd(x, y);
-    }
-    v = _mm_add_pd(_mm256_castpd256_pd128(av), _mm256_extractf128_pd(av, 1));   /* even + odd blocks */
-    p = _mm_add_pd(_mm256_castpd256_pd128(ap), _mm256_extractf128_pd(ap, 1));
-    if (b < n2) ns_stage_2x2_one(pk, 2, x, _mm_set1_pd(w0), _mm_set1_pd(w1), &v, &p);
-    _mm_storeu_pd(acc, v);
-    _mm_storeu_pd(acc + 2, p);
+    ns_stage_2x2_avx_inl(pk, n2, x, w0, w1, acc);
 }
 #endif
 

@@ -21,6 +21,7 @@
 #if NS_USE_SSE2 && defined(__GNUC__) && defined(__x86_64__) && !defined(NS_NO_AVX)
 #define NS_HAVE_AVX_KERNEL 1
 #include <immintrin.h>
+#define NS_AVX_FN static inline __attribute__((target("avx")))
 /* hidden: called directly, not through the PLT of the extension module */
 __attribute__((visibility("hidden"))) void ns_stage_2x2_avx(const double *pk, int n2, double *x, double w0, double w1,
                                                            double *acc);
@@ -28,6 +29,13 @@ __attribute__((visibility("hidden"))) void ns_stage_creep_avx(const double *cb, 
                                                              double *c);
 #else
 #define NS_HAVE_AVX_KERNEL 0
+#endif
+
+/* The AVX build of the loop (ns_sim_avx.c) inlines the whole sample into one function. */
+#if defined(NS_AVX_TU) && defined(__GNUC__)
+#define NS_LOOP_INLINE static inline __attribute__((always_inline))
+#else
+#define NS_LOOP_INLINE static inline
 #endif
 
 /* Round to the nearest multiple of lsb (ties to even), exact for |v/lsb| < 2^51: adding and
@@ -242,6 +250,25 @@ static inline void ns_stage_creep_sse(const double *restrict cb, int n, double *
 #endif
 }
 
+#if NS_HAVE_AVX_KERNEL
+/* The AVX kernel of the creep terms; same operations in
+ * the same order as the SSE2 kernel. */
+NS_AVX_FN void ns_stage_creep_avx_inl(const double *restrict cb, int n, double *restrict z,
+                                                       const double *e, double *c) {
+    const __m128d e2 = _mm_set_pd(e[1], e[0]);   /* e was written as two scalars: no 16-byte load */
+    const __m256d ev = _mm256_insertf128_pd(_mm256_castpd128_pd256(e2), e2, 1);
+    __m256d cq = _mm256_setzero_pd();
+    int i;
+    for (i = 0; i < n; i += 2, cb += 8, z += 4) {
+        const __m256d bz = _mm256_mul_pd(_mm256_loadu_pd(cb), _mm256_loadu_pd(z));
+        _mm256_storeu_pd(z, _mm256_add_pd(bz, _mm256_mul_pd(_mm256_loadu_pd(cb + 4), ev)));
+        cq = _mm256_add_pd(cq, bz);
+    }
+    _mm_storeu_pd(c, _mm_add_pd(_mm256_castpd256_pd128(cq), _mm256_extractf128_pd(cq, 1)));
+}
+
+#endif
+
 /* The actuators of both axes (DAC, amplifier, hysteresis, creep) for DAC inputs u[2]: sets
  * st->w (the drives [u volts]), q_out[2] (DAC values) and sat[2]. Both axes go through
  * the same operations, x in lane 0 and y in lane 1 of SSE2 pairs (the scalar path does the
@@ -251,7 +278,7 @@ static inline void ns_stage_creep_sse(const double *restrict cb, int n, double *
  * (w = e + sum_i zeta_i(new), arranged so that e enters w through one multiply-add)
  * with the axes' terms interleaved (the shorter axis, and an odd count, padded with beta = 1,
  * gamma = 0: such a term stays exactly 0). */
-static inline void ns_stage_actuator2(ns_stage *st, const double *u, double *q_out, int *sat) {
+NS_LOOP_INLINE void ns_stage_actuator2(ns_stage *st, const double *u, double *q_out, int *sat) {
     const ns_stage_cfg *c = st->cfg;
     const unsigned fl = st->flags;
     double d[2], e[2];
@@ -328,7 +355,10 @@ static inline void ns_stage_actuator2(ns_stage *st, const double *u, double *q_o
     e[1] = d[1] * st->inv_gain[1];
     if ((fl & NS_FX_CREEP) && st->n_creep2 > 0) {
         double cs[2];
-#if NS_HAVE_AVX_KERNEL
+#if NS_AVX_TU
+        ns_stage_creep_avx_inl(st->creep_c, st->n_creep2, st->creep_z, e, cs);
+        if (0)
+#elif NS_HAVE_AVX_KERNEL
         if (st->avx) ns_stage_creep_avx(st->creep_c, st->n_creep2, st->creep_z, e, cs);
         else
 #endif
@@ -399,12 +429,40 @@ static inline void ns_stage_2x2_sse(const double *pk, int n2, double *x, double 
 }
 #endif
 
+#if NS_HAVE_AVX_KERNEL
+/* The AVX kernel of the 2x2 blocks, compiled for AVX and used when
+ * the CPU has it; same operations in the same order as the SSE2 kernel. */
+NS_AVX_FN void ns_stage_2x2_avx_inl(const double *restrict pk, int n2, double *restrict x, double w0,
+                                                     double w1, double *acc) {
+    const __m256d w0b = _mm256_set1_pd(w0), w1b = _mm256_set1_pd(w1);
+    __m256d av = _mm256_setzero_pd(), ap = _mm256_setzero_pd();
+    __m128d v, p;
+    int b;
+    for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
+        const __m256d xv = _mm256_loadu_pd(x);
+        const __m256d x0 = _mm256_unpacklo_pd(xv, xv), x1 = _mm256_unpackhi_pd(xv, xv);
+        const __m256d gw = _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 8), w0b), _mm256_mul_pd(_mm256_loadu_pd(pk + 12), w1b));
+        const __m256d y = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk), x0),
+                                                      _mm256_mul_pd(_mm256_loadu_pd(pk + 4), x1)), gw);
+        av = _mm256_add_pd(av, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 16), x0), _mm256_mul_pd(_mm256_loadu_pd(pk + 20), x1)));
+        ap = _mm256_add_pd(ap, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(pk + 24), x0), _mm256_mul_pd(_mm256_loadu_pd(pk + 28), x1)));
+        _mm256_storeu_pd(x, y);
+    }
+    v = _mm_add_pd(_mm256_castpd256_pd128(av), _mm256_extractf128_pd(av, 1));   /* even + odd blocks */
+    p = _mm_add_pd(_mm256_castpd256_pd128(ap), _mm256_extractf128_pd(ap, 1));
+    if (b < n2) ns_stage_2x2_one(pk, 2, x, _mm_set1_pd(w0), _mm_set1_pd(w1), &v, &p);
+    _mm_storeu_pd(acc, v);
+    _mm_storeu_pd(acc + 2, p);
+}
+
+#endif
+
 /* One substep x <- Phi x + Gamma w fused with out = [c_v; c_p] x + [d_v; d_p] w at its end.
  * 1x1 and 2x2 blocks stream through the repacked coefficients (pack_blocks in ns_stage.c);
  * larger blocks (fallbacks) use the cfg arrays. Sums: out = ((1x1 part) + (2x2 part) +
  * (larger blocks)) + feed-through, each part accumulated block by block (the 2x2 part as
  * in ns_stage_2x2_sse). */
-static inline void ns_stage_substep(ns_stage *st) {
+NS_LOOP_INLINE void ns_stage_substep(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
     const int n = c->n_states, nb = c->n_blocks, n1 = st->n1, n2 = st->n2, n1s = st->n1s, n2k = st->n2k;
     const double *restrict pk = st->pack;
@@ -423,7 +481,10 @@ static inline void ns_stage_substep(ns_stage *st) {
     }
     {
         double acc[4];
-#if NS_HAVE_AVX_KERNEL
+#if NS_AVX_TU
+        ns_stage_2x2_avx_inl(pk, n2k, x + n1s, w0, w1, acc);
+        if (0)
+#elif NS_HAVE_AVX_KERNEL
         if (st->avx) ns_stage_2x2_avx(pk, n2k, x + n1s, w0, w1, acc);
         else
 #endif
@@ -466,7 +527,7 @@ static inline void ns_stage_substep(ns_stage *st) {
 }
 
 /* ns_stage_step without checks (u finite): q[2] DAC values, sat[2] clip flags. */
-static inline void ns_stage_step_fast(ns_stage *st, const double *u, double *q, int *sat) {
+NS_LOOP_INLINE void ns_stage_step_fast(ns_stage *st, const double *u, double *q, int *sat) {
     const int M = st->cfg->oversample;
     int j;
     ns_stage_actuator2(st, u, q, sat);
