@@ -346,6 +346,9 @@ NS_LOOP_INLINE void ns_stage_actuator2(ns_stage *st, const double *u, double *q_
     sat[0] = clip & 1;
     sat[1] = (clip >> 1) & 1;
     if (fl & NS_FX_HYSTERESIS) {
+#if defined(__GNUC__) && __GNUC__ >= 8
+#pragma GCC unroll 2
+#endif
         for (a = 0; a < 2; ++a) {
             if (c->axis[a].n_play == 0) continue;
             d[a] = st->hyst_lazy[a] ? ns_stage_play_lazy(st, a, d[a]) : ns_stage_play_plain(st, a, d[a]);
