@@ -6,8 +6,6 @@
 #define ZIG_R 3.442619855899              /* start of the tail, 128 layers */
 #define ZIG_V 9.91256303526217e-3         /* area of each layer */
 
-static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
-
 uint64_t ns_splitmix64_next(uint64_t *state) {
     uint64_t z = (*state += 0x9E3779B97F4A7C15ULL);
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
@@ -41,18 +39,7 @@ ns_status ns_rng_init(ns_rng *rng, uint64_t seed) {
     return ns_rng_reset(rng, seed);
 }
 
-uint64_t ns_rng_next_u64(ns_rng *rng) {
-    uint64_t *s = rng->s;
-    const uint64_t out = rotl(s[1] * 5, 7) * 9;
-    const uint64_t t = s[1] << 17;
-    s[2] ^= s[0];
-    s[3] ^= s[1];
-    s[1] ^= s[2];
-    s[0] ^= s[3];
-    s[2] ^= t;
-    s[3] = rotl(s[3], 45);
-    return out;
-}
+uint64_t ns_rng_next_u64(ns_rng *rng) { return ns_rng_next_fast(rng); }   /* xoshiro256**, ns_rng_impl.h */
 
 double ns_rng_uniform(ns_rng *rng) {
     return ((double)(ns_rng_next_u64(rng) >> 11) + 0.5) * (1.0 / 9007199254740992.0);
