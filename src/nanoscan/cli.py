@@ -22,6 +22,9 @@ _PARTS = [
     "nanoscan.noise.cli",
     "nanoscan.export.cli",
     "nanoscan.experiments.cli",
+    "nanoscan.image.cli",
+    "nanoscan.robust.cli",
+    "nanoscan.sweep.cli",
 ]
 
 
