@@ -8,7 +8,7 @@ OUT    ?= out/paper
 OPENBLAS_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS
 
-.PHONY: run test test-c test-py test-sanitize test-browser bench bench-rt rt install clean
+.PHONY: run test test-all test-c test-py test-slow test-sanitize test-browser fuzz bench bench-rt rt install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -32,13 +32,29 @@ test-sanitize:
 	cmake --build build/csan -j 2
 	cd build/csan && ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 ctest --output-on-failure
 
+# The quick suite (<= 2 min on 2 cores): everything but the slow and browser tests.
 test-py: install
-	$(PY) -m pytest -q -m "not browser"
+	$(PY) -m pytest -q -m "not slow and not browser"
 
 test: test-c test-py
 
+# The whole-pipeline and other long tests.
+test-slow: install
+	$(PY) -m pytest -q -m "slow and not browser"
+
 test-browser: install
 	$(PY) -m pytest -q -m browser
+
+# Everything: what CI runs (.ci/run).
+test-all: test test-slow test-browser
+
+# Coverage-guided fuzzing (atheris) of the C core through _core and of the readers; the corpora
+# in fuzz/corpus/ grow with what the fuzzer finds. FUZZ_SECONDS per harness.
+FUZZ_SECONDS ?= 60
+fuzz: install
+	$(PIP) install --quiet ".[fuzz]" --no-build-isolation
+	$(PY) fuzz/fuzz_core.py fuzz/corpus/core -max_total_time=$(FUZZ_SECONDS)
+	$(PY) fuzz/fuzz_readers.py fuzz/corpus/readers -max_total_time=$(FUZZ_SECONDS)
 
 bench: install
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
