@@ -279,7 +279,7 @@ def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n, buf):
     return co, pos, meas, udac, np.array([sx, sy]), np.array([ax, ay])
 
 
-def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None) -> SimResult:
+def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None, u_ff=None) -> SimResult:
     """Return the ``SimResult`` of tracking ``reference`` with ``controller`` on ``stage``.
 
     Parameters
@@ -298,12 +298,20 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     oversample : int, optional
         Substeps of the continuous stage per controller period (default: smallest making
         the sensor delays whole substeps; see ``default_oversample``).
+    u_ff : (N, 2) array, optional
+        Feedforward DAC input [V], same N as ``reference``: added to the controller output
+        before the DAC, u[k] = u_ff[k] + (K e)[k] (with the "delay" effect on, that sum is
+        applied one sample later, as the controller output is). In open loop it is added to
+        the DC-inversion drive.
     """
     _check_stage(stage)
     eff = _effects(effects)
     seed = _seed(seed)
     M = _oversample(oversample)
     ref = _array_n2(reference, "reference", "positions in metres")
+    ff = None if u_ff is None else _array_n2(u_ff, "u_ff", "DAC volts")
+    if ff is not None and ff.shape[0] != ref.shape[0]:
+        raise ValueError(f"u_ff must have as many samples as reference ({ref.shape[0]}); got {ff.shape[0]}")
     ctrl = _controller(controller, stage.dt)
     n = ref.shape[0]
     sg = np.array([stage.sensor_gain(a) for a in AXES])
@@ -311,12 +319,14 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     r_v = buf[0]
     if ctrl:
         np.divide(ref, sg, out=r_v)
-        uff = None
+        uff = ff
     else:
         g0 = np.diag(stage.dc_gain())
         if np.any(g0 == 0):
             raise SimulationError(f"open loop needs a nonzero DC gain on both axes; got G_xx(0) = {g0[0]:g}, G_yy(0) = {g0[1]:g}")
         np.divide(ref, sg * g0, out=r_v)
+        if ff is not None:
+            r_v += ff
         uff, r_v = r_v, None
     co, pos, meas, udac, sat, adc = _run(stage, r_v, uff, ctrl, seed, eff, M, n, buf)
     measured = np.multiply(meas, sg, out=buf[4])
