@@ -57,7 +57,7 @@ def test_reader_rejects_bad_files_naming_the_line(tmp_path, body, match):
 
 def test_comments_are_skipped_and_db_deg_form_is_read(tmp_path):
     text = ("# a comment\nfreq_hz,G_xx_db,G_xx_deg,G_xy_db,G_xy_deg,G_yx_db,G_yx_deg,G_yy_db,G_yy_deg\n"
-            "# another\n100,20,-90,0,0,0,0,-6.0206,180\n")
+            "# another\n100,20,-90,0,0,0,0,-6.0206,180\n200,0,0,0,0,0,0,0,0\n")
     frf = read_frf_csv(_write(tmp_path, text))
     assert frf.G[0, 0, 0] == pytest.approx(-10j, abs=1e-12)
     assert frf.G[0, 1, 1] == pytest.approx(-0.5, rel=1e-4)

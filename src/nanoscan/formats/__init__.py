@@ -1,49 +1,31 @@
 """Shared formats and helpers: the bottom layer every other part of nanoscan imports.
 
-Nothing here imports another nanoscan package (only ``nanoscan.errors``). The file formats
-(FRF CSV, ``nanoscan.lti/1``, ``nanoscan.controller/1``), the atomic file writers and the
-JSON-value converter live here in one place.
+Nothing here imports another nanoscan package (only ``nanoscan.errors``). The modules:
+
+- ``formats.files``: atomic writes (``atomic_path``, ``write_text_atomic``, ``write_json_atomic``,
+  ``write_bytes_atomic``, ``save_figure``), output checks before the work (``check_outputs``),
+  multi-file runs swapped in as a set (``run_set``), and readers that fail in one line
+  (``read_text``, ``read_json``, ``parse_json``);
+- ``formats.frf_csv``: the 2x2 ``FRF`` object and its CSV reader/writer;
+- ``formats.lti_json``: ``nanoscan.lti/1`` model files;
+- ``formats.controller_json``: ``nanoscan.controller/1`` controller files and ``Controller``;
+- ``formats.jsonvalue``: ``jsonable``, the one JSON-value converter;
+- ``AXES``: the two axes, in the order of every 2-vector and 2x2 matrix.
 """
 from __future__ import annotations
-
-import math
-
-import numpy as np
 
 #: The two axes of an XY stage, in the order of every 2-vector and 2x2 matrix of nanoscan.
 AXES = ("x", "y")
 
+from nanoscan.formats import controller_json, files, frf_csv, lti_json  # noqa: E402  (AXES first, for readers)
+from nanoscan.formats.controller_json import Controller  # noqa: E402
+from nanoscan.formats.files import (  # noqa: E402
+    atomic_path, check_outputs, parse_json, read_json, read_text, run_set, save_figure, write_bytes_atomic,
+    write_json_atomic, write_text_atomic,
+)
+from nanoscan.formats.frf_csv import CHANNELS, FRF, read_frf_csv, write_frf_csv  # noqa: E402
+from nanoscan.formats.jsonvalue import jsonable  # noqa: E402
 
-def jsonable(obj):
-    """Return ``obj`` with numpy scalars/arrays and tuples turned into plain JSON values.
-
-    Dict keys become strings; non-finite floats become ``None`` (JSON has no NaN or
-    Infinity, and strict readers refuse them).
-
-    Parameters
-    ----------
-    obj : object
-        A dict, list, tuple, numpy array or scalar, or a plain value.
-
-    Returns
-    -------
-    object
-        The same structure built of dict, list, str, int, float, bool and None only.
-    """
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    return obj
-
-
-__all__ = ["AXES", "jsonable"]
+__all__ = ["AXES", "CHANNELS", "FRF", "Controller", "atomic_path", "check_outputs", "controller_json", "files",
+           "frf_csv", "jsonable", "lti_json", "parse_json", "read_frf_csv", "read_json", "read_text", "run_set",
+           "save_figure", "write_bytes_atomic", "write_frf_csv", "write_json_atomic", "write_text_atomic"]

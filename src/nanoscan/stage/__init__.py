@@ -4,5 +4,6 @@
 """
 from nanoscan.stage.loader import dumps, load, loads, presets, save
 from nanoscan.stage.model import AXES, ModalForm, Mode, Stage
+from nanoscan.stage.summary import stage_summary
 
-__all__ = ["AXES", "ModalForm", "Mode", "Stage", "dumps", "load", "loads", "presets", "save"]
+__all__ = ["AXES", "ModalForm", "Mode", "Stage", "dumps", "load", "loads", "presets", "save", "stage_summary"]

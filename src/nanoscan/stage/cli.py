@@ -6,47 +6,11 @@ import math
 
 import numpy as np
 
+from nanoscan.formats import AXES
+from nanoscan.formats.files import check_outputs, write_text_atomic
+from nanoscan.formats.frf_csv import FRF, write_frf_csv
 from nanoscan.stage.loader import dumps, load, presets
-from nanoscan.stage.model import AXES
-
-
-def stage_summary(stage) -> dict:
-    """Return the summary printed by ``nanoscan stage show`` (JSON-ready, SI plus Hz/dB)."""
-    dc = stage.dc_gain()
-    G100 = stage.frf([100.0])[0]
-    out = {
-        "name": stage.name,
-        "description": stage.description,
-        "source": stage.source,
-        "modes_hz": {ax: [m.freq_hz for m in stage.modes_of(ax)] for ax in AXES},
-        "damping": {ax: [m.damping for m in stage.modes_of(ax)] for ax in AXES},
-        "dc_gain": {"xx": dc[0, 0], "xy": dc[0, 1], "yx": dc[1, 0], "yy": dc[1, 1]},
-        # Cross-coupling relative to the direct path of the same input: |G_yx/G_xx| (input x), |G_xy/G_yy| (input y).
-        "cross_coupling_db_100hz": {
-            "yx": 20 * math.log10(abs(G100[1, 0] / G100[0, 0])),
-            "xy": 20 * math.log10(abs(G100[0, 1] / G100[1, 1])),
-        },
-        "converters": {
-            "bits": stage.converters.bits,
-            "range_v": stage.converters.range_v,
-            "sample_rate_hz": stage.converters.sample_rate_hz,
-            "computation_delay_samples": stage.converters.computation_delay_samples,
-        },
-        "axes": {},
-    }
-    for ax in AXES:
-        a = stage.axes[ax]
-        out["axes"][ax] = {
-            "drive": a.amplifier.drive, "amplifier_gain": a.amplifier.gain, "bias_v": a.amplifier.bias_v,
-            "v_range": [a.amplifier.v_min, a.amplifier.v_max], "u_range_v": list(a.amplifier.u_limits()),
-            "travel_m": a.travel_m, "sensor_gain_m_per_v": a.sensor.gain_m_per_v,
-            "sensor_lowpass_hz": a.sensor.lowpass_hz, "sensor_delay_s": a.sensor.delay_s,
-            "noise_m_per_rthz": a.sensor.noise_m_per_rthz,
-            "noise_sigma_m": a.sensor.noise_m_per_rthz * math.sqrt(stage.fs / 2),
-            "hysteresis_loop_width": a.hysteresis.loop_width, "creep_per_decade": a.creep.per_decade,
-            "drift_rate_m_per_s": a.drift.rate_m_per_s,
-        }
-    return out
+from nanoscan.stage.summary import stage_summary  # noqa: F401  (nanoscan.stage.cli.stage_summary stays importable)
 
 
 def _show(args) -> int:
@@ -73,8 +37,8 @@ def _show(args) -> int:
               f"({a['noise_sigma_m'] * 1e9:.2f} nm RMS at fs/2)")
         print(f"    hysteresis {a['hysteresis_loop_width'] * 100:g} % of span, creep {a['creep_per_decade'] * 100:g} %/decade, "
               f"drift {a['drift_rate_m_per_s'] * 1e9:g} nm/s")
-    cc = s["cross_coupling_db_100hz"]
-    print(f"  cross-coupling at 100 Hz: |G_yx/G_xx| = {cc['yx']:.1f} dB, |G_xy/G_yy| = {cc['xy']:.1f} dB")
+    cc = {k: "none (no coupling)" if v is None else f"{v:.1f} dB" for k, v in s["cross_coupling_db_100hz"].items()}
+    print(f"  cross-coupling at 100 Hz: |G_yx/G_xx| = {cc['yx']}, |G_xy/G_yy| = {cc['xy']}")
     return 0
 
 
@@ -91,13 +55,12 @@ def _positive(name):
 
 
 def _frf(args) -> int:
-    from nanoscan.ident.frf_io import FRF, write_frf_csv
-
     fmin, fmax = _positive("fmin")(args.fmin), _positive("fmax")(args.fmax)
     if not fmin < fmax:
         raise ValueError(f"--fmax must exceed --fmin = {fmin:g}; got {fmax:g}")
     if not 2 <= args.points <= 1_000_000:
         raise ValueError(f"--points must be in [2, 1000000]; got {args.points}")
+    check_outputs({"--out": args.out}, inputs=[args.stage])
     stage = load(args.stage)
     f = np.geomspace(fmin, fmax, args.points)
     frf = FRF(freq_hz=f, G=stage.frf(f), meta={"stage": stage.name})
@@ -107,8 +70,7 @@ def _frf(args) -> int:
 
 
 def _dump(args) -> int:
-    from nanoscan._io import write_text_atomic
-
+    check_outputs({"--out": args.out}, inputs=[args.stage])
     stage = load(args.stage)
     text = dumps(stage)
     if args.out:

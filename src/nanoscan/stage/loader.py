@@ -11,8 +11,8 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-
 from nanoscan.errors import ConfigError
+from nanoscan.formats.files import read_text, write_text_atomic
 from nanoscan.stage.model import (
     AXES, Amplifier, Axis, Converters, Creep, Drift, Hysteresis, Mode, Sensor, Stage,
 )
@@ -277,6 +277,4 @@ def dumps(stage: Stage) -> str:
 
 def save(stage: Stage, path) -> None:
     """Write ``stage`` to ``path`` as TOML, atomically."""
-    from nanoscan._io import write_text_atomic
-
     write_text_atomic(path, dumps(stage))

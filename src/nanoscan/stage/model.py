@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-AXES = ("x", "y")
+from nanoscan.formats import AXES
 
 
 @dataclass(frozen=True)
@@ -224,6 +224,11 @@ class Stage:
 
     @property
     def fs(self) -> float:
+        """Controller sample rate [Hz] (the older name of :attr:`fs_hz`)."""
+        return self.converters.sample_rate_hz
+
+    @property
+    def fs_hz(self) -> float:
         """Controller sample rate [Hz]."""
         return self.converters.sample_rate_hz
 

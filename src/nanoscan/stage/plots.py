@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from nanoscan.formats.files import save_figure
+
 
 def plot_stage_frf(stage, path, *, fmin=10.0, fmax=10e3, points=1500, measured=None) -> None:
     """Write the 2x2 magnitude/phase plot of the stage's exact FRF (paper Fig. 6) to ``path``.
@@ -35,6 +37,4 @@ def plot_stage_frf(stage, path, *, fmin=10.0, fmax=10e3, points=1500, measured=N
         ax_m.legend(fontsize=7)
     fig.suptitle(f"Stage {stage.name}: open-loop frequency responses")
     fig.tight_layout()
-    from nanoscan._io import save_figure
-
     save_figure(fig, path)
