@@ -118,15 +118,16 @@ def lead_in(start: np.ndarray, fs: float, lead_in_s: float, move_fraction: float
 
 def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256, range_m: float = 10e-6,
              seed: int = 0, effects=None, shape: str = "triangle", step_fraction: float | None = None,
-             lead_in_s: float = 0.05) -> ScanResult:
+             lead_in_s: float = 0.05, bandwidth_hz: float | None = None) -> ScanResult:
     """Return the :class:`ScanResult` of a simulated raster scan on ``stage``.
 
     Parameters
     ----------
     stage : nanoscan.stage.Stage
+        The stage to scan.
     controller : None or nanoscan.controller.Controller
         None scans in open loop (the simulator drives u = r / DC gain).
-    rate_hz, lines, range_m, shape, step_fraction
+    rate_hz, lines, range_m, shape, step_fraction, bandwidth_hz
         The raster (see :func:`nanoscan.scan.raster`); ``range_m`` at most
         :func:`stage_scan_range_limit` (20 um on ``yong2009``).
     seed : int
@@ -135,9 +136,40 @@ def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256
         Passed to ``nanoscan.sim.simulate`` (None: all effects on).
     lead_in_s : float
         Duration of the approach and hold before the raster [s], in [0, 10].
-    """
-    from nanoscan.sim import simulate
 
+    Returns
+    -------
+    ScanResult
+
+    Raises
+    ------
+    ValueError
+        For a range beyond the stage's limit, a bad controller or lead-in, or a bad raster.
+    """
+    r = scan_raster(stage, controller, rate_hz=rate_hz, lines=lines, range_m=range_m, shape=shape,
+                    step_fraction=step_fraction, lead_in_s=lead_in_s, bandwidth_hz=bandwidth_hz)
+    return simulate_raster(stage, controller, r, seed=seed, effects=effects, lead_in_s=lead_in_s)
+
+
+def scan_raster(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256, range_m: float = 10e-6,
+                shape: str = "triangle", step_fraction: float | None = None, lead_in_s: float = 0.05,
+                bandwidth_hz: float | None = None) -> Raster:
+    """Return the :class:`Raster` that :func:`run_scan` scans, after checking range, controller and lead-in.
+
+    Parameters
+    ----------
+    stage, controller, rate_hz, lines, range_m, shape, step_fraction, lead_in_s, bandwidth_hz
+        As :func:`run_scan`.
+
+    Returns
+    -------
+    Raster
+
+    Raises
+    ------
+    ValueError
+        As :func:`run_scan`.
+    """
     if not (isinstance(range_m, (int, float)) and math.isfinite(range_m)):
         raise ValueError(f"range_m must be a finite number; got {range_m!r}")
     limit = stage_scan_range_limit(stage)
@@ -147,12 +179,97 @@ def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256
     _check_controller(stage, controller)
     if isinstance(lead_in_s, bool) or not isinstance(lead_in_s, (int, float)) or not 0 <= lead_in_s <= 10:
         raise ValueError(f"lead_in_s must be in [0, 10] s; got {lead_in_s!r}")
-    r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs=stage.fs, shape=shape,
-                    step_fraction=step_fraction)
-    pre = lead_in(r.reference[0], stage.fs, lead_in_s)
-    ref = np.ascontiguousarray(np.vstack([pre, r.reference]))
-    sim = simulate(stage, ref, controller, seed=seed, effects=effects)
-    k0 = pre.shape[0]
+    return make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs_hz=stage.fs, shape=shape,
+                       step_fraction=step_fraction, bandwidth_hz=bandwidth_hz)
+
+
+def scan_reference(r: Raster, lead_in_s: float = 0.05) -> tuple[np.ndarray, int]:
+    """Return (reference, k0): the lead-in followed by the raster, (k0 + N, 2) [m], and the lead-in length k0.
+
+    Parameters
+    ----------
+    r : Raster
+        The raster.
+    lead_in_s : float
+        Duration of the approach and hold [s] (see :func:`lead_in`).
+
+    Returns
+    -------
+    tuple of ((k0 + N, 2) ndarray, int)
+    """
+    pre = lead_in(r.reference[0], r.fs_hz, lead_in_s)
+    return np.ascontiguousarray(np.vstack([pre, r.reference])), int(pre.shape[0])
+
+
+def _simulate(stage, reference, controller, *, seed, effects, u_ff=None):
+    """Run ``nanoscan.sim.simulate``, with a plant-input feedforward ``u_ff`` (V) when given.
+
+    Until ``simulate`` takes ``u_ff`` itself, the closed-loop case with ``u_ff`` runs the C core
+    the way ``simulate`` does (c[k] = u_ff[k] + K e[k], ns_sim.h) through the simulator's helpers.
+    """
+    import inspect
+
+    from nanoscan import sim
+
+    if u_ff is None:
+        return sim.simulate(stage, reference, controller, seed=seed, effects=effects)
+    if "u_ff" in inspect.signature(sim.simulate).parameters:
+        return sim.simulate(stage, reference, controller, seed=seed, effects=effects, u_ff=u_ff)
+    from nanoscan.sim import core
+
+    if controller is None:
+        raise ValueError("u_ff needs a controller (closed loop); open loop drives u directly (simulate_drive)")
+    eff, seed = core._effects(effects), core._seed(seed)
+    ref = core._array_n2(reference, "reference", "positions in metres")
+    uff = core._array_n2(u_ff, "u_ff", "volts")
+    if uff.shape != ref.shape:
+        raise ValueError(f"u_ff must have the reference's shape {ref.shape}; got {uff.shape}")
+    ctrl = core._controller(controller, stage.dt)
+    n = ref.shape[0]
+    sg = np.array([stage.sensor_gain(a) for a in AXES])
+    buf = core._buffers(n)
+    np.divide(ref, sg, out=buf[0])
+    co, pos, meas, udac, sat, adc = core._run(stage, buf[0], uff, ctrl, seed, eff, None, n, buf)
+    measured = np.multiply(meas, sg, out=buf[4])
+    return core.SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=measured, measured_v=meas,
+                          control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff, seed=seed,
+                          oversample=co.oversample, closed_loop=True)
+
+
+def simulate_raster(stage, controller, r: Raster, *, seed: int = 0, effects=None, lead_in_s: float = 0.05,
+                    sim_reference=None, u_ff=None) -> ScanResult:
+    """Return the :class:`ScanResult` of scanning raster ``r`` (lead-in first), optionally with feedforward.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+        The stage.
+    controller : None or nanoscan.controller.Controller
+        The feedback controller (None: open loop).
+    r : Raster
+        The raster; the metrics compare the motion with ``r.reference``.
+    seed : int
+        Seed of the simulator's noise and drift.
+    effects : dict or None
+        Simulator effects (None: all on).
+    lead_in_s : float
+        Approach and hold before the raster [s].
+    sim_reference : (k0 + N, 2) array, optional
+        Reference given to the loop instead of lead-in + raster [m] (e.g. a feedforward's).
+    u_ff : (k0 + N, 2) array, optional
+        Plant-input feedforward [V], added to the controller output before the DAC.
+
+    Returns
+    -------
+    ScanResult
+    """
+    ref, k0 = scan_reference(r, lead_in_s)
+    if sim_reference is not None:
+        sim_reference = np.asarray(sim_reference, dtype=float)
+        if sim_reference.shape != ref.shape:
+            raise ValueError(f"sim_reference must have shape {ref.shape} (lead-in + raster); got {sim_reference.shape}")
+        ref = np.ascontiguousarray(sim_reference)
+    sim = _simulate(stage, ref, controller, seed=seed, effects=effects, u_ff=u_ff)
     pos = np.asarray(sim.position)[k0:]
     meas = np.asarray(sim.measured)[k0:]
     ctrl = np.asarray(sim.control)[k0:]
@@ -171,8 +288,9 @@ def save_scan(result: ScanResult, path) -> None:
     r = result.raster
     meta = {"format": NPZ_FORMAT, "stage": result.stage_name, "loop": result.loop, "seed": result.seed,
             "effects": result.effects, "lead_in_samples": result.lead_in_samples,
-            "raster": {"range_m": r.range_m, "lines": r.lines, "rate_hz": r.rate_hz, "fs": r.fs, "shape": r.shape,
-                       "step_fraction": r.step_fraction, "central_fraction": r.central_fraction},
+            "raster": {"range_m": r.range_m, "lines": r.lines, "rate_hz": r.rate_hz, "fs": r.fs_hz, "shape": r.shape,
+                       "step_fraction": r.step_fraction, "central_fraction": r.central_fraction,
+                       "bandwidth_hz": r.bandwidth_hz},
             "metrics_nm": result.metrics.to_dict_nm()}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
@@ -200,8 +318,9 @@ def load_scan(path) -> ScanResult:
     if meta.get("format") != NPZ_FORMAT:
         raise FormatError(f"{path}: format must be {NPZ_FORMAT!r}; got {meta.get('format')!r}")
     rs = meta["raster"]
-    r = make_raster(range_m=rs["range_m"], lines=rs["lines"], rate_hz=rs["rate_hz"], fs=rs["fs"], shape=rs["shape"],
-                    step_fraction=rs["step_fraction"], central_fraction=rs["central_fraction"])
+    r = make_raster(range_m=rs["range_m"], lines=rs["lines"], rate_hz=rs["rate_hz"], fs_hz=rs["fs"], shape=rs["shape"],
+                    step_fraction=rs["step_fraction"], central_fraction=rs["central_fraction"],
+                    bandwidth_hz=rs.get("bandwidth_hz"))
     view = SimpleNamespace(position=data["position"], measured=data["measured"])
     return ScanResult(raster=r, metrics=scan_metrics(view, r), t=data["t"], position=data["position"],
                       measured=data["measured"], control=data["control"],
