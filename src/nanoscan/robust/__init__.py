@@ -1,0 +1,14 @@
+"""Robustness of a controller on a stage: disk margins, stability boundaries, mu bound, Monte Carlo.
+
+``robustness(stage, controller)`` returns a :class:`RobustReport` (``docs/robustness.md``);
+``vary_stage`` makes the varied stages; ``report_section`` is the record ``reproduce`` adds.
+"""
+from nanoscan.robust.analysis import RobustReport, robustness
+from nanoscan.robust.boundary import Interval, boundary, pair_boundary
+from nanoscan.robust.margins import classical_margins, disk_margins
+from nanoscan.robust.mu import mu_bound
+from nanoscan.robust.plant import discrete_plant, spectral_radius
+from nanoscan.robust.vary import PARAMETERS, vary_stage
+
+__all__ = ["PARAMETERS", "Interval", "RobustReport", "boundary", "classical_margins", "discrete_plant",
+           "disk_margins", "mu_bound", "pair_boundary", "robustness", "spectral_radius", "vary_stage"]
