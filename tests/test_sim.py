@@ -10,6 +10,7 @@ import nanoscan.stage as stage_mod
 from nanoscan.errors import SimulationError
 from nanoscan.sim import EFFECTS, pi_apply, pi_operators, simulate, simulate_drive, stage_coefficients
 from nanoscan.sim import core as sim_core
+from nanoscan.sim import realize as sim_realize
 from nanoscan.sim.coeffs import creep_terms
 
 OFF = {k: False for k in EFFECTS}
@@ -133,7 +134,7 @@ def test_modal_and_hessenberg_controller_paths_agree(st, monkeypatch):
     n = 3000
     ref = np.c_[1e-6 * triangle(n, 400, 0, 1), np.zeros(n)]
     a = simulate(st, ref, K, effects=OFF)
-    monkeypatch.setattr(sim_core, "_modal_cached", lambda *args: None)
+    monkeypatch.setattr(sim_realize, "_modal_cached", lambda *args: None)
     assert [k[0] for k in sim_core._controller(K, dt)] == ["ss", "ss"]
     b = simulate(st, ref, K, effects=OFF)
     np.testing.assert_allclose(a.control, b.control, rtol=0, atol=1e-10 * np.max(np.abs(b.control)))

@@ -365,4 +365,28 @@ static struct PyModuleDef core_module = {
     NULL, NULL, NULL, NULL
 };
 
-PyMODINIT_FUNC PyInit__core(void) { return PyModule_Create(&core_module); }
+/* The status codes (ns_common.h), effect flags and limits (ns_stage.h) under their C names,
+ * so that Python uses these values instead of copies. */
+static int add_constants(PyObject *m) {
+    static const struct { const char *name; long value; } k[] = {
+        {"NS_OK", NS_OK}, {"NS_ERR_ARG", NS_ERR_ARG}, {"NS_ERR_NONFINITE", NS_ERR_NONFINITE},
+        {"NS_ERR_CAPACITY", NS_ERR_CAPACITY},
+        {"NS_FX_HYSTERESIS", NS_FX_HYSTERESIS}, {"NS_FX_CREEP", NS_FX_CREEP}, {"NS_FX_DRIFT", NS_FX_DRIFT},
+        {"NS_FX_NOISE", NS_FX_NOISE}, {"NS_FX_QUANTIZATION", NS_FX_QUANTIZATION},
+        {"NS_FX_SATURATION", NS_FX_SATURATION}, {"NS_FX_DELAY", NS_FX_DELAY}, {"NS_FX_ALL", NS_FX_ALL},
+        {"NS_STAGE_MAX_DELAY", NS_STAGE_MAX_DELAY}, {"NS_STAGE_MAX_OVERSAMPLE", NS_STAGE_MAX_OVERSAMPLE},
+    };
+    size_t i;
+    for (i = 0; i < sizeof k / sizeof k[0]; ++i)
+        if (PyModule_AddIntConstant(m, k[i].name, k[i].value) < 0) return -1;
+    return 0;
+}
+
+PyMODINIT_FUNC PyInit__core(void) {
+    PyObject *m = PyModule_Create(&core_module);
+    if (m && add_constants(m) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -1,9 +1,4 @@
-/* GCC's -O3 vectorizers pack the short fixed-shape recursions of the step paths into
- * shuffles and spills that cost more than they save (yong2009 stage, measured: 56 -> 37 ns
- * per sample without them); the step paths are therefore compiled without them. */
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC optimize("no-tree-vectorize")
-#endif
+#include "ns_simd.h"       /* first: compiler settings, SIMD builds */
 #include <stddef.h>
 #include "nanoscan/ns_modal.h"
 #include "ns_modal_impl.h"
@@ -23,10 +18,3 @@ ns_status ns_modal_reset(ns_modal *m) {
 }
 
 double ns_modal_step(ns_modal *m, double e) { return ns_modal_step_fast(m, e); }
-
-#if NS_MODAL_HAVE_AVX
-__attribute__((target("avx"))) void ns_modal_pair_step_avx(const double *restrict p, int n1, int n2, double dx,
-                                                           double dy, double *restrict x, const double *e, double *y) {
-    ns_modal_pair_step_avx_inl(p, n1, n2, dx, dy, x, e, y);
-}
-#endif

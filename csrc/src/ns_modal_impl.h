@@ -2,10 +2,8 @@
 #ifndef NANOSCAN_NS_MODAL_IMPL_H
 #define NANOSCAN_NS_MODAL_IMPL_H
 
+#include "ns_simd.h"       /* first: compiler settings, SIMD builds */
 #include "nanoscan/ns_modal.h"
-#if defined(__SSE2__) && !defined(NS_NO_SIMD)
-#include <emmintrin.h>
-#endif
 
 static inline double ns_modal_step_fast(ns_modal *m, double e) {
     const double *restrict p = m->coef;
@@ -43,7 +41,8 @@ static inline double ns_modal_step_fast(ns_modal *m, double e) {
  * per 2x2 block (p00, p01, p10, p11, b0, b1, c0, c1), each as an (x, y) pair; x2: the two
  * states interleaved. Each lane does the operations of ns_modal_step_fast in its order (the
  * 1x1 outputs summed as (even blocks + odd blocks) + an odd last block), so the outputs are
- * bit-identical to two ns_modal_step calls. */
+ * bit-identical to two ns_modal_step calls: ns_modal_pair_step_scalar, and its versions
+ * _sse2 (x, y in the lanes of one register) and _avx (two 1x1 blocks of both axes at once). */
 #define NS_MODAL_PAIR_MAX 1024                     /* doubles of pack (and of x2) */
 
 static inline int ns_modal_pair_ok(const ns_modal *mx, const ns_modal *my) {
@@ -71,36 +70,9 @@ static inline void ns_modal_pair_unpack(ns_modal *mx, ns_modal *my, const double
     for (i = 0; i < ns; ++i) { mx->x[i] = x2[2 * i]; my->x[i] = x2[2 * i + 1]; }
 }
 
-static inline void ns_modal_pair_step(const double *restrict p, int n1, int n2, double dx, double dy,
+static inline void ns_modal_pair_step_scalar(const double *restrict p, int n1, int n2, double dx, double dy,
                                       double *restrict x, const double *e, double *y) {
     int i;
-#if defined(__SSE2__) && !defined(NS_NO_SIMD)
-    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
-    __m128d ye = _mm_setzero_pd(), yo = _mm_setzero_pd(), y0, y1 = _mm_setzero_pd();
-    for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
-        const __m128d xa = _mm_loadu_pd(x), xb = _mm_loadu_pd(x + 2);
-        ye = _mm_add_pd(ye, _mm_mul_pd(_mm_loadu_pd(p + 8), xa));
-        yo = _mm_add_pd(yo, _mm_mul_pd(_mm_loadu_pd(p + 10), xb));
-        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xa), _mm_mul_pd(_mm_loadu_pd(p + 4), ev)));
-        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 2), xb), _mm_mul_pd(_mm_loadu_pd(p + 6), ev)));
-    }
-    y0 = _mm_add_pd(ye, yo);
-    if (i < n1) {
-        const __m128d xi = _mm_loadu_pd(x);
-        y0 = _mm_add_pd(y0, _mm_mul_pd(_mm_loadu_pd(p + 4), xi));
-        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xi), _mm_mul_pd(_mm_loadu_pd(p + 2), ev)));
-        p += 6; x += 2;
-    }
-    for (i = 0; i < n2; ++i, p += 16, x += 4) {
-        const __m128d x0 = _mm_loadu_pd(x), x1 = _mm_loadu_pd(x + 2);
-        y1 = _mm_add_pd(y1, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 12), x0), _mm_mul_pd(_mm_loadu_pd(p + 14), x1)));
-        _mm_storeu_pd(x, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), x0), _mm_mul_pd(_mm_loadu_pd(p + 2), x1)),
-                                    _mm_mul_pd(_mm_loadu_pd(p + 8), ev)));
-        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 4), x0), _mm_mul_pd(_mm_loadu_pd(p + 6), x1)),
-                                        _mm_mul_pd(_mm_loadu_pd(p + 10), ev)));
-    }
-    _mm_storeu_pd(y, _mm_add_pd(_mm_add_pd(y0, y1), _mm_mul_pd(_mm_set_pd(dy, dx), ev)));
-#else
     double yex = 0.0, yey = 0.0, yox = 0.0, yoy = 0.0, y0x, y0y, y1x = 0.0, y1y = 0.0;
     for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
         const double ax = x[0], ay = x[1], bx = x[2], by = x[3];
@@ -131,18 +103,45 @@ static inline void ns_modal_pair_step(const double *restrict p, int n1, int n2, 
     }
     y[0] = (y0x + y1x) + dx * e[0];
     y[1] = (y0y + y1y) + dy * e[1];
-#endif
 }
 
-/* The same step with the 1x1 blocks in AVX registers (two blocks of both axes at once; same
- * operations in the same order), in ns_modal.c, used when the CPU has AVX (ns_stage.avx). */
-#if defined(__SSE2__) && !defined(NS_NO_SIMD) && defined(__GNUC__) && defined(__x86_64__) && !defined(NS_NO_AVX)
-#define NS_MODAL_HAVE_AVX 1
-#include <immintrin.h>
-/* ns_modal_pair_step with the 1x1 blocks two at a time in AVX registers, lanes (x_i, y_i,
- * x_i+1, y_i+1): lanes 0-1 sum the even blocks, lanes 2-3 the odd ones, as the SSE2 path. */
-static inline __attribute__((target("avx"))) void ns_modal_pair_step_avx_inl(const double *restrict p, int n1, int n2, double dx,
-                                                           double dy, double *restrict x, const double *e, double *y) {
+#if NS_SIMD_SSE2
+static inline void ns_modal_pair_step_sse2(const double *restrict p, int n1, int n2, double dx, double dy,
+                                      double *restrict x, const double *e, double *y) {
+    int i;
+    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
+    __m128d ye = _mm_setzero_pd(), yo = _mm_setzero_pd(), y0, y1 = _mm_setzero_pd();
+    for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
+        const __m128d xa = _mm_loadu_pd(x), xb = _mm_loadu_pd(x + 2);
+        ye = _mm_add_pd(ye, _mm_mul_pd(_mm_loadu_pd(p + 8), xa));
+        yo = _mm_add_pd(yo, _mm_mul_pd(_mm_loadu_pd(p + 10), xb));
+        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xa), _mm_mul_pd(_mm_loadu_pd(p + 4), ev)));
+        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 2), xb), _mm_mul_pd(_mm_loadu_pd(p + 6), ev)));
+    }
+    y0 = _mm_add_pd(ye, yo);
+    if (i < n1) {
+        const __m128d xi = _mm_loadu_pd(x);
+        y0 = _mm_add_pd(y0, _mm_mul_pd(_mm_loadu_pd(p + 4), xi));
+        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xi), _mm_mul_pd(_mm_loadu_pd(p + 2), ev)));
+        p += 6; x += 2;
+    }
+    for (i = 0; i < n2; ++i, p += 16, x += 4) {
+        const __m128d x0 = _mm_loadu_pd(x), x1 = _mm_loadu_pd(x + 2);
+        y1 = _mm_add_pd(y1, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 12), x0), _mm_mul_pd(_mm_loadu_pd(p + 14), x1)));
+        _mm_storeu_pd(x, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), x0), _mm_mul_pd(_mm_loadu_pd(p + 2), x1)),
+                                    _mm_mul_pd(_mm_loadu_pd(p + 8), ev)));
+        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 4), x0), _mm_mul_pd(_mm_loadu_pd(p + 6), x1)),
+                                        _mm_mul_pd(_mm_loadu_pd(p + 10), ev)));
+    }
+    _mm_storeu_pd(y, _mm_add_pd(_mm_add_pd(y0, y1), _mm_mul_pd(_mm_set_pd(dy, dx), ev)));
+}
+#endif
+
+#if NS_SIMD_AVX
+/* The 1x1 blocks two at a time in AVX registers, lanes (x_i, y_i, x_i+1, y_i+1): lanes 0-1 sum
+ * the even blocks, lanes 2-3 the odd ones, as the SSE2 version. */
+static inline void ns_modal_pair_step_avx(const double *restrict p, int n1, int n2, double dx, double dy,
+                                          double *restrict x, const double *e, double *y) {
     const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
     const __m256d e4 = _mm256_insertf128_pd(_mm256_castpd128_pd256(ev), ev, 1);
     __m256d y4 = _mm256_setzero_pd();
@@ -170,10 +169,6 @@ static inline __attribute__((target("avx"))) void ns_modal_pair_step_avx_inl(con
     }
     _mm_storeu_pd(y, _mm_add_pd(_mm_add_pd(y0, y1), _mm_mul_pd(_mm_set_pd(dy, dx), ev)));
 }
-__attribute__((visibility("hidden"))) void ns_modal_pair_step_avx(const double *p, int n1, int n2, double dx, double dy,
-                                                                 double *x, const double *e, double *y);
-#else
-#define NS_MODAL_HAVE_AVX 0
 #endif
 
 #endif

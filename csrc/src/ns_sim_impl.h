@@ -1,18 +1,15 @@
-/* Internal: the loop of ns_sim_run (equations in ns_sim.h), compiled twice: in ns_sim.c for
- * SSE2 (with calls to the AVX kernels where the CPU has AVX) and in ns_sim_avx.c for AVX,
- * with NS_AVX_TU defined, where those kernels are inlined (same operations, same bits). */
+/* Internal: the loop of ns_sim_run (equations in ns_sim.h), compiled twice: in ns_sim.c
+ * (SSE2, or scalar) and in ns_avx.c (AVX); the build of each picks the kernels (ns_simd.h),
+ * with the same operations in the same order, so the same bits. */
 #ifndef NANOSCAN_NS_SIM_IMPL_H
 #define NANOSCAN_NS_SIM_IMPL_H
 
+#include "ns_simd.h"       /* first: compiler settings, SIMD builds */
 #include <math.h>
 #include "nanoscan/ns_sim.h"
 #include "ns_modal_impl.h"
 #include "ns_ss_impl.h"
 #include "ns_stage_impl.h"
-#if defined(__SSE2__) && !defined(NS_NO_SIMD)
-#include <xmmintrin.h>
-#define NS_HAVE_MXCSR 1
-#endif
 
 static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const double *r, const double *uff, size_t n,
                      double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats) {
@@ -23,6 +20,7 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
     double pending[2] = {0.0, 0.0};
     double mpack[NS_MODAL_PAIR_MAX], mx2[NS_MODAL_PAIR_MAX];   /* paired modal controllers */
     int paired = 0;
+    unsigned csr;
     ns_status s = NS_OK;
     if (!st || !st->cfg || !pos || !meas_v || !u_dac || !stats) return NS_ERR_ARG;
     stats->fail_index = n;
@@ -40,13 +38,7 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
         paired = 1;
         ns_modal_pair_pack(mx, my, mpack, mx2);
     }
-#ifdef NS_HAVE_MXCSR
-    /* Flush subnormals to zero for the run (FTZ | DAZ), restored below: decaying states of a
-     * quiet stage pass through subnormal numbers, which cost ~100 cycles per operation on
-     * x86; values below 2.2e-308 are nothing here (positions are ~1e-9 m, volts ~1e-4). */
-    const unsigned int ns_csr = _mm_getcsr();
-    _mm_setcsr(ns_csr | 0x8040u);
-#endif
+    csr = ns_simd_ftz_begin();         /* subnormals flushed over the run (ns_simd.h) */
     for (k = 0; k < n; ++k) {
         double v[2], c[2], e[2];
         int sat[2];
@@ -54,7 +46,7 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
         if (s != NS_OK) { stats->fail_index = k; break; }
         meas_v[2 * k] = v[0];
         meas_v[2 * k + 1] = v[1];
-        a = st->adc_clip;
+        a = st->priv.adc_clip;
         stats->adc_clipped[0] += a & 1;
         stats->adc_clipped[1] += (a >> 1) & 1;
         c[0] = uff ? uff[2 * k] : 0.0;
@@ -63,14 +55,7 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
         e[1] = (r ? r[2 * k + 1] : 0.0) - v[1];
         if (paired) {
             double y[2];
-#if NS_AVX_TU
-            ns_modal_pair_step_avx_inl(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
-            if (0)
-#elif NS_MODAL_HAVE_AVX
-            if (st->avx) ns_modal_pair_step_avx(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
-            else
-#endif
-                ns_modal_pair_step(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
+            NS_SIMD_PICK(ns_modal_pair_step)(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
             c[0] += y[0]; c[1] += y[1];
         } else if (mx) {
             c[0] += ns_modal_step_fast(mx, e[0]);
@@ -95,9 +80,7 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
         stats->saturated[1] += sat[1];
     }
     if (paired) ns_modal_pair_unpack(mx, my, mx2);
-#ifdef NS_HAVE_MXCSR
-    _mm_setcsr(ns_csr);
-#endif
+    ns_simd_ftz_end(csr);
     return s;
 }
 

@@ -1,9 +1,4 @@
-/* GCC's -O3 vectorizers pack the short fixed-shape recursions of the step paths into
- * shuffles and spills that cost more than they save (yong2009 stage, measured: 56 -> 37 ns
- * per sample without them); the step paths are therefore compiled without them. */
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC optimize("no-tree-vectorize")
-#endif
+#include "ns_simd.h"       /* first: compiler settings, SIMD builds */
 #include <string.h>
 #include "nanoscan/ns_ss.h"
 #include "ns_ss_impl.h"

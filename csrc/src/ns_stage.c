@@ -1,9 +1,4 @@
-/* GCC's -O3 vectorizers pack the short fixed-shape recursions of the step paths into
- * shuffles and spills that cost more than they save (yong2009 stage, measured: 56 -> 37 ns
- * per sample without them); the step paths are therefore compiled without them. */
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC optimize("no-tree-vectorize")
-#endif
+#include "ns_simd.h"       /* first: compiler settings, SIMD builds */
 #include <math.h>
 #include <string.h>
 #include "nanoscan/ns_stage.h"
@@ -132,12 +127,12 @@ static void kernel_block(const ns_stage_cfg *c, int n1, int npseudo, int kb, dou
 
 static void pack_blocks(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
-    const int n = c->n_states, npseudo = st->n1 % 2 == 0 ? st->n1 / 2 : 0;
-    double *pk = st->pack, v[16], v2[16];
+    const int n = c->n_states, npseudo = st->priv.n1 % 2 == 0 ? st->priv.n1 / 2 : 0;
+    double *pk = st->priv.pack, v[16], v2[16];
     int b, off = 0;
-    st->n1s = npseudo ? 0 : st->n1;
-    st->n2k = npseudo + st->n2;
-    for (b = 0; b < st->n1s; ++b, ++off) {
+    st->priv.n1s = npseudo ? 0 : st->priv.n1;
+    st->priv.n2k = npseudo + st->priv.n2;
+    for (b = 0; b < st->priv.n1s; ++b, ++off) {
         *pk++ = c->phi[off];
         *pk++ = c->gamma[2 * off];
         *pk++ = c->gamma[2 * off + 1];
@@ -146,14 +141,14 @@ static void pack_blocks(ns_stage *st) {
         *pk++ = c->c_p[off] * c->phi[off];
         *pk++ = c->c_p[n + off] * c->phi[off];
     }
-    for (b = 0; b + 1 < st->n2k; b += 2, pk += 32) {
-        kernel_block(c, st->n1, npseudo, b, v);
-        kernel_block(c, st->n1, npseudo, b + 1, v2);
+    for (b = 0; b + 1 < st->priv.n2k; b += 2, pk += 32) {
+        kernel_block(c, st->priv.n1, npseudo, b, v);
+        kernel_block(c, st->priv.n1, npseudo, b + 1, v2);
         put_2x2(v, pk, 4);
         put_2x2(v2, pk + 2, 4);
     }
-    if (b < st->n2k) {
-        kernel_block(c, st->n1, npseudo, b, v);
+    if (b < st->priv.n2k) {
+        kernel_block(c, st->priv.n1, npseudo, b, v);
         put_2x2(v, pk, 2);
     }
     /* the drive's share of the outputs at the end of the step: D + sum C_b Gamma_b (1x1, 2x2) */
@@ -162,28 +157,15 @@ static void pack_blocks(ns_stage *st) {
         for (a = 0; a < 2; ++a)
             for (j = 0; j < 2; ++j) {
                 double hv = c->d_v[2 * a + j], hp = c->d_p[2 * a + j];
-                for (i = 0; i < st->n1 + 2 * st->n2; ++i) {
+                for (i = 0; i < st->priv.n1 + 2 * st->priv.n2; ++i) {
                     hv += c->c_v[a * n + i] * c->gamma[2 * i + j];
                     hp += c->c_p[a * n + i] * c->gamma[2 * i + j];
                 }
-                st->hw_v[2 * j + a] = hv;          /* column-major: (x, y) pairs per input */
-                st->hw_p[2 * j + a] = hp;
+                st->priv.hw_v[2 * j + a] = hv;          /* column-major: (x, y) pairs per input */
+                st->priv.hw_p[2 * j + a] = hp;
             }
     }
 }
-
-/* The out-of-line AVX kernels (bodies in ns_stage_impl.h), for the SSE2 build of the step
- * paths; the AVX build of ns_sim_run (ns_sim_avx.c) inlines them. */
-#if NS_HAVE_AVX_KERNEL
-__attribute__((target("avx"))) void ns_stage_creep_avx(const double *restrict cb, int n, double *restrict z,
-                                                       const double *e, double *c) {
-    ns_stage_creep_avx_inl(cb, n, z, e, c);
-}
-__attribute__((target("avx"))) void ns_stage_2x2_avx(const double *restrict pk, int n2, double *restrict x, double w0,
-                                                     double w1, double *acc) {
-    ns_stage_2x2_avx_inl(pk, n2, x, w0, w1, acc);
-}
-#endif
 
 /* Creep terms per axis in the interleaved form: the larger count, rounded up to even. */
 static int max_creep(const ns_stage_cfg *c) {
@@ -213,52 +195,49 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
     st->cfg = cfg;
     st->flags = flags & NS_FX_ALL;
     p = work;
-    st->x = p; p += cfg->n_states;
-    st->xn = p; p += max_block(cfg);
-    st->ring_len = ring_len_of(cfg);
-    st->ring = p; p += 2 * st->ring_len;
-    for (a = 0; a < 2; ++a) { st->play[a] = p; p += cfg->axis[a].n_play; }
-    st->n_creep2 = max_creep(cfg);
-    st->creep_z = p; p += 2 * st->n_creep2;
-    st->creep_c = p; p += 4 * st->n_creep2;
+    st->priv.x = p; p += cfg->n_states;
+    st->priv.xn = p; p += max_block(cfg);
+    st->priv.ring_len = ring_len_of(cfg);
+    st->priv.ring = p; p += 2 * st->priv.ring_len;
+    for (a = 0; a < 2; ++a) { st->priv.play[a] = p; p += cfg->axis[a].n_play; }
+    st->priv.n_creep2 = max_creep(cfg);
+    st->priv.creep_z = p; p += 2 * st->priv.n_creep2;
+    st->priv.creep_c = p; p += 4 * st->priv.n_creep2;
     {
         int i;
-        st->creep_gsum[0] = st->creep_gsum[1] = 0.0;
-        for (i = 0; i < st->n_creep2; ++i)
+        st->priv.creep_gsum[0] = st->priv.creep_gsum[1] = 0.0;
+        for (i = 0; i < st->priv.n_creep2; ++i)
             for (a = 0; a < 2; ++a) {
                 const ns_axis_cfg *ax = &cfg->axis[a];
                 const int on = i < ax->n_creep;           /* padding: beta = 1, gamma = 0 */
                 /* terms 2m, 2m + 1: (beta_x, beta_y) of both, then (gamma_x, gamma_y) of both */
-                double *cb = st->creep_c + 8 * (i / 2) + 2 * (i & 1) + a;
+                double *cb = st->priv.creep_c + 8 * (i / 2) + 2 * (i & 1) + a;
                 cb[0] = on ? 1.0 - ax->creep_alpha[i] : 1.0;
                 cb[4] = on ? ax->creep_a[i] * ax->creep_alpha[i] : 0.0;
-                st->creep_gsum[a] += cb[4];
+                st->priv.creep_gsum[a] += cb[4];
             }
     }
     for (a = 0; a < 2; ++a) {          /* prefix sums of the play weights (lazy hysteresis) */
         const ns_axis_cfg *ax = &cfg->axis[a];
         int j;
-        st->play_wsum[a] = p; p += ax->n_play + 1;
-        st->play_wrsum[a] = p; p += ax->n_play + 1;
-        st->play_wsum[a][0] = st->play_wrsum[a][0] = 0.0;
-        st->hyst_lazy[a] = 1;
+        st->priv.play_wsum[a] = p; p += ax->n_play + 1;
+        st->priv.play_wrsum[a] = p; p += ax->n_play + 1;
+        st->priv.play_wsum[a][0] = st->priv.play_wrsum[a][0] = 0.0;
+        st->priv.hyst_lazy[a] = 1;
         for (j = 0; j < ax->n_play; ++j) {
-            st->play_wsum[a][j + 1] = st->play_wsum[a][j] + ax->play_w[j];
-            st->play_wrsum[a][j + 1] = st->play_wrsum[a][j] + ax->play_w[j] * ax->play_r[j];
-            if (ax->play_r[j] < 0 || (j > 0 && ax->play_r[j] < ax->play_r[j - 1])) st->hyst_lazy[a] = 0;
+            st->priv.play_wsum[a][j + 1] = st->priv.play_wsum[a][j] + ax->play_w[j];
+            st->priv.play_wrsum[a][j + 1] = st->priv.play_wrsum[a][j] + ax->play_w[j] * ax->play_r[j];
+            if (ax->play_r[j] < 0 || (j > 0 && ax->play_r[j] < ax->play_r[j - 1])) st->priv.hyst_lazy[a] = 0;
         }
     }
-    st->n1 = count_blocks(cfg, 1);
-    st->n2 = count_blocks(cfg, 2);
-    st->pack = p;
+    st->priv.n1 = count_blocks(cfg, 1);
+    st->priv.n2 = count_blocks(cfg, 2);
+    st->priv.pack = p;
     pack_blocks(st);
-    p += 8 * st->n1 + 16 * st->n2;          /* 7 per lone 1x1 block, 16 per pair of them */
-#if NS_HAVE_AVX_KERNEL
-    __builtin_cpu_init();
-    st->avx = __builtin_cpu_supports("avx") ? 1 : 0;
-#endif
-    ns_rng_init(&st->rng_noise, 0);
-    ns_rng_init(&st->rng_drift, 0);
+    p += 8 * st->priv.n1 + 16 * st->priv.n2;          /* 7 per lone 1x1 block, 16 per pair of them */
+    st->priv.avx = ns_simd_cpu_avx();
+    ns_rng_init(&st->priv.rng_noise, 0);
+    ns_rng_init(&st->priv.rng_drift, 0);
     return ns_stage_reset(st, seed);
 }
 
@@ -268,56 +247,56 @@ ns_status ns_stage_reset(ns_stage *st, uint64_t seed) {
     int a, i;
     if (!st || !st->cfg) return NS_ERR_ARG;
     c = st->cfg;
-    memset(st->x, 0, (size_t)c->n_states * sizeof(double));
-    memset(st->ring, 0, 2 * (size_t)st->ring_len * sizeof(double));
+    memset(st->priv.x, 0, (size_t)c->n_states * sizeof(double));
+    memset(st->priv.ring, 0, 2 * (size_t)st->priv.ring_len * sizeof(double));
     for (a = 0; a < 2; ++a) {
-        for (i = 0; i < c->axis[a].n_play; ++i) st->play[a][i] = 0.0;
-        st->w[a] = 0.0;
-        st->hyst_p[a] = st->hyst_s[a] = 0;
-        st->hyst_d[a] = st->hyst_tail[a] = st->hyst_h[a] = st->hyst_gw[a] = st->hyst_c[a] = 0.0;
+        for (i = 0; i < c->axis[a].n_play; ++i) st->priv.play[a][i] = 0.0;
+        st->priv.w[a] = 0.0;
+        st->priv.hyst_p[a] = st->priv.hyst_s[a] = 0;
+        st->priv.hyst_d[a] = st->priv.hyst_tail[a] = st->priv.hyst_h[a] = st->priv.hyst_gw[a] = st->priv.hyst_c[a] = 0.0;
     }
     /* Two independent streams: noise from splitmix64(seed) output 1, drift from output 2. */
-    ns_rng_reset(&st->rng_noise, ns_splitmix64_next(&sm));
-    ns_rng_reset(&st->rng_drift, ns_splitmix64_next(&sm));
+    ns_rng_reset(&st->priv.rng_noise, ns_splitmix64_next(&sm));
+    ns_rng_reset(&st->priv.rng_drift, ns_splitmix64_next(&sm));
     for (a = 0; a < 2; ++a) {
-        st->ou[a] = st->ou_next[a] = st->ou_slope[a] = 0.0;
-        if (st->flags & NS_FX_DRIFT) st->ou[a] = c->axis[a].drift_sigma_m * ns_rng_normal(&st->rng_drift);
+        st->priv.ou[a] = st->priv.ou_next[a] = st->priv.ou_slope[a] = 0.0;
+        if (st->flags & NS_FX_DRIFT) st->priv.ou[a] = c->axis[a].drift_sigma_m * ns_rng_normal(&st->priv.rng_drift);
     }
     if (st->flags & NS_FX_DRIFT) ns_stage_drift_knot(st);
-    for (i = 0; i < 2 * st->n_creep2; ++i) st->creep_z[i] = 0.0;
-    st->out[0] = st->out[1] = st->out[2] = st->out[3] = 0.0;
+    for (i = 0; i < 2 * st->priv.n_creep2; ++i) st->priv.creep_z[i] = 0.0;
+    st->priv.out[0] = st->priv.out[1] = st->priv.out[2] = st->priv.out[3] = 0.0;
     for (a = 0; a < 2; ++a) {
-        st->inv_dac_lsb[a] = 1.0 / c->axis[a].dac_lsb_v;
-        st->inv_adc_lsb[a] = 1.0 / c->axis[a].adc_lsb_v;
-        st->inv_gain[a] = 1.0 / c->axis[a].amp_gain;
-        st->inv_sensor_gain[a] = 1.0 / c->axis[a].sensor_gain_m_per_v;
-        st->act_lsb[a] = c->axis[a].dac_lsb_v;
-        st->act_qhi[a] = c->axis[a].dac_range_v - c->axis[a].dac_lsb_v;
-        st->act_hi[a] = c->axis[a].dac_range_v;
-        st->act_lo[a] = -c->axis[a].dac_range_v;
-        st->act_gain[a] = c->axis[a].amp_gain;
-        st->act_bias[a] = c->axis[a].amp_bias_v;
-        st->act_vmin[a] = c->axis[a].v_min;
-        st->act_vmax[a] = c->axis[a].v_max;
-        st->adc_lsb[a] = c->axis[a].adc_lsb_v;
-        st->adc_qhi[a] = c->axis[a].adc_range_v - c->axis[a].adc_lsb_v;
-        st->adc_hi[a] = c->axis[a].adc_range_v;
-        st->adc_lo[a] = -c->axis[a].adc_range_v;
-        st->drift_rate[a] = c->axis[a].drift_rate_m_per_s;
-        st->noise_sigma[a] = c->axis[a].noise_sigma_v;
+        st->priv.inv_dac_lsb[a] = 1.0 / c->axis[a].dac_lsb_v;
+        st->priv.inv_adc_lsb[a] = 1.0 / c->axis[a].adc_lsb_v;
+        st->priv.inv_gain[a] = 1.0 / c->axis[a].amp_gain;
+        st->priv.inv_sensor_gain[a] = 1.0 / c->axis[a].sensor_gain_m_per_v;
+        st->priv.act_lsb[a] = c->axis[a].dac_lsb_v;
+        st->priv.act_qhi[a] = c->axis[a].dac_range_v - c->axis[a].dac_lsb_v;
+        st->priv.act_hi[a] = c->axis[a].dac_range_v;
+        st->priv.act_lo[a] = -c->axis[a].dac_range_v;
+        st->priv.act_gain[a] = c->axis[a].amp_gain;
+        st->priv.act_bias[a] = c->axis[a].amp_bias_v;
+        st->priv.act_vmin[a] = c->axis[a].v_min;
+        st->priv.act_vmax[a] = c->axis[a].v_max;
+        st->priv.adc_lsb[a] = c->axis[a].adc_lsb_v;
+        st->priv.adc_qhi[a] = c->axis[a].adc_range_v - c->axis[a].adc_lsb_v;
+        st->priv.adc_hi[a] = c->axis[a].adc_range_v;
+        st->priv.adc_lo[a] = -c->axis[a].adc_range_v;
+        st->priv.drift_rate[a] = c->axis[a].drift_rate_m_per_s;
+        st->priv.noise_sigma[a] = c->axis[a].noise_sigma_v;
     }
-    st->ou_j = 0;
-    st->head = 0;
+    st->priv.ou_j = 0;
+    st->priv.head = 0;
     st->k = 0;
-    st->sampled = 0;
-    st->adc_clip = 0;
+    st->priv.sampled = 0;
+    st->priv.adc_clip = 0;
     return NS_OK;
 }
 
 ns_status ns_stage_sample(ns_stage *st, double *v_adc, double *pos_m) {
     double v[2], p[2];
     ns_status s;
-    if (!st || !st->cfg || st->sampled) return NS_ERR_ARG;
+    if (!st || !st->cfg || st->priv.sampled) return NS_ERR_ARG;
     s = ns_stage_sample_fast(st, v, p);
     if (s != NS_OK) return s;
     if (v_adc) { v_adc[0] = v[0]; v_adc[1] = v[1]; }
@@ -325,14 +304,17 @@ ns_status ns_stage_sample(ns_stage *st, double *v_adc, double *pos_m) {
     return NS_OK;
 }
 
-int ns_stage_adc_clipped(const ns_stage *st) { return st ? st->adc_clip : 0; }
+int ns_stage_adc_clipped(const ns_stage *st) { return st ? st->priv.adc_clip : 0; }
 
 ns_status ns_stage_step(ns_stage *st, const double *u, double *u_dac, int *saturated) {
     double q[2];
     int sat[2];
-    if (!st || !st->cfg || !u || !st->sampled) return NS_ERR_ARG;
+    if (!st || !st->cfg || !u || !st->priv.sampled) return NS_ERR_ARG;
     if (!isfinite(u[0]) || !isfinite(u[1])) return NS_ERR_NONFINITE;
-    ns_stage_step_fast(st, u, q, sat);
+    if (ns_simd_use_avx(st))
+        ns_stage_step_avx(st, u, q, sat);
+    else
+        ns_stage_step_fast(st, u, q, sat);
     if (u_dac) { u_dac[0] = q[0]; u_dac[1] = q[1]; }
     if (saturated) { saturated[0] = sat[0]; saturated[1] = sat[1]; }
     return NS_OK;

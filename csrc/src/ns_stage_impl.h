@@ -1,42 +1,14 @@
-/* Internal: the hot paths of ns_stage (no argument checks), shared by ns_stage.c and
- * ns_sim.c so that ns_sim_run inlines them. The equations are those of ns_stage.h. */
+/* Internal: the hot paths of ns_stage (no argument checks), shared by ns_stage.c, ns_sim.c
+ * and ns_avx.c so that ns_sim_run inlines them. The equations are those of ns_stage.h.
+ * Kernels come as ..._scalar, ..._sse2 and ..._avx versions with the same bits; the
+ * build of each translation unit picks one (ns_simd.h). */
 #ifndef NANOSCAN_NS_STAGE_IMPL_H
 #define NANOSCAN_NS_STAGE_IMPL_H
 
+#include "ns_simd.h"       /* first: compiler settings, SIMD builds */
 #include <math.h>
 #include "nanoscan/ns_stage.h"
 #include "ns_rng_impl.h"
-
-/* SSE2 (baseline on x86-64) pairs two lanes of the recursions; every SIMD path adds in the
- * same order as the scalar path below it, so both give bit-identical results (tested by
- * csrc/tests/test_simd.c, which builds the scalar path with NS_NO_SIMD). */
-#if defined(__SSE2__) && !defined(NS_NO_SIMD)
-#include <emmintrin.h>
-#define NS_USE_SSE2 1
-#else
-#define NS_USE_SSE2 0
-#endif
-
-/* An AVX kernel of the 2x2 blocks (ns_stage.c), chosen at run time (ns_stage.avx). */
-#if NS_USE_SSE2 && defined(__GNUC__) && defined(__x86_64__) && !defined(NS_NO_AVX)
-#define NS_HAVE_AVX_KERNEL 1
-#include <immintrin.h>
-#define NS_AVX_FN static inline __attribute__((target("avx")))
-/* hidden: called directly, not through the PLT of the extension module */
-__attribute__((visibility("hidden"))) void ns_stage_2x2_avx(const double *pk, int n2, double *x, double w0, double w1,
-                                                           double *acc);
-__attribute__((visibility("hidden"))) void ns_stage_creep_avx(const double *cb, int n, double *z, const double *e,
-                                                             double *c);
-#else
-#define NS_HAVE_AVX_KERNEL 0
-#endif
-
-/* The AVX build of the loop (ns_sim_avx.c) inlines the whole sample into one function. */
-#if defined(NS_AVX_TU) && defined(__GNUC__)
-#define NS_LOOP_INLINE static inline __attribute__((always_inline))
-#else
-#define NS_LOOP_INLINE static inline
-#endif
 
 /* Round to the nearest multiple of lsb (ties to even), exact for |v/lsb| < 2^51: adding and
  * subtracting 1.5 * 2^52 rounds in the default IEEE mode without a libm call (needs IEEE
@@ -53,99 +25,107 @@ static inline void ns_stage_drift_knot(ns_stage *st) {
     int a;
     for (a = 0; a < 2; ++a) {
         const ns_axis_cfg *ax = &c->axis[a];
-        st->ou_next[a] = ax->drift_phi * st->ou[a] + ax->drift_innov_m * ns_rng_normal(&st->rng_drift);
-        st->ou_slope[a] = (st->ou_next[a] - st->ou[a]) / (double)c->drift_decim;
+        st->priv.ou_next[a] = ax->drift_phi * st->priv.ou[a] + ax->drift_innov_m * ns_rng_normal(&st->priv.rng_drift);
+        st->priv.ou_slope[a] = (st->priv.ou_next[a] - st->priv.ou[a]) / (double)c->drift_decim;
     }
 }
 
 static inline void ns_stage_ring_push(ns_stage *st, double s0, double s1) {
-    const int h = (st->head + 1 == st->ring_len) ? 0 : st->head + 1;
-    st->head = h;
-    st->ring[h] = s0;
-    st->ring[st->ring_len + h] = s1;
+    const int h = (st->priv.head + 1 == st->priv.ring_len) ? 0 : st->priv.head + 1;
+    st->priv.head = h;
+    st->priv.ring[h] = s0;
+    st->priv.ring[st->priv.ring_len + h] = s1;
 }
 
 static inline double ns_stage_ring_at(const ns_stage *st, int a, int back) {
-    int i = st->head - back;
-    if (i < 0) i += st->ring_len;
-    return st->ring[a * st->ring_len + i];
+    int i = st->priv.head - back;
+    if (i < 0) i += st->priv.ring_len;
+    return st->priv.ring[a * st->priv.ring_len + i];
 }
+
+/* The ADC of both axes (QUANTIZATION / SATURATION in fl): v = the readings of va [V];
+ * returns the clip flags (bit a: axis a clipped). */
+static inline int ns_stage_adc_scalar(const ns_stage_private *pr, unsigned fl, const double *va, double *v) {
+    int clip = 0, a;
+    for (a = 0; a < 2; ++a) {
+        double x = va[a];
+        if (fl & (NS_FX_QUANTIZATION | NS_FX_SATURATION)) {
+            double hi = pr->adc_hi[a];
+            if (fl & NS_FX_QUANTIZATION) {
+                x = ns_round_lsb(x, pr->adc_lsb[a], pr->inv_adc_lsb[a]);
+                hi = pr->adc_qhi[a];
+            }
+            if (x > hi) { x = hi; clip |= 1 << a; }
+            if (x < pr->adc_lo[a]) { x = pr->adc_lo[a]; clip |= 1 << a; }
+        }
+        v[a] = x;
+    }
+    return clip;
+}
+
+#if NS_SIMD_SSE2
+/* x in lane 0, y in lane 1; the operations of ns_stage_adc_scalar. */
+static inline int ns_stage_adc_sse2(const ns_stage_private *pr, unsigned fl, const double *va, double *v) {
+    __m128d q, m, hi;
+    const __m128d lo = _mm_loadu_pd(pr->adc_lo);
+    if (!(fl & (NS_FX_QUANTIZATION | NS_FX_SATURATION))) {
+        v[0] = va[0];
+        v[1] = va[1];
+        return 0;
+    }
+    q = _mm_set_pd(va[1], va[0]);
+    if (fl & NS_FX_QUANTIZATION) {
+        const __m128d big = _mm_set1_pd(6755399441055744.0);
+        const __m128d sc = _mm_mul_pd(q, _mm_loadu_pd(pr->inv_adc_lsb));
+        const __m128d ok = _mm_cmplt_pd(_mm_andnot_pd(_mm_set1_pd(-0.0), sc), _mm_set1_pd(2251799813685248.0));
+        const __m128d rq = _mm_mul_pd(_mm_sub_pd(_mm_add_pd(sc, big), big), _mm_loadu_pd(pr->adc_lsb));
+        q = _mm_or_pd(_mm_and_pd(ok, rq), _mm_andnot_pd(ok, q));
+        hi = _mm_loadu_pd(pr->adc_qhi);
+    } else {
+        hi = _mm_loadu_pd(pr->adc_hi);
+    }
+    m = _mm_cmpgt_pd(q, hi);
+    q = _mm_min_pd(q, hi);
+    m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
+    q = _mm_max_pd(q, lo);
+    _mm_storeu_pd(v, q);
+    return _mm_movemask_pd(m);
+}
+#endif
 
 /* ns_stage_sample without checks: v[2] ADC volts, p[2] positions. */
 static inline ns_status ns_stage_sample_fast(ns_stage *st, double *v, double *p) {
     const ns_stage_cfg *c = st->cfg;
     const unsigned fl = st->flags;
-    const double s0 = st->out[0], s1 = st->out[1];
-    int clip = 0;
+    const double s0 = st->priv.out[0], s1 = st->priv.out[1];
+    int clip;
     double drift[2] = {0.0, 0.0}, va[2];
     if (!isfinite(s0) || !isfinite(s1)) return NS_ERR_NONFINITE;
     ns_stage_ring_push(st, s0, s1);
     if (fl & NS_FX_DRIFT) {
-        const double t = (double)(int64_t)st->k * c->dt_s, j = (double)st->ou_j;   /* k < 2^63: one conversion */
-        drift[0] = st->drift_rate[0] * t + st->ou[0] + st->ou_slope[0] * j;
-        drift[1] = st->drift_rate[1] * t + st->ou[1] + st->ou_slope[1] * j;
+        const double t = (double)(int64_t)st->k * c->dt_s, j = (double)st->priv.ou_j;   /* k < 2^63: one conversion */
+        drift[0] = st->priv.drift_rate[0] * t + st->priv.ou[0] + st->priv.ou_slope[0] * j;
+        drift[1] = st->priv.drift_rate[1] * t + st->priv.ou[1] + st->priv.ou_slope[1] * j;
     }
-    va[0] = ns_stage_ring_at(st, 0, c->delay_sub[0]) + drift[0] * st->inv_sensor_gain[0];
-    va[1] = ns_stage_ring_at(st, 1, c->delay_sub[1]) + drift[1] * st->inv_sensor_gain[1];
+    va[0] = ns_stage_ring_at(st, 0, c->delay_sub[0]) + drift[0] * st->priv.inv_sensor_gain[0];
+    va[1] = ns_stage_ring_at(st, 1, c->delay_sub[1]) + drift[1] * st->priv.inv_sensor_gain[1];
     if (fl & NS_FX_NOISE) {
-        const double n0 = ns_rng_normal_fast(&st->rng_noise);
-        const double n1 = ns_rng_normal_fast(&st->rng_noise);
-        va[0] += st->noise_sigma[0] * n0;
-        va[1] += st->noise_sigma[1] * n1;
+        const double n0 = ns_rng_normal_fast(&st->priv.rng_noise);
+        const double n1 = ns_rng_normal_fast(&st->priv.rng_noise);
+        va[0] += st->priv.noise_sigma[0] * n0;
+        va[1] += st->priv.noise_sigma[1] * n1;
     }
-    p[0] = st->out[2] + drift[0];
-    p[1] = st->out[3] + drift[1];
-#if NS_USE_SSE2
-    if (fl & (NS_FX_QUANTIZATION | NS_FX_SATURATION)) {
-        __m128d q = _mm_set_pd(va[1], va[0]), m;
-        const __m128d lo = _mm_loadu_pd(st->adc_lo);
-        __m128d hi;
-        if (fl & NS_FX_QUANTIZATION) {
-            const __m128d big = _mm_set1_pd(6755399441055744.0);
-            const __m128d sc = _mm_mul_pd(q, _mm_loadu_pd(st->inv_adc_lsb));
-            const __m128d ok = _mm_cmplt_pd(_mm_andnot_pd(_mm_set1_pd(-0.0), sc), _mm_set1_pd(2251799813685248.0));
-            const __m128d rq = _mm_mul_pd(_mm_sub_pd(_mm_add_pd(sc, big), big), _mm_loadu_pd(st->adc_lsb));
-            q = _mm_or_pd(_mm_and_pd(ok, rq), _mm_andnot_pd(ok, q));
-            hi = _mm_loadu_pd(st->adc_qhi);
-        } else {
-            hi = _mm_loadu_pd(st->adc_hi);
-        }
-        m = _mm_cmpgt_pd(q, hi);
-        q = _mm_min_pd(q, hi);
-        m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
-        q = _mm_max_pd(q, lo);
-        clip = _mm_movemask_pd(m);
-        _mm_storeu_pd(v, q);
-    } else {
-        v[0] = va[0];
-        v[1] = va[1];
-    }
-#else
-    {
-        int a;
-        for (a = 0; a < 2; ++a) {
-            double x = va[a];
-            if (fl & (NS_FX_QUANTIZATION | NS_FX_SATURATION)) {
-                double hi = st->adc_hi[a];
-                if (fl & NS_FX_QUANTIZATION) {
-                    x = ns_round_lsb(x, st->adc_lsb[a], st->inv_adc_lsb[a]);
-                    hi = st->adc_qhi[a];
-                }
-                if (x > hi) { x = hi; clip |= 1 << a; }
-                if (x < st->adc_lo[a]) { x = st->adc_lo[a]; clip |= 1 << a; }
-            }
-            v[a] = x;
-        }
-    }
-#endif
-    st->adc_clip = clip;
-    if ((fl & NS_FX_DRIFT) && ++st->ou_j == c->drift_decim) {
-        st->ou[0] = st->ou_next[0];
-        st->ou[1] = st->ou_next[1];
-        st->ou_j = 0;
+    p[0] = st->priv.out[2] + drift[0];
+    p[1] = st->priv.out[3] + drift[1];
+    clip = NS_SIMD_PICK2(ns_stage_adc)(&st->priv, fl, va, v);
+    st->priv.adc_clip = clip;
+    if ((fl & NS_FX_DRIFT) && ++st->priv.ou_j == c->drift_decim) {
+        st->priv.ou[0] = st->priv.ou_next[0];
+        st->priv.ou[1] = st->priv.ou_next[1];
+        st->priv.ou_j = 0;
         ns_stage_drift_knot(st);
     }
-    st->sampled = 1;
+    st->priv.sampled = 1;
     return NS_OK;
 }
 
@@ -163,12 +143,12 @@ static inline double ns_stage_play_tail(const double *w, const double *y, int fr
 static inline double ns_stage_play_lazy(ns_stage *st, int a, double d) {
     const ns_axis_cfg *ax = &st->cfg->axis[a];
     const double *restrict r = ax->play_r;
-    double *restrict y = st->play[a];
-    const double hd = st->hyst_d[a];
+    double *restrict y = st->priv.play[a];
+    const double hd = st->priv.hyst_d[a];
     const int n = ax->n_play;
-    int P = st->hyst_p[a], s = st->hyst_s[a], changed = 0;
+    int P = st->priv.hyst_p[a], s = st->priv.hyst_s[a], changed = 0;
     double h;
-    if (d == hd) return st->hyst_h[a];            /* nothing moves */
+    if (d == hd) return st->priv.hyst_h[a];            /* nothing moves */
     if ((d > hd ? 1 : -1) != s) {                 /* reversal: the dragged operators stop */
         int j;
         if (s > 0)
@@ -186,22 +166,22 @@ static inline double ns_stage_play_lazy(ns_stage *st, int a, double d) {
     }
     if (changed) {
         const double tail = ns_stage_play_tail(ax->play_w, y, P, n);
-        st->hyst_tail[a] = tail;
-        st->hyst_gw[a] = st->play_wsum[a][P];
-        st->hyst_c[a] = s > 0 ? tail - st->play_wrsum[a][P] : tail + st->play_wrsum[a][P];
-        st->hyst_p[a] = P;
-        st->hyst_s[a] = s;
+        st->priv.hyst_tail[a] = tail;
+        st->priv.hyst_gw[a] = st->priv.play_wsum[a][P];
+        st->priv.hyst_c[a] = s > 0 ? tail - st->priv.play_wrsum[a][P] : tail + st->priv.play_wrsum[a][P];
+        st->priv.hyst_p[a] = P;
+        st->priv.hyst_s[a] = s;
     }
-    h = st->hyst_gw[a] * d + st->hyst_c[a];
-    st->hyst_d[a] = d;
-    st->hyst_h[a] = h;
+    h = st->priv.hyst_gw[a] * d + st->priv.hyst_c[a];
+    st->priv.hyst_d[a] = d;
+    st->priv.hyst_h[a] = h;
     return h;
 }
 
 /* The play recursion itself (unsorted thresholds): returns h. */
 static inline double ns_stage_play_plain(ns_stage *st, int a, double d) {
     const ns_axis_cfg *ax = &st->cfg->axis[a];
-    double *restrict y = st->play[a];
+    double *restrict y = st->priv.play[a];
     const double *restrict r = ax->play_r;
     const double *restrict w = ax->play_w;
     double h = 0.0;
@@ -220,23 +200,10 @@ static inline double ns_stage_play_plain(ns_stage *st, int a, double d) {
 /* Creep terms in twos (n even; layout in ns_stage.c): zeta_i <- beta_i zeta_i + gamma_i e
  * and c = (sum over even i of beta_i zeta_i) + (sum over odd i), per axis, each sum in
  * increasing i (zeta before the update). */
-static inline void ns_stage_creep_sse(const double *restrict cb, int n, double *restrict z, const double *e, double *c) {
-    int i;
-#if NS_USE_SSE2
-    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
-    __m128d ce = _mm_setzero_pd(), co = _mm_setzero_pd();
-    for (i = 0; i < n; i += 2, cb += 8, z += 4) {
-        const __m128d b0 = _mm_mul_pd(_mm_loadu_pd(cb), _mm_loadu_pd(z));
-        const __m128d b1 = _mm_mul_pd(_mm_loadu_pd(cb + 2), _mm_loadu_pd(z + 2));
-        _mm_storeu_pd(z, _mm_add_pd(b0, _mm_mul_pd(_mm_loadu_pd(cb + 4), ev)));
-        _mm_storeu_pd(z + 2, _mm_add_pd(b1, _mm_mul_pd(_mm_loadu_pd(cb + 6), ev)));
-        ce = _mm_add_pd(ce, b0);
-        co = _mm_add_pd(co, b1);
-    }
-    _mm_storeu_pd(c, _mm_add_pd(ce, co));
-#else
+static inline void ns_stage_creep_scalar(const double *restrict cb, int n, double *restrict z, const double *e,
+                                         double *c) {
     double ce[2] = {0.0, 0.0}, co[2] = {0.0, 0.0};
-    int a;
+    int i, a;
     for (i = 0; i < n; i += 2, cb += 8, z += 4)
         for (a = 0; a < 2; ++a) {
             const double b0 = cb[a] * z[a], b1 = cb[2 + a] * z[2 + a];
@@ -247,14 +214,31 @@ static inline void ns_stage_creep_sse(const double *restrict cb, int n, double *
         }
     c[0] = ce[0] + co[0];
     c[1] = ce[1] + co[1];
-#endif
 }
 
-#if NS_HAVE_AVX_KERNEL
-/* The AVX kernel of the creep terms; same operations in
- * the same order as the SSE2 kernel. */
-NS_AVX_FN void ns_stage_creep_avx_inl(const double *restrict cb, int n, double *restrict z,
-                                                       const double *e, double *c) {
+#if NS_SIMD_SSE2
+/* Both axes in the lanes of one register, even and odd terms in two. */
+static inline void ns_stage_creep_sse2(const double *restrict cb, int n, double *restrict z, const double *e,
+                                       double *c) {
+    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
+    __m128d ce = _mm_setzero_pd(), co = _mm_setzero_pd();
+    int i;
+    for (i = 0; i < n; i += 2, cb += 8, z += 4) {
+        const __m128d b0 = _mm_mul_pd(_mm_loadu_pd(cb), _mm_loadu_pd(z));
+        const __m128d b1 = _mm_mul_pd(_mm_loadu_pd(cb + 2), _mm_loadu_pd(z + 2));
+        _mm_storeu_pd(z, _mm_add_pd(b0, _mm_mul_pd(_mm_loadu_pd(cb + 4), ev)));
+        _mm_storeu_pd(z + 2, _mm_add_pd(b1, _mm_mul_pd(_mm_loadu_pd(cb + 6), ev)));
+        ce = _mm_add_pd(ce, b0);
+        co = _mm_add_pd(co, b1);
+    }
+    _mm_storeu_pd(c, _mm_add_pd(ce, co));
+}
+#endif
+
+#if NS_SIMD_AVX
+/* Both axes, even and odd terms, in the four lanes of one register. */
+static inline void ns_stage_creep_avx(const double *restrict cb, int n, double *restrict z, const double *e,
+                                      double *c) {
     const __m128d e2 = _mm_set_pd(e[1], e[0]);   /* e was written as two scalars: no 16-byte load */
     const __m256d ev = _mm256_insertf128_pd(_mm256_castpd128_pd256(e2), e2, 1);
     __m256d cq = _mm256_setzero_pd();
@@ -266,83 +250,89 @@ NS_AVX_FN void ns_stage_creep_avx_inl(const double *restrict cb, int n, double *
     }
     _mm_storeu_pd(c, _mm_add_pd(_mm256_castpd256_pd128(cq), _mm256_extractf128_pd(cq, 1)));
 }
+#endif
 
+/* DAC and amplifier of both axes for DAC inputs u[2]: q[2] the DAC values, d[2] = V - bias
+ * the actuator inputs; returns the clip flags (bit a: axis a clipped, SATURATION on). */
+static inline int ns_stage_dac_scalar(const ns_stage_private *pr, unsigned fl, const double *u, double *q_out,
+                                      double *d) {
+    int clip = 0, a;
+    for (a = 0; a < 2; ++a) {
+        double q = u[a], V;
+        int m = 0;
+        if (fl & NS_FX_QUANTIZATION) {
+            q = ns_round_lsb(q, pr->act_lsb[a], pr->inv_dac_lsb[a]);
+            if (q > pr->act_qhi[a]) { m = 1; q = pr->act_qhi[a]; }
+            if (q < pr->act_lo[a]) { m = 1; q = pr->act_lo[a]; }
+        } else if (fl & NS_FX_SATURATION) {
+            if (q > pr->act_hi[a]) { m = 1; q = pr->act_hi[a]; }
+            if (q < pr->act_lo[a]) { m = 1; q = pr->act_lo[a]; }
+        }
+        V = pr->act_bias[a] + pr->act_gain[a] * q;
+        if (fl & NS_FX_SATURATION) {
+            if (V > pr->act_vmax[a]) { m = 1; V = pr->act_vmax[a]; }
+            if (V < pr->act_vmin[a]) { m = 1; V = pr->act_vmin[a]; }
+            clip |= m << a;
+        }
+        q_out[a] = q;
+        d[a] = V - pr->act_bias[a];
+    }
+    return clip;
+}
+
+#if NS_SIMD_SSE2
+/* x in lane 0, y in lane 1; the operations of ns_stage_dac_scalar. */
+static inline int ns_stage_dac_sse2(const ns_stage_private *pr, unsigned fl, const double *u, double *q_out,
+                                    double *d) {
+    __m128d q = _mm_set_pd(u[1], u[0]), m = _mm_setzero_pd(), V;   /* u: two scalar stores */
+    const __m128d bias = _mm_loadu_pd(pr->act_bias);
+    int clip = 0;                                  /* quantization alone: codes, no count */
+    if (fl & NS_FX_QUANTIZATION) {
+        const __m128d big = _mm_set1_pd(6755399441055744.0), lsb = _mm_loadu_pd(pr->act_lsb);
+        const __m128d sc = _mm_mul_pd(q, _mm_loadu_pd(pr->inv_dac_lsb));
+        const __m128d ok = _mm_cmplt_pd(_mm_andnot_pd(_mm_set1_pd(-0.0), sc), _mm_set1_pd(2251799813685248.0));
+        const __m128d rq = _mm_mul_pd(_mm_sub_pd(_mm_add_pd(sc, big), big), lsb);
+        const __m128d hi = _mm_loadu_pd(pr->act_qhi), lo = _mm_loadu_pd(pr->act_lo);
+        q = _mm_or_pd(_mm_and_pd(ok, rq), _mm_andnot_pd(ok, q));
+        m = _mm_cmpgt_pd(q, hi);
+        q = _mm_min_pd(q, hi);
+        m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
+        q = _mm_max_pd(q, lo);
+    } else if (fl & NS_FX_SATURATION) {
+        const __m128d hi = _mm_loadu_pd(pr->act_hi), lo = _mm_loadu_pd(pr->act_lo);
+        m = _mm_cmpgt_pd(q, hi);
+        q = _mm_min_pd(q, hi);
+        m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
+        q = _mm_max_pd(q, lo);
+    }
+    V = _mm_add_pd(bias, _mm_mul_pd(_mm_loadu_pd(pr->act_gain), q));
+    if (fl & NS_FX_SATURATION) {
+        const __m128d vh = _mm_loadu_pd(pr->act_vmax), vl = _mm_loadu_pd(pr->act_vmin);
+        m = _mm_or_pd(m, _mm_cmpgt_pd(V, vh));
+        V = _mm_min_pd(V, vh);
+        m = _mm_or_pd(m, _mm_cmplt_pd(V, vl));
+        V = _mm_max_pd(V, vl);
+        clip = _mm_movemask_pd(m);
+    }
+    _mm_storeu_pd(q_out, q);
+    _mm_storeu_pd(d, _mm_sub_pd(V, bias));
+    return clip;
+}
 #endif
 
 /* The actuators of both axes (DAC, amplifier, hysteresis, creep) for DAC inputs u[2]: sets
- * st->w (the drives [u volts]), q_out[2] (DAC values) and sat[2]. Both axes go through
- * the same operations, x in lane 0 and y in lane 1 of SSE2 pairs (the scalar path does the
- * same per axis: bit-identical). Creep in scaled form, zeta_i = a_i z_i:
- *     w = e + ((sum_i beta_i zeta_i) + G e),  G = sum_i gamma_i   (the sum as in ns_stage_creep_sse)
+ * st->priv.w (the drives [u volts]), q_out[2] (DAC values) and sat[2]. Creep in scaled form, zeta_i = a_i z_i:
+ *     w = e + ((sum_i beta_i zeta_i) + G e),  G = sum_i gamma_i   (the sum as in ns_stage_creep_scalar)
  *     zeta_i <- beta_i zeta_i + gamma_i e,  beta_i = 1 - alpha_i, gamma_i = a_i alpha_i
  * (w = e + sum_i zeta_i(new), arranged so that e enters w through one multiply-add)
  * with the axes' terms interleaved (the shorter axis, and an odd count, padded with beta = 1,
  * gamma = 0: such a term stays exactly 0). */
-NS_LOOP_INLINE void ns_stage_actuator2(ns_stage *st, const double *u, double *q_out, int *sat) {
+NS_SIMD_INLINE void ns_stage_actuator2(ns_stage *st, const double *u, double *q_out, int *sat) {
     const ns_stage_cfg *c = st->cfg;
     const unsigned fl = st->flags;
     double d[2], e[2];
     int clip, a;
-#if NS_USE_SSE2
-    {
-        __m128d q = _mm_set_pd(u[1], u[0]), m = _mm_setzero_pd(), V;   /* u: two scalar stores */
-        const __m128d bias = _mm_loadu_pd(st->act_bias);
-        if (fl & NS_FX_QUANTIZATION) {
-            const __m128d big = _mm_set1_pd(6755399441055744.0), lsb = _mm_loadu_pd(st->act_lsb);
-            const __m128d sc = _mm_mul_pd(q, _mm_loadu_pd(st->inv_dac_lsb));
-            const __m128d ok = _mm_cmplt_pd(_mm_andnot_pd(_mm_set1_pd(-0.0), sc), _mm_set1_pd(2251799813685248.0));
-            const __m128d rq = _mm_mul_pd(_mm_sub_pd(_mm_add_pd(sc, big), big), lsb);
-            const __m128d hi = _mm_loadu_pd(st->act_qhi), lo = _mm_loadu_pd(st->act_lo);
-            q = _mm_or_pd(_mm_and_pd(ok, rq), _mm_andnot_pd(ok, q));
-            m = _mm_cmpgt_pd(q, hi);
-            q = _mm_min_pd(q, hi);
-            m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
-            q = _mm_max_pd(q, lo);
-        } else if (fl & NS_FX_SATURATION) {
-            const __m128d hi = _mm_loadu_pd(st->act_hi), lo = _mm_loadu_pd(st->act_lo);
-            m = _mm_cmpgt_pd(q, hi);
-            q = _mm_min_pd(q, hi);
-            m = _mm_or_pd(m, _mm_cmplt_pd(q, lo));
-            q = _mm_max_pd(q, lo);
-        }
-        V = _mm_add_pd(bias, _mm_mul_pd(_mm_loadu_pd(st->act_gain), q));
-        if (fl & NS_FX_SATURATION) {
-            const __m128d vh = _mm_loadu_pd(st->act_vmax), vl = _mm_loadu_pd(st->act_vmin);
-            m = _mm_or_pd(m, _mm_cmpgt_pd(V, vh));
-            V = _mm_min_pd(V, vh);
-            m = _mm_or_pd(m, _mm_cmplt_pd(V, vl));
-            V = _mm_max_pd(V, vl);
-            clip = _mm_movemask_pd(m);
-        } else {
-            clip = 0;                                  /* quantization alone: codes, no count */
-        }
-        _mm_storeu_pd(q_out, q);
-        _mm_storeu_pd(d, _mm_sub_pd(V, bias));
-    }
-#else
-    clip = 0;
-    for (a = 0; a < 2; ++a) {
-        const ns_axis_cfg *ax = &c->axis[a];
-        double q = u[a], V;
-        int m = 0;
-        if (fl & NS_FX_QUANTIZATION) {
-            q = ns_round_lsb(q, ax->dac_lsb_v, st->inv_dac_lsb[a]);
-            if (q > st->act_qhi[a]) { m = 1; q = st->act_qhi[a]; }
-            if (q < st->act_lo[a]) { m = 1; q = st->act_lo[a]; }
-        } else if (fl & NS_FX_SATURATION) {
-            if (q > st->act_hi[a]) { m = 1; q = st->act_hi[a]; }
-            if (q < st->act_lo[a]) { m = 1; q = st->act_lo[a]; }
-        }
-        V = st->act_bias[a] + st->act_gain[a] * q;
-        if (fl & NS_FX_SATURATION) {
-            if (V > st->act_vmax[a]) { m = 1; V = st->act_vmax[a]; }
-            if (V < st->act_vmin[a]) { m = 1; V = st->act_vmin[a]; }
-            clip |= m << a;
-        }
-        q_out[a] = q;
-        d[a] = V - st->act_bias[a];
-    }
-#endif
+    clip = NS_SIMD_PICK2(ns_stage_dac)(&st->priv, fl, u, q_out, d);
     sat[0] = clip & 1;
     sat[1] = (clip >> 1) & 1;
     if (fl & NS_FX_HYSTERESIS) {
@@ -351,62 +341,27 @@ NS_LOOP_INLINE void ns_stage_actuator2(ns_stage *st, const double *u, double *q_
 #endif
         for (a = 0; a < 2; ++a) {
             if (c->axis[a].n_play == 0) continue;
-            d[a] = st->hyst_lazy[a] ? ns_stage_play_lazy(st, a, d[a]) : ns_stage_play_plain(st, a, d[a]);
+            d[a] = st->priv.hyst_lazy[a] ? ns_stage_play_lazy(st, a, d[a]) : ns_stage_play_plain(st, a, d[a]);
         }
     }
-    e[0] = d[0] * st->inv_gain[0];
-    e[1] = d[1] * st->inv_gain[1];
-    if ((fl & NS_FX_CREEP) && st->n_creep2 > 0) {
+    e[0] = d[0] * st->priv.inv_gain[0];
+    e[1] = d[1] * st->priv.inv_gain[1];
+    if ((fl & NS_FX_CREEP) && st->priv.n_creep2 > 0) {
         double cs[2];
-#if NS_AVX_TU
-        ns_stage_creep_avx_inl(st->creep_c, st->n_creep2, st->creep_z, e, cs);
-        if (0)
-#elif NS_HAVE_AVX_KERNEL
-        if (st->avx) ns_stage_creep_avx(st->creep_c, st->n_creep2, st->creep_z, e, cs);
-        else
-#endif
-            ns_stage_creep_sse(st->creep_c, st->n_creep2, st->creep_z, e, cs);
-        st->w[0] = e[0] + (cs[0] + st->creep_gsum[0] * e[0]);
-        st->w[1] = e[1] + (cs[1] + st->creep_gsum[1] * e[1]);
+        NS_SIMD_PICK(ns_stage_creep)(st->priv.creep_c, st->priv.n_creep2, st->priv.creep_z, e, cs);
+        st->priv.w[0] = e[0] + (cs[0] + st->priv.creep_gsum[0] * e[0]);
+        st->priv.w[1] = e[1] + (cs[1] + st->priv.creep_gsum[1] * e[1]);
     } else {
-        st->w[0] = e[0];
-        st->w[1] = e[1];
+        st->priv.w[0] = e[0];
+        st->priv.w[1] = e[1];
     }
 }
 
 /* One 2x2 block: its 8 coefficient pairs at pk + q s (q = 0..7), state x[0..1]:
  *   v += P_4 x_0 + P_5 x_1  (v_x, v_y),  p += P_6 x_0 + P_7 x_1  (p_x, p_y)   (C Phi x)
  *   y = (P_0 x_0 + P_1 x_1) + (P_2 w_x + P_3 w_y),  x <- y. */
-#if NS_USE_SSE2
-static inline void ns_stage_2x2_one(const double *pk, int s, double *x, __m128d w0b, __m128d w1b, __m128d *v,
-                                    __m128d *p) {
-    const __m128d xv = _mm_loadu_pd(x);
-    const __m128d x0 = _mm_unpacklo_pd(xv, xv), x1 = _mm_unpackhi_pd(xv, xv);
-    const __m128d gw = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 2 * s), w0b), _mm_mul_pd(_mm_loadu_pd(pk + 3 * s), w1b));
-    const __m128d y = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk), x0), _mm_mul_pd(_mm_loadu_pd(pk + s), x1)), gw);
-    *v = _mm_add_pd(*v, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 4 * s), x0), _mm_mul_pd(_mm_loadu_pd(pk + 5 * s), x1)));
-    *p = _mm_add_pd(*p, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 6 * s), x0), _mm_mul_pd(_mm_loadu_pd(pk + 7 * s), x1)));
-    _mm_storeu_pd(x, y);
-}
-
-/* The n2 2x2 blocks (packed as in ns_stage.c): acc = (v_x, v_y, p_x, p_y) summed as
- * (even blocks + odd blocks) + the last block when n2 is odd. */
-static inline void ns_stage_2x2_sse(const double *pk, int n2, double *x, double w0, double w1, double *acc) {
-    const __m128d w0b = _mm_set1_pd(w0), w1b = _mm_set1_pd(w1);
-    __m128d ve = _mm_setzero_pd(), pe = _mm_setzero_pd(), vo = _mm_setzero_pd(), po = _mm_setzero_pd(), v, p;
-    int b;
-    for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
-        ns_stage_2x2_one(pk, 4, x, w0b, w1b, &ve, &pe);
-        ns_stage_2x2_one(pk + 2, 4, x + 2, w0b, w1b, &vo, &po);
-    }
-    v = _mm_add_pd(ve, vo);
-    p = _mm_add_pd(pe, po);
-    if (b < n2) ns_stage_2x2_one(pk, 2, x, w0b, w1b, &v, &p);
-    _mm_storeu_pd(acc, v);
-    _mm_storeu_pd(acc + 2, p);
-}
-#else
-static inline void ns_stage_2x2_one(const double *pk, int s, double *x, double w0, double w1, double *v, double *p) {
+static inline void ns_stage_2x2_one_scalar(const double *pk, int s, double *x, double w0, double w1, double *v,
+                                           double *p) {
     const double x0 = x[0], x1 = x[1];
     const double y0 = (pk[0] * x0 + pk[s] * x1) + (pk[2 * s] * w0 + pk[3 * s] * w1);
     const double y1 = (pk[1] * x0 + pk[s + 1] * x1) + (pk[2 * s + 1] * w0 + pk[3 * s + 1] * w1);
@@ -418,25 +373,54 @@ static inline void ns_stage_2x2_one(const double *pk, int s, double *x, double w
     x[1] = y1;
 }
 
-static inline void ns_stage_2x2_sse(const double *pk, int n2, double *x, double w0, double w1, double *acc) {
+/* The n2 2x2 blocks (packed as in ns_stage.c): acc = (v_x, v_y, p_x, p_y) summed as
+ * (even blocks + odd blocks) + the last block when n2 is odd. */
+static inline void ns_stage_2x2_scalar(const double *pk, int n2, double *x, double w0, double w1, double *acc) {
     double ve[2] = {0, 0}, pe[2] = {0, 0}, vo[2] = {0, 0}, po[2] = {0, 0}, v[2], p[2];
     int b;
     for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
-        ns_stage_2x2_one(pk, 4, x, w0, w1, ve, pe);
-        ns_stage_2x2_one(pk + 2, 4, x + 2, w0, w1, vo, po);
+        ns_stage_2x2_one_scalar(pk, 4, x, w0, w1, ve, pe);
+        ns_stage_2x2_one_scalar(pk + 2, 4, x + 2, w0, w1, vo, po);
     }
     v[0] = ve[0] + vo[0]; v[1] = ve[1] + vo[1];
     p[0] = pe[0] + po[0]; p[1] = pe[1] + po[1];
-    if (b < n2) ns_stage_2x2_one(pk, 2, x, w0, w1, v, p);
+    if (b < n2) ns_stage_2x2_one_scalar(pk, 2, x, w0, w1, v, p);
     acc[0] = v[0]; acc[1] = v[1]; acc[2] = p[0]; acc[3] = p[1];
+}
+
+#if NS_SIMD_SSE2
+/* ns_stage_2x2_one_scalar with both rows (and v_x, v_y; p_x, p_y) in the lanes of a register. */
+static inline void ns_stage_2x2_one_sse2(const double *pk, int s, double *x, __m128d w0b, __m128d w1b, __m128d *v,
+                                         __m128d *p) {
+    const __m128d xv = _mm_loadu_pd(x);
+    const __m128d x0 = _mm_unpacklo_pd(xv, xv), x1 = _mm_unpackhi_pd(xv, xv);
+    const __m128d gw = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 2 * s), w0b), _mm_mul_pd(_mm_loadu_pd(pk + 3 * s), w1b));
+    const __m128d y = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk), x0), _mm_mul_pd(_mm_loadu_pd(pk + s), x1)), gw);
+    *v = _mm_add_pd(*v, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 4 * s), x0), _mm_mul_pd(_mm_loadu_pd(pk + 5 * s), x1)));
+    *p = _mm_add_pd(*p, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(pk + 6 * s), x0), _mm_mul_pd(_mm_loadu_pd(pk + 7 * s), x1)));
+    _mm_storeu_pd(x, y);
+}
+
+static inline void ns_stage_2x2_sse2(const double *pk, int n2, double *x, double w0, double w1, double *acc) {
+    const __m128d w0b = _mm_set1_pd(w0), w1b = _mm_set1_pd(w1);
+    __m128d ve = _mm_setzero_pd(), pe = _mm_setzero_pd(), vo = _mm_setzero_pd(), po = _mm_setzero_pd(), v, p;
+    int b;
+    for (b = 0; b + 1 < n2; b += 2, pk += 32, x += 4) {
+        ns_stage_2x2_one_sse2(pk, 4, x, w0b, w1b, &ve, &pe);
+        ns_stage_2x2_one_sse2(pk + 2, 4, x + 2, w0b, w1b, &vo, &po);
+    }
+    v = _mm_add_pd(ve, vo);
+    p = _mm_add_pd(pe, po);
+    if (b < n2) ns_stage_2x2_one_sse2(pk, 2, x, w0b, w1b, &v, &p);
+    _mm_storeu_pd(acc, v);
+    _mm_storeu_pd(acc + 2, p);
 }
 #endif
 
-#if NS_HAVE_AVX_KERNEL
-/* The AVX kernel of the 2x2 blocks, compiled for AVX and used when
- * the CPU has it; same operations in the same order as the SSE2 kernel. */
-NS_AVX_FN void ns_stage_2x2_avx_inl(const double *restrict pk, int n2, double *restrict x, double w0,
-                                                     double w1, double *acc) {
+#if NS_SIMD_AVX
+/* Two blocks at once (block 2m in lanes 0-1, block 2m + 1 in lanes 2-3). */
+static inline void ns_stage_2x2_avx(const double *restrict pk, int n2, double *restrict x, double w0, double w1,
+                                    double *acc) {
     const __m256d w0b = _mm256_set1_pd(w0), w1b = _mm256_set1_pd(w1);
     __m256d av = _mm256_setzero_pd(), ap = _mm256_setzero_pd();
     __m128d v, p;
@@ -453,24 +437,23 @@ NS_AVX_FN void ns_stage_2x2_avx_inl(const double *restrict pk, int n2, double *r
     }
     v = _mm_add_pd(_mm256_castpd256_pd128(av), _mm256_extractf128_pd(av, 1));   /* even + odd blocks */
     p = _mm_add_pd(_mm256_castpd256_pd128(ap), _mm256_extractf128_pd(ap, 1));
-    if (b < n2) ns_stage_2x2_one(pk, 2, x, _mm_set1_pd(w0), _mm_set1_pd(w1), &v, &p);
+    if (b < n2) ns_stage_2x2_one_sse2(pk, 2, x, _mm_set1_pd(w0), _mm_set1_pd(w1), &v, &p);
     _mm_storeu_pd(acc, v);
     _mm_storeu_pd(acc + 2, p);
 }
-
 #endif
 
 /* One substep x <- Phi x + Gamma w fused with out = [c_v; c_p] x + [d_v; d_p] w at its end.
  * 1x1 and 2x2 blocks stream through the repacked coefficients (pack_blocks in ns_stage.c);
  * larger blocks (fallbacks) use the cfg arrays. Sums: out = ((1x1 part) + (2x2 part) +
  * (larger blocks)) + feed-through, each part accumulated block by block (the 2x2 part as
- * in ns_stage_2x2_sse). */
-NS_LOOP_INLINE void ns_stage_substep(ns_stage *st) {
+ * in ns_stage_2x2_scalar). */
+NS_SIMD_INLINE void ns_stage_substep(ns_stage *st) {
     const ns_stage_cfg *c = st->cfg;
-    const int n = c->n_states, nb = c->n_blocks, n1 = st->n1, n2 = st->n2, n1s = st->n1s, n2k = st->n2k;
-    const double *restrict pk = st->pack;
-    const double w0 = st->w[0], w1 = st->w[1];
-    double *restrict x = st->x;
+    const int n = c->n_states, nb = c->n_blocks, n1 = st->priv.n1, n2 = st->priv.n2, n1s = st->priv.n1s, n2k = st->priv.n2k;
+    const double *restrict pk = st->priv.pack;
+    const double w0 = st->priv.w[0], w1 = st->priv.w[1];
+    double *restrict x = st->priv.x;
     double a0 = 0, a1 = 0, a2 = 0, a3 = 0;      /* 1x1 part: v_x, v_y, p_x, p_y */
     double b0, b1, b2, b3;                      /* 2x2 part */
     int b, off;
@@ -484,14 +467,7 @@ NS_LOOP_INLINE void ns_stage_substep(ns_stage *st) {
     }
     {
         double acc[4];
-#if NS_AVX_TU
-        ns_stage_2x2_avx_inl(pk, n2k, x + n1s, w0, w1, acc);
-        if (0)
-#elif NS_HAVE_AVX_KERNEL
-        if (st->avx) ns_stage_2x2_avx(pk, n2k, x + n1s, w0, w1, acc);
-        else
-#endif
-            ns_stage_2x2_sse(pk, n2k, x + n1s, w0, w1, acc);
+        NS_SIMD_PICK(ns_stage_2x2)(pk, n2k, x + n1s, w0, w1, acc);
         b0 = acc[0]; b1 = acc[1]; b2 = acc[2]; b3 = acc[3];
         off = n1 + 2 * n2;
     }
@@ -499,7 +475,7 @@ NS_LOOP_INLINE void ns_stage_substep(ns_stage *st) {
     if (n1 + n2 < nb) {
         const double *restrict phi = c->phi + n1 + 4 * n2;
         const double *restrict g = c->gamma + 2 * off;
-        double *restrict xn = st->xn;
+        double *restrict xn = st->priv.xn;
         double e0 = 0, e1 = 0, e2 = 0, e3 = 0;
         for (b = n1 + n2; b < nb; ++b) {
             const int m = c->block_size[b];
@@ -523,24 +499,24 @@ NS_LOOP_INLINE void ns_stage_substep(ns_stage *st) {
         }
         a0 += e0; a1 += e1; a2 += e2; a3 += e3;
     }
-    st->out[0] = a0 + (st->hw_v[0] * w0 + st->hw_v[2] * w1);
-    st->out[1] = a1 + (st->hw_v[1] * w0 + st->hw_v[3] * w1);
-    st->out[2] = a2 + (st->hw_p[0] * w0 + st->hw_p[2] * w1);
-    st->out[3] = a3 + (st->hw_p[1] * w0 + st->hw_p[3] * w1);
+    st->priv.out[0] = a0 + (st->priv.hw_v[0] * w0 + st->priv.hw_v[2] * w1);
+    st->priv.out[1] = a1 + (st->priv.hw_v[1] * w0 + st->priv.hw_v[3] * w1);
+    st->priv.out[2] = a2 + (st->priv.hw_p[0] * w0 + st->priv.hw_p[2] * w1);
+    st->priv.out[3] = a3 + (st->priv.hw_p[1] * w0 + st->priv.hw_p[3] * w1);
 }
 
 /* ns_stage_step without checks (u finite): q[2] DAC values, sat[2] clip flags. */
-NS_LOOP_INLINE void ns_stage_step_fast(ns_stage *st, const double *u, double *q, int *sat) {
+NS_SIMD_INLINE void ns_stage_step_fast(ns_stage *st, const double *u, double *q, int *sat) {
     const int M = st->cfg->oversample;
     int j;
     ns_stage_actuator2(st, u, q, sat);
     ns_stage_substep(st);
     for (j = 1; j < M; ++j) {              /* intermediate substeps go into the delay line */
-        ns_stage_ring_push(st, st->out[0], st->out[1]);
+        ns_stage_ring_push(st, st->priv.out[0], st->priv.out[1]);
         ns_stage_substep(st);
     }
     st->k++;
-    st->sampled = 0;
+    st->priv.sampled = 0;
 }
 
 #endif

@@ -54,7 +54,7 @@ static double run(const double *r, const double *w, int n, unsigned seed0) {
             h += w[j] * yj;
         }
         {
-            const double e = fabs(st.w[0] - h) / (1.0 + fabs(h));
+            const double e = fabs(st.priv.w[0] - h) / (1.0 + fabs(h));
             if (e > worst) worst = e;
         }
     }

@@ -1,6 +1,7 @@
-/* The AVX build of ns_sim_run (ns_sim_avx.c, chosen when ns_stage.avx is set) and the SSE2
- * build give the same bits, and the paired modal controllers (SSE2, AVX) give the bits of
- * two ns_modal_step calls, for even and odd numbers of real poles. */
+/* The AVX build of ns_sim_run (ns_avx.c, chosen when the stage's private avx flag is set) and
+ * the SSE2 build give the same bits, and the paired modal controllers (scalar and SSE2 here,
+ * AVX inside the AVX loop) give the bits of two ns_modal_step calls, for even and odd numbers
+ * of real poles. */
 #include <stdlib.h>
 #include <string.h>
 #include "../src/ns_modal_impl.h"   /* internal header: the paired controller steps */
@@ -58,7 +59,7 @@ int main(void) {
         (void)nc;
         modal_coef(n1, n2, 0.0, cx);
         modal_coef(n1, n2, 1.0, cy);
-        /* 1. one step of the pair (SSE2, AVX) = two ns_modal_step calls, bit for bit */
+        /* 1. one step of the pair (SSE2, scalar) = two ns_modal_step calls, bit for bit */
         CHECK(ns_modal_init(&m1, n1, n2, cx, 0.01, xs[0][0]) == NS_OK);
         CHECK(ns_modal_init(&m2, n1, n2, cy, -0.02, xs[0][1]) == NS_OK);
         CHECK(ns_modal_pair_ok(&m1, &m2));
@@ -68,13 +69,14 @@ int main(void) {
             const double e[2] = {sin(0.01 * k) + 0.3 * cos(0.37 * k), cos(0.013 * k) - 0.2 * sin(0.29 * k)};
             double ys[2], ya[2];
             const double y1 = ns_modal_step(&m1, e[0]), y2 = ns_modal_step(&m2, e[1]);
-            ns_modal_pair_step(pack, n1, n2, 0.01, -0.02, x2s, e, ys);
-            ya[0] = ys[0]; ya[1] = ys[1];
-#if NS_MODAL_HAVE_AVX
-            if (__builtin_cpu_supports("avx")) ns_modal_pair_step_avx(pack, n1, n2, 0.01, -0.02, x2a, e, ya);
+            ns_modal_pair_step_scalar(pack, n1, n2, 0.01, -0.02, x2a, e, ya);
+#if NS_SIMD_SSE2
+            ns_modal_pair_step_sse2(pack, n1, n2, 0.01, -0.02, x2s, e, ys);
+#else
+            ns_modal_pair_step_scalar(pack, n1, n2, 0.01, -0.02, x2s, e, ys);
 #endif
             if (memcmp(&ys[0], &y1, sizeof y1) || memcmp(&ys[1], &y2, sizeof y2) || memcmp(ys, ya, sizeof ys)) {
-                fprintf(stderr, "n1 %d step %d: pair %.17g %.17g avx %.17g %.17g single %.17g %.17g\n", n1, k, ys[0],
+                fprintf(stderr, "n1 %d step %d: pair %.17g %.17g scalar %.17g %.17g single %.17g %.17g\n", n1, k, ys[0],
                         ys[1], ya[0], ya[1], y1, y2);
                 CHECK(0);
                 break;
@@ -96,7 +98,7 @@ int main(void) {
                 for (i = 0; i < 3; ++i) out[v][i] = malloc(2 * N * sizeof(double));
                 if (!wk[v] || !out[v][0] || !out[v][1] || !out[v][2]) return 1;
                 CHECK(ns_stage_init(&st[v], &c, wk[v], wl, 11, NS_FX_ALL) == NS_OK);
-                if (v == 0) st[v].avx = 0;                        /* SSE2 build */
+                if (v == 0) st[v].priv.avx = 0;                        /* SSE2 build */
                 CHECK(ns_modal_init(&mx, n1, n2, cx, 0.01, xs[1][0]) == NS_OK);
                 CHECK(ns_modal_init(&my, n1, n2, cy, -0.02, xs[1][1]) == NS_OK);
                 memset(&loop, 0, sizeof loop);

@@ -1,6 +1,7 @@
-/* The SIMD paths of the stage (library build: SSE2, and the AVX kernel of the 2x2 blocks
- * where the CPU has it) and the scalar paths (this file, built with NS_NO_SIMD) give
- * bit-identical results: same operations, same order of additions. */
+/* The builds of the stage's step paths give bit-identical results (same operations, same
+ * order of additions): the library's AVX build of ns_stage_step (ns_avx.c, where the CPU
+ * has AVX), its SSE2 build (ns_stage.c), and the scalar kernels (this file, built with
+ * NS_NO_SIMD). */
 #define NS_NO_SIMD 1
 #include <stdlib.h>
 #include <string.h>
@@ -51,29 +52,29 @@ int main(void) {
     CHECK(ns_stage_init(&s1, &c, w1, wl, 5, NS_FX_ALL) == NS_OK);
     CHECK(ns_stage_init(&s2, &c, w2, wl, 5, NS_FX_ALL) == NS_OK);
     CHECK(ns_stage_init(&s3, &c, w3, wl, 5, NS_FX_ALL) == NS_OK);
-    s3.avx = 0;                                                /* library, SSE2 kernel only */
+    s3.priv.avx = 0;                                   /* library, SSE2 build only */
     for (k = 0; k < 5000; ++k) {
         double v1[2], p1[2], v2[2], p2[2], v3[2], p3[2], q1[2], q2[2], q3[2], u[2];
         int t1[2], t2[2], t3[2];
         seed = seed * 1103515245u + 12345u;
         u[0] = 3.0 * sin(0.01 * k) + 1e-3 * (double)(seed >> 16) / 65536.0;
         u[1] = 2.5 * cos(0.013 * k);
-        CHECK(ns_stage_sample(&s1, v1, p1) == NS_OK);          /* library: SSE2 (+ AVX kernel) */
+        CHECK(ns_stage_sample(&s1, v1, p1) == NS_OK);          /* library: AVX build if the CPU has it */
         CHECK(ns_stage_sample_fast(&s2, v2, p2) == NS_OK);     /* this file: scalar */
         CHECK(ns_stage_sample(&s3, v3, p3) == NS_OK);          /* library: SSE2 only */
         CHECK(ns_stage_step(&s1, u, q1, t1) == NS_OK);
         ns_stage_step_fast(&s2, u, q2, t2);
         CHECK(ns_stage_step(&s3, u, q3, t3) == NS_OK);
-        if (memcmp(v1, v3, sizeof v1) || memcmp(p1, p3, sizeof p1) || memcmp(s1.out, s3.out, sizeof s1.out) ||
-            memcmp(s1.x, s3.x, NSTATES * sizeof(double)) || memcmp(s1.w, s3.w, sizeof s1.w)) {
-            fprintf(stderr, "sample %d: AVX and SSE2 kernels differ\n", k);
+        if (memcmp(v1, v3, sizeof v1) || memcmp(p1, p3, sizeof p1) || memcmp(s1.priv.out, s3.priv.out, sizeof s1.priv.out) ||
+            memcmp(s1.priv.x, s3.priv.x, NSTATES * sizeof(double)) || memcmp(s1.priv.w, s3.priv.w, sizeof s1.priv.w)) {
+            fprintf(stderr, "sample %d: AVX and SSE2 builds differ\n", k);
             CHECK(0);
             break;
         }
         /* compare the unquantized internals too: the ADC would hide last-bit differences */
         if (memcmp(v1, v2, sizeof v1) || memcmp(p1, p2, sizeof p1) || memcmp(q1, q2, sizeof q1) ||
-            memcmp(s1.out, s2.out, sizeof s1.out) || memcmp(s1.x, s2.x, NSTATES * sizeof(double)) ||
-            memcmp(s1.w, s2.w, sizeof s1.w) ||
+            memcmp(s1.priv.out, s2.priv.out, sizeof s1.priv.out) || memcmp(s1.priv.x, s2.priv.x, NSTATES * sizeof(double)) ||
+            memcmp(s1.priv.w, s2.priv.w, sizeof s1.priv.w) ||
             t1[0] != t2[0] || t1[1] != t2[1]) {
             fprintf(stderr, "sample %d: v %.17g/%.17g p %.17g/%.17g\n", k, v1[0], v2[0], p1[0], p2[0]);
             CHECK(0);

@@ -112,9 +112,11 @@ typedef struct {
     ns_axis_cfg axis[2];
 } ns_stage_cfg;
 
+/* PRIVATE: the working state and the caches of one ns_stage, set up by ns_stage_init and
+ * ns_stage_reset from the cfg and the work buffer and used by the step paths
+ * (csrc/src/ns_stage_impl.h). Not part of the API: its fields change with the
+ * implementation; only the core and its tests (csrc/tests) read or write them. */
 typedef struct {
-    const ns_stage_cfg *cfg;
-    unsigned flags;
     double *x;                 /* n_states */
     double *xn;                /* scratch, max block size */
     double *ring;              /* 2 x ring_len */
@@ -141,7 +143,6 @@ typedef struct {
     double hw_v[4], hw_p[4];   /* D + sum_b C_b Gamma_b over the 1x1 and 2x2 blocks, (x, y) per input */
     double ou[2], ou_next[2], ou_slope[2]; /* OU knots and the slope per sample between them */
     int ou_j;                  /* samples since the last knot */
-    uint64_t k;                /* samples taken */
     int sampled;               /* 1 after _sample, 0 after _step */
     int adc_clip;              /* bit a: ADC of axis a clipped at the last _sample */
     double inv_dac_lsb[2], inv_adc_lsb[2], inv_gain[2], inv_sensor_gain[2];
@@ -150,8 +151,16 @@ typedef struct {
     double adc_lsb[2], adc_qhi[2], adc_hi[2], adc_lo[2];   /* ADC: lsb, R - lsb, R, -R */
     double drift_rate[2], noise_sigma[2];
     ns_rng rng_noise, rng_drift;
-    int avx;                   /* 1: the 2x2 blocks run in the AVX kernel (set by ns_stage_init
-                                  when the CPU has AVX; bit-identical to the SSE2/scalar paths) */
+    int avx;                   /* 1: _step and ns_sim_run go to the AVX build (set by ns_stage_init
+                                  when the CPU has AVX; bit-identical to the SSE2/scalar builds) */
+} ns_stage_private;
+
+/* One simulated stage. Caller-owned; bind it with ns_stage_init. */
+typedef struct {
+    const ns_stage_cfg *cfg;   /* the coefficients (caller-owned, outlive the stage) */
+    unsigned flags;            /* effects in force (NS_FX_*) */
+    uint64_t k;                /* samples taken since the last reset */
+    ns_stage_private priv;     /* PRIVATE (see ns_stage_private): do not use */
 } ns_stage;
 
 /* Return the number of doubles of work buffer ns_stage_init needs (0 if cfg is invalid). */

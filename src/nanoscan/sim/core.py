@@ -1,33 +1,64 @@
 """simulate / simulate_drive: validate at the boundary, then one call into C (GIL released)."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 
-from nanoscan.errors import SimulationError
-from nanoscan.stage.model import AXES
+from nanoscan import _core
+from nanoscan.errors import ConfigError, SimulationError
+from nanoscan.formats import AXES
+from nanoscan.sim.coeffs import stage_coefficients
+from nanoscan.sim.realize import (  # noqa: F401  (old names of nanoscan.sim.core, kept working)
+    MODAL_CHECK_RTOL, MODAL_CHECK_SAMPLES, MODAL_COND_MAX, as_discrete_ss as _as_discrete_ss,
+    controller_tuples as _controller, modal_form, ss_tuple as _ss_tuple)
+from nanoscan.stage.model import Stage
 
 EFFECTS = ("hysteresis", "creep", "drift", "noise", "quantization", "saturation", "delay")
-_FLAG = {name: 1 << i for i, name in enumerate(EFFECTS)}   # = NS_FX_* in ns_stage.h
-
-_NS_OK, _NS_ERR_NONFINITE = 0, -2
+# The C core's effect flags (ns_stage.h), exported by _core under their C names.
+_FLAG = {name: getattr(_core, "NS_FX_" + name.upper()) for name in EFFECTS}
 
 
 @dataclass(frozen=True)
 class SimResult:
-    """One simulated run, arrays indexed by controller sample k (t = k dt)."""
+    """One simulated run, arrays indexed by controller sample k (t = k dt).
 
-    t: np.ndarray                   # (N,) s
-    ref: np.ndarray                 # (N, 2) m (zeros for simulate_drive)
-    position: np.ndarray            # (N, 2) true position m (includes drift)
-    measured: np.ndarray            # (N, 2) m: ADC reading x sensor gain
-    measured_v: np.ndarray          # (N, 2) V: ADC reading
-    control: np.ndarray             # (N, 2) V: the DAC output actually applied over [k, k+1)
-    saturated_samples: np.ndarray   # (2,) int: samples where the DAC range or actuator limits clipped
-    adc_clipped_samples: np.ndarray  # (2,) int: samples where the ADC range clipped
+    Attributes
+    ----------
+    t : numpy.ndarray
+        (N,) sample times [s].
+    ref : numpy.ndarray
+        (N, 2) reference positions [m] (zeros for ``simulate_drive``).
+    position : numpy.ndarray
+        (N, 2) true position [m], drift included.
+    measured : numpy.ndarray
+        (N, 2) the ADC reading times the sensor gain [m].
+    measured_v : numpy.ndarray
+        (N, 2) the ADC reading [V].
+    control : numpy.ndarray
+        (N, 2) the DAC output actually applied over [kT, (k+1)T) [V].
+    saturated_samples : numpy.ndarray
+        (2,) int: samples where the DAC range or the actuator limits clipped, per axis.
+    adc_clipped_samples : numpy.ndarray
+        (2,) int: samples where the ADC range clipped, per axis.
+    effects : dict
+        The effects in force, ``{name: bool}``.
+    seed : int
+        Seed of the noise and drift streams.
+    oversample : int
+        Substeps of the continuous stage per controller period.
+    closed_loop : bool
+        True when a controller closed the loop.
+    """
+
+    t: np.ndarray
+    ref: np.ndarray
+    position: np.ndarray
+    measured: np.ndarray
+    measured_v: np.ndarray
+    control: np.ndarray
+    saturated_samples: np.ndarray
+    adc_clipped_samples: np.ndarray
     effects: dict = field(default_factory=dict)
     seed: int = 0
     oversample: int = 1
@@ -44,14 +75,14 @@ def _effects(effects) -> dict:
     if effects is None:
         return out
     if not isinstance(effects, dict):
-        raise ValueError(f"effects must be None or a dict {{name: bool}} with names in {', '.join(EFFECTS)}; "
-                         f"got {type(effects).__name__}")
+        raise ConfigError(f"effects must be None or a dict {{name: bool}} with names in {', '.join(EFFECTS)}; "
+                          f"got {type(effects).__name__}")
     unknown = [k for k in effects if k not in out]
     if unknown:
-        raise ValueError(f"effects: unknown name(s) {', '.join(map(repr, unknown))}; allowed: {', '.join(EFFECTS)}")
+        raise ConfigError(f"effects: unknown name(s) {', '.join(map(repr, unknown))}; allowed: {', '.join(EFFECTS)}")
     for k, v in effects.items():
         if not isinstance(v, (bool, np.bool_)):
-            raise ValueError(f"effects[{k!r}] must be True or False; got {v!r}")
+            raise ConfigError(f"effects[{k!r}] must be True or False; got {v!r}")
         out[k] = bool(v)
     return out
 
@@ -62,182 +93,38 @@ def _flags(eff: dict) -> int:
 
 def _seed(seed) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2**64:
-        raise ValueError(f"seed must be an integer in [0, 2**64); got {seed!r}")
+        raise ConfigError(f"seed must be an integer in [0, 2**64); got {seed!r}")
     return int(seed)
 
 
 def _array_n2(x, name: str, unit: str) -> np.ndarray:
+    """Return ``x`` as a C-contiguous (N, 2) float64 array, refusing what a cast would change."""
     try:
-        a = np.asarray(x, dtype=float)
+        a = np.asarray(x)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be an (N, 2) array of {unit}; got {type(x).__name__}") from None
+        raise ConfigError(f"{name} must be an (N, 2) array of {unit}; got {type(x).__name__}") from None
+    if a.dtype.kind not in "biuf":     # complex (imaginary part), str, object: refused, not cast
+        raise ConfigError(f"{name} must be an (N, 2) array of real numbers ({unit}); got dtype {a.dtype}")
     if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] < 1:
-        raise ValueError(f"{name} must be an (N, 2) array of {unit} (N >= 1, columns x, y); got shape {a.shape}")
+        raise ConfigError(f"{name} must be an (N, 2) array of {unit} (N >= 1, columns x, y); got shape {a.shape}")
+    a = a.astype(float, copy=False)
     bad = ~np.isfinite(a)
     if bad.any():
         k, c = np.argwhere(bad)[0]
-        raise ValueError(f"{name} must be finite; got {float(a[k, c])!r} at sample {k}, axis {AXES[c]}")
+        raise ConfigError(f"{name} must be finite; got {float(a[k, c])!r} at sample {k}, axis {AXES[c]}")
     return np.ascontiguousarray(a)
 
 
 def _check_stage(stage):
-    from nanoscan.stage.model import Stage
     if not isinstance(stage, Stage):
-        raise ValueError(f"stage must be a nanoscan.stage.Stage (nanoscan.stage.load); got {type(stage).__name__}")
-
-
-def _as_discrete_ss(K, name: str, dt: float, shape: tuple):
-    import control as ct
-    if isinstance(K, ct.TransferFunction):
-        K = ct.ss(K)
-    if not isinstance(K, ct.StateSpace):
-        raise ValueError(f"{name} must be a discrete python-control StateSpace or TransferFunction; got {type(K).__name__}")
-    if (K.noutputs, K.ninputs) != shape:
-        raise ValueError(f"{name} must have {shape[1]} input(s) and {shape[0]} output(s) ({shape[0]}x{shape[1]}); "
-                         f"got {K.noutputs}x{K.ninputs}")
-    if K.dt is None or K.dt is True or K.dt == 0:
-        raise ValueError(f"{name} must be discrete time with dt = stage.dt = {dt:g} s; got dt = {K.dt!r}")
-    if not math.isclose(float(K.dt), dt, rel_tol=1e-9):
-        raise ValueError(f"{name} must have dt = stage.dt = {dt:g} s; got dt = {float(K.dt):g} s")
-    mats = [np.ascontiguousarray(np.asarray(getattr(K, m), dtype=float)) for m in "ABCD"]
-    for m, M in zip("ABCD", mats):
-        if not np.all(np.isfinite(M)):
-            raise ValueError(f"{name}.{m} has a non-finite coefficient")
-    nx = mats[0].shape[0]
-    return (mats[0].reshape(nx, nx), mats[1].reshape(nx, shape[1]), mats[2].reshape(shape[0], nx),
-            mats[3].reshape(shape))
-
-
-MODAL_COND_MAX = 1e8     # eigenvector condition number accepted for the modal form
-MODAL_CHECK_RTOL = 1e-9   # impulse-response agreement (relative to its peak) demanded of it
-MODAL_CHECK_SAMPLES = 2000
-
-
-def _ss_tuple(A, B, C, D):
-    """Return ("ss", ...) for _core.sim_run, in upper Hessenberg form when nx > 2."""
-    nx, nu, ny = A.shape[0], B.shape[1], C.shape[0]
-    hess = False
-    if nx > 2:
-        # Orthogonal similarity: same input-output map to rounding, about half the
-        # multiply-adds per step in C (ns_ss_init_hessenberg).
-        H, Q = sla.hessenberg(A, calc_q=True)
-        A, B, C = np.triu(H, -1), Q.T @ B, C @ Q
-        hess = True
-    return ("ss", int(nx), int(nu), int(ny), np.ascontiguousarray(A), np.ascontiguousarray(B),
-            np.ascontiguousarray(C), np.ascontiguousarray(D), hess)
-
-
-def _impulse(A, B, C, n):
-    """Return h[k] = C A^k B, k < n (SISO), by doubling: [B, AB, ..] grows by A^(2^j)."""
-    X = B[:, :1].astype(float)
-    P = A.astype(float)
-    while X.shape[1] < n:
-        X = np.hstack([X, P @ X])
-        P = P @ P
-    return (C[:1] @ X[:, :n]).ravel()
-
-
-def modal_form(A, B, C, D):
-    """Return ("modal", n1, n2, coef, d) of a SISO (A, B, C, D), or None if ill-conditioned.
-
-    Real modal form by eigen-decomposition: real poles give 1x1 blocks, complex pairs
-    sigma +- j omega give [[sigma, omega], [-omega, sigma]] blocks (basis Re v, Im v). Kept only
-    if the eigenvector matrix (of the diagonally balanced A) has a condition number below
-    MODAL_COND_MAX and the first 2000 impulse-response samples agree with the original's to
-    MODAL_CHECK_RTOL of their peak; otherwise the caller keeps a Hessenberg realization.
-    """
-    nx = A.shape[0]
-    if nx == 0:
-        return ("modal", 0, 0, np.zeros(0), float(D[0, 0]))
-    # Diagonal balancing first (companion forms from transfer functions are badly scaled).
-    Ab0, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)
-    Bb0, Cb0 = B / sc[:, None], C * sc[None, :]
-    lam, V = np.linalg.eig(Ab0)
-    if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > MODAL_COND_MAX:
-        return None
-    tol = 1e-12 * max(1.0, float(np.max(np.abs(lam))))
-    real = [i for i in range(nx) if abs(lam[i].imag) <= tol]
-    cplx = [i for i in range(nx) if lam[i].imag > tol]
-    if len(real) + 2 * len(cplx) != nx:
-        return None
-    cols = [V[:, i].real / np.linalg.norm(V[:, i].real) for i in real]
-    for i in cplx:
-        cols += [V[:, i].real, V[:, i].imag]
-    T = np.column_stack(cols)
-    if np.linalg.cond(T) > MODAL_COND_MAX:
-        return None
-    Bm = np.linalg.solve(T, Bb0)
-    Cm = Cb0 @ T
-    n1, n2 = len(real), len(cplx)
-    # The blocks come from the eigenvalues themselves (exactly block diagonal); the impulse
-    # check below measures what the transformation's rounding did to the input-output map.
-    Ab = np.zeros((nx, nx))
-    coef = []
-    for i in range(n1):
-        Ab[i, i] = lam[real[i]].real
-        coef += [Ab[i, i], Bm[i, 0], Cm[0, i]]
-    for j in range(n2):
-        o = n1 + 2 * j
-        sr, wi = lam[cplx[j]].real, lam[cplx[j]].imag
-        Ab[o:o + 2, o:o + 2] = [[sr, wi], [-wi, sr]]
-        coef += [sr, wi, -wi, sr, Bm[o, 0], Bm[o + 1, 0], Cm[0, o], Cm[0, o + 1]]
-    h0 = _impulse(A, B, C, MODAL_CHECK_SAMPLES)
-    h1 = _impulse(Ab, Bm, Cm, MODAL_CHECK_SAMPLES)
-    if np.max(np.abs(h1 - h0)) > MODAL_CHECK_RTOL * max(np.max(np.abs(h0)), 1e-300):
-        return None
-    return ("modal", n1, n2, np.ascontiguousarray(np.array(coef, dtype=float)), float(D[0, 0]))
-
-
-_MODAL_CACHE: dict = {}
-
-
-def _modal_cached(A, B, C, D):
-    key = (A.shape, A.tobytes(), B.tobytes(), C.tobytes(), D.tobytes())
-    if key not in _MODAL_CACHE:
-        if len(_MODAL_CACHE) > 64:
-            _MODAL_CACHE.clear()
-        _MODAL_CACHE[key] = modal_form(A, B, C, D)
-    return _MODAL_CACHE[key]
-
-
-def _per_axis(kx, ky) -> tuple:
-    """Both in modal form when both allow it (ns_modal), else both Hessenberg ns_ss."""
-    mx, my = _modal_cached(*kx), _modal_cached(*ky)
-    if mx is not None and my is not None:
-        return (mx, my)
-    return (_ss_tuple(*kx), _ss_tuple(*ky))
-
-
-def _controller(controller, dt: float) -> tuple:
-    """Return () / (kxy,) / (kx, ky) as tuples for _core.sim_run."""
-    import control as ct
-    from nanoscan.controller import Controller
-
-    if controller is None:
-        return ()
-    if isinstance(controller, Controller):
-        if not math.isclose(controller.fs_hz * dt, 1.0, rel_tol=1e-9):
-            raise ValueError(f"controller.fs_hz must equal the stage's sample rate {1 / dt:g} Hz; got {controller.fs_hz:g} Hz")
-        if controller.is_mimo:
-            return (_ss_tuple(*_as_discrete_ss(controller.xy, "controller.xy", dt, (2, 2))),)
-        return _per_axis(_as_discrete_ss(controller.x, "controller.x", dt, (1, 1)),
-                         _as_discrete_ss(controller.y, "controller.y", dt, (1, 1)))
-    if isinstance(controller, dict):
-        if set(controller) != {"x", "y"}:
-            raise ValueError(f"controller dict must have exactly the keys 'x' and 'y'; got {sorted(map(str, controller))}")
-        return _per_axis(_as_discrete_ss(controller["x"], "controller['x']", dt, (1, 1)),
-                         _as_discrete_ss(controller["y"], "controller['y']", dt, (1, 1)))
-    if isinstance(controller, (ct.StateSpace, ct.TransferFunction)):
-        return (_ss_tuple(*_as_discrete_ss(controller, "controller", dt, (2, 2))),)
-    raise ValueError("controller must be None, {'x': Kx, 'y': Ky} (SISO), a 2x2 discrete StateSpace, "
-                     f"or a nanoscan.controller.Controller; got {type(controller).__name__}")
+        raise ConfigError(f"stage must be a nanoscan.stage.Stage (nanoscan.stage.load); got {type(stage).__name__}")
 
 
 def _oversample(oversample):
     if oversample is None:
         return None
     if isinstance(oversample, bool) or not isinstance(oversample, (int, np.integer)) or not 1 <= int(oversample) <= 256:
-        raise ValueError(f"oversample must be None or an integer in [1, 256]; got {oversample!r}")
+        raise ConfigError(f"oversample must be None or an integer in [1, 256]; got {oversample!r}")
     return int(oversample)
 
 
@@ -245,16 +132,18 @@ _COEF_CACHE: dict = {}
 
 
 def _coefficients(stage, oversample):
-    """Cached: the coefficients depend only on the (frozen, hashable-by-id) stage and M."""
-    from nanoscan.sim.coeffs import stage_coefficients
-    key = (id(stage), oversample)
-    hit = _COEF_CACHE.get(key)
-    if hit is not None and hit[0] is stage:
-        return hit[1]
-    co = stage_coefficients(stage, oversample=oversample)
-    if len(_COEF_CACHE) > 32:
-        _COEF_CACHE.clear()
-    _COEF_CACHE[key] = (stage, co)
+    """Return ``stage_coefficients(stage, oversample=...)``, cached on the stage's contents.
+
+    The key is the stage's repr (every field, floats to the last digit), not its identity:
+    a Stage holds dicts that can be changed in place, and a changed stage must not run on
+    the coefficients of its old self."""
+    key = (repr(stage), oversample)
+    co = _COEF_CACHE.get(key)
+    if co is None:
+        co = stage_coefficients(stage, oversample=oversample)
+        if len(_COEF_CACHE) > 32:
+            _COEF_CACHE.clear()
+        _COEF_CACHE[key] = co
     return co
 
 
@@ -267,16 +156,38 @@ def _buffers(n: int) -> np.ndarray:
 
 
 def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n, buf):
-    from nanoscan import _core
     co = _coefficients(stage, oversample)
     pos, meas, udac = buf[1], buf[2], buf[3]
     status, fail, sx, sy, ax, ay = _core.sim_run(co.cfg_dict(), ctrl, r_v, uff, pos, meas, udac, n, seed, _flags(eff))
-    if status == _NS_ERR_NONFINITE:
+    if status == _core.NS_ERR_NONFINITE:
         raise SimulationError(f"simulation diverged at sample {fail} (t = {fail * stage.dt:.6g} s): "
                               "a stage or controller value became non-finite")
-    if status != _NS_OK:
+    if status != _core.NS_OK:
         raise SimulationError(f"C core returned status {status} at sample {fail}")
     return co, pos, meas, udac, np.array([sx, sy]), np.array([ax, ay])
+
+
+def _feedforward(u_ff, n: int):
+    if u_ff is None:
+        return None
+    ff = _array_n2(u_ff, "u_ff", "DAC volts")
+    if ff.shape[0] != n:
+        raise ConfigError(f"u_ff must have as many samples as reference ({n}); got {ff.shape[0]}")
+    return ff
+
+
+def _open_loop_drive(stage, ref, sg, out):
+    """u = r / (sensor_gain G_aa(0)) per axis into ``out`` (the diagonal DC inversion)."""
+    with np.errstate(all="ignore"):
+        g0 = np.diag(stage.dc_gain())
+    if not np.all(np.isfinite(g0)) or np.any(g0 == 0):
+        raise SimulationError(f"open loop needs a finite nonzero DC gain on both axes; got G_xx(0) = {g0[0]:g}, "
+                              f"G_yy(0) = {g0[1]:g}")
+    with np.errstate(over="ignore"):
+        np.divide(ref, sg * g0, out=out)
+    if not np.all(np.isfinite(out)):
+        raise SimulationError("open loop: reference / (sensor gain x DC gain) overflows the DAC volts")
+    return out
 
 
 def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None, u_ff=None) -> SimResult:
@@ -285,49 +196,56 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    reference : (N, 2) array
-        X/Y target positions [m] at the controller rate ``stage.fs``.
-    controller : None, dict, StateSpace or nanoscan.controller.Controller
+        The stage; its sample rate ``stage.fs`` [Hz] is the controller rate.
+    reference : (N, 2) array_like of float
+        X/Y target positions [m], one row per controller sample (N >= 1), real and finite.
+    controller : None, dict, control.StateSpace or nanoscan.controller.Controller, optional
         None: open loop, u = r / (sensor_gain * G_aa(0)) per axis (diagonal DC inversion).
         ``{"x": Kx, "y": Ky}``: discrete SISO controllers; a 2x2 discrete StateSpace; or a
-        ``Controller``. dt must equal ``stage.dt``. u = K e with e = r/sensor_gain - v [V].
-    seed : int
-        Seed of the noise and drift streams (splitmix64 -> xoshiro256**, ziggurat normals).
+        ``Controller``. Their period must equal ``stage.dt`` [s] (``Controller.fs_hz`` the
+        stage's rate). u = K e with e = r/sensor_gain - v [V].
+    seed : int, optional
+        Seed in [0, 2**64) of the noise and drift streams (splitmix64 -> xoshiro256**,
+        ziggurat normals).
     effects : dict, optional
         ``{name: bool}`` overriding the defaults (all on); names in ``EFFECTS``.
     oversample : int, optional
-        Substeps of the continuous stage per controller period (default: smallest making
-        the sensor delays whole substeps; see ``default_oversample``).
-    u_ff : (N, 2) array, optional
+        Substeps of the continuous stage per controller period, 1..256 (default: the
+        smallest making the sensor delays whole substeps; see ``default_oversample``).
+    u_ff : (N, 2) array_like of float, optional
         Feedforward DAC input [V], same N as ``reference``: added to the controller output
         before the DAC, u[k] = u_ff[k] + (K e)[k] (with the "delay" effect on, that sum is
         applied one sample later, as the controller output is). In open loop it is added to
         the DC-inversion drive.
+
+    Returns
+    -------
+    SimResult
+        Positions, readings and applied DAC values per sample, and the clip counts.
+
+    Raises
+    ------
+    ConfigError
+        A bad argument (type, shape, dtype, range, non-finite value), named with the value.
+    SimulationError
+        The loop diverged (names the sample) or the stage cannot be simulated.
     """
     _check_stage(stage)
     eff = _effects(effects)
     seed = _seed(seed)
     M = _oversample(oversample)
     ref = _array_n2(reference, "reference", "positions in metres")
-    ff = None if u_ff is None else _array_n2(u_ff, "u_ff", "DAC volts")
-    if ff is not None and ff.shape[0] != ref.shape[0]:
-        raise ValueError(f"u_ff must have as many samples as reference ({ref.shape[0]}); got {ff.shape[0]}")
-    ctrl = _controller(controller, stage.dt)
     n = ref.shape[0]
+    ff = _feedforward(u_ff, n)
+    ctrl = _controller(controller, stage.dt)
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     buf = _buffers(n)
-    r_v = buf[0]
     if ctrl:
-        np.divide(ref, sg, out=r_v)
-        uff = ff
+        r_v, uff = np.divide(ref, sg, out=buf[0]), ff
     else:
-        g0 = np.diag(stage.dc_gain())
-        if np.any(g0 == 0):
-            raise SimulationError(f"open loop needs a nonzero DC gain on both axes; got G_xx(0) = {g0[0]:g}, G_yy(0) = {g0[1]:g}")
-        np.divide(ref, sg * g0, out=r_v)
+        r_v, uff = None, _open_loop_drive(stage, ref, sg, buf[0])
         if ff is not None:
-            r_v += ff
-        uff, r_v = r_v, None
+            uff += ff
     co, pos, meas, udac, sat, adc = _run(stage, r_v, uff, ctrl, seed, eff, M, n, buf)
     measured = np.multiply(meas, sg, out=buf[4])
     return SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=measured, measured_v=meas,
@@ -336,10 +254,31 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
 
 
 def simulate_drive(stage, u, *, seed=0, effects=None, oversample=None) -> SimResult:
-    """Return the open-loop ``SimResult`` of driving ``stage`` with DAC voltages ``u`` (N, 2) [V].
+    """Return the open-loop ``SimResult`` of driving ``stage`` with DAC voltages ``u``.
 
     u[k] is converted by the DAC (quantized and clipped when those effects are on) and held
     over [kT, (k+1)T); the "delay" effect does not apply (no loop computes u).
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+        The stage (sample period ``stage.dt`` [s]).
+    u : (N, 2) array_like of float
+        DAC input [V] per sample and axis, real and finite.
+    seed, effects, oversample
+        As in ``simulate``.
+
+    Returns
+    -------
+    SimResult
+        With ``ref`` all zeros and ``closed_loop`` False.
+
+    Raises
+    ------
+    ConfigError
+        A bad argument, named with the value.
+    SimulationError
+        The stage's response stopped being finite (names the sample).
     """
     _check_stage(stage)
     eff = _effects(effects)
