@@ -9,7 +9,7 @@ import numpy as np
 from nanoscan.formats import AXES
 from nanoscan.formats.files import check_outputs, write_text_atomic
 from nanoscan.formats.frf_csv import FRF, write_frf_csv
-from nanoscan.stage.loader import dumps, load, presets
+from nanoscan.stage.loader import TEMPLATE_NAME, dumps, dumps_template, load, presets
 from nanoscan.stage.summary import stage_summary  # noqa: F401  (nanoscan.stage.cli.stage_summary stays importable)
 
 
@@ -72,9 +72,17 @@ def _frf(args) -> int:
 def _dump(args) -> int:
     check_outputs({"--out": args.out}, inputs=[args.stage])
     stage = load(args.stage)
-    text = dumps(stage)
+    if args.plain:
+        text = dumps(stage)
+    else:
+        from_preset = str(args.stage) in presets()
+        name = args.name or (TEMPLATE_NAME if from_preset else stage.name)
+        text = dumps_template(stage, name=name)
+        if not from_preset and not args.name:
+            text = text.replace(f'description = "describe your stage here (values from {stage.name})"',
+                                f"description = {json.dumps(stage.description)}", 1)
     if args.out:
-        write_text_atomic(args.out, text)
+        write_text_atomic(args.out, text, what="--out")
         print(f"wrote {args.out}")
     else:
         print(text, end="")
@@ -102,7 +110,11 @@ def register(sub) -> None:
     frf.add_argument("--form", choices=("reim", "dbdeg"), default="reim", help="column form (default reim)")
     frf.set_defaults(func=_frf)
 
-    dump = ssub.add_parser("dump", help="print a stage (e.g. a preset) as TOML, to start your own description")
+    dump = ssub.add_parser("dump", help="print a stage (e.g. a preset) as a commented TOML template, to start your own",
+                           description="Write a stage as TOML with every key's unit, range and meaning in a comment. "
+                                       f"A preset gets the placeholder name {TEMPLATE_NAME!r}; the file loads as it is.")
     dump.add_argument("stage", metavar="PRESET|FILE")
     dump.add_argument("--out", help="write to this file instead of stdout")
+    dump.add_argument("--name", help=f"name to write (default {TEMPLATE_NAME!r} for a preset, the stage's own for a file)")
+    dump.add_argument("--plain", action="store_true", help="plain TOML without comments, name kept (the former output)")
     dump.set_defaults(func=_dump)

@@ -11,7 +11,8 @@ S_a: Butterworth sensor low-pass; tau_a: sensor transport delay. Nonlinear effec
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import types
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -106,6 +107,9 @@ class Mode:
     damping: float
     gain: tuple           # ((xx, xy), (yx, yy))
 
+    def __post_init__(self):
+        object.__setattr__(self, "gain", _pair_of_pairs(self.gain))
+
     def gain_ab(self, a: int, b: int) -> float:
         """Return the modal gain from input b to output a (0 = x, 1 = y)."""
         return self.gain[a][b]
@@ -158,6 +162,16 @@ class ModalForm:
     delay_s: np.ndarray        # (2,) sensor transport delays [s]
 
 
+def _pair_of_pairs(m) -> tuple:
+    """Return the 2x2 nested sequence ``m`` as a tuple of two tuples of floats (immutable)."""
+    return tuple(tuple(float(v) for v in row) for row in m)
+
+
+def _rebuild_stage(items) -> "Stage":
+    """Return the ``Stage`` of ``(field, value)`` pairs (the pickle path of ``Stage.__reduce__``)."""
+    return Stage(**dict(items))
+
+
 def butterworth_ss(f_hz: float, order: int):
     """Return (A, B, C, D) of a unity-DC-gain Butterworth low-pass (order 0 = wire)."""
     if order == 0:
@@ -206,15 +220,55 @@ def pade_ss(delay_s: float, order: int):
 
 @dataclass(frozen=True)
 class Stage:
-    """A 2-input 2-output piezo flexure stage (see module docstring for the chain)."""
+    """A 2-input 2-output piezo flexure stage (see the module docstring for the signal chain).
+
+    Immutable: ``axes`` is a read-only mapping, ``modes`` a tuple and ``feedthrough`` a tuple
+    of tuples, so a stage cannot change under the simulator's cached coefficients; build a
+    changed stage with ``dataclasses.replace``.
+
+    Parameters
+    ----------
+    name, description : str
+        Short name and one-line description.
+    converters : Converters
+        DAC/ADC resolution and range, sample rate, computation delay.
+    axes : mapping {"x": Axis, "y": Axis}
+        Amplifier, sensor, travel and nonlinear effects of each axis (stored read-only).
+    modes : sequence of Mode
+        Structural modes with their modal gains (stored as a tuple).
+    feedthrough : 2x2 nested sequence
+        ``feedthrough[a][b]`` = D_ab [V/V], the static residual from input b to output a.
+    source : str, optional
+        Where the description came from (``preset:NAME`` or a path); not compared.
+
+    Examples
+    --------
+    >>> import nanoscan.stage as st
+    >>> stage = st.load("yong2009")
+    >>> stage.fs_hz, stage.modes_of("x")[0].freq_hz
+    (40000.0, 2682.13)
+    >>> stage.axes["x"] = None
+    Traceback (most recent call last):
+    TypeError: 'mappingproxy' object does not support item assignment
+    """
 
     name: str
     description: str
     converters: Converters
-    axes: dict                    # {"x": Axis, "y": Axis}
+    axes: types.MappingProxyType  # {"x": Axis, "y": Axis}, read-only
     modes: tuple                  # tuple[Mode, ...]
     feedthrough: tuple            # ((xx, xy), (yx, yy)): feedthrough[a][b] = D_ab [V/V]
     source: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "axes", types.MappingProxyType(dict(self.axes)))
+        object.__setattr__(self, "modes", tuple(self.modes))
+        object.__setattr__(self, "feedthrough", _pair_of_pairs(self.feedthrough))
+
+    def __reduce__(self):
+        # A mappingproxy does not pickle: rebuild from plain fields (dask sweeps ship stages).
+        return (_rebuild_stage, (tuple((f.name, dict(v) if f.name == "axes" else v)
+                                       for f in fields(self) for v in [getattr(self, f.name)]),))
 
     # -- convenience -------------------------------------------------------------
     @property
