@@ -9,14 +9,17 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
 
 from nanoscan.design.discretize import discretize
+from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, resolve_fs
 from nanoscan.design.plant import DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model, default_eps
 from nanoscan.design.synth import SynthesisResult, hinfsyn
-from nanoscan.design.verification import Verification, verify
+from nanoscan.design.verification import Verification, siso_loop, verify
 from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights
 from nanoscan.errors import DesignError
+from nanoscan.formats import jsonable
 
 
 @dataclass(frozen=True)
@@ -71,8 +74,8 @@ class HinfDesign:
             "first_resonance_hz": self.first_resonance_hz,
             "time_scale_rad_s": self.synthesis.time_scale_rad_s,
             "bisection_iterations": self.synthesis.iterations,
-            "riccati": _jsonable(self.synthesis.riccati),
-            "preflight": _jsonable(self.synthesis.preflight),
+            "riccati": jsonable(self.synthesis.riccati),
+            "preflight": jsonable(self.synthesis.preflight),
             "loops": loops,
             "design_time_s": self.design_time_s,
         }
@@ -81,29 +84,28 @@ class HinfDesign:
                         "delay_margin_s": main.delay_margin_s, "s_bandwidth_hz": main.s_bandwidth_hz,
                         "t_bandwidth_hz": main.t_bandwidth_hz, "s_peak_db": main.s_peak_db,
                         "t_peak_db": main.t_peak_db, "ks_peak_db": main.ks_peak_db})
-        rec.update(_jsonable(self.extra))
-        return _jsonable(rec)
+        rec.update(jsonable(self.extra))
+        return jsonable(rec)
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if np.isfinite(v) else None
-    return obj
+#: Kept for callers of the old private name; the one converter is ``nanoscan.formats.jsonable``.
+_jsonable = jsonable
 
 
 def first_resonance_hz(G) -> float:
-    """Return the frequency [Hz] of the most lightly damped pole pair of ``G`` (its first resonance)."""
-    import control as ct
+    """Return the frequency [Hz] of the most lightly damped pole pair of ``G`` (its first resonance).
 
+    Parameters
+    ----------
+    G : LTI
+        Continuous model.
+
+    Returns
+    -------
+    float
+        The lowest natural frequency [Hz] among the pole pairs with damping < 0.3 (of all pairs
+        when none is that light); nan without a complex pole pair.
+    """
     p = ct.ss(G).poles()
     p = p[p.imag > 0]
     if p.size == 0:
@@ -127,12 +129,60 @@ def _resolve_weights(weights, axis, wu):
     return w
 
 
+def _check_axis_args(axis, delay_samples, fs, wu, integrator_route):
+    if axis not in ("x", "y"):
+        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+    if not (isinstance(delay_samples, (int, np.integer)) and 0 <= delay_samples <= 16):
+        raise ValueError(f"delay_samples must be an integer in [0, 16]; got {delay_samples!r}")
+    if not (np.isfinite(fs) and fs > 0):
+        raise ValueError(f"fs_hz must be a sample rate > 0 Hz; got {fs!r}")
+    if wu is not None and (not np.isfinite(wu) or wu <= 0):
+        raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized and "
+                         f"D12 rank deficient); got {wu!r}")
+    if integrator_route not in ("shift", "disturbance"):
+        raise ValueError(f"integrator_route must be 'shift' or 'disturbance'; got {integrator_route!r}")
+
+
+#: The exact integrator 1/s of the implemented controller K = I(s) K_h.
+def _integrator():
+    return ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]])
+
+
+def _implement(Kh, G, fs, *, integrator=True, discretization="tustin"):
+    """Return (K, Kd, f1, prewarp_hz): K = I(s) K_h and its discretization (Tustin pre-warped at f1)."""
+    K = ct.series(Kh, _integrator()) if integrator else Kh
+    f1 = first_resonance_hz(G)
+    pre = f1 if np.isfinite(f1) and f1 < fs / 2 else None
+    Kd = discretize(K, fs, method=discretization, prewarp_hz=pre if discretization == "tustin" else None)
+    return K, Kd, f1, pre
+
+
+def _verify_axis(gp, syn, K, Kd, G, f1, fs, delay_samples, verify_models, rtol):
+    """Return the ``Verification`` of one axis: the norm check and the digital loops (design + ``verify_models``)."""
+    loops = [dict(G=G, K=Kd, fs_hz=fs, delay_samples=delay_samples, name="design model, digital", first_resonance_hz=f1)]
+    for name, Gm in (verify_models or {}).items():
+        if not isinstance(Gm, DigitalPlant):
+            Gm = check_siso_model(Gm, f"verify_models[{name!r}]")
+        loops.append(dict(G=Gm, K=Kd, fs_hz=fs, delay_samples=delay_samples, name=name, first_resonance_hz=f1))
+    fastest_hz = float(np.max(np.abs(K.poles())) / (2 * np.pi)) if K.nstates else 0.0
+    try:
+        return verify(gp.P, syn.controller, syn.gamma, nmeas=gp.nmeas, ncon=gp.ncon, gamma_lower=syn.gamma_infeasible,
+                      rtol=rtol, loops=loops, at_floor=syn.at_floor)
+    except DesignError as exc:
+        if "closed-loop stability on" in str(exc) and fastest_hz > fs / 2:
+            raise DesignError(f"{exc}; the continuous design is stable, but its controller has poles up to "
+                              f"{fastest_hz / 1e3:.3g} kHz, above Nyquist ({fs / 2e3:g} kHz), which no discretization "
+                              f"keeps: penalize high-frequency effort (larger W_u, or the integrator route)") from None
+        raise
+
+
 def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = True,
               integrator_route: str = "shift", wu: float | None = None, delay_samples: int = 1,
-              fs: float = 40e3, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005, eps: float | None = None,
-              w_di: float = DEFAULT_W_DI, pade_order: int = 2, zoh_in_design: bool = True,
+              fs_hz: float | None = None, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005,
+              eps: float | None = None, w_di: float = DEFAULT_W_DI, pade_order: int = 2, zoh_in_design: bool = True,
               discretization: str = "tustin", verify_models: dict | None = None,
-              rtol: float = 0.01, synthesis: SynthesisResult | None = None) -> HinfDesign:
+              rtol: float = 0.01, synthesis: SynthesisResult | None = None, fs: float | None = None) -> HinfDesign:
+    # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the verified ``HinfDesign`` of one axis on the SISO design model ``model``.
 
     Parameters
@@ -147,26 +197,34 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     integrator_route : {"shift", "disturbance"}
         How the integrator enters the synthesis (see ``nanoscan.design.plant``).
     wu : float, optional
-        Constant control-effort weight W_u (> 0); overrides the one in ``weights``.
+        Constant control-effort weight W_u (> 0, dimensionless); overrides the one in ``weights``.
     delay_samples : int
-        Computation delay of the digital loop in samples (>= 0); put into the design model with the
-        ZOH half sample (``zoh_in_design``) as a Pade approximant of order ``pade_order``.
-    fs : float
-        Sample rate of the digital loop [Hz].
+        Computation delay of the digital loop [samples], in [0, 16]; put into the design model with
+        the ZOH half sample (``zoh_in_design``) as a Pade approximant of order ``pade_order``.
+    fs_hz : float
+        Sample rate of the digital loop [Hz] (default 40e3; ``fs`` is its old name).
     gamma_tol, gamma_max, backoff : float
-        Bisection tolerance, the largest gamma tried, and the final gamma as a multiple of the optimum.
+        Bisection tolerance (relative), the largest gamma tried, and the final gamma as a multiple
+        of the optimum.
     eps : float, optional
         Integrator shift [rad/s] of the "shift" route; default W_p's slowest pole (``default_eps``).
+    w_di : float
+        Weight of the integrator-input disturbance of the "disturbance" route.
     discretization : {"tustin", "zoh"}
         Tustin is pre-warped at the first resonance of ``model``.
     verify_models : dict, optional
-        Further SISO models {name: LTI} (e.g. the high-order identified diagonal element, the
-        stage's true linear model) the discrete loop must also be stable on.
+        Further SISO models {name: LTI or DigitalPlant} (e.g. the high-order identified diagonal
+        element, the stage's true linear model) the discrete loop must also be stable on.
     rtol : float
-        Tolerance of the achieved-norm check.
+        Relative tolerance of the achieved-norm check.
     synthesis : SynthesisResult, optional
         A synthesis already run on exactly this generalized plant (``choose_wu`` keeps them);
         the verification is run all the same.
+
+    Returns
+    -------
+    HinfDesign
+        Continuous and discrete controllers, gamma, the independently computed norm, the loop figures.
 
     Raises
     ------
@@ -176,53 +234,21 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
         Bad arguments (wrong model shape, improper weight, W_u <= 0, ...).
     """
     t0 = time.perf_counter()
-    if axis not in ("x", "y"):
-        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+    fs = resolve_fs(fs_hz, fs, 40e3)
+    _check_axis_args(axis, delay_samples, fs, wu, integrator_route)
     G = check_siso_model(model, "model")
-    if not (isinstance(delay_samples, (int, np.integer)) and 0 <= delay_samples <= 16):
-        raise ValueError(f"delay_samples must be an integer in [0, 16]; got {delay_samples!r}")
-    if not (np.isfinite(fs) and fs > 0):
-        raise ValueError(f"fs must be a sample rate > 0 Hz; got {fs!r}")
-    if wu is not None and (not np.isfinite(wu) or wu <= 0):
-        raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized and "
-                         f"D12 rank deficient); got {wu!r}")
-    if integrator_route not in ("shift", "disturbance"):
-        raise ValueError(f"integrator_route must be 'shift' or 'disturbance'; got {integrator_route!r}")
     W = _resolve_weights(weights, axis, wu)
     route = integrator_route if integrator else "none"
     delay_s = delay_samples / fs + (0.5 / fs if zoh_in_design else 0.0)
-    if eps is None:
-        eps = default_eps(W)
-    gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s, pade_order=pade_order, w_di=w_di)
+    gp = axis_plant(G, W, integrator=route, eps_rad_s=default_eps(W) if eps is None else eps, delay_s=delay_s,
+                    pade_order=pade_order, w_di=w_di)
     syn = synthesis if synthesis is not None else hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol,
                                                           gamma_max=gamma_max, backoff=backoff)
-    import control as ct
-
-    Kh = syn.controller
-    K = ct.series(Kh, ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]])) if integrator else Kh
-    f1 = first_resonance_hz(G)
-    pre = f1 if np.isfinite(f1) and f1 < fs / 2 else None
-    Kd = discretize(K, fs, method=discretization, prewarp_hz=pre if discretization == "tustin" else None)
-    loops = [dict(G=G, K=Kd, fs=fs, delay_samples=delay_samples, name="design model, digital", first_resonance_hz=f1)]
-    from nanoscan.design.verification import DigitalPlant
-
-    for name, Gm in (verify_models or {}).items():
-        if not isinstance(Gm, DigitalPlant):
-            Gm = check_siso_model(Gm, f"verify_models[{name!r}]")
-        loops.append(dict(G=Gm, K=Kd, fs=fs, delay_samples=delay_samples, name=name, first_resonance_hz=f1))
-    fastest_hz = float(np.max(np.abs(K.poles())) / (2 * np.pi)) if K.nstates else 0.0
-    try:
-        ver = verify(gp.P, Kh, syn.gamma, nmeas=gp.nmeas, ncon=gp.ncon, gamma_lower=syn.gamma_infeasible,
-                     rtol=rtol, loops=loops)
-    except DesignError as exc:
-        if "closed-loop stability on" in str(exc) and fastest_hz > fs / 2:
-            raise DesignError(f"{exc}; the continuous design is stable, but its controller has poles up to "
-                              f"{fastest_hz / 1e3:.3g} kHz, above Nyquist ({fs / 2e3:g} kHz), which no discretization "
-                              f"keeps: penalize high-frequency effort (larger W_u, or the integrator route)") from None
-        raise
-    return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=Kh, gamma=syn.gamma, gamma_opt=syn.gamma_opt,
-                      achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn, verification=ver,
-                      fs_hz=float(fs), delay_samples=int(delay_samples), first_resonance_hz=f1,
+    K, Kd, f1, pre = _implement(syn.controller, G, fs, integrator=integrator, discretization=discretization)
+    ver = _verify_axis(gp, syn, K, Kd, G, f1, fs, delay_samples, verify_models, rtol)
+    return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=syn.controller, gamma=syn.gamma,
+                      gamma_opt=syn.gamma_opt, achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn,
+                      verification=ver, fs_hz=float(fs), delay_samples=int(delay_samples), first_resonance_hz=f1,
                       design_time_s=time.perf_counter() - t0, design_model=G,
                       extra={"discretization": discretization, "prewarp_hz": pre if discretization == "tustin" else None})
 
@@ -248,13 +274,27 @@ class WuRule:
     refine_steps: int = 2               # geometric bisections after the grid search (to 1/16 decade)
 
 
-def triangle_drive_peak(ks_fn, rate_hz, amplitude_v, fs):
-    """Return the peak |u(t)| of a triangle of ``amplitude_v`` (half peak-to-peak) at ``rate_hz`` through KS.
+def triangle_drive_peak(ks_fn, rate_hz, amplitude_v, fs_hz):
+    """Return the peak |u(t)| [V] of a triangle of ``amplitude_v`` (half peak-to-peak) at ``rate_hz`` through KS.
 
-    ``ks_fn(f_hz)`` returns the complex KS at frequencies ``f_hz``; the triangle is summed over its
-    odd harmonics up to Nyquist: tri(t) = 8A/pi^2 sum_k (-1)^((k-1)/2) sin(k w t)/k^2.
+    Parameters
+    ----------
+    ks_fn : callable
+        ``ks_fn(f_hz)`` returns the complex KS at frequencies ``f_hz`` [Hz].
+    rate_hz : float
+        Triangle rate [Hz].
+    amplitude_v : float
+        Half the peak-to-peak amplitude of the reference [V].
+    fs_hz : float
+        Sample rate [Hz]: odd harmonics are summed up to Nyquist,
+        tri(t) = 8A/pi^2 sum_k (-1)^((k-1)/2) sin(k w t)/k^2.
+
+    Returns
+    -------
+    float
+        The peak drive [V].
     """
-    k = np.arange(1, int(fs / 2 / rate_hz) + 1, 2)
+    k = np.arange(1, int(fs_hz / 2 / rate_hz) + 1, 2)
     c = 8 * amplitude_v / np.pi**2 * (-1.0) ** ((k - 1) // 2) / k**2
     H = ks_fn(k * rate_hz)
     t = np.linspace(0, 1 / rate_hz, 801)
@@ -262,22 +302,8 @@ def triangle_drive_peak(ks_fn, rate_hz, amplitude_v, fs):
     return float(np.max(np.abs(u)))
 
 
-def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
-    """Return (passes, figures) of the W_u rule for the digital controller Kd."""
-    from nanoscan.design.verification import grid_hz, siso_loop
-
-    figs = {}
-    ok = True
-    for name, Gm in [("design model", G)] + list(extra_models.items()):
-        lf = siso_loop(Gm, Kd, fs=fs, delay_samples=delay_samples, name=name)
-        figs[name] = {"stable": lf.stable, "gain_margin_db": lf.gain_margin_db, "phase_margin_deg": lf.phase_margin_deg,
-                      "s_bandwidth_hz": lf.s_bandwidth_hz}
-        ok &= lf.stable and lf.gain_margin_db >= rule.min_gain_margin_db and lf.phase_margin_deg >= rule.min_phase_margin_deg
-
-    Gp = G                           # a DigitalPlant prepared by choose_wu
-
-    from nanoscan.design.verification import FrfEvaluator
-
+def _drive_figures(Gp: DigitalPlant, Kd, fs, rule: "WuRule"):
+    """Return the drive figures of the W_u rule: triangle drive peak, |KS| peak, noise-driven drive."""
     Ke = FrfEvaluator(Kd)
 
     def ks_fn(f):
@@ -288,19 +314,79 @@ def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
     f = Gp.f
     Kf = Ke(f)[:, 0, 0]
     ks = np.abs(Kf / (1.0 + Gp.Gf[:, 0, 0] * Kf))
-    del grid_hz
     amp = rule.scan_range_m / rule.sensor_gain_m_per_v / 2
-    peak = triangle_drive_peak(ks_fn, rule.scan_rate_hz, amp, fs)
-    sigma = rule.noise_v_per_rthz * np.sqrt(np.trapezoid(ks**2, f))
-    figs.update({"drive_peak_v": peak, "drive_limit_v": rule.u_limit_v, "ks_peak_db": float(20 * np.log10(ks.max())),
-                 "noise_drive_rms_v": float(sigma)})
-    ok &= peak <= rule.u_limit_v and 6 * sigma <= rule.noise_fraction * rule.u_limit_v \
-        and 20 * np.log10(ks.max()) <= rule.ks_max_db
+    return {"drive_peak_v": triangle_drive_peak(ks_fn, rule.scan_rate_hz, amp, fs), "drive_limit_v": rule.u_limit_v,
+            "ks_peak_db": float(20 * np.log10(ks.max())),
+            "noise_drive_rms_v": float(rule.noise_v_per_rthz * np.sqrt(np.trapezoid(ks**2, f)))}
+
+
+def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
+    """Return (passes, figures) of the W_u rule for the digital controller Kd (``G`` a ``DigitalPlant``)."""
+    figs = {}
+    ok = True
+    for name, Gm in [("design model", G)] + list(extra_models.items()):
+        lf = siso_loop(Gm, Kd, fs_hz=fs, delay_samples=delay_samples, name=name)
+        figs[name] = {"stable": lf.stable, "gain_margin_db": lf.gain_margin_db, "phase_margin_deg": lf.phase_margin_deg,
+                      "s_bandwidth_hz": lf.s_bandwidth_hz}
+        ok &= lf.stable and lf.gain_margin_db >= rule.min_gain_margin_db and lf.phase_margin_deg >= rule.min_phase_margin_deg
+    figs.update(_drive_figures(G, Kd, fs, rule))
+    ok &= figs["drive_peak_v"] <= rule.u_limit_v and 6 * figs["noise_drive_rms_v"] <= rule.noise_fraction * rule.u_limit_v \
+        and figs["ks_peak_db"] <= rule.ks_max_db
     return bool(ok), figs
 
 
+class _WuCandidates:
+    """The candidates of one W_u search: each synthesized, implemented and checked once (``table``)."""
+
+    def __init__(self, G, weights, axis, rule, extra_models, fs, delay_samples, cache, design_kw):
+        # Discretize every verification plant once; each candidate only adds its controller.
+        self.G, self.weights, self.axis, self.rule, self.fs = G, weights, axis, rule, fs
+        self.delay_samples, self.cache, self.kw = delay_samples, cache, design_kw
+        self.Gp = DigitalPlant(G, fs, delay_samples)
+        self.extra = {k: v if isinstance(v, DigitalPlant) else DigitalPlant(check_siso_model(v, k), fs, delay_samples)
+                      for k, v in (extra_models or {}).items()}
+        self.grid = list(rule.grid)
+        self.table = {}
+
+    def _hint(self, wu):
+        # gamma grows with W_u: the candidates already done bracket this one.
+        below = [v["gamma"] for k, v in self.table.items() if k < wu and "gamma" in v]
+        above = [v["gamma"] for k, v in self.table.items() if k > wu and "gamma" in v]
+        return (max(below) / 1.006, min(above)) if below and above else None
+
+    def _check(self, wu):
+        kw = self.kw
+        W = _resolve_weights(self.weights, self.axis, wu)
+        gp = axis_plant(self.G, W, integrator=kw.get("integrator_route", "shift"), eps_rad_s=kw.get("eps") or default_eps(W),
+                        delay_s=self.delay_samples / self.fs + 0.5 / self.fs, pade_order=kw.get("pade_order", 2),
+                        w_di=kw.get("w_di", DEFAULT_W_DI))
+        # Same synthesis settings as hinf_axis, so the pick is exactly the controller the rule checked.
+        syn = hinfsyn(gp.P, 1, 1, gamma_tol=kw.get("gamma_tol", 1e-3), backoff=kw.get("backoff", 1.005),
+                      gamma_hint=self._hint(wu))
+        _, Kd, _, _ = _implement(syn.controller, self.G, self.fs)
+        ok, figs = _rule_figures(self.Gp, Kd, self.fs, self.delay_samples, self.rule, self.extra)
+        figs["gamma"] = syn.gamma
+        if self.cache is not None:
+            self.cache[wu] = syn
+        return ok, figs
+
+    def passes(self, i):
+        """Return whether candidate ``grid[i]`` passes the rule (computed once)."""
+        wu = self.grid[i]
+        if wu not in self.table:
+            try:
+                ok, figs = self._check(wu)
+            except DesignError as exc:
+                ok, figs = False, {"error": str(exc)}
+            figs["passes"] = ok
+            self.table[wu] = figs
+        return self.table[wu]["passes"]
+
+
 def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, extra_models: dict | None = None,
-              fs: float = 40e3, delay_samples: int = 1, cache: dict | None = None, **design_kw):
+              fs_hz: float | None = None, delay_samples: int = 1, cache: dict | None = None, fs: float | None = None,
+              **design_kw):
+    # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return ``(w_u, table)``: the W_u of the documented rule and the figures of every candidate tried.
 
     The rule (issue #5; the paper does not print W_u): the smallest constant W_u -- i.e. the largest
@@ -316,76 +402,65 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
     Candidates are ``rule.grid`` (quarter decades from 10^-4.5 to 10^-2); the search bisects the
     grid assuming the criteria hold above some W_u (they do on Eq. 2/3), then refines between the
     last failing and the first passing value by ``rule.refine_steps`` geometric bisections.
-    ``cache``, when given, receives {W_u: SynthesisResult} of every candidate (for ``hinf_axis``).
+
+    Parameters
+    ----------
+    model : LTI
+        SISO continuous design model u [V] -> v [V].
+    weights : "paper" or Weights
+        The weights whose W_u is chosen.
+    axis : {"x", "y"}
+    rule : WuRule, optional
+        The limits (default ``WuRule()``, the paper's stage).
+    extra_models : dict, optional
+        Further verification plants {name: LTI or DigitalPlant}.
+    fs_hz : float
+        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+    delay_samples : int
+        Computation delay [samples].
+    cache : dict, optional
+        Receives {W_u: SynthesisResult} of every candidate (for ``hinf_axis``).
+    **design_kw
+        ``integrator_route``, ``eps``, ``pade_order``, ``w_di``, ``gamma_tol``, ``backoff`` as in
+        ``hinf_axis``.
+
+    Returns
+    -------
+    (float, dict)
+        The chosen W_u and {W_u: figures} of every candidate.
+
+    Raises
+    ------
+    DesignError
+        Even the most conservative candidate fails the rule.
     """
-    import control as ct
-
-    from nanoscan.design.verification import DigitalPlant
-
     rule = rule or WuRule()
-    G = check_siso_model(model)
-    # Discretize every verification plant once; each candidate only adds its controller.
-    Gp = DigitalPlant(G, fs, delay_samples)
-    extra_p = {k: v if isinstance(v, DigitalPlant) else DigitalPlant(check_siso_model(v, k), fs, delay_samples)
-               for k, v in (extra_models or {}).items()}
-    grid = list(rule.grid)
-    table = {}
-
-    def passes(i):
-        wu = grid[i]
-        if wu in table:
-            return table[wu]["passes"]
-        try:
-            W = _resolve_weights(weights, axis, wu)
-            route = design_kw.get("integrator_route", "shift")
-            delay_s = delay_samples / fs + 0.5 / fs
-            eps = design_kw.get("eps") or default_eps(W)
-            gp = axis_plant(G, W, integrator=route, eps_rad_s=eps, delay_s=delay_s,
-                            pade_order=design_kw.get("pade_order", 2), w_di=design_kw.get("w_di", DEFAULT_W_DI))
-            # Same synthesis settings as hinf_axis, so the pick is exactly the controller the rule checked.
-            # gamma grows with W_u: the candidates already done bracket this one.
-            below = [v["gamma"] for k, v in table.items() if k < wu and "gamma" in v]
-            above = [v["gamma"] for k, v in table.items() if k > wu and "gamma" in v]
-            hint = (max(below) / 1.006, min(above)) if below and above else None
-            syn = hinfsyn(gp.P, 1, 1, gamma_tol=design_kw.get("gamma_tol", 1e-3), backoff=design_kw.get("backoff", 1.005),
-                          gamma_hint=hint)
-            K = ct.series(syn.controller, ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]]))
-            f1 = first_resonance_hz(G)
-            Kd = discretize(K, fs, prewarp_hz=f1 if np.isfinite(f1) and f1 < fs / 2 else None)
-            ok, figs = _rule_figures(Gp, Kd, fs, delay_samples, rule, extra_p)
-            figs["gamma"] = syn.gamma
-            if cache is not None:
-                cache[wu] = syn
-        except DesignError as exc:
-            ok, figs = False, {"error": str(exc)}
-        figs["passes"] = ok
-        table[wu] = figs
-        return ok
-
+    c = _WuCandidates(check_siso_model(model), weights, axis, rule, extra_models, resolve_fs(fs_hz, fs, 40e3),
+                      delay_samples, cache, design_kw)
     # Smallest passing index by bisection over [-1, n-1] (index n-1, the most conservative, is
     # assumed to pass and checked at the end if nothing else did).
-    lo, hi = -1, len(grid) - 1
+    lo, hi = -1, len(c.grid) - 1
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if passes(mid):
+        if c.passes(mid):
             hi = mid
         else:
             lo = mid
-    if not passes(hi):
-        raise DesignError(f"W_u rule: even the most conservative W_u = {grid[hi]:g} fails the rule "
-                          f"({_why(table[grid[hi]], rule)}); check the design model and the limits")
+    if not c.passes(hi):
+        raise DesignError(f"W_u rule: even the most conservative W_u = {c.grid[hi]:g} fails the rule "
+                          f"({_why(c.table[c.grid[hi]], rule)}); check the design model and the limits")
     if lo < 0:
-        return grid[hi], table
+        return c.grid[hi], c.table
     # Refine between the last failing and the first passing candidate (geometric midpoints).
-    w_fail, w_pass = grid[lo], grid[hi]
+    w_fail, w_pass = c.grid[lo], c.grid[hi]
     for _ in range(rule.refine_steps):
         mid = float(np.sqrt(w_fail * w_pass))
-        grid.append(mid)
-        if passes(len(grid) - 1):
+        c.grid.append(mid)
+        if c.passes(len(c.grid) - 1):
             w_pass = mid
         else:
             w_fail = mid
-    return w_pass, table
+    return w_pass, c.table
 
 
 def _why(figs, rule):
@@ -404,7 +479,19 @@ def _why(figs, rule):
 
 
 def rule_from_stage(stage, axis: str) -> WuRule:
-    """Return the ``WuRule`` with the limits of ``stage`` (drive headroom, sensor gain and noise)."""
+    """Return the ``WuRule`` with the limits of ``stage`` (drive headroom, sensor gain and noise).
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+    axis : {"x", "y"}
+
+    Returns
+    -------
+    WuRule
+        The paper's scan (100 Hz, 10 um) with the stage's drive limit [V], sensor gain [m/V] and
+        sensor noise [V/sqrt(Hz)].
+    """
     ax = stage.axes[axis]
     lo, hi = ax.amplifier.u_limits()
     lim = min(abs(lo), abs(hi), stage.converters.range_v)

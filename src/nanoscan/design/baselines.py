@@ -15,12 +15,18 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
 
+from nanoscan.design.axis import first_resonance_hz
 from nanoscan.design.discretize import discretize
+from nanoscan.design.frequency import resolve_fs
+from nanoscan.design.reduce import balanced_truncation
+from nanoscan.design.synth import hinfsyn
 from nanoscan.design.plant import DEFAULT_EPS, check_siso_model, default_eps, pade_ss
-from nanoscan.design.verification import DigitalPlant, LoopFigures, require_stable, siso_loop
+from nanoscan.design.verification import DigitalPlant, LoopFigures, require_stable, siso_loop, verify
 from nanoscan.errors import DesignError
+from nanoscan.formats import jsonable
 
 
 @dataclass(frozen=True)
@@ -41,8 +47,6 @@ class BaselineDesign:
 
     def record(self) -> dict:
         """Return the JSON-able design record."""
-        from nanoscan.design.axis import _jsonable
-
         main = self.loops.get("design model, digital")
         rec = {"method": self.method, "gamma": None, "achieved_norm": None, "ki": self.ki,
                "target_phase_margin_deg": self.target_phase_margin_deg, "notch_hz": self.notch_hz,
@@ -54,13 +58,11 @@ class BaselineDesign:
                         "t_bandwidth_hz": main.t_bandwidth_hz, "s_peak_db": main.s_peak_db,
                         "t_peak_db": main.t_peak_db, "ks_peak_db": main.ks_peak_db,
                         "bandwidth_s_hz": main.s_bandwidth_hz, "bandwidth_t_hz": main.t_bandwidth_hz})
-        return _jsonable(rec)
+        return jsonable(rec)
 
 
 def _tune_integral(G, pre, target_pm, fs, delay_samples, min_gm_db=6.0, prewarp_hz=None):
     """Return the largest k_i with PM >= target_pm and GM >= min_gm_db for K = pre(s) k_i / s (bisection in log)."""
-    import control as ct
-
     dc = float(np.real(ct.evalfr(ct.series(pre, G), 1e-9j)))
     if dc == 0:
         raise DesignError("baseline: the plant has no DC gain; integral control cannot track")
@@ -70,7 +72,7 @@ def _tune_integral(G, pre, target_pm, fs, delay_samples, min_gm_db=6.0, prewarp_
     def ok(ki):
         K = ct.series(ct.ss([[0.0]], [[1.0]], [[sign * ki]], [[0.0]]), pre)
         Kd = discretize(K, fs, prewarp_hz=prewarp_hz)
-        f = siso_loop(Gp, Kd, fs=fs, delay_samples=delay_samples, name="t")
+        f = siso_loop(Gp, Kd, fs_hz=fs, delay_samples=delay_samples, name="t")
         return f.stable and f.phase_margin_deg >= target_pm and f.gain_margin_db >= min_gm_db
 
     lo, hi = 1e-1, 1e6
@@ -88,10 +90,6 @@ def _tune_integral(G, pre, target_pm, fs, delay_samples, min_gm_db=6.0, prewarp_
 
 
 def _baseline(G, axis, method, target_pm_deg, fs, delay_samples, verify_models):
-    import control as ct
-
-    from nanoscan.design.axis import first_resonance_hz
-
     t0 = time.perf_counter()
     G = check_siso_model(G)
     f1 = first_resonance_hz(G)
@@ -109,7 +107,7 @@ def _baseline(G, axis, method, target_pm_deg, fs, delay_samples, verify_models):
     Kd = discretize(K, fs, prewarp_hz=pw)
     loops = {}
     for name, Gm in [("design model, digital", G)] + list((verify_models or {}).items()):
-        fig = siso_loop(Gm, Kd, fs=fs, delay_samples=delay_samples, name=name, first_resonance_hz=f1)
+        fig = siso_loop(Gm, Kd, fs_hz=fs, delay_samples=delay_samples, name=name, first_resonance_hz=f1)
         require_stable(fig)
         loops[name] = fig
     return BaselineDesign(axis=axis, method=method, controller=K, controller_d=Kd, ki=float(ki),
@@ -118,14 +116,64 @@ def _baseline(G, axis, method, target_pm_deg, fs, delay_samples, verify_models):
                           design_time_s=time.perf_counter() - t0)
 
 
-def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs=40e3, delay_samples=1, verify_models=None) -> BaselineDesign:
-    """Return the integral-only (PI) baseline of one axis, tuned to ``target_pm_deg`` (see module docstring)."""
-    return _baseline(G, axis, "pi", target_pm_deg, fs, delay_samples, verify_models)
+def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None,
+            fs=None) -> BaselineDesign:
+    """Return the integral-only (PI) baseline of one axis, tuned to ``target_pm_deg`` (see module docstring).
+
+    Parameters
+    ----------
+    G : LTI
+        SISO continuous design model u [V] -> v [V].
+    axis : {"x", "y"}
+    target_pm_deg : float
+        Phase margin the integral gain is tuned to [deg].
+    fs_hz : float
+        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+    delay_samples : int
+        Computation delay [samples].
+    verify_models : dict, optional
+        Further SISO plants {name: LTI or DigitalPlant} the loop must be stable on.
+
+    Returns
+    -------
+    BaselineDesign
+
+    Raises
+    ------
+    DesignError
+        No integral gain meets the margins, or a verification loop is unstable.
+    """
+    return _baseline(G, axis, "pi", target_pm_deg, resolve_fs(fs_hz, fs, 40e3), delay_samples, verify_models)
 
 
-def notch_pi_axis(G, *, axis="x", target_pm_deg=60.0, fs=40e3, delay_samples=1, verify_models=None) -> BaselineDesign:
-    """Return the notch + integral baseline of one axis, tuned to ``target_pm_deg`` (see module docstring)."""
-    return _baseline(G, axis, "notch-pi", target_pm_deg, fs, delay_samples, verify_models)
+def notch_pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None,
+                  fs=None) -> BaselineDesign:
+    """Return the notch + integral baseline of one axis, tuned to ``target_pm_deg`` (see module docstring).
+
+    Parameters
+    ----------
+    G : LTI
+        SISO continuous design model u [V] -> v [V].
+    axis : {"x", "y"}
+    target_pm_deg : float
+        Phase margin the integral gain is tuned to [deg].
+    fs_hz : float
+        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+    delay_samples : int
+        Computation delay [samples].
+    verify_models : dict, optional
+        Further SISO plants {name: LTI or DigitalPlant} the loop must be stable on.
+
+    Returns
+    -------
+    BaselineDesign
+
+    Raises
+    ------
+    DesignError
+        No integral gain meets the margins, or a verification loop is unstable.
+    """
+    return _baseline(G, axis, "notch-pi", target_pm_deg, resolve_fs(fs_hz, fs, 40e3), delay_samples, verify_models)
 
 
 @dataclass(frozen=True)
@@ -146,9 +194,7 @@ class MimoDesign:
 
     def record(self) -> dict:
         """Return the JSON-able design record."""
-        from nanoscan.design.axis import _jsonable
-
-        return _jsonable({"method": "hinf-mimo", "gamma": self.gamma, "gamma_opt": self.gamma_opt,
+        return jsonable({"method": "hinf-mimo", "gamma": self.gamma, "gamma_opt": self.gamma_opt,
                           "achieved_norm": self.achieved_norm, "controller_order": int(self.controller_d.nstates),
                           "design_model_order": int(self.design_model.nstates),
                           "riccati": self.synthesis.riccati, "design_time_s": self.design_time_s})
@@ -156,8 +202,6 @@ class MimoDesign:
 
 def mimo_plant(G2, weights_x, weights_y, *, eps_rad_s=DEFAULT_EPS, delay_s=0.0, pade_order=2):
     """Return the 2x2 generalized plant (inputs r_x, r_y, n_x, n_y, u_x, u_y; outputs z1x, z1y, z2x, z2y, e_x, e_y)."""
-    import control as ct
-
     blocks = [ct.ss(G2, inputs=["ud_x", "ud_y"], outputs=["v_x", "v_y"])]
     for ax, W in (("x", weights_x), ("y", weights_y)):
         blocks += [
@@ -174,16 +218,40 @@ def mimo_plant(G2, weights_x, weights_y, *, eps_rad_s=DEFAULT_EPS, delay_s=0.0, 
     return ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=ins, outputs=outs)
 
 
-def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs=40e3, delay_samples=1, eps=None,
-              gamma_tol=1e-3, backoff=1.005) -> MimoDesign:
-    """Return the 2x2 H-infinity design on ``G2`` reduced to ``order`` states (see module docstring)."""
-    import control as ct
+def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs_hz=None, delay_samples=1, eps=None,
+              gamma_tol=1e-3, backoff=1.005, fs=None) -> MimoDesign:
+    """Return the 2x2 H-infinity design on ``G2`` reduced to ``order`` states (see module docstring).
 
-    from nanoscan.design.reduce import balanced_truncation
-    from nanoscan.design.synth import hinfsyn
-    from nanoscan.design.verification import verify
+    Parameters
+    ----------
+    G2 : control.StateSpace
+        Continuous 2x2 model u [V] -> v [V].
+    weights_x, weights_y : Weights
+        The weights of the two loops.
+    order : int
+        States of the balanced truncation of ``G2`` the design is made on.
+    fs_hz : float
+        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+    delay_samples : int
+        Computation delay [samples].
+    eps : float, optional
+        Integrator shift [rad/s] (default: W_p's slowest pole).
+    gamma_tol, backoff : float
+        As in ``hinfsyn``.
 
+    Returns
+    -------
+    MimoDesign
+
+    Raises
+    ------
+    DesignError
+        The synthesis or its verification failed.
+    ValueError
+        ``G2`` is not a continuous 2x2 model.
+    """
     t0 = time.perf_counter()
+    fs = resolve_fs(fs_hz, fs, 40e3)
     G2 = ct.ss(G2)
     if (G2.noutputs, G2.ninputs) != (2, 2) or G2.dt:
         raise ValueError(f"hinf-mimo needs a continuous 2x2 model; got {G2.noutputs}x{G2.ninputs}, dt={G2.dt}")

@@ -40,6 +40,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     """Run ``nanoscan design``; return the exit code."""
+    # Imported here, not at module level: the CLI registers every subcommand at start-up, and
+    # `nanoscan --help` should not pay for python-control and the design package.
     from nanoscan import controller as ctl
     from nanoscan.design.stage_design import design_stage
     from nanoscan.stage import load as load_stage

@@ -10,14 +10,13 @@ computation delay by the caller (``nanoscan.design.verification.siso_loop``).
 """
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import scipy.linalg as sla
 
 
 def discretize(K, fs_hz: float, *, method: str = "tustin", prewarp_hz: float | None = None):
     """Return the discrete ``StateSpace`` of continuous ``K`` at ``fs_hz`` (``dt = 1/fs_hz``)."""
-    import control as ct
-
     if not (np.isfinite(fs_hz) and fs_hz > 0):
         raise ValueError(f"fs_hz must be > 0; got {fs_hz!r}")
     K = ct.ss(K)

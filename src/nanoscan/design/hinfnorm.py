@@ -17,14 +17,13 @@ requires both to agree.
 """
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
 
 def _abcd(sys):
-    import control as ct
-
     if not isinstance(sys, ct.StateSpace):
         sys = ct.ss(sys)
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
@@ -170,6 +169,41 @@ def _bs_scaled(A, B, C, D, rtol):
     return float(g), float(w * w0)
 
 
+def refine_peaks(sigma, x, *, refine: int = 8):
+    """Return ``(peak, x_peak)``: the largest value of ``sigma`` on the grid ``x``, refined around its maxima.
+
+    The one peak-refinement loop of ``sweep_norm`` and ``verification.lft_sweep_norm``: the
+    ``refine`` highest local maxima of ``sigma(x)`` on the grid are each refined by a bounded
+    scalar maximization between their neighbours (``scipy.optimize.minimize_scalar``).
+
+    Parameters
+    ----------
+    sigma : callable
+        ``sigma(x_array) -> values`` (e.g. the largest singular value at frequencies x).
+    x : numpy.ndarray
+        Increasing grid (any unit: rad/s or Hz; ``x_peak`` comes out in the same).
+    refine : int
+        Number of local maxima refined.
+
+    Returns
+    -------
+    (float, float)
+        The largest value found and where.
+    """
+    vals = sigma(x)
+    best = int(np.argmax(vals))
+    g, xp = float(vals[best]), float(x[best])
+    # Local maxima, highest first.
+    idx = [i for i in range(1, len(x) - 1) if vals[i] >= vals[i - 1] and vals[i] >= vals[i + 1]]
+    for i in sorted(idx, key=lambda i: -vals[i])[:refine]:
+        lo, hi = x[i - 1], x[i + 1]
+        res = minimize_scalar(lambda v: -float(sigma([v])[0]), bounds=(lo, hi), method="bounded",
+                              options={"xatol": max(1e-12, 1e-10 * hi)})
+        if -res.fun > g:
+            g, xp = float(-res.fun), float(res.x)
+    return g, xp
+
+
 def sweep_norm(sys, *, n_grid: int = 3000, refine: int = 8):
     """Return ``(norm, peak_freq_rad_s)`` from a dense frequency sweep refined around its peaks.
 
@@ -193,18 +227,7 @@ def sweep_norm(sys, *, n_grid: int = 3000, refine: int = 8):
         w = np.concatenate([[0.0], np.logspace(np.log10(w_lo), np.log10(w_hi), n_grid), np.abs(np.linalg.eigvals(A).imag) if n else []])
         w = np.unique(w)
         to_s = lambda ww: 1j * np.asarray(ww)  # noqa: E731
-    vals = _sigma_max(A, B, C, D, to_s(w))
-    best = int(np.argmax(vals))
-    g, wp = float(vals[best]), float(w[best])
-    # Local maxima, highest first.
-    idx = [i for i in range(1, len(w) - 1) if vals[i] >= vals[i - 1] and vals[i] >= vals[i + 1]]
-    idx = sorted(idx, key=lambda i: -vals[i])[:refine]
-    for i in idx:
-        lo, hi = w[i - 1], w[i + 1]
-        res = minimize_scalar(lambda x: -float(_sigma_max(A, B, C, D, to_s([x]))[0]), bounds=(lo, hi),
-                              method="bounded", options={"xatol": max(1e-12, 1e-10 * hi)})
-        if -res.fun > g:
-            g, wp = float(-res.fun), float(res.x)
+    g, wp = refine_peaks(lambda ww: _sigma_max(A, B, C, D, to_s(ww)), w, refine=refine)
     if not dt and D.size and np.linalg.norm(D, 2) > g:
         g, wp = float(np.linalg.norm(D, 2)), float("inf")
     return g, wp

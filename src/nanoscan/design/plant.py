@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
 
 #: Integrator shift eps of the "shift" route [rad/s] when W_p has no pole to take it from.
@@ -65,8 +66,6 @@ class GeneralizedPlant:
 
 def pade_ss(delay_s: float, order: int):
     """Return a ``StateSpace`` of the order-``order`` Pade approximant of e^{-s delay_s}."""
-    import control as ct
-
     if delay_s <= 0 or order == 0:
         return ct.ss([], [], [], [[1.0]])
     num, den = ct.pade(1.0, order)
@@ -75,16 +74,12 @@ def pade_ss(delay_s: float, order: int):
 
 
 def _named(sys, inputs, outputs):
-    import control as ct
-
     s = ct.ss(sys)
     return ct.ss(s.A, s.B, s.C, s.D, inputs=inputs, outputs=outputs)
 
 
 def check_siso_model(G, name="model"):
     """Return ``G`` as a continuous SISO ``StateSpace``; raise ``ValueError`` if it is not one."""
-    import control as ct
-
     if isinstance(G, ct.TransferFunction):
         num = np.trim_zeros(np.atleast_1d(np.squeeze(G.num[0][0])), "f") if G.ninputs == G.noutputs == 1 else None
         den = np.trim_zeros(np.atleast_1d(np.squeeze(G.den[0][0]))) if G.ninputs == G.noutputs == 1 else None
@@ -123,8 +118,6 @@ def axis_plant(G, weights, *, integrator: str = "shift", eps_rad_s: float = DEFA
     w_di : float
         Weight of the integrator-input disturbance d_i ("disturbance" route), > 0.
     """
-    import control as ct
-
     G = check_siso_model(G)
     if integrator not in ("shift", "disturbance", "none"):
         raise ValueError(f"integrator_route must be 'shift' or 'disturbance' (or integrator=False); got {integrator!r}")

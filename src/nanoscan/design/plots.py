@@ -5,10 +5,12 @@ The data come from ``closed_loop_frf`` / ``coupling_frf``, which return plain ar
 """
 from __future__ import annotations
 
-
+import control as ct
 import numpy as np
 
-AXES = ("x", "y")
+from nanoscan._io import save_figure
+from nanoscan.design.frequency import frf, loop_frf
+from nanoscan.formats import AXES
 
 
 def _plt():
@@ -29,8 +31,6 @@ def _truest(res):
 
 def coupling_frf(res, f_hz):
     """Return the open-loop 2x2 FRF G[:, a, b] = v_a/u_b at ``f_hz`` (exact for a stage) and its source name."""
-    from nanoscan.design.verification import frf
-
     if res.stage is not None:
         return res.stage.frf(f_hz), "true stage"
     return frf(res.model, f_hz), "identified model"
@@ -38,29 +38,21 @@ def coupling_frf(res, f_hz):
 
 def closed_loop_frf(res, f_hz):
     """Return (T, Gf): closed-loop r -> v (digital loop, ZOH + delay) and the open-loop plant FRF, (n, 2, 2)."""
-    import control as ct
-
-    from nanoscan.design.verification import loop_frf
-
     G2, _ = _truest(res)
     c = res.controller
     K2 = c.xy if c.is_mimo else ct.append(c.x, c.y)
-    Gf, Kf = loop_frf(G2, K2, f_hz, fs=res.fs_hz, delay_samples=res.delay_samples)
+    Gf, Kf = loop_frf(G2, K2, f_hz, fs_hz=res.fs_hz, delay_samples=res.delay_samples)
     L = Gf @ Kf
     return np.linalg.solve(np.eye(2)[None] + L, L), Gf
 
 
 def _save(fig, path):
-    from nanoscan._io import save_figure
-
     return save_figure(fig, path, dpi=120)
 
 
 def plot_weights(res, path):
     """Draw |W_bp| over the cross-coupling FRF it is tuned to, per axis (Fig. 12); return ``path``."""
     plt = _plt()
-    from nanoscan.design.verification import frf
-
     f = np.logspace(2, np.log10(0.45 * res.fs_hz), 1500)
     G, src = coupling_frf(res, f)
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
@@ -82,8 +74,6 @@ def plot_weights(res, path):
 def plot_controllers(res, path):
     """Draw the Bode plot of the discrete controllers K_x, K_y (Fig. 13), or of the 2x2 entries; return ``path``."""
     plt = _plt()
-    from nanoscan.design.verification import frf
-
     f = np.logspace(0, np.log10(0.499 * res.fs_hz), 1500)
     c = res.controller
     fig, (am, ap) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)

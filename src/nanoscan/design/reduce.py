@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
 import scipy.linalg as sla
 
@@ -74,8 +75,6 @@ def balanced_truncation(sys, order: int | None = None, *, rtol: float | None = N
         Instead of ``order``: keep the smallest order whose H-inf error bound 2 sum(sigma_discarded)
         is below ``rtol`` x the largest Hankel singular value.
     """
-    import control as ct
-
     sys = ct.ss(sys)
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
     n = A.shape[0] if A.size else 0

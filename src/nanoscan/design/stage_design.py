@@ -11,16 +11,30 @@ coupling peak near the first resonance (Fig. 14).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import control as ct
 import numpy as np
 
+from nanoscan import lti, paper
+from nanoscan.controller import Controller
+from nanoscan.design.axis import WuRule, choose_wu, first_resonance_hz, hinf_axis, rule_from_stage
+from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
+from nanoscan.design.frequency import DigitalPlant, digital_plant, grid_hz, loop_frf, resolve_fs
+from nanoscan.design.frequency import frf as frf_eval
+from nanoscan.design.reduce import balanced_truncation
+from nanoscan.design.verification import _first_crossing, margins, require_stable, siso_loop
+from nanoscan.design.weights import DEFAULT_WU, Weights, auto_bandpass, paper_weights
 from nanoscan.errors import DesignError
+from nanoscan.formats import AXES, jsonable
+from nanoscan.ident import read_frf_csv, reduce_to_design
+from nanoscan.stage import Stage
+from nanoscan.stage import load as load_stage
 
 METHODS = ("hinf", "pi", "notch-pi", "hinf-mimo")
-AXES = ("x", "y")
 
 
 @dataclass(frozen=True)
@@ -75,20 +89,12 @@ def _f(v, nd=0):
 
 
 def siso_of(G2, a: int, b: int):
-    """Return the SISO channel u_b -> v_a of a 2x2 ``StateSpace``."""
-    import control as ct
-
+    """Return the SISO channel u_b -> v_a of a 2x2 ``StateSpace`` (``a``, ``b`` in 0, 1)."""
     return ct.ss(G2.A, np.asarray(G2.B)[:, [b]], np.asarray(G2.C)[[a], :], np.asarray(G2.D)[[a]][:, [b]], G2.dt)
 
 
 def _load_inputs(src, stage):
     """Return (model_2x2 or None, design_models or None, stage or None, meta)."""
-    import control as ct
-
-    from nanoscan import lti
-    from nanoscan.stage import Stage
-    from nanoscan.stage import load as load_stage
-
     model, dms, meta = None, None, {}
     if isinstance(src, Stage):
         stage = src
@@ -125,8 +131,6 @@ def _load_inputs(src, stage):
 
 
 def _reduce(G2):
-    from nanoscan.ident import reduce_to_design
-
     return reduce_to_design(G2)
 
 
@@ -136,14 +140,10 @@ def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
     figures: ``stable``, ``pole_margin`` (1 - max|z|) and loop-at-a-time margins at the plant
     inputs (break u_i with the other loop closed: l_i = 1 / [(I + K G)^-1]_ii - 1).
     """
-    import control as ct
-
-    from nanoscan.design.verification import digital_plant, loop_frf, margins
-
     Gd = digital_plant(G2, fs, delay_samples)
     cl = ct.feedback(ct.series(K2d, Gd), np.eye(2), sign=-1)
     pm = 1.0 - float(np.max(np.abs(cl.poles())))
-    Gf, Kf = loop_frf(G2, K2d, f_hz, fs=fs, delay_samples=delay_samples)
+    Gf, Kf = loop_frf(G2, K2d, f_hz, fs_hz=fs, delay_samples=delay_samples)
     L = Gf @ Kf
     T = np.linalg.solve(np.eye(2)[None] + L, L)
     Si = np.linalg.inv(np.eye(2)[None] + Kf @ Gf)
@@ -155,8 +155,6 @@ def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
 
 
 def _diag_controller(Kx, Ky):
-    import control as ct
-
     return ct.append(ct.ss(Kx), ct.ss(Ky))
 
 
@@ -185,42 +183,27 @@ def coupling_figures(T, Gf, f, f1_by_input):
     return out
 
 
-def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
-                 integrator_route: str = "shift", fs: float | None = None, delay_samples: int | None = None,
-                 controller_order: int | None = None, mimo_order: int = 16, frf=None,
-                 discretization: str = "tustin") -> DesignResult:
-    """Return the verified ``DesignResult`` of both axes.
+@dataclass
+class _Setup:
+    """What every step of ``design_stage`` shares: the models, the loop's rate and delay, the grid."""
 
-    Parameters
-    ----------
-    stage_or_model_json : Stage, str or Path, or control.StateSpace
-        A stage (object, preset name, TOML path) or an identified model (``nanoscan.lti/1`` JSON
-        path, or the 2x2 continuous ``StateSpace``) with ``meta.design_models``.
-    weights : {"paper", "auto"}
-        "paper": Eq. (4)/(5)/(6) verbatim. "auto": the band-pass weight placed on the coupling
-        resonances of the 2x2 model's off-diagonal FRF (Fig. 12), W_p of Eq. (6).
-    wu : float, optional
-        Constant W_u for both axes; by default chosen per axis by the W_u rule (``choose_wu``).
-    method : {"hinf", "pi", "notch-pi", "hinf-mimo"}
-    stage : Stage, optional
-        The true stage, for verification, when the first argument is a model.
-    controller_order : int, optional
-        Reduce each axis controller to this order by balanced truncation (verification re-run).
-    frf : nanoscan.ident.FRF or path, optional
-        Measured 2x2 FRF for ``weights="auto"`` (default: the FRF of the 2x2 model).
-    discretization : {"tustin", "zoh"}
-        Of the H-infinity controllers (Tustin pre-warped at each axis's first resonance).
-    """
-    import control as ct
+    model: object                 # 2x2 high-order model (continuous)
+    dms: dict                     # {"x": SISO design model, "y": ...}
+    stage: object                 # Stage or None
+    true2: object                 # the stage's true 2x2 linear model or None
+    meta: dict
+    fs: float
+    delay_samples: int
+    f: np.ndarray                 # analysis grid [Hz]
+    verify_models: dict = field(default_factory=dict)    # {axis: {name: DigitalPlant}}
 
-    from nanoscan.controller import Controller
-    from nanoscan.design.axis import choose_wu, first_resonance_hz, hinf_axis, rule_from_stage, WuRule, _jsonable
-    from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
-    from nanoscan.design.verification import frf as frf_eval, grid_hz
-    from nanoscan.design.weights import Weights, auto_bandpass, paper_weights
-    from nanoscan import paper
+    def plants2(self):
+        """Return [(name, 2x2 plant)] of the verification plants (the high-order model unless it is the stage)."""
+        return [(n, G2) for n, G2 in (("high-order model", self.model if self.model is not self.true2 else None),
+                                      ("true stage", self.true2)) if G2 is not None]
 
-    t0 = time.perf_counter()
+
+def _check_args(method, discretization, weights, wu):
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
     if discretization not in ("tustin", "zoh"):
@@ -229,14 +212,19 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         raise ValueError(f"weights must be 'paper' or 'auto'; got {weights!r}")
     if wu is not None and (isinstance(wu, bool) or not np.isfinite(wu) or wu <= 0):
         raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized); got {wu!r}")
-    model, dms, stage, meta = _load_inputs(stage_or_model_json, stage)
-    frf_data = frf
-    if frf_data is not None and not hasattr(frf_data, "G"):
-        from nanoscan.ident import read_frf_csv
 
-        frf_data = read_frf_csv(frf_data)
-    if frf_data is not None and np.asarray(frf_data.G).shape[1:] != (2, 2):
-        raise ValueError(f"frf must be a 2x2 FRF; got shape {np.asarray(frf_data.G).shape}")
+
+def _read_frf(frf):
+    if frf is not None and not hasattr(frf, "G"):
+        frf = read_frf_csv(frf)
+    if frf is not None and np.asarray(frf.G).shape[1:] != (2, 2):
+        raise ValueError(f"frf must be a 2x2 FRF; got shape {np.asarray(frf.G).shape}")
+    return frf
+
+
+def _setup(src, stage, fs, delay_samples) -> _Setup:
+    """Return the ``_Setup`` of a design: inputs loaded, design models checked, verification plants prepared."""
+    model, dms, stage, meta = _load_inputs(src, stage)
     true2 = stage.linear() if stage is not None else None
     if model is None:
         model = true2
@@ -250,158 +238,237 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     if fs is None:
         fs = stage.fs if stage is not None else float(meta.get("fs_hz", paper.SAMPLE_RATE_HZ))
     if delay_samples is None:
-        delay_samples = int(stage.converters.computation_delay_samples) if stage is not None else int(meta.get("computation_delay_samples", 1))
-    f = grid_hz(fs)
-    # Weights per axis.
-    W = {}
-    if weights == "auto":
-        if frf_data is not None:
-            fa, H = np.asarray(frf_data.freq_hz, dtype=float), np.asarray(frf_data.G)
-        else:
-            fa, H = f, frf_eval(model, f)
-    for i, ax in enumerate(AXES):
-        if weights == "paper":
-            W[ax] = paper_weights(ax, wu if wu is not None else 1e-3)
-        else:
-            # Fig. 12: W_bp of the x loop sits on the coupling G_xy into x from the y input.
-            other = 1 - i
-            coup = H[:, i, other] / abs(H[0, other, other])
-            W[ax] = Weights(w_p=paper.w_p(), w_bp=auto_bandpass(fa, coup, fmax_hz=0.45 * fs),
-                            w_u=wu if wu is not None else 1e-3, name="auto")
-    from nanoscan.design.verification import DigitalPlant
-
+        delay_samples = (int(stage.converters.computation_delay_samples) if stage is not None
+                         else int(meta.get("computation_delay_samples", 1)))
+    su = _Setup(model=model, dms=dms, stage=stage, true2=true2, meta=meta, fs=fs, delay_samples=delay_samples,
+                f=grid_hz(fs))
     # Every verification plant discretized (ZOH + delay) and its FRF computed once, reused by the
     # W_u rule, the designs and the baselines.
-    verify_models = {ax: {} for ax in AXES}
     for i, ax in enumerate(AXES):
-        if model is not true2:
-            verify_models[ax]["high-order model"] = DigitalPlant(siso_of(model, i, i), fs, delay_samples, f)
-        if true2 is not None:
-            verify_models[ax]["true stage"] = DigitalPlant(siso_of(true2, i, i), fs, delay_samples, f)
-    rule_tables = {}
-    designs, records = {}, {}
-    if method in ("hinf", "pi", "notch-pi"):
-        for ax in AXES:
-            w_ax = wu
-            syn_cache = {}
-            if w_ax is None:
-                rule = rule_from_stage(stage, ax) if stage is not None else WuRule()
-                w_ax, table = choose_wu(dms[ax], W[ax], axis=ax, rule=rule, extra_models=verify_models[ax], fs=fs,
-                                        delay_samples=delay_samples, integrator_route=integrator_route, cache=syn_cache)
-                rule_tables[ax] = {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
-                                   "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
-            W[ax] = W[ax].with_wu(w_ax)
-            d = hinf_axis(dms[ax], W[ax], axis=ax, integrator_route=integrator_route, fs=fs,
-                          delay_samples=delay_samples, verify_models=verify_models[ax], synthesis=syn_cache.get(w_ax),
-                          discretization=discretization)
-            if controller_order is not None and method == "hinf":
-                d = reduce_design(d, controller_order, verify_models[ax])
-            if method == "hinf":
-                designs[ax] = d
-                records[ax] = d.record()
-            else:
-                pm = d.verification.loops["design model, digital"].phase_margin_deg
-                fn = pi_axis if method == "pi" else notch_pi_axis
-                b = fn(dms[ax], axis=ax, target_pm_deg=pm, fs=fs, delay_samples=delay_samples,
-                       verify_models=verify_models[ax])
-                designs[ax] = b
-                records[ax] = b.record()
-                records[ax]["hinf_reference"] = {"gamma": d.gamma, "phase_margin_deg": pm,
-                                                 "s_bandwidth_hz": d.verification.loops["design model, digital"].s_bandwidth_hz}
-        K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
-        ctrl_parts = {"x": designs["x"].controller_d, "y": designs["y"].controller_d}
+        su.verify_models[ax] = {name: DigitalPlant(siso_of(G2, i, i), fs, delay_samples, su.f) for name, G2 in su.plants2()}
+    return su
+
+
+def _weights(su: _Setup, weights, wu, frf_data):
+    """Return {axis: Weights}: the paper's, or the band-pass placed on the coupling peaks ("auto"); W_u placeholder."""
+    w0 = wu if wu is not None else DEFAULT_WU
+    if weights == "paper":
+        return {ax: paper_weights(ax, w0) for ax in AXES}
+    if frf_data is not None:
+        fa, H = np.asarray(frf_data.freq_hz, dtype=float), np.asarray(frf_data.G)
     else:
-        # The 2x2 design uses each axis's W_u from the SISO rule (or the one given).
+        fa, H = su.f, frf_eval(su.model, su.f)
+    W = {}
+    for i, ax in enumerate(AXES):
+        # Fig. 12: W_bp of the x loop sits on the coupling G_xy into x from the y input.
+        other = 1 - i
+        coup = H[:, i, other] / abs(H[0, other, other])
+        W[ax] = Weights(w_p=paper.w_p(), w_bp=auto_bandpass(fa, coup, fmax_hz=0.45 * su.fs), w_u=w0, name="auto")
+    return W
+
+
+def _rule_wu(su: _Setup, ax, W_ax, integrator_route, cache=None):
+    """Return (W_u, table record) of the W_u rule on axis ``ax`` (the one place the rule is run)."""
+    rule = rule_from_stage(su.stage, ax) if su.stage is not None else WuRule()
+    w_ax, table = choose_wu(su.dms[ax], W_ax, axis=ax, rule=rule, extra_models=su.verify_models[ax], fs_hz=su.fs,
+                            delay_samples=su.delay_samples, integrator_route=integrator_route, cache=cache)
+    return w_ax, {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
+                  "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
+
+
+def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables):
+    """Return (design, record, Weights) of one axis: H-infinity (W_u by the rule unless given), or a baseline on it."""
+    syn_cache = {}
+    w_ax = wu
+    if w_ax is None:
+        w_ax, rule_tables[ax] = _rule_wu(su, ax, W_ax, opts["integrator_route"], syn_cache)
+    W_ax = W_ax.with_wu(w_ax)
+    d = hinf_axis(su.dms[ax], W_ax, axis=ax, integrator_route=opts["integrator_route"], fs_hz=su.fs,
+                  delay_samples=su.delay_samples, verify_models=su.verify_models[ax], synthesis=syn_cache.get(w_ax),
+                  discretization=opts["discretization"])
+    if method == "hinf":
+        if opts["controller_order"] is not None:
+            d = reduce_design(d, opts["controller_order"], su.verify_models[ax])
+        return d, d.record(), W_ax
+    pm = d.verification.loops["design model, digital"].phase_margin_deg
+    fn = pi_axis if method == "pi" else notch_pi_axis
+    b = fn(su.dms[ax], axis=ax, target_pm_deg=pm, fs_hz=su.fs, delay_samples=su.delay_samples,
+           verify_models=su.verify_models[ax])
+    rec = b.record()
+    rec["hinf_reference"] = {"gamma": d.gamma, "phase_margin_deg": pm,
+                             "s_bandwidth_hz": d.verification.loops["design model, digital"].s_bandwidth_hz}
+    return b, rec, W_ax
+
+
+def _mimo_design(su: _Setup, W, wu, mimo_order, integrator_route, rule_tables):
+    """Return (MimoDesign, W): the 2x2 design, W_u raised from the per-axis rule's until the 2x2 loop passes.
+
+    W_u of the 2x2 design: the per-axis rule's (or the one given); when the rule chose it, raised by
+    quarter decades until the 2x2 digital loop on every verification plant is stable with
+    loop-at-a-time margins >= 6 dB / 30 deg (the SISO rule's floors).
+    """
+    if wu is None:
         for ax in AXES:
-            if wu is None:
-                rule = rule_from_stage(stage, ax) if stage is not None else WuRule()
-                w_ax, table = choose_wu(dms[ax], W[ax], axis=ax, rule=rule, extra_models=verify_models[ax], fs=fs,
-                                        delay_samples=delay_samples, integrator_route=integrator_route)
-                rule_tables[ax] = {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
-                                   "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
-                W[ax] = W[ax].with_wu(w_ax)
-        # W_u of the 2x2 design: the per-axis rule's (or the one given); when the rule chose it, raised
-        # by quarter decades until the 2x2 digital loop on every verification plant is stable with
-        # loop-at-a-time margins >= 6 dB / 30 deg (the SISO rule's floors).
-        plants2 = [G2 for G2 in (model if model is not true2 else None, true2) if G2 is not None]
-        steps = [0.0] if wu is not None else [0.25 * k for k in range(9)]
-        md, tried = None, []
-        for st_ in steps:
-            Wm = {ax: W[ax].with_wu(W[ax].w_u * 10 ** st_) for ax in AXES}
-            cand = hinf_mimo(model, Wm["x"], Wm["y"], order=mimo_order, fs=fs, delay_samples=delay_samples)
-            ok = True
-            for G2 in plants2:
-                figs2, _, _ = mimo_figures(G2, cand.controller_d, fs, delay_samples, f)
-                lat = figs2["loop_at_a_time"]
-                ok &= figs2["stable"] and all(lat[a]["gain_margin_db"] >= 6.0 and lat[a]["phase_margin_deg"] >= 30.0
-                                              for a in AXES)
-            tried.append({"w_u": {ax: Wm[ax].w_u for ax in AXES}, "passes": bool(ok)})
-            if ok or wu is not None:
-                md = cand
-                W = Wm
-                break
-        if md is None:
-            raise DesignError(f"hinf-mimo: no W_u up to {10 ** steps[-1]:g} x the per-axis rule's gives a stable 2x2 "
-                              f"digital loop with 6 dB / 30 deg loop-at-a-time margins")
-        rule_tables["xy"] = {"tried": tried}
-        designs["xy"] = md
-        K2d = md.controller_d
-        ctrl_parts = {"xy": md.controller_d}
-        for i, ax in enumerate(AXES):
-            rec = md.record()
-            records[ax] = dict(rec)
-    # 2x2 verification and cross-coupling.
-    mimo_loops = {}
-    T_true = None
-    for name, G2 in (("high-order model", model if model is not true2 else None), ("true stage", true2)):
-        if G2 is None:
-            continue
-        figs, T, Gf = mimo_figures(G2, K2d, fs, delay_samples, f)
+            w_ax, rule_tables[ax] = _rule_wu(su, ax, W[ax], integrator_route)
+            W[ax] = W[ax].with_wu(w_ax)
+    steps = [0.0] if wu is not None else [0.25 * k for k in range(9)]
+    tried = []
+    for st_ in steps:
+        Wm = {ax: W[ax].with_wu(W[ax].w_u * 10 ** st_) for ax in AXES}
+        cand = hinf_mimo(su.model, Wm["x"], Wm["y"], order=mimo_order, fs_hz=su.fs, delay_samples=su.delay_samples)
+        ok = True
+        for _, G2 in su.plants2():
+            lat = mimo_figures(G2, cand.controller_d, su.fs, su.delay_samples, su.f)[0]
+            ok &= lat["stable"] and all(lat["loop_at_a_time"][a]["gain_margin_db"] >= 6.0
+                                        and lat["loop_at_a_time"][a]["phase_margin_deg"] >= 30.0 for a in AXES)
+        tried.append({"w_u": {ax: Wm[ax].w_u for ax in AXES}, "passes": bool(ok)})
+        if ok or wu is not None:
+            rule_tables["xy"] = {"tried": tried}
+            return cand, Wm
+    raise DesignError(f"hinf-mimo: no W_u up to {10 ** steps[-1]:g} x the per-axis rule's gives a stable 2x2 "
+                      f"digital loop with 6 dB / 30 deg loop-at-a-time margins")
+
+
+def _mimo_checks(su: _Setup, K2d):
+    """Return (mimo_loops, (T, Gf, name) of the truest plant or None); an unstable 2x2 loop raises ``DesignError``."""
+    mimo_loops, T_true = {}, None
+    for name, G2 in su.plants2():
+        figs, T, Gf = mimo_figures(G2, K2d, su.fs, su.delay_samples, su.f)
         mimo_loops[name] = figs
         if not figs["stable"]:
             raise DesignError(f"check 'closed-loop stability of the 2x2 loop on the {name}' failed: largest closed-loop "
                               f"pole |z| = {1 - figs['pole_margin']:.6f} >= 1 (both axes closed, with ZOH and "
-                              f"{delay_samples} sample(s) of delay)")
+                              f"{su.delay_samples} sample(s) of delay)")
         T_true = (T, Gf, name)
-    f1 = [first_resonance_hz(dms[ax]) for ax in AXES]
-    coupling = {}
-    if T_true is not None:
-        coupling = coupling_figures(T_true[0], T_true[1], f, f1)
-        for c in coupling.values():
-            c["plant"] = T_true[2]
+    return mimo_loops, T_true
+
+
+def _add_aliases(rec):
+    """Add the alias keys of the published controller.json meta (docs/design.md lists them)."""
+    rec["wu"] = rec["w_u"]
+    rec["bandwidth_s_hz"] = rec.get("s_bandwidth_hz")
+    rec["bandwidth_t_hz"] = rec.get("t_bandwidth_hz")
+
+
+def _mimo_records(records, mimo_loops, T_true, f):
+    """Per-axis figures of the 2x2 controller: loop-at-a-time margins and the closed-loop diagonal's bandwidths.
+
+    Per-axis loop figures of the 2x2 controller with the other loop closed are not SISO margins;
+    the bandwidths come from the diagonal of the closed-loop FRF on the truest plant.
+    """
+    T, _, name = T_true
+    lat = mimo_loops[name]["loop_at_a_time"]
+    for i, ax in enumerate(AXES):
+        records[ax].update({k: lat[ax][k] for k in ("gain_margin_db", "phase_margin_deg", "delay_margin_s")})
+        records[ax]["margins_note"] = f"loop-at-a-time at the plant input, on the {name}"
+        S = 1 - T[:, i, i]
+        records[ax]["s_bandwidth_hz"] = records[ax]["bandwidth_s_hz"] = _first_crossing(
+            f, 20 * np.log10(np.abs(S)), -3.0, True)
+        records[ax]["t_bandwidth_hz"] = records[ax]["bandwidth_t_hz"] = _first_crossing(
+            f, 20 * np.log10(np.abs(T[:, i, i])), -3.0, False)
+
+
+def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
+                 integrator_route: str = "shift", fs_hz: float | None = None, delay_samples: int | None = None,
+                 controller_order: int | None = None, mimo_order: int = 16, frf=None,
+                 discretization: str = "tustin", fs: float | None = None) -> DesignResult:
+    # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
+    """Return the verified ``DesignResult`` of both axes.
+
+    Parameters
+    ----------
+    stage_or_model_json : Stage, str or Path, or control.StateSpace
+        A stage (object, preset name, TOML path) or an identified model (``nanoscan.lti/1`` JSON
+        path, or the 2x2 continuous ``StateSpace``, u [V] -> v [V]) with ``meta.design_models``.
+    weights : {"paper", "auto"}
+        "paper": Eq. (4)/(5)/(6) verbatim. "auto": the band-pass weight placed on the coupling
+        resonances of the 2x2 model's off-diagonal FRF (Fig. 12), W_p of Eq. (6).
+    wu : float, optional
+        Constant W_u (> 0, dimensionless) for both axes; by default chosen per axis by the W_u
+        rule (``choose_wu``).
+    method : {"hinf", "pi", "notch-pi", "hinf-mimo"}
+    stage : Stage, optional
+        The true stage, for verification, when the first argument is a model.
+    integrator_route : {"shift", "disturbance"}
+        How the integrator enters the synthesis (``nanoscan.design.plant``).
+    fs_hz : float, optional
+        Sample rate [Hz] (default: the stage's, the model's ``meta.fs_hz``, or 40 kHz); ``fs`` is
+        its old name.
+    delay_samples : int, optional
+        Computation delay [samples] (default: the stage's, or the model's meta, or 1).
+    controller_order : int, optional
+        Reduce each axis controller to this order by balanced truncation (verification re-run).
+    mimo_order : int
+        Order of the 2x2 model the "hinf-mimo" design is made on.
+    frf : nanoscan.ident.FRF or path, optional
+        Measured 2x2 FRF for ``weights="auto"`` (default: the FRF of the 2x2 model).
+    discretization : {"tustin", "zoh"}
+        Of the H-infinity controllers (Tustin pre-warped at each axis's first resonance).
+
+    Returns
+    -------
+    DesignResult
+        The controller (discrete at ``fs_hz``) and every figure behind it.
+
+    Raises
+    ------
+    DesignError
+        A design or verification check failed (the message names it).
+    ValueError
+        Bad arguments or inputs (the message names the argument, the allowed range and the value).
+    """
+    t0 = time.perf_counter()
+    _check_args(method, discretization, weights, wu)
+    su = _setup(stage_or_model_json, stage, resolve_fs(fs_hz, fs), delay_samples)
+    W = _weights(su, weights, wu, _read_frf(frf))
+    rule_tables, designs, records = {}, {}, {}
+    opts = {"integrator_route": integrator_route, "discretization": discretization, "controller_order": controller_order}
+    if method == "hinf-mimo":
+        md, W = _mimo_design(su, W, wu, mimo_order, integrator_route, rule_tables)
+        designs["xy"] = md
+        K2d, ctrl_parts = md.controller_d, {"xy": md.controller_d}
+        records = {ax: dict(md.record()) for ax in AXES}
+    else:
+        for ax in AXES:
+            designs[ax], records[ax], W[ax] = _siso_axis(su, ax, W[ax], wu, method, opts, rule_tables)
+        K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
+        ctrl_parts = {"x": designs["x"].controller_d, "y": designs["y"].controller_d}
+    mimo_loops, T_true = _mimo_checks(su, K2d)
+    coupling = _coupling(su, T_true)
     for ax in AXES:
         records[ax]["w_u"] = W[ax].w_u
-        records[ax]["wu"] = W[ax].w_u
-        records[ax]["bandwidth_s_hz"] = records[ax].get("s_bandwidth_hz")
-        records[ax]["bandwidth_t_hz"] = records[ax].get("t_bandwidth_hz")
-    if method == "hinf-mimo":
-        # Per-axis loop figures of the 2x2 controller with the other loop closed are not SISO margins;
-        # report the bandwidths from the diagonal of the closed-loop FRF on the truest plant.
-        T = T_true[0] if T_true is not None else None
-        if T is not None:
-            lat = mimo_loops[T_true[2]]["loop_at_a_time"]
-            for i, ax in enumerate(AXES):
-                records[ax].update({k: lat[ax][k] for k in ("gain_margin_db", "phase_margin_deg", "delay_margin_s")})
-                records[ax]["margins_note"] = f"loop-at-a-time at the plant input, on the {T_true[2]}"
-                S = 1 - T[:, i, i]
-                from nanoscan.design.verification import _first_crossing
-                records[ax]["s_bandwidth_hz"] = records[ax]["bandwidth_s_hz"] = _first_crossing(
-                    f, 20 * np.log10(np.abs(S)), -3.0, True)
-                records[ax]["t_bandwidth_hz"] = records[ax]["bandwidth_t_hz"] = _first_crossing(
-                    f, 20 * np.log10(np.abs(T[:, i, i])), -3.0, False)
-    dt_total = time.perf_counter() - t0
-    meta_out = {"method": method, "weights": weights, "x": _jsonable(records["x"]), "y": _jsonable(records["y"]),
-                "coupling": _jsonable(coupling), "mimo_loops": _jsonable(mimo_loops),
-                "computation_delay_samples": int(delay_samples), "design_time_s": dt_total,
-                "source": str(stage_or_model_json) if isinstance(stage_or_model_json, (str, Path)) else type(stage_or_model_json).__name__}
-    if stage is not None:
-        meta_out["stage"] = stage.name
+        _add_aliases(records[ax])
+    if method == "hinf-mimo" and T_true is not None:
+        _mimo_records(records, mimo_loops, T_true, su.f)
+    return _result(su, stage_or_model_json, method, weights, designs, records, W, coupling, mimo_loops, rule_tables,
+                   ctrl_parts, time.perf_counter() - t0)
+
+
+def _coupling(su: _Setup, T_true):
+    """Return the cross-coupling figures on the truest verification plant ({} without one)."""
+    if T_true is None:
+        return {}
+    coupling = coupling_figures(T_true[0], T_true[1], su.f, [first_resonance_hz(su.dms[ax]) for ax in AXES])
+    for c in coupling.values():
+        c["plant"] = T_true[2]
+    return coupling
+
+
+def _result(su: _Setup, src, method, weights, designs, records, W, coupling, mimo_loops, rule_tables, ctrl_parts,
+            dt_total) -> DesignResult:
+    """Return the ``DesignResult`` with the controller file's meta."""
+    meta_out = {"method": method, "weights": weights, "x": jsonable(records["x"]), "y": jsonable(records["y"]),
+                "coupling": jsonable(coupling), "mimo_loops": jsonable(mimo_loops),
+                "computation_delay_samples": int(su.delay_samples), "design_time_s": dt_total,
+                "source": str(src) if isinstance(src, (str, Path)) else type(src).__name__}
+    if su.stage is not None:
+        meta_out["stage"] = su.stage.name
     if rule_tables:
-        meta_out["wu_rule"] = _jsonable(rule_tables)
-    ctrl = Controller(fs_hz=float(fs), meta=meta_out, **ctrl_parts)
+        meta_out["wu_rule"] = jsonable(rule_tables)
+    ctrl = Controller(fs_hz=float(su.fs), meta=meta_out, **ctrl_parts)
     return DesignResult(controller=ctrl, method=method, axes={ax: meta_out[ax] for ax in AXES}, designs=designs,
-                        design_models=dms, model=model, stage=stage, weights=W, coupling=coupling,
-                        mimo_loops=mimo_loops, fs_hz=float(fs), delay_samples=int(delay_samples),
+                        design_models=su.dms, model=su.model, stage=su.stage, weights=W, coupling=coupling,
+                        mimo_loops=mimo_loops, fs_hz=float(su.fs), delay_samples=int(su.delay_samples),
                         design_time_s=dt_total, wu_rule=rule_tables)
 
 
@@ -412,15 +479,10 @@ def reduce_design(d, order: int, verify_models: dict):
     design model and on ``verify_models`` (a failure raises ``DesignError``). The record gains
     ``reduced_from`` and the reduction's error bound.
     """
-    import dataclasses
-
-    from nanoscan.design.reduce import balanced_truncation
-    from nanoscan.design.verification import require_stable, siso_loop
-
     red = balanced_truncation(d.controller_d, order)
     loops = {}
     for name, Gm in [("design model, digital", d.design_model)] + list(verify_models.items()):
-        fig = siso_loop(Gm, red.model, fs=d.fs_hz, delay_samples=d.delay_samples, name=name,
+        fig = siso_loop(Gm, red.model, fs_hz=d.fs_hz, delay_samples=d.delay_samples, name=name,
                         first_resonance_hz=d.first_resonance_hz)
         require_stable(fig)
         # The reduced controller must keep the robustness the W_u rule asked of the full one

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
 import scipy.linalg as sla
 
@@ -50,19 +51,41 @@ class SynthesisResult:
     riccati: dict                   # condition figures of the final Riccati solutions
     preflight: dict                 # figures of the pre-flight checks
     trace: list = field(default_factory=list)   # (gamma, feasible, reason) of each test
+    at_floor: bool = False          # the bisection stopped at its lower bound gamma_min (optimum below it)
 
 
-def _split(P, nmeas, ncon):
+@dataclass(frozen=True)
+class PlantParts:
+    """The blocks of a generalized plant: x' = A x + B1 w + B2 u, z = C1 x + D11 w + D12 u, y = C2 x + D21 w + D22 u."""
+
+    A: np.ndarray
+    B1: np.ndarray
+    B2: np.ndarray
+    C1: np.ndarray
+    C2: np.ndarray
+    D11: np.ndarray
+    D12: np.ndarray
+    D21: np.ndarray
+    D22: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return self.A.shape[0]
+
+
+def _split(P, nmeas, ncon) -> PlantParts:
+    """Return the ``PlantParts`` of ``P`` with the last ``ncon`` inputs and ``nmeas`` outputs the loop's."""
     A = np.atleast_2d(np.asarray(P.A, dtype=float))
     B = np.atleast_2d(np.asarray(P.B, dtype=float))
     C = np.atleast_2d(np.asarray(P.C, dtype=float))
     D = np.atleast_2d(np.asarray(P.D, dtype=float))
-    n = A.shape[0]
     nw, nz = B.shape[1] - ncon, C.shape[0] - nmeas
     if nw < 1 or nz < 1:
         raise ValueError(f"the generalized plant needs at least one exogenous input and one performance output; "
                          f"got {B.shape[1]} inputs with ncon={ncon} and {C.shape[0]} outputs with nmeas={nmeas}")
-    return (A, B[:, :nw], B[:, nw:], C[:nz], C[nz:], D[:nz, :nw], D[:nz, nw:], D[nz:, :nw], D[nz:, nw:], n)
+    return PlantParts(A=A, B1=B[:, :nw], B2=B[:, nw:], C1=C[:nz], C2=C[nz:], D11=D[:nz, :nw], D12=D[:nz, nw:],
+                      D21=D[nz:, :nw], D22=D[nz:, nw:])
 
 
 def _pbh_deficient(A, M, side, tol):
@@ -105,7 +128,8 @@ def preflight(P, nmeas: int = 1, ncon: int = 1, *, axis_tol: float = 1e-7) -> di
     reference), no invariant zero of u -> z or of w -> y on the imaginary axis (including DC),
     (A, B2) stabilizable and (C2, A) detectable.
     """
-    A, B1, B2, C1, C2, D11, D12, D21, D22, n = _split(P, nmeas, ncon)
+    pp = _split(P, nmeas, ncon)
+    A, D12, D21, n = pp.A, pp.D12, pp.D21, pp.n
     fig = {}
     s12 = np.linalg.svd(D12, compute_uv=False)
     s21 = np.linalg.svd(D21, compute_uv=False)
@@ -182,7 +206,9 @@ class _Normalized:
     """The plant after time scaling, balancing and loop shifting (D12 = [0; I], D21 = [0, I], D22 -> 0)."""
 
     def __init__(self, P, nmeas, ncon, w0, balance):
-        A, B1, B2, C1, C2, D11, D12, D21, D22, n = _split(P, nmeas, ncon)
+        pp = _split(P, nmeas, ncon)
+        A, B1, B2, C1, C2, D11, D12, D21, D22, n = (pp.A, pp.B1, pp.B2, pp.C1, pp.C2, pp.D11, pp.D12, pp.D21,
+                                                    pp.D22, pp.n)
         self.n = n
         A, B1, B2 = A / w0, B1 / w0, B2 / w0
         if balance and n:
@@ -311,7 +337,11 @@ def _stab_are(final, A, Bm, Q, R, S, gamma_name):
 
 
 def _test_gamma(N: _Normalized, g: float, final: bool = False):
-    """Return (X, Y, figs) if the central controller exists at gamma g, else (None, reason)."""
+    """Return ``((X, Y, R, Rt, figs), "")`` if the central controller exists at gamma ``g``, else ``(None, reason)``.
+
+    X, Y are the stabilizing Riccati solutions, R and Rt the matrices of their quadratic terms
+    (``_central`` needs them), figs their condition figures; ``reason`` names the failed condition.
+    """
     if g <= N.gamma_d11 * (1.0 + 1e-9):
         return None, f"gamma {g:.6g} <= |D11| bound {N.gamma_d11:.6g}"
     A, B1, B2, C1, C2 = N.A, N.B1, N.B2, N.C1, N.C2
@@ -385,9 +415,93 @@ def _undo(N: _Normalized, Ak, Bk, Ck, Dk):
     return Ak * N.w0, Bk * N.w0, Ck, Dk
 
 
+#: Default lower bound of the gamma bisection (units of z per w): a problem whose optimum is below it
+#: (python-control's test plant, optimum 0) gets the central controller at this level, verified <= gamma.
+GAMMA_MIN = 1e-4
+
+
+class _Bisection:
+    """The feasibility tests of one synthesis: each test recorded in ``trace``, X/Y rebalanced at the first success."""
+
+    def __init__(self, N: _Normalized, balance: bool):
+        self.N, self.balance, self.trace, self.rebalanced = N, balance, [], False
+
+    def feasible(self, g, final=False):
+        """Return the solution tuple of ``_test_gamma`` at ``g``, or None."""
+        try:
+            out, why = _test_gamma(self.N, g, final)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            out, why = None, f"linear algebra failed at this gamma: {exc}"
+        self.trace.append((float(g), out is not None, why))
+        return out
+
+    def rebalance(self, sol):
+        """Rescale the states on the first feasible solution (X and Y diagonals matched)."""
+        if self.balance and self.N.n:
+            _rebalance(self.N, sol[0], sol[1])
+
+    def walk_down(self, lo, hi):
+        """Halve ``hi`` (feasible) while the half is above ``lo`` and feasible; return the bracket (lo, hi)."""
+        while hi / 2.0 > lo and self.feasible(hi / 2.0) is not None:
+            hi /= 2.0
+        return (max(lo, hi / 2.0) if hi / 2.0 > lo else lo), hi
+
+
+def _bracket(b: _Bisection, lo, gamma_hint, gamma_max):
+    """Return ``(lo, hi)``: a bracket of the optimal gamma, lo infeasible (or the bound), hi feasible."""
+    g = max(2.0 * lo, 1e-3)
+    h_lo = None
+    if gamma_hint is not None:
+        # A bracket guessed from a neighbouring problem: used only as far as the tests confirm it.
+        h_lo, h_hi = (float(v) for v in gamma_hint)
+        if h_hi > lo:
+            g = h_hi
+    first = b.feasible(g)
+    if first is not None:
+        b.rebalance(first)
+        if h_lo is not None and lo < h_lo < g:
+            if b.feasible(h_lo) is None:
+                return h_lo, g
+            return b.walk_down(lo, h_lo)
+        return b.walk_down(lo, g)
+    # Walk up from an infeasible guess.
+    lo = g
+    while g < gamma_max:
+        g = min(gamma_max, g * 4.0)
+        sol = b.feasible(g)
+        if sol is not None:
+            b.rebalance(sol)
+            return lo, g
+        lo = g
+    raise DesignError(f"synthesis: no feasible gamma up to gamma_max = {gamma_max:g} "
+                      f"(last test: {b.trace[-1][2]}); relax the weights (smaller W_p or W_bp, larger W_u)")
+
+
+def _check_args(P, gamma_tol, backoff, gamma_min):
+    if not isinstance(P, ct.StateSpace):
+        P = ct.ss(P)
+    if P.dt:
+        raise ValueError("hinfsyn works on continuous plants (dt = 0); discretize the controller afterwards")
+    if not (0 < gamma_tol <= 0.1):
+        raise ValueError(f"gamma_tol must be in (0, 0.1]; got {gamma_tol!r}")
+    if not (1.0 <= backoff <= 2.0):
+        raise ValueError(f"backoff must be in [1, 2]; got {backoff!r}")
+    if not (np.isfinite(gamma_min) and gamma_min > 0):
+        raise ValueError(f"gamma_min must be a finite number > 0; got {gamma_min!r}")
+    return P
+
+
+def _time_scale(A, time_scale_rad_s):
+    if time_scale_rad_s is None:
+        return max(1.0, float(np.max(np.abs(np.linalg.eigvals(A))))) if A.size else 1.0
+    if not (np.isfinite(time_scale_rad_s) and time_scale_rad_s > 0):
+        raise ValueError(f"time_scale_rad_s must be > 0; got {time_scale_rad_s!r}")
+    return float(time_scale_rad_s)
+
+
 def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_max: float = 1e6,
             backoff: float = 1.005, time_scale_rad_s: float | None = None, balance: bool = True,
-            check: bool = True, gamma_hint: tuple | None = None) -> SynthesisResult:
+            check: bool = True, gamma_hint: tuple | None = None, gamma_min: float = GAMMA_MIN) -> SynthesisResult:
     """Return the ``SynthesisResult`` of H-infinity synthesis on the continuous plant ``P``.
 
     Parameters
@@ -399,119 +513,98 @@ def hinfsyn(P, nmeas: int = 1, ncon: int = 1, *, gamma_tol: float = 1e-3, gamma_
     gamma_tol : float
         Relative width of the final bisection bracket, in (0, 0.1].
     gamma_max : float
-        Largest gamma tried; no feasible gamma up to it raises ``DesignError``.
+        Largest gamma tried (units of z per w); no feasible gamma up to it raises ``DesignError``.
     backoff : float
         The central controller is computed at ``backoff`` x the smallest feasible gamma, in [1, 2].
     time_scale_rad_s : float, optional
-        w0 of the time scaling s = w0 p; default: the fastest pole of ``P``.
+        w0 of the time scaling s = w0 p [rad/s]; default: the fastest pole of ``P``.
+    balance : bool
+        Balance the states (before and after the first feasible gamma).
     check : bool
         Run ``preflight`` first (recommended; disabling it is for benchmarks only).
     gamma_hint : (float, float), optional
         A guessed bracket (e.g. from a neighbouring W_u); each end is tested before it is used.
+    gamma_min : float
+        Lower bound of the bisection (units of z per w, > 0). Where the optimum is below it (it may
+        be 0: the performance output made independent of the disturbance) the controller is the
+        central one at ``backoff`` x ``gamma_min``, ``at_floor`` is set, and its achieved norm is
+        verified to be <= gamma rather than equal to it.
+
+    Returns
+    -------
+    SynthesisResult
+        The controller (continuous, physical units), gamma and the figures behind them.
+
+    Raises
+    ------
+    DesignError
+        A pre-flight check fails, no gamma up to ``gamma_max`` is feasible, or the central
+        controller cannot be formed at the final gamma.
+    ValueError
+        A discrete plant or bad arguments.
     """
-    import control as ct
-
-    if not isinstance(P, ct.StateSpace):
-        P = ct.ss(P)
-    if P.dt:
-        raise ValueError("hinfsyn works on continuous plants (dt = 0); discretize the controller afterwards")
-    if not (0 < gamma_tol <= 0.1):
-        raise ValueError(f"gamma_tol must be in (0, 0.1]; got {gamma_tol!r}")
-    if not (1.0 <= backoff <= 2.0):
-        raise ValueError(f"backoff must be in [1, 2]; got {backoff!r}")
+    P = _check_args(P, gamma_tol, backoff, gamma_min)
     pf = preflight(P, nmeas, ncon) if check else {}
-    A = np.asarray(P.A, dtype=float)
-    if time_scale_rad_s is None:
-        w0 = max(1.0, float(np.max(np.abs(np.linalg.eigvals(A))))) if A.size else 1.0
-    else:
-        if not (np.isfinite(time_scale_rad_s) and time_scale_rad_s > 0):
-            raise ValueError(f"time_scale_rad_s must be > 0; got {time_scale_rad_s!r}")
-        w0 = float(time_scale_rad_s)
+    w0 = _time_scale(np.asarray(P.A, dtype=float), time_scale_rad_s)
     N = _Normalized(P, nmeas, ncon, w0, balance)
-    trace = []
-
-    def feasible(g, final=False):
-        try:
-            out, why = _test_gamma(N, g, final)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            out, why = None, f"linear algebra failed at this gamma: {exc}"
-        trace.append((float(g), out is not None, why))
-        return out
-
-    lo = N.gamma_d11 * (1.0 + 1e-6)
-    g = max(2.0 * lo, 1e-3)
-    if gamma_hint is not None:
-        # A bracket guessed from a neighbouring problem: used only as far as the tests confirm it.
-        h_lo, h_hi = (float(v) for v in gamma_hint)
-        if h_hi > lo:
-            g = h_hi
-    # Walk down from an initial guess to bracket the optimum quickly, then up if needed.
-    first = feasible(g)
-    if first is not None and gamma_hint is not None and lo < h_lo < g:
-        if balance and N.n:
-            _rebalance(N, first[0], first[1])
-        hi = g
-        if feasible(h_lo) is None:
-            lo = h_lo
-        else:
-            hi = h_lo
-            while hi / 2.0 > lo and feasible(hi / 2.0) is not None:
-                hi /= 2.0
-            lo = max(lo, hi / 2.0) if hi / 2.0 > lo else lo
-    elif first is not None:
-        if balance and N.n:
-            _rebalance(N, first[0], first[1])
-        hi = g
-        while hi / 2.0 > lo and feasible(hi / 2.0) is not None:
-            hi /= 2.0
-        lo = max(lo, hi / 2.0) if hi / 2.0 > lo else lo
-    else:
-        lo, hi = g, None
-        while g < gamma_max:
-            g = min(gamma_max, g * 4.0)
-            sol = feasible(g)
-            if sol is not None:
-                if balance and N.n:
-                    _rebalance(N, sol[0], sol[1])
-                hi = g
-                break
-            lo = g
-        if hi is None:
-            raise DesignError(f"synthesis: no feasible gamma up to gamma_max = {gamma_max:g} "
-                              f"(last test: {trace[-1][2]}); relax the weights (smaller W_p or W_bp, larger W_u)")
+    b = _Bisection(N, balance)
+    lo_bound = max(N.gamma_d11 * (1.0 + 1e-6), gamma_min)
+    lo, hi = _bracket(b, lo_bound, gamma_hint, gamma_max)
     while hi / lo - 1.0 > gamma_tol:
         mid = np.sqrt(hi * lo)
-        if feasible(mid) is not None:
+        if b.feasible(mid) is not None:
             hi = mid
         else:
             lo = mid
+    return _final(b, hi, backoff, w0, pf, at_floor=(lo == gamma_min and not any(
+        not ok and g >= gamma_min for g, ok, _ in b.trace)))
+
+
+def _final(b: _Bisection, hi, backoff, w0, pf, at_floor) -> SynthesisResult:
+    """Return the ``SynthesisResult`` with the central controller at ``backoff`` x ``hi``."""
     g_f = hi * backoff
-    sol = feasible(g_f, final=True)
+    sol = b.feasible(g_f, final=True)
     if sol is None:
         raise DesignError(f"synthesis: gamma = {g_f:.6g} ({backoff:g} x the optimum {hi:.6g}) failed its own test: "
-                          f"{trace[-1][2]}")
+                          f"{b.trace[-1][2]}")
     X, Y, R, Rt, figs = sol
     try:
-        Ak, Bk, Ck, Dk = _undo(N, *_central(N, g_f, X, Y, R, Rt))
+        Ak, Bk, Ck, Dk = _undo(b.N, *_central(b.N, g_f, X, Y, R, Rt))
     except np.linalg.LinAlgError as exc:
         raise DesignError(f"synthesis: the central controller at gamma = {g_f:.6g} could not be formed ({exc}); "
                           f"raise backoff or check the plant for cancelling poles and zeros") from None
-    K = ct.ss(Ak, Bk, Ck, Dk)
-    infeasible = [t[0] for t in trace if not t[1] and t[0] < hi]
-    return SynthesisResult(controller=K, gamma=float(g_f), gamma_opt=float(hi),
+    infeasible = [t[0] for t in b.trace if not t[1] and t[0] < hi]
+    return SynthesisResult(controller=ct.ss(Ak, Bk, Ck, Dk), gamma=float(g_f), gamma_opt=float(hi),
                            gamma_infeasible=float(max(infeasible)) if infeasible else 0.0,
-                           iterations=len(trace), time_scale_rad_s=w0, riccati=figs, preflight=pf, trace=trace)
+                           iterations=len(b.trace), time_scale_rad_s=w0, riccati=figs, preflight=pf,
+                           trace=b.trace, at_floor=bool(at_floor))
 
 
 def lft_lower(P, K, nmeas: int = 1, ncon: int = 1):
     """Return the closed loop w -> z of P with u = K y (lower LFT), as a ``StateSpace``.
 
-    ``P`` and ``K`` must share the time base (both continuous, or both discrete with equal dt).
-    Raises ``DesignError`` when the loop is ill posed (I - D22 Dk singular).
-    """
-    import control as ct
+    Parameters
+    ----------
+    P : control.StateSpace
+        Generalized plant, inputs (w, u), outputs (z, y), u and y last.
+    K : control.StateSpace
+        Controller u = K y on the time base of ``P`` (both continuous, or both discrete with equal dt).
+    nmeas, ncon : int
+        Number of measurements y and control inputs u.
 
-    A, B1, B2, C1, C2, D11, D12, D21, D22, n = _split(P, nmeas, ncon)
+    Returns
+    -------
+    control.StateSpace
+        The closed loop w -> z (states of P, then of K).
+
+    Raises
+    ------
+    DesignError
+        The loop is ill posed (I - D22 Dk singular).
+    """
+    pp = _split(P, nmeas, ncon)
+    A, B2, C2, D22 = pp.A, pp.B2, pp.C2, pp.D22
+    B1, C1, D11, D12, D21 = pp.B1, pp.C1, pp.D11, pp.D12, pp.D21
     Ak, Bk, Ck, Dk = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (K.A, K.B, K.C, K.D))
     nk = Ak.shape[0] if Ak.size else 0
     if nk == 0:

@@ -17,9 +17,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
 
-from nanoscan.design.hinfnorm import hinf_norm
+# The frequency evaluation moved to nanoscan.design.frequency; its names stay importable from here.
+from nanoscan.design.frequency import (DigitalPlant, FrfEvaluator, _hessenberg_solve, digital_plant, frf,  # noqa: F401
+                                       grid_hz, loop_frf, resolve_fs)
+from nanoscan.design.hinfnorm import hinf_norm, refine_peaks
+from nanoscan.design.synth import lft_lower
 from nanoscan.errors import DesignError
 
 
@@ -71,108 +76,6 @@ class Verification:
                 "loops": {k: v.to_dict() for k, v in self.loops.items()}}
 
 
-class FrfEvaluator:
-    """Frequency response of one LTI model, prepared once (eigendecomposition) for many evaluations.
-
-    Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8);
-    otherwise (defective or nearly defective A) batched dense LU solves of (sI - A) X = B for up to
-    24 states -- no similarity transform, so the LFT's low-frequency cancellations stay accurate --
-    and, above, a Hessenberg solve (O(n^2) per frequency) after balancing.
-    """
-
-    def __init__(self, sys, *, allow_hessenberg: bool = True):
-        import control as ct
-
-        if not isinstance(sys, ct.StateSpace):
-            sys = ct.ss(sys)
-        self.A, self.B, self.C, self.D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
-        self.dt = float(sys.dt) if sys.dt else 0.0
-        self.n = self.A.shape[0] if self.A.size else 0
-        self.modal = None
-        self.hess = None
-        if self.n:
-            lam, V = np.linalg.eig(self.A)
-            if np.linalg.cond(V) < 1e8:
-                self.modal = (lam, self.C @ V, np.linalg.solve(V, self.B.astype(complex)))
-            elif self.n > 24 and allow_hessenberg:
-                import scipy.linalg as sla
-
-                # Balance first (diagonal similarity in powers of 2): an orthogonal Hessenberg
-                # reduction of a badly scaled A (entries 1e-2 .. 1e13) loses the small entries.
-                Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
-                H, Q = sla.hessenberg(Ab, calc_q=True)
-                self.hess = (H, Q.T @ (self.B / sc[:, None]), (self.C * sc[None, :]) @ Q)
-
-    def __call__(self, f_hz):
-        """Return the response at ``f_hz`` [Hz]: shape (n, ny, nu)."""
-        w = 2 * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float))
-        s = np.exp(1j * w * self.dt) if self.dt else 1j * w
-        D = self.D
-        if self.n == 0:
-            return np.broadcast_to(D.astype(complex), (w.size,) + D.shape).copy()
-        if self.modal is not None:
-            lam, CV, VB = self.modal
-            R = 1.0 / (s[:, None] - lam[None, :])
-            out = np.empty((w.size,) + D.shape, dtype=complex)
-            for i in range(D.shape[0]):
-                for j in range(D.shape[1]):
-                    out[:, i, j] = R @ (CV[i] * VB[:, j]) + D[i, j]
-            if np.all(np.isfinite(out)):
-                return out
-        if self.hess is not None:
-            H, QB, CQ = self.hess
-            out = np.empty((w.size,) + D.shape, dtype=complex)
-            for i0 in range(0, w.size, 512):   # chunks keep the work arrays small
-                sl = slice(i0, i0 + 512)
-                X = _hessenberg_solve(H, QB, s[sl])
-                out[sl] = CQ[None] @ X + D[None]
-            return out
-        A, B, C, n = self.A, self.B, self.C, self.n
-        out = np.empty((w.size,) + D.shape, dtype=complex)
-        for i0 in range(0, w.size, 256):       # chunks keep the batched solve's memory small
-            sl = slice(i0, i0 + 256)
-            M = s[sl, None, None] * np.eye(n)[None] - A[None]
-            X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (M.shape[0],) + B.shape))
-            out[sl] = C[None] @ X + D[None]
-        return out
-
-
-def _hessenberg_solve(H, b, s):
-    """Return X[f] = (s_f I - H)^-1 b for an upper Hessenberg H, vectorized over the points s (O(n^2) each).
-
-    Gaussian elimination of the single subdiagonal with partial pivoting between rows k and k+1
-    (chosen per frequency), then back substitution.
-    """
-    n = H.shape[0]
-    F = s.size
-    M = np.broadcast_to(-H.astype(complex), (F, n, n)).copy()
-    idx = np.arange(n)
-    M[:, idx, idx] += s[:, None]
-    R = np.broadcast_to(b.astype(complex), (F,) + b.shape).copy()
-    for k in range(n - 1):
-        swap = np.abs(M[:, k + 1, k]) > np.abs(M[:, k, k])
-        if np.any(swap):
-            rk, rk1 = M[swap, k, k:].copy(), M[swap, k + 1, k:].copy()
-            M[swap, k, k:], M[swap, k + 1, k:] = rk1, rk
-            bk, bk1 = R[swap, k].copy(), R[swap, k + 1].copy()
-            R[swap, k], R[swap, k + 1] = bk1, bk
-        piv = M[:, k, k]
-        piv = np.where(piv == 0, 1e-300, piv)
-        lk = M[:, k + 1, k] / piv
-        M[:, k + 1, k:] -= lk[:, None] * M[:, k, k:]
-        R[:, k + 1] -= lk[:, None] * R[:, k]
-    X = np.empty_like(R)
-    for k in range(n - 1, -1, -1):
-        acc = R[:, k] - np.einsum("fj,fjm->fm", M[:, k, k + 1:], X[:, k + 1:]) if k < n - 1 else R[:, k]
-        X[:, k] = acc / M[:, k, k][:, None]
-    return X
-
-
-def frf(sys, f_hz):
-    """Return the complex frequency response of ``sys`` at ``f_hz`` [Hz]: shape (n, ny, nu)."""
-    return FrfEvaluator(sys)(f_hz)
-
-
 def _first_crossing(f, mag_db, level, rising):
     """Return the first frequency where ``mag_db`` crosses ``level`` upward (or downward), log-interpolated."""
     above = mag_db >= level
@@ -181,12 +84,6 @@ def _first_crossing(f, mag_db, level, rising):
             t = (level - mag_db[i - 1]) / (mag_db[i] - mag_db[i - 1])
             return float(np.exp(np.log(max(f[i - 1], 1e-12)) + t * (np.log(f[i]) - np.log(max(f[i - 1], 1e-12)))))
     return float("nan")
-
-
-def grid_hz(fs=None, f_hi=None, n=3000):
-    """Return the analysis grid: log-spaced from 0.1 Hz to 0.999 Nyquist (or ``f_hi``)."""
-    top = 0.999 * fs / 2 if fs else (f_hi or 1e5)
-    return np.logspace(-1, np.log10(top), n)
 
 
 def margins(L, f):
@@ -220,27 +117,6 @@ def margins(L, f):
     return gm, gm_f, pm, wc, float(dm)
 
 
-def digital_plant(G, fs, delay_samples):
-    """Return the discrete plant seen by a digital controller: ZOH of ``G`` times z^-delay_samples."""
-    import control as ct
-
-    Gd = ct.c2d(ct.ss(G), 1.0 / fs, method="zoh")
-    if delay_samples:
-        n = G.ninputs
-        Dz = ct.ss(np.zeros((delay_samples * n, delay_samples * n)), np.zeros((delay_samples * n, n)),
-                   np.zeros((n, delay_samples * n)), np.zeros((n, n)), 1.0 / fs)
-        A = np.zeros((delay_samples * n, delay_samples * n))
-        for j in range(1, delay_samples):
-            A[j * n:(j + 1) * n, (j - 1) * n:j * n] = np.eye(n)
-        B = np.zeros((delay_samples * n, n))
-        B[:n] = np.eye(n)
-        C = np.zeros((n, delay_samples * n))
-        C[:, (delay_samples - 1) * n:] = np.eye(n)
-        Dz = ct.ss(A, B, C, np.zeros((n, n)), 1.0 / fs)
-        Gd = ct.series(Dz, Gd)
-    return Gd
-
-
 def _poles_margin(sys):
     p = sys.poles()
     if p.size == 0:
@@ -252,85 +128,81 @@ def _poles_margin(sys):
     return m > 0, m
 
 
-def loop_frf(G, K, f_hz, *, fs=None, delay_samples: int = 0):
-    """Return (Gf, Kf): FRFs of the plant as the controller sees it and of the controller at ``f_hz``.
+def _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz):
+    """Return (f, Gf, Kf): the grid [Hz] and the SISO FRFs of the loop, ``first_resonance_hz`` appended last."""
+    f1 = first_resonance_hz if first_resonance_hz and np.isfinite(first_resonance_hz) else None
+    if isinstance(G, DigitalPlant) and f_hz is None:
+        f, Gfv = G.f, G.Gf[:, 0, 0]
+        Kfv = frf(K, f)[:, 0, 0]
+        if f1 is not None:
+            f = np.append(f, f1)
+            Gfv = np.append(Gfv, G.eval([f1])[0, 0, 0])
+            Kfv = np.append(Kfv, frf(K, [f1])[0, 0, 0])
+        return f, Gfv, Kfv
+    f = f_hz if f_hz is not None else grid_hz(fs, f_hi=None if fs else 1e5)
+    if f1 is not None:
+        f = np.append(f, f1)
+    Gf, Kf = loop_frf(G.G if isinstance(G, DigitalPlant) else G, K, f, fs_hz=fs, delay_samples=delay_samples)
+    return f, Gf[:, 0, 0], Kf[:, 0, 0]
 
-    Digital loop (``fs`` given): Gf is the ZOH equivalent of ``G`` times e^{-j w T d} (the computation
-    delay), Kf the discrete controller on the unit circle. Closed-loop FRFs are formed from these
-    (S = (I + Gf Kf)^-1, ...), never from a closed-loop realization whose pole-zero cancellations
-    make modal evaluation ill conditioned.
+
+def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", first_resonance_hz=None,
+              f_hz=None, fs=None) -> LoopFigures:
+    """Return the ``LoopFigures`` of the SISO loop G, K (digital when ``fs_hz`` is given and K discrete).
+
+    Parameters
+    ----------
+    G : LTI or DigitalPlant
+        Continuous SISO plant u [V] -> v [V], or a ``DigitalPlant`` prepared with the same
+        ``fs_hz`` and ``delay_samples`` (faster when many controllers are checked on one plant).
+    K : LTI
+        Controller u = K e; discrete at 1/fs_hz for a digital loop.
+    fs_hz : float, optional
+        Sample rate of the digital loop [Hz] (``fs`` is its old name); None: a continuous loop.
+    delay_samples : int
+        Computation delay [samples] of the digital loop.
+    name : str
+        Name of the loop in the figures and messages.
+    first_resonance_hz : float, optional
+        Where |S| is also reported (``s_at_first_resonance_db``) [Hz].
+    f_hz : array_like, optional
+        Analysis grid [Hz]; default ``grid_hz(fs_hz)``.
+
+    Returns
+    -------
+    LoopFigures
+        Stability, margins, peaks and bandwidths of the loop.
+
+    Raises
+    ------
+    ValueError
+        A continuous controller for a digital loop, or a ``DigitalPlant`` prepared for another
+        sample rate or delay.
     """
-    import control as ct
-
-    f = np.asarray(f_hz, dtype=float)
-    if fs:
-        Gd = ct.c2d(ct.ss(G), 1.0 / fs, method="zoh")
-        Gf = frf(Gd, f) * np.exp(-2j * np.pi * f * delay_samples / fs)[:, None, None]
-    else:
-        Gf = frf(G, f)
-    return Gf, frf(K, f)
-
-
-class DigitalPlant:
-    """A plant prepared once for many loop evaluations: ZOH + delay realization and its FRF on a grid."""
-
-    def __init__(self, G, fs, delay_samples, f_hz=None):
-        import control as ct
-
-        self.G = ct.ss(G)
-        self.fs, self.delay_samples = fs, int(delay_samples)
-        self.f = np.asarray(f_hz if f_hz is not None else grid_hz(fs), dtype=float)
-        self.Gd = digital_plant(self.G, fs, delay_samples)
-        self._Gz = FrfEvaluator(ct.c2d(self.G, 1.0 / fs, method="zoh"))
-        self.Gf = self.eval(self.f)
-
-    def eval(self, f_hz):
-        """Return the plant's digital FRF (ZOH, times the computation delay) at ``f_hz``."""
-        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
-        return self._Gz(f) * np.exp(-2j * np.pi * f * self.delay_samples / self.fs)[:, None, None]
-
-
-def siso_loop(G, K, *, fs=None, delay_samples: int = 0, name: str = "loop", first_resonance_hz=None,
-              f_hz=None) -> LoopFigures:
-    """Return the ``LoopFigures`` of the SISO loop G, K (digital when ``fs`` is given and K discrete).
-
-    ``G`` may be a ``DigitalPlant`` prepared with the same ``fs`` and ``delay_samples`` (faster when
-    many controllers are checked on one plant).
-    """
-    import control as ct
-
+    fs = resolve_fs(fs_hz, fs)
     K = ct.ss(K)
     if fs and not K.dt:
-        raise ValueError("a digital loop needs a discrete controller (dt = 1/fs)")
+        raise ValueError("a digital loop needs a discrete controller (dt = 1/fs_hz)")
     if isinstance(G, DigitalPlant):
         if not fs or G.fs != fs or G.delay_samples != delay_samples:
-            raise ValueError("the DigitalPlant was prepared for another fs or delay")
-        Gl, f0, Gf0 = G.Gd, G.f, G.Gf
+            raise ValueError("the DigitalPlant was prepared for another fs_hz or delay")
+        Gl = G.Gd
     else:
         G = ct.ss(G)
         Gl = digital_plant(G, fs, delay_samples) if fs else G
-        f0, Gf0 = None, None
-    cl = ct.feedback(ct.series(K, Gl), 1, sign=-1)
-    stable, pm_pole = _poles_margin(cl)
-    if f0 is not None and f_hz is None:
-        f, Gfv = f0, Gf0[:, 0, 0]
-        Kfv = frf(K, f)[:, 0, 0]
-        if first_resonance_hz and np.isfinite(first_resonance_hz):
-            f = np.append(f, first_resonance_hz)
-            Gfv = np.append(Gfv, G.eval([first_resonance_hz])[0, 0, 0])
-            Kfv = np.append(Kfv, frf(K, [first_resonance_hz])[0, 0, 0])
-    else:
-        f = f_hz if f_hz is not None else grid_hz(fs, f_hi=None if fs else 1e5)
-        if first_resonance_hz and np.isfinite(first_resonance_hz):
-            f = np.append(f, first_resonance_hz)
-        Gf, Kf = loop_frf(G.G if isinstance(G, DigitalPlant) else G, K, f, fs=fs, delay_samples=delay_samples)
-        Gfv, Kfv = Gf[:, 0, 0], Kf[:, 0, 0]
+    stable, pm_pole = _poles_margin(ct.feedback(ct.series(K, Gl), 1, sign=-1))
+    f, Gfv, Kfv = _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz)
+    return _figures(name, stable, pm_pole, f, Gfv, Kfv, bool(first_resonance_hz and np.isfinite(first_resonance_hz)))
+
+
+def _figures(name, stable, pm_pole, f, Gfv, Kfv, last_is_f1) -> LoopFigures:
+    """Return the ``LoopFigures`` from the loop's FRFs (the last point the first resonance when ``last_is_f1``)."""
     Lf = Gfv * Kfv
     S = 1.0 / (1.0 + Lf)
     T = Lf * S
     KS = Kfv * S
     s_res = float("nan")
-    if first_resonance_hz and np.isfinite(first_resonance_hz):
+    if last_is_f1:
         s_res = float(20 * np.log10(np.abs(S[-1])))
         f, Lf, S, T, KS = f[:-1], Lf[:-1], S[:-1], T[:-1], KS[:-1]
     gm, gmf, pm, wc, dm = margins(Lf, f)
@@ -362,8 +234,6 @@ def lft_sweep_norm(P, K, nmeas: int = 1, ncon: int = 1, *, n_grid: int = 3000, r
     A), which spoil a direct evaluation near the cancelled poles. Log grid over three decades
     beyond the poles of P and K, refined by bounded maximization around the highest peaks.
     """
-    from scipy.optimize import minimize_scalar
-
     nz = P.noutputs - nmeas
     nw = P.ninputs - ncon
     dt = P.dt or 0
@@ -392,30 +262,64 @@ def lft_sweep_norm(P, K, nmeas: int = 1, ncon: int = 1, *, n_grid: int = 3000, r
         allm = np.concatenate([np.abs(np.linalg.eigvals(np.asarray(M.A))) for M in (P, K) if M.nstates])
         dc = 0.0 if not allm.size or allm.min() > 1e-9 * allm.max() else lo * 1e-4
         f = np.unique(np.concatenate([[dc], np.logspace(np.log10(lo), np.log10(hi), n_grid), extra[extra > lo]]))
-    v = sig(f)
-    k = int(np.argmax(v))
-    g, fp = float(v[k]), float(f[k])
-    idx = [i for i in range(1, f.size - 1) if v[i] >= v[i - 1] and v[i] >= v[i + 1]]
-    for i in sorted(idx, key=lambda i: -v[i])[:refine]:
-        res = minimize_scalar(lambda x: -float(sig([x])[0]), bounds=(f[i - 1], f[i + 1]), method="bounded",
-                              options={"xatol": max(1e-12, 1e-10 * f[i + 1])})
-        if -res.fun > g:
-            g, fp = float(-res.fun), float(res.x)
-    return g, fp
+    return refine_peaks(sig, f, refine=refine)
+
+
+def _check_norm(achieved, gamma, gamma_lower, rtol, at_floor):
+    """Raise ``DesignError`` unless the achieved norm matches the claimed ``gamma`` (see ``verify``)."""
+    if achieved > gamma * (1.0 + rtol):
+        raise DesignError(f"check 'achieved norm <= gamma' failed: closed-loop H-inf norm {achieved:.6g} is "
+                          f"{100 * (achieved / gamma - 1):.3g} % above the claimed gamma {gamma:.6g} (tolerance "
+                          f"{100 * rtol:g} %): the synthesis result cannot be trusted (badly scaled plant?)")
+    if achieved < gamma * (1.0 - rtol) and not at_floor:
+        raise DesignError(f"check 'achieved norm = gamma' failed: closed-loop H-inf norm {achieved:.6g} is "
+                          f"{100 * (1 - achieved / gamma):.3g} % below the claimed gamma {gamma:.6g} (tolerance "
+                          f"{100 * rtol:g} %): gamma is not the level this controller was synthesized at")
+    if gamma_lower and achieved < gamma_lower * (1.0 - rtol):
+        raise DesignError(f"check 'achieved norm >= infeasible level' failed: {achieved:.6g} is below gamma "
+                          f"{gamma_lower:.6g}, proven infeasible; the bisection is inconsistent")
 
 
 def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: float = 0.0, rtol: float = 0.01,
-           loops=None) -> Verification:
+           loops=None, at_floor: bool = False) -> Verification:
     """Return the ``Verification`` of controller ``K`` on generalized plant ``P`` claiming ``gamma``.
 
-    Raises ``DesignError`` when the closed loop F_l(P, K) is unstable, when its H-infinity norm
-    (two independent computations, which must agree to 0.1 %) differs from ``gamma`` by more than
-    ``rtol`` (relative), is below the proven-infeasible level ``gamma_lower``, or when a loop in
-    ``loops`` is unstable. ``loops`` is a list of dicts with keys ``G``, ``K``, ``fs``,
-    ``delay_samples``, ``name`` (and optional ``first_resonance_hz``) passed to ``siso_loop``.
-    """
-    from nanoscan.design.synth import lft_lower
+    Parameters
+    ----------
+    P : control.StateSpace
+        Generalized plant, inputs (w, u), outputs (z, y), u and y last.
+    K : control.StateSpace
+        Controller u = K y, on the same time base as ``P``.
+    gamma : float
+        The level claimed for K (> 0).
+    nmeas, ncon : int
+        Number of measurements y and of control inputs u.
+    gamma_lower : float
+        Largest gamma proven infeasible (0: none); the achieved norm may not be below it.
+    rtol : float
+        Relative tolerance of the achieved norm against ``gamma`` (0.01: 1 %).
+    loops : list of dict, optional
+        Digital or continuous loops that must be stable: dicts with keys ``G``, ``K``, ``fs`` (or
+        ``fs_hz``) [Hz], ``delay_samples``, ``name`` and optional ``first_resonance_hz``, passed to
+        ``siso_loop``.
+    at_floor : bool
+        The synthesis stopped at its lower gamma bound (``SynthesisResult.at_floor``): the optimum
+        is not bracketed from below, so the achieved norm need only be <= gamma (it may be far below).
 
+    Returns
+    -------
+    Verification
+        The independently computed norms and the loop figures.
+
+    Raises
+    ------
+    DesignError
+        The closed loop F_l(P, K) is unstable; its H-infinity norm (two independent computations,
+        which must agree to 0.1 %) is above ``gamma`` by more than ``rtol``, below it by more than
+        ``rtol`` (unless ``at_floor``), or below ``gamma_lower``; or a loop in ``loops`` is unstable.
+    ValueError
+        ``gamma`` not a finite number > 0.
+    """
     if not (np.isfinite(gamma) and gamma > 0):
         raise ValueError(f"gamma must be a finite number > 0; got {gamma!r}")
     cl = lft_lower(P, K, nmeas, ncon)
@@ -427,27 +331,24 @@ def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: fl
                           f"(claimed gamma {gamma:.4g})")
     n_bs, w_bs = hinf_norm(cl)
     n_sw, _ = lft_sweep_norm(P, K, nmeas, ncon)
-    if abs(n_bs - n_sw) > 1e-3 * max(n_bs, n_sw):
+    # At the floor both norms may be at rounding level (1e-16 against 1e-9): compare them absolutely there.
+    tol = 1e-3 * max(n_bs, n_sw, 1e-3 * gamma if at_floor else 0.0)
+    if abs(n_bs - n_sw) > tol:
         raise DesignError(f"check 'norm cross-check' failed: level-set norm {n_bs:.6g} and sweep norm {n_sw:.6g} "
                           f"differ by {100 * abs(n_bs - n_sw) / max(n_bs, n_sw):.3g} % (> 0.1 %)")
-    achieved = max(n_bs, n_sw)
-    if achieved > gamma * (1.0 + rtol):
-        raise DesignError(f"check 'achieved norm <= gamma' failed: closed-loop H-inf norm {achieved:.6g} is "
-                          f"{100 * (achieved / gamma - 1):.3g} % above the claimed gamma {gamma:.6g} (tolerance "
-                          f"{100 * rtol:g} %): the synthesis result cannot be trusted (badly scaled plant?)")
-    if achieved < gamma * (1.0 - rtol):
-        raise DesignError(f"check 'achieved norm = gamma' failed: closed-loop H-inf norm {achieved:.6g} is "
-                          f"{100 * (1 - achieved / gamma):.3g} % below the claimed gamma {gamma:.6g} (tolerance "
-                          f"{100 * rtol:g} %): gamma is not the level this controller was synthesized at")
-    if gamma_lower and achieved < gamma_lower * (1.0 - rtol):
-        raise DesignError(f"check 'achieved norm >= infeasible level' failed: {achieved:.6g} is below gamma "
-                          f"{gamma_lower:.6g}, proven infeasible; the bisection is inconsistent")
-    figs = {}
-    for spec in loops or []:
-        fig = siso_loop(spec["G"], spec["K"], fs=spec.get("fs"), delay_samples=spec.get("delay_samples", 0),
-                        name=spec["name"], first_resonance_hz=spec.get("first_resonance_hz"))
-        require_stable(fig, discrete=bool(spec.get("fs")))
-        figs[fig.name] = fig
+    _check_norm(max(n_bs, n_sw), gamma, gamma_lower, rtol, at_floor)
     return Verification(gamma=float(gamma), achieved_norm=float(n_bs), achieved_norm_sweep=float(n_sw),
                         peak_hz=float(w_bs / (2 * np.pi)) if np.isfinite(w_bs) else float(w_bs),
-                        closed_loop_pole_margin=float(pmargin), loops=figs)
+                        closed_loop_pole_margin=float(pmargin), loops=_stable_loops(loops))
+
+
+def _stable_loops(loops):
+    """Return {name: LoopFigures} of the loop specs of ``verify``; an unstable one raises ``DesignError``."""
+    figs = {}
+    for spec in loops or []:
+        fs = spec.get("fs_hz", spec.get("fs"))
+        fig = siso_loop(spec["G"], spec["K"], fs_hz=fs, delay_samples=spec.get("delay_samples", 0), name=spec["name"],
+                        first_resonance_hz=spec.get("first_resonance_hz"))
+        require_stable(fig, discrete=bool(fs))
+        figs[fig.name] = fig
+    return figs

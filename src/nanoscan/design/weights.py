@@ -10,15 +10,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
+from scipy.signal import find_peaks
+
+from nanoscan import paper
 
 #: W_u used when none is given and no rule is run (the value checked in issue #5).
 DEFAULT_WU = 1e-3
 
 
 def _as_ss(w, name):
-    import control as ct
-
     if isinstance(w, (int, float)):
         w = ct.ss([], [], [], [[float(w)]])
     if not isinstance(w, (ct.StateSpace, ct.TransferFunction)):
@@ -63,8 +65,6 @@ class Weights:
 
     def to_dict(self) -> dict:
         """Return a JSON-able description (zeros/poles/gain of each weight, W_u)."""
-        import control as ct
-
         def zpk(w):
             # Zeros, poles and high-frequency-free gain (numerically clean, unlike ss -> tf
             # polynomial coefficients spanning 18 decades).
@@ -86,8 +86,6 @@ class Weights:
 
 def paper_weights(axis: str = "x", w_u: float = DEFAULT_WU) -> Weights:
     """Return the paper's weights for ``axis``: W_bpx (Eq. 4) or W_bpy (Eq. 5), W_p (Eq. 6), and ``w_u``."""
-    from nanoscan import paper
-
     if axis not in ("x", "y"):
         raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
     w_bp = paper.w_bpx() if axis == "x" else paper.w_bpy()
@@ -109,9 +107,6 @@ def auto_bandpass(freq_hz, coupling, *, n_peaks: int = 3, zeta: float | None = N
 
     ``coupling`` is the complex off-diagonal FRF at ``freq_hz`` (any normalization).
     """
-    import control as ct
-    from scipy.signal import find_peaks
-
     f = np.asarray(freq_hz, dtype=float)
     mag = np.abs(np.asarray(coupling))
     if f.ndim != 1 or mag.shape != f.shape or f.size < 8:

@@ -1,0 +1,279 @@
+"""Frequency evaluation of LTI models for the design checks: FRFs, the analysis grid, the digital plant.
+
+* ``FrfEvaluator`` / ``frf``: the frequency response of a (continuous or discrete) model,
+  prepared once (eigendecomposition, or a Hessenberg form) for many evaluations.
+* ``grid_hz``: the log grid every loop figure is computed on.
+* ``digital_plant`` / ``DigitalPlant`` / ``loop_frf``: the plant as a digital controller sees it
+  (ZOH equivalent times the computation delay z^-d), as a realization and as an FRF.
+
+Verification (``nanoscan.design.verification``) builds on these; the old names stay importable
+from there.
+"""
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+import scipy.linalg as sla
+
+
+def resolve_fs(fs_hz, fs=None, default=None):
+    """Return the sample rate [Hz] given as ``fs_hz`` or under the old keyword ``fs``.
+
+    Parameters
+    ----------
+    fs_hz : float or None
+        The sample rate [Hz] under its current name.
+    fs : float or None
+        The same under the name of earlier releases (kept working).
+    default : float or None
+        Returned when neither is given.
+
+    Returns
+    -------
+    float or None
+        The sample rate [Hz].
+
+    Raises
+    ------
+    ValueError
+        Both names given with different values.
+    """
+    if fs is not None:
+        if fs_hz is not None and float(fs_hz) != float(fs):
+            raise ValueError(f"give the sample rate once: fs_hz={fs_hz!r} and the old keyword fs={fs!r} differ")
+        return fs
+    return default if fs_hz is None else fs_hz
+
+
+class FrfEvaluator:
+    """Frequency response of one LTI model, prepared once (eigendecomposition) for many evaluations.
+
+    Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8);
+    otherwise (defective or nearly defective A) batched dense LU solves of (sI - A) X = B for up to
+    24 states -- no similarity transform, so the LFT's low-frequency cancellations stay accurate --
+    and, above, a Hessenberg solve (O(n^2) per frequency) after balancing.
+    """
+
+    def __init__(self, sys, *, allow_hessenberg: bool = True):
+        if not isinstance(sys, ct.StateSpace):
+            sys = ct.ss(sys)
+        self.A, self.B, self.C, self.D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
+        self.dt = float(sys.dt) if sys.dt else 0.0
+        self.n = self.A.shape[0] if self.A.size else 0
+        self.modal = None
+        self.hess = None
+        if self.n:
+            lam, V = np.linalg.eig(self.A)
+            if np.linalg.cond(V) < 1e8:
+                self.modal = (lam, self.C @ V, np.linalg.solve(V, self.B.astype(complex)))
+            elif self.n > 24 and allow_hessenberg:
+                # Balance first (diagonal similarity in powers of 2): an orthogonal Hessenberg
+                # reduction of a badly scaled A (entries 1e-2 .. 1e13) loses the small entries.
+                Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
+                H, Q = sla.hessenberg(Ab, calc_q=True)
+                self.hess = (H, Q.T @ (self.B / sc[:, None]), (self.C * sc[None, :]) @ Q)
+
+    def __call__(self, f_hz):
+        """Return the response at ``f_hz`` [Hz]: shape (n, ny, nu)."""
+        w = 2 * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float))
+        s = np.exp(1j * w * self.dt) if self.dt else 1j * w
+        D = self.D
+        if self.n == 0:
+            return np.broadcast_to(D.astype(complex), (w.size,) + D.shape).copy()
+        if self.modal is not None:
+            lam, CV, VB = self.modal
+            R = 1.0 / (s[:, None] - lam[None, :])
+            out = np.empty((w.size,) + D.shape, dtype=complex)
+            for i in range(D.shape[0]):
+                for j in range(D.shape[1]):
+                    out[:, i, j] = R @ (CV[i] * VB[:, j]) + D[i, j]
+            if np.all(np.isfinite(out)):
+                return out
+        if self.hess is not None:
+            H, QB, CQ = self.hess
+            out = np.empty((w.size,) + D.shape, dtype=complex)
+            for i0 in range(0, w.size, 512):   # chunks keep the work arrays small
+                sl = slice(i0, i0 + 512)
+                X = _hessenberg_solve(H, QB, s[sl])
+                out[sl] = CQ[None] @ X + D[None]
+            return out
+        A, B, C, n = self.A, self.B, self.C, self.n
+        out = np.empty((w.size,) + D.shape, dtype=complex)
+        for i0 in range(0, w.size, 256):       # chunks keep the batched solve's memory small
+            sl = slice(i0, i0 + 256)
+            M = s[sl, None, None] * np.eye(n)[None] - A[None]
+            X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (M.shape[0],) + B.shape))
+            out[sl] = C[None] @ X + D[None]
+        return out
+
+
+def _hessenberg_solve(H, b, s):
+    """Return X[f] = (s_f I - H)^-1 b for an upper Hessenberg H, vectorized over the points s (O(n^2) each).
+
+    Gaussian elimination of the single subdiagonal with partial pivoting between rows k and k+1
+    (chosen per frequency), then back substitution.
+    """
+    n = H.shape[0]
+    F = s.size
+    M = np.broadcast_to(-H.astype(complex), (F, n, n)).copy()
+    idx = np.arange(n)
+    M[:, idx, idx] += s[:, None]
+    R = np.broadcast_to(b.astype(complex), (F,) + b.shape).copy()
+    for k in range(n - 1):
+        swap = np.abs(M[:, k + 1, k]) > np.abs(M[:, k, k])
+        if np.any(swap):
+            rk, rk1 = M[swap, k, k:].copy(), M[swap, k + 1, k:].copy()
+            M[swap, k, k:], M[swap, k + 1, k:] = rk1, rk
+            bk, bk1 = R[swap, k].copy(), R[swap, k + 1].copy()
+            R[swap, k], R[swap, k + 1] = bk1, bk
+        piv = M[:, k, k]
+        piv = np.where(piv == 0, 1e-300, piv)
+        lk = M[:, k + 1, k] / piv
+        M[:, k + 1, k:] -= lk[:, None] * M[:, k, k:]
+        R[:, k + 1] -= lk[:, None] * R[:, k]
+    X = np.empty_like(R)
+    for k in range(n - 1, -1, -1):
+        acc = R[:, k] - np.einsum("fj,fjm->fm", M[:, k, k + 1:], X[:, k + 1:]) if k < n - 1 else R[:, k]
+        X[:, k] = acc / M[:, k, k][:, None]
+    return X
+
+
+def frf(sys, f_hz):
+    """Return the complex frequency response of ``sys`` at ``f_hz``.
+
+    Parameters
+    ----------
+    sys : control.StateSpace or control.TransferFunction
+        Continuous or discrete (``dt`` in seconds) LTI model.
+    f_hz : array_like
+        Frequencies [Hz].
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex response, shape (len(f_hz), ny, nu).
+    """
+    return FrfEvaluator(sys)(f_hz)
+
+
+def grid_hz(fs_hz=None, f_hi=None, n=3000, *, fs=None):
+    """Return the analysis grid: log-spaced from 0.1 Hz to 0.999 Nyquist (or to ``f_hi``).
+
+    Parameters
+    ----------
+    fs_hz : float, optional
+        Sample rate [Hz]; the grid ends at 0.999 fs_hz / 2. ``fs`` is its old name.
+    f_hi : float, optional
+        Top of the grid [Hz] when no sample rate is given (default 1e5 Hz).
+    n : int
+        Number of points.
+
+    Returns
+    -------
+    numpy.ndarray
+        Frequencies [Hz], increasing.
+    """
+    fs_hz = resolve_fs(fs_hz, fs)
+    top = 0.999 * fs_hz / 2 if fs_hz else (f_hi or 1e5)
+    return np.logspace(-1, np.log10(top), n)
+
+
+def _delay_line(n, delay_samples, dt):
+    """Return the discrete ``StateSpace`` of z^-delay_samples on ``n`` channels (a shift register)."""
+    A = np.zeros((delay_samples * n, delay_samples * n))
+    for j in range(1, delay_samples):
+        A[j * n:(j + 1) * n, (j - 1) * n:j * n] = np.eye(n)
+    B = np.zeros((delay_samples * n, n))
+    B[:n] = np.eye(n)
+    C = np.zeros((n, delay_samples * n))
+    C[:, (delay_samples - 1) * n:] = np.eye(n)
+    return ct.ss(A, B, C, np.zeros((n, n)), dt)
+
+
+def digital_plant(G, fs_hz=None, delay_samples=0, *, fs=None):
+    """Return the discrete plant seen by a digital controller: ZOH of ``G`` times z^-delay_samples.
+
+    Parameters
+    ----------
+    G : LTI
+        Continuous plant (any number of inputs and outputs).
+    fs_hz : float
+        Sample rate [Hz] (``fs`` is its old name).
+    delay_samples : int
+        Computation delay [samples], >= 0.
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete (dt = 1/fs_hz) realization.
+    """
+    fs_hz = resolve_fs(fs_hz, fs)
+    Gd = ct.c2d(ct.ss(G), 1.0 / fs_hz, method="zoh")
+    if delay_samples:
+        Gd = ct.series(_delay_line(G.ninputs, delay_samples, 1.0 / fs_hz), Gd)
+    return Gd
+
+
+def loop_frf(G, K, f_hz, *, fs_hz=None, delay_samples: int = 0, fs=None):
+    """Return ``(Gf, Kf)``: FRFs of the plant as the controller sees it and of the controller at ``f_hz``.
+
+    Digital loop (``fs`` given): Gf is the ZOH equivalent of ``G`` times e^{-j w T d} (the computation
+    delay), Kf the discrete controller on the unit circle. Closed-loop FRFs are formed from these
+    (S = (I + Gf Kf)^-1, ...), never from a closed-loop realization whose pole-zero cancellations
+    make modal evaluation ill conditioned.
+
+    Parameters
+    ----------
+    G, K : LTI
+        Continuous plant and controller (discrete at 1/fs_hz when ``fs_hz`` is given).
+    f_hz : array_like
+        Frequencies [Hz].
+    fs_hz : float, optional
+        Sample rate of the digital loop [Hz] (``fs`` is its old name); None: a continuous loop.
+    delay_samples : int
+        Computation delay [samples].
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        Gf and Kf, shapes (len(f_hz), ny, nu) and (len(f_hz), nu, ny).
+    """
+    fs = resolve_fs(fs_hz, fs)
+    f = np.asarray(f_hz, dtype=float)
+    if fs:
+        Gd = ct.c2d(ct.ss(G), 1.0 / fs, method="zoh")
+        Gf = frf(Gd, f) * np.exp(-2j * np.pi * f * delay_samples / fs)[:, None, None]
+    else:
+        Gf = frf(G, f)
+    return Gf, frf(K, f)
+
+
+class DigitalPlant:
+    """A plant prepared once for many loop evaluations: ZOH + delay realization and its FRF on a grid.
+
+    Parameters
+    ----------
+    G : LTI
+        Continuous SISO (or MIMO) plant.
+    fs_hz : float
+        Sample rate [Hz] (``fs`` is its old name; the attribute stays ``fs``).
+    delay_samples : int
+        Computation delay [samples].
+    f_hz : array_like, optional
+        Grid [Hz] of the stored FRF ``Gf`` (default ``grid_hz(fs_hz)``).
+    """
+
+    def __init__(self, G, fs_hz=None, delay_samples=0, f_hz=None, *, fs=None):
+        fs = resolve_fs(fs_hz, fs)
+        self.G = ct.ss(G)
+        self.fs, self.delay_samples = fs, int(delay_samples)
+        self.fs_hz = fs
+        self.f = np.asarray(f_hz if f_hz is not None else grid_hz(fs), dtype=float)
+        self.Gd = digital_plant(self.G, fs, delay_samples)
+        self._Gz = FrfEvaluator(ct.c2d(self.G, 1.0 / fs, method="zoh"))
+        self.Gf = self.eval(self.f)
+
+    def eval(self, f_hz):
+        """Return the plant's digital FRF (ZOH, times the computation delay) at ``f_hz``."""
+        f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+        return self._Gz(f) * np.exp(-2j * np.pi * f * self.delay_samples / self.fs)[:, None, None]
