@@ -71,3 +71,51 @@ def test_write_is_atomic_on_failure(tmp_path):
         write_frf_csv(p, bad, form="dbdeg")
     assert p.read_text() == "old"
     assert list(tmp_path.iterdir()) == [p]
+
+
+# -- issue 15 items 3 and 7 -----------------------------------------------------------------
+
+def test_byte_order_mark_is_accepted(tmp_path):
+    p = tmp_path / "bom.csv"
+    p.write_bytes(b"\xef\xbb\xbf" + (HDR + "10,1,0,0,0,0,0,1,0\n20,2,0,0,0,0,0,1,0\n").encode())
+    frf = read_frf_csv(p)
+    assert frf.freq_hz.tolist() == [10.0, 20.0] and frf.G[1, 0, 0] == 2.0
+
+
+def test_non_utf8_file_names_the_file(tmp_path):
+    p = tmp_path / "latin.csv"
+    p.write_bytes(("# mesur\u00e9\n" + HDR + "10,1,0,0,0,0,0,1,0\n").encode("latin-1"))
+    with pytest.raises(FormatError, match=r"FRF file .*latin\.csv: not UTF-8 text \(byte 0xe9"):
+        read_frf_csv(p)
+
+
+def test_unreadable_file_names_the_file(tmp_path, monkeypatch):
+    p = _write(tmp_path, HDR + "10,1,0,0,0,0,0,1,0\n")
+
+    def deny(self):
+        raise PermissionError(13, "Permission denied", str(self))
+    monkeypatch.setattr(type(p), "read_bytes", deny)
+    with pytest.raises(FormatError, match=r"bad\.csv: permission denied"):
+        read_frf_csv(p)
+
+
+def test_one_row_is_refused_naming_the_file(tmp_path):
+    """Issue 15 item 7: a one-row FRF reached identify, which blamed fmin=10.0, fmax=10.0."""
+    with pytest.raises(FormatError, match=r"bad\.csv:2: an FRF needs at least 2 frequency points; got 1 data row"):
+        read_frf_csv(_write(tmp_path, HDR + "10,1,0,0,0,0,0,1,0\n"))
+
+
+def test_db_overflow_names_line_and_column(tmp_path):
+    hdr = "freq_hz,G_xx_db,G_xx_deg,G_xy_db,G_xy_deg,G_yx_db,G_yx_deg,G_yy_db,G_yy_deg\n"
+    with pytest.raises(FormatError, match=r"bad\.csv:3: G_xy_db must be in \[-6000, 6000\] dB; got 1e\+308"):
+        read_frf_csv(_write(tmp_path, hdr + "10,0,0,0,0,0,0,0,0\n20,0,0,1e308,0,0,0,0,0\n"))
+
+
+def test_huge_re_im_values_are_kept_exactly(tmp_path):
+    frf = read_frf_csv(_write(tmp_path, HDR + "10,1e308,0,0,0,0,0,1,0\n20,1,-1e308,0,0,0,0,1,0\n"))
+    assert frf.G[0, 0, 0] == 1e308 and frf.G[1, 0, 0] == 1 - 1e308j
+
+
+def test_not_a_number_names_the_column(tmp_path):
+    with pytest.raises(FormatError, match=r"bad\.csv:2: not a number: 'abc' \(column G_yx_im\)"):
+        read_frf_csv(_write(tmp_path, HDR + "10,1,0,0,0,0,abc,1,0\n"))

@@ -15,7 +15,7 @@ import numpy as np
 from nanoscan.errors import FormatError
 from nanoscan.formats import lti_json
 from nanoscan.formats.files import read_json, write_json_atomic
-from nanoscan.formats.lti_json import _is_number
+from nanoscan.formats.lti_json import _finite_number
 
 FORMAT = "nanoscan.controller/1"
 _ALLOWED = frozenset({"format", "fs_hz", "x", "y", "xy", "meta"})
@@ -65,7 +65,7 @@ class Controller:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if not (_is_number(self.fs_hz) and math.isfinite(self.fs_hz) and self.fs_hz > 0):
+        if not (_finite_number(self.fs_hz) and self.fs_hz > 0):
             raise FormatError(f"fs_hz must be a sample rate > 0 Hz; got {self.fs_hz!r}")
         per_axis = self.x is not None or self.y is not None
         if per_axis == (self.xy is not None):
@@ -122,7 +122,7 @@ def from_dict(doc: dict, *, where: str = "controller") -> Controller:
         if key not in _ALLOWED:
             raise FormatError(f"{where}.{key}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
     fs = doc.get("fs_hz")
-    if not _is_number(fs) or not math.isfinite(fs) or fs <= 0:
+    if not _finite_number(fs) or fs <= 0:
         raise FormatError(f"{where}.fs_hz: must be a number > 0; got {fs!r}"[:300])
     parts = {k: lti_json.from_dict(doc[k], where=f"{where}.{k}") for k in ("x", "y", "xy") if k in doc}
     meta = doc.get("meta", {})

@@ -241,11 +241,11 @@ def _channel(path, arr, col, ab: str, line: int, lineno) -> np.ndarray:
         db = arr[:, col[f"G_{ab}_db"]]
         if np.any(np.abs(db) > 6000):  # 10**(6000/20) overflows a float64 long before this
             k = int(np.argmax(np.abs(db) > 6000))
-            raise FormatError(f"{path}:{lineno[k]}: G_{ab}_db must be in [-6000, 6000] dB; got {db[k]!r}")
+            raise FormatError(f"{path}:{lineno[k]}: G_{ab}_db must be in [-6000, 6000] dB; got {float(db[k])!r}")
         deg = arr[:, col[f"G_{ab}_deg"]]
         if np.any(np.abs(deg) > 1e9):
             k = int(np.argmax(np.abs(deg) > 1e9))
-            raise FormatError(f"{path}:{lineno[k]}: G_{ab}_deg must be in [-1e9, 1e9] deg; got {deg[k]!r}")
+            raise FormatError(f"{path}:{lineno[k]}: G_{ab}_deg must be in [-1e9, 1e9] deg; got {float(deg[k])!r}")
         return 10 ** (db / 20) * np.exp(1j * np.radians(deg))
     raise FormatError(f"{path}:{line}: missing channel {ab}: need G_{ab}_re,G_{ab}_im or G_{ab}_db,G_{ab}_deg")
 

@@ -27,6 +27,14 @@ def _is_number(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool)
 
 
+def _finite_number(v) -> bool:
+    """True for an int or float (not bool) that is finite as a float."""
+    try:
+        return _is_number(v) and math.isfinite(v)
+    except OverflowError:  # an integer beyond the float range
+        return False
+
+
 def _rows(raw, name: str) -> np.ndarray:
     """Return the list-of-rows ``raw`` as a float matrix; FormatError names the bad entry."""
     if not isinstance(raw, list) or any(not isinstance(r, list) for r in raw):
@@ -38,8 +46,12 @@ def _rows(raw, name: str) -> np.ndarray:
         for j, v in enumerate(r):
             if not _is_number(v):
                 raise FormatError(f"{name}[{i}][{j}]: entries must be numbers; got {v!r}"[:200])
-            if not math.isfinite(v):
-                raise FormatError(f"{name}[{i}][{j}]: entries must be finite (no NaN or inf); got {v!r}")
+            try:
+                finite = math.isfinite(v)
+            except OverflowError:  # a JSON integer beyond the float range
+                finite = False
+            if not finite:
+                raise FormatError(f"{name}[{i}][{j}]: entries must be finite (no NaN or inf); got {v!r}"[:200])
     try:
         return np.array(raw, dtype=float).reshape(len(raw), widths.pop() if widths else 0)
     except OverflowError:  # an integer beyond the float range
@@ -67,7 +79,7 @@ def _check_header(doc, where: str) -> None:
         if key not in _ALLOWED:
             raise FormatError(f"{where}.{key}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
     dt = doc.get("dt", None)
-    if dt is not None and (not _is_number(dt) or not math.isfinite(dt) or dt <= 0):
+    if dt is not None and (not _finite_number(dt) or dt <= 0):
         raise FormatError(f"{where}.dt: must be null (continuous) or a sample period > 0 s; got {dt!r}"[:300])
     for key in ("inputs", "outputs"):
         names = doc.get(key)
