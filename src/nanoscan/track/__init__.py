@@ -1,0 +1,19 @@
+"""Tracking beyond feedback: model-inversion feedforward and iterative learning control for rasters.
+
+``track_scan(stage, controller, model, feedforward="none" | "inversion" | "ilc", ...)`` runs a
+scan with the chosen feedforward and returns a :class:`TrackResult` (the scan, the learning
+record, the learned signal as an array); ``beyond_table(...)`` runs every method at several
+rates (the report's "Beyond the paper" table). ``docs/tracking.md`` explains the methods.
+"""
+from nanoscan.track.ilc import Convergence, choose_ilc_band, convergence, contraction, harmonics
+from nanoscan.track.inversion import Band, Feedforward, check_drive, choose_band, inversion_feedforward, model_error
+from nanoscan.track.learned import LearnedSignal, load_learned, save_learned
+from nanoscan.track.loop import Loop, controller_sha256, make_loop, sensor_response
+from nanoscan.track.run import FEEDFORWARDS, ILCResult, Setup, learn, prepare
+
+__all__ = [
+    "Band", "Convergence", "FEEDFORWARDS", "Feedforward", "ILCResult", "LearnedSignal", "Loop", "Setup",
+    "check_drive", "choose_band", "choose_ilc_band", "contraction", "controller_sha256", "convergence", "harmonics",
+    "inversion_feedforward", "learn", "load_learned", "make_loop", "model_error", "prepare", "save_learned",
+    "sensor_response",
+]

@@ -1,0 +1,270 @@
+"""Scans with feedforward: none, model inversion, or iterative learning control.
+
+``track_scan(stage, controller, model, feedforward="ilc", ...)`` prepares the loop model and
+the band, builds the inverse over the whole scan, learns (for ``"ilc"``) from the sensor
+signals of repeated scans, and returns the final scan with its record. ``beyond_table``
+runs every method at several rates for the report.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nanoscan.errors import ConfigError, SimulationError
+from nanoscan.scan.run import ScanResult, scan_raster, scan_reference, simulate_raster
+from nanoscan.scan.trajectory import Raster
+from nanoscan.stage.model import AXES
+from nanoscan.track import ilc
+from nanoscan.track.inversion import Band, Feedforward, check_drive, choose_band, inversion_feedforward
+from nanoscan.track.learned import LearnedSignal
+from nanoscan.track.loop import Loop, controller_sha256, make_loop
+
+FEEDFORWARDS = ("none", "inversion", "ilc")
+DEFAULT_ITERATIONS = 10
+TOL_NM = 0.5               # stop when the repeatable in-band error is below 0.5 nm on both axes
+STALL = 0.9                # ... or when an iteration removes less than 10 % of it
+DIVERGE = 2.0              # diverged: the repeatable error is above twice the best seen
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything a feedforward scan needs before it runs (built by :func:`prepare`)."""
+
+    stage: object
+    controller: object
+    loop: Loop
+    band: Band
+    raster: Raster
+    reference_m: np.ndarray
+    k0: int
+    inverse: Feedforward
+    ilc_band: Band
+    injection: str
+    lead_in_s: float
+    effects: dict | None
+
+    def scan_key(self) -> dict:
+        """Return the scan identity a learned signal is checked against."""
+        r = self.raster
+        return {"rate_hz": r.rate_hz, "range_m": r.range_m, "lines": r.lines, "fs_hz": r.fs_hz, "shape": r.shape,
+                "lead_in_samples": self.k0, "injection": self.injection,
+                "controller_sha256": controller_sha256(self.controller)}
+
+
+def prepare(stage, controller, model, *, rate_hz=100.0, lines=256, range_m=10e-6, shape="triangle",
+            lead_in_s=0.05, effects=None, frf=None, injection="plant", band=None) -> Setup:
+    """Return the :class:`Setup` of a feedforward scan: loop model, band, raster and model inverse.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+        The stage that is scanned.
+    controller : nanoscan.controller.Controller
+        The feedback controller (feedforward needs a closed loop).
+    model : control.StateSpace
+        The identified continuous 2x2 model (u -> v, volts) the inverse is built from.
+    rate_hz, lines, range_m, shape, lead_in_s
+        The raster (see :func:`nanoscan.scan.run.run_scan`); ``"rounded"`` follows the band.
+    effects : dict or None
+        Simulator effects.
+    frf : nanoscan.ident.frf_io.FRF, optional
+        The identification's FRF data: its fit error and coherence limit the band.
+    injection : {"plant", "reference"}
+        Where the feedforward enters.
+    band : Band, optional
+        Use this band instead of choosing one.
+
+    Returns
+    -------
+    Setup
+
+    Raises
+    ------
+    ConfigError
+        Without a controller, or when the feedforward needs more than the actuators give.
+    """
+    if controller is None:
+        raise ConfigError("--feedforward needs a --controller (closed loop); got none (open loop)")
+    loop = make_loop(model, controller, stage, effects=effects)
+    band = band if band is not None else choose_band(loop, frf=frf, injection=injection)
+    r = scan_raster(stage, controller, rate_hz=rate_hz, lines=lines, range_m=range_m, shape=shape,
+                    lead_in_s=lead_in_s, bandwidth_hz=band.pass_hz if shape == "rounded" else None)
+    ref, k0 = scan_reference(r, lead_in_s)
+    inv = inversion_feedforward(loop, stage, ref, band, injection=injection)
+    check_drive(stage, inv.drive_v, r.rate_hz)
+    return Setup(stage=stage, controller=controller, loop=loop, band=band, raster=r, reference_m=ref, k0=k0,
+                 inverse=inv, ilc_band=ilc.choose_ilc_band(loop, injection=injection), injection=injection, lead_in_s=lead_in_s, effects=effects)
+
+
+def base_signal(setup: Setup) -> np.ndarray:
+    """Return the model inverse as the injected signal (u_ff [V] or loop reference [m])."""
+    return setup.inverse.u_ff_v if setup.injection == "plant" else setup.inverse.reference_m
+
+
+def signal_with(setup: Setup, coef: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Return the model inverse plus the learned correction ``coef`` (harmonics ``k``) as the injected signal."""
+    r = setup.raster
+    corr = ilc.correction_signal(coef, k, r.rate_hz, r.fs_hz, setup.k0, r.n_samples)
+    if setup.injection == "reference":
+        corr = corr * np.array([setup.stage.sensor_gain(a) for a in AXES])
+    return base_signal(setup) + corr
+
+
+def scan_with(setup: Setup, signal: np.ndarray | None, *, seed: int = 0) -> ScanResult:
+    """Return the scan of ``setup`` with the injected ``signal`` (None: feedback only, no feedforward).
+
+    Parameters
+    ----------
+    setup : Setup
+        The prepared scan.
+    signal : (k0 + N, 2) array or None
+        u_ff [V] (plant injection) or the loop reference [m] (reference injection).
+    seed : int
+        Simulator seed.
+
+    Returns
+    -------
+    ScanResult
+    """
+    kw = dict(seed=seed, effects=setup.effects, lead_in_s=setup.lead_in_s)
+    if signal is None:
+        return simulate_raster(setup.stage, setup.controller, setup.raster, **kw)
+    if setup.injection == "plant":
+        return simulate_raster(setup.stage, setup.controller, setup.raster, sim_reference=setup.inverse.reference_m,
+                               u_ff=signal, **kw)
+    return simulate_raster(setup.stage, setup.controller, setup.raster, sim_reference=signal, **kw)
+
+
+def aim_errors_nm(setup: Setup, res: ScanResult) -> dict:
+    """Return the measured errors against the aim over the window: {"x": X RMS, "y": Y line RMS} [nm]."""
+    m = res.metrics
+    win = setup.raster.x_central
+    ex = setup.inverse.aim_m[setup.k0:, 0][win] - res.measured[win, 0]
+    return {"x": float(np.sqrt(np.mean(ex**2)) * 1e9), "y": float(m.y_line_rms_measured * 1e9)}
+
+
+@dataclass(frozen=True)
+class ILCResult:
+    """The record of a learning run.
+
+    Attributes
+    ----------
+    coef : (K, 2) complex ndarray
+        The kept correction (the best iteration's), harmonics of the line rate.
+    k : (K,) int ndarray
+        Harmonic numbers.
+    iterations : int
+        Scans run while learning (the first with the model inverse alone).
+    best_iteration : int
+        The iteration whose correction is kept (0: the model inverse alone).
+    stop_reason : str
+        One line: converged, stalled, the cap, or diverged (and what was kept).
+    diverged : bool
+        True if learning stopped because the error grew.
+    history : list of dict
+        Per iteration: measured ``x`` (against the aim) and ``y`` (line) RMS [nm], and the
+        repeatable in-band error ``x_repeatable``, ``y_repeatable`` [nm] the learner sees.
+    convergence : ilc.Convergence
+        The monotone-convergence check on the model and its spread.
+    compute_s : list of float
+        Computation time of each learning update [s] (the scans themselves excluded).
+    """
+
+    coef: np.ndarray
+    k: np.ndarray
+    iterations: int
+    best_iteration: int
+    stop_reason: str
+    diverged: bool
+    history: list = field(default_factory=list)
+    convergence: object = None
+    compute_s: list = field(default_factory=list)
+
+
+def _repeatable_nm(E: np.ndarray, sg: np.ndarray, weight=None) -> np.ndarray:
+    """Return the (2,) RMS [nm] of the periodic error with harmonics E (K, 2) [V] (optionally weighted by Q)."""
+    w = 1.0 if weight is None else np.asarray(weight)[:, None] ** 2
+    return np.sqrt(2.0 * np.sum(w * np.abs(E) ** 2, axis=0)) * sg * 1e9
+
+
+def _stop(rep: float, prev: float | None, best: float, j: int, iterations: int, tol_nm: float) -> str | None:
+    """Return the stop reason after iteration j (None: go on)."""
+    if rep > DIVERGE * best:
+        return f"diverged at iteration {j}: repeatable error {rep:.2f} nm > {DIVERGE:g} x best {best:.2f} nm"
+    if rep <= tol_nm:
+        return f"converged at iteration {j}: repeatable in-band error {rep:.2f} nm <= {tol_nm:g} nm"
+    if prev is not None and rep > STALL * prev:
+        return (f"converged at iteration {j}: the last update removed less than {1 - STALL:.0%} "
+                f"({prev:.2f} -> {rep:.2f} nm; the rest is noise or outside the band)")
+    if j >= iterations:
+        return f"stopped at the iteration cap {iterations}: repeatable error {rep:.2f} nm"
+    return None
+
+
+def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float = TOL_NM, seed: int = 0,
+          start: np.ndarray | None = None, beta: float = ilc.BETA) -> ILCResult:
+    """Return the :class:`ILCResult` of learning a correction over repeated scans of ``setup``.
+
+    Each iteration scans the whole raster (seed ``seed + 1 + j``: fresh noise every time, as
+    in a lab), measures the sensor error against the aim, and updates the line-rate harmonics
+    of the correction (``nanoscan.track.ilc``). Only ``ScanResult.measured`` is read.
+
+    Parameters
+    ----------
+    setup : Setup
+        The prepared scan (:func:`prepare`).
+    iterations : int
+        Cap on learning updates, in [0, 100].
+    tol_nm : float
+        Stop when the repeatable in-band error is at most this on both axes [nm].
+    seed : int
+        Base seed of the learning scans.
+    start : (K, 2) complex array, optional
+        Correction to start from (a learned file's); default zero (the model inverse alone).
+    beta : float
+        Learning gain in (0, 1].
+
+    Returns
+    -------
+    ILCResult
+
+    Raises
+    ------
+    ConfigError
+        For an iteration count or tolerance out of range.
+    """
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or not 0 <= iterations <= 100:
+        raise ConfigError(f"iterations must be an integer in [0, 100]; got {iterations!r}")
+    if not (isinstance(tol_nm, (int, float)) and tol_nm > 0):
+        raise ConfigError(f"tol_nm must be a number > 0 nm; got {tol_nm!r}")
+    r = setup.raster
+    h = ilc.harmonics(setup.loop, r.rate_hz, setup.ilc_band, injection=setup.injection, beta=beta)
+    conv = ilc.convergence(setup.loop, h, injection=setup.injection)
+    pb = ilc.phase_bins(r.n_samples, r.rate_hz, r.fs_hz, r.line)
+    sg = np.array([setup.stage.sensor_gain(a) for a in AXES])
+    aim_v = setup.inverse.aim_m[setup.k0:] / sg
+    coef = np.zeros((h.k.size, 2), dtype=complex) if start is None else np.array(start, dtype=complex)
+    history, compute, best, prev, j = [], [], (np.inf, 0, coef.copy()), None, 0
+    while True:
+        res = scan_with(setup, signal_with(setup, coef, h.k), seed=seed + 1 + j)
+        t0 = time.perf_counter()
+        E = ilc.error_harmonics(aim_v - res.measured / sg, r.line, r.lines, pb, h.k)
+        rep = _repeatable_nm(E, sg)
+        history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
+        score = float(_repeatable_nm(E, sg, h.q).max())        # the part the learner can reach
+        if score < best[0]:
+            best = (score, j, coef.copy())
+        reason = _stop(score, prev, best[0], j, iterations, tol_nm)
+        if reason is None:
+            coef = h.q[:, None] * (coef + (h.learn @ E[:, :, None])[:, :, 0])
+            compute.append(time.perf_counter() - t0)
+            prev, j = score, j + 1
+            continue
+        break
+    diverged = reason.startswith("diverged")
+    if diverged:
+        reason += f"; kept iteration {best[1]}"
+    return ILCResult(coef=best[2], k=h.k, iterations=j + 1, best_iteration=best[1], stop_reason=reason,
+                     diverged=diverged, history=history, convergence=conv, compute_s=compute)
