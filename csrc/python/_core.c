@@ -38,6 +38,7 @@ static void *get_buf(views *vs, PyObject *obj, const char *name, char fmt, Py_ss
     Py_buffer *b;
     Py_ssize_t itemsize = fmt == 'd' ? (Py_ssize_t)sizeof(double) : (Py_ssize_t)sizeof(int);
     if (vs->n >= MAX_VIEWS) { PyErr_SetString(PyExc_RuntimeError, "too many buffers"); return NULL; }
+    if (n < 0 || n > PY_SSIZE_T_MAX / itemsize) { PyErr_Format(PyExc_ValueError, "%s: %zd items is out of range", name, n); return NULL; }
     b = &vs->v[vs->n];
     if (PyObject_GetBuffer(obj, b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) < 0) {
         PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s buffer", name, writable ? " writable" : "");
@@ -130,7 +131,7 @@ static int fill_quad(PyObject *d, const char *key, double *out) {
 /* Fill an ns_stage_cfg from the dict built by nanoscan.sim._coeffs (all buffers stay in vs). */
 static int fill_stage(views *vs, PyObject *d, ns_stage_cfg *c) {
     PyObject *axes, *delays;
-    Py_ssize_t n2, nphi = 0;
+    Py_ssize_t n2, nphi = 0, sum;
     int b;
     memset(c, 0, sizeof *c);
     if (!PyDict_Check(d)) { PyErr_SetString(PyExc_TypeError, "stage cfg must be a dict"); return -1; }
@@ -140,8 +141,12 @@ static int fill_stage(views *vs, PyObject *d, ns_stage_cfg *c) {
     if (c->n_states < 0 || c->n_blocks < 0) { PyErr_SetString(PyExc_ValueError, "negative sizes"); return -1; }
     n2 = 2 * (Py_ssize_t)c->n_states;
     if (get_arr(vs, d, "block_size", 'i', c->n_blocks, (const void **)&c->block_size)) return -1;
-    for (b = 0; b < c->n_blocks; ++b) {
-        if (c->block_size[b] < 1 || c->block_size[b] > c->n_states) { PyErr_SetString(PyExc_ValueError, "bad block_size"); return -1; }
+    for (b = 0, sum = 0; b < c->n_blocks; ++b) {
+        sum += c->block_size[b];
+        if (c->block_size[b] < 1 || sum > c->n_states) {
+            PyErr_SetString(PyExc_ValueError, "block_size: sizes must be >= 1 and sum to n_states");
+            return -1;
+        }
         nphi += (Py_ssize_t)c->block_size[b] * c->block_size[b];
     }
     if (get_arr(vs, d, "phi", 'd', nphi, (const void **)&c->phi) ||
@@ -153,7 +158,13 @@ static int fill_stage(views *vs, PyObject *d, ns_stage_cfg *c) {
     delays = item(d, "delay_sub");
     axes = item(d, "axis");
     if (!delays || !axes) return -1;
-    if (!PyArg_ParseTuple(delays, "ii", &c->delay_sub[0], &c->delay_sub[1])) return -1;
+    if (!PyTuple_Check(delays) || !PyArg_ParseTuple(delays, "ii", &c->delay_sub[0], &c->delay_sub[1])) {
+        if (!PyErr_Occurred() || PyErr_ExceptionMatches(PyExc_SystemError)) {
+            PyErr_Clear();
+            PyErr_SetString(PyExc_TypeError, "delay_sub must be a tuple of 2 ints");
+        }
+        return -1;
+    }
     if (get_i(d, "drift_decim", &c->drift_decim)) return -1;
     if (!PyTuple_Check(axes) || PyTuple_GET_SIZE(axes) != 2) { PyErr_SetString(PyExc_TypeError, "axis must be a 2-tuple"); return -1; }
     if (fill_axis(vs, PyTuple_GET_ITEM(axes, 0), &c->axis[0]) || fill_axis(vs, PyTuple_GET_ITEM(axes, 1), &c->axis[1]))
@@ -197,22 +208,78 @@ static int fill_modal(views *vs, PyObject *t, ns_modal *m, double *mem) {
     return 0;
 }
 
-/* Number of state doubles a controller tuple needs (2 nx for ss, n1 + 2 n2 for modal), -1 if malformed. */
+/* Item i of tuple t as an int in [0, hi], or -1 (with an exception set). */
+static Py_ssize_t tuple_size(PyObject *t, Py_ssize_t i, Py_ssize_t hi) {
+    Py_ssize_t v = PyLong_AsSsize_t(PyTuple_GET_ITEM(t, i));
+    if (v == -1 && PyErr_Occurred()) return -1;
+    if (v < 0 || v > hi) { PyErr_Format(PyExc_ValueError, "controller size %zd is out of [0, %zd]", v, hi); return -1; }
+    return v;
+}
+
+#define CTRL_MAX_STATES 100000
+
+/* Number of state doubles a controller tuple needs (2 nx for ss, n1 + 2 n2 for modal), -1 if
+ * malformed (with an exception set). */
 static Py_ssize_t ctrl_mem(PyObject *t, int *is_modal) {
     PyObject *k;
     const char *kind;
-    if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) < 1) return -1;
+    Py_ssize_t a, b;
+    if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) < 1) { PyErr_SetString(PyExc_TypeError, "bad controller tuple"); return -1; }
     k = PyTuple_GET_ITEM(t, 0);
-    if (!PyUnicode_Check(k) || !(kind = PyUnicode_AsUTF8(k))) return -1;
+    if (!PyUnicode_Check(k) || !(kind = PyUnicode_AsUTF8(k))) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "bad controller tuple");
+        return -1;
+    }
     if (strcmp(kind, "ss") == 0 && PyTuple_GET_SIZE(t) == 9) {
         *is_modal = 0;
-        return 2 * PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 1));
+        a = tuple_size(t, 1, CTRL_MAX_STATES);
+        return a < 0 ? -1 : 2 * a;
     }
     if (strcmp(kind, "modal") == 0 && PyTuple_GET_SIZE(t) == 5) {
         *is_modal = 1;
-        return PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 1)) + 2 * PyLong_AsSsize_t(PyTuple_GET_ITEM(t, 2));
+        if ((a = tuple_size(t, 1, CTRL_MAX_STATES)) < 0 || (b = tuple_size(t, 2, CTRL_MAX_STATES)) < 0) return -1;
+        return a + 2 * b;
     }
+    PyErr_SetString(PyExc_TypeError, "bad controller tuple: ('ss', nx, nu, ny, A, B, C, D, hess) or ('modal', n1, n2, coef, d)");
     return -1;
+}
+
+/* Bind the controller tuples of ctrl (0, 1 or 2) to ks/ms and loop; state memory in *kmem
+ * (PyMem, freed by the caller). 0, or -1 with an exception set. */
+static int bind_ctrl(views *vs, PyObject *ctrl, ns_ss *ks, ns_modal *ms, double **kmem, ns_loop *loop) {
+    const Py_ssize_t nk = PyTuple_GET_SIZE(ctrl);
+    Py_ssize_t kx0 = 0, kx1 = 0;
+    int modal0 = 0, modal1 = 0;
+    if (nk > 2) { PyErr_SetString(PyExc_ValueError, "ctrl must hold 0, 1 or 2 controllers"); return -1; }
+    if (nk >= 1 && (kx0 = ctrl_mem(PyTuple_GET_ITEM(ctrl, 0), &modal0)) < 0) return -1;
+    if (nk == 2 && (kx1 = ctrl_mem(PyTuple_GET_ITEM(ctrl, 1), &modal1)) < 0) return -1;
+    if ((nk == 1 && modal0) || (nk == 2 && modal0 != modal1)) {
+        PyErr_SetString(PyExc_ValueError, "modal controllers must be a per-axis pair");
+        return -1;
+    }
+    *kmem = PyMem_Malloc((size_t)(kx0 + kx1 + 1) * sizeof(double));
+    if (!*kmem) { PyErr_NoMemory(); return -1; }
+    if (nk == 2 && modal0) {
+        if (fill_modal(vs, PyTuple_GET_ITEM(ctrl, 0), &ms[0], *kmem)) return -1;
+        if (fill_modal(vs, PyTuple_GET_ITEM(ctrl, 1), &ms[1], *kmem + kx0)) return -1;
+        loop->mx = &ms[0];
+        loop->my = &ms[1];
+        return 0;
+    }
+    if (nk >= 1 && fill_ss(vs, PyTuple_GET_ITEM(ctrl, 0), &ks[0], *kmem)) return -1;
+    if (nk == 2 && fill_ss(vs, PyTuple_GET_ITEM(ctrl, 1), &ks[1], *kmem + kx0)) return -1;
+    if (nk == 1) {
+        if (ks[0].nu != 2 || ks[0].ny != 2) { PyErr_SetString(PyExc_ValueError, "a single controller must be 2x2"); return -1; }
+        loop->kxy = &ks[0];
+    } else if (nk == 2) {
+        if (ks[0].nu != 1 || ks[0].ny != 1 || ks[1].nu != 1 || ks[1].ny != 1) {
+            PyErr_SetString(PyExc_ValueError, "per-axis controllers must be SISO");
+            return -1;
+        }
+        loop->kx = &ks[0];
+        loop->ky = &ks[1];
+    }
+    return 0;
 }
 
 PyDoc_STRVAR(sim_run_doc,
@@ -231,56 +298,30 @@ static PyObject *core_sim_run(PyObject *self, PyObject *args) {
     ns_stage st;
     ns_ss ks[2];
     ns_modal ms[2];
-    int modal0 = 0, modal1 = 0;
     ns_loop loop;
     ns_sim_stats stats;
     const double *r = NULL, *uff = NULL;
     double *pos, *meas, *ud, *work = NULL, *kmem = NULL;
     size_t wl;
-    Py_ssize_t nk, kx0 = 0, kx1 = 0;
     ns_status s;
     (void)self;
     vs.n = 0;
     if (!PyArg_ParseTuple(args, "O!O!OOOOOnKI", &PyDict_Type, &cfgd, &PyTuple_Type, &ctrl, &ro, &uo, &po, &mo, &co,
                           &n, &seed, &flags))
         return NULL;
-    if (n < 0) { PyErr_SetString(PyExc_ValueError, "n must be >= 0"); return NULL; }
+    if (n < 0 || n > PY_SSIZE_T_MAX / 16) { PyErr_SetString(PyExc_ValueError, "n must be >= 0 (and fit the buffers)"); return NULL; }
     if (fill_stage(&vs, cfgd, &cfg)) goto done;
     if (ro != Py_None && !(r = get_buf(&vs, ro, "r", 'd', 2 * n, 0))) goto done;
     if (uo != Py_None && !(uff = get_buf(&vs, uo, "uff", 'd', 2 * n, 0))) goto done;
     if (!(pos = get_buf(&vs, po, "pos", 'd', 2 * n, 1))) goto done;
     if (!(meas = get_buf(&vs, mo, "meas_v", 'd', 2 * n, 1))) goto done;
     if (!(ud = get_buf(&vs, co, "u_dac", 'd', 2 * n, 1))) goto done;
-    nk = PyTuple_GET_SIZE(ctrl);
-    if (nk > 2) { PyErr_SetString(PyExc_ValueError, "ctrl must hold 0, 1 or 2 controllers"); goto done; }
-    if (nk >= 1 && (kx0 = ctrl_mem(PyTuple_GET_ITEM(ctrl, 0), &modal0)) < 0) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "bad controller tuple"); goto done; }
-    if (nk == 2 && (kx1 = ctrl_mem(PyTuple_GET_ITEM(ctrl, 1), &modal1)) < 0) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "bad controller tuple"); goto done; }
-    if ((nk == 1 && modal0) || (nk == 2 && modal0 != modal1)) { PyErr_SetString(PyExc_ValueError, "modal controllers must be a per-axis pair"); goto done; }
-    wl = ns_stage_work_len(&cfg);
-    work = PyMem_Malloc(wl * sizeof(double));
-    kmem = PyMem_Malloc((size_t)(kx0 + kx1 + 1) * sizeof(double));
-    if (!work || !kmem) { PyErr_NoMemory(); goto done; }
     memset(&loop, 0, sizeof loop);
     loop.delay = (flags & NS_FX_DELAY) != 0;
-    if (nk == 2 && modal0) {
-        if (fill_modal(&vs, PyTuple_GET_ITEM(ctrl, 0), &ms[0], kmem)) goto done;
-        if (fill_modal(&vs, PyTuple_GET_ITEM(ctrl, 1), &ms[1], kmem + kx0)) goto done;
-        loop.mx = &ms[0];
-        loop.my = &ms[1];
-    } else {
-        if (nk >= 1 && fill_ss(&vs, PyTuple_GET_ITEM(ctrl, 0), &ks[0], kmem)) goto done;
-        if (nk == 2 && fill_ss(&vs, PyTuple_GET_ITEM(ctrl, 1), &ks[1], kmem + kx0)) goto done;
-    }
-    if (nk == 2 && modal0) {
-        /* bound above */
-    } else if (nk == 1) {
-        if (ks[0].nu != 2 || ks[0].ny != 2) { PyErr_SetString(PyExc_ValueError, "a single controller must be 2x2"); goto done; }
-        loop.kxy = &ks[0];
-    } else if (nk == 2) {
-        if (ks[0].nu != 1 || ks[0].ny != 1 || ks[1].nu != 1 || ks[1].ny != 1) { PyErr_SetString(PyExc_ValueError, "per-axis controllers must be SISO"); goto done; }
-        loop.kx = &ks[0];
-        loop.ky = &ks[1];
-    }
+    if (bind_ctrl(&vs, ctrl, ks, ms, &kmem, &loop)) goto done;
+    wl = ns_stage_work_len(&cfg);
+    work = PyMem_Malloc(wl * sizeof(double));
+    if (!work) { PyErr_NoMemory(); goto done; }
     if (ns_stage_init(&st, &cfg, work, wl, (uint64_t)seed, flags) != NS_OK) {
         PyErr_SetString(PyExc_ValueError, "ns_stage_init failed");
         goto done;

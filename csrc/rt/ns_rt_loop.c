@@ -177,198 +177,277 @@ static int replay(const char *in, const char *out, uint64_t seed, unsigned flags
     return 0;
 }
 
-int main(int argc, char **argv)
-{
-    double seconds = 10.0, scan_hz = 100.0, amp_um = 4.5;
-    const char *backend = "sim", *log_path = NULL, *replay_in = NULL, *replay_out = NULL;
-    int priority = 80, cpu = -1, try_rt = 1, delay = 1, i, st = NS_RT_OK;
-    long spin_ns = 0;
-    uint64_t seed = 0;
-    unsigned flags = NS_FX_ALL & ~NS_FX_DELAY;
-    static ctrl_t c;
-    ns_rt_sim sim;
-    ns_rt_io io;
-    const double fs = CTRLU(_FS_HZ);
-    const long period_ns = (long)llround(1e9 / fs);
-    long n, k, overruns = 0, missed = 0;
-    int64_t *lat = NULL, *comp = NULL, *work = NULL;
-    int locked = 0, fifo = 0;
-    struct timespec next;
+/* The command line. */
+typedef struct {
+    double seconds, scan_hz, amp_um;
+    const char *backend, *log_path, *replay_in, *replay_out;
+    int priority, cpu, try_rt, delay;
+    long spin_ns;
+    uint64_t seed;
+    unsigned flags;
+} rt_opts;
 
+/* The per-cycle log (preallocated, pre-faulted) and the overrun counts. */
+typedef struct {
+    int64_t *lat, *comp, *work;
+    long n, k, overruns, missed;
+} rt_log;
+
+/* Parse argv into o (defaults first): 0, or 2 after printing the usage. */
+static int parse_args(int argc, char **argv, rt_opts *o)
+{
+    int i;
+    o->seconds = 10.0; o->scan_hz = 100.0; o->amp_um = 4.5;
+    o->backend = "sim"; o->log_path = o->replay_in = o->replay_out = NULL;
+    o->priority = 80; o->cpu = -1; o->try_rt = 1; o->delay = 1;
+    o->spin_ns = 0; o->seed = 0; o->flags = NS_FX_ALL & ~NS_FX_DELAY;
     for (i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *val = i + 1 < argc ? argv[i + 1] : NULL;
-        if (!strcmp(a, "--no-rt")) { try_rt = 0; continue; }
+        if (!strcmp(a, "--no-rt")) { o->try_rt = 0; continue; }
         if (!val) { usage(argv[0]); return 2; }
-        if (!strcmp(a, "--seconds")) seconds = atof(val);
-        else if (!strcmp(a, "--backend")) backend = val;
-        else if (!strcmp(a, "--scan-hz")) scan_hz = atof(val);
-        else if (!strcmp(a, "--amp-um")) amp_um = atof(val);
-        else if (!strcmp(a, "--log")) log_path = val;
-        else if (!strcmp(a, "--priority")) priority = atoi(val);
-        else if (!strcmp(a, "--cpu")) cpu = atoi(val);
-        else if (!strcmp(a, "--seed")) seed = strtoull(val, NULL, 10);
-        else if (!strcmp(a, "--effects")) flags = (unsigned)strtoul(val, NULL, 0);
-        else if (!strcmp(a, "--delay")) delay = atoi(val);
-        else if (!strcmp(a, "--spin-us")) spin_ns = (long)llround(atof(val) * 1e3);
-        else if (!strcmp(a, "--replay")) replay_in = val;
-        else if (!strcmp(a, "--out")) replay_out = val;
+        if (!strcmp(a, "--seconds")) o->seconds = atof(val);
+        else if (!strcmp(a, "--backend")) o->backend = val;
+        else if (!strcmp(a, "--scan-hz")) o->scan_hz = atof(val);
+        else if (!strcmp(a, "--amp-um")) o->amp_um = atof(val);
+        else if (!strcmp(a, "--log")) o->log_path = val;
+        else if (!strcmp(a, "--priority")) o->priority = atoi(val);
+        else if (!strcmp(a, "--cpu")) o->cpu = atoi(val);
+        else if (!strcmp(a, "--seed")) o->seed = strtoull(val, NULL, 10);
+        else if (!strcmp(a, "--effects")) o->flags = (unsigned)strtoul(val, NULL, 0);
+        else if (!strcmp(a, "--delay")) o->delay = atoi(val);
+        else if (!strcmp(a, "--spin-us")) o->spin_ns = (long)llround(atof(val) * 1e3);
+        else if (!strcmp(a, "--replay")) o->replay_in = val;
+        else if (!strcmp(a, "--out")) o->replay_out = val;
         else { usage(argv[0]); return 2; }
         i++;
     }
-    if (replay_in || replay_out) {
-        if (!replay_in || !replay_out) { usage(argv[0]); return 2; }
-        return replay(replay_in, replay_out, seed, flags, delay);
-    }
-    if (!(seconds > 0 && seconds <= 3600)) {
-        fprintf(stderr, "ns_rt_loop: --seconds must be in (0, 3600]; got %g\n", seconds);
-        return 2;
-    }
-    if (!(priority >= 1 && priority <= 99)) {
-        fprintf(stderr, "ns_rt_loop: --priority must be in [1, 99]; got %d\n", priority);
-        return 2;
-    }
-    n = (long)llround(seconds * fs);
+    if ((o->replay_in || o->replay_out) && !(o->replay_in && o->replay_out)) { usage(argv[0]); return 2; }
+    return 0;
+}
 
-    if (!strcmp(backend, "sim")) {
-        if (ns_rt_sim_init(&sim, &io, CTRL(_stage_cfg)(), seed, flags, delay) != NS_RT_OK) {
+/* The ranges of a timed run: 0, or 2 with the message. */
+static int check_opts(const rt_opts *o)
+{
+    if (!(o->seconds > 0 && o->seconds <= 3600)) {
+        fprintf(stderr, "ns_rt_loop: --seconds must be in (0, 3600]; got %g\n", o->seconds);
+        return 2;
+    }
+    if (!(o->priority >= 1 && o->priority <= 99)) {
+        fprintf(stderr, "ns_rt_loop: --priority must be in [1, 99]; got %d\n", o->priority);
+        return 2;
+    }
+    return 0;
+}
+
+/* Bind io to the backend named in o (the simulated stage in sim): 0, or 2 with the message. */
+static int bind_backend(const rt_opts *o, ns_rt_sim *sim, ns_rt_io *io)
+{
+    if (!strcmp(o->backend, "sim")) {
+        if (ns_rt_sim_init(sim, io, CTRL(_stage_cfg)(), o->seed, o->flags, o->delay) != NS_RT_OK) {
             fprintf(stderr, "ns_rt_loop: the simulated stage configuration is invalid\n");
             return 2;
         }
-    } else if (!strcmp(backend, "card")) {
-        ns_rt_card_io(&io);
-    } else {
-        fprintf(stderr, "ns_rt_loop: --backend must be sim or card; got '%s'\n", backend);
-        return 2;
+        return 0;
     }
+    if (!strcmp(o->backend, "card")) {
+        ns_rt_card_io(io);
+        return 0;
+    }
+    fprintf(stderr, "ns_rt_loop: --backend must be sim or card; got '%s'\n", o->backend);
+    return 2;
+}
 
-    lat = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
-    comp = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
-    work = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
-    if (!lat || !comp || !work) {
-        fprintf(stderr, "ns_rt_loop: cannot allocate the log for %ld cycles\n", n);
-        st = 2;
-        goto done;
-    }
-    if (try_rt) {
-        if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0) locked = 1;
-        else
-            printf("note: memory NOT locked (mlockall: %s); page faults may add latency. "
-                   "Run as root, or grant CAP_IPC_LOCK / raise 'memlock' in limits.conf.\n", strerror(errno));
-        if (cpu >= 0) {
-            cpu_set_t set;
-            CPU_ZERO(&set);
-            CPU_SET(cpu, &set);
-            if (sched_setaffinity(0, sizeof set, &set) != 0)
-                printf("note: cannot pin to CPU %d (%s)\n", cpu, strerror(errno));
-        }
-        {
-            struct sched_param sp;
-            memset(&sp, 0, sizeof sp);
-            sp.sched_priority = priority;
-            if (sched_setscheduler(0, SCHED_FIFO, &sp) == 0) fifo = 1;
-            else
-                printf("note: SCHED_FIFO NOT permitted (%s): running under SCHED_OTHER, so the latencies "
-                       "below are not real-time figures. Run as root, or grant CAP_SYS_NICE / 'rtprio' in "
-                       "limits.conf.\n", strerror(errno));
-        }
-    }
-    /* pre-fault every page the loop touches */
-    memset(lat, 0, sizeof(int64_t) * (size_t)n);
-    memset(comp, 0, sizeof(int64_t) * (size_t)n);
-    memset(work, 0, sizeof(int64_t) * (size_t)n);
+/* Allocate and pre-fault the log of n cycles: 0, or -1. */
+static int log_alloc(rt_log *g, long n)
+{
+    memset(g, 0, sizeof *g);
+    g->n = n;
+    g->lat = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
+    g->comp = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
+    g->work = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
+    if (!g->lat || !g->comp || !g->work) return -1;
+    return 0;
+}
 
-    if ((st = io.open(io.ctx, fs)) != NS_RT_OK) {
-        fprintf(stderr, "ns_rt_loop: backend %s: open failed (status %d%s)\n", io.name, st,
+static void log_prefault(rt_log *g)
+{
+    memset(g->lat, 0, sizeof(int64_t) * (size_t)g->n);
+    memset(g->comp, 0, sizeof(int64_t) * (size_t)g->n);
+    memset(g->work, 0, sizeof(int64_t) * (size_t)g->n);
+}
+
+static void log_free(rt_log *g)
+{
+    free(g->lat);
+    free(g->comp);
+    free(g->work);
+}
+
+/* Real-time setup (mlockall, CPU affinity, SCHED_FIFO), each step reported when refused. */
+static void rt_setup(const rt_opts *o, int *locked, int *fifo)
+{
+    struct sched_param sp;
+    *locked = *fifo = 0;
+    if (!o->try_rt) return;
+    if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0) *locked = 1;
+    else
+        printf("note: memory NOT locked (mlockall: %s); page faults may add latency. "
+               "Run as root, or grant CAP_IPC_LOCK / raise 'memlock' in limits.conf.\n", strerror(errno));
+    if (o->cpu >= 0) {
+        cpu_set_t set;
+        CPU_ZERO(&set);
+        CPU_SET(o->cpu, &set);
+        if (sched_setaffinity(0, sizeof set, &set) != 0)
+            printf("note: cannot pin to CPU %d (%s)\n", o->cpu, strerror(errno));
+    }
+    memset(&sp, 0, sizeof sp);
+    sp.sched_priority = o->priority;
+    if (sched_setscheduler(0, SCHED_FIFO, &sp) == 0) *fifo = 1;
+    else
+        printf("note: SCHED_FIFO NOT permitted (%s): running under SCHED_OTHER, so the latencies "
+               "below are not real-time figures. Run as root, or grant CAP_SYS_NICE / 'rtprio' in "
+               "limits.conf.\n", strerror(errno));
+}
+
+/* Wait for the deadline next (sleeping to spin_ns before it and polling the rest when
+ * spin_ns > 0); returns the wake-up time [ns]. */
+static int64_t wait_deadline(const struct timespec *next, long spin_ns)
+{
+    int64_t t_wake;
+    if (spin_ns > 0) {
+        const int64_t t_dead = ts_ns(next);
+        struct timespec early = *next;
+        early.tv_nsec -= spin_ns % 1000000000L;
+        early.tv_sec -= spin_ns / 1000000000L;
+        if (early.tv_nsec < 0) { early.tv_nsec += 1000000000L; early.tv_sec--; }
+        if (ts_ns(&early) > now_ns())
+            while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &early, NULL) == EINTR) { }
+        while ((t_wake = now_ns()) < t_dead) { }
+        return t_wake;
+    }
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, next, NULL) == EINTR) { }
+    return now_ns();
+}
+
+/* The paced loop (module comment): g->k cycles run; the backend's status. */
+static int run_cycles(ctrl_t *c, ns_rt_io *io, const rt_opts *o, double fs, rt_log *g)
+{
+    const long period_ns = (long)llround(1e9 / fs);
+    const double ax = o->amp_um * 1e-6 / CTRLU(_SENSOR_GAIN_X_M_PER_V);
+    const double per = fs / o->scan_hz;
+    double r[2] = {0.0, 0.0}, v[2], u[2];
+    struct timespec next;
+    int st = NS_RT_OK;
+    clock_gettime(CLOCK_MONOTONIC, &next);
+    ts_add(&next, 1000000L);   /* start 1 ms from now */
+    for (g->k = 0; g->k < g->n; g->k++) {
+        const int64_t t_dead = ts_ns(&next), t_wake = wait_deadline(&next, o->spin_ns);
+        int64_t t0, t1, t_end;
+        double ph;
+        if ((st = io->read_sensors(io->ctx, v)) != NS_RT_OK) break;
+        ph = fmod((double)g->k / per, 1.0);
+        r[0] = ax * (ph < 0.5 ? 4.0 * ph - 1.0 : 3.0 - 4.0 * ph);
+        t0 = now_ns();
+        step_ctrl(c, r, v, u);
+        t1 = now_ns();
+        if ((st = io->write_drives(io->ctx, u)) != NS_RT_OK) break;
+        t_end = now_ns();
+        g->lat[g->k] = t_wake - t_dead;
+        g->comp[g->k] = t1 - t0;
+        g->work[g->k] = t_end - t_wake;
+        ts_add(&next, period_ns);
+        if (t_end > ts_ns(&next)) {
+            /* overrun: skip the deadlines already past (keep the phase of the time base) */
+            const long skip = (long)((t_end - ts_ns(&next)) / period_ns) + 1;
+            g->overruns++;
+            g->missed += skip;
+            ts_add(&next, skip * period_ns);
+        }
+    }
+    return st;
+}
+
+static void write_log(const char *path, const rt_log *g)
+{
+    FILE *f = fopen(path, "w");
+    long i;
+    if (!f) {
+        fprintf(stderr, "ns_rt_loop: cannot write %s: %s\n", path, strerror(errno));
+        return;
+    }
+    fprintf(f, "k,latency_ns,compute_ns,work_ns\n");
+    for (i = 0; i < g->k; i++)
+        fprintf(f, "%ld,%lld,%lld,%lld\n", i, (long long)g->lat[i], (long long)g->comp[i], (long long)g->work[i]);
+    fclose(f);
+}
+
+static void print_report(rt_log *g, const ns_rt_io *io, const ns_rt_sim *sim, int fifo, int locked)
+{
+    if (g->k <= 0) return;
+    report("wake-up latency [us]", "latency", g->lat, g->k, 1e3, "us");
+    report("step compute [ns]", "compute", g->comp, g->k, 1.0, "ns");
+    report("cycle work [us]", "work", g->work, g->k, 1e3, "us");
+    printf("overruns: %ld of %ld cycles ended after the next deadline; %ld deadlines skipped\n", g->overruns, g->k,
+           g->missed);
+    printf("summary cycles=%ld overruns=%ld missed=%ld fifo=%d locked=%d\n", g->k, g->overruns, g->missed, fifo,
+           locked);
+    if (!strcmp(io->name, "sim"))
+        printf("stage at the end: x %.4g um, y %.4g um; DAC/actuator saturated samples x %ld, y %ld\n",
+               sim->pos[0] * 1e6, sim->pos[1] * 1e6, sim->saturated[0], sim->saturated[1]);
+}
+
+/* Open the backend, run the cycles, close it, write the log and the report: 0, or 1. */
+static int timed_run(const rt_opts *o, ns_rt_io *io, const ns_rt_sim *sim, rt_log *g)
+{
+    static ctrl_t c;
+    const double fs = CTRLU(_FS_HZ);
+    int locked, fifo, st;
+    rt_setup(o, &locked, &fifo);
+    log_prefault(g);                /* pre-fault every page the loop touches */
+    if ((st = io->open(io->ctx, fs)) != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: backend %s: open failed (status %d%s)\n", io->name, st,
                 st == NS_RT_ENOTIMPL ? ": fill in csrc/rt/ns_rt_card.c for your converter card" : "");
-        st = 1;
-        goto done;
+        return 1;
     }
     CTRL(_init)(&c);
     printf("ns_rt_loop: controller %s (%s, %d states), backend %s, %.0f Hz, %.3g s = %ld cycles\n",
-           NS_RT_STR(NS_RT_PREFIX), CTRLU(_SINGLE) ? "float32" : "float64", (int)CTRLU(_NX), io.name, fs,
-           seconds, n);
+           NS_RT_STR(NS_RT_PREFIX), CTRLU(_SINGLE) ? "float32" : "float64", (int)CTRLU(_NX), io->name, fs,
+           o->seconds, g->n);
     printf("scheduling: %s; memory: %s\n", fifo ? "SCHED_FIFO" : "SCHED_OTHER", locked ? "locked" : "not locked");
+    st = run_cycles(&c, io, o, fs, g);
+    if (st != NS_RT_OK) {
+        double zero[2] = {0.0, 0.0};
+        io->write_drives(io->ctx, zero);
+        fprintf(stderr, "ns_rt_loop: backend %s failed at cycle %ld (status %d); drives set to 0 V\n",
+                io->name, g->k, st);
+    }
+    io->close(io->ctx);
+    if (o->log_path) write_log(o->log_path, g);
+    print_report(g, io, sim, fifo, locked);
+    return st == NS_RT_OK ? 0 : 1;
+}
 
-    {
-        const double ax = amp_um * 1e-6 / CTRLU(_SENSOR_GAIN_X_M_PER_V);
-        const double per = fs / scan_hz;
-        double r[2] = {0.0, 0.0}, v[2], u[2];
-        clock_gettime(CLOCK_MONOTONIC, &next);
-        ts_add(&next, 1000000L);   /* start 1 ms from now */
-        for (k = 0; k < n; k++) {
-            int64_t t_dead, t_wake, t0, t1, t_end;
-            double ph;
-            t_dead = ts_ns(&next);
-            if (spin_ns > 0) {
-                /* sleep to spin_ns before the deadline, then poll the clock up to it */
-                struct timespec early = next;
-                early.tv_nsec -= spin_ns % 1000000000L;
-                early.tv_sec -= spin_ns / 1000000000L;
-                if (early.tv_nsec < 0) { early.tv_nsec += 1000000000L; early.tv_sec--; }
-                if (ts_ns(&early) > now_ns())
-                    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &early, NULL) == EINTR) { }
-                while ((t_wake = now_ns()) < t_dead) { }
-            } else {
-                while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL) == EINTR) { }
-                t_wake = now_ns();
-            }
-            if ((st = io.read_sensors(io.ctx, v)) != NS_RT_OK) break;
-            ph = fmod((double)k / per, 1.0);
-            r[0] = ax * (ph < 0.5 ? 4.0 * ph - 1.0 : 3.0 - 4.0 * ph);
-            t0 = now_ns();
-            step_ctrl(&c, r, v, u);
-            t1 = now_ns();
-            if ((st = io.write_drives(io.ctx, u)) != NS_RT_OK) break;
-            t_end = now_ns();
-            lat[k] = t_wake - t_dead;
-            comp[k] = t1 - t0;
-            work[k] = t_end - t_wake;
-            ts_add(&next, period_ns);
-            if (t_end > ts_ns(&next)) {
-                /* overrun: skip the deadlines already past (keep the phase of the time base) */
-                const int64_t late = t_end - ts_ns(&next);
-                const long skip = (long)(late / period_ns) + 1;
-                overruns++;
-                missed += skip;
-                ts_add(&next, skip * period_ns);
-            }
-        }
-        if (st != NS_RT_OK) {
-            double zero[2] = {0.0, 0.0};
-            io.write_drives(io.ctx, zero);
-            fprintf(stderr, "ns_rt_loop: backend %s failed at cycle %ld (status %d); drives set to 0 V\n",
-                    io.name, k, st);
-        }
+int main(int argc, char **argv)
+{
+    rt_opts o;
+    ns_rt_sim sim;
+    ns_rt_io io;
+    rt_log g;
+    long n;
+    int st;
+    if ((st = parse_args(argc, argv, &o)) != 0) return st;
+    if (o.replay_in) return replay(o.replay_in, o.replay_out, o.seed, o.flags, o.delay);
+    if ((st = check_opts(&o)) != 0) return st;
+    n = (long)llround(o.seconds * CTRLU(_FS_HZ));
+    if ((st = bind_backend(&o, &sim, &io)) != 0) return st;
+    if (log_alloc(&g, n) != 0) {
+        fprintf(stderr, "ns_rt_loop: cannot allocate the log for %ld cycles\n", n);
+        st = 2;
+    } else {
+        st = timed_run(&o, &io, &sim, &g);
     }
-    io.close(io.ctx);
-    if (log_path) {
-        FILE *f = fopen(log_path, "w");
-        if (f) {
-            fprintf(f, "k,latency_ns,compute_ns,work_ns\n");
-            for (i = 0; i < k; i++) fprintf(f, "%d,%lld,%lld,%lld\n", i, (long long)lat[i], (long long)comp[i],
-                                          (long long)work[i]);
-            fclose(f);
-        } else {
-            fprintf(stderr, "ns_rt_loop: cannot write %s: %s\n", log_path, strerror(errno));
-        }
-    }
-    if (k > 0) {
-        report("wake-up latency [us]", "latency", lat, k, 1e3, "us");
-        report("step compute [ns]", "compute", comp, k, 1.0, "ns");
-        report("cycle work [us]", "work", work, k, 1e3, "us");
-        printf("overruns: %ld of %ld cycles ended after the next deadline; %ld deadlines skipped\n", overruns, k,
-               missed);
-        printf("summary cycles=%ld overruns=%ld missed=%ld fifo=%d locked=%d\n", k, overruns, missed, fifo, locked);
-        if (!strcmp(io.name, "sim"))
-            printf("stage at the end: x %.4g um, y %.4g um; DAC/actuator saturated samples x %ld, y %ld\n",
-                   sim.pos[0] * 1e6, sim.pos[1] * 1e6, sim.saturated[0], sim.saturated[1]);
-    }
-    st = st == NS_RT_OK ? 0 : 1;
-done:
     if (!strcmp(io.name, "sim")) ns_rt_sim_free(&sim);
-    free(lat);
-    free(comp);
-    free(work);
+    log_free(&g);
     return st;
 }

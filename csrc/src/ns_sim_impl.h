@@ -11,37 +11,73 @@
 #include "ns_ss_impl.h"
 #include "ns_stage_impl.h"
 
+/* The loop's controller as the samples use it: one of the per-axis SISO pairs (ns_ss kx, ky;
+ * ns_modal mx, my, stepped as a pair in pack/x2 when their shapes match) or one 2x2 kxy. */
+typedef struct {
+    ns_ss *kx, *ky, *kxy;
+    ns_modal *mx, *my;
+    int delay, paired;
+    double *pack, *x2;           /* NS_MODAL_PAIR_MAX doubles each (caller's stack) */
+} ns_sim_ctl;
+
+/* Check loop (may be NULL: open loop) and bind it into q: NS_OK or NS_ERR_ARG. */
+static inline ns_status ns_sim_bind(const ns_loop *loop, ns_sim_ctl *q, double *pack, double *x2) {
+    q->kx = q->ky = q->kxy = NULL;
+    q->mx = q->my = NULL;
+    q->delay = q->paired = 0;
+    q->pack = pack;
+    q->x2 = x2;
+    if (!loop) return NS_OK;
+    q->kx = loop->kx; q->ky = loop->ky; q->kxy = loop->kxy; q->mx = loop->mx; q->my = loop->my;
+    q->delay = loop->delay != 0;
+    if ((q->kx == NULL) != (q->ky == NULL) || (q->mx == NULL) != (q->my == NULL)) return NS_ERR_ARG;
+    if ((q->kxy != NULL) + (q->kx != NULL) + (q->mx != NULL) > 1) return NS_ERR_ARG;
+    if (q->kx && (q->kx->nu != 1 || q->kx->ny != 1 || q->ky->nu != 1 || q->ky->ny != 1)) return NS_ERR_ARG;
+    if (q->kxy && (q->kxy->nu != 2 || q->kxy->ny != 2)) return NS_ERR_ARG;
+    if (q->mx && ns_modal_pair_ok(q->mx, q->my)) {
+        q->paired = 1;
+        ns_modal_pair_pack(q->mx, q->my, q->pack, q->x2);
+    }
+    return NS_OK;
+}
+
+/* c += K e (both axes). */
+NS_SIMD_INLINE void ns_sim_control(const ns_sim_ctl *q, const double *e, double *c) {
+    if (q->paired) {
+        double y[2];
+        NS_SIMD_PICK(ns_modal_pair_step)(q->pack, q->mx->n1, q->mx->n2, q->mx->d, q->my->d, q->x2, e, y);
+        c[0] += y[0]; c[1] += y[1];
+    } else if (q->mx) {
+        c[0] += ns_modal_step_fast(q->mx, e[0]);
+        c[1] += ns_modal_step_fast(q->my, e[1]);
+    } else if (q->kx) {
+        double y;
+        ns_ss_step_fast(q->kx, e, &y); c[0] += y;
+        ns_ss_step_fast(q->ky, e + 1, &y); c[1] += y;
+    } else if (q->kxy) {
+        double y[2];
+        ns_ss_step_fast(q->kxy, e, y);
+        c[0] += y[0]; c[1] += y[1];
+    }
+}
+
 static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const double *r, const double *uff, size_t n,
-                     double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats) {
-    ns_ss *kx = NULL, *ky = NULL, *kxy = NULL;
-    ns_modal *mx = NULL, *my = NULL;
-    int delay = 0, a;
-    size_t k;
+                                    double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats) {
     double pending[2] = {0.0, 0.0};
-    double mpack[NS_MODAL_PAIR_MAX], mx2[NS_MODAL_PAIR_MAX];   /* paired modal controllers */
-    int paired = 0;
+    double pack[NS_MODAL_PAIR_MAX], x2[NS_MODAL_PAIR_MAX];   /* paired modal controllers */
+    ns_sim_ctl q;
+    size_t k;
     unsigned csr;
     ns_status s = NS_OK;
     if (!st || !st->cfg || !pos || !meas_v || !u_dac || !stats) return NS_ERR_ARG;
     stats->fail_index = n;
     stats->saturated[0] = stats->saturated[1] = 0;
     stats->adc_clipped[0] = stats->adc_clipped[1] = 0;
-    if (loop) {
-        kx = loop->kx; ky = loop->ky; kxy = loop->kxy; mx = loop->mx; my = loop->my;
-        delay = loop->delay != 0;
-        if ((kx == NULL) != (ky == NULL) || (mx == NULL) != (my == NULL)) return NS_ERR_ARG;
-        if ((kxy != NULL) + (kx != NULL) + (mx != NULL) > 1) return NS_ERR_ARG;
-        if (kx && (kx->nu != 1 || kx->ny != 1 || ky->nu != 1 || ky->ny != 1)) return NS_ERR_ARG;
-        if (kxy && (kxy->nu != 2 || kxy->ny != 2)) return NS_ERR_ARG;
-    }
-    if (mx && ns_modal_pair_ok(mx, my)) {
-        paired = 1;
-        ns_modal_pair_pack(mx, my, mpack, mx2);
-    }
+    if (ns_sim_bind(loop, &q, pack, x2) != NS_OK) return NS_ERR_ARG;
     csr = ns_simd_ftz_begin();         /* subnormals flushed over the run (ns_simd.h) */
     for (k = 0; k < n; ++k) {
         double v[2], c[2], e[2];
-        int sat[2];
+        int sat[2], a;
         s = ns_stage_sample_fast(st, v, pos + 2 * k);
         if (s != NS_OK) { stats->fail_index = k; break; }
         meas_v[2 * k] = v[0];
@@ -53,24 +89,9 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
         c[1] = uff ? uff[2 * k + 1] : 0.0;
         e[0] = (r ? r[2 * k] : 0.0) - v[0];
         e[1] = (r ? r[2 * k + 1] : 0.0) - v[1];
-        if (paired) {
-            double y[2];
-            NS_SIMD_PICK(ns_modal_pair_step)(mpack, mx->n1, mx->n2, mx->d, my->d, mx2, e, y);
-            c[0] += y[0]; c[1] += y[1];
-        } else if (mx) {
-            c[0] += ns_modal_step_fast(mx, e[0]);
-            c[1] += ns_modal_step_fast(my, e[1]);
-        } else if (kx) {
-            double y;
-            ns_ss_step_fast(kx, e, &y); c[0] += y;
-            ns_ss_step_fast(ky, e + 1, &y); c[1] += y;
-        } else if (kxy) {
-            double y[2];
-            ns_ss_step_fast(kxy, e, y);
-            c[0] += y[0]; c[1] += y[1];
-        }
+        ns_sim_control(&q, e, c);
         if (!isfinite(c[0]) || !isfinite(c[1])) { stats->fail_index = k; s = NS_ERR_NONFINITE; break; }
-        if (delay) {
+        if (q.delay) {
             ns_stage_step_fast(st, pending, u_dac + 2 * k, sat);
             pending[0] = c[0]; pending[1] = c[1];
         } else {
@@ -79,7 +100,7 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
         stats->saturated[0] += sat[0];
         stats->saturated[1] += sat[1];
     }
-    if (paired) ns_modal_pair_unpack(mx, my, mx2);
+    if (q.paired) ns_modal_pair_unpack(q.mx, q.my, q.x2);
     ns_simd_ftz_end(csr);
     return s;
 }

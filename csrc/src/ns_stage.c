@@ -182,8 +182,43 @@ size_t ns_stage_work_len(const ns_stage_cfg *c) {
            2 * ((size_t)c->axis[1].n_play + 1) + 1;
 }
 
+/* The interleaved creep coefficients (terms 2m, 2m + 1: (beta_x, beta_y) of both, then
+ * (gamma_x, gamma_y) of both; padding: beta = 1, gamma = 0) and their gamma sums. */
+static void init_creep(ns_stage_private *pr, const ns_stage_cfg *cfg) {
+    int i, a;
+    pr->creep_gsum[0] = pr->creep_gsum[1] = 0.0;
+    for (i = 0; i < pr->n_creep2; ++i)
+        for (a = 0; a < 2; ++a) {
+            const ns_axis_cfg *ax = &cfg->axis[a];
+            const int on = i < ax->n_creep;
+            double *cb = pr->creep_c + 8 * (i / 2) + 2 * (i & 1) + a;
+            cb[0] = on ? 1.0 - ax->creep_alpha[i] : 1.0;
+            cb[4] = on ? ax->creep_a[i] * ax->creep_alpha[i] : 0.0;
+            pr->creep_gsum[a] += cb[4];
+        }
+}
+
+/* Prefix sums of the play weights (lazy hysteresis) of both axes, from p; returns the end. */
+static double *init_play(ns_stage_private *pr, const ns_stage_cfg *cfg, double *p) {
+    int a, j;
+    for (a = 0; a < 2; ++a) {
+        const ns_axis_cfg *ax = &cfg->axis[a];
+        pr->play_wsum[a] = p; p += ax->n_play + 1;
+        pr->play_wrsum[a] = p; p += ax->n_play + 1;
+        pr->play_wsum[a][0] = pr->play_wrsum[a][0] = 0.0;
+        pr->hyst_lazy[a] = 1;
+        for (j = 0; j < ax->n_play; ++j) {
+            pr->play_wsum[a][j + 1] = pr->play_wsum[a][j] + ax->play_w[j];
+            pr->play_wrsum[a][j + 1] = pr->play_wrsum[a][j] + ax->play_w[j] * ax->play_r[j];
+            if (ax->play_r[j] < 0 || (j > 0 && ax->play_r[j] < ax->play_r[j - 1])) pr->hyst_lazy[a] = 0;
+        }
+    }
+    return p;
+}
+
 ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, size_t work_len,
                         uint64_t seed, unsigned flags) {
+    ns_stage_private *pr;
     size_t need;
     double *p;
     int a;
@@ -194,50 +229,25 @@ ns_status ns_stage_init(ns_stage *st, const ns_stage_cfg *cfg, double *work, siz
     memset(st, 0, sizeof *st);
     st->cfg = cfg;
     st->flags = flags & NS_FX_ALL;
+    pr = &st->priv;
     p = work;
-    st->priv.x = p; p += cfg->n_states;
-    st->priv.xn = p; p += max_block(cfg);
-    st->priv.ring_len = ring_len_of(cfg);
-    st->priv.ring = p; p += 2 * st->priv.ring_len;
-    for (a = 0; a < 2; ++a) { st->priv.play[a] = p; p += cfg->axis[a].n_play; }
-    st->priv.n_creep2 = max_creep(cfg);
-    st->priv.creep_z = p; p += 2 * st->priv.n_creep2;
-    st->priv.creep_c = p; p += 4 * st->priv.n_creep2;
-    {
-        int i;
-        st->priv.creep_gsum[0] = st->priv.creep_gsum[1] = 0.0;
-        for (i = 0; i < st->priv.n_creep2; ++i)
-            for (a = 0; a < 2; ++a) {
-                const ns_axis_cfg *ax = &cfg->axis[a];
-                const int on = i < ax->n_creep;           /* padding: beta = 1, gamma = 0 */
-                /* terms 2m, 2m + 1: (beta_x, beta_y) of both, then (gamma_x, gamma_y) of both */
-                double *cb = st->priv.creep_c + 8 * (i / 2) + 2 * (i & 1) + a;
-                cb[0] = on ? 1.0 - ax->creep_alpha[i] : 1.0;
-                cb[4] = on ? ax->creep_a[i] * ax->creep_alpha[i] : 0.0;
-                st->priv.creep_gsum[a] += cb[4];
-            }
-    }
-    for (a = 0; a < 2; ++a) {          /* prefix sums of the play weights (lazy hysteresis) */
-        const ns_axis_cfg *ax = &cfg->axis[a];
-        int j;
-        st->priv.play_wsum[a] = p; p += ax->n_play + 1;
-        st->priv.play_wrsum[a] = p; p += ax->n_play + 1;
-        st->priv.play_wsum[a][0] = st->priv.play_wrsum[a][0] = 0.0;
-        st->priv.hyst_lazy[a] = 1;
-        for (j = 0; j < ax->n_play; ++j) {
-            st->priv.play_wsum[a][j + 1] = st->priv.play_wsum[a][j] + ax->play_w[j];
-            st->priv.play_wrsum[a][j + 1] = st->priv.play_wrsum[a][j] + ax->play_w[j] * ax->play_r[j];
-            if (ax->play_r[j] < 0 || (j > 0 && ax->play_r[j] < ax->play_r[j - 1])) st->priv.hyst_lazy[a] = 0;
-        }
-    }
-    st->priv.n1 = count_blocks(cfg, 1);
-    st->priv.n2 = count_blocks(cfg, 2);
-    st->priv.pack = p;
+    pr->x = p; p += cfg->n_states;
+    pr->xn = p; p += max_block(cfg);
+    pr->ring_len = ring_len_of(cfg);
+    pr->ring = p; p += 2 * pr->ring_len;
+    for (a = 0; a < 2; ++a) { pr->play[a] = p; p += cfg->axis[a].n_play; }
+    pr->n_creep2 = max_creep(cfg);
+    pr->creep_z = p; p += 2 * pr->n_creep2;
+    pr->creep_c = p; p += 4 * pr->n_creep2;
+    init_creep(pr, cfg);
+    p = init_play(pr, cfg, p);
+    pr->n1 = count_blocks(cfg, 1);
+    pr->n2 = count_blocks(cfg, 2);
+    pr->pack = p;                      /* 7 per lone 1x1 block, 16 per pair of them, 16 per 2x2 */
     pack_blocks(st);
-    p += 8 * st->priv.n1 + 16 * st->priv.n2;          /* 7 per lone 1x1 block, 16 per pair of them */
-    st->priv.avx = ns_simd_cpu_avx();
-    ns_rng_init(&st->priv.rng_noise, 0);
-    ns_rng_init(&st->priv.rng_drift, 0);
+    pr->avx = ns_simd_cpu_avx();
+    ns_rng_init(&pr->rng_noise, 0);
+    ns_rng_init(&pr->rng_drift, 0);
     return ns_stage_reset(st, seed);
 }
 
