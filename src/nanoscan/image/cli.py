@@ -1,0 +1,144 @@
+"""``nanoscan image STAGE --controller C|none --sample SPEC --scan raster|spiral|lissajous --out DIR``.
+
+Simulates a scan of a sample and writes, per image (``trace``/``retrace`` of a raster, ``image``
+of a spiral or Lissajous scan, and ``ideal``), a Gwyddion Simple Field file (``.gsf``), a PNG
+with scale bar and colour bar and an ``.npz``, plus ``image.json`` with the figures of merit
+(``rms_height_error_nm``, ``distortion_nm``, ``trace_retrace_shift_nm``, ``pixels``,
+``frame_time_s``). Every input is checked before the work; bad input is one line, exit 2,
+and nothing is written.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+from nanoscan.errors import ConfigError
+from nanoscan.formats import check_outputs
+from nanoscan.image.run import run_image, save_run
+from nanoscan.image.spec import parse_sample, split_spec
+from nanoscan.image.trajectories import make_trajectory
+from nanoscan.scan.cli import load_controller_arg, parse_effects
+from nanoscan.stage import load as load_stage
+
+SCANS = ("raster", "spiral", "lissajous")
+FEEDFORWARD = ("none", "inversion", "ilc")
+#: Default line rate: the paper's 100 Hz raster (Sec. 6).
+DEFAULT_RATE_HZ = 100.0
+#: Synthetic sample maps: 1.5 x the scan wide (room for open-loop offsets), 1024 nodes per scan width.
+SAMPLE_MARGIN = 1.5
+SAMPLE_NODES = 1024
+
+
+def frame_time_of(rate_hz, frame_time_s, pixels: int) -> float:
+    """Return the frame time [s] from ``--frame-time`` or ``--rate`` (pixels lines at rate_hz).
+
+    Raises
+    ------
+    ConfigError
+        A rate or frame time that is not a finite number > 0.
+    """
+    if frame_time_s is not None:
+        if not (math.isfinite(frame_time_s) and frame_time_s > 0):
+            raise ConfigError(f"--frame-time must be a time > 0 s; got {frame_time_s:g}")
+        return float(frame_time_s)
+    rate = DEFAULT_RATE_HZ if rate_hz is None else rate_hz
+    if not (math.isfinite(rate) and rate > 0):
+        raise ConfigError(f"--rate must be a line rate > 0 Hz; got {rate:g}")
+    return pixels / rate
+
+
+def scan_kind(scan: str, spiral_velocity: str) -> str:
+    """Return the trajectory kind of ``--scan`` and ``--spiral-velocity``."""
+    if scan == "spiral":
+        return "spiral-cav" if spiral_velocity == "angular" else "spiral-clv"
+    return scan
+
+
+def check_feedforward(value: str) -> None:
+    """Refuse ``--feedforward inversion|ilc`` unless the ``nanoscan.track`` package provides it."""
+    if value == "none":
+        return
+    spec = importlib.util.find_spec("nanoscan.track")
+    raise ConfigError(f"--feedforward {value} needs the nanoscan.track package (feedforward and ILC), which is "
+                      f"{'not yet wired into imaging' if spec else 'not installed'}; use --feedforward none")
+
+
+def _inputs(args) -> list:
+    paths = [args.stage, args.controller]
+    kind, path, _ = split_spec(args.sample)
+    if kind == "file":
+        paths.append(path)
+    return [p for p in paths if p and Path(p).exists()]
+
+
+def _prepare(args):
+    """Check every input and load what the run needs; raise before anything is written."""
+    check_feedforward(args.feedforward)
+    T = frame_time_of(args.rate, args.frame_time, args.pixels)
+    stage = None if args.ideal else load_stage(args.stage)
+    fs = stage.fs if stage is not None else 40e3
+    traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, fs)
+    sample = parse_sample(args.sample, SAMPLE_MARGIN * args.range, args.range / SAMPLE_NODES,
+                          map_min_extent_m=args.range)
+    ctrl = load_controller_arg(args.controller)
+    effects = parse_effects(args.disable)
+    if not (math.isfinite(args.z_noise) and args.z_noise >= 0):
+        raise ConfigError(f"--z-noise must be an RMS height >= 0 m; got {args.z_noise:g}")
+    check_outputs({}, _inputs(args), dirs={"--out": args.out})
+    return stage, ctrl, traj, sample, effects
+
+
+def _image(args) -> int:
+    stage, ctrl, traj, sample, effects = _prepare(args)
+    run = run_image(stage, ctrl, traj, sample, placement=args.placement, seed=args.seed, effects=effects,
+                    z_noise_m=args.z_noise, ideal=args.ideal)
+    header = {"stage": getattr(stage, "name", "ideal"), "controller": args.controller, "sample": args.sample,
+              "placement": args.placement, "feedforward": args.feedforward, "seed": args.seed}
+    doc = save_run(run, args.out, header=header, with_plots=not args.no_plots)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print(f"{traj.kind} scan of {args.sample} on {header['stage']} ({run.acquisition.loop} loop): {traj.pixels} x "
+          f"{traj.pixels} pixels over {traj.range_m * 1e6:g} um in {traj.frame_time_s:g} s "
+          f"({traj.samples_per_pixel:.2f} samples per pixel), {args.placement} placement")
+    for name, m in doc["images"].items():
+        print(f"  {name:8s} height error {m['rms_height_error_nm']:8.2f} nm RMS, distortion "
+              f"{m['distortion_nm'] if m['distortion_nm'] is None else round(m['distortion_nm'], 1)} nm")
+    if doc["trace_retrace_shift_nm"] is not None:
+        print(f"  trace-retrace shift {doc['trace_retrace_shift_nm']:.1f} nm")
+    print(f"  wrote {args.out}/ ({', '.join(doc['files'])})")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the ``image`` subcommand."""
+    p = subparsers.add_parser("image", help="simulate an AFM image of a sample (raster, spiral, Lissajous)",
+                              description="Scan a sample on a simulated stage and write its images (.gsf, .png, "
+                                          ".npz) and image.json with the figures of merit.")
+    p.add_argument("stage", metavar="STAGE", help="preset name (yong2009) or stage TOML path")
+    p.add_argument("--controller", default="none", metavar="FILE|none", help="controller.json or 'none' (open loop)")
+    p.add_argument("--sample", default="grating:pitch=2e-6,height=20e-9", metavar="SPEC",
+                   help="grating:pitch=..,duty=..,height=..,axis=x|y|xy; steps:height=..,width=..; "
+                        "rough:rms=..,corr=..,seed=..; or a .gsf/.npy/.png file[:pixel=..,zscale=..] (SI units)")
+    p.add_argument("--scan", choices=SCANS, default="raster")
+    p.add_argument("--spiral-velocity", choices=("angular", "linear"), default="angular",
+                   help="spiral at constant angular (default) or linear velocity")
+    timing = p.add_mutually_exclusive_group()
+    timing.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="line rate in Hz: frame time = pixels / rate (default 100)")
+    timing.add_argument("--frame-time", type=float, default=None, metavar="S", help="frame time in s")
+    p.add_argument("--pixels", type=int, default=128, help="image size N (N x N pixels; a raster has N lines)")
+    p.add_argument("--range", type=float, default=10e-6, metavar="M", help="scan size in metres (default 10e-6)")
+    p.add_argument("--placement", choices=("reference", "sensor"), default="reference",
+                   help="place pixels by the reference (default, as most instruments) or the sensor reading")
+    p.add_argument("--feedforward", choices=FEEDFORWARD, default="none", help="feedforward (needs nanoscan.track)")
+    p.add_argument("--z-noise", type=float, default=0.0, metavar="M", help="RMS Z noise in metres (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--disable", action="append", metavar="EFFECT", help="switch a simulator effect off")
+    p.add_argument("--ideal", action="store_true", help="perfect stage: the tip follows the reference exactly")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory for the image files")
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG files")
+    p.add_argument("--json", action="store_true", help="print image.json")
+    p.set_defaults(func=_image)
