@@ -101,7 +101,25 @@ def test_measured_sigma_is_the_presets_sensor_noise(stage):
     assert res.measured_sigma_m == res.per_axis["y"]["measured_sigma_m"]
     assert res.resolution_m == pytest.approx(6 * res.projected_sigma_m, rel=1e-12)
     assert res.supported_lines <= res.supported_lines_exact < 2 * res.supported_lines
-    assert res.supported_lines_exact == int(np.floor(10e-6 / res.resolution_m))
+    line_sigma = max(res.projected_sigma_m, res.true_sigma_m)
+    assert res.supported_lines_exact == int(np.floor(10e-6 / (6 * line_sigma)))
+
+
+def test_line_count_uses_the_simulated_sigma_where_it_is_larger_than_the_projection(stage):
+    # Issue 15 item 6. With a plain integrator the DAC's quantization (which the paper's
+    # projection leaves out) dominates the true motion at rest: the simulation's true sigma is
+    # well above the projected one, and the line count must rest on it, not on the projection.
+    from nanoscan.noise import noise_analysis
+
+    res = noise_analysis(stage, integral_controller(stage), seconds=1.0, seed=5)
+    p, t = res.projected_sigma_m, res.true_sigma_m
+    assert t > 1.5 * p                                   # a loop where the two differ
+    from_projection = int(np.floor(10e-6 / (6 * p)))     # oracle: range / (6 sigma)
+    from_simulation = int(np.floor(10e-6 / (6 * t)))
+    assert _floor_pow2(from_simulation) < _floor_pow2(from_projection)
+    assert (res.supported_lines_exact, res.supported_lines) == (from_simulation, _floor_pow2(from_simulation))
+    assert res.line_sigma_basis == "true" and res.line_sigma_m == t
+    assert res.resolution_m == pytest.approx(6 * p, rel=1e-12)   # the paper's resolution stays the projection's
 
 
 def test_projection_predicts_the_simulated_true_position_of_the_linear_loop(stage):

@@ -64,3 +64,23 @@ def test_noise_rejects_controller_for_another_sample_rate(tmp_path):
     p = run("noise", "yong2009", "--controller", str(k))
     assert p.returncode == 2
     assert "controller fs_hz must equal the stage's sample rate 40000 Hz; got 20000" in p.stderr
+
+
+def _strict(text):
+    """Parse JSON refusing the NaN/Infinity extensions of Python's json module (as JSON.parse does)."""
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_noise_json_is_strict_json_and_a_huge_range_is_refused(tmp_path):
+    # Issue 15 item 6: --range 1e300 printed "range_nm": Infinity (not JSON), exit 0
+    k = write_integral_controller(tmp_path / "controller.json")
+    p = run("noise", "yong2009", "--controller", str(k), "--seconds", "0.1", "--range", "1e300", "--json")
+    assert p.returncode == 2, p.stdout[-500:]
+    assert p.stdout == ""
+    assert p.stderr.count("\n") == 1 and "range_m must be in (0, 1] m; got 1e+300" in p.stderr
+    p = run("noise", "yong2009", "--controller", str(k), "--seconds", "0.1", "--range", "1", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = _strict(p.stdout)
+    assert doc["range_nm"] == 1e9 and doc["line_sigma_basis"] in ("projected", "true")

@@ -74,7 +74,7 @@ def test_orderings_the_paper_claims(fast_run):
 
 
 def test_failing_step_is_named_and_earlier_results_kept(tmp_path, monkeypatch):
-    from nanoscan.experiments import paper as pipeline
+    from nanoscan.experiments import reproduce as pipeline
 
     def boom(st):
         raise RuntimeError("synthetic failure for the test")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 
 def _reproduce(args) -> int:
-    from nanoscan.experiments.paper import reproduce
+    from nanoscan.experiments.reproduce import reproduce
 
     m = reproduce(args.out, fast=args.fast, seed=args.seed, progress=not args.quiet)
     t = m.get("table1", {})

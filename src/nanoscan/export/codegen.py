@@ -10,9 +10,10 @@ retuned at run time.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -67,6 +68,29 @@ class Generated:
     form: str
 
 
+def with_code_id(gen: Generated) -> Generated:
+    """Return ``gen`` with ``#define PREFIX_CODE_ID "<16 hex digits>"`` in its header.
+
+    The identity is a SHA-256 of the header and source texts without it: the exported test
+    vectors carry it, and the generated checker refuses vectors written for other code.
+    """
+    digest = hashlib.sha256((gen.header + "\0" + gen.source).encode("utf-8")).hexdigest()[:16]
+    PU = gen.prefix.upper()
+    anchor = f"#define {PU}_ENONFINITE (-1)\n"
+    if anchor not in gen.header:
+        raise ValueError(f"generated header of {gen.prefix} has no {PU}_ENONFINITE line to put the code id after")
+    line = f'#define {PU}_CODE_ID "{digest}"   /* identity of this code; the test vectors name it */\n'
+    return replace(gen, header=gen.header.replace(anchor, anchor + line, 1))
+
+
+def code_id(gen: Generated) -> str:
+    """Return the ``PREFIX_CODE_ID`` string of a header made by ``with_code_id``."""
+    m = re.search(rf'#define {gen.prefix.upper()}_CODE_ID "([0-9a-f]+)"', gen.header)
+    if not m:
+        raise ValueError(f"generated header of {gen.prefix} has no code id")
+    return m.group(1)
+
+
 _RECORD_KEYS = ["method", "gamma", "gamma_opt", "achieved_norm", "margins", "gain_margin_db", "phase_margin_deg",
                 "delay_margin_s", "bandwidth_hz", "bandwidth", "s_bandwidth_hz", "t_bandwidth_hz", "s_peak_db",
                 "t_peak_db", "controller_order", "weights", "design", "source"]
@@ -110,37 +134,43 @@ def _meta_lines(meta: dict) -> list:
     return lines or ["(no design record in the controller file)"]
 
 
-def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_per_v=(None, None),
-                source_name: str = "controller.json", error_bound=None) -> Generated:
-    """Return the ``Generated`` C sources of the modal delta-form realization ``real``.
+@dataclass(frozen=True)
+class _Ctx:
+    """What every part of the generated text needs: names, the C type, the literal writer."""
 
-    Parameters
-    ----------
-    real : Realization
-    prefix : str
-        C identifier prefix of every exported name.
-    single : bool
-        True: float32 arithmetic and API, compensated state accumulation; False: float64.
-    u_min, u_max : sequence of 2 floats
-        Output saturation limits [V] per axis.
-    sensor_gain_m_per_v : pair
-        Written to the header so users can convert a position reference to sensor volts.
-    error_bound : FloatErrorBound or None
-        Printed in the header (float32 only).
-    """
+    P: str          # prefix
+    PU: str         # PREFIX
+    T: str          # C type
+    single: bool
+
+    def lit(self, x) -> str:
+        """Return the C literal of ``x`` in this build's precision."""
+        return _lit(x, self.single)
+
+
+def _ctx(prefix: str, single: bool) -> _Ctx:
     check_prefix(prefix)
-    P, PU = prefix, prefix.upper()
-    T = "float" if single else "double"
-    n = real.n
-    nalloc = max(n, 1)
-    L = lambda x: _lit(x, single)  # noqa: E731
-    Ad, B, C, D = real.Ad, real.B, real.C, real.D
-    for name, M in (("Ad", Ad), ("B", B), ("C", C), ("D", D)):
-        if not np.all(np.isfinite(M)):
+    return _Ctx(P=prefix, PU=prefix.upper(), T="float" if single else "double", single=single)
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """The structural nonzeros of B, C, D and the packed Ad entries of a ``Realization``."""
+
+    b: np.ndarray       # (n, 2) bool
+    c: np.ndarray       # (2, n) bool
+    d: np.ndarray       # (2, 2) bool
+    ad_off: list        # offset of each block's entries in ``packed``
+    packed: list        # Ad block by block, row-major within a block
+
+
+def _structure(real) -> _Structure:
+    """Return the ``_Structure`` of ``real``; raise ValueError on a non-finite coefficient."""
+    for name in ("Ad", "B", "C", "D"):
+        if not np.all(np.isfinite(getattr(real, name))):
             raise ValueError(f"realization {name} has a non-finite coefficient")
-    # structural pattern
-    struct_b = np.abs(B) > 0
-    struct_c = np.abs(C) > 0
+    struct_b = np.abs(real.B) > 0
+    struct_c = np.abs(real.C) > 0
     struct_d = np.ones((2, 2), bool) if real.mimo else np.eye(2, dtype=bool)
     if not real.mimo:
         for b in real.blocks:
@@ -148,258 +178,283 @@ def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_
             for i in range(b.start, b.start + b.size):
                 struct_b[i, j] = True
                 struct_c[j, i] = True
-    # packed Ad entries per block
     ad_off, packed = [], []
     for b in real.blocks:
         ad_off.append(len(packed))
         for r in range(b.size):
             for c in range(b.size):
-                packed.append(Ad[b.start + r, b.start + c])
-    nad = max(len(packed), 1)
+                packed.append(real.Ad[b.start + r, b.start + c])
+    return _Structure(b=struct_b, c=struct_c, d=struct_d, ad_off=ad_off, packed=packed)
 
-    # ---------------------------------------------------------------- header
-    fs = real.fs_hz
-    h = []
-    h.append(f"/* {P}.h: discrete {'2x2 (MIMO)' if real.mimo else 'per-axis SISO'} controller for an XY nanopositioner,")
-    h.append(f" * generated by `nanoscan export-c` from {source_name}. Do not edit: regenerate.")
-    h.append(" *")
-    h.append(f" * Sample rate {fs:.10g} Hz (dt = {1e6 / fs:.10g} us). Arithmetic: {'float32 (IEEE single)' if single else 'float64 (IEEE double)'}.")
-    h.append(f" * Realization: block-diagonal (modal) state space in delta form, {n} states, basis {real.basis},")
-    h.append(f" *   condition number of the transformation from the design's coordinates {real.cond_T:.3g}.")
-    h.append(" *")
-    h.append(" * Design record:")
-    for line in _meta_lines(real.meta):
-        h.append(f" *   {line}")
-    h.append(" *")
-    h.append(" * Signals (all in volts):")
+
+def generate_ss(real, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_per_v=(None, None),
+                source_name: str = "controller.json", error_bound=None) -> Generated:
+    """Return the ``Generated`` C sources of the modal delta-form realization ``real``.
+
+    Parameters
+    ----------
+    real : Realization
+        The modal delta-form realization (``nanoscan.export.realize``).
+    prefix : str
+        C identifier prefix of every exported name.
+    single : bool
+        True: float32 arithmetic and API, compensated state accumulation; False: float64.
+    u_min, u_max : sequence of 2 floats
+        Output saturation limits [V] per axis.
+    sensor_gain_m_per_v : pair of float or None
+        Sensor gains [m/V], written to the header so users can convert a position reference
+        to sensor volts.
+    source_name : str
+        The controller file named in the header.
+    error_bound : FloatErrorBound or None
+        Printed in the header (float32 only).
+
+    Returns
+    -------
+    Generated
+        The header and source texts.
+
+    Raises
+    ------
+    ValueError
+        A bad prefix or a non-finite coefficient.
+    """
+    cx = _ctx(prefix, single)
+    st = _structure(real)
+    header = "\n".join(_ss_header_doc(real, cx, u_min, u_max, sensor_gain_m_per_v, source_name, error_bound)
+                       + _ss_header_api(real, cx, st, sensor_gain_m_per_v)) + "\n"
+    c = _ss_tables(real, cx, st) + _ss_init(real, cx, st, u_min, u_max) + _ss_step(real, cx, st)
+    return with_code_id(Generated(prefix=cx.P, header=header, source="\n".join(c) + "\n", single=single, form="ss"))
+
+
+def _ss_header_doc(real, cx: _Ctx, u_min, u_max, sensor_gain_m_per_v, source_name, error_bound) -> list:
+    """Return the header's opening comment: rate, realization, record, signals, equations, blocks."""
+    P, PU, fs, n = cx.P, cx.PU, real.fs_hz, real.n
+    h = [f"/* {P}.h: discrete {'2x2 (MIMO)' if real.mimo else 'per-axis SISO'} controller for an XY nanopositioner,",
+         f" * generated by `nanoscan export-c` from {source_name}. Do not edit: regenerate.",
+         " *",
+         f" * Sample rate {fs:.10g} Hz (dt = {1e6 / fs:.10g} us). Arithmetic: "
+         f"{'float32 (IEEE single)' if cx.single else 'float64 (IEEE double)'}.",
+         f" * Realization: block-diagonal (modal) state space in delta form, {n} states, basis {real.basis},",
+         f" *   condition number of the transformation from the design's coordinates {real.cond_T:.3g}.",
+         " *",
+         " * Design record:"]
+    h += [f" *   {line}" for line in _meta_lines(real.meta)]
     gx, gy = sensor_gain_m_per_v
     gtxt = "" if gx is None else f" (position [m] / sensor gain: x {gx:.6g} m/V, y {gy:.6g} m/V)"
-    h.append(f" *   r[2]  reference expressed in sensor volts{gtxt}")
-    h.append(" *   v[2]  sensor (ADC) readings; u[2] amplifier-input (DAC) drives")
-    h.append(" *")
-    h.append(" * Difference equation, sample k:")
-    h.append(" *   e[k]     = r[k] - v[k]")
-    h.append(" *   y[k]     = C x[k] + D e[k]")
-    h.append(" *   u[k]     = min(max(y[k], u_min), u_max)                 output saturation")
-    h.append(" *   dx[k]    = Ad x[k] + B e[k]          Ad = A - I, block diagonal: one block per pole or")
-    h.append(" *                                        pole pair ([[s-1, w], [-w, s-1]] for z = s +- jw), or")
-    h.append(" *                                        an upper-triangular block for poles closer than 0.05")
-    h.append(" *   anti-windup (conditional integration): for the anti-windup states I of each block, if an")
-    h.append(" *              output j is saturated and their error input sum_{i in I} C[j][i] (B e)_i would")
-    h.append(" *              push y_j further past its limit, then dx_I[k] = (Ad x)_I only: these states stop")
-    h.append(" *              receiving the error (an integrator holds, a slow lag relaxes); the rest runs on.")
-    acc = "compensated (Kahan) summation, xc[] holds the rounding residue" if single else "plain addition"
-    h.append(f" *   x[k+1]   = x[k] + dx[k]                 ({acc})")
-    h.append(" *")
-    h.append(" * Blocks (poles of the controller):")
-    for b in real.blocks:
-        h.append(f" *   states {b.start}..{b.start + b.size - 1}: {b.describe(fs)}")
+    acc = "compensated (Kahan) summation, xc[] holds the rounding residue" if cx.single else "plain addition"
+    h += [" *", " * Signals (all in volts):",
+          f" *   r[2]  reference expressed in sensor volts{gtxt}",
+          " *   v[2]  sensor (ADC) readings; u[2] amplifier-input (DAC) drives",
+          " *"] + _SS_EQUATIONS + [f" *   x[k+1]   = x[k] + dx[k]                 ({acc})", " *",
+                                   " * Blocks (poles of the controller):"]
+    h += [f" *   states {b.start}..{b.start + b.size - 1}: {b.describe(fs)}" for b in real.blocks]
     if not real.blocks:
         h.append(" *   (none: a static gain)")
-    h.append(f" * Anti-windup set: the integrators and the real poles below {real.antiwindup_hz:g} Hz (they wind up like")
-    h.append(" *   integrators within a saturation of a few ms).")
-    h.append(f" * Output limits [V]: u_x in [{u_min[0]:.6g}, {u_max[0]:.6g}], u_y in [{u_min[1]:.6g}, {u_max[1]:.6g}].")
-    if single:
-        h.append(" *")
-        h.append(" * float32 accuracy: coefficients are rounded to float32 (relative 2^-24 = 6.0e-8 each);")
-        h.append(" *   delta form keeps slow poles' distance from z = 1 to that relative accuracy, and the")
-        h.append(" *   compensated accumulation keeps the state rounding at ~2^-24 of the increment, not")
-        h.append(" *   of the state. Compile WITHOUT -ffast-math (it would delete the compensation).")
-        if error_bound is not None:
-            for line in error_bound.lines():
-                h.append(f" *   {line}")
-    h.append(" *")
-    h.append(f" * Usage: {P}_t c; {P}_init(&c); every sample: {P}_step(&c, r, v, u);")
-    h.append(f" *   {P}_step returns a bit mask of saturated outputs (1: u_x, 2: u_y), or")
-    h.append(f" *   {PU}_ENONFINITE if r or v is NaN/inf (then u = 0 clipped to the limits, state kept).")
-    h.append(" */")
-    h.append(f"#ifndef {PU}_H")
-    h.append(f"#define {PU}_H")
-    h.append("")
-    h.append("#ifdef __cplusplus")
-    h.append('extern "C" {')
-    h.append("#endif")
-    h.append("")
-    h.append(f"#define {PU}_NX {n}            /* number of states */")
-    h.append(f"#define {PU}_NAD {len(packed)}           /* packed block-diagonal entries of Ad */")
-    h.append(f"#define {PU}_FS_HZ {_lit(fs, False)}")
-    h.append(f"#define {PU}_SINGLE {1 if single else 0}          /* 1: float32, 0: float64 */")
-    h.append(f"#define {PU}_ENONFINITE (-1)")
-    if gx is not None:
-        h.append(f"#define {PU}_SENSOR_GAIN_X_M_PER_V {_lit(gx, False)}   /* r_v = r_m / sensor gain */")
-        h.append(f"#define {PU}_SENSOR_GAIN_Y_M_PER_V {_lit(gy, False)}")
-    h.append("")
-    h.append(f"typedef {T} {P}_real_t;")
-    h.append("")
-    h.append("typedef struct {")
-    h.append("    /* coefficients: loaded by _init, may be changed between steps */")
-    h.append(f"    {T} ad[{nad}];        /* Ad = A - I, block by block, row-major within a block */")
-    h.append(f"    {T} b[{nalloc}][2];   /* B */")
-    h.append(f"    {T} c[2][{nalloc}];   /* C */")
-    h.append(f"    {T} d[2][2];          /* D */")
-    h.append(f"    {T} u_min[2];         /* output limits [V] */")
-    h.append(f"    {T} u_max[2];")
-    h.append("    /* state */")
-    h.append(f"    {T} x[{nalloc}];")
-    if single:
-        h.append(f"    {T} xc[{nalloc}];     /* compensation (rounding residue) of x */")
-    h.append(f"}} {P}_t;")
-    h.append("")
-    h.append(f"/* Load the coefficients and limits, clear the state. */")
-    h.append(f"void {P}_init({P}_t *s);")
-    h.append(f"/* Clear the state (keeps coefficients and limits). */")
-    h.append(f"void {P}_reset({P}_t *s);")
-    h.append(f"/* Load the state x[{PU}_NX] (realization coordinates); 0, or {PU}_ENONFINITE. */")
-    h.append(f"int {P}_set_state({P}_t *s, const {T} x[]);")
-    h.append(f"/* One sample: u from r and v (see the difference equation above). */")
-    h.append(f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2]);")
-    h.append("")
-    h.append("#ifdef __cplusplus")
-    h.append("}")
-    h.append("#endif")
-    h.append("")
-    h.append(f"#endif /* {PU}_H */")
-    header = "\n".join(h) + "\n"
+    h += [f" * Anti-windup set: the integrators and the real poles below {real.antiwindup_hz:g} Hz (they wind up like",
+          " *   integrators within a saturation of a few ms).",
+          f" * Output limits [V]: u_x in [{u_min[0]:.6g}, {u_max[0]:.6g}], u_y in [{u_min[1]:.6g}, {u_max[1]:.6g}]."]
+    if cx.single:
+        h += _SS_FLOAT32_NOTE + ([f" *   {line}" for line in error_bound.lines()] if error_bound is not None else [])
+    h += [" *", f" * Usage: {P}_t c; {P}_init(&c); every sample: {P}_step(&c, r, v, u);",
+          f" *   {P}_step returns a bit mask of saturated outputs (1: u_x, 2: u_y), or",
+          f" *   {PU}_ENONFINITE if r or v is NaN/inf (then u = 0 clipped to the limits, state kept).", " */"]
+    return h
 
-    # ---------------------------------------------------------------- source
-    c = []
-    c.append(f"/* {P}.c: generated by `nanoscan export-c`; see {P}.h for the difference equation. */")
-    c.append(f'#include "{P}.h"')
-    c.append("")
-    c.append("#include <math.h>")
-    c.append("")
-    if single:
-        c.append("#if defined(__FAST_MATH__)")
-        c.append('#error "compensated summation needs IEEE arithmetic: do not compile with -ffast-math"')
-        c.append("#endif")
-        c.append("")
-    c.append(f"static const {T} {P}_ad0[{nad}] = {{")
-    c.append("    " + (", ".join(L(x) for x in packed) if packed else L(0.0)))
-    c.append("};")
-    c.append(f"static const {T} {P}_b0[{nalloc}][2] = {{")
-    rows = [f"    {{{L(B[i, 0])}, {L(B[i, 1])}}}" for i in range(n)] or [f"    {{{L(0)}, {L(0)}}}"]
-    c.append(",\n".join(rows))
-    c.append("};")
-    c.append(f"static const {T} {P}_c0[2][{nalloc}] = {{")
-    c.append(",\n".join("    {" + (", ".join(L(C[j, i]) for i in range(n)) if n else L(0)) + "}" for j in range(2)))
-    c.append("};")
-    c.append(f"static const {T} {P}_d0[2][2] = {{{{{L(D[0, 0])}, {L(D[0, 1])}}}, {{{L(D[1, 0])}, {L(D[1, 1])}}}}};")
-    c.append("")
-    c.append(f"void {P}_reset({P}_t *s)")
-    c.append("{")
-    c.append("    int i;")
-    c.append(f"    for (i = 0; i < {nalloc}; i++) {{")
-    c.append(f"        s->x[i] = {L(0)};")
-    if single:
+
+_SS_EQUATIONS = [
+    " * Difference equation, sample k:",
+    " *   e[k]     = r[k] - v[k]",
+    " *   y[k]     = C x[k] + D e[k]",
+    " *   u[k]     = min(max(y[k], u_min), u_max)                 output saturation",
+    " *   dx[k]    = Ad x[k] + B e[k]          Ad = A - I, block diagonal: one block per pole or",
+    " *                                        pole pair ([[s-1, w], [-w, s-1]] for z = s +- jw), or",
+    " *                                        an upper-triangular block for poles closer than 0.05",
+    " *   anti-windup (conditional integration): for the anti-windup states I of each block, if an",
+    " *              output j is saturated and their error input sum_{i in I} C[j][i] (B e)_i would",
+    " *              push y_j further past its limit, then dx_I[k] = (Ad x)_I only: these states stop",
+    " *              receiving the error (an integrator holds, a slow lag relaxes); the rest runs on.",
+]
+
+_SS_FLOAT32_NOTE = [
+    " *",
+    " * float32 accuracy: coefficients are rounded to float32 (relative 2^-24 = 6.0e-8 each);",
+    " *   delta form keeps slow poles' distance from z = 1 to that relative accuracy, and the",
+    " *   compensated accumulation keeps the state rounding at ~2^-24 of the increment, not",
+    " *   of the state. Compile WITHOUT -ffast-math (it would delete the compensation).",
+]
+
+
+def _ss_header_api(real, cx: _Ctx, st: _Structure, sensor_gain_m_per_v) -> list:
+    """Return the header's declarations: constants, the struct and the four functions."""
+    P, PU, T = cx.P, cx.PU, cx.T
+    nalloc, nad = max(real.n, 1), max(len(st.packed), 1)
+    gx, gy = sensor_gain_m_per_v
+    h = [f"#ifndef {PU}_H", f"#define {PU}_H", "", "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
+         f"#define {PU}_NX {real.n}            /* number of states */",
+         f"#define {PU}_NAD {len(st.packed)}           /* packed block-diagonal entries of Ad */",
+         f"#define {PU}_FS_HZ {_lit(real.fs_hz, False)}",
+         f"#define {PU}_SINGLE {1 if cx.single else 0}          /* 1: float32, 0: float64 */",
+         f"#define {PU}_ENONFINITE (-1)"]
+    if gx is not None:
+        h += [f"#define {PU}_SENSOR_GAIN_X_M_PER_V {_lit(gx, False)}   /* r_v = r_m / sensor gain */",
+              f"#define {PU}_SENSOR_GAIN_Y_M_PER_V {_lit(gy, False)}"]
+    h += ["", f"typedef {T} {P}_real_t;", "", "typedef struct {",
+          "    /* coefficients: loaded by _init, may be changed between steps */",
+          f"    {T} ad[{nad}];        /* Ad = A - I, block by block, row-major within a block */",
+          f"    {T} b[{nalloc}][2];   /* B */",
+          f"    {T} c[2][{nalloc}];   /* C */",
+          f"    {T} d[2][2];          /* D */",
+          f"    {T} u_min[2];         /* output limits [V] */",
+          f"    {T} u_max[2];",
+          "    /* state */",
+          f"    {T} x[{nalloc}];"]
+    if cx.single:
+        h.append(f"    {T} xc[{nalloc}];     /* compensation (rounding residue) of x */")
+    h += [f"}} {P}_t;", "",
+          "/* Load the coefficients and limits, clear the state. */", f"void {P}_init({P}_t *s);",
+          "/* Clear the state (keeps coefficients and limits). */", f"void {P}_reset({P}_t *s);",
+          f"/* Load the state x[{PU}_NX] (realization coordinates); 0, or {PU}_ENONFINITE. */",
+          f"int {P}_set_state({P}_t *s, const {T} x[]);",
+          "/* One sample: u from r and v (see the difference equation above). */",
+          f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2]);", "",
+          "#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {PU}_H */"]
+    return h
+
+
+def _ss_tables(real, cx: _Ctx, st: _Structure) -> list:
+    """Return the source's opening and the coefficient tables (static const)."""
+    P, T, L = cx.P, cx.T, cx.lit
+    n, nalloc, nad = real.n, max(real.n, 1), max(len(st.packed), 1)
+    B, C, D = real.B, real.C, real.D
+    c = [f"/* {P}.c: generated by `nanoscan export-c`; see {P}.h for the difference equation. */",
+         f'#include "{P}.h"', "", "#include <math.h>", ""]
+    if cx.single:
+        c += ["#if defined(__FAST_MATH__)",
+              '#error "compensated summation needs IEEE arithmetic: do not compile with -ffast-math"', "#endif", ""]
+    c += [f"static const {T} {P}_ad0[{nad}] = {{",
+          "    " + (", ".join(L(x) for x in st.packed) if st.packed else L(0.0)), "};",
+          f"static const {T} {P}_b0[{nalloc}][2] = {{",
+          ",\n".join([f"    {{{L(B[i, 0])}, {L(B[i, 1])}}}" for i in range(n)] or [f"    {{{L(0)}, {L(0)}}}"]),
+          "};",
+          f"static const {T} {P}_c0[2][{nalloc}] = {{",
+          ",\n".join("    {" + (", ".join(L(C[j, i]) for i in range(n)) if n else L(0)) + "}" for j in range(2)),
+          "};",
+          f"static const {T} {P}_d0[2][2] = {{{{{L(D[0, 0])}, {L(D[0, 1])}}}, {{{L(D[1, 0])}, {L(D[1, 1])}}}}};", ""]
+    return c
+
+
+def _ss_init(real, cx: _Ctx, st: _Structure, u_min, u_max) -> list:
+    """Return ``_reset``, ``_init`` and ``_set_state``."""
+    P, PU, T, L = cx.P, cx.PU, cx.T, cx.lit
+    nalloc, nad = max(real.n, 1), max(len(st.packed), 1)
+    c = [f"void {P}_reset({P}_t *s)", "{", "    int i;", f"    for (i = 0; i < {nalloc}; i++) {{",
+         f"        s->x[i] = {L(0)};"]
+    if cx.single:
         c.append(f"        s->xc[i] = {L(0)};")
-    c.append("    }")
-    c.append("}")
-    c.append("")
-    c.append(f"void {P}_init({P}_t *s)")
-    c.append("{")
-    c.append("    int i, j;")
-    c.append(f"    for (i = 0; i < {nad}; i++) s->ad[i] = {P}_ad0[i];")
-    c.append(f"    for (i = 0; i < {nalloc}; i++) {{")
-    c.append(f"        for (j = 0; j < 2; j++) {{ s->b[i][j] = {P}_b0[i][j]; s->c[j][i] = {P}_c0[j][i]; }}")
-    c.append("    }")
-    c.append(f"    for (i = 0; i < 2; i++) for (j = 0; j < 2; j++) s->d[i][j] = {P}_d0[i][j];")
+    c += ["    }", "}", "",
+          f"void {P}_init({P}_t *s)", "{", "    int i, j;",
+          f"    for (i = 0; i < {nad}; i++) s->ad[i] = {P}_ad0[i];",
+          f"    for (i = 0; i < {nalloc}; i++) {{",
+          f"        for (j = 0; j < 2; j++) {{ s->b[i][j] = {P}_b0[i][j]; s->c[j][i] = {P}_c0[j][i]; }}",
+          "    }",
+          f"    for (i = 0; i < 2; i++) for (j = 0; j < 2; j++) s->d[i][j] = {P}_d0[i][j];"]
     for j in range(2):
-        c.append(f"    s->u_min[{j}] = {L(u_min[j])};")
-        c.append(f"    s->u_max[{j}] = {L(u_max[j])};")
-    c.append(f"    {P}_reset(s);")
-    c.append("}")
-    c.append("")
-    c.append(f"int {P}_set_state({P}_t *s, const {T} x[])")
-    c.append("{")
-    c.append("    int i;")
-    c.append(f"    for (i = 0; i < {PU}_NX; i++) if (!isfinite(x[i])) return {PU}_ENONFINITE;")
-    c.append(f"    for (i = 0; i < {PU}_NX; i++) {{")
-    c.append("        s->x[i] = x[i];")
-    if single:
+        c += [f"    s->u_min[{j}] = {L(u_min[j])};", f"    s->u_max[{j}] = {L(u_max[j])};"]
+    c += [f"    {P}_reset(s);", "}", "",
+          f"int {P}_set_state({P}_t *s, const {T} x[])", "{", "    int i;",
+          f"    for (i = 0; i < {PU}_NX; i++) if (!isfinite(x[i])) return {PU}_ENONFINITE;",
+          f"    for (i = 0; i < {PU}_NX; i++) {{", "        s->x[i] = x[i];"]
+    if cx.single:
         c.append(f"        s->xc[i] = {L(0)};")
-    c.append("    }")
-    c.append("    return 0;")
-    c.append("}")
-    c.append("")
-    c.append(f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2])")
-    c.append("{")
-    c.append(f"    const {T} e0 = r[0] - v[0], e1 = r[1] - v[1];")
-    c.append(f"    {T} y0, y1;")
+    c += ["    }", "    return 0;", "}", ""]
+    return c
+
+
+def _nonfinite_guard(cx: _Ctx) -> list:
+    """Return the step's opening check: a non-finite error gives u = 0 clipped and ENONFINITE."""
+    L = cx.lit
+    c = ["    if (!isfinite(e0) || !isfinite(e1)) {"]
+    for j in range(2):
+        c.append(f"        u[{j}] = {L(0)} > s->u_max[{j}] ? s->u_max[{j}] : "
+                 f"({L(0)} < s->u_min[{j}] ? s->u_min[{j}] : {L(0)});")
+    return c + [f"        return {cx.PU}_ENONFINITE;", "    }"]
+
+
+def _saturate(j: int) -> list:
+    """Return the clipping of output ``j`` with its direction and mask bit."""
+    return [f"    if (y{j} > s->u_max[{j}]) {{ u[{j}] = s->u_max[{j}]; dir{j} = 1; sat |= {1 << j}; }}",
+            f"    else if (y{j} < s->u_min[{j}]) {{ u[{j}] = s->u_min[{j}]; dir{j} = -1; sat |= {1 << j}; }}",
+            f"    else u[{j}] = y{j};"]
+
+
+def _ss_step(real, cx: _Ctx, st: _Structure) -> list:
+    """Return ``_step``: outputs, saturation, state increments with anti-windup, accumulation."""
+    P, T, L, n = cx.P, cx.T, cx.lit, real.n
+    c = [f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2])", "{",
+         f"    const {T} e0 = r[0] - v[0], e1 = r[1] - v[1];", f"    {T} y0, y1;"]
     if n:
         c.append(f"    {T} dx[{n}];")
     aw_states = [i for b in real.blocks for i in b.integrator_states]
     if aw_states:
         c.append(f"    {T} " + ", ".join(f"own{i}, in{i}" for i in aw_states) + ";")
     c.append("    int sat = 0, dir0 = 0, dir1 = 0;")
-    c.append("    if (!isfinite(e0) || !isfinite(e1)) {")
+    c += _nonfinite_guard(cx)
     for j in range(2):
-        c.append(f"        u[{j}] = {L(0)} > s->u_max[{j}] ? s->u_max[{j}] : ({L(0)} < s->u_min[{j}] ? s->u_min[{j}] : {L(0)});")
-    c.append(f"        return {PU}_ENONFINITE;")
-    c.append("    }")
-    # outputs
+        terms = [f"s->d[{j}][{jj}] * {ev}" for jj, ev in ((0, "e0"), (1, "e1")) if st.d[j, jj]]
+        terms += [f"s->c[{j}][{i}] * s->x[{i}]" for i in range(n) if st.c[j, i]]
+        c.append(f"    y{j} = {_wrap(' + '.join(terms) if terms else L(0), 8)};")
     for j in range(2):
-        terms = []
-        for jj, ev in ((0, "e0"), (1, "e1")):
-            if struct_d[j, jj]:
-                terms.append(f"s->d[{j}][{jj}] * {ev}")
-        for i in range(n):
-            if struct_c[j, i]:
-                terms.append(f"s->c[{j}][{i}] * s->x[{i}]")
-        expr = " + ".join(terms) if terms else L(0)
-        c.append(f"    y{j} = {_wrap(expr, 8)};")
-    for j in range(2):
-        c.append(f"    if (y{j} > s->u_max[{j}]) {{ u[{j}] = s->u_max[{j}]; dir{j} = 1; sat |= {1 << j}; }}")
-        c.append(f"    else if (y{j} < s->u_min[{j}]) {{ u[{j}] = s->u_min[{j}]; dir{j} = -1; sat |= {1 << j}; }}")
-        c.append(f"    else u[{j}] = y{j};")
-    # state increments; anti-windup states keep their input term apart (own dynamics + input)
-    for b, off in zip(real.blocks, ad_off):
-        c.append(f"    /* states {b.start}..{b.start + b.size - 1}: {b.describe(fs)} */")
-        aw = set(b.integrator_states)
-        for r in range(b.size):
-            i = b.start + r
-            own = [f"s->ad[{off + r * b.size + cc}] * s->x[{b.start + cc}]" for cc in range(b.size)]
-            inp = [f"s->b[{i}][{jj}] * {ev}" for jj, ev in ((0, "e0"), (1, "e1")) if struct_b[i, jj]]
-            if i in aw:
-                c.append(f"    own{i} = {_wrap(' + '.join(own), 8)};")
-                c.append(f"    in{i} = {_wrap(' + '.join(inp) if inp else L(0), 8)};")
-                c.append(f"    dx[{i}] = own{i} + in{i};")
-            else:
-                c.append(f"    dx[{i}] = {_wrap(' + '.join(own + inp), 8)};")
-        if b.integrator:
-            c.append("    if (sat) {  /* anti-windup: stop feeding the error to these states while it pushes a")
-            c.append("                   saturated output further; their own (stable or integrating) dynamics run on */")
-            conds = []
-            for j in range(2):
-                cterms = [f"s->c[{j}][{i}] * in{i}" for i in b.integrator_states if struct_c[j, i]]
-                if cterms:
-                    c.append(f"        const {T} du{j} = {' + '.join(cterms)};")
-                    conds.append(f"(dir{j} > 0 && du{j} > {L(0)}) || (dir{j} < 0 && du{j} < {L(0)})")
-            if conds:
-                c.append(f"        if ({' || '.join(conds)}) {{")
-                for i in b.integrator_states:
-                    c.append(f"            dx[{i}] = own{i};")
-                c.append("        }")
-            c.append("    }")
-    # accumulate
-    if n:
-        c.append(f"    {{")
-        c.append("        int i;")
-        c.append(f"        for (i = 0; i < {n}; i++) {{")
-        if single:
-            c.append(f"            const {T} yk = dx[i] - s->xc[i];")
-            c.append(f"            const {T} t = s->x[i] + yk;")
-            c.append("            s->xc[i] = (t - s->x[i]) - yk;")
-            c.append("            s->x[i] = t;")
+        c += _saturate(j)
+    for b, off in zip(real.blocks, st.ad_off):
+        c += _ss_block_increments(real, cx, st, b, off)
+    c += _ss_accumulate(cx, n)
+    return c + ["    (void)dir0;", "    (void)dir1;", "    return sat;", "}"]
+
+
+def _ss_block_increments(real, cx: _Ctx, st: _Structure, b, off: int) -> list:
+    """Return the increments dx of block ``b``; anti-windup states keep their input term apart."""
+    L = cx.lit
+    c = [f"    /* states {b.start}..{b.start + b.size - 1}: {b.describe(real.fs_hz)} */"]
+    aw = set(b.integrator_states)
+    for r in range(b.size):
+        i = b.start + r
+        own = [f"s->ad[{off + r * b.size + cc}] * s->x[{b.start + cc}]" for cc in range(b.size)]
+        inp = [f"s->b[{i}][{jj}] * {ev}" for jj, ev in ((0, "e0"), (1, "e1")) if st.b[i, jj]]
+        if i in aw:
+            c += [f"    own{i} = {_wrap(' + '.join(own), 8)};",
+                  f"    in{i} = {_wrap(' + '.join(inp) if inp else L(0), 8)};",
+                  f"    dx[{i}] = own{i} + in{i};"]
         else:
-            c.append("            s->x[i] += dx[i];")
+            c.append(f"    dx[{i}] = {_wrap(' + '.join(own + inp), 8)};")
+    if not b.integrator:
+        return c
+    c += ["    if (sat) {  /* anti-windup: stop feeding the error to these states while it pushes a",
+          "                   saturated output further; their own (stable or integrating) dynamics run on */"]
+    conds = []
+    for j in range(2):
+        cterms = [f"s->c[{j}][{i}] * in{i}" for i in b.integrator_states if st.c[j, i]]
+        if cterms:
+            c.append(f"        const {cx.T} du{j} = {' + '.join(cterms)};")
+            conds.append(f"(dir{j} > 0 && du{j} > {L(0)}) || (dir{j} < 0 && du{j} < {L(0)})")
+    if conds:
+        c.append(f"        if ({' || '.join(conds)}) {{")
+        c += [f"            dx[{i}] = own{i};" for i in b.integrator_states]
         c.append("        }")
-        c.append("    }")
-    c.append("    (void)dir0;")
-    c.append("    (void)dir1;")
-    c.append("    return sat;")
-    c.append("}")
-    source = "\n".join(c) + "\n"
-    return Generated(prefix=P, header=header, source=source, single=single, form="ss")
+    return c + ["    }"]
+
+
+def _ss_accumulate(cx: _Ctx, n: int) -> list:
+    """Return x += dx (compensated in float32)."""
+    if not n:
+        return []
+    c = ["    {", "        int i;", f"        for (i = 0; i < {n}; i++) {{"]
+    if cx.single:
+        c += [f"            const {cx.T} yk = dx[i] - s->xc[i];", f"            const {cx.T} t = s->x[i] + yk;",
+              "            s->xc[i] = (t - s->x[i]) - yk;", "            s->x[i] = t;"]
+    else:
+        c.append("            s->x[i] += dx[i];")
+    return c + ["        }", "    }"]
 
 
 def _wrap(expr: str, indent: int, width: int = 100) -> str:

@@ -2,17 +2,24 @@
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from nanoscan._io import write_text_atomic
-from nanoscan.export.codegen import check_prefix, generate_ss
+from nanoscan.formats import AXES
+from nanoscan.export.bounds import float32_error_bound
+from nanoscan.export.codegen import check_prefix, code_id, generate_ss
 from nanoscan.export.realize import realize
-from nanoscan.export.reference import run_reference
+from nanoscan.export.sos import generate_sos, realize_sos
+from nanoscan.export.stagegen import generate_stage_c
+from nanoscan.export.vectors import check_source, vector_inputs, vectors_text, write_check_source, write_vectors
+from nanoscan.stage import load as load_stage
 
 FORMS = ("ss", "sos")
+
+__all__ = ["ExportResult", "FORMS", "check_sample_rate", "export_c", "export_files", "output_limits", "vector_inputs",
+           "write_check_source", "write_file_set", "write_vectors"]
 
 
 @dataclass(frozen=True)
@@ -37,7 +44,7 @@ def output_limits(stage) -> tuple:
     """Return (u_min, u_max), each per axis [V]: the converter range cut to the actuator limits."""
     rng = float(stage.converters.range_v)
     lo, hi = [], []
-    for ax in ("x", "y"):
+    for ax in AXES:
         a, b = stage.axes[ax].amplifier.u_limits()
         lo.append(max(-rng, a))
         hi.append(min(rng, b))
@@ -54,114 +61,93 @@ def check_sample_rate(ctrl, stage) -> None:
                          f"{stage.fs:g} Hz (stage {stage.name}); re-discretize the controller at {stage.fs:g} Hz")
 
 
-def vector_inputs(real, n_samples: int, u_min, u_max, *, seed: int = 7):
-    """Return (r, v), each (n_samples, 2) [V]: random inputs for the exported test vectors.
+def _check_args(prefix, form, vectors) -> None:
+    check_prefix(prefix)
+    if form not in FORMS:
+        raise ValueError(f"form must be one of {', '.join(FORMS)}; got {form!r}")
+    if isinstance(vectors, bool) or not isinstance(vectors, int) or not 0 <= vectors <= 10_000_000:
+        raise ValueError(f"vectors must be an integer number of samples in [0, 1e7]; got {vectors!r}")
 
-    The first 90 % are white noise scaled so the linear output stays within 80 % of the
-    smaller limit. The last 10 % add a large error of one sign, then of the other, sized
-    to drive the outputs into both limits: saturation and the anti-windup are exercised.
+
+def _tolerance(single: bool, u_min, u_max) -> tuple:
+    """Return (tolerance [V], its description) of the test-vector check."""
+    rng_min = min(h - l for h, l in zip(u_max, u_min))
+    big = max(max(abs(x) for x in u_min), max(abs(x) for x in u_max))
+    tol_abs = 1e-4 * rng_min if single else 1e-12 * big
+    text = ("|du| <= 1e-4 x output range = %.3g V" % tol_abs) if single else \
+           ("|du| <= 1e-12 x the largest limit = %.3g V" % tol_abs)
+    return tol_abs, text
+
+
+def _generate(ctrl, form, prefix, single, u_min, u_max, gains, antiwindup_hz, source_name) -> tuple:
+    """Return (realization, Generated, float32 error bound or None, number of states) of one form."""
+    if form == "sos":
+        real = realize_sos(ctrl, antiwindup_hz=antiwindup_hz)
+        gen = generate_sos(real, prefix, single=single, u_min=u_min, u_max=u_max,
+                           sensor_gain_m_per_v=gains, source_name=source_name)
+        return real, gen, None, real.n_states
+    real = realize(ctrl, antiwindup_hz=antiwindup_hz)
+    bound = float32_error_bound(real, u_min, u_max) if single else None
+    gen = generate_ss(real, prefix, single=single, u_min=u_min, u_max=u_max,
+                      sensor_gain_m_per_v=gains, source_name=source_name, error_bound=bound)
+    return real, gen, bound, real.n
+
+
+def export_files(prefix: str) -> dict:
+    """Return ``{role: file name}`` of every file ``export_c`` may write for ``prefix``.
+
+    Roles: ``header``, ``source``, ``vectors``, ``check`` (the vectors' checker),
+    ``stage_header``, ``stage_source`` (``sim_stage``).
     """
-    rng = np.random.default_rng(seed)
-    r = rng.standard_normal((n_samples, 2))
-    v = rng.standard_normal((n_samples, 2))
-    wide = (-np.inf, -np.inf), (np.inf, np.inf)
-    n_lin = max(1, int(0.9 * n_samples))
-    lin = run_reference(real, r[:n_lin], v[:n_lin], *wide).u
-    peak = np.max(np.abs(lin), axis=0)
-    room = 0.8 * np.minimum(np.abs(u_min), np.abs(u_max))
-    scale = float(np.min(np.where(peak > 0, room / np.where(peak > 0, peak, 1.0), 1.0)))
-    r *= scale
-    v *= scale
-    n_tail = n_samples - n_lin
-    if n_tail >= 4:
-        q = max(1, n_tail // 4)
-        step = run_reference(real, np.ones((q, 2)), np.zeros((q, 2)), *wide).u[-1]
-        span = max(np.max(np.abs(u_min)), np.max(np.abs(u_max)))
-        g = float(np.min(np.abs(step)))
-        big = 2.0 * span / g if g > 0 else 10.0 * scale
-        half = n_tail // 2
-        r[n_lin:n_lin + half] += big
-        r[n_lin + half:] -= big
-    return r, v
+    return {"header": f"{prefix}.h", "source": f"{prefix}.c", "vectors": f"{prefix}_vectors.csv",
+            "check": f"{prefix}_check.c", "stage_header": f"{prefix}_stage.h", "stage_source": f"{prefix}_stage.c"}
 
 
-def write_vectors(path, real, prefix, u_min, u_max, n_samples: int, *, single: bool, tolerance: str) -> Path:
-    """Write the test-vector CSV (inputs and expected outputs from reset); return its path."""
-    r, v = vector_inputs(real, n_samples, u_min, u_max)
-    ref = run_reference(real, r, v, u_min, u_max)
-    lines = [
-        f"# nanoscan export-c test vectors for {prefix} ({'float32' if single else 'float64'} build)",
-        f"# run {prefix}_init once, then {prefix}_step(r, v) on each row in order; compare u (and the returned saturation mask)",
-        f"# fs_hz = {real.fs_hz:.10g}; expected u: float64 reference of the exported step; tolerance: {tolerance}",
-        "k,r_x,r_y,v_x,v_y,u_x,u_y,sat",
-    ]
-    rows = np.column_stack([r, v, ref.u]).tolist()      # Python floats: repr round-trips
-    for k, row in enumerate(rows):
-        lines.append(f"{k}," + ",".join(repr(x) for x in row) + f",{int(ref.sat[k])}")
-    write_text_atomic(path, "\n".join(lines) + "\n")
-    return Path(path)
+def write_file_set(out_dir, texts: dict, stale=()) -> dict:
+    """Write ``{name: text}`` into ``out_dir`` as one set; return ``{name: path}``.
+
+    Every text is written to a temporary file first; only when all are written are they
+    renamed into place, and the files named in ``stale`` (members of an earlier set that
+    this one does not have) removed, so the directory never shows new code beside old
+    vectors. A failure before the renames leaves the directory as it was.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmps = {}
+    try:
+        for name, text in texts.items():
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out_dir)
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+            os.chmod(tmp, 0o666 & ~_umask())
+            tmps[name] = tmp
+        for name in stale:
+            if name not in texts and (out_dir / name).is_file():
+                (out_dir / name).unlink()
+        for name, tmp in tmps.items():
+            os.replace(tmp, out_dir / name)
+    finally:
+        for tmp in tmps.values():
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    return {name: out_dir / name for name in texts}
 
 
-_CHECK = r"""/* @P@_check.c: run @P@_step over the exported test vectors and compare (generated by nanoscan export-c).
- *
- * Build with the controller on any target with stdio (host, or an MCU with semihosting/UART stdin):
- *     cc -std=c99 -O2 @P@.c @P@_check.c -o @P@_check -lm && ./@P@_check < @P@_vectors.csv
- * Prints the largest error per output and PASS/FAIL against the tolerance below; exit code 0 on PASS.
- */
-#include <math.h>
-#include <stdio.h>
-#include <string.h>
-#include "@P@.h"
-
-#define TOL_ABS @TOL_ABS@   /* volts; @TOL_TEXT@ */
-
-int main(void)
-{
-    static @P@_t c;
-    char line[1024];
-    long k, n = 0, bad_sat = 0;
-    double rx, ry, vx, vy, ux, uy, err[2] = {0.0, 0.0};
-    int sat;
-    @P@_init(&c);
-    while (fgets(line, sizeof line, stdin)) {
-        @P@_real_t r[2], v[2], u[2];
-        int got;
-        if (line[0] == '#' || line[0] == 'k') continue;
-        if (sscanf(line, "%ld,%lf,%lf,%lf,%lf,%lf,%lf,%d", &k, &rx, &ry, &vx, &vy, &ux, &uy, &sat) != 8) {
-            fprintf(stderr, "bad line %ld: %s", n, line);
-            return 2;
-        }
-        r[0] = (@P@_real_t)rx; r[1] = (@P@_real_t)ry;
-        v[0] = (@P@_real_t)vx; v[1] = (@P@_real_t)vy;
-        got = @P@_step(&c, r, v, u);
-        if (fabs((double)u[0] - ux) > err[0]) err[0] = fabs((double)u[0] - ux);
-        if (fabs((double)u[1] - uy) > err[1]) err[1] = fabs((double)u[1] - uy);
-        if (got != sat) bad_sat++;
-        n++;
-    }
-    printf("%ld samples: max |u - u_expected| = %.3g V (x), %.3g V (y); tolerance %.3g V; "
-           "%ld saturation-flag mismatches\n", n, err[0], err[1], (double)TOL_ABS, bad_sat);
-    if (n > 0 && err[0] <= TOL_ABS && err[1] <= TOL_ABS) {
-        printf("PASS\n");
-        return 0;
-    }
-    printf("FAIL\n");
-    return 1;
-}
-"""
-
-
-def write_check_source(path, prefix: str, tol_abs_v: float, tol_text: str) -> Path:
-    """Write ``prefix_check.c``: a stdio program comparing the step with the vectors CSV."""
-    text = _CHECK.replace("@P@", prefix).replace("@TOL_ABS@", repr(float(tol_abs_v))).replace("@TOL_TEXT@", tol_text)
-    write_text_atomic(path, text)
-    return Path(path)
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, form: str = "ss",
              stage=None, antiwindup_hz: float = 10.0, vectors: int = 0, sim_stage: bool = False,
              source_name: str = "controller.json") -> ExportResult:
+    # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the ``ExportResult`` of writing ``out_dir/prefix.h`` and ``out_dir/prefix.c``.
+
+    Everything is generated before anything is written; the files are then replaced as one
+    set, and a ``prefix_vectors.csv`` / ``prefix_check.c`` of an earlier export that this one
+    does not write is removed (it would not match the new code).
 
     Parameters
     ----------
@@ -181,65 +167,46 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
     antiwindup_hz : float
         The anti-windup holds the integrators and the real poles below this frequency [Hz].
     vectors : int
-        When > 0, also write ``prefix_vectors.csv`` with this many samples.
+        When > 0, also write ``prefix_vectors.csv`` with this many samples and ``prefix_check.c``.
     sim_stage : bool
         Also write ``prefix_stage.h`` / ``prefix_stage.c``: the simulated stage for the
         reference real-time loop's in-process backend (csrc/rt).
+    source_name : str
+        The controller file named in the generated header.
+
+    Returns
+    -------
+    ExportResult
+        The paths written, the output limits, the realization and the float32 error bound.
+
+    Raises
+    ------
+    ValueError
+        A bad prefix, form or vector count; a controller sampled at another rate than the
+        stage; a non-finite coefficient; a stage that leaves no output range.
+    DesignError
+        ``vectors`` > 0 and the controller's reference run diverges (no files are written).
     """
-    check_prefix(prefix)
-    if form not in FORMS:
-        raise ValueError(f"form must be one of {', '.join(FORMS)}; got {form!r}")
-    if isinstance(vectors, bool) or not isinstance(vectors, int) or not 0 <= vectors <= 10_000_000:
-        raise ValueError(f"vectors must be an integer number of samples in [0, 1e7]; got {vectors!r}")
+    _check_args(prefix, form, vectors)
     if stage is None:
-        from nanoscan import stage as st
-        stage = st.load("yong2009")
+        stage = load_stage("yong2009")
     check_sample_rate(ctrl, stage)
     u_min, u_max = output_limits(stage)
     gains = (stage.sensor_gain("x"), stage.sensor_gain("y"))
-    out_dir = Path(out_dir)
-    if form == "sos":
-        from nanoscan.export.sos import generate_sos, realize_sos
-        real = realize_sos(ctrl, antiwindup_hz=antiwindup_hz)
-        bound = None
-        gen = generate_sos(real, prefix, single=single, u_min=u_min, u_max=u_max,
-                           sensor_gain_m_per_v=gains, source_name=source_name)
-        n_states = real.n_states
-    else:
-        real = realize(ctrl, antiwindup_hz=antiwindup_hz)
-        bound = None
-        if single:
-            from nanoscan.export.bounds import float32_error_bound
-            bound = float32_error_bound(real, u_min, u_max)
-        gen = generate_ss(real, prefix, single=single, u_min=u_min, u_max=u_max,
-                          sensor_gain_m_per_v=gains, source_name=source_name, error_bound=bound)
-        n_states = real.n
-    hp = out_dir / f"{prefix}.h"
-    cp = out_dir / f"{prefix}.c"
-    write_text_atomic(hp, gen.header)
-    write_text_atomic(cp, gen.source)
-    vp = None
+    real, gen, bound, n_states = _generate(ctrl, form, prefix, single, u_min, u_max, gains, antiwindup_hz, source_name)
+    names = export_files(prefix)
+    texts = {names["header"]: gen.header, names["source"]: gen.source}
     if vectors:
-        rng_min = min(h - l for h, l in zip(u_max, u_min))
-        big = max(max(abs(x) for x in u_min), max(abs(x) for x in u_max))
-        tol_abs = 1e-4 * rng_min if single else 1e-12 * big
-        tol = ("|du| <= 1e-4 x output range = %.3g V" % tol_abs) if single else \
-              ("|du| <= 1e-12 x the largest limit = %.3g V" % tol_abs)
-        if form == "sos":
-            from nanoscan.export.sos import write_sos_vectors
-            vp = write_sos_vectors(out_dir / f"{prefix}_vectors.csv", real, prefix, u_min, u_max, vectors,
-                                   single=single, tolerance=tol)
-        else:
-            vp = write_vectors(out_dir / f"{prefix}_vectors.csv", real, prefix, u_min, u_max, vectors,
-                               single=single, tolerance=tol)
-        write_check_source(out_dir / f"{prefix}_check.c", prefix, tol_abs, tol)
-    sp = None
+        tol_abs, tol = _tolerance(single, u_min, u_max)
+        texts[names["vectors"]] = vectors_text(real, prefix, u_min, u_max, vectors, single=single, tolerance=tol,
+                                               form=form, code_id=code_id(gen))
+        texts[names["check"]] = check_source(prefix, tol_abs, tol)
     if sim_stage:
-        from nanoscan.export.stagegen import generate_stage_c
         ss = generate_stage_c(stage, prefix)
-        sp = (out_dir / f"{prefix}_stage.h", out_dir / f"{prefix}_stage.c")
-        write_text_atomic(sp[0], ss.header)
-        write_text_atomic(sp[1], ss.source)
-    return ExportResult(header_path=hp, source_path=cp, vectors_path=vp, stage_paths=sp, prefix=prefix, single=single,
-                        form=form, n_states=n_states, u_min=tuple(u_min), u_max=tuple(u_max),
-                        realization=real, error_bound=bound)
+        texts[names["stage_header"]], texts[names["stage_source"]] = ss.header, ss.source
+    paths = write_file_set(out_dir, texts, stale=(names["vectors"], names["check"]))
+    return ExportResult(header_path=paths[names["header"]], source_path=paths[names["source"]],
+                        vectors_path=paths.get(names["vectors"]),
+                        stage_paths=(paths[names["stage_header"]], paths[names["stage_source"]]) if sim_stage else None,
+                        prefix=prefix, single=single, form=form, n_states=n_states, u_min=tuple(u_min),
+                        u_max=tuple(u_max), realization=real, error_bound=bound)

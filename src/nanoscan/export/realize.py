@@ -165,6 +165,39 @@ def _standard_pair(M):
     return t, math.copysign(math.sqrt(-b * c), b)
 
 
+def _standard_block(Mc, Tc, mem, fs_hz, antiwindup_hz):
+    """Return (Mc, Tc, integrator_local_states) of one cluster in its standard form.
+
+    A complex pair becomes ``[[s, w], [-w, s]]``; a larger cluster an upper quasi-triangular
+    Schur block with the anti-windup poles first; an integrator within 1e-13 of z = 1 is
+    stored exactly at 1.
+    """
+    m = Mc.shape[0]
+    integ_local = ()
+    if m == 2 and abs(mem[0].imag) > 0:
+        if _standard_pair(Mc) is None:
+            S2, Z2 = sla.schur(Mc, output="real")
+            Mc, Tc = S2, Tc @ Z2
+        std = _standard_pair(Mc)
+        if std is not None:
+            t, wv = std
+            Tc = Tc * np.array([1.0, t])
+            Mc = np.array([[Mc[0, 0], wv], [-wv, Mc[0, 0]]])
+    elif m > 1:
+        isel = lambda re, im: bool(im == 0 and re > 0 and  # noqa: E731
+                                   abs(math.log(re)) * fs_hz / (2 * math.pi) <= antiwindup_hz)
+        S2, Z2, kint = sla.schur(Mc, output="real", sort=isel)
+        Mc, Tc = S2, Tc @ Z2
+        Mc = np.triu(Mc, -1)
+        integ_local = tuple(range(kint))
+    if m == 1 and _is_integrator(complex(Mc[0, 0]), fs_hz, antiwindup_hz):
+        integ_local = (0,)
+    for i in integ_local:
+        if abs(Mc[i, i] - 1.0) <= 1e-13:
+            Mc[i, i] = 1.0              # an integrator within rounding of z = 1 is stored exactly at 1
+    return Mc, Tc, integ_local
+
+
 def _block_decompose(A, fs_hz, antiwindup_hz, gap):
     """Return (T, blocks): T^-1 A T = blockdiag of blocks, each (M, poles, integrator_local_states).
 
@@ -202,30 +235,7 @@ def _block_decompose(A, fs_hz, antiwindup_hz, gap):
             Tc, basis, R, Mc = B_all[:, :k], B_all[:, k:], S[k:, k:], S[:k, :k]
         else:
             Tc, Mc = basis, R
-        # standard form inside the cluster
-        m = Mc.shape[0]
-        integ_local = ()
-        if m == 2 and abs(mem[0].imag) > 0:
-            if _standard_pair(Mc) is None:
-                S2, Z2 = sla.schur(Mc, output="real")
-                Mc, Tc = S2, Tc @ Z2
-            std = _standard_pair(Mc)
-            if std is not None:
-                t, wv = std
-                Tc = Tc * np.array([1.0, t])
-                Mc = np.array([[Mc[0, 0], wv], [-wv, Mc[0, 0]]])
-        elif m > 1:
-            isel = lambda re, im: bool(im == 0 and re > 0 and  # noqa: E731
-                                       abs(math.log(re)) * fs_hz / (2 * math.pi) <= antiwindup_hz)
-            S2, Z2, kint = sla.schur(Mc, output="real", sort=isel)
-            Mc, Tc = S2, Tc @ Z2
-            Mc = np.triu(Mc, -1)
-            integ_local = tuple(range(kint))
-        if m == 1 and _is_integrator(complex(Mc[0, 0]), fs_hz, antiwindup_hz):
-            integ_local = (0,)
-        for i in integ_local:
-            if abs(Mc[i, i] - 1.0) <= 1e-13:
-                Mc[i, i] = 1.0              # an integrator within rounding of z = 1 is stored exactly at 1
+        Mc, Tc, integ_local = _standard_block(Mc, Tc, mem, fs_hz, antiwindup_hz)
         poles = tuple(sorted((complex(z) for z in np.linalg.eigvals(Mc)), key=lambda z: (-abs(z.imag) > 0, -z.imag)))
         out_T.append(Tc)
         out_blocks.append((Mc, poles, integ_local))

@@ -28,7 +28,10 @@ import scipy.linalg as sla
 import scipy.signal as sps
 
 from nanoscan.errors import DesignError
+from nanoscan.export.codegen import (Generated, _Ctx, _ctx, _lit, _meta_lines, _nonfinite_guard, _saturate,
+                                     with_code_id)
 from nanoscan.export.realize import realize
+from nanoscan.export.reference import ReferenceRun, check_inputs, sample_loop
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,19 @@ def _h(A, B, C, D, z):
     return (C @ np.linalg.solve(z * np.eye(n) - A, B))[0, 0] + D if n else D
 
 
+def _channel_gain(abcd, zeros, poles, j, i) -> float:
+    """Return the real gain k of K_ji = k prod(z - zeros) / prod(z - poles), matched away from both."""
+    for z0 in (np.exp(1j * 2.0), -1.0 + 0j, np.exp(1j * 1.0), np.exp(1j * 2.8)):
+        den = np.prod(z0 - poles)
+        num = np.prod(z0 - zeros) if zeros.size else 1.0
+        if abs(num) > 1e-12 and abs(den) > 1e-12:
+            break
+    k = _h(*abcd, z0) * den / num
+    if abs(k.imag) > 1e-6 * abs(k):
+        raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]}: complex gain {k:.3g} (zeros not in conjugate pairs)")
+    return float(k.real)
+
+
 def realize_sos(ctrl, *, antiwindup_hz: float = 10.0) -> SosRealization:
     """Return the ``SosRealization`` of a per-axis ``nanoscan.controller.Controller``.
 
@@ -138,16 +154,7 @@ def realize_sos(ctrl, *, antiwindup_hz: float = 10.0) -> SosRealization:
         # slow or not, goes into the biquads
         integ = np.array([p == 1.0 for p in poles])
         rest = poles[~integ]
-        # gain: match the channel's response at a point away from poles and zeros
-        for z0 in (np.exp(1j * 2.0), -1.0 + 0j, np.exp(1j * 1.0), np.exp(1j * 2.8)):
-            den = np.prod(z0 - poles)
-            num = np.prod(z0 - zeros) if zeros.size else 1.0
-            if abs(num) > 1e-12 and abs(den) > 1e-12:
-                break
-        k = _h(A, B, C, D, z0) * den / num
-        if abs(k.imag) > 1e-6 * abs(k):
-            raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]}: complex gain {k:.3g} (zeros not in conjugate pairs)")
-        k = float(k.real)
+        k = _channel_gain((A, B, C, D), zeros, poles, j, i)
         d = poles.size - zeros.size
         if d < 0:
             raise DesignError(f"channel u{'xy'[j]}/e{'xy'[i]} has more zeros than poles (improper)")
@@ -195,28 +202,32 @@ def _tf_errors(sreal: SosRealization, real) -> tuple:
     return worst64, worst32
 
 
-def run_sos_reference(real: SosRealization, r, v, u_min, u_max):
-    """Return (u (N, 2), sat (N,)): the generated SOS step modelled in float64 Python."""
-    from nanoscan.export.reference import ReferenceRun
+def run_sos_reference(real: SosRealization, r, v, u_min, u_max) -> ReferenceRun:
+    """Return the ``ReferenceRun`` of the generated SOS step modelled in float64 Python.
 
-    r = np.asarray(r, float)
-    v = np.asarray(v, float)
-    E = r - v
-    N = E.shape[0]
-    lo, hi = np.asarray(u_min, float), np.asarray(u_max, float)
+    Parameters
+    ----------
+    real : SosRealization
+        The channels in second-order sections.
+    r, v : array_like, shape (N, 2)
+        Reference and sensor readings [V].
+    u_min, u_max : sequence of 2 floats
+        Output limits [V] (``-inf``/``inf`` for none).
+
+    Returns
+    -------
+    ReferenceRun
+        Outputs and saturation masks (``x`` is empty: the state is spread over the sections).
+    """
+    r, v = check_inputs(r, v)
     st = [np.zeros((c.sos.shape[0], 2)) for c in real.channels]
     acc = [np.zeros(c.n_int) for c in real.channels]
     dl = [np.zeros(c.delay) for c in real.channels]
-    U = np.empty((N, 2))
-    S = np.zeros(N, dtype=np.int8)
-    for k in range(N):
-        e = E[k]
-        if not np.all(np.isfinite(e)):
-            U[k] = np.clip(0.0, lo, hi)
-            S[k] = -1
-            continue
+    pending = []
+
+    def output(e):
         y = np.zeros(2)
-        pending = []
+        pending.clear()
         for ci, c in enumerate(real.channels):
             x = e[c.inp]
             if c.delay:
@@ -236,70 +247,116 @@ def run_sos_reference(real: SosRealization, r, v, u_min, u_max):
                 x = acc[ci][m] + x
             pending.append((ci, incs))
             y[c.out] += x
-        u = np.clip(y, lo, hi)
-        direction = np.where(y > hi, 1, np.where(y < lo, -1, 0))
+        return y
+
+    def update(e, direction):
         for ci, incs in pending:
-            c = real.channels[ci]
             if not incs:
                 continue
+            c = real.channels[ci]
             last = incs[-1]
             hold = (direction[c.out] > 0 and last > 0) or (direction[c.out] < 0 and last < 0)
             if not hold:
                 acc[ci] += np.array(incs)
-        U[k] = u
-        S[k] = int(direction[0] != 0) | (int(direction[1] != 0) << 1)
+
+    U, S = sample_loop(r, v, u_min, u_max, output, update)
     return ReferenceRun(u=U, sat=S, x=np.zeros(0))
 
 
 def generate_sos(real: SosRealization, prefix: str, *, single: bool, u_min, u_max, sensor_gain_m_per_v=(None, None),
-                 source_name: str = "controller.json"):
-    """Return the ``Generated`` C sources of the second-order-section realization ``real``."""
-    from nanoscan.export.codegen import Generated, _lit, _meta_lines, _wrap, check_prefix
+                 source_name: str = "controller.json") -> Generated:
+    """Return the ``Generated`` C sources of the second-order-section realization ``real``.
 
-    check_prefix(prefix)
-    P, PU = prefix, prefix.upper()
-    T = "float" if single else "double"
-    L = lambda x: _lit(x, single)  # noqa: E731
-    nsec = sum(c.sos.shape[0] for c in real.channels)
-    nacc = sum(c.n_int for c in real.channels)
-    ndl = sum(c.delay for c in real.channels)
-    fs = real.fs_hz
+    Parameters
+    ----------
+    real : SosRealization
+        The channels in second-order sections (``realize_sos``).
+    prefix : str
+        C identifier prefix of every exported name.
+    single : bool
+        True: float32 arithmetic and API; False: float64.
+    u_min, u_max : sequence of 2 floats
+        Output saturation limits [V] per axis.
+    sensor_gain_m_per_v : pair of float or None
+        Sensor gains [m/V], written to the header.
+    source_name : str
+        The controller file named in the header.
+
+    Returns
+    -------
+    Generated
+        The header and source texts.
+
+    Raises
+    ------
+    ValueError
+        A bad prefix or a non-finite coefficient.
+    """
+    cx = _ctx(prefix, single)
+    header = "\n".join(_sos_header_doc(real, cx, u_min, u_max, sensor_gain_m_per_v, source_name)
+                       + _sos_header_api(real, cx, sensor_gain_m_per_v))
+    c = _sos_tables_init(real, cx, u_min, u_max) + _sos_step(real, cx)
+    return with_code_id(Generated(prefix=cx.P, header=header, source="\n".join(c) + "\n", single=single, form="sos"))
+
+
+def _sizes(real: SosRealization) -> tuple:
+    """Return (biquads, accumulators, delay samples) over all channels."""
+    return (sum(c.sos.shape[0] for c in real.channels), sum(c.n_int for c in real.channels),
+            sum(c.delay for c in real.channels))
+
+
+def _sos_header_doc(real, cx: _Ctx, u_min, u_max, sensor_gain_m_per_v, source_name) -> list:
+    """Return the header's opening comment: rate, realization, record, equations, channels."""
+    P, PU, fs = cx.P, cx.PU, real.fs_hz
+    nsec, nacc, ndl = _sizes(real)
     gx, gy = sensor_gain_m_per_v
     h = [f"/* {P}.h: discrete {'2x2 (MIMO)' if real.mimo else 'per-axis SISO'} controller for an XY nanopositioner,",
          f" * generated by `nanoscan export-c --form sos` from {source_name}. Do not edit: regenerate.",
          " *",
-         f" * Sample rate {fs:.10g} Hz (dt = {1e6 / fs:.10g} us). Arithmetic: {'float32' if single else 'float64'}.",
-         f" * Realization: per channel e_i -> u_j, z^-d * (biquad cascade, Direct Form II transposed)",
+         f" * Sample rate {fs:.10g} Hz (dt = {1e6 / fs:.10g} us). Arithmetic: {'float32' if cx.single else 'float64'}.",
+         " * Realization: per channel e_i -> u_j, z^-d * (biquad cascade, Direct Form II transposed)",
          " *   * 1/(1 - z^-1)^m (integrators as accumulators, last); "
          f"{nsec} biquads, {nacc} accumulators, {ndl} delays.",
          " *", " * Design record:"]
     h += [f" *   {line}" for line in _meta_lines(real.meta)]
     gtxt = "" if gx is None else f" (position [m] / sensor gain: x {gx:.6g} m/V, y {gy:.6g} m/V)"
     h += [" *", " * Signals (volts): r[2] reference in sensor volts" + gtxt + ", v[2] sensor readings,",
-          " *   u[2] amplifier-input drives.", " *",
-          " * Difference equations, sample k, for each channel (x = e_i = r_i - v_i):",
-          " *   delay:      x <- x[k - d]",
-          " *   biquad q:   y = b0 x + s1;  s1 = b1 x - a1 y + s2;  s2 = b2 x - a2 y;  x <- y",
-          " *   accumulator: y = w + x (w: sum of past inputs);  x <- y",
-          " *   u_j += x over the channels of output j;  u = min(max(u, u_min), u_max)",
-          " *   anti-windup (conditional integration): w += (accumulator input) unless output j is",
-          " *   saturated and the last accumulator's input pushes it further (then w holds).",
-          " *", " * Channels:"]
+          " *   u[2] amplifier-input drives.", " *"] + _SOS_EQUATIONS
     for c in real.channels:
         h.append(f" *   u_{'xy'[c.out]} <- e_{'xy'[c.inp]}: {c.sos.shape[0]} biquads, {c.n_int} integrator(s), "
                  f"delay {c.delay}, gain {c.gain:.6g}")
     h.append(f" * Output limits [V]: u_x in [{u_min[0]:.6g}, {u_max[0]:.6g}], u_y in [{u_min[1]:.6g}, {u_max[1]:.6g}].")
-    if single:
+    if cx.single:
         h += [" *", " * float32: biquads near z = 1 are sensitive to coefficient rounding (a1 = -(p1 + p2));",
               " *   prefer --form ss (modal delta form) when the controller has slow poles. The",
               " *   accumulators use compensated (Kahan) summation: compile WITHOUT -ffast-math."]
     h += [" *", f" * Usage: {P}_t c; {P}_init(&c); every sample: {P}_step(&c, r, v, u); returns the mask of",
-          f" *   saturated outputs (1: u_x, 2: u_y) or {PU}_ENONFINITE (u = 0 clipped, state kept).", " */",
-          f"#ifndef {PU}_H", f"#define {PU}_H", "", "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
-          f"#define {PU}_NSEC {nsec}", f"#define {PU}_NACC {nacc}", f"#define {PU}_NDELAY {ndl}",
-          f"#define {PU}_NX {2 * nsec + nacc + ndl}            /* state variables */",
-          f"#define {PU}_FS_HZ {_lit(fs, False)}", f"#define {PU}_SINGLE {1 if single else 0}",
-          f"#define {PU}_ENONFINITE (-1)"]
+          f" *   saturated outputs (1: u_x, 2: u_y) or {PU}_ENONFINITE (u = 0 clipped, state kept).", " */"]
+    return h
+
+
+_SOS_EQUATIONS = [
+    " * Difference equations, sample k, for each channel (x = e_i = r_i - v_i):",
+    " *   delay:      x <- x[k - d]",
+    " *   biquad q:   y = b0 x + s1;  s1 = b1 x - a1 y + s2;  s2 = b2 x - a2 y;  x <- y",
+    " *   accumulator: y = w + x (w: sum of past inputs);  x <- y",
+    " *   u_j += x over the channels of output j;  u = min(max(u, u_min), u_max)",
+    " *   anti-windup (conditional integration): w += (accumulator input) unless output j is",
+    " *   saturated and the last accumulator's input pushes it further (then w holds).",
+    " *", " * Channels:",
+]
+
+
+def _sos_header_api(real, cx: _Ctx, sensor_gain_m_per_v) -> list:
+    """Return the header's declarations: constants, the struct and the four functions."""
+    P, PU, T = cx.P, cx.PU, cx.T
+    nsec, nacc, ndl = _sizes(real)
+    gx, gy = sensor_gain_m_per_v
+    h = [f"#ifndef {PU}_H", f"#define {PU}_H", "", "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
+         f"#define {PU}_NSEC {nsec}", f"#define {PU}_NACC {nacc}", f"#define {PU}_NDELAY {ndl}",
+         f"#define {PU}_NX {2 * nsec + nacc + ndl}            /* state variables */",
+         f"#define {PU}_FS_HZ {_lit(real.fs_hz, False)}", f"#define {PU}_SINGLE {1 if cx.single else 0}",
+         f"#define {PU}_ENONFINITE (-1)"]
     if gx is not None:
         h += [f"#define {PU}_SENSOR_GAIN_X_M_PER_V {_lit(gx, False)}",
               f"#define {PU}_SENSOR_GAIN_Y_M_PER_V {_lit(gy, False)}"]
@@ -308,7 +365,7 @@ def generate_sos(real: SosRealization, prefix: str, *, single: bool, u_min, u_ma
           f"    {T} u_min[2];", f"    {T} u_max[2];",
           f"    {T} s[{max(nsec, 1)}][2];     /* biquad states */",
           f"    {T} w[{max(nacc, 1)}];        /* accumulators */"]
-    if single:
+    if cx.single:
         h.append(f"    {T} wc[{max(nacc, 1)}];       /* accumulator compensation */")
     h += [f"    {T} dl[{max(ndl, 1)}];       /* delay lines */", f"}} {P}_t;", "",
           f"void {P}_init({P}_t *s);", f"void {P}_reset({P}_t *s);",
@@ -316,16 +373,24 @@ def generate_sos(real: SosRealization, prefix: str, *, single: bool, u_min, u_ma
           f"int {P}_set_state({P}_t *s, const {T} x[]);",
           f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2]);", "",
           "#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {PU}_H */", ""]
+    return h
+
+
+def _sos_tables_init(real, cx: _Ctx, u_min, u_max) -> list:
+    """Return the source's opening, the coefficient table, ``_reset``, ``_init`` and ``_set_state``."""
+    P, PU, T, L = cx.P, cx.PU, cx.T, cx.lit
+    nsec, nacc, ndl = _sizes(real)
+    wc = f" s->wc[i] = {L(0)};" if cx.single else ""
     c = [f"/* {P}.c: generated by `nanoscan export-c --form sos`; see {P}.h. */", f'#include "{P}.h"', "",
          "#include <math.h>", ""]
-    if single:
+    if cx.single:
         c += ["#if defined(__FAST_MATH__)",
               '#error "compensated summation needs IEEE arithmetic: do not compile with -ffast-math"', "#endif", ""]
     rows = [f"    {{{L(q[0])}, {L(q[1])}, {L(q[2])}, {L(q[4])}, {L(q[5])}}}" for ch in real.channels for q in ch.sos]
     c += [f"static const {T} {P}_sos0[{max(nsec, 1)}][5] = {{", ",\n".join(rows) if rows else f"    {{{L(0)}}}", "};", ""]
     c += [f"void {P}_reset({P}_t *s)", "{", "    int i;",
           f"    for (i = 0; i < {max(nsec, 1)}; i++) s->s[i][0] = s->s[i][1] = {L(0)};",
-          f"    for (i = 0; i < {max(nacc, 1)}; i++) {{ s->w[i] = {L(0)};" + (f" s->wc[i] = {L(0)};" if single else "") + " }",
+          f"    for (i = 0; i < {max(nacc, 1)}; i++) {{ s->w[i] = {L(0)};" + wc + " }",
           f"    for (i = 0; i < {max(ndl, 1)}; i++) s->dl[i] = {L(0)};", "}", "",
           f"void {P}_init({P}_t *s)", "{", "    int i, j;",
           f"    for (i = 0; i < {max(nsec, 1)}; i++) for (j = 0; j < 5; j++) s->sos[i][j] = {P}_sos0[i][j];"]
@@ -335,92 +400,77 @@ def generate_sos(real: SosRealization, prefix: str, *, single: bool, u_min, u_ma
           f"int {P}_set_state({P}_t *s, const {T} x[])", "{", "    int i;",
           f"    for (i = 0; i < {PU}_NX; i++) if (!isfinite(x[i])) return {PU}_ENONFINITE;",
           f"    for (i = 0; i < {nsec}; i++) {{ s->s[i][0] = x[2 * i]; s->s[i][1] = x[2 * i + 1]; }}",
-          f"    for (i = 0; i < {nacc}; i++) {{ s->w[i] = x[{2 * nsec} + i];" + (f" s->wc[i] = {L(0)};" if single else "") + " }",
-          f"    for (i = 0; i < {ndl}; i++) s->dl[i] = x[{2 * nsec + nacc} + i];", "    return 0;", "}", "",
-          f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2])", "{",
-          f"    const {T} e0 = r[0] - v[0], e1 = r[1] - v[1];",
-          f"    {T} y0 = {L(0)}, y1 = {L(0)}, x, y;",
-          "    int sat = 0, dir0 = 0, dir1 = 0;"]
-    # per-channel increments kept for the anti-windup
-    acc_incs = []
+          f"    for (i = 0; i < {nacc}; i++) {{ s->w[i] = x[{2 * nsec} + i];" + wc + " }",
+          f"    for (i = 0; i < {ndl}; i++) s->dl[i] = x[{2 * nsec + nacc} + i];", "    return 0;", "}", ""]
+    return c
+
+
+def _sos_step(real, cx: _Ctx) -> list:
+    """Return ``_step``: every channel's cascade, saturation, then the accumulators' anti-windup."""
+    P, T, L = cx.P, cx.T, cx.lit
+    c = [f"int {P}_step({P}_t *s, const {T} r[2], const {T} v[2], {T} u[2])", "{",
+         f"    const {T} e0 = r[0] - v[0], e1 = r[1] - v[1];",
+         f"    {T} y0 = {L(0)}, y1 = {L(0)}, x, y;",
+         "    int sat = 0, dir0 = 0, dir1 = 0;"]
     for ci, ch in enumerate(real.channels):
         if ch.n_int:
             c.append(f"    {T} " + ", ".join(f"inc{ci}_{m}" for m in range(ch.n_int)) + ";")
-    c += ["    if (!isfinite(e0) || !isfinite(e1)) {"]
-    for j in range(2):
-        c.append(f"        u[{j}] = {L(0)} > s->u_max[{j}] ? s->u_max[{j}] : ({L(0)} < s->u_min[{j}] ? s->u_min[{j}] : {L(0)});")
-    c += [f"        return {PU}_ENONFINITE;", "    }"]
+    c += _nonfinite_guard(cx)
+    acc_incs = []
     qoff = aoff = doff = 0
     for ci, ch in enumerate(real.channels):
-        c.append(f"    /* channel u_{'xy'[ch.out]} <- e_{'xy'[ch.inp]} */")
-        c.append(f"    x = e{ch.inp};")
-        if ch.delay:
-            c.append(f"    y = s->dl[{doff + ch.delay - 1}];")
-            for m in range(ch.delay - 1, 0, -1):
-                c.append(f"    s->dl[{doff + m}] = s->dl[{doff + m - 1}];")
-            c.append(f"    s->dl[{doff}] = x;")
-            c.append("    x = y;")
-        for q in range(ch.sos.shape[0]):
-            k = qoff + q
-            c.append(f"    y = s->sos[{k}][0] * x + s->s[{k}][0];")
-            c.append(f"    s->s[{k}][0] = s->sos[{k}][1] * x - s->sos[{k}][3] * y + s->s[{k}][1];")
-            c.append(f"    s->s[{k}][1] = s->sos[{k}][2] * x - s->sos[{k}][4] * y;")
-            c.append("    x = y;")
-        for m in range(ch.n_int):
-            c.append(f"    inc{ci}_{m} = x;")
-            c.append(f"    x = s->w[{aoff + m}] + x;")
-        c.append(f"    y{ch.out} += x;")
+        c += _sos_channel(ch, ci, qoff, aoff, doff)
         acc_incs.append((ci, ch, aoff))
         qoff += ch.sos.shape[0]
         aoff += ch.n_int
         doff += ch.delay
     for j in range(2):
-        c += [f"    if (y{j} > s->u_max[{j}]) {{ u[{j}] = s->u_max[{j}]; dir{j} = 1; sat |= {1 << j}; }}",
-              f"    else if (y{j} < s->u_min[{j}]) {{ u[{j}] = s->u_min[{j}]; dir{j} = -1; sat |= {1 << j}; }}",
-              f"    else u[{j}] = y{j};"]
+        c += _saturate(j)
     for ci, ch, a0 in acc_incs:
-        if not ch.n_int:
-            continue
-        last = f"inc{ci}_{ch.n_int - 1}"
-        d = f"dir{ch.out}"
-        c.append(f"    if (!(({d} > 0 && {last} > {L(0)}) || ({d} < 0 && {last} < {L(0)}))) {{  /* anti-windup */")
-        for m in range(ch.n_int):
-            if single:
-                c += ["        {", f"            const {T} yk = inc{ci}_{m} - s->wc[{a0 + m}];",
-                      f"            const {T} t = s->w[{a0 + m}] + yk;",
-                      f"            s->wc[{a0 + m}] = (t - s->w[{a0 + m}]) - yk;", f"            s->w[{a0 + m}] = t;", "        }"]
-            else:
-                c.append(f"        s->w[{a0 + m}] += inc{ci}_{m};")
-        c.append("    }")
-    c += ["    (void)dir0;", "    (void)dir1;", "    (void)x;", "    (void)y;", "    return sat;", "}"]
-    _ = _wrap
-    return Generated(prefix=P, header="\n".join(h), source="\n".join(c) + "\n", single=single, form="sos")
+        c += _sos_accumulate(cx, ch, ci, a0)
+    return c + ["    (void)dir0;", "    (void)dir1;", "    (void)x;", "    (void)y;", "    return sat;", "}"]
+
+
+def _sos_channel(ch: SosChannel, ci: int, qoff: int, aoff: int, doff: int) -> list:
+    """Return one channel's delay line, biquads and accumulator inputs, adding into its output."""
+    c = [f"    /* channel u_{'xy'[ch.out]} <- e_{'xy'[ch.inp]} */", f"    x = e{ch.inp};"]
+    if ch.delay:
+        c.append(f"    y = s->dl[{doff + ch.delay - 1}];")
+        for m in range(ch.delay - 1, 0, -1):
+            c.append(f"    s->dl[{doff + m}] = s->dl[{doff + m - 1}];")
+        c += [f"    s->dl[{doff}] = x;", "    x = y;"]
+    for q in range(ch.sos.shape[0]):
+        k = qoff + q
+        c += [f"    y = s->sos[{k}][0] * x + s->s[{k}][0];",
+              f"    s->s[{k}][0] = s->sos[{k}][1] * x - s->sos[{k}][3] * y + s->s[{k}][1];",
+              f"    s->s[{k}][1] = s->sos[{k}][2] * x - s->sos[{k}][4] * y;",
+              "    x = y;"]
+    for m in range(ch.n_int):
+        c += [f"    inc{ci}_{m} = x;", f"    x = s->w[{aoff + m}] + x;"]
+    return c + [f"    y{ch.out} += x;"]
+
+
+def _sos_accumulate(cx: _Ctx, ch: SosChannel, ci: int, a0: int) -> list:
+    """Return the accumulator updates of one channel, held while they push a saturated output."""
+    if not ch.n_int:
+        return []
+    T, L = cx.T, cx.lit
+    last = f"inc{ci}_{ch.n_int - 1}"
+    d = f"dir{ch.out}"
+    c = [f"    if (!(({d} > 0 && {last} > {L(0)}) || ({d} < 0 && {last} < {L(0)}))) {{  /* anti-windup */"]
+    for m in range(ch.n_int):
+        if cx.single:
+            c += ["        {", f"            const {T} yk = inc{ci}_{m} - s->wc[{a0 + m}];",
+                  f"            const {T} t = s->w[{a0 + m}] + yk;",
+                  f"            s->wc[{a0 + m}] = (t - s->w[{a0 + m}]) - yk;", f"            s->w[{a0 + m}] = t;", "        }"]
+        else:
+            c.append(f"        s->w[{a0 + m}] += inc{ci}_{m};")
+    return c + ["    }"]
 
 
 def write_sos_vectors(path, real: SosRealization, prefix, u_min, u_max, n_samples: int, *, single: bool,
                       tolerance: str):
-    """Write the test-vector CSV of the SOS export (expected outputs from ``run_sos_reference``)."""
-    from pathlib import Path
+    """Write the test-vector CSV of the SOS export (``vectors.write_vectors`` with ``form="sos"``)."""
+    from nanoscan.export.vectors import write_vectors   # vectors imports this module
 
-    from nanoscan._io import write_text_atomic
-
-    rng = np.random.default_rng(7)
-    r = rng.standard_normal((n_samples, 2))
-    v = rng.standard_normal((n_samples, 2))
-    wide = (-np.inf, -np.inf), (np.inf, np.inf)
-    lin = run_sos_reference(real, r, v, *wide).u
-    peak = np.abs(lin).max(axis=0)
-    room = 0.8 * np.minimum(np.abs(u_min), np.abs(u_max))
-    scale = float(np.min(np.where(peak > 0, room / np.where(peak > 0, peak, 1.0), 1.0)))
-    r *= scale
-    v *= scale
-    ref = run_sos_reference(real, r, v, u_min, u_max)
-    lines = [f"# nanoscan export-c --form sos test vectors for {prefix} ({'float32' if single else 'float64'} build)",
-             f"# run {prefix}_init once, then {prefix}_step(r, v) on each row in order; compare u and the mask",
-             f"# fs_hz = {real.fs_hz:.10g}; expected u: float64 reference of the exported step; tolerance: {tolerance}",
-             "k,r_x,r_y,v_x,v_y,u_x,u_y,sat"]
-    rows = np.column_stack([r, v, ref.u]).tolist()
-    for k, row in enumerate(rows):
-        lines.append(f"{k}," + ",".join(repr(x) for x in row) + f",{int(ref.sat[k])}")
-    write_text_atomic(path, "\n".join(lines) + "\n")
-    return Path(path)
+    return write_vectors(path, real, prefix, u_min, u_max, n_samples, single=single, tolerance=tolerance, form="sos")

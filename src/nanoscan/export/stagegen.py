@@ -6,29 +6,11 @@ RT loop runs exactly the simulator that ``nanoscan.sim.simulate`` runs, with no 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from nanoscan.export.codegen import check_prefix
-
-
-def _d(x) -> str:
-    x = float(x)
-    if not math.isfinite(x):
-        raise ValueError(f"stage coefficient must be finite; got {x!r}")
-    s = repr(x)
-    return s if ("e" in s or "." in s) else s + ".0"
-
-
-def _arr(name: str, a, ctype: str = "double") -> str:
-    a = np.asarray(a).ravel()
-    if a.size == 0:
-        return f"static const {ctype} {name}[1] = {{0}};"
-    fmt = (lambda v: str(int(v))) if ctype == "int" else _d
-    body = ",\n    ".join(", ".join(fmt(v) for v in a[i:i + 4]) for i in range(0, a.size, 4))
-    return f"static const {ctype} {name}[{a.size}] = {{\n    {body}\n}};"
+from nanoscan.sim import stage_coefficients
+from nanoscan.sim.cexport import cfg_source
 
 
 @dataclass(frozen=True)
@@ -42,9 +24,30 @@ class StageSources:
 
 
 def generate_stage_c(stage, prefix: str, *, oversample=None) -> StageSources:
-    """Return the ``StageSources`` defining ``const ns_stage_cfg *PREFIX_stage_cfg(void)``."""
-    from nanoscan.sim import stage_coefficients
+    """Return the ``StageSources`` defining ``const ns_stage_cfg *PREFIX_stage_cfg(void)``.
 
+    The configuration itself is written by ``nanoscan.sim.cexport.cfg_source`` (the one
+    writer of ``ns_stage_cfg``); this adds the header and the accessor the RT loop calls.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+        The simulated stage.
+    prefix : str
+        C identifier prefix (the controller's).
+    oversample : int, optional
+        Simulator sub-steps per controller sample (default: the simulator's choice).
+
+    Returns
+    -------
+    StageSources
+        Header and source texts, the oversampling and the number of stage states.
+
+    Raises
+    ------
+    ValueError
+        A bad prefix or a non-finite coefficient.
+    """
     check_prefix(prefix)
     co = stage_coefficients(stage, oversample=oversample)
     P, PU = prefix, prefix.upper()
@@ -56,59 +59,22 @@ def generate_stage_c(stage, prefix: str, *, oversample=None) -> StageSources:
         f"#define {PU}_STAGE_H",
         '#include "nanoscan/ns_stage.h"',
         f"#define {PU}_STAGE_NAME \"{stage.name}\"",
-        f"/* The stage's configuration (static storage, valid for the program's lifetime). */",
+        "/* The stage's configuration (static storage, valid for the program's lifetime). */",
         f"const ns_stage_cfg *{P}_stage_cfg(void);",
         f"#endif /* {PU}_STAGE_H */",
         "",
     ]
-    c = [f"/* {P}_stage.c: generated; see {P}_stage.h. */", f'#include "{P}_stage.h"', ""]
-    c.append(_arr(f"{P}_st_block_size", co.block_size, "int"))
-    c.append(_arr(f"{P}_st_phi", co.phi))
-    c.append(_arr(f"{P}_st_gamma", co.gamma))
-    c.append(_arr(f"{P}_st_c_v", co.c_v))
-    c.append(_arr(f"{P}_st_c_p", co.c_p))
-    for a, ax in enumerate(co.axis):
-        c.append(_arr(f"{P}_st_play_r{a}", ax["play_r"]))
-        c.append(_arr(f"{P}_st_play_w{a}", ax["play_w"]))
-        c.append(_arr(f"{P}_st_creep_a{a}", ax["creep_a"]))
-        c.append(_arr(f"{P}_st_creep_alpha{a}", ax["creep_alpha"]))
-    c.append("")
-    c.append(f"const ns_stage_cfg *{P}_stage_cfg(void)")
-    c.append("{")
-    c.append("    static ns_stage_cfg cfg;")
-    c.append("    static int done = 0;")
-    c.append("    if (!done) {")
-    c.append(f"        cfg.dt_s = {_d(co.dt_s)};")
-    c.append(f"        cfg.oversample = {int(co.oversample)};")
-    c.append(f"        cfg.n_states = {co.n_states};")
-    c.append(f"        cfg.n_blocks = {int(co.block_size.size)};")
-    c.append(f"        cfg.block_size = {P}_st_block_size;")
-    c.append(f"        cfg.phi = {P}_st_phi;")
-    c.append(f"        cfg.gamma = {P}_st_gamma;")
-    c.append(f"        cfg.c_v = {P}_st_c_v;")
-    c.append(f"        cfg.c_p = {P}_st_c_p;")
-    for i, v in enumerate(np.asarray(co.d_v).ravel()):
-        c.append(f"        cfg.d_v[{i}] = {_d(v)};")
-    for i, v in enumerate(np.asarray(co.d_p).ravel()):
-        c.append(f"        cfg.d_p[{i}] = {_d(v)};")
-    c.append(f"        cfg.delay_sub[0] = {int(co.delay_sub[0])};")
-    c.append(f"        cfg.delay_sub[1] = {int(co.delay_sub[1])};")
-    c.append(f"        cfg.drift_decim = {int(co.drift_decim)};")
-    scalar = ["dac_range_v", "dac_lsb_v", "amp_gain", "amp_bias_v", "v_min", "v_max", "sensor_gain_m_per_v",
-              "noise_sigma_v", "adc_range_v", "adc_lsb_v", "drift_rate_m_per_s", "drift_phi", "drift_sigma_m",
-              "drift_innov_m"]
-    for a, ax in enumerate(co.axis):
-        for k in scalar:
-            c.append(f"        cfg.axis[{a}].{k} = {_d(ax[k])};")
-        c.append(f"        cfg.axis[{a}].n_play = {int(ax['n_play'])};")
-        c.append(f"        cfg.axis[{a}].play_r = {P}_st_play_r{a};")
-        c.append(f"        cfg.axis[{a}].play_w = {P}_st_play_w{a};")
-        c.append(f"        cfg.axis[{a}].n_creep = {int(ax['n_creep'])};")
-        c.append(f"        cfg.axis[{a}].creep_a = {P}_st_creep_a{a};")
-        c.append(f"        cfg.axis[{a}].creep_alpha = {P}_st_creep_alpha{a};")
-    c.append("        done = 1;")
-    c.append("    }")
-    c.append("    return &cfg;")
-    c.append("}")
+    c = [f"/* {P}_stage.c: generated; see {P}_stage.h. */", f'#include "{P}_stage.h"', "", "#include <stddef.h>", "",
+         cfg_source(co, f"{P}_st"),
+         f"const ns_stage_cfg *{P}_stage_cfg(void)",
+         "{",
+         "    static ns_stage_cfg cfg;",
+         "    static int done = 0;",
+         "    if (!done) {",
+         f"        {P}_st_cfg(&cfg);",
+         "        done = 1;",
+         "    }",
+         "    return &cfg;",
+         "}"]
     return StageSources(header="\n".join(h), source="\n".join(c) + "\n", oversample=int(co.oversample),
                         n_states=co.n_states)

@@ -16,9 +16,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
+from scipy.linalg import matrix_balance
 
-from nanoscan.stage.model import AXES
+from nanoscan.controller import Controller
+from nanoscan.formats import AXES
+from nanoscan.sim import EFFECTS, simulate
 
 #: Effects switched off for the records at rest: drift wanders without bound (not
 #: stationary) and creep needs a drive; everything else (noise, quantization, hysteresis,
@@ -53,13 +57,20 @@ class NoiseResult:
     closed_loop_measured_sigma_m : float
         Sigma of the sensor reading in that closed-loop simulation.
     resolution_m : float
-        6 x projected_sigma_m.
+        6 x projected_sigma_m (the paper's resolution).
     measured_resolution_m : float
         6 x measured_sigma_m (what the sensor alone would claim).
+    line_sigma_m : float
+        The sigma the line count rests on: the larger of the projected and the simulated true
+        sigma (a projection that is more optimistic than the simulation does not count).
+    line_sigma_basis : str
+        ``"projected"`` or ``"true"``: which one ``line_sigma_m`` is.
     supported_lines : int
-        range_m / resolution_m rounded down to a power of two (image sizes).
+        range_m / (6 line_sigma_m) rounded down to a power of two (image sizes).
     supported_lines_exact : int
-        floor(range_m / resolution_m).
+        floor(range_m / (6 line_sigma_m)).
+    fs_hz : float
+        Sample rate of the records [Hz] (``fs`` is the old name, kept).
     """
 
     axis: str
@@ -76,7 +87,9 @@ class NoiseResult:
     range_m: float
     seconds: float
     seed: int
-    fs: float
+    fs_hz: float
+    line_sigma_m: float = float("nan")
+    line_sigma_basis: str = "projected"
     per_axis: dict = field(default_factory=dict)
     effects: dict = field(default_factory=dict)
     t: np.ndarray = field(default=None, repr=False)
@@ -85,12 +98,19 @@ class NoiseResult:
     true_m: np.ndarray = field(default=None, repr=False)          # (N, 2) simulated true position
     settle_samples: int = 0
 
+    @property
+    def fs(self) -> float:
+        """The sample rate [Hz]; old name of ``fs_hz``."""
+        return self.fs_hz
+
     def to_dict_nm(self) -> dict:
         """Return the scalar results as a JSON-ready dict, lengths in nm (keys end in ``_nm``)."""
         out = {"axis": self.axis}
         for key in ("measured_sigma", "projected_sigma", "projected_sigma_white", "projected_sigma_with_dac", "true_sigma",
                     "closed_loop_measured_sigma", "resolution", "measured_resolution"):
             out[f"{key}_nm"] = getattr(self, f"{key}_m") * 1e9
+        out["line_sigma_nm"] = self.line_sigma_m * 1e9
+        out["line_sigma_basis"] = self.line_sigma_basis
         out["supported_lines"] = int(self.supported_lines)
         out["supported_lines_exact"] = int(self.supported_lines_exact)
         out["range_nm"] = self.range_m * 1e9
@@ -113,8 +133,6 @@ def _plant_with_true_output(stage, pade_order: int = 6):
 
 def _controller_ss(controller, dt: float, delay_samples: int):
     """Return the discrete 2x2 controller e -> u including ``delay_samples`` of computation delay."""
-    import control as ct
-
     if controller.is_mimo:
         K = ct.ss(controller.xy)
     else:
@@ -154,9 +172,12 @@ def noise_model(stage, controller, *, pade_order: int = 6):
         reading, noise included [m]); reference zero. The stage part is the ZOH
         discretization of the linear model (exact for the DAC's held input), the
         controller output is delayed by ``stage.converters.computation_delay_samples``.
-    """
-    import control as ct
 
+    Raises
+    ------
+    ValueError
+        ``controller`` is not a Controller sampled at the stage's rate.
+    """
     _check_controller(stage, controller)
     dt = stage.dt
     Pd = ct.c2d(_plant_with_true_output(stage, pade_order), dt, method="zoh")
@@ -190,8 +211,6 @@ def noise_model(stage, controller, *, pade_order: int = 6):
 
 
 def _check_controller(stage, controller) -> None:
-    from nanoscan.controller import Controller
-
     if not isinstance(controller, Controller):
         raise ValueError(f"controller must be a nanoscan.controller.Controller; got {type(controller).__name__}")
     if not math.isclose(controller.fs_hz, stage.fs, rel_tol=1e-9):
@@ -201,9 +220,22 @@ def _check_controller(stage, controller) -> None:
 def project(model, noise_v: np.ndarray) -> np.ndarray:
     """Return the (N, 4) response of ``noise_model(...)`` to a noise record ``noise_v`` [V].
 
-    ``noise_v`` is (N, 2) sensor noise (the DAC inputs are then zero) or (N, 4) with the
-    DAC errors too. Columns: true position x, y [m], sensor reading x, y [m]; zero
-    initial state.
+    Parameters
+    ----------
+    model : control.StateSpace
+        The discrete closed-loop model of ``noise_model``.
+    noise_v : array_like, shape (N, 2) or (N, 4)
+        Sensor noise [V] (the DAC inputs are then zero), or sensor noise and DAC errors [V].
+
+    Returns
+    -------
+    ndarray, shape (N, 4)
+        True position x, y [m] and sensor reading x, y [m], from a zero initial state.
+
+    Raises
+    ------
+    ValueError
+        ``noise_v`` of another shape.
     """
     A, B, C, D = (np.asarray(m, dtype=float) for m in (model.A, model.B, model.C, model.D))
     u = np.asarray(noise_v, dtype=float)
@@ -227,13 +259,30 @@ def project(model, noise_v: np.ndarray) -> np.ndarray:
 def h2_sigma(model, noise_sigma_v, *, max_doublings: int = 60) -> np.ndarray:
     """Return the output sigmas of discrete ``model`` driven by independent white noises.
 
-    ``noise_sigma_v`` holds one sigma per input (missing trailing inputs: zero). The state covariance P = sum_k A^k Q A'^k
-    is summed by doubling (Smith's method: P <- P + A P A', A <- A^2), which only adds
-    positive semidefinite terms and so stays accurate where a Kronecker or bilinear
-    Lyapunov solve loses digits on the stage's badly scaled matrices.
-    """
-    from scipy.linalg import matrix_balance
+    The state covariance P = sum_k A^k Q A'^k is summed by doubling (Smith's method:
+    P <- P + A P A', A <- A^2), which only adds positive semidefinite terms and so stays
+    accurate where a Kronecker or bilinear Lyapunov solve loses digits on the stage's badly
+    scaled matrices.
 
+    Parameters
+    ----------
+    model : control.StateSpace
+        A stable discrete model.
+    noise_sigma_v : array_like
+        One sigma per input, in the input's unit (missing trailing inputs: zero).
+    max_doublings : int
+        Cap on the doubling steps (2^60 samples).
+
+    Returns
+    -------
+    ndarray
+        One sigma per output, in the output's unit.
+
+    Raises
+    ------
+    ValueError
+        ``model`` is not stable.
+    """
     A, B, C, D = (np.asarray(m, dtype=float) for m in (model.A, model.B, model.C, model.D))
     if np.max(np.abs(np.linalg.eigvals(A)), initial=0.0) >= 1.0:
         raise ValueError("model must be stable (all poles inside the unit circle) for a noise sigma")
@@ -261,6 +310,11 @@ def _floor_pow2(n: int) -> int:
     return 0 if n < 1 else 1 << (int(n).bit_length() - 1)
 
 
+#: Largest scan range of the line count [m]: far beyond any flexure stage, and small enough
+#: that every figure in nm stays finite (``range_m`` of 1e308 m once printed ``Infinity``).
+MAX_RANGE_M = 1.0
+
+
 def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, range_m: float = 10e-6,
                    axis: str = "y", settle_fraction: float = 0.1, effects: dict | None = None) -> "NoiseResult":
     """Return the :class:`NoiseResult` of ``controller`` on ``stage``.
@@ -268,14 +322,16 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     Parameters
     ----------
     stage : nanoscan.stage.Stage
+        The stage (simulated at rest, open and closed loop).
     controller : nanoscan.controller.Controller
+        Discrete controller sampled at the stage's rate.
     seconds : float
         Length of each record [s], in (0, 60].
     seed : int
         Seed of the simulator's noise; the closed-loop run at rest uses ``seed + 1`` so its
         noise is independent of the recorded one.
     range_m : float
-        Scan range over which lines are counted [m].
+        Scan range over which lines are counted [m], in (0, 1].
     axis : {"x", "y"}
         Axis of the scalar figures (Y steps between lines, so it sets the line pitch).
     settle_fraction : float
@@ -288,26 +344,15 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     Returns
     -------
     NoiseResult
-    """
-    from nanoscan.sim import simulate
+        Sigmas, resolution and supported lines (the line count uses the larger of the
+        projected and the simulated true sigma).
 
-    _check_controller(stage, controller)
-    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not (0 < seconds <= 60):
-        raise ValueError(f"seconds must be in (0, 60]; got {seconds!r}")
-    if axis not in AXES:
-        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
-    if not (isinstance(range_m, (int, float)) and math.isfinite(range_m) and range_m > 0):
-        raise ValueError(f"range_m must be in (0, inf); got {range_m!r}")
-    if not (0 <= settle_fraction < 0.5):
-        raise ValueError(f"settle_fraction must be in [0, 0.5); got {settle_fraction!r}")
-    n = int(round(seconds * stage.fs))
-    if n < 100:
-        raise ValueError(f"seconds must give at least 100 samples at {stage.fs:g} Hz; got {seconds!r}")
-    eff = {name: (name not in NONSTATIONARY_EFFECTS) for name in _effect_names()}
-    if effects is not None:
-        if not isinstance(effects, dict):
-            raise ValueError(f"effects must be None or a dict {{name: bool}}; got {type(effects).__name__}")
-        eff.update(effects)          # the simulator checks the names
+    Raises
+    ------
+    ValueError
+        An argument out of its range, or a controller sampled at another rate.
+    """
+    n, eff = _check_args(stage, controller, seconds, axis, range_m, settle_fraction, effects)
     rest = np.zeros((n, 2))
     ol = simulate(stage, rest, None, seed=seed, effects=eff)
     cl = simulate(stage, rest, controller, seed=seed + 1, effects=eff)
@@ -315,43 +360,91 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     noise_v = np.asarray(ol.measured_v, dtype=float)
     noise_v = noise_v - noise_v.mean(axis=0)     # the record's offset is not noise
     model = noise_model(stage, controller)
-    resp = project(model, noise_v)
     k0 = int(settle_fraction * n)
-    measured = noise_v * g
-    projected = resp[:, :2]
-    true = np.asarray(cl.position, dtype=float)
-    cl_meas = np.asarray(cl.measured, dtype=float)
-    white = h2_sigma(model, noise_v[k0:].std(axis=0))
+    records = {"measured": noise_v * g, "projected": project(model, noise_v)[:, :2],
+               "true": np.asarray(cl.position, dtype=float), "closed_loop_measured": np.asarray(cl.measured, dtype=float)}
     # DAC quantization as white noise of LSB^2/12 at the DAC output (when that effect is on)
     q = stage.converters.lsb_v / math.sqrt(12.0) if eff.get("quantization", True) else 0.0
-    white_dac = h2_sigma(model, np.concatenate([noise_v[k0:].std(axis=0), [q, q]]))
+    sig_v = noise_v[k0:].std(axis=0)
+    white = {"white": h2_sigma(model, sig_v), "with_dac": h2_sigma(model, np.concatenate([sig_v, [q, q]]))}
+    per_axis = _per_axis(records, white, k0)
+    return _result(per_axis[axis], axis, per_axis, records, range_m, seconds, seed, stage.fs, eff, k0, n)
+
+
+def _check_args(stage, controller, seconds, axis, range_m, settle_fraction, effects) -> tuple:
+    """Return (samples per record, effects dict) of valid arguments; raise ValueError otherwise."""
+    _check_controller(stage, controller)
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not (0 < seconds <= 60):
+        raise ValueError(f"seconds must be in (0, 60]; got {seconds!r}")
+    if axis not in AXES:
+        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+    if not (isinstance(range_m, (int, float)) and math.isfinite(range_m) and 0 < range_m <= MAX_RANGE_M):
+        raise ValueError(f"range_m must be in (0, {MAX_RANGE_M:g}] m; got {range_m!r}")
+    if not (0 <= settle_fraction < 0.5):
+        raise ValueError(f"settle_fraction must be in [0, 0.5); got {settle_fraction!r}")
+    n = int(round(seconds * stage.fs))
+    if n < 100:
+        raise ValueError(f"seconds must give at least 100 samples at {stage.fs:g} Hz; got {seconds!r}")
+    eff = {name: (name not in NONSTATIONARY_EFFECTS) for name in EFFECTS}
+    if effects is not None:
+        if not isinstance(effects, dict):
+            raise ValueError(f"effects must be None or a dict {{name: bool}}; got {type(effects).__name__}")
+        eff.update(effects)          # the simulator checks the names
+    return n, eff
+
+
+def _per_axis(records: dict, white: dict, k0: int) -> dict:
+    """Return ``{axis: {name_m: sigma}}`` over the records after the first ``k0`` samples."""
     per_axis = {}
     for i, ax in enumerate(AXES):
         per_axis[ax] = {
-            "measured_sigma_m": float(measured[k0:, i].std()),
-            "projected_sigma_m": float(projected[k0:, i].std()),
-            "projected_sigma_white_m": float(white[i]),
-            "projected_sigma_with_dac_m": float(white_dac[i]),
-            "true_sigma_m": float(true[k0:, i].std()),
-            "closed_loop_measured_sigma_m": float(cl_meas[k0:, i].std()),
+            "measured_sigma_m": float(records["measured"][k0:, i].std()),
+            "projected_sigma_m": float(records["projected"][k0:, i].std()),
+            "projected_sigma_white_m": float(white["white"][i]),
+            "projected_sigma_with_dac_m": float(white["with_dac"][i]),
+            "true_sigma_m": float(records["true"][k0:, i].std()),
+            "closed_loop_measured_sigma_m": float(records["closed_loop_measured"][k0:, i].std()),
         }
-    a = per_axis[axis]
-    resolution = RESOLUTION_SIGMAS * a["projected_sigma_m"]
-    exact = int(math.floor(range_m / resolution)) if resolution > 0 else 0
+    return per_axis
+
+
+def supported_lines(range_m: float, sigma_m: float) -> tuple:
+    """Return (power-of-two lines, exact lines) that a position sigma supports over ``range_m``.
+
+    A line pitch must be at least the resolution ``RESOLUTION_SIGMAS x sigma_m``.
+
+    Parameters
+    ----------
+    range_m : float
+        Scan range [m].
+    sigma_m : float
+        Position sigma [m].
+
+    Returns
+    -------
+    tuple of int
+        ``floor(range / resolution)`` rounded down to a power of two, and unrounded
+        (both 0 for a zero or non-finite sigma).
+    """
+    resolution = RESOLUTION_SIGMAS * sigma_m
+    exact = int(math.floor(range_m / resolution)) if resolution > 0 and math.isfinite(resolution) else 0
+    return _floor_pow2(exact), exact
+
+
+def _result(a, axis, per_axis, records, range_m, seconds, seed, fs_hz, eff, k0, n) -> NoiseResult:
+    """Return the NoiseResult of the figures ``a`` of ``axis``."""
+    basis = "true" if a["true_sigma_m"] > a["projected_sigma_m"] else "projected"
+    line_sigma = a[f"{basis}_sigma_m"]
+    lines, exact = supported_lines(range_m, line_sigma)
     return NoiseResult(
         axis=axis, measured_sigma_m=a["measured_sigma_m"], projected_sigma_m=a["projected_sigma_m"],
         projected_sigma_white_m=a["projected_sigma_white_m"],
         projected_sigma_with_dac_m=a["projected_sigma_with_dac_m"], true_sigma_m=a["true_sigma_m"],
-        closed_loop_measured_sigma_m=a["closed_loop_measured_sigma_m"], resolution_m=resolution,
+        closed_loop_measured_sigma_m=a["closed_loop_measured_sigma_m"],
+        resolution_m=RESOLUTION_SIGMAS * a["projected_sigma_m"],
         measured_resolution_m=RESOLUTION_SIGMAS * a["measured_sigma_m"],
-        supported_lines=_floor_pow2(exact), supported_lines_exact=exact, range_m=float(range_m),
-        seconds=float(seconds), seed=int(seed), fs=float(stage.fs), per_axis=per_axis, effects=dict(eff),
-        t=np.arange(n) / stage.fs, measured_m=measured, projected_m=projected, true_m=true,
-        settle_samples=k0,
+        supported_lines=lines, supported_lines_exact=exact, range_m=float(range_m),
+        seconds=float(seconds), seed=int(seed), fs_hz=float(fs_hz), line_sigma_m=line_sigma, line_sigma_basis=basis,
+        per_axis=per_axis, effects=dict(eff), t=np.arange(n) / fs_hz, measured_m=records["measured"],
+        projected_m=records["projected"], true_m=records["true"], settle_samples=k0,
     )
-
-
-def _effect_names():
-    from nanoscan.sim import EFFECTS
-
-    return tuple(EFFECTS)

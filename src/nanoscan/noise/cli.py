@@ -1,8 +1,14 @@
-"""``nanoscan noise STAGE --controller controller.json``: noise, resolution and supported lines."""
+"""``nanoscan noise STAGE --controller controller.json``: noise, resolution and supported lines.
+
+The library is imported inside the command (as in every ``cli`` module) so that
+``nanoscan --help`` does not load numpy, scipy and python-control.
+"""
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
+from nanoscan.formats import jsonable
 
 
 def _noise(args) -> int:
@@ -22,7 +28,8 @@ def _noise(args) -> int:
     doc["stage"] = stage.name
     doc["figure"] = fig
     if args.json:
-        print(json.dumps(doc, indent=2))
+        # strict JSON: a non-finite figure is null, never the Infinity/NaN that json.dumps allows
+        print(json.dumps(jsonable(doc), indent=2, allow_nan=False))
         return 0
     print(f"noise on {stage.name}, axis {res.axis.upper()}, {res.seconds:g} s records at rest (seed {res.seed}):")
     print(f"  open-loop sensor reading      sigma {doc['measured_sigma_nm']:7.3f} nm")
@@ -33,7 +40,7 @@ def _noise(args) -> int:
     print(f"  resolution (6 sigma, projected) {doc['resolution_nm']:.2f} nm "
           f"(sensor alone: {doc['measured_resolution_nm']:.2f} nm)")
     print(f"  supported lines over {res.range_m * 1e6:g} um: {res.supported_lines} "
-          f"(power of two; {res.supported_lines_exact} exactly)")
+          f"(power of two; {res.supported_lines_exact} exactly; from the {res.line_sigma_basis} sigma, the larger)")
     if fig:
         print(f"  wrote {fig}")
     return 0
@@ -49,7 +56,7 @@ def register(subparsers) -> None:
     p.add_argument("--controller", required=True, metavar="FILE", help="controller.json (nanoscan.controller/1)")
     p.add_argument("--seconds", type=float, default=2.0, help="record length in s (default 2)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    p.add_argument("--range", type=float, default=10e-6, help="scan range for the line count, m (default 10e-6)")
+    p.add_argument("--range", type=float, default=10e-6, help="scan range for the line count, m, in (0, 1] (default 10e-6)")
     p.add_argument("--axis", choices=("x", "y"), default="y", help="axis of the headline figures (default y)")
     p.add_argument("--plot", metavar="PNG", help="write the Fig. 17 style figure here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

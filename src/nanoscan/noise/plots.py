@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from nanoscan._io import save_figure
-from nanoscan.stage.model import AXES
+from nanoscan.formats import AXES
 
 
 def plot_noise(result, path, *, window_s: float = 0.2) -> Path:

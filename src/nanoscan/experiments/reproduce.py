@@ -1,0 +1,388 @@
+"""``nanoscan reproduce``: the paper end to end on the built-in stage ``yong2009``.
+
+measure the FRF -> identify -> reduce -> design with the paper's weights -> raster scans
+at 40, 60 and 100 Hz in open and closed loop -> noise and resolution -> report.html and
+metrics.json. Each step is a function of the previous steps' results; a failing step is
+named in the error and the report.
+
+A run is written into a staging directory beside ``out`` and swapped in as a whole at the
+end (``nanoscan.formats.run_set``): an interrupted run leaves the previous run as it was,
+never a new model beside an old report. A run whose step failed is still swapped in, with
+the failure in its report and ``metrics.json`` (``failed_step``) and the results of the
+steps before it.
+
+This module was ``nanoscan.experiments.paper`` (that name still imports it); the paper's
+equations and printed numbers are ``nanoscan.paper``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nanoscan import controller as ctl
+from nanoscan import lti, paper
+from nanoscan.design import design_stage
+from nanoscan.design import plots as dplots
+from nanoscan.errors import NanoscanError
+from nanoscan.experiments.progress import Progress
+from nanoscan.formats import AXES, run_set, write_json_atomic
+from nanoscan.ident import frf_experiment, identify, reduce_to_design
+from nanoscan.ident import plots as iplots
+from nanoscan.ident.frf_io import write_frf_csv
+from nanoscan.noise import noise_analysis
+from nanoscan.noise import plots as nplots
+from nanoscan.report import Report
+from nanoscan.scan import plots as splots
+from nanoscan.scan import run_scan
+from nanoscan.stage import load, stage_summary
+from nanoscan.stage.plots import plot_stage_frf
+
+try:
+    from nanoscan.ident.meta import result_meta
+except ImportError:  # until the identification's meta record moves out of its CLI module (ident/meta.py)
+    from nanoscan.ident.cli import result_meta
+
+RATES_HZ = (40, 60, 100)
+
+
+class StepError(NanoscanError, RuntimeError):
+    """A pipeline step failed; the message names the step and the cause."""
+
+
+@dataclass
+class Settings:
+    """What ``reproduce`` runs; ``fast`` trades fidelity for time (shorter FRF and noise records)."""
+
+    out: Path
+    fast: bool = False
+    seed: int = 0
+    stage: str = "yong2009"
+    lines: int = 256
+    range_m: float = paper.SCAN_RANGE_M
+    frf_seconds: float = 20.0
+    noise_seconds: float = 1.0
+    rates_hz: tuple = RATES_HZ
+
+    @classmethod
+    def make(cls, out, fast=False, seed=0, stage="yong2009"):
+        s = cls(out=Path(out), fast=fast, seed=seed, stage=stage)
+        if fast:
+            # Fewer lines would enlarge the Y steps (range / lines) and with them the staircase's
+            # transient, changing what Table 1 measures; the scans are cheap, so --fast keeps
+            # 256 lines and shortens the FRF and noise records instead.
+            s.frf_seconds, s.noise_seconds = 4.0, 0.5
+        return s
+
+
+@dataclass
+class State:
+    """Results passed from step to step; ``dir`` is where the run's files go (its staging directory)."""
+
+    settings: Settings
+    figdir: Path
+    report: Report
+    dir: Path = None
+    metrics: dict = field(default_factory=dict)
+    data: dict = field(default_factory=dict)
+
+
+def _nested_set(d: dict, dotted: str, value) -> None:
+    keys = dotted.split(".")
+    for k in keys[:-1]:
+        d = d.setdefault(k, {})
+    d[keys[-1]] = value
+
+
+# ---------------------------------------------------------------------------------------
+# Steps. Each takes the State, stores its results and writes its section of the report.
+
+def step_stage(st: State) -> str:
+    stage = load(st.settings.stage)
+    st.data["stage"] = stage
+    summ = stage_summary(stage)
+    fig = st.figdir / "stage_frf.png"
+    plot_stage_frf(stage, fig)
+    sec = st.report.section("The stage")
+    sec.text(f"Stage '{stage.name}': {stage.description}. Modes excited by u_x at "
+             + ", ".join(f"{f / 1e3:.3f}" for f in summ["modes_hz"]["x"]) + " kHz, by u_y at "
+             + ", ".join(f"{f / 1e3:.3f}" for f in summ["modes_hz"]["y"]) + " kHz. "
+             f"Cross-coupling at 100 Hz: {summ['cross_coupling_db_100hz']['yx']:.1f} dB (y from x), "
+             f"{summ['cross_coupling_db_100hz']['xy']:.1f} dB (x from y). How each number was chosen: docs/stage-format.md.")
+    sec.figure(fig, "The reconstructed stage's exact open-loop frequency responses (compare the paper's Fig. 6).")
+    return f"{stage.name}, {len(stage.modes)} modes"
+
+
+def step_measure_frf(st: State) -> str:
+    stage = st.data["stage"]
+    frf = frf_experiment(stage, seconds=st.settings.frf_seconds, seed=st.settings.seed)
+    st.data["frf"] = frf
+    write_frf_csv(st.dir / "frf.csv", frf)
+    fig = st.figdir / "frf_measured.png"
+    plot_stage_frf(stage, fig, measured=frf)
+    coh = frf.coherence
+    sec = st.report.section("FRF experiment")
+    sec.text(f"Band-limited random noise of 30 mV peak (10 Hz-10 kHz) into one input at a time, "
+             f"{st.settings.frf_seconds:g} s of record in all ({st.settings.frf_seconds / 2:g} s per input), sensor noise and 16-bit converters on (Sec. 4). "
+             f"H1 estimate, Welch with a Hann window and 50 % overlap. Median coherence of the direct "
+             f"channels: {np.median(coh[:, 0, 0]):.3f} (xx), {np.median(coh[:, 1, 1]):.3f} (yy).")
+    sec.figure(fig, "Measured FRF (dots) over the stage's exact FRF (lines); compare the paper's Fig. 6.")
+    return f"{frf.freq_hz.size} frequency points"
+
+
+def step_identify(st: State) -> str:
+    frf = st.data["frf"]
+    res = identify(frf, order="auto", weight="coherence")
+    st.data["ident"] = res
+    models = reduce_to_design(res, order=2)
+    st.data["design_models"] = models
+    meta = result_meta(res, source=str(st.settings.out / "frf.csv"), design_models=models)
+    meta["stage"] = st.data["stage"].name     # lets `nanoscan design model.json` verify on the true stage
+    lti.save(res.model, st.dir / "model.json", meta=meta)
+    fig_fit = st.figdir / "ident_fit.png"
+    fig_sv = st.figdir / "ident_singular_values.png"
+    iplots.plot_frf_fit(res, frf, fig_fit)
+    iplots.plot_singular_values(res, fig_sv)
+    rows = []
+    for ax in AXES:
+        m = models[ax]
+        p = np.asarray(m.poles())
+        wn = float(np.max(np.abs(p)))
+        f1 = wn / (2 * np.pi)
+        z1 = float(-np.real(p[np.argmax(np.abs(p))]) / wn)
+        eq = paper.gxx() if ax == "x" else paper.gyy()
+        f_eq = float(np.max(np.abs(eq.poles()))) / (2 * np.pi)
+        _nested_set(st.metrics, f"identification.{ax}.first_resonance_hz", f1)
+        _nested_set(st.metrics, f"identification.{ax}.first_damping", z1)
+        rows.append([ax, f"{f1:.1f}", f"{f_eq:.1f}", f"{100 * (f1 / f_eq - 1):+.2f} %", f"{z1:.4f}"])
+    st.metrics.setdefault("identification", {})["order"] = int(res.order)
+    st.metrics["identification"]["fit_percent"] = {k: float(v) for k, v in res.fit_percent.items()}
+    sec = st.report.section("Identification and reduction")
+    sec.text(f"Frequency-domain subspace fit (McKelvey, Akcay & Ljung 1996) of order {res.order} "
+             f"(the paper: 14th/12th order per axis), refined by weighted Levenberg-Marquardt; fit per channel: "
+             + ", ".join(f"{k} {v:.1f} %" for k, v in res.fit_percent.items()) + ". "
+             "Reduced to 2nd-order design models in the form of Eq. (2)/(3).")
+    sec.table(["axis", "design-model resonance [Hz]", "Eq. (2)/(3) [Hz]", "difference", "damping"], rows)
+    sec.figure(fig_fit, "Measured FRF, high-order and 2nd-order models (compare the paper's Fig. 11).")
+    sec.figure(fig_sv, "Singular values of the subspace step, used to choose the order.")
+    return f"order {res.order}"
+
+
+def step_design(st: State) -> str:
+    res = design_stage(st.dir / "model.json", weights="paper", method="hinf", stage=st.data["stage"])
+    # the record names the model where the run ends up, not its staging directory
+    res = dataclasses.replace(res, controller=dataclasses.replace(
+        res.controller, meta=dict(res.controller.meta, source=str(st.settings.out / "model.json"))))
+    st.data["design"] = res
+    ctl.save(res.controller, st.dir / "controller.json")
+    meta = res.controller.meta
+    rows = []
+    for ax in AXES:
+        g, n = float(meta[ax]["gamma"]), float(meta[ax]["achieved_norm"])
+        _nested_set(st.metrics, f"design.{ax}.gamma", g)
+        _nested_set(st.metrics, f"design.{ax}.achieved_norm", n)
+        rec = meta[ax]
+        rows.append([ax, f"{g:.3f}", f"{n:.3f}", _fmt(rec.get("wu")), _fmt(rec.get("bandwidth_s_hz")),
+                     _fmt(rec.get("gain_margin_db")), _fmt(rec.get("phase_margin_deg"))])
+    sec = st.report.section("H-infinity design")
+    sec.text("Per-axis mixed-sensitivity design with the paper's W_p (Eq. 6) and band-pass weights W_bpx, W_bpy "
+             "(Eq. 4/5), a constant W_u, and an integrator; synthesized by our own gamma iteration on the two "
+             "H-infinity Riccati equations and verified independently (closed-loop norm, stability on the design, "
+             "identified and true models with ZOH and the computation delay).")
+    sec.table(["axis", "gamma", "achieved norm", "W_u", "|S| -3 dB [Hz]", "gain margin [dB]", "phase margin [deg]"], rows)
+    for name, fn, cap in (("design_weights.png", "plot_weights", "Weights over the coupling FRF (compare the paper's Fig. 12)."),
+                          ("design_controllers.png", "plot_controllers", "Controller frequency responses (compare the paper's Fig. 13)."),
+                          ("design_closed_loop.png", "plot_closed_loop", "Open vs closed-loop 2x2 FRF (compare the paper's Fig. 14).")):
+        fig = st.figdir / name
+        getattr(dplots, fn)(res, fig)
+        sec.figure(fig, cap)
+    return ", ".join(f"{ax}: gamma {st.metrics['design'][ax]['gamma']:.3f}" for ax in AXES)
+
+
+def step_scans(st: State) -> str:
+    stage, ctrl = st.data["stage"], st.data["design"].controller
+    s = st.settings
+    t1 = {"open_loop_nm": {}, "closed_loop_nm": {}}
+    xtr = {"open_loop": {}, "closed_loop": {}}
+    extra = {}
+    sec = st.report.section("Raster scans and Table 1")
+    for rate in s.rates_hz:
+        for loop, K in (("open_loop", None), ("closed_loop", ctrl)):
+            r = run_scan(stage, K, rate_hz=rate, lines=s.lines, range_m=s.range_m, seed=s.seed)
+            m = r.metrics.to_dict_nm()
+            t1[f"{loop}_nm"][str(rate)] = m["y_line_rms_measured_nm"]
+            xtr[loop][str(rate)] = m["x_rms_measured_nm"]
+            extra.setdefault(loop, {})[str(rate)] = m
+            if rate in (40, 100):
+                fr = st.figdir / f"raster_{loop}_{rate}hz.png"
+                ft = st.figdir / f"traces_{loop}_{rate}hz.png"
+                splots.plot_raster(r, fr)
+                splots.plot_traces(r, ft)
+                fig_r = "Fig. 8" if loop == "open_loop" else "Fig. 16"
+                fig_t = "Fig. 7" if loop == "open_loop" else "Fig. 15"
+                sec.figure(ft, f"{loop.replace('_', ' ')} time traces at {rate} Hz (compare the paper's {fig_t}).")
+                sec.figure(fr, f"{loop.replace('_', ' ')} raster at {rate} Hz, 90 % of the X span (compare the paper's {fig_r}).")
+    st.metrics["table1"] = dict(t1)
+    st.metrics["table1"]["paper"] = {
+        "open_loop_nm": {str(k): v for k, v in paper.TABLE1_OPEN_LOOP_NM.items()},
+        "closed_loop_nm": {str(k): v for k, v in paper.TABLE1_CLOSED_LOOP_NM.items()},
+    }
+    st.metrics["x_tracking_rms_nm"] = xtr
+    st.metrics["scan_details_nm"] = extra
+    rows = []
+    for loop, ref in (("open_loop", paper.TABLE1_OPEN_LOOP_NM), ("closed_loop", paper.TABLE1_CLOSED_LOOP_NM)):
+        row = [loop.replace("_", " ")]
+        for rate in s.rates_hz:
+            ours = t1[f"{loop}_nm"][str(rate)]
+            p = ref.get(rate)
+            row.append(f"{ours:.1f} (paper {p:.1f}, {100 * (ours / p - 1):+.0f} %)" if p else f"{ours:.1f}")
+        rows.append(row)
+    sec.text(f"Table 1: RMS deviation of the Y scan lines, as the sensor sees it, while the X reference is in the "
+             f"central 90 % of its span ({s.lines} lines over {s.range_m * 1e6:g} um; docs/metrics.md argues this "
+             "reading of the paper's table). X tracking error is reported separately below.")
+    sec.table(["RMS error [nm]"] + [f"{r} Hz" for r in s.rates_hz], rows, caption="Table 1, ours vs the paper's printed values")
+    rows = [[loop.replace("_", " ")] + [f"{xtr[loop][str(r)]:.1f}" for r in s.rates_hz] for loop in ("open_loop", "closed_loop")]
+    sec.table(["X tracking RMS [nm]"] + [f"{r} Hz" for r in s.rates_hz], rows)
+    rows = [[loop.replace("_", " ")] + [f"{extra[loop][str(r)]['y_line_rms_true_nm']:.1f}" for r in s.rates_hz] for loop in ("open_loop", "closed_loop")]
+    sec.table(["Y line RMS, true motion [nm]"] + [f"{r} Hz" for r in s.rates_hz], rows,
+              caption="What the stage truly did (only simulation knows): the sensor's noise is not in it.")
+    return "; ".join(f"{r} Hz OL {t1['open_loop_nm'][str(r)]:.1f} / CL {t1['closed_loop_nm'][str(r)]:.1f} nm" for r in s.rates_hz)
+
+
+def step_noise(st: State) -> str:
+    res = noise_analysis(st.data["stage"], st.data["design"].controller, seconds=st.settings.noise_seconds,
+                         seed=st.settings.seed)
+    st.metrics["noise"] = {
+        "measured_sigma_nm": res.measured_sigma_m * 1e9,
+        "projected_sigma_nm": res.projected_sigma_m * 1e9,
+        "true_sigma_nm": res.true_sigma_m * 1e9,
+        "resolution_nm": res.resolution_m * 1e9,
+        "supported_lines": int(res.supported_lines),
+    }
+    fig = st.figdir / "noise.png"
+    nplots.plot_noise(res, fig)
+    sec = st.report.section("Noise and resolution")
+    n = st.metrics["noise"]
+    sec.text(f"Open-loop sensor noise at rest: sigma {n['measured_sigma_nm']:.2f} nm. Projected through the closed "
+             f"loop (Sec. 7): sigma of the actual position {n['projected_sigma_nm']:.2f} nm; the simulation's true "
+             f"position at rest in closed loop: {n['true_sigma_nm']:.2f} nm. Resolution (6 sigma of the projected "
+             f"position, docs/noise.md): {n['resolution_nm']:.1f} nm, supporting {n['supported_lines']} lines over "
+             f"{st.settings.range_m * 1e6:g} um (the paper: at least 512).")
+    sec.figure(fig, "Measured open-loop noise and projected closed-loop position (compare the paper's Fig. 17).")
+    return f"{n['supported_lines']} lines"
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    try:
+        return f"{float(v):.3g}"
+    except (TypeError, ValueError):
+        return str(v)
+
+
+STEPS = (
+    ("load the stage", step_stage),
+    ("measure the FRF (random-noise experiment)", step_measure_frf),
+    ("identify and reduce", step_identify),
+    ("design H-infinity controllers (paper weights)", step_design),
+    ("raster scans at 40/60/100 Hz, open and closed loop", step_scans),
+    ("noise and resolution", step_noise),
+)
+
+
+def run_steps(st: State, steps, progress: Progress):
+    """Run ``steps`` (``(title, fn)`` pairs) on ``st`` in order; return ``(title, exc)`` of a failure or None.
+
+    A failing step gets a report section with its error; the steps after it do not run.
+    """
+    for title, fn in steps:
+        progress.step(title)
+        try:
+            detail = fn(st)
+        except Exception as exc:  # the step's own error, reported with its name
+            sec = st.report.section(title, status="failed")
+            sec.text(f"{type(exc).__name__}: {exc}")
+            sec.pre(traceback.format_exc(limit=6))
+            progress.note(f"FAILED: {type(exc).__name__}: {exc}")
+            return title, exc
+        progress.done(detail)
+    return None
+
+
+def run_pipeline(s: Settings, rep: Report, steps, *, progress: bool = True) -> dict:
+    """Run ``steps`` for settings ``s`` into a staging directory and swap it in at ``s.out``; return the metrics.
+
+    ``metrics.json`` and ``report.html`` are written last (also after a failed step, which
+    they name); only then does the run replace what was at ``s.out``. An interrupt leaves
+    ``s.out`` as it was.
+
+    Raises
+    ------
+    StepError
+        A step failed (the run with its report is swapped in first).
+    OutputError
+        ``s.out`` is a file or cannot be written (before any work).
+    """
+    t0 = time.perf_counter()
+    pr = Progress(len(steps), enabled=progress)
+    with run_set(s.out, owned=RUN_FILES) as tmp:
+        figdir = tmp / "figures"
+        figdir.mkdir()
+        st = State(settings=s, figdir=figdir, report=rep, dir=tmp)
+        failure = run_steps(st, steps, pr)
+        st.metrics["runtime_s"] = time.perf_counter() - t0
+        st.metrics["fast"] = bool(s.fast)
+        st.metrics["seed"] = int(s.seed)
+        if failure:
+            st.metrics["failed_step"] = failure[0]
+        write_json_atomic(tmp / "metrics.json", st.metrics)
+        rep.write(tmp / "report.html")
+    pr.note(f"wrote {s.out / 'report.html'} and {s.out / 'metrics.json'} ({st.metrics['runtime_s']:.1f} s)")
+    if failure:
+        title, exc = failure
+        raise StepError(f"step '{title}' failed: {type(exc).__name__}: {exc}") from exc
+    return st.metrics
+
+
+#: Names a run owns in ``out`` even when an old directory has no run manifest: replaced or dropped.
+RUN_FILES = ("report.html", "metrics.json", "model.json", "controller.json", "frf.csv", "figures")
+
+
+def reproduce(out="out/paper", *, fast: bool = False, seed: int = 0, progress: bool = True) -> dict:
+    """Run the paper pipeline; return the metrics dict (also written to ``out/metrics.json``).
+
+    Parameters
+    ----------
+    out : path
+        The run directory (replaced as a whole at the end).
+    fast : bool
+        Shorter FRF and noise records.
+    seed : int
+        Seed of every random source.
+    progress : bool
+        Print the steps to stderr.
+
+    Returns
+    -------
+    dict
+        The metrics (``docs/metrics.md``).
+
+    Raises
+    ------
+    StepError
+        A step failed; the run, with the report and metrics of the steps that finished
+        before it, is written all the same.
+    OutputError
+        ``out`` is a file or cannot be written (nothing is done).
+    """
+    s = Settings.make(out, fast=fast, seed=seed)
+    rep = Report("nanoscan: the paper reproduced",
+                 subtitle="Yong, Liu & Moheimani, H-infinity control for reducing cross-coupling in a compliant XY "
+                          f"nanopositioning stage, on the built-in stage '{s.stage}'"
+                          + (" (--fast: shorter FRF and noise records)" if fast else ""))
+    return run_pipeline(s, rep, STEPS, progress=progress)
