@@ -47,16 +47,17 @@ class ModalModel:
     def frf(self, s_norm: np.ndarray) -> np.ndarray:
         """Return the (K, p, m) response at normalized Laplace points ``s_norm`` (K,)."""
         s = np.asarray(s_norm, dtype=complex)[:, None]
-        G = np.broadcast_to(self.D.astype(complex), (s.shape[0],) + self.D.shape).copy()
+        p, m = self.D.shape
+        G = np.broadcast_to(self.D.astype(complex).ravel(), (s.shape[0], p * m)).copy()
         if self.lam.size:
-            h = 1.0 / (s - self.lam[None, :])
-            hb = 1.0 / (s - np.conj(self.lam)[None, :])
-            G += np.einsum("ai,ki,ij->kaj", self.c, h, self.b)
-            G += np.einsum("ai,ki,ij->kaj", np.conj(self.c), hb, np.conj(self.b))
+            # Residue matrices c_i b_i^T as rows (npair, p m): one matrix product per sum.
+            T = (self.c.T[:, :, None] * self.b[:, None, :]).reshape(self.lam.size, p * m)
+            G += (1.0 / (s - self.lam[None, :])) @ T
+            G += (1.0 / (s - np.conj(self.lam)[None, :])) @ np.conj(T)
         if self.lam_r.size:
-            hr = 1.0 / (s - self.lam_r[None, :])
-            G += np.einsum("ai,ki,ij->kaj", self.c_r, hr, self.b_r)
-        return G
+            Tr = (self.c_r.T[:, :, None] * self.b_r[:, None, :]).reshape(self.lam_r.size, p * m)
+            G += (1.0 / (s - self.lam_r[None, :])) @ Tr
+        return G.reshape(s.shape[0], p, m)
 
     def to_ss(self):
         """Return (A, B, C, D) of the real block-diagonal realization in rad/s.

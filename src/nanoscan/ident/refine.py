@@ -83,64 +83,91 @@ class _Packer:
         P += self.nr + self.p * self.nr + int(self.free_r.sum())
         return P + (self.p * self.m if self.feedthrough else 0)
 
-    def jac(self, md: ModalModel, s: np.ndarray) -> np.ndarray:
-        """Return dG/dx as a complex (K, p, m, P) array, in the order of :meth:`pack`.
+    def _channel_cols(self, a: int, j: int) -> np.ndarray:
+        """Return the indices (into the parameter vector) of the parameters that channel (a, j) depends on.
 
-        Filled block by block into one preallocated array (the c-derivatives touch one output
-        row, the b-derivatives one input column, so most of the array stays zero)."""
-        K, p, m = s.size, self.p, self.m
-        npr, nr = self.np_, self.nr
-        J = np.zeros((K, p, m, self.nparams()), complex)
-        col = 0
-        if npr:
-            h = 1.0 / (s[:, None] - md.lam[None, :])             # (K, npr)
-            hb = 1.0 / (s[:, None] - np.conj(md.lam)[None, :])
-            T1 = np.einsum("ai,ij->aji", md.c, md.b)              # (p, m, npr)
-            t1 = T1[None] * (h**2)[:, None, None, :]
-            t2 = np.conj(T1)[None] * (hb**2)[:, None, None, :]
-            J[..., col:col + npr] = t1 + t2                        # d/dRe lam
-            J[..., col + npr:col + 2 * npr] = 1j * (t1 - t2)       # d/dIm lam
-            col += 2 * npr
-            # d/dc[a, i]: row a gets b_i h_i + conj(b_i) hb_i (Re) or j(b_i h_i - conj(b_i) hb_i) (Im)
-            bh = md.b.T[None, :, :] * h[:, None, :]                # (K, m, npr)
-            bhb = np.conj(md.b).T[None, :, :] * hb[:, None, :]
-            for q in (bh + bhb, 1j * (bh - bhb)):
-                for a in range(p):
-                    J[:, a, :, col + a * npr:col + (a + 1) * npr] = q
-                col += p * npr
-            # d/db[i, j] for the free entries: column j gets c_i h_i + conj(c_i) hb_i (Re) or j(...) (Im)
-            ii, jj = np.nonzero(self.free)
-            nf = ii.size
-            if nf:
-                ch = md.c[None, :, ii] * h[:, None, ii]            # (K, p, nf)
-                chb = np.conj(md.c)[None, :, ii] * hb[:, None, ii]
-                for q in (ch + chb, 1j * (ch - chb)):
-                    for j in range(m):
-                        f = np.nonzero(jj == j)[0]
-                        J[:, :, j, col + f] = q[:, :, f]
-                    col += nf
-        if nr:
-            hr = 1.0 / (s[:, None] - md.lam_r[None, :])
-            Tr = np.einsum("ai,ij->aji", md.c_r, md.b_r)
-            J[..., col:col + nr] = Tr[None] * (hr**2)[:, None, None, :]
-            col += nr
-            q = md.b_r.T[None, :, :] * hr[:, None, :]              # (K, m, nr)
-            for a in range(p):
-                J[:, a, :, col + a * nr:col + (a + 1) * nr] = q
-            col += p * nr
-            ii, jj = np.nonzero(self.free_r)
-            if ii.size:
-                q = md.c_r[None, :, ii] * hr[:, None, ii]
-                for j in range(m):
-                    f = np.nonzero(jj == j)[0]
-                    J[:, :, j, col + f] = q[:, :, f]
-                col += ii.size
+        In the order of :meth:`channel_block`: pole real and imaginary parts, c[a] real and
+        imaginary, the free b[:, j] real and imaginary, real poles, c_r[a], free b_r[:, j], D[a, j].
+        """
+        npr, nr, p, m = self.np_, self.nr, self.p, self.m
+        ii, jj = np.nonzero(self.free)
+        nf = ii.size
+        fj = np.nonzero(jj == j)[0]
+        col_b = 2 * npr + 2 * p * npr
+        col_r = col_b + 2 * nf
+        iir, jjr = np.nonzero(self.free_r)
+        frj = np.nonzero(jjr == j)[0]
+        col_br = col_r + nr + p * nr
+        col_d = col_br + iir.size
+        k = np.arange(npr)
+        kr = np.arange(nr)
+        parts = [k, npr + k, 2 * npr + a * npr + k, 2 * npr + (p + a) * npr + k, col_b + fj, col_b + nf + fj,
+                 col_r + kr, col_r + nr + a * nr + kr, col_br + frj]
         if self.feedthrough:
-            for a in range(p):
-                for j in range(m):
-                    J[:, a, j, col + a * m + j] = 1.0
-            col += p * m
+            parts.append(np.array([col_d + a * m + j]))
+        return np.concatenate(parts).astype(int)
+
+    def channel_block(self, md: ModalModel, a: int, j: int, kern) -> np.ndarray:
+        """Return dG[:, a, j]/dx over the parameters of :meth:`_channel_cols`: complex (Pc, K), unweighted.
+
+        ``kern`` is :meth:`_kernels`: 1/(s - lam), 1/(s - conj(lam)), 1/(s - lam_r) and the
+        squares of the first two, each (n, K) (one row per pole).
+        """
+        h, hb, hr, h2, hb2 = kern
+        ii, jj = np.nonzero(self.free)
+        i_b = ii[jj == j]
+        iir, jjr = np.nonzero(self.free_r)
+        i_br = iir[jjr == j]
+        T = (md.c[a] * md.b[:, j])[:, None]               # residue of pair i in channel (a, j)
+        t1, t2 = T * h2, np.conj(T) * hb2
+        bh, bhb = md.b[:, j, None] * h, np.conj(md.b[:, j, None]) * hb
+        ch, chb = md.c[a, i_b, None] * h[i_b], np.conj(md.c[a, i_b, None]) * hb[i_b]
+        blocks = [t1 + t2, 1j * (t1 - t2),                # d/dRe lam, d/dIm lam
+                  bh + bhb, 1j * (bh - bhb),              # d/dRe c[a, i], d/dIm c[a, i]
+                  ch + chb, 1j * (ch - chb),              # d/dRe b[i, j], d/dIm b[i, j] (free entries)
+                  (md.c_r[a] * md.b_r[:, j])[:, None] * hr**2,   # d/dlam_r
+                  md.b_r[:, j, None] * hr,                # d/dc_r[a, i]
+                  md.c_r[a, i_br, None] * hr[i_br]]       # d/db_r[i, j] (free entries)
+        if self.feedthrough:
+            blocks.append(np.ones((1, h.shape[1]), complex))
+        return np.concatenate(blocks, axis=0)
+
+    def _kernels(self, md: ModalModel, s: np.ndarray):
+        h = 1.0 / (s[None, :] - md.lam[:, None])
+        hb = 1.0 / (s[None, :] - np.conj(md.lam)[:, None])
+        return h, hb, 1.0 / (s[None, :] - md.lam_r[:, None]), h**2, hb**2
+
+    def jac(self, md: ModalModel, s: np.ndarray) -> np.ndarray:
+        """Return dG/dx as a complex (K, p, m, P) array, in the order of :meth:`pack` (unweighted)."""
+        kern = self._kernels(md, s)
+        J = np.zeros((s.size, self.p, self.m, self.nparams()), complex)
+        for a in range(self.p):
+            for j in range(self.m):
+                J[:, a, j, self._channel_cols(a, j)] = self.channel_block(md, a, j, kern).T
         return J
+
+    def normal(self, md: ModalModel, s: np.ndarray, W: np.ndarray, E: np.ndarray):
+        """Return (J^T J, J^T r) of the weighted real residual r = [Re E; Im E], E = W (G_model - G).
+
+        Formed channel by channel: channel (a, j) depends only on the poles, c[a], b[:, j] and
+        D[a, j] (about 60 % of the parameters), so its Jacobian block is dense and the full
+        (2 K p m, P) Jacobian, a quarter to a half zeros, is never built (about 3x fewer flops
+        in the Gram matrix than the dense product). A complex block Z (Pc, K) viewed as real
+        (Pc, 2K) interleaves Re and Im, so Re(Z Z^H) is one real product without a copy.
+        """
+        kern = self._kernels(md, s)
+        P = self.nparams()
+        JtJ = np.zeros((P, P))
+        g = np.zeros(P)
+        for a in range(self.p):
+            for j in range(self.m):
+                cols = self._channel_cols(a, j)
+                Z = self.channel_block(md, a, j, kern)
+                Z *= W[None, :, a, j]
+                Zf = Z.view(np.float64)                          # (Pc, 2K): Re, Im interleaved
+                JtJ[np.ix_(cols, cols)] += Zf @ Zf.T
+                g[cols] += Zf @ np.ascontiguousarray(E[:, a, j]).view(np.float64)
+        return JtJ, g
 
 
 def _solve_damped(JtJ, g, damp):
@@ -156,11 +183,12 @@ def _solve_damped(JtJ, g, damp):
         return np.linalg.lstsq(M, -g / d, rcond=None)[0] / d
 
 
-def _lm(fun, jac, x0, *, max_iter, ftol, xtol):
+def _lm(fun, normal, x0, *, max_iter, ftol, xtol):
     """Return (x, cost0, cost, nfev, message): Levenberg-Marquardt with Marquardt scaling.
 
-    Each iteration forms the scaled normal equations once (one BLAS product), so trial steps
-    with a larger damping cost only a small P x P solve and a function call.
+    ``fun(x)`` returns the residual vector r, ``normal(x, r)`` the pair (J^T J, J^T r) at x.
+    Each iteration forms the normal equations once, so trial steps with a larger damping
+    cost only a small P x P solve and a function call.
     Damping update of Nielsen (1999); stops on a relative cost decrease below ``ftol`` on
     three accepted steps in a row, a relative step below ``xtol``, or ``max_iter``.
     """
@@ -169,16 +197,14 @@ def _lm(fun, jac, x0, *, max_iter, ftol, xtol):
     cost = 0.5 * float(r @ r)
     cost0 = cost
     nfev = 1
-    J = jac(x)
-    dscale = np.linalg.norm(J, axis=0)
-    dscale[dscale == 0] = 1.0
+    JtJ, g = normal(x, r)
+    dscale = None
     mu, nu = None, 2.0
     small = 0
     message = f"max_iter={max_iter} reached"
     for _ in range(max_iter):
-        dscale = np.maximum(dscale, np.linalg.norm(J, axis=0))
-        JtJ = J.T @ J
-        g = J.T @ r
+        cn2 = np.sqrt(np.diag(JtJ))              # the column norms of J
+        dscale = np.where(cn2 == 0, 1.0, cn2) if dscale is None else np.maximum(dscale, cn2)
         if mu is None:
             mu = 1e-3 * float(np.max(np.diag(JtJ) / dscale**2))
         accepted = False
@@ -215,7 +241,7 @@ def _lm(fun, jac, x0, *, max_iter, ftol, xtol):
         if dx < xtol:
             message = f"relative step below xtol={xtol:g}"
             break
-        J = jac(x)
+        JtJ, g = normal(x, r)
     return x, cost0, cost, nfev, message
 
 
@@ -236,17 +262,15 @@ def refine(model: ModalModel, s_norm, G, W=None, *, feedthrough=True, max_iter=4
         E = (pk.unpack(x).frf(s) - G) * W
         return np.concatenate([E.real.ravel(), E.imag.ravel()])
 
-    def jac(x):
-        J = pk.jac(pk.unpack(x), s)
-        J *= W[..., None]
-        J = J.reshape(-1, J.shape[-1])
-        return np.concatenate([J.real, J.imag])
+    def normal(x, r):
+        n = r.size // 2
+        return pk.normal(pk.unpack(x), s, W, (r[:n] + 1j * r[n:]).reshape(G.shape))
 
     if x0.size == 0:
         r0 = fun(x0)
         c0 = 0.5 * float(r0 @ r0)
         return RefineResult(pk.ref, c0, c0, 1, "nothing to refine", 0)
-    x, cost0, cost1, nfev, message = _lm(fun, jac, x0, max_iter=max_iter, ftol=ftol, xtol=xtol)
+    x, cost0, cost1, nfev, message = _lm(fun, normal, x0, max_iter=max_iter, ftol=ftol, xtol=xtol)
     md = pk.unpack(x)
     if not cost1 <= cost0:  # never return a worse model than the start
         md, cost1 = pk.ref, cost0

@@ -171,28 +171,58 @@ def weighted_error(model: ModalModel, s, G, W) -> float:
     return float(np.linalg.norm(E) / np.linalg.norm(G * W))
 
 
-def subspace_fits(omega, G, orders, *, W=None, w0=None, block_rows):
-    """Return {n: SubspaceFit} for several orders from one QR and SVD (same q and w0)."""
+@dataclass
+class SubspaceBasis:
+    """Steps 1-4 done once: the weighted observability basis and singular values at one (q, w0).
+
+    ``s`` are the normalized Laplace points j w / w0, ``basis`` the columns M U_s, ``sv`` the
+    singular values; any order n < q is realized from it by :func:`fit_from_basis`.
+    """
+
+    s: np.ndarray
+    basis: np.ndarray
+    singular_values: np.ndarray
+    block_rows: int
+    w0: float
+
+
+def subspace_basis(omega, G, *, W=None, w0=None, block_rows: int) -> SubspaceBasis:
+    """Return the :class:`SubspaceBasis` of the FRF ``G`` (K, p, m) at ``omega`` [rad/s] (one QR, one SVD)."""
     omega = np.asarray(omega, dtype=float)
     G = np.asarray(G, dtype=complex)
     W = np.ones(G.shape) if W is None else np.asarray(W, dtype=float)
-    p = G.shape[1]
     if w0 is None:
         w0 = float(np.mean(omega))
     s = 1j * omega / w0
     z = (1 + s) / (1 - s)
+    # Column weights for the subspace step: the rms over outputs of the LS weights.
     wcol = np.sqrt(np.mean(W**2, axis=1))
     wcol = wcol / np.max(wcol)
     Us, sv = _lq_singular(z, G, wcol, block_rows, _sig2(W))
-    out = {}
-    for n in orders:
-        A, C = _realize(Us, n, p)
-        mdl, nref = _model_from_ac(A, C, s, G, W, w0)
-        fit = SubspaceFit(mdl, sv, n, block_rows, w0, nref, {n: weighted_error(mdl, s, G, np.ones(G.shape))})
-        if nref:
-            fit.warnings.append(f"subspace fit: {nref} unstable pole(s) reflected into the left half plane")
-        out[n] = fit
-    return out
+    return SubspaceBasis(s, Us, sv, int(block_rows), float(w0))
+
+
+def fit_from_basis(basis: SubspaceBasis, n: int, G, W, *, error_weight=None) -> SubspaceFit:
+    """Return the :class:`SubspaceFit` of order ``n`` from ``basis`` (steps 5-8).
+
+    ``order_errors`` holds {n: :func:`weighted_error`} with ``error_weight`` (default 1).
+    """
+    G = np.asarray(G, dtype=complex)
+    A, C = _realize(basis.basis, n, G.shape[1])
+    mdl, nref = _model_from_ac(A, C, basis.s, G, W, basis.w0)
+    ew = np.ones(G.shape) if error_weight is None else error_weight
+    fit = SubspaceFit(mdl, basis.singular_values, n, basis.block_rows, basis.w0, nref,
+                      {n: weighted_error(mdl, basis.s, G, ew)})
+    if nref:
+        fit.warnings.append(f"subspace fit: {nref} unstable pole(s) reflected into the left half plane")
+    return fit
+
+
+def subspace_fits(omega, G, orders, *, W=None, w0=None, block_rows):
+    """Return {n: SubspaceFit} for several orders from one QR and SVD (same q and w0)."""
+    W = np.ones(np.shape(G)) if W is None else np.asarray(W, dtype=float)
+    basis = subspace_basis(omega, G, W=W, w0=w0, block_rows=block_rows)
+    return {n: fit_from_basis(basis, n, G, W) for n in orders}
 
 
 def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order=None):
@@ -203,33 +233,12 @@ def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order
     least-squares weights (default 1). ``w0`` [rad/s] is the bilinear frequency scale
     (default: the mean of ``omega``, which spreads a linear grid over the unit circle).
     """
-    omega = np.asarray(omega, dtype=float)
     G = np.asarray(G, dtype=complex)
-    K, p, m = G.shape
     W = np.ones(G.shape) if W is None else np.asarray(W, dtype=float)
-    if w0 is None:
-        w0 = float(np.mean(omega))
-    s = 1j * omega / w0
-    z = (1 + s) / (1 - s)
-    # Column weights for the subspace step: the rms over outputs of the LS weights.
-    wcol = np.sqrt(np.mean(W**2, axis=1))
-    wcol = wcol / np.max(wcol)
     if order == "auto":
-        if max_order is None:
-            max_order = 32
-        q = block_rows or (max_order + 1)
-        Us, sv = _lq_singular(z, G, wcol, q, _sig2(W))
-        n = signal_order(sv, max_order)
-        A, C = _realize(Us, n, p)
-        mdl, nref = _model_from_ac(A, C, s, G, W, w0)
-        fit = SubspaceFit(mdl, sv, n, q, w0, nref, {n: weighted_error(mdl, s, G, np.ones(G.shape))})
-    else:
-        n = int(order)
-        q = block_rows or default_block_rows(n)
-        Us, sv = _lq_singular(z, G, wcol, q, _sig2(W))
-        A, C = _realize(Us, n, p)
-        mdl, nref = _model_from_ac(A, C, s, G, W, w0)
-        fit = SubspaceFit(mdl, sv, n, q, w0, nref, {n: weighted_error(mdl, s, G, W)})
-    if fit.reflected:
-        fit.warnings.append(f"subspace fit: {fit.reflected} unstable pole(s) reflected into the left half plane")
-    return fit
+        max_order = 32 if max_order is None else max_order
+        basis = subspace_basis(omega, G, W=W, w0=w0, block_rows=block_rows or (max_order + 1))
+        return fit_from_basis(basis, signal_order(basis.singular_values, max_order), G, W)
+    n = int(order)
+    basis = subspace_basis(omega, G, W=W, w0=w0, block_rows=block_rows or default_block_rows(n))
+    return fit_from_basis(basis, n, G, W, error_weight=W)
