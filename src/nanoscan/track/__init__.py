@@ -17,3 +17,6 @@ __all__ = [
     "inversion_feedforward", "learn", "load_learned", "make_loop", "model_error", "prepare", "save_learned",
     "sensor_response",
 ]
+from nanoscan.track.methods import BEYOND_RATES_HZ, TrackResult, beyond_runs, beyond_table, perturbed_stage, track_scan  # noqa: E402
+
+__all__ += ["BEYOND_RATES_HZ", "TrackResult", "beyond_runs", "beyond_table", "perturbed_stage", "track_scan"]

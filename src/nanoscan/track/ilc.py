@@ -248,104 +248,110 @@ def phase_bins(n_samples: int, rate_hz: float, fs_hz: float, line: np.ndarray) -
     return PhaseBins(theta=theta, bins=bins, mean_theta=mean, use=use)
 
 
-def _detrend(e: np.ndarray, line: np.ndarray, n_lines: int) -> np.ndarray:
-    """Return e minus its slow trend: the line means, interpolated linearly between line centres."""
-    cnt = np.bincount(line, minlength=n_lines)
-    idx = np.arange(e.shape[0], dtype=float)
-    centre = np.bincount(line, weights=idx, minlength=n_lines) / np.maximum(cnt, 1)
-    out = np.empty_like(e)
-    for a in range(e.shape[1]):
-        mean = np.bincount(line, weights=e[:, a], minlength=n_lines) / np.maximum(cnt, 1)
-        out[:, a] = e[:, a] - np.interp(idx, centre[cnt > 0], mean[cnt > 0])
-    return out
+@dataclass(frozen=True)
+class LearnPlan:
+    """Index tables of one raster, built once, so that a learning update is a few passes over N.
 
-
-def error_harmonics(error_v: np.ndarray, line: np.ndarray, n_lines: int, pb: PhaseBins, k: np.ndarray) -> np.ndarray:
-    """Return the (K, 2) complex harmonics E_k of a raster's periodic error (mean over all lines).
-
-    e(theta) ~ sum_k 2 Re(E_k exp(j 2 pi k theta)): the error is detrended, averaged in phase
-    bins over every line but the first, and its harmonics taken at the bins' mean phases.
-
-    Parameters
+    Attributes
     ----------
-    error_v : (N, 2) array
-        Sensor error against the aim, raster samples only [V].
-    line : (N,) int array
-        Line index of each sample.
-    n_lines : int
-        Number of lines.
-    pb : PhaseBins
-        Phase bookkeeping (:func:`phase_bins`).
-    k : (K,) int array
+    k : (K,) int ndarray
         Harmonic numbers.
-
-    Returns
-    -------
-    (K, 2) complex ndarray
+    u0 : int
+        First raster sample that enters the estimate (line 1: line 0 holds the start transient).
+    bins : (N,) int ndarray
+        Phase bin of each raster sample (M bins).
+    basis : (K, M) complex ndarray
+        exp(-j 2 pi k mean_theta_j) / (N - u0): the bins' harmonic weights.
+    line : (N,) int ndarray
+        Line of each raster sample; ``lines`` the number of lines.
+    trend : (M, lines + 1) ndarray
+        Sum, per bin, of the slow trend's interpolation weights on the line means (the trend
+        is the line means interpolated linearly between line centres).
+    grid_i, grid_w : (k0 + N,) ndarrays
+        Synthesis: grid cell and weight of each lead-in and raster sample.
+    grid_basis : (g + 1, K) complex ndarray
+        exp(j 2 pi k grid) on the synthesis grid.
+    fade : (k0 + N,) ndarray
+        The correction's fade-in over the end of the lead-in (1 over the raster).
     """
-    e = _detrend(np.asarray(error_v, dtype=float), line, n_lines)[pb.use]
-    b = pb.bins[pb.use]
-    m = pb.mean_theta.size
-    sums = np.stack([np.bincount(b, weights=e[:, a], minlength=m) for a in range(2)], axis=1)   # (M, 2)
-    basis = np.exp(-2j * np.pi * np.outer(k, pb.mean_theta))                                    # (K, M)
-    return basis @ sums / float(e.shape[0])
+
+    k: np.ndarray
+    u0: int
+    bins: np.ndarray
+    basis: np.ndarray
+    line: np.ndarray
+    lines: int
+    trend: np.ndarray
+    grid_i: np.ndarray
+    grid_w: np.ndarray
+    grid_basis: np.ndarray
+    fade: np.ndarray
+
+    def error_harmonics(self, error_v: np.ndarray) -> np.ndarray:
+        """Return the (K, 2) harmonics of the detrended, line-averaged ``error_v`` (N, 2) [V]."""
+        cnt = np.maximum(np.bincount(self.line, minlength=self.lines), 1)
+        out = np.empty((self.k.size, 2), dtype=complex)
+        m = self.basis.shape[1]
+        for a in range(2):
+            e = np.ascontiguousarray(error_v[:, a])
+            mean = np.bincount(self.line, weights=e, minlength=self.lines) / cnt
+            sums = np.bincount(self.bins[self.u0:], weights=e[self.u0:], minlength=m)
+            out[:, a] = self.basis @ (sums - self.trend @ np.append(mean, mean[-1]))
+        return out
+
+    def synthesize(self, coef: np.ndarray) -> np.ndarray:
+        """Return the (k0 + N, 2) correction with harmonics ``coef`` (K, 2), faded in before the raster."""
+        per = 2.0 * np.real(self.grid_basis @ coef)            # (g + 1, 2)
+        out = np.empty((self.grid_i.size, 2))
+        for a in range(2):
+            p = per[:, a]
+            out[:, a] = (p[self.grid_i] * (1.0 - self.grid_w) + p[self.grid_i + 1] * self.grid_w) * self.fade
+        return out
 
 
-def synthesize(coef: np.ndarray, k: np.ndarray, theta: np.ndarray, samples_per_line: float) -> np.ndarray:
-    """Return the (len(theta), 2) periodic signal sum_k 2 Re(C_k exp(j 2 pi k theta)).
-
-    Evaluated on a grid of 8 points per sample of one line and interpolated linearly (error
-    below 1e-4 of the signal for harmonics under a quarter of the grid's rate).
+def learn_plan(k: np.ndarray, rate_hz: float, fs_hz: float, line: np.ndarray, lines: int, k0: int) -> LearnPlan:
+    """Return the :class:`LearnPlan` of a raster (harmonics ``k``, ``line`` per sample, ``k0`` lead-in samples).
 
     Parameters
     ----------
-    coef : (K, 2) complex array
-        Harmonic coefficients.
-    k : (K,) int array
-        Harmonic numbers.
-    theta : (n,) array
-        Phases [periods].
-    samples_per_line : float
-        fs / rate (sets the grid).
-
-    Returns
-    -------
-    (n, 2) ndarray
-    """
-    if len(k) == 0:
-        return np.zeros((np.size(theta), 2))
-    g = max(64, int(np.ceil(8 * samples_per_line)))
-    grid = np.arange(g + 1) / g
-    per = 2.0 * np.real(np.exp(2j * np.pi * np.outer(grid, k)) @ coef)     # (g + 1, 2)
-    th = np.mod(theta, 1.0)
-    return np.column_stack([np.interp(th, grid, per[:, a]) for a in range(2)])
-
-
-def correction_signal(coef: np.ndarray, k: np.ndarray, rate_hz: float, fs_hz: float, k0: int, n: int) -> np.ndarray:
-    """Return the (k0 + n, 2) learned correction over lead-in and raster, faded in before the raster.
-
-    Parameters
-    ----------
-    coef : (K, 2) complex array
-        Harmonic coefficients of the correction.
     k : (K,) int array
         Harmonic numbers.
     rate_hz, fs_hz : float
         Line and sample rates [Hz].
+    line : (N,) int array
+        Line of each raster sample.
+    lines : int
+        Number of lines.
     k0 : int
-        Lead-in samples (the raster's sample 0 is at index k0).
-    n : int
-        Raster samples.
+        Lead-in samples before the raster.
 
     Returns
     -------
-    (k0 + n, 2) ndarray
+    LearnPlan
     """
-    idx = np.arange(-k0, n, dtype=float)
-    sig = synthesize(coef, k, idx * rate_hz / fs_hz, fs_hz / rate_hz)
-    m = min(k0, int(round(FADE_IN_S * fs_hz)))
-    w = np.ones(k0 + n)
-    w[:k0 - m] = 0.0
-    if m:
-        w[k0 - m:k0] = 0.5 * (1.0 - np.cos(np.pi * (np.arange(m) + 1.0) / m))
-    return sig * w[:, None]
+    line = np.asarray(line, dtype=np.int64)
+    n = line.size
+    pb = phase_bins(n, rate_hz, fs_hz, line)
+    u0 = int(np.argmax(pb.use)) if pb.use.any() else 0
+    m = pb.mean_theta.size
+    basis = np.exp(-2j * np.pi * np.outer(k, pb.mean_theta)) / float(max(n - u0, 1))
+    idx = np.arange(n, dtype=float)
+    cnt = np.bincount(line, minlength=lines)
+    centre = np.bincount(line, weights=idx, minlength=lines) / np.maximum(cnt, 1)
+    pos = np.clip(np.interp(idx, centre, np.arange(lines, dtype=float)), 0.0, lines - 1.0)
+    left = np.minimum(np.floor(pos).astype(np.int64), lines - 1)
+    w = pos - left
+    trend = np.zeros((m, lines + 1))
+    np.add.at(trend, (pb.bins[u0:], left[u0:]), 1.0 - w[u0:])
+    np.add.at(trend, (pb.bins[u0:], left[u0:] + 1), w[u0:])
+    g = max(64, int(np.ceil(8 * fs_hz / rate_hz)))
+    th = np.mod(np.arange(-k0, n, dtype=float) * rate_hz / fs_hz, 1.0) * g
+    gi = np.minimum(np.floor(th).astype(np.int64), g - 1)
+    grid_basis = np.exp(2j * np.pi * np.outer(np.arange(g + 1) / g, k))
+    mf = min(k0, int(round(FADE_IN_S * fs_hz)))
+    fade = np.ones(k0 + n)
+    fade[:k0 - mf] = 0.0
+    if mf:
+        fade[k0 - mf:k0] = 0.5 * (1.0 - np.cos(np.pi * (np.arange(mf) + 1.0) / mf))
+    return LearnPlan(k=np.asarray(k), u0=u0, bins=pb.bins, basis=basis, line=line, lines=int(lines), trend=trend,
+                     grid_i=gi, grid_w=th - gi, grid_basis=grid_basis, fade=fade)

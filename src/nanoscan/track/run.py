@@ -103,13 +103,12 @@ def base_signal(setup: Setup) -> np.ndarray:
     return setup.inverse.u_ff_v if setup.injection == "plant" else setup.inverse.reference_m
 
 
-def signal_with(setup: Setup, coef: np.ndarray, k: np.ndarray) -> np.ndarray:
+def signal_with(setup: Setup, coef: np.ndarray, k: np.ndarray, plan=None) -> np.ndarray:
     """Return the model inverse plus the learned correction ``coef`` (harmonics ``k``) as the injected signal."""
     r = setup.raster
-    corr = ilc.correction_signal(coef, k, r.rate_hz, r.fs_hz, setup.k0, r.n_samples)
-    if setup.injection == "reference":
-        corr = corr * np.array([setup.stage.sensor_gain(a) for a in AXES])
-    return base_signal(setup) + corr
+    plan = plan if plan is not None else ilc.learn_plan(k, r.rate_hz, r.fs_hz, r.line, r.lines, setup.k0)
+    scale = np.array([setup.stage.sensor_gain(a) for a in AXES]) if setup.injection == "reference" else np.ones(2)
+    return base_signal(setup) + plan.synthesize(coef) * scale
 
 
 def scan_with(setup: Setup, signal: np.ndarray | None, *, seed: int = 0) -> ScanResult:
@@ -242,27 +241,31 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
     r = setup.raster
     h = ilc.harmonics(setup.loop, r.rate_hz, setup.ilc_band, injection=setup.injection, beta=beta)
     conv = ilc.convergence(setup.loop, h, injection=setup.injection)
-    pb = ilc.phase_bins(r.n_samples, r.rate_hz, r.fs_hz, r.line)
+    plan = ilc.learn_plan(h.k, r.rate_hz, r.fs_hz, r.line, r.lines, setup.k0)
     sg = np.array([setup.stage.sensor_gain(a) for a in AXES])
     aim_v = setup.inverse.aim_m[setup.k0:] / sg
+    if start is not None and np.shape(start) != (h.k.size, 2):
+        raise ConfigError(f"start correction must have shape ({h.k.size}, 2) (the harmonics of this band); "
+                          f"got {np.shape(start)}: learn it again")
     coef = np.zeros((h.k.size, 2), dtype=complex) if start is None else np.array(start, dtype=complex)
     history, compute, best, prev, j = [], [], (np.inf, 0, coef.copy()), None, 0
+    sig = signal_with(setup, coef, h.k, plan)
     while True:
-        res = scan_with(setup, signal_with(setup, coef, h.k), seed=seed + 1 + j)
-        t0 = time.perf_counter()
-        E = ilc.error_harmonics(aim_v - res.measured / sg, r.line, r.lines, pb, h.k)
+        res = scan_with(setup, sig, seed=seed + 1 + j)
+        t0 = time.perf_counter()            # one update: harmonics, stop test, new correction, new signal
+        E = plan.error_harmonics(aim_v - res.measured / sg)
         rep = _repeatable_nm(E, sg)
         history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
         score = float(_repeatable_nm(E, sg, h.q).max())        # the part the learner can reach
         if score < best[0]:
             best = (score, j, coef.copy())
         reason = _stop(score, prev, best[0], j, iterations, tol_nm)
-        if reason is None:
-            coef = h.q[:, None] * (coef + (h.learn @ E[:, :, None])[:, :, 0])
-            compute.append(time.perf_counter() - t0)
-            prev, j = score, j + 1
-            continue
-        break
+        if reason is not None:
+            break
+        coef = h.q[:, None] * (coef + (h.learn @ E[:, :, None])[:, :, 0])
+        sig = signal_with(setup, coef, h.k, plan)
+        compute.append(time.perf_counter() - t0)
+        prev, j = score, j + 1
     diverged = reason.startswith("diverged")
     if diverged:
         reason += f"; kept iteration {best[1]}"
