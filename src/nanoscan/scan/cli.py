@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from nanoscan.scan.trajectory import SHAPES
+
 
 def load_controller_arg(value: str):
     """Return None for ``none`` (open loop), else the controller loaded from the path ``value``."""
@@ -37,35 +39,105 @@ def figure_paths(out: Path) -> tuple[Path, Path]:
     return out.with_name(out.stem + "_raster.png"), out.with_name(out.stem + "_traces.png")
 
 
+def _model_and_frf(args, ctrl):
+    """Return (model, frf) for a feedforward scan: --model/--frf, else the files the controller was designed from."""
+    from nanoscan import lti
+    from nanoscan.errors import ConfigError
+    from nanoscan.ident.frf_io import read_frf_csv
+
+    path = args.model or (ctrl.meta.get("source") if ctrl is not None else None)
+    if not path or not Path(path).is_file():
+        raise ConfigError(f"--feedforward {args.feedforward} needs --model model.json (the identified model); "
+                          f"got {path or 'none'} (the controller's meta.source)")
+    model = lti.load(path)
+    frf_path = args.frf or model.nanoscan_meta.get("source")
+    frf = read_frf_csv(frf_path) if frf_path and Path(frf_path).is_file() else None
+    return model, frf
+
+
+def _run_tracked(args, stage, ctrl, effects):
+    """Return the TrackResult of the scan the arguments ask for (feedforward none, inversion or ilc)."""
+    from nanoscan import track
+    from nanoscan.errors import ConfigError
+
+    if args.feedforward == "none":
+        if args.learned or args.iterations is not None:
+            raise ConfigError("--learned and --iterations need --feedforward ilc; got --feedforward none")
+        return track.track_scan(stage, ctrl, feedforward="none", rate_hz=args.rate, lines=args.lines,
+                                range_m=args.range, shape=args.shape, seed=args.seed, effects=effects,
+                                lead_in_s=args.lead_in)
+    model, frf = _model_and_frf(args, ctrl)
+    learned = None
+    if args.learned and Path(args.learned).exists():
+        learned = track.load_learned(args.learned)
+    return track.track_scan(stage, ctrl, model, feedforward=args.feedforward, rate_hz=args.rate, lines=args.lines,
+                            range_m=args.range, shape=args.shape, seed=args.seed, effects=effects,
+                            lead_in_s=args.lead_in, iterations=args.iterations, learned=learned, frf=frf,
+                            injection=args.injection, learned_source=str(args.learned))
+
+
 def _scan(args) -> int:
-    from nanoscan.scan.run import run_scan, save_scan
+    from nanoscan.scan.run import save_scan
     from nanoscan.stage import load
 
     stage = load(args.stage)
     ctrl = load_controller_arg(args.controller)
     effects = parse_effects(args.disable)
-    res = run_scan(stage, ctrl, rate_hz=args.rate, lines=args.lines, range_m=args.range, seed=args.seed,
-                   effects=effects, shape=args.shape, lead_in_s=args.lead_in)
+    tr = _run_tracked(args, stage, ctrl, effects)
+    res = tr.scan
     out = Path(args.out)
     save_scan(res, out)
+    if args.learned and tr.learned is not None and tr.ilc is not None:
+        from nanoscan.track import save_learned
+
+        save_learned(tr.learned, args.learned)
     figs = []
     if not args.no_plots:
         from nanoscan.scan import plots
 
         fr, ft = figure_paths(out)
         figs = [str(plots.plot_raster(res, fr)), str(plots.plot_traces(res, ft))]
-    m = res.metrics.to_dict_nm()
-    doc = {"stage": stage.name, "loop": res.loop, "rate_hz": args.rate, "lines": args.lines, "range_m": args.range,
-           "shape": args.shape, "seed": args.seed, "samples": res.raster.n_samples,
-           "saturated_samples": [int(v) for v in res.saturated_samples], "metrics_nm": m,
-           "out": str(out), "figures": figs}
+    doc = _scan_doc(args, stage, tr, out, figs)
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
+    _print_scan(args, stage, tr, doc)
+    return 0
+
+
+def _scan_doc(args, stage, tr, out, figs) -> dict:
+    """Return the --json document of a scan (today's keys, plus feedforward and ilc)."""
+    res = tr.scan
+    doc = {"stage": stage.name, "loop": res.loop, "rate_hz": args.rate, "lines": args.lines, "range_m": args.range,
+           "shape": args.shape, "seed": args.seed, "samples": res.raster.n_samples,
+           "saturated_samples": [int(v) for v in res.saturated_samples], "metrics_nm": res.metrics.to_dict_nm(),
+           "out": str(out), "figures": figs, "feedforward": args.feedforward}
+    if tr.setup is not None:
+        b = tr.setup.band
+        doc["band_hz"] = {"pass": b.pass_hz, "stop": b.stop_hz, "reason": b.reason}
+        doc["samples_per_line"] = res.raster.samples_per_line
+    if args.feedforward == "ilc":
+        doc["ilc"] = tr.ilc_dict()
+        doc["ilc"]["learned"] = str(args.learned) if args.learned else None
+        doc["ilc"]["replayed"] = tr.ilc is None
+    return doc
+
+
+def _print_scan(args, stage, tr, doc) -> None:
+    """Print the human-readable summary of a scan."""
+    res, m = tr.scan, doc["metrics_nm"]
     r = res.raster
+    ff = "" if args.feedforward == "none" else f", feedforward {args.feedforward}"
     print(f"{res.loop}-loop raster on {stage.name}: {r.lines} lines x {r.range_m * 1e6:g} um at {r.rate_hz:g} Hz "
-          f"({r.n_samples} samples, lines {r.pitch_m * 1e9:.1f} nm apart, {args.shape})")
+          f"({r.n_samples} samples, lines {r.pitch_m * 1e9:.1f} nm apart, {args.shape}{ff})")
     print(f"  window: X reference in the central {r.central_fraction * 100:g} % ({m['samples_used']} samples)")
+    if tr.setup is not None:
+        spl = r.samples_per_line
+        whole = "a whole number" if abs(spl - round(spl)) < 1e-9 else "not a whole number: learned per phase bin"
+        print(f"  band of the inverse: flat to {doc['band_hz']['pass']:.0f} Hz, 0 at {doc['band_hz']['stop']:.0f} Hz "
+              f"({doc['band_hz']['reason']}); {spl:.2f} samples per line ({whole})")
+    if "ilc" in doc:
+        _print_ilc(doc["ilc"])
     print(f"  {'[nm]':28s} {'sensor':>9s} {'true':>9s}")
     rows = [("Y line RMS (Table 1)", "y_line_rms"), ("Y line peak", "y_peak"),
             ("Y vs reference RMS", "y_ref_rms"), ("Y vs reference peak", "y_ref_peak"),
@@ -75,8 +147,23 @@ def _scan(args) -> int:
     sat = res.saturated_samples
     if sat.sum():
         print(f"  actuator saturated: {int(sat[0])} samples on X, {int(sat[1])} on Y")
-    print(f"  wrote {out}" + (f", {figs[0]}, {figs[1]}" if figs else ""))
-    return 0
+    figs = doc["figures"]
+    print(f"  wrote {doc['out']}" + (f", {figs[0]}, {figs[1]}" if figs else "")
+          + (f", {doc['ilc']['learned']}" if doc.get("ilc", {}).get("learned") and not doc["ilc"]["replayed"] else ""))
+
+
+def _print_ilc(rec: dict) -> None:
+    """Print the learning record: the convergence check, the error per iteration, the stop reason."""
+    if rec.get("replayed"):
+        print(f"  ILC: replayed the learned signal {rec['learned']} ({rec.get('iterations', '?')} iterations learned)")
+        return
+    c = rec["convergence"]
+    print(f"  ILC convergence check ||Q (I - beta L P)||: {c['nominal']:.2f} on the model, {c['worst']:.2f} worst "
+          f"on the +-10 % spread (at {c['worst_hz']:.0f} Hz): {'monotone' if c['monotone'] else 'NOT monotone'}")
+    for i, h in enumerate(rec["error_history_nm"]):
+        print(f"    iteration {i}: measured X vs aim {h['x']:.2f} nm, Y line {h['y']:.2f} nm "
+              f"(repeatable {h['x_repeatable']:.2f} / {h['y_repeatable']:.2f} nm)")
+    print(f"  ILC: {rec['stop_reason']}")
 
 
 def register(subparsers) -> None:
@@ -90,7 +177,8 @@ def register(subparsers) -> None:
     p.add_argument("--rate", type=float, default=100.0, help="line (triangle) rate in Hz, up to fs/10 (default 100)")
     p.add_argument("--lines", type=int, default=256, help="number of scan lines (default 256)")
     p.add_argument("--range", type=float, default=10e-6, help="scan range in metres (default 10e-6)")
-    p.add_argument("--shape", choices=("triangle", "smoothed"), default="triangle", help="X waveform")
+    p.add_argument("--shape", choices=SHAPES, default="triangle",
+                   help="X waveform: triangle, smoothed, rounded (turnarounds as wide as the feedforward's band), sine")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--lead-in", type=float, default=0.05, metavar="S",
                    help="approach from rest to the start corner and hold, in s, before the raster (default 0.05)")
@@ -99,4 +187,16 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="scan.npz", help="NPZ file of the time series (default scan.npz)")
     p.add_argument("--no-plots", action="store_true", help="do not write the figures")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--feedforward", choices=("none", "inversion", "ilc"), default="none",
+                   help="none (feedback only, default), inversion (model inverse), ilc (learned over repeated scans)")
+    p.add_argument("--iterations", type=int, default=None, metavar="N",
+                   help="ILC iteration cap (default 10; 0 with --learned FILE: replay it)")
+    p.add_argument("--learned", default=None, metavar="FILE",
+                   help="learned-signal NPZ: reused if it exists (refused for another scan), written after learning")
+    p.add_argument("--model", default=None, metavar="MODEL.json",
+                   help="identified model for the feedforward (default: the controller's meta.source)")
+    p.add_argument("--frf", default=None, metavar="FRF.csv",
+                   help="FRF data whose fit error and coherence limit the band (default: the model's meta.source)")
+    p.add_argument("--injection", choices=("plant", "reference"), default="plant",
+                   help="feedforward at the plant input (default) or at the loop reference")
     p.set_defaults(func=_scan)
