@@ -1,0 +1,58 @@
+"""``nanoscan sweep SPEC.toml --out DIR [--scheduler ADDRESS] [--workers N] [--limit N]``.
+
+Runs (or resumes) the sweep of SPEC into DIR: ``results.parquet`` (one row per point),
+``summary.html`` and the summary plots. Bad input (an unknown parameter, a negative spread, an
+unreachable scheduler, DIR holding another spec's sweep) fails in one line with exit 2 and leaves
+DIR as it was.
+"""
+from __future__ import annotations
+
+import json
+
+from nanoscan.formats import jsonable
+from nanoscan.sweep.runner import run_sweep
+from nanoscan.sweep.spec import load_spec
+from nanoscan.sweep.summary import write_summary
+
+
+def _run(args) -> int:
+    spec = load_spec(args.spec)
+    res = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, limit=args.limit,
+                    progress=not args.quiet, serial=args.serial, connect_timeout_s=args.connect_timeout)
+    summ = write_summary(spec, res.table, res.out, plots=not args.no_plots)
+    doc = {"spec": str(args.spec), "spec_hash": spec.hash, "out": str(res.out), "points": res.table.num_rows,
+           "computed": res.computed, "skipped": res.skipped, "missing": res.missing, "workers": res.workers,
+           "elapsed_s": res.elapsed_s, "summary": summ}
+    if args.json:
+        print(json.dumps(jsonable(doc), indent=2))
+    else:
+        print(f"sweep {spec.doc['name'] or args.spec}: {res.table.num_rows} points in {res.out} "
+              f"({res.computed} computed now, {res.skipped} already there; {res.elapsed_s:.1f} s, {res.workers} workers)")
+        y = summ.get("y_line_rms_nm") or {}
+        if y:
+            print(f"  Y line RMS median {y['median']:.2f} nm (p95 {y['p95']:.2f}); "
+                  f"diverged {summ['fraction_diverged'] * 100:.1f} %, failed {summ['failed']}")
+        print(f"  wrote {res.out / 'results.parquet'}, {res.out / 'summary.html'}")
+    if res.missing:
+        print(f"  {res.missing} points missing (tasks lost): run the same command again to resume")
+        return 1
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the ``sweep`` subcommand."""
+    p = subparsers.add_parser("sweep", help="run a grid or Monte Carlo sweep on dask.distributed",
+                              description="Run or resume the sweep of a spec (docs/sweeps.md): every point a "
+                                          "scan (and design), on a LocalCluster or an existing dask scheduler.")
+    p.add_argument("spec", metavar="SPEC.toml", help="sweep spec (format nanoscan.sweep/1)")
+    p.add_argument("--out", required=True, metavar="DIR", help="results directory (resumed if it exists)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="existing dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: cores)")
+    p.add_argument("--limit", type=int, default=None, help="run only the first N points of the spec")
+    p.add_argument("--serial", action="store_true", help="run in this process, without dask")
+    p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
+                   help="seconds to reach --scheduler (default 5)")
+    p.add_argument("--no-plots", action="store_true", help="do not draw the summary plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=_run)
