@@ -54,8 +54,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _os_error_line(exc: OSError) -> str:
+    """Return one line for an OSError: its reason and the file it names."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    names = [f for f in (exc.filename, exc.filename2) if f is not None]
+    return reason + (": " + " -> ".join(repr(str(f)) for f in names) if names else "")
+
+
+#: OSErrors that say the user named a path that cannot be used: bad input, exit 2.
+_PATH_ERRORS = (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError, PermissionError)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; return the process exit code."""
+    """Run the CLI; return the process exit code.
+
+    Exit codes (``docs/errors.md``): 0 success; 2 bad input (ConfigError, FormatError,
+    OutputError and other ValueErrors; a path that does not exist, exists already, is a
+    directory or cannot be read or written; input nested too deep to read); 1 work that could
+    not be done (DesignError, SimulationError, another OSError such as a full disk); 130
+    interrupted. Every error is one line on stderr, never a traceback.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -63,18 +81,33 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         rc = args.func(args)
-    except (ValueError, FileNotFoundError, IsADirectoryError) as exc:
-        # ConfigError / FormatError subclass ValueError: one line, exit code 2.
-        print(f"nanoscan {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except ValueError as exc:
+        # ConfigError / FormatError / OutputError subclass ValueError: one line, exit code 2.
+        return _fail(args, f"error: {_one_line(exc)}", 2)
+    except _PATH_ERRORS as exc:
+        return _fail(args, f"error: {_os_error_line(exc)}", 2)
+    except RecursionError:
+        return _fail(args, "error: input nested too deeply to read (RecursionError); "
+                           "nanoscan files are at most a few levels deep", 2)
     except NanoscanError as exc:
         # DesignError / SimulationError: the work could not be done; say why in one line.
-        print(f"nanoscan {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+        return _fail(args, f"{type(exc).__name__}: {_one_line(exc)}", 1)
+    except OSError as exc:
+        return _fail(args, f"error: {_os_error_line(exc)}", 1)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     return int(rc or 0)
+
+
+def _one_line(exc: BaseException) -> str:
+    """Return the message of ``exc`` on one line."""
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _fail(args, text: str, code: int) -> int:
+    print(f"nanoscan {args.command}: {text}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from nanoscan.formats import check_outputs
+
 
 def register(subparsers) -> None:
     """Add the ``export-c`` subcommand."""
@@ -42,6 +44,7 @@ def _run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out must be a directory; got the existing file {out}")
+    check_outputs((), dirs={"--out": out})             # writable, before the work
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     res = export_c(ctrl, args.out, prefix=args.prefix, single=args.single, form=args.form, stage=stage,

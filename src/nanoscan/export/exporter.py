@@ -2,12 +2,11 @@
 from __future__ import annotations
 
 import math
-import os
-import tempfile
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
-from nanoscan.formats import AXES
+from nanoscan.formats import AXES, atomic_path, check_outputs
 from nanoscan.export.bounds import float32_error_bound
 from nanoscan.export.codegen import check_prefix, code_id, generate_ss
 from nanoscan.export.realize import realize
@@ -103,40 +102,44 @@ def export_files(prefix: str) -> dict:
             "check": f"{prefix}_check.c", "stage_header": f"{prefix}_stage.h", "stage_source": f"{prefix}_stage.c"}
 
 
-def write_file_set(out_dir, texts: dict, stale=()) -> dict:
+def write_file_set(out_dir, texts: dict, stale=(), *, inputs=()) -> dict:
     """Write ``{name: text}`` into ``out_dir`` as one set; return ``{name: path}``.
 
-    Every text is written to a temporary file first; only when all are written are they
-    renamed into place, and the files named in ``stale`` (members of an earlier set that
-    this one does not have) removed, so the directory never shows new code beside old
-    vectors. A failure before the renames leaves the directory as it was.
+    Every text is written to a temporary file beside its target first
+    (``nanoscan.formats.atomic_path``: modes kept, links and special files refused); only
+    when all are written are they renamed into place, after the files named in ``stale``
+    (members of an earlier set that this one does not have) are removed, so the directory
+    never shows new code beside old vectors. A failure before the renames leaves the
+    directory as it was.
+
+    Parameters
+    ----------
+    out_dir : path
+        The directory (created if missing).
+    texts : dict
+        ``{file name: text}``.
+    stale : iterable of str
+        Names to remove when this set does not write them.
+    inputs : iterable of paths
+        Files the command read: an output that is one of them is refused.
+
+    Raises
+    ------
+    OutputError
+        ``out_dir`` is not a directory, an output is a link, special file or an input, or the
+        directory cannot be written.
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmps = {}
-    try:
-        for name, text in texts.items():
-            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out_dir)
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-            os.chmod(tmp, 0o666 & ~_umask())
-            tmps[name] = tmp
+    paths = {name: out_dir / name for name in texts}
+    check_outputs({f"--out {name}": p for name, p in paths.items()}, inputs=inputs)
+    with ExitStack() as stack:
+        tmps = {name: stack.enter_context(atomic_path(p, what="--out")) for name, p in paths.items()}
+        for name, tmp in tmps.items():
+            tmp.write_text(texts[name], encoding="utf-8")
         for name in stale:
             if name not in texts and (out_dir / name).is_file():
                 (out_dir / name).unlink()
-        for name, tmp in tmps.items():
-            os.replace(tmp, out_dir / name)
-    finally:
-        for tmp in tmps.values():
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    return {name: out_dir / name for name in texts}
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    return paths
 
 
 def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, form: str = "ss",

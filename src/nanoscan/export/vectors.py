@@ -57,7 +57,8 @@ def vector_inputs(real, n_samples: int, u_min, u_max, *, seed: int = 7, run=run_
     r = rng.standard_normal((n_samples, 2))
     v = rng.standard_normal((n_samples, 2))
     n_lin = max(1, int(0.9 * n_samples)) if saturating_tail else n_samples
-    lin = run(real, r[:n_lin], v[:n_lin], *_WIDE).u
+    with np.errstate(over="ignore", invalid="ignore"):      # a diverging run is reported below, not warned
+        lin = run(real, r[:n_lin], v[:n_lin], *_WIDE).u
     _require_finite(lin, real, "its linear response to the test inputs")
     peak = np.max(np.abs(lin), axis=0)
     room = 0.8 * np.minimum(np.abs(u_min), np.abs(u_max))
@@ -138,7 +139,8 @@ def vectors_text(real, prefix: str, u_min, u_max, n_samples: int, *, single: boo
         lines = [f"# nanoscan export-c test vectors for {prefix} ({'float32' if single else 'float64'} build)" + ident,
                  f"# run {prefix}_init once, then {prefix}_step(r, v) on each row in order; compare u "
                  "(and the returned saturation mask)"]
-    ref = run(real, r, v, u_min, u_max)
+    with np.errstate(over="ignore", invalid="ignore"):
+        ref = run(real, r, v, u_min, u_max)
     _require_finite(ref.u, real, "its output over the test vectors")
     lines.append(f"# fs_hz = {real.fs_hz:.10g}; expected u: float64 reference of the exported step; tolerance: {tolerance}")
     lines.append("k,r_x,r_y,v_x,v_y,u_x,u_y,sat")

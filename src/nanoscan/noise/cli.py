@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from nanoscan.formats import jsonable
+from nanoscan.formats import check_outputs, jsonable
 
 
 def _noise(args) -> int:
@@ -16,6 +16,7 @@ def _noise(args) -> int:
     from nanoscan.noise.analysis import noise_analysis
     from nanoscan.stage import load
 
+    check_outputs({"--plot": args.plot}, inputs=[args.controller, args.stage])   # before the work
     stage = load(args.stage)
     ctrl = controller.load(args.controller)
     res = noise_analysis(stage, ctrl, seconds=args.seconds, seed=args.seed, range_m=args.range, axis=args.axis)
