@@ -2,7 +2,8 @@
 
 ``register_on_sample`` finds d = (dx, dy) minimising the mean of
 (image(x, y) - sample(x + dx, y + dy))^2 over the valid pixels: where the image shows the
-sample at x + d, the tip was at x + d when the image put it at x. First the best whole-pixel
+sample at x + d, the tip was at x + d when the image put it at x. Both the image and the
+shifted sample are low-passed alike (Gaussian, ``SMOOTH_PX``) first. Then the best whole-pixel
 shift over a search range (sum of squared differences for every shift at once by FFT
 correlation), then a continuous least-squares refinement (``scipy.optimize.least_squares``)
 around it. An axis along which the sample does not vary (a line grating's lines) cannot be
@@ -15,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import gaussian_filter
 from scipy.optimize import least_squares
 from scipy.signal import correlate
 
@@ -22,6 +24,9 @@ from nanoscan.image.samples import Sample
 
 #: An axis counts as structured when its share of the image's gradient energy exceeds this.
 STRUCTURE_SHARE = 1e-6
+#: Both images are low-passed (Gaussian, this sigma in pixels) before they are compared: a
+#: symmetric blur moves no feature, and it hides how sharply the scan rendered the edges.
+SMOOTH_PX = 1.0
 
 
 @dataclass(frozen=True)
@@ -67,7 +72,7 @@ def _coarse(img, mask, x_m, y_m, sample: Sample, search_px: tuple, centre_px: tu
     cx, cy = centre_px
     xs = x_m[0] + (np.arange(-sx, x_m.size + sx) + cx) * dx
     ys = y_m[0] + (np.arange(-sy, y_m.size + sy) + cy) * dy
-    P = sample.height_at(xs[None, :], ys[:, None])
+    P = gaussian_filter(sample.height_at(xs[None, :], ys[:, None]), SMOOTH_PX, mode="nearest")
     m = mask.astype(float)
     mi = m * img
     cross = correlate(P, mi, mode="valid", method="fft")
@@ -112,6 +117,7 @@ def register_on_sample(img: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, sample
             lim = min(lim, sample.period_m[k] / 2 - pix[k])
         search.append(int(max(lim, 0) // pix[k]) if ok[k] else 0)
         centre.append(int(round(centre_m[k] / pix[k])) if ok[k] else 0)
+    img = gaussian_filter(img, SMOOTH_PX, mode="nearest")
     a, b = _coarse(img, mask, x_m, y_m, sample, tuple(search), tuple(centre))
     free = [k for k in range(2) if ok[k]]
     p0 = np.array([a, b], dtype=float)
@@ -121,7 +127,8 @@ def register_on_sample(img: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, sample
     def resid(q):
         p = p0.copy()
         p[free] = q
-        return (img - sample.height_at(X + p[0] * pix[0], Y + p[1] * pix[1]))[mask] / scale
+        model = gaussian_filter(sample.height_at(X + p[0] * pix[0], Y + p[1] * pix[1]), SMOOTH_PX, mode="nearest")
+        return (img - model)[mask] / scale
 
     p = p0.copy()
     if free:

@@ -168,7 +168,7 @@ def load_map(path, *, pixel_m=None, zscale=None, min_extent_m: float = 0.0) -> S
     bad = ~np.isfinite(h)
     if bad.any():
         j, i = np.argwhere(bad)[0]
-        raise ConfigError(f"--sample {path}: heights must be finite; got {h[j, i]!r} at row {j}, column {i} "
+        raise ConfigError(f"--sample {path}: heights must be finite; got {float(h[j, i])!r} at row {j}, column {i} "
                           f"({int(bad.sum())} such pixels)")
     ny, nx = h.shape
     # a pixel's value at its centre: nodes span (n - 1) spacings
