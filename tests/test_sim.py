@@ -236,7 +236,7 @@ def test_creep_grows_by_per_decade_after_a_step(st):
 
 @pytest.mark.parametrize("tau_max", [1000.0, 500.0, 37.0])
 def test_creep_terms_grow_by_per_decade_for_any_span_of_time_constants(tau_max):
-    a, alpha, tau = creep_terms(0.01, 0.01, tau_max, 2.5e-5)
+    a, alpha, tau = creep_terms(0.01, 0.01, tau_max, fs_hz=40e3)
     assert np.all(np.diff(np.log10(tau)) <= 0.5 + 1e-12)             # at least two per decade
     step = lambda t: float(np.sum(a * (1.0 - np.exp(-t / tau))))     # closed-form step response
     for t in (0.1, max(0.1, tau_max / 1000)):                        # decades well inside [tau_min, tau_max]

@@ -158,7 +158,11 @@ def _buffers(n: int) -> np.ndarray:
 def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n, buf):
     co = _coefficients(stage, oversample)
     pos, meas, udac = buf[1], buf[2], buf[3]
-    status, fail, sx, sy, ax, ay = _core.sim_run(co.cfg_dict(), ctrl, r_v, uff, pos, meas, udac, n, seed, _flags(eff))
+    try:
+        status, fail, sx, sy, ax, ay = _core.sim_run(co.cfg_dict(), ctrl, r_v, uff, pos, meas, udac, n, seed,
+                                                     _flags(eff))
+    except (ValueError, TypeError) as e:     # validated above: the C core's own checks are the last line
+        raise SimulationError(f"the C core refused the run on stage {stage.name!r}: {e}") from None
     if status == _core.NS_ERR_NONFINITE:
         raise SimulationError(f"simulation diverged at sample {fail} (t = {fail * stage.dt:.6g} s): "
                               "a stage or controller value became non-finite")
