@@ -2,22 +2,36 @@
 
 1. Speed: a 14th-order 2x2 model from 2,000 frequency points (target < 2 s for the subspace
    fit plus the LM refinement).
-2. Accuracy: our subspace + LM fit against a Sanathanan-Koerner (SK) iteration written here
+2. Speed of ``identify(order="auto")`` on 4,092-point 2x2 FRFs (the paper's experiment: 20 s of
+   random noise at 40 kHz, 2.44 Hz lines, 10 Hz - 10 kHz) of yong2009 and of stages drawn at
+   random (:func:`random_stage`), against the code as it was at commit d9c6143 (before the
+   per-channel normal equations and the single QR/SVD), loaded from git into a scratch package:
+   CPU time, best of ``--repeat``, new vs old with the ratio, and the chosen order, the worst
+   channel's relative error and the first resonances of both (target <= 2 s on one core).
+3. Accuracy: our subspace + LM fit against a Sanathanan-Koerner (SK) iteration written here
    (common-denominator 2x2 rational fit, linearized least squares re-weighted by the previous
    denominator; Sanathanan & Koerner, IEEE TAC 8(1), 1963), on the same data: the exact
    yong2009 FRF and the simulated measurement at the paper's settings. Printed side by side:
    the relative error per channel and the worst resonance frequency / damping error against
    the stage's known modes.
 
-Run: .venv/bin/python benchmarks/bench_ident.py
+Run: OPENBLAS_NUM_THREADS=1 PYTHONPATH=src .venv/bin/python benchmarks/bench_ident.py [--stages 6] [--repeat 3]
+(``--only auto`` runs section 2 alone).
 """
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import importlib
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from nanoscan.ident import FRF, frf_experiment, identify
+from nanoscan.ident import FRF, frf_experiment, identify, reduce_to_design
 from nanoscan.ident.identify import fit_metrics
 from nanoscan.stage import load
 
@@ -133,6 +147,132 @@ def accuracy():
                       + f"   {a:9.2e} {b:9.2e}")
 
 
+# -- section 2: identify(order="auto"), new vs the code at d9c6143 ----------------------------------
+OLD_REV = "d9c6143"
+OLD_FILES = ("identify.py", "refine.py", "subspace.py", "modal.py")
+
+
+def load_old(rev=OLD_REV):
+    """Return the ``identify`` module of nanoscan.ident as it was at ``rev`` (from git), or None.
+
+    The four modules of the fit are written into a scratch package with their imports of each
+    other pointed at it; the FRF class is today's (the same class, so ``isinstance`` holds).
+    """
+    root = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ident_old_"))
+    pkg = tmp / "ident_old"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    for name in OLD_FILES:
+        try:
+            text = subprocess.run(["git", "-C", str(root), "show", f"{rev}:src/nanoscan/ident/{name}"],
+                                  check=True, capture_output=True, text=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        for mod in OLD_FILES:
+            text = text.replace(f"nanoscan.ident.{mod[:-3]} ", f"ident_old.{mod[:-3]} ")
+        (pkg / name).write_text(text)
+    sys.path.insert(0, str(tmp))
+    return importlib.import_module("ident_old.identify")
+
+
+def random_stage(seed, base):
+    """Return yong2009's converters, amplifiers and sensors with random modes, lag and gain signs.
+
+    First mode f1 uniform in [800 Hz, fs/10], damping log-uniform in [0.002, 0.05]; a
+    near-degenerate X/Y pair (Y up to 3 % above X) whose mode shapes are rotated by 0.5-12 deg
+    (the coupling mechanism of yong2009's preset); direct gains 0.5-3 V/V of either sign; 0-2
+    further X/Y pairs at 1.6-3.5 f1 (gains 0.03-0.3, damping 0.005-0.05, cross gains up to
+    0.03); sensor delay 0-3 samples, sensor low-pass 5-15 kHz; feed-through within +-0.2 V/V.
+    """
+    rng = np.random.default_rng(seed)
+    fs = base.fs
+    f1 = rng.uniform(800.0, fs / 10)
+    z1 = np.exp(rng.uniform(np.log(0.002), np.log(0.05)))
+    th = np.radians(rng.uniform(0.5, 12.0))
+    c, s = np.cos(th), np.sin(th)
+    gx, gy = (rng.uniform(0.5, 3.0) * rng.choice([-1, 1]) for _ in range(2))
+    modes = [dataclasses.replace(base.modes[0], name="x1", freq_hz=f1, damping=z1,
+                                 gain=((gx * c * c, gy * s * c), (gx * s * c, gy * s * s))),
+             dataclasses.replace(base.modes[1], name="y1", freq_hz=f1 * (1 + rng.uniform(0, 0.03)),
+                                 damping=z1 * rng.uniform(0.8, 1.25),
+                                 gain=((gx * s * s, -gy * s * c), (-gx * s * c, gy * c * c)))]
+    for k in range(int(rng.integers(0, 3))):
+        fk, zk = f1 * rng.uniform(1.6, 3.5), np.exp(rng.uniform(np.log(0.005), np.log(0.05)))
+        hx, hy, cx = rng.uniform(0.03, 0.3), rng.uniform(0.03, 0.3), rng.uniform(-0.03, 0.03)
+        modes.append(dataclasses.replace(base.modes[2], name=f"x{k + 2}", freq_hz=fk, damping=zk,
+                                         gain=((-hx * np.sign(gx), 0.0), (cx, 0.0))))
+        modes.append(dataclasses.replace(base.modes[3], name=f"y{k + 2}", freq_hz=fk * rng.uniform(0.97, 1.03),
+                                         damping=zk, gain=((0.0, -cx), (0.0, hy * np.sign(gy)))))
+    delay, lp = int(rng.integers(0, 4)) / fs, rng.uniform(5000.0, 15000.0)
+    axes = {ax: dataclasses.replace(a, sensor=dataclasses.replace(a.sensor, delay_s=delay, lowpass_hz=lp))
+            for ax, a in base.axes.items()}
+    ft = ((rng.uniform(-0.2, 0.2), 0.0), (0.0, rng.uniform(-0.2, 0.2)))
+    return dataclasses.replace(base, name=f"random{seed}", description="random (bench_ident)",
+                               modes=tuple(modes), axes=axes, feedthrough=ft)
+
+
+def _cpu(fn, repeat):
+    """Return (best CPU seconds, best wall seconds, result) over ``repeat`` calls."""
+    cpu, wall, out = [], [], None
+    for _ in range(repeat):
+        c, w = time.process_time(), time.perf_counter()
+        out = fn()
+        cpu.append(time.process_time() - c)
+        wall.append(time.perf_counter() - w)
+    return min(cpu), min(wall), out
+
+
+def _summary(res):
+    worst = max(res.rel_error.values())
+    f1 = getattr(res, "first_resonance_hz", None) or {}
+    if not f1:  # the old result has no first_resonance_hz: the reduction's choice
+        red = reduce_to_design(res.model)
+        f1 = {ax: red[ax].nanoscan_meta["freq_hz"] for ax in red}
+    return res.order, worst, f1
+
+
+def auto_speed(n_stages, repeat):
+    old = load_old()
+    base = load("yong2009")
+    cases = [("yong2009", base)] + [(f"random{k}", random_stage(k, base)) for k in range(n_stages)]
+    print(f"\nidentify(order='auto') on 4,092-point 2x2 FRFs (simulated paper experiment, seed 0), "
+          f"CPU s best of {repeat} (old: code at {OLD_REV}{'' if old else ', UNAVAILABLE: needs git history'})")
+    print(f"  {'stage':10s} {'weight':9s} {'K':>5s} {'new s':>6s} {'old s':>6s} {'ratio':>6s}  {'order':>9s}"
+          f"  {'worst rel. err new/old':>22s}  {'f1 x, y [Hz] new (old)':>30s}")
+    ratios, news = [], []
+    for name, stage in cases:
+        frf = frf_experiment(stage)
+        for weight in ("none", "coherence"):
+            t_new, _, rn = _cpu(lambda: identify(frf, weight=weight), repeat)
+            on, en, fn = _summary(rn)
+            news.append(t_new)
+            if old is None:
+                print(f"  {name:10s} {weight:9s} {frf.freq_hz.size:5d} {t_new:6.2f} {'-':>6s} {'-':>6s}  {on:9d}")
+                continue
+            t_old, _, ro = _cpu(lambda: old.identify(frf, weight=weight), max(1, repeat // 2))
+            oo, eo, fo = _summary(ro)
+            ratios.append(t_old / t_new)
+            print(f"  {name:10s} {weight:9s} {frf.freq_hz.size:5d} {t_new:6.2f} {t_old:6.2f} {t_old / t_new:6.2f}"
+                  f"  {on:4d}/{oo:<4d}  {en:10.5f} / {eo:<10.5f}  {fn['x']:7.1f}, {fn['y']:7.1f}"
+                  f" ({fo['x']:7.1f}, {fo['y']:7.1f})")
+    print(f"  new: median {np.median(news):.2f} s, worst {max(news):.2f} s (target <= 2 s: "
+          f"{'PASS' if max(news) <= 2 else 'FAIL'})" + (f"; old / new: median {np.median(ratios):.2f}x" if ratios else ""))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--stages", type=int, default=6, help="random stages besides yong2009 (default 6)")
+    ap.add_argument("--repeat", type=int, default=3, help="timing repeats, best taken (default 3)")
+    ap.add_argument("--only", choices=("speed", "auto", "accuracy"), default=None)
+    args = ap.parse_args(argv)
+    if args.only in (None, "speed"):
+        speed()
+    if args.only in (None, "auto"):
+        auto_speed(args.stages, args.repeat)
+    if args.only in (None, "accuracy"):
+        accuracy()
+
+
 if __name__ == "__main__":
-    speed()
-    accuracy()
+    main()
