@@ -167,6 +167,20 @@ def _pair_of_pairs(m) -> tuple:
     return tuple(tuple(float(v) for v in row) for row in m)
 
 
+def _frozen(obj):
+    """Return ``obj`` with its dicts turned into read-only mappings (recursively)."""
+    if isinstance(obj, (dict, types.MappingProxyType)):
+        return types.MappingProxyType({k: _frozen(v) for k, v in obj.items()})
+    return obj
+
+
+def _plain(obj):
+    """Return ``obj`` with read-only mappings turned back into dicts (recursively), for pickling."""
+    if isinstance(obj, (dict, types.MappingProxyType)):
+        return {k: _plain(v) for k, v in obj.items()}
+    return obj
+
+
 def _rebuild_stage(items) -> "Stage":
     """Return the ``Stage`` of ``(field, value)`` pairs (the pickle path of ``Stage.__reduce__``)."""
     return Stage(**dict(items))
@@ -240,6 +254,9 @@ class Stage:
         ``feedthrough[a][b]`` = D_ab [V/V], the static residual from input b to output a.
     source : str, optional
         Where the description came from (``preset:NAME`` or a path); not compared.
+    provenance : mapping, optional
+        Where each value came from, for a stage built by :meth:`from_model` (``{key: {"value",
+        "source"}}`` plus ``fit``); empty for a stage read from a file. Not compared.
 
     Examples
     --------
@@ -259,16 +276,47 @@ class Stage:
     modes: tuple                  # tuple[Mode, ...]
     feedthrough: tuple            # ((xx, xy), (yx, yy)): feedthrough[a][b] = D_ab [V/V]
     source: str = field(default="", compare=False)
+    provenance: types.MappingProxyType = field(default_factory=lambda: types.MappingProxyType({}), compare=False,
+                                               repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "axes", types.MappingProxyType(dict(self.axes)))
+        object.__setattr__(self, "provenance", _frozen(self.provenance))
         object.__setattr__(self, "modes", tuple(self.modes))
         object.__setattr__(self, "feedthrough", _pair_of_pairs(self.feedthrough))
 
     def __reduce__(self):
         # A mappingproxy does not pickle: rebuild from plain fields (dask sweeps ship stages).
-        return (_rebuild_stage, (tuple((f.name, dict(v) if f.name == "axes" else v)
-                                       for f in fields(self) for v in [getattr(self, f.name)]),))
+        return (_rebuild_stage, (tuple((f.name, _plain(getattr(self, f.name))) for f in fields(self)),))
+
+    @classmethod
+    def from_model(cls, model, settings=None) -> "Stage":
+        """Return a simulatable stage built from an identified 2x2 model plus settings.
+
+        See :func:`nanoscan.stage.from_model.stage_from_model` (parameters, defaults, errors)
+        and ``docs/stage-format.md``.
+
+        Parameters
+        ----------
+        model : str, os.PathLike, dict or control.StateSpace
+            ``nanoscan.lti/1`` model.json as ``nanoscan identify`` writes it.
+        settings : None, dict, str or os.PathLike, optional
+            Converter, actuator and sensor settings (a small TOML file or its dict).
+
+        Returns
+        -------
+        Stage
+            With ``provenance`` listing every value's source and the fit's figures.
+
+        Raises
+        ------
+        ConfigError, FormatError, FileNotFoundError
+            One line naming the problem (unstable model, sensor gain 0, unreachable travel, ...).
+        """
+        # Imported here: from_model builds on the loader, which imports this module.
+        from nanoscan.stage.from_model import stage_from_model
+
+        return stage_from_model(model, settings)
 
     # -- convenience -------------------------------------------------------------
     @property

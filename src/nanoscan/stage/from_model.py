@@ -1,0 +1,472 @@
+"""A simulatable stage from measurements only: an identified model plus a few settings.
+
+``Stage.from_model(model, settings)`` turns the high-order 2x2 model that ``nanoscan identify``
+writes (``nanoscan.lti/1``, u [V] -> v [V]) into a :class:`~nanoscan.stage.model.Stage`:
+
+1. the lightly damped pole pairs of the model (damping < 0.3, within the identified band up to
+   1.2 x its top) become the stage's modes; pairs closer than 0.1 % in frequency and damping
+   (one physical mode seen from both inputs) are merged;
+2. the rest of the model (its well-damped and real poles, right-half-plane zeros) is the lag of
+   the measurement chain: it becomes the sensor transport delay, chosen on a quarter-sample grid
+   (so the simulator realizes it exactly) as the delay whose best fit is closest;
+3. the modal gains (a real 2x2 matrix per mode) and the feed-through are fitted to the model's
+   response by linear least squares, relative to each channel's size, over the band;
+4. converters, actuator, sensor gain and noise, travel and the nonlinear effects come from the
+   settings, or from the defaults below; every value records where it came from
+   (``Stage.provenance``), so a report can list them.
+
+The settings file is a small TOML with the tables of the stage format, every key optional::
+
+    name = "my-stage"
+    [converters]            # bits, range_v, sample_rate_hz, computation_delay_samples
+    sample_rate_hz = 50000.0
+    [sensor]                # both axes; [axes.x.sensor] etc. for one axis
+    gain_m_per_v = 2.0e-6
+    noise_m_per_rthz = 2e-11
+    [amplifier]             # drive, gain, bias_v, v_min, v_max (lowpass_hz: inf, in the model)
+    gain = 15.0
+    [axes.y]
+    travel_m = 20e-6
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+import warnings
+from types import MappingProxyType
+
+import numpy as np
+
+from nanoscan.errors import ConfigError
+from nanoscan.formats import AXES, lti_json
+from nanoscan.formats.files import read_text
+from nanoscan.stage.loader import FORMAT, SCHEMA, _check_number, parse_stage
+from nanoscan.stage.model import butterworth_frf
+
+#: Pole pairs below this damping ratio are modes (as ``nanoscan identify`` counts resonances).
+MODE_DAMPING_MAX = 0.3
+#: Pairs within this relative distance in frequency and damping are one mode.
+MERGE_TOL = 1e-3
+#: Modes up to this multiple of the identified band's top are kept (beyond it the fit is blind).
+BAND_MARGIN = 1.2
+#: The delay is searched on this grid (fraction of a sample) up to MAX_DELAY_SAMPLES.
+DELAY_STEP_SAMPLES = 0.25
+MAX_DELAY_SAMPLES = 8.0
+#: The searched sensor low-pass is a Butterworth of this order (a capacitive sensor's demodulator).
+SENSOR_LOWPASS_ORDER = 2
+#: A fit worse than this (max error over the band / the channel's peak, direct channels) warns.
+FIT_WARN = 0.05
+
+_SOURCE_PAPER = "default: the paper's stage (Yong, Liu & Moheimani, Sec. 3), as the yong2009 preset"
+#: The settings every stage needs, with the value used when the settings do not give it.
+DEFAULTS = {
+    "converters": {
+        "bits": (16, "default: 16-bit DS2001/DS2102 converters of the paper (Sec. 3)"),
+        "range_v": (10.0, "default: +-10 V, the paper's dSPACE converters"),
+        "sample_rate_hz": (40000.0, "default: 40 kHz, the paper's loop rate (Sec. 3)"),
+        "computation_delay_samples": (1, "default: one sample of compute latency, the yong2009 assumption"),
+    },
+    "axis": {"travel_m": (None, "default: what the actuator reaches, sensor gain x |DC gain| x input span "
+                                "(capped at 0.01 m)")},
+    "amplifier": {
+        "drive": ("voltage", "default: voltage drive (only labels the axis; the dynamics are in the model)"),
+        "gain": (20.0, _SOURCE_PAPER + ": equivalent gain 20"),
+        "bias_v": (40.0, _SOURCE_PAPER + ": 40 V bias (Sec. 4)"),
+        "v_min": (0.0, _SOURCE_PAPER + ": P-888.50 range 0..100 V"),
+        "v_max": (100.0, _SOURCE_PAPER + ": P-888.50 range 0..100 V"),
+        "lowpass_hz": (math.inf, "fixed: ideal; the identified model already holds the amplifier's lag"),
+    },
+    "sensor": {
+        "gain_m_per_v": (2.5e-6, _SOURCE_PAPER + ": ADE 8810 static gain 2.5 um/V"),
+        "lowpass_hz": (None, "fit: with delay_s, the lag of the model as a 2nd-order Butterworth low-pass "
+                             "(none when that fits better)"),
+        "lowpass_order": (None, "fit: 2 with a fitted low-pass, 0 without"),
+        "delay_s": (None, "fit: the model's residual lag as a transport delay, on a quarter-sample grid"),
+        "noise_m_per_rthz": (3.2e-11, "default: the yong2009 calibration (docs/calibration.md)"),
+    },
+    "hysteresis": {
+        "model": ("prandtl-ishlinskii", "default: the only model"),
+        "loop_width": (0.0, "default: off; a linear model says nothing about hysteresis"),
+        "operators": (10, "default: as yong2009 (no effect with loop_width 0)"),
+    },
+    "creep": {
+        "per_decade": (0.0, "default: off; a linear model says nothing about creep"),
+        "tau_min_s": (0.01, "default: as yong2009 (no effect with per_decade 0)"),
+        "tau_max_s": (1000.0, "default: as yong2009 (no effect with per_decade 0)"),
+    },
+    "drift": {
+        "rate_m_per_s": (0.0, "default: off"),
+        "random_m": (0.0, "default: off"),
+        "tau_s": (20.0, "default: as yong2009 (no effect with random_m 0)"),
+    },
+}
+_AXIS_TABLES = ("amplifier", "sensor", "hysteresis", "creep", "drift")
+
+
+# -- settings --------------------------------------------------------------------------------
+
+def _read_settings(settings) -> tuple[dict, str]:
+    """Return (settings dict, its name for messages) from None, a dict or a TOML path."""
+    if settings is None:
+        return {}, "settings"
+    if isinstance(settings, dict):
+        return settings, "settings"
+    if not isinstance(settings, (str, os.PathLike)):
+        raise ConfigError(f"settings: must be None, a dict or the path of a TOML file; got {type(settings).__name__}")
+    if not os.path.exists(settings):
+        raise FileNotFoundError(f"settings file not found: {settings}")
+    text = read_text(settings, "settings file")
+    try:
+        return tomllib.loads(text.removeprefix("\ufeff")), str(settings)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{settings}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{settings}: not valid TOML here: nested too deeply") from None
+
+
+def _partial(table, schema: dict, prefix: str) -> dict:
+    """Return ``table`` with every present key checked against ``schema`` (keys are optional).
+
+    ``prefix`` names the table in messages (``"settings.toml: axes.x.sensor."``).
+    """
+    if not isinstance(table, dict):
+        raise ConfigError(f"{prefix.rstrip('.')}: must be a table; got {table!r}"[:200])
+    out = {}
+    for key, val in table.items():
+        if key not in schema:
+            raise ConfigError(f"{prefix}{key}: unknown key; allowed keys: {', '.join(schema)}"[:300])
+        spec = schema[key]
+        if spec[0] in ("number", "integer"):
+            out[key] = _check_number(f"{prefix}{key}", val, spec)
+        elif not isinstance(val, str) or val not in spec:
+            raise ConfigError(f"{prefix}{key}: must be one of {', '.join(map(repr, spec))}; got {val!r}"[:300])
+        else:
+            out[key] = val
+    return out
+
+
+def _axis_part(t: dict, prefix: str) -> dict:
+    """Return {"axis": {...}, "amplifier": {...}, ...} of one axis table (or the top level)."""
+    part = {sub: _partial(t.get(sub, {}), SCHEMA[sub], f"{prefix}{sub}.") for sub in _AXIS_TABLES}
+    part["axis"] = _partial({k: t[k] for k in ("travel_m",) if k in t}, SCHEMA["axis"], prefix)
+    return part
+
+
+def _check_settings(doc: dict, where: str) -> dict:
+    """Return the settings as {"name", "description", "converters", "all": {...}, "x": {...}, "y": {...}}."""
+    axis_keys = ("travel_m", *_AXIS_TABLES)
+    top = {"name", "description", "converters", "axes", *axis_keys}
+    for key in doc:
+        if key not in top:
+            raise ConfigError(f"{where}: {key}: unknown key; allowed: {', '.join(sorted(top))}"[:300])
+    out = {"converters": _partial(doc.get("converters", {}), SCHEMA["converters"], f"{where}: converters.")}
+    for key in ("name", "description"):
+        if key in doc and (not isinstance(doc[key], str) or (key == "name" and not doc[key])):
+            raise ConfigError(f"{where}: {key}: must be a{' non-empty' if key == 'name' else ''} string; "
+                              f"got {doc[key]!r}"[:200])
+        out[key] = doc.get(key)
+    out["all"] = _axis_part({k: doc[k] for k in doc if k in axis_keys}, f"{where}: ")
+    axes = doc.get("axes", {})
+    if not isinstance(axes, dict):
+        raise ConfigError(f"{where}: axes: must be a table with keys x and/or y; got {axes!r}"[:200])
+    for ax in axes:
+        if ax not in AXES:
+            raise ConfigError(f"{where}: axes.{ax}: unknown axis; allowed: x, y")
+    for ax in AXES:
+        t = axes.get(ax, {})
+        if not isinstance(t, dict):
+            raise ConfigError(f"{where}: axes.{ax}: must be a table; got {t!r}"[:200])
+        for k in t:
+            if k not in axis_keys:
+                raise ConfigError(f"{where}: axes.{ax}.{k}: unknown key; allowed: {', '.join(axis_keys)}")
+        out[ax] = _axis_part(t, f"{where}: axes.{ax}.")
+    return out
+
+
+def _resolve(settings: dict, where: str) -> tuple[dict, dict]:
+    """Return (stage document without modes/feedthrough, provenance {key: (value, source)})."""
+    prov: dict = {}
+    conv = {}
+    for key, (default, src) in DEFAULTS["converters"].items():
+        given = key in settings["converters"]
+        conv[key] = settings["converters"][key] if given else default
+        prov[f"converters.{key}"] = (conv[key], f"settings ({where})" if given else src)
+    axes = {}
+    for ax in AXES:
+        t = {}
+        for sub in ("axis",) + _AXIS_TABLES:
+            vals = {}
+            for key, (default, src) in DEFAULTS[sub].items():
+                for scope, label in ((settings[ax][sub], f"axes.{ax}."), (settings["all"][sub], "")):
+                    if key in scope:
+                        vals[key], source = scope[key], f"settings ({where}: {label}{'' if sub == 'axis' else sub + '.'}{key})"
+                        break
+                else:
+                    vals[key], source = default, src
+                path = f"axes.{ax}." + ("" if sub == "axis" else f"{sub}.") + key
+                prov[path] = (vals[key], source)
+            if sub == "axis":
+                t.update(vals)
+            else:
+                t[sub] = vals
+        axes[ax] = t
+    doc = {"format": FORMAT, "name": settings.get("name") or "from-model",
+           "description": settings.get("description") or "", "converters": conv, "axes": axes}
+    return doc, prov
+
+
+# -- model -----------------------------------------------------------------------------------
+
+def _read_model(model):
+    """Return (StateSpace, its name) of a path, dict or python-control model; check 2x2, continuous, stable."""
+    import control as ct  # lazily: python-control takes about a second to import
+
+    if isinstance(model, (str, os.PathLike)):
+        sys, name = lti_json.load(model), str(model)
+    elif isinstance(model, dict):
+        sys, name = lti_json.from_dict(model), "model"
+    elif isinstance(model, ct.StateSpace):
+        sys, name = model, "model"
+    else:
+        raise ConfigError(f"model: must be a model.json path, a nanoscan.lti/1 dict or a StateSpace; "
+                          f"got {type(model).__name__}")
+    if (sys.noutputs, sys.ninputs) != (2, 2):
+        raise ConfigError(f"{name}: the stage model must be 2x2 (u_x, u_y -> v_x, v_y); got {sys.noutputs}x{sys.ninputs}")
+    if sys.dt:
+        raise ConfigError(f"{name}: the stage model must be continuous-time (dt null); got dt = {sys.dt}")
+    poles = np.linalg.eigvals(np.asarray(sys.A, dtype=float)) if sys.nstates else np.zeros(0)
+    if poles.size and np.max(poles.real) >= 0:
+        p = poles[np.argmax(poles.real)]
+        raise ConfigError(f"{name}: the model is unstable: pole at {p.real:.4g}{p.imag:+.4g}j rad/s "
+                          f"({abs(p) / (2 * math.pi):.4g} Hz); a stage must be stable")
+    return sys, name, poles
+
+
+def _modes_of(poles: np.ndarray, band_hz: tuple, fs_hz: float, name: str) -> list[tuple[float, float]]:
+    """Return [(freq_hz, damping)] of the model's lightly damped pairs, merged and sorted."""
+    pairs = poles[poles.imag > 0]
+    wn = np.abs(pairs)
+    zeta = -pairs.real / wn
+    f = wn / (2 * math.pi)
+    keep = (zeta < MODE_DAMPING_MAX) & (f <= BAND_MARGIN * band_hz[1])   # parse_stage refuses f >= 4 fs
+    modes: list[tuple[float, float]] = []
+    for fi, zi in sorted(zip(f[keep], zeta[keep])):
+        if modes and abs(fi / modes[-1][0] - 1) < MERGE_TOL and abs(zi / modes[-1][1] - 1) < 10 * MERGE_TOL:
+            continue
+        modes.append((float(fi), float(zi)))
+    if not modes:
+        raise ConfigError(f"{name}: the model has no resonance (no pole pair with damping < {MODE_DAMPING_MAX} "
+                          f"up to {BAND_MARGIN * band_hz[1]:g} Hz); a stage needs at least one mode")
+    return modes
+
+
+def _model_frf(sys, f: np.ndarray) -> np.ndarray:
+    """Return the (K, 2, 2) response of ``sys`` at ``f`` [Hz] (eigen-decomposition, no python-control)."""
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    if A.size == 0:
+        return np.broadcast_to(D.astype(complex), (f.size, 2, 2)).copy()
+    lam, V = np.linalg.eig(A)
+    Bt = np.linalg.solve(V, B)
+    Ct = C @ V
+    s = 2j * math.pi * f
+    return np.einsum("pn,kn,nm->kpm", Ct, 1.0 / (s[:, None] - lam[None, :]), Bt) + D[None]
+
+
+def _grid(band_hz: tuple, modes) -> np.ndarray:
+    """Return the fit frequencies: log-spaced over the band plus dense points at each mode."""
+    lo, hi = band_hz
+    pts = [np.geomspace(lo, hi, 600)]
+    for fm, z in modes:
+        if lo <= fm <= hi:
+            pts.append(fm * (1 + np.linspace(-6, 6, 49) * max(z, 1e-4)))
+    f = np.unique(np.concatenate(pts))
+    return f[(f >= lo) & (f <= hi)]
+
+
+def _basis(f: np.ndarray, modes) -> np.ndarray:
+    """Return the (K, 1 + n) fit basis: a constant (feed-through) and each mode's w^2/(s^2 + 2 z w s + w^2)."""
+    s = 2j * math.pi * f
+    return np.stack([np.ones_like(s)] + [(2 * math.pi * fm) ** 2 / (s**2 + 4 * math.pi * z * fm * s + (2 * math.pi * fm) ** 2)
+                                         for fm, z in modes], axis=1)
+
+
+def _fit_row(G: np.ndarray, basis: np.ndarray, lag: np.ndarray, a: int):
+    """Return (gains (n, 2), D (2,), relative cost) of output ``a``'s modal fit behind the lag ``lag(f)``."""
+    Phi = basis * lag[:, None]
+    coef = np.zeros((basis.shape[1], 2))
+    cost = 0.0
+    for b in range(2):
+        g = G[:, a, b]
+        w = 1.0 / (np.abs(g) + 1e-2 * np.max(np.abs(g)) + 1e-300)           # relative, with a floor
+        Pw = Phi * w[:, None]
+        M = np.vstack([Pw.real, Pw.imag])
+        y = np.concatenate([(g * w).real, (g * w).imag])
+        x, *_ = np.linalg.lstsq(M, y, rcond=None)
+        coef[:, b] = x
+        cost += float(np.sum((M @ x - y) ** 2)) / y.size
+    return coef[1:], coef[0], cost
+
+
+def _fit(G, f, modes, fs_hz: float, band_hz, lags):
+    """Return (gains (n, 2, 2), D (2, 2), [(delay_s, lowpass_hz or None)] per output).
+
+    Output a's lag is its sensor's: ``lags[a]`` = (delay_s, lowpass_hz), None where to search:
+    delays 0..MAX_DELAY_SAMPLES in quarter samples; low-pass none or a 2nd-order Butterworth
+    at 0.2..10 x the band's top (18 log-spaced values). ``lowpass_hz`` 0 means none, fixed.
+    """
+    basis = _basis(f, modes)
+    s = 2j * math.pi * f
+    gains, D, found = np.zeros((len(modes), 2, 2)), np.zeros((2, 2)), []
+    for a, (delay_s, lowpass_hz) in enumerate(lags):
+        delays = [delay_s] if delay_s is not None else \
+            [k * DELAY_STEP_SAMPLES / fs_hz for k in range(int(MAX_DELAY_SAMPLES / DELAY_STEP_SAMPLES) + 1)]
+        cutoffs = ([None] + list(band_hz[1] * np.geomspace(0.2, 10, 18)) if lowpass_hz is None
+                   else [None] if lowpass_hz == 0 else [lowpass_hz])
+        filt = {fc: (1.0 if fc is None else butterworth_frf(fc, SENSOR_LOWPASS_ORDER, s)) for fc in cutoffs}
+        costs = {(d, fc): _fit_row(G, basis, np.exp(-s * d) * filt[fc], a)[2] for fc in cutoffs for d in delays}
+        d, fc = min(costs, key=costs.get)
+        gains[:, a, :], D[a, :], _ = _fit_row(G, basis, np.exp(-s * d) * filt[fc], a)
+        found.append((d, fc))
+    return gains, D, found
+
+
+def _reach_m(doc: dict, dc: np.ndarray, a: int, ax: str) -> float:
+    """Return the span [m] axis ``ax`` reaches: sensor gain x |DC gain| x amplifier-input span."""
+    amp = doc["axes"][ax]["amplifier"]
+    u = sorted(((amp["v_min"] - amp["bias_v"]) / amp["gain"], (amp["v_max"] - amp["bias_v"]) / amp["gain"]))
+    return doc["axes"][ax]["sensor"]["gain_m_per_v"] * abs(dc[a, a]) * (u[1] - u[0])
+
+
+def _set_travel(doc: dict, prov: dict, gains, D, where: str) -> None:
+    """Fill the default travel (the reachable span); refuse a travel the actuator cannot reach."""
+    dc = D + np.sum(gains, axis=0)
+    for a, ax in enumerate(AXES):
+        amp = doc["axes"][ax]["amplifier"]
+        travel = doc["axes"][ax]["travel_m"]
+        if amp["gain"] == 0 or not amp["v_min"] < amp["v_max"]:
+            if travel is None:
+                doc["axes"][ax]["travel_m"] = 1e-6   # a placeholder: parse_stage names the bad setting
+            continue
+        reach = _reach_m(doc, dc, a, ax)
+        if travel is None:
+            doc["axes"][ax]["travel_m"] = min(reach, 1e-2) if reach > 0 else 1e-6
+            prov[f"axes.{ax}.travel_m"] = (doc["axes"][ax]["travel_m"], DEFAULTS["axis"]["travel_m"][1])
+        elif travel > reach * (1 + 1e-9):
+            raise ConfigError(f"{where}: axes.{ax}.travel_m: the actuator cannot reach {travel:g} m: sensor gain "
+                              f"{doc['axes'][ax]['sensor']['gain_m_per_v']:g} m/V x DC gain {abs(dc[a, a]):.4g} V/V x "
+                              f"input span {(amp['v_max'] - amp['v_min']) / abs(amp['gain']):.4g} V = {reach:.4g} m")
+
+
+def _lag_settings(doc: dict, where: str) -> list:
+    """Return [(delay_s or None, lowpass_hz: None to search, 0 for none, or Hz)] per axis."""
+    out = []
+    for ax in AXES:
+        sen = doc["axes"][ax]["sensor"]
+        if sen["lowpass_order"] not in (None, 0, SENSOR_LOWPASS_ORDER):
+            raise ConfigError(f"{where}: axes.{ax}.sensor.lowpass_order: a stage from a model has a low-pass of "
+                              f"order {SENSOR_LOWPASS_ORDER} or none (0); got {sen['lowpass_order']}")
+        fc = 0 if sen["lowpass_order"] == 0 else sen["lowpass_hz"]
+        out.append((sen["delay_s"], fc))
+    return out
+
+
+def _fill_fit(doc: dict, prov: dict, modes, gains, D, found) -> dict:
+    """Write the fitted modes, feed-through and sensor lags into ``doc``; return the lags per axis."""
+    pairs = (("xx", (0, 0)), ("xy", (0, 1)), ("yx", (1, 0)), ("yy", (1, 1)))
+    doc["modes"] = [{"name": f"m{i + 1}", "freq_hz": fm, "damping": z,
+                     **{f"gain_{ab}": float(gains[i][a, b]) for ab, (a, b) in pairs}}
+                    for i, (fm, z) in enumerate(modes)]
+    doc["feedthrough"] = {ab: float(D[a, b]) for ab, (a, b) in pairs}
+    fitted = {}
+    for ax, (delay, fc) in zip(AXES, found):
+        fitted[ax] = {"delay_s": float(delay), "lowpass_hz": 1e8 if fc is None else float(fc),
+                      "lowpass_order": 0 if fc is None else SENSOR_LOWPASS_ORDER}
+        for key, val in fitted[ax].items():
+            sen = doc["axes"][ax]["sensor"]
+            if sen[key] is None or (key == "lowpass_hz" and fc is None):
+                source = DEFAULTS["sensor"][key][1] if sen[key] is None else prov[f"axes.{ax}.sensor.{key}"][1]
+                sen[key] = val
+                prov[f"axes.{ax}.sensor.{key}"] = (val, source)
+    return fitted
+
+
+def stage_from_model(model, settings=None):
+    """Return a simulatable ``Stage`` built from an identified 2x2 model and settings.
+
+    Parameters
+    ----------
+    model : str, os.PathLike, dict or control.StateSpace
+        The ``nanoscan.lti/1`` model (``nanoscan identify --out model.json``): continuous,
+        2x2, u [V] -> v [V], stable. Its ``meta.fmin_hz`` / ``meta.fmax_hz`` give the band
+        the fit uses (10 Hz - 10 kHz where absent).
+    settings : None, dict or str or os.PathLike, optional
+        Converter, actuator, sensor and nonlinear settings (a TOML path or the parsed dict;
+        see the module docstring). Every absent key takes its default from ``DEFAULTS``.
+
+    Returns
+    -------
+    Stage
+        ``provenance`` maps every setting (``converters.sample_rate_hz``,
+        ``axes.x.sensor.delay_s``, ...) to ``{"value", "source"}`` and holds ``fit``: the
+        modes kept, the delay found and the worst relative misfit per channel.
+
+    Raises
+    ------
+    FileNotFoundError
+        The model or settings file does not exist.
+    FormatError
+        The model file is not a valid ``nanoscan.lti/1`` model.
+    ConfigError
+        One line: the model is not 2x2, continuous or stable, has no resonance; a setting is
+        unknown or out of range (sensor gain of zero included); the travel is beyond what the
+        actuator reaches.
+
+    Examples
+    --------
+    >>> from nanoscan.stage import Stage
+    >>> stage = Stage.from_model("model.json", "settings.toml")        # doctest: +SKIP
+    >>> stage.provenance["axes.x.sensor.delay_s"]                       # doctest: +SKIP
+    {'value': 8.125e-05, 'source': 'fit: ...'}
+    """
+    sys, name, poles = _read_model(model)
+    raw, where = _read_settings(settings)
+    doc, prov = _resolve(_check_settings(raw, where), where)
+    meta = getattr(sys, "nanoscan_meta", {}) or {}
+    band = (float(meta.get("fmin_hz") or 10.0), float(meta.get("fmax_hz") or 10e3))
+    fs_hz = float(doc["converters"]["sample_rate_hz"])
+    modes = _modes_of(poles, band, fs_hz, name)
+    f = _grid(band, modes)
+    G = _model_frf(sys, f)
+    gains, D, found = _fit(G, f, modes, fs_hz, band, _lag_settings(doc, where))
+    fitted = _fill_fit(doc, prov, modes, gains, D, found)
+    _set_travel(doc, prov, gains, D, where)
+    try:
+        stage = parse_stage(doc, source=f"model:{name}")
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return _with_provenance(stage, prov, G, f, modes, fitted, name)
+
+
+def _with_provenance(stage, prov, G, f, modes, lag, name):
+    """Return ``stage`` with its provenance record (settings and the fit's figures)."""
+    Gs = stage.frf(f)
+    err = {ab: float(np.max(np.abs(Gs[:, a, b] - G[:, a, b])) / max(np.max(np.abs(G[:, a, b])), 1e-300))
+           for ab, (a, b) in (("xx", (0, 0)), ("xy", (0, 1)), ("yx", (1, 0)), ("yy", (1, 1)))}
+    if max(err["xx"], err["yy"]) > FIT_WARN:
+        warnings.warn(f"{name}: the stage reproduces the model's direct channels only to "
+                      f"{100 * max(err['xx'], err['yy']):.1f} % of their peak (xx {err['xx']:.3g}, yy {err['yy']:.3g}); "
+                      f"check the modes kept and the delay", stacklevel=3)
+    record = {k: MappingProxyType({"value": v, "source": src}) for k, (v, src) in prov.items()}
+    record["fit"] = MappingProxyType({
+        "model": name, "band_hz": (float(f[0]), float(f[-1])), "modes_hz": tuple(m[0] for m in modes),
+        "damping": tuple(m[1] for m in modes),
+        "delay_s": MappingProxyType({ax: lag[ax]["delay_s"] for ax in AXES}),
+        "sensor_lowpass_hz": MappingProxyType({ax: lag[ax]["lowpass_hz"] if lag[ax]["lowpass_order"] else None
+                                               for ax in AXES}),
+        "rel_error": MappingProxyType(err),
+        "method": "lightly damped pairs of the model as modes; delay (quarter-sample grid) and sensor low-pass "
+                  "searched; modal gains and feed-through by linear least squares relative to each channel",
+    })
+    return dataclasses.replace(stage, provenance=MappingProxyType(record))
