@@ -66,6 +66,8 @@ def _run_tracked(args, stage, ctrl, effects):
         return track.track_scan(stage, ctrl, feedforward="none", rate_hz=args.rate, lines=args.lines,
                                 range_m=args.range, shape=args.shape, seed=args.seed, effects=effects,
                                 lead_in_s=args.lead_in)
+    if ctrl is None:
+        raise ConfigError(f"--feedforward {args.feedforward} needs a --controller (closed loop); got none (open loop)")
     model, frf = _model_and_frf(args, ctrl)
     learned = None
     if args.learned and Path(args.learned).exists():

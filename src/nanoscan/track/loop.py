@@ -42,18 +42,21 @@ def continuous_frf(sys, freq_hz) -> np.ndarray:
     Returns
     -------
     (n, p, m) complex ndarray
-        C (j w I - A)^-1 B + D, evaluated through the eigen-decomposition of A.
+        C (j w I - A)^-1 B + D (one linear solve per frequency: exact for repeated poles too).
     """
     f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+    return _resolvent(sys, 2j * np.pi * f)
+
+
+def _resolvent(sys, points) -> np.ndarray:
+    """Return C (p I - A)^-1 B + D at the complex ``points`` (n,), shape (n, p, m)."""
     A, B, C, D = (np.asarray(getattr(sys, m), dtype=float) for m in "ABCD")
     if A.size == 0:
-        return np.broadcast_to(D.astype(complex), (f.size,) + D.shape).copy()
-    lam, V = np.linalg.eig(A)
-    Bm = np.linalg.solve(V, B)                     # (nx, m)
-    Cm = C @ V                                     # (p, nx)
-    s = 2j * np.pi * f
-    R = 1.0 / (s[:, None] - lam[None, :])          # (n, nx)
-    return np.einsum("pi,ni,im->npm", Cm, R, Bm) + D[None, :, :]
+        return np.broadcast_to(D.astype(complex), (points.size,) + D.shape).copy()
+    n = A.shape[0]
+    M = points[:, None, None] * np.eye(n)[None] - A[None]
+    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (points.size,) + B.shape))
+    return np.einsum("pi,nim->npm", C, X) + D[None, :, :]
 
 
 def discrete_frf(sys, freq_hz, dt_s: float) -> np.ndarray:
@@ -73,14 +76,7 @@ def discrete_frf(sys, freq_hz, dt_s: float) -> np.ndarray:
     (n, p, m) complex ndarray
     """
     f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
-    A, B, C, D = (np.asarray(getattr(sys, m), dtype=float) for m in "ABCD")
-    if A.size == 0:
-        return np.broadcast_to(D.astype(complex), (f.size,) + D.shape).copy()
-    z = np.exp(2j * np.pi * f * dt_s)
-    n = A.shape[0]
-    M = z[:, None, None] * np.eye(n)[None] - A[None]
-    X = np.linalg.solve(M, np.broadcast_to(B, (f.size,) + B.shape))
-    return np.einsum("pi,nim->npm", C, X) + D[None, :, :]
+    return _resolvent(sys, np.exp(2j * np.pi * f * dt_s))
 
 
 def controller_frf(controller, freq_hz) -> np.ndarray:

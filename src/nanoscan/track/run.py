@@ -25,7 +25,7 @@ FEEDFORWARDS = ("none", "inversion", "ilc")
 DEFAULT_ITERATIONS = 10
 TOL_NM = 0.5               # stop when the repeatable in-band error is below 0.5 nm on both axes
 STALL = 0.9                # ... or when an iteration removes less than 10 % of it
-DIVERGE = 2.0              # diverged: the repeatable error is above twice the best seen
+DIVERGE = 1.3              # diverged: the repeatable error is 30 % above the best seen (and above the tolerance)
 
 
 @dataclass(frozen=True)
@@ -190,7 +190,7 @@ def _repeatable_nm(E: np.ndarray, sg: np.ndarray, weight=None) -> np.ndarray:
 
 def _stop(rep: float, prev: float | None, best: float, j: int, iterations: int, tol_nm: float) -> str | None:
     """Return the stop reason after iteration j (None: go on)."""
-    if rep > DIVERGE * best:
+    if rep > DIVERGE * best and rep - best > tol_nm:
         return f"diverged at iteration {j}: repeatable error {rep:.2f} nm > {DIVERGE:g} x best {best:.2f} nm"
     if rep <= tol_nm:
         return f"converged at iteration {j}: repeatable in-band error {rep:.2f} nm <= {tol_nm:g} nm"
