@@ -50,8 +50,8 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: cores)")
     p.add_argument("--limit", type=int, default=None, help="run only the first N points of the spec")
     p.add_argument("--serial", action="store_true", help="run in this process, without dask")
-    p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
-                   help="seconds to reach --scheduler (default 5)")
+    p.add_argument("--connect-timeout", type=float, default=3.0, metavar="S",
+                   help="seconds to reach --scheduler (default 3)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the summary plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

@@ -51,7 +51,7 @@ def _check_address(address: str) -> str:
     return a if "://" in a else "tcp://" + a
 
 
-def connect(scheduler: str | None, workers: int | None, *, connect_timeout_s: float = 5.0):
+def connect(scheduler: str | None, workers: int | None, *, connect_timeout_s: float = 3.0):
     """Return (client, cluster or None): a client of ``scheduler`` or of a new LocalCluster.
 
     Raises
@@ -68,6 +68,8 @@ def connect(scheduler: str | None, workers: int | None, *, connect_timeout_s: fl
         except (OSError, TimeoutError) as exc:
             raise ConfigError(f"--scheduler: cannot reach {scheduler} within {connect_timeout_s:g} s "
                               f"({type(exc).__name__})") from None
+        except Exception as exc:  # noqa: BLE001 -- something answered that is not a dask scheduler
+            raise ConfigError(f"--scheduler: {scheduler} is not a dask scheduler ({type(exc).__name__})") from None
     n = workers if workers is not None else (os.cpu_count() or 1)
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 1024:
         raise ConfigError(f"--workers must be an integer in [1, 1024]; got {workers!r}")
@@ -125,7 +127,7 @@ def _distributed(client, spec: Spec, out: Path, todo: list, sch, bar: Progress, 
 
 def run_sweep(spec: Spec, out, *, scheduler: str | None = None, workers: int | None = None,
               limit: int | None = None, progress: bool = True, serial: bool = False,
-              connect_timeout_s: float = 5.0, client=None) -> SweepResult:
+              connect_timeout_s: float = 3.0, client=None) -> SweepResult:
     """Run (or resume) the sweep ``spec`` into the directory ``out``; return a :class:`SweepResult`.
 
     Parameters
@@ -159,26 +161,27 @@ def run_sweep(spec: Spec, out, *, scheduler: str | None = None, workers: int | N
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
         raise ConfigError(f"--limit must be an integer >= 1; got {limit!r}")
     t0 = time.perf_counter()
-    out = store.open_dir(out, spec)
+    out = store.check_dir(out, spec)
     sch = store.schema(spec)
     todo, total, skipped = _pending(spec, out, limit)
-    bar = Progress(total, skipped, enabled=progress)
     own = None
+    if todo and not serial and client is None:
+        client, cluster = connect(scheduler, workers, connect_timeout_s=connect_timeout_s)   # before any write
+        own = (client, cluster)
+    store.open_dir(out, spec)
+    bar = Progress(total, skipped, enabled=progress)
     n_workers = 1
-    if todo and not serial:
-        if client is None:
-            client, own = connect(scheduler, workers, connect_timeout_s=connect_timeout_s)
-            own = (client, own)
-        try:
+    try:
+        if todo and not serial:
             n_workers = max(1, len(client.scheduler_info().get("workers", {})))
             computed = _distributed(client, spec, out, todo, sch, bar, spec.doc.get("batch_size", 0))
-        finally:
-            if own is not None:
-                own[0].close()
-                if own[1] is not None:
-                    own[1].close()
-    else:
-        computed = _serial(spec, out, todo, sch, bar, spec.doc.get("batch_size", 0)) if todo else 0
+        else:
+            computed = _serial(spec, out, todo, sch, bar, spec.doc.get("batch_size", 0)) if todo else 0
+    finally:
+        if own is not None:
+            own[0].close()
+            if own[1] is not None:
+                own[1].close()
     bar.close()
     table = store.compact(out, sch)
     missing = total - len([p for p in table["point"].to_pylist() if p < total])

@@ -37,8 +37,8 @@ def schema(spec: Spec) -> pa.Schema:
     return pa.schema(fields)
 
 
-def open_dir(out, spec: Spec) -> Path:
-    """Create ``out`` for ``spec`` or check that it holds a sweep of the same spec.
+def check_dir(out, spec: Spec) -> Path:
+    """Check, writing nothing, that ``out`` is new or holds a sweep of ``spec``; return it as a Path.
 
     Raises
     ------
@@ -50,15 +50,23 @@ def open_dir(out, spec: Spec) -> Path:
         raise ConfigError(f"--out: {out} exists and is not a directory")
     meta = out / "spec.json"
     if meta.exists():
-        old = json.loads(meta.read_text(encoding="utf-8"))
+        try:
+            old = json.loads(meta.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--out: {meta} is not a sweep's spec.json ({exc})") from None
         if old.get("hash") != spec.hash:
             keys = changed_keys(old.get("spec", {}), spec.doc)
             raise ConfigError(f"--out: {out} holds a sweep of another spec (changed: {', '.join(keys) or 'hash'}); "
                               "use a new --out or the old spec")
-    else:
-        (out / "parts").mkdir(parents=True, exist_ok=True)
-        write_json_atomic(meta, {"hash": spec.hash, "spec": spec.doc})
-    (out / "parts").mkdir(exist_ok=True)
+    return out
+
+
+def open_dir(out, spec: Spec) -> Path:
+    """Create ``out`` for ``spec`` (``spec.json``, ``parts/``) after :func:`check_dir`; return it."""
+    out = check_dir(out, spec)
+    (out / "parts").mkdir(parents=True, exist_ok=True)
+    if not (out / "spec.json").exists():
+        write_json_atomic(out / "spec.json", {"hash": spec.hash, "spec": spec.doc})
     return out
 
 
@@ -90,6 +98,8 @@ def read_table(out, sch: pa.Schema | None = None) -> pa.Table:
     """Return the results so far: the compacted table and every part, one row per point."""
     out = Path(out)
     tables = []
+    if not out.is_dir():
+        return (sch or pa.schema([pa.field("point", pa.int64())])).empty_table()
     if (out / RESULTS).exists():
         tables.append(pq.read_table(out / RESULTS))
     tables += [pq.read_table(p) for p in _parts(out)]

@@ -1,0 +1,115 @@
+"""Sweeps on a real dask.distributed LocalCluster of 2 worker processes."""
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from nanoscan import controller as controller_file
+from nanoscan.sweep import run_sweep
+from nanoscan.sweep.spec import parse_spec
+from nanoscan.sweep.task import run_point
+
+distributed = pytest.importorskip("distributed")
+
+COMPARED = ("point", "f1_scale", "gain_y_scale", "y_line_rms_nm", "x_rms_nm", "spectral_radius", "diverged", "error")
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory, paper_design):
+    ctrl = tmp_path_factory.mktemp("cluster") / "controller.json"
+    controller_file.save(paper_design.controller, ctrl)
+    return {"format": "nanoscan.sweep/1", "name": "cluster", "stage": "yong2009", "controller": str(ctrl),
+            "mode": "random", "points": 24, "seed": 4, "batch_size": 2, "scan": {"lines": 16, "rate_hz": 20.0},
+            "parameters": {"f1_scale": {"nominal": 1.0, "spread": 0.15, "law": "uniform"},
+                           "gain_y_scale": {"nominal": 1.0, "spread": 0.1, "law": "normal"}}}
+
+
+@pytest.fixture(scope="module")
+def serial_rows(raw):
+    """The oracle: the same points run one after another in this process, without dask."""
+    spec = parse_spec(raw)
+    return [run_point(spec.doc, i) for i in range(spec.n_points())]
+
+
+@pytest.fixture
+def cluster():
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        with distributed.Client(c) as client:
+            yield client
+
+
+def _same_as_serial(table, rows):
+    got = {name: table[name].to_pylist() for name in COMPARED}
+    for name in COMPARED:
+        want = [r[name] for r in rows]
+        if name in ("point", "diverged", "error"):
+            assert got[name] == want, name
+        else:
+            np.testing.assert_array_equal(np.array(got[name], float), np.array(want, float), err_msg=name)
+
+
+@pytest.mark.slow
+def test_two_workers_equal_a_serial_run(raw, serial_rows, cluster, tmp_path):
+    res = run_sweep(parse_spec(raw), tmp_path, client=cluster, progress=False)
+    assert res.computed == 24 and res.missing == 0 and res.workers == 2
+    _same_as_serial(res.table, serial_rows)
+
+
+@pytest.mark.slow
+def test_killed_worker_loses_and_duplicates_nothing(raw, serial_rows, cluster, tmp_path):
+    pids = list(cluster.run(os.getpid).values())
+    parts = tmp_path / "parts"
+
+    def kill_one_after_first_part():
+        t_end = time.time() + 120
+        while time.time() < t_end and not (parts.exists() and any(parts.glob("points-*.parquet"))):
+            time.sleep(0.01)
+        os.kill(pids[0], signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_one_after_first_part)
+    killer.start()
+    res = run_sweep(parse_spec(raw), tmp_path, client=cluster, progress=False)
+    killer.join()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pids[0], 0)                        # the worker really died mid-sweep
+    assert res.missing == 0 and res.table.num_rows == 24
+    assert res.table["point"].to_pylist() == list(range(24))
+    _same_as_serial(res.table, serial_rows)
+
+
+@pytest.mark.slow
+def test_resumed_sweep_on_cluster_computes_only_missing(raw, serial_rows, cluster, tmp_path):
+    spec = parse_spec(raw)
+    first = run_sweep(spec, tmp_path, limit=10, serial=True, progress=False)
+    assert first.computed == 10
+    second = run_sweep(spec, tmp_path, client=cluster, progress=False)
+    assert (second.computed, second.skipped) == (14, 10)
+    _same_as_serial(second.table, serial_rows)
+
+
+def test_cli_unreachable_scheduler_fails_fast_in_one_line(run_cli, raw, tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'format = "nanoscan.sweep/1"\nstage = "yong2009"\ncontroller = "{raw["controller"]}"\n'
+                    'mode = "grid"\n[parameters.f1_scale]\nvalues = [1.0]\n')
+    t0 = time.time()
+    proc = run_cli("sweep", spec, "--out", tmp_path / "out", "--scheduler", "tcp://127.0.0.1:9")
+    assert proc.returncode == 2 and time.time() - t0 < 20
+    assert "--scheduler" in proc.stderr and "127.0.0.1:9" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_cli_local_cluster_runs_and_writes_summary(run_cli, raw, tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'format = "nanoscan.sweep/1"\nstage = "yong2009"\ncontroller = "{raw["controller"]}"\n'
+                    'mode = "grid"\n[scan]\nlines = 8\n[parameters.f1_scale]\nvalues = [0.9, 1.0]\n'
+                    '[parameters.rate_hz]\nvalues = [40.0, 100.0]\n')
+    proc = run_cli("sweep", spec, "--out", tmp_path / "out", "--workers", "2", "--quiet", check=True)
+    assert "4 points" in proc.stdout
+    for name in ("results.parquet", "summary.html", "heatmap.png", "metric_vs_parameter.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0

@@ -1,0 +1,63 @@
+"""The results directory: atomic parts, one row per point after a kill, resume computes only the missing."""
+import pyarrow.parquet as pq
+import pytest
+
+from nanoscan import controller as controller_file
+from nanoscan.errors import ConfigError
+from nanoscan.sweep import run_sweep
+from nanoscan.sweep.spec import parse_spec
+from nanoscan.sweep import store
+from nanoscan.sweep.task import run_batch
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory, paper_design):
+    ctrl = tmp_path_factory.mktemp("sweep") / "controller.json"
+    controller_file.save(paper_design.controller, ctrl)
+    return {"format": "nanoscan.sweep/1", "name": "small", "stage": "yong2009", "controller": str(ctrl),
+            "mode": "random", "points": 8, "seed": 2, "batch_size": 3, "scan": {"lines": 8},
+            "parameters": {"f1_scale": {"nominal": 1.0, "spread": 0.2, "law": "uniform"},
+                           "gain_x_scale": {"nominal": 1.0, "spread": 0.0, "law": "normal"}}}
+
+
+@pytest.fixture(scope="module")
+def spec(raw):
+    return parse_spec(raw)
+
+
+def test_resume_computes_only_missing_points(spec, tmp_path):
+    first = run_sweep(spec, tmp_path, limit=3, serial=True, progress=False)
+    assert (first.computed, first.skipped, first.table.num_rows) == (3, 0, 3)
+    second = run_sweep(spec, tmp_path, serial=True, progress=False)
+    assert (second.computed, second.skipped, second.table.num_rows) == (5, 3, 8)
+    assert second.table["point"].to_pylist() == list(range(8))
+    again = run_sweep(spec, tmp_path, serial=True, progress=False)
+    assert again.computed == 0 and again.table.equals(second.table)
+
+
+def test_left_over_parts_never_duplicate_rows(spec, tmp_path):
+    """A kill after compaction but before the parts were deleted leaves parts that are in the table."""
+    run_sweep(spec, tmp_path, serial=True, progress=False)
+    sch = store.schema(spec)
+    store.write_part(tmp_path, run_batch(spec.doc, [1, 2]), sch)
+    store.write_part(tmp_path, run_batch(spec.doc, [2, 5]), sch)
+    table = store.read_table(tmp_path, sch)
+    assert table["point"].to_pylist() == list(range(8))
+    assert store.compact(tmp_path, sch).num_rows == 8
+    assert pq.read_table(tmp_path / "results.parquet").num_rows == 8 and not list((tmp_path / "parts").iterdir())
+
+
+def test_failing_point_is_recorded_and_the_sweep_goes_on(raw, tmp_path):
+    bad = parse_spec(dict(raw, mode="grid", parameters={"f1_scale": {"values": [1.0, -1.0, 0.9]}}))
+    res = run_sweep(bad, tmp_path, serial=True, progress=False)
+    err = res.table["error"].to_pylist()
+    assert err[0] == "" and err[2] == "" and "f1_scale: must be > 0" in err[1]
+
+
+def test_changed_spec_is_refused_naming_keys_and_results_stay(raw, spec, tmp_path):
+    run_sweep(spec, tmp_path, serial=True, progress=False, limit=2)
+    before = (tmp_path / "results.parquet").read_bytes()
+    other = parse_spec(dict(raw, seed=9))
+    with pytest.raises(ConfigError, match=r"changed: seed"):
+        run_sweep(other, tmp_path, serial=True, progress=False)
+    assert (tmp_path / "results.parquet").read_bytes() == before
