@@ -17,9 +17,21 @@ def design_x():
 def test_x_design_achieves_its_gamma_within_one_percent(design_x):
     d = design_x
     assert abs(d.achieved_norm / d.gamma - 1) < 0.01
-    # Independent recomputation from the returned objects.
-    cl = lft_lower(d.plant.P, d.k_hinf)
-    assert hinf_norm(cl)[0] == pytest.approx(d.achieved_norm, rel=1e-6)
+    # Independent recomputation from the returned objects: the closed loop by python-control's
+    # interconnect (not our lft_lower), its peak gain by a dense numpy sweep (not our hinf_norm).
+    P, K = d.plant.P, d.k_hinf
+    nw, nz = P.ninputs - 1, P.noutputs - 1
+    Pn = ct.ss(P.A, P.B, P.C, P.D, inputs=[f"w{i}" for i in range(nw)] + ["u"],
+               outputs=[f"z{i}" for i in range(nz)] + ["y"])
+    Kn = ct.ss(K.A, K.B, K.C, K.D, inputs=["y"], outputs=["u"])
+    cl = ct.interconnect([Pn, Kn], inplist=[f"w{i}" for i in range(nw)], outlist=[f"z{i}" for i in range(nz)])
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (cl.A, cl.B, cl.C, cl.D))
+    assert np.all(np.linalg.eigvals(A).real < 0)
+    f = np.logspace(-1, 5, 20000)
+    peak = max(np.linalg.svd(C @ np.linalg.solve(2j * np.pi * fk * np.eye(A.shape[0]) - A, B) + D,
+                             compute_uv=False)[0] for fk in f)
+    # The sweep can only undershoot the peak: within 0.5 % below, never above (1e-6).
+    assert d.achieved_norm * 0.995 <= peak <= d.achieved_norm * (1 + 1e-6)
     # Issue #5: with W_u = 1e-3 the paper's weights give gamma about 2.5.
     assert 2.0 < d.gamma < 3.2
 

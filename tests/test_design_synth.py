@@ -4,7 +4,7 @@ import pytest
 import control as ct
 
 from nanoscan import paper
-from nanoscan.design import hinfsyn, lft_lower, hinf_norm, verify, paper_weights
+from nanoscan.design import Weights, hinfsyn, lft_lower, hinf_norm, verify, paper_weights
 from nanoscan.design.plant import axis_plant
 from nanoscan.design.synth import preflight
 from nanoscan.errors import DesignError
@@ -56,10 +56,16 @@ def test_matches_python_control_hinfsyn_where_slycot_checks_out():
     pytest.importorskip("slycot")
     zr = 3.0
     P = _sensitivity_plant(ct.tf([-1.0, zr], [1.0, 2.0, 1.0]), ct.tf([0.5, 2.0], [1.0, 0.02]), 1e-2)
+    slycot = pytest.importorskip("slycot")
     K, CL, gam, _ = ct.hinfsyn(P, 1, 1)
     ours = hinfsyn(P, 1, 1, gamma_tol=1e-4)
-    if abs(hinf_norm(CL)[0] / gam - 1) < 0.01:
-        assert ours.gamma_opt == pytest.approx(gam, rel=0.01)
+    # SB10AD is an oracle here only if its own closed loop achieves its gamma (by SLICOT AB13DD, not
+    # by our norm): required, so a bad SB10AD result fails the test instead of skipping the comparison.
+    A, B, C, D = (np.asarray(m, float) for m in (CL.A, CL.B, CL.C, CL.D))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    sb_norm = slycot.ab13dd("C", "I", "S", "D", n, m, p, A, np.eye(n), B, C, D)[0]
+    assert sb_norm == pytest.approx(gam, rel=0.01)
+    assert ours.gamma_opt == pytest.approx(gam, rel=0.01)
 
 
 def test_preflight_rejects_zero_control_weight():
@@ -100,11 +106,18 @@ def test_verifier_refuses_broken_controller():
         verify(gp.P, flipped, res.gamma)
 
 
-def test_verifier_refuses_unscaled_slycot_result():
+def test_verifier_refuses_unscaled_slycot_result(monkeypatch):
     # Issue #5's trap: SB10AD on the paper's weights in seconds and rad/s reports a gamma its
     # controller does not achieve. The verifier must refuse exactly those results.
     pytest.importorskip("slycot")
-    gp = axis_plant(paper.gxx(), paper_weights("x", 1e-2), integrator="shift", eps_rad_s=1.0, delay_s=37.5e-6)
+    # The models, weights and Pade delay realized by python-control's slycot path (TD04AD), as issue #5
+    # had them; on the design's own realizations (scipy's canonical form) SB10AD fails outright instead.
+    import nanoscan.design.plant as plant_mod
+
+    monkeypatch.setattr(plant_mod, "tf2ss", lambda num, den: ct.tf2ss(ct.tf(num, den), method="slycot"))
+    W = Weights(w_p=ct.tf2ss(paper.w_p(), method="slycot"), w_bp=ct.tf2ss(paper.w_bpx(), method="slycot"),
+                w_u=1e-2, name="paper")
+    gp = axis_plant(ct.tf2ss(paper.gxx(), method="slycot"), W, integrator="shift", eps_rad_s=1.0, delay_s=37.5e-6)
     K, CL, gam, _ = ct.hinfsyn(gp.P, 1, 1)
     true = hinf_norm(lft_lower(gp.P, K))[0]
     assert true > 10 * gam          # the reported gamma is far from what the controller does

@@ -15,6 +15,7 @@ import numpy as np
 from nanoscan.design.discretize import discretize
 from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, resolve_fs
 from nanoscan.design.plant import DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model, default_eps
+from nanoscan.design.realize import as_ss
 from nanoscan.design.synth import SynthesisResult, hinfsyn
 from nanoscan.design.verification import Verification, siso_loop, verify
 from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights
@@ -106,7 +107,7 @@ def first_resonance_hz(G) -> float:
         The lowest natural frequency [Hz] among the pole pairs with damping < 0.3 (of all pairs
         when none is that light); nan without a complex pole pair.
     """
-    p = ct.ss(G).poles()
+    p = as_ss(G).poles()
     p = p[p.imag > 0]
     if p.size == 0:
         return float("nan")

@@ -21,6 +21,7 @@ import numpy as np
 from nanoscan.design.axis import first_resonance_hz
 from nanoscan.design.discretize import discretize
 from nanoscan.design.frequency import resolve_fs
+from nanoscan.design.realize import as_ss, tf2ss
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.synth import hinfsyn
 from nanoscan.design.plant import DEFAULT_EPS, check_siso_model, default_eps, pade_ss
@@ -98,7 +99,7 @@ def _baseline(G, axis, method, target_pm_deg, fs, delay_samples, verify_models):
         p = p[p.imag > 0]
         pole = p[np.argmin(np.abs(np.abs(p) - 2 * np.pi * f1))]
         w, zm = abs(pole), -pole.real / abs(pole)
-        pre = ct.ss(ct.tf([1.0, 2 * zm * w, w * w], [1.0, 2 * 0.5 * w, w * w]))
+        pre = tf2ss([1.0, 2 * zm * w, w * w], [1.0, 2 * 0.5 * w, w * w])
     else:
         pre = ct.ss([], [], [], [[1.0]])
     pw = f1 if method == "notch-pi" else None
@@ -252,7 +253,7 @@ def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs_hz=None, delay_sa
     """
     t0 = time.perf_counter()
     fs = resolve_fs(fs_hz, fs, 40e3)
-    G2 = ct.ss(G2)
+    G2 = as_ss(G2)
     if (G2.noutputs, G2.ninputs) != (2, 2) or G2.dt:
         raise ValueError(f"hinf-mimo needs a continuous 2x2 model; got {G2.noutputs}x{G2.ninputs}, dt={G2.dt}")
     Gr = balanced_truncation(G2, min(order, G2.nstates)).model if G2.nstates > order else G2

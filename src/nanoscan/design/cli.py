@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def _positive(text):
@@ -44,12 +45,16 @@ def run(args) -> int:
     # `nanoscan --help` should not pay for python-control and the design package.
     from nanoscan import controller as ctl
     from nanoscan.design.stage_design import design_stage
+    from nanoscan.formats import check_outputs
     from nanoscan.stage import load as load_stage
 
     if args.wu is not None and not (args.wu > 0 and args.wu < float("inf")):
         raise ValueError(f"--wu must be a finite number > 0; got {args.wu!r}")
     if args.order is not None and args.order < 1:
         raise ValueError(f"--order must be an integer >= 1; got {args.order}")
+    # Everything the run will write is checked before the design work (issue 15, item 3).
+    check_outputs({"--out": args.out}, inputs=[args.source, args.stage, args.frf],
+                  dirs={"--figures": args.figures} if args.figures else ())
     stage = load_stage(args.stage) if args.stage else None
     res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
                        integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf,
@@ -57,6 +62,8 @@ def run(args) -> int:
     ctl.save(res.controller, args.out)
     for line in res.summary_lines():
         print(line)
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
     print(f"wrote {args.out}")
     if args.figures:
         from pathlib import Path

@@ -14,12 +14,14 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
+from nanoscan.design.realize import as_ss
+
 
 def discretize(K, fs_hz: float, *, method: str = "tustin", prewarp_hz: float | None = None):
     """Return the discrete ``StateSpace`` of continuous ``K`` at ``fs_hz`` (``dt = 1/fs_hz``)."""
     if not (np.isfinite(fs_hz) and fs_hz > 0):
         raise ValueError(f"fs_hz must be > 0; got {fs_hz!r}")
-    K = ct.ss(K)
+    K = as_ss(K)
     if K.dt:
         raise ValueError("discretize needs a continuous-time controller (dt = 0)")
     T = 1.0 / fs_hz

@@ -15,6 +15,8 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
+from nanoscan.design.realize import as_ss
+
 
 def resolve_fs(fs_hz, fs=None, default=None):
     """Return the sample rate [Hz] given as ``fs_hz`` or under the old keyword ``fs``.
@@ -56,7 +58,7 @@ class FrfEvaluator:
 
     def __init__(self, sys, *, allow_hessenberg: bool = True):
         if not isinstance(sys, ct.StateSpace):
-            sys = ct.ss(sys)
+            sys = as_ss(sys)
         self.A, self.B, self.C, self.D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
         self.dt = float(sys.dt) if sys.dt else 0.0
         self.n = self.A.shape[0] if self.A.size else 0
@@ -208,7 +210,7 @@ def digital_plant(G, fs_hz=None, delay_samples=0, *, fs=None):
         Discrete (dt = 1/fs_hz) realization.
     """
     fs_hz = resolve_fs(fs_hz, fs)
-    Gd = ct.c2d(ct.ss(G), 1.0 / fs_hz, method="zoh")
+    Gd = ct.c2d(as_ss(G), 1.0 / fs_hz, method="zoh")
     if delay_samples:
         Gd = ct.series(_delay_line(G.ninputs, delay_samples, 1.0 / fs_hz), Gd)
     return Gd
@@ -241,7 +243,7 @@ def loop_frf(G, K, f_hz, *, fs_hz=None, delay_samples: int = 0, fs=None):
     fs = resolve_fs(fs_hz, fs)
     f = np.asarray(f_hz, dtype=float)
     if fs:
-        Gd = ct.c2d(ct.ss(G), 1.0 / fs, method="zoh")
+        Gd = ct.c2d(as_ss(G), 1.0 / fs, method="zoh")
         Gf = frf(Gd, f) * np.exp(-2j * np.pi * f * delay_samples / fs)[:, None, None]
     else:
         Gf = frf(G, f)
@@ -265,7 +267,7 @@ class DigitalPlant:
 
     def __init__(self, G, fs_hz=None, delay_samples=0, f_hz=None, *, fs=None):
         fs = resolve_fs(fs_hz, fs)
-        self.G = ct.ss(G)
+        self.G = as_ss(G)
         self.fs, self.delay_samples = fs, int(delay_samples)
         self.fs_hz = fs
         self.f = np.asarray(f_hz if f_hz is not None else grid_hz(fs), dtype=float)

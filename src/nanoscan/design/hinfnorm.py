@@ -20,12 +20,14 @@ from __future__ import annotations
 import control as ct
 import numpy as np
 import scipy.linalg as sla
+
+from nanoscan.design.realize import as_ss
 from scipy.optimize import minimize_scalar
 
 
 def _abcd(sys):
     if not isinstance(sys, ct.StateSpace):
-        sys = ct.ss(sys)
+        sys = as_ss(sys)
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
     n = A.shape[0] if A.size else 0
     if n == 0:

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
+from nanoscan.design.realize import as_ss, tf2ss
+
 #: Integrator shift eps of the "shift" route [rad/s] when W_p has no pole to take it from.
 DEFAULT_EPS = 20.0
 #: Default weight of the input-disturbance channel of the "disturbance" route [(V/s) per unit].
@@ -69,12 +71,12 @@ def pade_ss(delay_s: float, order: int):
     if delay_s <= 0 or order == 0:
         return ct.ss([], [], [], [[1.0]])
     num, den = ct.pade(1.0, order)
-    unit = ct.tf2ss(ct.tf(num, den))
+    unit = tf2ss(num, den)
     return ct.ss(unit.A / delay_s, unit.B / delay_s, unit.C, unit.D)
 
 
 def _named(sys, inputs, outputs):
-    s = ct.ss(sys)
+    s = as_ss(sys)
     return ct.ss(s.A, s.B, s.C, s.D, inputs=inputs, outputs=outputs)
 
 
@@ -87,7 +89,7 @@ def check_siso_model(G, name="model"):
             raise ValueError(f"{name} is improper (more zeros than poles)")
     if not isinstance(G, (ct.StateSpace, ct.TransferFunction)):
         raise ValueError(f"{name} must be a python-control LTI model; got {type(G).__name__}")
-    G = ct.ss(G)
+    G = as_ss(G)
     if (G.noutputs, G.ninputs) != (1, 1):
         raise ValueError(f"{name} must be SISO (1 input, 1 output) for a per-axis design; got "
                          f"{G.noutputs} outputs x {G.ninputs} inputs")

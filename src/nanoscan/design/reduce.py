@@ -15,6 +15,8 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
+from nanoscan.design.realize import as_ss
+
 
 @dataclass(frozen=True)
 class Reduction:
@@ -75,7 +77,7 @@ def balanced_truncation(sys, order: int | None = None, *, rtol: float | None = N
         Instead of ``order``: keep the smallest order whose H-inf error bound 2 sum(sigma_discarded)
         is below ``rtol`` x the largest Hankel singular value.
     """
-    sys = ct.ss(sys)
+    sys = as_ss(sys)
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
     n = A.shape[0] if A.size else 0
     dt = sys.dt if sys.dt and sys.dt is not True else (1.0 if sys.dt is True else 0)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import control as ct
 import numpy as np
+import scipy.linalg as sla
 
 from nanoscan import lti, paper
 from nanoscan.controller import Controller
@@ -25,6 +26,7 @@ from nanoscan.design.axis import WuRule, choose_wu, first_resonance_hz, hinf_axi
 from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
 from nanoscan.design.frequency import DigitalPlant, digital_plant, grid_hz, loop_frf, resolve_fs
 from nanoscan.design.frequency import frf as frf_eval
+from nanoscan.design.realize import as_ss
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.verification import _first_crossing, margins, require_stable, siso_loop
 from nanoscan.design.weights import DEFAULT_WU, Weights, auto_bandpass, paper_weights
@@ -55,6 +57,7 @@ class DesignResult:
     delay_samples: int
     design_time_s: float
     wu_rule: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)     # one line each; the CLI prints them as "warning: ..."
 
     def summary_lines(self) -> list:
         """Return the lines the CLI prints (gamma, norm, bandwidths, margins, coupling in dB)."""
@@ -67,6 +70,9 @@ class DesignResult:
                     else f"  {ax}: {r.get('method')} (k_i {r.get('ki', float('nan')):.4g} /s)")
             if r.get("w_u") is not None:
                 head += f", W_u {r['w_u']:.3g}"
+            if r.get("controller_max_pole_abs") is not None:
+                head += (f"; controller {'stable' if r['controller_stable'] else 'UNSTABLE'} (largest pole |z| = "
+                         f"{r['controller_max_pole_abs']:.4f} apart from the integrator)")
             out.append(head)
             out.append(f"     |S| crosses -3 dB at {_f(r.get('s_bandwidth_hz'))} Hz, |T| falls to -3 dB at "
                        f"{_f(r.get('t_bandwidth_hz'))} Hz; gain margin {_f(r.get('gain_margin_db'), 1)} dB, "
@@ -130,8 +136,28 @@ def _load_inputs(src, stage):
     return model, dms, stage, meta
 
 
+#: Relative H-infinity error bound of the minimal realization of each diagonal channel before the
+#: modal reduction (a minimal SISO realization has one residue per pole; 1e-10 drops only the
+#: states the channel cannot see).
+MINIMAL_RTOL = 1e-10
+
+
 def _reduce(G2):
-    return reduce_to_design(G2)
+    """Return the per-axis design models of the 2x2 model ``G2`` (``ident.reduce_to_design``).
+
+    Each diagonal channel G_aa is first brought to a minimal realization (balanced truncation to
+    a relative error bound of ``MINIMAL_RTOL``, scipy only). The x and y mechanics of a stage
+    share pole values, so in the 2x2 realization a pole is repeated and its two eigenvectors,
+    hence the residue the modal reduction keeps, depend on the realization (python-control gives
+    another one when slycot is installed: gamma_x 1.857 instead of 1.909 on yong2009). In the
+    minimal SISO realization each pole has one residue, the sum over the repeated pair.
+    """
+    parts = [balanced_truncation(siso_of(G2, i, i), rtol=MINIMAL_RTOL).model for i in range(2)]
+    A = sla.block_diag(*[np.asarray(p.A) for p in parts])
+    B = sla.block_diag(*[np.asarray(p.B) for p in parts])
+    C = sla.block_diag(*[np.asarray(p.C) for p in parts])
+    D = np.diag([float(np.asarray(p.D)[0, 0]) for p in parts])
+    return reduce_to_design(ct.ss(A, B, C, D))
 
 
 def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
@@ -155,7 +181,7 @@ def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
 
 
 def _diag_controller(Kx, Ky):
-    return ct.append(ct.ss(Kx), ct.ss(Ky))
+    return ct.append(as_ss(Kx), as_ss(Ky))
 
 
 def coupling_figures(T, Gf, f, f1_by_input):
@@ -231,7 +257,7 @@ def _setup(src, stage, fs, delay_samples) -> _Setup:
     if dms is None:
         dms = _reduce(model)
     for ax in AXES:
-        G = ct.ss(dms[ax])
+        G = as_ss(dms[ax])
         if (G.noutputs, G.ninputs) != (1, 1) or G.dt:
             raise ValueError(f"design model {ax!r} must be continuous SISO; got {G.noutputs}x{G.ninputs}, dt={G.dt}")
         dms[ax] = G
@@ -343,6 +369,44 @@ def _mimo_checks(su: _Setup, K2d):
     return mimo_loops, T_true
 
 
+def controller_stability(Kd, n_integrators: int = 1) -> dict:
+    """Return the controller's own stability: ``controller_stable`` and ``controller_max_pole_abs``.
+
+    Parameters
+    ----------
+    Kd : control.StateSpace
+        Discrete controller.
+    n_integrators : int
+        Number of poles at z = 1 that are the controller's intended integrators (one per input);
+        they are set aside.
+
+    Returns
+    -------
+    dict
+        ``controller_max_pole_abs``: the largest |z| of the other poles (0 when there are none);
+        ``controller_stable``: whether that is < 1.
+    """
+    p = np.asarray(Kd.poles(), dtype=complex)
+    for _ in range(min(n_integrators, p.size)):
+        k = int(np.argmin(np.abs(p - 1.0)))
+        if abs(p[k] - 1.0) > 1e-8:
+            break
+        p = np.delete(p, k)
+    m = float(np.max(np.abs(p))) if p.size else 0.0
+    return {"controller_stable": bool(m < 1.0), "controller_max_pole_abs": m}
+
+
+def _require_bandwidth(ax, rec, G):
+    """Refuse a controller that does nothing: no |S| -3 dB crossing above 0.1 Hz (loop gain below 1 throughout)."""
+    bw = rec.get("s_bandwidth_hz")
+    if bw is not None and np.isfinite(bw):
+        return
+    dc = abs(complex(frf_eval(G, [0.0])[0, 0, 0]))
+    raise DesignError(f"check 'loop bandwidth' failed on axis {ax}: the loop gain stays below 1 from 0.1 Hz up, so "
+                      f"the controller does nothing (design model DC gain {dc:.3g} V/V, W_u {rec.get('w_u', float('nan')):.3g},"
+                      f" gamma {rec.get('gamma') or float('nan'):.4g}); check the model's gain or give a smaller --wu")
+
+
 def _add_aliases(rec):
     """Add the alias keys of the published controller.json meta (docs/design.md lists them)."""
     rec["wu"] = rec["w_u"]
@@ -435,13 +499,22 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         ctrl_parts = {"x": designs["x"].controller_d, "y": designs["y"].controller_d}
     mimo_loops, T_true = _mimo_checks(su, K2d)
     coupling = _coupling(su, T_true)
+    notes = []
     for ax in AXES:
         records[ax]["w_u"] = W[ax].w_u
         _add_aliases(records[ax])
+        kd = designs["xy"].controller_d if method == "hinf-mimo" else designs[ax].controller_d
+        records[ax].update(controller_stability(kd, n_integrators=kd.ninputs))
+        if not records[ax]["controller_stable"]:
+            notes.append(f"the {ax} controller is itself unstable (pole at |z| = {records[ax]['controller_max_pole_abs']:.4f}"
+                         f" > 1 apart from the integrator): the closed loop verifies, but a saturated or opened loop "
+                         f"lets it run away")
+        if method != "hinf-mimo":
+            _require_bandwidth(ax, records[ax], su.dms[ax])
     if method == "hinf-mimo" and T_true is not None:
         _mimo_records(records, mimo_loops, T_true, su.f)
     return _result(su, stage_or_model_json, method, weights, designs, records, W, coupling, mimo_loops, rule_tables,
-                   ctrl_parts, time.perf_counter() - t0)
+                   ctrl_parts, time.perf_counter() - t0, notes)
 
 
 def _coupling(su: _Setup, T_true):
@@ -455,7 +528,7 @@ def _coupling(su: _Setup, T_true):
 
 
 def _result(su: _Setup, src, method, weights, designs, records, W, coupling, mimo_loops, rule_tables, ctrl_parts,
-            dt_total) -> DesignResult:
+            dt_total, notes) -> DesignResult:
     """Return the ``DesignResult`` with the controller file's meta."""
     meta_out = {"method": method, "weights": weights, "x": jsonable(records["x"]), "y": jsonable(records["y"]),
                 "coupling": jsonable(coupling), "mimo_loops": jsonable(mimo_loops),
@@ -465,11 +538,13 @@ def _result(su: _Setup, src, method, weights, designs, records, W, coupling, mim
         meta_out["stage"] = su.stage.name
     if rule_tables:
         meta_out["wu_rule"] = jsonable(rule_tables)
+    if notes:
+        meta_out["warnings"] = list(notes)
     ctrl = Controller(fs_hz=float(su.fs), meta=meta_out, **ctrl_parts)
     return DesignResult(controller=ctrl, method=method, axes={ax: meta_out[ax] for ax in AXES}, designs=designs,
                         design_models=su.dms, model=su.model, stage=su.stage, weights=W, coupling=coupling,
                         mimo_loops=mimo_loops, fs_hz=float(su.fs), delay_samples=int(su.delay_samples),
-                        design_time_s=dt_total, wu_rule=rule_tables)
+                        design_time_s=dt_total, wu_rule=rule_tables, warnings=list(notes))
 
 
 def reduce_design(d, order: int, verify_models: dict):

@@ -35,6 +35,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
+from nanoscan.design.realize import as_ss
 from nanoscan.errors import DesignError
 
 
@@ -479,7 +480,7 @@ def _bracket(b: _Bisection, lo, gamma_hint, gamma_max):
 
 def _check_args(P, gamma_tol, backoff, gamma_min):
     if not isinstance(P, ct.StateSpace):
-        P = ct.ss(P)
+        P = as_ss(P)
     if P.dt:
         raise ValueError("hinfsyn works on continuous plants (dt = 0); discretize the controller afterwards")
     if not (0 < gamma_tol <= 0.1):

@@ -24,6 +24,7 @@ import numpy as np
 from nanoscan.design.frequency import (DigitalPlant, FrfEvaluator, _hessenberg_solve, digital_plant, frf,  # noqa: F401
                                        grid_hz, loop_frf, resolve_fs)
 from nanoscan.design.hinfnorm import hinf_norm, refine_peaks
+from nanoscan.design.realize import as_ss
 from nanoscan.design.synth import lft_lower
 from nanoscan.errors import DesignError
 
@@ -180,7 +181,7 @@ def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", f
         sample rate or delay.
     """
     fs = resolve_fs(fs_hz, fs)
-    K = ct.ss(K)
+    K = as_ss(K)
     if fs and not K.dt:
         raise ValueError("a digital loop needs a discrete controller (dt = 1/fs_hz)")
     if isinstance(G, DigitalPlant):
@@ -188,7 +189,7 @@ def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", f
             raise ValueError("the DigitalPlant was prepared for another fs_hz or delay")
         Gl = G.Gd
     else:
-        G = ct.ss(G)
+        G = as_ss(G)
         Gl = digital_plant(G, fs, delay_samples) if fs else G
     stable, pm_pole = _poles_margin(ct.feedback(ct.series(K, Gl), 1, sign=-1))
     f, Gfv, Kfv = _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz)

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.signal import find_peaks
 
 from nanoscan import paper
+from nanoscan.design.realize import as_ss, zeros
 
 #: W_u used when none is given and no rule is run (the value checked in issue #5).
 DEFAULT_WU = 1e-3
@@ -31,7 +32,7 @@ def _as_ss(w, name):
         if num.size > den.size:
             raise ValueError(f"weight {name} is improper (numerator degree {num.size - 1} > denominator degree "
                              f"{den.size - 1}); add poles above the frequency range of interest")
-        w = ct.ss(w)
+        w = as_ss(w)
     if (w.ninputs, w.noutputs) != (1, 1):
         raise ValueError(f"weight {name} must be SISO; got {w.noutputs}x{w.ninputs}")
     if w.dt:
@@ -68,8 +69,8 @@ class Weights:
         def zpk(w):
             # Zeros, poles and high-frequency-free gain (numerically clean, unlike ss -> tf
             # polynomial coefficients spanning 18 decades).
-            z = np.asarray(ct.ss(w).zeros())
-            p = np.asarray(ct.ss(w).poles())
+            z = np.asarray(zeros(w))
+            p = np.asarray(as_ss(w).poles())
             if p.size:
                 s0 = 1j * float(np.exp(np.mean(np.log(np.abs(p)))))     # where the weight is well above rounding
                 k = float(np.real(ct.evalfr(w, s0) * np.prod(s0 - p) / np.prod(s0 - z)))
@@ -139,4 +140,4 @@ def auto_bandpass(freq_hz, coupling, *, n_peaks: int = 3, zeta: float | None = N
         wb = np.sqrt(w2 * 2 * np.pi * f[higher[1]]) if higher.size > 1 else 1.15 * w2
         W = W * ct.tf([1.0, 2 * 0.045 * wa, wa * wa], [1.0, 2 * 0.1 * wb, wb * wb])
     k = mag[main] / float(np.abs(ct.evalfr(W, 1j * w1)))
-    return ct.ss(W * k)
+    return as_ss(W * k)
