@@ -33,7 +33,7 @@ def test_first_resonance_at_poles_of_eq2_eq3(stage, axis):
 @pytest.mark.parametrize("axis", ["x", "y"])
 def test_further_modes_at_6_and_7_6_khz(stage, axis):
     f = [m.freq_hz for m in stage.modes_of(axis)]
-    assert f[1] == pytest.approx(6.0e3, rel=0.01) and f[2] == pytest.approx(7.6e3, rel=0.01)
+    assert f[1] == pytest.approx(paper.MODES_HZ[1], rel=0.01) and f[2] == pytest.approx(paper.MODES_HZ[2], rel=0.01)
 
 
 @pytest.mark.parametrize("axis,eq", [("x", paper.gxx), ("y", paper.gyy)])
@@ -136,10 +136,30 @@ def test_toml_round_trip(stage, tmp_path):
     assert np.allclose(again.frf([100.0, 2700.0]), stage.frf([100.0, 2700.0]), rtol=0, atol=0)
 
 
-def test_u_limits_from_bias_and_gain(stage):
-    # X: 40 V bias, gain 20, 0..100 V -> u in [-2, 3]; Y: gain -20 -> u in [-3, 2]
-    assert stage.axes["x"].amplifier.u_limits() == pytest.approx((-2.0, 3.0))
-    assert stage.axes["y"].amplifier.u_limits() == pytest.approx((-3.0, 2.0))
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_drive_settings_are_the_papers(stage, axis):
+    """Sec. 3/4: amplifier gains 20 / -20, actuators 0..100 V biased at 40 V, 25 um travel, 2.5 um/V."""
+    a = stage.axes[axis]
+    assert a.amplifier.gain == paper.AMPLIFIER_GAIN[axis]
+    assert (a.amplifier.v_min, a.amplifier.v_max) == paper.ACTUATOR_RANGE_V
+    assert a.amplifier.bias_v == paper.ACTUATOR_BIAS_V
+    assert a.travel_m == paper.TRAVEL_M and a.sensor.gain_m_per_v == paper.SENSOR_GAIN_M_PER_V
+    assert stage.fs_hz == paper.SAMPLE_RATE_HZ
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_u_limits_drive_the_actuator_exactly_to_its_limits(stage, axis):
+    """Independent of the formula: the actuator voltage bias + gain * u over a fine u grid stays
+    within [v_min, v_max] exactly on [u_lo, u_hi] and leaves it just outside."""
+    amp = stage.axes[axis].amplifier
+    lo, hi = amp.u_limits()
+    u = np.linspace(-10, 10, 200001)
+    v = amp.bias_v + amp.gain * u
+    inside = u[(v >= amp.v_min - 1e-9) & (v <= amp.v_max + 1e-9)]
+    assert inside.min() == pytest.approx(lo, abs=2e-4) and inside.max() == pytest.approx(hi, abs=2e-4)
+    # with the paper's numbers: 40 V +- 20 u within 0..100 V
+    g, b, (vmin, vmax) = paper.AMPLIFIER_GAIN[axis], paper.ACTUATOR_BIAS_V, paper.ACTUATOR_RANGE_V
+    assert sorted([(vmin - b) / g, (vmax - b) / g]) == pytest.approx([lo, hi], rel=1e-12)
 
 
 def _preset_text():

@@ -50,3 +50,7 @@ MODES_HZ = (2.7e3, 6.0e3, 7.6e3)   # Sec. 4, measured resonances
 SCAN_RANGE_M = 10e-6               # Sec. 4/6, 10 um x 10 um raster
 SCAN_LINES = 256                   # Sec. 4, 39 nm between lines
 SCAN_RATES_HZ = (40.0, 60.0, 100.0)  # Sec. 4/6
+AMPLIFIER_GAIN = {"x": 20.0, "y": -20.0}  # Sec. 3: charge amplifier "equivalent voltage gain of 20"; voltage amplifier -20
+ACTUATOR_RANGE_V = (0.0, 100.0)    # Sec. 3: "operate over a voltage range of 0 to 100V"
+ACTUATOR_BIAS_V = 40.0             # Sec. 4: "These actuators are biased at 40V"
+TRAVEL_M = 25e-6                   # Sec. 3: "a maximum stage motion of 25 um at each axis"
