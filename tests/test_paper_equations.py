@@ -126,7 +126,8 @@ SEC4_BIAS = "These actuators are biased at 40V"
 def test_drive_constants_are_the_printed_ones():
     lo, hi = map(float, re.search(r"range of ([0-9.]+) to ([0-9.]+)V", SEC3_DRIVE).groups())
     assert paper.ACTUATOR_RANGE_V == (lo, hi)
-    assert paper.TRAVEL_M == float(re.search(r"\$([0-9.]+)\\mu\\text\{m\}\$ at each axis", SEC3_DRIVE).group(1)) * 1e-6
+    travel_um = float(re.search(r"\$([0-9.]+)\\mu\\text\{m\}\$ at each axis", SEC3_DRIVE).group(1))
+    assert paper.TRAVEL_M == pytest.approx(travel_um * 1e-6, rel=1e-15)
     assert paper.AMPLIFIER_GAIN["x"] == float(re.search(r"equivalent voltage gain of ([-0-9.]+)\.", SEC3_DRIVE).group(1))
     assert paper.AMPLIFIER_GAIN["y"] == float(re.search(r"with a gain of ([-0-9.]+) was used", SEC3_DRIVE).group(1))
     assert paper.ACTUATOR_BIAS_V == float(re.search(r"biased at ([0-9.]+)V", SEC4_BIAS).group(1))
