@@ -7,6 +7,7 @@ the same C stage with the same seed. The comparison isolates the generated contr
 about how well the stage model matches the paper's hardware.
 """
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -71,9 +72,20 @@ def test_closed_loop_scan_with_generated_controller_gives_same_table1_figures_wi
 
 
 def test_rt_loop_runs_at_40khz_and_reports_percentiles(loop):
+    # Issue 15.9: the test passed with the loop period doubled and with 7,999 of 8,000 cycles
+    # overrunning. Now: the time base is 25 us (the run lasts (cycles + skipped deadlines) x 25 us,
+    # not twice that), and at most 10 % of the cycles overrun. --spin-us polls the last 100 us
+    # before each deadline: under SCHED_OTHER the timer wake-up latency (~75 us here) exceeds
+    # the period, which the loop's header documents as what --spin-us is for.
     single, rt = loop
-    run = rt.run(0.2, extra=("--no-rt",))
+    t0 = time.perf_counter()
+    run = rt.run(0.2, extra=("--no-rt", "--spin-us", "100"))
+    wall_s = time.perf_counter() - t0
     assert run.cycles == 8000
+    assert "40000 Hz" in run.stdout
+    paced_s = (run.cycles + run.missed) * 25e-6          # deadlines passed at the 40 kHz time base
+    assert paced_s <= wall_s <= 1.25 * paced_s + 0.15, (wall_s, paced_s, run.missed)
+    assert run.overruns <= 0.10 * run.cycles, f"{run.overruns} of {run.cycles} cycles overran"
     assert 0 < run.compute_ns["p50"] <= run.compute_ns["p99"] <= run.compute_ns["max"]
     assert 0 <= run.latency_ns["p50"] <= run.latency_ns["p99"] <= run.latency_ns["max"]
     assert ("float32" if single else "float64") in run.stdout
