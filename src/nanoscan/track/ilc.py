@@ -286,6 +286,7 @@ class LearnPlan:
     grid_w: np.ndarray
     grid_basis: np.ndarray
     fade: np.ndarray
+    fade_len: int = 0
 
     def error_harmonics(self, error_v: np.ndarray) -> np.ndarray:
         """Return the (K, 2) harmonics of the detrended, line-averaged ``error_v`` (N, 2) [V]."""
@@ -299,13 +300,23 @@ class LearnPlan:
             out[:, a] = self.basis @ (sums - self.trend @ np.append(mean, mean[-1]))
         return out
 
-    def synthesize(self, coef: np.ndarray) -> np.ndarray:
-        """Return the (k0 + N, 2) correction with harmonics ``coef`` (K, 2), faded in before the raster."""
+    def synthesize(self, coef: np.ndarray, base: np.ndarray | None = None, scale=(1.0, 1.0)) -> np.ndarray:
+        """Return ``base`` + scale x the (k0 + N, 2) correction with harmonics ``coef`` (K, 2), faded in.
+
+        Zero before the fade-in; linear interpolation on the synthesis grid after it.
+        """
         per = 2.0 * np.real(self.grid_basis @ coef)            # (g + 1, 2)
-        out = np.empty((self.grid_i.size, 2))
+        n = self.grid_i.size
+        out = np.zeros((n, 2)) if base is None else np.array(base, dtype=float, copy=True)
+        s0 = int(np.argmax(self.fade > 0)) if np.any(self.fade > 0) else n
+        gi, w = self.grid_i[s0:], self.grid_w[s0:]
+        ramp = self.fade[s0:s0 + self.fade_len]
         for a in range(2):
-            p = per[:, a]
-            out[:, a] = (p[self.grid_i] * (1.0 - self.grid_w) + p[self.grid_i + 1] * self.grid_w) * self.fade
+            p = per[:, a] * scale[a]
+            lo = p[gi]
+            seg = lo + (p[gi + 1] - lo) * w
+            seg[:ramp.size] *= ramp
+            out[s0:, a] += seg
         return out
 
 
@@ -354,4 +365,4 @@ def learn_plan(k: np.ndarray, rate_hz: float, fs_hz: float, line: np.ndarray, li
     if mf:
         fade[k0 - mf:k0] = 0.5 * (1.0 - np.cos(np.pi * (np.arange(mf) + 1.0) / mf))
     return LearnPlan(k=np.asarray(k), u0=u0, bins=pb.bins, basis=basis, line=line, lines=int(lines), trend=trend,
-                     grid_i=gi, grid_w=th - gi, grid_basis=grid_basis, fade=fade)
+                     grid_i=gi, grid_w=th - gi, grid_basis=grid_basis, fade=fade, fade_len=mf)

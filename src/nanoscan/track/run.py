@@ -107,8 +107,8 @@ def signal_with(setup: Setup, coef: np.ndarray, k: np.ndarray, plan=None) -> np.
     """Return the model inverse plus the learned correction ``coef`` (harmonics ``k``) as the injected signal."""
     r = setup.raster
     plan = plan if plan is not None else ilc.learn_plan(k, r.rate_hz, r.fs_hz, r.line, r.lines, setup.k0)
-    scale = np.array([setup.stage.sensor_gain(a) for a in AXES]) if setup.injection == "reference" else np.ones(2)
-    return base_signal(setup) + plan.synthesize(coef) * scale
+    scale = [setup.stage.sensor_gain(a) for a in AXES] if setup.injection == "reference" else (1.0, 1.0)
+    return plan.synthesize(coef, base_signal(setup), scale)
 
 
 def scan_with(setup: Setup, signal: np.ndarray | None, *, seed: int = 0) -> ScanResult:
@@ -243,7 +243,7 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
     conv = ilc.convergence(setup.loop, h, injection=setup.injection)
     plan = ilc.learn_plan(h.k, r.rate_hz, r.fs_hz, r.line, r.lines, setup.k0)
     sg = np.array([setup.stage.sensor_gain(a) for a in AXES])
-    aim_v = setup.inverse.aim_m[setup.k0:] / sg
+    aim_m = setup.inverse.aim_m[setup.k0:]
     if start is not None and np.shape(start) != (h.k.size, 2):
         raise ConfigError(f"start correction must have shape ({h.k.size}, 2) (the harmonics of this band); "
                           f"got {np.shape(start)}: learn it again")
@@ -253,7 +253,7 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
     while True:
         res = scan_with(setup, sig, seed=seed + 1 + j)
         t0 = time.perf_counter()            # one update: harmonics, stop test, new correction, new signal
-        E = plan.error_harmonics(aim_v - res.measured / sg)
+        E = plan.error_harmonics(aim_m - res.measured) / sg[None, :]
         rep = _repeatable_nm(E, sg)
         history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
         score = float(_repeatable_nm(E, sg, h.q).max())        # the part the learner can reach
