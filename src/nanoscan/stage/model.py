@@ -15,6 +15,7 @@ import types
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+from scipy.linalg import matrix_balance
 
 from nanoscan.formats import AXES
 
@@ -225,11 +226,41 @@ def pade_ss(delay_s: float, order: int):
     Realized for a unit delay, then time-scaled (A, B divided by the delay), which avoids
     the 1e25-sized polynomial coefficients of a direct transfer-function realization.
     """
-    import control as ct
+    import control as ct  # lazily: python-control takes ~1 s to import; loading a stage needs none of it
 
     num, den = ct.pade(1.0, order)
     unit = ct.tf2ss(ct.tf(num, den))
     return ct.ss(unit.A / delay_s, unit.B / delay_s, unit.C, unit.D)
+
+
+def _linear_blocks(mf: ModalForm, pade_order: int):
+    """Return (u -> m, m -> v) python-control blocks of the modal form: amplifiers and modes, then sensors."""
+    import control as ct  # lazily, as in Stage.linear
+
+    # Amplifier low-passes: w = amp(u).
+    amps = []
+    for b in range(2):
+        wa = mf.amp_omega[b]
+        amps.append(ct.ss([[-wa]], [[wa]], [[1.0]], [[0.0]]) if np.isfinite(wa) else ct.ss([], [], [], [[1.0]]))
+    # Modal mechanics: m = M(w).
+    n = mf.omega.size
+    A = np.zeros((2 * n, 2 * n))
+    B = np.zeros((2 * n, 2))
+    C = np.zeros((2, 2 * n))
+    for i in range(n):
+        w, z = mf.omega[i], mf.zeta[i]
+        A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * z * w]]
+        B[2 * i + 1, mf.input_index[i]] = w
+        C[:, 2 * i] = mf.gain[i]
+    mech = ct.series(ct.append(*amps), ct.ss(A, B, C, mf.D))
+    # Sensors: v = delay(S(m)).
+    sens = []
+    for a in range(2):
+        Sa = ct.ss(*mf.sensor_ss[a])
+        if pade_order > 0 and mf.delay_s[a] > 0:
+            Sa = ct.series(Sa, pade_ss(mf.delay_s[a], pade_order))
+        sens.append(Sa)
+    return mech, ct.append(*sens)
 
 
 @dataclass(frozen=True)
@@ -335,18 +366,52 @@ class Stage:
         return self.converters.sample_rate_hz
 
     def sensor_gain(self, axis: str) -> float:
-        """Return the sensor gain of ``axis`` [m/V]."""
+        """Return the sensor gain of ``axis``.
+
+        Parameters
+        ----------
+        axis : {"x", "y"}
+
+        Returns
+        -------
+        float
+            Static sensor gain [m/V] (position per sensor volt).
+        """
         return self.axes[axis].sensor.gain_m_per_v
 
     def modes_of(self, axis: str) -> tuple:
-        """Return the modes of ``axis`` (those dominating its direct path), by increasing frequency."""
+        """Return the modes of ``axis``: those dominating its direct path, by increasing frequency.
+
+        Parameters
+        ----------
+        axis : {"x", "y"}
+
+        Returns
+        -------
+        tuple of Mode
+            The modes with ``mode.axis == axis`` (larger ``|gain_aa|``), sorted by ``freq_hz``.
+        """
         return tuple(sorted((m for m in self.modes if m.axis == axis), key=lambda m: m.freq_hz))
 
     # -- linear model ------------------------------------------------------------
     def frf(self, freq_hz) -> np.ndarray:
-        """Return the exact 2x2 FRF at ``freq_hz``: shape (n, 2, 2), G[:, a, b] = v_a / u_b.
+        """Return the exact 2x2 frequency response, evaluated in closed form.
 
-        Evaluated in closed form with the exact transport delay e^{-j w tau}.
+        Parameters
+        ----------
+        freq_hz : float or array_like
+            Frequencies [Hz], finite and >= 0 (0 gives the static gain).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, 2, 2), complex
+            ``G[k, a, b] = v_a / u_b`` [V/V] at ``freq_hz[k]``, with the exact transport delay
+            e^{-j w tau} of each sensor (no Pade approximation).
+
+        Raises
+        ------
+        ValueError
+            ``freq_hz`` is not a 1-D array of finite frequencies >= 0.
         """
         f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
         if f.ndim != 1 or not np.all(np.isfinite(f)) or np.any(f < 0):
@@ -367,11 +432,24 @@ class Stage:
         return G
 
     def dc_gain(self) -> np.ndarray:
-        """Return the 2x2 static gain [V/V] of the linear model."""
+        """Return the 2x2 static gain of the linear model.
+
+        Returns
+        -------
+        numpy.ndarray, shape (2, 2)
+            ``dc[a, b]`` = G_ab(0) [V/V]: the sum of the modal gains and the feed-through.
+        """
         return self.frf([0.0])[0].real
 
     def modal(self) -> ModalForm:
-        """Return the block-diagonal modal form used by the simulator."""
+        """Return the block-diagonal modal form the simulator runs on.
+
+        Returns
+        -------
+        ModalForm
+            One 2-state oscillator per mode and driving input (inputs x first, modes by
+            frequency), the feed-through, amplifier poles, sensor low-passes and delays.
+        """
         # One oscillator per (mode, input) with a nonzero column of modal gains, inputs x first.
         osc = [(m, b) for b in range(2) for m in sorted(self.modes, key=lambda m: m.freq_hz)
                if m.gain[0][b] != 0.0 or m.gain[1][b] != 0.0]
@@ -388,44 +466,32 @@ class Stage:
     def linear(self, *, pade_order: int = 6, with_motion: bool = False):
         """Return the 2x2 continuous LTI u [V] -> v [V] as a python-control ``StateSpace``.
 
-        Inputs are named ``u_x, u_y``, outputs ``v_x, v_y``. The sensor delays enter as
-        Pade approximants of order ``pade_order`` (0 drops them); ``frf`` is exact.
-        ``with_motion=True`` prepends the outputs ``m_x, m_y``: the stage's motion before
-        the sensor chain, in sensor volts (true position = sensor gain x m).
-        States: amplifier poles, the modal oscillators, then per output the sensor low-pass
-        and the Pade delay.
+        Parameters
+        ----------
+        pade_order : int, optional
+            Order 0..12 of the Pade approximants of the sensor delays (0 drops them; ``frf`` is
+            exact). Default 6.
+        with_motion : bool, optional
+            Prepend the outputs ``m_x, m_y``: the stage's motion before the sensor chain, in
+            sensor volts (true position = sensor gain x m).
+
+        Returns
+        -------
+        control.StateSpace
+            Inputs ``u_x, u_y``, outputs ``v_x, v_y`` (after ``m_x, m_y`` with ``with_motion``).
+            States: amplifier poles, the modal oscillators, then per output the sensor
+            low-pass and the Pade delay; diagonally balanced.
+
+        Raises
+        ------
+        ValueError
+            ``pade_order`` is not an integer in [0, 12].
         """
-        import control as ct
+        import control as ct  # lazily: python-control takes ~1 s to import; loading a stage needs none of it
 
         if not isinstance(pade_order, int) or pade_order < 0 or pade_order > 12:
             raise ValueError(f"pade_order must be an integer in [0, 12]; got {pade_order!r}")
-        mf = self.modal()
-        # Amplifier low-passes: w = amp(u).
-        amps = []
-        for b in range(2):
-            wa = mf.amp_omega[b]
-            amps.append(ct.ss([[-wa]], [[wa]], [[1.0]], [[0.0]]) if np.isfinite(wa) else ct.ss([], [], [], [[1.0]]))
-        amp = ct.append(*amps)
-        # Modal mechanics: m = M(w).
-        n = mf.omega.size
-        A = np.zeros((2 * n, 2 * n))
-        B = np.zeros((2 * n, 2))
-        C = np.zeros((2, 2 * n))
-        for i in range(n):
-            w, z = mf.omega[i], mf.zeta[i]
-            A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * z * w]]
-            B[2 * i + 1, mf.input_index[i]] = w
-            C[:, 2 * i] = mf.gain[i]
-        mech = ct.ss(A, B, C, mf.D)
-        # Sensors: v = delay(S(m)).
-        sens = []
-        for a in range(2):
-            Sa = ct.ss(*mf.sensor_ss[a])
-            if pade_order > 0 and mf.delay_s[a] > 0:
-                Sa = ct.series(Sa, pade_ss(mf.delay_s[a], pade_order))
-            sens.append(Sa)
-        sen = ct.append(*sens)
-        mech = ct.series(amp, mech)                                  # u -> m
+        mech, sen = _linear_blocks(self.modal(), pade_order)         # u -> m, m -> v
         names = ["v_x", "v_y"]
         if with_motion:                                              # [m; v] = [I; S] m
             sen = ct.ss(sen.A, sen.B, np.vstack([np.zeros((2, sen.nstates)), sen.C]),
@@ -435,8 +501,6 @@ class Stage:
         # Diagonal similarity balancing (LAPACK gebal): the sensor filters and Pade blocks put
         # entries of 1e4..1e14 side by side; balancing brings A's rows and columns to like norms
         # so that frequency responses and Riccati solves on this model stay accurate.
-        from scipy.linalg import matrix_balance
-
         A, (sc, _) = matrix_balance(sys.A, permute=False, separate=True)
         B = sys.B / sc[:, None]
         C = sys.C * sc[None, :]

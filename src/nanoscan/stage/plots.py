@@ -6,16 +6,32 @@ import numpy as np
 from nanoscan.formats.files import save_figure
 
 
-def plot_stage_frf(stage, path, *, fmin=10.0, fmax=10e3, points=1500, measured=None) -> None:
+def plot_stage_frf(stage, path, *, fmin_hz=10.0, fmax_hz=10e3, points=1500, measured=None, fmin=None, fmax=None):
     """Write the 2x2 magnitude/phase plot of the stage's exact FRF (paper Fig. 6) to ``path``.
 
-    ``measured`` is an optional ``FRF`` drawn over it (dots).
+    Parameters
+    ----------
+    stage : Stage
+        The stage.
+    path : str or os.PathLike
+        Output image (written atomically; format from the suffix).
+    fmin_hz, fmax_hz : float, optional
+        Frequency span [Hz] (default 10 Hz - 10 kHz); ``fmin`` / ``fmax`` are the older names.
+    points : int, optional
+        Log-spaced frequencies.
+    measured : FRF, optional
+        A measured response drawn over the model (dots).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
     """
-    import matplotlib
+    import matplotlib  # lazily: only where figures are drawn
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    f = np.geomspace(fmin, fmax, points)
+    f = np.geomspace(fmin if fmin is not None else fmin_hz, fmax if fmax is not None else fmax_hz, points)
     G = stage.frf(f)
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
     names = {(0, 0): "G_xx = v_x/u_x", (0, 1): "G_xy = v_x/u_y", (1, 0): "G_yx = v_y/u_x", (1, 1): "G_yy = v_y/u_y"}
@@ -37,4 +53,4 @@ def plot_stage_frf(stage, path, *, fmin=10.0, fmax=10e3, points=1500, measured=N
         ax_m.legend(fontsize=7)
     fig.suptitle(f"Stage {stage.name}: open-loop frequency responses")
     fig.tight_layout()
-    save_figure(fig, path)
+    return save_figure(fig, path)
