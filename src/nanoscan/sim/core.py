@@ -245,7 +245,11 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     buf = _buffers(n)
     if ctrl:
-        r_v, uff = np.divide(ref, sg, out=buf[0]), ff
+        with np.errstate(over="ignore"):
+            r_v, uff = np.divide(ref, sg, out=buf[0]), ff
+        if not np.all(np.isfinite(r_v)):
+            raise ConfigError(f"reference / sensor gain must be finite in volts; got |reference| up to "
+                              f"{np.max(np.abs(ref)):g} m")
     else:
         r_v, uff = None, _open_loop_drive(stage, ref, sg, buf[0])
         if ff is not None:
