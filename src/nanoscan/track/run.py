@@ -195,7 +195,7 @@ def _stop(rep: float, prev: float | None, best: float, j: int, iterations: int, 
     if rep <= tol_nm:
         return f"converged at iteration {j}: repeatable in-band error {rep:.2f} nm <= {tol_nm:g} nm"
     if prev is not None and rep > STALL * prev:
-        return (f"converged at iteration {j}: the last update removed less than {1 - STALL:.0%} "
+        return (f"settled at iteration {j}: the last update removed less than {1 - STALL:.0%} "
                 f"({prev:.2f} -> {rep:.2f} nm; the rest is noise or outside the band)")
     if j >= iterations:
         return f"stopped at the iteration cap {iterations}: repeatable error {rep:.2f} nm"
