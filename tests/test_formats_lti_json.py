@@ -101,3 +101,13 @@ def test_old_import_paths_are_the_same_objects():
     from nanoscan.stage.summary import stage_summary as lib_summary
     import nanoscan.formats as fm
     assert model.AXES is fm.AXES and stage_summary is lib_summary
+
+
+@pytest.mark.parametrize("reader,doc", [(lti_json.from_dict, _model), (controller_json.from_dict, _ctrl_doc)])
+def test_a_key_with_a_newline_stays_one_line(reader, doc):
+    """Found by tests/test_readers_property.py (ci profile): an unknown key '\\n' split the message."""
+    d = doc()
+    d["\n"] = None
+    with pytest.raises(FormatError, match=r"\.'\\n': unknown key") as e:
+        reader(d)
+    assert "\n" not in str(e.value)

@@ -14,7 +14,7 @@ import numpy as np
 
 from nanoscan.errors import FormatError
 from nanoscan.formats import lti_json
-from nanoscan.formats.files import read_json, write_json_atomic
+from nanoscan.formats.files import display, read_json, write_json_atomic
 from nanoscan.formats.lti_json import _finite_number
 
 FORMAT = "nanoscan.controller/1"
@@ -120,7 +120,7 @@ def from_dict(doc: dict, *, where: str = "controller") -> Controller:
         raise FormatError(f"{where}.format: must be {FORMAT!r}; got {doc.get('format')!r}"[:300])
     for key in doc:
         if key not in _ALLOWED:
-            raise FormatError(f"{where}.{key}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
+            raise FormatError(f"{where}.{display(key)}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
     fs = doc.get("fs_hz")
     if not _finite_number(fs) or fs <= 0:
         raise FormatError(f"{where}.fs_hz: must be a number > 0; got {fs!r}"[:300])
@@ -145,7 +145,7 @@ def load(path) -> Controller:
         The file cannot be read, is not JSON, or is not a valid controller.
     """
     doc = read_json(path, "controller file")
-    return from_dict(doc, where=str(path))
+    return from_dict(doc, where=display(path))
 
 
 def save(ctrl: Controller, path) -> None:

@@ -46,6 +46,16 @@ RUN_MANIFEST = ".nanoscan-run.json"
 RUN_FORMAT = "nanoscan.run/1"
 
 
+def display(text) -> str:
+    """Return ``text`` (a path or key) as it should appear in a one-line message.
+
+    Printable text is returned as it is; anything with a newline, tab or other control
+    character is shown as its Python ``repr`` (escaped), so that no message spans two lines.
+    """
+    s = str(text)
+    return s if s.isprintable() else repr(s)
+
+
 # -- output checks ---------------------------------------------------------------------------
 
 def _kind(st_mode: int) -> str:
@@ -447,20 +457,21 @@ def read_text(path, what: str = "file") -> str:
         (the message gives the byte offset).
     """
     path = Path(path)
+    shown = display(path)
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise FileNotFoundError(f"{what} not found: {path}") from None
+        raise FileNotFoundError(f"{what} not found: {shown}") from None
     except IsADirectoryError:
-        raise FormatError(f"{what} {path}: is a directory, not a file") from None
+        raise FormatError(f"{what} {shown}: is a directory, not a file") from None
     except PermissionError:
-        raise FormatError(f"{what} {path}: permission denied (cannot read it)") from None
+        raise FormatError(f"{what} {shown}: permission denied (cannot read it)") from None
     except OSError as exc:
-        raise FormatError(f"{what} {path}: cannot be read ({exc.strerror or exc})") from None
+        raise FormatError(f"{what} {shown}: cannot be read ({exc.strerror or exc})") from None
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise FormatError(f"{what} {path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
+        raise FormatError(f"{what} {shown}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
                           f"save it as UTF-8") from None
 
 
@@ -499,8 +510,8 @@ def read_json(path, what: str = "file"):
     FormatError
         ``path`` cannot be read or decoded, or is not JSON (one line naming the file).
     """
-    return parse_json(read_text(path, what), str(path))
+    return parse_json(read_text(path, what), display(path))
 
 
-__all__ = ["RUN_MANIFEST", "atomic_path", "check_outputs", "parse_json", "read_json", "read_text", "run_set",
+__all__ = ["RUN_MANIFEST", "atomic_path", "check_outputs", "display", "parse_json", "read_json", "read_text", "run_set",
            "save_figure", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]

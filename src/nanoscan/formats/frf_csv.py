@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from nanoscan.errors import FormatError
-from nanoscan.formats.files import atomic_path, read_text
+from nanoscan.formats.files import atomic_path, display, read_text
 
 #: Channel names in matrix order: G[:, a, b] = v_a / u_b.
 CHANNELS = ("xx", "xy", "yx", "yy")
@@ -178,9 +178,9 @@ def _parse_row(path, lineno: int, cells: list[str], header: list[str]) -> list[f
         try:
             v = float(c)
         except ValueError:
-            raise FormatError(f"{path}:{lineno}: not a number: {c!r} (column {name})") from None
+            raise FormatError(f"{path}:{lineno}: not a number: {c!r} (column {display(name)})") from None
         if not math.isfinite(v):
-            raise FormatError(f"{path}:{lineno}: NaN or inf is not allowed (column {name}: {c!r})")
+            raise FormatError(f"{path}:{lineno}: NaN or inf is not allowed (column {display(name)}: {c!r})")
         vals.append(v)
     return vals
 
@@ -188,6 +188,7 @@ def _parse_row(path, lineno: int, cells: list[str], header: list[str]) -> list[f
 def _read_table(path: Path):
     """Return (header, header_line, rows, line numbers, comments) of the CSV text at ``path``."""
     text = read_text(path, "FRF file")
+    path = display(path)
     if "\x00" in text:
         raise FormatError(f"{path}: contains NUL bytes; not a text CSV file")
     header, header_line, rows, linenos, comments = None, 0, [], [], []
@@ -280,8 +281,9 @@ def read_frf_csv(path) -> FRF:
     >>> frf.G.shape
     (2000, 2, 2)
     """
-    path = Path(path)
-    header, header_line, arr, lineno, comments = _read_table(path)
+    source = Path(path)
+    header, header_line, arr, lineno, comments = _read_table(source)
+    path = display(source)
     col = _check_header(path, header, header_line)
     f = arr[:, 0]
     d = np.diff(f)
@@ -307,7 +309,7 @@ def read_frf_csv(path) -> FRF:
             coh[(slice(None),) + INDEX[ab]] = c
     if len(arr) < 2:
         raise FormatError(f"{path}:{lineno[0]}: an FRF needs at least 2 frequency points; got 1 data row")
-    return FRF(freq_hz=f, G=G, coherence=coh, meta={"source": str(path), "comments": comments})
+    return FRF(freq_hz=f, G=G, coherence=coh, meta={"source": str(source), "comments": comments})
 
 
 __all__ = ["CHANNELS", "FRF", "INDEX", "read_frf_csv", "write_frf_csv"]

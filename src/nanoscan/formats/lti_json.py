@@ -17,7 +17,7 @@ import numbers
 import numpy as np
 
 from nanoscan.errors import FormatError
-from nanoscan.formats.files import read_json, write_json_atomic
+from nanoscan.formats.files import display, read_json, write_json_atomic
 
 FORMAT = "nanoscan.lti/1"
 _ALLOWED = frozenset({"format", "dt", "A", "B", "C", "D", "inputs", "outputs", "meta"})
@@ -77,7 +77,7 @@ def _check_header(doc, where: str) -> None:
         raise FormatError(f"{where}.format: must be {FORMAT!r}; got {doc.get('format')!r}"[:300])
     for key in doc:
         if key not in _ALLOWED:
-            raise FormatError(f"{where}.{key}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
+            raise FormatError(f"{where}.{display(key)}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
     dt = doc.get("dt", None)
     if dt is not None and (not _finite_number(dt) or dt <= 0):
         raise FormatError(f"{where}.dt: must be null (continuous) or a sample period > 0 s; got {dt!r}"[:300])
@@ -188,7 +188,7 @@ def load(path):
         The file cannot be read, is not JSON, or is not a valid model (see :func:`from_dict`).
     """
     doc = read_json(path, "model file")
-    return from_dict(doc, where=str(path))
+    return from_dict(doc, where=display(path))
 
 
 def save(sys, path, *, meta: dict | None = None) -> None:

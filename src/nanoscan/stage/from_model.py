@@ -41,7 +41,7 @@ import numpy as np
 
 from nanoscan.errors import ConfigError
 from nanoscan.formats import AXES, lti_json
-from nanoscan.formats.files import read_text
+from nanoscan.formats.files import display, read_text
 from nanoscan.stage.loader import FORMAT, SCHEMA, _check_number, parse_stage
 from nanoscan.stage.model import butterworth_frf
 
@@ -116,14 +116,14 @@ def _read_settings(settings) -> tuple[dict, str]:
     if not isinstance(settings, (str, os.PathLike)):
         raise ConfigError(f"settings: must be None, a dict or the path of a TOML file; got {type(settings).__name__}")
     if not os.path.exists(settings):
-        raise FileNotFoundError(f"settings file not found: {settings}")
+        raise FileNotFoundError(f"settings file not found: {display(settings)}")
     text = read_text(settings, "settings file")
     try:
-        return tomllib.loads(text.removeprefix("\ufeff")), str(settings)
+        return tomllib.loads(text.removeprefix("\ufeff")), display(settings)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{settings}: not valid TOML: {exc}") from None
+        raise ConfigError(f"{display(settings)}: not valid TOML: {display(exc)}") from None
     except RecursionError:
-        raise ConfigError(f"{settings}: not valid TOML here: nested too deeply") from None
+        raise ConfigError(f"{display(settings)}: not valid TOML here: nested too deeply") from None
 
 
 def _partial(table, schema: dict, prefix: str) -> dict:
@@ -136,7 +136,7 @@ def _partial(table, schema: dict, prefix: str) -> dict:
     out = {}
     for key, val in table.items():
         if key not in schema:
-            raise ConfigError(f"{prefix}{key}: unknown key; allowed keys: {', '.join(schema)}"[:300])
+            raise ConfigError(f"{prefix}{display(key)}: unknown key; allowed keys: {', '.join(schema)}"[:300])
         spec = schema[key]
         if spec[0] in ("number", "integer"):
             out[key] = _check_number(f"{prefix}{key}", val, spec)
@@ -160,7 +160,7 @@ def _check_settings(doc: dict, where: str) -> dict:
     top = {"name", "description", "converters", "axes", *axis_keys}
     for key in doc:
         if key not in top:
-            raise ConfigError(f"{where}: {key}: unknown key; allowed: {', '.join(sorted(top))}"[:300])
+            raise ConfigError(f"{where}: {display(key)}: unknown key; allowed: {', '.join(sorted(top))}"[:300])
     out = {"converters": _partial(doc.get("converters", {}), SCHEMA["converters"], f"{where}: converters.")}
     for key in ("name", "description"):
         if key in doc and (not isinstance(doc[key], str) or (key == "name" and not doc[key])):
@@ -173,14 +173,14 @@ def _check_settings(doc: dict, where: str) -> dict:
         raise ConfigError(f"{where}: axes: must be a table with keys x and/or y; got {axes!r}"[:200])
     for ax in axes:
         if ax not in AXES:
-            raise ConfigError(f"{where}: axes.{ax}: unknown axis; allowed: x, y")
+            raise ConfigError(f"{where}: axes.{display(ax)}: unknown axis; allowed: x, y")
     for ax in AXES:
         t = axes.get(ax, {})
         if not isinstance(t, dict):
             raise ConfigError(f"{where}: axes.{ax}: must be a table; got {t!r}"[:200])
         for k in t:
             if k not in axis_keys:
-                raise ConfigError(f"{where}: axes.{ax}.{k}: unknown key; allowed: {', '.join(axis_keys)}")
+                raise ConfigError(f"{where}: axes.{ax}.{display(k)}: unknown key; allowed: {', '.join(axis_keys)}")
         out[ax] = _axis_part(t, f"{where}: axes.{ax}.")
     return out
 
@@ -224,7 +224,7 @@ def _read_model(model):
     import control as ct  # lazily: python-control takes about a second to import
 
     if isinstance(model, (str, os.PathLike)):
-        sys, name = lti_json.load(model), str(model)
+        sys, name = lti_json.load(model), display(model)
     elif isinstance(model, dict):
         sys, name = lti_json.from_dict(model), "model"
     elif isinstance(model, ct.StateSpace):

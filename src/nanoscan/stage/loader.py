@@ -13,7 +13,7 @@ from pathlib import Path
 
 from nanoscan.errors import ConfigError
 from nanoscan.formats import AXES
-from nanoscan.formats.files import read_text, write_text_atomic
+from nanoscan.formats.files import display, read_text, write_text_atomic
 from nanoscan.stage.model import Amplifier, Axis, Converters, Creep, Drift, Hysteresis, Mode, Sensor, Stage
 
 FORMAT = "nanoscan.stage/1"
@@ -292,9 +292,9 @@ def loads(text: str, *, source: str = "<string>") -> Stage:
     try:
         doc = tomllib.loads(text.removeprefix("\ufeff"))
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+        raise ConfigError(f"{display(source)}: not valid TOML: {display(exc)}") from None
     except RecursionError:
-        raise ConfigError(f"{source}: not valid TOML here: nested too deeply") from None
+        raise ConfigError(f"{display(source)}: not valid TOML here: nested too deeply") from None
     return parse_stage(doc, source=source)
 
 
@@ -333,7 +333,7 @@ def load(name_or_path) -> Stage:
         return loads(text, source=f"preset:{s}")
     path = Path(s)
     if not path.exists():
-        raise FileNotFoundError(f"stage {s!r}: neither a built-in preset ({', '.join(presets())}) nor an existing file")
+        raise FileNotFoundError(f"stage {_short(s)}: neither a built-in preset ({', '.join(presets())}) nor an existing file")
     return loads(read_text(path, "stage file"), source=str(path))
 
 
