@@ -130,7 +130,13 @@ def plot_error_vs_frame_rate(table: list, path, *, key: str = "rms_height_error_
     for kind in dict.fromkeys(r["scan"] for r in table):
         rows = sorted((r for r in table if r["scan"] == kind), key=lambda r: r["frame_rate_hz"])
         ax.plot([r["frame_rate_hz"] for r in rows], [r[key] for r in rows], "o-", label=kind)
+    from matplotlib.ticker import NullFormatter
+
+    rates = sorted({r["frame_rate_hz"] for r in table})
     ax.set_xscale("log")
+    ax.set_xticks(rates)
+    ax.set_xticklabels([f"{v:.3g}" for v in rates])
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("frame rate [frames/s]")
     ax.set_ylabel(key.replace("_nm", " [nm]").replace("_", " "))
     ax.grid(True, which="both", alpha=0.3)
