@@ -202,38 +202,13 @@ def scan_reference(r: Raster, lead_in_s: float = 0.05) -> tuple[np.ndarray, int]
 
 
 def _simulate(stage, reference, controller, *, seed, effects, u_ff=None):
-    """Run ``nanoscan.sim.simulate``, with a plant-input feedforward ``u_ff`` (V) when given.
-
-    Until ``simulate`` takes ``u_ff`` itself, the closed-loop case with ``u_ff`` runs the C core
-    the way ``simulate`` does (c[k] = u_ff[k] + K e[k], ns_sim.h) through the simulator's helpers.
-    """
-    import inspect
-
-    from nanoscan import sim
+    """Run ``nanoscan.sim.simulate`` (with the plant-input feedforward ``u_ff`` [V] when given)."""
+    # imported here: nanoscan.scan works without the simulator until a scan runs (scan/__init__.py)
+    from nanoscan.sim import simulate
 
     if u_ff is None:
-        return sim.simulate(stage, reference, controller, seed=seed, effects=effects)
-    if "u_ff" in inspect.signature(sim.simulate).parameters:
-        return sim.simulate(stage, reference, controller, seed=seed, effects=effects, u_ff=u_ff)
-    from nanoscan.sim import core
-
-    if controller is None:
-        raise ValueError("u_ff needs a controller (closed loop); open loop drives u directly (simulate_drive)")
-    eff, seed = core._effects(effects), core._seed(seed)
-    ref = core._array_n2(reference, "reference", "positions in metres")
-    uff = core._array_n2(u_ff, "u_ff", "volts")
-    if uff.shape != ref.shape:
-        raise ValueError(f"u_ff must have the reference's shape {ref.shape}; got {uff.shape}")
-    ctrl = core._controller(controller, stage.dt)
-    n = ref.shape[0]
-    sg = np.array([stage.sensor_gain(a) for a in AXES])
-    buf = core._buffers(n)
-    np.divide(ref, sg, out=buf[0])
-    co, pos, meas, udac, sat, adc = core._run(stage, buf[0], uff, ctrl, seed, eff, None, n, buf)
-    measured = np.multiply(meas, sg, out=buf[4])
-    return core.SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=measured, measured_v=meas,
-                          control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff, seed=seed,
-                          oversample=co.oversample, closed_loop=True)
+        return simulate(stage, reference, controller, seed=seed, effects=effects)
+    return simulate(stage, reference, controller, seed=seed, effects=effects, u_ff=u_ff)
 
 
 def simulate_raster(stage, controller, r: Raster, *, seed: int = 0, effects=None, lead_in_s: float = 0.05,
