@@ -29,7 +29,9 @@ def test_rounded_keeps_the_span_and_stays_in_its_band(rate, band):
     x = r.reference[:, 0]
     assert np.max(x) == pytest.approx(5e-6, rel=1e-3) and np.min(x) == pytest.approx(-5e-6, rel=1e-3)
     v = np.diff(x) * fs
-    assert np.max(np.abs(np.diff(v))) < 0.02 * np.max(np.abs(v))          # no velocity jump
+    tw = rounded_half_width(rate, band)
+    # the velocity turns along v sin(pi tau / (2 tw)): its largest step per sample is v pi / (2 tw fs / rate)
+    assert np.max(np.abs(np.diff(v))) <= 1.01 * np.max(np.abs(v)) * np.pi / (2 * tw * fs / rate)
     # spectrum over whole periods (numpy FFT): the energy above 2 x band is < 1e-6 of the total
     n = int(round(lines * fs / rate))
     X = np.abs(np.fft.rfft(x[:n])) ** 2
