@@ -29,7 +29,7 @@ def plot_stage_frf(stage, path, *, fmin_hz=10.0, fmax_hz=10e3, points=1500, meas
     """
     import matplotlib  # lazily: only where figures are drawn
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazily, as matplotlib
 
     f = np.geomspace(fmin if fmin is not None else fmin_hz, fmax if fmax is not None else fmax_hz, points)
     G = stage.frf(f)
