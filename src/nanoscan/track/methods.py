@@ -248,5 +248,5 @@ def perturbed_stage(stage, *, freq_scale: float = 1.0, gain_scale: float = 1.0, 
             mode[key] = mode[key] * gain_scale
     for key in doc.get("feedthrough", {}):
         doc["feedthrough"][key] = doc["feedthrough"][key] * gain_scale
-    doc["name"] = name or f"{stage.name}_f{freq_scale:g}_g{gain_scale:g}"
+    doc["name"] = name or f"{stage.name}_f{round(freq_scale * 100)}_g{round(gain_scale * 100)}"
     return parse_stage(doc, source=f"{stage.name} with first resonances x {freq_scale:g}, gains x {gain_scale:g}")
