@@ -244,7 +244,7 @@ def _read_model(model):
     return sys, name, poles
 
 
-def _modes_of(poles: np.ndarray, band_hz: tuple, fs_hz: float, name: str) -> list[tuple[float, float]]:
+def _modes_of(poles: np.ndarray, band_hz: tuple, name: str) -> list[tuple[float, float]]:
     """Return [(freq_hz, damping)] of the model's lightly damped pairs, merged and sorted."""
     pairs = poles[poles.imag > 0]
     wn = np.abs(pairs)
@@ -436,7 +436,7 @@ def stage_from_model(model, settings=None):
     meta = getattr(sys, "nanoscan_meta", {}) or {}
     band = (float(meta.get("fmin_hz") or 10.0), float(meta.get("fmax_hz") or 10e3))
     fs_hz = float(doc["converters"]["sample_rate_hz"])
-    modes = _modes_of(poles, band, fs_hz, name)
+    modes = _modes_of(poles, band, name)
     f = _grid(band, modes)
     G = _model_frf(sys, f)
     gains, D, found = _fit(G, f, modes, fs_hz, band, _lag_settings(doc, where))

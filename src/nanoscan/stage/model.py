@@ -32,7 +32,13 @@ class Amplifier:
     lowpass_hz: float     # first-order small-signal bandwidth [Hz]
 
     def u_limits(self) -> tuple[float, float]:
-        """Return (u_lo, u_hi): the amplifier-input range [V] that keeps the actuator in limits."""
+        """Return the amplifier-input range that keeps the actuator within its voltage limits.
+
+        Returns
+        -------
+        tuple of float
+            (u_lo, u_hi) [V]: ``bias_v + gain * u`` lies in [v_min, v_max] exactly for u in it.
+        """
         a = (self.v_min - self.bias_v) / self.gain
         b = (self.v_max - self.bias_v) / self.gain
         return (min(a, b), max(a, b))
