@@ -112,3 +112,12 @@ def test_learning_rejects_bad_iteration_counts(setup_540):
         trun.learn(setup_540, iterations=-1)
     with pytest.raises(ConfigError, match=r"start correction must have shape"):
         trun.learn(setup_540, iterations=1, start=np.zeros((99, 2)))
+
+
+def test_reference_injection_learns_as_well(yong2009, paper_design):
+    """Injected at the loop reference (L = T^-1) the learner converges too; its convergence check holds."""
+    s = trun.prepare(yong2009, paper_design.controller, yong2009.linear(pade_order=6), rate_hz=540.0, lines=48,
+                     shape="rounded", injection="reference")
+    res = trun.learn(s, iterations=6)
+    rep = [h["x_repeatable"] for h in res.history]
+    assert rep[-1] < 0.25 * rep[0] and res.convergence.monotone
