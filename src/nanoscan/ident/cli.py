@@ -1,17 +1,29 @@
-"""``nanoscan measure-frf``, ``nanoscan frf-from-logs`` and ``nanoscan identify`` (docs/identification.md)."""
+"""``nanoscan measure-frf``, ``nanoscan frf-from-logs`` and ``nanoscan identify`` (docs/identification.md).
+
+The commands only parse, check their outputs before the work, call the library and print.
+"""
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from nanoscan.errors import FormatError
-
-LOG_COLUMNS = ("t", "u_x", "u_y", "v_x", "v_y")
+from nanoscan.errors import ConfigError
+from nanoscan.formats import FRF, check_outputs, write_frf_csv
+from nanoscan.formats.lti_json import save as save_model
+from nanoscan.ident.estimate import estimate_frf
+from nanoscan.ident.experiment import EXCITE, SIGNALS, frf_experiment, zoh_response
+from nanoscan.ident.identify import identify, reduce_to_design
+from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
+from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES
+from nanoscan.ident.meta import result_meta  # noqa: F401  (old import path: nanoscan.ident.cli.result_meta)
+from nanoscan.ident.plots import plot_frf_fit, plot_singular_values
+from nanoscan.ident.readers import read_frf, read_log
+from nanoscan.sim import EFFECTS
+from nanoscan.stage import load as load_stage
 
 
 def _pos_float(name):
@@ -39,9 +51,13 @@ def _order(text):
 
 
 def register(sub) -> None:
-    """Add the identification subcommands to the CLI."""
-    from nanoscan.ident.experiment import EXCITE, SIGNALS
+    """Add the identification subcommands (measure-frf, frf-from-logs, identify) to the CLI."""
+    _register_measure(sub)
+    _register_logs(sub)
+    _register_identify(sub)
 
+
+def _register_measure(sub) -> None:
     m = sub.add_parser("measure-frf", help="run the paper's FRF experiment on a simulated stage",
                        description="Band-limited random noise (or a multisine) into the amplifier inputs of a "
                                    "simulated stage, sensor noise and converters on; H1 estimate of the 2x2 FRF "
@@ -63,11 +79,14 @@ def register(sub) -> None:
     m.add_argument("--form", choices=("reim", "dbdeg"), default="reim")
     m.set_defaults(func=_measure)
 
+
+def _register_logs(sub) -> None:
     lg = sub.add_parser("frf-from-logs", help="H1 FRF estimate from a time-domain log (t,u_x,u_y,v_x,v_y)",
                         description="Estimate the 2x2 FRF from a CSV log with columns t,u_x,u_y,v_x,v_y "
-                                    "(seconds, volts). One-at-a-time or simultaneous excitation is detected "
-                                    "per segment (--mode auto).")
-    lg.add_argument("log", metavar="LOG.csv")
+                                    "(seconds, volts), or a MATLAB .mat file (variables named by --mat-t, "
+                                    "--mat-u, --mat-v; docs/frf-format.md). One-at-a-time or simultaneous "
+                                    "excitation is detected per segment (--mode auto).")
+    lg.add_argument("log", metavar="LOG.csv|LOG.mat")
     lg.add_argument("--out", required=True, help="output FRF CSV")
     lg.add_argument("--nperseg", type=int, default=None, help="segment length [samples] (default: power of 2 <= N/32)")
     lg.add_argument("--mode", choices=("auto", "siso", "mimo"), default="auto")
@@ -76,13 +95,21 @@ def register(sub) -> None:
     lg.add_argument("--zoh", choices=("compensate", "keep"), default="keep",
                     help="divide out a zero-order hold at the log's sample rate (default keep)")
     lg.add_argument("--form", choices=("reim", "dbdeg"), default="reim")
+    lg.add_argument("--mat-t", default=LOG_MAT_NAMES["t"], metavar="NAME",
+                    help=f".mat log: variable of the sample times [s] (default {LOG_MAT_NAMES['t']})")
+    lg.add_argument("--mat-u", default=LOG_MAT_NAMES["u"], metavar="NAME",
+                    help=f".mat log: variable of the inputs u_x, u_y [V], N x 2 (default {LOG_MAT_NAMES['u']})")
+    lg.add_argument("--mat-v", default=LOG_MAT_NAMES["v"], metavar="NAME",
+                    help=f".mat log: variable of the outputs v_x, v_y [V], N x 2 (default {LOG_MAT_NAMES['v']})")
     lg.set_defaults(func=_from_logs)
 
+
+def _register_identify(sub) -> None:
     i = sub.add_parser("identify", help="subspace fit + LM refinement of a 2x2 FRF; 2nd-order design models",
                        description="Frequency-domain subspace identification (McKelvey, Akcay & Ljung 1996) of "
                                    "an FRF CSV, refined by weighted Levenberg-Marquardt in modal form; writes "
                                    "nanoscan.lti/1 JSON with meta.design_models (docs/identification.md).")
-    i.add_argument("frf", metavar="FRF.csv")
+    i.add_argument("frf", metavar="FRF.csv|FRF.mat")
     i.add_argument("--order", type=_order, default="auto", help="number of states, or auto (default)")
     i.add_argument("--out", required=True, help="output model JSON (figures are written next to it)")
     i.add_argument("--fmin", type=float, default=None, help="fit band low edge [Hz]")
@@ -96,21 +123,28 @@ def register(sub) -> None:
     i.add_argument("--no-refine", action="store_true", help="subspace fit only")
     i.add_argument("--no-plots", action="store_true", help="do not write the figures")
     i.add_argument("--json", action="store_true", help="print the summary as JSON")
+    i.add_argument("--fs-hz", type=_pos_float("--fs-hz"), default=None,
+                   help="sample rate [Hz] of the loop; the first resonance must be <= fs/4 "
+                        "(default: the FRF's own, from its fs_hz comment, if any)")
+    i.add_argument("--mat-freq", default=FRF_MAT_NAMES["freq"], metavar="NAME",
+                   help=f".mat FRF: variable of the frequencies [Hz] (default {FRF_MAT_NAMES['freq']})")
+    i.add_argument("--mat-frf", default=FRF_MAT_NAMES["frf"], metavar="NAME",
+                   help=f".mat FRF: variable of the complex K x 2 x 2 (or 2 x 2 x K) response (default "
+                        f"{FRF_MAT_NAMES['frf']})")
+    i.add_argument("--mat-coherence", default=None, metavar="NAME",
+                   help=f".mat FRF: variable of the coherence (default {FRF_MAT_NAMES['coherence']}, "
+                        "used if present; a name given here must exist)")
     i.set_defaults(func=_identify)
 
 
 def _measure(args) -> int:
-    from nanoscan.ident.experiment import frf_experiment
-    from nanoscan.ident.frf_io import write_frf_csv
-    from nanoscan.sim import EFFECTS
-    from nanoscan.stage import load
-
+    check_outputs({"--out": args.out}, inputs=[args.stage])
     bad = [e for e in args.without if e not in EFFECTS or e == "delay"]
     if bad:
         raise ValueError(f"--without: unknown effect {bad[0]!r}; allowed: "
                          f"{', '.join(e for e in EFFECTS if e != 'delay')}")
     effects = {e: False for e in args.without} or None
-    stage = load(args.stage)
+    stage = load_stage(args.stage)
     frf = frf_experiment(stage, seconds=args.seconds, amplitude=args.amplitude, band=tuple(args.band),
                          excite=args.excite, signal=args.signal, seed=args.seed, nperseg=args.nperseg,
                          effects=effects, zoh=args.zoh)
@@ -130,56 +164,18 @@ def _print_frf_summary(frf, out):
                                                zip(("xx", "xy", "yx", "yy"), ((0, 0), (0, 1), (1, 0), (1, 1)))))
 
 
-def read_log_csv(path):
-    """Return (t, u, v) from a log CSV with columns t,u_x,u_y,v_x,v_y (any order, '#' comments)."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"log file not found: {path}")
-    header, rows, lines = None, [], []
-    with path.open(encoding="utf-8") as fh:
-        for lineno, raw in enumerate(fh, start=1):
-            line = raw.strip()
-            if not line or line.startswith("#"):
-                continue
-            cells = [c.strip() for c in next(csv.reader([line]))]
-            if header is None:
-                header = cells
-                missing = [c for c in LOG_COLUMNS if c not in header]
-                if missing:
-                    raise FormatError(f"{path}:{lineno}: missing column {missing[0]!r}; need {','.join(LOG_COLUMNS)}")
-                idx = [header.index(c) for c in LOG_COLUMNS]
-                continue
-            if len(cells) != len(header):
-                raise FormatError(f"{path}:{lineno}: expected {len(header)} values, got {len(cells)}")
-            try:
-                vals = [float(cells[k]) for k in idx]
-            except ValueError:
-                raise FormatError(f"{path}:{lineno}: not a number in columns {','.join(LOG_COLUMNS)}") from None
-            if not all(math.isfinite(v) for v in vals):
-                raise FormatError(f"{path}:{lineno}: NaN or inf is not allowed")
-            rows.append(vals)
-            lines.append(lineno)
-    if header is None or not rows:
-        raise FormatError(f"{path}: no data rows (need a header {','.join(LOG_COLUMNS)} and samples)")
-    arr = np.array(rows)
-    return arr[:, 0], arr[:, 1:3], arr[:, 3:5]
-
-
 def _from_logs(args) -> int:
-    from nanoscan.ident.estimate import estimate_frf
-    from nanoscan.ident.experiment import zoh_response
-    from nanoscan.ident.frf_io import FRF, write_frf_csv
-
-    t, u, v = read_log_csv(args.log)
+    check_outputs({"--out": args.out}, inputs=[args.log])
+    if args.band is not None and args.band[1] <= args.band[0]:
+        raise ConfigError(f"--band must satisfy LOW < HIGH; got {args.band[0]:g} {args.band[1]:g}")
+    t, u, v = read_log(args.log, mat_names={"t": args.mat_t, "u": args.mat_u, "v": args.mat_v})
     frf = estimate_frf(t, u, v, nperseg=args.nperseg, mode=args.mode)
     f, G, coh = frf.freq_hz, frf.G, frf.coherence
     if args.band is not None:
         lo, hi = args.band
-        if hi <= lo:
-            raise ValueError(f"--band must satisfy LOW < HIGH; got {lo:g} {hi:g}")
         keep = (f >= lo) & (f <= hi)
         if not np.any(keep):
-            raise ValueError(f"--band {lo:g} {hi:g} Hz holds no frequency point (resolution {f[0]:.4g} Hz, "
+            raise ConfigError(f"--band {lo:g} {hi:g} Hz holds no frequency point (resolution {f[0]:.4g} Hz, "
                              f"up to {f[-1]:.6g} Hz)")
         f, G, coh = f[keep], G[keep], coh[keep]
     meta = dict(frf.meta, source=str(args.log), zoh=args.zoh)
@@ -191,62 +187,24 @@ def _from_logs(args) -> int:
     return 0
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    return x
-
-
-def result_meta(result, *, source=None, design_models=None) -> dict:
-    """Return the ``meta`` dict stored with an identified model (see docs/identification.md)."""
-    from nanoscan import lti
-
-    meta = {
-        "kind": "identified stage model",
-        "method": "frequency-domain subspace (McKelvey, Akcay & Ljung 1996), bilinear map"
-                  + (", weighted Levenberg-Marquardt refinement in modal form" if result.refined else ""),
-        "source": source, "order": result.order, "block_rows": result.block_rows,
-        "fmin_hz": result.fmin_hz, "fmax_hz": result.fmax_hz, "weight": result.weight, "refined": result.refined,
-        "poles_hz": result.poles_hz, "damping": result.damping,
-        "subspace_poles_hz": result.subspace_poles_hz, "subspace_damping": result.subspace_damping,
-        "fit_percent": result.fit_percent, "rel_error": result.rel_error,
-        "subspace_fit_percent": result.subspace_fit_percent, "subspace_rel_error": result.subspace_rel_error,
-        "singular_values": result.singular_values, "warnings": list(result.warnings),
-    }
-    if design_models is not None:
-        meta["design_models"] = {ax: lti.to_dict(sys, meta=getattr(sys, "nanoscan_meta", {}))
-                                 for ax, sys in design_models.items()}
-    return _jsonable(meta)
-
-
 def _identify(args) -> int:
-    from nanoscan import lti
-    from nanoscan.ident.frf_io import read_frf_csv
-    from nanoscan.ident.identify import identify, reduce_to_design
-
-    frf = read_frf_csv(args.frf)
+    out = Path(args.out)
+    stem = out.with_suffix("")
+    outputs = {"--out": out}
+    if not args.no_plots:
+        outputs |= {"--out (fit figure)": Path(f"{stem}_fit.png"), "--out (singular-value figure)": Path(f"{stem}_sv.png")}
+    check_outputs(outputs, inputs=[args.frf])
     if args.block_rows is not None and args.block_rows < 2:
-        raise ValueError(f"--block-rows must be an integer >= 2; got {args.block_rows}")
-    res = identify(frf, order=args.order, fmin=args.fmin, fmax=args.fmax, weight=args.weight,
-                   refine=not args.no_refine, block_rows=args.block_rows, max_order=args.max_order)
+        raise ConfigError(f"--block-rows must be an integer >= 2; got {args.block_rows}")
+    frf = read_frf(args.frf, mat_names={"freq": args.mat_freq, "frf": args.mat_frf, "coherence": args.mat_coherence})
+    res = identify(frf, order=args.order, fmin_hz=args.fmin, fmax_hz=args.fmax, weight=args.weight,
+                   refine=not args.no_refine, block_rows=args.block_rows, max_order=args.max_order,
+                   fs_hz=args.fs_hz)
     red = reduce_to_design(res) if args.reduce == 2 else None
     meta = result_meta(res, source=str(args.frf), design_models=red)
-    out = Path(args.out)
-    lti.save(res.model, out, meta=meta)
+    save_model(res.model, out, meta=meta)
     figs = []
     if not args.no_plots:
-        from nanoscan.ident.plots import plot_frf_fit, plot_singular_values
-
-        stem = out.with_suffix("")
         figs.append(plot_frf_fit(res, frf, f"{stem}_fit.png", design_models=red))
         figs.append(plot_singular_values(res, f"{stem}_sv.png"))
     if args.json:

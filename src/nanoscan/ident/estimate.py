@@ -18,41 +18,58 @@ segments of a log where the inputs were excited one after the other.
 from __future__ import annotations
 
 import numpy as np
+from scipy.signal import get_window
 
-from nanoscan.ident.frf_io import FRF
+from nanoscan.errors import ConfigError
+from nanoscan.formats import FRF
 
 #: An input counts as excited in a segment if its power is above this fraction of its
 #: largest segment power (-40 dB).
 ACTIVE_FRACTION = 1e-4
+#: Fewest samples of a record: two segments of the shortest default segment (32 samples, 16 lines).
+MIN_SAMPLES = 64
 
 
 def _fs_from(t_or_fs, n: int) -> float:
-    arr = np.asarray(t_or_fs, dtype=float)
+    """Return the sample rate [Hz] from a rate or from uniformly spaced sample times [s]."""
+    try:
+        arr = np.asarray(t_or_fs, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"fs_hz must be a number or t an array of times; got {type(t_or_fs).__name__}") from None
     if arr.ndim == 0:
         fs = float(arr)
         if not np.isfinite(fs) or fs <= 0:
-            raise ValueError(f"fs must be a finite sample rate > 0 Hz; got {t_or_fs!r}")
+            raise ConfigError(f"fs must be a finite sample rate > 0 Hz; got {t_or_fs!r}")
         return fs
     if arr.shape != (n,):
-        raise ValueError(f"t must have one time per sample, shape ({n},); got {arr.shape}")
+        raise ConfigError(f"t must have one time per sample, shape ({n},); got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError("t must be finite (no NaN or inf)")
+        raise ConfigError("t must be finite (no NaN or inf)")
     d = np.diff(arr)
     dt = float(np.median(d))
-    if dt <= 0:
-        raise ValueError(f"t must increase; median step is {dt}")
+    if not dt > 0:
+        raise ConfigError(f"t must increase; median step is {dt}")
     dev = float(np.max(np.abs(d - dt)))
     if dev > 1e-3 * dt:
         k = int(np.argmax(np.abs(d - dt)))
-        raise ValueError(f"t must be uniformly sampled (step {dt:g} s); step {k} is {d[k]:g} s")
-    return 1.0 / dt
+        raise ConfigError(f"t must be uniformly sampled (step {dt:g} s); step {k} is {d[k]:g} s")
+    fs = 1.0 / dt
+    if not np.isfinite(fs):
+        raise ConfigError(f"t must have a step that gives a finite sample rate; step {dt:g} s")
+    return fs
 
 
 def default_nperseg(n: int) -> int:
-    """Return the default segment length: the largest power of 2 <= n / 32, within [256, 65536]."""
-    if n < 64:
+    """Return the default segment length for a record of ``n`` samples.
+
+    The largest power of 2 <= n / 32, within [256, 65536], and at most the largest power of 2
+    <= n / 2 (so that short records still give three half-overlapping segments); 32 below
+    :data:`MIN_SAMPLES`.
+    """
+    if n < MIN_SAMPLES:
         return 32
-    return int(min(max(2 ** int(np.floor(np.log2(n / 32))), 256), 65536))
+    p = int(min(max(2 ** int(np.floor(np.log2(n / 32))), 256), 65536))
+    return min(p, 2 ** int(np.floor(np.log2(n / 2))))
 
 
 def _segments(x: np.ndarray, nperseg: int, step: int) -> np.ndarray:
@@ -61,14 +78,38 @@ def _segments(x: np.ndarray, nperseg: int, step: int) -> np.ndarray:
     return x[idx]  # (nseg, nperseg, 2)
 
 
-def segment_spectra(fs, u, v, *, nperseg, noverlap=None, window="hann"):
-    """Return (freq_hz, U, V): windowed segment DFTs, U, V of shape (nseg, F, 2), F bins > 0 Hz."""
-    from scipy.signal import get_window
+def segment_spectra(fs_hz, u, v, *, nperseg, noverlap=None, window="hann"):
+    """Return (freq_hz, U, V): windowed segment DFTs, U, V of shape (nseg, F, 2), F bins > 0 Hz.
 
+    Parameters
+    ----------
+    fs_hz : float
+        Sample rate [Hz].
+    u, v : ndarray, shape (N, 2)
+        Inputs and outputs [V].
+    nperseg : int
+        Segment length [samples].
+    noverlap : int, optional
+        Overlap [samples] (default nperseg // 2).
+    window : str
+        A ``scipy.signal.get_window`` name.
+
+    Returns
+    -------
+    freq_hz : ndarray, shape (F,)
+        Bin frequencies [Hz] above 0.
+    U, V : ndarray, shape (nseg, F, 2)
+        Segment DFTs of the mean-removed, windowed inputs and outputs [V].
+
+    Raises
+    ------
+    ConfigError
+        ``noverlap`` outside [0, nperseg - 1].
+    """
     if noverlap is None:
         noverlap = nperseg // 2
     if not 0 <= noverlap < nperseg:
-        raise ValueError(f"noverlap must be in [0, {nperseg - 1}]; got {noverlap}")
+        raise ConfigError(f"noverlap must be in [0, {nperseg - 1}]; got {noverlap}")
     step = nperseg - noverlap
     win = get_window(window, nperseg)[None, :, None]
     us = _segments(u, nperseg, step)
@@ -77,7 +118,7 @@ def segment_spectra(fs, u, v, *, nperseg, noverlap=None, window="hann"):
     vs = (vs - vs.mean(axis=1, keepdims=True)) * win
     U = np.fft.rfft(us, axis=1)[:, 1:, :]
     V = np.fft.rfft(vs, axis=1)[:, 1:, :]
-    f = np.fft.rfftfreq(nperseg, 1.0 / fs)[1:]
+    f = np.fft.rfftfreq(nperseg, 1.0 / fs_hz)[1:]
     return f, U, V
 
 
@@ -102,7 +143,7 @@ def h1_siso(U, V, code):
     for b in range(2):
         sel = code == b
         if sel.sum() < 1:
-            raise ValueError(f"no segment excites u_{'xy'[b]} alone; one-at-a-time estimation needs at least one "
+            raise ConfigError(f"no segment excites u_{'xy'[b]} alone; one-at-a-time estimation needs at least one "
                              "(use mode='mimo' for simultaneous excitation)")
         Ub = U[sel, :, b]
         Suu = np.mean(np.abs(Ub) ** 2, axis=0)
@@ -127,7 +168,7 @@ def h1_mimo(U, V):
     cond = np.linalg.cond(Suu)
     bad = ~(cond < 1e8)
     if np.any(bad):
-        raise ValueError(f"the inputs are not jointly excited: the input cross-spectral matrix is singular at "
+        raise ConfigError(f"the inputs are not jointly excited: the input cross-spectral matrix is singular at "
                          f"{int(bad.sum())} of {bad.size} frequencies (condition > 1e8); excite both inputs with "
                          "uncorrelated signals, or use mode='siso' for one input at a time")
     G = np.linalg.solve(np.transpose(Suu, (0, 2, 1)), np.transpose(Svu, (0, 2, 1)))
@@ -140,56 +181,88 @@ def h1_mimo(U, V):
     return G, coh, [nseg, nseg]
 
 
-def estimate_frf(t_or_fs, u, v, *, nperseg=None, mode="auto", noverlap=None, window="hann") -> FRF:
+def _check_records(u, v, mode):
+    """Return u, v as float arrays after the shape, finiteness and mode checks."""
+    u = np.asarray(u, dtype=float)
+    v = np.asarray(v, dtype=float)
+    if u.ndim != 2 or u.shape[1] != 2:
+        raise ConfigError(f"u must have shape (N, 2) (columns u_x, u_y); got {u.shape}")
+    if v.shape != u.shape:
+        raise ConfigError(f"v must have the shape of u {u.shape}; got {v.shape}")
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
+        raise ConfigError("u and v must be finite (no NaN or inf)")
+    if mode not in ("auto", "siso", "mimo"):
+        raise ConfigError(f"mode must be 'auto', 'siso' or 'mimo'; got {mode!r}")
+    if u.shape[0] < MIN_SAMPLES:
+        raise ConfigError(f"the record has {u.shape[0]} samples; the FRF estimate needs at least {MIN_SAMPLES} "
+                          "(two segments of 32 samples)")
+    return u, v
+
+
+def _check_outputs_move(v):
+    """Refuse an output that never moves: its FRF row would be zero (no response recorded)."""
+    for a, name in enumerate(("v_x", "v_y")):
+        col = v[:, a]
+        if not np.any(col != col[0]):
+            raise ConfigError(f"output {name} is constant ({col[0]:g} V) in all {col.size} samples: the record "
+                              "holds no response on it, and its FRF would be zero")
+
+
+def estimate_frf(t_or_fs=None, u=None, v=None, *, nperseg=None, mode="auto", noverlap=None, window="hann",
+                 fs_hz=None) -> FRF:
     """Return the H1 estimate of the 2x2 FRF (with coherence) from time records u, v.
 
     Parameters
     ----------
     t_or_fs : float or array (N,)
-        The sample rate [Hz], or the sample times [s] (uniform).
+        The sample rate [Hz], or the sample times [s] (uniform). Give this or ``fs_hz``.
     u, v : array (N, 2)
-        Inputs u_x, u_y [V] and outputs v_x, v_y [V].
+        Inputs u_x, u_y [V] and outputs v_x, v_y [V], N >= :data:`MIN_SAMPLES`.
     nperseg : int, optional
-        Segment length (default :func:`default_nperseg`: largest power of 2 <= N / 32).
+        Segment length [samples] (default :func:`default_nperseg`: largest power of 2 <= N / 32).
     mode : {"auto", "siso", "mimo"}
         "siso": inputs excited one at a time (segments where only input b is excited give
         column b); "mimo": both at once, matrix form; "auto": "siso" when each input has
         segments of its own and they outnumber the segments with both, else "mimo".
     noverlap : int, optional
-        Overlap in samples (default nperseg // 2).
+        Overlap [samples] (default nperseg // 2).
     window : str
         Any ``scipy.signal.get_window`` name (default "hann"; "boxcar" for periodic signals
         with one period per segment).
+    fs_hz : float, optional
+        The sample rate [Hz] (the keyword form of ``t_or_fs``).
+
+    Returns
+    -------
+    FRF
+        At the positive bin frequencies [Hz], G [V/V] and coherence; ``meta`` holds
+        estimator, mode, nperseg, fs_hz, window, noverlap, averages and the segment counts.
+
+    Raises
+    ------
+    ConfigError
+        Bad shapes, NaN/inf, fewer than 64 samples, non-uniform or decreasing times, a bad
+        ``nperseg`` / ``noverlap`` / ``mode``, an output that never moves, or inputs that do
+        not excite what the mode needs. One line naming the value.
     """
-    u = np.asarray(u, dtype=float)
-    v = np.asarray(v, dtype=float)
-    if u.ndim != 2 or u.shape[1] != 2:
-        raise ValueError(f"u must have shape (N, 2) (columns u_x, u_y); got {u.shape}")
-    if v.shape != u.shape:
-        raise ValueError(f"v must have the shape of u {u.shape}; got {v.shape}")
-    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
-        raise ValueError("u and v must be finite (no NaN or inf)")
-    if mode not in ("auto", "siso", "mimo"):
-        raise ValueError(f"mode must be 'auto', 'siso' or 'mimo'; got {mode!r}")
+    if (t_or_fs is None) == (fs_hz is None):
+        raise ConfigError("give the sample rate (fs_hz) or the sample times (t), exactly one")
+    u, v = _check_records(u, v, mode)
     n = u.shape[0]
-    fs = _fs_from(t_or_fs, n)
+    fs = _fs_from(t_or_fs if fs_hz is None else fs_hz, n)
     if nperseg is None:
         nperseg = default_nperseg(n)
     if isinstance(nperseg, bool) or not isinstance(nperseg, (int, np.integer)) or not 16 <= nperseg <= n:
-        raise ValueError(f"nperseg must be an integer in [16, {n}] (the record length); got {nperseg!r}")
+        raise ConfigError(f"nperseg must be an integer in [16, {n}] (the record length); got {nperseg!r}")
     f, U, V = segment_spectra(fs, u, v, nperseg=int(nperseg), noverlap=noverlap, window=window)
     code = classify_segments(U)
     counts = {k: int(np.sum(code == c)) for k, c in (("x", 0), ("y", 1), ("both", 2), ("none", -1))}
     if mode == "auto":
         single = counts["x"] > 0 and counts["y"] > 0 and counts["x"] + counts["y"] > counts["both"]
-        mode_used = "siso" if single else "mimo"
-    else:
-        mode_used = mode
-    if mode_used == "siso":
-        G, coh, navg = h1_siso(U, V, code)
-    else:
-        G, coh, navg = h1_mimo(U, V)
-    meta = {"estimator": "H1", "mode": mode_used, "nperseg": int(nperseg), "fs_hz": fs, "window": window,
+        mode = "siso" if single else "mimo"
+    G, coh, navg = h1_siso(U, V, code) if mode == "siso" else h1_mimo(U, V)
+    _check_outputs_move(v)
+    meta = {"estimator": "H1", "mode": mode, "nperseg": int(nperseg), "fs_hz": fs, "window": window,
             "noverlap": int(nperseg // 2 if noverlap is None else noverlap), "averages": navg,
             "segments": counts}
     return FRF(freq_hz=f, G=G, coherence=coh, meta=meta)

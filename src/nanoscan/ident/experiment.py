@@ -24,53 +24,169 @@ from __future__ import annotations
 
 import numpy as np
 
+from nanoscan.errors import ConfigError
+from nanoscan.formats import FRF
 from nanoscan.ident.estimate import classify_segments, default_nperseg, estimate_frf, h1_mimo, h1_siso, segment_spectra
-from nanoscan.ident.frf_io import FRF
+from nanoscan.sim import simulate_drive
 
 EXCITE = ("one-at-a-time", "both")
 SIGNALS = ("random", "multisine")
+#: Multisine period [samples] when none is given: 16384 at 40 kHz, 2.44 Hz lines (the random
+#: noise experiment's resolution over 20 s).
+MULTISINE_PERIOD = 16384
 
 
-def band_limited_noise(n: int, fs: float, band, amplitude: float, rng) -> np.ndarray:
-    """Return n samples of Gaussian noise band-limited to ``band`` [Hz] (FFT mask), scaled to peak ``amplitude``."""
+def _rate(fs_hz, fs):
+    """Return the sample rate [Hz] from the new (``fs_hz``) or old (``fs``) argument name."""
+    if (fs_hz is None) == (fs is None):
+        raise ConfigError("give the sample rate as fs_hz (fs is its old name), exactly once")
+    return float(fs_hz if fs_hz is not None else fs)
+
+
+def band_limited_noise(n: int, fs_hz=None, band=None, amplitude: float = None, rng=None, *, fs=None) -> np.ndarray:
+    """Return n samples of Gaussian noise band-limited to ``band`` (FFT mask), scaled to peak ``amplitude``.
+
+    Parameters
+    ----------
+    n : int
+        Number of samples.
+    fs_hz : float
+        Sample rate [Hz] (``fs``: its old name).
+    band : (float, float)
+        Pass band [Hz].
+    amplitude : float
+        Peak value [V].
+    rng : numpy.random.Generator
+        Source of the noise.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        The signal [V].
+    """
+    fs_hz = _rate(fs_hz, fs)
     x = rng.normal(size=n)
     X = np.fft.rfft(x)
-    f = np.fft.rfftfreq(n, 1.0 / fs)
+    f = np.fft.rfftfreq(n, 1.0 / fs_hz)
     X[(f < band[0]) | (f > band[1])] = 0.0
     y = np.fft.irfft(X, n)
     return amplitude * y / np.max(np.abs(y))
 
 
-def multisine(period: int, fs: float, band, amplitude: float, rng) -> tuple[np.ndarray, np.ndarray]:
-    """Return (one period of a random-phase multisine scaled to peak ``amplitude``, excited line indices)."""
-    f = np.fft.rfftfreq(period, 1.0 / fs)
-    lines = np.nonzero((f >= band[0]) & (f <= band[1]) & (f > 0) & (f < fs / 2))[0]
+def multisine(period: int, fs_hz=None, band=None, amplitude: float = None, rng=None, *,
+              fs=None) -> tuple[np.ndarray, np.ndarray]:
+    """Return (one period of a random-phase multisine scaled to peak ``amplitude``, excited line indices).
+
+    Parameters
+    ----------
+    period : int
+        Period [samples].
+    fs_hz : float
+        Sample rate [Hz] (``fs``: its old name).
+    band : (float, float)
+        Excited band [Hz]: every DFT line of the period in it, equal amplitudes.
+    amplitude : float
+        Peak value [V].
+    rng : numpy.random.Generator
+        Source of the phases (uniform).
+
+    Returns
+    -------
+    signal : ndarray, shape (period,)
+        One period [V].
+    lines : ndarray of int
+        Indices of the excited DFT lines.
+    """
+    fs_hz = _rate(fs_hz, fs)
+    f = np.fft.rfftfreq(period, 1.0 / fs_hz)
+    lines = np.nonzero((f >= band[0]) & (f <= band[1]) & (f > 0) & (f < fs_hz / 2))[0]
     X = np.zeros(f.size, complex)
     X[lines] = np.exp(2j * np.pi * rng.uniform(size=lines.size))
     x = np.fft.irfft(X, period)
     return amplitude * x / np.max(np.abs(x)), lines
 
 
-def zoh_response(freq_hz, fs: float) -> np.ndarray:
-    """Return the DAC hold's response e^{-j w T/2} sinc(w T/2) at ``freq_hz`` (T = 1/fs)."""
-    x = np.asarray(freq_hz, dtype=float) / fs
+def zoh_response(freq_hz, fs_hz=None, *, fs=None) -> np.ndarray:
+    """Return the DAC hold's response e^{-j w T/2} sinc(w T/2) at ``freq_hz`` [Hz] (T = 1/fs_hz).
+
+    Parameters
+    ----------
+    freq_hz : array_like
+        Frequencies [Hz].
+    fs_hz : float
+        Sample rate [Hz] of the hold (``fs``: its old name).
+
+    Returns
+    -------
+    ndarray
+        Complex response [-] at each frequency.
+    """
+    x = np.asarray(freq_hz, dtype=float) / _rate(fs_hz, fs)
     return np.exp(-1j * np.pi * x) * np.sinc(x)
 
 
-def _check(stage, seconds, amplitude, band, excite, signal, nperseg):
+def _check(stage, seconds, amplitude, band, excite, signal, zoh):
     fs = stage.fs
     if not np.isfinite(seconds) or seconds <= 0 or seconds > 3600:
-        raise ValueError(f"seconds must be in (0, 3600]; got {seconds}")
+        raise ConfigError(f"seconds must be in (0, 3600]; got {seconds}")
     if not np.isfinite(amplitude) or amplitude <= 0 or amplitude > stage.converters.range_v:
-        raise ValueError(f"amplitude must be in (0, {stage.converters.range_v:g}] V (the DAC range); got {amplitude}")
+        raise ConfigError(f"amplitude must be in (0, {stage.converters.range_v:g}] V (the DAC range); got {amplitude}")
     lo, hi = (float(b) for b in band)
     if not (0 < lo < hi <= fs / 2):
-        raise ValueError(f"band must satisfy 0 < low < high <= {fs / 2:g} Hz (Nyquist); got ({lo:g}, {hi:g})")
+        raise ConfigError(f"band must satisfy 0 < low < high <= {fs / 2:g} Hz (Nyquist); got ({lo:g}, {hi:g})")
     if excite not in EXCITE:
-        raise ValueError(f"excite must be one of {', '.join(EXCITE)}; got {excite!r}")
+        raise ConfigError(f"excite must be one of {', '.join(EXCITE)}; got {excite!r}")
     if signal not in SIGNALS:
-        raise ValueError(f"signal must be one of {', '.join(SIGNALS)}; got {signal!r}")
+        raise ConfigError(f"signal must be one of {', '.join(SIGNALS)}; got {signal!r}")
+    if zoh not in ("compensate", "keep"):
+        raise ConfigError(f"zoh must be 'compensate' or 'keep'; got {zoh!r}")
     return fs, lo, hi
+
+
+def _random_runs(n_total, fs, band, amplitude, excite, rng):
+    """Return the input records [V] of the random-noise experiment (one run, or one per input)."""
+    if excite == "both":
+        return [np.column_stack([band_limited_noise(n_total, fs, band, amplitude, rng) for _ in range(2)])]
+    runs = []
+    n = n_total // 2
+    for b in range(2):
+        u = np.zeros((n, 2))
+        u[:, b] = band_limited_noise(n, fs, band, amplitude, rng)
+        runs.append(u)
+    return runs
+
+
+def _multisine_runs(n_total, fs, band, amplitude, excite, rng, seg, seconds):
+    """Return (input records [V], excited lines, periods per run) of the multisine experiment."""
+    periods = (n_total // 2) // seg
+    if periods < 3:
+        raise ConfigError(f"seconds={seconds} gives {periods} multisine periods of {seg} samples per run; "
+                          "need at least 3 (one is dropped as transient)")
+    sx, lines = multisine(seg, fs, band, amplitude, rng)
+    sy, _ = multisine(seg, fs, band, amplitude, rng)
+    pairs = [(sx, sy), (sx, -sy)] if excite == "both" else [(sx, 0 * sy), (0 * sx, sy)]
+    return [np.column_stack([np.tile(a, periods), np.tile(b, periods)]) for a, b in pairs], lines, periods
+
+
+def _simulate(stage, runs, seed, effects, drop):
+    """Return (u, v) [V]: the DAC and sensor records of all runs, the first ``drop`` samples of each dropped."""
+    us, vs = [], []
+    for i, u in enumerate(runs):
+        sim = simulate_drive(stage, u, seed=int(seed) * 7919 + i, effects=effects)
+        us.append(sim.control[drop:])
+        vs.append(sim.measured_v[drop:])
+    return np.concatenate(us), np.concatenate(vs)
+
+
+def _multisine_estimate(fs, u, v, seg, lines, mode, periods):
+    """Return (f, G, coh, meta): one rectangular-window segment per period, the excited lines only."""
+    fgrid, U, V = segment_spectra(fs, u, v, nperseg=seg, noverlap=0, window="boxcar")
+    code = classify_segments(U)
+    U, V = U[:, lines - 1], V[:, lines - 1]    # segment_spectra drops the DC bin
+    G, coh, navg = h1_mimo(U, V) if mode == "mimo" else h1_siso(U, V, code)
+    meta = {"estimator": "H1", "mode": mode, "nperseg": seg, "fs_hz": fs, "window": "boxcar",
+            "noverlap": 0, "averages": navg, "periods_per_run": periods - 1}
+    return fgrid[lines - 1], G, coh, meta
 
 
 def frf_experiment(stage, *, seconds=20.0, amplitude=0.03, band=(10.0, 10000.0), excite="one-at-a-time",
@@ -80,84 +196,54 @@ def frf_experiment(stage, *, seconds=20.0, amplitude=0.03, band=(10.0, 10000.0),
     Parameters
     ----------
     stage : Stage
+        The stage to measure (its converters set the sample rate).
     seconds : float
-        Total measurement time [s]; one-at-a-time gives each input half of it.
+        Total measurement time [s], in (0, 3600]; one-at-a-time gives each input half of it.
     amplitude : float
-        Peak excitation [V] at the amplifier inputs (paper: 0.03).
+        Peak excitation [V] at the amplifier inputs (paper: 0.03), within the DAC range.
     band : (float, float)
-        Excited band [Hz] (paper: 10 Hz - 10 kHz); the FRF is returned on it.
+        Excited band [Hz] (paper: 10 Hz - 10 kHz), below Nyquist; the FRF is returned on it.
     excite : {"one-at-a-time", "both"}
+        One input at a time (two runs) or both at once (independent signals).
     signal : {"random", "multisine"}
+        Band-limited random noise (Welch, Hann) or a periodic random-phase multisine.
     seed : int
         Seeds the excitation and the simulator's noise, drift and creep.
     nperseg : int, optional
-        Welch segment / multisine period in samples (default: largest power of 2 <= N/32
+        Welch segment / multisine period [samples] (default: largest power of 2 <= N/32
         for random noise over the record of N samples; 16384 for the multisine, 2.44 Hz lines).
     effects : dict, optional
         Simulator effect switches (``nanoscan.sim.EFFECTS``); None = all on.
     zoh : {"compensate", "keep"}
         Divide out the DAC's zero-order hold (see the module docstring), or keep it.
-    """
-    from nanoscan.sim import simulate_drive
 
-    fs, lo, hi = _check(stage, seconds, amplitude, band, excite, signal, nperseg)
-    if zoh not in ("compensate", "keep"):
-        raise ValueError(f"zoh must be 'compensate' or 'keep'; got {zoh!r}")
+    Returns
+    -------
+    FRF
+        G [V/V] and coherence at the band's frequencies [Hz]; ``meta`` records the estimator
+        and the experiment (stage, seconds, amplitude_v, band_hz, excite, signal, seed, zoh, effects).
+
+    Raises
+    ------
+    ConfigError
+        An argument out of range (one line naming it and the range), or too few multisine periods.
+    """
+    fs, lo, hi = _check(stage, seconds, amplitude, band, excite, signal, zoh)
     rng = np.random.default_rng(seed)
     n_total = int(round(seconds * fs))
-    runs = []
-    if signal == "random":
-        if excite == "both":
-            u = np.column_stack([band_limited_noise(n_total, fs, (lo, hi), amplitude, rng) for _ in range(2)])
-            runs.append(u)
-        else:
-            n = n_total // 2
-            for b in range(2):
-                u = np.zeros((n, 2))
-                u[:, b] = band_limited_noise(n, fs, (lo, hi), amplitude, rng)
-                runs.append(u)
-        seg = nperseg if nperseg is not None else default_nperseg(sum(r.shape[0] for r in runs))
-    else:
-        seg = int(nperseg) if nperseg is not None else 16384
-        per_run = n_total // 2
-        periods = per_run // seg
-        if periods < 3:
-            raise ValueError(f"seconds={seconds} gives {periods} multisine periods of {seg} samples per run; "
-                             "need at least 3 (one is dropped as transient)")
-        sx, lines = multisine(seg, fs, (lo, hi), amplitude, rng)
-        sy, _ = multisine(seg, fs, (lo, hi), amplitude, rng)
-        if excite == "both":
-            pairs = [(sx, sy), (sx, -sy)]
-        else:
-            pairs = [(sx, 0 * sy), (0 * sx, sy)]
-        for a, b in pairs:
-            runs.append(np.column_stack([np.tile(a, periods), np.tile(b, periods)]))
-    us, vs = [], []
-    for i, u in enumerate(runs):
-        sim = simulate_drive(stage, u, seed=int(seed) * 7919 + i, effects=effects)
-        uu, vv = sim.control, sim.measured_v
-        if signal == "multisine":
-            uu, vv = uu[seg:], vv[seg:]   # drop the first period: transient
-        us.append(uu)
-        vs.append(vv)
-    u_all, v_all = np.concatenate(us), np.concatenate(vs)
     mode = "mimo" if excite == "both" else "siso"
     if signal == "random":
-        frf = estimate_frf(fs, u_all, v_all, nperseg=int(seg), mode=mode)
+        runs = _random_runs(n_total, fs, (lo, hi), amplitude, excite, rng)
+        seg = nperseg if nperseg is not None else default_nperseg(sum(r.shape[0] for r in runs))
+        u, v = _simulate(stage, runs, seed, effects, 0)
+        frf = estimate_frf(fs, u, v, nperseg=int(seg), mode=mode)
         keep = (frf.freq_hz >= lo) & (frf.freq_hz <= hi)
-        G = frf.G[keep]
-        f = frf.freq_hz[keep]
-        coh = frf.coherence[keep]
-        meta = dict(frf.meta)
+        f, G, coh, meta = frf.freq_hz[keep], frf.G[keep], frf.coherence[keep], dict(frf.meta)
     else:
-        # One rectangular-window segment per period; only the excited lines are estimated.
-        fgrid, U, V = segment_spectra(fs, u_all, v_all, nperseg=seg, noverlap=0, window="boxcar")
-        code = classify_segments(U)
-        U, V = U[:, lines - 1], V[:, lines - 1]    # segment_spectra drops the DC bin
-        G, coh, navg = h1_mimo(U, V) if mode == "mimo" else h1_siso(U, V, code)
-        f = fgrid[lines - 1]
-        meta = {"estimator": "H1", "mode": mode, "nperseg": seg, "fs_hz": fs, "window": "boxcar",
-                "noverlap": 0, "averages": navg, "periods_per_run": periods - 1}
+        seg = int(nperseg) if nperseg is not None else MULTISINE_PERIOD
+        runs, lines, periods = _multisine_runs(n_total, fs, (lo, hi), amplitude, excite, rng, seg, seconds)
+        u, v = _simulate(stage, runs, seed, effects, seg)      # drop the first period: transient
+        f, G, coh, meta = _multisine_estimate(fs, u, v, seg, lines, mode, periods)
     if zoh == "compensate":
         G = G / zoh_response(f, fs)[:, None, None]
     meta.update({"experiment": "simulated", "stage": stage.name, "seconds": float(seconds),

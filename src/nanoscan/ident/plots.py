@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import save_figure
-from nanoscan.ident.frf_io import CHANNELS, _INDEX
+from nanoscan.formats import CHANNELS, save_figure
+from nanoscan.formats.frf_csv import INDEX as _INDEX
+from nanoscan.ident.subspace import order_threshold
 
 
 def _plt():
@@ -81,7 +82,6 @@ def plot_singular_values(result, path) -> Path:
     n = np.arange(1, sv.size + 1)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.semilogy(n, sv / sv[0], "o-", ms=3, lw=0.8)
-    from nanoscan.ident.subspace import order_threshold
 
     ax.axvline(result.order + 0.5, color="tab:red", ls="--", lw=1, label=f"order {result.order}")
     ax.axhline(order_threshold(sv) / sv[0], color="0.5", ls=":", lw=1, label="3 x noise floor (auto rule)")
