@@ -6,7 +6,10 @@ Prints, for one run on this machine:
      whole simulate() call, and the real-time factor (target: <= 5 ms, >= 500x real time);
   2. the linear-only case (all effects off) against scipy.signal.dlsim of the same closed loop
      (target: >= 50x faster);
-  3. the cost per sample [ns] for stages of 2, 6, 12 and 24 modes.
+  3. the cost per sample [ns] for stages of 2, 6, 12 and 24 modes;
+  4. the set-up (``stage_coefficients``: decoupled blocks, FRF check, exact ZOH) for 100 to
+     10,000 modes, against python-control's ``c2d`` of the stage's dense continuous model
+     (the straightforward exact discretization, O(n^3)) where that finishes in a few seconds.
 Times are the best of several repeats in thread CPU time (the machine may be shared).
 
     .venv/bin/python benchmarks/bench_sim.py
@@ -122,6 +125,36 @@ def stage_with_modes(st, n_modes: int):
     return dataclasses.replace(st, modes=tuple(modes), name=f"modes{n_modes}")
 
 
+def stage_random_modes(st, n_modes: int, seed: int = 0):
+    """yong2009 with n_modes random modes (2-19 kHz, 0.5-5 % damping, inputs alternating)."""
+    rng = np.random.default_rng(seed)
+    modes = []
+    for i in range(n_modes):
+        b = i % 2
+        g = rng.uniform(0.01, 0.1) * rng.choice([-1.0, 1.0])
+        col = [0.0, 0.0]
+        col[b], col[1 - b] = g, 0.1 * g
+        gain = tuple(tuple(col[a] if bb == b else 0.0 for bb in range(2)) for a in range(2))
+        modes.append(Mode(name=f"m{i}", freq_hz=float(rng.uniform(2e3, 19e3)), damping=float(rng.uniform(0.005, 0.05)),
+                          gain=gain))
+    return dataclasses.replace(st, modes=tuple(modes), name=f"random{n_modes}")
+
+
+def setup_table(st):
+    print("set-up vs stage modes (stage_coefficients; peer: control.c2d of stage.linear(pade_order=0), dense):")
+    print("  modes  states  set-up [s]  c2d peer [s]  ratio")
+    for m in (100, 300, 1000, 10000):
+        sm = stage_random_modes(st, m)
+        t = best(lambda: stage_coefficients(sm), 3 if m < 10000 else 1)
+        n_states = stage_coefficients(sm).n_states
+        if m <= 300:
+            G = sm.linear(pade_order=0)
+            tp = best(lambda: ct.c2d(G, sm.dt, method="zoh"), 1)
+            print(f"  {m:5d}  {n_states:6d}  {t:10.3f}  {tp:12.3f}  {tp / t:5.1f}x")
+        else:
+            print(f"  {m:5d}  {n_states:6d}  {t:10.3f}  {'(skipped)':>12s}")
+
+
 def main():
     st = stage_mod.load("yong2009")
     dt = st.dt
@@ -164,6 +197,7 @@ def main():
         f_lin, _ = core_call(sm, ref, K, OFF)
         f_all, _ = core_call(sm, ref, K, None)
         print(f"  {m:5d}  {co.n_states:6d}  {best(f_lin, 15) / n * 1e9:11.1f}  {best(f_all, 15) / n * 1e9:11.1f}")
+    setup_table(st)
 
 
 if __name__ == "__main__":

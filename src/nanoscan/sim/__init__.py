@@ -1,10 +1,11 @@
 """Closed-loop simulation of the XY stage: a thin, validating wrapper over the C core.
 
-    simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None)
+    simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None, u_ff=None)
     simulate_drive(stage, u, *, seed=0, effects=None, oversample=None)
 
 Sample k (period T = stage.dt): the ADC reads v[k] at t = kT; the controller computes
-u from e[k] = r[k]/sensor_gain - v[k]; with the "delay" effect on that u is applied at
+u = u_ff[k] + K e[k] from e[k] = r[k]/sensor_gain - v[k] (u_ff: an optional feedforward
+DAC input, zero by default); with the "delay" effect on that u is applied at
 k+1 (held by the DAC's zero-order hold over [(k+1)T, (k+2)T)), else over [kT, (k+1)T).
 ``simulate_drive`` applies u[k] over [kT, (k+1)T) (the drive is the DAC output itself, no
 loop computes it). See docs/simulator.md for the physics and the C API.

@@ -30,7 +30,15 @@ from nanoscan.errors import ConfigError
 
 @dataclass(frozen=True)
 class PlayOperators:
-    """Thresholds ``r`` [V] and weights ``w`` of a Prandtl-Ishlinskii model."""
+    """Thresholds ``r`` [V] and weights ``w`` of a Prandtl-Ishlinskii model.
+
+    Attributes
+    ----------
+    r : numpy.ndarray
+        (n,) thresholds [V of the actuator input d], non-decreasing.
+    w : numpy.ndarray
+        (n,) weights (dimensionless).
+    """
 
     r: np.ndarray
     w: np.ndarray
@@ -52,14 +60,24 @@ def pi_operators(loop_width: float, operators: int, span_v: float) -> PlayOperat
         Number of play operators (>= 1).
     span_v : float
         Actuator range v_max - v_min [V] (> 0).
+
+    Returns
+    -------
+    PlayOperators
+        Thresholds r [V] (r_0 = 0: the elastic part) and weights w (w_0 = 1).
+
+    Raises
+    ------
+    ConfigError
+        An argument out of range, or a width the n operators cannot reach.
     """
     if not (np.isfinite(span_v) and span_v > 0):
-        raise ValueError(f"span_v must be > 0 V; got {span_v!r}")
-    if not (isinstance(operators, (int, np.integer)) and operators >= 1):
-        raise ValueError(f"operators must be an integer >= 1; got {operators!r}")
+        raise ConfigError(f"span_v must be > 0 V; got {span_v!r}")
+    if isinstance(operators, bool) or not (isinstance(operators, (int, np.integer)) and operators >= 1):
+        raise ConfigError(f"operators must be an integer >= 1; got {operators!r}")
     L = float(loop_width)
     if not (0.0 <= L <= 0.5):
-        raise ValueError(f"loop_width must be in [0, 0.5]; got {loop_width!r}")
+        raise ConfigError(f"loop_width must be in [0, 0.5]; got {loop_width!r}")
     n = int(operators)
     if n == 1 or L == 0.0:
         if L == 0.0:
@@ -89,6 +107,20 @@ def pi_apply(d, ops: PlayOperators, y0=None) -> np.ndarray:
 
     A plain-Python loop, for tests and for plotting loops; the simulator runs the same
     recursion in C.
+
+    Parameters
+    ----------
+    d : array_like of float
+        Actuator input sequence d[k] = V - bias [V].
+    ops : PlayOperators
+        The operators (``pi_operators``).
+    y0 : array_like of float, optional
+        Initial operator states [V] (default: zeros, at rest at the bias).
+
+    Returns
+    -------
+    numpy.ndarray
+        h[k] [V], same length as d.
     """
     d = np.asarray(d, dtype=float)
     y = np.zeros(ops.r.size) if y0 is None else np.array(y0, dtype=float)
