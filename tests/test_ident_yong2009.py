@@ -50,6 +50,17 @@ def test_refinement_does_not_lose_to_the_subspace_fit(result):
         assert result.rel_error[ab] <= result.subspace_rel_error[ab] * 1.001
 
 
+def test_refinement_cuts_the_subspace_error_by_a_tenth_or_more(measured, result):
+    """The LM refinement's claim (docs/identification.md section 4): it fits the measured FRF
+    better than the subspace model it starts from. Both models are evaluated by python-control
+    on the measured points; an idle refinement (a no-op) leaves the ratio at 1 and fails."""
+    band = (measured.freq_hz >= result.fmin_hz) & (measured.freq_hz <= result.fmax_hz)
+    f, G = measured.freq_hz[band], measured.G[band]
+    e_ref = np.linalg.norm(model_frf(result.model, f) - G)
+    e_sub = np.linalg.norm(model_frf(result.subspace_model, f) - G)
+    assert e_ref <= 0.9 * e_sub, (e_ref / e_sub, result.order)
+
+
 def test_reductions_resonate_within_1_percent_of_eq2_eq3(result):
     red = reduce_to_design(result)
     for ax, eq in (("x", paper.gxx()), ("y", paper.gyy())):
