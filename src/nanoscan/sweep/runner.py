@@ -25,9 +25,15 @@ from nanoscan.sweep.spec import Spec
 from nanoscan.sweep.task import run_batch
 
 try:  # dask.distributed is a dependency; imported at module level, its absence said once at use
+    import dask
     from distributed import Client, LocalCluster, as_completed
 except ImportError:  # pragma: no cover
-    Client = LocalCluster = as_completed = None
+    dask = Client = LocalCluster = as_completed = None
+
+#: Worker settings of the LocalCluster: the statistical profiler (a stack sample every 10 ms) and
+#: the 20 ms event-loop tick cost CPU on every worker for nothing a sweep reads; switched off/slowed.
+QUIET_WORKERS = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                 "distributed.worker.profile.interval": "1s", "distributed.worker.profile.cycle": "10s"}
 
 
 @dataclass(frozen=True)
@@ -75,8 +81,9 @@ def connect(scheduler: str | None, workers: int | None, *, connect_timeout_s: fl
         raise ConfigError(f"--workers must be an integer in [1, 1024]; got {workers!r}")
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")     # one thread per worker process: the workers are the parallelism
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    with dask.config.set(QUIET_WORKERS):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
