@@ -15,6 +15,7 @@ directory, through the CLI).
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -75,11 +76,13 @@ def _targets(runs: dict) -> None:
         budget_ms = tr.scan.raster.duration_s / 100 * 1e3
         worst_ms = max(it.compute_s) * 1e3 if it.compute_s else 0.0
         median_ms = float(np.median(it.compute_s)) * 1e3 if it.compute_s else 0.0
+        wall_ms = float(np.median(it.compute_wall_s)) * 1e3 if it.compute_wall_s else 0.0
         ok = lambda b: "met" if b else "MISSED"          # noqa: E731
         print(f"  {rate:3d} Hz: X {x:6.2f} nm <= {xt:g}: {ok(x <= xt)};  Y {y:5.2f} nm <= {yt:g}: {ok(y <= yt)};  "
               f"saturation {sat} samples: {ok(sat == 0)};  ILC {it.iterations - 1} updates <= 10: "
-              f"{ok(it.iterations - 1 <= 10)};  update {median_ms:.1f} ms median, {worst_ms:.1f} ms worst <= "
-              f"{budget_ms:.1f} ms (1/100 of {tr.scan.raster.duration_s:.2f} s): {ok(worst_ms <= budget_ms)}")
+              f"{ok(it.iterations - 1 <= 10)};\n          ILC update CPU time {median_ms:.1f} ms median, {worst_ms:.1f} ms worst "
+              f"<= {budget_ms:.1f} ms (1/100 of the {tr.scan.raster.duration_s:.2f} s scan): {ok(worst_ms <= budget_ms)} "
+              f"(wall {wall_ms:.1f} ms median at load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
         c = it.convergence
         print(f"          convergence ||Q(I - beta L P)||: {c.nominal:.2f} model, {c.worst:.2f} worst on the +-10 % "
               f"spread; {it.stop_reason}")
@@ -151,6 +154,30 @@ def _robust(stage, model, ctrl, frf, rates=(100, 270, 540)) -> None:
     print("   (each cell: feedback only -> + inversion -> + ILC)")
 
 
+def _y_detuned(stage, model, ctrl, frf, gain: float = 0.5) -> None:
+    """The Y loop's gain lowered once the feedforward tracks: less sensor noise reaches the motion."""
+    import control as ct
+
+    from nanoscan import track
+    from nanoscan.controller import Controller
+    from nanoscan.robust.plant import controller_ss, spectral_radius
+    from nanoscan.track.run import scan_with
+
+    Ky = ctrl.y * gain
+    K2 = Controller(fs_hz=ctrl.fs_hz, x=ctrl.x, y=ct.ss(Ky.A, Ky.B, Ky.C, Ky.D, ctrl.y.dt),
+                    meta={"method": f"paper H-inf, Y loop gain x {gain:g}"})
+    rho = spectral_radius(stage, controller_ss(K2))
+    print(f"\n== Y loop gain x {gain:g} (H-inf X loop unchanged), + ILC; closed-loop spectral radius {rho:.5f} ==")
+    for rate in TARGETS:
+        for name, K in (("H-inf", ctrl), (f"H-inf, Y x {gain:g}", K2)):
+            tr = track.track_scan(stage, K, model, feedforward="ilc", rate_hz=rate, shape="rounded", frf=frf)
+            ys = [tr.scan.metrics.y_line_rms_true * 1e9] + [
+                scan_with(tr.setup, tr.learned.signal, seed=s).metrics.y_line_rms_true * 1e9 for s in (1, 2, 3)]
+            print(f"  {rate:3d} Hz {name:14s} + ILC: X {tr.scan.metrics.x_rms_true * 1e9:6.2f} nm, Y line "
+                  f"{ys[0]:.2f} nm (seeds 0-3: {min(ys):.2f} .. {max(ys):.2f}), "
+                  f"saturated {int(tr.scan.saturated_samples.sum())}")
+
+
 def main() -> int:
     from nanoscan import track
     from nanoscan.stage import load
@@ -171,6 +198,7 @@ def main() -> int:
         _table(runs[shape], shape)
     _targets(runs["rounded"])
     _splits(runs["rounded"])
+    _y_detuned(stage, model, ctrl, frf)
     if not args.no_robust:
         _robust(stage, model, ctrl, frf)
     print(f"\n(wall time {time.perf_counter() - t0:.0f} s)")

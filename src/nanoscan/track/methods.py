@@ -57,7 +57,7 @@ def _learned_from(setup: Setup, res: ILCResult, prior: dict | None = None) -> Le
             for h in res.history]
     record = {"iterations": res.iterations, "best_iteration": res.best_iteration, "stop_reason": res.stop_reason,
               "diverged": res.diverged, "error_history_nm": hist, "convergence": res.convergence.to_dict(),
-              "compute_ms": [t * 1e3 for t in res.compute_s],
+              "compute_ms": [t * 1e3 for t in res.compute_s], "compute_wall_ms": [t * 1e3 for t in res.compute_wall_s],
               "band_hz": {"inverse": [setup.band.pass_hz, setup.band.stop_hz],
                           "learning": [setup.ilc_band.pass_hz, setup.ilc_band.stop_hz]}}
     if prior:

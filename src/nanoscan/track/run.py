@@ -168,7 +168,10 @@ class ILCResult:
     convergence : ilc.Convergence
         The monotone-convergence check on the model and its spread.
     compute_s : list of float
-        Computation time of each learning update [s] (the scans themselves excluded).
+        CPU time of each learning update [s] (the scans themselves excluded; CPU time, so that
+        other processes on the machine do not count).
+    compute_wall_s : list of float
+        Wall-clock time of each learning update [s].
     """
 
     coef: np.ndarray
@@ -180,6 +183,7 @@ class ILCResult:
     history: list = field(default_factory=list)
     convergence: object = None
     compute_s: list = field(default_factory=list)
+    compute_wall_s: list = field(default_factory=list)
 
 
 def _repeatable_nm(E: np.ndarray, sg: np.ndarray, weight=None) -> np.ndarray:
@@ -248,11 +252,11 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
         raise ConfigError(f"start correction must have shape ({h.k.size}, 2) (the harmonics of this band); "
                           f"got {np.shape(start)}: learn it again")
     coef = np.zeros((h.k.size, 2), dtype=complex) if start is None else np.array(start, dtype=complex)
-    history, compute, best, prev, j = [], [], (np.inf, 0, coef.copy()), None, 0
+    history, compute, wall, best, prev, j = [], [], [], (np.inf, 0, coef.copy()), None, 0
     sig = signal_with(setup, coef, h.k, plan)
     while True:
         res = scan_with(setup, sig, seed=seed + 1 + j)
-        t0 = time.perf_counter()            # one update: harmonics, stop test, new correction, new signal
+        t0, c0 = time.perf_counter(), time.process_time()    # one update: harmonics, stop test, new signal
         E = plan.error_harmonics(aim_m - res.measured) / sg[None, :]
         rep = _repeatable_nm(E, sg)
         history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
@@ -264,10 +268,11 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
             break
         coef = h.q[:, None] * (coef + (h.learn @ E[:, :, None])[:, :, 0])
         sig = signal_with(setup, coef, h.k, plan)
-        compute.append(time.perf_counter() - t0)
+        compute.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - t0)
         prev, j = score, j + 1
     diverged = reason.startswith("diverged")
     if diverged:
         reason += f"; kept iteration {best[1]}"
     return ILCResult(coef=best[2], k=h.k, iterations=j + 1, best_iteration=best[1], stop_reason=reason,
-                     diverged=diverged, history=history, convergence=conv, compute_s=compute)
+                     diverged=diverged, history=history, convergence=conv, compute_s=compute, compute_wall_s=wall)
