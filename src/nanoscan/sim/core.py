@@ -194,6 +194,22 @@ def _open_loop_drive(stage, ref, sg, out):
     return out
 
 
+def _loop_inputs(stage, ref, ff, closed: bool, sg, out):
+    """Return (r_v, uff) for ns_sim_run: targets in sensor volts and the feedforward [V] (closed
+    loop), or no targets and the DC-inversion drive plus ``ff`` (open loop); written into ``out``."""
+    if not closed:
+        uff = _open_loop_drive(stage, ref, sg, out)
+        if ff is not None:
+            uff += ff
+        return None, uff
+    with np.errstate(over="ignore"):
+        r_v = np.divide(ref, sg, out=out)
+    if not np.all(np.isfinite(r_v)):
+        raise ConfigError(f"reference / sensor gain must be finite in volts; got |reference| up to "
+                          f"{np.max(np.abs(ref)):g} m")
+    return r_v, ff
+
+
 def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None, u_ff=None) -> SimResult:
     """Return the ``SimResult`` of tracking ``reference`` with ``controller`` on ``stage``.
 
@@ -244,16 +260,7 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     ctrl = _controller(controller, stage.dt)
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     buf = _buffers(n)
-    if ctrl:
-        with np.errstate(over="ignore"):
-            r_v, uff = np.divide(ref, sg, out=buf[0]), ff
-        if not np.all(np.isfinite(r_v)):
-            raise ConfigError(f"reference / sensor gain must be finite in volts; got |reference| up to "
-                              f"{np.max(np.abs(ref)):g} m")
-    else:
-        r_v, uff = None, _open_loop_drive(stage, ref, sg, buf[0])
-        if ff is not None:
-            uff += ff
+    r_v, uff = _loop_inputs(stage, ref, ff, bool(ctrl), sg, buf[0])
     co, pos, meas, udac, sat, adc = _run(stage, r_v, uff, ctrl, seed, eff, M, n, buf)
     measured = np.multiply(meas, sg, out=buf[4])
     return SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=measured, measured_v=meas,
