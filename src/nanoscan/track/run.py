@@ -30,7 +30,28 @@ DIVERGE = 1.3              # diverged: the repeatable error is 30 % above the be
 
 @dataclass(frozen=True)
 class Setup:
-    """Everything a feedforward scan needs before it runs (built by :func:`prepare`)."""
+    """Everything a feedforward scan needs before it runs (built by :func:`prepare`).
+
+    Attributes
+    ----------
+    stage, controller
+        The stage scanned and its feedback controller.
+    loop : Loop
+        The loop model (identified plant, controller, hold, delay).
+    band, ilc_band : Band
+        Band of the inverse and of the learning.
+    raster : Raster
+        The raster scanned; ``reference_m`` (k0 + N, 2) is lead-in + raster [m], ``k0`` the
+        lead-in length.
+    inverse : Feedforward
+        The model inverse over the whole scan (and the sensor aim).
+    injection : str
+        "plant" or "reference".
+    lead_in_s : float
+        Lead-in duration [s].
+    effects : dict or None
+        Simulator effects.
+    """
 
     stage: object
     controller: object
