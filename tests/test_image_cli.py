@@ -7,18 +7,24 @@ import pytest
 from PIL import Image as PILImage
 
 from nanoscan.cli import main
+from nanoscan.formats.controller_json import save as save_controller
+from nanoscan.formats.lti_json import save as save_model
 
 KEYS = ("rms_height_error_nm", "distortion_nm", "trace_retrace_shift_nm", "pixels", "frame_time_s")
 
 
 @pytest.fixture(scope="module")
-def controller_file(tmp_path_factory):
-    from nanoscan.design import design_stage
-    from nanoscan.formats.controller_json import save as save_controller
-    from nanoscan.stage import load
-
+def controller_file(tmp_path_factory, paper_design):
     path = tmp_path_factory.mktemp("ctrl") / "controller.json"
-    save_controller(design_stage(load("yong2009")).controller, path)
+    save_controller(paper_design.controller, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory, yong2009):
+    # the stage's own linear model (6th-order Pade delays) stands in for an identified model.json
+    path = tmp_path_factory.mktemp("model") / "model.json"
+    save_model(yong2009.linear(pade_order=6), path)
     return path
 
 
@@ -51,6 +57,19 @@ def test_non_raster_scans_write_one_image(run_cli, tmp_path, scan, extra):
     assert data.shape == (64, 64) and np.all(np.isfinite(data))
 
 
+def test_feedforward_images_beat_feedback_alone(run_cli, tmp_path, controller_file, model_file):
+    docs = {}
+    for ff in ("none", "ilc"):
+        out = tmp_path / ff
+        run_cli("image", "yong2009", "--controller", controller_file, "--feedforward", ff, "--model", model_file,
+                "--pixels", "64", "--rate", "100", "--no-plots", "--out", out, check=True)
+        docs[ff] = json.loads((out / "image.json").read_text())
+    assert docs["ilc"]["feedforward"] == "ilc"
+    # the lag of the X loop (hundreds of nm at 100 Hz) is what the learned feedforward removes
+    assert docs["ilc"]["distortion_nm"] < 0.25 * docs["none"]["distortion_nm"]
+    assert docs["ilc"]["trace_retrace_shift_nm"] < 0.25 * docs["none"]["trace_retrace_shift_nm"]
+
+
 def test_ideal_stage_images_the_sample_within_a_fraction_of_its_height(run_cli, tmp_path):
     out = tmp_path / "ideal"
     run_cli("image", "yong2009", "--ideal", "--sample", "rough:rms=2e-9,corr=400e-9", "--pixels", "64",
@@ -67,7 +86,8 @@ def test_ideal_stage_images_the_sample_within_a_fraction_of_its_height(run_cli, 
     (["--sample", "sphere:r=1e-6"], "unknown kind 'sphere'"),
     (["--sample", "grating:pitch=2e-6,depth=1"], "unknown parameter 'depth'"),
     (["--sample", "NAN.npy"], "nan at row 0, column 1"),
-    (["--feedforward", "ilc"], "--feedforward ilc needs the nanoscan.track package"),
+    (["--feedforward", "ilc"], "--feedforward ilc needs a closed loop"),
+    (["--feedforward", "inversion", "--scan", "spiral"], "--feedforward inversion needs --scan raster"),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_written(capsys, tmp_path, args, match):
     # in-process through the same entry point as `python -m nanoscan` (one subprocess case below)

@@ -3,24 +3,22 @@ import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
 
-from nanoscan.design import design_stage
 from nanoscan.image import (Acquisition, Sample, figures_of_merit, form_images, grating, grating_pitch_fft,
                             ideal_acquisition, make_trajectory, rough, tip_heights, trace_retrace_shift_m)
 from nanoscan.image.acquire import acquire
-from nanoscan.stage import load
 
 R = 10e-6          # the paper's 10 um scan
 FS = 40e3          # yong2009's sample rate
 
 
 @pytest.fixture(scope="module")
-def stage():
-    return load("yong2009")
+def stage(yong2009):
+    return yong2009
 
 
 @pytest.fixture(scope="module")
-def controller(stage):
-    return design_stage(stage).controller
+def controller(paper_design):
+    return paper_design.controller
 
 
 def _linear_interp_bound(f, xs_line, y, x_c):

@@ -4,7 +4,8 @@ The tip sees the sample at the TRUE position of the stage (bilinear interpolatio
 height map) plus an optional white Z noise; the instrument knows only the reference and the
 sensor reading. A raster runs through ``nanoscan.scan.run_scan`` (lead-in from rest included);
 a spiral or Lissajous scan runs through ``nanoscan.sim.simulate`` after the same lead-in
-(``nanoscan.scan.run.lead_in``). ``ideal_acquisition`` is the perfect stage: the true and
+(``nanoscan.scan.run.lead_in``); a raster with feedforward (model inversion or ILC) through
+``nanoscan.track.track_scan``. ``ideal_acquisition`` is the perfect stage: the true and
 measured positions are the reference itself.
 """
 from __future__ import annotations
@@ -20,6 +21,7 @@ from nanoscan.image.trajectories import Trajectory
 from nanoscan.scan import run_scan
 from nanoscan.scan.run import lead_in, stage_scan_range_limit
 from nanoscan.sim import simulate
+from nanoscan.track import track_scan
 
 #: Seed offset of the Z-noise stream, so it differs from the simulator's streams of the same seed.
 _Z_NOISE_STREAM = 0x5A4E
@@ -91,8 +93,20 @@ def _simulate_path(stage, controller, traj: Trajectory, seed: int, effects, lead
     return np.asarray(sim.position)[k0:], np.asarray(sim.measured)[k0:]
 
 
+def _raster_run(stage, controller, traj: Trajectory, seed, effects, lead_in_s, feedforward: str, model):
+    r = traj.raster
+    if feedforward == "none":
+        res = run_scan(stage, controller, rate_hz=r.rate_hz, lines=r.lines, range_m=r.range_m, seed=seed,
+                       effects=effects, shape=r.shape, step_fraction=r.step_fraction, lead_in_s=lead_in_s)
+    else:
+        res = track_scan(stage, controller, model, feedforward=feedforward, rate_hz=r.rate_hz, lines=r.lines,
+                         range_m=r.range_m, shape=r.shape, seed=seed, effects=effects, lead_in_s=lead_in_s).scan
+    return res.position, res.measured
+
+
 def acquire(stage, controller, traj: Trajectory, sample: Sample, *, seed: int = 0, effects=None,
-            z_noise_m: float = 0.0, lead_in_s: float = 0.05) -> Acquisition:
+            z_noise_m: float = 0.0, lead_in_s: float = 0.05, feedforward: str = "none",
+            model=None) -> Acquisition:
     """Return the :class:`Acquisition` of scanning ``sample`` along ``traj`` on ``stage``.
 
     Parameters
@@ -111,18 +125,22 @@ def acquire(stage, controller, traj: Trajectory, sample: Sample, *, seed: int = 
         RMS Z noise added to the heights [m].
     lead_in_s : float
         Approach from rest and hold before the frame [s].
+    feedforward : {"none", "inversion", "ilc"}
+        Feedforward of ``nanoscan.track.track_scan`` (raster scans only; needs ``model``).
+    model : control.StateSpace, optional
+        Identified 2x2 model (``nanoscan.lti.load("model.json")``) for the feedforward.
 
     Returns
     -------
     Acquisition
     """
+    if feedforward != "none" and traj.raster is None:
+        raise ConfigError(f"feedforward {feedforward!r} needs a raster scan (nanoscan.track learns rasters); "
+                          f"got a {traj.kind} scan")
     if not math.isclose(traj.fs_hz, stage.fs, rel_tol=1e-9):
         raise ConfigError(f"trajectory fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {traj.fs_hz:g}")
     if traj.raster is not None:
-        r = traj.raster
-        res = run_scan(stage, controller, rate_hz=r.rate_hz, lines=r.lines, range_m=r.range_m, seed=seed,
-                       effects=effects, shape=r.shape, step_fraction=r.step_fraction, lead_in_s=lead_in_s)
-        pos, meas = res.position, res.measured
+        pos, meas = _raster_run(stage, controller, traj, seed, effects, lead_in_s, feedforward, model)
     else:
         pos, meas = _simulate_path(stage, controller, traj, seed, effects, lead_in_s)
     return Acquisition(traj, pos, meas, tip_heights(sample, pos, z_noise_m, seed),

@@ -9,13 +9,13 @@ and nothing is written.
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 from nanoscan.errors import ConfigError
 from nanoscan.formats import check_outputs
+from nanoscan.formats.lti_json import load as load_lti
 from nanoscan.image.run import run_image, save_run
 from nanoscan.image.spec import parse_sample, split_spec
 from nanoscan.image.trajectories import make_trajectory
@@ -56,17 +56,29 @@ def scan_kind(scan: str, spiral_velocity: str) -> str:
     return scan
 
 
-def check_feedforward(value: str) -> None:
-    """Refuse ``--feedforward inversion|ilc`` unless the ``nanoscan.track`` package provides it."""
-    if value == "none":
-        return
-    spec = importlib.util.find_spec("nanoscan.track")
-    raise ConfigError(f"--feedforward {value} needs the nanoscan.track package (feedforward and ILC), which is "
-                      f"{'not yet wired into imaging' if spec else 'not installed'}; use --feedforward none")
+def load_feedforward_model(feedforward: str, model_path, scan: str, controller):
+    """Return the identified model ``--feedforward inversion|ilc`` needs (None for ``none``).
+
+    Raises
+    ------
+    ConfigError
+        Feedforward without ``--model``, without a controller, or on a non-raster scan.
+    """
+    if feedforward == "none":
+        return None
+    if scan != "raster":
+        raise ConfigError(f"--feedforward {feedforward} needs --scan raster (nanoscan.track learns rasters); "
+                          f"got --scan {scan}")
+    if controller is None:
+        raise ConfigError(f"--feedforward {feedforward} needs a closed loop: give --controller FILE")
+    if not model_path:
+        raise ConfigError(f"--feedforward {feedforward} needs the identified model: --model model.json "
+                          f"(from nanoscan identify)")
+    return load_lti(model_path)
 
 
 def _inputs(args) -> list:
-    paths = [args.stage, args.controller]
+    paths = [args.stage, args.controller, args.model]
     kind, path, _ = split_spec(args.sample)
     if kind == "file":
         paths.append(path)
@@ -75,32 +87,33 @@ def _inputs(args) -> list:
 
 def _prepare(args):
     """Check every input and load what the run needs; raise before anything is written."""
-    check_feedforward(args.feedforward)
     T = frame_time_of(args.rate, args.frame_time, args.pixels)
-    stage = None if args.ideal else load_stage(args.stage)
-    fs = stage.fs if stage is not None else 40e3
-    traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, fs)
+    stage = load_stage(args.stage)
+    traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, stage.fs)
     sample = parse_sample(args.sample, SAMPLE_MARGIN * args.range, args.range / SAMPLE_NODES,
                           map_min_extent_m=args.range)
     ctrl = load_controller_arg(args.controller)
+    if args.ideal and args.feedforward != "none":
+        raise ConfigError(f"--ideal scans a perfect stage; it takes no --feedforward (got {args.feedforward})")
+    model = load_feedforward_model(args.feedforward, args.model, args.scan, ctrl)
     effects = parse_effects(args.disable)
     if not (math.isfinite(args.z_noise) and args.z_noise >= 0):
         raise ConfigError(f"--z-noise must be an RMS height >= 0 m; got {args.z_noise:g}")
     check_outputs({}, _inputs(args), dirs={"--out": args.out})
-    return stage, ctrl, traj, sample, effects
+    return stage, ctrl, traj, sample, effects, model
 
 
 def _image(args) -> int:
-    stage, ctrl, traj, sample, effects = _prepare(args)
+    stage, ctrl, traj, sample, effects, model = _prepare(args)
     run = run_image(stage, ctrl, traj, sample, placement=args.placement, seed=args.seed, effects=effects,
-                    z_noise_m=args.z_noise, ideal=args.ideal)
-    header = {"stage": getattr(stage, "name", "ideal"), "controller": args.controller, "sample": args.sample,
+                    z_noise_m=args.z_noise, ideal=args.ideal, feedforward=args.feedforward, model=model)
+    header = {"stage": stage.name, "ideal_stage": bool(args.ideal), "controller": args.controller, "sample": args.sample,
               "placement": args.placement, "feedforward": args.feedforward, "seed": args.seed}
     doc = save_run(run, args.out, header=header, with_plots=not args.no_plots)
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
-    print(f"{traj.kind} scan of {args.sample} on {header['stage']} ({run.acquisition.loop} loop): {traj.pixels} x "
+    print(f"{traj.kind} scan of {args.sample} on {header['stage']} ({run.acquisition.loop} loop, feedforward {args.feedforward}): {traj.pixels} x "
           f"{traj.pixels} pixels over {traj.range_m * 1e6:g} um in {traj.frame_time_s:g} s "
           f"({traj.samples_per_pixel:.2f} samples per pixel), {args.placement} placement")
     for name, m in doc["images"].items():
@@ -133,7 +146,9 @@ def register(subparsers) -> None:
     p.add_argument("--range", type=float, default=10e-6, metavar="M", help="scan size in metres (default 10e-6)")
     p.add_argument("--placement", choices=("reference", "sensor"), default="reference",
                    help="place pixels by the reference (default, as most instruments) or the sensor reading")
-    p.add_argument("--feedforward", choices=FEEDFORWARD, default="none", help="feedforward (needs nanoscan.track)")
+    p.add_argument("--feedforward", choices=FEEDFORWARD, default="none",
+                   help="raster feedforward: model inversion or ILC (nanoscan.track; needs --model)")
+    p.add_argument("--model", default=None, metavar="FILE", help="identified model.json, for --feedforward")
     p.add_argument("--z-noise", type=float, default=0.0, metavar="M", help="RMS Z noise in metres (default 0)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--disable", action="append", metavar="EFFECT", help="switch a simulator effect off")

@@ -37,22 +37,30 @@ def _length_label(length_m: float) -> str:
     return f"{length_m * 1e6:g} \u00b5m" if length_m >= 1e-6 else f"{length_m * 1e9:g} nm"
 
 
+def _scale_bar(ax, ext, bar_m: float) -> None:
+    """Draw a white bar ``bar_m`` long with its length, on a dark box, in the lower left of ``ax``."""
+    from matplotlib.patches import Rectangle
+
+    w, h = ext[1] - ext[0], ext[3] - ext[2]
+    x0, y0, bar = ext[0] + 0.05 * w, ext[2] + 0.05 * h, bar_m * 1e6
+    # the box keeps bar and label readable on bright and dark parts of the image alike
+    ax.add_patch(Rectangle((x0 - 0.03 * w, y0 - 0.03 * h), bar + 0.06 * w, 0.15 * h, facecolor="black",
+                           alpha=0.6, edgecolor="none"))
+    ax.plot([x0, x0 + bar], [y0, y0], color="white", lw=3, solid_capstyle="butt")
+    ax.text(x0 + bar / 2, y0 + 0.025 * h, _length_label(bar_m), color="white", ha="center", va="bottom",
+            fontsize=8)
+    ax.set_xlim(ext[0], ext[1])
+    ax.set_ylim(ext[2], ext[3])
+
+
 def _draw(ax, image, vmin_nm=None, vmax_nm=None, title: str = ""):
     """Draw ``image`` on ``ax`` (in um, Y up) with a white scale bar; return the AxesImage."""
-    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
-
     dx, dy = image.pixel_m
     ext = [(image.x_m[0] - dx / 2) * 1e6, (image.x_m[-1] + dx / 2) * 1e6,
            (image.y_m[0] - dy / 2) * 1e6, (image.y_m[-1] + dy / 2) * 1e6]
     im = ax.imshow(image.height_m * 1e9, origin="lower", extent=ext, cmap="afmhot", vmin=vmin_nm, vmax=vmax_nm,
                    interpolation="nearest", aspect="equal")
-    bar = nice_length_m(image.size_m[0])
-    sb = AnchoredSizeBar(ax.transData, bar * 1e6, _length_label(bar), "lower left", pad=0.3, borderpad=0.5,
-                         color="white", frameon=True, size_vertical=(ext[3] - ext[2]) / 100)
-    sb.patch.set_facecolor("black")     # readable on bright and dark parts of the image alike
-    sb.patch.set_alpha(0.6)
-    sb.patch.set_edgecolor("none")
-    ax.add_artist(sb)
+    _scale_bar(ax, ext, nice_length_m(image.size_m[0]))
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_title(title, fontsize=9)
@@ -100,12 +108,13 @@ def plot_panels(panels: list, path, *, columns: int = 2, suptitle: str = "") -> 
     rows = int(math.ceil(len(panels) / columns))
     lo = min(float(np.min(im.height_m)) for im, _ in panels) * 1e9
     hi = max(float(np.max(im.height_m)) for im, _ in panels) * 1e9
-    fig, axes = plt.subplots(rows, columns, figsize=(3.4 * columns + 0.8, 3.3 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.6 * columns + 1.2, 3.5 * rows), squeeze=False)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
     for ax, (image, caption) in zip(axes.ravel(), panels):
         last = _draw(ax, image, lo, hi, caption)
-    fig.colorbar(last, ax=axes.ravel().tolist(), label="height [nm]", fraction=0.03, pad=0.02)
+    fig.subplots_adjust(left=0.04, right=0.84, top=0.92 if suptitle else 0.96, bottom=0.03, hspace=0.28, wspace=0.12)
+    fig.colorbar(last, cax=fig.add_axes([0.88, 0.25, 0.025, 0.5]), label="height [nm]")
     if suptitle:
         fig.suptitle(suptitle, fontsize=10)
     return save_figure(fig, path)

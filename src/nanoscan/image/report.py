@@ -3,7 +3,8 @@
 ``report_section(stage, controller, out_dir)`` scans a calibration grating with the paper's
 raster (10 um, 256 lines at 100 Hz, Sec. 6) in open and in closed loop, forms the trace and
 retrace images (placed by the reference, as the instrument does) and writes one PNG of the
-four images on one colour scale, the ideal image, and a GSF file of each image.
+four images on one colour scale (two more per feedforward method when the identified model is
+given), the ideal image, and a GSF file of each image.
 """
 from __future__ import annotations
 
@@ -31,8 +32,9 @@ def _ideal_like(sample, image: Image) -> Image:
     return Image(h, image.x_m, image.y_m, "ideal", image.valid | True, "ideal")
 
 
-def _loop_images(stage, controller, traj, sample, pixels_x: int, seed: int) -> tuple[dict, dict]:
-    acq = acquire(stage, controller, traj, sample, seed=seed)
+def _loop_images(stage, controller, traj, sample, pixels_x: int, seed: int, feedforward: str = "none",
+                 model=None) -> tuple[dict, dict]:
+    acq = acquire(stage, controller, traj, sample, seed=seed, feedforward=feedforward, model=model)
     images = raster_images(acq, "reference", pixels_x)
     merits = {k: figures_of_merit(im, sample, traj.window_m) for k, im in images.items()}
     doc = {k: m.to_dict_nm() for k, m in merits.items()}
@@ -41,8 +43,24 @@ def _loop_images(stage, controller, traj, sample, pixels_x: int, seed: int) -> t
     return images, doc
 
 
+def _scan_all(stage, runs, traj, sample, pixels_x, seed, model, out: Path):
+    """Return (panels, metrics, gsf paths) of the runs [(name, controller, feedforward)]."""
+    panels, metrics, files = [], {}, []
+    for loop, ctrl, ff in runs:
+        images, metrics[loop] = _loop_images(stage, ctrl, traj, sample, pixels_x, seed, ff, model)
+        label = f"{loop.split('+')[0]} loop" + (f" + {ff}" if ff != "none" else "")
+        for name, im in images.items():
+            m = metrics[loop][name]
+            panels.append((im, f"{label}, {name}\nheight error {m['rms_height_error_nm']:.1f} nm RMS, "
+                               f"distortion {m['distortion_nm']:.0f} nm"))
+            files.append(str(write_gsf(out / f"{loop.replace('+', '_')}_{name}.gsf", im.height_m, *im.size_m,
+                                       title=f"{label} {name}")))
+    return panels, metrics, files
+
+
 def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMPLE, rate_hz: float = 100.0,
-                   lines: int = 256, range_m: float = 10e-6, pixels_x: int = 128, seed: int = 0) -> dict:
+                   lines: int = 256, range_m: float = 10e-6, pixels_x: int = 128, seed: int = 0, model=None,
+                   feedforward: tuple = ("ilc",)) -> dict:
     """Return the imaging section of the report after writing its figures into ``out_dir``.
 
     Parameters
@@ -52,7 +70,7 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
         The closed-loop controller (the open loop is scanned too).
     out_dir : str or Path
         Directory for ``images.png`` (open/closed x trace/retrace), ``ideal.png`` and the
-        ``{open,closed}_{trace,retrace}.gsf`` files.
+        ``{open,closed,closed_ilc,...}_{trace,retrace}.gsf`` files.
     sample_spec : str
         Sample SPEC (default a 2 um, 20 nm pillar grating).
     rate_hz, lines, range_m : float, int, float
@@ -61,12 +79,18 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
         Pixels per line (128: 1.56 samples per pixel at 100 Hz and 40 kHz).
     seed : int
         Simulator noise seed.
+    model : control.StateSpace, optional
+        Identified 2x2 model (``nanoscan.lti.load("model.json")``); when given, the closed loop
+        with each ``feedforward`` method (``nanoscan.track``) is shown beside the others.
+    feedforward : tuple of str
+        Feedforward methods shown when ``model`` is given ("inversion", "ilc").
 
     Returns
     -------
     dict
         ``{"title", "caption", "figures": {"images": path, "ideal": path}, "files": [gsf paths],
-        "metrics": {"open": {...}, "closed": {...}}, "settings": {...}}``; metrics per loop:
+        "metrics": {"open": {...}, "closed": {...}, ["closed+ilc": {...}]}, "settings": {...}}``;
+        metrics per loop:
         ``trace`` and ``retrace`` (``rms_height_error_nm``, ``distortion_nm``, ``shift_x_nm``,
         ``shift_y_nm``, ``window_nm``) and ``trace_retrace_shift_nm``.
     """
@@ -74,15 +98,9 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
     out.mkdir(parents=True, exist_ok=True)
     traj = raster_trajectory(lines / rate_hz, lines, range_m, stage.fs)
     sample = parse_sample(sample_spec, SAMPLE_MARGIN * range_m, range_m / SAMPLE_NODES)
-    panels, metrics, files = [], {}, []
-    for loop, ctrl in (("open", None), ("closed", controller)):
-        images, metrics[loop] = _loop_images(stage, ctrl, traj, sample, pixels_x, seed)
-        for name, im in images.items():
-            m = metrics[loop][name]
-            panels.append((im, f"{loop} loop, {name}\nheight error {m['rms_height_error_nm']:.1f} nm RMS, "
-                               f"distortion {m['distortion_nm']:.0f} nm"))
-            files.append(str(write_gsf(out / f"{loop}_{name}.gsf", im.height_m, *im.size_m,
-                                       title=f"{loop} loop {name}")))
+    runs = [("open", None, "none"), ("closed", controller, "none")]
+    runs += [(f"closed+{ff}", controller, ff) for ff in (feedforward if model is not None else ())]
+    panels, metrics, files = _scan_all(stage, runs, traj, sample, pixels_x, seed, model, out)
     ideal = _ideal_like(sample, panels[0][0])
     figs = {"images": str(plots.plot_panels(panels, out / "images.png",
                                             suptitle=f"{range_m * 1e6:g} um, {lines} lines at {rate_hz:g} Hz")),

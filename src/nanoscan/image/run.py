@@ -72,7 +72,8 @@ class ImageRun:
 
 
 def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement: str = "reference",
-              seed: int = 0, effects=None, z_noise_m: float = 0.0, ideal: bool = False) -> ImageRun:
+              seed: int = 0, effects=None, z_noise_m: float = 0.0, ideal: bool = False, feedforward: str = "none",
+              model=None) -> ImageRun:
     """Return the :class:`ImageRun` of scanning ``sample`` along ``traj``.
 
     Parameters
@@ -91,6 +92,10 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
         RMS Z noise [m].
     ideal : bool
         Perfect stage (position = reference) instead of the simulation.
+    feedforward : {"none", "inversion", "ilc"}
+        Feedforward of a raster (``nanoscan.track``); needs ``model``.
+    model : control.StateSpace, optional
+        Identified 2x2 model for the feedforward.
 
     Returns
     -------
@@ -99,7 +104,8 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
     if ideal:
         acq = ideal_acquisition(traj, sample, z_noise_m=z_noise_m, seed=seed)
     else:
-        acq = acquire(stage, controller, traj, sample, seed=seed, effects=effects, z_noise_m=z_noise_m)
+        acq = acquire(stage, controller, traj, sample, seed=seed, effects=effects, z_noise_m=z_noise_m,
+                      feedforward=feedforward, model=model)
     images = form_images(acq, placement)
     merits = {name: figures_of_merit(im, sample, traj.window_m) for name, im in images.items()}
     trs = trace_retrace_shift_m(merits["trace"], merits["retrace"]) if "retrace" in merits else math.nan
