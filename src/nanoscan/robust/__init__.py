@@ -6,9 +6,12 @@
 from nanoscan.robust.analysis import RobustReport, robustness
 from nanoscan.robust.boundary import Interval, boundary, pair_boundary
 from nanoscan.robust.margins import classical_margins, disk_margins
+from nanoscan.robust.montecarlo import Distribution, MonteCarloResult, monte_carlo
 from nanoscan.robust.mu import mu_bound
 from nanoscan.robust.plant import discrete_plant, spectral_radius
+from nanoscan.robust.report import report_section
 from nanoscan.robust.vary import PARAMETERS, vary_stage
 
-__all__ = ["PARAMETERS", "Interval", "RobustReport", "boundary", "classical_margins", "discrete_plant",
-           "disk_margins", "mu_bound", "pair_boundary", "robustness", "spectral_radius", "vary_stage"]
+__all__ = ["PARAMETERS", "Distribution", "Interval", "MonteCarloResult", "RobustReport", "boundary",
+           "classical_margins", "discrete_plant", "disk_margins", "monte_carlo", "mu_bound", "pair_boundary",
+           "report_section", "robustness", "spectral_radius", "vary_stage"]

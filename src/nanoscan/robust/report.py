@@ -1,0 +1,60 @@
+"""``report_section``: the robustness figures of a design for ``reproduce``'s report and metrics.json."""
+from __future__ import annotations
+
+import time
+
+from nanoscan.formats import jsonable
+from nanoscan.robust.boundary import boundary
+from nanoscan.robust.margins import disk_margins
+from nanoscan.robust.montecarlo import Distribution, monte_carlo
+from nanoscan.robust.plant import controller_ss
+
+
+def report_section(stage, controller, *, points: int = 200, spread: float = 0.1, rate_hz: float = 100.0,
+                   lines: int = 64, seed: int = 0) -> dict:
+    """Return the ``robust.*`` record of ``controller`` on ``stage`` (issue 14 item 7).
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+    controller : nanoscan.controller.Controller
+    points : int
+        Stages of the Monte Carlo (default 200: about 5 s of scans on one core).
+    spread : float
+        Half-width of the uniform spread of the first-mode frequency and both input gains (0.1: +-10 %).
+    rate_hz, lines : float, int
+        The Monte Carlo's scans (Table 1's 100 Hz; 64 lines keep it short, the Y line RMS per line
+        is the same statistic as in 256-line scans).
+    seed : int
+        Seed of the draws (the simulator's seed is 0 for every point).
+
+    Returns
+    -------
+    dict
+        ``disk_margin.{input,output}.{gain_db,phase_deg}`` (multiloop),
+        ``boundary.{f1_scale,gain_x_scale,gain_y_scale}.{low,high}``,
+        ``montecarlo.{points,spread,rate_hz,lines,fraction_unstable,fraction_diverged,y_line_rms_nm,x_rms_nm}``,
+        ``text`` (lines for the HTML report) and ``time_s``; JSON values only.
+    """
+    t0 = time.perf_counter()
+    K = controller_ss(controller)
+    dm = disk_margins(stage, controller)
+    disk = {side: {"gain_db": d["multiloop"].gain_db, "phase_deg": d["multiloop"].phase_deg,
+                   "freq_hz": d["multiloop"].freq_hz} for side, d in dm.items()}
+    ivs = {p: boundary(stage, controller, p, ctrl=K) for p in ("f1_scale", "gain_x_scale", "gain_y_scale")}
+    dists = [Distribution(p, 1.0, spread, "uniform") for p in ivs]
+    mc = monte_carlo(stage, controller, dists, points, seed=seed, rate_hz=rate_hz, lines=lines)
+    s = mc.summary
+    text = [f"disk margin (2x2 loop, plant input): {disk['input']['gain_db']:.2f} dB, {disk['input']['phase_deg']:.1f} deg"]
+    text += [iv.text() for iv in ivs.values()]
+    y = s["y_line_rms_nm"] or {}
+    text.append(f"Monte Carlo, {points} stages, f1 and gains +-{spread * 100:g} % uniform, {rate_hz:g} Hz: "
+                f"{s['fraction_diverged'] * 100:.1f} % lose the loop; Y line RMS median "
+                f"{y.get('median', float('nan')):.2f} nm, p95 {y.get('p95', float('nan')):.2f} nm")
+    return jsonable({
+        "disk_margin": disk,
+        "boundary": {p: {"low": iv.low, "high": iv.high, "low_limited": iv.low_limited,
+                         "high_limited": iv.high_limited} for p, iv in ivs.items()},
+        "montecarlo": {"points": points, "spread": spread, "law": "uniform", "rate_hz": rate_hz, "lines": lines,
+                       "seed": seed, **{k: v for k, v in s.items() if k != "points"}},
+        "text": text, "time_s": time.perf_counter() - t0})
