@@ -61,3 +61,36 @@ def test_changed_spec_is_refused_naming_keys_and_results_stay(raw, spec, tmp_pat
     with pytest.raises(ConfigError, match=r"changed: seed"):
         run_sweep(other, tmp_path, serial=True, progress=False)
     assert (tmp_path / "results.parquet").read_bytes() == before
+
+
+@pytest.mark.slow
+def test_command_killed_mid_sweep_resumes_without_loss(raw, tmp_path):
+    """SIGKILL of `nanoscan sweep` after some parts: the rerun computes only the rest; rows equal serial."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec_path = tmp_path / "s.toml"
+    spec_path.write_text(f'format = "nanoscan.sweep/1"\nstage = "yong2009"\ncontroller = "{raw["controller"]}"\n'
+                         'mode = "random"\npoints = 30\nseed = 8\nbatch_size = 2\n[scan]\nlines = 16\nrate_hz = 20.0\n'
+                         '[parameters.f1_scale]\nnominal = 1.0\nspread = 0.1\nlaw = "uniform"\n')
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "nanoscan", "sweep", str(spec_path), "--out", str(out),
+                             "--serial", "--quiet", "--no-plots"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t_end = time.time() + 120
+    while time.time() < t_end and len(list((out / "parts").glob("points-*.parquet"))) < 3:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = store.done_points(out)
+    assert 6 <= len(done) < 30                                   # killed mid-sweep
+    from nanoscan.sweep import load_spec
+
+    spec = load_spec(spec_path)
+    res = run_sweep(spec, out, serial=True, progress=False)
+    assert res.skipped == len(done) and res.computed == 30 - len(done)
+    want = [run_batch(spec.doc, [i])[0] for i in range(30)]
+    assert res.table["point"].to_pylist() == list(range(30))
+    assert res.table["y_line_rms_nm"].to_pylist() == [r["y_line_rms_nm"] for r in want]
