@@ -1,5 +1,8 @@
 """Closed-loop simulator (nanoscan.sim over the C core), checked against independent oracles."""
+import dataclasses
 import math
+import re
+from pathlib import Path
 
 import control as ct
 import numpy as np
@@ -7,8 +10,12 @@ import pytest
 import scipy.signal as sig
 
 import nanoscan.stage as stage_mod
+from nanoscan import _core
+from nanoscan import controller as ctrl_mod
+from nanoscan.controller import Controller
 from nanoscan.errors import SimulationError
-from nanoscan.sim import EFFECTS, pi_apply, pi_operators, simulate, simulate_drive, stage_coefficients
+from nanoscan.sim import (EFFECTS, default_oversample, discrete_frf, pi_apply, pi_operators, simulate, simulate_drive,
+                          stage_coefficients)
 from nanoscan.sim import core as sim_core
 from nanoscan.sim import realize as sim_realize
 from nanoscan.sim.coeffs import creep_terms
@@ -147,7 +154,6 @@ def test_integrator_with_repeated_poles_falls_back_to_hessenberg(st):
 
 
 def test_mimo_controller_and_controller_object_are_accepted(st):
-    from nanoscan.controller import Controller
     dt = st.dt
     Kx, Ky = integral_controller(dt, 0.002), integral_controller(dt, -0.002)
     n = 5000
@@ -388,7 +394,6 @@ def test_rejects_bad_seed_and_oversample(st):
 
 
 def test_c_core_rejects_malformed_cfg_without_crashing(st):
-    from nanoscan import _core
     co = stage_coefficients(st)
     cfg = co.cfg_dict()
     out = [np.empty((4, 2)) for _ in range(3)]
@@ -404,7 +409,6 @@ def test_c_core_rejects_malformed_cfg_without_crashing(st):
 
 
 def test_discrete_frf_matches_c2d_model_and_is_zoh_of_stage_frf(st):
-    from nanoscan.sim import discrete_frf
     f = np.array([1.0, 50.0, 500.0, 2682.13, 6000.0, 15000.0])
     H = discrete_frf(st, f)
     G = ct.c2d(st.linear(pade_order=0), st.dt, method="zoh")
@@ -428,7 +432,6 @@ def test_discrete_frf_matches_c2d_model_and_is_zoh_of_stage_frf(st):
 
 def variant(st, **axis_changes):
     """yong2009 with the same change to both axes' amplifier/sensor (dataclasses.replace)."""
-    import dataclasses
     axes = {}
     for a, ax in st.axes.items():
         amp = dataclasses.replace(ax.amplifier, **axis_changes.get("amplifier", {}))
@@ -454,7 +457,6 @@ def test_feedthrough_stage_reads_the_adc_before_the_new_dac_value(st):
 
 
 def test_fractional_sensor_delay_is_resolved_by_the_default_oversampling(st):
-    from nanoscan.sim import default_oversample
     sv = variant(st, sensor={"delay_s": 30e-6})               # 1.2 samples at 40 kHz
     M = default_oversample(sv)
     assert M == 5
@@ -472,7 +474,6 @@ def test_fractional_sensor_delay_is_resolved_by_the_default_oversampling(st):
 
 
 def test_sensor_pole_on_a_mode_falls_back_to_one_dense_block(st):
-    import dataclasses
     bad = dataclasses.replace(st.modes[0], freq_hz=9000.0, damping=1 / math.sqrt(2))   # = the sensor's poles
     sv = dataclasses.replace(st, modes=(bad,) + st.modes[1:], name="degenerate")
     co = stage_coefficients(sv)
@@ -488,7 +489,6 @@ def test_sensor_pole_on_a_mode_falls_back_to_one_dense_block(st):
 
 
 def test_controller_file_round_trip_runs_the_same_loop(st, tmp_path):
-    from nanoscan import controller as ctrl_mod
     dt = st.dt
     K = ctrl_mod.Controller(fs_hz=st.fs, x=lowpass_controller(dt, 0.05, [300.0]), y=lowpass_controller(dt, -0.05, [300.0]))
     ctrl_mod.save(K, tmp_path / "k.json")
@@ -517,3 +517,17 @@ def test_c_hysteresis_equals_the_python_reference_at_settled_levels(st, axis):
     h = pi_apply(ax.amplifier.gain * levels, ops) / ax.amplifier.gain      # back in u volts
     expected = st.sensor_gain(axis) * st.dc_gain()[a, a] * h
     np.testing.assert_allclose(settled, expected, rtol=1e-6, atol=1e-15)
+
+
+def test_core_exports_the_status_and_flag_constants_of_the_c_headers():
+    # Oracle: the values written in the C headers themselves (parsed here), not a Python copy.
+    inc = Path(__file__).resolve().parents[1] / "csrc" / "include" / "nanoscan"
+    common = (inc / "ns_common.h").read_text()
+    stage_h = (inc / "ns_stage.h").read_text()
+    status = dict(re.findall(r"\b(NS_(?:OK|ERR_\w+))\s*=\s*(-?\d+)", common))
+    flags = {k: 1 << int(b) for k, b in re.findall(r"#define (NS_FX_\w+)\s+\(1u << (\d+)\)", stage_h)}
+    assert set(status) == {"NS_OK", "NS_ERR_ARG", "NS_ERR_NONFINITE", "NS_ERR_CAPACITY"} and len(flags) == 7
+    for name, value in {**{k: int(v) for k, v in status.items()}, **flags}.items():
+        assert getattr(_core, name) == value, name
+    assert _core.NS_FX_ALL == sum(flags.values())
+    assert sim_core._FLAG == {name: flags["NS_FX_" + name.upper()] for name in EFFECTS}
