@@ -189,6 +189,13 @@ def _multisine_estimate(fs, u, v, seg, lines, mode, periods):
     return fgrid[lines - 1], G, coh, meta
 
 
+def _random_estimate(fs, u, v, seg, mode, lo, hi):
+    """Return (f, G, coh, meta): the Welch H1 estimate of the random-noise records, on the band."""
+    frf = estimate_frf(fs, u, v, nperseg=seg, mode=mode)
+    keep = (frf.freq_hz >= lo) & (frf.freq_hz <= hi)
+    return frf.freq_hz[keep], frf.G[keep], frf.coherence[keep], dict(frf.meta)
+
+
 def frf_experiment(stage, *, seconds=20.0, amplitude=0.03, band=(10.0, 10000.0), excite="one-at-a-time",
                    signal="random", seed=0, nperseg=None, effects=None, zoh="compensate") -> FRF:
     """Return the FRF (with coherence) measured on the simulated ``stage``, points in ``band``.
@@ -235,10 +242,7 @@ def frf_experiment(stage, *, seconds=20.0, amplitude=0.03, band=(10.0, 10000.0),
     if signal == "random":
         runs = _random_runs(n_total, fs, (lo, hi), amplitude, excite, rng)
         seg = nperseg if nperseg is not None else default_nperseg(sum(r.shape[0] for r in runs))
-        u, v = _simulate(stage, runs, seed, effects, 0)
-        frf = estimate_frf(fs, u, v, nperseg=int(seg), mode=mode)
-        keep = (frf.freq_hz >= lo) & (frf.freq_hz <= hi)
-        f, G, coh, meta = frf.freq_hz[keep], frf.G[keep], frf.coherence[keep], dict(frf.meta)
+        f, G, coh, meta = _random_estimate(fs, *_simulate(stage, runs, seed, effects, 0), int(seg), mode, lo, hi)
     else:
         seg = int(nperseg) if nperseg is not None else MULTISINE_PERIOD
         runs, lines, periods = _multisine_runs(n_total, fs, (lo, hi), amplitude, excite, rng, seg, seconds)

@@ -401,6 +401,19 @@ def check_model(md: ModalModel, fmin_hz: float, fmax_hz: float, fs_hz: float | N
     return res
 
 
+def _fit_data(frf, weight, band):
+    """Return (fmin, fmax [Hz], f, G, W): the checked points of the fit band and their weights."""
+    if not isinstance(frf, FRF):
+        raise TypeError(f"frf must be an nanoscan.ident.FRF; got {type(frf).__name__}")
+    if weight not in ("none", "coherence"):
+        raise ConfigError(f"weight must be 'none' or 'coherence'; got {weight!r}")
+    lo, hi = _band_edges(frf.freq_hz, *band)
+    sel = (frf.freq_hz >= lo) & (frf.freq_hz <= hi)
+    f, G = frf.freq_hz[sel], frf.G[sel]
+    _check_data(G, f.size, lo, hi)
+    return lo, hi, f, G, _weights(G, None if frf.coherence is None else frf.coherence[sel], weight)
+
+
 def identify(frf: FRF, *, order="auto", fmin_hz=None, fmax_hz=None, weight="none", refine=True,
              block_rows=None, max_order=None, fs_hz=None, fmin=None, fmax=None) -> IdentResult:
     """Return the :class:`IdentResult` of a 2x2 FRF fitted by frequency-domain subspace + LM.
@@ -447,16 +460,8 @@ def identify(frf: FRF, *, order="auto", fmin_hz=None, fmax_hz=None, weight="none
         model unfit for design (:func:`check_model`: unstable after reflection, no
         resonance in the band, first resonance above fs/4). One line naming the value.
     """
-    if not isinstance(frf, FRF):
-        raise TypeError(f"frf must be an nanoscan.ident.FRF; got {type(frf).__name__}")
-    if weight not in ("none", "coherence"):
-        raise ConfigError(f"weight must be 'none' or 'coherence'; got {weight!r}")
-    lo, hi = _band_edges(frf.freq_hz, fmin_hz, fmax_hz, fmin, fmax)
-    sel = (frf.freq_hz >= lo) & (frf.freq_hz <= hi)
-    f, G = frf.freq_hz[sel], frf.G[sel]
-    _check_data(G, f.size, lo, hi)
+    lo, hi, f, G, W = _fit_data(frf, weight, (fmin_hz, fmax_hz, fmin, fmax))
     mo = _check_order(order, max_order, block_rows, f.size, lo, hi)
-    W = _weights(G, None if frf.coherence is None else frf.coherence[sel], weight)
     omega = 2 * np.pi * f
     if order == "auto":
         sf, rr, order_errors = _fit_auto(omega, G, W, mo, block_rows, refine)

@@ -13,6 +13,7 @@ from nanoscan.formats.frf_csv import INDEX as _INDEX
 from nanoscan.ident.subspace import order_threshold
 
 
+# matplotlib is imported lazily, only where figures are drawn.
 def _plt():
     import matplotlib
 
