@@ -49,6 +49,7 @@ def test_a_scan_file_is_not_a_learned_file(tmp_path):
         L.load_learned(p)
 
 
+@pytest.mark.slow
 def test_cli_learns_reuses_and_refuses(run_cli, tmp_path, yong2009, paper_design):
     from nanoscan import controller, lti
 
@@ -76,3 +77,18 @@ def test_cli_learns_reuses_and_refuses(run_cli, tmp_path, yong2009, paper_design
 def test_cli_feedforward_needs_a_controller_and_a_model(run_cli, tmp_path):
     p = run_cli("scan", "yong2009", "--feedforward", "inversion", "--out", tmp_path / "s.npz", "--no-plots")
     assert p.returncode == 2 and "needs a --controller" in p.stderr and not (tmp_path / "s.npz").exists()
+
+
+def test_track_scan_replays_a_learned_signal_and_refuses_another_controller(yong2009, paper_design):
+    from nanoscan import track
+    from nanoscan.track.holding import holding_controller
+
+    model = yong2009.linear(pade_order=6)
+    kw = dict(rate_hz=540.0, lines=16, shape="rounded")
+    first = track.track_scan(yong2009, paper_design.controller, model, feedforward="ilc", iterations=2, **kw)
+    again = track.track_scan(yong2009, paper_design.controller, model, feedforward="ilc", learned=first.learned, **kw)
+    assert again.ilc is None
+    np.testing.assert_array_equal(again.scan.position, first.scan.position)     # same signal, same seed
+    other = holding_controller(model, yong2009.fs)
+    with pytest.raises(ConfigError, match="learned for controller = "):
+        track.track_scan(yong2009, other, model, feedforward="ilc", learned=first.learned, **kw)
