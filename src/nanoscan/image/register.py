@@ -40,7 +40,7 @@ class Registration:
     identified : (2,) tuple of bool
         Whether the sample's structure determines dx, dy (else that component is 0).
     residual_rms_m : float
-        RMS height difference left after the shift [m].
+        RMS height difference of the low-passed images left after the shift [m].
     """
 
     shift_m: tuple
