@@ -18,6 +18,8 @@ import tempfile
 
 import atheris
 
+import control  # noqa: F401  (imported up front: its ~1 s import would count as the first input's time)
+
 with atheris.instrument_imports(include=["nanoscan", "tomllib", "json", "csv"]):
     import nanoscan.stage as st
     from nanoscan.errors import NanoscanError
