@@ -34,6 +34,19 @@ SAMPLE_NODES = 1024
 def frame_time_of(rate_hz, frame_time_s, pixels: int) -> float:
     """Return the frame time [s] from ``--frame-time`` or ``--rate`` (pixels lines at rate_hz).
 
+    Parameters
+    ----------
+    rate_hz : float or None
+        Line rate [Hz] (None: the default 100 Hz).
+    frame_time_s : float or None
+        Frame time [s]; wins over ``rate_hz``.
+    pixels : int
+        Lines per frame.
+
+    Returns
+    -------
+    float
+
     Raises
     ------
     ConfigError
@@ -50,7 +63,18 @@ def frame_time_of(rate_hz, frame_time_s, pixels: int) -> float:
 
 
 def scan_kind(scan: str, spiral_velocity: str) -> str:
-    """Return the trajectory kind of ``--scan`` and ``--spiral-velocity``."""
+    """Return the trajectory kind of ``--scan`` and ``--spiral-velocity``.
+
+    Parameters
+    ----------
+    scan : {"raster", "spiral", "lissajous"}
+    spiral_velocity : {"angular", "linear"}
+
+    Returns
+    -------
+    str
+        One of ``nanoscan.image.trajectories.KINDS``.
+    """
     if scan == "spiral":
         return "spiral-cav" if spiral_velocity == "angular" else "spiral-clv"
     return scan
@@ -58,6 +82,20 @@ def scan_kind(scan: str, spiral_velocity: str) -> str:
 
 def load_feedforward_model(feedforward: str, model_path, scan: str, controller):
     """Return the identified model ``--feedforward inversion|ilc`` needs (None for ``none``).
+
+    Parameters
+    ----------
+    feedforward : {"none", "inversion", "ilc"}
+    model_path : str or None
+        ``--model``.
+    scan : str
+        ``--scan``.
+    controller : Controller or None
+        The loaded ``--controller``.
+
+    Returns
+    -------
+    control.StateSpace or None
 
     Raises
     ------
@@ -126,7 +164,17 @@ def _image(args) -> int:
 
 
 def register(subparsers) -> None:
-    """Add the ``image`` subcommand."""
+    """Add the ``image`` subcommand.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The top-level parser's subcommands.
+
+    Returns
+    -------
+    None
+    """
     p = subparsers.add_parser("image", help="simulate an AFM image of a sample (raster, spiral, Lissajous)",
                               description="Scan a sample on a simulated stage and write its images (.gsf, .png, "
                                           ".npz) and image.json with the figures of merit.")

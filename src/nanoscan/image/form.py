@@ -66,7 +66,18 @@ class Image:
 
 
 def pixel_centres(range_m: float, pixels: int) -> np.ndarray:
-    """Return the ``pixels`` pixel centres [m] spanning [-range_m/2, range_m/2]."""
+    """Return the ``pixels`` pixel centres [m] spanning [-range_m/2, range_m/2].
+
+    Parameters
+    ----------
+    range_m : float
+        Side of the image [m].
+    pixels : int
+
+    Returns
+    -------
+    (pixels,) array
+    """
     return (np.arange(pixels) + 0.5) * (range_m / pixels) - range_m / 2
 
 

@@ -58,7 +58,18 @@ class GsfField:
 
 
 def padding_bytes(header_length: int) -> int:
-    """Return the number of NUL bytes (1 to 4) that end a header of ``header_length`` bytes."""
+    """Return the number of NUL bytes (1 to 4) that end a header of ``header_length`` bytes.
+
+    Parameters
+    ----------
+    header_length : int
+        Bytes of the magic line and the text header.
+
+    Returns
+    -------
+    int
+        4 - header_length mod 4: the data then start at a multiple of 4.
+    """
     return 4 - header_length % 4
 
 
@@ -112,7 +123,15 @@ def encode_gsf(data, x_real_m: float, y_real_m: float, *, title: str = "", x_off
 def write_gsf(path, data, x_real_m: float, y_real_m: float, **kwargs) -> Path:
     """Write ``data`` to ``path`` as a GSF file (atomically); return the path.
 
-    Parameters are those of :func:`encode_gsf`.
+    Parameters
+    ----------
+    path : str or Path
+    data, x_real_m, y_real_m, **kwargs
+        As :func:`encode_gsf`.
+
+    Returns
+    -------
+    Path
     """
     blob = encode_gsf(data, x_real_m, y_real_m, **kwargs)
     path = Path(path)

@@ -63,7 +63,18 @@ class FiguresOfMerit:
 
 
 def window_mask(image: Image, window_m: float) -> np.ndarray:
-    """Return the (ny, nx) mask of valid pixels whose centres lie in the centred square ``window_m``."""
+    """Return the (ny, nx) mask of valid pixels whose centres lie in the centred square ``window_m``.
+
+    Parameters
+    ----------
+    image : Image
+    window_m : float
+        Side of the square [m].
+
+    Returns
+    -------
+    (ny, nx) bool array
+    """
     half = window_m / 2 * (1 + 1e-12)
     inside = (np.abs(image.y_m)[:, None] <= half) & (np.abs(image.x_m)[None, :] <= half)
     return inside & image.valid
@@ -114,7 +125,16 @@ def figures_of_merit(image: Image, sample: Sample, window_m: float, *, blocks: i
 
 
 def trace_retrace_shift_m(trace: FiguresOfMerit, retrace: FiguresOfMerit) -> float:
-    """Return |shift(trace) - shift(retrace)| [m] over the identified axes (NaN if none)."""
+    """Return |shift(trace) - shift(retrace)| [m] over the identified axes (NaN if none).
+
+    Parameters
+    ----------
+    trace, retrace : FiguresOfMerit
+
+    Returns
+    -------
+    float
+    """
     ok = [k for k in range(2) if trace.identified[k] and retrace.identified[k]]
     if not ok:
         return math.nan

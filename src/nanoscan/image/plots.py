@@ -24,7 +24,18 @@ def _pyplot():
 
 
 def nice_length_m(span_m: float) -> float:
-    """Return a 1, 2 or 5 x 10^k length [m] near a fifth of ``span_m`` for a scale bar."""
+    """Return a 1, 2 or 5 x 10^k length [m] near a fifth of ``span_m`` for a scale bar.
+
+    Parameters
+    ----------
+    span_m : float
+        Width of the image [m].
+
+    Returns
+    -------
+    float
+        The largest such length not above span_m / 5.
+    """
     target = span_m / 5
     k = math.floor(math.log10(target))
     for m in (5, 2, 1):

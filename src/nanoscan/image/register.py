@@ -51,7 +51,17 @@ class Registration:
 def structured_axes(ideal_h: np.ndarray, mask: np.ndarray | None = None) -> tuple[bool, bool]:
     """Return (x varies, y varies) of a height image: each axis' share of the squared differences.
 
-    Only differences between two pixels of ``mask`` (default all) count.
+    Parameters
+    ----------
+    ideal_h : (ny, nx) array
+        Heights [m].
+    mask : (ny, nx) bool array, optional
+        Only differences between two pixels of the mask count (default all).
+
+    Returns
+    -------
+    (bool, bool)
+        Whether each axis carries more than ``STRUCTURE_SHARE`` of the squared differences.
     """
     mask = np.ones(ideal_h.shape, bool) if mask is None else mask
     e = []

@@ -7,6 +7,7 @@ written into a staging directory and swapped in as a set: ``nanoscan.formats.run
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,12 +114,23 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
 
 
 def save_image_npz(image: Image, path) -> Path:
-    """Write ``image`` (heights, pixel centres, validity) to ``path`` as NPZ, atomically; return the path."""
+    """Write ``image`` (heights, pixel centres, validity) to ``path`` as NPZ, atomically; return the path.
+
+    Parameters
+    ----------
+    image : Image
+    path : str or Path
+
+    Returns
+    -------
+    Path
+        Arrays ``height_m``, ``x_m``, ``y_m``, ``valid`` and ``meta`` (JSON text).
+    """
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, height_m=image.height_m, x_m=image.x_m, y_m=image.y_m, valid=image.valid,
-                                meta=np.array(f'{{"format": "{IMAGE_FORMAT}", "title": "{image.title}", '
-                                              f'"placement": "{image.placement}"}}'))
+                                meta=np.array(json.dumps({"format": IMAGE_FORMAT, "title": image.title,
+                                                          "placement": image.placement})))
     return Path(path)
 
 

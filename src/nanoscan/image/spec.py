@@ -55,7 +55,24 @@ def _params(kind: str, text: str) -> dict:
 
 
 def split_spec(spec: str) -> tuple[str, str, dict]:
-    """Return (kind, path or "", parameters) of a SPEC; raise ConfigError naming a bad part."""
+    """Return (kind, path or "", parameters) of a SPEC.
+
+    Parameters
+    ----------
+    spec : str
+        ``KIND:key=value,...`` or ``PATH[:key=value,...]``.
+
+    Returns
+    -------
+    (str, str, dict)
+        Kind ("grating", "steps", "rough" or "file"), the file path ("" for a synthetic
+        kind) and the parameters with their defaults filled in.
+
+    Raises
+    ------
+    ConfigError
+        Unknown kind or parameter, or a bad value.
+    """
     spec = str(spec).strip()
     head, _, tail = spec.partition(":")
     if head in S.KINDS:
