@@ -239,15 +239,17 @@ def inversion_feedforward(loop: Loop, stage, reference_m, band: Band, *, injecti
     resp = loop.responses(f[inb])
     drive = np.zeros_like(aim)
     drive[inb] = q * np.linalg.solve(resp["G"], aim[inb][:, :, None])[:, :, 0]
-    back = lambda X: sfft.irfft(X, n=ext.shape[0], axis=0)[:m]          # noqa: E731
-    aim_t = back(aim)
+    def back(X):
+        return sfft.irfft(X, n=ext.shape[0], axis=0)[:m]
+
+    aim_t, drive_t = back(aim), back(drive)
     if injection == "plant":
-        r_loop, u_ff = aim_t, back(drive)
+        r_loop, u_ff = aim_t, drive_t
     else:
         corr = np.zeros_like(aim)
         corr[inb] = q * (np.linalg.solve(resp["T"], aim[inb][:, :, None])[:, :, 0] - aim[inb])
         r_loop, u_ff = back(aim + corr), None
-    return Feedforward(reference_m=r_loop * sg, u_ff_v=u_ff, aim_m=aim_t * sg, drive_v=back(drive),
+    return Feedforward(reference_m=r_loop * sg, u_ff_v=u_ff, aim_m=aim_t * sg, drive_v=drive_t,
                        injection=injection, band=band)
 
 

@@ -12,13 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nanoscan.errors import ConfigError, SimulationError
+from nanoscan.errors import ConfigError
 from nanoscan.scan.run import ScanResult, scan_raster, scan_reference, simulate_raster
 from nanoscan.scan.trajectory import Raster
 from nanoscan.stage.model import AXES
 from nanoscan.track import ilc
 from nanoscan.track.inversion import Band, Feedforward, check_drive, choose_band, inversion_feedforward
-from nanoscan.track.learned import LearnedSignal
 from nanoscan.track.loop import Loop, controller_sha256, make_loop
 
 FEEDFORWARDS = ("none", "inversion", "ilc")
