@@ -1,11 +1,14 @@
 """Image formation and figures of merit (nanoscan.image.form / merit / register)."""
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.interpolate import RegularGridInterpolator
 
 from nanoscan.image import (Acquisition, Sample, figures_of_merit, form_images, grating, grating_pitch_fft,
                             ideal_acquisition, make_trajectory, rough, tip_heights, trace_retrace_shift_m)
 from nanoscan.image.acquire import acquire
+from nanoscan.image.register import register_on_sample
 
 R = 10e-6          # the paper's 10 um scan
 FS = 40e3          # yong2009's sample rate
@@ -148,3 +151,16 @@ def test_open_loop_image_is_worse_than_an_ideal_one(stage):
     # open loop: hysteresis stretches the 10 um scan (true Y spans about 13 um on yong2009)
     assert opened.distortion_m > 10 * max(ideal.distortion_m, 10e-9)
     assert opened.rms_height_error_m > 2 * ideal.rms_height_error_m
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), dx=st.floats(-250e-9, 250e-9), dy=st.floats(-250e-9, 250e-9))
+def test_registration_finds_random_displacements_on_random_surfaces(seed, dx, dy):
+    sample = rough(2e-9, 200e-9 + seed % 300 * 1e-9, seed, 1.2 * R, R / 512)
+    traj = make_trajectory("raster", 0.64, 64, R, FS)
+    im = form_images(_displaced(traj, sample, (dx, dy)))["trace"]
+    mask = np.ones(im.height_m.shape, bool)
+    mask[:, np.abs(im.x_m) > 0.45 * R] = False
+    reg = register_on_sample(im.height_m, im.x_m, im.y_m, sample.blurred(*im.pixel_m), mask=mask)
+    assert reg.identified == (True, True)
+    assert np.allclose(reg.shift_m, (dx, dy), atol=2e-9)      # 1.3 % of a 156 nm pixel
