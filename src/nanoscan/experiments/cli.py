@@ -1,10 +1,24 @@
-"""``nanoscan reproduce``: the paper end to end in one command."""
+"""``nanoscan reproduce`` (the paper end to end) and ``nanoscan pipeline`` (any stage, or a measured FRF).
+
+The pipelines are imported inside the commands (as in every ``cli`` module) so that
+``nanoscan --help`` does not load the numerical stack.
+"""
 from __future__ import annotations
+
+import argparse
+
+from nanoscan.errors import ConfigError
+
+# The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
+# numpy, scipy, python-control and matplotlib.
 
 
 def _reproduce(args) -> int:
     from nanoscan.experiments.reproduce import reproduce
 
+    if args.stage is not None and args.stage != "yong2009":
+        raise ConfigError(f"reproduce runs the paper on its stage yong2009 only; got --stage {args.stage}. "
+                          f"For another stage: nanoscan pipeline {args.stage} --weights paper --rates 40,60,100 --out DIR")
     m = reproduce(args.out, fast=args.fast, seed=args.seed, progress=not args.quiet)
     t = m.get("table1", {})
     if t:
@@ -18,8 +32,32 @@ def _reproduce(args) -> int:
     return 0
 
 
+def _pipeline(args) -> int:
+    from nanoscan.experiments.pipeline import pipeline
+
+    if (args.stage is None) == (args.frf is None):
+        raise ConfigError("pipeline needs exactly one of STAGE (a preset or a stage TOML) and --frf FRF.csv")
+    m = pipeline(args.out, stage=args.stage, frf=args.frf, settings=args.settings, weights=args.weights,
+                 rates=args.rates, seed=args.seed, fast=args.fast, progress=not args.quiet)
+    print(f"stage first resonance {m['stage']['first_resonance_hz']:.1f} Hz; design "
+          + ", ".join(f"{ax}: gamma {m['design'][ax]['gamma']:.3f}, GM {_f(m['design'][ax]['gain_margin_db'])} dB, "
+                      f"PM {_f(m['design'][ax]['phase_margin_deg'])} deg, |S| bandwidth "
+                      f"{_f(m['design'][ax]['s_bandwidth_hz'])} Hz" for ax in ("x", "y")))
+    print("Y line RMS, sensor [nm]   " + "  ".join(f"{r:>10} Hz" for r in m["scans"]))
+    for loop in ("open_loop", "closed_loop"):
+        print(f"  {loop.replace('_', ' '):<22}  " + "  ".join(f"{m['scans'][r][loop]['y_line_rms_measured_nm']:13.2f}"
+                                                           for r in m["scans"]))
+    print(f"noise: {m['noise']['supported_lines']} lines; report: {args.out}/report.html   metrics: "
+          f"{args.out}/metrics.json   runtime {m['runtime_s']:.1f} s")
+    return 0
+
+
+def _f(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
 def register(sub) -> None:
-    """Add ``reproduce`` to the CLI."""
+    """Add ``reproduce`` and ``pipeline`` to the CLI."""
     p = sub.add_parser("reproduce", help="run the paper's pipeline on yong2009 and write an HTML report",
                        description="Measure the FRF, identify, reduce, design with the paper's weights, scan at "
                                    "40/60/100 Hz open and closed loop, analyse noise; write report.html and metrics.json.")
@@ -27,4 +65,20 @@ def register(sub) -> None:
     p.add_argument("--fast", action="store_true", help="shorter FRF and noise records (<= 15 s); the scans keep their 256 lines")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--stage", default=None, help=argparse.SUPPRESS)     # only points to `pipeline`
     p.set_defaults(func=_reproduce)
+    q = sub.add_parser("pipeline", help="the whole pipeline on your stage or measured FRF: design, scans, noise, report",
+                       description="measure (for a stage) -> identify -> reduce -> design -> verify -> open- and "
+                                   "closed-loop scans -> noise -> report.html and metrics.json (docs/pipeline.md).")
+    q.add_argument("stage", nargs="?", metavar="STAGE", help="stage preset name or stage TOML file")
+    q.add_argument("--frf", metavar="FRF.csv", help="a measured 2x2 FRF instead of a stage (docs/frf-format.md)")
+    q.add_argument("--settings", metavar="S.toml",
+                   help="converter, sensor and actuator settings of the stage rebuilt from --frf (docs/stage-format.md)")
+    q.add_argument("--weights", choices=("auto", "paper"), default="auto", help="design weights (default auto)")
+    q.add_argument("--rates", default="1%,2%,4%",
+                   help="scan rates in Hz or as %% of the first resonance, comma-separated (default 1%%,2%%,4%%)")
+    q.add_argument("--out", required=True, help="output directory (replaced as a whole; nothing written on failure)")
+    q.add_argument("--fast", action="store_true", help="shorter FRF and noise records")
+    q.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
+    q.add_argument("--quiet", action="store_true", help="no progress display")
+    q.set_defaults(func=_pipeline)

@@ -5,6 +5,9 @@ from pathlib import Path
 
 from nanoscan.formats import check_outputs
 
+# The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
+# numpy, scipy, python-control and matplotlib.
+
 
 def register(subparsers) -> None:
     """Add the ``export-c`` subcommand."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import control as ct
+import numpy as np
 
 from nanoscan.controller import Controller
 
@@ -52,7 +53,6 @@ def mimo_from(ctrl: Controller) -> Controller:
     """Return the per-axis controller ``ctrl`` as one 2x2 controller with a small cross term."""
     Kx, Ky = ctrl.x, ctrl.y
     K = ct.append(Kx, Ky)
-    import numpy as np
     B = np.array(K.B, float)
     B[: Kx.nstates, 1] = 0.05 * B[: Kx.nstates, 0]        # x controller also sees e_y a little
     Km = ct.ss(K.A, B, K.C, K.D, K.dt)

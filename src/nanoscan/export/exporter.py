@@ -145,7 +145,7 @@ def write_file_set(out_dir, texts: dict, stale=(), *, inputs=()) -> dict:
 def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, form: str = "ss",
              stage=None, antiwindup_hz: float = 10.0, vectors: int = 0, sim_stage: bool = False,
              source_name: str = "controller.json") -> ExportResult:
-    # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
+    # One piece: over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the ``ExportResult`` of writing ``out_dir/prefix.h`` and ``out_dir/prefix.c``.
 
     Everything is generated before anything is written; the files are then replaced as one

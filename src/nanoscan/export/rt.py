@@ -14,9 +14,14 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from nanoscan.export.harness import STRICT_FLAGS, find_cc
+from nanoscan.scan.metrics import scan_metrics
+from nanoscan.scan.run import lead_in, make_raster
+from nanoscan.sim.core import EFFECTS
 
 
 @dataclass(frozen=True)
@@ -125,12 +130,6 @@ def replay_scan(loop: RtLoop, stage, *, rate_hz: float = 100.0, lines: int = 256
     it; the loop runs the generated controller against the same C stage with the same seed,
     so the two differ only by the controller implementation.
     """
-    from types import SimpleNamespace
-
-    from nanoscan.scan.metrics import scan_metrics
-    from nanoscan.scan.run import lead_in, make_raster
-    from nanoscan.sim.core import EFFECTS
-
     r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs=stage.fs)
     pre = lead_in(r.reference[0], stage.fs, lead_in_s)
     ref = np.vstack([pre, r.reference])

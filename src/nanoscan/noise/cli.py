@@ -10,6 +10,9 @@ from pathlib import Path
 
 from nanoscan.formats import check_outputs, jsonable
 
+# The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
+# numpy, scipy, python-control and matplotlib.
+
 
 def _noise(args) -> int:
     from nanoscan import controller

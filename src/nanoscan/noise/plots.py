@@ -17,9 +17,11 @@ def plot_noise(result, path, *, window_s: float = 0.2) -> Path:
     and, dotted, the simulated true position; each with its sigma. ``window_s`` seconds
     after the settling part are shown (the sigmas are over the whole record).
     """
+    # matplotlib imported lazily: only where a figure is drawn, so `import nanoscan.noise` stays light
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    # pyplot after the backend is chosen
     import matplotlib.pyplot as plt
 
     i = AXES.index(result.axis)
