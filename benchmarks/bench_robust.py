@@ -4,12 +4,15 @@ For the paper design on yong2009, each stage parameter's stable interval is foun
 ``nanoscan.robust.boundary`` (walk + bisection, tolerance 1e-4) and (2) by a dense grid of closed-loop
 eigenvalue checks (``grid_boundary``; spacing printed). Prints both edges, their difference (must be
 within the grid spacing plus the bisection tolerance), the eigenvalue problems solved and the time
-of each. Also the time of the disk margins and the mu bound.
+of each. Also the time of the disk margins and the mu bound, and (``--tradeoff``, default on) the
+robust design of issue 14 item 6 over f1 0.7..1.3 and gains 0.9..1.1: the table of W_u, |S|
+bandwidth and stable f1 interval of every design tried (robust range vs bandwidth).
 
     PYTHONPATH=src OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_robust.py
 """
 from __future__ import annotations
 
+import argparse
 import math
 import time
 
@@ -18,6 +21,7 @@ import numpy as np
 from nanoscan.design import design_stage
 from nanoscan.robust import boundary, disk_margins, mu_bound
 from nanoscan.robust.boundary import grid_boundary
+from nanoscan.robust.design import parse_box, robust_design, tradeoff_table
 from nanoscan.robust.plant import controller_ss
 from nanoscan.stage import load
 
@@ -30,7 +34,19 @@ GRIDS = {
 }
 
 
+def tradeoff(stage) -> None:
+    """Print the robust design over f1 0.7..1.3, gains 0.9..1.1 and the trade-off of the designs tried."""
+    res = robust_design(stage, parse_box("f1=0.7:1.3,gain=0.9:1.1"))
+    print(f"robust design over f1 0.7..1.3, gains 0.9..1.1 (3 dB disk margin at the vertices): W_u {res.wu:.3g}, "
+          f"|S| bandwidth {res.bandwidth_hz:.1f} Hz = {res.bandwidth_ratio * 100:.0f} % of the nominal "
+          f"{res.nominal_bandwidth_hz:.1f} Hz (target >= 60 %), {res.time_s:.0f} s")
+    print(tradeoff_table(res))
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--no-tradeoff", action="store_true", help="skip the robust design trade-off (about 2 min)")
+    args = ap.parse_args()
     stage = load("yong2009")
     ctrl = design_stage(stage, weights="paper").controller
     K = controller_ss(ctrl)
@@ -60,6 +76,8 @@ def main() -> None:
           f"mu bound (f1, gains +-10 %) {mu.peak:.3f} at {mu.peak_hz:.0f} Hz in {t2 - t1:.2f} s")
     print(f"  1/mu guarantees f1 within +-{10 / mu.peak:.1f} %, gains within +-{10 / mu.peak:.1f} % together"
           if math.isfinite(mu.peak) and mu.peak > 0 else "")
+    if not args.no_tradeoff:
+        tradeoff(stage)
 
 
 if __name__ == "__main__":
