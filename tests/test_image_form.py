@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import signal
 from scipy.interpolate import RegularGridInterpolator
 
 from nanoscan.image import (Acquisition, Sample, figures_of_merit, form_images, grating, grating_pitch_fft,
@@ -164,3 +165,22 @@ def test_registration_finds_random_displacements_on_random_surfaces(seed, dx, dy
     reg = register_on_sample(im.height_m, im.x_m, im.y_m, sample.blurred(*im.pixel_m), mask=mask)
     assert reg.identified == (True, True)
     assert np.allclose(reg.shift_m, (dx, dy), atol=2e-9)      # 1.3 % of a 156 nm pixel
+
+
+@pytest.mark.parametrize("frame_time_s", [0.64, 2.56])          # 100 Hz and 25 Hz lines, 64 px
+def test_sensor_placed_image_is_displaced_by_the_sensor_lag_times_the_scan_speed(stage, controller, frame_time_s):
+    # Oracle: the sensor chain of the stage description, a transport delay plus a Butterworth
+    # low-pass whose group delay at low frequency scipy gives (75 us on yong2009).
+    sen = stage.axes["x"].sensor
+    b, a = signal.butter(sen.lowpass_order, 2 * np.pi * sen.lowpass_hz, analog=True)
+    w = 2 * np.pi * np.array([1.0, 2.0])
+    phase = np.unwrap(np.angle(signal.freqs(b, a, w)[1]))
+    lag_s = sen.delay_s - (phase[1] - phase[0]) / (w[1] - w[0])
+    sample = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
+    traj = make_trajectory("raster", frame_time_s, 64, R, stage.fs)
+    speed = 2 * R * traj.raster.rate_hz
+    ims = form_images(acquire(stage, controller, traj, sample, seed=0), "sensor")
+    for name, sign in (("trace", 1), ("retrace", -1)):
+        shift = figures_of_merit(ims[name], sample, traj.window_m).shift_m
+        # the sensor reads where the tip was lag_s ago: the tip is ahead of where the image puts it
+        assert shift[0] == pytest.approx(sign * speed * lag_s, abs=2e-9) and abs(shift[1]) < 2e-9
