@@ -184,3 +184,27 @@ def test_sensor_placed_image_is_displaced_by_the_sensor_lag_times_the_scan_speed
         shift = figures_of_merit(ims[name], sample, traj.window_m).shift_m
         # the sensor reads where the tip was lag_s ago: the tip is ahead of where the image puts it
         assert shift[0] == pytest.approx(sign * speed * lag_s, abs=2e-9) and abs(shift[1]) < 2e-9
+
+
+def test_reference_placed_closed_loop_image_is_displaced_by_the_loops_ramp_lag(stage, controller):
+    # Oracle: a type-1 loop follows a ramp of speed v a constant 1 / K_v behind in the sensor
+    # reading, K_v = lim w |L(jw)| as w -> 0 (L = K G from the controller and the stage FRF); the
+    # true tip is ahead of the reading by the sensor chain's lag, so it trails the reference by
+    # v (1 / K_v - lag). The linear stage (hysteresis, creep and drift off) and 25 Hz lines, where
+    # each trace settles onto its ramp.
+    f_hz = np.array([0.01])
+    loop = controller.x(np.exp(2j * np.pi * f_hz / stage.fs)) * stage.frf(f_hz)[:, 0, 0]
+    kv = float(2 * np.pi * f_hz[0] * np.abs(np.ravel(loop)[0]))
+    sen = stage.axes["x"].sensor
+    b, a = signal.butter(sen.lowpass_order, 2 * np.pi * sen.lowpass_hz, analog=True)
+    w = 2 * np.pi * np.array([1.0, 2.0])
+    phase = np.unwrap(np.angle(signal.freqs(b, a, w)[1]))
+    sensor_lag_s = sen.delay_s - (phase[1] - phase[0]) / (w[1] - w[0])
+    sample = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
+    traj = make_trajectory("raster", 2.56, 64, R, stage.fs)
+    speed = 2 * R * traj.raster.rate_hz
+    acq = acquire(stage, controller, traj, sample, seed=0, effects={"hysteresis": False, "creep": False, "drift": False})
+    ims = form_images(acq, "reference")
+    for name, sign in (("trace", -1), ("retrace", 1)):
+        shift = figures_of_merit(ims[name], sample, traj.window_m).shift_m
+        assert shift[0] == pytest.approx(sign * speed * (1 / kv - sensor_lag_s), abs=1e-9)
