@@ -96,3 +96,31 @@ def test_stage_show_without_cross_coupling(run_cli, tmp_path):
     assert "|G_yx/G_xx| = none (no coupling)" in r.stdout
     d = json.loads(run_cli("stage", "show", p, "--json", check=True).stdout)
     assert d["cross_coupling_db_100hz"] == {"yx": None, "xy": None}
+
+
+def test_stage_from_model_writes_a_loadable_stage_with_sources(run_cli, tmp_path):
+    """`stage from-model`: the identified model of a stage comes back as a stage file whose
+    FRF matches the original (oracle: the original stage's exact FRF)."""
+    src = tmp_path / "frf.csv"
+    run_cli("stage", "frf", "yong2009", "--out", src, "--points", 1500, check=True)
+    model = tmp_path / "model.json"
+    run_cli("identify", src, "--out", model, "--no-plots", check=True)
+    settings = tmp_path / "s.toml"
+    settings.write_text('name = "lab"\n[sensor]\ngain_m_per_v = 2.5e-6\n')
+    out = tmp_path / "lab.toml"
+    r = run_cli("stage", "from-model", model, "--settings", settings, "--out", out, check=True)
+    assert "4 modes" in r.stdout
+    text = out.read_text()
+    assert "gain_m_per_v = 2.5e-06  # settings (" in text and "sample_rate_hz = 40000.0  # default: 40 kHz" in text
+    lab, ref = st.load(out), st.load("yong2009")
+    f = np.geomspace(10, 1e4, 500)
+    G, Gr = lab.frf(f), ref.frf(f)
+    assert lab.name == "lab"
+    for a in range(2):
+        for b in range(2):
+            assert np.max(np.abs(G[:, a, b] - Gr[:, a, b])) < 0.03 * np.max(np.abs(Gr[:, a, b]))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sensor]\ngain_m_per_v = 0.0\n")
+    r = run_cli("stage", "from-model", model, "--settings", bad, "--out", tmp_path / "x.toml")
+    assert r.returncode == 2 and "sensor.gain_m_per_v: must be in (0, 0.01]; got 0.0" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.toml").exists()

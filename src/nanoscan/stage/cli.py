@@ -3,13 +3,16 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+import warnings
 
 import numpy as np
 
 from nanoscan.formats import AXES
 from nanoscan.formats.files import check_outputs, write_text_atomic
 from nanoscan.formats.frf_csv import FRF, write_frf_csv
-from nanoscan.stage.loader import TEMPLATE_NAME, dumps, dumps_template, load, presets
+from nanoscan.stage.loader import TEMPLATE_NAME, dumps, dumps_sourced, dumps_template, load, presets
+from nanoscan.stage.model import Stage
 from nanoscan.stage.summary import stage_summary  # noqa: F401  (nanoscan.stage.cli.stage_summary stays importable)
 
 
@@ -89,6 +92,22 @@ def _dump(args) -> int:
     return 0
 
 
+def _from_model(args) -> int:
+    check_outputs({"--out": args.out}, inputs=[args.model, args.settings])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        stage = Stage.from_model(args.model, args.settings)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    write_text_atomic(args.out, dumps_sourced(stage), what="--out")
+    fit = stage.provenance["fit"]
+    err = max(fit["rel_error"].values())
+    print(f"wrote {args.out}: {len(stage.modes)} modes ({', '.join(f'{f:.1f}' for f in fit['modes_hz'])} Hz), "
+          f"delay x {fit['delay_s']['x'] * 1e6:.2f} us, y {fit['delay_s']['y'] * 1e6:.2f} us, "
+          f"worst misfit {100 * err:.2f} % of a channel's peak")
+    return 0
+
+
 def register(sub) -> None:
     """Add the ``stage`` command group to the CLI."""
     p = sub.add_parser("stage", help="show a stage, write its exact FRF, dump a preset",
@@ -118,3 +137,13 @@ def register(sub) -> None:
     dump.add_argument("--name", help=f"name to write (default {TEMPLATE_NAME!r} for a preset, the stage's own for a file)")
     dump.add_argument("--plain", action="store_true", help="plain TOML without comments, name kept (the former output)")
     dump.set_defaults(func=_dump)
+
+    fm = ssub.add_parser("from-model", help="build a stage TOML from an identified model.json and settings",
+                         description="Stage.from_model: the identified 2x2 model (nanoscan identify --out model.json) "
+                                     "plus converter, actuator and sensor settings (a small TOML; absent keys take "
+                                     "stated defaults) -> a stage description with the source of every value "
+                                     "(docs/stage-format.md).")
+    fm.add_argument("model", metavar="MODEL.json")
+    fm.add_argument("--settings", metavar="S.toml", help="settings TOML (default: all defaults)")
+    fm.add_argument("--out", required=True, help="stage TOML to write")
+    fm.set_defaults(func=_from_model)

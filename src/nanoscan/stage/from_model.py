@@ -433,6 +433,7 @@ def stage_from_model(model, settings=None):
     sys, name, poles = _read_model(model)
     raw, where = _read_settings(settings)
     doc, prov = _resolve(_check_settings(raw, where), where)
+    doc["description"] = doc["description"] or f"built from the identified model {name} (Stage.from_model)"
     meta = getattr(sys, "nanoscan_meta", {}) or {}
     band = (float(meta.get("fmin_hz") or 10.0), float(meta.get("fmax_hz") or 10e3))
     fs_hz = float(doc["converters"]["sample_rate_hz"])

@@ -350,25 +350,30 @@ def _fmt(v) -> str:
 
 
 def _lines(stage: Stage, note) -> list[str]:
-    """Return the TOML lines of ``stage``; ``note(table, key)`` gives a trailing comment or ''."""
-    def kv(table, key, val):
-        c = note(table, key)
+    """Return the TOML lines of ``stage``; ``note(table, key, path)`` gives a trailing comment or ''.
+
+    ``table`` is the schema table (``"amplifier"``, ``"mode"``, ``""`` for the top level),
+    ``path`` the full key (``"axes.x.amplifier.gain"``, ``"modes[0].freq_hz"``).
+    """
+    def kv(table, key, val, path):
+        c = note(table, key, path)
         return f"{key} = {_fmt(val)}" + (f"  # {c}" if c else "")
 
-    out = [kv("", "format", FORMAT), kv("", "name", stage.name), kv("", "description", stage.description),
-           "", "[converters]"]
-    out += [kv("converters", k, getattr(stage.converters, k)) for k in SCHEMA["converters"]]
+    out = [kv("", k, v, k) for k, v in (("format", FORMAT), ("name", stage.name), ("description", stage.description))]
+    out += ["", "[converters]"]
+    out += [kv("converters", k, getattr(stage.converters, k), f"converters.{k}") for k in SCHEMA["converters"]]
     for ax in AXES:
         axis = stage.axes[ax]
-        out += ["", f"[axes.{ax}]", kv("axis", "travel_m", axis.travel_m)]
+        out += ["", f"[axes.{ax}]", kv("axis", "travel_m", axis.travel_m, f"axes.{ax}.travel_m")]
         for sub in _AXIS_TABLES:
             obj = getattr(axis, sub)
-            out += ["", f"[axes.{ax}.{sub}]"] + [kv(sub, k, getattr(obj, k)) for k in SCHEMA[sub]]
-    for m in stage.modes:
-        out += ["", "[[modes]]", kv("mode", "name", m.name), kv("mode", "freq_hz", m.freq_hz),
-                kv("mode", "damping", m.damping)]
-        out += [kv("mode", f"gain_{ab}", m.gain[a][b]) for ab, (a, b) in _PAIRS]
-    out += ["", "[feedthrough]"] + [kv("feedthrough", ab, stage.feedthrough[a][b]) for ab, (a, b) in _PAIRS]
+            out += ["", f"[axes.{ax}.{sub}]"] + [kv(sub, k, getattr(obj, k), f"axes.{ax}.{sub}.{k}") for k in SCHEMA[sub]]
+    for i, m in enumerate(stage.modes):
+        vals = [("name", m.name), ("freq_hz", m.freq_hz), ("damping", m.damping)]
+        vals += [(f"gain_{ab}", m.gain[a][b]) for ab, (a, b) in _PAIRS]
+        out += ["", "[[modes]]"] + [kv("mode", k, v, f"modes[{i}].{k}") for k, v in vals]
+    out += ["", "[feedthrough]"]
+    out += [kv("feedthrough", ab, stage.feedthrough[a][b], f"feedthrough.{ab}") for ab, (a, b) in _PAIRS]
     return out
 
 
@@ -384,7 +389,7 @@ def dumps(stage: Stage) -> str:
     str
         Plain TOML (no comments); see :func:`dumps_template` for the commented form.
     """
-    return "\n".join(_lines(stage, lambda table, key: "")) + "\n"
+    return "\n".join(_lines(stage, lambda table, key, path: "")) + "\n"
 
 
 #: Unit and meaning of every key, as the commented template writes them (docs/stage-format.md).
@@ -457,7 +462,38 @@ def dumps_template(stage: Stage, *, name: str = TEMPLATE_NAME) -> str:
     copy = Stage(name=name, description=f"describe your stage here (values from {stage.name})",
                  converters=stage.converters, axes=dict(stage.axes), modes=stage.modes,
                  feedthrough=stage.feedthrough, source=stage.source)
-    return "\n".join(head + _lines(copy, lambda table, key: KEY_DOCS.get((table, key), ""))) + "\n"
+    return "\n".join(head + _lines(copy, lambda table, key, path: KEY_DOCS.get((table, key), ""))) + "\n"
+
+
+def dumps_sourced(stage: Stage) -> str:
+    """Return ``stage`` as TOML with the source of every value in a comment.
+
+    For a stage built by ``Stage.from_model`` the comments are its ``provenance`` (settings,
+    default and where it comes from, or fit); modes and feed-through are marked as fitted.
+
+    Parameters
+    ----------
+    stage : Stage
+
+    Returns
+    -------
+    str
+        TOML that :func:`loads` reads back to ``stage``.
+    """
+    prov = stage.provenance
+    fit = prov.get("fit", {})
+
+    def note(table, key, path):
+        if path in prov:
+            return prov[path]["source"]
+        if table in ("mode", "feedthrough") and fit:
+            return "fit: least squares to the model's response" if key != "name" else ""
+        return ""
+    head = [f"# A nanoscan stage description (nanoscan.stage/1), built from {stage.source or stage.name}."]
+    if fit:
+        err = ", ".join(f"{k} {v:.3g}" for k, v in fit.get("rel_error", {}).items())
+        head += [f"# Fit: {fit.get('method', '')}.", f"# Worst misfit / channel peak over {fit.get('band_hz')} Hz: {err}."]
+    return "\n".join(head + [""] + _lines(stage, note)) + "\n"
 
 
 def save(stage: Stage, path) -> None:
