@@ -123,7 +123,19 @@ def segment_spectra(fs_hz, u, v, *, nperseg, noverlap=None, window="hann"):
 
 
 def classify_segments(U: np.ndarray) -> np.ndarray:
-    """Return (nseg,) int codes: 0 = only u_x excited, 1 = only u_y, 2 = both, -1 = neither."""
+    """Return (nseg,) int codes: 0 = only u_x excited, 1 = only u_y, 2 = both, -1 = neither.
+
+    Parameters
+    ----------
+    U : ndarray, shape (nseg, F, 2)
+        Segment DFTs of the inputs [V].
+
+    Returns
+    -------
+    ndarray of int, shape (nseg,)
+        An input counts as excited where its power is above :data:`ACTIVE_FRACTION` of its
+        largest segment power.
+    """
     P = np.sum(np.abs(U) ** 2, axis=1)  # (nseg, 2)
     top = P.max(axis=0)
     act = P > ACTIVE_FRACTION * np.where(top > 0, top, np.inf)
@@ -135,7 +147,29 @@ def classify_segments(U: np.ndarray) -> np.ndarray:
 
 
 def h1_siso(U, V, code):
-    """Return (G, coh, averages): column b from the segments where only input b is excited."""
+    """Return (G, coh, averages): column b from the segments where only input b is excited.
+
+    Parameters
+    ----------
+    U, V : ndarray, shape (nseg, F, 2)
+        Segment DFTs of the inputs and outputs [V].
+    code : ndarray of int, shape (nseg,)
+        :func:`classify_segments` of ``U``.
+
+    Returns
+    -------
+    G : ndarray, shape (F, 2, 2)
+        H1 estimate [V/V].
+    coh : ndarray, shape (F, 2, 2)
+        Ordinary coherence [-] of each channel.
+    averages : list of int
+        Segments averaged per input.
+
+    Raises
+    ------
+    ConfigError
+        No segment excites one of the inputs alone.
+    """
     nseg, F, _ = U.shape
     G = np.zeros((F, 2, 2), complex)
     coh = np.zeros((F, 2, 2))
@@ -160,7 +194,27 @@ def h1_siso(U, V, code):
 
 
 def h1_mimo(U, V):
-    """Return (G, coh, averages) of the matrix H1 estimate G = S_vu S_uu^-1 over all segments."""
+    """Return (G, coh, averages) of the matrix H1 estimate G = S_vu S_uu^-1 over all segments.
+
+    Parameters
+    ----------
+    U, V : ndarray, shape (nseg, F, 2)
+        Segment DFTs of the inputs and outputs [V].
+
+    Returns
+    -------
+    G : ndarray, shape (F, 2, 2)
+        H1 estimate [V/V].
+    coh : ndarray, shape (F, 2, 2)
+        Multiple coherence [-] of output a, in both columns of row a.
+    averages : list of int
+        Segments averaged, per input.
+
+    Raises
+    ------
+    ConfigError
+        The input cross-spectral matrix is singular (condition > 1e8) at some frequency.
+    """
     nseg = U.shape[0]
     Suu = np.einsum("kfb,kfc->fbc", U, np.conj(U)) / nseg      # <U U^H>
     Svu = np.einsum("kfa,kfb->fab", V, np.conj(U)) / nseg      # <V U^H>

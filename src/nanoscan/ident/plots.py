@@ -24,7 +24,20 @@ def _plt():
 
 
 def model_frf(sys, freq_hz) -> np.ndarray:
-    """Return the (K, p, m) response of a continuous python-control model at ``freq_hz``."""
+    """Return the (K, p, m) response of a continuous python-control model at ``freq_hz`` [Hz].
+
+    Parameters
+    ----------
+    sys : control.LTI
+        A continuous model (time in s).
+    freq_hz : array_like, shape (K,)
+        Frequencies [Hz].
+
+    Returns
+    -------
+    ndarray, shape (K, p, m)
+        The complex response.
+    """
     resp = sys(2j * np.pi * np.asarray(freq_hz, dtype=float))
     resp = np.asarray(resp, dtype=complex)
     if resp.ndim == 1:  # SISO evaluated on an array
@@ -38,6 +51,27 @@ def plot_frf_fit(result, frf, path, *, design_models=None) -> Path:
     Magnitude [dB] and phase [deg, wrapped to (-180, 180]] of each channel G_xx, G_xy, G_yx, G_yy over the FRF's
     frequencies: measured (dots), subspace fit (dotted), refined fit (solid) and, on the
     direct channels, the 2nd-order design models (dash-dot) if given (``{"x": ss, "y": ss}``).
+
+    Parameters
+    ----------
+    result : IdentResult
+        The identification.
+    frf : FRF
+        The measured FRF it was fitted to.
+    path : str or os.PathLike
+        The figure file (written atomically).
+    design_models : dict, optional
+        {"x": ss, "y": ss} from :func:`nanoscan.ident.reduce_to_design`.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Raises
+    ------
+    OutputError
+        ``path`` cannot be written (see :func:`nanoscan.formats.save_figure`).
     """
     plt = _plt()
     f = frf.freq_hz
@@ -77,7 +111,20 @@ def plot_frf_fit(result, frf, path, *, design_models=None) -> Path:
 
 
 def plot_singular_values(result, path) -> Path:
-    """Write the singular-value plot used for the order choice to ``path``; return the path."""
+    """Write the singular-value plot used for the order choice to ``path``; return the path.
+
+    Parameters
+    ----------
+    result : IdentResult
+        The identification (its singular values and order).
+    path : str or os.PathLike
+        The figure file (written atomically).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
     plt = _plt()
     sv = np.asarray(result.singular_values, dtype=float)
     n = np.arange(1, sv.size + 1)

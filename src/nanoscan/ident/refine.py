@@ -249,8 +249,30 @@ def refine(model: ModalModel, s_norm, G, W=None, *, feedthrough=True, max_iter=4
            ftol=1e-6, xtol=1e-10) -> RefineResult:
     """Return the :class:`RefineResult` of the weighted LM refinement of ``model``.
 
-    ``s_norm`` are the normalized Laplace points (j w / w0) of the data ``G`` (K, p, m);
-    ``W`` (K, p, m) the weights (default 1). Unstable poles after refinement are reflected.
+    Parameters
+    ----------
+    model : ModalModel
+        The start (normalized modal form, frequency scale w0 [rad/s]).
+    s_norm : ndarray, shape (K,)
+        Normalized Laplace points j w / w0 [-] of the data.
+    G : ndarray, shape (K, p, m)
+        The measured response [V/V].
+    W : ndarray, shape (K, p, m), optional
+        Least-squares weights [-] (default 1).
+    feedthrough : bool
+        Refine D too (else D = 0).
+    max_iter : int
+        Largest number of LM iterations.
+    ftol, xtol : float
+        Stop on a relative cost decrease below ``ftol`` on three accepted steps in a row, or a
+        relative step below ``xtol``.
+
+    Returns
+    -------
+    RefineResult
+        The refined model (never of higher cost than the start; unstable poles reflected and
+        counted in ``reflected``), the cost 0.5 ||W (G_model - G)||^2 before and after, the
+        number of function evaluations and the stop reason.
     """
     s = np.asarray(s_norm, dtype=complex)
     G = np.asarray(G, dtype=complex)

@@ -228,10 +228,29 @@ def subspace_fits(omega, G, orders, *, W=None, w0=None, block_rows):
 def subspace_fit(omega, G, *, order, W=None, w0=None, block_rows=None, max_order=None):
     """Return a :class:`SubspaceFit` of the p x m FRF ``G`` (K, p, m) at ``omega`` [rad/s].
 
-    ``order`` is an int or ``"auto"`` (:func:`signal_order` of the singular values, at most
-    ``max_order``, default 32). ``W`` (K, p, m) are the
-    least-squares weights (default 1). ``w0`` [rad/s] is the bilinear frequency scale
-    (default: the mean of ``omega``, which spreads a linear grid over the unit circle).
+    Parameters
+    ----------
+    omega : ndarray, shape (K,)
+        Angular frequencies [rad/s].
+    G : ndarray, shape (K, p, m)
+        The response [V/V].
+    order : int or "auto"
+        Number of states, or :func:`signal_order` of the singular values (at most ``max_order``).
+    W : ndarray, shape (K, p, m), optional
+        Least-squares weights [-] (default 1).
+    w0 : float, optional
+        Bilinear frequency scale [rad/s] (default: the mean of ``omega``, which spreads a
+        linear grid over the unit circle).
+    block_rows : int, optional
+        Block rows q (default :func:`default_block_rows`; for "auto", max_order + 1).
+    max_order : int, optional
+        Largest order of "auto" (default 32).
+
+    Returns
+    -------
+    SubspaceFit
+        The modal model (unstable poles reflected, counted in ``reflected``), the singular
+        values, the order, q, w0 and notes.
     """
     G = np.asarray(G, dtype=complex)
     W = np.ones(G.shape) if W is None else np.asarray(W, dtype=float)
