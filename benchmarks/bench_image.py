@@ -19,6 +19,7 @@ from pathlib import Path
 from nanoscan.design import design_stage
 from nanoscan.image import acquire, figures_of_merit, form_images, ideal_acquisition, make_trajectory, parse_sample
 from nanoscan.image.plots import plot_error_vs_frame_rate
+from nanoscan.image.samples import MAP_MARGIN, MAP_NODES
 from nanoscan.image.trajectories import SPIRAL_WINDOW
 from nanoscan.stage import load
 
@@ -48,7 +49,7 @@ def main() -> None:
     args = ap.parse_args()
     stage = load("yong2009")
     ctrl = design_stage(stage).controller
-    sample = parse_sample("grating:pitch=2e-6,height=20e-9,axis=xy", 1.5 * RANGE_M, RANGE_M / 1024)
+    sample = parse_sample("grating:pitch=2e-6,height=20e-9,axis=xy", MAP_MARGIN * RANGE_M, RANGE_M / MAP_NODES)
     table = [_row(stage, ctrl, sample, k, T, args.pixels) for T in FRAME_TIMES_S for k in SCANS]
     print(f"closed loop, yong2009, {args.pixels} x {args.pixels} px over {RANGE_M * 1e6:g} um, pillar grating "
           f"2 um / 20 nm; figures over the central {SPIRAL_WINDOW * RANGE_M * 1e6:.2f} um square")

@@ -17,6 +17,7 @@ from nanoscan.errors import ConfigError
 from nanoscan.formats import check_outputs
 from nanoscan.formats.lti_json import load as load_lti
 from nanoscan.image.run import run_image, save_run
+from nanoscan.image.samples import MAP_MARGIN, MAP_NODES
 from nanoscan.image.spec import parse_sample, split_spec
 from nanoscan.image.trajectories import make_trajectory
 from nanoscan.scan.cli import load_controller_arg, parse_effects
@@ -26,9 +27,6 @@ SCANS = ("raster", "spiral", "lissajous")
 FEEDFORWARD = ("none", "inversion", "ilc")
 #: Default line rate: the paper's 100 Hz raster (Sec. 6).
 DEFAULT_RATE_HZ = 100.0
-#: Synthetic sample maps: 1.5 x the scan wide (room for open-loop offsets), 1024 nodes per scan width.
-SAMPLE_MARGIN = 1.5
-SAMPLE_NODES = 1024
 
 
 def frame_time_of(rate_hz, frame_time_s, pixels: int) -> float:
@@ -128,7 +126,7 @@ def _prepare(args):
     T = frame_time_of(args.rate, args.frame_time, args.pixels)
     stage = load_stage(args.stage)
     traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, stage.fs)
-    sample = parse_sample(args.sample, SAMPLE_MARGIN * args.range, args.range / SAMPLE_NODES,
+    sample = parse_sample(args.sample, MAP_MARGIN * args.range, args.range / MAP_NODES,
                           map_min_extent_m=args.range)
     ctrl = load_controller_arg(args.controller)
     if args.ideal and args.feedforward != "none":

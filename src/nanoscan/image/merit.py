@@ -21,9 +21,11 @@ from nanoscan.image.form import Image
 from nanoscan.image.register import register_on_sample
 from nanoscan.image.samples import Sample
 
-#: Tiles per side for the distortion (4 x 4 tiles of 32 x 32 pixels on a 128-pixel image).
+#: Tiles per side for the distortion (our choice: 4 x 4 tiles of 29 x 29 pixels in the window of a
+#: 128-pixel image, each wider than a 2 um grating period on a 10 um scan).
 DISTORTION_BLOCKS = 4
-#: Tiles are registered within this many pixels of the global shift.
+#: Tiles are registered within this many pixels of the global shift (our choice: 312 nm on a
+#: 10 um, 128-pixel image, well above the tile-to-tile differences seen on yong2009).
 BLOCK_SEARCH_PX = 4
 
 

@@ -22,10 +22,11 @@ from scipy.signal import correlate
 
 from nanoscan.image.samples import Sample
 
-#: An axis counts as structured when its share of the image's gradient energy exceeds this.
+#: An axis counts as structured when its share of the image's gradient energy exceeds this (our
+#: choice: far above rounding, 1e-16, far below any real structure).
 STRUCTURE_SHARE = 1e-6
-#: Both images are low-passed (Gaussian, this sigma in pixels) before they are compared: a
-#: symmetric blur moves no feature, and it hides how sharply the scan rendered the edges.
+#: Both images are low-passed (Gaussian, this sigma in pixels; our choice) before they are compared:
+#: a symmetric blur moves no feature, and it hides how sharply the scan rendered the edges.
 SMOOTH_PX = 1.0
 
 

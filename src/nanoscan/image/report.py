@@ -16,15 +16,12 @@ from nanoscan.image.acquire import acquire
 from nanoscan.image.form import Image, raster_images
 from nanoscan.image.gsf import write_gsf
 from nanoscan.image.merit import figures_of_merit, trace_retrace_shift_m
+from nanoscan.image.samples import MAP_MARGIN, MAP_NODES
 from nanoscan.image.spec import parse_sample
 from nanoscan.image.trajectories import raster_trajectory
 
 #: The report's sample: a 2 um-pitch, 20 nm grating with square pillars (both axes register).
 REPORT_SAMPLE = "grating:pitch=2e-6,height=20e-9,axis=xy"
-#: Sample maps extend this factor beyond the scan (the open loop's offsets stay on the map).
-SAMPLE_MARGIN = 1.5
-#: Nodes per scan width of synthetic sample maps (10 nm on a 10 um scan).
-SAMPLE_NODES = 1024
 
 
 def _ideal_like(sample, image: Image) -> Image:
@@ -97,7 +94,7 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     traj = raster_trajectory(lines / rate_hz, lines, range_m, stage.fs)
-    sample = parse_sample(sample_spec, SAMPLE_MARGIN * range_m, range_m / SAMPLE_NODES)
+    sample = parse_sample(sample_spec, MAP_MARGIN * range_m, range_m / MAP_NODES)
     runs = [("open", None, "none"), ("closed", controller, "none")]
     runs += [(f"closed+{ff}", controller, ff) for ff in (feedforward if model is not None else ())]
     panels, metrics, files = _scan_all(stage, runs, traj, sample, pixels_x, seed, model, out)

@@ -23,6 +23,11 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 KINDS = ("grating", "steps", "rough")
+#: Synthetic maps for a scan: MAP_MARGIN x the scan wide (room for open-loop offsets: the open-loop
+#: 10 um raster of yong2009 spans 13 um in Y) with MAP_NODES nodes per scan width (10 nm on 10 um;
+#: our choice, 5 x finer than a 128-pixel image's 78 nm).
+MAP_MARGIN = 1.5
+MAP_NODES = 1024
 FILE_SUFFIXES = (".gsf", ".npy", ".png")
 AXIS_CHOICES = ("x", "y", "xy")
 # Defaults: a TGZ-like calibration grating (2 um pitch, 20 nm high) on the paper's 10 um scan.

@@ -26,11 +26,13 @@ from nanoscan.errors import ConfigError
 from nanoscan.scan import Raster, raster
 
 KINDS = ("raster", "spiral-cav", "spiral-clv", "lissajous")
-#: Radius of the spiral-clv's inner constant-angular-velocity disc, as a fraction of the outer radius.
+#: Radius of the spiral-clv's inner constant-angular-velocity disc, as a fraction of the outer radius
+#: (our choice: it caps the angular rate at the centre at 10 x the rim's, v / r_inner vs v / r_outer).
 CLV_INNER_FRACTION = 0.1
 #: Raster and Lissajous figures of merit use the central 90 % of the span (the paper's window).
 CENTRAL_FRACTION = 0.9
-#: The spiral's window: the square inscribed in its disc, less 5 % at the rim.
+#: The spiral's window: the square inscribed in its disc, less 5 % at the rim (our choice, as the
+#: raster's 10 % margin keeps the metrics off the turnarounds).
 SPIRAL_WINDOW = 0.95 / math.sqrt(2.0)
 
 
