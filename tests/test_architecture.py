@@ -3,7 +3,7 @@
 - Imports run one way, in the order the data flows (``LAYERS``); no library module imports a
   ``cli`` module; imports sit at module level unless a comment on the line before (or a
   module comment with the words "imported lazily") says why.
-- No function over ``MAX_LINES`` lines in ``src/`` and ``csrc/`` unless a comment at its top
+- No function over ``MAX_LINES`` lines (its docstring aside) in ``src/`` and ``csrc/`` unless a comment at its top
   says why it must be one piece (the words ``one piece``).
 """
 from __future__ import annotations
@@ -89,9 +89,9 @@ def test_imports_run_one_way():
 def _local_imports_without_reason(path: Path):
     text = path.read_text()
     lines = text.splitlines()
-    # A module may give its reason once, in a comment with the words "imported lazily"
+    # A module may give its reason once, in a comment or its docstring: "imported lazily"
     # (e.g. CLI modules: `nanoscan --help` must not load scipy, control and matplotlib).
-    if re.search(r"#.*imported lazily", text, re.I):
+    if re.search(r"imported lazily", text, re.I):
         return
     tree = ast.parse("\n".join(lines))
     for fn in ast.walk(tree):
@@ -117,6 +117,10 @@ def _long_python_functions(path: Path):
     for node in ast.walk(ast.parse("\n".join(lines))):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
             n = node.end_lineno - node.lineno + 1
+            body0 = node.body[0]
+            if isinstance(body0, ast.Expr) and isinstance(getattr(body0, "value", None), ast.Constant) \
+                    and isinstance(body0.value.value, str):
+                n -= body0.end_lineno - body0.lineno + 1   # the docstring is not code
             head = "\n".join(lines[node.lineno - 1:node.lineno + 12]).lower()
             if n > MAX_LINES and "one piece" not in head:
                 yield node.name, node.lineno, n

@@ -5,15 +5,8 @@ closed loop), ``scan_metrics(...)`` scores it over the central 90 % of X; the fi
 live in ``nanoscan.scan.plots`` (matplotlib imported there only).
 """
 from nanoscan.scan.metrics import ScanMetrics, scan_metrics
+from nanoscan.scan.run import ScanResult, load_scan, run_scan, save_scan, scan_raster, scan_reference, simulate_raster
 from nanoscan.scan.trajectory import Raster, raster
 
 __all__ = ["Raster", "ScanMetrics", "ScanResult", "load_scan", "raster", "run_scan", "save_scan", "scan_metrics",
            "scan_raster", "scan_reference", "simulate_raster"]
-
-
-def __getattr__(name):
-    # run_scan needs the simulator; import it on first use so the rest works without it.
-    if name in ("run_scan", "ScanResult", "save_scan", "load_scan", "scan_raster", "scan_reference", "simulate_raster"):
-        from nanoscan.scan import run
-        return getattr(run, name)
-    raise AttributeError(f"module 'nanoscan.scan' has no attribute {name!r}")

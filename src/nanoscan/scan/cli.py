@@ -11,6 +11,9 @@ from pathlib import Path
 
 from nanoscan.scan.trajectory import SHAPES
 
+# The library is imported lazily, inside the commands: `nanoscan --help` loads every CLI module
+# and must start without the simulator, scipy and python-control.
+
 
 def load_controller_arg(value: str):
     """Return None for ``none`` (open loop), else the controller loaded from the path ``value``."""

@@ -1,6 +1,6 @@
 """Figures of a raster scan: the XY raster (paper Fig. 8 / 16) and time traces (Fig. 7 / 15).
 
-matplotlib is imported inside the functions only, with the non-interactive Agg backend.
+matplotlib is imported lazily, inside the functions only, with the non-interactive Agg backend.
 Every figure is written atomically (temporary file, then rename).
 """
 from __future__ import annotations

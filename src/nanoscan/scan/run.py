@@ -7,6 +7,7 @@ raster in one go; the result keeps the raster's N samples only (``docs/scanning.
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,8 +16,11 @@ from types import SimpleNamespace
 import numpy as np
 
 from nanoscan._io import atomic_path
+from nanoscan.controller import Controller
+from nanoscan.errors import FormatError
 from nanoscan.scan.metrics import ScanMetrics, scan_metrics
 from nanoscan.scan.trajectory import Raster, raised_cosine_step, raster as make_raster
+from nanoscan.sim import simulate
 from nanoscan.stage.model import AXES
 
 NPZ_FORMAT = "nanoscan.scan/1"
@@ -83,8 +87,6 @@ def stage_scan_range_limit(stage) -> float:
 
 
 def _check_controller(stage, controller):
-    from nanoscan.controller import Controller
-
     if controller is None:
         return
     if isinstance(controller, Controller):
@@ -203,9 +205,6 @@ def scan_reference(r: Raster, lead_in_s: float = 0.05) -> tuple[np.ndarray, int]
 
 def _simulate(stage, reference, controller, *, seed, effects, u_ff=None):
     """Run ``nanoscan.sim.simulate`` (with the plant-input feedforward ``u_ff`` [V] when given)."""
-    # imported here: nanoscan.scan works without the simulator until a scan runs (scan/__init__.py)
-    from nanoscan.sim import simulate
-
     if u_ff is None:
         return simulate(stage, reference, controller, seed=seed, effects=effects)
     return simulate(stage, reference, controller, seed=seed, effects=effects, u_ff=u_ff)
@@ -258,8 +257,6 @@ def simulate_raster(stage, controller, r: Raster, *, seed: int = 0, effects=None
 
 def save_scan(result: ScanResult, path) -> None:
     """Write ``result`` to ``path`` as an NPZ file (atomically): time series and raster settings."""
-    import json
-
     r = result.raster
     meta = {"format": NPZ_FORMAT, "stage": result.stage_name, "loop": result.loop, "seed": result.seed,
             "effects": result.effects, "lead_in_samples": result.lead_in_samples,
@@ -277,10 +274,6 @@ def save_scan(result: ScanResult, path) -> None:
 
 def load_scan(path) -> ScanResult:
     """Return the :class:`ScanResult` stored by :func:`save_scan` at ``path``."""
-    import json
-
-    from nanoscan.errors import FormatError
-
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"scan file not found: {path}")

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nanoscan import controller as ctrl_io
+from nanoscan.errors import ConfigError
 from nanoscan.stage.model import AXES, butterworth_frf
 
 MIN_FREQ_HZ = 1e-3   # the controller is evaluated no closer to DC than this (integrators)
@@ -140,8 +142,6 @@ def controller_sha256(controller) -> str:
     str
         64 hex digits; equal for controllers with identical coefficients and metadata.
     """
-    from nanoscan import controller as ctrl_io
-
     if controller is None:
         text = "open-loop"
     else:
@@ -225,8 +225,6 @@ def make_loop(model, controller, stage, *, effects=None) -> Loop:
     ConfigError
         If the model is not a continuous 2x2 system or the controller's rate is not the stage's.
     """
-    from nanoscan.errors import ConfigError
-
     if getattr(model, "dt", 0) not in (0, None) or (model.noutputs, model.ninputs) != (2, 2):
         raise ConfigError(f"model must be a continuous 2x2 StateSpace (u_x, u_y -> v_x, v_y); "
                           f"got {model.noutputs}x{model.ninputs}, dt = {model.dt!r}")

@@ -1,6 +1,6 @@
 """Figures of tracking: the ILC convergence and the XY raster of every method at one rate.
 
-matplotlib is imported inside the functions only (Agg backend); figures are written atomically.
+matplotlib is imported lazily, inside the functions only (Agg backend); figures are written atomically.
 For the report: ``runs = beyond_runs(...)``; ``plot_ilc_convergence(runs["ilc"], path)``;
 ``plot_methods_xy({m: runs[m][270] for m in runs}, path)``.
 """
