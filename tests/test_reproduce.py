@@ -46,10 +46,19 @@ def test_reproduce_fast_succeeds_and_writes_report(fast_run):
     out, proc = fast_run
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (out / "report.html").exists() and (out / "metrics.json").exists()
-    assert "[6/6]" in proc.stderr  # the progress display reached the last step
+    assert "[9/9]" in proc.stderr  # the progress display reached the last step (6 of the paper, 3 beyond it)
     html = (out / "report.html").read_text()
     for fig in ("Fig. 6", "Fig. 11", "Fig. 12", "Fig. 13", "Fig. 14", "Fig. 15", "Fig. 16", "Fig. 17"):
         assert fig in html, fig
+    # the sections beyond the paper, built by their packages, ran (none recorded as failed)
+    m = json.loads((out / "metrics.json").read_text())
+    assert "sections_failed" not in m, m.get("sections_failed")
+    assert {"images", "beyond", "robust"} <= set(m)
+    for title in ("Images of a calibration grating", "Feedforward and learning control", "Robustness"):
+        assert title in html, title
+    # docs/DESIGN: feedback alone cannot track a 100 Hz raster in X (~590 nm); learning control can
+    b = m["beyond"]
+    assert b["ilc"]["100"]["x_rms_true_nm"] < 0.5 * b["none"]["100"]["x_rms_true_nm"]
     # every referenced figure exists on disk
     import re
     for src in re.findall(r"<img src='([^']+)'", html):

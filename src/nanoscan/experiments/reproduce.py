@@ -30,6 +30,7 @@ from nanoscan import lti, paper
 from nanoscan.design import design_stage
 from nanoscan.design import plots as dplots
 from nanoscan.errors import NanoscanError
+from nanoscan.experiments import beyond
 from nanoscan.experiments.progress import Progress
 from nanoscan.formats import AXES, run_set, write_json_atomic
 from nanoscan.ident import frf_experiment, identify, reduce_to_design
@@ -398,6 +399,9 @@ STEPS = (
     ("noise and resolution", step_noise),
 )
 
+#: The sections beyond the paper that follow (images, feedforward/ILC, robustness; experiments.beyond).
+BEYOND = beyond.STEPS
+
 
 def run_steps(st: State, steps, progress: Progress):
     """Run ``steps`` (``(title, fn)`` pairs) on ``st`` in order; return ``(title, exc)`` of a failure or None.
@@ -500,4 +504,4 @@ def reproduce(out="out/paper", *, fast: bool = False, seed: int = 0, progress: b
                  subtitle="Yong, Liu & Moheimani, H-infinity control for reducing cross-coupling in a compliant XY "
                           f"nanopositioning stage, on the built-in stage '{s.stage}'"
                           + (" (--fast: shorter FRF and noise records)" if fast else ""))
-    return run_pipeline(s, rep, STEPS, progress=progress)
+    return run_pipeline(s, rep, STEPS + BEYOND, progress=progress)
