@@ -6,6 +6,9 @@ with scale bar and colour bar and an ``.npz``, plus ``image.json`` with the figu
 (``rms_height_error_nm``, ``distortion_nm``, ``trace_retrace_shift_nm``, ``pixels``,
 ``frame_time_s``). Every input is checked before the work; bad input is one line, exit 2,
 and nothing is written.
+
+The library is imported lazily, inside the command: ``nanoscan --help`` loads every CLI module
+and must start without scipy, the simulator and python-control.
 """
 from __future__ import annotations
 
@@ -14,14 +17,6 @@ import math
 from pathlib import Path
 
 from nanoscan.errors import ConfigError
-from nanoscan.formats import check_outputs
-from nanoscan.formats.lti_json import load as load_lti
-from nanoscan.image.run import run_image, save_run
-from nanoscan.image.samples import MAP_MARGIN, MAP_NODES
-from nanoscan.image.spec import parse_sample, split_spec
-from nanoscan.image.trajectories import make_trajectory
-from nanoscan.scan.cli import load_controller_arg, parse_effects
-from nanoscan.stage import load as load_stage
 
 SCANS = ("raster", "spiral", "lissajous")
 FEEDFORWARD = ("none", "inversion", "ilc")
@@ -110,10 +105,14 @@ def load_feedforward_model(feedforward: str, model_path, scan: str, controller):
     if not model_path:
         raise ConfigError(f"--feedforward {feedforward} needs the identified model: --model model.json "
                           f"(from nanoscan identify)")
+    from nanoscan.formats.lti_json import load as load_lti   # imported lazily (module docstring)
+
     return load_lti(model_path)
 
 
 def _inputs(args) -> list:
+    from nanoscan.image.spec import split_spec   # imported lazily (module docstring)
+
     paths = [args.stage, args.controller, args.model]
     kind, path, _ = split_spec(args.sample)
     if kind == "file":
@@ -123,6 +122,14 @@ def _inputs(args) -> list:
 
 def _prepare(args):
     """Check every input and load what the run needs; raise before anything is written."""
+    # imported lazily (module docstring)
+    from nanoscan.formats import check_outputs
+    from nanoscan.image.samples import MAP_MARGIN, MAP_NODES
+    from nanoscan.image.spec import parse_sample
+    from nanoscan.image.trajectories import make_trajectory
+    from nanoscan.scan.cli import load_controller_arg, parse_effects
+    from nanoscan.stage import load as load_stage
+
     T = frame_time_of(args.rate, args.frame_time, args.pixels)
     stage = load_stage(args.stage)
     traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, stage.fs)
@@ -140,6 +147,8 @@ def _prepare(args):
 
 
 def _image(args) -> int:
+    from nanoscan.image.run import run_image, save_run   # imported lazily (module docstring)
+
     stage, ctrl, traj, sample, effects, model = _prepare(args)
     run = run_image(stage, ctrl, traj, sample, placement=args.placement, seed=args.seed, effects=effects,
                     z_noise_m=args.z_noise, ideal=args.ideal, feedforward=args.feedforward, model=model)

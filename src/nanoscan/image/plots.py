@@ -1,6 +1,7 @@
 """Figures of images: one image with scale bar and colour bar, panels of images, error vs frame rate.
 
-matplotlib is imported inside the functions only (Agg backend); every figure is written
+matplotlib is imported lazily, inside the functions only (Agg backend; ``import nanoscan.image``
+stays free of it); every figure is written
 atomically (``nanoscan._io.save_figure``). Images are drawn with Y up (row 0 at the bottom,
 the raster's first line); Gwyddion draws the same GSF file with row 0 at the top.
 """
