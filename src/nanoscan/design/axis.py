@@ -17,7 +17,7 @@ from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, resolve_fs
 from nanoscan.design.plant import DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model, default_eps
 from nanoscan.design.realize import as_ss
 from nanoscan.design.synth import SynthesisResult, hinfsyn
-from nanoscan.design.verification import Verification, siso_loop, verify
+from nanoscan.design.verification import Verification, controller_stability, siso_loop, verify
 from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights
 from nanoscan.errors import DesignError
 from nanoscan.formats import jsonable
@@ -271,6 +271,8 @@ class WuRule:
     ks_max_db: float = 20.0              # |KS| peak bound: sensor noise amplified at most 10x into the drive
     min_gain_margin_db: float = 6.0      # robustness floors on every verification loop
     min_phase_margin_deg: float = 30.0
+    max_s_peak_db: float = float("inf")  # |S| peak bound on every verification loop (--weights auto: 6 dB)
+    stable_controller: bool = False      # the controller itself stable apart from its integrator (--weights auto)
     grid: tuple = tuple(10.0 ** np.arange(-4.5, -1.99, 0.25))    # candidate W_u, most aggressive first
     refine_steps: int = 2               # geometric bisections after the grid search (to 1/16 decade)
 
@@ -330,6 +332,13 @@ def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
         figs[name] = {"stable": lf.stable, "gain_margin_db": lf.gain_margin_db, "phase_margin_deg": lf.phase_margin_deg,
                       "s_bandwidth_hz": lf.s_bandwidth_hz}
         ok &= lf.stable and lf.gain_margin_db >= rule.min_gain_margin_db and lf.phase_margin_deg >= rule.min_phase_margin_deg
+        if np.isfinite(rule.max_s_peak_db):
+            figs[name]["s_peak_db"] = lf.s_peak_db
+            ok &= lf.s_peak_db <= rule.max_s_peak_db
+    if rule.stable_controller:
+        cs = controller_stability(Kd)
+        figs.update(cs)
+        ok &= cs["controller_stable"]
     figs.update(_drive_figures(G, Kd, fs, rule))
     ok &= figs["drive_peak_v"] <= rule.u_limit_v and 6 * figs["noise_drive_rms_v"] <= rule.noise_fraction * rule.u_limit_v \
         and figs["ks_peak_db"] <= rule.ks_max_db
@@ -476,6 +485,10 @@ def _why(figs, rule):
                 bits.append(f"{k} unstable")
             elif v["gain_margin_db"] < rule.min_gain_margin_db or v["phase_margin_deg"] < rule.min_phase_margin_deg:
                 bits.append(f"{k} margins {v['gain_margin_db']:.1f} dB / {v['phase_margin_deg']:.0f} deg")
+            elif v.get("s_peak_db", -np.inf) > rule.max_s_peak_db:
+                bits.append(f"{k} |S| peak {v['s_peak_db']:.1f} dB")
+    if figs.get("controller_stable") is False:
+        bits.append(f"controller unstable (|z| = {figs['controller_max_pole_abs']:.4f})")
     return "; ".join(bits) or "noise bound"
 
 

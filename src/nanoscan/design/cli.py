@@ -23,7 +23,11 @@ def register(subparsers) -> None:
                     "nanoscan.controller/1.")
     p.add_argument("source", metavar="MODEL.json|STAGE")
     p.add_argument("--weights", choices=["paper", "auto"], default="paper",
-                   help="paper: Eq. (4)-(6) verbatim; auto: band-pass placed on the coupling resonances (Fig. 12)")
+                   help="paper: Eq. (4)-(6) verbatim; auto: band-pass placed on the coupling resonances (Fig. 12) and "
+                        "the highest W_p crossover that meets --gm-db, --pm-deg and --s-peak-db")
+    p.add_argument("--gm-db", type=float, default=6.0, help="--weights auto: gain margin target [dB] (default 6)")
+    p.add_argument("--pm-deg", type=float, default=45.0, help="--weights auto: phase margin target [deg] (default 45)")
+    p.add_argument("--s-peak-db", type=float, default=6.0, help="--weights auto: |S| peak target [dB] (default 6)")
     p.add_argument("--wu", type=_positive, default=None,
                    help="constant control-effort weight W_u (> 0); default: chosen by the documented W_u rule")
     p.add_argument("--method", choices=["hinf", "pi", "notch-pi", "hinf-mimo"], default="hinf")
@@ -44,6 +48,7 @@ def run(args) -> int:
     # Imported here, not at module level: the CLI registers every subcommand at start-up, and
     # `nanoscan --help` should not pay for python-control and the design package.
     from nanoscan import controller as ctl
+    from nanoscan.design.auto import MarginTargets
     from nanoscan.design.stage_design import design_stage
     from nanoscan.formats import check_outputs
     from nanoscan.stage import load as load_stage
@@ -55,10 +60,11 @@ def run(args) -> int:
     # Everything the run will write is checked before the design work (issue 15, item 3).
     check_outputs({"--out": args.out}, inputs=[args.source, args.stage, args.frf],
                   dirs={"--figures": args.figures} if args.figures else ())
+    targets = MarginTargets(gain_margin_db=args.gm_db, phase_margin_deg=args.pm_deg, s_peak_db=args.s_peak_db)
     stage = load_stage(args.stage) if args.stage else None
     res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
                        integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf,
-                       discretization=args.discretization)
+                       discretization=args.discretization, margin_targets=targets)
     ctl.save(res.controller, args.out)
     for line in res.summary_lines():
         print(line)

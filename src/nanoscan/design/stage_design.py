@@ -19,16 +19,18 @@ from pathlib import Path
 import control as ct
 import numpy as np
 import scipy.linalg as sla
+from scipy.signal import find_peaks
 
 from nanoscan import lti, paper
 from nanoscan.controller import Controller
+from nanoscan.design.auto import MarginTargets, search_bandwidth
 from nanoscan.design.axis import WuRule, choose_wu, first_resonance_hz, hinf_axis, rule_from_stage
 from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
 from nanoscan.design.frequency import DigitalPlant, digital_plant, grid_hz, loop_frf, resolve_fs
 from nanoscan.design.frequency import frf as frf_eval
 from nanoscan.design.realize import as_ss
 from nanoscan.design.reduce import balanced_truncation
-from nanoscan.design.verification import _first_crossing, margins, require_stable, siso_loop
+from nanoscan.design.verification import _first_crossing, controller_stability, margins, require_stable, siso_loop
 from nanoscan.design.weights import DEFAULT_WU, Weights, auto_bandpass, paper_weights
 from nanoscan.errors import DesignError
 from nanoscan.formats import AXES, jsonable
@@ -248,13 +250,25 @@ def _read_frf(frf):
     return frf
 
 
-def _setup(src, stage, fs, delay_samples) -> _Setup:
+#: ``--weights auto`` designs on the high-order model itself, each diagonal channel reduced by balanced
+#: truncation to this relative H-infinity error bound (its higher modes and the sensor lag stay in).
+AUTO_MODEL_RTOL = 1e-3
+
+
+def _auto_design_models(G2):
+    """Return {axis: SISO design model}: the balanced truncation of each diagonal channel of ``G2``."""
+    return {ax: balanced_truncation(siso_of(G2, i, i), rtol=AUTO_MODEL_RTOL).model for i, ax in enumerate(AXES)}
+
+
+def _setup(src, stage, fs, delay_samples, weights="paper") -> _Setup:
     """Return the ``_Setup`` of a design: inputs loaded, design models checked, verification plants prepared."""
     model, dms, stage, meta = _load_inputs(src, stage)
     true2 = stage.linear() if stage is not None else None
     if model is None:
         model = true2
-    if dms is None:
+    if weights == "auto":
+        dms = _auto_design_models(model)
+    elif dms is None:
         dms = _reduce(model)
     for ax in AXES:
         G = as_ss(dms[ax])
@@ -275,22 +289,80 @@ def _setup(src, stage, fs, delay_samples) -> _Setup:
     return su
 
 
-def _weights(su: _Setup, weights, wu, frf_data):
-    """Return {axis: Weights}: the paper's, or the band-pass placed on the coupling peaks ("auto"); W_u placeholder."""
-    w0 = wu if wu is not None else DEFAULT_WU
-    if weights == "paper":
-        return {ax: paper_weights(ax, w0) for ax in AXES}
+def _coupling_frf(su: _Setup, frf_data):
+    """Return (freq_hz, H): the measured 2x2 FRF when given, else the 2x2 model's on the analysis grid."""
     if frf_data is not None:
-        fa, H = np.asarray(frf_data.freq_hz, dtype=float), np.asarray(frf_data.G)
-    else:
-        fa, H = su.f, frf_eval(su.model, su.f)
+        return np.asarray(frf_data.freq_hz, dtype=float), np.asarray(frf_data.G)
+    return su.f, frf_eval(su.model, su.f)
+
+
+def _bandpass(fa, coup, f1_hz, fmax_hz):
+    """Return the band-pass weight on the coupling peaks (Fig. 12); on a stage without a coupling peak, a
+    band-pass of the same shape at the first resonance touching the coupling magnitude there."""
+    try:
+        return auto_bandpass(fa, coup, fmax_hz=fmax_hz)
+    except ValueError:
+        k = int(np.argmin(np.abs(fa - f1_hz)))
+        mag = max(float(np.abs(coup[k])), 1e-9)
+        flat = np.full(fa.size, mag * 1e-3)
+        flat[k] = mag
+        return auto_bandpass(fa, flat, fmax_hz=fmax_hz, zeta=0.05)
+
+
+def _weights(su: _Setup, weights, wu, frf_data):
+    """Return ({axis: Weights}, warnings): the paper's, or the band-pass placed on the coupling peaks ("auto").
+
+    W_u is a placeholder (the rule chooses it); under "auto" W_p too (``search_bandwidth`` chooses it).
+    """
+    w0 = wu if wu is not None else DEFAULT_WU
+    fa, H = _coupling_frf(su, frf_data)
+    if weights == "paper":
+        W = {ax: paper_weights(ax, w0) for ax in AXES}
+        note = _misplaced_paper_weights(fa, H, W, [first_resonance_hz(su.dms[ax]) for ax in AXES])
+        return W, [note] if note else []
     W = {}
     for i, ax in enumerate(AXES):
         # Fig. 12: W_bp of the x loop sits on the coupling G_xy into x from the y input.
         other = 1 - i
         coup = H[:, i, other] / abs(H[0, other, other])
-        W[ax] = Weights(w_p=paper.w_p(), w_bp=auto_bandpass(fa, coup, fmax_hz=0.45 * su.fs), w_u=w0, name="auto")
-    return W
+        W[ax] = Weights(w_p=paper.w_p(), w_bp=_bandpass(fa, coup, first_resonance_hz(su.dms[ax]), 0.45 * su.fs),
+                        w_u=w0, name="auto")
+    return W, []
+
+
+#: Issue 11: the paper's band-pass weights are misplaced when their centre is this far from the stage's first
+#: coupling peak (relative).
+MISPLACED_FRACTION = 0.10
+
+
+def first_coupling_peak_hz(freq_hz, coupling) -> float:
+    """Return the lowest-frequency coupling peak [Hz] (3 dB prominence, within 20 dB of the largest); nan if none."""
+    f = np.asarray(freq_hz, dtype=float)
+    db = 20 * np.log10(np.maximum(np.abs(np.asarray(coupling)), 1e-300))
+    pk, _ = find_peaks(db, prominence=3.0)
+    if pk.size == 0:
+        return float("nan")
+    pk = pk[db[pk] >= db[pk].max() - 20.0]
+    return float(f[pk.min()])
+
+
+def _misplaced_paper_weights(fa, H, W, f1):
+    """Return the one-line warning when a paper band-pass centre is > 10 % from the stage's first coupling peak."""
+    bits, bad = [], False
+    for i, ax in enumerate(AXES):
+        other = 1 - i
+        peak = first_coupling_peak_hz(fa, H[:, i, other])
+        wbp = W[ax].w_bp
+        p = np.asarray(wbp.poles())
+        centre = float(np.min(np.abs(p[p.imag > 0])) / (2 * np.pi)) if np.any(p.imag > 0) else float("nan")
+        if not np.isfinite(peak):
+            peak = f1[i]
+        bits.append(f"{ax}: centre {centre:.0f} Hz, coupling {ax}<-{AXES[other]} peak {peak:.0f} Hz")
+        bad |= bool(np.isfinite(centre) and abs(centre - peak) > MISPLACED_FRACTION * peak)
+    if not bad:
+        return None
+    return (f"paper weights: a band-pass centre is more than {100 * MISPLACED_FRACTION:.0f} % from the stage's first "
+            f"coupling peak ({'; '.join(bits)}); --weights auto places the weights on this stage")
 
 
 def _rule_wu(su: _Setup, ax, W_ax, integrator_route, cache=None):
@@ -302,11 +374,28 @@ def _rule_wu(su: _Setup, ax, W_ax, integrator_route, cache=None):
                   "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
 
 
-def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables):
+def _auto_axis(su: _Setup, ax, W_ax, wu, opts, rule_tables, notes):
+    """Return (Weights, W_u, synthesis cache, weights_auto record) of the bandwidth search on axis ``ax``."""
+    rule = rule_from_stage(su.stage, ax) if su.stage is not None else WuRule()
+    if wu is not None:                        # W_u given: the search checks that one value only
+        rule = dataclasses.replace(rule, grid=(float(wu),), refine_steps=0)
+    ch = search_bandwidth(su.dms[ax], W_ax.w_bp, f1_hz=first_resonance_hz(su.dms[ax]), rule=rule,
+                          targets=opts["targets"], axis=ax, extra_models=su.verify_models[ax], fs_hz=su.fs,
+                          delay_samples=su.delay_samples, integrator_route=opts["integrator_route"])
+    if wu is None:
+        rule_tables[ax] = ch.rule_table
+    if ch.warning:
+        notes.append(ch.warning)
+    return ch.weights, ch.w_u, ch.cache, ch.record
+
+
+def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables, notes):
     """Return (design, record, Weights) of one axis: H-infinity (W_u by the rule unless given), or a baseline on it."""
-    syn_cache = {}
+    syn_cache, auto_rec = {}, None
     w_ax = wu
-    if w_ax is None:
+    if opts["weights"] == "auto":
+        W_ax, w_ax, syn_cache, auto_rec = _auto_axis(su, ax, W_ax, wu, opts, rule_tables, notes)
+    elif w_ax is None:
         w_ax, rule_tables[ax] = _rule_wu(su, ax, W_ax, opts["integrator_route"], syn_cache)
     W_ax = W_ax.with_wu(w_ax)
     d = hinf_axis(su.dms[ax], W_ax, axis=ax, integrator_route=opts["integrator_route"], fs_hz=su.fs,
@@ -315,12 +404,17 @@ def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables):
     if method == "hinf":
         if opts["controller_order"] is not None:
             d = reduce_design(d, opts["controller_order"], su.verify_models[ax])
-        return d, d.record(), W_ax
+        rec = d.record()
+        if auto_rec is not None:
+            rec["weights_auto"] = jsonable(auto_rec)
+        return d, rec, W_ax
     pm = d.verification.loops["design model, digital"].phase_margin_deg
     fn = pi_axis if method == "pi" else notch_pi_axis
     b = fn(su.dms[ax], axis=ax, target_pm_deg=pm, fs_hz=su.fs, delay_samples=su.delay_samples,
            verify_models=su.verify_models[ax])
     rec = b.record()
+    if auto_rec is not None:
+        rec["weights_auto"] = jsonable(auto_rec)
     rec["hinf_reference"] = {"gamma": d.gamma, "phase_margin_deg": pm,
                              "s_bandwidth_hz": d.verification.loops["design model, digital"].s_bandwidth_hz}
     return b, rec, W_ax
@@ -369,33 +463,6 @@ def _mimo_checks(su: _Setup, K2d):
     return mimo_loops, T_true
 
 
-def controller_stability(Kd, n_integrators: int = 1) -> dict:
-    """Return the controller's own stability: ``controller_stable`` and ``controller_max_pole_abs``.
-
-    Parameters
-    ----------
-    Kd : control.StateSpace
-        Discrete controller.
-    n_integrators : int
-        Number of poles at z = 1 that are the controller's intended integrators (one per input);
-        they are set aside.
-
-    Returns
-    -------
-    dict
-        ``controller_max_pole_abs``: the largest |z| of the other poles (0 when there are none);
-        ``controller_stable``: whether that is < 1.
-    """
-    p = np.asarray(Kd.poles(), dtype=complex)
-    for _ in range(min(n_integrators, p.size)):
-        k = int(np.argmin(np.abs(p - 1.0)))
-        if abs(p[k] - 1.0) > 1e-8:
-            break
-        p = np.delete(p, k)
-    m = float(np.max(np.abs(p))) if p.size else 0.0
-    return {"controller_stable": bool(m < 1.0), "controller_max_pole_abs": m}
-
-
 def _require_bandwidth(ax, rec, G):
     """Refuse a controller that does nothing: no |S| -3 dB crossing above 0.1 Hz (loop gain below 1 throughout)."""
     bw = rec.get("s_bandwidth_hz")
@@ -435,7 +502,7 @@ def _mimo_records(records, mimo_loops, T_true, f):
 def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
                  integrator_route: str = "shift", fs_hz: float | None = None, delay_samples: int | None = None,
                  controller_order: int | None = None, mimo_order: int = 16, frf=None,
-                 discretization: str = "tustin", fs: float | None = None) -> DesignResult:
+                 discretization: str = "tustin", margin_targets=None, fs: float | None = None) -> DesignResult:
     # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the verified ``DesignResult`` of both axes.
 
@@ -445,8 +512,11 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         A stage (object, preset name, TOML path) or an identified model (``nanoscan.lti/1`` JSON
         path, or the 2x2 continuous ``StateSpace``, u [V] -> v [V]) with ``meta.design_models``.
     weights : {"paper", "auto"}
-        "paper": Eq. (4)/(5)/(6) verbatim. "auto": the band-pass weight placed on the coupling
-        resonances of the 2x2 model's off-diagonal FRF (Fig. 12), W_p of Eq. (6).
+        "paper": Eq. (4)/(5)/(6) verbatim (a warning when a band-pass centre is > 10 % from the
+        stage's first coupling peak). "auto": the band-pass weight placed on the coupling
+        resonances of the 2x2 model's off-diagonal FRF (Fig. 12), and W_p of the form of Eq. (6)
+        with the highest crossover that meets ``margin_targets`` (``nanoscan.design.auto``);
+        ``meta.<axis>.weights_auto`` records the search.
     wu : float, optional
         Constant W_u (> 0, dimensionless) for both axes; by default chosen per axis by the W_u
         rule (``choose_wu``).
@@ -468,6 +538,8 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         Measured 2x2 FRF for ``weights="auto"`` (default: the FRF of the 2x2 model).
     discretization : {"tustin", "zoh"}
         Of the H-infinity controllers (Tustin pre-warped at each axis's first resonance).
+    margin_targets : MarginTargets, optional
+        Targets of ``weights="auto"`` (default 6 dB, 45 deg, |S| peak 6 dB; ``nanoscan.design.auto``).
 
     Returns
     -------
@@ -483,10 +555,11 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     """
     t0 = time.perf_counter()
     _check_args(method, discretization, weights, wu)
-    su = _setup(stage_or_model_json, stage, resolve_fs(fs_hz, fs), delay_samples)
-    W = _weights(su, weights, wu, _read_frf(frf))
+    su = _setup(stage_or_model_json, stage, resolve_fs(fs_hz, fs), delay_samples, weights)
+    W, notes = _weights(su, weights, wu, _read_frf(frf))
     rule_tables, designs, records = {}, {}, {}
-    opts = {"integrator_route": integrator_route, "discretization": discretization, "controller_order": controller_order}
+    opts = {"integrator_route": integrator_route, "discretization": discretization, "controller_order": controller_order,
+            "weights": weights, "targets": margin_targets if margin_targets is not None else MarginTargets()}
     if method == "hinf-mimo":
         md, W = _mimo_design(su, W, wu, mimo_order, integrator_route, rule_tables)
         designs["xy"] = md
@@ -494,12 +567,11 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         records = {ax: dict(md.record()) for ax in AXES}
     else:
         for ax in AXES:
-            designs[ax], records[ax], W[ax] = _siso_axis(su, ax, W[ax], wu, method, opts, rule_tables)
+            designs[ax], records[ax], W[ax] = _siso_axis(su, ax, W[ax], wu, method, opts, rule_tables, notes)
         K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
         ctrl_parts = {"x": designs["x"].controller_d, "y": designs["y"].controller_d}
     mimo_loops, T_true = _mimo_checks(su, K2d)
     coupling = _coupling(su, T_true)
-    notes = []
     for ax in AXES:
         records[ax]["w_u"] = W[ax].w_u
         _add_aliases(records[ax])

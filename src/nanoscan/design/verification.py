@@ -217,6 +217,33 @@ def _figures(name, stable, pm_pole, f, Gfv, Kfv, last_is_f1) -> LoopFigures:
         t_bandwidth_hz=_first_crossing(f, tdb, -3.0, rising=False), s_at_first_resonance_db=s_res)
 
 
+def controller_stability(Kd, n_integrators: int = 1) -> dict:
+    """Return the controller's own stability: ``controller_stable`` and ``controller_max_pole_abs``.
+
+    Parameters
+    ----------
+    Kd : control.StateSpace
+        Discrete controller.
+    n_integrators : int
+        Number of poles at z = 1 that are the controller's intended integrators (one per input);
+        they are set aside.
+
+    Returns
+    -------
+    dict
+        ``controller_max_pole_abs``: the largest |z| of the other poles (0 when there are none);
+        ``controller_stable``: whether that is < 1.
+    """
+    p = np.asarray(Kd.poles(), dtype=complex)
+    for _ in range(min(n_integrators, p.size)):
+        k = int(np.argmin(np.abs(p - 1.0)))
+        if abs(p[k] - 1.0) > 1e-8:
+            break
+        p = np.delete(p, k)
+    m = float(np.max(np.abs(p))) if p.size else 0.0
+    return {"controller_stable": bool(m < 1.0), "controller_max_pole_abs": m}
+
+
 def require_stable(fig: LoopFigures, *, discrete: bool = True):
     """Raise ``DesignError`` if the loop of ``fig`` is not stable (``discrete``: pole margin is 1 - max|z|)."""
     if fig.stable and fig.pole_margin > 0:

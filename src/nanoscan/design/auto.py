@@ -1,0 +1,284 @@
+"""Automatic weights (``--weights auto``, issue 11): the highest performance bandwidth the stage supports.
+
+The performance weight keeps the form of the paper's Eq. (6),
+
+    W_p(s) = (s / M + w_b) / (s + w_b A),    1/M = 0.3162, A = 19.87 / 6283 (Eq. 6),
+
+and only its crossover (|W_p| = 1, 1.05 kHz for Eq. 6) is searched: the highest crossover
+for which the W_u rule (``choose_wu``) finds a W_u whose digital loop -- the delay, the hold
+and the converter and actuator limits included -- meets the margin targets on the design
+model and on every verification plant (the identified high-order model, the true stage):
+
+* gain margin >= ``MarginTargets.gain_margin_db`` (6 dB), phase margin >=
+  ``phase_margin_deg`` (45 deg), |S| peak <= ``s_peak_db`` (6 dB);
+* the drive of a full-range triangle at the scan rate within the actuator range and the noise
+  bounds of the W_u rule (the scan rate: 4 % of the first resonance, at most the paper's 100 Hz);
+* a controller that is itself stable apart from its integrator (a saturated loop cannot run away).
+
+W_p's high-frequency gain 1/M is the |S| peak target (10^(-s_peak_db/20), 0.5 for 6 dB; Eq. 6
+has 0.3162), its low-frequency gain 1/A that of Eq. (6).
+
+Candidates are fractions of the first resonance f1 on a half-octave grid (``FRACTIONS``,
+3 % to 96 %), searched by bisection for the highest that passes (the targets get harder as the
+crossover rises) and refined by one geometric midpoint; of the passing candidates tried, the
+one with the highest achieved |S| bandwidth is kept (the lowest crossover among those within
+2 % of it: above some crossover the W_u rule answers with a larger W_u and the achieved
+bandwidth stops growing). Where no candidate meets the targets, the design at the
+lowest crossover with the W_u rule's own floors (6 dB / 30 deg) is returned with a warning that
+names the target that binds; where even that has no stabilizing, verified controller the
+search raises ``DesignError``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nanoscan.design.axis import WuRule, choose_wu
+from nanoscan.design.realize import tf2ss
+from nanoscan.design.weights import DEFAULT_WU, Weights
+from nanoscan.errors import DesignError
+
+#: Eq. (6): W_p = (0.3162 s + 6283) / (s + 19.87) = (s/M + w_b)/(s + w_b A).
+INV_M = 0.3162
+A_LOW = 19.87 / 6283.0
+#: Crossover candidates as fractions of the first resonance (half-octave steps, 3 % .. 96 %).
+FRACTIONS = tuple(0.03 * 2.0 ** (k / 2) for k in range(11))
+#: W_u candidates of the auto search: the rule's quarter decades, extended to 0.1 (stiffer stages need more).
+WU_GRID_AUTO = tuple(10.0 ** np.arange(-4.5, -0.99, 0.25))
+#: Scan rate of the drive check, as a fraction of f1 (the pipeline's fastest default rate, 4 %).
+SCAN_RATE_FRACTION = 0.04
+
+
+@dataclass(frozen=True)
+class MarginTargets:
+    """Margin targets of ``--weights auto`` (options ``--gm-db``, ``--pm-deg``, ``--s-peak-db``).
+
+    Parameters
+    ----------
+    gain_margin_db : float
+        Gain margin [dB], in [0, 40] (default 6).
+    phase_margin_deg : float
+        Phase margin [deg], in [0, 90) (default 45).
+    s_peak_db : float
+        Peak of |S| [dB], in (0, 40] (default 6).
+    """
+
+    gain_margin_db: float = 6.0
+    phase_margin_deg: float = 45.0
+    s_peak_db: float = 6.0
+
+    def __post_init__(self):
+        for name, lo, hi, lo_open, hi_open in (("gain_margin_db", 0.0, 40.0, False, False),
+                                               ("phase_margin_deg", 0.0, 90.0, False, True),
+                                               ("s_peak_db", 0.0, 40.0, True, False)):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) \
+                and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+            if not ok:
+                lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
+                raise ValueError(f"margin target {name} must be in {lb}{lo:g}, {hi:g}{rb}; got {v!r}")
+
+
+def w_p_for_crossover(crossover_hz: float, *, inv_m: float = INV_M):
+    """Return the performance weight of the form of Eq. (6) whose |W_p| = 1 at ``crossover_hz``.
+
+    Parameters
+    ----------
+    crossover_hz : float
+        Where |W_p(j 2 pi f)| = 1 [Hz] (> 0); Eq. (6) itself has 1054 Hz.
+    inv_m : float
+        High-frequency gain 1/M of W_p, in (0, 1) (Eq. 6: 0.3162); ``--weights auto`` uses the
+        |S| peak target, 1/M = 10^(-s_peak_db/20) (0.5 for 6 dB).
+
+    Returns
+    -------
+    control.StateSpace
+        W_p = (s/M + w_b)/(s + w_b A), w_b = 2 pi crossover_hz sqrt((1 - 1/M^2)/(1 - A^2)).
+    """
+    if not (np.isfinite(crossover_hz) and crossover_hz > 0):
+        raise ValueError(f"crossover_hz must be > 0; got {crossover_hz!r}")
+    if not (0 < inv_m < 1):
+        raise ValueError(f"inv_m must be in (0, 1); got {inv_m!r}")
+    wb = 2 * np.pi * crossover_hz * np.sqrt((1 - inv_m ** 2) / (1 - A_LOW ** 2))
+    return tf2ss([inv_m, wb], [1.0, wb * A_LOW])
+
+
+def crossover_of_paper_w_p() -> float:
+    """Return the crossover [Hz] of Eq. (6) (the paper's W_p): 1054 Hz."""
+    return float(6283.0 * np.sqrt((1 - A_LOW ** 2) / (1 - INV_M ** 2)) / (2 * np.pi))
+
+
+@dataclass
+class AutoChoice:
+    """Result of ``search_bandwidth``: the weights, W_u and synthesis of the chosen crossover."""
+
+    weights: Weights
+    w_u: float
+    cache: dict                       # {W_u: SynthesisResult} of the chosen crossover's W_u search
+    rule_table: dict                  # the W_u rule's record of the chosen crossover
+    record: dict                      # meta.<axis>.weights_auto
+    warning: str | None = None
+    trace: list = field(default_factory=list)
+
+
+def strict_rule(rule: WuRule, targets: MarginTargets, f1_hz: float) -> WuRule:
+    """Return ``rule`` with the margin targets as its floors and the scan rate at 4 % of f1 (<= 100 Hz)."""
+    grid = rule.grid if len(rule.grid) == 1 else WU_GRID_AUTO
+    return dataclasses.replace(rule, min_gain_margin_db=targets.gain_margin_db,
+                               min_phase_margin_deg=targets.phase_margin_deg, max_s_peak_db=targets.s_peak_db,
+                               scan_rate_hz=min(rule.scan_rate_hz, SCAN_RATE_FRACTION * f1_hz), grid=grid,
+                               stable_controller=True)
+
+
+def _trial(G, w_bp, crossover_hz, rule, kw):
+    """Return (entry, choice or None) of one crossover: the W_u rule run with ``rule``."""
+    inv_m = min(0.9, 10 ** (-rule.max_s_peak_db / 20)) if np.isfinite(rule.max_s_peak_db) and rule.max_s_peak_db < 1e3 \
+        else INV_M
+    W = Weights(w_p=w_p_for_crossover(crossover_hz, inv_m=inv_m), w_bp=w_bp, w_u=DEFAULT_WU, name="auto")
+    cache = {}
+    try:
+        wu, table = choose_wu(G, W, rule=rule, cache=cache, **kw)
+    except DesignError as exc:
+        return {"bandwidth_hz": crossover_hz, "passes": False, "why": str(exc)}, None
+    chosen = table[wu]
+    loops = {k: v for k, v in chosen.items() if isinstance(v, dict) and "gain_margin_db" in v}
+    entry = {"bandwidth_hz": crossover_hz, "passes": True, "w_u": wu, "gamma": chosen.get("gamma"),
+             "s_bandwidth_hz": min((v["s_bandwidth_hz"] for v in loops.values()
+                                    if v.get("s_bandwidth_hz") is not None and np.isfinite(v["s_bandwidth_hz"])),
+                                   default=float("nan"))}
+    rt = {"chosen": wu, "candidates": {f"{k:.4g}": v for k, v in table.items()},
+          "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
+    return entry, (W.with_wu(wu), wu, cache, rt)
+
+
+def search_bandwidth(G, w_bp, *, f1_hz: float, rule: WuRule, targets: MarginTargets, axis: str,
+                     extra_models: dict, fs_hz: float, delay_samples: int,
+                     integrator_route: str = "shift") -> AutoChoice:
+    """Return the ``AutoChoice`` of one axis: the highest W_p crossover that meets ``targets`` (module docstring).
+
+    Parameters
+    ----------
+    G : control.StateSpace
+        SISO continuous design model u [V] -> v [V].
+    w_bp : control.StateSpace
+        The coupling band-pass weight of the axis.
+    f1_hz : float
+        First resonance of the axis [Hz].
+    rule : WuRule
+        The stage's limits (``rule_from_stage``); its floors are replaced by ``targets``.
+    targets : MarginTargets
+    axis : {"x", "y"}
+    extra_models : dict
+        Verification plants {name: DigitalPlant}.
+    fs_hz : float
+        Sample rate [Hz].
+    delay_samples : int
+        Computation delay [samples].
+    integrator_route : {"shift", "disturbance"}
+
+    Returns
+    -------
+    AutoChoice
+
+    Raises
+    ------
+    DesignError
+        Not even the lowest crossover has a stabilizing, verified controller.
+    """
+    kw = dict(axis=axis, extra_models=extra_models, fs_hz=fs_hz, delay_samples=delay_samples,
+              integrator_route=integrator_route)
+    strict = strict_rule(rule, targets, f1_hz)
+    trace, found = [], {}
+
+    def passes(frac):
+        if frac not in found:
+            entry, choice = _trial(G, w_bp, frac * f1_hz, strict, kw)
+            entry["fraction_of_f1"] = frac
+            trace.append(entry)
+            found[frac] = choice
+        return found[frac] is not None
+
+    fr = list(FRACTIONS)
+    lo, hi = -1, len(fr)                 # largest passing index: lo passes (or -1), hi fails (or n)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if passes(fr[mid]):
+            lo = mid
+        else:
+            hi = mid
+    if lo < 0:
+        return _fallback(G, w_bp, f1_hz, rule, targets, kw, strict, trace)
+    if hi < len(fr):
+        passes(float(np.sqrt(fr[lo] * fr[hi])))
+    best = _best(trace)
+    W, wu, cache, rt = found[best["fraction_of_f1"]]
+    rec = {"bandwidth_hz": best["bandwidth_hz"], "fraction_of_f1": best["fraction_of_f1"], "first_resonance_hz": f1_hz,
+           "s_bandwidth_hz": best["s_bandwidth_hz"], "targets": dataclasses.asdict(targets), "binding": None,
+           "trace": trace}
+    return AutoChoice(weights=W, w_u=wu, cache=cache, rule_table=rt, record=rec, trace=trace)
+
+
+#: Passing crossovers whose achieved |S| bandwidths are within this fraction count as equal (the lower wins).
+BANDWIDTH_TIE = 0.02
+
+
+def _best(trace):
+    """Return the passing trace entry with the highest achieved |S| bandwidth (ties: the lower crossover).
+
+    Above some crossover the W_u rule answers a more demanding W_p with a larger W_u, and the
+    achieved |S| bandwidth stops growing (the margins bind): the lowest crossover that reaches the
+    highest achieved bandwidth is the one kept (the smaller gamma).
+    """
+    ok = [t for t in trace if t["passes"]]
+    bw = [t["s_bandwidth_hz"] if np.isfinite(t["s_bandwidth_hz"]) else 0.0 for t in ok]
+    top = max(bw)
+    return min((t for t, b in zip(ok, bw) if b >= (1 - BANDWIDTH_TIE) * top), key=lambda t: t["fraction_of_f1"])
+
+
+def _fallback(G, w_bp, f1_hz, rule, targets, kw, strict, trace):
+    """No crossover meets the targets: the lowest one with the W_u rule's own floors, and what binds."""
+    frac = FRACTIONS[0]
+    base = dataclasses.replace(strict, min_gain_margin_db=min(rule.min_gain_margin_db, targets.gain_margin_db),
+                               min_phase_margin_deg=min(rule.min_phase_margin_deg, targets.phase_margin_deg),
+                               max_s_peak_db=1e9)         # recorded, not bounded
+    entry, choice = _trial(G, w_bp, frac * f1_hz, base, kw)
+    entry.update({"fraction_of_f1": frac, "relaxed": True})
+    trace.append(entry)
+    if choice is None:
+        raise DesignError(f"weights auto, axis {kw['axis']}: no stabilizing, verified controller even at a W_p "
+                          f"crossover of {frac * f1_hz:.3g} Hz ({100 * frac:.0f} % of f1 = {f1_hz:.4g} Hz) with "
+                          f"{base.min_gain_margin_db:g} dB / {base.min_phase_margin_deg:g} deg: {entry['why']}")
+    W, wu, cache, rt = choice
+    binding = _binding(rt["candidates"][f"{wu:.4g}"], targets)
+    rec = {"bandwidth_hz": frac * f1_hz, "fraction_of_f1": frac, "first_resonance_hz": f1_hz,
+           "targets": dataclasses.asdict(targets), "binding": binding, "trace": trace}
+    warning = (f"weights auto, axis {kw['axis']}: the margin targets cannot be met at any W_p crossover from "
+               f"{100 * FRACTIONS[0]:.0f} % of f1 up ({binding}); returning the verified design at "
+               f"{frac * f1_hz:.3g} Hz with the W_u rule's floors")
+    return AutoChoice(weights=W, w_u=wu, cache=cache, rule_table=rt, record=rec, warning=warning, trace=trace)
+
+
+def _binding(figs: dict, targets: MarginTargets) -> str:
+    """Return which targets the figures of a W_u-rule candidate miss, and where (one phrase)."""
+    worst = {}
+    for name, v in figs.items():
+        if not (isinstance(v, dict) and "gain_margin_db" in v):
+            continue
+        for key, better_low in (("gain_margin_db", False), ("phase_margin_deg", False), ("s_peak_db", True)):
+            val = v.get(key)
+            if val is None or not np.isfinite(val):
+                continue
+            if key not in worst or (val > worst[key][0] if better_low else val < worst[key][0]):
+                worst[key] = (val, name)
+    bits = []
+    if "gain_margin_db" in worst and worst["gain_margin_db"][0] < targets.gain_margin_db:
+        bits.append(f"gain margin {worst['gain_margin_db'][0]:.1f} dB < {targets.gain_margin_db:g} dB on the "
+                    f"{worst['gain_margin_db'][1]}")
+    if "phase_margin_deg" in worst and worst["phase_margin_deg"][0] < targets.phase_margin_deg:
+        bits.append(f"phase margin {worst['phase_margin_deg'][0]:.1f} deg < {targets.phase_margin_deg:g} deg on the "
+                    f"{worst['phase_margin_deg'][1]}")
+    if "s_peak_db" in worst and worst["s_peak_db"][0] > targets.s_peak_db:
+        bits.append(f"|S| peak {worst['s_peak_db'][0]:.1f} dB > {targets.s_peak_db:g} dB on the {worst['s_peak_db'][1]}")
+    return "; ".join(bits) or "the drive or noise limits of the W_u rule"
