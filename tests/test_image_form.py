@@ -208,3 +208,15 @@ def test_reference_placed_closed_loop_image_is_displaced_by_the_loops_ramp_lag(s
     for name, sign in (("trace", -1), ("retrace", 1)):
         shift = figures_of_merit(ims[name], sample, traj.window_m).shift_m
         assert shift[0] == pytest.approx(sign * speed * (1 / kv - sensor_lag_s), abs=1e-9)
+
+
+def test_tip_sees_the_bilinear_sample_at_the_true_position_plus_seeded_z_noise():
+    sample = rough(2e-9, 200e-9, 1, 4e-6, 10e-9)
+    pos = np.random.default_rng(0).uniform(-1.5e-6, 1.5e-6, (200_000, 2))
+    clean = tip_heights(sample, pos)
+    assert np.allclose(clean, _oracle(sample)(pos[:, ::-1]), rtol=0, atol=1e-21)
+    noisy = tip_heights(sample, pos, z_noise_m=0.3e-9, seed=4)
+    # sample std of 200,000 normals: within 5 standard errors (0.3e-9 / sqrt(2 N) each)
+    assert np.std(noisy - clean) == pytest.approx(0.3e-9, abs=5 * 0.3e-9 / np.sqrt(4e5))
+    assert np.array_equal(noisy, tip_heights(sample, pos, z_noise_m=0.3e-9, seed=4))
+    assert not np.array_equal(noisy, tip_heights(sample, pos, z_noise_m=0.3e-9, seed=5))
