@@ -1,19 +1,23 @@
-"""Robust design over a box of stage variations: the control weight W_u traded for robustness.
+"""Robust design over a box of stage variations: uncertainty weights on the design model.
 
-``robust_design(stage, {"f1_scale": (0.7, 1.3), "gain_x_scale": (0.9, 1.1), ...})`` returns the
-highest-bandwidth controller of ``nanoscan.design.design_stage`` (its weights, one W_u for both
-axes) that is verified over the whole box: the closed loop stable at every vertex with the
-multiloop disk margin target met there, and each parameter's bisected stability interval
-(``nanoscan.robust.boundary``) containing its range. W_u is found by bisection on log W_u between
-the nominal design (which fails the box) and a W_u large enough to pass it.
+``robust_design(stage, {"f1_scale": (0.7, 1.3), "gain_x_scale": (0.9, 1.1), ...})`` returns a
+controller of ``nanoscan.design.design_stage`` (the same weights) verified over the whole box: the
+closed loop stable at every vertex with the multiloop disk margin target met there, and each
+parameter's bisected stability interval (``nanoscan.robust.boundary``) containing its range.
 
-Why this method (``docs/robustness.md``): the penalty on the control effort is the knob of the
-paper's mixed-sensitivity design that trades bandwidth for robustness monotonically (the loop gain
-around the first modes falls with W_u: gain-stabilised rather than phase-stabilised); a search on it
-keeps the design the lab knows and verifies the result on the exact, varied stages. A multi-model
-H-infinity synthesis over the box's vertices or a D-K iteration for the real parametric mu would
-need a synthesis on stacked or uncertain plants that ``nanoscan.design`` does not offer; they can
-buy bandwidth back where the single knob cannot.
+Method: *uncertainty weights* in two knobs, searched in this order, each by bisection on its
+logarithm, so the least conservative design that passes is kept:
+
+1. the damping of the design model's modes is raised (``vary_stage(stage, damping_scale=d)``, up
+   to a damping ratio of 0.25): a mode whose frequency is only known within +-30 % is, to a
+   design that must hold for all of them, a broad resonance; the design then stops relying on the
+   exact peak (a notch-like inversion that a shifted mode defeats) at almost no cost in bandwidth;
+2. if that is not enough, the control weight W_u is raised at the largest damping: less loop gain
+   around the modes (gain-stabilised), paid in bandwidth.
+
+Why not multi-model H-infinity over the vertices or D-K iteration for the real parametric mu: both
+need a synthesis on stacked or uncertain plants that ``nanoscan.design`` does not offer; the two
+knobs keep the design the lab knows, and the result is verified on the exact varied stages.
 """
 from __future__ import annotations
 
@@ -74,6 +78,7 @@ class RobustDesign:
 
     controller: object
     wu: float
+    design_damping_scale: float
     bandwidth_hz: float
     nominal_bandwidth_hz: float
     box: dict
@@ -127,29 +132,46 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
     return not why, why, vertices, intervals
 
 
-def _try(stage, weights, wu, box, margin_db, design_kw, log):
+def _try(stage, weights, wu, dz, box, margin_db, design_kw, log):
+    """Design with W_u ``wu`` on the model damped by ``dz``; verify over ``box``; log it."""
     t0 = time.perf_counter()
     try:
-        ctrl = design_stage(stage, weights=weights, wu=wu, **design_kw).controller
+        ctrl = design_stage(vary_stage(stage, damping_scale=dz), weights=weights, wu=wu, **design_kw).controller
     except (DesignError, ValueError) as exc:
-        log.append({"wu": wu, "bandwidth_hz": math.nan, "passed": False, "why": f"design failed: {exc}"})
+        log.append({"wu": wu, "damping_scale": dz, "bandwidth_hz": math.nan, "passed": False,
+                    "why": f"design failed: {str(exc)[:120]}"})
         return None
     ok, why, vertices, intervals = verify_box(stage, ctrl, box, min_disk_margin_db=margin_db)
     f1 = intervals.get("f1_scale")
-    log.append({"wu": wu, "bandwidth_hz": _bandwidth_hz(ctrl), "passed": ok, "why": why,
+    log.append({"wu": wu, "damping_scale": dz, "bandwidth_hz": _bandwidth_hz(ctrl), "passed": ok, "why": why,
                 "f1_low": f1.low if f1 else None, "f1_high": f1.high if f1 else None,
                 "time_s": time.perf_counter() - t0})
-    return ctrl, ok, vertices, intervals
+    return (ctrl, vertices, intervals) if ok else None
+
+
+def _bisect(lo: float, hi: float, hi_result, attempt, iterations: int):
+    """Smallest passing x in [lo, hi] (log bisection); ``attempt(x)`` returns a result or None."""
+    best = (hi, hi_result)
+    a, b = math.log(lo), math.log(hi)
+    for _ in range(iterations):
+        mid = 0.5 * (a + b)
+        r = attempt(math.exp(mid))
+        if r is not None:
+            b, best = mid, (math.exp(mid), r)
+        else:
+            a = mid
+    return best
 
 
 def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_db: float = 3.0,
-                  iterations: int = 6, wu_max: float = 1.0, **design_kw) -> RobustDesign:
-    """Return the highest-bandwidth :class:`RobustDesign` verified over ``box`` (see the module docstring).
+                  iterations: int = 5, wu_max: float = 1.0, max_design_damping: float = 0.25,
+                  **design_kw) -> RobustDesign:
+    """Return the least conservative :class:`RobustDesign` verified over ``box`` (module docstring).
 
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-        The exact (nominal) stage; the design uses it, the box varies it.
+        The exact (nominal) stage; the box varies it.
     box : dict
         ``{parameter: (low, high)}`` (:func:`parse_box`).
     weights : str
@@ -157,9 +179,11 @@ def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_d
     min_disk_margin_db : float
         Multiloop disk gain margin required at every vertex [dB] (default 3 dB).
     iterations : int
-        Bisection steps on log W_u after a passing W_u is found.
+        Bisection steps per knob.
     wu_max : float
         Largest W_u tried.
+    max_design_damping : float
+        Largest damping ratio of a design-model mode (the design needs lightly damped modes, < 0.3).
     **design_kw
         Other ``design_stage`` settings (method, controller_order, ...).
 
@@ -170,46 +194,42 @@ def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_d
     Raises
     ------
     DesignError
-        If no W_u up to ``wu_max`` passes the box.
+        If no design up to ``wu_max`` at the largest damping passes the box.
     """
     t0 = time.perf_counter()
     log: list = []
     nominal = design_stage(stage, weights=weights, **design_kw).controller
-    wu0 = float(nominal.meta.get("x", {}).get("wu") or 1e-3)
-    bw0 = _bandwidth_hz(nominal)
-    first = _try(stage, weights, wu0, box, min_disk_margin_db, design_kw, log)
-    if first is not None and first[1]:
-        return RobustDesign(first[0], wu0, bw0, bw0, box, first[2], first[3], log, time.perf_counter() - t0)
-    lo, hi, best = math.log(wu0), None, None
-    wu = wu0
-    while best is None and wu < wu_max:
-        wu = min(wu_max, wu * 10.0)
-        r = _try(stage, weights, wu, box, min_disk_margin_db, design_kw, log)
-        if r is not None and r[1]:
-            hi, best = math.log(wu), (wu, r)
-        else:
-            lo = math.log(wu)
-    if best is None:
-        raise DesignError(f"no W_u up to {wu_max:g} makes the design stable with {min_disk_margin_db:g} dB "
-                          f"over {box}: {log[-1]['why']}")
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        r = _try(stage, weights, math.exp(mid), box, min_disk_margin_db, design_kw, log)
-        if r is not None and r[1]:
-            hi, best = mid, (math.exp(mid), r)
-        else:
-            lo = mid
-    wu, (ctrl, _, vertices, intervals) = best
-    return RobustDesign(ctrl, wu, _bandwidth_hz(ctrl), bw0, box, vertices, intervals,
-                        sorted(log, key=lambda e: e["wu"]), time.perf_counter() - t0)
+    wu0, bw0 = float(nominal.meta.get("x", {}).get("wu") or 1e-3), _bandwidth_hz(nominal)
+    trial = lambda wu, dz: _try(stage, weights, wu, dz, box, min_disk_margin_db, design_kw, log)  # noqa: E731
+    done = lambda wu, dz, r: RobustDesign(r[0], wu, dz, _bandwidth_hz(r[0]), bw0, box, r[1], r[2],  # noqa: E731
+                                          sorted(log, key=lambda e: (e["damping_scale"], e["wu"])),
+                                          time.perf_counter() - t0)
+    r = trial(wu0, 1.0)
+    if r is not None:
+        return done(wu0, 1.0, r)
+    dz_max = max(1.0, max_design_damping / max(m.damping for m in stage.modes))
+    r = trial(wu0, dz_max)
+    if r is not None:
+        dz, r = _bisect(1.0, dz_max, r, lambda d: trial(wu0, d), iterations)
+        return done(wu0, dz, r)
+    wu, found = wu0, None
+    while found is None and wu < wu_max:
+        lo, wu = wu, min(wu_max, wu * 10.0)
+        found = trial(wu, dz_max)
+    if found is None:
+        raise DesignError(f"no W_u up to {wu_max:g} (design-model damping x {dz_max:.3g}) makes the loop stable "
+                          f"with {min_disk_margin_db:g} dB over {box}: {log[-1]['why']}")
+    wu, found = _bisect(lo, wu, found, lambda w: trial(w, dz_max), iterations)
+    return done(wu, dz_max, found)
 
 
 def tradeoff_table(result: RobustDesign) -> str:
-    """Return the designs tried as a text table: W_u, |S| bandwidth, f1 interval, passed or why not."""
-    lines = [f"{'W_u':>10s} {'|S| bw [Hz]':>11s} {'f1 stable interval':>20s}  result"]
+    """Return the designs tried as a text table: design damping, W_u, |S| bandwidth, f1 interval, result."""
+    lines = [f"{'damping x':>9s} {'W_u':>10s} {'|S| bw [Hz]':>11s} {'f1 stable interval':>20s}  result"]
     for e in result.tradeoff:
         f1 = (f"{e['f1_low']:.3f} .. {e['f1_high']:.3f}" if e.get("f1_low") is not None else "-")
-        lines.append(f"{e['wu']:10.3g} {e['bandwidth_hz']:11.1f} {f1:>20s}  {'passes' if e['passed'] else e['why']}")
+        lines.append(f"{e['damping_scale']:9.3g} {e['wu']:10.3g} {e['bandwidth_hz']:11.1f} {f1:>20s}  "
+                     f"{'passes' if e['passed'] else e['why']}")
     return "\n".join(lines)
 
 
