@@ -21,6 +21,7 @@ knobs keep the design the lab knows, and the result is verified on the exact var
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -132,6 +133,15 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
     return not why, why, vertices, intervals
 
 
+def _with_record(ctrl, box, wu, dz, bw0, margin_db):
+    """The controller with ``meta["robust"]``: the box, the knobs chosen and the bandwidth price."""
+    bw = _bandwidth_hz(ctrl)
+    rec = {"box": {k: list(v) for k, v in box.items()}, "wu": wu, "design_damping_scale": dz,
+           "min_disk_margin_db": margin_db, "s_bandwidth_hz": bw, "nominal_s_bandwidth_hz": bw0,
+           "bandwidth_ratio": bw / bw0, "method": "uncertainty weights: design-model damping, then W_u"}
+    return dataclasses.replace(ctrl, meta={**ctrl.meta, "robust": rec})
+
+
 def _try(stage, weights, wu, dz, box, margin_db, design_kw, log):
     """Design with W_u ``wu`` on the model damped by ``dz``; verify over ``box``; log it."""
     t0 = time.perf_counter()
@@ -201,7 +211,8 @@ def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_d
     nominal = design_stage(stage, weights=weights, **design_kw).controller
     wu0, bw0 = float(nominal.meta.get("x", {}).get("wu") or 1e-3), _bandwidth_hz(nominal)
     trial = lambda wu, dz: _try(stage, weights, wu, dz, box, min_disk_margin_db, design_kw, log)  # noqa: E731
-    done = lambda wu, dz, r: RobustDesign(r[0], wu, dz, _bandwidth_hz(r[0]), bw0, box, r[1], r[2],  # noqa: E731
+    done = lambda wu, dz, r: RobustDesign(_with_record(r[0], box, wu, dz, bw0, min_disk_margin_db), wu, dz,  # noqa: E731
+                                          _bandwidth_hz(r[0]), bw0, box, r[1], r[2],
                                           sorted(log, key=lambda e: (e["damping_scale"], e["wu"])),
                                           time.perf_counter() - t0)
     r = trial(wu0, 1.0)
