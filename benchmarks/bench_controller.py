@@ -24,6 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from nanoscan import paper
+from nanoscan.controller import Controller
+from nanoscan.design import hinf_axis
+from nanoscan.export import examples, export_c, stacked_ss
+from nanoscan.export.harness import build_harness, find_cc
+from nanoscan.export.rt import build_rt
+
 ROOT = Path(__file__).resolve().parents[1]
 CSRC = ROOT / "csrc"
 
@@ -55,7 +62,6 @@ def _carr(name, M):
 
 def bench_dense_c(A, B, C, D, work: Path, steps: int, batches: int) -> float:
     """Median ns per step of the C core's dense ns_ss_step on (A, B, C, D)."""
-    from nanoscan.export.harness import find_cc
     (work / "dense_coef.h").write_text("\n".join([f"#define NX {A.shape[0]}", _carr("A", A), _carr("B", B),
                                                   _carr("C", C), _carr("D", D)]) + "\n")
     (work / "dense.c").write_text(_DENSE)
@@ -85,6 +91,60 @@ def bench_numpy(A, B, C, D, steps: int, batches: int) -> float:
     return statistics.median(times)
 
 
+def bench_steps(td: Path, steps: int, batches: int, np_steps: int, np_batches: int) -> None:
+    """Print the step times: generated C float32/float64, the dense C core, numpy (part 1)."""
+    ctrl = examples.integral_notch()
+    A, B, C, D = stacked_ss(ctrl)
+    res = {}
+    for single in (True, False):
+        d = td / ("f32" if single else "f64")
+        export_c(ctrl, d, prefix="kb", single=single, sim_stage=True)
+        res[single] = build_harness(d, "kb").bench(steps, batches)
+    dense = bench_dense_c(A, B, C, D, td, steps, batches)
+    npy = bench_numpy(A, B, C, D, np_steps, np_batches)
+    print(f"controller step: {A.shape[0]} states (8 per axis), 2 inputs, 2 outputs, median of {batches} batches "
+          f"of {steps} steps (numpy: {np_batches} x {np_steps})")
+    print(f"  generated C float32   {res[True]:8.1f} ns/step")
+    print(f"  generated C float64   {res[False]:8.1f} ns/step")
+    print(f"  C core dense ns_ss    {dense:8.1f} ns/step   (float64, no saturation)")
+    print(f"  numpy matrix products {npy:8.1f} ns/step")
+    print(f"  ratio numpy / generated float64: {npy / res[False]:.0f}x; dense C / generated float64: "
+          f"{dense / res[False]:.2f}x")
+    worst = max(res.values())
+    print(f"  target <= 100 ns median: {'met' if worst <= 100 else 'NOT met'} (worst {worst:.1f} ns)")
+
+
+def bench_hinf(td: Path, steps: int, batches: int) -> None:
+    """Print the step times of the paper's H-infinity design (Eq. 2-6), generated vs dense."""
+    dx, dy = hinf_axis(paper.gxx(), axis="x"), hinf_axis(paper.gyy(), axis="y")
+    hinf = Controller(fs_hz=40000.0, x=dx.controller_d, y=dy.controller_d)
+    Ah, Bh, Ch, Dh = stacked_ss(hinf)
+    hres = {}
+    for single in (True, False):
+        d = td / ("h32" if single else "h64")
+        export_c(hinf, d, prefix="kh", single=single)
+        hres[single] = build_harness(d, "kh").bench(steps, batches)
+    hd = bench_dense_c(Ah, Bh, Ch, Dh, td, steps, batches)
+    print(f"  paper H-inf design ({Ah.shape[0]} states): generated float32 {hres[True]:.1f} ns, "
+          f"float64 {hres[False]:.1f} ns, dense ns_ss {hd:.1f} ns")
+
+
+def bench_loop(td: Path, seconds: float) -> None:
+    """Print the real-time loop's latencies, plain sleeping vs sleep + spin (part 2)."""
+    loop = build_rt(td / "f32", "kb", CSRC)
+    print(f"\nreal-time loop csrc/rt, float32 controller, simulated stage, 40 kHz, {seconds:g} s per mode")
+    for label, extra in (("sleep (clock_nanosleep, absolute deadlines)", ()),
+                         ("sleep + spin 30 us before each deadline", ("--spin-us", "30"))):
+        run = loop.run(seconds, extra=extra)
+        lat, comp = run.latency_ns, run.compute_ns
+        sched = "SCHED_FIFO" if run.fifo else "SCHED_OTHER"
+        print(f"  {label} [{sched}, memory {'locked' if run.locked else 'not locked'}]")
+        print(f"    wake-up latency  p50 {lat['p50'] / 1e3:9.3f} us  p99 {lat['p99'] / 1e3:9.3f} us  "
+              f"max {lat['max'] / 1e3:10.3f} us")
+        print(f"    step in the loop p50 {comp['p50']:6d} ns  p99 {comp['p99']:6d} ns  max {comp['max']:8d} ns")
+        print(f"    overruns {run.overruns} of {run.cycles} cycles, {run.missed} deadlines skipped")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="real-time loop duration per mode (default 10)")
@@ -92,68 +152,16 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.quick:
         args.seconds = min(args.seconds, 1.0)
-
-    from nanoscan.export import examples, export_c, stacked_ss
-    from nanoscan.export.harness import build_harness, find_cc
-    from nanoscan.export.rt import build_rt
-
     if find_cc() is None:
         print("no C compiler: nothing to benchmark")
         return 0
-    ctrl = examples.integral_notch()
-    A, B, C, D = stacked_ss(ctrl)
     steps, batches = (20000, 11) if args.quick else (200000, 21)
     np_steps, np_batches = (2000, 5) if args.quick else (20000, 7)
     with tempfile.TemporaryDirectory() as td:
         td = Path(td)
-        res = {}
-        for single in (True, False):
-            d = td / ("f32" if single else "f64")
-            export_c(ctrl, d, prefix="kb", single=single, sim_stage=True)
-            res[single] = build_harness(d, "kb").bench(steps, batches)
-        dense = bench_dense_c(A, B, C, D, td, steps, batches)
-        npy = bench_numpy(A, B, C, D, np_steps, np_batches)
-        n = A.shape[0]
-        print(f"controller step: {n} states (8 per axis), 2 inputs, 2 outputs, median of {batches} batches "
-              f"of {steps} steps (numpy: {np_batches} x {np_steps})")
-        print(f"  generated C float32   {res[True]:8.1f} ns/step")
-        print(f"  generated C float64   {res[False]:8.1f} ns/step")
-        print(f"  C core dense ns_ss    {dense:8.1f} ns/step   (float64, no saturation)")
-        print(f"  numpy matrix products {npy:8.1f} ns/step")
-        print(f"  ratio numpy / generated float64: {npy / res[False]:.0f}x; dense C / generated float64: "
-              f"{dense / res[False]:.2f}x")
-        worst = max(res.values())
-        print(f"  target <= 100 ns median: {'met' if worst <= 100 else 'NOT met'} (worst {worst:.1f} ns)")
-        try:
-            from nanoscan import paper
-            from nanoscan.controller import Controller
-            from nanoscan.design import hinf_axis
-            dx, dy = hinf_axis(paper.gxx(), axis="x"), hinf_axis(paper.gyy(), axis="y")
-            hinf = Controller(fs_hz=40000.0, x=dx.controller_d, y=dy.controller_d)
-            Ah, Bh, Ch, Dh = stacked_ss(hinf)
-            hres = {}
-            for single in (True, False):
-                d = td / ("h32" if single else "h64")
-                export_c(hinf, d, prefix="kh", single=single)
-                hres[single] = build_harness(d, "kh").bench(steps, batches)
-            hd = bench_dense_c(Ah, Bh, Ch, Dh, td, steps, batches)
-            print(f"  paper H-inf design ({Ah.shape[0]} states): generated float32 {hres[True]:.1f} ns, "
-                  f"float64 {hres[False]:.1f} ns, dense ns_ss {hd:.1f} ns")
-        except ImportError:
-            pass
-
-        loop = build_rt(td / "f32", "kb", CSRC)
-        print(f"\nreal-time loop csrc/rt, float32 controller, simulated stage, 40 kHz, {args.seconds:g} s per mode")
-        for label, extra in (("sleep (clock_nanosleep, absolute deadlines)", ()),
-                             ("sleep + spin 30 us before each deadline", ("--spin-us", "30"))):
-            run = loop.run(args.seconds, extra=extra)
-            lat, comp = run.latency_ns, run.compute_ns
-            sched = "SCHED_FIFO" if run.fifo else "SCHED_OTHER"
-            print(f"  {label} [{sched}, memory {'locked' if run.locked else 'not locked'}]")
-            print(f"    wake-up latency  p50 {lat['p50'] / 1e3:9.3f} us  p99 {lat['p99'] / 1e3:9.3f} us  "
-                  f"max {lat['max'] / 1e3:10.3f} us")
-            print(f"    step in the loop p50 {comp['p50']:6d} ns  p99 {comp['p99']:6d} ns  max {comp['max']:8d} ns")
-            print(f"    overruns {run.overruns} of {run.cycles} cycles, {run.missed} deadlines skipped")
+        bench_steps(td, steps, batches, np_steps, np_batches)
+        bench_hinf(td, steps, batches)
+        bench_loop(td, args.seconds)
     return 0
 
 

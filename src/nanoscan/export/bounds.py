@@ -46,9 +46,27 @@ def linear_trajectory(real, e):
 def running_error_bound(real, r, v, *, part: str = "all", trajectory=None) -> np.ndarray:
     """Return the (N, 2) first-order bound [V] on |u_float32 - u_exact| for inputs r, v (N, 2).
 
-    ``part``: "all"; "stable" (the output rounding and the blocks without integrator states);
-    or "integrators" (the blocks holding integrator states: the share that grows with time).
-    ``trajectory``: the (x, y) of ``linear_trajectory(real, r - v)`` when already computed.
+    Parameters
+    ----------
+    real : Realization
+        The exported modal realization.
+    r, v : array_like, shape (N, 2)
+        Reference and sensor readings [V] (linear region: no saturation).
+    part : {"all", "stable", "integrators"}
+        "stable": the output rounding and the blocks without integrator states; "integrators":
+        the blocks holding integrator states (the share that grows with time).
+    trajectory : tuple, optional
+        The (x, y) of ``linear_trajectory(real, r - v)`` when already computed.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        The bound per sample and output [V].
+
+    Raises
+    ------
+    ValueError
+        An unknown ``part``.
     """
     if part not in ("all", "stable", "integrators"):
         raise ValueError(f"part must be 'all', 'stable' or 'integrators'; got {part!r}")
@@ -166,6 +184,22 @@ def float32_error_bound(real, u_min, u_max, *, seconds: float = 1.0, seed: int =
 
     Scenario: white random r and v for ``seconds``, scaled so that the linear output peaks
     at 80 % of the smaller output limit (the same rule as the exported test vectors).
+
+    Parameters
+    ----------
+    real : Realization
+        The exported modal realization.
+    u_min, u_max : sequence of 2 floats
+        Output limits [V].
+    seconds : float
+        Length of the scenario [s].
+    seed : int
+        Seed of the random inputs.
+
+    Returns
+    -------
+    FloatErrorBound
+        Worst bound per output [V], its stable and integrator shares, the output ranges.
     """
     N = max(16, int(round(seconds * real.fs_hz)))
     rng = np.random.default_rng(seed)

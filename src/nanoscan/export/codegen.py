@@ -29,7 +29,23 @@ _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 def check_prefix(prefix: str) -> str:
-    """Return ``prefix`` if it is a usable C identifier prefix, else raise ValueError."""
+    """Return ``prefix`` if it is a usable C identifier prefix.
+
+    Parameters
+    ----------
+    prefix : str
+        The prefix of every exported C name.
+
+    Returns
+    -------
+    str
+        ``prefix``.
+
+    Raises
+    ------
+    ValueError
+        Not a C identifier, a C keyword or standard name, reserved (``__``, ``_X``), or over 40 characters.
+    """
     if not isinstance(prefix, str) or not _IDENT.match(prefix):
         raise ValueError(f"prefix must be a C identifier ([A-Za-z_][A-Za-z0-9_]*); got {prefix!r}")
     if prefix in _C_RESERVED:

@@ -40,7 +40,23 @@ class ExportResult:
 
 
 def output_limits(stage) -> tuple:
-    """Return (u_min, u_max), each per axis [V]: the converter range cut to the actuator limits."""
+    """Return (u_min, u_max), each per axis [V]: the converter range cut to the actuator limits.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+        The stage the controller drives.
+
+    Returns
+    -------
+    tuple
+        ``(u_min, u_max)``, each a pair (x, y) [V].
+
+    Raises
+    ------
+    ValueError
+        The converter range and the actuator limits leave no output range on an axis.
+    """
     rng = float(stage.converters.range_v)
     lo, hi = [], []
     for ax in AXES:

@@ -388,6 +388,19 @@ def realize(ctrl, *, antiwindup_hz: float = 10.0) -> Realization:
     antiwindup_hz : float
         The anti-windup holds the integrators and every real pole whose continuous-time
         equivalent ``|ln z| fs / 2 pi`` is at most this frequency [Hz].
+
+    Returns
+    -------
+    Realization
+        Block-diagonal delta-form ``Ad, B, C, D``, the blocks, the transformation ``T`` and its
+        condition number.
+
+    Raises
+    ------
+    ValueError
+        ``antiwindup_hz`` outside [0, fs/2).
+    DesignError
+        The block decomposition fails (a cluster of poles does not separate).
     """
     if not (math.isfinite(antiwindup_hz) and 0 <= antiwindup_hz < ctrl.fs_hz / 2):
         raise ValueError(f"antiwindup_hz must be in [0, fs/2 = {ctrl.fs_hz / 2:g}); got {antiwindup_hz!r}")
@@ -419,7 +432,18 @@ def realize(ctrl, *, antiwindup_hz: float = 10.0) -> Realization:
 
 
 def stacked_ss(ctrl):
-    """Return (A, B, C, D) of the controller as one 2x2 system in its original coordinates."""
+    """Return (A, B, C, D) of the controller as one 2x2 system in its original coordinates.
+
+    Parameters
+    ----------
+    ctrl : nanoscan.controller.Controller
+        Per-axis (stacked x then y) or 2x2.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``A`` (n, n), ``B`` (n, 2), ``C`` (2, n), ``D`` (2, 2); e [V] -> u [V].
+    """
     if ctrl.is_mimo:
         K = ctrl.xy
         return tuple(np.asarray(M, float) for M in (K.A, K.B, K.C, K.D))

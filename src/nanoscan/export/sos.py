@@ -125,6 +125,26 @@ def _channel_gain(abcd, zeros, poles, j, i) -> float:
 def realize_sos(ctrl, *, antiwindup_hz: float = 10.0) -> SosRealization:
     """Return the ``SosRealization`` of a per-axis ``nanoscan.controller.Controller``.
 
+    Parameters
+    ----------
+    ctrl : nanoscan.controller.Controller
+        Discrete per-axis (x, y) controller.
+    antiwindup_hz : float
+        As ``realize`` [Hz].
+
+    Returns
+    -------
+    SosRealization
+        The channels' sections, accumulators and delays, with the float64/float32 deviation of
+        their response from the design's.
+
+    Raises
+    ------
+    ValueError
+        A 2x2 controller (see below).
+    DesignError
+        A channel's zeros are not in conjugate pairs or it is improper.
+
     A 2x2 controller is refused: its four channels share modes, and splitting them into
     SISO cascades needs pole-zero cancellations that cost ~1e-9 relative accuracy (measured);
     the modal form (``--form ss``) has no such step.

@@ -16,6 +16,20 @@ def plot_noise(result, path, *, window_s: float = 0.2) -> Path:
     Top: the open-loop sensor reading at rest; bottom: the projected closed-loop position
     and, dotted, the simulated true position; each with its sigma. ``window_s`` seconds
     after the settling part are shown (the sigmas are over the whole record).
+
+    Parameters
+    ----------
+    result : NoiseResult
+        The analysis (with its records).
+    path : str or Path
+        The image file (written atomically; format from the suffix).
+    window_s : float
+        Length of the time window shown [s].
+
+    Returns
+    -------
+    Path
+        ``path``.
     """
     # matplotlib imported lazily: only where a figure is drawn, so `import nanoscan.noise` stays light
     import matplotlib
