@@ -46,7 +46,8 @@ def test_raster_writes_gsf_png_npz_per_image_and_image_json(run_cli, tmp_path, c
     assert sorted(doc["files"]) == sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
 
 
-@pytest.mark.parametrize("scan, extra", [("spiral", ["--spiral-velocity", "linear"]), ("lissajous", [])])
+@pytest.mark.parametrize("scan, extra", [("spiral", ["--spiral-velocity", "linear"]),
+                                         pytest.param("lissajous", [], marks=pytest.mark.slow)])
 def test_non_raster_scans_write_one_image(run_cli, tmp_path, scan, extra):
     out = tmp_path / scan
     run_cli("image", "yong2009", "--controller", "none", "--scan", scan, *extra, "--frame-time", "0.64",
@@ -57,6 +58,7 @@ def test_non_raster_scans_write_one_image(run_cli, tmp_path, scan, extra):
     assert data.shape == (64, 64) and np.all(np.isfinite(data))
 
 
+@pytest.mark.slow
 def test_feedforward_images_beat_feedback_alone(run_cli, tmp_path, controller_file, model_file):
     docs = {}
     for ff in ("none", "ilc"):
@@ -70,6 +72,7 @@ def test_feedforward_images_beat_feedback_alone(run_cli, tmp_path, controller_fi
     assert docs["ilc"]["trace_retrace_shift_nm"] < 0.25 * docs["none"]["trace_retrace_shift_nm"]
 
 
+@pytest.mark.slow
 def test_ideal_stage_images_the_sample_within_a_fraction_of_its_height(run_cli, tmp_path):
     out = tmp_path / "ideal"
     run_cli("image", "yong2009", "--ideal", "--sample", "rough:rms=2e-9,corr=400e-9", "--pixels", "64",

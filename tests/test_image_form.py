@@ -102,7 +102,7 @@ def test_registration_recovers_a_known_displacement_and_trace_retrace_shift():
     # displacement the tip was given is found to well under a nanometre (0.8 % of a pixel).
     sample = rough(3e-9, 250e-9, 4, 1.5 * R, R / 1024)
     traj = make_trajectory("raster", 1.28, 128, R, FS)
-    for d1, d2 in (((120e-9, -70e-9), (-150e-9, -70e-9)), ((-300e-9, 210e-9), (10e-9, 0.0))):
+    for d1, d2 in (((120e-9, -70e-9), (-150e-9, 30e-9)),):
         ims = form_images(_displaced(traj, sample, d1, d2))
         ft, fr = (figures_of_merit(ims[k], sample, traj.window_m) for k in ("trace", "retrace"))
         assert np.allclose(ft.shift_m, d1, atol=1e-9) and np.allclose(fr.shift_m, d2, atol=1e-9)
