@@ -108,9 +108,8 @@ def test_random_stages_through_their_linear_models(yong, seed):
         warnings.simplefilter("ignore")
         got = st.Stage.from_model(doc)
     err = _rel_err(got.frf(F), true.frf(F))
-    # measured over seeds 100..105: worst channel 0.015-0.062 of its peak (the amplifier's lag,
-    # per input, is absorbed by modal gains fitted per output)
-    assert max(err.values()) < 0.08, err
+    # measured over seeds 100..105: worst channel 0.010-0.051 of its peak
+    assert max(err.values()) < 0.06, err
     assert len(got.modes) == len(true.modes)
 
 
@@ -120,6 +119,7 @@ def test_provenance_lists_every_value_and_its_source(rebuilt):
     assert prov["axes.y.amplifier.gain"] == {"value": -20.0, "source": "settings (settings: axes.y.amplifier.gain)"}
     assert prov["converters.sample_rate_hz"]["source"].startswith("default: 40 kHz")
     assert prov["axes.x.sensor.delay_s"]["source"].startswith("fit:")
+    assert prov["axes.x.amplifier.lowpass_hz"]["source"].startswith("fit:")
     assert prov["axes.x.sensor.delay_s"]["value"] == rebuilt.axes["x"].sensor.delay_s
     # every key of the stage format (but modes/feed-through, which the fit gives) is listed
     from nanoscan.stage.loader import SCHEMA

@@ -7,8 +7,9 @@ writes (``nanoscan.lti/1``, u [V] -> v [V]) into a :class:`~nanoscan.stage.model
    1.2 x its top) become the stage's modes; pairs closer than 0.1 % in frequency and damping
    (one physical mode seen from both inputs) are merged;
 2. the rest of the model (its well-damped and real poles, right-half-plane zeros) is the lag of
-   the measurement chain: it becomes the sensor transport delay, chosen on a quarter-sample grid
-   (so the simulator realizes it exactly) as the delay whose best fit is closest;
+   the measurement chain: per output a sensor transport delay on a quarter-sample grid (so the
+   simulator realizes it exactly) and a Butterworth low-pass, per input an amplifier pole,
+   chosen by the smallest fit residual;
 3. the modal gains (a real 2x2 matrix per mode) and the feed-through are fitted to the model's
    response by linear least squares, relative to each channel's size, over the band;
 4. converters, actuator, sensor gain and noise, travel and the nonlinear effects come from the
@@ -23,7 +24,7 @@ The settings file is a small TOML with the tables of the stage format, every key
     [sensor]                # both axes; [axes.x.sensor] etc. for one axis
     gain_m_per_v = 2.0e-6
     noise_m_per_rthz = 2e-11
-    [amplifier]             # drive, gain, bias_v, v_min, v_max (lowpass_hz: inf, in the model)
+    [amplifier]             # drive, gain, bias_v, v_min, v_max, lowpass_hz (fitted when absent)
     gain = 15.0
     [axes.y]
     travel_m = 20e-6
@@ -76,7 +77,7 @@ DEFAULTS = {
         "bias_v": (40.0, _SOURCE_PAPER + ": 40 V bias (Sec. 4)"),
         "v_min": (0.0, _SOURCE_PAPER + ": P-888.50 range 0..100 V"),
         "v_max": (100.0, _SOURCE_PAPER + ": P-888.50 range 0..100 V"),
-        "lowpass_hz": (math.inf, "fixed: ideal; the identified model already holds the amplifier's lag"),
+        "lowpass_hz": (None, "fit: the model's lag per input as a first-order amplifier pole (inf when none fits better)"),
     },
     "sensor": {
         "gain_m_per_v": (2.5e-6, _SOURCE_PAPER + ": ADE 8810 static gain 2.5 um/V"),
@@ -292,44 +293,60 @@ def _basis(f: np.ndarray, modes) -> np.ndarray:
                                          for fm, z in modes], axis=1)
 
 
-def _fit_row(G: np.ndarray, basis: np.ndarray, lag: np.ndarray, a: int):
-    """Return (gains (n, 2), D (2,), relative cost) of output ``a``'s modal fit behind the lag ``lag(f)``."""
-    Phi = basis * lag[:, None]
-    coef = np.zeros((basis.shape[1], 2))
-    cost = 0.0
-    for b in range(2):
-        g = G[:, a, b]
-        w = 1.0 / (np.abs(g) + 1e-2 * np.max(np.abs(g)) + 1e-300)           # relative, with a floor
-        Pw = Phi * w[:, None]
-        M = np.vstack([Pw.real, Pw.imag])
-        y = np.concatenate([(g * w).real, (g * w).imag])
-        x, *_ = np.linalg.lstsq(M, y, rcond=None)
-        coef[:, b] = x
-        cost += float(np.sum((M @ x - y) ** 2)) / y.size
-    return coef[1:], coef[0], cost
+def _fit_channel(g: np.ndarray, basis: np.ndarray, lag: np.ndarray):
+    """Return (coefficients (1 + n,), relative cost) of one channel's modal fit behind ``lag(f)``."""
+    w = 1.0 / (np.abs(g) + 1e-2 * np.max(np.abs(g)) + 1e-300)           # relative, with a floor
+    Pw = basis * (lag * w)[:, None]
+    M = np.vstack([Pw.real, Pw.imag])
+    y = np.concatenate([(g * w).real, (g * w).imag])
+    x, *_ = np.linalg.lstsq(M, y, rcond=None)
+    return x, float(np.sum((M @ x - y) ** 2)) / y.size
 
 
-def _fit(G, f, modes, fs_hz: float, band_hz, lags):
-    """Return (gains (n, 2, 2), D (2, 2), [(delay_s, lowpass_hz or None)] per output).
+def _best(G, basis, candidates: dict, fixed: list, channels) -> object:
+    """Return the key of ``candidates`` (lag arrays) with the smallest summed cost over ``channels``."""
+    costs = {key: sum(_fit_channel(G[:, a, b], basis, lag * fixed[(a, b)])[1] for a, b in channels)
+             for key, lag in candidates.items()}
+    return min(costs, key=costs.get)
 
-    Output a's lag is its sensor's: ``lags[a]`` = (delay_s, lowpass_hz), None where to search:
-    delays 0..MAX_DELAY_SAMPLES in quarter samples; low-pass none or a 2nd-order Butterworth
-    at 0.2..10 x the band's top (18 log-spaced values). ``lowpass_hz`` 0 means none, fixed.
+
+def _fit(G, f, modes, fs_hz: float, band_hz, lags, amps):
+    """Return (gains (n, 2, 2), D (2, 2), [(delay_s, lowpass_hz or None)] per output, [amp_hz or None] per input).
+
+    G_ab = S_a(s) A_b(s) (sum_i g_i,ab M_i(s) + D_ab): output a's lag S_a is its sensor's
+    (delay on a quarter-sample grid 0..MAX_DELAY_SAMPLES, and a 2nd-order Butterworth at
+    0.2..10 x the band's top or none), input b's lag A_b its amplifier's (first order at
+    0.5..20 x the band's top, or none). ``lags[a]`` = (delay_s, lowpass_hz) and ``amps[b]`` fix
+    them where not None (``lowpass_hz`` 0: none). Sensors, then amplifiers, then sensors again
+    are searched with the others held (the cost separates by channel).
     """
-    basis = _basis(f, modes)
-    s = 2j * math.pi * f
-    gains, D, found = np.zeros((len(modes), 2, 2)), np.zeros((2, 2)), []
-    for a, (delay_s, lowpass_hz) in enumerate(lags):
+    basis, s = _basis(f, modes), 2j * math.pi * f
+    sens_c, amp_c = [], []
+    for delay_s, lowpass_hz in lags:
         delays = [delay_s] if delay_s is not None else \
             [k * DELAY_STEP_SAMPLES / fs_hz for k in range(int(MAX_DELAY_SAMPLES / DELAY_STEP_SAMPLES) + 1)]
         cutoffs = ([None] + list(band_hz[1] * np.geomspace(0.2, 10, 18)) if lowpass_hz is None
                    else [None] if lowpass_hz == 0 else [lowpass_hz])
         filt = {fc: (1.0 if fc is None else butterworth_frf(fc, SENSOR_LOWPASS_ORDER, s)) for fc in cutoffs}
-        costs = {(d, fc): _fit_row(G, basis, np.exp(-s * d) * filt[fc], a)[2] for fc in cutoffs for d in delays}
-        d, fc = min(costs, key=costs.get)
-        gains[:, a, :], D[a, :], _ = _fit_row(G, basis, np.exp(-s * d) * filt[fc], a)
-        found.append((d, fc))
-    return gains, D, found
+        sens_c.append({(d, fc): np.exp(-s * d) * filt[fc] for fc in cutoffs for d in delays})
+    for amp_hz in amps:
+        poles = [None] + list(band_hz[1] * np.geomspace(0.5, 20, 12)) if amp_hz is None else \
+            [None if math.isinf(amp_hz) else amp_hz]
+        amp_c.append({fa: (np.ones_like(s) if fa is None else 1.0 / (1.0 + s / (2 * math.pi * fa))) for fa in poles})
+    sens, amp = [(0.0, None)] * 2, [None, None]
+    for step in ("sensors", "amplifiers", "sensors"):
+        for k in range(2):
+            if step == "sensors":
+                fixed = {(k, b): amp_c[b][amp[b]] for b in range(2)}
+                sens[k] = _best(G, basis, sens_c[k], fixed, [(k, 0), (k, 1)])
+            else:
+                fixed = {(a, k): sens_c[a][sens[a]] for a in range(2)}
+                amp[k] = _best(G, basis, amp_c[k], fixed, [(0, k), (1, k)])
+    coef = np.zeros((basis.shape[1], 2, 2))
+    for a in range(2):
+        for b in range(2):
+            coef[:, a, b] = _fit_channel(G[:, a, b], basis, sens_c[a][sens[a]] * amp_c[b][amp[b]])[0]
+    return coef[1:], coef[0], sens, amp
 
 
 def _reach_m(doc: dict, dc: np.ndarray, a: int, ax: str) -> float:
@@ -372,8 +389,8 @@ def _lag_settings(doc: dict, where: str) -> list:
     return out
 
 
-def _fill_fit(doc: dict, prov: dict, modes, gains, D, found) -> dict:
-    """Write the fitted modes, feed-through and sensor lags into ``doc``; return the lags per axis."""
+def _fill_fit(doc: dict, prov: dict, modes, gains, D, found, amp_found) -> dict:
+    """Write the fitted modes, feed-through, sensor and amplifier lags into ``doc``; return the lags per axis."""
     pairs = (("xx", (0, 0)), ("xy", (0, 1)), ("yx", (1, 0)), ("yy", (1, 1)))
     doc["modes"] = [{"name": f"m{i + 1}", "freq_hz": fm, "damping": z,
                      **{f"gain_{ab}": float(gains[i][a, b]) for ab, (a, b) in pairs}}
@@ -389,6 +406,12 @@ def _fill_fit(doc: dict, prov: dict, modes, gains, D, found) -> dict:
                 source = DEFAULTS["sensor"][key][1] if sen[key] is None else prov[f"axes.{ax}.sensor.{key}"][1]
                 sen[key] = val
                 prov[f"axes.{ax}.sensor.{key}"] = (val, source)
+    for ax, fa in zip(AXES, amp_found):
+        amp = doc["axes"][ax]["amplifier"]
+        if amp["lowpass_hz"] is None:
+            amp["lowpass_hz"] = math.inf if fa is None else float(fa)
+            prov[f"axes.{ax}.amplifier.lowpass_hz"] = (amp["lowpass_hz"], DEFAULTS["amplifier"]["lowpass_hz"][1])
+        fitted[ax]["amplifier_lowpass_hz"] = amp["lowpass_hz"]
     return fitted
 
 
@@ -440,8 +463,9 @@ def stage_from_model(model, settings=None):
     modes = _modes_of(poles, band, name)
     f = _grid(band, modes)
     G = _model_frf(sys, f)
-    gains, D, found = _fit(G, f, modes, fs_hz, band, _lag_settings(doc, where))
-    fitted = _fill_fit(doc, prov, modes, gains, D, found)
+    amps = [doc["axes"][ax]["amplifier"]["lowpass_hz"] for ax in AXES]
+    gains, D, found, amp_found = _fit(G, f, modes, fs_hz, band, _lag_settings(doc, where), amps)
+    fitted = _fill_fit(doc, prov, modes, gains, D, found, amp_found)
     _set_travel(doc, prov, gains, D, where)
     try:
         stage = parse_stage(doc, source=f"model:{name}")
