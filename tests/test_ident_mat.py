@@ -1,4 +1,5 @@
 """FRFs and logs from MATLAB .mat files (issue 11 item 3), written by scipy.io.savemat."""
+import base64
 import json
 
 import numpy as np
@@ -138,3 +139,15 @@ def test_mat_readers_refuse_files_that_are_not_mat_files(tmp_path, data, match):
             reader(path)
     with pytest.raises(FileNotFoundError, match="not found"):
         read_frf_mat(tmp_path / "missing.mat")
+
+
+# A 704-byte file (savemat output with flipped bytes) on which scipy 1.17's compiled reader
+# crashes the interpreter (SIGSEGV/SIGBUS); found by tests/test_ident_readers_property.py.
+CRASHING_MAT = "TUFUTEFCIDUuMCBNQVQtZmlsZSBQbGF0Zm9ybTogcG9zaXgsIENyZWF0ZWQgb246IFdlZCBEZWMgMTYgMDc6MDU6MzWbMjAyNgAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAADMAAAAAAAAAADCLAAAAAAAAAAAAAAAAAAABSU0OAAAAQAAAAAYAAAAIAAAABgAAAAAAAAAFAAAACAAAAAEAAAABAAAAAQAAAAcAAABmcmVxX2h6AAkAAAAIAAAAmTHKQllYbyYOAAAAYAEAAAYAAAAIAAAACgAAAAAAAAAFAAAADAAAACUAAAACAAAAAgAATAAAAAABAAEARwAAAAMGAAAoAQAAAQAAAAAAAAAAAAEAAAAAAAAAAAD//wAAAAAAAAAAAAAAAAAAAQAAAP//AAD//wEAAAABAAAA//8AAAAAAAAAAAAAAAAAAAAAAAAAAAEAAAAAAAAAAAAAAAEA//8AAAAAAQAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAQABAAAAAAAAAAAA/////wAAAAAAAAAAAgAAAAAAAAAAAP//AAAAAAAAAAAAAP3/AAD//wEAAAD//wAAAAAAAAAAAQAAAAEAAAABAAAAAAAAAAAAAAAAAAEA//8AAAAAAAAAAP//AAAAAAAAAQAAAAEAAQAAAP//AQBaAP///v8AAAAAAAABAAEAAAD//wAAAAAAAAAA//8BAAAAAAABAAAAAAABAAEAAAAAAAAA/v8OAAAAiAAAAAYAAAAIAAAABggAAAAAAAAFAAAACAAAAAIAAAACAAAAAQAAAAkAAABjb2hlcmVuY2UAAAAAAAAACQAAACAAAABE0oou5JFvgbiUMblXKpoBHMrqzCc6j4GRXOfI+4uagQkAAAAgAAAASqfnizxI3r+Q97uCvQEBQA4KximNCdY/uwg2IEndbr8="
+
+
+def test_a_file_that_crashes_scipys_reader_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "crash.mat"
+    path.write_bytes(base64.b64decode(CRASHING_MAT))
+    with pytest.raises(FormatError, match=r"crash.mat: not a readable MATLAB .mat file \(scipy's reader crashed"):
+        read_frf_mat(path)

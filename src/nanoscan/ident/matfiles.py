@@ -10,6 +10,11 @@ files are read; v7.3 (HDF5) files are refused with a message (save with ``-v7``)
 """
 from __future__ import annotations
 
+import io
+import os
+import pickle
+import select
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +27,59 @@ from nanoscan.formats import FRF
 FRF_MAT_NAMES = {"freq": "freq_hz", "frf": "G", "coherence": "coherence"}
 #: Default variable names of a log .mat file.
 LOG_MAT_NAMES = {"t": "t", "u": "u", "v": "v"}
+#: Longest a .mat file may take to parse [s] before it is refused (a damaged file can loop).
+PARSE_TIMEOUT_S = 60.0
+
+
+def _parse(data: bytes) -> dict:
+    return scipy.io.loadmat(io.BytesIO(data), squeeze_me=False, mat_dtype=False, struct_as_record=True)
+
+
+def _parse_isolated(data: bytes) -> tuple[str, object]:
+    """Return ("ok", variables) or ("error", reason): ``loadmat`` run in a forked child process.
+
+    scipy's compiled MAT-file reader can crash the interpreter (a segmentation fault, found by
+    tests/test_ident_readers_property.py on files with flipped bytes) or loop on a damaged file;
+    in a child the crash or the hang becomes a one-line refusal. Without ``os.fork`` (Windows)
+    the file is parsed in this process.
+    """
+    if not hasattr(os, "fork"):
+        try:
+            return "ok", _parse(data)
+        except Exception as exc:  # noqa: BLE001 - scipy's parser raises many types on a damaged file
+            return "error", " ".join(str(exc).split())[:120] or type(exc).__name__
+    rd, wr = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: parse, send the result, leave without running any exit handlers
+        try:
+            os.close(rd)
+            try:
+                out = ("ok", _parse(data))
+            except Exception as exc:  # noqa: BLE001 - as above
+                out = ("error", " ".join(str(exc).split())[:120] or type(exc).__name__)
+            with os.fdopen(wr, "wb") as fh:
+                fh.write(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+        finally:
+            os._exit(0)
+    os.close(wr)
+    chunks, timed_out = [], False
+    with os.fdopen(rd, "rb") as fh:
+        while True:
+            if not select.select([fh], [], [], PARSE_TIMEOUT_S)[0]:
+                timed_out = True
+                os.kill(pid, signal.SIGKILL)
+                break
+            chunk = fh.read1(1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    _, status = os.waitpid(pid, 0)
+    if timed_out:
+        return "error", f"parsing took more than {PARSE_TIMEOUT_S:g} s"
+    if os.WIFSIGNALED(status) or not chunks:
+        sig = os.WTERMSIG(status) if os.WIFSIGNALED(status) else 0
+        return "error", f"scipy's reader crashed on it (signal {sig})"
+    return pickle.loads(b"".join(chunks))  # our own child's result
 
 
 def _load(path, what: str) -> dict:
@@ -32,20 +90,18 @@ def _load(path, what: str) -> dict:
     if path.is_dir():
         raise FormatError(f"{what} {path}: is a directory, not a file")
     try:
-        with path.open("rb") as fh:
-            head = fh.read(128)
-            fh.seek(0)
-            if b"MATLAB 7.3" in head:
-                raise FormatError(f"{what} {path}: a MATLAB v7.3 (HDF5) file; save it with -v7 "
-                                  "(scipy.io.loadmat reads v4, v6 and v7)")
-            return scipy.io.loadmat(fh, squeeze_me=False, mat_dtype=False, struct_as_record=True)
-    except FormatError:
-        raise
+        data = path.read_bytes()
     except PermissionError:
         raise FormatError(f"{what} {path}: permission denied (cannot read it)") from None
-    except Exception as exc:  # noqa: BLE001 - scipy's parser raises many types on a damaged file
-        reason = " ".join(str(exc).split())[:120] or type(exc).__name__
-        raise FormatError(f"{what} {path}: not a readable MATLAB .mat file ({reason})") from None
+    except OSError as exc:
+        raise FormatError(f"{what} {path}: cannot be read ({exc.strerror or exc})") from None
+    if b"MATLAB 7.3" in data[:128]:
+        raise FormatError(f"{what} {path}: a MATLAB v7.3 (HDF5) file; save it with -v7 "
+                          "(scipy.io.loadmat reads v4, v6 and v7)")
+    kind, out = _parse_isolated(data)
+    if kind != "ok":
+        raise FormatError(f"{what} {path}: not a readable MATLAB .mat file ({out})")
+    return out
 
 
 def _numeric(path, mats: dict, name: str, *, complex_ok: bool, what: str) -> np.ndarray:
