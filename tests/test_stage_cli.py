@@ -101,10 +101,14 @@ def test_stage_show_without_cross_coupling(run_cli, tmp_path):
 def test_stage_from_model_writes_a_loadable_stage_with_sources(run_cli, tmp_path):
     """`stage from-model`: the identified model of a stage comes back as a stage file whose
     FRF matches the original (oracle: the original stage's exact FRF)."""
-    src = tmp_path / "frf.csv"
-    run_cli("stage", "frf", "yong2009", "--out", src, "--points", 1500, check=True)
+    from nanoscan.formats import lti_json
+    from nanoscan.formats.frf_csv import FRF
+    from nanoscan.ident import identify
+
+    f = np.geomspace(10, 1e4, 1500)
+    res = identify(FRF(freq_hz=f, G=st.load("yong2009").frf(f)))       # as `nanoscan identify` fits it
     model = tmp_path / "model.json"
-    run_cli("identify", src, "--out", model, "--no-plots", check=True)
+    lti_json.save(res.model, model, meta={"fmin_hz": res.fmin_hz, "fmax_hz": res.fmax_hz})
     settings = tmp_path / "s.toml"
     settings.write_text('name = "lab"\n[sensor]\ngain_m_per_v = 2.5e-6\n')
     out = tmp_path / "lab.toml"

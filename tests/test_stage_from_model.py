@@ -143,6 +143,7 @@ def test_default_travel_is_what_the_actuator_reaches(rebuilt):
         assert rebuilt.axes[ax].travel_m == pytest.approx(reach, rel=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore:.*reproduces the model")  # a fixed 50 us delay on y fits it less well
 def test_settings_file_is_read(model_path, tmp_path):
     p = tmp_path / "settings.toml"
     p.write_bytes(b"\xef\xbb\xbf" + b'name = "lab-stage"\n[converters]\nsample_rate_hz = 50000.0\n'
