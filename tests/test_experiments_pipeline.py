@@ -173,3 +173,27 @@ def test_frf_route_refuses_settings_that_contradict_the_model(stage_run, tmp_pat
     q = _run("pipeline", "--frf", out / "frf.csv", "--settings", s, "--fast", "--out", run, "--quiet")
     assert q.returncode == 2, q.stderr[-2000:]
     assert "gain_m_per_v" in q.stderr.strip().splitlines()[-1] and not run.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [3, 11])
+def test_stage_route_on_random_stages_gives_verified_designs(tmp_path, seed):
+    # Evidence beyond yong2009: stages drawn from the documented random family (nanoscan.stage.family)
+    from nanoscan.stage.family import random_stage, stage_toml
+
+    stage = random_stage(seed)
+    f = tmp_path / "stage.toml"
+    f.write_text(stage_toml(stage))
+    out = tmp_path / "run"
+    p = _run("pipeline", f, "--fast", "--rates", "2%", "--out", out, "--quiet")
+    assert p.returncode == 0, p.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    f1 = min(mode.freq_hz for mode in stage.modes)
+    assert m["stage"]["first_resonance_hz"] == pytest.approx(f1, rel=1e-12)
+    assert m["settings"]["rates_hz"] == pytest.approx([round(0.02 * f1, 2)])
+    for ax in "xy":
+        d = m["design"][ax]
+        assert abs(d["achieved_norm"] / d["gamma"] - 1) <= 0.01
+        assert d["gain_margin_db"] > 0 and d["phase_margin_deg"] > 0
+    (lab,) = m["scans"]
+    assert set(m["scans"][lab]) == {"open_loop", "closed_loop"}
