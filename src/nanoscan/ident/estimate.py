@@ -28,6 +28,9 @@ from nanoscan.formats import FRF
 ACTIVE_FRACTION = 1e-4
 #: Fewest samples of a record: two segments of the shortest default segment (32 samples, 16 lines).
 MIN_SAMPLES = 64
+#: Largest magnitude [V] of a recorded value: far above any real record, and low enough that the
+#: squared segment spectra (|x|^2 n^2 with n up to 1e50 samples) stay finite in float64.
+MAX_ABS_V = 1e100
 
 
 def _fs_from(t_or_fs, n: int) -> float:
@@ -245,6 +248,9 @@ def _check_records(u, v, mode):
         raise ConfigError(f"v must have the shape of u {u.shape}; got {v.shape}")
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
         raise ConfigError("u and v must be finite (no NaN or inf)")
+    big = max(float(np.max(np.abs(u), initial=0.0)), float(np.max(np.abs(v), initial=0.0)))
+    if big > MAX_ABS_V:
+        raise ConfigError(f"u and v must lie within +-{MAX_ABS_V:g} V (their spectra would overflow); got {big:.3g}")
     if mode not in ("auto", "siso", "mimo"):
         raise ConfigError(f"mode must be 'auto', 'siso' or 'mimo'; got {mode!r}")
     if u.shape[0] < MIN_SAMPLES:
