@@ -4,7 +4,7 @@ import pytest
 import control as ct
 
 from nanoscan import paper
-from nanoscan.design import hinf_axis, hinf_norm, lft_lower, paper_weights, Weights
+from nanoscan.design import hinf_axis, paper_weights, Weights
 from nanoscan.design.verification import siso_loop
 from nanoscan.errors import DesignError
 

@@ -4,7 +4,7 @@ import pytest
 import control as ct
 
 from nanoscan import paper
-from nanoscan.design import hinf_axis, hinf_norm, design_stage
+from nanoscan.design import hinf_axis, design_stage
 from nanoscan.design.discretize import discretize
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.weights import auto_bandpass
