@@ -1,0 +1,36 @@
+"""Images on the random stage family (nanoscan.stage.family), not only yong2009."""
+import numpy as np
+import pytest
+from scipy import signal
+
+from nanoscan.design import design_stage
+from nanoscan.image import acquire, figures_of_merit, form_images, grating, grating_pitch_fft, make_trajectory, rough
+from nanoscan.stage.family import random_stage
+
+R = 10e-6
+
+
+def _sensor_lag_s(stage) -> float:
+    """The sensor chain's lag at low frequency: transport delay + Butterworth group delay (scipy)."""
+    sen = stage.axes["x"].sensor
+    b, a = signal.butter(sen.lowpass_order, 2 * np.pi * sen.lowpass_hz, analog=True)
+    w = 2 * np.pi * np.array([1.0, 2.0])
+    phase = np.unwrap(np.angle(signal.freqs(b, a, w)[1]))
+    return sen.delay_s - (phase[1] - phase[0]) / (w[1] - w[0])
+
+
+@pytest.mark.parametrize("seed", [3] + [pytest.param(s, marks=pytest.mark.slow) for s in (1, 2, 4, 5, 6)])
+def test_closed_loop_images_on_random_stages(seed):
+    stage = random_stage(seed)
+    controller = design_stage(stage, weights="auto").controller
+    traj = make_trajectory("raster", 2.56, 64, R, stage.fs)           # 25 Hz lines, 64 px
+    speed = 2 * R * traj.raster.rate_hz
+    smooth = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
+    ims = form_images(acquire(stage, controller, traj, smooth, seed=0), "sensor")
+    for name, sign in (("trace", 1), ("retrace", -1)):
+        shift = figures_of_merit(ims[name], smooth, traj.window_m).shift_m
+        # placed by the sensor, the image is displaced by the sensor lag times the scan speed
+        assert shift[0] == pytest.approx(sign * speed * _sensor_lag_s(stage), abs=2e-9)
+    lines = grating(2e-6, 0.5, 20e-9, "x", 1.5 * R, R / 1024)
+    for im in form_images(acquire(stage, controller, traj, lines, seed=0), "sensor").values():
+        assert grating_pitch_fft(im, traj.window_m) == pytest.approx(2e-6, rel=5e-3)
