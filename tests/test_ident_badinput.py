@@ -132,6 +132,7 @@ def test_auto_order_without_refinement_runs(yong2009):
 def test_estimate_refuses_values_whose_spectra_overflow():
     # Found by tests/test_ident_readers_property.py: 1e300 V samples made numpy's SVD fail
     # ("SVD did not converge") inside the matrix H1 estimate.
-    u = np.random.default_rng(4).normal(size=(256, 2)) * 1e300
-    with pytest.raises(ConfigError, match=r"within \+-1e\+100 V .*got 3.9e\+300"):
+    u = np.full((256, 2), 1e300)
+    u[::2] *= -1.0
+    with pytest.raises(ConfigError, match=r"within \+-1e\+100 V .*got 1e\+300"):
         estimate_frf(FS, u, u)
