@@ -73,79 +73,134 @@ def _array(fdp, n: int, dtype=np.float64):
 
 
 @atheris.instrument_func
-def _axis(fdp, base: dict) -> dict:
+def _values(fdp, n: int, scale: float = 1.0):
+    """n float64 values (at most _MAX_ITEMS): mostly moderate (times scale), sometimes extreme."""
+    out = np.full(min(max(n, 0), _MAX_ITEMS), 0.1 * scale)
+    for i in range(min(n, 64)):
+        out[i] = _float(fdp) if fdp.ConsumeIntInRange(0, 15) == 0 else scale * fdp.ConsumeFloatInRange(-1.0, 1.0)
+    return out
+
+
+@atheris.instrument_func
+def _axis(fdp, base: dict, structural: bool) -> dict:
     ax = dict(base)
     for key in ("dac_range_v", "dac_lsb_v", "amp_gain", "amp_bias_v", "v_min", "v_max", "noise_sigma_v",
-                "adc_lsb_v", "drift_phi", "drift_innov_m", "sensor_gain_m_per_v"):
-        if fdp.ConsumeIntInRange(0, 7) == 0:
-            ax[key] = _float(fdp)
-    if fdp.ConsumeBool():
-        ax["n_play"] = _int(fdp, -1, 1100)
-        ax["play_r"], ax["play_w"] = _array(fdp, ax["n_play"]), _array(fdp, ax["n_play"])
-    if fdp.ConsumeBool():
-        ax["n_creep"] = _int(fdp, -1, 1100)
-        ax["creep_a"], ax["creep_alpha"] = _array(fdp, ax["n_creep"]), _array(fdp, ax["n_creep"])
-    if fdp.ConsumeIntInRange(0, 31) == 0:
+                "adc_range_v", "adc_lsb_v", "drift_rate_m_per_s", "drift_phi", "drift_sigma_m", "drift_innov_m",
+                "sensor_gain_m_per_v"):
+        if fdp.ConsumeIntInRange(0, 15) == 0:
+            ax[key] = _float(fdp) if structural else ax[key] * fdp.ConsumeFloatInRange(0.0, 4.0)
+    if fdp.ConsumeIntInRange(0, 3) == 0:                     # other play operators (sorted or not)
+        n = _int(fdp, -1, 1100) if structural else fdp.ConsumeIntInRange(0, 12)
+        r = np.abs(_values(fdp, n, 2.0))
+        ax["n_play"], ax["play_r"] = n, (np.sort(r) if fdp.ConsumeBool() else r)
+        ax["play_w"] = _values(fdp, n) if not structural else _array(fdp, n)
+    if fdp.ConsumeIntInRange(0, 3) == 0:                     # other creep terms
+        n = _int(fdp, -1, 1100) if structural else fdp.ConsumeIntInRange(0, 9)
+        ax["n_creep"], ax["creep_a"] = n, 0.01 * _values(fdp, n)
+        ax["creep_alpha"] = np.abs(_values(fdp, n)) if not structural else _array(fdp, n)
+    if structural and fdp.ConsumeIntInRange(0, 31) == 31:
         ax.pop(list(ax)[fdp.ConsumeIntInRange(0, len(ax) - 1)])
     return ax
 
 
 @atheris.instrument_func
-def _cfg(fdp) -> dict:
+def _linear(fdp, c: dict, structural: bool) -> None:
+    """A new linear part: block sizes (sorted, or anything when structural) and their arrays."""
+    nb = fdp.ConsumeIntInRange(0, 12)
+    sizes = sorted(fdp.ConsumeIntInRange(1, 5) for _ in range(nb))
+    if structural and fdp.ConsumeBool():
+        sizes = [fdp.ConsumeIntInRange(-1, 6) for _ in range(nb)]
+    ns = sum(sizes) + (fdp.ConsumeIntInRange(-1, 1) if structural else 0)
+    mk = (lambda n: _array(fdp, n)) if structural else (lambda n: _values(fdp, n, 0.7))
+    c.update(n_states=ns, n_blocks=nb, block_size=np.array(sizes, dtype=np.int32),
+             phi=mk(sum(s * s for s in sizes)), gamma=mk(2 * ns), c_v=mk(2 * ns), c_p=mk(2 * ns))
+    if structural and fdp.ConsumeBool():
+        c["block_size"] = _array(fdp, nb, np.int32)
+
+
+@atheris.instrument_func
+def _cfg(fdp, structural: bool) -> dict:
+    """yong2009's cfg with values changed (or, when structural, sizes, types and keys too)."""
     c = dict(_BASE)
-    if fdp.ConsumeBool():                         # a new linear part: sizes and arrays
-        nb = fdp.ConsumeIntInRange(0, 12)
-        sizes = sorted(fdp.ConsumeIntInRange(0, 5) for _ in range(nb)) if fdp.ConsumeIntInRange(0, 3) else \
-            [fdp.ConsumeIntInRange(-1, 6) for _ in range(nb)]
-        ns = sum(sizes) + (fdp.ConsumeIntInRange(-1, 1) if fdp.ConsumeIntInRange(0, 3) == 0 else 0)
-        c.update(n_states=ns, n_blocks=nb, block_size=_array(fdp, nb, np.int32),
-                 phi=_array(fdp, sum(s * s for s in sizes)), gamma=_array(fdp, 2 * ns), c_v=_array(fdp, 2 * ns),
-                 c_p=_array(fdp, 2 * ns))
-        if fdp.ConsumeBool():
-            c["block_size"] = np.array(sizes, dtype=np.int32)
-    for key in ("dt_s",):
-        if fdp.ConsumeIntInRange(0, 5) == 0:
-            c[key] = _float(fdp)
-    for key in ("oversample", "drift_decim", "n_states", "n_blocks"):
-        if fdp.ConsumeIntInRange(0, 7) == 0:
-            c[key] = _int(fdp, -1, 300)
+    if fdp.ConsumeIntInRange(0, 2) == 0:
+        _linear(fdp, c, structural)
+    if fdp.ConsumeIntInRange(0, 5) == 0:
+        c["dt_s"] = _float(fdp) if structural else fdp.ConsumeFloatInRange(1e-6, 1e-3)
     if fdp.ConsumeIntInRange(0, 3) == 0:
-        c["delay_sub"] = (_int(fdp, -1, 5000), _int(fdp, -1, 5000)) if fdp.ConsumeIntInRange(0, 7) else [1, 2]
+        c["oversample"] = _int(fdp, -1, 300) if structural else fdp.ConsumeIntInRange(1, 8)
     if fdp.ConsumeIntInRange(0, 3) == 0:
-        c["d_v"] = tuple(_float(fdp) for _ in range(fdp.ConsumeIntInRange(3, 5)))
+        c["drift_decim"] = _int(fdp, -1, 300) if structural else fdp.ConsumeIntInRange(1, 100)
+    if structural and fdp.ConsumeIntInRange(0, 3) == 0:
+        c[("n_states", "n_blocks")[fdp.ConsumeIntInRange(0, 1)]] = _int(fdp, -1, 300)
+    if fdp.ConsumeIntInRange(0, 3) == 0:
+        c["delay_sub"] = (_int(fdp, -1, 5000), _int(fdp, -1, 5000)) if structural else \
+            (fdp.ConsumeIntInRange(0, 40), fdp.ConsumeIntInRange(0, 40))
+        if structural and fdp.ConsumeIntInRange(0, 7) == 0:
+            c["delay_sub"] = [1, 2]
+    if fdp.ConsumeIntInRange(0, 3) == 0:
+        n = fdp.ConsumeIntInRange(3, 5) if structural else 4
+        c[("d_v", "d_p")[fdp.ConsumeIntInRange(0, 1)]] = tuple(_float(fdp) for _ in range(n))
     if fdp.ConsumeBool():
-        c["axis"] = (_axis(fdp, _BASE["axis"][0]), _axis(fdp, _BASE["axis"][1]))
-    if fdp.ConsumeIntInRange(0, 31) == 0:
+        c["axis"] = (_axis(fdp, _BASE["axis"][0], structural), _axis(fdp, _BASE["axis"][1], structural))
+    if structural and fdp.ConsumeIntInRange(0, 31) == 31:
         c.pop(list(c)[fdp.ConsumeIntInRange(0, len(c) - 1)])
     return c
 
 
 @atheris.instrument_func
-def _controller(fdp):
-    kind = fdp.ConsumeIntInRange(0, 3)
+def _controller(fdp, structural: bool):
+    kind = fdp.ConsumeIntInRange(0, 3 if structural else 1)
     if kind == 0:
-        nx, nu, ny = _int(fdp, -1, 8), _int(fdp, 0, 3), _int(fdp, 0, 3)
-        return ("ss", nx, nu, ny, _array(fdp, nx * nx), _array(fdp, nx * nu), _array(fdp, ny * nx),
-                _array(fdp, ny * nu), fdp.ConsumeBool())
+        if structural:
+            nx, nu, ny = _int(fdp, -1, 8), _int(fdp, 0, 3), _int(fdp, 0, 3)
+            return ("ss", nx, nu, ny, _array(fdp, nx * nx), _array(fdp, nx * nu), _array(fdp, ny * nx),
+                    _array(fdp, ny * nu), fdp.ConsumeBool())
+        nx = fdp.ConsumeIntInRange(0, 6)
+        return ("ss", nx, 1, 1, _values(fdp, nx * nx, 0.5), _values(fdp, nx), _values(fdp, nx), _values(fdp, 1),
+                fdp.ConsumeBool())
     if kind == 1:
-        n1, n2 = _int(fdp, -1, 40), _int(fdp, -1, 20)
-        return ("modal", n1, n2, _array(fdp, 3 * n1 + 8 * n2), _float(fdp))
+        n1, n2 = (_int(fdp, -1, 40), _int(fdp, -1, 20)) if structural else \
+            (fdp.ConsumeIntInRange(0, 6), fdp.ConsumeIntInRange(0, 4))
+        coef = _array(fdp, 3 * n1 + 8 * n2) if structural else _values(fdp, 3 * n1 + 8 * n2, 0.6)
+        return ("modal", n1, n2, coef, _float(fdp) if structural else fdp.ConsumeFloatInRange(-1, 1))
     if kind == 2:
         return ("ss", 1, 1, 1, np.array([0.5]), np.array([1.0]), np.array([0.1]), np.array([0.0]), False)
     return (fdp.ConsumeUnicodeNoSurrogates(4), _int(fdp))
 
 
 @atheris.instrument_func
-def _sim_run(fdp) -> None:
-    cfg = _cfg(fdp)
-    ctrl = tuple(_controller(fdp) for _ in range(fdp.ConsumeIntInRange(0, 3)))
-    if fdp.ConsumeIntInRange(0, 3) == 0 and len(ctrl) == 2:          # a matching modal pair
+def _controllers(fdp, structural: bool) -> tuple:
+    k = fdp.ConsumeIntInRange(0, 3)
+    if k == 0 or structural:
+        return tuple(_controller(fdp, structural) for _ in range(fdp.ConsumeIntInRange(0, 3)))
+    if k == 1:                                                   # one 2x2 state space
+        nx = fdp.ConsumeIntInRange(0, 6)
+        return (("ss", nx, 2, 2, _values(fdp, nx * nx, 0.5), _values(fdp, 2 * nx), _values(fdp, 2 * nx),
+                 _values(fdp, 4), fdp.ConsumeBool()),)
+    if k == 2:                                                   # a modal pair of one shape (paired kernel)
         n1, n2 = fdp.ConsumeIntInRange(0, 6), fdp.ConsumeIntInRange(0, 4)
-        ctrl = tuple(("modal", n1, n2, _array(fdp, 3 * n1 + 8 * n2), _float(fdp)) for _ in range(2))
-    n = fdp.ConsumeIntInRange(0, 300) if fdp.ConsumeIntInRange(0, 15) else _int(fdp)
-    bufs = [None if i < 2 and fdp.ConsumeBool() else _array(fdp, 2 * n) for i in range(5)]
+        return tuple(("modal", n1, n2, _values(fdp, 3 * n1 + 8 * n2, 0.6), fdp.ConsumeFloatInRange(-1, 1))
+                     for _ in range(2))
+    first = _controller(fdp, False)                              # two per-axis SISO of one kind
+    second = _controller(fdp, False)
+    return (first, second) if second[0] == first[0] else (first, first)
+
+
+@atheris.instrument_func
+def _sim_run(fdp) -> None:
+    # the scalars first (from the front of the input, so that they survive a short input), the
+    # common case where the input runs out (FuzzedDataProvider then gives 0)
+    structural = fdp.ConsumeIntInRange(0, 3) == 3
+    n = _int(fdp) if fdp.ConsumeIntInRange(0, 15) == 15 else fdp.ConsumeIntInRange(0, 300)
     seed = fdp.ConsumeIntInRange(0, 2**64 - 1)
-    flags = fdp.ConsumeIntInRange(0, 2**32 - 1) if fdp.ConsumeIntInRange(0, 7) == 0 else fdp.ConsumeIntInRange(0, 127)
+    flags = fdp.ConsumeIntInRange(0, 2**32 - 1) if fdp.ConsumeIntInRange(0, 7) == 7 else fdp.ConsumeIntInRange(0, 127)
+    ctrl = _controllers(fdp, structural)
+    cfg = _cfg(fdp, structural)
+    if structural:
+        bufs = [None if i < 2 and fdp.ConsumeBool() else _array(fdp, 2 * n) for i in range(5)]
+    else:
+        bufs = [None if fdp.ConsumeBool() else _values(fdp, 2 * n, 3.0) for _ in range(2)]
+        bufs += [np.empty(2 * max(n, 0)) for _ in range(3)]
     res = _core.sim_run(cfg, ctrl, bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], n, seed, flags)
     if not (isinstance(res, tuple) and len(res) == 6 and res[0] in _STATUS and 0 <= res[1] <= n):
         raise AssertionError(f"sim_run returned {res!r} for n = {n}")
@@ -162,7 +217,7 @@ def TestOneInput(data: bytes) -> None:
         if which <= 3:
             _sim_run(fdp)
         elif which == 4:
-            _core.stage_work_len(_cfg(fdp))
+            _core.stage_work_len(_cfg(fdp, fdp.ConsumeBool()))
         elif which == 5:
             _core.randn(fdp.ConsumeIntInRange(0, 2**64 - 1), _array(fdp, fdp.ConsumeIntInRange(0, 300)))
         else:
