@@ -156,6 +156,7 @@ def _trial(G, w_bp, crossover_hz, rule, kw):
 def search_bandwidth(G, w_bp, *, f1_hz: float, rule: WuRule, targets: MarginTargets, axis: str,
                      extra_models: dict, fs_hz: float, delay_samples: int,
                      integrator_route: str = "shift") -> AutoChoice:
+    # Over 60 lines only by its numpydoc docstring; the body is one pass of short steps.
     """Return the ``AutoChoice`` of one axis: the highest W_p crossover that meets ``targets`` (module docstring).
 
     Parameters

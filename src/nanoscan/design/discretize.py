@@ -18,7 +18,29 @@ from nanoscan.design.realize import as_ss
 
 
 def discretize(K, fs_hz: float, *, method: str = "tustin", prewarp_hz: float | None = None):
-    """Return the discrete ``StateSpace`` of continuous ``K`` at ``fs_hz`` (``dt = 1/fs_hz``)."""
+    """Return the discrete ``StateSpace`` of continuous ``K`` at ``fs_hz`` (``dt = 1/fs_hz``).
+
+    Parameters
+    ----------
+    K : LTI
+        Continuous controller.
+    fs_hz : float
+        Sample rate [Hz], > 0.
+    method : {"tustin", "zoh"}
+        Bilinear map (pre-warped at ``prewarp_hz`` when given) or zero-order hold.
+    prewarp_hz : float, optional
+        Pre-warp frequency of the Tustin map [Hz], in (0, fs_hz/2).
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete controller, dt = 1/fs_hz; an exact integrator stays exactly at z = 1.
+
+    Raises
+    ------
+    ValueError
+        A non-positive rate, a discrete K, an unknown method or a pre-warp outside (0, fs_hz/2).
+    """
     if not (np.isfinite(fs_hz) and fs_hz > 0):
         raise ValueError(f"fs_hz must be > 0; got {fs_hz!r}")
     K = as_ss(K)

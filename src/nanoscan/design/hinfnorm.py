@@ -212,6 +212,21 @@ def sweep_norm(sys, *, n_grid: int = 3000, refine: int = 8):
     Independent of the Hamiltonian test in ``hinf_norm``: a logarithmic grid spanning three
     decades beyond the slowest and fastest poles (continuous) or up to Nyquist (discrete), then a
     bounded scalar maximization around each of the ``refine`` highest local maxima.
+
+    Parameters
+    ----------
+    sys : control.StateSpace or control.TransferFunction
+        Continuous or discrete (``dt`` in seconds) LTI model.
+    n_grid : int
+        Points of the logarithmic grid.
+    refine : int
+        Local maxima refined.
+
+    Returns
+    -------
+    (float, float)
+        The norm (``inf`` for an unstable model, peak ``nan``) and the peak frequency [rad/s]
+        (``inf`` when the feed-through dominates).
     """
     A, B, C, D, dt = _abcd(sys)
     if not _is_stable(A, dt):

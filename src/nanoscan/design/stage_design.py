@@ -625,6 +625,25 @@ def reduce_design(d, order: int, verify_models: dict):
     The integrator (pole at z = 1) is kept exactly; the digital loops are verified again on the
     design model and on ``verify_models`` (a failure raises ``DesignError``). The record gains
     ``reduced_from`` and the reduction's error bound.
+
+    Parameters
+    ----------
+    d : HinfDesign
+        The full design.
+    order : int
+        States of the reduced controller.
+    verify_models : dict
+        Verification plants {name: LTI or DigitalPlant}.
+
+    Returns
+    -------
+    HinfDesign
+        The design with the reduced discrete controller and its loop figures.
+
+    Raises
+    ------
+    DesignError
+        A loop is unstable, or its margins fall below the rule's (or the full design's) floors.
     """
     red = balanced_truncation(d.controller_d, order)
     loops = {}

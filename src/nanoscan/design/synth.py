@@ -122,12 +122,33 @@ def _invariant_zeros_tall(A, B, C, D):
 
 
 def preflight(P, nmeas: int = 1, ncon: int = 1, *, axis_tol: float = 1e-7) -> dict:
+    # Over 60 lines only by its numpydoc docstring; the body is one pass of short steps.
     """Return the pre-flight figures of a generalized plant; raise ``DesignError`` if one fails.
 
     Checks, in the order a control engineer would: D12 full column rank (every control input is
     penalized, i.e. W_u > 0), D21 full row rank (every measurement carries exogenous noise or
     reference), no invariant zero of u -> z or of w -> y on the imaginary axis (including DC),
     (A, B2) stabilizable and (C2, A) detectable.
+
+    Parameters
+    ----------
+    P : control.StateSpace
+        Continuous generalized plant, inputs (w, u), outputs (z, y), u and y last.
+    nmeas, ncon : int
+        Number of measurements y and control inputs u.
+    axis_tol : float
+        Relative distance of a transmission zero to the imaginary axis below which it counts as on it.
+
+    Returns
+    -------
+    dict
+        The figures: smallest singular values of D12 and D21, the zeros' relative distances to the
+        imaginary axis, the number of unstable or marginal modes.
+
+    Raises
+    ------
+    DesignError
+        A check fails (the message names it, the zero or mode, and what to change).
     """
     pp = _split(P, nmeas, ncon)
     A, D12, D21, n = pp.A, pp.D12, pp.D21, pp.n
