@@ -13,6 +13,7 @@ from pathlib import Path
 from nanoscan import controller as controller_file
 from nanoscan.formats import check_outputs, write_json_atomic
 from nanoscan.robust.analysis import robustness
+from nanoscan.robust.plots import plot_stability_map
 from nanoscan.robust.vary import PARAMETERS
 from nanoscan.stage import load as load_stage
 
@@ -54,8 +55,6 @@ def _run(args) -> int:
                      mu_f1_range=None if args.no_mu else args.mu_f1, mu_gain_range=args.mu_gain)
     doc = rep.to_dict()
     if not args.no_plots:
-        from nanoscan.robust.plots import plot_stability_map
-
         doc["figure"] = str(plot_stability_map(rep, Path(args.map)))
     if args.out:
         write_json_atomic(args.out, doc)

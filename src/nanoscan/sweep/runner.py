@@ -18,17 +18,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import dask
+from distributed import Client, LocalCluster, as_completed
+
 from nanoscan.errors import ConfigError
 from nanoscan.sweep import store
 from nanoscan.sweep.progress import Progress
 from nanoscan.sweep.spec import Spec
 from nanoscan.sweep.task import run_batch
-
-try:  # dask.distributed is a dependency; imported at module level, its absence said once at use
-    import dask
-    from distributed import Client, LocalCluster, as_completed
-except ImportError:  # pragma: no cover
-    dask = Client = LocalCluster = as_completed = None
 
 #: Worker settings of the LocalCluster: the statistical profiler (a stack sample every 10 ms) and
 #: the 20 ms event-loop tick cost CPU on every worker for nothing a sweep reads; switched off/slowed.
@@ -65,8 +62,6 @@ def connect(scheduler: str | None, workers: int | None, *, connect_timeout_s: fl
     ConfigError
         A malformed or unreachable scheduler address (within ``connect_timeout_s``), bad ``workers``.
     """
-    if Client is None:
-        raise ConfigError("sweeps need dask.distributed (pip install distributed)")
     if scheduler:
         addr = _check_address(scheduler)
         try:
@@ -132,6 +127,14 @@ def _distributed(client, spec: Spec, out: Path, todo: list, sch, bar: Progress, 
     return n
 
 
+def _close(own) -> None:
+    """Close a (client, cluster) pair this module started (None: nothing to close)."""
+    if own is not None:
+        own[0].close()
+        if own[1] is not None:
+            own[1].close()
+
+
 def run_sweep(spec: Spec, out, *, scheduler: str | None = None, workers: int | None = None,
               limit: int | None = None, progress: bool = True, serial: bool = False,
               connect_timeout_s: float = 3.0, client=None) -> SweepResult:
@@ -185,10 +188,7 @@ def run_sweep(spec: Spec, out, *, scheduler: str | None = None, workers: int | N
         else:
             computed = _serial(spec, out, todo, sch, bar, spec.doc.get("batch_size", 0)) if todo else 0
     finally:
-        if own is not None:
-            own[0].close()
-            if own[1] is not None:
-                own[1].close()
+        _close(own)
     bar.close()
     table = store.compact(out, sch)
     missing = total - len([p for p in table["point"].to_pylist() if p < total])

@@ -13,6 +13,7 @@ import time
 import traceback
 
 from nanoscan import controller as controller_file
+from nanoscan.design import design_stage
 from nanoscan.robust.montecarlo import METRICS, scan_point
 from nanoscan.robust.plant import controller_ss
 from nanoscan.robust.vary import vary_stage
@@ -33,8 +34,6 @@ def _controller_file(path: str, digest):
 
 @functools.lru_cache(maxsize=32)
 def _designed(stage_path: str, digest, stage_values: tuple, settings: tuple):
-    from nanoscan.design import design_stage   # the design layer, only for specs that design
-
     stage = vary_stage(_stage(stage_path, digest), **dict(stage_values))
     ctrl = design_stage(stage, **dict(settings)).controller
     return ctrl, controller_ss(ctrl)
