@@ -82,15 +82,24 @@ def _run_tracked(args, stage, ctrl, effects):
 
 
 def _scan(args) -> int:
+    from nanoscan.formats import check_outputs
     from nanoscan.scan.run import save_scan
     from nanoscan.stage import load
 
+    out = Path(args.out)
+    outputs = {"--out": out}
+    if not args.no_plots:
+        outputs.update(zip(("raster figure", "traces figure"), figure_paths(out)))
+    if args.learned and not Path(args.learned).exists():
+        outputs["--learned"] = args.learned
+    # before the work: an output that cannot be written, or that is an input, is refused now
+    check_outputs(outputs, inputs=[args.stage, args.controller, getattr(args, "model", None),
+                                   getattr(args, "frf", None)])
     stage = load(args.stage)
     ctrl = load_controller_arg(args.controller)
     effects = parse_effects(args.disable)
     tr = _run_tracked(args, stage, ctrl, effects)
     res = tr.scan
-    out = Path(args.out)
     save_scan(res, out)
     if args.learned and tr.learned is not None and tr.ilc is not None:
         from nanoscan.track import save_learned
