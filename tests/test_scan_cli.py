@@ -85,3 +85,26 @@ def test_controller_for_another_sample_rate_exits_2(tmp_path):
 def test_missing_controller_file_exits_2(tmp_path):
     p = run("scan", "yong2009", "--controller", str(tmp_path / "nope.json"), "--out", str(tmp_path / "s.npz"))
     assert p.returncode == 2 and "controller file not found" in p.stderr
+
+
+def test_out_naming_the_controller_is_refused_and_the_controller_kept(tmp_path):
+    k = write_integral_controller(tmp_path / "k.json")
+    before = k.read_bytes()
+    p = run("scan", "yong2009", "--controller", str(k), "--lines", "4", "--out", str(k))
+    assert p.returncode == 2 and "is also an input" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    assert k.read_bytes() == before
+
+
+def test_out_in_a_read_only_directory_fails_before_the_scan(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        if __import__("os").access(ro, __import__("os").W_OK):
+            pytest.skip("running as a user who may write anywhere")
+        p = run("scan", "yong2009", "--controller", "none", "--lines", "4", "--out", str(ro / "s.npz"))
+    finally:
+        ro.chmod(0o755)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+    assert list(ro.iterdir()) == []
