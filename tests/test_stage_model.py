@@ -206,3 +206,19 @@ def test_every_preset_number_has_a_source_comment():
             literal = val.split("#")[0].strip()
             if not literal.startswith('"') and any(ch.isdigit() for ch in literal):
                 assert "#" in val, f"line {i} has a number without its source: {line!r}"
+
+
+def test_pade_realization_is_scipys_even_with_slycot_importable():
+    # python-control's tf2ss switches to SLICOT TD04AD when slycot imports (another realization);
+    # the stage's delay block must not depend on that (issue 15 item 11)
+    pytest.importorskip("slycot")
+    import control as ct
+    import scipy.signal as sg
+
+    from nanoscan.stage.model import pade_ss
+
+    num, den = ct.pade(1.0, 6)
+    A, B, C, D = sg.tf2ss(num, den)
+    P = pade_ss(50e-6, 6)
+    np.testing.assert_array_equal(np.asarray(P.A), A / 50e-6)
+    np.testing.assert_array_equal(np.asarray(P.C), C)

@@ -15,6 +15,7 @@ import types
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+from scipy import signal
 from scipy.linalg import matrix_balance
 
 from nanoscan.formats import AXES
@@ -235,8 +236,10 @@ def pade_ss(delay_s: float, order: int):
     import control as ct  # lazily: python-control takes ~1 s to import; loading a stage needs none of it
 
     num, den = ct.pade(1.0, order)
-    unit = ct.tf2ss(ct.tf(num, den))
-    return ct.ss(unit.A / delay_s, unit.B / delay_s, unit.C, unit.D)
+    # scipy's controller canonical form, as python-control gives without slycot: with slycot
+    # importable ct.tf2ss switches to TD04AD (another realization), and results must not depend on it
+    A, B, C, D = signal.tf2ss(num, den)
+    return ct.ss(A / delay_s, B / delay_s, C, D)
 
 
 def _linear_blocks(mf: ModalForm, pade_order: int):
