@@ -10,6 +10,7 @@ files are read; v7.3 (HDF5) files are refused with a message (save with ``-v7``)
 """
 from __future__ import annotations
 
+import faulthandler
 import io
 import os
 import pickle
@@ -53,6 +54,7 @@ def _parse_isolated(data: bytes) -> tuple[str, object]:
     if pid == 0:  # the child: parse, send the result, leave without running any exit handlers
         try:
             os.close(rd)
+            faulthandler.disable()          # a crash here is expected and reported by the parent
             try:
                 out = ("ok", _parse(data))
             except Exception as exc:  # noqa: BLE001 - as above
