@@ -79,3 +79,17 @@ def test_coupled_multiloop_margin_is_at_most_loop_at_a_time(yong2009, paper_desi
         ml = dm[side]["multiloop"].alpha
         assert ml <= min(m.alpha for m in dm[side]["loop_at_a_time"].values()) * (1 + 1e-6)
         assert 0.2 < ml < 2.0
+
+
+def test_coupled_multiloop_matches_python_control_mimo(yong2009, paper_design):
+    """python-control's MIMO disk_margins (slycot AB13MD's mu bound) on the coupled 2x2 loop."""
+    pytest.importorskip("slycot", reason="slycot: python-control's MIMO disk margins need AB13MD")
+    ctrl = paper_design.controller
+    dm = disk_margins(yong2009, ctrl)
+    T = 1.0 / yong2009.fs
+    P = ct.ss(*discrete_plant(yong2009), T)
+    K = ct.ss(*controller_ss(ctrl), T)
+    m = dm["input"]["multiloop"]
+    f = np.sort(np.concatenate([frequency_grid(yong2009.fs), np.linspace(m.freq_hz * 0.995, m.freq_hz * 1.005, 401)]))
+    alpha, _, _ = ct.disk_margins(K * P, 2 * np.pi * f, skew=0.0)
+    assert m.alpha == pytest.approx(alpha, rel=1e-3)
