@@ -199,8 +199,9 @@ def _sim_run(fdp) -> None:
     if structural:
         bufs = [None if i < 2 and fdp.ConsumeBool() else _array(fdp, 2 * n) for i in range(5)]
     else:
-        bufs = [None if fdp.ConsumeBool() else _values(fdp, 2 * n, 3.0) for _ in range(2)]
-        bufs += [np.empty(2 * max(n, 0)) for _ in range(3)]
+        nb = n if 0 <= n <= _MAX_ITEMS else 8      # a huge n gets short buffers (refused), not 16 GB
+        bufs = [None if fdp.ConsumeBool() else _values(fdp, 2 * nb, 3.0) for _ in range(2)]
+        bufs += [np.empty(2 * nb) for _ in range(3)]
     res = _core.sim_run(cfg, ctrl, bufs[0], bufs[1], bufs[2], bufs[3], bufs[4], n, seed, flags)
     if not (isinstance(res, tuple) and len(res) == 6 and res[0] in _STATUS and 0 <= res[1] <= n):
         raise AssertionError(f"sim_run returned {res!r} for n = {n}")
