@@ -12,6 +12,21 @@ from nanoscan.robust.plant import controller_ss, discrete_plant
 from test_robust_common import integral_controller, random_stage
 
 
+@pytest.fixture
+def no_tb05ad(monkeypatch):
+    """python-control's own frequency evaluation, not slycot's TB05AD.
+
+    With slycot importable, python-control 0.10.2 evaluates state-space responses with TB05AD,
+    which on these 30-50 state discrete loops is off by O(1) (|S| of the paper design at 3.1 kHz,
+    L of an integral loop at 0.4 Hz; docs/design notes list the trap). Its fallback is what this
+    oracle means; slycot's AB13MD (the mu bound of the MIMO disk margin) is still used.
+    """
+    def refuse(self, x):
+        raise ImportError("TB05AD not used by this test")
+
+    monkeypatch.setattr(ct.StateSpace, "slycot_laub", refuse)
+
+
 def _brute_mu(M: np.ndarray) -> float:
     """mu over diag(d1, d2) complex: 1 / min max(|d1|, |d2|) subject to det(I - M diag(d1, d2)) = 0."""
     m11, m22, det = M[0, 0], M[1, 1], np.linalg.det(M)
@@ -46,7 +61,7 @@ def test_disk_geometry_closed_form():
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_decoupled_loop_margins_match_python_control_siso(yong2009, seed):
+def test_decoupled_loop_margins_match_python_control_siso(yong2009, seed, no_tb05ad):
     """Decoupled stage, diagonal controller: every disk margin is the SISO one of the weaker axis."""
     st = random_stage(yong2009, np.random.default_rng(400 + seed), coupled=False)
     ctrl = integral_controller(st, 60.0)
@@ -81,7 +96,7 @@ def test_coupled_multiloop_margin_is_at_most_loop_at_a_time(yong2009, paper_desi
         assert 0.2 < ml < 2.0
 
 
-def test_coupled_multiloop_matches_python_control_mimo(yong2009, paper_design):
+def test_coupled_multiloop_matches_python_control_mimo(yong2009, paper_design, no_tb05ad):
     """python-control's MIMO disk_margins (slycot AB13MD's mu bound) on the coupled 2x2 loop."""
     pytest.importorskip("slycot", reason="slycot: python-control's MIMO disk margins need AB13MD")
     ctrl = paper_design.controller
