@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
 
 from nanoscan.errors import NanoscanError
@@ -28,6 +29,24 @@ _PARTS = [
 ]
 
 
+# The commands of each part, so that a command imports its own part only: registering every
+# part loads scipy, python-control and matplotlib (~2 s), which `nanoscan identify` and the
+# other commands must not pay for the ones they do not run. tests/test_cli_main.py checks that
+# this table names exactly the commands the parts register.
+_COMMANDS = {
+    "stage": "nanoscan.stage.cli",
+    "measure-frf": "nanoscan.ident.cli", "frf-from-logs": "nanoscan.ident.cli", "identify": "nanoscan.ident.cli",
+    "design": "nanoscan.design.cli",
+    "scan": "nanoscan.scan.cli",
+    "noise": "nanoscan.noise.cli",
+    "export-c": "nanoscan.export.cli",
+    "reproduce": "nanoscan.experiments.cli", "pipeline": "nanoscan.experiments.cli",
+    "image": "nanoscan.image.cli",
+    "robust": "nanoscan.robust.cli",
+    "sweep": "nanoscan.sweep.cli",
+}
+
+
 def available_parts() -> tuple[list[str], list[str]]:
     """Return (built, missing) lists of the CLI part modules."""
     built, missing = [], []
@@ -40,16 +59,35 @@ def available_parts() -> tuple[list[str], list[str]]:
     return built, missing
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the top-level argument parser with every built part registered."""
+def _command_of(argv) -> str | None:
+    """Return the subcommand named in ``argv`` (its first word that is one), or None."""
+    for word in argv:
+        if word in _COMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """Return the top-level argument parser.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command line. Where it names a command, only that command's part is registered
+        (fast start); otherwise (``--help``, no command, an unknown word) every built part is.
+    """
     parser = argparse.ArgumentParser(
         prog="nanoscan",
         description="High-speed nanopositioning control toolkit (after Yong, Liu & Moheimani).",
     )
     parser.add_argument("--version", action="version", version="nanoscan 0.1.0")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    command = _command_of(argv or [])
     built, _ = available_parts()
-    for name in built:
+    names = [_COMMANDS[command]] if command and _COMMANDS[command] in built else built
+    for name in names:
         importlib.import_module(name).register(sub)
     return parser
 
@@ -74,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     not be done (DesignError, SimulationError, another OSError such as a full disk); 130
     interrupted. Every error is one line on stderr, never a traceback.
     """
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
@@ -97,6 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # `nanoscan ... | head`: the reader left; say nothing more (Python's documented remedy:
+        # point stdout at devnull so the interpreter's final flush does not fail again)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     return int(rc or 0)
 
 
