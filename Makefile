@@ -48,13 +48,15 @@ test-browser: install
 # Everything: what CI runs (.ci/run).
 test-all: test test-slow test-browser
 
-# Coverage-guided fuzzing (atheris) of the C core through _core and of the readers; the corpora
-# in fuzz/corpus/ grow with what the fuzzer finds. FUZZ_SECONDS per harness.
+# Coverage-guided fuzzing (atheris) of the C core through _core and of the readers. The seed
+# corpora in fuzz/corpus/ are read; what the fuzzer finds goes to build/fuzz-* (libFuzzer writes
+# into the first directory). FUZZ_SECONDS per harness.
 FUZZ_SECONDS ?= 60
 fuzz: install
-	$(PIP) install --quiet ".[fuzz]" --no-build-isolation
-	$(PY) fuzz/fuzz_core.py fuzz/corpus/core -max_total_time=$(FUZZ_SECONDS)
-	$(PY) fuzz/fuzz_readers.py fuzz/corpus/readers -max_total_time=$(FUZZ_SECONDS)
+	$(PIP) install --quiet "atheris>=2.3"
+	mkdir -p build/fuzz-core build/fuzz-readers
+	$(PY) fuzz/fuzz_core.py build/fuzz-core fuzz/corpus/core -max_total_time=$(FUZZ_SECONDS)
+	$(PY) fuzz/fuzz_readers.py build/fuzz-readers fuzz/corpus/readers -max_total_time=$(FUZZ_SECONDS)
 
 bench: install
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -39,6 +39,11 @@ def register(subparsers) -> None:
     p.add_argument("--frf", default=None, help="measured FRF CSV for --weights auto (default: the model's FRF)")
     p.add_argument("--figures", default=None, metavar="DIR",
                    help="also write design_weights.png, design_controllers.png, design_closed_loop.png (Fig. 12-14)")
+    p.add_argument("--robust", default=None, metavar="BOX",
+                   help="robust design over a box of stage variations, e.g. f1=0.7:1.3,gain=0.9:1.1 (names: f1, "
+                        "damping, gain, gain_x, gain_y, delay): uncertainty weights, verified stable with a 3 dB "
+                        "disk margin at every vertex and by bisection (docs/design.md, docs/robustness.md); needs "
+                        "a STAGE (or --stage)")
     p.add_argument("--out", required=True, help="controller file to write (nanoscan.controller/1 JSON)")
     p.set_defaults(func=run)
 
@@ -60,6 +65,8 @@ def run(args) -> int:
     # Everything the run will write is checked before the design work (issue 15, item 3).
     check_outputs({"--out": args.out}, inputs=[args.source, args.stage, args.frf],
                   dirs={"--figures": args.figures} if args.figures else ())
+    if args.robust is not None:
+        return _run_robust(args)
     targets = MarginTargets(gain_margin_db=args.gm_db, phase_margin_deg=args.pm_deg, s_peak_db=args.s_peak_db)
     stage = load_stage(args.stage) if args.stage else None
     res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
@@ -80,4 +87,29 @@ def run(args) -> int:
         for name, fn in (("design_weights.png", plots.plot_weights), ("design_controllers.png", plots.plot_controllers),
                          ("design_closed_loop.png", plots.plot_closed_loop)):
             print(f"wrote {fn(res, d / name)}")
+    return 0
+
+
+def _run_robust(args) -> int:
+    """``design --robust BOX``: a controller verified over the box (nanoscan.robust.design)."""
+    # imported lazily, as above: the robustness package loads the design and the simulator
+    from nanoscan import controller as ctl
+    from nanoscan.robust.design import parse_box, robust_design, tradeoff_table
+    from nanoscan.stage import load as load_stage
+
+    box = parse_box(args.robust)
+    source = args.stage or args.source
+    if str(source).endswith(".json"):
+        raise ValueError("--robust varies the exact stage: give a STAGE (preset or TOML) as the source or --stage")
+    stage = load_stage(source)
+    print(f"robust design of {stage.name} over " + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in box.items()),
+          file=sys.stderr)
+    res = robust_design(stage, box, weights=args.weights, method=args.method,
+                        integrator_route=args.integrator_route, discretization=args.discretization)
+    ctl.save(res.controller, args.out)
+    print(tradeoff_table(res))
+    print(f"|S| bandwidth {res.bandwidth_hz:.0f} Hz against {res.nominal_bandwidth_hz:.0f} Hz nominal "
+          f"({100 * res.bandwidth_hz / res.nominal_bandwidth_hz:.0f} %); W_u {res.wu:.3g}, design-model damping "
+          f"x {res.design_damping_scale:.3g}; {res.time_s:.0f} s")
+    print(f"wrote {args.out}")
     return 0
