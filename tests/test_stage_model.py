@@ -222,3 +222,31 @@ def test_pade_realization_is_scipys_even_with_slycot_importable():
     P = pade_ss(50e-6, 6)
     np.testing.assert_array_equal(np.asarray(P.A), A / 50e-6)
     np.testing.assert_array_equal(np.asarray(P.C), C)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_oscillator_blocks_sum_to_the_closed_form_mechanics(seed):
+    # oracle: sum_m g_ab(m) w_m^2 / (s^2 + 2 z_m w_m s + w_m^2) + D_ab straight from stage.modes
+    # (module docstring), against the blocks' resolvents; random family stages and yong2009
+    from nanoscan.stage.family import random_stage
+
+    stage = st.load("yong2009") if seed == 0 else random_stage(seed)
+    mf = stage.modal()
+    A, b, C = mf.oscillator_blocks()
+    n = mf.omega.size
+    assert A.shape == (n, 2, 2) and b.shape == (n, 2) and C.shape == (2, 2 * n)
+    assert np.all(C[:, 1::2] == 0) and np.all(A[:, 0, 0] == 0)
+    assert np.all(np.count_nonzero(b, axis=1) == 1)
+    f_modes = np.array([m.freq_hz for m in stage.modes])
+    s = 2j * np.pi * np.concatenate([[0.0, 37.0], f_modes, f_modes * 1.01, [3 * f_modes.max()]])
+    for sk in s:
+        G = np.array(stage.feedthrough, dtype=complex)
+        for m in stage.modes:
+            w = 2 * np.pi * m.freq_hz
+            G += np.array(m.gain) * w**2 / (sk**2 + 2 * m.damping * w * sk + w**2)
+        H = np.array(mf.D, dtype=complex)
+        for i in range(n):
+            Bi = np.zeros((2, 2))
+            Bi[1] = b[i]
+            H += C[:, 2 * i:2 * i + 2] @ np.linalg.solve(sk * np.eye(2) - A[i], Bi)
+        np.testing.assert_allclose(H, G, rtol=1e-11, atol=1e-11 * np.max(np.abs(G)))

@@ -83,14 +83,7 @@ def _chain(stage) -> _Chain:
             Ca[b, amp_idx.index(b)] = 1.0
         else:
             Da[b, b] = 1.0
-    w, z = np.asarray(mf.omega, dtype=float), np.asarray(mf.zeta, dtype=float)
-    n = w.size
-    Aq = np.zeros((n, 2, 2))
-    Aq[:, 0, 1], Aq[:, 1, 0], Aq[:, 1, 1] = w, -w, -2 * z * w
-    bq = np.zeros((n, 2))
-    bq[np.arange(n), np.asarray(mf.input_index, dtype=int)] = w
-    Cq = np.zeros((2, 2 * n))
-    Cq[:, 0::2] = np.asarray(mf.gain, dtype=float).reshape(n, 2).T
+    Aq, bq, Cq = mf.oscillator_blocks()          # one definition, shared with Stage.linear
     sensors = []
     for a in range(2):
         As, Bs, Cs, Ds = (np.asarray(M, dtype=float) for M in mf.sensor_ss[a])

@@ -169,6 +169,36 @@ class ModalForm:
     sensor_ss: tuple           # per output: (A, B, C, D) of the sensor low-pass
     delay_s: np.ndarray        # (2,) sensor transport delays [s]
 
+    def oscillator_blocks(self):
+        """Return the oscillators' state-space pieces, block by block (the one definition of them).
+
+        Oscillator i has the state q_i = [position-like, velocity-like] and obeys
+        q_i' = A_i q_i + [0; omega_i] w_b (b = ``input_index[i]``); the pre-sensor signal is
+        m = C q + D w. ``Stage.linear`` builds its dense mechanics from these pieces and the
+        simulator (``nanoscan.sim.linear``) keeps them as blocks, since a dense 2n x 2n
+        matrix does not fit at 10,000 modes.
+
+        Returns
+        -------
+        A : numpy.ndarray, shape (n, 2, 2)
+            ``A[i] = [[0, omega_i], [-omega_i, -2 zeta_i omega_i]]`` [rad/s].
+        b : numpy.ndarray, shape (n, 2)
+            Row 2 of oscillator i's input matrix: ``b[i, input_index[i]] = omega_i`` [rad/s],
+            0 at the other input (row 1 is zero).
+        C : numpy.ndarray, shape (2, 2 n)
+            Output map from the stacked states [q_1; ...; q_n] to m [V/V]: column 2 i holds
+            ``gain[i]``, the velocity-like columns are zero.
+        """
+        w, z = np.asarray(self.omega, dtype=float), np.asarray(self.zeta, dtype=float)
+        n = w.size
+        A = np.zeros((n, 2, 2))
+        A[:, 0, 1], A[:, 1, 0], A[:, 1, 1] = w, -w, -2 * z * w
+        b = np.zeros((n, 2))
+        b[np.arange(n), np.asarray(self.input_index, dtype=int)] = w
+        C = np.zeros((2, 2 * n))
+        C[:, 0::2] = np.asarray(self.gain, dtype=float).reshape(n, 2).T
+        return A, b, C
+
 
 def _pair_of_pairs(m) -> tuple:
     """Return the 2x2 nested sequence ``m`` as a tuple of two tuples of floats (immutable)."""
@@ -251,16 +281,14 @@ def _linear_blocks(mf: ModalForm, pade_order: int):
     for b in range(2):
         wa = mf.amp_omega[b]
         amps.append(ct.ss([[-wa]], [[wa]], [[1.0]], [[0.0]]) if np.isfinite(wa) else ct.ss([], [], [], [[1.0]]))
-    # Modal mechanics: m = M(w).
-    n = mf.omega.size
+    # Modal mechanics: m = M(w), the oscillator blocks placed on the diagonal.
+    Aq, bq, C = mf.oscillator_blocks()
+    n = Aq.shape[0]
+    idx = 2 * np.arange(n)[:, None] + np.arange(2)[None, :]          # (n, 2): the states of oscillator i
     A = np.zeros((2 * n, 2 * n))
+    A[idx[:, :, None], idx[:, None, :]] = Aq
     B = np.zeros((2 * n, 2))
-    C = np.zeros((2, 2 * n))
-    for i in range(n):
-        w, z = mf.omega[i], mf.zeta[i]
-        A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * z * w]]
-        B[2 * i + 1, mf.input_index[i]] = w
-        C[:, 2 * i] = mf.gain[i]
+    B[1::2] = bq
     mech = ct.series(ct.append(*amps), ct.ss(A, B, C, mf.D))
     # Sensors: v = delay(S(m)).
     sens = []
