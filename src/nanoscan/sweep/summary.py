@@ -1,4 +1,7 @@
-"""Summary of a sweep's table: plots (metric vs parameter, heat maps of 2-D grids) and a small HTML page."""
+"""Summary of a sweep's table: plots (metric vs parameter, heat maps of 2-D grids) and a small HTML page.
+
+matplotlib is imported lazily, inside the plotting functions (Agg backend): reading a table needs none of it.
+"""
 from __future__ import annotations
 
 import html
