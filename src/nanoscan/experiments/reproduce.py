@@ -291,7 +291,8 @@ def _run_scans(st: State, sec) -> dict:
                 fig_r = " (compare the paper's " + ("Fig. 8" if loop == "open_loop" else "Fig. 16") + ")"
                 fig_t = " (compare the paper's " + ("Fig. 7" if loop == "open_loop" else "Fig. 15") + ")"
                 sec.figure(ft, f"{loop.replace('_', ' ')} time traces at {lab} Hz{fig_t if s.paper else ''}.")
-                sec.figure(fr, f"{loop.replace('_', ' ')} raster at {lab} Hz, 90 % of the X span{fig_r if s.paper else ''}.")
+                sec.figure(fr, f"{loop.replace('_', ' ')} raster at {lab} Hz, 90 % of the X span{fig_r if s.paper else ''}; "
+                               f"absolute X and Y. {splots.offset_note(r)}")
     return details
 
 
