@@ -11,8 +11,6 @@ also handed to :func:`nanoscan.ident.estimate_frf`, whose outcome obeys the same
 valid result must be usable (finite arrays of the promised shapes).
 """
 import io
-import signal
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -22,42 +20,20 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, event, given, settings  # noqa: E402
 from hypothesis import strategies as S  # noqa: E402
 
+from _property import outcome  # noqa: E402
+
 from nanoscan.errors import NanoscanError  # noqa: E402
 from nanoscan.ident import estimate_frf  # noqa: E402
 from nanoscan.ident.logs import read_log_csv  # noqa: E402
 from nanoscan.ident.matfiles import read_frf_mat, read_log_mat  # noqa: E402
 
-ALLOWED = (NanoscanError, FileNotFoundError)
-HANG_S = 10
 _ok = settings(suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-
-
-@contextmanager
-def _no_hang():
-    def boom(*_):
-        raise AssertionError(f"a reader took more than {HANG_S} s on one input")
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(HANG_S)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def _outcome(fn, *args, **kw):
     """Return fn(*args), or None after an allowed one-line error; fail on anything else."""
-    with _no_hang():
-        try:
-            out = fn(*args, **kw)
-            event(f"{fn.__name__}: valid")
-            return out
-        except ALLOWED as exc:
-            event(f"{fn.__name__}: {type(exc).__name__}")
-            msg = str(exc)
-            assert msg.strip(), f"{type(exc).__name__} without a message"
-            assert "\n" not in msg, f"{type(exc).__name__} message is not one line: {msg[:300]!r}"
-            return None
+    return outcome(fn, *args, on_valid=lambda: event(f"{fn.__name__}: valid"),
+                   on_error=lambda exc: event(f"{fn.__name__}: {type(exc).__name__}"), **kw)
 
 
 # -- values ---------------------------------------------------------------------------------------

@@ -10,8 +10,6 @@ result must also be usable: a stage's FRF is finite, a model converts back to it
 """
 import json
 import math
-import signal
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -20,40 +18,19 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as S  # noqa: E402
 
+from _property import outcome  # noqa: E402
+
 import nanoscan.stage as st  # noqa: E402
 from nanoscan.errors import NanoscanError  # noqa: E402
 from nanoscan.formats import controller_json, files, lti_json  # noqa: E402
 from nanoscan.formats.frf_csv import FRF, read_frf_csv, write_frf_csv  # noqa: E402
 
-ALLOWED = (NanoscanError, FileNotFoundError)
-HANG_S = 10
 _ok = settings(suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-
-
-@contextmanager
-def _no_hang():
-    def boom(*_):
-        raise AssertionError(f"a reader took more than {HANG_S} s on one input")
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(HANG_S)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def _outcome(fn, *args):
     """Return fn(*args), or None after an allowed one-line error; fail on anything else."""
-    with _no_hang():
-        try:
-            return fn(*args)
-        except ALLOWED as exc:
-            msg = str(exc)
-            assert msg.strip(), f"{type(exc).__name__} without a message"
-            assert "\n" not in msg, f"{type(exc).__name__} message is not one line: {msg[:300]!r}"
-            assert len(msg) < 2000, f"{type(exc).__name__} message of {len(msg)} characters"
-            return None
+    return outcome(fn, *args)
 
 
 # -- building blocks ------------------------------------------------------------------------
