@@ -129,7 +129,7 @@ def test_closed_loop_states_the_small_offset_only(stage):
         text = " ".join(" ".join(figure_texts(fig)).split())
     finally:
         matplotlib.pyplot.close(fig)
-    assert f"closed loop: the lines sit {abs(expect):.1f} nm" in text
+    assert f"closed loop: the lines sit on their references, mean offset {round(expect, 1) + 0.0:+.1f} nm" in text
     assert "hysteresis" not in text and "open loop" not in text
 
 

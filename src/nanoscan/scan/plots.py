@@ -76,15 +76,17 @@ def offset_note(result, lines_shown: int = 6) -> str:
     str
         E.g. "open loop: the lines sit 827 nm below their references (sensor 827 nm, true
         motion 827 nm; mean over the central 90 % of X): hysteresis and creep of the piezo,
-        which open loop does not correct." In closed loop the (small) offset only.
+        which open loop does not correct." In closed loop the (small) offset only: "closed loop:
+        the lines sit on their references, mean offset +0.1 nm (true motion +0.0 nm; ...)".
     """
     meas, true = line_offsets_m(result, lines_shown)
     r = result.raster
     where = "below" if meas < 0 else "above"
     window = f"mean over the central {100 * r.central_fraction:g} % of X"
     if result.loop == "closed":
-        return (f"closed loop: the lines sit {abs(meas) * 1e9:.1f} nm {where} their references "
-                f"(true motion {true * 1e9:+.1f} nm; {window}).")
+        # + 0.0 turns a rounded -0.0 into 0.0
+        return (f"closed loop: the lines sit on their references, mean offset {round(meas * 1e9, 1) + 0.0:+.1f} nm "
+                f"(true motion {round(true * 1e9, 1) + 0.0:+.1f} nm; {window}).")
     head = (f"open loop: the lines sit {abs(meas) * 1e9:.0f} nm {where} their references "
             f"(sensor {meas * 1e9:+.0f} nm, true motion {true * 1e9:+.0f} nm; {window})")
     causes = [c for c in OFFSET_CAUSES if result.effects.get(c, True)]
@@ -101,11 +103,12 @@ def _note(fig, text: str, open_loop: bool) -> None:
     fig.text(0.5, 0.015, textwrap.fill(text, width_chars), ha="center", va="bottom", fontsize=9, bbox=box)
 
 
-def _offset_arrow(ax, x_um: float, y_ref_nm: float, y_nm: float) -> None:
-    """Draw a double arrow from the references' mean (``y_ref_nm``) to the lines' mean (``y_nm``) at ``x_um``."""
+def _offset_arrow(ax, x_um: float, y_ref_nm: float, offset_nm: float) -> None:
+    """Draw a double arrow from the references' mean (``y_ref_nm``) down or up by ``offset_nm`` at ``x_um``."""
+    y_nm = y_ref_nm + offset_nm
     ax.annotate("", xy=(x_um, y_nm), xytext=(x_um, y_ref_nm),
                 arrowprops=dict(arrowstyle="<->", color="#c08a00", lw=1.4))
-    ax.text(x_um, (y_ref_nm + y_nm) / 2, f" {y_nm - y_ref_nm:+.0f} nm", color="#8a6200", fontsize=9,
+    ax.text(x_um, (y_ref_nm + y_nm) / 2, f" {offset_nm:+.0f} nm", color="#8a6200", fontsize=9,
             ha="left", va="center", bbox=dict(fc="white", ec="none", alpha=0.85, pad=1))
 
 
@@ -128,23 +131,26 @@ def raster_figure(result, *, lines_shown: int = 6):
     r = result.raster
     sel_lines = _middle_lines(r.lines, lines_shown)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.8), sharey=True)
+    x_half_um = r.central_fraction * r.range_m / 2e-6
     for ax, data, title in ((axes[0], result.measured, "as the sensor sees it"),
                             (axes[1], result.position, "true motion (simulation only)")):
         for j, k in enumerate(sel_lines):
             idx = np.flatnonzero(r.x_central & (r.line == k))
-            # trace and retrace as separate strokes (no line across the turnaround), one colour per line
+            # the line's reference once (Y is constant in the window; trace and retrace drawn twice
+            # would fill each other's dash gaps), the output's trace and retrace as separate strokes
+            # (no line across the turnaround), one colour per line
+            ax.plot([-x_half_um, x_half_um], [r.reference[idx[0], 1] * 1e9] * 2, "k--", lw=0.8)
             breaks = np.flatnonzero(np.diff(idx) > 1) + 1
             for seg in np.split(idx, breaks):
-                ax.plot(r.reference[seg, 0] * 1e6, r.reference[seg, 1] * 1e9, "k--", lw=0.8)
                 ax.plot(data[seg, 0] * 1e6, data[seg, 1] * 1e9, lw=0.9, color=f"C{j % 10}")
         ax.set_xlabel("X [µm]")
         ax.set_title(title, fontsize=10)
-        ax.set_xlim(-r.central_fraction * r.range_m / 2e-6, r.central_fraction * r.range_m / 2e-6)
+        ax.set_xlim(-x_half_um, x_half_um)
         ax.grid(True, alpha=0.3)
     if result.loop != "closed":
         y_ref_nm = float(np.mean(r.y_lines[sel_lines])) * 1e9
         for ax, off in zip(axes, line_offsets_m(result, lines_shown)):
-            _offset_arrow(ax, -0.35 * r.central_fraction * r.range_m / 1e-6, y_ref_nm, y_ref_nm + off * 1e9)
+            _offset_arrow(ax, -0.7 * x_half_um, y_ref_nm, off * 1e9)
     axes[0].set_ylabel("Y [nm]")
     loop = "closed loop" if result.loop == "closed" else "open loop"
     fig.suptitle(f"{loop} raster at {r.rate_hz:g} Hz: {len(sel_lines)} of {r.lines} lines, "
