@@ -11,6 +11,7 @@ import subprocess
 import sys
 
 import pytest
+from _cli import run_nanoscan
 
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
@@ -49,8 +50,7 @@ def pytest_sessionfinish(session, exitstatus):
 def run_cli():
     """Run ``nanoscan ARGS`` as a user does (a subprocess); return CompletedProcess."""
     def run(*args, check=False, timeout=600):
-        proc = subprocess.run([sys.executable, "-m", "nanoscan", *map(str, args)],
-                              capture_output=True, text=True, timeout=timeout)
+        proc = run_nanoscan(*args, timeout=timeout)
         if check and proc.returncode != 0:
             raise AssertionError(f"nanoscan {' '.join(map(str, args))} failed ({proc.returncode}):\n{proc.stderr}")
         return proc

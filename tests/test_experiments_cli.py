@@ -17,6 +17,7 @@ import pytest
 from nanoscan import cli
 from nanoscan.experiments import cli as ecli
 from nanoscan.experiments import reproduce as rp
+from _cli import run_nanoscan
 
 
 @pytest.mark.parametrize("exc,code,words", [
@@ -38,8 +39,7 @@ def test_os_errors_become_one_line_with_their_exit_code(monkeypatch, capsys, exc
 
 
 def _run(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "nanoscan", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    return run_nanoscan(*args, timeout=timeout)
 
 
 def test_reproduce_out_naming_a_file_is_one_line_exit_2_before_any_work(tmp_path):

@@ -18,14 +18,14 @@ import pytest
 from nanoscan.errors import ConfigError
 from nanoscan.experiments.pipeline import parse_rates, resolve_rates
 from nanoscan.formats import FRF, write_frf_csv
+from _cli import run_nanoscan
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESET = ROOT / "src" / "nanoscan" / "stage" / "presets" / "yong2009.toml"
 
 
 def _run(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "nanoscan", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    return run_nanoscan(*args, timeout=timeout)
 
 
 def _preset_first_mode_hz():

@@ -14,6 +14,7 @@ import nanoscan.controller as ctl
 from nanoscan.errors import DesignError
 from nanoscan.export import examples, export_c
 from nanoscan.export.harness import STRICT_FLAGS, find_cc
+from _cli import run_nanoscan
 
 pytestmark = pytest.mark.skipif(find_cc() is None, reason="no C compiler (gcc/cc) on PATH: cannot compile the generated code")
 
@@ -107,8 +108,7 @@ def test_export_refuses_vectors_of_a_diverging_controller_and_writes_nothing(tmp
 def test_cli_export_c_vectors_of_a_diverging_controller_exits_1_without_nan_rows(tmp_path):
     cf = tmp_path / "k.json"
     ctl.save(_diverging(), cf)
-    p = subprocess.run([sys.executable, "-m", "nanoscan", "export-c", str(cf), "--out", str(tmp_path / "g"),
-                        "--vectors", "2000"], capture_output=True, text=True, timeout=120)
+    p = run_nanoscan("export-c", cf, "--out", tmp_path / "g", "--vectors", "2000", timeout=120)
     assert p.returncode == 1, p.stderr
     assert p.stderr.count("\n") == 1 and "controller diverges" in p.stderr
     assert not (tmp_path / "g" / "ns_ctrl_vectors.csv").exists()

@@ -6,6 +6,7 @@ import pytest
 
 from nanoscan import lti, paper
 from nanoscan.ident import read_frf_csv
+from _cli import run_nanoscan
 
 
 @pytest.fixture(scope="module")
@@ -15,8 +16,7 @@ def measured(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("ident")
     out = d / "frf.csv"
-    proc = subprocess.run([sys.executable, "-m", "nanoscan", "measure-frf", "yong2009", "--out", str(out),
-                           "--seconds", "8"], capture_output=True, text=True, timeout=600)
+    proc = run_nanoscan("measure-frf", "yong2009", "--out", out, "--seconds", "8", timeout=600)
     assert proc.returncode == 0, proc.stderr
     return out
 

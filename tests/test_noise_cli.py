@@ -9,6 +9,7 @@ import pytest
 
 from nanoscan import controller as ctl
 from nanoscan.stage import load
+from _cli import run_nanoscan
 
 
 def write_integral_controller(path, fs=40e3, crossover_hz=50.0):
@@ -25,7 +26,7 @@ def write_integral_controller(path, fs=40e3, crossover_hz=50.0):
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "nanoscan", *args], capture_output=True, text=True, timeout=300)
+    return run_nanoscan(*args, timeout=300)
 
 
 def test_noise_prints_json_with_the_resolution_and_line_count(tmp_path):

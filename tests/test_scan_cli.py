@@ -9,11 +9,11 @@ import pytest
 
 from nanoscan import controller as ctl
 from nanoscan.stage import load
+from _cli import run_nanoscan
 
 
 def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "nanoscan", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=300)
+    return run_nanoscan(*args, cwd=cwd, timeout=300)
 
 
 def write_integral_controller(path, fs=40e3, crossover_hz=50.0):
