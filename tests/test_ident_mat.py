@@ -1,5 +1,7 @@
 """FRFs and logs from MATLAB .mat files (issue 11 item 3), written by scipy.io.savemat."""
 import base64
+import os
+import signal
 import json
 
 import numpy as np
@@ -147,7 +149,24 @@ CRASHING_MAT = "TUFUTEFCIDUuMCBNQVQtZmlsZSBQbGF0Zm9ybTogcG9zaXgsIENyZWF0ZWQgb246
 
 
 def test_a_file_that_crashes_scipys_reader_is_refused_in_one_line(tmp_path):
+    # whether scipy crashes on it or raises depends on the memory it reads past (undefined
+    # behaviour): either way the outcome is one FormatError line naming the file
     path = tmp_path / "crash.mat"
     path.write_bytes(base64.b64decode(CRASHING_MAT))
-    with pytest.raises(FormatError, match=r"crash.mat: not a readable MATLAB .mat file \(scipy's reader crashed"):
+    with pytest.raises(FormatError, match=r"crash.mat: not a readable MATLAB .mat file \(") as err:
+        read_frf_mat(path)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="the parse runs in-process without os.fork")
+def test_a_crash_of_the_parser_becomes_a_one_line_refusal(tmp_path, monkeypatch):
+    import nanoscan.ident.matfiles as mf
+
+    def crash(_data):
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+    monkeypatch.setattr(mf, "_parse", crash)   # the forked child inherits the patched parser
+    path = tmp_path / "any.mat"
+    path.write_bytes(base64.b64decode(CRASHING_MAT))
+    with pytest.raises(FormatError, match=r"any.mat: not a readable MATLAB .mat file \(scipy's reader crashed"):
         read_frf_mat(path)
