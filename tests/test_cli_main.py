@@ -1,3 +1,4 @@
+import pytest
 """The top-level command line: its command table, its fast start and its pipe handling."""
 import argparse
 import subprocess
@@ -27,12 +28,14 @@ def test_a_command_imports_its_own_part_only():
     assert out.strip() == "['nanoscan.stage.cli']"
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_help_lists_every_command():
     out = subprocess.run([sys.executable, "-m", "nanoscan", "--help"], capture_output=True, text=True).stdout
     for name in cli._COMMANDS:
         assert name in out
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_a_closed_pipe_is_not_an_error_message():
     p = subprocess.run(f"{sys.executable} -m nanoscan stage dump yong2009 | head -1", shell=True,
                        capture_output=True, text=True)

@@ -130,6 +130,7 @@ def test_auto_design_records_the_search_and_reaches_the_bandwidth(auto_design):
         assert res.axes[ax]["loops"]["true stage"]["s_peak_db"] <= 6.0 + 0.2
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_a_target_that_cannot_be_met_is_named_and_the_best_design_returned(tmp_path, capsys):
     out = tmp_path / "c.json"
     assert cli.main(["design", "yong2009", "--weights", "auto", "--pm-deg", "89", "--out", str(out)]) == 0
@@ -142,6 +143,7 @@ def test_a_target_that_cannot_be_met_is_named_and_the_best_design_returned(tmp_p
     assert "phase margin" in meta["x"]["weights_auto"]["binding"]
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_a_stricter_phase_margin_target_is_met(tmp_path):
     res = design_stage("yong2009", weights="auto", margin_targets=MarginTargets(phase_margin_deg=55.0))
     for ax in ("x", "y"):

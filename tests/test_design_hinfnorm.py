@@ -50,6 +50,7 @@ def test_discrete_norm_matches_freqz_sweep_and_maps_peak_frequency():
     assert w_peak == pytest.approx(w[k] * fs, rel=1e-4)    # rad/sample -> rad/s
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_mimo_norm_matches_svd_on_grid_and_sweep():
     rng = np.random.default_rng(3)
     for _ in range(5):

@@ -55,6 +55,7 @@ def test_replay_of_float64_export_reproduces_the_python_simulator(ctrl, stage, t
     assert np.abs(dac - py.control[:-1]).max() <= 1e-12
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 @pytest.mark.parametrize("rate_hz", [40.0, 60.0, 100.0])       # Table 1's scan rates
 def test_closed_loop_scan_with_generated_controller_gives_same_table1_figures_within_1pct(loop, ctrl, stage, rate_hz):
     from nanoscan.scan.run import run_scan
@@ -139,6 +140,7 @@ def _settle_ms(p):
     return (out.max() + 1) / 40.0 if out.size else 0.0
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_antiwindup_recovers_from_an_unreachable_reference_faster_than_without(ctrl, stage, tmp_path):
     """Oracle without anti-windup: the simulator's own dense controller (ns_ss), which
     integrates through the saturation. Measured: 14.8 ms against 32.9 ms to settle within 2 %."""
@@ -146,6 +148,7 @@ def test_antiwindup_recovers_from_an_unreachable_reference_faster_than_without(c
     assert _settle_ms(aw) < 0.6 * _settle_ms(plain)
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_antiwindup_on_the_paper_design_settles_faster_with_less_undershoot(stage, tmp_path):
     """The paper's H-inf design: its W_p pole (3.2 Hz) winds up like the integrator, so the
     default anti-windup set (poles below 10 Hz) includes it. Measured: 3.9 ms and 430 nm
@@ -176,6 +179,7 @@ def hinf_loop32(stage, tmp_path_factory):
     return ctrl, build_rt(d, "kp", CSRC)
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 @pytest.mark.parametrize("rate_hz", [40.0, 60.0, 100.0])
 def test_paper_design_in_float32_c_gives_the_same_table1_figures_within_1pct(hinf_loop32, stage, rate_hz):
     from nanoscan.scan.run import run_scan

@@ -56,6 +56,7 @@ def test_paper_design_f1_edges_match_scans(yong2009, paper_design):
             assert x_rms_nm > 5000 and r.saturated_samples.sum() > 0, f
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_bisection_agrees_with_dense_grid(yong2009, paper_design):
     ctrl = paper_design.controller
     iv = boundary(yong2009, ctrl, "f1_scale", rel_tol=1e-4)

@@ -28,6 +28,7 @@ def test_json_has_the_published_keys(run_cli, ctrl_path, tmp_path):
     assert out.stat().st_size > 10000
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_text_prints_the_boundary(run_cli, ctrl_path):
     proc = run_cli("robust", ctrl_path, "--stage", "yong2009", "--no-pairs", "--no-mu", "--no-plots",
                    "--parameters", "f1_scale", check=True)

@@ -22,6 +22,7 @@ def test_parse_box_rejects_bad_items(text, match):
         parse_box(text)
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_verify_box_of_the_paper_design(yong2009, paper_design):
     ctrl = paper_design.controller
     ok, why, vertices, _ = verify_box(yong2009, ctrl, {"f1_scale": (0.9, 1.02)})

@@ -60,7 +60,7 @@ def test_disk_geometry_closed_form():
     assert d.phase_deg == pytest.approx(math.degrees(2 * math.atan(0.375)))
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", [0] + [pytest.param(k, marks=pytest.mark.slow) for k in (1, 2, 3)])
 def test_decoupled_loop_margins_match_python_control_siso(yong2009, seed, no_tb05ad):
     """Decoupled stage, diagonal controller: every disk margin is the SISO one of the weaker axis."""
     st = random_stage(yong2009, np.random.default_rng(400 + seed), coupled=False)

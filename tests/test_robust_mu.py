@@ -49,6 +49,7 @@ def test_one_real_scalar_of_a_complex_gain_is_not_destabilising():
     assert mu_upper_dg(np.array([[-0.7 + 0j]]))[0] == pytest.approx(0.7, rel=1e-6)
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_mu_bound_against_bisection_on_paper_design(yong2009, paper_design):
     """1/mu scales the box to the one the bound guarantees: inside the exact (bisection) interval."""
     ctrl = paper_design.controller

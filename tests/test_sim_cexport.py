@@ -49,6 +49,7 @@ def test_header_rejects_a_bad_prefix(st):
         c_header(st, prefix="9lives")
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 @pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
 def test_exported_header_reproduces_simulate_drive(st, tmp_path):
     write_c_header(st, tmp_path / "stage_test.h", prefix="stage_test")

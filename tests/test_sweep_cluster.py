@@ -91,6 +91,7 @@ def test_resumed_sweep_on_cluster_computes_only_missing(raw, serial_rows, cluste
     _same_as_serial(second.table, serial_rows)
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_cli_unreachable_scheduler_fails_fast_in_one_line(run_cli, raw, tmp_path):
     spec = tmp_path / "s.toml"
     spec.write_text(f'format = "nanoscan.sweep/1"\nstage = "yong2009"\ncontroller = "{raw["controller"]}"\n'
