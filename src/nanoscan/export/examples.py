@@ -13,6 +13,9 @@ import control as ct
 import numpy as np
 
 from nanoscan.controller import Controller
+# scipy's realizations whatever is installed: python-control's ss(tf) switches to SLICOT TD04AD
+# (other coordinates) when slycot imports, and the tests of the exported code rely on these
+from nanoscan.design.realize import as_ss
 
 
 def _axis_8(f_res_hz: float, sign: float, ki: float):
@@ -27,9 +30,9 @@ def _axis_8(f_res_hz: float, sign: float, ki: float):
     roll = wl**2 / (s**2 + 2 * 0.7 * wl * s + wl**2)
     # series of small state spaces: a single 8th-order transfer function would put its
     # coefficients over 30 decades (a numerical trap of its own)
-    sys = ct.ss(sign * integ)
+    sys = as_ss(sign * integ)
     for f in (lag, res, notch, roll):
-        sys = ct.series(sys, ct.ss(f))
+        sys = ct.series(sys, as_ss(f))
     return sys
 
 
@@ -71,10 +74,10 @@ def notch_integral(fs_hz: float = 40000.0, *, ki: float = 1500.0, method: str = 
         s = ct.tf("s")
         w = 2 * math.pi * f1
         wl = 2 * math.pi * 6000.0
-        sys = ct.ss(sign * ki / s)
+        sys = as_ss(sign * ki / s)
         for f in ((s**2 + 2 * 0.02 * w * s + w**2) / (s**2 + 2 * 0.7 * w * s + w**2),
                   wl**2 / (s**2 + 2 * 0.7 * wl * s + wl**2)):
-            sys = ct.series(sys, ct.ss(f))
+            sys = ct.series(sys, as_ss(f))
         out[ax] = ct.sample_system(sys, 1.0 / fs_hz, method=method)
     return Controller(fs_hz=fs_hz, x=out["x"], y=out["y"],
                       meta={"design": f"nanoscan.export.examples.notch_integral ki = {ki:g} /s (baseline, not a design)"})
@@ -90,9 +93,9 @@ def slow_lags(fs_hz: float = 40000.0, *, ki: float = 300.0) -> Controller:
     s = ct.tf("s")
     out = {}
     for ax, sign in (("x", 1.0), ("y", -1.0)):
-        sys = ct.ss(sign * ki / s)
+        sys = as_ss(sign * ki / s)
         for f in ((s / (2 * math.pi * 100) + 1) / (s / (2 * math.pi * 1.0) + 1),
                   (s / (2 * math.pi * 200) + 1) / (s / (2 * math.pi * 2.0) + 1)):
-            sys = ct.series(sys, ct.ss(f))
+            sys = ct.series(sys, as_ss(f))
         out[ax] = ct.sample_system(sys, 1.0 / fs_hz, method="tustin")
     return Controller(fs_hz=fs_hz, x=out["x"], y=out["y"], meta={"design": "nanoscan.export.examples.slow_lags"})
