@@ -4,7 +4,7 @@
 - Under CI (``CI=true``) a test that skips because an oracle or a tool CI installs is missing
   (slycot, Chromium, Gwyddion) fails the run: CI must not go green on what it did not check.
 - Hypothesis profiles: ``ci`` (2,000 examples a property, no deadline) under CI, ``dev``
-  (200 examples) otherwise; ``HYPOTHESIS_PROFILE`` overrides.
+  (100 examples) otherwise; ``HYPOTHESIS_PROFILE`` overrides.
 """
 import os
 import subprocess
@@ -20,7 +20,7 @@ try:
 
     _checks = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
     settings.register_profile("ci", max_examples=2000, deadline=None, suppress_health_check=_checks)
-    settings.register_profile("dev", max_examples=200, deadline=None, suppress_health_check=_checks)
+    settings.register_profile("dev", max_examples=100, deadline=None, suppress_health_check=_checks)
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if IN_CI else "dev"))
 except ImportError:  # hypothesis is a test extra; property tests importorskip it
     pass

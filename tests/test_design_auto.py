@@ -97,7 +97,7 @@ def _true_stage_oracle(stage, res):
     return out
 
 
-@pytest.fixture(scope="module", params=[0, 3])
+@pytest.fixture(scope="module", params=[0, pytest.param(3, marks=pytest.mark.slow)])
 def auto_design(request):
     stage = random_stage(request.param)
     return stage, design_stage(stage, weights="auto")

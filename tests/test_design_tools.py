@@ -90,6 +90,7 @@ def test_auto_weights_design_on_the_stage_is_verified():
     assert res.mimo_loops["true stage"]["stable"]
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_figures_are_written(tmp_path):
     from nanoscan.design import plots
 
@@ -99,6 +100,7 @@ def test_figures_are_written(tmp_path):
         assert out.exists() and out.stat().st_size > 10_000
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_auto_weights_from_a_measured_frf_csv(tmp_path, run_cli):
     from nanoscan.ident import FRF, write_frf_csv
     from nanoscan.stage import load as load_stage

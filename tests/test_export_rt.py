@@ -40,6 +40,7 @@ def loop(request, ctrl, stage, tmp_path_factory):
     return request.param, build_rt(d, "kc", CSRC)
 
 
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_replay_of_float64_export_reproduces_the_python_simulator(ctrl, stage, tmp_path):
     from nanoscan.scan.run import run_scan
 

@@ -167,7 +167,7 @@ def test_registration_finds_random_displacements_on_random_surfaces(seed, dx, dy
     assert np.allclose(reg.shift_m, (dx, dy), atol=2e-9)      # 1.3 % of a 156 nm pixel
 
 
-@pytest.mark.parametrize("frame_time_s", [0.64, 2.56])          # 100 Hz and 25 Hz lines, 64 px
+@pytest.mark.parametrize("frame_time_s", [0.64, pytest.param(2.56, marks=pytest.mark.slow)])          # 100 Hz and 25 Hz lines, 64 px
 def test_sensor_placed_image_is_displaced_by_the_sensor_lag_times_the_scan_speed(stage, controller, frame_time_s):
     # Oracle: the sensor chain of the stage description, a transport delay plus a Butterworth
     # low-pass whose group delay at low frequency scipy gives (75 us on yong2009).

@@ -99,7 +99,7 @@ def _variant(base, rng):
     return dataclasses.replace(base, name="variant", modes=modes, axes=axes)
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", [0, 1] + [pytest.param(s, marks=pytest.mark.slow) for s in range(2, 6)])
 def test_random_stages_through_their_linear_models(yong, seed):
     """A stage's own high-order model (Pade delay) comes back as a stage with the same FRF."""
     true = _variant(yong, np.random.default_rng(100 + seed))
