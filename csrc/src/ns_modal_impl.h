@@ -106,20 +106,13 @@ static inline void ns_modal_pair_step_scalar(const double *restrict p, int n1, i
 }
 
 #if NS_SIMD_SSE2
-static inline void ns_modal_pair_step_sse2(const double *restrict p, int n1, int n2, double dx, double dy,
-                                      double *restrict x, const double *e, double *y) {
+/* The part of a paired step after the 1x1 pairs, shared by the SSE2 and AVX kernels: the odd 1x1
+ * block left over (odd != 0), the 2x2 blocks, and the output y = y0 + y1 + D e. */
+static inline void ns_modal_pair_tail_sse2(const double *restrict p, int odd, int n2, double dx, double dy,
+                                           double *restrict x, __m128d ev, __m128d y0, double *y) {
+    __m128d y1 = _mm_setzero_pd();
     int i;
-    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
-    __m128d ye = _mm_setzero_pd(), yo = _mm_setzero_pd(), y0, y1 = _mm_setzero_pd();
-    for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
-        const __m128d xa = _mm_loadu_pd(x), xb = _mm_loadu_pd(x + 2);
-        ye = _mm_add_pd(ye, _mm_mul_pd(_mm_loadu_pd(p + 8), xa));
-        yo = _mm_add_pd(yo, _mm_mul_pd(_mm_loadu_pd(p + 10), xb));
-        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xa), _mm_mul_pd(_mm_loadu_pd(p + 4), ev)));
-        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 2), xb), _mm_mul_pd(_mm_loadu_pd(p + 6), ev)));
-    }
-    y0 = _mm_add_pd(ye, yo);
-    if (i < n1) {
+    if (odd) {
         const __m128d xi = _mm_loadu_pd(x);
         y0 = _mm_add_pd(y0, _mm_mul_pd(_mm_loadu_pd(p + 4), xi));
         _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xi), _mm_mul_pd(_mm_loadu_pd(p + 2), ev)));
@@ -137,6 +130,24 @@ static inline void ns_modal_pair_step_sse2(const double *restrict p, int n1, int
 }
 #endif
 
+#if NS_SIMD_SSE2
+static inline void ns_modal_pair_step_sse2(const double *restrict p, int n1, int n2, double dx, double dy,
+                                      double *restrict x, const double *e, double *y) {
+    int i;
+    const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
+    __m128d ye = _mm_setzero_pd(), yo = _mm_setzero_pd(), y0;
+    for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
+        const __m128d xa = _mm_loadu_pd(x), xb = _mm_loadu_pd(x + 2);
+        ye = _mm_add_pd(ye, _mm_mul_pd(_mm_loadu_pd(p + 8), xa));
+        yo = _mm_add_pd(yo, _mm_mul_pd(_mm_loadu_pd(p + 10), xb));
+        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xa), _mm_mul_pd(_mm_loadu_pd(p + 4), ev)));
+        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 2), xb), _mm_mul_pd(_mm_loadu_pd(p + 6), ev)));
+    }
+    y0 = _mm_add_pd(ye, yo);
+    ns_modal_pair_tail_sse2(p, i < n1, n2, dx, dy, x, ev, y0, y);
+}
+#endif
+
 #if NS_SIMD_AVX
 /* The 1x1 blocks two at a time in AVX registers, lanes (x_i, y_i, x_i+1, y_i+1): lanes 0-1 sum
  * the even blocks, lanes 2-3 the odd ones, as the SSE2 version. */
@@ -145,7 +156,7 @@ static inline void ns_modal_pair_step_avx(const double *restrict p, int n1, int 
     const __m128d ev = _mm_set_pd(e[1], e[0]);    /* written as scalars: no store-forwarding stall */
     const __m256d e4 = _mm256_insertf128_pd(_mm256_castpd128_pd256(ev), ev, 1);
     __m256d y4 = _mm256_setzero_pd();
-    __m128d y0, y1 = _mm_setzero_pd();
+    __m128d y0;
     int i;
     for (i = 0; i + 1 < n1; i += 2, p += 12, x += 4) {
         const __m256d xv = _mm256_loadu_pd(x);
@@ -153,21 +164,7 @@ static inline void ns_modal_pair_step_avx(const double *restrict p, int n1, int 
         _mm256_storeu_pd(x, _mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(p), xv), _mm256_mul_pd(_mm256_loadu_pd(p + 4), e4)));
     }
     y0 = _mm_add_pd(_mm256_castpd256_pd128(y4), _mm256_extractf128_pd(y4, 1));
-    if (i < n1) {
-        const __m128d xi = _mm_loadu_pd(x);
-        y0 = _mm_add_pd(y0, _mm_mul_pd(_mm_loadu_pd(p + 4), xi));
-        _mm_storeu_pd(x, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), xi), _mm_mul_pd(_mm_loadu_pd(p + 2), ev)));
-        p += 6; x += 2;
-    }
-    for (i = 0; i < n2; ++i, p += 16, x += 4) {
-        const __m128d x0 = _mm_loadu_pd(x), x1 = _mm_loadu_pd(x + 2);
-        y1 = _mm_add_pd(y1, _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 12), x0), _mm_mul_pd(_mm_loadu_pd(p + 14), x1)));
-        _mm_storeu_pd(x, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p), x0), _mm_mul_pd(_mm_loadu_pd(p + 2), x1)),
-                                    _mm_mul_pd(_mm_loadu_pd(p + 8), ev)));
-        _mm_storeu_pd(x + 2, _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p + 4), x0), _mm_mul_pd(_mm_loadu_pd(p + 6), x1)),
-                                        _mm_mul_pd(_mm_loadu_pd(p + 10), ev)));
-    }
-    _mm_storeu_pd(y, _mm_add_pd(_mm_add_pd(y0, y1), _mm_mul_pd(_mm_set_pd(dy, dx), ev)));
+    ns_modal_pair_tail_sse2(p, i < n1, n2, dx, dy, x, ev, y0, y);
 }
 #endif
 
