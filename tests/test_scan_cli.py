@@ -108,3 +108,23 @@ def test_out_in_a_read_only_directory_fails_before_the_scan(tmp_path):
         ro.chmod(0o755)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
     assert list(ro.iterdir()) == []
+
+
+
+def test_a_recorded_source_is_found_beside_its_record_when_used_from_elsewhere(tmp_path, monkeypatch):
+    # a run directory (controller.json whose meta.source says "out/paper/model.json", model.json
+    # beside it) used from another working directory: the model beside the controller is taken
+    from nanoscan.scan.cli import _beside
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "model.json").write_text("{}")
+    (run_dir / "controller.json").write_text("{}")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert _beside("out/paper/model.json", run_dir / "controller.json") == str(run_dir / "model.json")
+    assert _beside("out/paper/none.json", run_dir / "controller.json") == "out/paper/none.json"
+    (elsewhere / "out" / "paper").mkdir(parents=True)
+    (elsewhere / "out" / "paper" / "model.json").write_text("{}")
+    assert _beside("out/paper/model.json", run_dir / "controller.json") == "out/paper/model.json"

@@ -42,18 +42,28 @@ def figure_paths(out: Path) -> tuple[Path, Path]:
     return out.with_name(out.stem + "_raster.png"), out.with_name(out.stem + "_traces.png")
 
 
+def _beside(recorded, anchor):
+    """Return the file a record names (``meta.source``): as recorded (a path relative to where the
+    record was written from), else the file of that name beside ``anchor`` (a run directory moved or
+    used from elsewhere), else the recorded path unchanged (for the message)."""
+    if not recorded or Path(recorded).is_file() or not anchor:
+        return recorded
+    near = Path(anchor).parent / Path(recorded).name
+    return str(near) if near.is_file() else recorded
+
+
 def _model_and_frf(args, ctrl):
     """Return (model, frf) for a feedforward scan: --model/--frf, else the files the controller was designed from."""
     from nanoscan import lti
     from nanoscan.errors import ConfigError
     from nanoscan.ident.frf_io import read_frf_csv
 
-    path = args.model or (ctrl.meta.get("source") if ctrl is not None else None)
+    path = args.model or _beside(ctrl.meta.get("source") if ctrl is not None else None, args.controller)
     if not path or not Path(path).is_file():
         raise ConfigError(f"--feedforward {args.feedforward} needs --model model.json (the identified model); "
                           f"got {path or 'none'} (the controller's meta.source)")
     model = lti.load(path)
-    frf_path = args.frf or model.nanoscan_meta.get("source")
+    frf_path = args.frf or _beside(model.nanoscan_meta.get("source"), path)
     frf = read_frf_csv(frf_path) if frf_path and Path(frf_path).is_file() else None
     return model, frf
 
