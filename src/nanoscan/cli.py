@@ -47,15 +47,19 @@ _COMMANDS = {
 }
 
 
+def _is_built(name: str) -> bool:
+    """True if the CLI part module ``name`` exists (finding it imports its package's __init__)."""
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
 def available_parts() -> tuple[list[str], list[str]]:
     """Return (built, missing) lists of the CLI part modules."""
     built, missing = [], []
     for name in _PARTS:
-        try:
-            found = importlib.util.find_spec(name) is not None
-        except ModuleNotFoundError:
-            found = False
-        (built if found else missing).append(name)
+        (built if _is_built(name) else missing).append(name)
     return built, missing
 
 
@@ -85,8 +89,12 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version="nanoscan 0.1.0")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     command = _command_of(argv or [])
-    built, _ = available_parts()
-    names = [_COMMANDS[command]] if command and _COMMANDS[command] in built else built
+    # Only the named command's part is looked for: find_spec imports each part's package
+    # (nanoscan.sweep brings dask.distributed, ~0.5 s), which `identify` must not pay for.
+    if command and _is_built(_COMMANDS[command]):
+        names = [_COMMANDS[command]]
+    else:
+        names, _ = available_parts()
     for name in names:
         importlib.import_module(name).register(sub)
     return parser

@@ -1,6 +1,10 @@
 """``nanoscan measure-frf``, ``nanoscan frf-from-logs`` and ``nanoscan identify`` (docs/identification.md).
 
 The commands only parse, check their outputs before the work, call the library and print.
+The FRF experiment, the estimator, the simulator and the stage loader are imported lazily, in
+the commands that use them: they bring scipy.signal and python-control with matplotlib (about
+1 s of start-up), which ``identify`` on a measured FRF does not need (issue 11 item 6;
+tests/test_ident_startup.py checks it).
 """
 from __future__ import annotations
 
@@ -13,17 +17,13 @@ import numpy as np
 
 from nanoscan.errors import ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
-from nanoscan.formats.lti_json import save as save_model
-from nanoscan.ident.estimate import estimate_frf
-from nanoscan.ident.experiment import EXCITE, SIGNALS, frf_experiment, zoh_response
-from nanoscan.ident.identify import identify, reduce_to_design
+from nanoscan.ident.identify import design_model_arrays, identify, state_arrays
 from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
 from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES
-from nanoscan.ident.meta import result_meta  # noqa: F401  (old import path: nanoscan.ident.cli.result_meta)
+from nanoscan.ident.meta import result_meta, save_model
+from nanoscan.ident.options import EXCITE, SIGNALS
 from nanoscan.ident.plots import plot_frf_fit, plot_singular_values
 from nanoscan.ident.readers import read_frf, read_log
-from nanoscan.sim import EFFECTS
-from nanoscan.stage import load as load_stage
 
 
 def _pos_float(name):
@@ -138,6 +138,11 @@ def _register_identify(sub) -> None:
 
 
 def _measure(args) -> int:
+    # imported lazily (module docstring): the simulator and the stage, for this command only
+    from nanoscan.ident.experiment import frf_experiment
+    from nanoscan.sim import EFFECTS
+    from nanoscan.stage import load as load_stage
+
     check_outputs({"--out": args.out}, inputs=[args.stage])
     bad = [e for e in args.without if e not in EFFECTS or e == "delay"]
     if bad:
@@ -165,6 +170,10 @@ def _print_frf_summary(frf, out):
 
 
 def _from_logs(args) -> int:
+    # imported lazily (module docstring): the estimator (scipy.signal), for this command only
+    from nanoscan.ident.estimate import estimate_frf
+    from nanoscan.ident.experiment import zoh_response
+
     check_outputs({"--out": args.out}, inputs=[args.log])
     if args.band is not None and args.band[1] <= args.band[0]:
         raise ConfigError(f"--band must satisfy LOW < HIGH; got {args.band[0]:g} {args.band[1]:g}")
@@ -200,9 +209,10 @@ def _identify(args) -> int:
     res = identify(frf, order=args.order, fmin_hz=args.fmin, fmax_hz=args.fmax, weight=args.weight,
                    refine=not args.no_refine, block_rows=args.block_rows, max_order=args.max_order,
                    fs_hz=args.fs_hz)
-    red = reduce_to_design(res) if args.reduce == 2 else None
+    # the model and its design models as arrays: no python-control objects on this path
+    red = design_model_arrays(res) if args.reduce == 2 else None
     meta = result_meta(res, source=str(args.frf), design_models=red)
-    save_model(res.model, out, meta=meta)
+    save_model(state_arrays(res.modal), out, meta=meta)
     figs = []
     if not args.no_plots:
         figs.append(plot_frf_fit(res, frf, f"{stem}_fit.png", design_models=red))

@@ -27,10 +27,9 @@ import numpy as np
 from nanoscan.errors import ConfigError
 from nanoscan.formats import FRF
 from nanoscan.ident.estimate import classify_segments, default_nperseg, estimate_frf, h1_mimo, h1_siso, segment_spectra
+from nanoscan.ident.options import EXCITE, SIGNALS
 from nanoscan.sim import simulate_drive
 
-EXCITE = ("one-at-a-time", "both")
-SIGNALS = ("random", "multisine")
 #: Multisine period [samples] when none is given: 16384 at 40 kHz, 2.44 Hz lines (the random
 #: noise experiment's resolution over 20 s).
 MULTISINE_PERIOD = 16384

@@ -2,13 +2,17 @@
 and the reduction to the per-axis 2nd-order design models of Eq. (2)/(3).
 
 See docs/identification.md for the method and the order rule.
+
+python-control is imported lazily, where a ``StateSpace`` is built (``IdentResult.model``,
+:func:`reduce_to_design`): it brings matplotlib and takes about 0.6 s to import, and
+``nanoscan identify`` writes its model from the arrays (:class:`StateArrays`) without it.
 """
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 
-import control as ct
 import numpy as np
 
 from nanoscan.errors import ConfigError
@@ -38,12 +42,56 @@ STABLE_MARGIN = 1e-6
 MAX_RESONANCE_FRACTION_OF_FS = 0.25
 
 
+@dataclass(frozen=True)
+class StateArrays:
+    """A continuous state-space model as plain arrays, with the labels of a ``StateSpace``.
+
+    What the model file and the figures need, without python-control: ``A`` (n, n) [1/s],
+    ``B`` (n, m), ``C`` (p, n), ``D`` (p, m); ``input_labels`` / ``output_labels``; ``dt`` 0
+    (continuous); ``nanoscan_meta`` the meta record (None: none). :meth:`to_ss` gives the
+    python-control ``StateSpace``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    input_labels: tuple
+    output_labels: tuple
+    nanoscan_meta: dict | None = None
+    dt: float = 0
+
+    @property
+    def ninputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def noutputs(self) -> int:
+        return self.C.shape[0]
+
+    def to_ss(self):
+        """Return the python-control ``StateSpace`` (with ``nanoscan_meta`` if set)."""
+        import control as ct  # imported lazily: see the module docstring
+
+        sys = ct.ss(self.A, self.B, self.C, self.D, inputs=list(self.input_labels), outputs=list(self.output_labels))
+        if self.nanoscan_meta is not None:
+            sys.nanoscan_meta = dict(self.nanoscan_meta)
+        return sys
+
+
+def state_arrays(md: ModalModel) -> StateArrays:
+    """Return the 2x2 model (u_x, u_y -> v_x, v_y) of ``md`` as :class:`StateArrays` (rad/s)."""
+    A, B, C, D = md.to_ss()
+    return StateArrays(A, B, C, D, tuple(INPUTS), tuple(OUTPUTS))
+
+
 @dataclass
 class IdentResult:
     """Result of :func:`identify`.
 
     ``model`` is the final 2x2 continuous ``StateSpace`` (refined unless ``refine=False``),
-    ``subspace_model`` the subspace fit alone. ``poles_hz`` / ``damping`` belong to ``model``,
+    ``subspace_model`` the subspace fit alone (both built on first use, from ``modal`` and
+    ``subspace_modal``). ``poles_hz`` / ``damping`` belong to ``model``,
     ``subspace_poles_hz`` / ``subspace_damping`` to ``subspace_model``: one entry per pole
     (complex pairs once, by their positive-frequency member; real poles have damping 1),
     sorted by frequency. ``fit_percent`` and ``rel_error`` are dicts over channels
@@ -52,8 +100,6 @@ class IdentResult:
     lightly damped pair with the largest modal peak (the one :func:`reduce_to_design` keeps).
     """
 
-    model: object
-    subspace_model: object
     singular_values: np.ndarray
     order: int
     poles_hz: np.ndarray
@@ -77,10 +123,15 @@ class IdentResult:
     first_resonance_hz: dict = field(default_factory=dict)
     fs_hz: float | None = None
 
+    @cached_property
+    def model(self):
+        """The final 2x2 continuous python-control ``StateSpace`` (of ``modal``)."""
+        return state_arrays(self.modal).to_ss()
 
-def _to_ss(md: ModalModel):
-    A, B, C, D = md.to_ss()
-    return ct.ss(A, B, C, D, inputs=INPUTS, outputs=OUTPUTS)
+    @cached_property
+    def subspace_model(self):
+        """The subspace fit's 2x2 continuous python-control ``StateSpace`` (of ``subspace_modal``)."""
+        return state_arrays(self.subspace_modal).to_ss()
 
 
 def modal_poles(md: ModalModel) -> tuple[np.ndarray, np.ndarray]:
@@ -482,7 +533,7 @@ def _result(sf, final, rr, G, s, f, weight, refine, warnings, order_errors, firs
     ph_s, z_s = modal_poles(sub)
     ph_f, z_f = modal_poles(final)
     return IdentResult(
-        model=_to_ss(final), subspace_model=_to_ss(sub), singular_values=sf.singular_values,
+        singular_values=sf.singular_values,
         order=sf.order, poles_hz=ph_f, damping=z_f, subspace_poles_hz=ph_s, subspace_damping=z_s,
         fit_percent=fit_f, rel_error=rel_f, subspace_fit_percent=fit_s, subspace_rel_error=rel_s,
         fmin_hz=float(f[0]), fmax_hz=float(f[-1]), weight=weight, refined=bool(refine),
@@ -521,11 +572,10 @@ def _reduce_axis(A, B, C, D, ax: str):
     Ar = np.array([[li.real, li.imag], [-li.imag, li.real]])
     Br = np.array([[2.0 * k], [0.0]])
     Cr = np.array([[ri.real / k, ri.imag / k]])
-    red = ct.ss(Ar, Br, Cr, [[Dr]], inputs=[f"u_{ax}"], outputs=[f"v_{ax}"])
-    red.nanoscan_meta = {"num": [float(v) for v in num], "den": [float(v) for v in den],
-                         "freq_hz": float(abs(li) / (2 * np.pi)), "damping": float(-li.real / abs(li)),
-                         "dc_gain": dc, "method": "modal truncation with DC matching"}
-    return red
+    meta = {"num": [float(v) for v in num], "den": [float(v) for v in den],
+            "freq_hz": float(abs(li) / (2 * np.pi)), "damping": float(-li.real / abs(li)),
+            "dc_gain": dc, "method": "modal truncation with DC matching"}
+    return StateArrays(Ar, Br, Cr, np.array([[Dr]], dtype=float), (f"u_{ax}",), (f"v_{ax}",), meta)
 
 
 def reduce_to_design(model_or_result, *, order: int = 2) -> dict:
@@ -544,7 +594,7 @@ def reduce_to_design(model_or_result, *, order: int = 2) -> dict:
 
     Parameters
     ----------
-    model_or_result : IdentResult or control.StateSpace or LTI
+    model_or_result : IdentResult or control.StateSpace or LTI or StateArrays
         The identified 2x2 continuous model (u_x, u_y [V] -> v_x, v_y [V]).
     order : int
         Order of the design models; only 2 (the form of Eq. (2)/(3)).
@@ -562,12 +612,38 @@ def reduce_to_design(model_or_result, *, order: int = 2) -> dict:
         ``order`` is not 2, the model is not a continuous 2x2 system, or a direct channel
         has no lightly damped resonance (zeta < 0.3).
     """
+    return {ax: red.to_ss() for ax, red in design_model_arrays(model_or_result, order=order).items()}
+
+
+def design_model_arrays(model_or_result, *, order: int = 2) -> dict:
+    """Return {"x": StateArrays, "y": StateArrays}: :func:`reduce_to_design` as plain arrays.
+
+    The same models (same numbers, ``nanoscan_meta`` included) without building python-control
+    objects; python-control is imported only for a model that is neither an
+    :class:`IdentResult` nor :class:`StateArrays`. Parameters and errors as
+    :func:`reduce_to_design`.
+    """
     if order != 2:
         raise ConfigError(f"order must be 2 (the form of Eq. (2)/(3)); got {order!r}")
-    sys = model_or_result.model if isinstance(model_or_result, IdentResult) else model_or_result
+    if isinstance(model_or_result, IdentResult) and model_or_result.modal is not None:
+        sys = state_arrays(model_or_result.modal)
+    elif isinstance(model_or_result, StateArrays):
+        sys = model_or_result
+    else:
+        sys = model_or_result.model if isinstance(model_or_result, IdentResult) else model_or_result
+        sys = _as_continuous_ss(sys)
+    if sys.ninputs != 2 or sys.noutputs != 2:
+        raise ConfigError(f"model must be a continuous 2x2 StateSpace; got {sys.noutputs}x{sys.ninputs}, dt={sys.dt}")
+    A, B, C, D = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
+    return {ax: _reduce_axis(A, B[:, [a]], C[[a], :], D[[a]][:, [a]], ax) for a, ax in enumerate(AXES)}
+
+
+def _as_continuous_ss(sys):
+    """Return ``sys`` as a python-control ``StateSpace``; ConfigError unless continuous 2x2."""
+    import control as ct  # imported lazily: see the module docstring
+
     if not isinstance(sys, ct.StateSpace):
         sys = ct.ss(sys)
     if sys.ninputs != 2 or sys.noutputs != 2 or sys.isdtime(strict=True):
         raise ConfigError(f"model must be a continuous 2x2 StateSpace; got {sys.noutputs}x{sys.ninputs}, dt={sys.dt}")
-    A, B, C, D = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
-    return {ax: _reduce_axis(A, B[:, [a]], C[[a], :], D[[a]][:, [a]], ax) for a, ax in enumerate(AXES)}
+    return sys

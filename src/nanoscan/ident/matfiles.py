@@ -19,7 +19,6 @@ import signal
 from pathlib import Path
 
 import numpy as np
-import scipy.io
 
 from nanoscan.errors import FormatError
 from nanoscan.formats import FRF
@@ -33,6 +32,10 @@ PARSE_TIMEOUT_S = 60.0
 
 
 def _parse(data: bytes) -> dict:
+    # scipy.io is imported lazily (about 0.4 s): `identify` on a CSV FRF needs none of it.
+    # _parse_isolated imports it before forking, so a child finds it loaded.
+    import scipy.io
+
     return scipy.io.loadmat(io.BytesIO(data), squeeze_me=False, mat_dtype=False, struct_as_record=True)
 
 
@@ -49,6 +52,8 @@ def _parse_isolated(data: bytes) -> tuple[str, object]:
             return "ok", _parse(data)
         except Exception as exc:  # noqa: BLE001 - scipy's parser raises many types on a damaged file
             return "error", " ".join(str(exc).split())[:120] or type(exc).__name__
+    import scipy.io  # noqa: F401  (imported lazily, see _parse; here before the fork, once per process)
+
     rd, wr = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: parse, send the result, leave without running any exit handlers

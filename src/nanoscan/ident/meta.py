@@ -1,8 +1,64 @@
-"""The ``meta`` record stored with an identified model in ``model.json`` (docs/identification.md)."""
+"""The ``meta`` record stored with an identified model in ``model.json`` (docs/identification.md),
+and the model file written from plain arrays (without python-control: ``nanoscan identify``).
+"""
 from __future__ import annotations
 
+import numpy as np
+
+from nanoscan.errors import FormatError
 from nanoscan.formats import jsonable
-from nanoscan.formats.lti_json import to_dict
+from nanoscan.formats.files import write_json_atomic
+from nanoscan.formats.lti_json import FORMAT, to_dict
+
+_STATE_SPACE = ("A", "B", "C", "D", "dt", "input_labels", "output_labels")
+
+
+def lti_dict(sys, *, meta: dict | None = None) -> dict:
+    """Return the ``nanoscan.lti/1`` dict of ``sys``, as :func:`nanoscan.formats.lti_json.to_dict`.
+
+    A model with state-space arrays and labels (``StateArrays``, a python-control
+    ``StateSpace``) is written from them without importing python-control (about 0.6 s with
+    matplotlib); any other LTI goes to ``to_dict``. The document is the same (tested against
+    ``to_dict``).
+
+    Parameters
+    ----------
+    sys : StateArrays or control.LTI
+        The model.
+    meta : dict, optional
+        The ``meta`` record; default the model's ``nanoscan_meta`` attribute (or empty).
+
+    Returns
+    -------
+    dict
+        JSON-ready document.
+
+    Raises
+    ------
+    FormatError
+        A discrete model without a numeric ``dt``, or a non-finite matrix entry.
+    """
+    if not all(hasattr(sys, k) for k in _STATE_SPACE):
+        return to_dict(sys, meta=meta)
+    dt = sys.dt
+    if dt is True:
+        raise FormatError("a discrete model needs a numeric sample period (dt=True is unspecified)")
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
+        if not np.all(np.isfinite(M)):
+            raise FormatError(f"model.{name}: entries must be finite")
+    return {
+        "format": FORMAT,
+        "dt": None if not dt else float(dt),
+        "A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist(),
+        "inputs": list(sys.input_labels), "outputs": list(sys.output_labels),
+        "meta": dict(meta if meta is not None else (getattr(sys, "nanoscan_meta", None) or {})),
+    }
+
+
+def save_model(sys, path, *, meta: dict | None = None) -> None:
+    """Write ``sys`` to ``path`` as ``nanoscan.lti/1`` JSON, atomically (see :func:`lti_dict`)."""
+    write_json_atomic(path, lti_dict(sys, meta=meta))
 
 
 def result_meta(result, *, source=None, design_models=None) -> dict:
@@ -15,7 +71,8 @@ def result_meta(result, *, source=None, design_models=None) -> dict:
     source : str, optional
         Where the FRF came from (a path).
     design_models : dict, optional
-        {"x": ss, "y": ss} from :func:`nanoscan.ident.reduce_to_design`; stored under
+        {"x": ss, "y": ss} from :func:`nanoscan.ident.reduce_to_design` (or its arrays,
+        :func:`~nanoscan.ident.identify.design_model_arrays`); stored under
         ``design_models`` as ``nanoscan.lti/1`` dicts.
 
     Returns
@@ -42,6 +99,6 @@ def result_meta(result, *, source=None, design_models=None) -> dict:
         "fs_hz": getattr(result, "fs_hz", None),
     }
     if design_models is not None:
-        meta["design_models"] = {ax: to_dict(sys, meta=getattr(sys, "nanoscan_meta", {}))
+        meta["design_models"] = {ax: lti_dict(sys, meta=getattr(sys, "nanoscan_meta", {}))
                                  for ax, sys in design_models.items()}
     return jsonable(meta)
