@@ -38,15 +38,27 @@ def _decade_label(x, _pos=None) -> str:
     return "10" + str(e).translate(_SUPERSCRIPT) if np.isclose(x, 10.0 ** e) else ""
 
 
-def _minor_grid(ax, lo: float, hi: float, alpha: float, axis: str = "x") -> None:
-    """Draw a log axis' minor grid (2-9 in each decade over [lo, hi]) as one collection.
+def _log_grid(ax, lo: float, hi: float, alpha: float, axis: str = "x") -> None:
+    """Grid a log axis spanning [lo, hi]: major and minor lines, decade labels.
 
-    It replaces matplotlib's minor ticks, which it builds one by one, five artists each, on
-    every panel at every draw: most of the fit figure's cost. Same lines, same style as the
-    major grid; only the small minor tick marks on the axis are gone.
+    Over two decades or more, the minor grid (2-9 in each decade) is one line collection and
+    the minor ticks are off: matplotlib builds minor ticks one by one, five artists each, on
+    every panel at every draw, most of the fit figure's cost. Same lines, same style as the
+    major grid; only the small minor tick marks on the axis are gone. Decades are labelled
+    by :func:`_decade_label`. A narrower span keeps matplotlib's minor ticks and labels (its
+    labels are then on minor ticks).
     """
     from matplotlib import rcParams  # imported lazily: figures only
     from matplotlib.collections import LineCollection  # imported lazily: figures only
+    from matplotlib.ticker import NullLocator  # imported lazily: figures only
+
+    if not (lo > 0 and hi >= 100 * lo):
+        ax.grid(True, which="both", alpha=alpha)
+        return
+    ax.grid(True, which="major", alpha=alpha)
+    which = ax.xaxis if axis == "x" else ax.yaxis
+    which.set_minor_locator(NullLocator())
+    which.set_major_formatter(_decade_label)
 
     decades = np.arange(np.floor(np.log10(lo)), np.ceil(np.log10(hi)) + 1)
     v = (10.0 ** decades[:, None] * np.arange(2, 10)[None, :]).ravel()
@@ -130,8 +142,6 @@ def plot_frf_fit(result, frf, path, *, design_models=None) -> Path:
         ``path`` cannot be written (see :func:`nanoscan.formats.save_figure`).
     """
     plt = _plt()
-    from matplotlib.ticker import NullLocator  # imported lazily: figures only
-
     f = frf.freq_hz
     curves = [("measured", frf.G, dict(ls="none", marker=".", ms=1.5, color="0.35"))]
     curves.append(("subspace", _fit_frf(result, "subspace", f), dict(ls=":", color="tab:orange", lw=1.3)))
@@ -155,14 +165,11 @@ def plot_frf_fit(result, frf, path, *, design_models=None) -> Path:
         axes[0, col].set_title(f"G_{ab} = v_{ab[0]} / u_{ab[1]}  (fit {result.fit_percent[ab]:.1f} %)", y=1.0)
         axes[1, col].set_xlabel("frequency [Hz]")
         for r in range(2):
-            axes[r, col].grid(True, which="major", alpha=0.3)
-            _minor_grid(axes[r, col], f[0], f[-1], alpha=0.3, axis="x")
+            _log_grid(axes[r, col], f[0], f[-1], alpha=0.3, axis="x")
             if result.fmin_hz > f[0] or result.fmax_hz < f[-1]:
                 axes[r, col].axvspan(result.fmin_hz, result.fmax_hz, color="0.92", zorder=-1)
         axes[1, col].set_ylim(-185, 185)
         axes[1, col].set_yticks([-180, -90, 0, 90, 180])
-    axes[1, 0].xaxis.set_major_formatter(_decade_label)   # shared by every panel (sharex)
-    axes[1, 0].xaxis.set_minor_locator(NullLocator())     # drawn by _minor_grid
     axes[0, 0].set_ylabel("magnitude [dB]")
     axes[1, 0].set_ylabel("phase [deg]")
     axes[0, 0].legend(loc="lower left", fontsize=8)
@@ -190,8 +197,6 @@ def plot_singular_values(result, path) -> Path:
         ``path``.
     """
     plt = _plt()
-    from matplotlib.ticker import NullLocator  # imported lazily: figures only
-
     sv = np.asarray(result.singular_values, dtype=float)
     n = np.arange(1, sv.size + 1)
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -202,10 +207,7 @@ def plot_singular_values(result, path) -> Path:
     ax.set_xlabel("index n")
     ax.set_ylabel("sigma_n / sigma_1")
     ax.set_title("Subspace singular values (the order is where they meet the noise floor)")
-    ax.grid(True, which="major", alpha=0.3)
-    _minor_grid(ax, float(np.min(sv / sv[0])), 1.0, alpha=0.3, axis="y")
-    ax.yaxis.set_minor_locator(NullLocator())   # drawn by _minor_grid
-    ax.yaxis.set_major_formatter(_decade_label)
+    _log_grid(ax, float(np.min(sv / sv[0])), 1.0, alpha=0.3, axis="y")
     ax.legend()
     fig.subplots_adjust(left=0.11, right=0.975, bottom=0.12, top=0.91)  # fixed margins: see plot_frf_fit
     return save_figure(fig, path)

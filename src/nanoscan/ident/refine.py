@@ -118,19 +118,31 @@ class _Packer:
         i_b = ii[jj == j]
         iir, jjr = np.nonzero(self.free_r)
         i_br = iir[jjr == j]
+        npr, nb, nr = h.shape[0], i_b.size, hr.shape[0]
+        Z = np.empty((4 * npr + 2 * nb + 2 * nr + i_br.size + int(self.feedthrough), h.shape[1]), complex)
+        # The rows are written in place (no temporaries joined by a copy): the same operations
+        # on the same numbers as forming each block and concatenating them.
+        rows = np.cumsum([0, npr, npr, npr, npr, nb, nb, nr, nr, i_br.size])
+        part = [Z[rows[k]:rows[k + 1]] for k in range(9)]
         T = (md.c[a] * md.b[:, j])[:, None]               # residue of pair i in channel (a, j)
-        t1, t2 = T * h2, np.conj(T) * hb2
-        bh, bhb = md.b[:, j, None] * h, np.conj(md.b[:, j, None]) * hb
-        ch, chb = md.c[a, i_b, None] * h[i_b], np.conj(md.c[a, i_b, None]) * hb[i_b]
-        blocks = [t1 + t2, 1j * (t1 - t2),                # d/dRe lam, d/dIm lam
-                  bh + bhb, 1j * (bh - bhb),              # d/dRe c[a, i], d/dIm c[a, i]
-                  ch + chb, 1j * (ch - chb),              # d/dRe b[i, j], d/dIm b[i, j] (free entries)
-                  (md.c_r[a] * md.b_r[:, j])[:, None] * hr**2,   # d/dlam_r
-                  md.b_r[:, j, None] * hr,                # d/dc_r[a, i]
-                  md.c_r[a, i_br, None] * hr[i_br]]       # d/db_r[i, j] (free entries)
+        self._sum_diff(T * h2, np.conj(T) * hb2, part[0], part[1])                  # d/dRe lam, d/dIm lam
+        bj = md.b[:, j, None]
+        self._sum_diff(bj * h, np.conj(bj) * hb, part[2], part[3])                  # d/dRe c[a, i], d/dIm c[a, i]
+        ci = md.c[a, i_b, None]
+        self._sum_diff(ci * h[i_b], np.conj(ci) * hb[i_b], part[4], part[5])       # d/dRe b[i, j], d/dIm b[i, j]
+        np.multiply((md.c_r[a] * md.b_r[:, j])[:, None], hr**2, out=part[6])       # d/dlam_r
+        np.multiply(md.b_r[:, j, None], hr, out=part[7])                           # d/dc_r[a, i]
+        np.multiply(md.c_r[a, i_br, None], hr[i_br], out=part[8])                  # d/db_r[i, j] (free entries)
         if self.feedthrough:
-            blocks.append(np.ones((1, h.shape[1]), complex))
-        return np.concatenate(blocks, axis=0)
+            Z[-1] = 1.0
+        return Z
+
+    @staticmethod
+    def _sum_diff(t1, t2, out_sum, out_diff) -> None:
+        """Write t1 + t2 into ``out_sum`` and 1j (t1 - t2) into ``out_diff``."""
+        np.add(t1, t2, out=out_sum)
+        np.subtract(t1, t2, out=out_diff)
+        out_diff *= 1j
 
     def _kernels(self, md: ModalModel, s: np.ndarray):
         h = 1.0 / (s[None, :] - md.lam[:, None])
@@ -159,12 +171,16 @@ class _Packer:
         P = self.nparams()
         JtJ = np.zeros((P, P))
         g = np.zeros(P)
+        unit = bool(np.all(W == 1.0))
         for a in range(self.p):
             for j in range(self.m):
                 cols = self._channel_cols(a, j)
                 Z = self.channel_block(md, a, j, kern)
-                Z *= W[None, :, a, j]
                 Zf = Z.view(np.float64)                          # (Pc, 2K): Re, Im interleaved
+                # Z * W with W real: each of Re and Im times W (what the complex product
+                # computes, with W's zero imaginary part); nothing to do for unit weights
+                if not unit:
+                    Zf *= np.repeat(W[:, a, j], 2)[None, :]
                 JtJ[np.ix_(cols, cols)] += Zf @ Zf.T
                 g[cols] += Zf @ np.ascontiguousarray(E[:, a, j]).view(np.float64)
         return JtJ, g
