@@ -6,12 +6,14 @@ discrete ``StateSpace``, a ``nanoscan.controller.Controller``) into the tuples
 eigenvector basis is well conditioned and the transformed impulse response agrees with the
 original's (``modal_form``), else into upper Hessenberg form; a 2x2 controller always into
 Hessenberg form. Both forms keep the input-output map to rounding.
+
+python-control is imported lazily, where a controller object is looked at: it takes about
+0.6 s to import (with matplotlib), and an open-loop simulation (``measure-frf``) has none.
 """
 from __future__ import annotations
 
 import math
 
-import control as ct
 import numpy as np
 import scipy.linalg as sla
 
@@ -47,6 +49,8 @@ def as_discrete_ss(K, name: str, dt: float, shape: tuple):
     ConfigError
         Wrong type, shape or period, or a non-finite coefficient.
     """
+    import control as ct  # imported lazily: see the module docstring
+
     if isinstance(K, ct.TransferFunction):
         K = ct.ss(K)
     if not isinstance(K, ct.StateSpace):
@@ -221,6 +225,8 @@ def controller_tuples(controller, dt: float) -> tuple:
             raise ConfigError(f"controller dict must have exactly the keys 'x' and 'y'; got {sorted(map(str, controller))}")
         return _per_axis(as_discrete_ss(controller["x"], "controller['x']", dt, (1, 1)),
                          as_discrete_ss(controller["y"], "controller['y']", dt, (1, 1)))
+    import control as ct  # imported lazily: see the module docstring
+
     if isinstance(controller, (ct.StateSpace, ct.TransferFunction)):
         return (ss_tuple(*as_discrete_ss(controller, "controller", dt, (2, 2))),)
     raise ConfigError("controller must be None, {'x': Kx, 'y': Ky} (SISO), a 2x2 discrete StateSpace, "

@@ -15,7 +15,6 @@ import types
 from dataclasses import dataclass, field, fields
 
 import numpy as np
-from scipy import signal
 from scipy.linalg import matrix_balance
 
 from nanoscan.formats import AXES
@@ -264,6 +263,7 @@ def pade_ss(delay_s: float, order: int):
     the 1e25-sized polynomial coefficients of a direct transfer-function realization.
     """
     import control as ct  # lazily: python-control takes ~1 s to import; loading a stage needs none of it
+    from scipy import signal  # lazily, as control: scipy.signal takes ~0.5 s; loading a stage needs none of it
 
     num, den = ct.pade(1.0, order)
     # scipy's controller canonical form, as python-control gives without slycot: with slycot
