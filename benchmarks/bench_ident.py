@@ -15,14 +15,27 @@
    the relative error per channel and the worst resonance frequency / damping error against
    the stage's known modes.
 
+4. The whole command, start-up included: ``nanoscan identify FRF.csv --order auto --out DIR``
+   with ``--no-plots`` and with its two figures, in a fresh interpreter (``python -m nanoscan``,
+   OPENBLAS_NUM_THREADS=1), on the paper's experiment for yong2009 and for stages of the
+   documented family (:func:`nanoscan.stage.family.random_stage`), against the source tree at
+   commit 899df94 (before the start-up cuts; ``git archive`` into a scratch directory, the
+   compiled core copied in): CPU seconds (user + sys of the child), best of ``--repeat``, side
+   by side with the ratio, whether the two model.json files are identical, and the CPU of
+   ``identify --help`` (start-up alone). Target: <= 2 s (issue 11 item 6).
+
 Run: OPENBLAS_NUM_THREADS=1 PYTHONPATH=src .venv/bin/python benchmarks/bench_ident.py [--stages 6] [--repeat 3]
-(``--only auto`` runs section 2 alone).
+(``--only auto`` runs section 2 alone, ``--only command`` section 4).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import importlib
+import json
+import os
+import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -31,9 +44,12 @@ from pathlib import Path
 
 import numpy as np
 
+import nanoscan
+from nanoscan.formats import write_frf_csv
 from nanoscan.ident import FRF, frf_experiment, identify, reduce_to_design
 from nanoscan.ident.identify import fit_metrics
 from nanoscan.stage import load
+from nanoscan.stage.family import random_stage as family_stage
 
 
 # -- the peer: Sanathanan-Koerner, written independently of nanoscan.ident --------------------------
@@ -260,11 +276,108 @@ def auto_speed(n_stages, repeat):
           f"{'PASS' if max(news) <= 2 else 'FAIL'})" + (f"; old / new: median {np.median(ratios):.2f}x" if ratios else ""))
 
 
+# -- section 4: the whole command in a fresh interpreter, new vs the tree at 899df94 ------------------
+OLD_TREE_REV = "899df94"
+
+
+def old_tree(rev=OLD_TREE_REV):
+    """Return the ``src`` directory of the source tree at ``rev`` (git archive, the compiled core
+    copied in from today's tree), or None without git history."""
+    root = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ident_tree_"))
+    try:
+        tar = subprocess.run(["git", "-C", str(root), "archive", rev, "src"], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(tmp)], input=tar, check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    for so in Path(nanoscan.__file__).parent.glob("_core*"):
+        shutil.copy2(so, tmp / "src" / "nanoscan" / so.name)
+    return tmp / "src"
+
+
+def command_cpu(src, args, repeat):
+    """Return (best CPU seconds [user + sys], exit code) of ``python -m nanoscan ARGS`` with ``src`` first
+    on the path, OPENBLAS_NUM_THREADS=1, best of ``repeat`` runs."""
+    env = dict(os.environ, PYTHONPATH=str(src), OPENBLAS_NUM_THREADS="1")
+    best, rc = float("inf"), 0
+    for _ in range(repeat):
+        out_dir = Path(args[args.index("--out") + 1]).parent if "--out" in args else None
+        if out_dir is not None and out_dir.exists():
+            shutil.rmtree(out_dir)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        proc = subprocess.run([sys.executable, "-m", "nanoscan", *map(str, args)], env=env, capture_output=True)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        rc = rc or proc.returncode
+        best = min(best, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+    return best, rc
+
+
+def _numbers(doc, path=""):
+    """Yield (path, value) of every leaf of a JSON document (the file's own source path left out)."""
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            if k != "source":
+                yield from _numbers(v, f"{path}.{k}")
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            yield from _numbers(v, f"{path}[{i}]")
+    else:
+        yield path, doc
+
+
+def _same_model(a: Path, b: Path) -> str:
+    """'identical' if the two model files hold the same values (the source path aside), else the
+    largest relative difference of their numbers (or that their structure differs)."""
+    la, lb = list(_numbers(json.loads(a.read_text()))), list(_numbers(json.loads(b.read_text())))
+    if la == lb:
+        return "identical"
+    if [p for p, _ in la] != [p for p, _ in lb]:
+        return "DIFFERENT structure"
+    rel = max((abs(x - y) / max(abs(x), abs(y), 1e-300) for (_, x), (_, y) in zip(la, lb)
+               if isinstance(x, (int, float)) and isinstance(y, (int, float)) and x != y), default=0.0)
+    return f"max relative difference {rel:.1e}"
+
+
+def command_speed(n_stages, repeat):
+    new_src = Path(nanoscan.__file__).resolve().parents[1]
+    old_src = old_tree()
+    work = Path(tempfile.mkdtemp(prefix="bench_ident_cmd_"))
+    cases = [("yong2009", load("yong2009"))] + [(f"family{k}", family_stage(k)) for k in range(1, n_stages + 1)]
+    print(f"\nthe whole command `python -m nanoscan identify FRF.csv --order auto --out DIR [--no-plots]`, "
+          f"start-up included, CPU s (user + sys) best of {repeat}; old: the tree at {OLD_TREE_REV}"
+          f"{'' if old_src else ' UNAVAILABLE (needs git history)'}")
+    t_new, _ = command_cpu(new_src, ["identify", "--help"], repeat)
+    t_old = command_cpu(old_src, ["identify", "--help"], repeat)[0] if old_src else float("nan")
+    print(f"  start-up alone (identify --help): new {t_new:.2f} s, old {t_old:.2f} s, ratio {t_old / t_new:.2f}")
+    print(f"  {'stage':10s} {'K':>5s} {'figures':>7s} {'new s':>6s} {'old s':>6s} {'ratio':>6s}  model.json")
+    worst = {"no": 0.0, "yes": 0.0}
+    for name, stage in cases:
+        csv = work / f"{name}.csv"
+        frf = frf_experiment(stage)
+        write_frf_csv(csv, frf, comments=[f"{k}: {json.dumps(v)}" for k, v in frf.meta.items()])
+        for figs in ("no", "yes"):
+            extra = ["--no-plots"] if figs == "no" else []
+            out_new, out_old = work / f"new_{name}_{figs}" / "model.json", work / f"old_{name}_{figs}" / "model.json"
+            tn, rcn = command_cpu(new_src, ["identify", csv, "--order", "auto", "--out", out_new, *extra], repeat)
+            worst[figs] = max(worst[figs], tn)
+            if old_src is None:
+                print(f"  {name:10s} {frf.freq_hz.size:5d} {figs:>7s} {tn:6.2f} {'-':>6s} {'-':>6s}")
+                continue
+            to, rco = command_cpu(old_src, ["identify", csv, "--order", "auto", "--out", out_old, *extra], repeat)
+            same = _same_model(out_new, out_old) if rcn == 0 and rco == 0 else f"exit codes {rcn} / {rco}"
+            print(f"  {name:10s} {frf.freq_hz.size:5d} {figs:>7s} {tn:6.2f} {to:6.2f} {to / tn:6.2f}  {same}")
+    print(f"  new, worst: {worst['no']:.2f} s without figures (target <= 2 s: "
+          f"{'PASS' if worst['no'] <= 2 else 'FAIL'}), {worst['yes']:.2f} s with them")
+    shutil.rmtree(work, ignore_errors=True)
+    if old_src is not None:
+        shutil.rmtree(old_src.parent, ignore_errors=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--stages", type=int, default=6, help="random stages besides yong2009 (default 6)")
     ap.add_argument("--repeat", type=int, default=3, help="timing repeats, best taken (default 3)")
-    ap.add_argument("--only", choices=("speed", "auto", "accuracy"), default=None)
+    ap.add_argument("--only", choices=("speed", "auto", "accuracy", "command"), default=None)
     args = ap.parse_args(argv)
     if args.only in (None, "speed"):
         speed()
@@ -272,6 +385,8 @@ def main(argv=None):
         auto_speed(args.stages, args.repeat)
     if args.only in (None, "accuracy"):
         accuracy()
+    if args.only in (None, "command"):
+        command_speed(min(args.stages, 2) if args.only is None else args.stages, args.repeat)
 
 
 if __name__ == "__main__":
