@@ -140,7 +140,18 @@ def test_a_target_that_cannot_be_met_is_named_and_the_best_design_returned(tmp_p
     assert out.exists()
     import json
     meta = json.loads(out.read_text())["meta"]
-    assert "phase margin" in meta["x"]["weights_auto"]["binding"]
+    # Each axis either meets 89 deg on every verification loop (the notch variant can, on x) or
+    # returns the fallback with a warning that names the phase margin as what binds.
+    missed = 0
+    for ax in ("x", "y"):
+        wa = meta[ax]["weights_auto"]
+        pms = [v["phase_margin_deg"] for v in meta[ax]["loops"].values()]
+        if wa["binding"] is None:
+            assert min(pms) >= 89.0
+        else:
+            missed += 1
+            assert "phase margin" in wa["binding"] and any(f"axis {ax}:" in w for w in warn)
+    assert missed >= 1 and len(warn) == missed
 
 
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test

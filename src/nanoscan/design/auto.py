@@ -23,7 +23,24 @@ Candidates are fractions of the first resonance f1 on a half-octave grid (``FRAC
 crossover rises) and refined by one geometric midpoint; of the passing candidates tried, the
 one with the highest achieved |S| bandwidth is kept (the lowest crossover among those within
 2 % of it: above some crossover the W_u rule answers with a larger W_u and the achieved
-bandwidth stops growing). Where no candidate meets the targets, the design at the
+bandwidth stops growing). A pass with gamma > ``GAMMA_DEGENERATE`` (2) counts as a failure in
+the bisection: the W_u rule met the margins only with a W_u so large that the whole design is
+scaled back, and its bandwidth collapses to a few % of f1.
+
+Two variants of the weights are searched:
+
+* plain: W_p and the coupling band-pass W_bp only, as in the paper. On a well-placed resonance the
+  loop keeps gain there and rejects the coupling at the resonance (phase-stabilized).
+* notch: a T weight W_t as well (``w_t_for_crossover``), with |W_t| = 1 at 2.5 x the W_p
+  crossover and 2 above, and W_bp scaled to a peak gain of at most 1. Where the resonance lies
+  beyond what the loop delay lets the loop phase-stabilize, the plain search answers a lightly damped
+  mode with a conditionally stable loop (a downward gain margin) that fails the targets. |T| <= 1/2
+  over the modes then keeps every phase crossover there at |L| <= 1/3, i.e. the controller
+  notches the modes (family seeds 12 and 15: 2 % -> 10 and 14 % of f1).
+
+The notch variant is searched only when the plain one reaches less than ``NOTCH_BELOW_FRACTION``
+(12 %) of f1, and the better of the two is kept (``meta.<axis>.weights_auto.t_weight``).
+Where no candidate meets the targets, the design at the
 lowest crossover with the W_u rule's own floors (6 dB / 30 deg) is returned with a warning that
 names the target that binds; where even that has no stabilizing, verified controller the
 search raises ``DesignError``.
@@ -36,6 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nanoscan.design.axis import WuRule, choose_wu
+from nanoscan.design.frequency import frf
 from nanoscan.design.realize import tf2ss
 from nanoscan.design.weights import DEFAULT_WU, Weights
 from nanoscan.errors import DesignError
@@ -47,6 +65,13 @@ A_LOW = 19.87 / 6283.0
 FRACTIONS = tuple(0.03 * 2.0 ** (k / 2) for k in range(11))
 #: W_u candidates of the auto search: the rule's quarter decades, extended to 0.1 (stiffer stages need more).
 WU_GRID_AUTO = tuple(10.0 ** np.arange(-4.5, -0.99, 0.25))
+#: The notch variant (a T weight) is searched too when the plain one reaches less than this fraction of f1
+#: (issue 11's median target, 12 %) or only degenerate designs.
+NOTCH_BELOW_FRACTION = 0.12
+#: Peak gain of the coupling band-pass weight in the notch variant: with |T| <= 1/T_HF_GAIN at the
+#: resonance |S| is ~1 there, so |W_p S W_bp| <= 0.5 x 1.5 x 1 stays below 1 (the coupling term no longer
+#: asks the loop for what the notch forbids).
+NOTCH_BP_PEAK = 1.0
 #: Scan rate of the drive check, as a fraction of f1 (the pipeline's fastest default rate, 4 %).
 SCAN_RATE_FRACTION = 0.04
 
@@ -105,6 +130,37 @@ def w_p_for_crossover(crossover_hz: float, *, inv_m: float = INV_M):
     return tf2ss([inv_m, wb], [1.0, wb * A_LOW])
 
 
+#: W_t of the notch variant: |W_t| = 1 at T_CROSSOVER_FACTOR x the W_p crossover (a loop whose |S| crosses 1
+#: near the W_p crossover has |T| falling through 1 within about 2x of it), rising to T_HF_GAIN above
+#: (|T| <= 1/2: every phase crossover there at |L| <= 1/3, a gain margin of 9.5 dB, above the 6 dB target);
+#: T_LF_GAIN at DC, where T = 1 by the integrator (0.01: no demand there); first order (T_ORDER), the
+#: least that rises from one to the other.
+T_CROSSOVER_FACTOR = 2.5
+T_HF_GAIN = 2.0
+T_LF_GAIN = 0.01
+T_ORDER = 1
+
+
+def w_t_for_crossover(crossover_hz: float, *, factor: float = None, hf_gain: float = None,
+                      lf_gain: float = None, order: int = None):
+    """Return the T weight of ``--weights auto`` for a W_p crossover of ``crossover_hz`` (module docstring).
+
+    W_t = ((h^(1/n) s + l^(1/n) w0) / (s + w0))^n: gain l at DC, h at high frequency, |W_t| = 1 at
+    ``factor`` x ``crossover_hz``.
+    """
+    factor = T_CROSSOVER_FACTOR if factor is None else factor
+    h = T_HF_GAIN if hf_gain is None else hf_gain
+    lo = T_LF_GAIN if lf_gain is None else lf_gain
+    n = T_ORDER if order is None else order
+    hn, ln = h ** (1.0 / n), lo ** (1.0 / n)
+    w0 = 2 * np.pi * factor * crossover_hz * np.sqrt((hn ** 2 - 1) / (1 - ln ** 2))
+    W = tf2ss([hn, ln * w0], [1.0, w0])
+    out = W
+    for _ in range(n - 1):
+        out = out * W
+    return out
+
+
 def crossover_of_paper_w_p() -> float:
     """Return the crossover [Hz] of Eq. (6) (the paper's W_p): 1054 Hz."""
     return float(6283.0 * np.sqrt((1 - A_LOW ** 2) / (1 - INV_M ** 2)) / (2 * np.pi))
@@ -121,6 +177,9 @@ class AutoChoice:
     record: dict                      # meta.<axis>.weights_auto
     warning: str | None = None
     trace: list = field(default_factory=list)
+    #: The other passing candidates, best first: (trace entry, AutoChoice) each, for a design whose final
+    #: verification fails (``design_stage`` then takes the next).
+    alternatives: list = field(default_factory=list)
 
 
 def strict_rule(rule: WuRule, targets: MarginTargets, f1_hz: float) -> WuRule:
@@ -132,25 +191,57 @@ def strict_rule(rule: WuRule, targets: MarginTargets, f1_hz: float) -> WuRule:
                                stable_controller=True)
 
 
-def _trial(G, w_bp, crossover_hz, rule, kw):
-    """Return (entry, choice or None) of one crossover: the W_u rule run with ``rule``."""
+def _bp_for_notch(w_bp):
+    """Return ``w_bp`` scaled down to a peak gain of at most ``NOTCH_BP_PEAK`` (the notch variant, module docstring)."""
+    f = np.geomspace(1.0, 1e6, 2000)
+    peak = float(np.max(np.abs(frf(w_bp, f)[:, 0, 0])))
+    return w_bp * (NOTCH_BP_PEAK / peak) if peak > NOTCH_BP_PEAK else w_bp
+
+
+def _trial(G, w_bp, crossover_hz, rule, kw, notch=False):
+    """Return (entry, choice or None) of one crossover: the W_u rule run with ``rule`` (T weight when ``notch``)."""
     inv_m = min(0.9, 10 ** (-rule.max_s_peak_db / 20)) if np.isfinite(rule.max_s_peak_db) and rule.max_s_peak_db < 1e3 \
         else INV_M
-    W = Weights(w_p=w_p_for_crossover(crossover_hz, inv_m=inv_m), w_bp=w_bp, w_u=DEFAULT_WU, name="auto")
+    W = Weights(w_p=w_p_for_crossover(crossover_hz, inv_m=inv_m), w_bp=_bp_for_notch(w_bp) if notch else w_bp,
+                w_u=DEFAULT_WU, name="auto", w_t=w_t_for_crossover(crossover_hz) if notch else None)
     cache = {}
     try:
         wu, table = choose_wu(G, W, rule=rule, cache=cache, **kw)
     except DesignError as exc:
-        return {"bandwidth_hz": crossover_hz, "passes": False, "why": str(exc)}, None
+        return {"bandwidth_hz": crossover_hz, "notch": notch, "passes": False, "why": str(exc)}, None
     chosen = table[wu]
     loops = {k: v for k, v in chosen.items() if isinstance(v, dict) and "gain_margin_db" in v}
-    entry = {"bandwidth_hz": crossover_hz, "passes": True, "w_u": wu, "gamma": chosen.get("gamma"),
+    entry = {"bandwidth_hz": crossover_hz, "notch": notch, "passes": True, "w_u": wu, "gamma": chosen.get("gamma"),
              "s_bandwidth_hz": min((v["s_bandwidth_hz"] for v in loops.values()
                                     if v.get("s_bandwidth_hz") is not None and np.isfinite(v["s_bandwidth_hz"])),
                                    default=float("nan"))}
     rt = {"chosen": wu, "candidates": {f"{k:.4g}": v for k, v in table.items()},
           "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
     return entry, (W.with_wu(wu), wu, cache, rt)
+
+
+def _bisect(trial, trace, found, notch):
+    """Bisect ``FRACTIONS`` for the highest non-degenerate passing crossover (one variant), then one midpoint."""
+    def passes(frac):
+        key = (notch, frac)
+        if key not in found:
+            entry, choice = trial(frac, notch)
+            entry["fraction_of_f1"] = frac
+            trace.append(entry)
+            found[key] = (entry, choice)
+        entry, choice = found[key]
+        return choice is not None and not _degenerate(entry)
+
+    fr = list(FRACTIONS)
+    lo, hi = -1, len(fr)                 # largest passing index: lo passes (or -1), hi fails (or n)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if passes(fr[mid]):
+            lo = mid
+        else:
+            hi = mid
+    if 0 <= lo and hi < len(fr):
+        passes(float(np.sqrt(fr[lo] * fr[hi])))
 
 
 def search_bandwidth(G, w_bp, *, f1_hz: float, rule: WuRule, targets: MarginTargets, axis: str,
@@ -193,49 +284,65 @@ def search_bandwidth(G, w_bp, *, f1_hz: float, rule: WuRule, targets: MarginTarg
     strict = strict_rule(rule, targets, f1_hz)
     trace, found = [], {}
 
-    def passes(frac):
-        if frac not in found:
-            entry, choice = _trial(G, w_bp, frac * f1_hz, strict, kw)
-            entry["fraction_of_f1"] = frac
-            trace.append(entry)
-            found[frac] = choice
-        return found[frac] is not None
+    def trial(frac, notch):
+        return _trial(G, w_bp, frac * f1_hz, strict, kw, notch=notch)
 
-    fr = list(FRACTIONS)
-    lo, hi = -1, len(fr)                 # largest passing index: lo passes (or -1), hi fails (or n)
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if passes(fr[mid]):
-            lo = mid
-        else:
-            hi = mid
-    if lo < 0:
+    _bisect(trial, trace, found, notch=False)
+    plain = _best(trace)
+    if plain is None or _degenerate(plain) or plain["s_bandwidth_hz"] < NOTCH_BELOW_FRACTION * f1_hz:
+        _bisect(trial, trace, found, notch=True)
+    ranked = _ranked(trace)
+    if not ranked:
         return _fallback(G, w_bp, f1_hz, rule, targets, kw, strict, trace)
-    if hi < len(fr):
-        passes(float(np.sqrt(fr[lo] * fr[hi])))
-    best = _best(trace)
-    W, wu, cache, rt = found[best["fraction_of_f1"]]
-    rec = {"bandwidth_hz": best["bandwidth_hz"], "fraction_of_f1": best["fraction_of_f1"], "first_resonance_hz": f1_hz,
-           "s_bandwidth_hz": best["s_bandwidth_hz"], "targets": dataclasses.asdict(targets), "binding": None,
-           "trace": trace}
-    return AutoChoice(weights=W, w_u=wu, cache=cache, rule_table=rt, record=rec, trace=trace)
+    choices = []
+    for entry in ranked:
+        W, wu, cache, rt = found[(entry["notch"], entry["fraction_of_f1"])][1]
+        rec = {"bandwidth_hz": entry["bandwidth_hz"], "fraction_of_f1": entry["fraction_of_f1"],
+               "first_resonance_hz": f1_hz, "s_bandwidth_hz": entry["s_bandwidth_hz"], "t_weight": bool(entry["notch"]),
+               "targets": dataclasses.asdict(targets), "binding": None, "trace": trace}
+        choices.append((entry, AutoChoice(weights=W, w_u=wu, cache=cache, rule_table=rt, record=rec, trace=trace)))
+    best = choices[0][1]
+    best.alternatives = choices[1:]
+    return best
 
 
 #: Passing crossovers whose achieved |S| bandwidths are within this fraction count as equal (the lower wins).
 BANDWIDTH_TIE = 0.02
+#: A passing crossover whose gamma exceeds this is "degenerate": the W_u rule met the margins only by a W_u so
+#: large that the whole design is scaled back (gamma >> 1), and its achieved bandwidth collapses (issue 11,
+#: family seeds 12 and 15: gamma 12-28, |S| bandwidth 2 % of f1, against 10-14 % at gamma <= 1.6).
+GAMMA_DEGENERATE = 2.0
+
+
+def _degenerate(entry) -> bool:
+    return bool(entry["passes"] and entry.get("gamma") is not None and entry["gamma"] > GAMMA_DEGENERATE)
+
+
+def _ranked(trace):
+    """Return the passing trace entries, best first: the highest achieved |S| bandwidth (ties: the lower crossover).
+
+    Non-degenerate entries (gamma <= ``GAMMA_DEGENERATE``) come first. Above some crossover the
+    W_u rule answers a more demanding W_p with a larger W_u, and the achieved |S| bandwidth stops
+    growing (the margins bind): among bandwidths within ``BANDWIDTH_TIE`` of each other the lowest
+    crossover comes first (the smaller gamma), and the plain variant before the notch one.
+    """
+    ok = [t for t in trace if t["passes"] and not t.get("relaxed")]
+    bw = {id(t): (t["s_bandwidth_hz"] if np.isfinite(t["s_bandwidth_hz"]) else 0.0) for t in ok}
+    out = []
+    for group in ([t for t in ok if not _degenerate(t)], [t for t in ok if _degenerate(t)]):
+        while group:
+            top = max(bw[id(t)] for t in group)
+            pick = min((t for t in group if bw[id(t)] >= (1 - BANDWIDTH_TIE) * top),
+                       key=lambda t: (t["notch"], t["fraction_of_f1"]))
+            out.append(pick)
+            group.remove(pick)
+    return out
 
 
 def _best(trace):
-    """Return the passing trace entry with the highest achieved |S| bandwidth (ties: the lower crossover).
-
-    Above some crossover the W_u rule answers a more demanding W_p with a larger W_u, and the
-    achieved |S| bandwidth stops growing (the margins bind): the lowest crossover that reaches the
-    highest achieved bandwidth is the one kept (the smaller gamma).
-    """
-    ok = [t for t in trace if t["passes"]]
-    bw = [t["s_bandwidth_hz"] if np.isfinite(t["s_bandwidth_hz"]) else 0.0 for t in ok]
-    top = max(bw)
-    return min((t for t, b in zip(ok, bw) if b >= (1 - BANDWIDTH_TIE) * top), key=lambda t: t["fraction_of_f1"])
+    """Return the first of ``_ranked(trace)``, or None."""
+    r = _ranked(trace)
+    return r[0] if r else None
 
 
 def _fallback(G, w_bp, f1_hz, rule, targets, kw, strict, trace):

@@ -52,8 +52,12 @@ class FrfEvaluator:
 
     Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8);
     otherwise (defective or nearly defective A) batched dense LU solves of (sI - A) X = B for up to
-    24 states -- no similarity transform, so the LFT's low-frequency cancellations stay accurate --
-    and, above, a Hessenberg solve (O(n^2) per frequency) after balancing.
+    24 states -- no orthogonal or modal transform, so the LFT's low-frequency cancellations stay
+    accurate -- and, above, a Hessenberg solve (O(n^2) per frequency). Both solves run on the
+    balanced model (a diagonal similarity in powers of 2, exact in floating point): a generalized
+    plant of the notch design (issue 11, family seed 28) has entries of A from 0.9 to 4.5e18, and
+    the unbalanced LU is 1 % wrong at its lightly damped mode (2e-15 balanced, against 60-digit
+    arithmetic), enough to make the LFT sweep report a false 20 % peak.
     """
 
     def __init__(self, sys, *, allow_hessenberg: bool = True):
@@ -64,16 +68,21 @@ class FrfEvaluator:
         self.n = self.A.shape[0] if self.A.size else 0
         self.modal = None
         self.hess = None
+        self.balanced = None
         if self.n:
             lam, V = np.linalg.eig(self.A)
             if np.linalg.cond(V) < 1e8:
                 self.modal = (lam, self.C @ V, np.linalg.solve(V, self.B.astype(complex)))
-            elif self.n > 24 and allow_hessenberg:
+            else:
                 # Balance first (diagonal similarity in powers of 2): an orthogonal Hessenberg
-                # reduction of a badly scaled A (entries 1e-2 .. 1e13) loses the small entries.
+                # reduction or an LU of a badly scaled A (entries 1e-2 .. 1e18) loses the small entries.
                 Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
-                H, Q = sla.hessenberg(Ab, calc_q=True)
-                self.hess = (H, Q.T @ (self.B / sc[:, None]), (self.C * sc[None, :]) @ Q)
+                Bb, Cb = self.B / sc[:, None], self.C * sc[None, :]
+                if self.n > 24 and allow_hessenberg:
+                    H, Q = sla.hessenberg(Ab, calc_q=True)
+                    self.hess = (H, Q.T @ Bb, Cb @ Q)
+                else:
+                    self.balanced = (Ab, Bb, Cb)
 
     def __call__(self, f_hz):
         """Return the response at ``f_hz`` [Hz]: shape (n, ny, nu)."""
@@ -99,7 +108,8 @@ class FrfEvaluator:
                 X = _hessenberg_solve(H, QB, s[sl])
                 out[sl] = CQ[None] @ X + D[None]
             return out
-        A, B, C, n = self.A, self.B, self.C, self.n
+        A, B, C = self.balanced if self.balanced is not None else (self.A, self.B, self.C)
+        n = self.n
         out = np.empty((w.size,) + D.shape, dtype=complex)
         for i0 in range(0, w.size, 256):       # chunks keep the batched solve's memory small
             sl = slice(i0, i0 + 256)

@@ -9,6 +9,7 @@ cascaded with the plant (Fig. 9), so the implemented controller is K = I(s) K_h:
     v    = G(s) u_d                  sensor volts
     e    = r - v - W_bp(s) n_d       tracking error, the measurement (cross-coupling n_d)
     z1   = W_p(s) e,  z2 = W_u u_h
+    z3   = W_t(s) v                  only with a T weight (``Weights.w_t``, ``--weights auto``)
 
 Exogenous inputs w = (r, n_d[, d_i]), control input u_h; outputs z = (z1, z2), measurement e.
 W_u weights the integrator input u_h (the only signal with a direct path from the control input,
@@ -151,8 +152,12 @@ def axis_plant(G, weights, *, integrator: str = "shift", eps_rad_s: float = DEFA
         blocks.append(_named(ct.ss([], [], [], [[w_di]]), ["d_i"], ["d_iw"]))
         inputs.append("d_i")
     inputs.append("u_h")
-    sys = ct.interconnect(blocks, inplist=inputs, outlist=["z1", "z2", "e"], check_unused=False)
-    P = ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=inputs, outputs=["z1", "z2", "e"])
+    outputs = ["z1", "z2", "e"]
+    if weights.w_t is not None:
+        blocks.append(_named(weights.w_t, ["v"], ["z3"]))
+        outputs = ["z1", "z2", "z3", "e"]
+    sys = ct.interconnect(blocks, inplist=inputs, outlist=outputs, check_unused=False)
+    P = ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=inputs, outputs=outputs)
     return GeneralizedPlant(P=P, nmeas=1, ncon=1, integrator=integrator,
                             eps_rad_s=float(eps_rad_s) if integrator == "shift" else 0.0,
                             delay_s=float(delay_s), pade_order=pade_order if delay_s > 0 else 0,

@@ -375,18 +375,38 @@ def _rule_wu(su: _Setup, ax, W_ax, integrator_route, cache=None):
 
 
 def _auto_axis(su: _Setup, ax, W_ax, wu, opts, rule_tables, notes):
-    """Return (Weights, W_u, synthesis cache, weights_auto record) of the bandwidth search on axis ``ax``."""
+    """Return (design, Weights, weights_auto record) of the bandwidth search on axis ``ax``.
+
+    The search's best candidate is designed and verified in full (``hinf_axis``); when that
+    verification fails (e.g. the two norm computations disagree on a near-cancelled mode), the next
+    candidate is taken, and the rejection is recorded in the trace. Only when every candidate
+    fails does the first failure propagate.
+    """
     rule = rule_from_stage(su.stage, ax) if su.stage is not None else WuRule()
     if wu is not None:                        # W_u given: the search checks that one value only
         rule = dataclasses.replace(rule, grid=(float(wu),), refine_steps=0)
     ch = search_bandwidth(su.dms[ax], W_ax.w_bp, f1_hz=first_resonance_hz(su.dms[ax]), rule=rule,
                           targets=opts["targets"], axis=ax, extra_models=su.verify_models[ax], fs_hz=su.fs,
                           delay_samples=su.delay_samples, integrator_route=opts["integrator_route"])
-    if wu is None:
-        rule_tables[ax] = ch.rule_table
-    if ch.warning:
-        notes.append(ch.warning)
-    return ch.weights, ch.w_u, ch.cache, ch.record
+    first_error = None
+    for cand in [ch] + [c for _, c in ch.alternatives]:
+        try:
+            d = hinf_axis(su.dms[ax], cand.weights.with_wu(cand.w_u), axis=ax,
+                          integrator_route=opts["integrator_route"], fs_hz=su.fs, delay_samples=su.delay_samples,
+                          verify_models=su.verify_models[ax], synthesis=cand.cache.get(cand.w_u),
+                          discretization=opts["discretization"])
+        except DesignError as exc:
+            first_error = first_error or exc
+            entry = next(t for t in ch.trace if t["passes"] and t["bandwidth_hz"] == cand.record["bandwidth_hz"]
+                         and t.get("notch", False) == cand.record.get("t_weight", False))
+            entry["rejected"] = str(exc)
+            continue
+        if wu is None:
+            rule_tables[ax] = cand.rule_table
+        if cand.warning:
+            notes.append(cand.warning)
+        return d, cand.weights.with_wu(cand.w_u), cand.record
+    raise first_error
 
 
 def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables, notes):
@@ -394,13 +414,14 @@ def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables, notes):
     syn_cache, auto_rec = {}, None
     w_ax = wu
     if opts["weights"] == "auto":
-        W_ax, w_ax, syn_cache, auto_rec = _auto_axis(su, ax, W_ax, wu, opts, rule_tables, notes)
-    elif w_ax is None:
-        w_ax, rule_tables[ax] = _rule_wu(su, ax, W_ax, opts["integrator_route"], syn_cache)
-    W_ax = W_ax.with_wu(w_ax)
-    d = hinf_axis(su.dms[ax], W_ax, axis=ax, integrator_route=opts["integrator_route"], fs_hz=su.fs,
-                  delay_samples=su.delay_samples, verify_models=su.verify_models[ax], synthesis=syn_cache.get(w_ax),
-                  discretization=opts["discretization"])
+        d, W_ax, auto_rec = _auto_axis(su, ax, W_ax, wu, opts, rule_tables, notes)
+    else:
+        if w_ax is None:
+            w_ax, rule_tables[ax] = _rule_wu(su, ax, W_ax, opts["integrator_route"], syn_cache)
+        W_ax = W_ax.with_wu(w_ax)
+        d = hinf_axis(su.dms[ax], W_ax, axis=ax, integrator_route=opts["integrator_route"], fs_hz=su.fs,
+                      delay_samples=su.delay_samples, verify_models=su.verify_models[ax],
+                      synthesis=syn_cache.get(w_ax), discretization=opts["discretization"])
     if method == "hinf":
         if opts["controller_order"] is not None:
             d = reduce_design(d, opts["controller_order"], su.verify_models[ax])

@@ -44,16 +44,23 @@ def _as_ss(w, name):
 
 @dataclass(frozen=True)
 class Weights:
-    """The weights of one axis: W_p (performance), W_bp (cross-coupling band-pass), W_u (effort)."""
+    """The weights of one axis: W_p (performance), W_bp (cross-coupling band-pass), W_u (effort).
+
+    ``w_t`` (optional, not in the paper) weights the complementary sensitivity T (the sensor
+    output v): ``--weights auto`` uses it to keep the resonances out of the loop (``design.auto``).
+    """
 
     w_p: object          # control.StateSpace, SISO, continuous, stable, proper
     w_bp: object         # control.StateSpace, SISO, continuous, stable, proper
     w_u: float           # constant, > 0
     name: str = "custom"
+    w_t: object = None   # control.StateSpace (SISO, continuous, stable, proper) or None: no T weight
 
     def __post_init__(self):
         object.__setattr__(self, "w_p", _as_ss(self.w_p, "w_p"))
         object.__setattr__(self, "w_bp", _as_ss(self.w_bp, "w_bp"))
+        if self.w_t is not None:
+            object.__setattr__(self, "w_t", _as_ss(self.w_t, "w_t"))
         wu = self.w_u
         if isinstance(wu, bool) or not isinstance(wu, (int, float)) or not np.isfinite(wu) or wu <= 0:
             raise ValueError(f"w_u must be a finite constant > 0 (it penalizes the control effort; zero makes D12 "
@@ -62,7 +69,7 @@ class Weights:
 
     def with_wu(self, w_u: float) -> "Weights":
         """Return a copy with W_u replaced."""
-        return Weights(self.w_p, self.w_bp, w_u, self.name)
+        return Weights(self.w_p, self.w_bp, w_u, self.name, self.w_t)
 
     def to_dict(self) -> dict:
         """Return a JSON-able description (zeros/poles/gain of each weight, W_u)."""
@@ -82,7 +89,10 @@ class Weights:
 
             return {"zeros": pts(z), "poles": pts(p), "gain": float(f"{k:.10g}")}
 
-        return {"name": self.name, "w_p": zpk(self.w_p), "w_bp": zpk(self.w_bp), "w_u": self.w_u}
+        out = {"name": self.name, "w_p": zpk(self.w_p), "w_bp": zpk(self.w_bp), "w_u": self.w_u}
+        if self.w_t is not None:
+            out["w_t"] = zpk(self.w_t)
+        return out
 
 
 def paper_weights(axis: str = "x", w_u: float = DEFAULT_WU) -> Weights:
