@@ -26,8 +26,13 @@ Evaluation (``evaluate``), always on the true stage, whatever the route designed
   2x2 digital loop stable on the true stage's linear model (``design.verification.siso_loop``,
   ``design.stage_design.mimo_figures``, the functions ``design_stage`` verifies with);
 * margins: each axis's SISO loop (the other loop open, as ``design_stage`` reports them) and
-  loop-at-a-time with the other loop closed (``mimo_figures``); |S| -3 dB bandwidth per axis
-  over that axis's first mode;
+  loop-at-a-time with the other loop closed, l_i = 1 / [(I + K G)^-1]_ii - 1 from
+  ``robust.margins.sensitivities`` (the exact sampled plant of ``robust.plant``), read by the same
+  ``verification.margins``; |S| -3 dB bandwidth per axis over that axis's first mode. Not from
+  ``mimo_figures``' loop-at-a-time figures: its 2x2 FRF (``design.frequency.loop_frf``, modal
+  evaluation of the ZOH realization) put G_xy of seed 11 at -6.8e5 instead of -0.089 at 136 Hz
+  (discrete poles clustered near z = 1), so its loop-at-a-time margins were wrong there (PM 34 deg
+  against 68 deg from python-control on the exact plant);
 * scans at 2 % of the stage's first resonance (rounded to 0.01 Hz as ``pipeline`` rounds its
   rates), true positions, open and closed loop (``run_scan``), and the closed loop's noise floor.
 
@@ -64,12 +69,13 @@ from nanoscan import controller as ctl
 from nanoscan.design import design_stage
 from nanoscan.design.frequency import grid_hz
 from nanoscan.design.stage_design import mimo_figures, siso_of
-from nanoscan.design.verification import siso_loop
+from nanoscan.design.verification import margins, siso_loop
 from nanoscan.experiments.pipeline import pipeline
 from nanoscan.experiments.reproduce import Settings, first_resonance_hz
 from nanoscan.formats import AXES
 from nanoscan.ident import frf_experiment
 from nanoscan.ident.frf_io import write_frf_csv
+from nanoscan.robust.margins import sensitivities
 from nanoscan.scan.metrics import scan_metrics
 from nanoscan.scan.run import run_scan, stage_scan_range_limit
 
@@ -80,6 +86,10 @@ FRF_SEED_OFFSET = 100_000
 SCAN_FRACTION_OF_F1 = 0.02
 #: The scan range [m]: the pipeline's (paper.SCAN_RANGE_M, 10 um), within 80 % of the stage's limit.
 SCAN_RANGE_M = 10e-6
+#: Points of the log grid the margins and bandwidths are read on (0.1 Hz to 0.999 Nyquist): the design's
+#: 3,000-point grid put the Y gain margin of seed 2 at 7.88 dB where python-control on the exact plant
+#: finds 7.77 dB (a sharp phase crossover between grid points); on 20,000 points they agree to 0.01 dB.
+EVAL_GRID_POINTS = 20_000
 #: Verified: the achieved norm within this fraction of gamma (issue 11).
 NORM_RTOL = 0.01
 #: The linear loop of the noise floor: every nonlinear effect off (the delays and the sensor noise stay).
@@ -239,29 +249,35 @@ def loop_figures(stage, controller, true2=None) -> dict:
         ``{"x": {...}, "y": {...}, "mimo": {"stable", "pole_margin"}}``; per axis ``gamma``,
         ``achieved_norm``, ``norm_ok``, ``stable``, ``gm_db``, ``pm_deg`` (SISO loop),
         ``gm_lat_db``, ``pm_lat_deg`` (loop at a time, other loop closed), ``s_bw_hz``, ``f1_hz``,
-        ``bw_over_f1``, ``binding`` (the auto design's binding target, if any).
+        ``bw_over_f1``, ``binding`` (the auto design's binding target, if any), ``auto`` (the
+        auto design's ``first_resonance_hz``, W_p crossover ``bandwidth_hz`` and its
+        ``fraction_of_f1``, from ``meta.<axis>.weights_auto``).
     """
     true2 = stage.linear() if true2 is None else true2
     fs, d = float(stage.fs), int(stage.converters.computation_delay_samples)
     if controller.is_mimo:
         raise ValueError("bench_anystage evaluates per-axis controllers (x, y); got a 2x2 one")
-    f = grid_hz(fs)
-    mimo, _, _ = mimo_figures(true2, ct.append(controller.x, controller.y), fs, d, f)
+    f = grid_hz(fs, n=EVAL_GRID_POINTS)
+    mimo, _, _ = mimo_figures(true2, ct.append(controller.x, controller.y), fs, d, grid_hz(fs, n=16))
     out = {"mimo": {"stable": bool(mimo["stable"]), "pole_margin": float(mimo["pole_margin"])}}
+    S_in = sensitivities(stage, controller, f)["input"]
     for i, ax in enumerate(AXES):
         K = controller.x if ax == "x" else controller.y
         f1 = first_mode_hz(stage, ax)
-        fig = siso_loop(siso_of(true2, i, i), K, fs_hz=fs, delay_samples=d, name="true stage", first_resonance_hz=f1)
+        fig = siso_loop(siso_of(true2, i, i), K, fs_hz=fs, delay_samples=d, name="true stage", first_resonance_hz=f1,
+                        f_hz=f)
         rec = controller.meta.get(ax, {}) if isinstance(controller.meta, dict) else {}
         g, n = rec.get("gamma"), rec.get("achieved_norm")
-        lat = mimo["loop_at_a_time"][ax]
+        gm_lat, _, pm_lat, _, _ = margins(1.0 / S_in[:, i, i] - 1.0, f)
         out[ax] = {"gamma": g, "achieved_norm": n,
                    "norm_ok": bool(g and n and abs(n / g - 1.0) <= NORM_RTOL), "stable": bool(fig.stable),
                    "gm_db": float(fig.gain_margin_db), "pm_deg": float(fig.phase_margin_deg),
-                   "gm_lat_db": float(lat["gain_margin_db"]), "pm_lat_deg": float(lat["phase_margin_deg"]),
+                   "gm_lat_db": float(gm_lat), "pm_lat_deg": float(pm_lat),
                    "s_bw_hz": _finite(fig.s_bandwidth_hz), "f1_hz": f1,
                    "bw_over_f1": (_finite(fig.s_bandwidth_hz) or 0.0) / f1,
-                   "binding": ((rec.get("weights_auto") or {}).get("binding"))}
+                   "binding": ((rec.get("weights_auto") or {}).get("binding")),
+                   "auto": {k: (rec.get("weights_auto") or {}).get(k)
+                            for k in ("first_resonance_hz", "bandwidth_hz", "fraction_of_f1")}}
     out["verified"] = bool(out["mimo"]["stable"] and all(out[ax]["norm_ok"] and out[ax]["stable"] for ax in AXES))
     return out
 

@@ -123,7 +123,10 @@ def failures(r: dict) -> list:
         if min(a["pm_deg"], a["pm_lat_deg"]) < PM_DEG:
             out.append(f"PM {ax} {min(a['pm_deg'], a['pm_lat_deg']):.1f} deg{why}")
         if a["bw_over_f1"] < BW_MIN:
-            out.append(f"bw {ax} {100 * a['bw_over_f1']:.1f} % of f1{why}")
+            au = a.get("auto") or {}
+            how = (f"; design's f1 {au['first_resonance_hz']:.0f} Hz, W_p crossover {100 * au['fraction_of_f1']:.1f} % "
+                   f"of it" if au.get("first_resonance_hz") and au.get("fraction_of_f1") else "")
+            out.append(f"bw {ax} {100 * a['bw_over_f1']:.1f} % of f1 {a['f1_hz']:.0f} Hz{why}{how}")
     v, sc = r["eval"]["verdict"], r["eval"]["scans"]
     if v is not None:
         if not v["y_ref_win"]:

@@ -6,8 +6,10 @@
 * the |S| bandwidth against python-control's frequency response of 1 / (1 + L) on that plant;
 * the noise floor by linearity: doubling the sensor noise doubles it;
 * the lab's settings file read back by ``tomllib``; the scan verdict on hand-made figures;
-* (slow) the harness on one stage through the stage route: its closed-loop scan figure equals
-  the pipeline's own ``scans.<rate>.closed_loop.y_line_rms_true_nm``.
+* the harness on one stage through the stage route: its closed-loop scan figure equals the
+  pipeline's own ``scans.<rate>.closed_loop.y_line_rms_true_nm``.
+
+Every check that designs a controller is marked slow (about 2 min on a loaded 2-core machine).
 """
 from __future__ import annotations
 
@@ -50,6 +52,7 @@ def _exact_channel(stage, i: int):
     return ct.ss(A, B[:, [i]], C[[i], :], D[[i]][:, [i]], 1.0 / stage.fs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_margins_match_python_control_on_exact_plant(designed, seed):
     stage, path = designed[seed]
@@ -67,6 +70,34 @@ def test_margins_match_python_control_on_exact_plant(designed, seed):
         assert lp[ax]["stable"] == bool(np.max(np.abs(cl.poles())) < 1.0)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", (1, 11))
+def test_loop_at_a_time_margins_match_python_control(designed, seed, tmp_path):
+    if seed in designed:
+        stage, path = designed[seed]
+    else:           # seed 11: mimo_figures' loop-at-a-time figures were wrong on it (module docstring)
+        stage = random_stage(seed)
+        r = ev.run_route("model", stage, tmp_path / "m", seed=seed)
+        assert r["ok"], r.get("error")
+        path = r["controller_json"]
+    K = ctl.load(path)
+    lp = ev.loop_figures(stage, K)
+    A, B, C, D = discrete_plant(stage)
+    P = ct.ss(A, B, C, D, 1.0 / stage.fs)
+    zero = ct.ss([], [], [], [[0.0]], 1.0 / stage.fs)
+    w = 2 * np.pi * np.geomspace(1.0, 0.4999 * stage.fs, 5000)
+    z = np.exp(1j * w / stage.fs)
+    for i, ax in enumerate("xy"):
+        other = ct.append(zero, K.y) if ax == "x" else ct.append(K.x, zero)
+        closed = ct.feedback(P, other)                         # the other loop closed, this one open
+        Kc = K.x if ax == "x" else K.y
+        L = np.asarray(Kc(z)).ravel() * np.asarray(closed(z))[i, i]
+        gm, pm, *_ = ct.stability_margins(ct.frd(L, w))
+        assert lp[ax]["gm_lat_db"] == pytest.approx(20 * math.log10(gm), abs=0.2)
+        assert lp[ax]["pm_lat_deg"] == pytest.approx(abs(pm), abs=1.0)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_mimo_stability_matches_closed_loop_poles(designed, seed):
     stage, path = designed[seed]
@@ -82,6 +113,7 @@ def test_mimo_stability_matches_closed_loop_poles(designed, seed):
         lp[ax]["stable"] and abs(lp[ax]["achieved_norm"] / lp[ax]["gamma"] - 1) <= 0.01 for ax in "xy"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_s_bandwidth_matches_frequency_response(designed, seed):
     stage, path = designed[seed]
@@ -96,6 +128,7 @@ def test_s_bandwidth_matches_frequency_response(designed, seed):
         assert lp[ax]["bw_over_f1"] == pytest.approx(f[k] / min(m.freq_hz for m in stage.modes_of(ax)), rel=0.02)
 
 
+@pytest.mark.slow
 def test_noise_floor_scales_with_sensor_noise(designed):
     stage, path = designed[1]
     K = ctl.load(path)
