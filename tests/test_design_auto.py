@@ -184,3 +184,25 @@ def test_paper_weights_on_another_stage_warn_in_one_line():
 def test_paper_weights_on_the_paper_stage_do_not_warn():
     res = design_stage("yong2009", weights="paper", wu=3e-4)
     assert not any(w.startswith("paper weights") for w in res.warnings)
+
+
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
+@pytest.mark.parametrize("seed", [12, 15])
+def test_the_notch_variant_lifts_an_axis_whose_resonance_the_plain_weights_cannot_hold(seed):
+    # Family seeds 12 and 15, axis x: lightly damped first modes at fs/11 and fs/16. The plain weights
+    # give a conditionally stable loop there (a downward gain margin) unless W_u is so large that the
+    # design collapses to ~2 % of f1 (issue 11). The notch variant's T weight keeps |T| <= 1/2 over the
+    # modes; the chosen design must be the notch one, reach >= 8 % of f1 with GM >= 6 dB and PM >= 40 deg
+    # on the true stage, and beat every plain candidate of the trace.
+    stage = random_stage(seed)
+    res = design_stage(stage, weights="auto")
+    wa = res.controller.meta["x"]["weights_auto"]
+    assert wa["t_weight"] is True and "w_t" in res.controller.meta["x"]["weights_tf"]
+    loop = res.axes["x"]["loops"]["true stage"]
+    f1 = min(m.freq_hz for m in stage.modes_of("x"))
+    assert loop["s_bandwidth_hz"] >= 0.08 * f1
+    assert loop["gain_margin_db"] >= 6.0 and loop["phase_margin_deg"] >= 40.0
+    assert res.axes["x"]["controller_stable"]
+    plain = [t["s_bandwidth_hz"] for t in wa["trace"] if t["passes"] and not t["notch"]]
+    assert plain and max(plain) < loop["s_bandwidth_hz"]
+    assert abs(res.axes["x"]["achieved_norm"] / res.axes["x"]["gamma"] - 1) <= 0.01
