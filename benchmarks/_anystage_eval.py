@@ -23,16 +23,14 @@ Evaluation (``evaluate``), always on the true stage, whatever the route designed
 
 * verified: every axis's recorded ``achieved_norm`` (the design's own independent closed-loop
   norm) within 1 % of its ``gamma``, each axis's digital loop (ZOH, computation delay) and the
-  2x2 digital loop stable on the true stage's linear model (``design.verification.siso_loop``,
-  ``design.stage_design.mimo_figures``, the functions ``design_stage`` verifies with);
+  2x2 digital loop stable on the true stage's linear model (closed-loop poles of the plant
+  ``design.frequency.digital_plant`` builds, the one ``design_stage`` verifies on);
 * margins: each axis's SISO loop (the other loop open, as ``design_stage`` reports them) and
-  loop-at-a-time with the other loop closed, l_i = 1 / [(I + K G)^-1]_ii - 1 from
-  ``robust.margins.sensitivities`` (the exact sampled plant of ``robust.plant``), read by the same
-  ``verification.margins``; |S| -3 dB bandwidth per axis over that axis's first mode. Not from
-  ``mimo_figures``' loop-at-a-time figures: its 2x2 FRF (``design.frequency.loop_frf``, modal
-  evaluation of the ZOH realization) put G_xy of seed 11 at -6.8e5 instead of -0.089 at 136 Hz
-  (discrete poles clustered near z = 1), so its loop-at-a-time margins were wrong there (PM 34 deg
-  against 68 deg from python-control on the exact plant);
+  loop-at-a-time with the other loop closed, l_i = 1 / [(I + K G)^-1]_ii - 1, read by
+  ``design.verification.margins``; the |S| -3 dB bandwidth per axis over that axis's first mode.
+  The FRFs are taken by direct solves (``direct_frf``), not by the library's modal evaluation,
+  which was wrong on seeds 11 and 36 (``design_stage``'s own "true stage" figures and
+  ``mimo_figures``' loop-at-a-time margins with it; see ``direct_frf``);
 * scans at 2 % of the stage's first resonance (rounded to 0.01 Hz as ``pipeline`` rounds its
   rates), true positions, open and closed loop (``run_scan``), and the closed loop's noise floor.
 
@@ -67,15 +65,14 @@ import numpy as np
 
 from nanoscan import controller as ctl
 from nanoscan.design import design_stage
-from nanoscan.design.frequency import grid_hz
-from nanoscan.design.stage_design import mimo_figures, siso_of
-from nanoscan.design.verification import margins, siso_loop
+from nanoscan.design.frequency import digital_plant, grid_hz
+from nanoscan.design.stage_design import siso_of
+from nanoscan.design.verification import _first_crossing, margins
 from nanoscan.experiments.pipeline import pipeline
 from nanoscan.experiments.reproduce import Settings, first_resonance_hz
 from nanoscan.formats import AXES
 from nanoscan.ident import frf_experiment
 from nanoscan.ident.frf_io import write_frf_csv
-from nanoscan.robust.margins import sensitivities
 from nanoscan.scan.metrics import scan_metrics
 from nanoscan.scan.run import run_scan, stage_scan_range_limit
 
@@ -232,8 +229,39 @@ def _finite(v):
     return None if v is None or not math.isfinite(v) else float(v)
 
 
+def direct_frf(sys, f_hz) -> np.ndarray:
+    """Return the (n, ny, nu) response of the discrete ``sys`` at ``f_hz`` [Hz] by one LU solve per frequency.
+
+    Not ``design.frequency.frf``: its modal evaluation (taken whenever the eigenvector matrix has
+    a condition number under 1e8) is wrong on the ZOH realizations of some family stages, whose
+    poles cluster near z = 1 and repeat (one oscillator per mode and driving input): G_xy of seed
+    11 came out at -6.8e5 instead of -0.089 at 136 Hz, and seed 36's Y loop on the true stage at a
+    4.9 kHz |S| bandwidth (python-control: 60 Hz). A dense solve of (zI - A) X = B is exact to
+    rounding here (about 40 states).
+    """
+    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
+    z = np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) * float(sys.dt))
+    if A.size == 0:
+        return np.broadcast_to(D.astype(complex), (z.size,) + D.shape).copy()
+    out = np.empty((z.size,) + D.shape, dtype=complex)
+    for i0 in range(0, z.size, 1000):          # chunks keep the batched solve's memory small
+        zz = z[i0:i0 + 1000]
+        M = zz[:, None, None] * np.eye(A.shape[0])[None] - A[None]
+        out[i0:i0 + 1000] = C[None] @ np.linalg.solve(M, np.broadcast_to(B.astype(complex), (zz.size,) + B.shape)) + D
+    return out
+
+
+def _stable(K, Gd) -> bool:
+    """Return whether the discrete loop u = -K v, v = Gd u is stable (closed-loop poles inside |z| = 1)."""
+    return bool(np.max(np.abs(ct.feedback(ct.series(K, Gd), np.eye(Gd.noutputs)).poles())) < 1.0)
+
+
 def loop_figures(stage, controller, true2=None) -> dict:
     """Return the per-axis and 2x2 loop figures of ``controller`` on ``stage``'s true linear model.
+
+    The digital plant is the design's (``design.frequency.digital_plant``: ``stage.linear()``, ZOH,
+    the computation delay), its FRF taken by ``direct_frf``; the margins and the |S| crossing are
+    read by ``design.verification``'s own functions on a ``EVAL_GRID_POINTS`` grid.
 
     Parameters
     ----------
@@ -246,7 +274,7 @@ def loop_figures(stage, controller, true2=None) -> dict:
     Returns
     -------
     dict
-        ``{"x": {...}, "y": {...}, "mimo": {"stable", "pole_margin"}}``; per axis ``gamma``,
+        ``{"x": {...}, "y": {...}, "mimo": {"stable"}}``; per axis ``gamma``,
         ``achieved_norm``, ``norm_ok``, ``stable``, ``gm_db``, ``pm_deg`` (SISO loop),
         ``gm_lat_db``, ``pm_lat_deg`` (loop at a time, other loop closed), ``s_bw_hz``, ``f1_hz``,
         ``bw_over_f1``, ``binding`` (the auto design's binding target, if any), ``auto`` (the
@@ -258,26 +286,26 @@ def loop_figures(stage, controller, true2=None) -> dict:
     if controller.is_mimo:
         raise ValueError("bench_anystage evaluates per-axis controllers (x, y); got a 2x2 one")
     f = grid_hz(fs, n=EVAL_GRID_POINTS)
-    mimo, _, _ = mimo_figures(true2, ct.append(controller.x, controller.y), fs, d, grid_hz(fs, n=16))
-    out = {"mimo": {"stable": bool(mimo["stable"]), "pole_margin": float(mimo["pole_margin"])}}
-    S_in = sensitivities(stage, controller, f)["input"]
+    Gd = digital_plant(true2, fs, d)
+    K2 = ct.append(controller.x, controller.y)
+    Gf, Kf = direct_frf(Gd, f), direct_frf(K2, f)
+    S_in = np.linalg.inv(np.eye(2)[None] + Kf @ Gf)
+    out = {"mimo": {"stable": _stable(K2, Gd)}}
     for i, ax in enumerate(AXES):
         K = controller.x if ax == "x" else controller.y
         f1 = first_mode_hz(stage, ax)
-        fig = siso_loop(siso_of(true2, i, i), K, fs_hz=fs, delay_samples=d, name="true stage", first_resonance_hz=f1,
-                        f_hz=f)
+        L = Gf[:, i, i] * Kf[:, i, i]
+        gm, _, pm, _, _ = margins(L, f)
+        gm_lat, _, pm_lat, _, _ = margins(1.0 / S_in[:, i, i] - 1.0, f)
+        bw = _finite(_first_crossing(f, 20 * np.log10(np.abs(1.0 / (1.0 + L))), -3.0, rising=True))
         rec = controller.meta.get(ax, {}) if isinstance(controller.meta, dict) else {}
         g, n = rec.get("gamma"), rec.get("achieved_norm")
-        gm_lat, _, pm_lat, _, _ = margins(1.0 / S_in[:, i, i] - 1.0, f)
-        out[ax] = {"gamma": g, "achieved_norm": n,
-                   "norm_ok": bool(g and n and abs(n / g - 1.0) <= NORM_RTOL), "stable": bool(fig.stable),
-                   "gm_db": float(fig.gain_margin_db), "pm_deg": float(fig.phase_margin_deg),
-                   "gm_lat_db": float(gm_lat), "pm_lat_deg": float(pm_lat),
-                   "s_bw_hz": _finite(fig.s_bandwidth_hz), "f1_hz": f1,
-                   "bw_over_f1": (_finite(fig.s_bandwidth_hz) or 0.0) / f1,
-                   "binding": ((rec.get("weights_auto") or {}).get("binding")),
-                   "auto": {k: (rec.get("weights_auto") or {}).get(k)
-                            for k in ("first_resonance_hz", "bandwidth_hz", "fraction_of_f1")}}
+        wa = rec.get("weights_auto") or {}
+        out[ax] = {"gamma": g, "achieved_norm": n, "norm_ok": bool(g and n and abs(n / g - 1.0) <= NORM_RTOL),
+                   "stable": _stable(K, digital_plant(siso_of(true2, i, i), fs, d)),
+                   "gm_db": float(gm), "pm_deg": float(pm), "gm_lat_db": float(gm_lat), "pm_lat_deg": float(pm_lat),
+                   "s_bw_hz": bw, "f1_hz": f1, "bw_over_f1": (bw or 0.0) / f1, "binding": wa.get("binding"),
+                   "auto": {k: wa.get(k) for k in ("first_resonance_hz", "bandwidth_hz", "fraction_of_f1")}}
     out["verified"] = bool(out["mimo"]["stable"] and all(out[ax]["norm_ok"] and out[ax]["stable"] for ax in AXES))
     return out
 

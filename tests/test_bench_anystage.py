@@ -1,8 +1,10 @@
 """benchmarks/bench_anystage.py's evaluation checked against independent computations (issue 11 item 7).
 
-* loop figures on the true stage against python-control's ``stability_margins`` and closed-loop
-  poles on another realization of the digital plant (``robust.plant.discrete_plant``: exact
-  sampled sensor delays instead of the design's Pade + ZOH);
+* loop figures on the true stage against python-control's ``stability_margins`` (FRD method on a
+  dense grid of python-control's own frequency response) and closed-loop poles, on another
+  realization of the digital plant (``robust.plant.discrete_plant``: exact sampled sensor delays
+  instead of the design's Pade + ZOH), on seeds 11 and 36 too, where the library's modal FRF
+  evaluation was wrong;
 * the |S| bandwidth against python-control's frequency response of 1 / (1 + L) on that plant;
 * the noise floor by linearity: doubling the sensor noise doubles it;
 * the lab's settings file read back by ``tomllib``; the scan verdict on hand-made figures;
@@ -32,18 +34,23 @@ from nanoscan.robust.plant import discrete_plant  # noqa: E402
 from nanoscan.stage.family import random_stage  # noqa: E402
 
 SEEDS = (1, 2)
+#: Seeds where the library's modal FRF evaluation was wrong (11: the 2x2 coupling channel; 36: the Y loop).
+HARD = (11, 36)
 
 
 @pytest.fixture(scope="module")
 def designed(tmp_path_factory):
-    """{seed: (stage, controller.json path)} of the model route on SEEDS."""
-    out = {}
-    for seed in SEEDS:
-        stage = random_stage(seed)
-        r = ev.run_route("model", stage, tmp_path_factory.mktemp(f"s{seed}"), seed=seed)
-        assert r["ok"], r.get("error")
-        out[seed] = (stage, r["controller_json"])
-    return out
+    """Return design(seed) -> (stage, controller.json path) of the model route, each seed designed once."""
+    cache = {}
+
+    def design(seed):
+        if seed not in cache:
+            stage = random_stage(seed)
+            r = ev.run_route("model", stage, tmp_path_factory.mktemp(f"s{seed}"), seed=seed)
+            assert r["ok"], r.get("error")
+            cache[seed] = (stage, r["controller_json"])
+        return cache[seed]
+    return design
 
 
 def _exact_channel(stage, i: int):
@@ -53,9 +60,9 @@ def _exact_channel(stage, i: int):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", SEEDS + HARD)
 def test_margins_match_python_control_on_exact_plant(designed, seed):
-    stage, path = designed[seed]
+    stage, path = designed(seed)
     lp = ev.loop_figures(stage, ctl.load(path))
     K = ctl.load(path)
     for i, ax in enumerate("xy"):
@@ -71,15 +78,9 @@ def test_margins_match_python_control_on_exact_plant(designed, seed):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", (1, 11))
-def test_loop_at_a_time_margins_match_python_control(designed, seed, tmp_path):
-    if seed in designed:
-        stage, path = designed[seed]
-    else:           # seed 11: mimo_figures' loop-at-a-time figures were wrong on it (module docstring)
-        stage = random_stage(seed)
-        r = ev.run_route("model", stage, tmp_path / "m", seed=seed)
-        assert r["ok"], r.get("error")
-        path = r["controller_json"]
+@pytest.mark.parametrize("seed", (1,) + HARD)
+def test_loop_at_a_time_margins_match_python_control(designed, seed):
+    stage, path = designed(seed)
     K = ctl.load(path)
     lp = ev.loop_figures(stage, K)
     A, B, C, D = discrete_plant(stage)
@@ -100,7 +101,7 @@ def test_loop_at_a_time_margins_match_python_control(designed, seed, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_mimo_stability_matches_closed_loop_poles(designed, seed):
-    stage, path = designed[seed]
+    stage, path = designed(seed)
     K = ctl.load(path)
     lp = ev.loop_figures(stage, K)
     A, B, C, D = discrete_plant(stage)
@@ -108,15 +109,14 @@ def test_mimo_stability_matches_closed_loop_poles(designed, seed):
     cl = ct.feedback(ct.series(ct.append(K.x, K.y), P), np.eye(2))
     rho = float(np.max(np.abs(cl.poles())))
     assert lp["mimo"]["stable"] == (rho < 1.0)
-    assert lp["mimo"]["pole_margin"] == pytest.approx(1.0 - rho, rel=0.05, abs=1e-6)
     assert lp["verified"] == (lp["mimo"]["stable"] and all(
         lp[ax]["stable"] and abs(lp[ax]["achieved_norm"] / lp[ax]["gamma"] - 1) <= 0.01 for ax in "xy"))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", SEEDS + HARD)
 def test_s_bandwidth_matches_frequency_response(designed, seed):
-    stage, path = designed[seed]
+    stage, path = designed(seed)
     K = ctl.load(path)
     lp = ev.loop_figures(stage, K)
     for i, ax in enumerate("xy"):
@@ -130,7 +130,7 @@ def test_s_bandwidth_matches_frequency_response(designed, seed):
 
 @pytest.mark.slow
 def test_noise_floor_scales_with_sensor_noise(designed):
-    stage, path = designed[1]
+    stage, path = designed(1)
     K = ctl.load(path)
     axes = {ax: dataclasses.replace(a, sensor=dataclasses.replace(a.sensor, noise_m_per_rthz=2 * a.sensor.noise_m_per_rthz))
             for ax, a in stage.axes.items()}
