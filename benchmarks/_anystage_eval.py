@@ -136,7 +136,7 @@ def settings_toml(settings: dict) -> str:
     """Return ``settings`` (``lab_settings``' shape: scalars and nested tables) as TOML text."""
     def table(prefix, d, out):
         scal = {k: v for k, v in d.items() if not isinstance(v, dict)}
-        if prefix:
+        if prefix and scal:                 # a table of tables only needs no header of its own
             out.append(f"\n[{prefix}]")
         for k, v in scal.items():
             out.append(f"{k} = " + (f'"{v}"' if isinstance(v, str) else repr(v)))
