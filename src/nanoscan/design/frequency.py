@@ -47,17 +47,30 @@ def resolve_fs(fs_hz, fs=None, default=None):
     return default if fs_hz is None else fs_hz
 
 
+#: A solve whose normwise backward error exceeds this is not backward stable at that point (a stable
+#: one gives ~1e-16; the balanced Hessenberg solve of family seed 11's ZOH stage gives 0.64).
+NORMWISE_OK = 1e-12
+
+
 class FrfEvaluator:
     """Frequency response of one LTI model, prepared once (eigendecomposition) for many evaluations.
 
-    Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8);
-    otherwise (defective or nearly defective A) batched dense LU solves of (sI - A) X = B for up to
-    24 states -- no orthogonal or modal transform, so the LFT's low-frequency cancellations stay
-    accurate -- and, above, a Hessenberg solve (O(n^2) per frequency). Both solves run on the
-    balanced model (a diagonal similarity in powers of 2, exact in floating point): a generalized
-    plant of the notch design (issue 11, family seed 28) has entries of A from 0.9 to 4.5e18, and
-    the unbalanced LU is 1 % wrong at its lightly damped mode (2e-15 balanced, against 60-digit
-    arithmetic), enough to make the LFT sweep report a false 20 % peak.
+    Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8).
+    Otherwise (defective or nearly defective A) a linear solve of (sI - A) X = B per frequency --
+    batched dense LU for up to 24 states, above that a Hessenberg solve (O(n^2) per frequency) --
+    with no orthogonal or modal transform of the original coordinates, so the LFT's low-frequency
+    cancellations stay accurate. The solve is done twice, on the model as given and on its
+    balanced form (a diagonal similarity in powers of 2, exact in floating point), and at each
+    frequency the solution with the smaller componentwise (Oettli-Prager) backward error in the
+    original coordinates is kept (a solve that is not normwise backward stable there is never
+    kept over one that is). Neither is right everywhere (issue 11):
+
+    * the notch design's generalized plant on family seed 28 y has entries of A from 0.9 to 4.5e18;
+      the unbalanced LU was 60 % wrong on z1 <- u_h at its 4.3 kHz mode (backward error 0.99;
+      balanced 7e-16 and exact to 1e-13), and the LFT sweep reported a false 20 % peak;
+    * the ZOH equivalent of family seed 11's 38-state stage has entries of A down to 1.6e-44;
+      balancing scales its states by up to 2e40 and the balanced Hessenberg solve put G_xy at
+      -6.6e5 instead of -0.089 (the unbalanced one agrees with a dense LU and python-control).
     """
 
     def __init__(self, sys, *, allow_hessenberg: bool = True):
@@ -67,22 +80,65 @@ class FrfEvaluator:
         self.dt = float(sys.dt) if sys.dt else 0.0
         self.n = self.A.shape[0] if self.A.size else 0
         self.modal = None
-        self.hess = None
-        self.balanced = None
+        self.solvers = None
+        self.allow_hessenberg = allow_hessenberg
         if self.n:
             lam, V = np.linalg.eig(self.A)
             if np.linalg.cond(V) < 1e8:
                 self.modal = (lam, self.C @ V, np.linalg.solve(V, self.B.astype(complex)))
             else:
-                # Balance first (diagonal similarity in powers of 2): an orthogonal Hessenberg
-                # reduction or an LU of a badly scaled A (entries 1e-2 .. 1e18) loses the small entries.
-                Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
-                Bb, Cb = self.B / sc[:, None], self.C * sc[None, :]
-                if self.n > 24 and allow_hessenberg:
-                    H, Q = sla.hessenberg(Ab, calc_q=True)
-                    self.hess = (H, Q.T @ Bb, Cb @ Q)
-                else:
-                    self.balanced = (Ab, Bb, Cb)
+                self._prepare_solvers()
+
+    def _prepare_solvers(self):
+        """The two solves of the non-modal path: (scale, A, B[, Hessenberg form]) as given and balanced."""
+        Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
+        out = []
+        for scale, A in ((np.ones(self.n), self.A), (sc, Ab)):
+            B = self.B / scale[:, None]
+            if self.n > 24 and self.allow_hessenberg:
+                H, Q = sla.hessenberg(A, calc_q=True)
+                out.append((scale, A, B, (H, Q)))
+            else:
+                out.append((scale, A, B, None))
+        self.solvers = out
+
+    def _solve(self, s):
+        """Return X = (sI - A)^-1 B at the points ``s``, shape (len(s), n, nu), the better of the two solves."""
+        n = self.n
+        X = np.empty((s.size, n, self.B.shape[1]), dtype=complex)
+        step = int(max(8, min(256, 4_000_000 // (n * n))))     # work arrays of at most ~64 MB
+        for i0 in range(0, s.size, step):
+            sl = slice(i0, i0 + step)
+            X[sl] = self._solve_chunk(s[sl])
+        return X
+
+    def _solve_chunk(self, s):
+        A0, B0, n = self.A, self.B, self.n
+        M0 = s[:, None, None] * np.eye(n)[None] - A0[None]
+        best, err = None, None
+        for scale, A, B, hess in self.solvers:
+            if hess is not None:
+                H, Q = hess
+                X = Q[None] @ _hessenberg_solve(H, Q.T @ B, s)
+            else:
+                M = s[:, None, None] * np.eye(n)[None] - A[None]
+                X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (s.size,) + B.shape))
+            X = X * scale[None, :, None]
+            # Backward errors in the original coordinates, per point: normwise (a solve that is not
+            # backward stable there is out), then componentwise (Oettli-Prager), the smaller wins.
+            R = np.abs(M0 @ X - B0[None])
+            e_norm = np.max(R, axis=(1, 2)) / (np.max(np.abs(M0), axis=(1, 2)) * np.max(np.abs(X), axis=(1, 2))
+                                               + np.max(np.abs(B0)))
+            den = np.abs(M0) @ np.abs(X) + np.abs(B0)[None]
+            e_cw = np.max(R / np.maximum(den, 1e-300), axis=(1, 2))
+            e = np.where(e_norm > NORMWISE_OK, 10.0 + e_norm, e_cw)
+            e = np.where(np.all(np.isfinite(X), axis=(1, 2)), e, np.inf)
+            if best is None:
+                best, err = X, e
+            else:
+                take = e < err
+                best[take], err[take] = X[take], e[take]
+        return best
 
     def __call__(self, f_hz):
         """Return the response at ``f_hz`` [Hz]: shape (n, ny, nu)."""
@@ -100,23 +156,9 @@ class FrfEvaluator:
                     out[:, i, j] = R @ (CV[i] * VB[:, j]) + D[i, j]
             if np.all(np.isfinite(out)):
                 return out
-        if self.hess is not None:
-            H, QB, CQ = self.hess
-            out = np.empty((w.size,) + D.shape, dtype=complex)
-            for i0 in range(0, w.size, 512):   # chunks keep the work arrays small
-                sl = slice(i0, i0 + 512)
-                X = _hessenberg_solve(H, QB, s[sl])
-                out[sl] = CQ[None] @ X + D[None]
-            return out
-        A, B, C = self.balanced if self.balanced is not None else (self.A, self.B, self.C)
-        n = self.n
-        out = np.empty((w.size,) + D.shape, dtype=complex)
-        for i0 in range(0, w.size, 256):       # chunks keep the batched solve's memory small
-            sl = slice(i0, i0 + 256)
-            M = s[sl, None, None] * np.eye(n)[None] - A[None]
-            X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (M.shape[0],) + B.shape))
-            out[sl] = C[None] @ X + D[None]
-        return out
+        if self.solvers is None:
+            self._prepare_solvers()
+        return self.C[None] @ self._solve(s) + D[None]
 
 
 def _hessenberg_solve(H, b, s):
