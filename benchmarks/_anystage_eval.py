@@ -28,8 +28,8 @@ Evaluation (``evaluate``), always on the true stage, whatever the route designed
 * margins: each axis's SISO loop (the other loop open, as ``design_stage`` reports them) and
   loop-at-a-time with the other loop closed, l_i = 1 / [(I + K G)^-1]_ii - 1, read by
   ``design.verification.margins``; the |S| -3 dB bandwidth per axis over that axis's first mode.
-  The FRFs are taken by direct solves (``direct_frf``), not by the library's modal evaluation,
-  which was wrong on seeds 11 and 36 (``design_stage``'s own "true stage" figures and
+  The FRFs are taken by direct solves (``direct_frf``), not by ``design.frequency.frf``, which
+  was wrong on seeds 11 and 36 (``design_stage``'s own "true stage" figures and
   ``mimo_figures``' loop-at-a-time margins with it; see ``direct_frf``);
 * scans at 2 % of the stage's first resonance (rounded to 0.01 Hz as ``pipeline`` rounds its
   rates), true positions, open and closed loop (``run_scan``), and the closed loop's noise floor.
@@ -232,12 +232,13 @@ def _finite(v):
 def direct_frf(sys, f_hz) -> np.ndarray:
     """Return the (n, ny, nu) response of the discrete ``sys`` at ``f_hz`` [Hz] by one LU solve per frequency.
 
-    Not ``design.frequency.frf``: its modal evaluation (taken whenever the eigenvector matrix has
-    a condition number under 1e8) is wrong on the ZOH realizations of some family stages, whose
-    poles cluster near z = 1 and repeat (one oscillator per mode and driving input): G_xy of seed
-    11 came out at -6.8e5 instead of -0.089 at 136 Hz, and seed 36's Y loop on the true stage at a
-    4.9 kHz |S| bandwidth (python-control: 60 Hz). A dense solve of (zI - A) X = B is exact to
-    rounding here (about 40 states).
+    Not ``design.frequency.frf``: on the ZOH realizations of some family stages (poles clustered
+    near z = 1 and repeated, one oscillator per mode and driving input) it was wrong. Seed 11's
+    2x2 plant (its balanced Hessenberg path) put G_xy at -6.8e5 instead of -0.089 at 136 Hz (fixed
+    in 2441a03); seed 36's Y channel (its modal path, eigenvector condition number under 1e8)
+    gives -4280 instead of 2.32 at 60 Hz still at 2441a03, so ``design_stage``'s own "true stage"
+    loop put that axis's |S| bandwidth at 4.9 kHz (python-control on the exact plant: 60 Hz). A
+    dense solve of (zI - A) X = B per frequency is exact to rounding here (about 40 states).
     """
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
     z = np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) * float(sys.dt))
