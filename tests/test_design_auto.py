@@ -206,3 +206,41 @@ def test_the_notch_variant_lifts_an_axis_whose_resonance_the_plain_weights_canno
     plain = [t["s_bandwidth_hz"] for t in wa["trace"] if t["passes"] and not t["notch"]]
     assert plain and max(plain) < loop["s_bandwidth_hz"]
     assert abs(res.axes["x"]["achieved_norm"] / res.axes["x"]["gamma"] - 1) <= 0.01
+
+
+def test_the_tustin_prewarp_at_the_right_mode_keeps_the_digital_loop_of_the_continuous_design():
+    # Family seed 28, x: lightly damped modes at 4.33 kHz (0.0027) and 5.74 kHz (0.0021), fs 78.8 kHz.
+    # Pre-warped at f1 (4.33 kHz) the Tustin map moves the 5.74 kHz notch by 0.7 % (three half-power
+    # widths) and the digital loop's |S| peak rises to ~8 dB; pre-warped by the rule ("modes") the
+    # digital loop keeps the continuous loop's |S| peak. Oracle: the continuous loop with the exact
+    # delay e^{-s tau} (computation delay + half a sample of hold), not the Pade of the design.
+    import control as ct
+    from nanoscan.design import stage_design as sd
+    from nanoscan.design.auto import _bp_for_notch, w_p_for_crossover, w_t_for_crossover
+    from nanoscan.design.axis import _implement, first_resonance_hz
+    from nanoscan.design.frequency import frf
+    from nanoscan.design.plant import axis_plant, default_eps
+    from nanoscan.design.synth import hinfsyn
+    from nanoscan.design.verification import siso_loop
+    from nanoscan.design.weights import Weights
+
+    su = sd._setup(random_stage(28), None, None, None, weights="auto")
+    W, _ = sd._weights(su, "auto", None, None)
+    G = su.dms["x"]
+    f1 = first_resonance_hz(G)
+    Wa = Weights(w_p=w_p_for_crossover(0.03 * f1, inv_m=0.5), w_bp=_bp_for_notch(W["x"].w_bp), w_u=1e-3,
+                 w_t=w_t_for_crossover(0.03 * f1))
+    tau = su.delay_samples / su.fs + 0.5 / su.fs
+    gp = axis_plant(G, Wa, integrator="shift", eps_rad_s=default_eps(Wa), delay_s=tau, pade_order=2)
+    syn = hinfsyn(gp.P, 1, 1)
+    f = np.geomspace(10.0, 0.499 * su.fs, 20000)
+    K, _, _, _ = _implement(syn.controller, G, su.fs)
+    L = frf(G, f)[:, 0, 0] * frf(K, f)[:, 0, 0] * np.exp(-2j * np.pi * f * tau)
+    s_peak_c = 20 * np.log10(np.max(1 / np.abs(1 + L)))
+    peaks = {}
+    for rule in ("f1", "modes"):
+        _, Kd, _, pre = _implement(syn.controller, G, su.fs, prewarp=rule)
+        peaks[rule] = (siso_loop(G, Kd, fs_hz=su.fs, delay_samples=su.delay_samples).s_peak_db, pre)
+    assert abs(peaks["modes"][0] - s_peak_c) < 1.0
+    assert peaks["f1"][0] > s_peak_c + 3.0                        # the case is real
+    assert peaks["modes"][1] == pytest.approx(5737.0, rel=0.01)   # pre-warped at the x mode

@@ -68,6 +68,8 @@ WU_GRID_AUTO = tuple(10.0 ** np.arange(-4.5, -0.99, 0.25))
 #: The notch variant (a T weight) is searched too when the plain one reaches less than this fraction of f1
 #: (issue 11's median target, 12 %) or only degenerate designs.
 NOTCH_BELOW_FRACTION = 0.12
+#: Tustin pre-warp of the auto designs: at the lightly damped mode that keeps the loop closest (``axis._best_prewarp``).
+PREWARP = "modes"
 #: Peak gain of the coupling band-pass weight in the notch variant: with |T| <= 1/T_HF_GAIN at the
 #: resonance |S| is ~1 there, so |W_p S W_bp| <= 0.5 x 1.5 x 1 stays below 1 (the coupling term no longer
 #: asks the loop for what the notch forbids).
@@ -206,7 +208,7 @@ def _trial(G, w_bp, crossover_hz, rule, kw, notch=False):
                 w_u=DEFAULT_WU, name="auto", w_t=w_t_for_crossover(crossover_hz) if notch else None)
     cache = {}
     try:
-        wu, table = choose_wu(G, W, rule=rule, cache=cache, **kw)
+        wu, table = choose_wu(G, W, rule=rule, cache=cache, prewarp=PREWARP, **kw)
     except DesignError as exc:
         return {"bandwidth_hz": crossover_hz, "notch": notch, "passes": False, "why": str(exc)}, None
     chosen = table[wu]

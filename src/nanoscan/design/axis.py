@@ -13,7 +13,7 @@ import control as ct
 import numpy as np
 
 from nanoscan.design.discretize import discretize
-from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, resolve_fs
+from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, frf, resolve_fs
 from nanoscan.design.plant import DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model, default_eps
 from nanoscan.design.realize import as_ss
 from nanoscan.design.synth import SynthesisResult, hinfsyn
@@ -149,13 +149,49 @@ def _integrator():
     return ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]])
 
 
-def _implement(Kh, G, fs, *, integrator=True, discretization="tustin"):
-    """Return (K, Kd, f1, prewarp_hz): K = I(s) K_h and its discretization (Tustin pre-warped at f1)."""
+def _implement(Kh, G, fs, *, integrator=True, discretization="tustin", prewarp="f1"):
+    """Return (K, Kd, f1, prewarp_hz): K = I(s) K_h and its discretization (Tustin pre-warped at f1,
+    or with ``prewarp="modes"`` at the one of the lightly damped modes that keeps the loop closest, see
+    ``_best_prewarp``)."""
     K = ct.series(Kh, _integrator()) if integrator else Kh
     f1 = first_resonance_hz(G)
     pre = f1 if np.isfinite(f1) and f1 < fs / 2 else None
+    if discretization == "tustin" and prewarp == "modes":
+        pre, Kd = _best_prewarp(K, G, fs, pre)
+        return K, Kd, f1, pre
     Kd = discretize(K, fs, method=discretization, prewarp_hz=pre if discretization == "tustin" else None)
     return K, Kd, f1, pre
+
+
+#: Modes of the design model the Tustin map may be pre-warped at: damping below this, below 0.45 fs.
+PREWARP_MAX_DAMPING = 0.05
+
+
+def _best_prewarp(K, G, fs, f1):
+    """Return (prewarp_hz, Kd): the Tustin pre-warp, among f1 and the design model's lightly damped
+    modes, whose discrete controller stays closest to the continuous loop.
+
+    The map is exact at one frequency only; a notch on a second mode 1.3x away is moved by ~0.7 %
+    (family seed 28 x, fs/14: 42 Hz against a half-power width of 12 Hz), which turned a design with
+    |S| <= 1.4 dB into a digital loop with a 3 dB gain margin. The measure is the largest change of
+    the loop relative to its return difference, max |G| |K_d - K| / |1 + G K| (the size of the
+    perturbation against the distance to -1), on 4,000 points up to Nyquist.
+    """
+    p = as_ss(G).poles()
+    p = p[(p.imag > 0) & (-p.real / np.abs(p) < PREWARP_MAX_DAMPING) & (np.abs(p) / (2 * np.pi) < 0.45 * fs)]
+    cands = [f1] + sorted({float(np.abs(x) / (2 * np.pi)) for x in p} - {f1})
+    cands = [c for c in cands if c is not None and np.isfinite(c) and 0 < c < fs / 2]
+    if len(cands) <= 1:
+        return f1, discretize(K, fs, method="tustin", prewarp_hz=f1)
+    f = np.geomspace(1.0, 0.499 * fs, 4000)
+    Gf, Kf = frf(G, f)[:, 0, 0], frf(K, f)[:, 0, 0]
+    best = None
+    for c in cands:
+        Kd = discretize(K, fs, method="tustin", prewarp_hz=c)
+        err = float(np.max(np.abs(Gf) * np.abs(frf(Kd, f)[:, 0, 0] - Kf) / np.abs(1.0 + Gf * Kf)))
+        if best is None or err < best[0]:
+            best = (err, c, Kd)
+    return best[1], best[2]
 
 
 def _verify_axis(gp, syn, K, Kd, G, f1, fs, delay_samples, verify_models, rtol):
@@ -182,7 +218,8 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
               fs_hz: float | None = None, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005,
               eps: float | None = None, w_di: float = DEFAULT_W_DI, pade_order: int = 2, zoh_in_design: bool = True,
               discretization: str = "tustin", verify_models: dict | None = None,
-              rtol: float = 0.01, synthesis: SynthesisResult | None = None, fs: float | None = None) -> HinfDesign:
+              rtol: float = 0.01, synthesis: SynthesisResult | None = None, fs: float | None = None,
+              prewarp: str = "f1") -> HinfDesign:
     # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the verified ``HinfDesign`` of one axis on the SISO design model ``model``.
 
@@ -212,7 +249,10 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     w_di : float
         Weight of the integrator-input disturbance of the "disturbance" route.
     discretization : {"tustin", "zoh"}
-        Tustin is pre-warped at the first resonance of ``model``.
+        Tustin is pre-warped at the first resonance of ``model`` (``prewarp="f1"``).
+    prewarp : {"f1", "modes"}
+        "modes" (``--weights auto``): pre-warp at whichever of f1 and the lightly damped modes of
+        ``model`` keeps the digital loop closest to the continuous one (``_best_prewarp``).
     verify_models : dict, optional
         Further SISO models {name: LTI or DigitalPlant} (e.g. the high-order identified diagonal
         element, the stage's true linear model) the discrete loop must also be stable on.
@@ -245,7 +285,10 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
                     pade_order=pade_order, w_di=w_di)
     syn = synthesis if synthesis is not None else hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol,
                                                           gamma_max=gamma_max, backoff=backoff)
-    K, Kd, f1, pre = _implement(syn.controller, G, fs, integrator=integrator, discretization=discretization)
+    if prewarp not in ("f1", "modes"):
+        raise ValueError(f"prewarp must be 'f1' or 'modes'; got {prewarp!r}")
+    K, Kd, f1, pre = _implement(syn.controller, G, fs, integrator=integrator, discretization=discretization,
+                                prewarp=prewarp)
     ver = _verify_axis(gp, syn, K, Kd, G, f1, fs, delay_samples, verify_models, rtol)
     return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=syn.controller, gamma=syn.gamma,
                       gamma_opt=syn.gamma_opt, achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn,
@@ -373,7 +416,7 @@ class _WuCandidates:
         # Same synthesis settings as hinf_axis, so the pick is exactly the controller the rule checked.
         syn = hinfsyn(gp.P, 1, 1, gamma_tol=kw.get("gamma_tol", 1e-3), backoff=kw.get("backoff", 1.005),
                       gamma_hint=self._hint(wu))
-        _, Kd, _, _ = _implement(syn.controller, self.G, self.fs)
+        _, Kd, _, _ = _implement(syn.controller, self.G, self.fs, prewarp=kw.get("prewarp", "f1"))
         ok, figs = _rule_figures(self.Gp, Kd, self.fs, self.delay_samples, self.rule, self.extra)
         figs["gamma"] = syn.gamma
         if self.cache is not None:
@@ -431,8 +474,8 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
     cache : dict, optional
         Receives {W_u: SynthesisResult} of every candidate (for ``hinf_axis``).
     **design_kw
-        ``integrator_route``, ``eps``, ``pade_order``, ``w_di``, ``gamma_tol``, ``backoff`` as in
-        ``hinf_axis``.
+        ``integrator_route``, ``eps``, ``pade_order``, ``w_di``, ``gamma_tol``, ``backoff``, ``prewarp`` as
+        in ``hinf_axis``.
 
     Returns
     -------

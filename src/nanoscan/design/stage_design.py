@@ -23,7 +23,7 @@ from scipy.signal import find_peaks
 
 from nanoscan import lti, paper
 from nanoscan.controller import Controller
-from nanoscan.design.auto import MarginTargets, search_bandwidth
+from nanoscan.design.auto import PREWARP, MarginTargets, search_bandwidth
 from nanoscan.design.axis import WuRule, choose_wu, first_resonance_hz, hinf_axis, rule_from_stage
 from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
 from nanoscan.design.frequency import DigitalPlant, digital_plant, grid_hz, loop_frf, resolve_fs
@@ -394,7 +394,7 @@ def _auto_axis(su: _Setup, ax, W_ax, wu, opts, rule_tables, notes):
             d = hinf_axis(su.dms[ax], cand.weights.with_wu(cand.w_u), axis=ax,
                           integrator_route=opts["integrator_route"], fs_hz=su.fs, delay_samples=su.delay_samples,
                           verify_models=su.verify_models[ax], synthesis=cand.cache.get(cand.w_u),
-                          discretization=opts["discretization"])
+                          discretization=opts["discretization"], prewarp=PREWARP)
         except DesignError as exc:
             first_error = first_error or exc
             entry = next(t for t in ch.trace if t["passes"] and t["bandwidth_hz"] == cand.record["bandwidth_hz"]
