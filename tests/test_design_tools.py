@@ -194,20 +194,23 @@ def test_frf_of_a_badly_scaled_generalized_plant_matches_its_blocks():
         assert np.max(np.abs(got[:, row, 2] - ref) / np.abs(ref)) < 1e-9
 
 
-def test_frf_of_a_zoh_stage_with_entries_down_to_1e44_matches_the_continuous_stage():
+@pytest.mark.parametrize("seed", [11, 36])
+def test_frf_of_a_zoh_stage_with_entries_down_to_1e44_matches_the_continuous_stage(seed):
     # Family seed 11: the ZOH equivalent of the 38-state stage has entries of A down to 1.6e-44;
     # balancing scales its states by up to 2e40 and the balanced Hessenberg solve alone put G_xy at
-    # -6.6e5 instead of -0.089 (found by bench_anystage). Oracle: the stage's closed-form FRF with the
-    # hold's half-sample delay, which the ZOH equivalent matches to O((pi f / fs)^2) well below fs.
+    # -6.6e5 instead of -0.089 (found by bench_anystage). Seed 36 (30 states, cond(V) 1.9e6): the
+    # modal sum gave Y = 20700 at 10 Hz instead of 2.30 until the probe dropped the modal form.
+    # Oracle: the stage's closed-form FRF with the hold's half-sample delay, which the ZOH equivalent
+    # matches to O((pi f / fs)^2) well below fs.
     import control as ct
     from nanoscan.design.frequency import FrfEvaluator
     from nanoscan.design.realize import as_ss
     from nanoscan.stage.family import random_stage
 
-    st = random_stage(11)
+    st = random_stage(seed)
     Gd = ct.c2d(as_ss(st.linear()), 1.0 / st.fs, method="zoh")
     ev = FrfEvaluator(Gd)
-    assert ev.modal is None and Gd.nstates > 24          # the Hessenberg path is the one under test
+    assert ev.modal is None and Gd.nstates > 24          # the solve path is the one under test
     f = np.array([10.0, 50.0, 136.0, 300.0])
     got = ev(f)
     ref = st.frf(f) * np.exp(-1j * np.pi * f / st.fs)[:, None, None]

@@ -50,12 +50,19 @@ def resolve_fs(fs_hz, fs=None, default=None):
 #: A solve whose normwise backward error exceeds this is not backward stable at that point (a stable
 #: one gives ~1e-16; the balanced Hessenberg solve of family seed 11's ZOH stage gives 0.64).
 NORMWISE_OK = 1e-12
+#: The modal form is checked against the solve path on this many log-spaced points at construction.
+MODAL_PROBES = 24
+MODAL_PROBE_RTOL = 1e-6
+#: Above this many states the probe (dense LU, O(n^3) a point) is skipped: large models here are the
+#: stages' own modal forms (block diagonal, exact eigenvectors), not ZOH equivalents.
+MODAL_PROBE_MAX_STATES = 120
 
 
 class FrfEvaluator:
     """Frequency response of one LTI model, prepared once (eigendecomposition) for many evaluations.
 
-    Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8).
+    Modal evaluation, O(n) per frequency, when the eigenvectors are well conditioned (cond < 1e8)
+    and the modal form agrees with the solve path on a probe grid (``_probe_modal``).
     Otherwise (defective or nearly defective A) a linear solve of (sI - A) X = B per frequency --
     batched dense LU for up to 24 states, above that a Hessenberg solve (O(n^2) per frequency) --
     with no orthogonal or modal transform of the original coordinates, so the LFT's low-frequency
@@ -84,10 +91,44 @@ class FrfEvaluator:
         self.allow_hessenberg = allow_hessenberg
         if self.n:
             lam, V = np.linalg.eig(self.A)
-            if np.linalg.cond(V) < 1e8:
+            self.modal_cond = float(np.linalg.cond(V))
+            if self.modal_cond < 1e8:
                 self.modal = (lam, self.C @ V, np.linalg.solve(V, self.B.astype(complex)))
+                self._probe_modal(lam)
             else:
                 self._prepare_solvers()
+
+    def _probe_modal(self, lam):
+        """Drop the modal form when it disagrees with the solve path on a probe grid (MODAL_PROBES points).
+
+        A cond(V) under 1e8 does not make the modal sum right: on family seed 36's ZOH stage (30 states,
+        clustered and repeated poles near z = 1, cond(V) 1.9e6) it gives Y = 20700 at 10 Hz where the
+        exact value is 2.30; the rounding bound of the sum does not see it (the eigenvectors are wrong,
+        not the sum).
+        """
+        if self.dt:
+            f = np.geomspace(1e-4, 0.5, MODAL_PROBES) / self.dt
+        else:
+            mags = np.abs(lam[np.abs(lam) > 0]) if np.any(np.abs(lam) > 0) else np.array([1.0])
+            f = np.geomspace(mags.min() / 10, mags.max() * 10, MODAL_PROBES) / (2 * np.pi)
+        w = 2 * np.pi * f
+        s = np.exp(1j * w * self.dt) if self.dt else 1j * w
+        if self.n > MODAL_PROBE_MAX_STATES:
+            return
+        lamv, CV, VB = self.modal
+        Rm = 1.0 / (s[:, None] - lamv[None, :])
+        modal = np.einsum("fk,ik,kj->fij", Rm, CV, VB) + self.D[None]
+        # The probe's reference: dense LU as given and balanced, the better per point (as ``_solve_chunk``).
+        Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
+        saved = self.solvers
+        self.solvers = [(np.ones(self.n), self.A, self.B, None), (sc, Ab, self.B / sc[:, None], None)]
+        exact = self.C[None] @ self._solve_chunk(s) + self.D[None]
+        self.solvers = saved
+        # Error of each entry against that entry's largest value on the grid (a tiny value near a zero
+        # may be off relatively without harm; seed 36's was off by 1e4 x the entry's peak).
+        scale = np.maximum(np.max(np.abs(exact), axis=0, keepdims=True), 1e-300)
+        if not np.all(np.isfinite(modal)) or np.max(np.abs(modal - exact) / scale) > MODAL_PROBE_RTOL:
+            self.modal = None
 
     def _prepare_solvers(self):
         """The two solves of the non-modal path: (scale, A, B[, Hessenberg form]) as given and balanced."""
