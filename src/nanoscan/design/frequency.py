@@ -11,6 +11,8 @@ from there.
 """
 from __future__ import annotations
 
+import warnings
+
 import control as ct
 import numpy as np
 import scipy.linalg as sla
@@ -56,6 +58,18 @@ MODAL_PROBE_RTOL = 1e-6
 #: Above this many states the probe (dense LU, O(n^3) a point) is skipped: large models here are the
 #: stages' own modal forms (block diagonal, exact eigenvectors), not ZOH equivalents.
 MODAL_PROBE_MAX_STATES = 120
+
+
+def _balance(A):
+    """Return (A_balanced, scale) of scipy's diagonal balancing (no permutation).
+
+    scipy 1.x casts its unused permutation vector with NaN entries for permute=False and warns
+    ("invalid value encountered in cast"); the scaling itself is unaffected, so that warning is dropped.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="invalid value encountered in cast", category=RuntimeWarning)
+        Ab, (sc, _) = sla.matrix_balance(A, permute=False, separate=True)
+    return Ab, sc
 
 
 class FrfEvaluator:
@@ -119,7 +133,7 @@ class FrfEvaluator:
         Rm = 1.0 / (s[:, None] - lamv[None, :])
         modal = np.einsum("fk,ik,kj->fij", Rm, CV, VB) + self.D[None]
         # The probe's reference: dense LU as given and balanced, the better per point (as ``_solve_chunk``).
-        Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
+        Ab, sc = _balance(self.A)
         saved = self.solvers
         self.solvers = [(np.ones(self.n), self.A, self.B, None), (sc, Ab, self.B / sc[:, None], None)]
         exact = self.C[None] @ self._solve_chunk(s) + self.D[None]
@@ -132,7 +146,7 @@ class FrfEvaluator:
 
     def _prepare_solvers(self):
         """The two solves of the non-modal path: (scale, A, B[, Hessenberg form]) as given and balanced."""
-        Ab, (sc, _) = sla.matrix_balance(self.A, permute=False, separate=True)
+        Ab, sc = _balance(self.A)
         out = []
         for scale, A in ((np.ones(self.n), self.A), (sc, Ab)):
             B = self.B / scale[:, None]
