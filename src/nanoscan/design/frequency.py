@@ -134,10 +134,8 @@ class FrfEvaluator:
         modal = np.einsum("fk,ik,kj->fij", Rm, CV, VB) + self.D[None]
         # The probe's reference: dense LU as given and balanced, the better per point (as ``_solve_chunk``).
         Ab, sc = _balance(self.A)
-        saved = self.solvers
-        self.solvers = [(np.ones(self.n), self.A, self.B, None), (sc, Ab, self.B / sc[:, None], None)]
-        exact = self.C[None] @ self._solve_chunk(s) + self.D[None]
-        self.solvers = saved
+        dense = [(np.ones(self.n), self.A, self.B, None), (sc, Ab, self.B / sc[:, None], None)]
+        exact = self.C[None] @ self._solve_chunk(s, dense) + self.D[None]
         # Error of each entry against that entry's largest value on the grid (a tiny value near a zero
         # may be off relatively without harm; seed 36's was off by 1e4 x the entry's peak).
         scale = np.maximum(np.max(np.abs(exact), axis=0, keepdims=True), 1e-300)
@@ -167,11 +165,11 @@ class FrfEvaluator:
             X[sl] = self._solve_chunk(s[sl])
         return X
 
-    def _solve_chunk(self, s):
+    def _solve_chunk(self, s, solvers=None):
         A0, B0, n = self.A, self.B, self.n
         M0 = s[:, None, None] * np.eye(n)[None] - A0[None]
         best, err = None, None
-        for scale, A, B, hess in self.solvers:
+        for scale, A, B, hess in solvers or self.solvers:
             if hess is not None:
                 H, Q = hess
                 X = Q[None] @ _hessenberg_solve(H, Q.T @ B, s)
