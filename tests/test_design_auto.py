@@ -244,3 +244,13 @@ def test_the_tustin_prewarp_at_the_right_mode_keeps_the_digital_loop_of_the_cont
     assert abs(peaks["modes"][0] - s_peak_c) < 1.0
     assert peaks["f1"][0] > s_peak_c + 3.0                        # the case is real
     assert peaks["modes"][1] == pytest.approx(5737.0, rel=0.01)   # pre-warped at the x mode
+
+
+def test_w_t_has_its_documented_gains_and_crossover():
+    from nanoscan.design.auto import w_t_for_crossover
+    W = w_t_for_crossover(300.0)
+    assert abs(_frf(W, [2.5 * 300.0])[0]) == pytest.approx(1.0, rel=1e-9)      # |W_t| = 1 at 2.5 x the crossover
+    assert abs(_frf(W, [1e-3])[0]) == pytest.approx(0.01, rel=1e-4)              # DC gain
+    assert abs(_frf(W, [1e9])[0]) == pytest.approx(2.0, rel=1e-4)                # high-frequency gain
+    with pytest.raises(ValueError, match="crossover_hz"):
+        w_t_for_crossover(-1.0)

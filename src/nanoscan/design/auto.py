@@ -135,32 +135,35 @@ def w_p_for_crossover(crossover_hz: float, *, inv_m: float = INV_M):
 #: W_t of the notch variant: |W_t| = 1 at T_CROSSOVER_FACTOR x the W_p crossover (a loop whose |S| crosses 1
 #: near the W_p crossover has |T| falling through 1 within about 2x of it), rising to T_HF_GAIN above
 #: (|T| <= 1/2: every phase crossover there at |L| <= 1/3, a gain margin of 9.5 dB, above the 6 dB target);
-#: T_LF_GAIN at DC, where T = 1 by the integrator (0.01: no demand there); first order (T_ORDER), the
-#: least that rises from one to the other.
+#: T_LF_GAIN at DC, where T = 1 by the integrator (0.01: no demand there). First order, the least that
+#: rises from one to the other.
 T_CROSSOVER_FACTOR = 2.5
 T_HF_GAIN = 2.0
 T_LF_GAIN = 0.01
-T_ORDER = 1
 
 
-def w_t_for_crossover(crossover_hz: float, *, factor: float = None, hf_gain: float = None,
-                      lf_gain: float = None, order: int = None):
-    """Return the T weight of ``--weights auto`` for a W_p crossover of ``crossover_hz`` (module docstring).
+def w_t_for_crossover(crossover_hz: float, *, factor: float = T_CROSSOVER_FACTOR, hf_gain: float = T_HF_GAIN,
+                      lf_gain: float = T_LF_GAIN):
+    """Return the T weight of the notch variant for a W_p crossover of ``crossover_hz`` (module docstring).
 
-    W_t = ((h^(1/n) s + l^(1/n) w0) / (s + w0))^n: gain l at DC, h at high frequency, |W_t| = 1 at
-    ``factor`` x ``crossover_hz``.
+    Parameters
+    ----------
+    crossover_hz : float
+        The W_p crossover [Hz] (> 0).
+    factor, hf_gain, lf_gain : float
+        |W_t| = 1 at ``factor`` x ``crossover_hz``; gain ``hf_gain`` (> 1) above, ``lf_gain`` (< 1) at DC.
+
+    Returns
+    -------
+    control.StateSpace
+        W_t = (h s + l w0) / (s + w0), w0 = 2 pi factor crossover_hz sqrt((h^2 - 1) / (1 - l^2)).
     """
-    factor = T_CROSSOVER_FACTOR if factor is None else factor
-    h = T_HF_GAIN if hf_gain is None else hf_gain
-    lo = T_LF_GAIN if lf_gain is None else lf_gain
-    n = T_ORDER if order is None else order
-    hn, ln = h ** (1.0 / n), lo ** (1.0 / n)
-    w0 = 2 * np.pi * factor * crossover_hz * np.sqrt((hn ** 2 - 1) / (1 - ln ** 2))
-    W = tf2ss([hn, ln * w0], [1.0, w0])
-    out = W
-    for _ in range(n - 1):
-        out = out * W
-    return out
+    if not (np.isfinite(crossover_hz) and crossover_hz > 0):
+        raise ValueError(f"crossover_hz must be > 0; got {crossover_hz!r}")
+    if not (hf_gain > 1 > lf_gain >= 0):
+        raise ValueError(f"w_t needs lf_gain < 1 < hf_gain; got lf_gain={lf_gain!r}, hf_gain={hf_gain!r}")
+    w0 = 2 * np.pi * factor * crossover_hz * np.sqrt((hf_gain ** 2 - 1) / (1 - lf_gain ** 2))
+    return tf2ss([hf_gain, lf_gain * w0], [1.0, w0])
 
 
 def crossover_of_paper_w_p() -> float:
