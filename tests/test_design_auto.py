@@ -254,3 +254,26 @@ def test_w_t_has_its_documented_gains_and_crossover():
     assert abs(_frf(W, [1e9])[0]) == pytest.approx(2.0, rel=1e-4)                # high-frequency gain
     with pytest.raises(ValueError, match="crossover_hz"):
         w_t_for_crossover(-1.0)
+
+
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
+@pytest.mark.parametrize("seed, axis", [(28, "x"), (34, "x"), (10, "x")])
+def test_recorded_margins_on_the_true_stage_hold_on_a_dense_grid(seed, axis):
+    # The design's loop figures come from a 3,000-point log grid refined across the plant's and the
+    # controller's lightly damped modes and around each crossing; bench_anystage found them 0.2-4 dB
+    # optimistic before (seed 28 x: 8.0 dB recorded, 4.2 dB true). Reference: the same loop on
+    # 40,000 log-spaced points (brute force), which must agree and meet the 6 dB / 40 deg targets.
+    from nanoscan.design.stage_design import siso_of
+    from nanoscan.design.verification import siso_loop
+
+    stage = random_stage(seed)
+    res = design_stage(stage, weights="auto")
+    i = "xy".index(axis)
+    rec = res.axes[axis]["loops"]["true stage"]
+    f = np.geomspace(0.1, 0.4995 * stage.fs, 40000)
+    dense = siso_loop(siso_of(stage.linear(), i, i), res.designs[axis].controller_d, fs_hz=stage.fs,
+                      delay_samples=res.delay_samples, f_hz=f)
+    assert rec["gain_margin_db"] == pytest.approx(dense.gain_margin_db, abs=0.05)
+    assert rec["phase_margin_deg"] == pytest.approx(dense.phase_margin_deg, abs=0.1)
+    assert rec["s_peak_db"] == pytest.approx(dense.s_peak_db, abs=0.05)
+    assert dense.gain_margin_db >= 6.0 and dense.phase_margin_deg >= 40.0

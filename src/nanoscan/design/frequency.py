@@ -285,6 +285,59 @@ def grid_hz(fs_hz=None, f_hi=None, n=3000, *, fs=None):
     return np.logspace(-1, np.log10(top), n)
 
 
+#: Modes refined in ``mode_refined_grid``: damping below this; points per mode and their span in
+#: half-power half-widths (zeta f): +-MODE_SPAN half-widths, MODE_POINTS points.
+MODE_MAX_DAMPING = 0.05
+MODE_SPAN = 12.0
+MODE_POINTS = 49
+
+
+def mode_points_hz(poles_s, f_lo, f_hi):
+    """Return the refinement points [Hz] across the lightly damped modes among continuous ``poles_s`` (rad/s).
+
+    ``MODE_POINTS`` points over +-``MODE_SPAN`` half-power half-widths (zeta f) of every pole pair with
+    damping < ``MODE_MAX_DAMPING`` whose frequency lies in (``f_lo``, ``f_hi``); only points inside.
+    """
+    p = np.asarray(poles_s, dtype=complex)
+    p = p[p.imag > 0]
+    wn = np.abs(p)
+    zeta = -p.real / np.maximum(wn, 1e-300)
+    fn = wn / (2 * np.pi)
+    keep = (zeta < MODE_MAX_DAMPING) & (fn > f_lo) & (fn < f_hi)
+    if not np.any(keep):
+        return np.zeros(0)
+    u = np.linspace(-MODE_SPAN, MODE_SPAN, MODE_POINTS)
+    f = np.concatenate([f0 * (1 + max(z, 1e-4) * u) for f0, z in zip(fn[keep], zeta[keep])])
+    return f[(f >= f_lo) & (f <= f_hi)]
+
+
+def mode_refined_grid(G, fs_hz, n=3000):
+    """Return ``grid_hz(fs_hz, n=n)`` with points added across every lightly damped mode of ``G`` below Nyquist.
+
+    The log grid's step (0.43 % at 3,000 points) is wider than a mode of damping 0.002 (half-power
+    half-width 0.2 %): a phase crossover of a loop that notches such a mode fell between two points
+    (family seed 28 x: GM 8.0 dB on the grid, 4.2 dB on a 20,000-point one). Each mode with damping
+    < ``MODE_MAX_DAMPING`` gets ``MODE_POINTS`` points over +-``MODE_SPAN`` half-widths (zeta f).
+
+    Parameters
+    ----------
+    G : LTI
+        Continuous plant.
+    fs_hz : float
+        Sample rate [Hz].
+    n : int
+        Points of the underlying log grid.
+
+    Returns
+    -------
+    numpy.ndarray
+        Frequencies [Hz], increasing, unique.
+    """
+    base = grid_hz(fs_hz, n=n)
+    extra = mode_points_hz(as_ss(G).poles(), base[0], base[-1])
+    return np.unique(np.concatenate([base, extra])) if extra.size else base
+
+
 def _delay_line(n, delay_samples, dt):
     """Return the discrete ``StateSpace`` of z^-delay_samples on ``n`` channels (a shift register)."""
     A = np.zeros((delay_samples * n, delay_samples * n))
@@ -367,7 +420,8 @@ class DigitalPlant:
     delay_samples : int
         Computation delay [samples].
     f_hz : array_like, optional
-        Grid [Hz] of the stored FRF ``Gf`` (default ``grid_hz(fs_hz)``).
+        Grid [Hz] of the stored FRF ``Gf`` (default ``mode_refined_grid(G, fs_hz)``: ``grid_hz``
+        plus points across every lightly damped mode).
     """
 
     def __init__(self, G, fs_hz=None, delay_samples=0, f_hz=None, *, fs=None):
@@ -375,7 +429,7 @@ class DigitalPlant:
         self.G = as_ss(G)
         self.fs, self.delay_samples = fs, int(delay_samples)
         self.fs_hz = fs
-        self.f = np.asarray(f_hz if f_hz is not None else grid_hz(fs), dtype=float)
+        self.f = np.asarray(f_hz if f_hz is not None else mode_refined_grid(self.G, fs), dtype=float)
         self.Gd = digital_plant(self.G, fs, delay_samples)
         self._Gz = FrfEvaluator(ct.c2d(self.G, 1.0 / fs, method="zoh"))
         self.Gf = self.eval(self.f)

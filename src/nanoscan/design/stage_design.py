@@ -283,9 +283,10 @@ def _setup(src, stage, fs, delay_samples, weights="paper") -> _Setup:
     su = _Setup(model=model, dms=dms, stage=stage, true2=true2, meta=meta, fs=fs, delay_samples=delay_samples,
                 f=grid_hz(fs))
     # Every verification plant discretized (ZOH + delay) and its FRF computed once, reused by the
-    # W_u rule, the designs and the baselines.
+    # W_u rule, the designs and the baselines; each on the log grid refined across its own lightly
+    # damped modes (``mode_refined_grid``).
     for i, ax in enumerate(AXES):
-        su.verify_models[ax] = {name: DigitalPlant(siso_of(G2, i, i), fs, delay_samples, su.f) for name, G2 in su.plants2()}
+        su.verify_models[ax] = {name: DigitalPlant(siso_of(G2, i, i), fs, delay_samples) for name, G2 in su.plants2()}
     return su
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 # The frequency evaluation moved to nanoscan.design.frequency; its names stay importable from here.
 from nanoscan.design.frequency import (DigitalPlant, FrfEvaluator, _hessenberg_solve, digital_plant, frf,  # noqa: F401
-                                       grid_hz, loop_frf, resolve_fs)
+                                       grid_hz, loop_frf, mode_points_hz, resolve_fs)
 from nanoscan.design.hinfnorm import hinf_norm, refine_peaks
 from nanoscan.design.realize import as_ss
 from nanoscan.design.synth import lft_lower
@@ -129,11 +129,31 @@ def _poles_margin(sys):
     return m > 0, m
 
 
+def _controller_mode_points(K, f_lo, f_hi):
+    """Return ``mode_points_hz`` of the controller's lightly damped poles (discrete ones mapped by s = ln(z)/T)."""
+    if not K.nstates:
+        return np.zeros(0)
+    p = np.asarray(K.poles(), dtype=complex)
+    if K.dt:
+        p = p[np.abs(p) > 0]
+        p = np.log(p) / K.dt
+    return mode_points_hz(p, f_lo, f_hi)
+
+
 def _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz):
     """Return (f, Gf, Kf): the grid [Hz] and the SISO FRFs of the loop, ``first_resonance_hz`` appended last."""
     f1 = first_resonance_hz if first_resonance_hz and np.isfinite(first_resonance_hz) else None
     if isinstance(G, DigitalPlant) and f_hz is None:
         f, Gfv = G.f, G.Gf[:, 0, 0]
+        # The plant's grid is refined across its own lightly damped modes; the controller's are
+        # added here (a notching controller's own resonance sits beside the plant's: family seed 28 x,
+        # 4357 Hz against the mode at 4333 Hz, carried a phase crossover).
+        extra = _controller_mode_points(K, f[0], f[-1])
+        if extra.size:
+            f = np.concatenate([f, extra])
+            Gfv = np.concatenate([Gfv, G.eval(extra)[:, 0, 0]])
+            order = np.argsort(f, kind="stable")
+            f, Gfv = f[order], Gfv[order]
         Kfv = frf(K, f)[:, 0, 0]
         if f1 is not None:
             f = np.append(f, f1)
@@ -193,7 +213,44 @@ def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", f
         Gl = digital_plant(G, fs, delay_samples) if fs else G
     stable, pm_pole = _poles_margin(ct.feedback(ct.series(K, Gl), 1, sign=-1))
     f, Gfv, Kfv = _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz)
-    return _figures(name, stable, pm_pole, f, Gfv, Kfv, bool(first_resonance_hz and np.isfinite(first_resonance_hz)))
+    last_is_f1 = bool(first_resonance_hz and np.isfinite(first_resonance_hz))
+    if f_hz is None:
+        f, Gfv, Kfv = _refine_crossings(G, K, fs, delay_samples, f, Gfv, Kfv, last_is_f1)
+    return _figures(name, stable, pm_pole, f, Gfv, Kfv, last_is_f1)
+
+
+#: Points of the local patch ``_refine_crossings`` puts between the grid neighbours of each crossing.
+CROSSING_PATCH_POINTS = 33
+
+
+def _refine_crossings(G, K, fs, delay_samples, f, Gfv, Kfv, last_is_f1):
+    """Return the loop's grid and FRFs with a dense patch across the gain- and phase-margin crossings and
+    the |S| peak of the first pass (linear interpolation between 0.43 % grid steps misplaced a phase
+    crossover by 0.2 dB of gain margin: family seed 34 x, 6.85 dB on the grid, 6.65 dB on 40,000 points)."""
+    n = f.size - 1 if last_is_f1 else f.size
+    fg, L = f[:n], Gfv[:n] * Kfv[:n]
+    _, gmf, _, wc, _ = margins(L, fg)
+    targets = [x for x in (gmf, wc, float(fg[np.argmax(np.abs(1.0 / (1.0 + L)))])) if np.isfinite(x)]
+    patch = []
+    for x in targets:
+        k = int(np.clip(np.searchsorted(fg, x), 1, n - 1))
+        lo, hi = fg[max(k - 2, 0)], fg[min(k + 1, n - 1)]
+        if hi > lo > 0:
+            patch.append(np.geomspace(lo, hi, CROSSING_PATCH_POINTS)[1:-1])
+    if not patch:
+        return f, Gfv, Kfv
+    extra = np.concatenate(patch)
+    if isinstance(G, DigitalPlant):
+        Ge, Ke = G.eval(extra)[:, 0, 0], frf(K, extra)[:, 0, 0]
+    else:
+        Gx, Kx = loop_frf(G, K, extra, fs_hz=fs, delay_samples=delay_samples)
+        Ge, Ke = Gx[:, 0, 0], Kx[:, 0, 0]
+    fa, Ga, Ka = np.concatenate([fg, extra]), np.concatenate([Gfv[:n], Ge]), np.concatenate([Kfv[:n], Ke])
+    order = np.argsort(fa, kind="stable")
+    fa, Ga, Ka = fa[order], Ga[order], Ka[order]
+    if last_is_f1:
+        fa, Ga, Ka = np.append(fa, f[-1]), np.append(Ga, Gfv[-1]), np.append(Ka, Kfv[-1])
+    return fa, Ga, Ka
 
 
 def _figures(name, stable, pm_pole, f, Gfv, Kfv, last_is_f1) -> LoopFigures:
