@@ -38,6 +38,16 @@ SEEDS = (1, 2)
 HARD = (11, 36)
 
 
+@pytest.fixture(autouse=True)
+def _python_control_without_slycot(monkeypatch):
+    """The oracle is python-control's own frequency response: with slycot importable (CI installs it)
+    StateSpace.__call__ goes through slycot's TB05AD, which is wrong on these loops (seed 1's
+    loop-at-a-time GM came out -0.25 dB against 7.78 dB; DESIGN.md's traps, last session's note). A
+    blocked import sends python-control to its own evaluation; the designs do not use slycot
+    (tests/test_design_reliability.py)."""
+    monkeypatch.setitem(sys.modules, "slycot", None)
+
+
 @pytest.fixture(scope="module")
 def designed(tmp_path_factory):
     """Return design(seed) -> (stage, controller.json path) of the model route, each seed designed once."""
