@@ -214,24 +214,14 @@ def test_the_tustin_prewarp_at_the_right_mode_keeps_the_digital_loop_of_the_cont
     # widths) and the digital loop's |S| peak rises to ~8 dB; pre-warped by the rule ("modes") the
     # digital loop keeps the continuous loop's |S| peak. Oracle: the continuous loop with the exact
     # delay e^{-s tau} (computation delay + half a sample of hold), not the Pade of the design.
-    import control as ct
-    from nanoscan.design import stage_design as sd
-    from nanoscan.design.auto import _bp_for_notch, w_p_for_crossover, w_t_for_crossover
-    from nanoscan.design.axis import _implement, first_resonance_hz
+    from _design_cases import notch_case
+    from nanoscan.design.axis import _implement
     from nanoscan.design.frequency import frf
-    from nanoscan.design.plant import axis_plant, default_eps
     from nanoscan.design.synth import hinfsyn
     from nanoscan.design.verification import siso_loop
-    from nanoscan.design.weights import Weights
 
-    su = sd._setup(random_stage(28), None, None, None, weights="auto")
-    W, _ = sd._weights(su, "auto", None, None)
-    G = su.dms["x"]
-    f1 = first_resonance_hz(G)
-    Wa = Weights(w_p=w_p_for_crossover(0.03 * f1, inv_m=0.5), w_bp=_bp_for_notch(W["x"].w_bp), w_u=1e-3,
-                 w_t=w_t_for_crossover(0.03 * f1))
-    tau = su.delay_samples / su.fs + 0.5 / su.fs
-    gp = axis_plant(G, Wa, integrator="shift", eps_rad_s=default_eps(Wa), delay_s=tau, pade_order=2)
+    c = notch_case(28, "x", 0.03, 1e-3)
+    su, G, tau, gp = c.su, c.G, c.tau, c.gp
     syn = hinfsyn(gp.P, 1, 1)
     f = np.geomspace(10.0, 0.499 * su.fs, 20000)
     K, _, _, _ = _implement(syn.controller, G, su.fs)

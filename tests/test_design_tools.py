@@ -164,22 +164,13 @@ def test_frf_of_a_badly_scaled_generalized_plant_matches_its_blocks():
     # the LU was 60 % wrong on z1 <- u_h at the 4.3 kHz mode (zeta 0.0027), and the LFT sweep reported a
     # false peak. Oracle: the same entries built from the blocks' own FRFs, z1 <- u_h = -W_p G Pade / (s + eps)
     # and z3 <- u_h = W_t G Pade / (s + eps).
-    from nanoscan.design import stage_design as sd
-    from nanoscan.design.auto import _bp_for_notch, w_p_for_crossover, w_t_for_crossover
-    from nanoscan.design.axis import first_resonance_hz
+    from _design_cases import notch_case
     from nanoscan.design.frequency import FrfEvaluator
-    from nanoscan.design.plant import axis_plant, default_eps, pade_ss
-    from nanoscan.design.weights import Weights
-    from nanoscan.stage.family import random_stage
+    from nanoscan.design.plant import default_eps, pade_ss
 
-    su = sd._setup(random_stage(28), None, None, None, weights="auto")
-    W, _ = sd._weights(su, "auto", None, None)
-    G = su.dms["y"]
-    f1 = first_resonance_hz(G)
-    Wa = Weights(w_p=w_p_for_crossover(0.17 * f1, inv_m=0.5), w_bp=_bp_for_notch(W["y"].w_bp), w_u=3.16e-5,
-                 w_t=w_t_for_crossover(0.17 * f1))
-    eps, tau = default_eps(Wa), su.delay_samples / su.fs + 0.5 / su.fs
-    P = axis_plant(G, Wa, integrator="shift", eps_rad_s=eps, delay_s=tau, pade_order=2).P
+    c = notch_case(28, "y", 0.17, 3.16e-5)
+    G, f1, Wa, tau, P = c.G, c.f1, c.W, c.tau, c.gp.P
+    eps = default_eps(Wa)
     ev = FrfEvaluator(P, allow_hessenberg=False)
     assert ev.modal is None and np.abs(P.A).max() > 1e15       # the case under test: dense path, badly scaled
     f = np.concatenate([np.linspace(f1 - 40.0, f1 + 40.0, 81), np.logspace(0, 4.5, 100)])

@@ -203,12 +203,37 @@ def _bp_for_notch(w_bp):
     return w_bp * (NOTCH_BP_PEAK / peak) if peak > NOTCH_BP_PEAK else w_bp
 
 
+def variant_weights(crossover_hz: float, w_bp, *, notch: bool, inv_m: float = 0.5, w_u: float = DEFAULT_WU) -> Weights:
+    """Return the ``Weights`` of one search candidate: W_p at ``crossover_hz``, the coupling band-pass, and
+    for the notch variant W_t with the band-pass capped (module docstring).
+
+    Parameters
+    ----------
+    crossover_hz : float
+        W_p crossover [Hz].
+    w_bp : control.StateSpace
+        The axis's coupling band-pass weight.
+    notch : bool
+        The notch variant (T weight, band-pass peak <= ``NOTCH_BP_PEAK``).
+    inv_m : float
+        High-frequency gain of W_p (0.5: the 6 dB |S| peak target).
+    w_u : float
+        W_u (the search replaces it by the W_u rule's).
+
+    Returns
+    -------
+    Weights
+        Named "auto".
+    """
+    return Weights(w_p=w_p_for_crossover(crossover_hz, inv_m=inv_m), w_bp=_bp_for_notch(w_bp) if notch else w_bp,
+                   w_u=w_u, name="auto", w_t=w_t_for_crossover(crossover_hz) if notch else None)
+
+
 def _trial(G, w_bp, crossover_hz, rule, kw, notch=False):
     """Return (entry, choice or None) of one crossover: the W_u rule run with ``rule`` (T weight when ``notch``)."""
     inv_m = min(0.9, 10 ** (-rule.max_s_peak_db / 20)) if np.isfinite(rule.max_s_peak_db) and rule.max_s_peak_db < 1e3 \
         else INV_M
-    W = Weights(w_p=w_p_for_crossover(crossover_hz, inv_m=inv_m), w_bp=_bp_for_notch(w_bp) if notch else w_bp,
-                w_u=DEFAULT_WU, name="auto", w_t=w_t_for_crossover(crossover_hz) if notch else None)
+    W = variant_weights(crossover_hz, w_bp, notch=notch, inv_m=inv_m)
     cache = {}
     try:
         wu, table = choose_wu(G, W, rule=rule, cache=cache, prewarp=PREWARP, **kw)
