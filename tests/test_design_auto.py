@@ -267,3 +267,24 @@ def test_recorded_margins_on_the_true_stage_hold_on_a_dense_grid(seed, axis):
     assert rec["phase_margin_deg"] == pytest.approx(dense.phase_margin_deg, abs=0.1)
     assert rec["s_peak_db"] == pytest.approx(dense.s_peak_db, abs=0.05)
     assert dense.gain_margin_db >= 6.0 and dense.phase_margin_deg >= 40.0
+
+
+@pytest.mark.slow   # in make test-all (CI), out of the quick make test
+def test_margins_hold_with_the_other_loop_closed():
+    # Family seed 27: y had PM 45.7 deg alone but 39.7 deg with the x loop closed (bench_anystage);
+    # design_stage now redesigns that axis with its targets raised by the shortfall. Reference: the
+    # loop-at-a-time loops from robust.margins.sensitivities (the exact sampled 2x2 stage and the
+    # controller file), l_i = 1 / [S_input]_ii - 1, on 40,000 points.
+    from nanoscan.design.verification import margins
+    from nanoscan.robust.margins import sensitivities
+
+    stage = random_stage(27)
+    res = design_stage(stage, weights="auto")
+    assert res.axes["y"]["weights_auto"]["loop_at_a_time"]["shortfall_pm_deg"] > 0
+    f = np.geomspace(0.1, 0.4995 * stage.fs, 40000)
+    Si = sensitivities(stage, res.controller, f)["input"]
+    for i, ax in enumerate("xy"):
+        gm, _, pm, _, _ = margins(1.0 / Si[:, i, i] - 1.0, f)
+        assert gm >= 6.0 and pm >= 40.0, (ax, gm, pm)
+        f1 = min(m.freq_hz for m in stage.modes_of(ax))
+        assert res.axes[ax]["loops"]["true stage"]["s_bandwidth_hz"] >= 0.08 * f1

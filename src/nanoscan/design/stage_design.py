@@ -471,6 +471,43 @@ def _mimo_design(su: _Setup, W, wu, mimo_order, integrator_route, rule_tables):
                       f"digital loop with 6 dB / 30 deg loop-at-a-time margins")
 
 
+def _lat_shortfall(su: _Setup, designs, targets):
+    """Return {axis: (GM shortfall dB, PM shortfall deg)} of the loop-at-a-time margins (the other loop
+    closed) on every 2x2 verification plant against ``targets``; axes that meet them are left out."""
+    K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
+    short = {}
+    for _, G2 in su.plants2():
+        lat = mimo_figures(G2, K2d, su.fs, su.delay_samples, su.f)[0]["loop_at_a_time"]
+        for ax in AXES:
+            dg = targets.gain_margin_db - lat[ax]["gain_margin_db"]
+            dp = targets.phase_margin_deg - lat[ax]["phase_margin_deg"]
+            if dg > 0 or dp > 0:
+                g0, p0 = short.get(ax, (0.0, 0.0))
+                short[ax] = (max(g0, dg), max(p0, dp))
+    return short
+
+
+def _loop_at_a_time_targets(su: _Setup, W0, W, wu, opts, designs, records, rule_tables, notes):
+    """``--weights auto``: where the other loop closed costs an axis its margins (family seed 27 y: PM 45.7
+    deg alone, 39.7 deg loop-at-a-time), that axis is designed once more with its own targets raised by
+    the shortfall (plus 1 dB / 2 deg); a shortfall that remains is a one-line warning."""
+    targets = opts["targets"]
+    # An axis whose own search already returned the fallback (a target binds alone) is not redone.
+    met = {ax for ax in AXES if (records[ax].get("weights_auto") or {}).get("binding") is None}
+    short = {ax: v for ax, v in _lat_shortfall(su, designs, targets).items() if ax in met}
+    for ax, (dg, dp) in short.items():
+        raised = dataclasses.replace(targets, gain_margin_db=min(targets.gain_margin_db + max(dg, 0.0) + (1.0 if dg > 0 else 0.0), 40.0),
+                                     phase_margin_deg=min(targets.phase_margin_deg + max(dp, 0.0) + (2.0 if dp > 0 else 0.0), 89.0))
+        redo = _siso_axis(su, ax, W0[ax], wu, "hinf", dict(opts, targets=raised), rule_tables, notes)
+        designs[ax], records[ax], W[ax] = redo
+        records[ax]["weights_auto"]["loop_at_a_time"] = {"shortfall_gm_db": dg, "shortfall_pm_deg": dp,
+                                                         "raised_targets": dataclasses.asdict(raised)}
+    left = {ax: v for ax, v in _lat_shortfall(su, designs, targets).items() if ax in short} if short else {}
+    for ax, (dg, dp) in left.items():
+        notes.append(f"weights auto, axis {ax}: with the other loop closed the margins stay below the targets "
+                     f"(gain margin short by {max(dg, 0):.1f} dB, phase margin by {max(dp, 0):.1f} deg)")
+
+
 def _mimo_checks(su: _Setup, K2d):
     """Return (mimo_loops, (T, Gf, name) of the truest plant or None); an unstable 2x2 loop raises ``DesignError``."""
     mimo_loops, T_true = {}, None
@@ -588,8 +625,11 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         K2d, ctrl_parts = md.controller_d, {"xy": md.controller_d}
         records = {ax: dict(md.record()) for ax in AXES}
     else:
+        W0 = dict(W)
         for ax in AXES:
-            designs[ax], records[ax], W[ax] = _siso_axis(su, ax, W[ax], wu, method, opts, rule_tables, notes)
+            designs[ax], records[ax], W[ax] = _siso_axis(su, ax, W0[ax], wu, method, opts, rule_tables, notes)
+        if weights == "auto" and method == "hinf":
+            _loop_at_a_time_targets(su, W0, W, wu, opts, designs, records, rule_tables, notes)
         K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
         ctrl_parts = {"x": designs["x"].controller_d, "y": designs["y"].controller_d}
     mimo_loops, T_true = _mimo_checks(su, K2d)
