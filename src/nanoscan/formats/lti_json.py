@@ -137,8 +137,14 @@ def from_dict(doc: dict, *, where: str = "model"):
     return sys
 
 
+#: What a model needs to be written as it is (a python-control ``StateSpace``, ``ident``'s ``StateArrays``).
+_STATE_SPACE = ("A", "B", "C", "D", "dt", "input_labels", "output_labels")
+
+
 def to_dict(sys, *, meta: dict | None = None) -> dict:
-    """Return the ``nanoscan.lti/1`` dict of a python-control ``StateSpace`` (or other LTI).
+    """Return the ``nanoscan.lti/1`` dict of a state-space model (python-control ``StateSpace`` or any
+    object with ``A``, ``B``, ``C``, ``D``, ``dt`` and labels; written without importing python-control),
+    or of another LTI (converted with ``control.ss``).
 
     Parameters
     ----------
@@ -157,9 +163,9 @@ def to_dict(sys, *, meta: dict | None = None) -> dict:
     FormatError
         A discrete model without a numeric ``dt``, or a non-finite matrix entry.
     """
-    import control as ct  # lazily: see the module docstring
+    if not all(hasattr(sys, k) for k in _STATE_SPACE):
+        import control as ct  # lazily: see the module docstring; only a non-state-space LTI needs it
 
-    if not isinstance(sys, ct.StateSpace):
         sys = ct.ss(sys)
     dt = sys.dt
     if dt is True:

@@ -3,57 +3,15 @@ and the model file written from plain arrays (without python-control: ``nanoscan
 """
 from __future__ import annotations
 
-import numpy as np
-
-from nanoscan.errors import FormatError
 from nanoscan.formats import jsonable
 from nanoscan.formats.files import write_json_atomic
-from nanoscan.formats.lti_json import FORMAT, to_dict
-
-_STATE_SPACE = ("A", "B", "C", "D", "dt", "input_labels", "output_labels")
+from nanoscan.formats.lti_json import to_dict
 
 
 def lti_dict(sys, *, meta: dict | None = None) -> dict:
-    """Return the ``nanoscan.lti/1`` dict of ``sys``, as :func:`nanoscan.formats.lti_json.to_dict`.
-
-    A model with state-space arrays and labels (``StateArrays``, a python-control
-    ``StateSpace``) is written from them without importing python-control (about 0.6 s with
-    matplotlib); any other LTI goes to ``to_dict``. The document is the same (tested against
-    ``to_dict``).
-
-    Parameters
-    ----------
-    sys : StateArrays or control.LTI
-        The model.
-    meta : dict, optional
-        The ``meta`` record; default the model's ``nanoscan_meta`` attribute (or empty).
-
-    Returns
-    -------
-    dict
-        JSON-ready document.
-
-    Raises
-    ------
-    FormatError
-        A discrete model without a numeric ``dt``, or a non-finite matrix entry.
-    """
-    if not all(hasattr(sys, k) for k in _STATE_SPACE):
-        return to_dict(sys, meta=meta)
-    dt = sys.dt
-    if dt is True:
-        raise FormatError("a discrete model needs a numeric sample period (dt=True is unspecified)")
-    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
-    for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
-        if not np.all(np.isfinite(M)):
-            raise FormatError(f"model.{name}: entries must be finite")
-    return {
-        "format": FORMAT,
-        "dt": None if not dt else float(dt),
-        "A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist(),
-        "inputs": list(sys.input_labels), "outputs": list(sys.output_labels),
-        "meta": dict(meta if meta is not None else (getattr(sys, "nanoscan_meta", None) or {})),
-    }
+    """Return the ``nanoscan.lti/1`` dict of ``sys``: :func:`nanoscan.formats.lti_json.to_dict` (the one
+    writer; a model with state-space arrays and labels is written without importing python-control)."""
+    return to_dict(sys, meta=meta)
 
 
 def save_model(sys, path, *, meta: dict | None = None) -> None:
