@@ -46,7 +46,8 @@ def _package(parts: tuple) -> str:
 
 
 def _is_cli(parts: tuple) -> bool:
-    return parts[-1] in ("cli.py", "__main__.py") or parts == ("__init__.py",)
+    """True for the modules of the CLI layer: the ``nanoscan.cli`` package and ``__main__``."""
+    return parts[0] in ("cli", "__main__.py")
 
 
 def _nanoscan_imports(tree: ast.Module):
@@ -71,12 +72,10 @@ def test_layers_table_covers_every_package():
 def test_imports_run_one_way():
     bad = []
     for path, parts in _modules():
-        if _is_cli(parts):
-            continue
         own = LAYERS[_package(parts)]
         for node, target in _nanoscan_imports(ast.parse(path.read_text())):
             tparts = target.split(".")[1:]
-            if tparts[-1] == "cli":
+            if tparts[0] == "cli" and not _is_cli(parts):
                 bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports a CLI module {target}")
                 continue
             rank = LAYERS.get(tparts[0])
@@ -173,3 +172,9 @@ def test_no_long_c_function_without_a_reason():
 def test_docs_name_nothing_outside_the_repository(doc):
     text = (ROOT / "docs" / doc).read_text()
     assert "shared/" not in text and "../" not in text
+
+
+def test_no_library_package_keeps_a_cli_module():
+    # The commands live in nanoscan/cli/ (one layer above every library package), nowhere else.
+    strays = [str(p.relative_to(ROOT)) for p in SRC.rglob("cli.py")]
+    assert strays == [], f"move these into src/nanoscan/cli/: {strays}"

@@ -1,10 +1,11 @@
-import pytest
 """The top-level command line: its command table, its fast start and its pipe handling."""
 import argparse
 import subprocess
 import sys
 
-from nanoscan import cli
+import pytest
+
+from nanoscan.cli import entry as cli
 
 
 def _registered(module: str) -> set:
@@ -22,10 +23,10 @@ def test_command_table_names_exactly_what_the_parts_register():
 
 
 def test_a_command_imports_its_own_part_only():
-    code = ("import sys; from nanoscan import cli; cli.build_parser(['stage', 'show', 'yong2009']); "
-            "print(sorted(m for m in sys.modules if m.startswith('nanoscan.') and m.endswith('.cli') and m != 'nanoscan.cli'))")
+    code = ("import sys; from nanoscan.cli import entry; entry.build_parser(['stage', 'show', 'yong2009']); "
+            "print(sorted(m for m in sys.modules if m.startswith('nanoscan.cli.') and m != 'nanoscan.cli.entry'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "['nanoscan.stage.cli']"
+    assert out.strip() == "['nanoscan.cli.stage']"
 
 
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from nanoscan import cli
-from nanoscan.experiments import cli as ecli
+from nanoscan.cli import experiments as ecli
 from nanoscan.experiments import reproduce as rp
 from _cli import run_nanoscan
 

@@ -97,7 +97,7 @@ def test_old_import_paths_are_the_same_objects():
     assert _io.atomic_path is files.atomic_path and _io.read_json is files.read_json
     assert ident.read_frf_csv is frf_csv.read_frf_csv and frf_io.FRF is frf_csv.FRF
     from nanoscan.stage import model
-    from nanoscan.stage.cli import stage_summary
+    from nanoscan.cli.stage import stage_summary
     from nanoscan.stage.summary import stage_summary as lib_summary
     import nanoscan.formats as fm
     assert model.AXES is fm.AXES and stage_summary is lib_summary

@@ -114,7 +114,7 @@ def test_out_in_a_read_only_directory_fails_before_the_scan(tmp_path):
 def test_a_recorded_source_is_found_beside_its_record_when_used_from_elsewhere(tmp_path, monkeypatch):
     # a run directory (controller.json whose meta.source says "out/paper/model.json", model.json
     # beside it) used from another working directory: the model beside the controller is taken
-    from nanoscan.scan.cli import _beside
+    from nanoscan.cli.scan import _beside
 
     run_dir = tmp_path / "run"
     run_dir.mkdir()

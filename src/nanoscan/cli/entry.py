@@ -16,16 +16,16 @@ from nanoscan.errors import NanoscanError
 
 # Modules providing subcommands; a part not built yet is listed by `nanoscan --help`.
 _PARTS = [
-    "nanoscan.stage.cli",
-    "nanoscan.ident.cli",
-    "nanoscan.design.cli",
-    "nanoscan.scan.cli",
-    "nanoscan.noise.cli",
-    "nanoscan.export.cli",
-    "nanoscan.experiments.cli",
-    "nanoscan.image.cli",
-    "nanoscan.robust.cli",
-    "nanoscan.sweep.cli",
+    "nanoscan.cli.stage",
+    "nanoscan.cli.ident",
+    "nanoscan.cli.design",
+    "nanoscan.cli.scan",
+    "nanoscan.cli.noise",
+    "nanoscan.cli.export_c",
+    "nanoscan.cli.experiments",
+    "nanoscan.cli.image",
+    "nanoscan.cli.robust",
+    "nanoscan.cli.sweep",
 ]
 
 
@@ -34,16 +34,16 @@ _PARTS = [
 # other commands must not pay for the ones they do not run. tests/test_cli_main.py checks that
 # this table names exactly the commands the parts register.
 _COMMANDS = {
-    "stage": "nanoscan.stage.cli",
-    "measure-frf": "nanoscan.ident.cli", "frf-from-logs": "nanoscan.ident.cli", "identify": "nanoscan.ident.cli",
-    "design": "nanoscan.design.cli",
-    "scan": "nanoscan.scan.cli",
-    "noise": "nanoscan.noise.cli",
-    "export-c": "nanoscan.export.cli",
-    "reproduce": "nanoscan.experiments.cli", "pipeline": "nanoscan.experiments.cli",
-    "image": "nanoscan.image.cli",
-    "robust": "nanoscan.robust.cli",
-    "sweep": "nanoscan.sweep.cli",
+    "stage": "nanoscan.cli.stage",
+    "measure-frf": "nanoscan.cli.ident", "frf-from-logs": "nanoscan.cli.ident", "identify": "nanoscan.cli.ident",
+    "design": "nanoscan.cli.design",
+    "scan": "nanoscan.cli.scan",
+    "noise": "nanoscan.cli.noise",
+    "export-c": "nanoscan.cli.export_c",
+    "reproduce": "nanoscan.cli.experiments", "pipeline": "nanoscan.cli.experiments",
+    "image": "nanoscan.cli.image",
+    "robust": "nanoscan.cli.robust",
+    "sweep": "nanoscan.cli.sweep",
 }
 
 

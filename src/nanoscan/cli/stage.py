@@ -13,7 +13,7 @@ from nanoscan.formats.files import check_outputs, write_text_atomic
 from nanoscan.formats.frf_csv import FRF, write_frf_csv
 from nanoscan.stage.loader import TEMPLATE_NAME, dumps, dumps_sourced, dumps_template, load, presets
 from nanoscan.stage.model import Stage
-from nanoscan.stage.summary import stage_summary  # noqa: F401  (nanoscan.stage.cli.stage_summary stays importable)
+from nanoscan.stage.summary import stage_summary  # noqa: F401  (nanoscan.cli.stage.stage_summary stays importable)
 
 
 def _show(args) -> int:

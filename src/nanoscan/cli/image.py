@@ -127,7 +127,7 @@ def _prepare(args):
     from nanoscan.image.samples import MAP_MARGIN, MAP_NODES
     from nanoscan.image.spec import parse_sample
     from nanoscan.image.trajectories import make_trajectory
-    from nanoscan.scan.cli import load_controller_arg, parse_effects
+    from nanoscan.cli.scan import load_controller_arg, parse_effects
     from nanoscan.stage import load as load_stage
 
     T = frame_time_of(args.rate, args.frame_time, args.pixels)
