@@ -260,3 +260,86 @@ def test_directory_as_input_is_one_line(tmp_path):
 def test_missing_input_is_file_not_found(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"model file not found: .*nope\.json"):
         read_json(tmp_path / "nope.json", "model file")
+
+
+# -- one set of output rules for run directories: issue 21 item 4 ----------------------------
+
+@pytest.mark.parametrize("folder, words", [("/", "file system root"), (".", "the current folder"),
+                                           ("..", "a parent of the current folder")])
+def test_run_directory_that_cannot_be_replaced_is_refused(tmp_path, monkeypatch, folder, words):
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    with pytest.raises(OutputError, match=words) as e:
+        check_outputs((), dirs={"--out": folder})
+    _one_line(e)
+    assert sorted(os.listdir(work)) == []          # nothing written
+
+
+def test_run_directory_holding_an_input_is_refused_even_when_new_inside(tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "s.toml").write_text("x")
+    with pytest.raises(OutputError, match=r"input .*s\.toml lies inside the output directory"):
+        check_outputs((), inputs=[tmp_path / "o" / "s.toml"], dirs={"--out": tmp_path / "o"})
+    # a parent of the input, two levels up, is refused as well
+    with pytest.raises(OutputError, match="lies inside the output directory"):
+        check_outputs((), inputs=[tmp_path / "o" / "s.toml"], dirs={"--out": tmp_path})
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_leftovers_of_a_killed_run_are_removed_by_the_next_run(tmp_path):
+    out = tmp_path / "report"
+    rs = run_set(out)
+    host = files._host_tag()
+    dead, live = _dead_pid(), os.getppid()
+    stale = tmp_path / f".report.staging-{host}-{dead}-abc"
+    alive = tmp_path / f".report.staging-{host}-{live}-def"
+    other_host = tmp_path / f".report.staging-elsewhere-{dead}-ghi"
+    for d in (stale, alive, other_host):
+        d.mkdir()
+        (d / "half.json").write_text("{")
+    with rs as tmp:
+        write_text_atomic(tmp / "index.html", "<html>")
+    assert not stale.exists()                      # its process is gone: removed
+    assert alive.exists() and other_host.exists()  # a live run's, or another host's: kept
+    assert (out / "index.html").read_text() == "<html>"
+
+
+def test_a_run_killed_during_its_swap_keeps_the_old_set_and_the_users_files(tmp_path):
+    # Killed between "old run away" and "new run in": the old set (and a file the user put in
+    # it) sits in the old directory, and --out is gone. The next run puts it back first.
+    out = tmp_path / "report"
+    with run_set(out) as tmp:
+        write_text_atomic(tmp / "index.html", "v1")
+    (out / "my_notes.txt").write_text("mine")
+    old = tmp_path / f".report.old-{files._host_tag()}-{_dead_pid()}-xyz"
+    os.rename(out, old)
+    with run_set(out) as tmp:
+        write_text_atomic(tmp / "index.html", "v2")
+    assert not old.exists()
+    assert (out / "my_notes.txt").read_text() == "mine"
+    assert (out / "index.html").read_text() == "v2"
+
+
+def test_a_run_killed_after_its_swap_carries_the_users_files(tmp_path):
+    # Killed after "new run in" but before the user's files were carried over.
+    out = tmp_path / "report"
+    with run_set(out) as tmp:
+        write_text_atomic(tmp / "index.html", "v1")
+    old = tmp_path / f".report.old-{files._host_tag()}-{_dead_pid()}-xyz"
+    os.rename(out, old)
+    (old / "my_notes.txt").write_text("mine")
+    out.mkdir()
+    (out / "index.html").write_text("v2")
+    with run_set(out) as tmp:
+        write_text_atomic(tmp / "index.html", "v3")
+    assert not old.exists()
+    assert (out / "my_notes.txt").read_text() == "mine"
+    assert (out / "index.html").read_text() == "v3"

@@ -156,6 +156,8 @@ def check_outputs(outputs, inputs: Iterable = (), *, dirs=(), what: str = "--out
     files = _labelled(outputs, what)
     folders = _labelled(dirs, what)
     ins = [Path(p) for p in (inputs or ()) if p is not None and str(p) != "" and os.path.lexists(p)]
+    for label, folder in folders:
+        _check_run_dir(label, folder, ins)
     seen: list[tuple[str, Path]] = []
     for (label, path), is_dir in [(f, False) for f in files] + [(d, True) for d in folders]:
         st = _lstat(path)
@@ -168,14 +170,32 @@ def check_outputs(outputs, inputs: Iterable = (), *, dirs=(), what: str = "--out
         for inp in ins:
             if _same_file(path, inp):
                 raise OutputError(f"{label}: {path} is also an input; write the result to another file")
-            if is_dir and st is not None and _inside(inp, path):
-                raise OutputError(f"{label}: the input {inp} lies inside the output directory {path}, "
-                                  f"which a run replaces; move it or choose another directory")
         for other_label, other in seen:
             if os.path.abspath(other) == os.path.abspath(path):
                 raise OutputError(f"{label}: {path} is also given as {other_label}; each output needs its own path")
         seen.append((label, path))
         _check_parent_writable(label, path if not is_dir or st is None else path / "x")
+
+
+def _check_run_dir(label: str, folder: Path, inputs: list[Path]) -> None:
+    """Refuse a run directory that a run cannot replace as a whole.
+
+    A run directory is renamed away and replaced at the end of a run (:class:`run_set`), so it
+    must not be the file system root, the current folder or one of its parents, nor hold one of
+    the run's inputs (a parent of an input).
+    """
+    real = Path(os.path.realpath(folder))
+    if real == Path(real.anchor):
+        raise OutputError(f"{label}: {display(folder)} is the file system root; give a directory of its own")
+    cwd = Path(os.path.realpath(os.getcwd()))
+    if cwd == real or real in cwd.parents:
+        what = "the current folder" if cwd == real else "a parent of the current folder"
+        raise OutputError(f"{label}: {display(folder)} is {what}, which a run replaces as a whole; "
+                          f"give a new directory such as {display(folder)}/run")
+    for inp in inputs:
+        if _inside(inp, folder):
+            raise OutputError(f"{label}: the input {display(inp)} lies inside the output directory "
+                              f"{display(folder)}, which a run replaces; move it or choose another directory")
 
 
 def _inside(p: Path, folder: Path) -> bool:
@@ -381,7 +401,8 @@ class run_set:
         parent = self.out_dir.parent
         try:
             parent.mkdir(parents=True, exist_ok=True)
-            self.path = Path(tempfile.mkdtemp(prefix=f".{self.out_dir.name}.staging-", dir=parent))
+            self._remove_stale()
+            self.path = Path(tempfile.mkdtemp(prefix=self._prefix("staging"), dir=parent))
         except OSError as exc:
             raise OutputError(f"{self.what}: cannot create a staging directory in {parent} ({exc.strerror or exc})") from None
         os.chmod(self.path, 0o777 & ~_umask())
@@ -401,11 +422,7 @@ class run_set:
 
     def _old_entries(self) -> tuple[set, bool]:
         """Return (names of the old run, whether it had a manifest)."""
-        try:
-            doc = json.loads((self.out_dir / RUN_MANIFEST).read_text(encoding="utf-8"))
-            return set(doc.get("files", [])), True
-        except (OSError, ValueError, AttributeError):
-            return set(), False
+        return self._manifest_files(self.out_dir), (self.out_dir / RUN_MANIFEST).is_file()
 
     def _commit(self, staging: Path) -> None:
         written = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
@@ -419,16 +436,78 @@ class run_set:
         if not stat.S_ISDIR(st.st_mode):
             raise OutputError(f"{self.what}: {self.out_dir} is {_kind(st.st_mode)}; the output must be a directory")
         old_run, _ = self._old_entries()
-        tops = {n.split("/")[0] for n in written}
-        old = Path(tempfile.mkdtemp(prefix=f".{self.out_dir.name}.old-", dir=self.out_dir.parent))
+        old = Path(tempfile.mkdtemp(prefix=self._prefix("old"), dir=self.out_dir.parent))
         os.rmdir(old)
         os.rename(self.out_dir, old)           # 1. old run away
         os.rename(staging, self.out_dir)       # 2. new run in: from here on the set is the new one
-        for entry in os.listdir(old):          # 3. the user's own files come along
-            name_ok = entry != RUN_MANIFEST and entry not in tops and entry not in {n.split("/")[0] for n in old_run}
-            if name_ok and not any(fnmatch(entry, pat) for pat in self.owned):
-                os.rename(old / entry, self.out_dir / entry)
+        self._carry_user_files(old, old_run)   # 3. the user's own files come along
         shutil.rmtree(old, ignore_errors=True)  # 4. the rest of the old run
+
+    def _carry_user_files(self, old: Path, old_run: set) -> None:
+        """Move the entries of ``old`` that no run wrote (the user's own files) into ``out_dir``."""
+        ours = {n.split("/")[0] for n in old_run} | {RUN_MANIFEST}
+        for entry in os.listdir(old):
+            if entry in ours or os.path.lexists(self.out_dir / entry):
+                continue
+            if not any(fnmatch(entry, pat) for pat in self.owned):
+                os.rename(old / entry, self.out_dir / entry)
+
+    # Staging and old directories carry the host and PID of the run that made them, so that a
+    # later run can tell the leftovers of a killed run (its process gone) from a live one's.
+    def _prefix(self, kind: str) -> str:
+        return f".{self.out_dir.name}.{kind}-{_host_tag()}-{os.getpid()}-"
+
+    def _remove_stale(self) -> None:
+        """Remove the staging / old directories of earlier runs into ``out_dir`` whose process is gone."""
+        parent, name = self.out_dir.parent, self.out_dir.name
+        for kind in ("staging", "old"):
+            for entry in parent.glob(f".{glob_escape(name)}.{kind}-{_host_tag()}-*"):
+                pid = _pid_of(entry.name, f".{name}.{kind}-{_host_tag()}-")
+                if pid is None or _pid_alive(pid) or not entry.is_dir() or entry.is_symlink():
+                    continue
+                if kind == "old" and not os.path.lexists(self.out_dir):
+                    os.rename(entry, self.out_dir)   # killed between "old run away" and "new run in"
+                    continue
+                if kind == "old" and self.out_dir.is_dir():
+                    # killed between "new run in" and carrying the user's files over
+                    self._carry_user_files(entry, self._manifest_files(entry))
+                shutil.rmtree(entry, ignore_errors=True)
+
+    @staticmethod
+    def _manifest_files(folder: Path) -> set:
+        try:
+            return set(json.loads((folder / RUN_MANIFEST).read_text(encoding="utf-8")).get("files", []))
+        except (OSError, ValueError, AttributeError):
+            return set()
+
+
+def _host_tag() -> str:
+    """Return this host's name as it may appear in a file name."""
+    return "".join(c if c.isalnum() else "_" for c in os.uname().nodename)[:32] or "host"
+
+
+def glob_escape(text: str) -> str:
+    """Return ``text`` with glob metacharacters escaped."""
+    return "".join(f"[{c}]" if c in "*?[" else c for c in text)
+
+
+def _pid_of(entry: str, prefix: str) -> int | None:
+    rest = entry[len(prefix):] if entry.startswith(prefix) else ""
+    head = rest.split("-", 1)[0]
+    return int(head) if head.isdigit() else None
+
+
+def _pid_alive(pid: int) -> bool:
+    """True if a process ``pid`` exists (on this host)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True            # it exists, owned by another user
+    return True
 
 
 # -- reading ---------------------------------------------------------------------------------
