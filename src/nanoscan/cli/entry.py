@@ -1,18 +1,26 @@
 """The ``nanoscan`` command line.
 
-Each part of the toolkit registers its own subcommands from a ``cli`` module
-(``nanoscan.<part>.cli.register(subparsers)``), so parts are developed and tested
-separately. Bad input exits with code 2 and a one-line message, never a traceback.
+Each part of the toolkit registers its own subcommands from a module of ``nanoscan.cli``
+(``nanoscan.cli.<part>.register(subparsers)``), so parts are developed and tested separately.
+Bad input exits with code 2 and a one-line message, never a traceback.
+
+Before any command loads numpy, the CLI limits the BLAS/OpenMP threads of its own process to one
+(on a small machine a thread per core oversubscribes: ``identify`` ran 4x slower). The
+environment decides otherwise: ``NANOSCAN_THREADS=N`` (N threads; 0: the libraries' own default,
+a thread per core), or an ``OPENBLAS_NUM_THREADS``/``OMP_NUM_THREADS``/... the user set, which is
+then left as it is. Progress is shown on stderr when it is a terminal, unless ``--quiet``.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
 import os
 import sys
 
-from nanoscan.errors import NanoscanError
+from nanoscan import progress
+from nanoscan.errors import ConfigError, NanoscanError
 
 # Modules providing subcommands; a part not built yet is listed by `nanoscan --help`.
 _PARTS = [
@@ -35,16 +43,73 @@ _PARTS = [
 # this table names exactly the commands the parts register.
 _COMMANDS = {
     "stage": "nanoscan.cli.stage",
-    "measure-frf": "nanoscan.cli.ident", "frf-from-logs": "nanoscan.cli.ident", "identify": "nanoscan.cli.ident",
+    "measure-frf": "nanoscan.cli.ident",
+    "frf-from-logs": "nanoscan.cli.ident",
+    "identify": "nanoscan.cli.ident",
     "design": "nanoscan.cli.design",
     "scan": "nanoscan.cli.scan",
     "noise": "nanoscan.cli.noise",
     "export-c": "nanoscan.cli.export_c",
-    "reproduce": "nanoscan.cli.experiments", "pipeline": "nanoscan.cli.experiments",
+    "reproduce": "nanoscan.cli.experiments",
+    "pipeline": "nanoscan.cli.experiments",
     "image": "nanoscan.cli.image",
     "robust": "nanoscan.cli.robust",
     "sweep": "nanoscan.cli.sweep",
 }
+
+#: The variable that sets the CLI's BLAS/OpenMP threads (docs/performance.md, "Threads").
+THREADS_VAR = "NANOSCAN_THREADS"
+#: The variables BLAS and OpenMP runtimes read for their thread count when they load.
+THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def thread_settings(environ) -> dict:
+    """Return the thread variables the CLI sets in ``environ``: {} where the user chose already.
+
+    ``NANOSCAN_THREADS=N`` sets every variable to N (0: none, the libraries' default of a thread
+    per core); else a thread variable the user set leaves the environment as it is; else one
+    thread each.
+
+    Raises
+    ------
+    ConfigError
+        ``NANOSCAN_THREADS`` is not a whole number in [0, 1024].
+    """
+    raw = environ.get(THREADS_VAR, "").strip()
+    if raw:
+        n = int(raw) if raw.isdigit() else -1
+        if not 0 <= n <= 1024:
+            raise ConfigError(f"{THREADS_VAR} must be a whole number of threads in [0, 1024] "
+                              f"(0: one per core); got {raw!r}")
+        return {} if n == 0 else {v: str(n) for v in THREAD_VARS}
+    if any(environ.get(v, "").strip() for v in THREAD_VARS):
+        return {}
+    return {v: "1" for v in THREAD_VARS}
+
+
+def limit_threads(environ=None) -> int | None:
+    """Limit this process's BLAS/OpenMP threads (``thread_settings``); return the limit, or None.
+
+    The variables are read by the libraries as they load: set here before numpy is imported.
+    """
+    environ = os.environ if environ is None else environ
+    settings = thread_settings(environ)
+    if "numpy" not in sys.modules:
+        environ.update(settings)
+    return int(next(iter(settings.values()))) if settings else None
+
+
+def _thread_pools(limit: int | None):
+    """Return a context limiting the thread pools of libraries loaded already (numpy imported
+    before ``main``, as in a test), through threadpoolctl where it is installed; else a null one."""
+    if limit is None or "numpy" not in sys.modules:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=limit)
 
 
 def _is_built(name: str) -> bool:
@@ -87,6 +152,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         description="High-speed nanopositioning control toolkit (after Yong, Liu & Moheimani).",
     )
     parser.add_argument("--version", action="version", version="nanoscan 0.1.0")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress display on stderr (progress is shown only on a terminal anyway)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     command = _command_of(argv or [])
     # Only the named command's part is looked for: find_spec imports each part's package
@@ -97,7 +164,21 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         names, _ = available_parts()
     for name in names:
         importlib.import_module(name).register(sub)
+    _accept_quiet_after_the_command(sub)
     return parser
+
+
+def _accept_quiet_after_the_command(sub) -> None:
+    """Give every (sub)command ``-q/--quiet`` too, so it may follow the command's words."""
+    for parser in sub.choices.values():
+        if "--quiet" not in parser._option_string_actions:
+            flags = ["--quiet"] + (["-q"] if "-q" not in parser._option_string_actions else [])
+            # SUPPRESS: not given after the command keeps what was given before it
+            parser.add_argument(*flags, action="store_true", default=argparse.SUPPRESS,
+                                help="no progress display")
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                _accept_quiet_after_the_command(action)
 
 
 def _os_error_line(exc: OSError) -> str:
@@ -121,13 +202,20 @@ def main(argv: list[str] | None = None) -> int:
     interrupted. Every error is one line on stderr, never a traceback.
     """
     argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        threads = limit_threads()     # before any command module loads numpy
+    except ConfigError as exc:
+        print(f"nanoscan: error: {exc}", file=sys.stderr)
+        return 2
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    progress.configure(enabled=False if args.quiet else None)
     try:
-        rc = args.func(args)
+        with _thread_pools(threads):
+            rc = args.func(args)
     except ValueError as exc:
         # ConfigError / FormatError / OutputError subclass ValueError: one line, exit code 2.
         return _fail(args, f"error: {_one_line(exc)}", 2)
@@ -149,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
         # point stdout at devnull so the interpreter's final flush does not fail again)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    finally:
+        progress.configure(enabled=False)   # a caller of main() in-process is left as it was
     return int(rc or 0)
 
 
