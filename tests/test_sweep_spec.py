@@ -1,5 +1,6 @@
 """Sweep specs: validation in one line, deterministic points, hashes and changed keys."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -63,3 +64,92 @@ def test_hash_and_changed_keys():
     c = parse_spec(_doc(parameters={"f1_scale": {"nominal": 1.0, "spread": 0.2, "law": "uniform"},
                                     "rate_hz": {"values": [40.0, 100.0]}}))
     assert changed_keys(a.doc, c.doc) == ["parameters.f1_scale.spread"]
+
+
+# -- a spec is checked whole before its first point (issue 21 item 3) --------------------------
+
+def _write(tmp_path, body: str, controller=None):
+    ctrl = controller if controller is not None else tmp_path / "c.json"
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'format = "nanoscan.sweep/1"\nstage = "yong2009"\ncontroller = "{ctrl}"\n' + body)
+    return spec
+
+
+@pytest.fixture(scope="module")
+def ctrl_file(tmp_path_factory, paper_design):
+    from nanoscan.formats import controller_json
+    p = tmp_path_factory.mktemp("ctrl") / "c.json"
+    controller_json.save(paper_design.controller, p)
+    return p
+
+
+@pytest.mark.parametrize("body, match", [
+    ('mode = "random"\npoints = 5\n[scan]\nrate_hz = 0.0\n', r"scan\.rate_hz: must be a number in \(0, 4000\]; got 0.0"),
+    ('mode = "random"\npoints = 5\n[scan]\nrate_hz = nan\n', r"scan\.rate_hz: must be a number in \(0, 4000\]; got nan"),
+    ('mode = "random"\npoints = 5\n[scan]\nrate_hz = 1e9\n', r"scan\.rate_hz: .* got 1000000000"),
+    ('mode = "random"\npoints = 5\n[scan]\nlines = 0\n', r"scan\.lines: must be an integer in \[1, 65536\]; got 0"),
+    ('mode = "random"\npoints = 5\n[scan]\nlines = 1000000000\n', r"scan\.lines: .* got 1000000000"),
+    ('mode = "random"\npoints = 5\n[scan]\nrange_m = -1e-6\n', r"scan\.range_m \(the travel of stage 'yong2009'\)"),
+    ('mode = "grid"\n[parameters.rate_hz]\nvalues = [100.0, -10.0]\n', r"parameters\.rate_hz\.values: .* got -10.0"),
+    ('mode = "grid"\n[parameters.rate_hz]\nvalues = ["fast"]\n', r"parameters\.rate_hz\.values: .* got 'fast'"),
+    ('mode = "grid"\n[parameters.extra_delay_samples]\nvalues = [0.0, 1e6]\n',
+     r"parameters\.extra_delay_samples\.values: .* 40\]; got 1000000.0"),
+    ('mode = "random"\npoints = 5\n[parameters.f1_scale]\nnominal = -1.0\nspread = 0.1\n',
+     r"parameters\.f1_scale\.nominal: must be a number in \(0.2, 5\]; got -1.0"),
+    ('mode = "random"\npoints = 5\n[parameters.f1_scale]\nnominal = 1.0\nspread = 0.9\nlaw = "uniform"\n',
+     r"parameters\.f1_scale: nominal \+- spread"),
+])
+def test_bad_values_are_refused_before_the_first_point(tmp_path, ctrl_file, body, match):
+    from nanoscan.sweep.spec import load_spec
+    with pytest.raises(ConfigError, match=match) as info:
+        load_spec(_write(tmp_path, body, ctrl_file))
+    assert "\n" not in str(info.value) and str(tmp_path / "s.toml") in str(info.value)
+
+
+def test_a_grid_of_two_billion_points_is_refused(tmp_path, ctrl_file):
+    from nanoscan.sweep.spec import load_spec
+    values = ", ".join(str(1.0 + i / 10000) for i in range(1300))
+    body = 'mode = "grid"\n' + "".join(f"[parameters.{k}]\nvalues = [{values}]\n"
+                                      for k in ("f1_scale", "damping_scale", "gain_x_scale"))
+    with pytest.raises(ConfigError, match=r"the grid has 2.2e\+09 points; at most 1e\+07"):
+        load_spec(_write(tmp_path, body, ctrl_file))
+
+
+@pytest.mark.parametrize("weights, wu, match", [
+    ('"bogus"', "1e-3", r"design\.weights: must be one of paper, auto; got 'bogus'"),
+    ('"paper"', "-1.0", r"design\.wu: must be a number in \(0, 1e\+06\]; got -1.0"),
+    ('"paper"', "0.0", r"design\.wu: .* got 0.0"),
+])
+def test_bad_design_settings_are_refused(tmp_path, weights, wu, match):
+    from nanoscan.sweep.spec import load_spec
+    spec = tmp_path / "s.toml"
+    spec.write_text('format = "nanoscan.sweep/1"\nstage = "yong2009"\nmode = "random"\npoints = 3\n'
+                    f'[design]\nweights = {weights}\nwu = {wu}\n')
+    with pytest.raises(ConfigError, match=match):
+        load_spec(spec)
+
+
+def test_missing_stage_corrupt_controller_and_nan_stage_are_refused(tmp_path, ctrl_file):
+    from nanoscan.sweep.spec import load_spec
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'format = "nanoscan.sweep/1"\nstage = "missing.toml"\ncontroller = "{ctrl_file}"\n')
+    with pytest.raises(ConfigError, match=r"stage: .*missing\.toml"):
+        load_spec(spec)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "nanoscan.controller/1", "x": ')
+    with pytest.raises(ConfigError, match=r"controller: .*bad\.json"):
+        load_spec(_write(tmp_path, "", bad))
+    preset = Path(__file__).resolve().parents[1] / "src" / "nanoscan" / "stage" / "presets" / "yong2009.toml"
+    text = preset.read_text()
+    assert "freq_hz = 2682.13" in text
+    (tmp_path / "nan.toml").write_text(text.replace("freq_hz = 2682.13", "freq_hz = nan", 1))
+    spec.write_text(f'format = "nanoscan.sweep/1"\nstage = "nan.toml"\ncontroller = "{ctrl_file}"\n')
+    with pytest.raises(ConfigError, match=r"stage: .*freq_hz"):
+        load_spec(spec)
+
+
+def test_the_shipped_example_specs_pass_the_check():
+    from nanoscan.sweep.spec import load_spec
+    paths = sorted((Path(__file__).resolve().parents[1] / "examples" / "sweeps").glob("*.toml"))
+    assert paths
+    assert [load_spec(p).n_points() for p in paths] == [50, 1000]   # grid 10 x 5; random 1,000

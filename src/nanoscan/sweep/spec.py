@@ -47,6 +47,8 @@ from nanoscan.robust.vary import PARAMETERS
 FORMAT = "nanoscan.sweep/1"
 SCAN_KEYS = {"rate_hz": 100.0, "lines": 64, "range_m": 10e-6, "seed": 0}    # run_scan's defaults, 64 lines
 DESIGN_KEYS = ("weights", "wu", "method", "controller_order", "discretization", "integrator_route", "on")
+#: Largest number of points a sweep may have, random or grid.
+MAX_POINTS = 10**7
 TOP_KEYS = {"format", "name", "stage", "controller", "mode", "points", "seed", "scan", "design", "parameters",
             "batch_size"}
 
@@ -71,7 +73,7 @@ class Spec:
         """Return the number of points of the sweep."""
         if self.doc["mode"] == "random":
             return int(self.doc["points"])
-        return int(np.prod([len(p["values"]) for p in self.parameters.values()])) if self.parameters else 1
+        return math.prod(len(p["values"]) for p in self.parameters.values())
 
 
 def spec_hash(doc: dict) -> str:
@@ -195,10 +197,118 @@ def parse_spec(doc: dict, *, base=".", source: str = "<dict>") -> Spec:
              "batch_size": _check_int(doc, "batch_size", 0, 100000, 0)}
     canon["stage_sha256"] = _file_digest(canon["stage"])
     if mode == "random":
-        canon["points"] = _check_int(doc, "points", 1, 10**7, 100)
+        canon["points"] = _check_int(doc, "points", 1, MAX_POINTS, 100)
         canon["seed"] = _check_int(doc, "seed", 0, 2**63 - 1, 0)
     canon.update(_tables(doc, base))
     return Spec(canon, source)
+
+
+#: Largest raster a point may simulate: lines * fs_hz / rate_hz samples (scan.trajectory's cap).
+MAX_SAMPLES = 50_000_000
+
+
+def _values_of(spec: Spec, key: str) -> list:
+    """Return every value ``key`` takes over the sweep: the grid's or choice's values, else the fixed one."""
+    par = spec.parameters.get(key)
+    if par is not None and "values" in par:
+        return list(par["values"])
+    if key.startswith("design."):
+        design = spec.doc["design"] or {}
+        return [design[key[7:]]] if key[7:] in design else []
+    return [spec.doc["scan"][key]]
+
+
+def _number(where: str, v, lo: float, hi: float, *, integer: bool = False, lo_open: bool = True) -> float:
+    ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
+    if isinstance(v, bool) or not ok_type or not math.isfinite(v) or not (v > lo if lo_open else v >= lo) or v > hi:
+        kind = "an integer" if integer else "a number"
+        raise ConfigError(f"{where}: must be {kind} in {'(' if lo_open else '['}{lo:g}, {hi:g}]; got {v!r}")
+    return v
+
+
+def _check_scan_values(spec: Spec, stage) -> None:
+    from nanoscan.scan.run import stage_scan_range_limit   # imported lazily: scan loads the simulator
+    fs = float(stage.fs_hz)
+    rates = [_number(f"{_where(spec, 'rate_hz')}", v, 0.0, fs / 10.0) for v in _values_of(spec, "rate_hz")]
+    lines = [_number(f"{_where(spec, 'lines')}", v, 1, 65536, integer=True, lo_open=False)
+             for v in _values_of(spec, "lines")]
+    limit = stage_scan_range_limit(stage)
+    for v in _values_of(spec, "range_m"):
+        _number(f"{_where(spec, 'range_m')} (the travel of stage {stage.name!r})", v, 0.0, limit)
+    for v in _values_of(spec, "seed"):
+        _number(_where(spec, "seed"), v, 0, 2**63 - 1, integer=True, lo_open=False)
+    n = max(lines) * fs / min(rates)
+    if n > MAX_SAMPLES:
+        raise ConfigError(f"scan: lines {max(lines)} at rate_hz {min(rates):g} is {n:.3g} samples a point; "
+                          f"the limit is {MAX_SAMPLES:.0e}")
+
+
+def _where(spec: Spec, key: str) -> str:
+    if key in spec.parameters:
+        return f"parameters.{key}.values"
+    return f"design.{key[7:]}" if key.startswith("design.") else f"scan.{key}"
+
+
+def _check_design_values(spec: Spec) -> None:
+    from nanoscan.design.stage_design import METHODS   # imported lazily: design loads python-control
+    allowed = {"weights": ("paper", "auto"), "method": METHODS, "discretization": ("tustin", "zoh"),
+               "integrator_route": ("shift", "disturbance")}
+    for key, choices in allowed.items():
+        for v in _values_of(spec, f"design.{key}"):
+            if v not in choices:
+                raise ConfigError(f"{_where(spec, 'design.' + key)}: must be one of {', '.join(choices)}; got {v!r}")
+    for v in _values_of(spec, "design.wu"):
+        _number(_where(spec, "design.wu"), v, 0.0, 1e6)
+    for v in _values_of(spec, "design.controller_order"):
+        _number(_where(spec, "design.controller_order"), v, 1, 200, integer=True, lo_open=False)
+
+
+def _check_stage_values(spec: Spec) -> None:
+    for name, par in spec.parameters.items():
+        if par["kind"] != "stage":
+            continue
+        lo, hi = PARAMETERS[name]["bracket"]
+        lo = -1e9 if lo is None else lo
+        if "values" in par:
+            for v in par["values"]:
+                _number(f"parameters.{name}.values", v, lo, hi, lo_open=name != "extra_delay_samples")
+            continue
+        _number(f"parameters.{name}.nominal", par["nominal"], lo, hi, lo_open=name != "extra_delay_samples")
+        if par["law"] == "uniform":
+            for edge in (par["nominal"] - par["spread"], par["nominal"] + par["spread"]):
+                _number(f"parameters.{name}: nominal +- spread", edge, lo, hi,
+                        lo_open=name != "extra_delay_samples")
+
+
+def check_spec(spec: Spec) -> None:
+    """Check a parsed spec whole, before its first point: the files it names and every value it takes.
+
+    The stage and controller files are loaded; every fixed value and every grid or choice value
+    of the scan and design settings is checked against the range its command accepts, the stage
+    parameters against their brackets (``nanoscan.robust.vary.PARAMETERS``), the grid's size
+    against ``MAX_POINTS`` and a point's raster against ``MAX_SAMPLES``.
+
+    Raises
+    ------
+    ConfigError
+        The first problem, in one line naming its key, the allowed range and the bad value.
+    """
+    from nanoscan.formats import controller_json    # imported lazily: spec parsing stays light
+    from nanoscan.stage import load as load_stage   # imported lazily: as above
+    if spec.n_points() > MAX_POINTS:
+        raise ConfigError(f"parameters: the grid has {spec.n_points():.3g} points; at most {MAX_POINTS:.0e}")
+    try:
+        stage = load_stage(spec.doc["stage"])
+    except (ValueError, OSError) as exc:
+        raise ConfigError(f"stage: {' '.join(str(exc).split())}") from None
+    if spec.doc["controller"] is not None:
+        try:
+            controller_json.load(spec.doc["controller"])
+        except (ValueError, OSError) as exc:
+            raise ConfigError(f"controller: {' '.join(str(exc).split())}") from None
+    _check_stage_values(spec)
+    _check_scan_values(spec, stage)
+    _check_design_values(spec)
 
 
 def load_spec(path) -> Spec:
@@ -209,7 +319,8 @@ def load_spec(path) -> Spec:
     FileNotFoundError
         If ``path`` does not exist.
     ConfigError
-        On invalid TOML or an invalid spec (one line).
+        On invalid TOML or an invalid spec (one line): the spec is checked whole
+        (:func:`check_spec`), so a bad value or file is refused before the first point.
     """
     p = Path(path)
     if not p.is_file():
@@ -219,9 +330,11 @@ def load_spec(path) -> Spec:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     try:
-        return parse_spec(doc, base=p.parent, source=str(path))
+        spec = parse_spec(doc, base=p.parent, source=str(path))
+        check_spec(spec)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+    return spec
 
 
 def point_values(spec: Spec, index: int) -> dict:
@@ -248,4 +361,4 @@ def grid_shape(spec: Spec) -> tuple:
     return tuple(len(p["values"]) for p in spec.parameters.values())
 
 
-__all__ = ["FORMAT", "Spec", "changed_keys", "grid_shape", "load_spec", "parse_spec", "point_values", "spec_hash"]
+__all__ = ["FORMAT", "MAX_POINTS", "Spec", "changed_keys", "check_spec", "grid_shape", "load_spec", "parse_spec", "point_values", "spec_hash"]
