@@ -8,6 +8,7 @@ import warnings
 
 import numpy as np
 
+from nanoscan import progress
 from nanoscan.formats import AXES
 from nanoscan.formats.files import check_outputs, write_text_atomic
 from nanoscan.formats.frf_csv import FRF, write_frf_csv
@@ -66,7 +67,8 @@ def _frf(args) -> int:
     check_outputs({"--out": args.out}, inputs=[args.stage])
     stage = load(args.stage)
     f = np.geomspace(fmin, fmax, args.points)
-    frf = FRF(freq_hz=f, G=stage.frf(f), meta={"stage": stage.name})
+    with progress.task(f"stage FRF of {stage.name} at {args.points} frequencies"):
+        frf = FRF(freq_hz=f, G=stage.frf(f), meta={"stage": stage.name})
     write_frf_csv(args.out, frf, form=args.form, comments=[f"exact FRF of stage {stage.name} ({stage.source})"])
     print(f"wrote {args.out}: {args.points} points, {fmin:g}..{fmax:g} Hz")
     return 0
