@@ -594,3 +594,63 @@ def read_json(path, what: str = "file"):
 
 __all__ = ["RUN_MANIFEST", "atomic_path", "check_outputs", "display", "parse_json", "read_json", "read_text", "run_set",
            "save_figure", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+
+
+#: Largest total size of the arrays an NPZ input may unpack to (bytes): far above any scan or
+#: learned signal nanoscan writes (a 256-line scan at 40 kHz is ~100 MB), far below a machine's memory.
+MAX_NPZ_BYTES = 4 * 2**30
+
+
+def read_npz(path, what: str = "file", *, max_bytes: int = MAX_NPZ_BYTES) -> dict:
+    """Return {name: array} of the NPZ archive at ``path``, refusing anything but a sound one in one line.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    what : str
+        What the file is, for messages ("learned-signal file").
+    max_bytes : int
+        Largest total uncompressed size accepted, checked from the archive's directory before
+        anything is unpacked.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    FormatError
+        Empty, not a ZIP archive (garbage, a CSV), truncated or corrupt, holding pickled objects,
+        or unpacking to more than ``max_bytes``: one line naming the file.
+    """
+    import zipfile      # imported lazily: only NPZ readers need it
+    import zlib         # imported lazily: as above
+
+    import numpy as np  # imported lazily: formats.files is imported by light commands too
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{what} not found: {display(path)}")
+    if path.is_dir():
+        raise FormatError(f"{display(path)}: is a directory, not a {what}")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise FormatError(f"{display(path)}: cannot read the {what} ({exc.strerror or exc})") from None
+    if not head:
+        raise FormatError(f"{display(path)}: the {what} is empty")
+    if head[:2] != b"PK":
+        raise FormatError(f"{display(path)}: not a {what} (an NPZ archive starts with 'PK'; got {head!r})")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            total = sum(i.file_size for i in zf.infolist())
+        if total > max_bytes:
+            raise FormatError(f"{display(path)}: the {what} unpacks to {total / 2**30:.3g} GiB; "
+                              f"at most {max_bytes / 2**30:.3g} GiB")
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FormatError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as exc:
+        reason = "holds pickled objects, which nanoscan never reads" if "pickle" in str(exc) else \
+            f"truncated or corrupt ({' '.join(str(exc).split()) or type(exc).__name__})"
+        raise FormatError(f"{display(path)}: not a readable {what}: {reason}") from None
+

@@ -18,6 +18,7 @@ import numpy as np
 from nanoscan._io import atomic_path
 from nanoscan.controller import Controller
 from nanoscan.errors import FormatError
+from nanoscan.formats.files import read_npz
 from nanoscan.scan.metrics import ScanMetrics, scan_metrics
 from nanoscan.scan.trajectory import Raster, raised_cosine_step, raster as make_raster
 from nanoscan.sim import simulate
@@ -275,11 +276,8 @@ def save_scan(result: ScanResult, path) -> None:
 def load_scan(path) -> ScanResult:
     """Return the :class:`ScanResult` stored by :func:`save_scan` at ``path``."""
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"scan file not found: {path}")
+    data = read_npz(path, "scan file")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
         meta = json.loads(str(data["meta"]))
     except (OSError, ValueError, KeyError) as exc:
         raise FormatError(f"{path}: not a nanoscan scan file: {exc}") from None

@@ -18,6 +18,7 @@ import numpy as np
 
 from nanoscan._io import atomic_path
 from nanoscan.errors import ConfigError, FormatError
+from nanoscan.formats.files import read_npz
 
 FORMAT = "nanoscan.learned/1"
 SCAN_KEYS = ("rate_hz", "range_m", "lines", "fs_hz", "shape", "lead_in_samples", "injection", "controller_sha256")
@@ -119,11 +120,8 @@ def load_learned(path) -> LearnedSignal:
         If it is not a learned-signal file (one line naming the file and the problem).
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"learned-signal file not found: {path}")
+    data = read_npz(path, "learned-signal file")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
         meta = json.loads(str(data["meta"]))
         signal = np.asarray(data["signal"], dtype=float)
         coef = np.asarray(data["coef_re"], dtype=float) + 1j * np.asarray(data["coef_im"], dtype=float)
