@@ -105,6 +105,30 @@ def test_a_wrong_model_diverges_stops_and_keeps_the_best_iteration(yong2009, pap
     assert "\n" not in res.stop_reason
 
 
+def test_growth_outside_the_band_is_divergence_and_the_smallest_measured_error_is_kept(setup_540, monkeypatch):
+    """Issue 22 item 2: the whole measured error decides. A component outside the learning band
+    (here 9.5 kHz, added to the sensor reading) that grows 3x per iteration is not what the
+    learner reaches; learning must stop as diverged on the measured error and keep the
+    iteration whose whole measured error was smallest."""
+    real = trun.scan_with
+    calls = []
+
+    def growing(setup, signal, *, seed=0):
+        res = real(setup, signal, seed=seed)
+        amp = 20e-3 * 3.0 ** max(0, len(calls) - 1)      # V; iterations 0 and 1 equal, then x3
+        calls.append(amp)
+        t = np.arange(res.measured.shape[0]) / setup.raster.fs_hz
+        return dataclasses.replace(res, measured=res.measured + amp * np.sin(2 * np.pi * 9.5e3 * t)[:, None])
+
+    monkeypatch.setattr(trun, "scan_with", growing)
+    res = trun.learn(setup_540, iterations=10)
+    assert res.diverged and res.stop_reason.startswith("diverged at iteration ")
+    assert "measured error" in res.stop_reason
+    totals = [max(h["x"], h["y"]) for h in res.history]
+    assert res.best_iteration == int(np.argmin(totals))
+    assert totals[-1] > trun.DIVERGE * min(totals)
+
+
 def test_learning_rejects_bad_iteration_counts(setup_540):
     from nanoscan.errors import ConfigError
 

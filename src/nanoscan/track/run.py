@@ -181,7 +181,9 @@ class ILCResult:
     stop_reason : str
         One line: converged, stalled, the cap, or diverged (and what was kept).
     diverged : bool
-        True if learning stopped because the error grew.
+        True if learning stopped because the error grew: the whole measured error, or the
+        repeatable in-band error the learner sees. The kept correction is then that of the
+        iteration with the smallest whole measured error.
     history : list of dict
         Per iteration: measured ``x`` (against the aim) and ``y`` (line) RMS [nm], and the
         repeatable in-band error ``x_repeatable``, ``y_repeatable`` [nm] the learner sees.
@@ -210,6 +212,19 @@ def _repeatable_nm(E: np.ndarray, sg: np.ndarray, weight=None) -> np.ndarray:
     """Return the (2,) RMS [nm] of the periodic error with harmonics E (K, 2) [V] (optionally weighted by Q)."""
     w = 1.0 if weight is None else np.asarray(weight)[:, None] ** 2
     return np.sqrt(2.0 * np.sum(w * np.abs(E) ** 2, axis=0)) * sg * 1e9
+
+
+def _diverged(total: float, best_total: float, j: int, tol_nm: float) -> str | None:
+    """Return the divergence reason when the whole measured error has grown (None: it has not).
+
+    The whole measured error (``aim_errors_nm``: X against the aim, Y line RMS, the larger) is
+    judged, not only the in-band part the learner reaches: on a loop that is unstable on the
+    stage the error grows outside the learning band while the in-band part may still shrink.
+    """
+    if total > DIVERGE * best_total and total - best_total > tol_nm:
+        return (f"diverged at iteration {j}: measured error {total:.2f} nm > {DIVERGE:g} x the smallest "
+                f"{best_total:.2f} nm")
+    return None
 
 
 def _stop(rep: float, prev: float | None, best: float, j: int, iterations: int, tol_nm: float) -> str | None:
@@ -273,6 +288,7 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
                           f"got {np.shape(start)}: learn it again")
     coef = np.zeros((h.k.size, 2), dtype=complex) if start is None else np.array(start, dtype=complex)
     history, compute, wall, best, prev, j = [], [], [], (np.inf, 0, coef.copy()), None, 0
+    smallest = (np.inf, 0, coef.copy())                      # by the whole measured error
     sig = signal_with(setup, coef, h.k, plan)
     while True:
         res = scan_with(setup, sig, seed=seed + 1 + j)
@@ -281,9 +297,13 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
         rep = _repeatable_nm(E, sg)
         history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
         score = float(_repeatable_nm(E, sg, h.q).max())        # the part the learner can reach
+        total = max(history[-1]["x"], history[-1]["y"])
+        total = total if np.isfinite(total) else np.inf
         if score < best[0]:
             best = (score, j, coef.copy())
-        reason = _stop(score, prev, best[0], j, iterations, tol_nm)
+        if total < smallest[0]:
+            smallest = (total, j, coef.copy())
+        reason = _diverged(total, smallest[0], j, tol_nm) or _stop(score, prev, best[0], j, iterations, tol_nm)
         if reason is not None:
             break
         coef = h.q[:, None] * (coef + (h.learn @ E[:, :, None])[:, :, 0])
@@ -293,6 +313,7 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
         prev, j = score, j + 1
     diverged = reason.startswith("diverged")
     if diverged:
+        best = smallest                                      # the iteration with the smallest measured error
         reason += f"; kept iteration {best[1]}"
     return ILCResult(coef=best[2], k=h.k, iterations=j + 1, best_iteration=best[1], stop_reason=reason,
                      diverged=diverged, history=history, convergence=conv, compute_s=compute, compute_wall_s=wall)
