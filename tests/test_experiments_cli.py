@@ -4,6 +4,7 @@ Oracle: the promise of docs/errors.md — one line on stderr, exit 2 for bad inp
 that could not be done, and a run directory that holds one whole run, old or new.
 """
 import errno
+import re
 import json
 import os
 import subprocess
@@ -152,3 +153,32 @@ def test_a_failed_step_replaces_the_old_run_with_the_new_partial_one(tmp_path, m
     assert "old run" not in (out / "report.html").read_text()
     assert not (out / "controller.json").exists()          # the old run's controller is not mixed in
     assert (out / "notes.txt").read_text() == "the user's own file"
+
+
+class _Terminal(__import__("io").StringIO):
+    def isatty(self):
+        return True
+
+
+def test_the_steps_are_numbered_and_timed_on_a_terminal_and_silent_elsewhere(tmp_path, monkeypatch):
+    from nanoscan import progress
+
+    def write_model(st):
+        (st.dir / "model.json").write_text('{"new": true}')
+        return "model written"
+    monkeypatch.setattr(rp, "STEPS", (("identify", write_model), ("design", lambda st: None)))
+    monkeypatch.setattr(rp, "BEYOND", ())
+    term, pipe = _Terminal(), __import__("io").StringIO()
+    try:
+        progress.configure(enabled=None, stream=term)
+        rp.reproduce(tmp_path / "on-a-terminal", fast=True)
+        progress.configure(enabled=None, stream=pipe)       # not a terminal: nothing
+        rp.reproduce(tmp_path / "piped", fast=True)
+    finally:
+        progress.configure(enabled=False)
+    assert pipe.getvalue() == ""
+    kept = [line.split("\r")[-1] for line in term.getvalue().split("\n") if line.strip()]
+    assert re.fullmatch(r"\[1/2\] identify: done in \d+\.\d s: model written", kept[0]), kept
+    assert re.fullmatch(r"\[2/2\] design: done in \d+\.\d s", kept[1]), kept
+    assert kept[2].startswith(f"wrote {tmp_path / 'on-a-terminal' / 'report.html'} and ")
+    assert "[1/2] identify" in term.getvalue().split("\n")[0]       # drawn while the step ran

@@ -46,7 +46,8 @@ def test_reproduce_fast_succeeds_and_writes_report(fast_run):
     out, proc = fast_run
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (out / "report.html").exists() and (out / "metrics.json").exists()
-    assert "[9/9]" in proc.stderr  # the progress display reached the last step (6 of the paper, 3 beyond it)
+    # stderr is a pipe here: no progress display (tests/test_experiments_cli.py checks it on a terminal)
+    assert "[1/9]" not in proc.stderr and "[9/9]" not in proc.stderr
     html = (out / "report.html").read_text()
     for fig in ("Fig. 6", "Fig. 11", "Fig. 12", "Fig. 13", "Fig. 14", "Fig. 15", "Fig. 16", "Fig. 17"):
         assert fig in html, fig

@@ -111,6 +111,50 @@ def test_cli_local_cluster_runs_and_writes_summary(run_cli, raw, tmp_path):
                     'mode = "grid"\n[scan]\nlines = 8\n[parameters.f1_scale]\nvalues = [0.9, 1.0]\n'
                     '[parameters.rate_hz]\nvalues = [40.0, 100.0]\n')
     proc = run_cli("sweep", spec, "--out", tmp_path / "out", "--workers", "2", "--quiet", check=True)
-    assert "4 points" in proc.stdout
+    assert "4 points" in proc.stdout and "already in use" not in proc.stderr
     for name in ("results.parquet", "summary.html", "heatmap.png", "metric_vs_parameter.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
+
+
+class _Terminal(__import__("io").StringIO):
+    def isatty(self):
+        return True
+
+
+def test_a_resumed_sweep_shows_points_rate_and_eta_on_a_terminal_only(raw, tmp_path):
+    from nanoscan import progress
+
+    small = parse_spec({**raw, "points": 4})
+    run_sweep(small, tmp_path, limit=2, serial=True)            # progress not configured: nothing shown
+    term = _Terminal()
+    progress.configure(enabled=None, stream=term)
+    try:
+        res = run_sweep(small, tmp_path, serial=True)
+    finally:
+        progress.configure(enabled=False)
+    assert (res.computed, res.skipped) == (2, 2)
+    text = term.getvalue()
+    assert "sweep  [##########..........] 2/4 points" in text       # drawn at start: the 2 already there
+    assert "4/4 points" in text and "points/s  ETA 0:00" in text
+
+
+def test_the_port_in_use_warning_of_dask_is_swallowed(monkeypatch):
+    import warnings
+
+    from nanoscan.sweep import runner
+
+    seen = {}
+
+    class FakeCluster:
+        def __init__(self, **kw):
+            seen.update(kw)
+            warnings.warn("Port 8787 is already in use.\nPerhaps you already have a cluster running?")
+
+    monkeypatch.setattr(runner, "LocalCluster", FakeCluster)
+    monkeypatch.setattr(runner, "Client", lambda cluster: "client")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        client, cluster = runner.connect(None, 1)
+    assert client == "client" and isinstance(cluster, FakeCluster)
+    # a free port where the dashboard can run (bokeh installed), else none
+    assert seen["dashboard_address"] in (":0", None)

@@ -19,7 +19,7 @@ def _reproduce(args) -> int:
     if args.stage is not None and args.stage != "yong2009":
         raise ConfigError(f"reproduce runs the paper on its stage yong2009 only; got --stage {args.stage}. "
                           f"For another stage: nanoscan pipeline {args.stage} --weights paper --rates 40,60,100 --out DIR")
-    m = reproduce(args.out, fast=args.fast, seed=args.seed, progress=not args.quiet)
+    m = reproduce(args.out, fast=args.fast, seed=args.seed)
     t = m.get("table1", {})
     if t:
         print("Table 1 (RMS error, nm)   " + "  ".join(f"{r:>14}" for r in ("40 Hz", "60 Hz", "100 Hz")))
@@ -38,7 +38,7 @@ def _pipeline(args) -> int:
     if (args.stage is None) == (args.frf is None):
         raise ConfigError("pipeline needs exactly one of STAGE (a preset or a stage TOML) and --frf FRF.csv")
     m = pipeline(args.out, stage=args.stage, frf=args.frf, settings=args.settings, weights=args.weights,
-                 rates=args.rates, seed=args.seed, fast=args.fast, progress=not args.quiet)
+                 rates=args.rates, seed=args.seed, fast=args.fast)
     print(f"stage first resonance {m['stage']['first_resonance_hz']:.1f} Hz; design "
           + ", ".join(f"{ax}: gamma {m['design'][ax]['gamma']:.3f}, GM {_f(m['design'][ax]['gain_margin_db'])} dB, "
                       f"PM {_f(m['design'][ax]['phase_margin_deg'])} deg, |S| bandwidth "
@@ -64,7 +64,8 @@ def register(sub) -> None:
     p.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
     p.add_argument("--fast", action="store_true", help="shorter FRF and noise records (<= 15 s); the scans keep their 256 lines")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
-    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="no progress display (the steps, on stderr when it is a terminal)")
     p.add_argument("--stage", default=None, help=argparse.SUPPRESS)     # only points to `pipeline`
     p.set_defaults(func=_reproduce)
     q = sub.add_parser("pipeline", help="the whole pipeline on your stage or measured FRF: design, scans, noise, report",
@@ -80,5 +81,6 @@ def register(sub) -> None:
     q.add_argument("--out", required=True, help="output directory (replaced as a whole; nothing written on failure)")
     q.add_argument("--fast", action="store_true", help="shorter FRF and noise records")
     q.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
-    q.add_argument("--quiet", action="store_true", help="no progress display")
+    q.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="no progress display (the steps, on stderr when it is a terminal)")
     q.set_defaults(func=_pipeline)

@@ -7,6 +7,7 @@ DIR as it was.
 """
 from __future__ import annotations
 
+import argparse
 import json
 
 from nanoscan.formats import jsonable
@@ -18,11 +19,11 @@ from nanoscan.sweep.summary import write_summary
 def _run(args) -> int:
     spec = load_spec(args.spec)
     res = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, limit=args.limit,
-                    progress=not args.quiet, serial=args.serial, connect_timeout_s=args.connect_timeout)
+                    serial=args.serial, connect_timeout_s=args.connect_timeout)
     summ = write_summary(spec, res.table, res.out, plots=not args.no_plots)
     doc = {"spec": str(args.spec), "spec_hash": spec.hash, "out": str(res.out), "points": res.table.num_rows,
            "computed": res.computed, "skipped": res.skipped, "missing": res.missing, "workers": res.workers,
-           "elapsed_s": res.elapsed_s, "summary": summ}
+           "dashboard": res.dashboard, "elapsed_s": res.elapsed_s, "summary": summ}
     if args.json:
         print(json.dumps(jsonable(doc), indent=2))
     else:
@@ -53,6 +54,7 @@ def register(subparsers) -> None:
     p.add_argument("--connect-timeout", type=float, default=3.0, metavar="S",
                    help="seconds to reach --scheduler (default 3)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the summary plots")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="no progress bar (points, points/s, ETA) and no dashboard address on stderr")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_run)

@@ -16,6 +16,7 @@ equations and printed numbers are ``nanoscan.paper``.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -27,11 +28,11 @@ import numpy as np
 
 from nanoscan import controller as ctl
 from nanoscan import lti, paper
+from nanoscan import progress as _progress
 from nanoscan.design import design_stage
 from nanoscan.design import plots as dplots
 from nanoscan.errors import NanoscanError
 from nanoscan.experiments import beyond
-from nanoscan.experiments.progress import Progress
 from nanoscan.formats import AXES, run_set, write_json_atomic
 from nanoscan.ident import frf_experiment, identify, reduce_to_design
 from nanoscan.ident import plots as iplots
@@ -404,22 +405,27 @@ STEPS = (
 BEYOND = beyond.STEPS
 
 
-def run_steps(st: State, steps, progress: Progress):
+def run_steps(st: State, steps, show: bool = True):
     """Run ``steps`` (``(title, fn)`` pairs) on ``st`` in order; return ``(title, exc)`` of a failure or None.
 
-    A failing step gets a report section with its error; the steps after it do not run.
+    Each step is a ``nanoscan.progress`` task named ``[i/n] title``, and leaves one line when it
+    ends (its time and result), shown where the CLI shows progress (``show`` False: never). A
+    failing step gets a report section with its error; the steps after it do not run.
     """
-    for title, fn in steps:
-        progress.step(title)
-        try:
-            detail = fn(st)
-        except Exception as exc:  # the step's own error, reported with its name
-            sec = st.report.section(title, status="failed")
-            sec.text(f"{type(exc).__name__}: {exc}")
-            sec.pre(traceback.format_exc(limit=6))
-            progress.note(f"FAILED: {type(exc).__name__}: {exc}")
-            return title, exc
-        progress.done(detail)
+    say = _progress.say if show else (lambda text: None)
+    for i, (title, fn) in enumerate(steps, 1):
+        name = f"[{i}/{len(steps)}] {title}"
+        t0 = time.perf_counter()
+        with _progress.task(name) if show else contextlib.nullcontext():
+            try:
+                detail = fn(st)
+            except Exception as exc:  # the step's own error, reported with its name
+                sec = st.report.section(title, status="failed")
+                sec.text(f"{type(exc).__name__}: {exc}")
+                sec.pre(traceback.format_exc(limit=6))
+                say(f"{name}: FAILED: {type(exc).__name__}: {exc}")
+                return title, exc
+        say(f"{name}: done in {time.perf_counter() - t0:.1f} s" + (f": {detail}" if detail else ""))
     return None
 
 
@@ -431,7 +437,8 @@ def run_pipeline(s: Settings, rep: Report, steps, *, progress: bool = True, keep
     what was at ``s.out``; an interrupt leaves ``s.out`` as it was. ``keep_failed``: a run whose
     step failed is swapped in too, with the failure in its report and metrics (``reproduce``);
     otherwise nothing is written and the step's own error is raised (``pipeline``).
-    ``prepare(state)`` runs before the first step.
+    ``prepare(state)`` runs before the first step. ``progress`` False: the steps are not reported
+    to ``nanoscan.progress`` (which shows them only where a caller such as the CLI enabled it).
 
     Raises
     ------
@@ -442,14 +449,14 @@ def run_pipeline(s: Settings, rep: Report, steps, *, progress: bool = True, keep
         ``s.out`` is a file or cannot be written (before any work).
     """
     t0 = time.perf_counter()
-    pr = Progress(len(steps), enabled=progress)
+    show = progress
     with run_set(s.out, owned=RUN_FILES) as tmp:
         figdir = tmp / "figures"
         figdir.mkdir()
         st = State(settings=s, figdir=figdir, report=rep, dir=tmp)
         if prepare is not None:
             prepare(st)
-        failure = run_steps(st, steps, pr)
+        failure = run_steps(st, steps, show)
         if failure and not keep_failed:
             title, exc = failure
             if isinstance(exc, (NanoscanError, ValueError, OSError)):
@@ -462,7 +469,8 @@ def run_pipeline(s: Settings, rep: Report, steps, *, progress: bool = True, keep
             st.metrics["failed_step"] = failure[0]
         write_json_atomic(tmp / "metrics.json", st.metrics)
         rep.write(tmp / "report.html")
-    pr.note(f"wrote {s.out / 'report.html'} and {s.out / 'metrics.json'} ({st.metrics['runtime_s']:.1f} s)")
+    if show:
+        _progress.say(f"wrote {s.out / 'report.html'} and {s.out / 'metrics.json'} ({st.metrics['runtime_s']:.1f} s)")
     if failure:
         title, exc = failure
         raise StepError(f"step '{title}' failed: {type(exc).__name__}: {exc}") from exc
@@ -485,7 +493,7 @@ def reproduce(out="out/paper", *, fast: bool = False, seed: int = 0, progress: b
     seed : int
         Seed of every random source.
     progress : bool
-        Print the steps to stderr.
+        Report the steps to ``nanoscan.progress`` (shown on stderr where the CLI enables it).
 
     Returns
     -------

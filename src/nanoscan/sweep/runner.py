@@ -11,19 +11,21 @@ is a row with its error.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import dask
 from distributed import Client, LocalCluster, as_completed
 
+from nanoscan import progress as _progress
 from nanoscan.errors import ConfigError
 from nanoscan.sweep import store
-from nanoscan.sweep.progress import Progress
 from nanoscan.sweep.spec import Spec
 from nanoscan.sweep.task import run_batch
 
@@ -44,6 +46,7 @@ class SweepResult:
     elapsed_s: float
     out: Path
     workers: int
+    dashboard: str | None = None   # the dask dashboard's address while the sweep ran (None: none)
 
 
 def _check_address(address: str) -> str:
@@ -76,10 +79,29 @@ def connect(scheduler: str | None, workers: int | None, *, connect_timeout_s: fl
         raise ConfigError(f"--workers must be an integer in [1, 1024]; got {workers!r}")
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")     # one thread per worker process: the workers are the parallelism
-    with dask.config.set(QUIET_WORKERS):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    # the dashboard (where bokeh is installed) on a free port: a fixed :8787 taken by another
+    # cluster made dask warn "Port 8787 is already in use" into the sweep's output
+    dashboard = ":0" if _has_bokeh() else None
+    with dask.config.set(QUIET_WORKERS), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=dashboard,
                                silence_logs=logging.ERROR)
     return Client(cluster), cluster
+
+
+def _has_bokeh() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
+
+
+def dashboard_of(client) -> str | None:
+    """Return the dashboard address of ``client``'s scheduler (None: it runs none)."""
+    try:
+        services = client.scheduler_info().get("services", {})
+    except Exception:  # noqa: BLE001 -- a scheduler that cannot say: no address to give
+        return None
+    return client.dashboard_link if "dashboard" in services else None
 
 
 def batches(points: list, n_workers: int, batch_size: int = 0) -> list:
@@ -96,16 +118,16 @@ def _pending(spec: Spec, out: Path, limit: int | None) -> tuple:
     return [i for i in range(total) if i not in done], total, len([i for i in done if i < total])
 
 
-def _serial(spec: Spec, out: Path, todo: list, sch, bar: Progress, batch_size: int) -> int:
+def _serial(spec: Spec, out: Path, todo: list, sch, bar, batch_size: int) -> int:
     n = 0
     for b in batches(todo, 1, batch_size):
         store.write_part(out, run_batch(spec.doc, b), sch)
-        bar.update(len(b))
+        bar.advance(len(b))
         n += len(b)
     return n
 
 
-def _distributed(client, spec: Spec, out: Path, todo: list, sch, bar: Progress, batch_size: int) -> int:
+def _distributed(client, spec: Spec, out: Path, todo: list, sch, bar, batch_size: int) -> int:
     """Run the batches of ``todo`` on ``client``; write each as it finishes; return points computed."""
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
     doc = spec.doc
@@ -120,11 +142,21 @@ def _distributed(client, spec: Spec, out: Path, todo: list, sch, bar: Progress, 
                 logging.getLogger("nanoscan.sweep").warning("task %s failed: %s", fut.key, exc)
                 continue
             store.write_part(out, rows, sch)
-            bar.update(len(rows))
+            bar.advance(len(rows))
             n += len(rows)
     finally:
         client.cancel([f for f in futures if not f.done()])
     return n
+
+
+class _Counter(contextlib.nullcontext):
+    """A task that shows nothing (``progress=False``)."""
+
+    def __enter__(self):
+        return self
+
+    def advance(self, n: int = 1) -> None:
+        pass
 
 
 def _close(own) -> None:
@@ -152,7 +184,8 @@ def run_sweep(spec: Spec, out, *, scheduler: str | None = None, workers: int | N
     limit : int, optional
         Run only the first ``limit`` points of the spec.
     progress : bool
-        Draw the progress bar on stderr.
+        Report the points to ``nanoscan.progress`` (a bar with points/s and ETA on stderr, where
+        the CLI shows progress) and the dask dashboard's address.
     serial : bool
         Run the points in this process, one after the other (no dask).
     client : distributed.Client, optional
@@ -179,17 +212,20 @@ def run_sweep(spec: Spec, out, *, scheduler: str | None = None, workers: int | N
         client, cluster = connect(scheduler, workers, connect_timeout_s=connect_timeout_s)   # before any write
         own = (client, cluster)
     store.open_dir(out, spec)
-    bar = Progress(total, skipped, enabled=progress)
-    n_workers = 1
+    n_workers, dashboard = 1, None
     try:
         if todo and not serial:
             n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-            computed = _distributed(client, spec, out, todo, sch, bar, spec.doc.get("batch_size", 0))
-        else:
-            computed = _serial(spec, out, todo, sch, bar, spec.doc.get("batch_size", 0)) if todo else 0
+            dashboard = dashboard_of(client)
+        if progress and dashboard:
+            _progress.say(f"dask dashboard: {dashboard}")
+        with _progress.task("sweep", total=total, unit="points", start=skipped) if progress else _Counter() as bar:
+            if todo and not serial:
+                computed = _distributed(client, spec, out, todo, sch, bar, spec.doc.get("batch_size", 0))
+            else:
+                computed = _serial(spec, out, todo, sch, bar, spec.doc.get("batch_size", 0)) if todo else 0
     finally:
         _close(own)
-    bar.close()
     table = store.compact(out, sch)
     missing = total - len([p for p in table["point"].to_pylist() if p < total])
-    return SweepResult(table, computed, skipped, missing, time.perf_counter() - t0, out, n_workers)
+    return SweepResult(table, computed, skipped, missing, time.perf_counter() - t0, out, n_workers, dashboard)
