@@ -73,7 +73,7 @@ def run(args) -> int:
                        integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf,
                        discretization=args.discretization, margin_targets=targets)
     ctl.save(res.controller, args.out)
-    for line in res.summary_lines():
+    for line in res.summary_lines:
         print(line)
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)

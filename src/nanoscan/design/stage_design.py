@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,9 +32,10 @@ from nanoscan.design.frequency import frf as frf_eval
 from nanoscan.design.realize import as_ss
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.verification import _first_crossing, controller_stability, margins, require_stable, siso_loop
-from nanoscan.design.weights import DEFAULT_WU, Weights, auto_bandpass, paper_weights
+from nanoscan.design.weights import DEFAULT_WU, Weights, auto_bandpass, paper_weights, paper_weights_hint
 from nanoscan.errors import DesignError
 from nanoscan.formats import AXES, jsonable
+from nanoscan.formats.meta import meta_value
 from nanoscan.ident import read_frf_csv, reduce_to_design
 from nanoscan.stage import Stage
 from nanoscan.stage import load as load_stage
@@ -43,9 +45,52 @@ METHODS = ("hinf", "pi", "notch-pi", "hinf-mimo")
 
 @dataclass(frozen=True)
 class DesignResult:
-    """Result of ``design_stage``: the controller file's content and every figure behind it."""
+    """Result of ``design_stage``: the controller file's content and every figure behind it.
 
-    controller: object            # nanoscan.controller.Controller (discrete at the stage's fs)
+    Attributes
+    ----------
+    controller : nanoscan.formats.Controller
+        The controller to deploy: discrete at ``fs_hz`` (``dt = 1 / fs_hz`` [s]), per axis
+        e [V] -> u [V] (or one 2x2 for ``hinf-mimo``); what ``nanoscan design`` writes.
+        ``controller.to_control()`` gives it as a python-control ``StateSpace``.
+    method : str
+        "hinf", "pi", "notch-pi" or "hinf-mimo".
+    axes : dict
+        {"x": record, "y": record}: gamma, achieved_norm (dimensionless), w_u, margins
+        (``gain_margin_db`` [dB], ``phase_margin_deg`` [deg], ``delay_margin_s`` [s]),
+        bandwidths (``s_bandwidth_hz``, ``t_bandwidth_hz`` [Hz]), ...; as ``controller.meta``.
+    designs : dict
+        {"x": HinfDesign | BaselineDesign, "y": ...} ({"xy": MimoDesign} for hinf-mimo): the
+        design-side objects. Their ``controller`` is the **continuous-time** python-control
+        ``StateSpace`` of the synthesis (time in s, before discretization); ``controller_d`` is
+        the discrete one that ``controller`` above holds. Use ``controller`` to deploy.
+    design_models : dict
+        {"x": SISO continuous ``control.StateSpace``, "y": ...}, u [V] -> v [V].
+    model : control.StateSpace or None
+        The 2x2 continuous high-order model, u [V] -> v [V].
+    stage : nanoscan.stage.Stage or None
+        The true stage the design was verified on.
+    weights : dict
+        {"x": Weights, "y": Weights}.
+    coupling : dict
+        {"xy": {...}, "yx": {...}}: closed vs open-loop coupling at the first resonance
+        (``freq_hz`` [Hz], ``open_db``, ``closed_db``, ``reduction_db`` [dB]).
+    mimo_loops : dict
+        {"high-order model": {...}, "true stage": {...}}: the 2x2 loop's stability and
+        loop-at-a-time margins.
+    fs_hz : float
+        Sample rate [Hz] of the controller.
+    delay_samples : int
+        Computation delay [samples] the design was verified with.
+    design_time_s : float
+        Wall time of the design [s].
+    wu_rule : dict
+        The W_u rule's table per axis.
+    warnings : list of str
+        One line each; the CLI prints them as "warning: ...".
+    """
+
+    controller: object            # nanoscan.formats.Controller (discrete at fs_hz)
     method: str
     axes: dict                    # {"x": record, "y": record}: gamma, achieved_norm, margins, bandwidths, ...
     designs: dict                 # {"x": HinfDesign | BaselineDesign, "y": ...}; {"xy": MimoDesign} for hinf-mimo
@@ -61,8 +106,12 @@ class DesignResult:
     wu_rule: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)     # one line each; the CLI prints them as "warning: ..."
 
+    @property
     def summary_lines(self) -> list:
-        """Return the lines the CLI prints (gamma, norm, bandwidths, margins, coupling in dB)."""
+        """The lines the CLI prints (gamma, norm, bandwidths, margins, coupling in dB), a list of str.
+
+        It was a method: ``summary_lines()`` still works for a while (with a DeprecationWarning).
+        """
         out = [f"method {self.method}, fs {self.fs_hz / 1e3:g} kHz, computation delay {self.delay_samples} sample(s), "
                f"design time {self.design_time_s:.2f} s"]
         for ax in AXES:
@@ -87,7 +136,15 @@ class DesignResult:
         for name, m in self.mimo_loops.items():
             out.append(f"  2x2 loop on {name}: {'stable' if m['stable'] else 'UNSTABLE'} "
                        f"(pole margin {m['pole_margin']:.2e})")
-        return out
+        return _Lines(out)
+
+
+class _Lines(list):
+    """The list of ``DesignResult.summary_lines``; calling it (the old method) returns it, with a warning."""
+
+    def __call__(self) -> list:
+        warnings.warn("DesignResult.summary_lines is a property now: drop the ()", DeprecationWarning, stacklevel=2)
+        return list(self)
 
 
 def _f(v, nd=0):
@@ -224,6 +281,7 @@ class _Setup:
     delay_samples: int
     f: np.ndarray                 # analysis grid [Hz]
     verify_models: dict = field(default_factory=dict)    # {axis: {name: DigitalPlant}}
+    defaults: list = field(default_factory=list)         # one line per default used for a missing/null meta value
 
     def plants2(self):
         """Return [(name, 2x2 plant)] of the verification plants (the high-order model unless it is the stage)."""
@@ -275,13 +333,19 @@ def _setup(src, stage, fs, delay_samples, weights="paper") -> _Setup:
         if (G.noutputs, G.ninputs) != (1, 1) or G.dt:
             raise ValueError(f"design model {ax!r} must be continuous SISO; got {G.noutputs}x{G.ninputs}, dt={G.dt}")
         dms[ax] = G
+    where = f"model {src}" if isinstance(src, (str, Path)) else "model"
+    defaults = []
     if fs is None:
-        fs = stage.fs if stage is not None else float(meta.get("fs_hz", paper.SAMPLE_RATE_HZ))
+        fs = stage.fs if stage is not None else float(meta_value(
+            meta, "fs_hz", paper.SAMPLE_RATE_HZ, where=where, why="the paper's loop rate, Sec. 3", kind="positive",
+            record=defaults, stacklevel=4))
     if delay_samples is None:
         delay_samples = (int(stage.converters.computation_delay_samples) if stage is not None
-                         else int(meta.get("computation_delay_samples", 1)))
+                         else int(meta_value(meta, "computation_delay_samples", 1, where=where,
+                                              why="one sample of compute latency", kind="integer>=0",
+                                              record=defaults, stacklevel=4)))
     su = _Setup(model=model, dms=dms, stage=stage, true2=true2, meta=meta, fs=fs, delay_samples=delay_samples,
-                f=grid_hz(fs))
+                f=grid_hz(fs), defaults=defaults)
     # Every verification plant discretized (ZOH + delay) and its FRF computed once, reused by the
     # W_u rule, the designs and the baselines; each on the log grid refined across its own lightly
     # damped modes (``mode_refined_grid``).
@@ -320,6 +384,9 @@ def _weights(su: _Setup, weights, wu, frf_data):
     if weights == "paper":
         W = {ax: paper_weights(ax, w0) for ax in AXES}
         note = _misplaced_paper_weights(fa, H, W, [first_resonance_hz(su.dms[ax]) for ax in AXES])
+        if note:
+            # before the design, whether it then succeeds or fails (issue 26 item 3)
+            warnings.warn(note, PaperWeightsWarning, stacklevel=3)
         return W, [note] if note else []
     W = {}
     for i, ax in enumerate(AXES):
@@ -329,6 +396,10 @@ def _weights(su: _Setup, weights, wu, frf_data):
         W[ax] = Weights(w_p=paper.w_p(), w_bp=_bandpass(fa, coup, first_resonance_hz(su.dms[ax]), 0.45 * su.fs),
                         w_u=w0, name="auto")
     return W, []
+
+
+class PaperWeightsWarning(UserWarning):
+    """The paper's weights are placed for another stage (issued before the design starts)."""
 
 
 #: Issue 11: the paper's band-pass weights are misplaced when their centre is this far from the stage's first
@@ -616,11 +687,25 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     _check_args(method, discretization, weights, wu)
     su = _setup(stage_or_model_json, stage, resolve_fs(fs_hz, fs), delay_samples, weights)
     W, notes = _weights(su, weights, wu, _read_frf(frf))
-    rule_tables, designs, records = {}, {}, {}
+    notes = list(su.defaults) + notes
     opts = {"integrator_route": integrator_route, "discretization": discretization, "controller_order": controller_order,
-            "weights": weights, "targets": margin_targets if margin_targets is not None else MarginTargets()}
+            "weights": weights, "targets": margin_targets if margin_targets is not None else MarginTargets(),
+            "method": method, "mimo_order": mimo_order, "wu": wu, "t0": t0, "src": stage_or_model_json}
+    try:
+        return _design(su, W, notes, opts)
+    except DesignError as exc:
+        hint = paper_weights_hint(min(first_resonance_hz(su.dms[ax]) for ax in AXES)) if weights == "paper" else None
+        if hint is None or "--weights auto" in str(exc):
+            raise
+        raise DesignError(f"{exc}; {hint}") from exc
+
+
+def _design(su: _Setup, W, notes, opts) -> DesignResult:
+    """Return the ``DesignResult`` of ``design_stage`` once the inputs and the weights are set up."""
+    method, weights, wu, integrator_route = opts["method"], opts["weights"], opts["wu"], opts["integrator_route"]
+    rule_tables, designs, records = {}, {}, {}
     if method == "hinf-mimo":
-        md, W = _mimo_design(su, W, wu, mimo_order, integrator_route, rule_tables)
+        md, W = _mimo_design(su, W, wu, opts["mimo_order"], integrator_route, rule_tables)
         designs["xy"] = md
         K2d, ctrl_parts = md.controller_d, {"xy": md.controller_d}
         records = {ax: dict(md.record()) for ax in AXES}
@@ -647,8 +732,8 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
             _require_bandwidth(ax, records[ax], su.dms[ax])
     if method == "hinf-mimo" and T_true is not None:
         _mimo_records(records, mimo_loops, T_true, su.f)
-    return _result(su, stage_or_model_json, method, weights, designs, records, W, coupling, mimo_loops, rule_tables,
-                   ctrl_parts, time.perf_counter() - t0, notes)
+    return _result(su, opts["src"], method, weights, designs, records, W, coupling, mimo_loops, rule_tables,
+                   ctrl_parts, time.perf_counter() - opts["t0"], notes)
 
 
 def _coupling(su: _Setup, T_true):

@@ -20,6 +20,27 @@ from nanoscan.design.realize import as_ss, zeros
 #: W_u used when none is given and no rule is run (the value checked in issue #5).
 DEFAULT_WU = 1e-3
 
+#: The first mode [Hz] the paper's weights are placed for (Sec. 4: 2.7 kHz), and the relative
+#: distance from it within which a stage is "the paper's range" (the band-pass misplacement rule's 10 %).
+PAPER_FIRST_MODE_HZ = paper.MODES_HZ[0]
+PAPER_RANGE_FRACTION = 0.10
+
+
+def paper_range_hz() -> tuple:
+    """Return the (low, high) first-mode frequencies [Hz] the paper's weights are placed for."""
+    return (PAPER_FIRST_MODE_HZ * (1 - PAPER_RANGE_FRACTION), PAPER_FIRST_MODE_HZ * (1 + PAPER_RANGE_FRACTION))
+
+
+def paper_weights_hint(f1_hz: float) -> str | None:
+    """Return the hint to use ``--weights auto`` when ``f1_hz`` (the stage's first mode [Hz]) is outside
+    the paper's range (:func:`paper_range_hz`), else None."""
+    lo, hi = paper_range_hz()
+    if lo <= f1_hz <= hi:
+        return None
+    return (f"the paper's weights are placed for its stage's first mode near {PAPER_FIRST_MODE_HZ:.0f} Hz "
+            f"({lo:.0f}-{hi:.0f} Hz), this stage's first mode is at {f1_hz:.0f} Hz: use --weights auto, which "
+            f"places the weights on the stage")
+
 
 def _as_ss(w, name):
     if isinstance(w, (int, float)):

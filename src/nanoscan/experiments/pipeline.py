@@ -19,18 +19,27 @@ from __future__ import annotations
 import math
 import re
 import shutil
-import tomllib
+import warnings
 from pathlib import Path
 
+import numpy as np
+
+from nanoscan import paper
 from nanoscan.errors import ConfigError
 from nanoscan.experiments.reproduce import (
-    Settings, State, _describe_stage, _nested_set, run_pipeline, step_design, step_identify, step_measure_frf,
-    step_noise, step_scans, step_stage,
+    Settings, State, _nested_set, first_resonance_hz, run_pipeline, step_design, step_identify, step_measure_frf,
+    step_noise, step_scans,
 )
-from nanoscan.formats import read_frf_csv
+from nanoscan.formats import AXES, read_frf_csv
+from nanoscan.formats.frf_csv import check_nyquist
+from nanoscan.formats.meta import DefaultUsedWarning
 from nanoscan.report import Report
-from nanoscan.stage import Stage
-from nanoscan.stage.from_model import DEFAULTS, MODE_DAMPING_MAX
+from nanoscan.scan.run import stage_scan_range_limit
+from nanoscan.stage import Stage, load, stage_summary
+from nanoscan.stage.from_model import (
+    DEFAULTS, MODE_DAMPING_MAX, _check_settings, _read_settings, _resolve, stage_from_model,
+)
+from nanoscan.stage.plots import plot_stage_frf
 
 #: Default scan rates: percentages of the stage's first resonance (0.01 x f1 is ~27 Hz on yong2009).
 DEFAULT_RATES = "1%,2%,4%"
@@ -38,6 +47,9 @@ DEFAULT_RATES = "1%,2%,4%"
 MAX_RATE_PERCENT = 25.0
 #: Rates given in Hz must lie in (0, MAX_RATE_HZ] (the raster's turnaround needs a few samples a line).
 MAX_RATE_HZ = 5000.0
+#: Where the travel does not allow the paper's 10 um raster, the default scan range is this fraction of
+#: the largest range a centred raster can have (head-room for the scan's overshoot).
+RANGE_TRAVEL_FRACTION = 0.8
 _RATE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(%|hz|Hz|HZ)?\s*$")
 
 
@@ -104,16 +116,141 @@ def _spec_text(rates) -> list:
     return [f"{v:g}{unit}" if unit == "%" else f"{v:g} Hz" for v, unit in rates]
 
 
+# -- start-up checks: inputs decide, defaults fill the gaps, a conflict is an error ----------
+
+def _used(plan: dict, key: str, value, source: str, default: bool) -> None:
+    """Record the value a run uses for ``key`` and where it comes from (``plan["inputs"]``)."""
+    plan["inputs"][key] = {"value": value, "source": source, "default": bool(default)}
+
+
+def _frf_sample_rate(plan: dict, frf_path, frf, checked: dict, where: str) -> float:
+    """Return the design's sample rate [Hz] of the FRF route: the FRF header's ``fs_hz``, else ``--settings``,
+    else the default (warned); a settings value that contradicts the header is refused."""
+    given = checked["converters"].get("sample_rate_hz")
+    head = frf.meta.get("header", {}).get("fs_hz")
+    if head is not None:
+        check_nyquist(frf, head, str(frf_path))
+        if given is not None and not math.isclose(float(given), head, rel_tol=1e-9):
+            raise ConfigError(f"{where}: converters.sample_rate_hz = {float(given):g} Hz contradicts the FRF header of "
+                              f"{frf_path} (fs_hz: {head:g} Hz); give one value (or drop the setting)")
+        _used(plan, "sample_rate_hz", head, f"FRF header ({frf_path}: fs_hz)", False)
+        return head
+    if given is not None:
+        _used(plan, "sample_rate_hz", float(given), f"settings ({where}: converters.sample_rate_hz)", False)
+        return float(given)
+    default, why = DEFAULTS["converters"]["sample_rate_hz"]
+    line = (f"{frf_path}: no '# fs_hz:' header line and no converters.sample_rate_hz in --settings: the design uses "
+            f"the default sample rate {default:g} Hz ({why.removeprefix('default: ')})")
+    warnings.warn(line, DefaultUsedWarning, stacklevel=3)
+    plan["warnings"].append(line)
+    _used(plan, "sample_rate_hz", default, DEFAULTS["converters"]["sample_rate_hz"][1], True)
+    return default
+
+
+def _predicted_range_limit(frf, checked: dict, where: str) -> float:
+    """Return the largest centred raster [m] of the stage ``Stage.from_model`` will rebuild, predicted from the
+    FRF's lowest-frequency gain (the model's DC gain) and the settings (``scan.run.stage_scan_range_limit``)."""
+    doc, _ = _resolve(checked, where)
+    lim = math.inf
+    for a, ax in enumerate(AXES):
+        t = doc["axes"][ax]
+        amp, sen = t["amplifier"], t["sensor"]
+        if amp["gain"] == 0 or not amp["v_min"] < amp["v_max"]:
+            continue                     # Stage.from_model names the bad setting
+        reach = sen["gain_m_per_v"] * abs(frf.G[0, a, a]) * (amp["v_max"] - amp["v_min"]) / abs(amp["gain"])
+        travel = t["travel_m"] if t["travel_m"] is not None else min(reach, 1e-2)
+        head = min(amp["bias_v"] - amp["v_min"], amp["v_max"] - amp["bias_v"])
+        lim = min(lim, travel, 2.0 * travel * head / (amp["v_max"] - amp["v_min"]))
+    return lim
+
+
+def choose_range(range_m, limit_m: float, what: str) -> dict:
+    """Return ``{"value", "source", "default", "reason"}`` of the scan range [m] on a stage allowing ``limit_m``.
+
+    Given: refused above ``limit_m``. Default: the paper's 10 um where the travel allows it,
+    else ``RANGE_TRAVEL_FRACTION`` of ``limit_m``.
+
+    Raises
+    ------
+    ConfigError
+        ``range_m`` is not a finite number > 0, or above ``limit_m`` (one line naming the travel).
+    """
+    if range_m is not None:
+        if isinstance(range_m, bool) or not isinstance(range_m, (int, float)) or not (math.isfinite(range_m)
+                                                                                    and range_m > 0):
+            raise ConfigError(f"--range must be a scan range in metres > 0; got {range_m!r}")
+        if range_m > limit_m * (1 + 1e-12):
+            raise ConfigError(f"--range {range_m:g} m is above the {limit_m:g} m a raster centred on the bias can "
+                              f"span on {what} (its travel and actuator head-room); give --range <= {limit_m:g}")
+        return {"value": float(range_m), "source": "--range", "default": False, "reason": "given"}
+    if limit_m >= paper.SCAN_RANGE_M:
+        return {"value": paper.SCAN_RANGE_M, "source": "default: the paper's 10 um x 10 um raster (Sec. 4)",
+                "default": True, "reason": f"the travel allows it ({limit_m * 1e6:.3g} um)"}
+    return {"value": RANGE_TRAVEL_FRACTION * limit_m, "default": True,
+            "source": f"default: {100 * RANGE_TRAVEL_FRACTION:g} % of the largest raster on {what}",
+            "reason": f"the paper's 10 um is beyond the {limit_m * 1e6:.3g} um a centred raster can span"}
+
+
+def check_inputs(*, stage=None, frf=None, settings=None, range_m=None) -> dict:
+    """Return the plan of a pipeline run, decided from its inputs before any work; refuse what conflicts.
+
+    Parameters
+    ----------
+    stage : str, path or Stage, optional
+        The stage route's stage (loaded here).
+    frf, settings : path, optional
+        The FRF route's measured FRF and ``--settings``.
+    range_m : float, optional
+        ``--range`` [m].
+
+    Returns
+    -------
+    dict
+        ``inputs``: ``{name: {"value", "source", "default"}}`` of every value a default could fill
+        (``sample_rate_hz``, ``range_m``); ``range``: the scan-range decision (``choose_range``);
+        ``warnings``: one line per default used loudly; ``stage`` (a Stage) or ``frf`` (an FRF),
+        ``measured`` (what the FRF header sets for ``Stage.from_model``).
+
+    Raises
+    ------
+    ConfigError, FormatError, FileNotFoundError
+        One line: an FRF header value that is not allowed, an FRF above the header's fs/2, a
+        settings value contradicting the header, bad settings, ``--range`` above the travel.
+    """
+    plan = {"inputs": {}, "warnings": []}
+    if frf is None:
+        st = stage if isinstance(stage, Stage) else load(stage)
+        plan["stage"] = st
+        _used(plan, "sample_rate_hz", float(st.fs), f"the stage ({st.source or st.name})", False)
+        limit, what = stage_scan_range_limit(st), f"stage {st.name!r}"
+    else:
+        data = read_frf_csv(frf)
+        raw, where = _read_settings(settings)
+        checked = _check_settings(raw, where)
+        plan["frf"] = data
+        fs = _frf_sample_rate(plan, frf, data, checked, where)
+        plan["measured"] = {"converters.sample_rate_hz": (fs, plan["inputs"]["sample_rate_hz"]["source"])}
+        limit = _predicted_range_limit(data, checked, where)
+        what = "the stage rebuilt from the FRF (travel from --settings, or what its DC gain reaches)"
+    plan["range"] = choose_range(range_m, limit, what)
+    plan["range_given"] = range_m
+    _used(plan, "range_m", plan["range"]["value"], plan["range"]["source"], plan["range"]["default"])
+    return plan
+
+
 # -- steps of the pipeline (besides reproduce's) ---------------------------------------------
 
 def step_read_frf(st: State) -> str:
-    """Read the measured FRF (``--frf``), keep a copy in the run as ``frf.csv``."""
-    frf = read_frf_csv(st.settings.frf)
+    """Record the measured FRF (``--frf``, read by ``check_inputs``), keep a copy in the run as ``frf.csv``."""
+    frf = st.data["plan"]["frf"]
     st.data["frf"] = frf
     shutil.copyfile(st.settings.frf, st.dir / "frf.csv")
+    hdr = frf.meta.get("header", {})
     sec = st.report.section("Measured FRF")
     sec.text(f"Read {st.settings.frf}: {frf.freq_hz.size} frequency points, {frf.freq_hz[0]:g} Hz to "
-             f"{frf.freq_hz[-1]:g} Hz. No stage description: the stage is rebuilt from the identified model.")
+             f"{frf.freq_hz[-1]:g} Hz"
+             + (f"; its header: " + ", ".join(f"{k} {v}" for k, v in hdr.items()) if hdr else "; no header values")
+             + ". No stage description: the stage is rebuilt from the identified model.")
     return f"{frf.freq_hz.size} frequency points"
 
 
@@ -137,24 +274,8 @@ def check_resonance(st: State) -> None:
 def _sample_rate(st: State) -> float:
     stage = st.data.get("stage")
     if stage is not None:
-        return float(stage.fs_hz)
-    return _settings_rate(st.settings.stage_settings)
-
-
-def _settings_rate(settings) -> float:
-    """Return the sample rate of ``--settings`` (converters.sample_rate_hz), Stage.from_model's default otherwise."""
-    default = DEFAULTS["converters"]["sample_rate_hz"][0]
-    if settings is None:
-        return default
-    if isinstance(settings, dict):
-        v = settings.get("converters", {}).get("sample_rate_hz", default)
-        return float(v) if isinstance(v, (int, float)) and v > 0 else default
-    try:
-        doc = tomllib.loads(Path(settings).read_text(encoding="utf-8-sig"))
-    except (OSError, tomllib.TOMLDecodeError):
-        return default        # Stage.from_model reports a bad settings file in its own words
-    v = doc.get("converters", {}).get("sample_rate_hz", default)
-    return float(v) if isinstance(v, (int, float)) and v > 0 else default
+        return float(stage.fs)
+    return float(st.data["plan"]["inputs"]["sample_rate_hz"]["value"])
 
 
 def step_identify_checked(st: State) -> str:
@@ -164,16 +285,66 @@ def step_identify_checked(st: State) -> str:
     return detail
 
 
-def step_stage_from_model(st: State) -> str:
-    """Rebuild a simulatable stage from the identified model and ``--settings``."""
-    stage = Stage.from_model(st.dir / "model.json", st.settings.stage_settings)
+def step_stage_loaded(st: State) -> str:
+    """The stage route's stage (loaded by ``check_inputs``) and its report section."""
+    stage = st.data["plan"]["stage"]
     st.data["stage"] = stage
-    detail = _describe_stage(st, stage)
-    prov = getattr(stage, "provenance", None) or {}
-    if prov:
-        rows = [[k, str(v)] for k, v in sorted(prov.items()) if not isinstance(v, dict)][:60]
-        st.report.sections[-1].table(["value", "source"], rows, caption="Where each value of the rebuilt stage comes from")
+    return describe_stage(st, stage)
+
+
+def step_stage_from_model(st: State) -> str:
+    """Rebuild a simulatable stage from the identified model and ``--settings``; settle the scan range on it."""
+    plan = st.data["plan"]
+    stage = stage_from_model(st.dir / "model.json", st.settings.stage_settings,
+                             name=str(st.settings.out / "model.json"), measured=plan["measured"])
+    st.data["stage"] = stage
+    # the range was checked against the predicted travel at start-up; now against the rebuilt stage's own
+    limit = stage_scan_range_limit(stage)
+    plan["range"] = choose_range(plan["range_given"], limit, f"the rebuilt stage {stage.name!r}")
+    st.settings.range_m = plan["range"]["value"]
+    _used(plan, "range_m", plan["range"]["value"], plan["range"]["source"], plan["range"]["default"])
+    detail = describe_stage(st, stage)
+    _provenance_table(st, stage)
     return detail
+
+
+def _provenance_table(st: State, stage) -> None:
+    """The rebuilt stage's provenance: one row per value (value, where it comes from), then the fit."""
+    prov = getattr(stage, "provenance", None) or {}
+    rows = [[k, _show(v["value"]), v["source"]] for k, v in sorted(prov.items()) if k != "fit"]
+    if rows:
+        st.report.sections[-1].table(["setting", "value", "source"], rows,
+                                     caption="Where each value of the rebuilt stage comes from")
+    fit = prov.get("fit")
+    if fit:
+        st.report.sections[-1].text(
+            f"Fit: modes kept at {', '.join(f'{f:.1f}' for f in fit['modes_hz'])} Hz over the band "
+            f"{fit['band_hz'][0]:g}-{fit['band_hz'][1]:g} Hz; sensor delay x {fit['delay_s']['x'] * 1e6:.2f} us, "
+            f"y {fit['delay_s']['y'] * 1e6:.2f} us; worst relative misfit "
+            + ", ".join(f"{k} {v:.3g}" for k, v in fit["rel_error"].items()) + f". Method: {fit['method']}.")
+
+
+def _show(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def describe_stage(st: State, stage) -> str:
+    """Write the stage's report section and ``stage.first_resonance_hz``: each mode once, in Hz."""
+    summ = stage_summary(stage)
+    cc = {k: ("-" if v is None else f"{v:.1f}") for k, v in summ["cross_coupling_db_100hz"].items()}
+    _nested_set(st.metrics, "stage.first_resonance_hz", first_resonance_hz(stage))
+    fig = st.figdir / "stage_frf.png"
+    plot_stage_frf(stage, fig)
+    modes = sorted(stage.modes, key=lambda m: m.freq_hz)
+    sec = st.report.section("The stage")
+    sec.text(f"Stage '{stage.name}': {stage.description}. Sample rate {stage.fs:g} Hz. {len(modes)} modes: "
+             + ", ".join(f"{m.freq_hz:.1f} Hz (damping {m.damping:.3g})" for m in modes)
+             + f". Cross-coupling at 100 Hz: {cc['yx']} dB (y from x), {cc['xy']} dB (x from y). How each number was "
+               "chosen: the stage file, or its provenance (Stage.from_model).")
+    sec.figure(fig, "The stage's exact open-loop frequency responses.")
+    return f"{stage.name}, {len(modes)} modes"
 
 
 def step_scans_at_rates(st: State) -> str:
@@ -188,20 +359,43 @@ def step_scans_at_rates(st: State) -> str:
     return step_scans(st)
 
 
+def step_inputs(st: State) -> str:
+    """The report's table and ``metrics.inputs`` / ``metrics.defaults``: every value a default could fill, with its source."""
+    plan = st.data["plan"]
+    inputs = dict(plan["inputs"])
+    stage = st.data.get("stage")
+    for k, v in sorted(((getattr(stage, "provenance", None) or {}).items())):
+        if k != "fit" and str(v["source"]).startswith("default"):
+            inputs[f"stage.{k}"] = {"value": v["value"], "source": v["source"], "default": True}
+    rng = plan["range"]
+    st.metrics["inputs"] = {k: dict(v) for k, v in inputs.items()}
+    st.metrics["inputs"]["range_m"]["reason"] = rng["reason"]
+    st.metrics["defaults"] = sorted(k for k, v in inputs.items() if v["default"])
+    st.metrics["settings"]["range_m"] = rng["value"]
+    st.metrics["settings"]["sample_rate_hz"] = inputs["sample_rate_hz"]["value"]
+    sec = st.report.section("Inputs and the defaults used")
+    sec.text("What decided each value of the run: the inputs first (the FRF's header, --settings, --range, the "
+             f"stage file); a default only where they say nothing. Scan range {rng['value'] * 1e6:.4g} um: "
+             f"{rng['source']} ({rng['reason']})." + "".join(f" Warning: {w}." for w in plan["warnings"]))
+    sec.table(["value", "used", "source", "default?"],
+              [[k, _show(v["value"]), v["source"], "yes" if v["default"] else "no"] for k, v in inputs.items()])
+    return f"{len(st.metrics['defaults'])} defaults used"
+
+
 def steps_for(settings: Settings) -> tuple:
     """Return the ``(title, step)`` pairs of a pipeline run (stage route or FRF route)."""
     w = f"H-infinity design ({settings.weights} weights) and verification"
-    tail = ((w, step_design), ("open- and closed-loop raster scans", step_scans_at_rates),
-            ("noise and resolution", step_noise))
+    tail = (("inputs and the defaults used", step_inputs), (w, step_design),
+            ("open- and closed-loop raster scans", step_scans_at_rates), ("noise and resolution", step_noise))
     if settings.frf is not None:
         return (("read the measured FRF", step_read_frf), ("identify and reduce", step_identify_checked),
                 ("rebuild the stage from the model", step_stage_from_model)) + tail
-    return (("load the stage", step_stage), ("measure the FRF (random-noise experiment)", step_measure_frf),
+    return (("load the stage", step_stage_loaded), ("measure the FRF (random-noise experiment)", step_measure_frf),
             ("identify and reduce", step_identify_checked)) + tail
 
 
 def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto", rates: str = DEFAULT_RATES,
-             seed: int = 0, fast: bool = False, progress: bool = True) -> dict:
+             seed: int = 0, fast: bool = False, progress: bool = True, range_m: float | None = None) -> dict:
     """Run the whole pipeline on a stage or a measured FRF; return the metrics (also ``out/metrics.json``).
 
     Parameters
@@ -212,9 +406,11 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
         A preset name, a stage TOML file or a Stage (the stage route). Exactly one of ``stage``
         and ``frf``.
     frf : path, optional
-        A measured 2x2 FRF (CSV, ``docs/frf-format.md``): the FRF route.
+        A measured 2x2 FRF (CSV, ``docs/frf-format.md``): the FRF route. Its header's ``fs_hz``
+        sets the design's sample rate.
     settings : path or dict, optional
-        Converter, sensor and actuator settings for ``Stage.from_model`` (FRF route only).
+        Converter, sensor and actuator settings for ``Stage.from_model`` (FRF route only); a
+        ``converters.sample_rate_hz`` that contradicts the FRF header is refused.
     weights : {"auto", "paper"}
         Design weights (``design_stage``).
     rates : str
@@ -225,16 +421,20 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
         Shorter FRF and noise records.
     progress : bool
         Print the steps to stderr.
+    range_m : float, optional
+        Scan range [m] (default: the paper's 10 um where the travel allows it, else 80 % of the
+        largest centred raster; ``choose_range``), checked against the travel before any work.
 
     Returns
     -------
     dict
-        The metrics (``docs/pipeline.md``).
+        The metrics (``docs/pipeline.md``); ``inputs`` and ``defaults`` say where each value came from.
 
     Raises
     ------
     ConfigError, FormatError, OutputError, FileNotFoundError
-        Bad input (one line; nothing written).
+        Bad input (one line; nothing written), checked before any work where it can be
+        (``check_inputs``).
     DesignError, StepError
         The design or another step could not be done (nothing written).
     """
@@ -248,8 +448,17 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
     for p in (frf, settings):
         if isinstance(p, (str, Path)) and not Path(p).is_file():
             raise FileNotFoundError(f"{p}: not found (or not a file)")
+    plan = check_inputs(stage=stage, frf=frf, settings=settings, range_m=range_m)
+    _used(plan, "weights", weights, "--weights" if weights != "auto" else "default: auto (weights placed on the stage)",
+          weights == "auto")
+    _used(plan, "rates", ",".join(_spec_text(parsed)), "--rates" if rates != DEFAULT_RATES else
+          f"default: {DEFAULT_RATES} of the first resonance", rates == DEFAULT_RATES)
+    _used(plan, "lines", Settings.lines, "default: the paper's 256 lines (Sec. 4)", True)
+    if "stage" in plan:
+        resolve_rates(parsed, first_resonance_hz(plan["stage"]))       # a bad rate before the work
     s = Settings.make(out, fast=fast, seed=seed, stage=stage)
     s.paper, s.weights, s.frf, s.stage_settings = False, weights, frf, settings
+    s.range_m = plan["range"]["value"]
     name = Path(frf).name if frf is not None else (stage.name if isinstance(stage, Stage) else str(stage))
     rep = Report(f"nanoscan pipeline: {name}",
                  subtitle=("measured FRF -> identified model -> rebuilt stage" if frf is not None else "stage")
@@ -257,14 +466,16 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
                  + (" (--fast: shorter FRF and noise records)" if fast else ""))
     steps = steps_for(s)
     return run_pipeline(s, rep, steps, progress=progress, keep_failed=False,
-                        prepare=lambda st: _prepare(st, parsed, frf, weights))
+                        prepare=lambda st: _prepare(st, parsed, frf, weights, plan))
 
 
-def _prepare(st: State, parsed, frf, weights) -> None:
+def _prepare(st: State, parsed, frf, weights, plan) -> None:
     st.data["rates"] = parsed
+    st.data["plan"] = plan
     st.metrics["settings"] = {"route": "frf" if frf is not None else "stage", "weights": weights,
                               "rates": _spec_text(parsed)}
     _nested_set(st.metrics, "settings.seed", int(st.settings.seed))
 
 
-__all__ = ["DEFAULT_RATES", "parse_rates", "pipeline", "resolve_rates", "steps_for"]
+__all__ = ["DEFAULT_RATES", "RANGE_TRAVEL_FRACTION", "check_inputs", "choose_range", "parse_rates", "pipeline",
+           "resolve_rates", "steps_for"]

@@ -38,7 +38,11 @@ def _check_part(name: str, K, fs_hz: float) -> None:
 
 @dataclass(frozen=True)
 class Controller:
-    """A discrete controller: per-axis SISO (``x``, ``y``) or one 2x2 (``xy``).
+    """A discrete controller: per-axis SISO (``x``, ``y``) or one 2x2 (``xy``); nanoscan's one controller type.
+
+    ``design_stage`` returns it (``DesignResult.controller``), ``nanoscan design`` writes it
+    (``nanoscan.controller/1``), and scan, sim, noise, robust and export read it.
+    :meth:`to_control` gives the python-control ``StateSpace`` (2x2, or one axis).
 
     Parameters
     ----------
@@ -80,6 +84,52 @@ class Controller:
     def is_mimo(self) -> bool:
         """True for one 2x2 controller, False for per-axis SISO controllers."""
         return self.xy is not None
+
+    def to_control(self, axis: str | None = None):
+        """Return the controller as a discrete python-control ``StateSpace`` (``dt = 1 / fs_hz`` [s]).
+
+        Parameters
+        ----------
+        axis : {None, "x", "y"}
+            None: the 2x2 controller, inputs (e_x, e_y) [V], outputs (u_x, u_y) [V] (block
+            diagonal for a per-axis controller). "x" or "y": that axis's SISO part e [V] -> u [V]
+            (per-axis controllers only).
+
+        Returns
+        -------
+        control.StateSpace
+            A new object; changing it leaves this controller as it is.
+
+        Raises
+        ------
+        ValueError
+            ``axis`` is not None, "x" or "y", or names an axis of a 2x2 controller.
+
+        Examples
+        --------
+        >>> K = nanoscan.controller.load("controller.json")          # doctest: +SKIP
+        >>> control.bode_plot(K.to_control("x"))                      # doctest: +SKIP
+        """
+        import control as ct  # lazily: python-control takes about a second to import
+
+        if axis is not None:
+            if axis not in ("x", "y"):
+                raise ValueError(f"axis must be None, 'x' or 'y'; got {axis!r}")
+            if self.is_mimo:
+                raise ValueError(f"axis {axis!r}: a 2x2 controller has no per-axis part; call to_control() for it")
+            part = getattr(self, axis)
+            return ct.ss(part.A, part.B, part.C, part.D, 1.0 / self.fs_hz)
+        if self.is_mimo:
+            return ct.ss(self.xy.A, self.xy.B, self.xy.C, self.xy.D, 1.0 / self.fs_hz)
+        parts = [np.asarray(getattr(getattr(self, ax), m), dtype=float) for ax in ("x", "y") for m in "ABCD"]
+        Ax, Bx, Cx, Dx, Ay, By, Cy, Dy = parts
+        nx, ny = Ax.shape[0], Ay.shape[0]
+        A = np.block([[Ax, np.zeros((nx, ny))], [np.zeros((ny, nx)), Ay]])
+        B = np.block([[Bx, np.zeros((nx, 1))], [np.zeros((ny, 1)), By]])
+        C = np.block([[Cx, np.zeros((1, ny))], [np.zeros((1, nx)), Cy]])
+        D = np.block([[Dx, np.zeros((1, 1))], [np.zeros((1, 1)), Dy]])
+        return ct.ss(A, B.reshape(nx + ny, 2), C.reshape(2, nx + ny), D, 1.0 / self.fs_hz,
+                     inputs=["e_x", "e_y"], outputs=["u_x", "u_y"])
 
 
 def to_dict(ctrl: Controller) -> dict:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -197,7 +198,7 @@ def _read_table(path: Path):
         if not line:
             continue
         if line.startswith("#"):
-            comments.append(line[1:].strip())
+            comments.append((lineno, line[1:].strip()))
             continue
         try:
             cells = [c.strip() for c in next(csv.reader([line]))]
@@ -213,6 +214,80 @@ def _read_table(path: Path):
     if not rows:
         raise FormatError(f"{path}: no data rows after the header (line {header_line})")
     return header, header_line, np.array(rows, dtype=float), np.array(linenos), comments
+
+
+#: Header comment lines (``# key: json-value``) whose values decide something: each is checked on reading,
+#: and a bad value is refused (the other comments are informational and kept as they are).
+HEADER_KEYS = {
+    "fs_hz": "the sample rate [Hz] of the measurement, a finite number > 0",
+    "units": 'the unit of G, "V/V" (output volts per input volt, the only one this format holds)',
+    "inputs": 'the names of the two inputs in column order b, e.g. ["u_x", "u_y"]',
+    "outputs": 'the names of the two outputs in row order a, e.g. ["v_x", "v_y"]',
+}
+
+
+def _header_value(key: str, value):
+    """Return whether ``value`` is a valid value of the header key ``key``."""
+    if key == "fs_hz":
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    if key == "units":
+        return value == "V/V"
+    return (isinstance(value, list) and len(value) == 2 and all(isinstance(v, str) and v.strip() for v in value)
+            and value[0] != value[1])
+
+
+def parse_header(path, comments) -> dict:
+    """Return ``{key: value}`` of the ``HEADER_KEYS`` comment lines of an FRF file.
+
+    Parameters
+    ----------
+    path : str
+        The file, for messages.
+    comments : list of (int, str)
+        (line number, comment text without the ``#``).
+
+    Returns
+    -------
+    dict
+        The keys of ``HEADER_KEYS`` the file gives (``fs_hz`` as a float).
+
+    Raises
+    ------
+    FormatError
+        One line naming the file and the line: a value that is not JSON (``# fs_hz: 40 kHz``),
+        not allowed (``nan``, ``-1``, units other than V/V), or a key given twice.
+    """
+    out = {}
+    for lineno, text in comments:
+        key, sep, raw = text.partition(":")
+        key = key.strip()
+        if not sep or key not in HEADER_KEYS:
+            continue
+        try:
+            value = json.loads(raw.strip())
+        except (ValueError, RecursionError):
+            raise FormatError(f"{path}:{lineno}: header '# {key}:' must hold a JSON value, {HEADER_KEYS[key]}; "
+                              f"got {raw.strip()!r}"[:300]) from None
+        if not _header_value(key, value):
+            raise FormatError(f"{path}:{lineno}: header '# {key}:' must be {HEADER_KEYS[key]}; got {raw.strip()!r}"[:300])
+        if key in out:
+            raise FormatError(f"{path}:{lineno}: header '# {key}:' is given twice")
+        out[key] = float(value) if key == "fs_hz" else value
+    return out
+
+
+def check_nyquist(frf: "FRF", fs_hz: float, where: str, source: str = "its header's fs_hz") -> None:
+    """Refuse an FRF whose highest frequency lies above ``fs_hz / 2``: it cannot have been sampled at ``fs_hz``.
+
+    Raises
+    ------
+    FormatError
+        One line naming ``where``, the highest frequency and fs/2.
+    """
+    top = float(frf.freq_hz[-1])
+    if top > fs_hz / 2 * (1 + 1e-12):
+        raise FormatError(f"{where}: the highest frequency {top:g} Hz is above fs/2 = {fs_hz / 2:g} Hz ({source} "
+                          f"{fs_hz:g} Hz): the file's rate and its data disagree; correct the fs_hz line or the data")
 
 
 def _check_header(path, header: list[str], line: int) -> dict:
@@ -263,7 +338,9 @@ def read_frf_csv(path) -> FRF:
     Returns
     -------
     FRF
-        ``meta`` holds ``source`` (the path) and ``comments`` (the comment lines).
+        ``meta`` holds ``source`` (the path), ``comments`` (the comment lines), ``header`` (the
+        checked values of the ``HEADER_KEYS`` lines: ``fs_hz``, ``units``, ``inputs``,
+        ``outputs``) and each of those values under its own key.
 
     Raises
     ------
@@ -273,7 +350,8 @@ def read_frf_csv(path) -> FRF:
         One line naming the file, the line and the column: unreadable or not UTF-8, no
         header, an unknown or duplicate column, a missing channel, a cell that is not a
         finite number, frequencies not > 0 and strictly increasing, fewer than two rows,
-        coherence outside [0, 1].
+        coherence outside [0, 1]; a header line of ``HEADER_KEYS`` whose value is not JSON or
+        not allowed (``# fs_hz: nan``, ``# fs_hz: -1``).
 
     Examples
     --------
@@ -309,7 +387,11 @@ def read_frf_csv(path) -> FRF:
             coh[(slice(None),) + INDEX[ab]] = c
     if len(arr) < 2:
         raise FormatError(f"{path}:{lineno[0]}: an FRF needs at least 2 frequency points; got 1 data row")
-    return FRF(freq_hz=f, G=G, coherence=coh, meta={"source": str(source), "comments": comments})
+    meta = {"source": str(source), "comments": [c for _, c in comments]}
+    hdr = parse_header(path, comments)
+    meta.update(hdr)
+    meta["header"] = dict(hdr)
+    return FRF(freq_hz=f, G=G, coherence=coh, meta=meta)
 
 
-__all__ = ["CHANNELS", "FRF", "INDEX", "read_frf_csv", "write_frf_csv"]
+__all__ = ["CHANNELS", "FRF", "HEADER_KEYS", "INDEX", "check_nyquist", "parse_header", "read_frf_csv", "write_frf_csv"]

@@ -43,6 +43,7 @@ import numpy as np
 from nanoscan.errors import ConfigError
 from nanoscan.formats import AXES, lti_json
 from nanoscan.formats.files import display, read_text
+from nanoscan.formats.meta import meta_value
 from nanoscan.stage.loader import FORMAT, SCHEMA, _check_number, parse_stage
 from nanoscan.stage.model import butterworth_frf
 
@@ -186,14 +187,24 @@ def _check_settings(doc: dict, where: str) -> dict:
     return out
 
 
-def _resolve(settings: dict, where: str) -> tuple[dict, dict]:
-    """Return (stage document without modes/feedthrough, provenance {key: (value, source)})."""
+def _resolve(settings: dict, where: str, measured: dict | None = None) -> tuple[dict, dict]:
+    """Return (stage document without modes/feedthrough, provenance {key: (value, source)}).
+
+    ``measured`` ({"converters.<key>": (value, source)}, e.g. the FRF header's sample rate) fills
+    what the settings leave out; a settings value that contradicts it is refused.
+    """
     prov: dict = {}
     conv = {}
+    measured = measured or {}
     for key, (default, src) in DEFAULTS["converters"].items():
         given = key in settings["converters"]
-        conv[key] = settings["converters"][key] if given else default
-        prov[f"converters.{key}"] = (conv[key], f"settings ({where})" if given else src)
+        meas = measured.get(f"converters.{key}")
+        if given and meas is not None and not math.isclose(float(settings["converters"][key]), float(meas[0]),
+                                                            rel_tol=1e-9):
+            raise ConfigError(f"{where}: converters.{key} = {settings['converters'][key]:g} contradicts "
+                              f"{meas[1]}, {float(meas[0]):g}; give one value (or drop the setting)")
+        conv[key] = settings["converters"][key] if given else (meas[0] if meas is not None else default)
+        prov[f"converters.{key}"] = (conv[key], f"settings ({where})" if given else meas[1] if meas is not None else src)
     axes = {}
     for ax in AXES:
         t = {}
@@ -415,7 +426,7 @@ def _fill_fit(doc: dict, prov: dict, modes, gains, D, found, amp_found) -> dict:
     return fitted
 
 
-def stage_from_model(model, settings=None):
+def stage_from_model(model, settings=None, *, name: str | None = None, measured: dict | None = None):
     """Return a simulatable ``Stage`` built from an identified 2x2 model and settings.
 
     Parameters
@@ -427,6 +438,13 @@ def stage_from_model(model, settings=None):
     settings : None, dict or str or os.PathLike, optional
         Converter, actuator, sensor and nonlinear settings (a TOML path or the parsed dict;
         see the module docstring). Every absent key takes its default from ``DEFAULTS``.
+    name : str, optional
+        How the model is named in the stage's description, provenance and messages (default:
+        its path, or "model").
+    measured : dict, optional
+        Values the measurement itself records, ``{"converters.sample_rate_hz": (value,
+        source)}`` (the FRF header's ``fs_hz``): they fill what the settings leave out, and a
+        setting that contradicts one is refused (``ConfigError`` naming both).
 
     Returns
     -------
@@ -453,12 +471,14 @@ def stage_from_model(model, settings=None):
     >>> stage.provenance["axes.x.sensor.delay_s"]                       # doctest: +SKIP
     {'value': 8.125e-05, 'source': 'fit: ...'}
     """
-    sys, name, poles = _read_model(model)
+    sys, read_name, poles = _read_model(model)
+    name = read_name if name is None else str(name)
     raw, where = _read_settings(settings)
-    doc, prov = _resolve(_check_settings(raw, where), where)
+    doc, prov = _resolve(_check_settings(raw, where), where, measured)
     doc["description"] = doc["description"] or f"built from the identified model {name} (Stage.from_model)"
     meta = getattr(sys, "nanoscan_meta", {}) or {}
-    band = (float(meta.get("fmin_hz") or 10.0), float(meta.get("fmax_hz") or 10e3))
+    band = tuple(float(meta_value(meta, k, d, where=name, why="the band of a 10 Hz-10 kHz measurement",
+                                  kind="positive", stacklevel=3)) for k, d in (("fmin_hz", 10.0), ("fmax_hz", 10e3)))
     fs_hz = float(doc["converters"]["sample_rate_hz"])
     modes = _modes_of(poles, band, name)
     f = _grid(band, modes)
