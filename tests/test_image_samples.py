@@ -76,6 +76,10 @@ def test_spec_parses_kind_and_parameters():
     ("rough:seed=1.5", "seed must be an integer"),
     ("steps:width=nan", "width must be in"),
     ("grating:pitch", "parameters are key=value"),
+    # issue 21 items 4, 6: repeated and unresolvable values are refused, never silently used
+    ("grating:pitch=2e-6,pitch=3e-6", "pitch is given twice"),
+    ("grating:pitch=1e-300", r"pitch must be at least 2 pixels of the sample map \(2e-08 m at pixel 1e-08 m\); got 1e-300"),
+    ("steps:width=5e-9", r"width must be at least 1 pixels .* got 5e-09"),
 ])
 def test_spec_refuses_bad_kinds_and_parameters_in_one_line(spec, match):
     with pytest.raises(ConfigError, match=match) as e:

@@ -44,14 +44,30 @@ def _value(kind: str, key: str, text: str):
 
 def _params(kind: str, text: str) -> dict:
     out = dict(S._DEFAULTS[kind])
+    given = set()
     for item in filter(None, (t.strip() for t in text.split(","))):
         if "=" not in item:
             raise ConfigError(f"--sample {kind}: parameters are key=value; got {item!r}")
         key, val = (s.strip() for s in item.split("=", 1))
         if key not in out:
             raise ConfigError(f"--sample {kind}: unknown parameter {key!r}; allowed: {', '.join(out)}")
+        if key in given:
+            raise ConfigError(f"--sample {kind}: {key} is given twice; give each parameter once")
+        given.add(key)
         out[key] = _value(kind, key, val)
     return out
+
+
+#: Lengths of a synthetic sample, in pixels of its map, below which it cannot be imaged:
+#: a grating needs two pixels a period (Nyquist), a step one pixel of width.
+_MIN_PIXELS = {"pitch": 2.0, "width": 1.0}
+
+
+def _check_resolvable(kind: str, p: dict, pixel_m: float) -> None:
+    for key, n in _MIN_PIXELS.items():
+        if key in p and kind != "file" and p[key] < n * pixel_m:
+            raise ConfigError(f"--sample {kind}: {key} must be at least {n:g} pixels of the sample map "
+                              f"({n * pixel_m:g} m at pixel {pixel_m:g} m); got {p[key]:g}")
 
 
 def split_spec(spec: str) -> tuple[str, str, dict]:
@@ -109,11 +125,13 @@ def parse_sample(spec: str, extent_m: float, pixel_m: float, *, map_min_extent_m
     Raises
     ------
     ConfigError
-        Unknown kind or parameter, a value out of range, a map with NaNs or too small.
+        Unknown kind or parameter, a parameter given twice, a value out of range (a pitch
+        under two pixels of the map, a step under one), a map with NaNs or too small.
     FileNotFoundError
         A height-map file that does not exist.
     """
     kind, path, p = split_spec(spec)
+    _check_resolvable(kind, p, pixel_m)
     if kind == "grating":
         return S.grating(p["pitch"], p["duty"], p["height"], p["axis"], extent_m, pixel_m)
     if kind == "steps":
