@@ -1,9 +1,11 @@
 """Subspace identification, LM refinement and reduction, against known systems."""
+import io
+
 import control as ct
 import numpy as np
 import pytest
 
-from nanoscan import paper
+from nanoscan import paper, progress
 from nanoscan.errors import FormatError
 from nanoscan.ident import FRF, identify, reduce_to_design
 from nanoscan.ident.subspace import subspace_fit
@@ -259,3 +261,20 @@ def test_an_order_far_above_the_noise_floor_is_warned_about():
     assert any("far above" in w and "noise floor" in w for w in res.warnings), res.warnings
     ok = identify(FRF(f, G), order=16, refine=False)
     assert not any("far above" in w for w in ok.warnings), ok.warnings
+
+
+def test_auto_order_search_shows_the_orders_it_tries():
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    sys = six_state_system()
+    f = np.linspace(10, 8000, 400)
+    term = Terminal()
+    progress.configure(enabled=None, stream=term)
+    try:
+        res = identify(FRF(f, frf_of(sys, f)), order="auto")
+    finally:
+        progress.configure(enabled=False)
+    assert res.order == 6
+    assert "order search" in term.getvalue() and "orders" in term.getvalue()

@@ -1,7 +1,10 @@
 """The D-G upper bound of mu: an upper bound of exact real mu, and against the exact bisection."""
+import io
+
 import numpy as np
 import pytest
 
+from nanoscan import progress
 from nanoscan.robust import boundary
 from nanoscan.robust.margins import mu_diag2
 from nanoscan.robust.mu import mu_bound, mu_upper_dg
@@ -62,3 +65,19 @@ def test_mu_bound_against_bisection_on_paper_design(yong2009, paper_design):
     g = boundary(yong2009, ctrl, "gain_x_scale")
     mu_g = mu_bound(yong2009, ctrl, f1_range=0.0, gain_range=0.1)
     assert 0.1 / mu_g.peak <= (g.high - 1) * 1.02
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_mu_bound_shows_its_frequencies_as_progress(yong2009, paper_design):
+    term = _Terminal()
+    progress.configure(enabled=None, stream=term)
+    try:
+        res = mu_bound(yong2009, paper_design.controller, freq_hz=np.geomspace(100.0, 5000.0, 6))
+    finally:
+        progress.configure(enabled=False)
+    assert res.upper.size == 6
+    assert "mu upper bound" in term.getvalue() and "/6 frequencies" in term.getvalue()

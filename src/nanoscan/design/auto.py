@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nanoscan import progress
 from nanoscan.design.axis import WuRule, choose_wu
 from nanoscan.design.frequency import frf
 from nanoscan.design.realize import tf2ss
@@ -255,7 +256,8 @@ def _bisect(trial, trace, found, notch):
     def passes(frac):
         key = (notch, frac)
         if key not in found:
-            entry, choice = trial(frac, notch)
+            with progress.task(f"candidate {len(trace) + 1}: crossover {frac:.3g} f1{' with T weight' if notch else ''}"):
+                entry, choice = trial(frac, notch)
             entry["fraction_of_f1"] = frac
             trace.append(entry)
             found[key] = (entry, choice)
@@ -317,10 +319,11 @@ def search_bandwidth(G, w_bp, *, f1_hz: float, rule: WuRule, targets: MarginTarg
     def trial(frac, notch):
         return _trial(G, w_bp, frac * f1_hz, strict, kw, notch=notch)
 
-    _bisect(trial, trace, found, notch=False)
-    plain = _best(trace)
-    if plain is None or _degenerate(plain) or plain["s_bandwidth_hz"] < NOTCH_BELOW_FRACTION * f1_hz:
-        _bisect(trial, trace, found, notch=True)
+    with progress.task(f"auto weights {axis}: W_p crossover search"):
+        _bisect(trial, trace, found, notch=False)
+        plain = _best(trace)
+        if plain is None or _degenerate(plain) or plain["s_bandwidth_hz"] < NOTCH_BELOW_FRACTION * f1_hz:
+            _bisect(trial, trace, found, notch=True)
     ranked = _ranked(trace)
     if not ranked:
         return _fallback(G, w_bp, f1_hz, rule, targets, kw, strict, trace)

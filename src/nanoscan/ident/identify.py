@@ -15,6 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
+from nanoscan import progress
 from nanoscan.errors import ConfigError
 from nanoscan.formats import AXES
 from nanoscan.formats.frf_csv import CHANNELS, FRF, INDEX
@@ -371,14 +372,18 @@ def _fit_auto(omega, G, W, mo, block_rows, refine):
         sf = fit_from_basis(basis, n_sv, G, W)
         return sf, None, dict(sf.order_errors)
     trials = {}
-    for n in range(n_sv, n_sv + 9, 2):
-        if n <= mo:
+    orders = [n for n in range(n_sv, n_sv + 9, 2) if n <= mo]
+    with progress.task("order search", total=len(orders), unit="orders") as t:
+        for n in orders:
+            t.note(f"order {n}")
             sfn = fit_from_basis(basis, n, G, W)
             trials[n] = (sfn, _refine(sfn.model, basis.s, G, W, max_iter=10))
+            t.advance()
     n_pick, order_errors = _choose_order(trials, G, basis.s)
     sf, rr0 = trials[n_pick]
     sf.order_errors = order_errors
-    rr = _refine(rr0.model, basis.s, G, W)
+    with progress.task(f"refine order {n_pick}"):
+        rr = _refine(rr0.model, basis.s, G, W)
     rr = RefineResult(rr.model, rr0.cost_initial, rr.cost_final, rr0.nfev + rr.nfev, rr.message,
                       rr0.reflected + rr.reflected)
     return sf, rr, order_errors

@@ -6,6 +6,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
+from nanoscan import progress
 from nanoscan.errors import ConfigError
 from nanoscan.formats import jsonable
 from nanoscan.robust.boundary import Interval, boundary, pair_boundary
@@ -104,15 +105,24 @@ def robustness(stage, controller, *, parameters=tuple(PARAMETERS), pairs: bool =
     _check(stage, controller, parameters)
     ctrl = controller_ss(controller)
     t0 = time.perf_counter()
-    ivs: dict[str, Interval] = {p: boundary(stage, controller, p, rel_tol=rel_tol, ctrl=ctrl) for p in parameters}
+    ivs: dict[str, Interval] = {}
+    with progress.task("stability boundaries", total=len(parameters), unit="parameters") as t:
+        for p in parameters:
+            t.note(p)
+            ivs[p] = boundary(stage, controller, p, rel_tol=rel_tol, ctrl=ctrl)
+            t.advance()
     t1 = time.perf_counter()
     pts = {}
-    if pairs:
-        for p, q in itertools.combinations(parameters, 2):
+    combos = list(itertools.combinations(parameters, 2)) if pairs else []
+    with progress.task("pair boundaries", total=len(combos), unit="pairs") as t:
+        for p, q in combos:
+            t.note(f"{p},{q}")
             pts[f"{p},{q}"] = pair_boundary(stage, controller, (p, q), ivs, rays=rays, ctrl=ctrl)
+            t.advance()
     t2 = time.perf_counter()
-    disk = disk_margins(stage, controller)
-    classical = classical_margins(stage, controller)
+    with progress.task("disk and classical margins"):
+        disk = disk_margins(stage, controller)
+        classical = classical_margins(stage, controller)
     t3 = time.perf_counter()
     mu = mu_bound(stage, controller, f1_range=mu_f1_range, gain_range=mu_gain_range) if mu_f1_range is not None else None
     t4 = time.perf_counter()

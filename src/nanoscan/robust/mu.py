@@ -27,6 +27,7 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import minimize
 
+from nanoscan import progress
 from nanoscan.robust.margins import freq_response
 from nanoscan.robust.plant import chain, controller_ss
 from nanoscan.robust.vary import first_modes
@@ -160,13 +161,19 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
     M, blocks = closed_loop_m(stage, controller, f, f1_range=f1_range, gain_range=gain_range)
     ub = np.zeros(f.size)
     p = None
-    for i in range(f.size):
-        ub[i], p = mu_upper_dg(M[i], p)
-    i = int(np.argmax(ub))
+    with progress.task("mu upper bound", total=f.size + (41 if freq_hz is None else 0), unit="frequencies") as t:
+        for i in range(f.size):
+            ub[i], p = mu_upper_dg(M[i], p)
+            t.advance()
+        i = int(np.argmax(ub))
+        if freq_hz is None:
+            fine = np.linspace(f[max(i - 1, 0)], f[min(i + 1, f.size - 1)], 41)
+            Mf, _ = closed_loop_m(stage, controller, fine, f1_range=f1_range, gain_range=gain_range)
+            uf = np.zeros(fine.size)
+            for j, Mk in enumerate(Mf):
+                uf[j] = mu_upper_dg(Mk, p)[0]
+                t.advance()
     if freq_hz is None:
-        fine = np.linspace(f[max(i - 1, 0)], f[min(i + 1, f.size - 1)], 41)
-        Mf, _ = closed_loop_m(stage, controller, fine, f1_range=f1_range, gain_range=gain_range)
-        uf = np.array([mu_upper_dg(Mk, p)[0] for Mk in Mf])
         f, ub = np.concatenate([f, fine]), np.concatenate([ub, uf])
         order = np.argsort(f)
         f, ub = f[order], ub[order]
