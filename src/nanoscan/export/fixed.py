@@ -518,3 +518,82 @@ def run_fixed(fx: FixedRealization, r, v) -> tuple:
 def rnd_int(a: int, f: int) -> int:
     """Alias of ``rnd`` on Python integers (unbounded): the scalar definition the vectorized step follows."""
     return rnd(a, f)
+
+
+@dataclass(frozen=True)
+class FixedReport:
+    """Figures of a fixed-point realization against its float controller.
+
+    ``sqnr_db`` per output: measured over ``n_samples`` of white input codes in the linear
+    range (the float controller, unrounded, fed the same codes, is the signal; the difference
+    is the noise, the DAC code rounding included). ``fr_error``: max over 1 Hz .. 0.45 fs of
+    ||K_q - K|| / ||K|| (2-norms of the 2x2 responses), K_q from the quantized coefficients.
+    ``headroom_bits`` per state.
+    """
+
+    arith: str
+    sqnr_db: tuple
+    fr_error: float
+    fr_error_hz: float
+    headroom_bits: tuple
+    n_samples: int
+    seed: int
+
+
+def quantized_ss(fx: FixedRealization) -> tuple:
+    """Return (A, B, C, D) of the quantized linear controller, inputs and outputs in codes, states in LSB."""
+    n = fx.n
+    A, B = np.eye(n), np.zeros((n, 2))
+    C, D = np.zeros((2, n)), np.zeros((2, 2))
+    for nd in fx.nodes:
+        if nd.kind == "du":
+            continue
+        s = 2.0 ** -nd.shift
+        for c, (kind, k) in nd.terms:
+            if nd.kind == "y":
+                (C if kind == "x" else D)[nd.index, k] += c * s
+            else:
+                (A if kind == "x" else B)[nd.index, k] += c * s
+    return A, B, C, D
+
+
+def _frf(A, B, C, D, z) -> np.ndarray:
+    n = A.shape[0]
+    return np.array([C @ np.linalg.solve(zi * np.eye(n) - A, B) + D for zi in z])
+
+
+def fixed_report(fx: FixedRealization, *, n_samples: int = 20000, seed: int = 1) -> FixedReport:
+    """Return the ``FixedReport`` of ``fx``: SQNR, frequency-response error, headroom.
+
+    Parameters
+    ----------
+    fx : FixedRealization
+        The integer controller (its ``real`` is the float reference).
+    n_samples : int
+        Samples of the SQNR measurement (white codes scaled to keep the outputs linear).
+    seed : int
+        Seed of those inputs.
+
+    Returns
+    -------
+    FixedReport
+    """
+    from nanoscan.export.reference import run_reference   # noqa: PLC0415  (imported lazily: only for the report)
+    real, lsb = fx.real, fx.lsb_in_v
+    f = np.geomspace(1.0, 0.45 * fx.fs_hz, 300)
+    z = np.exp(2j * np.pi * f / fx.fs_hz)
+    K = _frf(real.A, real.B, real.C, real.D, z)
+    Kq = _frf(*quantized_ss(fx), z)
+    rel = np.array([np.linalg.norm(a - b, 2) / max(np.linalg.norm(b, 2), 1e-300) for a, b in zip(Kq, K)])
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal((n_samples, 2))
+    lin = run_reference(real, np.zeros_like(v), v, [-np.inf] * 2, [np.inf] * 2).u
+    room = 0.5 * min(min(map(abs, fx.u_min_code)), min(map(abs, fx.u_max_code)))
+    v = np.rint(v * room / max(float(np.max(np.abs(lin))), 1e-300)).astype(np.int64)   # peak output: room codes
+    U, _ = run_fixed(fx, np.zeros_like(v), v)
+    ref = run_reference(real, np.zeros((n_samples, 2)), v * lsb, [-np.inf] * 2, [np.inf] * 2).u / lsb
+    err = U - ref
+    sq = tuple(float(10 * np.log10(np.sum(ref[:, j] ** 2) / max(np.sum(err[:, j] ** 2), 1e-300))) for j in range(2))
+    k = int(np.argmax(rel))
+    return FixedReport(arith=fx.arith.name, sqnr_db=sq, fr_error=float(rel[k]), fr_error_hz=float(f[k]),
+                       headroom_bits=fx.headroom_bits, n_samples=n_samples, seed=seed)
