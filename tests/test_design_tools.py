@@ -47,12 +47,51 @@ def test_balanced_truncation_keeps_integrator_and_meets_bound(kx):
 
 
 def test_balanced_truncation_is_the_same_in_continuous_and_discrete_time(kx):
-    # Tustin maps Hankel singular values exactly: the discrete controller's must equal the continuous ones.
+    # Tustin maps Hankel singular values exactly: the discrete controller's must equal the continuous ones
+    # up to two things, each bounded here.
+    # (1) The solver. sigma_i = sv(Lo' Lc) from Hammarling factors Lc, Lo with errors <= n eps ||L|| each,
+    #     so |d sigma_i| <= ||dLo|| ||Lc|| + ||Lo|| ||dLc|| <= 2 n eps kappa sigma_1, kappa = ||Lc|| ||Lo|| / sigma_1
+    #     (31 here after the power-of-2 state scaling); 2 n eps kappa sigma_1 per domain, 4 n eps kappa sigma_1
+    #     for the difference. (Squaring first and taking square roots gave sqrt(eps) sigma_1 instead.)
+    # (2) The realizations. Tustin's matrices and the split of the integrator from the 3.2 Hz pole (an
+    #     ill-conditioned additive decomposition) round differently in the two domains, so the two stable parts
+    #     are different transfer functions; |sigma_i(G1) - sigma_i(G2)| <= ||G1 - G2 - c||_inf for any constant
+    #     c (Hankel values are 1-Lipschitz in the Hankel norm, which a constant does not change). A 60-digit
+    #     computation of the two stable parts put the smallest value at 4.4729e-10 vs 2.4594e-10: the
+    #     realizations really differ by 7e6 eps sigma_1 there, so that term is measured (on a dense grid).
+    from nanoscan.design.reduce import _gramian_factors, _split_stable
+
+    T = 1 / 40e3
     Kd = discretize(kx.controller, 40e3, method="tustin")
     hc = balanced_truncation(kx.controller, 4).hankel
     hd = balanced_truncation(Kd, 4).hankel
-    # (Hankel singular values are accurate relative to the largest one.)
-    assert np.allclose(hc, hd, rtol=1e-6, atol=1e-5 * hc[0])
+    n = len(hc)
+    w = np.logspace(-3, np.log10(0.999 * np.pi / T), 8000)
+    parts, kappa = [], 0.0
+    for K, x in ((kx.controller, 1j * w), (Kd, (1 + 0.5j * w * T) / (1 - 0.5j * w * T))):
+        A, B, C = _split_stable(*(np.asarray(M, dtype=float) for M in (K.A, K.B, K.C)), K.dt)[:3]
+        A, B, C, Lc, Lo = _gramian_factors(A, B, C, K.dt)     # as balanced_truncation scales them
+        kappa = max(kappa, np.linalg.norm(Lc, 2) * np.linalg.norm(Lo, 2) / hc[0])
+        parts.append(np.array([(C @ np.linalg.solve(xi * np.eye(len(A)) - A, B))[0, 0] for xi in x]))
+    dG = parts[0] - parts[1]
+    c = 0.5 * (dG.real.max() + dG.real.min()) + 0.5j * (dG.imag.max() + dG.imag.min())
+    realization_gap = np.max(np.abs(dG - c))
+    assert realization_gap < 1e-8 * hc[0]                  # the two models agree to rounding
+    assert np.all(np.abs(hc - hd) <= realization_gap + 4 * n * np.finfo(float).eps * kappa * hc[0])
+
+
+def test_small_hankel_values_are_accurate_to_eps_sigma1():
+    # A = R diag(-1, -2) R', B = R [1, delta]', C = B' (R a 30-degree rotation) is symmetric, so Q = P and the
+    # Hankel values are the eigenvalues of P = R [[1/2, delta/3], [delta/3, delta^2/4]] R' (closed form):
+    # the small one is det / large = 2 det / (tr + sqrt(tr^2 - 4 det)), det = delta^2 / 72, 2.8e-14 here.
+    # Square roots of a computed Gramian's eigenvalues would give it an error of sqrt(eps) sigma_1 = 7e-9.
+    delta, th = 1e-6, np.pi / 6
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    B = R @ np.array([[1.0], [delta]])
+    h = balanced_truncation(ct.ss(R @ np.diag([-1.0, -2.0]) @ R.T, B, B.T, [[0.0]]), 2).hankel
+    tr, det = 0.5 + delta ** 2 / 4, delta ** 2 / 72
+    small = 2 * det / (tr + np.sqrt(tr * tr - 4 * det))
+    assert np.abs(h - [tr - small, small]).max() <= 20 * np.finfo(float).eps * h[0]
 
 
 def test_truncation_never_splits_a_lightly_damped_pair():
@@ -95,9 +134,10 @@ def test_figures_are_written(tmp_path):
     from nanoscan.design import plots
 
     res = design_stage("yong2009", wu=1e-3)
-    for fn in ("plot_weights", "plot_controllers", "plot_closed_loop"):
+    # figsize x dpi 120 of each plot in nanoscan.design.plots (bbox "tight" trims a little)
+    for fn, size_in in (("plot_weights", (10, 3.8)), ("plot_controllers", (7, 6)), ("plot_closed_loop", (9, 6.5))):
         out = getattr(plots, fn)(res, tmp_path / f"{fn}.png")
-        assert out.exists() and out.stat().st_size > 10_000
+        _assert_is_a_drawn_figure(out, size_in)
 
 
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test
@@ -116,14 +156,34 @@ def test_auto_weights_from_a_measured_frf_csv(tmp_path, run_cli):
     out = tmp_path / "c.json"
     proc = run_cli("design", "yong2009", "--weights", "auto", "--frf", tmp_path / "frf.csv", "--wu", "1e-3", "--out", out)
     assert proc.returncode == 0, proc.stderr
+    from nanoscan.controller import load as load_controller
+
+    ctrl = load_controller(out)                  # a valid nanoscan.controller/1 file: both axes, at the stage's rate
+    assert ctrl.fs_hz == pytest.approx(st.fs)
+    for K in (ctrl.x, ctrl.y):
+        assert K.dt == pytest.approx(1 / st.fs) and np.max(np.abs(K.poles())) <= 1 + 1e-9
 
 
 def test_mimo_controller_figures(tmp_path):
     from nanoscan.design import plots
 
     res = design_stage("yong2009", method="hinf-mimo", wu=3e-4)
-    for fn in ("plot_controllers", "plot_closed_loop"):
-        assert getattr(plots, fn)(res, tmp_path / f"{fn}.png").exists()
+    for fn, size_in in (("plot_controllers", (7, 6)), ("plot_closed_loop", (9, 6.5))):
+        _assert_is_a_drawn_figure(getattr(plots, fn)(res, tmp_path / f"{fn}.png"), size_in)
+
+
+def _assert_is_a_drawn_figure(path, size_in):
+    """The PNG decodes, has about the figure's size at 120 dpi, and has curves on it (not a blank canvas)."""
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(path)
+    h, w = img.shape[:2]
+    assert img.ndim == 3 and img.shape[2] in (3, 4)
+    assert 0.7 * 120 * size_in[0] <= w <= 1.1 * 120 * size_in[0] and 0.7 * 120 * size_in[1] <= h <= 1.1 * 120 * size_in[1]
+    rgb = img[..., :3].reshape(-1, 3)
+    assert len(np.unique(np.round(rgb * 255).astype(int), axis=0)) > 50        # lines, text, antialiasing
+    colored = np.ptp(rgb, axis=1) > 0.3                                         # saturated (curve) pixels
+    assert colored.mean() > 1e-3
 
 
 def test_auto_bandpass_on_the_stage_resembles_the_papers_eq4():

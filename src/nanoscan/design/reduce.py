@@ -1,7 +1,10 @@
 """Balanced truncation (square-root method) for continuous and discrete models alike.
 
-python-control's ``balred`` treats every model as continuous; here the Gramians come from
-``scipy.linalg.solve_continuous_lyapunov`` or ``solve_discrete_lyapunov`` by the model's dt.
+python-control's ``balred`` treats every model as continuous; here the Gramians' Cholesky factors
+come straight from Hammarling's square-root method (``nanoscan.design.lyapunov``), continuous or
+discrete by the model's dt. Forming the Gramians first and taking square roots afterwards gave the
+small Hankel singular values an error of order sqrt(eps) sigma_1 (issue 19); from the factors each
+one is accurate to a small multiple of eps sigma_1 (for a realization not far from balanced).
 Unstable and marginal modes (an integrator, z = 1) are split off exactly (ordered real Schur
 form + Sylvester equation) and kept; only the stable part is truncated. The cut is never put
 between the two Hankel singular values of one lightly damped mode (they come in nearly equal
@@ -15,6 +18,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
+from nanoscan.design.lyapunov import continuous_lyapunov_factor, discrete_lyapunov_factor
 from nanoscan.design.realize import as_ss
 
 
@@ -54,14 +58,23 @@ def _split_stable(A, B, C, dt, tol=1e-9):
     return T11, Bs, Cs, T22, Bu, Cu
 
 
-def _sqrt_psd(M):
-    """Return L with L L' = M for a symmetric PSD M (Cholesky, or eigen-based if semidefinite)."""
-    M = 0.5 * (M + M.T)
-    try:
-        return np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(M)
-        return V * np.sqrt(np.maximum(w, 0.0))[None, :]
+def _gramian_factors(A, B, C, dt):
+    """Return (A, B, C, Lc, Lo) with P = Lc Lc', Q = Lo Lo', after an exact power-of-2 state scaling.
+
+    The Hankel values sv(Lo' Lc) carry an error of about n eps ||Lc|| ||Lo||, i.e. n eps kappa sigma_1
+    with kappa = ||Lc|| ||Lo|| / sigma_1 >= 1 (1 when balanced). Scaling state i by a power of 2 near
+    sqrt(|Lc_i| / |Lo_i|) (row norms) changes no Hankel value and no rounding, and brings kappa down
+    (2075 -> 31 on the paper's X controller).
+    """
+    factor = discrete_lyapunov_factor if dt else continuous_lyapunov_factor
+    Lc, Lo = factor(A, B), factor(A.T, C.T)
+    lc, lo = np.linalg.norm(Lc, axis=1), np.linalg.norm(Lo, axis=1)
+    if np.all(lc > 0) and np.all(lo > 0):
+        s = 2.0 ** np.round(0.5 * np.log2(lc / lo))
+        if np.any(s != 1.0):
+            A, B, C = A / s[:, None] * s[None, :], B / s[:, None], C * s[None, :]
+            Lc, Lo = factor(A, B), factor(A.T, C.T)
+    return A, B, C, Lc, Lo
 
 
 def balanced_truncation(sys, order: int | None = None, *, rtol: float | None = None) -> Reduction:
@@ -90,13 +103,7 @@ def balanced_truncation(sys, order: int | None = None, *, rtol: float | None = N
     ns = As.shape[0]
     if ns == 0:
         return Reduction(model=sys, order=n, n_unstable=nu, hankel=np.zeros(0), error_bound=0.0)
-    if dt:
-        P = sla.solve_discrete_lyapunov(As, Bs @ Bs.T)
-        Q = sla.solve_discrete_lyapunov(As.T, Cs.T @ Cs)
-    else:
-        P = sla.solve_continuous_lyapunov(As, -Bs @ Bs.T)
-        Q = sla.solve_continuous_lyapunov(As.T, -Cs.T @ Cs)
-    Lc, Lo = _sqrt_psd(P), _sqrt_psd(Q)
+    As, Bs, Cs, Lc, Lo = _gramian_factors(As, Bs, Cs, dt)
     U, sv, Vt = np.linalg.svd(Lo.T @ Lc)
     if order is not None:
         r = max(0, order - nu)
