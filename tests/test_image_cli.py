@@ -44,6 +44,17 @@ def test_raster_writes_gsf_png_npz_per_image_and_image_json(run_cli, tmp_path, c
         with PILImage.open(out / f"{name}.png") as im:
             assert im.format == "PNG" and im.size[0] > 200
     assert sorted(doc["files"]) == sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    assert f"  wrote {out}/ ({', '.join(doc['files'])})" in proc.stdout.splitlines() and "replaced" not in proc.stdout
+
+
+def test_out_with_a_slash_is_written_once_and_a_second_run_says_it_replaced_the_first(run_cli, tmp_path):
+    out = f"{tmp_path / 'img'}/"
+    args = ("image", "yong2009", "--ideal", "--pixels", "16", "--no-plots", "--out", out)
+    first = run_cli(*args, check=True)
+    assert f"  wrote {tmp_path / 'img'}/ (" in first.stdout and "//" not in first.stdout
+    second = run_cli(*args, check=True)
+    assert second.stdout.splitlines()[-1] == f"  replaced earlier images in {tmp_path / 'img'}/ (7 files)"
+    assert len(json.loads(run_cli(*args, "--json", check=True).stdout)["replaced"]) == 7
 
 
 @pytest.mark.parametrize("scan, extra", [("spiral", ["--spiral-velocity", "linear"]),

@@ -46,14 +46,86 @@ def test_open_loop_scan_prints_json_and_writes_npz_and_figures(tmp_path):
         assert z["position"].shape == (6400, 2)
 
 
-def test_closed_loop_scan_prints_a_table(tmp_path):
+def _table(stdout: str) -> dict:
+    """Return {label: (sensor, true)} of the printed metrics table [nm]."""
+    rows = {}
+    for line in stdout.splitlines():
+        parts = line.rsplit(None, 2)
+        if len(parts) == 3 and parts[0].strip() in LABELS:
+            rows[parts[0].strip()] = (float(parts[1]), float(parts[2]))
+    return rows
+
+
+LABELS = ("Y line RMS (Table 1)", "Y line peak", "Y vs reference RMS", "Y vs reference peak", "X tracking RMS",
+          "X tracking peak")
+
+
+def _rms(a):
+    return float(np.sqrt(np.mean(np.square(a))))
+
+
+def test_closed_loop_scan_prints_the_metrics_of_the_time_series_it_wrote(tmp_path):
     k = write_integral_controller(tmp_path / "controller.json")
-    p = run("scan", "yong2009", "--controller", str(k), "--rate", "40", "--lines", "8", "--out",
-            str(tmp_path / "cl.npz"), "--no-plots")
+    out = tmp_path / "cl.npz"
+    p = run("scan", "yong2009", "--controller", str(k), "--rate", "40", "--lines", "8", "--out", str(out), "--no-plots")
     assert p.returncode == 0, p.stderr
     assert "closed-loop raster on yong2009: 8 lines x 10 um at 40 Hz" in p.stdout
-    assert "Y line RMS (Table 1)" in p.stdout
     assert not (tmp_path / "cl_raster.png").exists()
+    assert f"  wrote {out}" in p.stdout.splitlines() and "replaced" not in p.stdout
+    rows = _table(p.stdout)
+    assert set(rows) == set(LABELS)
+    # oracle: the errors recomputed from the saved series over the central window (X reference in
+    # the central 90 %), each Y line's own mean removed for the line figures (docs/metrics.md)
+    with np.load(out) as z:
+        w = z["x_central"]
+        ref, line = z["reference"][w], z["line"][w]
+        for col, key in ((0, "measured"), (1, "position")):
+            got = {name: rows[name][col] for name in LABELS}
+            y = z[key][w][:, 1]
+            means = {i: y[line == i].mean() for i in np.unique(line)}
+            y_dev = y - np.array([means[i] for i in line])
+            want = {"Y line RMS (Table 1)": _rms(y_dev), "Y line peak": np.abs(y_dev).max(),
+                    "Y vs reference RMS": _rms(y - ref[:, 1]), "Y vs reference peak": np.abs(y - ref[:, 1]).max(),
+                    "X tracking RMS": _rms(ref[:, 0] - z[key][w][:, 0]),
+                    "X tracking peak": np.abs(ref[:, 0] - z[key][w][:, 0]).max()}
+            for name in LABELS:
+                assert got[name] == pytest.approx(want[name] * 1e9, abs=0.006), (key, name)   # printed to 0.01 nm
+
+
+def test_default_out_is_named_in_help_and_an_earlier_scan_replaced_is_said(tmp_path):
+    h = run("scan", "--help")
+    assert h.returncode == 0 and "default scan.npz in" in " ".join(h.stdout.split())
+    first = run("scan", "yong2009", "--lines", "4", "--no-plots", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert (tmp_path / "scan.npz").is_file() and "replaced" not in first.stdout
+    with np.load(tmp_path / "scan.npz") as z:
+        assert z["position"].shape == (1600, 2)            # 4 lines at 100 Hz, 40 kHz
+    second = run("scan", "yong2009", "--lines", "4", cwd=tmp_path)
+    assert second.returncode == 0, second.stderr
+    assert second.stdout.splitlines()[-1] == "  replaced earlier scan.npz"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scan.npz", "scan_raster.png", "scan_traces.png"]
+    third = run("scan", "yong2009", "--lines", "4", "--json", cwd=tmp_path)
+    assert json.loads(third.stdout)["replaced"] == ["scan.npz", "scan_raster.png", "scan_traces.png"]
+
+
+def test_the_sensor_lag_line_is_the_chains_group_delay():
+    from scipy import signal
+
+    from nanoscan.cli.scan import sensor_gap_line, sensor_lag_s
+    from nanoscan.scan.trajectory import raster
+
+    stage = load("yong2009")
+    sen = stage.axes["x"].sensor
+    # oracle: -d(phase)/d(omega) of scipy's analog Butterworth at 1 Hz, plus the transport delay
+    b, a = signal.butter(sen.lowpass_order, 2 * np.pi * sen.lowpass_hz, analog=True)
+    w = 2 * np.pi * np.array([0.999, 1.001])
+    _, h = signal.freqs(b, a, worN=w)
+    group = -np.diff(np.unwrap(np.angle(h)))[0] / np.diff(w)[0]
+    assert sensor_lag_s(stage) == pytest.approx(group + sen.delay_s, rel=1e-6)
+    assert sensor_lag_s(stage) == pytest.approx(75e-6, abs=0.1e-6)       # DESIGN.md: about 75 us on yong2009
+    text = sensor_gap_line(stage, raster(range_m=10e-6, lines=16, rate_hz=100.0, fs_hz=stage.fs))
+    assert "reads 75 us behind the motion (9 kHz 2nd-order low-pass + 50 us delay)" in text
+    assert "150 nm at this 2 mm/s line speed" in text      # 75 us x 2 x 10 um x 100 Hz
 
 
 @pytest.mark.parametrize(
@@ -84,7 +156,8 @@ def test_controller_for_another_sample_rate_exits_2(tmp_path):
 
 def test_missing_controller_file_exits_2(tmp_path):
     p = run("scan", "yong2009", "--controller", str(tmp_path / "nope.json"), "--out", str(tmp_path / "s.npz"))
-    assert p.returncode == 2 and "controller file not found" in p.stderr
+    assert p.returncode == 2 and "controller file not found" in p.stderr and "nope.json" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and not (tmp_path / "s.npz").exists()
 
 
 def test_out_naming_the_controller_is_refused_and_the_controller_kept(tmp_path):
@@ -107,6 +180,7 @@ def test_out_in_a_read_only_directory_fails_before_the_scan(tmp_path):
     finally:
         ro.chmod(0o755)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+    assert p.stderr.startswith("nanoscan scan: error: ") and str(ro) in p.stderr, p.stderr
     assert list(ro.iterdir()) == []
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 from nanoscan.errors import ConfigError
@@ -147,14 +148,19 @@ def _prepare(args):
 
 
 def _image(args) -> int:
+    from nanoscan.cli.scan import replaced_line
     from nanoscan.image.run import run_image, save_run   # imported lazily (module docstring)
 
     stage, ctrl, traj, sample, effects, model = _prepare(args)
+    out = Path(args.out)
+    earlier = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     run = run_image(stage, ctrl, traj, sample, placement=args.placement, seed=args.seed, effects=effects,
                     z_noise_m=args.z_noise, ideal=args.ideal, feedforward=args.feedforward, model=model)
     header = {"stage": stage.name, "ideal_stage": bool(args.ideal), "controller": args.controller, "sample": args.sample,
               "placement": args.placement, "feedforward": args.feedforward, "seed": args.seed}
-    doc = save_run(run, args.out, header=header, with_plots=not args.no_plots)
+    doc = save_run(run, out, header=header, with_plots=not args.no_plots)
+    replaced = [name for name in earlier if name in doc["files"]]
+    doc["replaced"] = [str(out / name) for name in replaced]
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
@@ -166,7 +172,10 @@ def _image(args) -> int:
               f"{m['distortion_nm'] if m['distortion_nm'] is None else round(m['distortion_nm'], 1)} nm")
     if doc["trace_retrace_shift_nm"] is not None:
         print(f"  trace-retrace shift {doc['trace_retrace_shift_nm']:.1f} nm")
-    print(f"  wrote {args.out}/ ({', '.join(doc['files'])})")
+    print(f"  wrote {out}{os.sep} ({', '.join(doc['files'])})")
+    if replaced:
+        print(replaced_line([f"{out}{os.sep}{name}" for name in replaced] if len(replaced) < 3
+                            else [f"images in {out}{os.sep} ({len(replaced)} files)"]))
     return 0
 
 

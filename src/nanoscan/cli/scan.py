@@ -1,8 +1,9 @@
 """``nanoscan scan STAGE --controller controller.json|none ...``: simulate a raster scan.
 
 Prints the scan metrics (nm; JSON with ``--json``), saves the time series as NPZ at
-``--out`` and, next to it, the XY raster (``<stem>_raster.png``, paper Fig. 8 / 16) and
-the time traces (``<stem>_traces.png``, Fig. 7 / 15).
+``--out`` (default ``scan.npz`` in the current directory) and, next to it, the XY raster
+(``<stem>_raster.png``, paper Fig. 8 / 16) and the time traces (``<stem>_traces.png``, Fig. 7 / 15).
+Files of an earlier scan at those paths are replaced, and the summary says so in one line.
 """
 from __future__ import annotations
 
@@ -10,6 +11,9 @@ import json
 from pathlib import Path
 
 from nanoscan.scan.trajectory import SHAPES
+
+#: Where ``scan`` writes without ``--out`` (its --help names it).
+DEFAULT_OUT = "scan.npz"
 
 # The library is imported lazily, inside the commands: `nanoscan --help` loads every CLI module
 # and must start without the simulator, scipy and python-control.
@@ -105,10 +109,16 @@ def _scan(args) -> int:
     # before the work: an output that cannot be written, or that is an input, is refused now
     check_outputs(outputs, inputs=[args.stage, args.controller, getattr(args, "model", None),
                                    getattr(args, "frf", None)])
+    earlier = earlier_files(outputs.values())
     stage = load(args.stage)
     ctrl = load_controller_arg(args.controller)
     effects = parse_effects(args.disable)
-    tr = _run_tracked(args, stage, ctrl, effects)
+    from nanoscan import progress
+
+    what = {"none": "scan", "inversion": "scan with the model inverse",
+            "ilc": "scan, learning over repeated scans (ILC)"}[args.feedforward]
+    with progress.task(what):
+        tr = _run_tracked(args, stage, ctrl, effects)
     res = tr.scan
     save_scan(res, out)
     if args.learned and tr.learned is not None and tr.ilc is not None:
@@ -122,11 +132,45 @@ def _scan(args) -> int:
         fr, ft = figure_paths(out)
         figs = [str(plots.plot_raster(res, fr)), str(plots.plot_traces(res, ft))]
     doc = _scan_doc(args, stage, tr, out, figs)
+    doc["replaced"] = earlier
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
     _print_scan(args, stage, tr, doc)
     return 0
+
+
+def earlier_files(paths) -> list:
+    """Return those of ``paths`` that exist now (before a run replaces them), as strings."""
+    return [str(p) for p in paths if p is not None and Path(p).exists()]
+
+
+def replaced_line(earlier) -> str:
+    """Return the one line that says which earlier results a run replaced ('' for none)."""
+    if not earlier:
+        return ""
+    return f"  replaced earlier {', '.join(str(p) for p in earlier)}"
+
+
+def sensor_lag_s(stage, axis: str = "x") -> float:
+    """Return the low-frequency lag [s] of the sensor chain of ``axis``: the Butterworth
+    low-pass's group delay at DC, 1 / (2 pi f_c sin(pi / 2n)), plus the transport delay."""
+    import math
+
+    sen = stage.axes[axis].sensor
+    return 1.0 / (2 * math.pi * sen.lowpass_hz * math.sin(math.pi / (2 * sen.lowpass_order))) + sen.delay_s
+
+
+def sensor_gap_line(stage, raster) -> str:
+    """Return the two lines that explain a feedforward scan's sensor-vs-true X gap: the sensor chain's lag."""
+    sen = stage.axes["x"].sensor
+    lag = sensor_lag_s(stage, "x")
+    speed = 2 * raster.range_m * raster.rate_hz         # the triangle's line speed [m/s]
+    order = {1: "1st", 2: "2nd", 3: "3rd"}.get(sen.lowpass_order, f"{sen.lowpass_order}th")
+    return (f"  X sensor vs true: the sensor reads {lag * 1e6:.0f} us behind the motion ({sen.lowpass_hz / 1e3:g} kHz "
+            f"{order}-order low-pass + {sen.delay_s * 1e6:g} us delay),\n"
+            f"    {lag * speed * 1e9:.0f} nm at this {speed * 1e3:g} mm/s line speed; the feedforward aims the reading "
+            f"at that lag, so 'true' is the tracking error")
 
 
 def _scan_doc(args, stage, tr, out, figs) -> dict:
@@ -168,12 +212,16 @@ def _print_scan(args, stage, tr, doc) -> None:
             ("X tracking RMS", "x_rms"), ("X tracking peak", "x_peak")]
     for label, key in rows:
         print(f"  {label:28s} {m[key + '_measured_nm']:9.2f} {m[key + '_true_nm']:9.2f}")
+    if args.feedforward != "none":
+        print(sensor_gap_line(stage, r))
     sat = res.saturated_samples
     if sat.sum():
         print(f"  actuator saturated: {int(sat[0])} samples on X, {int(sat[1])} on Y")
     figs = doc["figures"]
     print(f"  wrote {doc['out']}" + (f", {figs[0]}, {figs[1]}" if figs else "")
           + (f", {doc['ilc']['learned']}" if doc.get("ilc", {}).get("learned") and not doc["ilc"]["replayed"] else ""))
+    if doc["replaced"]:
+        print(replaced_line(doc["replaced"]))
 
 
 def _print_ilc(rec: dict) -> None:
@@ -208,7 +256,9 @@ def register(subparsers) -> None:
                    help="approach from rest to the start corner and hold, in s, before the raster (default 0.05)")
     p.add_argument("--disable", action="append", metavar="EFFECT",
                    help="switch a simulator effect off (repeatable or comma-separated: hysteresis, creep, ...)")
-    p.add_argument("--out", default="scan.npz", help="NPZ file of the time series (default scan.npz)")
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="FILE.npz",
+                   help=f"NPZ file of the time series, figures <stem>_raster.png and <stem>_traces.png beside it "
+                        f"(default {DEFAULT_OUT} in the current directory; an earlier scan there is replaced, and said)")
     p.add_argument("--no-plots", action="store_true", help="do not write the figures")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--feedforward", choices=("none", "inversion", "ilc"), default="none",

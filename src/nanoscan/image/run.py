@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nanoscan import progress
 from nanoscan.formats import atomic_path, jsonable, run_set, write_json_atomic
 from nanoscan.image import plots as image_plots
 from nanoscan.image.acquire import Acquisition, acquire, ideal_acquisition
@@ -102,13 +103,15 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
     -------
     ImageRun
     """
-    if ideal:
-        acq = ideal_acquisition(traj, sample, z_noise_m=z_noise_m, seed=seed)
-    else:
-        acq = acquire(stage, controller, traj, sample, seed=seed, effects=effects, z_noise_m=z_noise_m,
-                      feedforward=feedforward, model=model)
-    images = form_images(acq, placement)
-    merits = {name: figures_of_merit(im, sample, traj.window_m) for name, im in images.items()}
+    with progress.task(f"acquire a {traj.kind} frame of {traj.pixels} x {traj.pixels} pixels"):
+        if ideal:
+            acq = ideal_acquisition(traj, sample, z_noise_m=z_noise_m, seed=seed)
+        else:
+            acq = acquire(stage, controller, traj, sample, seed=seed, effects=effects, z_noise_m=z_noise_m,
+                          feedforward=feedforward, model=model)
+    with progress.task("form the images and their figures of merit"):
+        images = form_images(acq, placement)
+        merits = {name: figures_of_merit(im, sample, traj.window_m) for name, im in images.items()}
     trs = trace_retrace_shift_m(merits["trace"], merits["retrace"]) if "retrace" in merits else math.nan
     return ImageRun(traj, acq, sample, images, ideal_image(sample, traj.range_m, traj.pixels), merits, trs)
 
@@ -166,10 +169,12 @@ def save_run(run: ImageRun, out_dir, *, header: dict | None = None, with_plots: 
     doc = {"format": IMAGE_FORMAT, **(header or {}), **run.summary_nm()}
     loop = run.acquisition.loop
     names = []
-    with run_set(out_dir, owned=OWNED) as tmp:
+    with run_set(out_dir, owned=OWNED) as tmp, progress.task("write the images", total=len(run.images) + 1,
+                                                             unit="images") as t:
         for name, im in run.images.items():
             cap = f"{run.trajectory.kind} {name}, {loop} loop, {run.images[name].placement} placement"
             names += [p.name for p in _write_one(im, tmp, name, cap, plots)]
+            t.advance()
         names += [p.name for p in _write_one(run.ideal, tmp, "ideal", "ideal image (the sample)", plots)]
         doc["files"] = sorted(names + ["image.json"])
         write_json_atomic(tmp / "image.json", jsonable(doc))

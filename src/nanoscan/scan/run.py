@@ -15,6 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from nanoscan import progress
 from nanoscan._io import atomic_path
 from nanoscan.controller import Controller
 from nanoscan.errors import FormatError
@@ -244,14 +245,16 @@ def simulate_raster(stage, controller, r: Raster, *, seed: int = 0, effects=None
         if sim_reference.shape != ref.shape:
             raise ValueError(f"sim_reference must have shape {ref.shape} (lead-in + raster); got {sim_reference.shape}")
         ref = np.ascontiguousarray(sim_reference)
-    sim = _simulate(stage, ref, controller, seed=seed, effects=effects, u_ff=u_ff)
+    loop = "open" if controller is None else "closed"
+    with progress.task(f"simulate {r.lines} lines, {len(ref)} samples ({loop} loop)"):
+        sim = _simulate(stage, ref, controller, seed=seed, effects=effects, u_ff=u_ff)
     pos = np.asarray(sim.position)[k0:]
     meas = np.asarray(sim.measured)[k0:]
     ctrl = np.asarray(sim.control)[k0:]
     metrics = scan_metrics(SimpleNamespace(position=pos, measured=meas), r)
     return ScanResult(raster=r, metrics=metrics, t=r.t, position=pos, measured=meas, control=ctrl,
                       saturated_samples=np.asarray(sim.saturated_samples, dtype=np.int64),
-                      loop="open" if controller is None else "closed", stage_name=stage.name, seed=int(seed),
+                      loop=loop, stage_name=stage.name, seed=int(seed),
                       effects=dict(sim.effects) if isinstance(getattr(sim, "effects", None), dict) else {},
                       lead_in_samples=k0)
 
