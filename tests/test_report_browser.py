@@ -1,4 +1,5 @@
 """The report renders in headless Chromium and every image in it loads (`make test-browser`)."""
+import json
 import re
 import shutil
 import subprocess
@@ -46,8 +47,30 @@ def test_every_image_loads_in_chromium(report, tmp_path):
 
 
 def test_screenshot_renders(report, tmp_path):
+    import matplotlib.image as mpimg
+    import numpy as np
+
     shot = report / "report.png"
     subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,2400",
                     f"--screenshot={shot}", (report / "report.html").as_uri()],
                    capture_output=True, text=True, timeout=120)
-    assert shot.exists() and shot.stat().st_size > 20_000  # a rendered page, not a blank one
+    img = mpimg.imread(shot)[..., :3]
+    assert img.shape[:2] == (2400, 1200)                      # the window asked for
+    ink = np.mean(np.any(img < 0.9, axis=-1))                 # share of pixels that are not (near) white
+    assert ink > 0.03, f"the page rendered almost blank ({100 * ink:.1f} % ink)"
+    rows_with_ink = np.mean(np.any(np.any(img < 0.9, axis=-1), axis=1))
+    assert rows_with_ink > 0.3, rows_with_ink                 # text and figures down the page, not one banner
+
+
+def test_rendered_table1_shows_the_figures_of_metrics_json(report, tmp_path):
+    # The DOM Chromium built (scripts run, entities resolved) holds Table 1 as metrics.json has it.
+    m = json.loads((report / "metrics.json").read_text())
+    proc = subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom",
+                           (report / "report.html").as_uri()], capture_output=True, text=True, timeout=120)
+    text = re.sub(r"<[^>]+>", " ", proc.stdout)
+    assert "Table 1" in text, proc.stderr[-2000:]
+    for loop in ("open_loop", "closed_loop"):
+        for rate, ours in m["table1"][f"{loop}_nm"].items():
+            paper = m["table1"]["paper"][f"{loop}_nm"][rate]
+            cell = f"{ours:.1f} (paper {paper:.1f}, {100 * (ours / paper - 1):+.0f} %)"
+            assert cell in text, f"{loop} {rate} Hz: {cell!r} not in the rendered page"
