@@ -61,7 +61,7 @@ def log_text(stage) -> str:
     lines = [f"# time log of {stage.name}, both inputs driven with band-limited noise (seed {LOG_SEED}); "
              "scripts/make_lab_example.py", "t,u_x,u_y,v_x,v_y"]
     for k in range(LOG_SAMPLES):
-        lines.append(",".join([_g(t[k], 8)] + [_g(x, 6) for x in (*sim.control[k], *sim.measured_v[k])]))
+        lines.append(",".join([_g(t[k], 12)] + [_g(x, 6) for x in (*sim.control[k], *sim.measured_v[k])]))
     return "\n".join(lines) + "\n"
 
 

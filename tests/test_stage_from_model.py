@@ -198,3 +198,27 @@ def test_rebuilt_stage_round_trips_through_toml(rebuilt, tmp_path):
     again = st.load(tmp_path / "rebuilt.toml")
     assert again == rebuilt
     assert math.isclose(again.modes_of("x")[0].freq_hz, rebuilt.modes_of("x")[0].freq_hz)
+
+
+def test_a_measured_rate_fills_the_gap_and_a_contradicting_setting_is_refused(model_path):
+    # issue 19 item 2: the FRF header's fs_hz reaches the stage; a settings value that differs is refused
+    from nanoscan.stage.from_model import stage_from_model
+
+    meas = {"converters.sample_rate_hz": (100e3, "FRF header (h.csv: fs_hz)")}
+    s = stage_from_model(model_path, {}, name="out/model.json", measured=meas)
+    assert s.fs == 100e3
+    assert dict(s.provenance["converters.sample_rate_hz"]) == {"value": 100e3, "source": "FRF header (h.csv: fs_hz)"}
+    assert "out/model.json" in s.description and s.provenance["fit"]["model"] == "out/model.json"
+    with pytest.raises(ConfigError) as e:
+        stage_from_model(model_path, {"converters": {"sample_rate_hz": 40e3}}, measured=meas)
+    assert "converters.sample_rate_hz = 40000 contradicts FRF header (h.csv: fs_hz), 100000" in str(e.value)
+
+
+def test_a_model_without_its_band_takes_the_default_band_with_one_warning(model_path, tmp_path):
+    from nanoscan.formats.meta import DefaultUsedWarning
+
+    doc = lti_json.to_dict(lti_json.load(model_path), meta={"fmin_hz": None})
+    with pytest.warns(DefaultUsedWarning) as rec:
+        st.Stage.from_model(doc, {"amplifier": {"gain": 20.0}, "axes": {"y": {"amplifier": {"gain": -20.0}}}})
+    msgs = [str(w.message) for w in rec if issubclass(w.category, DefaultUsedWarning)]
+    assert len(msgs) == 1 and "meta.fmin_hz is null; using the default 10.0" in msgs[0] and "fmax_hz is missing" in msgs[0]

@@ -43,7 +43,7 @@ import numpy as np
 from nanoscan.errors import ConfigError
 from nanoscan.formats import AXES, lti_json
 from nanoscan.formats.files import display, read_text
-from nanoscan.formats.meta import meta_value
+from nanoscan.formats.meta import DefaultUsedWarning, meta_value
 from nanoscan.stage.loader import FORMAT, SCHEMA, _check_number, parse_stage
 from nanoscan.stage.model import butterworth_frf
 
@@ -477,8 +477,12 @@ def stage_from_model(model, settings=None, *, name: str | None = None, measured:
     doc, prov = _resolve(_check_settings(raw, where), where, measured)
     doc["description"] = doc["description"] or f"built from the identified model {name} (Stage.from_model)"
     meta = getattr(sys, "nanoscan_meta", {}) or {}
-    band = tuple(float(meta_value(meta, k, d, where=name, why="the band of a 10 Hz-10 kHz measurement",
-                                  kind="positive", stacklevel=3)) for k, d in (("fmin_hz", 10.0), ("fmax_hz", 10e3)))
+    used: list = []
+    band = tuple(float(meta_value(meta, k, d, where=name, kind="positive", warn=False, record=used))
+                 for k, d in (("fmin_hz", 10.0), ("fmax_hz", 10e3)))
+    if used:   # one warning for the band
+        warnings.warn("; ".join(used) + " (the band of the paper's 10 Hz-10 kHz measurement)", DefaultUsedWarning,
+                      stacklevel=3)
     fs_hz = float(doc["converters"]["sample_rate_hz"])
     modes = _modes_of(poles, band, name)
     f = _grid(band, modes)
