@@ -69,15 +69,22 @@ def run(args) -> int:
         return _run_robust(args)
     targets = MarginTargets(gain_margin_db=args.gm_db, phase_margin_deg=args.pm_deg, s_peak_db=args.s_peak_db)
     stage = load_stage(args.stage) if args.stage else None
-    res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
-                       integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf,
-                       discretization=args.discretization, margin_targets=targets)
+    from nanoscan import progress
+    from nanoscan.cli.scan import earlier_files, replaced_line
+
+    earlier = earlier_files([args.out])
+    with progress.task(f"design ({args.method}, weights {args.weights})"):
+        res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
+                           integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf,
+                           discretization=args.discretization, margin_targets=targets)
     ctl.save(res.controller, args.out)
     for line in res.summary_lines:
         print(line)
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"wrote {args.out}")
+    if earlier:
+        print(replaced_line(earlier).strip())
     if args.figures:
         from pathlib import Path
 
@@ -104,8 +111,11 @@ def _run_robust(args) -> int:
     stage = load_stage(source)
     print(f"robust design of {stage.name} over " + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in box.items()),
           file=sys.stderr)
-    res = robust_design(stage, box, weights=args.weights, method=args.method,
-                        integrator_route=args.integrator_route, discretization=args.discretization)
+    from nanoscan import progress
+
+    with progress.task(f"robust design of {stage.name}"):
+        res = robust_design(stage, box, weights=args.weights, method=args.method,
+                            integrator_route=args.integrator_route, discretization=args.discretization)
     ctl.save(res.controller, args.out)
     print(tradeoff_table(res))
     print(f"|S| bandwidth {res.bandwidth_hz:.0f} Hz against {res.nominal_bandwidth_hz:.0f} Hz nominal "

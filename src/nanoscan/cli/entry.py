@@ -106,7 +106,7 @@ def _thread_pools(limit: int | None):
     if limit is None or "numpy" not in sys.modules:
         return contextlib.nullcontext()
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import threadpool_limits   # optional, and only where numpy is loaded already
     except ImportError:
         return contextlib.nullcontext()
     return threadpool_limits(limits=limit)

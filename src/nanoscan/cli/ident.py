@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nanoscan import progress
 from nanoscan.errors import ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
 from nanoscan.ident.identify import design_model_arrays, identify, state_arrays
@@ -149,17 +150,27 @@ def _measure(args) -> int:
         raise ValueError(f"--without: unknown effect {bad[0]!r}; allowed: "
                          f"{', '.join(e for e in EFFECTS if e != 'delay')}")
     effects = {e: False for e in args.without} or None
+    earlier = _earlier([args.out])
     stage = load_stage(args.stage)
-    frf = frf_experiment(stage, seconds=args.seconds, amplitude=args.amplitude, band=tuple(args.band),
-                         excite=args.excite, signal=args.signal, seed=args.seed, nperseg=args.nperseg,
-                         effects=effects, zoh=args.zoh)
+    with progress.task(f"FRF experiment on {stage.name} ({args.seconds:g} s of {args.signal} per input)"):
+        frf = frf_experiment(stage, seconds=args.seconds, amplitude=args.amplitude, band=tuple(args.band),
+                             excite=args.excite, signal=args.signal, seed=args.seed, nperseg=args.nperseg,
+                             effects=effects, zoh=args.zoh)
     comments = [f"{k}: {json.dumps(v)}" for k, v in frf.meta.items()]
     write_frf_csv(args.out, frf, form=args.form, comments=comments)
-    _print_frf_summary(frf, args.out)
+    _print_frf_summary(frf, args.out, earlier)
     return 0
 
 
-def _print_frf_summary(frf, out):
+def _earlier(paths) -> list:
+    from nanoscan.cli.scan import earlier_files
+
+    return earlier_files(paths)
+
+
+def _print_frf_summary(frf, out, earlier=()):
+    from nanoscan.cli.scan import replaced_line
+
     f = frf.freq_hz
     print(f"wrote {out}: {f.size} points, {f[0]:.4g}-{f[-1]:.6g} Hz, H1 ({frf.meta.get('mode')}), "
           f"averages {frf.meta.get('averages')}")
@@ -167,6 +178,8 @@ def _print_frf_summary(frf, out):
         med = np.median(frf.coherence, axis=0)
         print("median coherence: " + "  ".join(f"{ab} {med[a, b]:.3f}" for ab, (a, b) in
                                                zip(("xx", "xy", "yx", "yy"), ((0, 0), (0, 1), (1, 0), (1, 1)))))
+    if earlier:
+        print(replaced_line(earlier).strip())
 
 
 def _from_logs(args) -> int:
@@ -177,8 +190,10 @@ def _from_logs(args) -> int:
     check_outputs({"--out": args.out}, inputs=[args.log])
     if args.band is not None and args.band[1] <= args.band[0]:
         raise ConfigError(f"--band must satisfy LOW < HIGH; got {args.band[0]:g} {args.band[1]:g}")
+    earlier = _earlier([args.out])
     t, u, v = read_log(args.log, mat_names={"t": args.mat_t, "u": args.mat_u, "v": args.mat_v})
-    frf = estimate_frf(t, u, v, nperseg=args.nperseg, mode=args.mode)
+    with progress.task(f"H1 estimate from {len(t)} samples"):
+        frf = estimate_frf(t, u, v, nperseg=args.nperseg, mode=args.mode)
     f, G, coh = frf.freq_hz, frf.G, frf.coherence
     if args.band is not None:
         lo, hi = args.band
@@ -192,7 +207,7 @@ def _from_logs(args) -> int:
         G = G / zoh_response(f, frf.meta["fs_hz"])[:, None, None]
     out = FRF(f, G, coh, meta)
     write_frf_csv(args.out, out, form=args.form, comments=[f"{k}: {json.dumps(v)}" for k, v in meta.items()])
-    _print_frf_summary(out, args.out)
+    _print_frf_summary(out, args.out, earlier)
     return 0
 
 
@@ -206,9 +221,11 @@ def _identify(args) -> int:
     if args.block_rows is not None and args.block_rows < 2:
         raise ConfigError(f"--block-rows must be an integer >= 2; got {args.block_rows}")
     frf = read_frf(args.frf, mat_names={"freq": args.mat_freq, "frf": args.mat_frf, "coherence": args.mat_coherence})
-    res = identify(frf, order=args.order, fmin_hz=args.fmin, fmax_hz=args.fmax, weight=args.weight,
-                   refine=not args.no_refine, block_rows=args.block_rows, max_order=args.max_order,
-                   fs_hz=args.fs_hz)
+    earlier = _earlier(outputs.values())
+    with progress.task(f"identify (order {args.order})"):
+        res = identify(frf, order=args.order, fmin_hz=args.fmin, fmax_hz=args.fmax, weight=args.weight,
+                       refine=not args.no_refine, block_rows=args.block_rows, max_order=args.max_order,
+                       fs_hz=args.fs_hz)
     # the model and its design models as arrays: no python-control objects on this path
     red = design_model_arrays(res) if args.reduce == 2 else None
     meta = result_meta(res, source=str(args.frf), design_models=red)
@@ -218,9 +235,14 @@ def _identify(args) -> int:
         figs.append(plot_frf_fit(res, frf, f"{stem}_fit.png", design_models=red))
         figs.append(plot_singular_values(res, f"{stem}_sv.png"))
     if args.json:
-        print(json.dumps({k: meta[k] for k in meta if k != "design_models"} | {"out": str(out)}, indent=2))
+        print(json.dumps({k: meta[k] for k in meta if k != "design_models"} | {"out": str(out), "replaced": earlier},
+                         indent=2))
         return 0
     _print_identify_summary(res, red, out, figs)
+    if earlier:
+        from nanoscan.cli.scan import replaced_line
+
+        print(replaced_line(earlier).strip())
     return 0
 
 

@@ -22,7 +22,10 @@ def _noise(args) -> int:
     check_outputs({"--plot": args.plot}, inputs=[args.controller, args.stage])   # before the work
     stage = load(args.stage)
     ctrl = controller.load(args.controller)
-    res = noise_analysis(stage, ctrl, seconds=args.seconds, seed=args.seed, range_m=args.range, axis=args.axis)
+    from nanoscan import progress
+
+    with progress.task(f"noise: {args.seconds:g} s records at rest, open and closed loop"):
+        res = noise_analysis(stage, ctrl, seconds=args.seconds, seed=args.seed, range_m=args.range, axis=args.axis)
     fig = None
     if args.plot:
         from nanoscan.noise.plots import plot_noise

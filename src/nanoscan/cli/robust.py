@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from nanoscan import controller as controller_file
+from nanoscan import progress
 from nanoscan.formats import check_outputs, write_json_atomic
 from nanoscan.robust.analysis import robustness
 from nanoscan.robust.plots import plot_stability_map
@@ -51,8 +52,9 @@ def _run(args) -> int:
     check_outputs(outs, inputs=[args.controller, args.stage])
     stage = load_stage(args.stage)
     ctrl = controller_file.load(args.controller)
-    rep = robustness(stage, ctrl, parameters=params, pairs=not args.no_pairs, rays=args.rays,
-                     mu_f1_range=None if args.no_mu else args.mu_f1, mu_gain_range=args.mu_gain)
+    with progress.task(f"robustness of {Path(args.controller).name} on {stage.name}"):
+        rep = robustness(stage, ctrl, parameters=params, pairs=not args.no_pairs, rays=args.rays,
+                         mu_f1_range=None if args.no_mu else args.mu_f1, mu_gain_range=args.mu_gain)
     doc = rep.to_dict()
     if not args.no_plots:
         doc["figure"] = str(plot_stability_map(rep, Path(args.map)))

@@ -12,6 +12,7 @@ is a row with its error.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import logging
 import math
 import os
@@ -90,8 +91,7 @@ def connect(scheduler: str | None, workers: int | None, *, connect_timeout_s: fl
 
 
 def _has_bokeh() -> bool:
-    import importlib.util
-
+    """True if bokeh (dask's dashboard) is installed; finding it does not import it."""
     return importlib.util.find_spec("bokeh") is not None
 
 
