@@ -306,6 +306,67 @@ def robust_report_text() -> Figure:
     return Figure(template, t)
 
 
+@functools.lru_cache(maxsize=None)
+def scan_metrics(closed: bool, rate_hz: float) -> dict:
+    """``nanoscan scan yong2009 --rate R [--controller paper.json]``: seed 0, 256 lines over 10 um."""
+    from nanoscan.scan.run import run_scan
+    m = run_scan(stage(), paper_controller() if closed else None, rate_hz=rate_hz, seed=0).metrics
+    return m.to_dict_nm() if hasattr(m, "to_dict_nm") else {k + "_nm": v * 1e9 for k, v in dict(m).items()}
+
+
+def _metric(m: dict, name: str) -> float:
+    """The metric ``name`` in nm (``ScanMetrics.to_dict_nm`` key ``<name>_nm``)."""
+    return m[name + "_nm"]
+
+
+def metrics_table1() -> Figure:
+    """docs/metrics.md: Table 1's statistics of six scans (open and closed loop at 40/60/100 Hz)."""
+    from nanoscan import paper
+    t, rates = Text(), (40.0, 60.0, 100.0)
+    rows = [("open loop, `y_line_rms_measured`", False, "y_line_rms_measured", ".2f"),
+            ("open loop, `y_ref_rms_measured`", False, "y_ref_rms_measured", ".1f"),
+            ("paper, open loop", None, paper.TABLE1_OPEN_LOOP_NM, None),
+            ("closed loop (H-inf on Eq. 2/3), `y_line_rms_measured`", True, "y_line_rms_measured", ".2f"),
+            ("closed loop, `y_line_rms_true`", True, "y_line_rms_true", ".2f"),
+            ("closed loop, `y_ref_rms_true`", True, "y_ref_rms_true", ".1f"),
+            ("paper, closed loop", None, paper.TABLE1_CLOSED_LOOP_NM, None)]
+    lines = ["| | 40 Hz | 60 Hz | 100 Hz |", "|---|---|---|---|"]
+    for label, closed, what, fmt in rows:
+        if closed is None:
+            cells = [f"{what[int(r)]:.1f} nm" for r in rates]          # the paper's printed values
+        else:
+            cells = [f"{t(_metric(scan_metrics(closed, r), what), fmt)} nm" for r in rates]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return Figure("\n".join(lines) + "\n", t)
+
+
+def design_acceptance() -> Figure:
+    """docs/design.md: the paper design's figures (``design yong2009 --weights paper``, its controller's meta)."""
+    meta, t = paper_controller().meta, Text()
+    x, y, cp = meta["x"], meta["y"], meta["coupling"]
+
+    def both(cell):
+        return f"| {cell(x)} | {cell(y)} |"
+
+    f1 = cp["xy"]["freq_hz"]
+    rows = [
+        "| W_u (rule) " + both(lambda a: t(a["w_u"], ".2e")),
+        "| gamma / achieved norm " + both(lambda a: f"{t(a['gamma'], '.3f')} / {t(a['achieved_norm'], '.3f')}"),
+        "| \\|S\\| crosses -3 dB " + both(lambda a: f"{t(a['s_bandwidth_hz'], '.0f')} Hz"),
+        "| \\|T\\| falls to -3 dB " + both(lambda a: f"{t(a['t_bandwidth_hz'], '.0f')} Hz"),
+        "| gain / phase / delay margin (design model, digital) " + both(
+            lambda a: f"{t(a['gain_margin_db'], '.1f')} dB / {t(a['phase_margin_deg'], '.0f')} deg / "
+                      f"{t(a['delay_margin_s'] * 1e6, '.0f')} us"),
+        "| controller's own largest pole apart from the integrator " + both(
+            lambda a: f"\\|z\\| = {t(a['controller_max_pole_abs'], '.4f')} "
+                      f"({'stable' if a['controller_stable'] else 'UNSTABLE'})"),
+        f"| off-diagonal at the first resonance ({t(f1, '.0f')} Hz), open (DC-normalized) -> closed "
+        f"| {t(cp['xy']['open_db'], '.1f')} -> {t(cp['xy']['closed_db'], '.1f')} dB ({t(cp['xy']['reduction_db'], '.1f')} dB less) "
+        f"| {t(cp['yx']['open_db'], '.1f')} -> {t(cp['yx']['closed_db'], '.1f')} dB ({t(cp['yx']['reduction_db'], '.1f')} dB less) |",
+    ]
+    return Figure("| | X | Y |\n|---|---|---|\n" + "\n".join(rows) + "\n", t)
+
+
 @dataclass(frozen=True)
 class Entry:
     """Where a region lives, what makes it, and whether its run is slow (> ~5 s)."""
@@ -320,6 +381,8 @@ FIGURES = {
     "robust-boundaries": Entry("robustness.md", robust_boundaries, True),
     "robust-mu": Entry("robustness.md", robust_mu, True),
     "robust-report": Entry("robustness.md", robust_report_text, True),
+    "metrics-table1": Entry("metrics.md", metrics_table1, True),
+    "design-acceptance": Entry("design.md", design_acceptance, False),
 }
 
 
