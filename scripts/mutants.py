@@ -72,6 +72,13 @@ MUTANTS = (
 def _copy_src(dest: Path) -> Path:
     src = dest / "src"
     shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    if not list((src / "nanoscan").glob("_core*.so")):
+        # A clean checkout has no built extension in src/: take the installed one (make install).
+        import importlib.util
+        spec = importlib.util.find_spec("nanoscan._core")
+        if spec is None or not spec.origin:
+            sys.exit("mutants: no nanoscan._core built (run make install, or build _core into src/nanoscan)")
+        shutil.copy2(spec.origin, src / "nanoscan")
     return src
 
 
