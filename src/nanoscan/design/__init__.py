@@ -11,13 +11,13 @@ from nanoscan.design.discretize import discretize
 from nanoscan.design.hinfnorm import hinf_norm, sweep_norm
 from nanoscan.design.reduce import Reduction, balanced_truncation
 from nanoscan.design.stage_design import DesignResult, design_stage
-from nanoscan.design.synth import SynthesisResult, hinfsyn, lft_lower, preflight
+from nanoscan.design.synth import SynthesisResult, hinfsyn, lft_lower
 from nanoscan.design.verification import LoopFigures, Verification, siso_loop, verify
 from nanoscan.design.weights import Weights, auto_bandpass, paper_weights
 
 __all__ = [
-    "BaselineDesign", "DesignResult", "HinfDesign", "LoopFigures", "MimoDesign", "Reduction", "SynthesisResult",
-    "Verification", "Weights", "WuRule", "auto_bandpass", "balanced_truncation", "choose_wu", "design_stage",
-    "discretize", "hinf_axis", "hinf_mimo", "hinf_norm", "hinfsyn", "lft_lower", "notch_pi_axis", "paper_weights",
-    "pi_axis", "preflight", "siso_loop", "sweep_norm", "verify",
+    "BaselineDesign", "DesignResult", "HinfDesign", "LoopFigures", "MimoDesign", "Reduction",
+    "SynthesisResult", "Verification", "Weights", "WuRule", "auto_bandpass", "balanced_truncation",
+    "choose_wu", "design_stage", "discretize", "hinf_axis", "hinf_mimo", "hinf_norm", "hinfsyn", "lft_lower",
+    "notch_pi_axis", "paper_weights", "pi_axis", "siso_loop", "sweep_norm", "verify",
 ]

@@ -4,14 +4,15 @@
 modal delta-form realization behind them; ``run_reference`` models the generated step in
 Python; ``running_error_bound`` bounds the float32 error. ``nanoscan export-c`` is the CLI.
 """
+# Not in __all__, imported here only for callers that still import them from the package
+# (undocumented helpers: import them from their modules): stacked_ss.
 from nanoscan.export.bounds import FloatErrorBound, float32_error_bound, running_error_bound
-from nanoscan.export.codegen import Generated, check_prefix, generate_ss
-from nanoscan.export.exporter import ExportResult, export_c, output_limits, vector_inputs, write_vectors
-from nanoscan.export.realize import Block, Realization, realize, stacked_ss
+from nanoscan.export.codegen import Generated, generate_ss
+from nanoscan.export.exporter import ExportResult, export_c, write_vectors
+from nanoscan.export.realize import Realization, realize, stacked_ss
 from nanoscan.export.reference import ReferenceRun, run_reference
 
 __all__ = [
-    "Block", "ExportResult", "FloatErrorBound", "Generated", "Realization", "ReferenceRun",
-    "check_prefix", "export_c", "float32_error_bound", "generate_ss", "output_limits", "realize",
-    "run_reference", "running_error_bound", "stacked_ss", "vector_inputs", "write_vectors",
+    "ExportResult", "FloatErrorBound", "Generated", "Realization", "ReferenceRun", "export_c",
+    "float32_error_bound", "generate_ss", "realize", "run_reference", "running_error_bound", "write_vectors",
 ]

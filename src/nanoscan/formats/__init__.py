@@ -26,6 +26,8 @@ from nanoscan.formats.files import (  # noqa: E402
 from nanoscan.formats.frf_csv import CHANNELS, FRF, read_frf_csv, write_frf_csv  # noqa: E402
 from nanoscan.formats.jsonvalue import jsonable  # noqa: E402
 
-__all__ = ["AXES", "CHANNELS", "FRF", "Controller", "atomic_path", "check_outputs", "controller_json", "files",
-           "frf_csv", "jsonable", "lti_json", "parse_json", "read_frf_csv", "read_json", "read_text", "run_set",
-           "save_figure", "write_bytes_atomic", "write_frf_csv", "write_json_atomic", "write_text_atomic"]
+__all__ = [
+    "AXES", "CHANNELS", "Controller", "FRF", "atomic_path", "check_outputs", "controller_json", "jsonable",
+    "lti_json", "parse_json", "read_frf_csv", "read_json", "read_text", "run_set", "save_figure",
+    "write_bytes_atomic", "write_frf_csv", "write_json_atomic", "write_text_atomic",
+]

@@ -18,19 +18,20 @@ closed loop, and returns a dict with the figure paths (open beside closed, trace
 retrace) and the figures of merit in nm (see :func:`nanoscan.image.report.report_section`).
 Figures: ``nanoscan.image.plots`` (matplotlib is imported there only).
 """
+# Not in __all__, imported here only for callers that still import them from the package
+# (undocumented helpers: import them from their modules): tip_heights, grating_pitch_fft, trace_retrace_shift_m.
 from nanoscan.image.acquire import Acquisition, acquire, ideal_acquisition, tip_heights
 from nanoscan.image.form import Image, form_images, ideal_image, raster_images, scattered_image
-from nanoscan.image.gsf import GsfField, encode_gsf, read_gsf, write_gsf
+from nanoscan.image.gsf import GsfField, read_gsf, write_gsf
 from nanoscan.image.merit import FiguresOfMerit, figures_of_merit, grating_pitch_fft, trace_retrace_shift_m
-from nanoscan.image.register import Registration, register_on_sample
 from nanoscan.image.report import report_section
 from nanoscan.image.samples import Sample, grating, rough, steps
 from nanoscan.image.spec import load_map, parse_sample
 from nanoscan.image.trajectories import Trajectory, make_trajectory
 
 __all__ = [
-    "Acquisition", "FiguresOfMerit", "GsfField", "Image", "Registration", "Sample", "Trajectory", "acquire",
-    "encode_gsf", "figures_of_merit", "form_images", "grating", "grating_pitch_fft", "ideal_acquisition",
-    "ideal_image", "load_map", "make_trajectory", "parse_sample", "raster_images", "read_gsf", "register_on_sample",
-    "report_section", "rough", "scattered_image", "steps", "tip_heights", "trace_retrace_shift_m", "write_gsf",
+    "Acquisition", "FiguresOfMerit", "GsfField", "Image", "Sample", "Trajectory", "acquire",
+    "figures_of_merit", "form_images", "grating", "ideal_acquisition", "ideal_image", "load_map",
+    "make_trajectory", "parse_sample", "raster_images", "read_gsf", "report_section", "rough",
+    "scattered_image", "steps", "write_gsf",
 ]

@@ -7,11 +7,12 @@ from nanoscan.robust.analysis import RobustReport, robustness
 from nanoscan.robust.boundary import Interval, boundary, pair_boundary
 from nanoscan.robust.margins import classical_margins, disk_margins
 from nanoscan.robust.montecarlo import Distribution, MonteCarloResult, monte_carlo
-from nanoscan.robust.mu import mu_bound
-from nanoscan.robust.plant import discrete_plant, spectral_radius
+from nanoscan.robust.mu import MuResult, mu_bound
 from nanoscan.robust.report import report_section
 from nanoscan.robust.vary import PARAMETERS, vary_stage
 
-__all__ = ["PARAMETERS", "Distribution", "Interval", "MonteCarloResult", "RobustReport", "boundary",
-           "classical_margins", "discrete_plant", "disk_margins", "monte_carlo", "mu_bound", "pair_boundary",
-           "report_section", "robustness", "spectral_radius", "vary_stage"]
+__all__ = [
+    "Distribution", "Interval", "MonteCarloResult", "MuResult", "PARAMETERS", "RobustReport", "boundary",
+    "classical_margins", "disk_margins", "monte_carlo", "mu_bound", "pair_boundary", "report_section",
+    "robustness", "vary_stage",
+]

@@ -12,11 +12,13 @@ loop computes it). See docs/simulator.md for the physics and the C API.
 """
 from __future__ import annotations
 
+# Not in __all__, imported here only for callers that still import them from the package
+# (undocumented helpers: import them from their modules): default_oversample, pi_apply, pi_operators.
 from nanoscan.sim.coeffs import StageCoefficients, default_oversample, discrete_frf, stage_coefficients
 from nanoscan.sim.core import EFFECTS, SimResult, simulate, simulate_drive
-from nanoscan.sim.hysteresis import PlayOperators, pi_apply, pi_operators
+from nanoscan.sim.hysteresis import pi_apply, pi_operators
 
 __all__ = [
-    "EFFECTS", "PlayOperators", "SimResult", "StageCoefficients", "default_oversample", "discrete_frf", "pi_apply",
-    "pi_operators", "simulate", "simulate_drive", "stage_coefficients",
+    "EFFECTS", "SimResult", "StageCoefficients", "discrete_frf", "simulate", "simulate_drive",
+    "stage_coefficients",
 ]

@@ -6,18 +6,16 @@ record, the learned signal as an array); ``beyond_runs`` / ``beyond_table`` run 
 several rates (the report's "Beyond the paper" table); ``nanoscan.track.plots`` draws the ILC
 convergence and the XY rasters. ``docs/tracking.md`` explains the methods.
 """
-from nanoscan.track.holding import holding_controller
-from nanoscan.track.ilc import Convergence, choose_ilc_band, contraction, convergence, harmonics
-from nanoscan.track.inversion import Band, Feedforward, check_drive, choose_band, inversion_feedforward, model_error
+from nanoscan.track.ilc import Convergence, convergence, harmonics
+from nanoscan.track.inversion import Band, Feedforward, inversion_feedforward
 from nanoscan.track.learned import LearnedSignal, load_learned, save_learned
-from nanoscan.track.loop import Loop, controller_sha256, make_loop, sensor_response
+from nanoscan.track.loop import Loop
 from nanoscan.track.methods import BEYOND_RATES_HZ, TrackResult, beyond_runs, beyond_table, perturbed_stage, track_scan
 from nanoscan.track.run import FEEDFORWARDS, ILCResult, Setup, learn, prepare
 
 __all__ = [
-    "BEYOND_RATES_HZ", "Band", "Convergence", "FEEDFORWARDS", "Feedforward", "ILCResult", "LearnedSignal", "Loop",
-    "Setup", "TrackResult", "beyond_runs", "beyond_table", "check_drive", "choose_band", "choose_ilc_band",
-    "contraction", "controller_sha256", "convergence", "harmonics", "holding_controller", "inversion_feedforward",
-    "learn", "load_learned", "make_loop", "model_error", "perturbed_stage", "prepare", "save_learned",
-    "sensor_response", "track_scan",
+    "BEYOND_RATES_HZ", "Band", "Convergence", "FEEDFORWARDS", "Feedforward", "ILCResult", "LearnedSignal",
+    "Loop", "Setup", "TrackResult", "beyond_runs", "beyond_table", "convergence", "harmonics",
+    "inversion_feedforward", "learn", "load_learned", "perturbed_stage", "prepare", "save_learned",
+    "track_scan",
 ]
