@@ -367,6 +367,32 @@ def design_acceptance() -> Figure:
     return Figure("| | X | Y |\n|---|---|---|\n" + "\n".join(rows) + "\n", t)
 
 
+def sweep_example() -> Figure:
+    """docs/sweeps.md: ``nanoscan sweep examples/sweeps/montecarlo_yong2009.toml --out /tmp/mc --limit 40 --workers 2``.
+
+    Run through the library calls the CLI makes (a LocalCluster of 2 workers), into a scratch
+    folder printed as ``/tmp/mc``; the progress bar's rate and the elapsed time are not checked.
+    """
+    from nanoscan.sweep.runner import run_sweep
+    from nanoscan.sweep.spec import load_spec
+    from nanoscan.sweep.summary import write_summary
+    spec, t = load_spec(ROOT / "examples" / "sweeps" / "montecarlo_yong2009.toml"), Text()
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_sweep(spec, Path(tmp) / "mc", workers=2, limit=40, progress=False)
+        summ = write_summary(spec, res.table, res.out, plots=False)
+    n, y = res.table.num_rows, summ["y_line_rms_nm"]
+    template = (
+        "```\n$ nanoscan sweep examples/sweeps/montecarlo_yong2009.toml --out /tmp/mc --limit 40 --workers 2\n"
+        f"[##############################] {t(n, '.0f')}/{t(n, '.0f')} points  "
+        f"{t(n / res.elapsed_s, '.1f', check=False)} points/s  ETA 0:00\n"
+        f"sweep {spec.doc['name']}: {t(n, '.0f')} points in /tmp/mc ({t(res.computed, '.0f')} computed now, "
+        f"{t(res.skipped, '.0f')} already there; {t(res.elapsed_s, '.1f', check=False)} s, {t(res.workers, '.0f')} workers)\n"
+        f"  Y line RMS median {t(y['median'], '.2f')} nm (p95 {t(y['p95'], '.2f')}); "
+        f"diverged {t(summ['fraction_diverged'] * 100, '.1f')} %, failed {t(summ['failed'], '.0f')}\n"
+        "  wrote /tmp/mc/results.parquet, /tmp/mc/summary.html\n```\n")
+    return Figure(template, t)
+
+
 @dataclass(frozen=True)
 class Entry:
     """Where a region lives, what makes it, and whether its run is slow (> ~5 s)."""
@@ -383,6 +409,7 @@ FIGURES = {
     "robust-report": Entry("robustness.md", robust_report_text, True),
     "metrics-table1": Entry("metrics.md", metrics_table1, True),
     "design-acceptance": Entry("design.md", design_acceptance, False),
+    "sweep-example": Entry("sweeps.md", sweep_example, True),
 }
 
 
