@@ -16,7 +16,8 @@ states of ``state_bits``)::
     DU_bj = sum_{i in b} C'_ji IN_i                                the block's push on output j
     dX_i  = OWN_i if the block is held else OWN_i + IN_i
             (held: some j with dir_j > 0 and DU_bj > 0, or dir_j < 0 and DU_bj < 0)
-    X_i   = min(max(X_i + dX_i, -XM), XM),  XM = 2^(state_bits - 1) - 1
+    X_i   = min(max(X_i + dX_i, -XM), XM)  anti-windup states, XM = 2^(state_bits - 1) - 1
+    X_i   = X_i + dX_i                     every other state (proven within +-XM: no clamp)
 
 ``rnd(a, f) = floor((a + 2^(f-1)) / 2^f)`` for f > 0, ``a`` for f = 0: round to nearest,
 ties toward +infinity. It is the only rounding, identical in this module, the generated C
@@ -463,6 +464,7 @@ class FixedStep:
         self._lo = np.array(fx.u_min_code, dtype=np.int64)
         self._hi = np.array(fx.u_max_code, dtype=np.int64)
         self._xm = fx.arith.state_max
+        self._aw = np.array([i for states, _ in fx.aw_blocks for i in states], dtype=np.int64)
         self.opv = np.zeros(2 + n, dtype=np.int64)
         self.reset()
 
@@ -496,7 +498,9 @@ class FixedStep:
                     held = held or (direction[nd.index] > 0 and du > 0) or (direction[nd.index] < 0 and du < 0)
             for i in states:
                 dx[i] = val[self._own[i]] + (0 if held else val[self._in[i]])
-        np.clip(opv[2:] + dx, -self._xm, self._xm, out=opv[2:])
+        opv[2:] += dx
+        if self._aw.size:
+            opv[2 + self._aw] = np.clip(opv[2 + self._aw], -self._xm, self._xm)
         return u, int(direction[0] != 0) | (int(direction[1] != 0) << 1)
 
     def run(self, r, v) -> tuple:

@@ -94,7 +94,8 @@ def _header(fx, P: str, source_name: str, rep) -> list:
           " *   anti-windup state: own_i = rnd(sum A'_ik x_k, f_i), in_i = rnd(sum B'_ij e_j, f_i);",
           " *                      dx_i = own_i while the block is held, else own_i + in_i; held when an output",
           " *                      is saturated and du_j = sum_{i in block} C'_ji in_i pushes it further",
-          f" *   x_i = clip(x_i + dx_i, -{a.state_max}, {a.state_max})",
+          f" *   x_i = clip(x_i + dx_i, -{a.state_max}, {a.state_max}) for anti-windup states; x_i + dx_i for the",
+          " *   others (their bound below is within the word: no clamp needed)",
           " *", " * Scaling: no overflow for any |r_j|, |v_j| within the 16-bit codes (|e_j| <= "
           f"{fx.e_max}). Every row's sum of", " *   |coefficient| x |operand bound| is <= 2^62 (no int64 partial sum can overflow);",
           " *   every plain state's bound is the l1 norm of its impulse response from e times "
@@ -168,8 +169,11 @@ def _step(fx, P: str) -> list:
             c.append(f"        if ({' || '.join(conds)}) {{ " + " ".join(f"in{i} = 0;" for i in states) + " }")
         c.append("    }")
     for i in range(fx.n):
-        inc = f"dx{i}" if f"dx{i}" in by else f"own{i} + in{i}"
-        c.append(f"    t = (int64_t)s->x[{i}] + {inc}; s->x[{i}] = ({T})(t > {xm} ? {xm} : (t < -{xm} ? -{xm} : t));")
+        if f"dx{i}" in by:      # proven within the word: no clamp
+            c.append(f"    s->x[{i}] = ({T})(s->x[{i}] + dx{i});")
+        else:                   # anti-windup state: clamped
+            c.append(f"    t = (int64_t)s->x[{i}] + own{i} + in{i}; "
+                     f"s->x[{i}] = ({T})(t > {xm} ? {xm} : (t < -{xm} ? -{xm} : t));")
     return c + ["    (void)t;", "    (void)dir0;", "    (void)dir1;", "    return sat;", "}"]
 
 
