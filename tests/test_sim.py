@@ -339,7 +339,66 @@ def test_diverging_loop_stops_naming_the_sample(st):
     K = {"x": ct.ss([], [], [], [[-50.0]], st.dt), "y": ct.ss([], [], [], [[-50.0]], st.dt)}   # positive feedback
     ref = np.full((200000, 2), 1e-7)
     with pytest.raises(SimulationError, match=r"diverged at sample \d+ \(t = [0-9.e-]+ s\)"):
+        simulate(st, ref, K, effects=OFF, supervise=False)
+
+
+def _first_bad_block(bad: np.ndarray, hold: int) -> int:
+    """Last sample of the first block of ``hold`` samples with at least half of them bad (-1: none)."""
+    for end in range(hold - 1, len(bad), hold):
+        if 2 * np.count_nonzero(bad[end - hold + 1:end + 1]) >= hold:
+            return end
+    return -1
+
+
+def test_supervised_runaway_stops_at_the_envelope_naming_axis_and_time(st):
+    """Issue 22 item 2: the same runaway, supervised, stops at the end of the first 5 ms block in
+    which an error was outside its envelope (the reference's span + 0.1 x travel) for half of it;
+    the sample is found independently in the unsupervised run."""
+    from nanoscan.errors import DivergenceError
+    from nanoscan.sim.core import DIVERGE_HOLD_S, DIVERGE_TRAVEL_FRACTION
+    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt), "y": ct.ss([], [], [], [[-50.0]], st.dt)}
+    ref = np.full((900, 2), 1e-7)                                 # it turns non-finite at sample ~960
+    free = simulate(st, ref, K, effects=OFF, supervise=False)
+    hold = int(np.ceil(DIVERGE_HOLD_S * st.fs_hz))
+    stops = {}
+    for i, a in enumerate("xy"):
+        bound = DIVERGE_TRAVEL_FRACTION * st.axes[a].travel_m     # the reference is constant: span 0
+        stops[a] = _first_bad_block(np.abs(ref[:, i] - free.measured[:, i]) > bound, hold)
+    axis = "x" if 0 <= stops["x"] <= stops["y"] or stops["y"] < 0 else "y"
+    assert stops[axis] > 0
+    with pytest.raises(DivergenceError, match=rf"diverged on {axis.upper()} at t = .* \(sample {stops[axis]}\): "
+                                              r"its error beyond 2.5 um") as info:
         simulate(st, ref, K, effects=OFF)
+    e = info.value
+    assert (e.axis, e.cause) == (axis, "envelope") and e.time_s == pytest.approx(stops[axis] / st.fs_hz)
+    assert e.result.position.shape == (stops[axis] + 1, 2)
+    np.testing.assert_array_equal(e.result.position, free.position[: stops[axis] + 1])
+
+
+def test_supervised_loop_held_at_the_dac_limit_stops(st):
+    """With saturation on, a positive-feedback loop clips and stays bounded; supervision stops
+    it at the end of the first 5 ms block (it clips from its first few samples on)."""
+    from nanoscan.errors import DivergenceError
+    from nanoscan.sim.core import DIVERGE_HOLD_S
+    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt), "y": ct.ss([], [], [], [[-50.0]], st.dt)}
+    ref = np.full((4000, 2), 1e-7)
+    eff = dict(OFF, saturation=True)
+    free = simulate(st, ref, K, effects=eff, supervise=False)
+    assert np.all(np.isfinite(free.position)) and free.saturated_samples.min() > 1000
+    with pytest.raises(DivergenceError) as info:
+        simulate(st, ref, K, effects=eff)
+    hold = int(np.ceil(DIVERGE_HOLD_S * st.fs_hz))
+    # The loop reaches the rail within its first few samples (the exact stop sample against a
+    # direct count of clipped samples is checked in csrc/tests/test_sim.c).
+    k = round(info.value.time_s * st.fs_hz)
+    assert info.value.cause == "saturated" and k == hold - 1      # the first block
+    np.testing.assert_array_equal(info.value.result.control, free.control[: k + 1])
+
+
+def test_a_healthy_closed_loop_is_not_stopped(st, paper_design):
+    ref = np.zeros((8000, 2))
+    res = simulate(st, ref, paper_design.controller)              # all effects on, supervised
+    assert res.position.shape == (8000, 2)
 
 
 @pytest.mark.parametrize("ref, match", [

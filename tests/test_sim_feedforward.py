@@ -79,12 +79,13 @@ def test_feedforward_input_matches_closed_loop_oracle(base, seed, delay):
 
 
 def test_feedforward_changes_the_applied_drive_by_itself_in_a_zero_gain_loop(base):
-    # K = 0: the DAC applies u_ff exactly (no quantization), the reference does nothing.
+    # K = 0: the DAC applies u_ff exactly (no quantization), the reference does nothing. (Not a
+    # loop that tracks anything: its "error" is the whole motion, so it runs unsupervised.)
     dt = base.dt
     n = 500
     u_ff = np.c_[np.linspace(0, 1, n), -np.linspace(0, 0.5, n)]
     K0 = ct.ss([], [], [], [[0.0]], dt)
-    res = simulate(base, np.zeros((n, 2)), {"x": K0, "y": K0}, effects=OFF, u_ff=u_ff)
+    res = simulate(base, np.zeros((n, 2)), {"x": K0, "y": K0}, effects=OFF, u_ff=u_ff, supervise=False)
     np.testing.assert_array_equal(res.control, u_ff)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import nanoscan.stage as stage_mod
-from nanoscan.errors import ConfigError, SimulationError
+from nanoscan.errors import ConfigError, DivergenceError, SimulationError
 from nanoscan.sim import EFFECTS, simulate, simulate_drive
 
 OFF = {k: False for k in EFFECTS}
@@ -57,6 +57,9 @@ def test_unstable_controller_raises_the_divergence_without_runtime_warnings(st):
     with warnings.catch_warnings():
         warnings.simplefilter("error")                       # any RuntimeWarning fails the test
         with pytest.raises(SimulationError, match=r"^simulation diverged at sample \d+"):
+            simulate(st, ref, {"x": K, "y": K}, effects=OFF, supervise=False)
+        # supervised (the default), the run is stopped before anything turns non-finite
+        with pytest.raises(DivergenceError, match=r"^the loop diverged on [XY] at t = "):
             simulate(st, ref, {"x": K, "y": K}, effects=OFF)
 
 

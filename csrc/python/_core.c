@@ -283,16 +283,19 @@ static int bind_ctrl(views *vs, PyObject *ctrl, ns_ss *ks, ns_modal *ms, double 
 }
 
 PyDoc_STRVAR(sim_run_doc,
-"sim_run(cfg, ctrl, r, uff, pos, meas_v, u_dac, n, seed, flags)\n\n"
+"sim_run(cfg, ctrl, r, uff, pos, meas_v, u_dac, n, seed, flags, hold=0, err_x=0.0, err_y=0.0)\n\n"
 "Run ns_sim_run. cfg: dict of the stage coefficients; ctrl: () open loop, (k,) 2x2, or\n"
 "(kx, ky) SISO, each (nx, nu, ny, A, B, C, D); r, uff: float64 (n, 2) or None; pos, meas_v,\n"
-"u_dac: writable float64 (n, 2). Returns (status, fail_index, sat_x, sat_y, adc_x, adc_y).");
+"u_dac: writable float64 (n, 2); hold, err_x, err_y: the loop's supervision (ns_loop.diverge_*).\n"
+"Returns (status, fail_index, sat_x, sat_y, adc_x, adc_y, diverged_axis, diverged_cause).");
 
 static PyObject *core_sim_run(PyObject *self, PyObject *args) {
     PyObject *cfgd, *ctrl, *ro, *uo, *po, *mo, *co, *res = NULL;
     Py_ssize_t n;
     unsigned long long seed;
     unsigned int flags;
+    Py_ssize_t hold = 0;
+    double err_x = 0.0, err_y = 0.0;
     views vs;
     ns_stage_cfg cfg;
     ns_stage st;
@@ -306,9 +309,10 @@ static PyObject *core_sim_run(PyObject *self, PyObject *args) {
     ns_status s;
     (void)self;
     vs.n = 0;
-    if (!PyArg_ParseTuple(args, "O!O!OOOOOnKI", &PyDict_Type, &cfgd, &PyTuple_Type, &ctrl, &ro, &uo, &po, &mo, &co,
-                          &n, &seed, &flags))
+    if (!PyArg_ParseTuple(args, "O!O!OOOOOnKI|ndd", &PyDict_Type, &cfgd, &PyTuple_Type, &ctrl, &ro, &uo, &po, &mo, &co,
+                          &n, &seed, &flags, &hold, &err_x, &err_y))
         return NULL;
+    if (hold < 0) { PyErr_SetString(PyExc_ValueError, "hold must be >= 0"); return NULL; }
     if (n < 0 || n > PY_SSIZE_T_MAX / 16) { PyErr_SetString(PyExc_ValueError, "n must be >= 0 (and fit the buffers)"); return NULL; }
     if (fill_stage(&vs, cfgd, &cfg)) goto done;
     if (ro != Py_None && !(r = get_buf(&vs, ro, "r", 'd', 2 * n, 0))) goto done;
@@ -318,6 +322,9 @@ static PyObject *core_sim_run(PyObject *self, PyObject *args) {
     if (!(ud = get_buf(&vs, co, "u_dac", 'd', 2 * n, 1))) goto done;
     memset(&loop, 0, sizeof loop);
     loop.delay = (flags & NS_FX_DELAY) != 0;
+    loop.diverge_hold = (long)hold;
+    loop.diverge_err_v[0] = err_x;
+    loop.diverge_err_v[1] = err_y;
     if (bind_ctrl(&vs, ctrl, ks, ms, &kmem, &loop)) goto done;
     wl = ns_stage_work_len(&cfg);
     work = PyMem_Malloc(wl * sizeof(double));
@@ -329,8 +336,9 @@ static PyObject *core_sim_run(PyObject *self, PyObject *args) {
     Py_BEGIN_ALLOW_THREADS
     s = ns_sim_run(&st, &loop, r, uff, (size_t)n, pos, meas, ud, &stats);
     Py_END_ALLOW_THREADS
-    res = Py_BuildValue("(innnnn)", (int)s, (Py_ssize_t)stats.fail_index, (Py_ssize_t)stats.saturated[0],
-                        (Py_ssize_t)stats.saturated[1], (Py_ssize_t)stats.adc_clipped[0], (Py_ssize_t)stats.adc_clipped[1]);
+    res = Py_BuildValue("(innnnnii)", (int)s, (Py_ssize_t)stats.fail_index, (Py_ssize_t)stats.saturated[0],
+                        (Py_ssize_t)stats.saturated[1], (Py_ssize_t)stats.adc_clipped[0], (Py_ssize_t)stats.adc_clipped[1],
+                        stats.diverged_axis, stats.diverged_cause);
 done:
     PyMem_Free(work);
     PyMem_Free(kmem);
@@ -411,7 +419,8 @@ static struct PyModuleDef core_module = {
 static int add_constants(PyObject *m) {
     static const struct { const char *name; long value; } k[] = {
         {"NS_OK", NS_OK}, {"NS_ERR_ARG", NS_ERR_ARG}, {"NS_ERR_NONFINITE", NS_ERR_NONFINITE},
-        {"NS_ERR_CAPACITY", NS_ERR_CAPACITY},
+        {"NS_ERR_CAPACITY", NS_ERR_CAPACITY}, {"NS_DIVERGED", NS_DIVERGED},
+        {"NS_DIVERGED_SATURATED", NS_DIVERGED_SATURATED}, {"NS_DIVERGED_ENVELOPE", NS_DIVERGED_ENVELOPE},
         {"NS_FX_HYSTERESIS", NS_FX_HYSTERESIS}, {"NS_FX_CREEP", NS_FX_CREEP}, {"NS_FX_DRIFT", NS_FX_DRIFT},
         {"NS_FX_NOISE", NS_FX_NOISE}, {"NS_FX_QUANTIZATION", NS_FX_QUANTIZATION},
         {"NS_FX_SATURATION", NS_FX_SATURATION}, {"NS_FX_DELAY", NS_FX_DELAY}, {"NS_FX_ALL", NS_FX_ALL},

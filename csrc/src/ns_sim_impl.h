@@ -61,11 +61,46 @@ NS_SIMD_INLINE void ns_sim_control(const ns_sim_ctl *q, const double *e, double 
     }
 }
 
+/* Supervision of a run (ns_sim.h): per axis, the samples of the current block of `hold`
+ * samples that were saturated, and that had the error outside its envelope. */
+typedef struct {
+    long hold, n, sat[2], err[2];
+    double err_v[2];
+} ns_sim_watch;
+
+static inline void ns_sim_watch_init(ns_sim_watch *w, const ns_loop *loop) {
+    w->hold = (loop && loop->diverge_hold > 0) ? loop->diverge_hold : 0;
+    w->n = w->sat[0] = w->sat[1] = w->err[0] = w->err[1] = 0;
+    w->err_v[0] = loop ? loop->diverge_err_v[0] : 0.0;
+    w->err_v[1] = loop ? loop->diverge_err_v[1] : 0.0;
+}
+
+/* Count one sample; at the end of a block, 1 (and the axis and cause in stats) when an axis
+ * spent at least half of it saturated or outside its envelope, else 0 and a new block. */
+static inline int ns_sim_watch_step(ns_sim_watch *w, const int *sat, const double *e, ns_sim_stats *stats) {
+    int a;
+    for (a = 0; a < 2; ++a) {
+        w->sat[a] += sat[a] != 0;
+        w->err[a] += w->err_v[a] > 0.0 && fabs(e[a]) > w->err_v[a];
+    }
+    if (++w->n < w->hold) return 0;
+    for (a = 0; a < 2; ++a) {
+        if (2 * w->sat[a] >= w->hold || 2 * w->err[a] >= w->hold) {
+            stats->diverged_axis = a;
+            stats->diverged_cause = 2 * w->sat[a] >= w->hold ? NS_DIVERGED_SATURATED : NS_DIVERGED_ENVELOPE;
+            return 1;
+        }
+    }
+    w->n = w->sat[0] = w->sat[1] = w->err[0] = w->err[1] = 0;
+    return 0;
+}
+
 static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const double *r, const double *uff, size_t n,
                                     double *pos, double *meas_v, double *u_dac, ns_sim_stats *stats) {
     double pending[2] = {0.0, 0.0};
     double pack[NS_MODAL_PAIR_MAX], x2[NS_MODAL_PAIR_MAX];   /* paired modal controllers */
     ns_sim_ctl q;
+    ns_sim_watch w;
     size_t k;
     unsigned csr;
     ns_status s = NS_OK;
@@ -73,7 +108,10 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
     stats->fail_index = n;
     stats->saturated[0] = stats->saturated[1] = 0;
     stats->adc_clipped[0] = stats->adc_clipped[1] = 0;
+    stats->diverged_axis = -1;
+    stats->diverged_cause = NS_DIVERGED_NONE;
     if (ns_sim_bind(loop, &q, pack, x2) != NS_OK) return NS_ERR_ARG;
+    ns_sim_watch_init(&w, loop);
     csr = ns_simd_ftz_begin();         /* subnormals flushed over the run (ns_simd.h) */
     for (k = 0; k < n; ++k) {
         double v[2], c[2], e[2];
@@ -99,6 +137,7 @@ static inline ns_status ns_sim_loop(ns_stage *st, const ns_loop *loop, const dou
         }
         stats->saturated[0] += sat[0];
         stats->saturated[1] += sat[1];
+        if (w.hold && ns_sim_watch_step(&w, sat, e, stats)) { stats->fail_index = k; s = NS_DIVERGED; break; }
     }
     if (q.paired) ns_modal_pair_unpack(q.mx, q.my, q.x2);
     ns_simd_ftz_end(csr);

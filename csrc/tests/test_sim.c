@@ -1,4 +1,5 @@
 /* ns_sim_run: the digital loop against a direct recursion, the computation delay, divergence. */
+#include <math.h>
 #include <string.h>
 #include "nanoscan/ns_sim.h"
 #include "ns_check.h"
@@ -79,6 +80,53 @@ int main(void) {
     CHECK(ns_stage_init(&st, &c, work, 256, 1, NS_FX_SATURATION) == NS_OK);
     CHECK(ns_sim_run(&st, &loop, r, NULL, N, pos, mv, ud, &stats) == NS_OK);
     CHECK(stats.saturated[0] > N / 2);
+    CHECK(stats.diverged_axis == -1 && stats.diverged_cause == NS_DIVERGED_NONE);   /* unsupervised */
+
+    /* supervised: it stops at the end of the first block of `hold` samples in which x was
+     * clipped for at least half of them (found in the unsupervised run above: the DAC clips at
+     * its 10 V range) */
+    {
+        const long hold = 25;
+        long count = 0;
+        size_t want = N;
+        for (k = 0; k < N && want == N; ++k) {
+            count += ud[2 * k] == 10.0 || ud[2 * k] == -10.0;
+            if ((k + 1) % hold == 0) {
+                if (2 * count >= hold) want = (size_t)k;
+                count = 0;
+            }
+        }
+        CHECK(want < N);
+        CHECK(ns_stage_init(&st, &c, work, 256, 1, NS_FX_SATURATION) == NS_OK);
+        loop.diverge_hold = hold;
+        CHECK(ns_sim_run(&st, &loop, r, NULL, N, pos, mv, ud, &stats) == NS_DIVERGED);
+        CHECK(stats.fail_index == want && stats.diverged_axis == 0 && stats.diverged_cause == NS_DIVERGED_SATURATED);
+    }
+    /* supervised by the error envelope: without saturation the same loop runs away; it stops
+     * at the end of the first block where |e_x| = |1 - v_x| was above 2 V for half of it */
+    {
+        const long hold = 5;
+        long count = 0;
+        size_t want = N;
+        CHECK(ns_stage_init(&st, &c, work, 256, 1, 0) == NS_OK);
+        loop.diverge_hold = 0;
+        CHECK(ns_sim_run(&st, &loop, r, NULL, N, pos, mv, ud, &stats) == NS_OK);   /* grows, finite over N */
+        CHECK(fabs(mv[2 * (N - 1)]) > 1e6);
+        for (k = 0; k < N && want == N; ++k) {
+            count += fabs(1.0 - mv[2 * k]) > 2.0;
+            if ((k + 1) % hold == 0) {
+                if (2 * count >= hold) want = (size_t)k;
+                count = 0;
+            }
+        }
+        CHECK(want < N);
+        CHECK(ns_stage_init(&st, &c, work, 256, 1, 0) == NS_OK);
+        loop.diverge_hold = hold;
+        loop.diverge_err_v[0] = 2.0;
+        loop.diverge_err_v[1] = 1e300;
+        CHECK(ns_sim_run(&st, &loop, r, NULL, N, pos, mv, ud, &stats) == NS_DIVERGED);
+        CHECK(stats.fail_index == want && stats.diverged_axis == 0 && stats.diverged_cause == NS_DIVERGED_ENVELOPE);
+    }
 
     /* bad loops are rejected */
     memset(&loop, 0, sizeof loop);

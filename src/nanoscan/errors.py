@@ -37,3 +37,23 @@ class DesignError(NanoscanError, RuntimeError):
 
 class SimulationError(NanoscanError, RuntimeError):
     """A simulation diverged or could not run; names the sample."""
+
+
+class DivergenceError(SimulationError):
+    """A supervised closed loop ran away and the simulator stopped it (``nanoscan.sim.simulate``).
+
+    Attributes
+    ----------
+    axis : str
+        "x" or "y": the axis that ran away first.
+    time_s : float
+        Time of the sample where the run was stopped [s].
+    cause : str
+        "saturated" (the DAC output held at its limit) or "envelope" (the error beyond its bound).
+    result : object
+        The run up to and including that sample (a ``SimResult``), for a study of the runaway.
+    """
+
+    def __init__(self, message: str, *, axis: str, time_s: float, cause: str, result=None):
+        super().__init__(message)
+        self.axis, self.time_s, self.cause, self.result = axis, time_s, cause, result

@@ -15,7 +15,8 @@ typedef enum {
     NS_OK = 0,
     NS_ERR_ARG = -1,       /* a NULL pointer or a size out of range */
     NS_ERR_NONFINITE = -2, /* a state or output became NaN/inf */
-    NS_ERR_CAPACITY = -3   /* a caller buffer is too small */
+    NS_ERR_CAPACITY = -3,  /* a caller buffer is too small */
+    NS_DIVERGED = -4       /* a supervised loop stopped itself: it ran away (ns_sim.h) */
 } ns_status;
 
 /* Version of the core, "MAJOR.MINOR.PATCH". */

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nanoscan import _core
-from nanoscan.errors import ConfigError, SimulationError
+from nanoscan.errors import ConfigError, DivergenceError, SimulationError
 from nanoscan.formats import AXES
 from nanoscan.sim.coeffs import stage_coefficients
 from nanoscan.sim.realize import (  # noqa: F401  (old names of nanoscan.sim.core, kept working)
@@ -155,20 +155,59 @@ def _buffers(n: int) -> np.ndarray:
     return np.empty((5, n, 2))
 
 
-def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n, buf):
+#: Supervision of closed-loop runs (``docs/simulator.md``): a run is stopped as diverged when, in
+#: a block of this length, an axis spent at least half the samples saturated (DAC range or
+#: actuator limit) or with its error outside the envelope below. 5 ms is half a line of a
+#: 100 Hz raster; a healthy loop clips for a few samples at most (a turnaround).
+DIVERGE_HOLD_S = 5e-3
+#: The error envelope of an axis: the reference's whole excursion on that axis plus this
+#: fraction of the axis's travel. A loop that tracks at all keeps its error inside the span it
+#: is asked to move over; one whose error exceeds it for half of 5 ms is oscillating or running away.
+DIVERGE_TRAVEL_FRACTION = 0.1
+
+
+def _watch(stage, ref, closed: bool, supervise: bool) -> tuple:
+    """Return (block samples, error bound x [V], error bound y [V]) of the run's supervision."""
+    if not (closed and supervise):
+        return (0, 0.0, 0.0)
+    hold = max(1, int(np.ceil(DIVERGE_HOLD_S * stage.fs_hz)))
+    span = np.ptp(ref, axis=0)
+    err = [(span[i] + DIVERGE_TRAVEL_FRACTION * stage.axes[a].travel_m) / stage.sensor_gain(a)
+           for i, a in enumerate(AXES)]
+    return (hold, float(err[0]), float(err[1]))
+
+
+def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n, buf, watch=(0, 0.0, 0.0)):
+    """Run the C core; return (coefficients, pos, meas, udac, sat, adc, divergence or None)."""
     co = _coefficients(stage, oversample)
     pos, meas, udac = buf[1], buf[2], buf[3]
     try:
-        status, fail, sx, sy, ax, ay = _core.sim_run(co.cfg_dict(), ctrl, r_v, uff, pos, meas, udac, n, seed,
-                                                     _flags(eff))
+        status, fail, sx, sy, ax, ay, d_axis, d_cause = _core.sim_run(
+            co.cfg_dict(), ctrl, r_v, uff, pos, meas, udac, n, seed, _flags(eff), *watch)
     except (ValueError, TypeError) as e:     # validated above: the C core's own checks are the last line
         raise SimulationError(f"the C core refused the run on stage {stage.name!r}: {e}") from None
     if status == _core.NS_ERR_NONFINITE:
         raise SimulationError(f"simulation diverged at sample {fail} (t = {fail * stage.dt:.6g} s): "
                               "a stage or controller value became non-finite")
-    if status != _core.NS_OK:
+    div = None
+    if status == _core.NS_DIVERGED:
+        div = (int(fail), AXES[d_axis], "saturated" if d_cause == _core.NS_DIVERGED_SATURATED else "envelope")
+    elif status != _core.NS_OK:
         raise SimulationError(f"C core returned status {status} at sample {fail}")
-    return co, pos, meas, udac, np.array([sx, sy]), np.array([ax, ay])
+    return co, pos, meas, udac, np.array([sx, sy]), np.array([ax, ay]), div
+
+
+def _divergence(stage, div, watch, result) -> DivergenceError:
+    """Return the DivergenceError of a stopped run (``result`` holds the samples up to the stop)."""
+    k, axis, cause = div
+    block = f"half of {watch[0]} samples ({watch[0] / stage.fs_hz * 1e3:.3g} ms)"
+    bound_um = watch[1 + AXES.index(axis)] * stage.sensor_gain(axis) * 1e6
+    why = (f"its drive saturated for {block}" if cause == "saturated" else
+           f"its error beyond {bound_um:.3g} um (the reference's span + {DIVERGE_TRAVEL_FRACTION:g} x travel) "
+           f"for {block}")
+    return DivergenceError(f"the loop diverged on {axis.upper()} at t = {k / stage.fs_hz:.6g} s (sample {k}): {why}; "
+                           f"the run was stopped there", axis=axis, time_s=k / stage.fs_hz, cause=cause,
+                           result=result)
 
 
 def _feedforward(u_ff, n: int):
@@ -210,7 +249,8 @@ def _loop_inputs(stage, ref, ff, closed: bool, sg, out):
     return r_v, ff
 
 
-def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None, u_ff=None) -> SimResult:
+def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversample=None, u_ff=None,
+             supervise: bool = True) -> SimResult:
     """Return the ``SimResult`` of tracking ``reference`` with ``controller`` on ``stage``.
 
     Parameters
@@ -237,6 +277,11 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
         before the DAC, u[k] = u_ff[k] + (K e)[k] (with the "delay" effect on, that sum is
         applied one sample later, as the controller output is). In open loop it is added to
         the DC-inversion drive.
+    supervise : bool, optional
+        Closed loop only: stop a run that diverges (an axis saturated, or its error beyond the
+        reference's span plus ``DIVERGE_TRAVEL_FRACTION`` of its travel, for half of a block of
+        ``DIVERGE_HOLD_S``) and raise ``DivergenceError`` (default True). False runs to the end
+        whatever the loop does, for studies.
 
     Returns
     -------
@@ -249,6 +294,9 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
         A bad argument (type, shape, dtype, range, non-finite value), named with the value.
     SimulationError
         The loop diverged (names the sample) or the stage cannot be simulated.
+    DivergenceError
+        A supervised loop ran away (a SimulationError naming the axis, the time and the cause;
+        its ``result`` holds the run up to the stop).
     """
     _check_stage(stage)
     eff = _effects(effects)
@@ -261,11 +309,16 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     buf = _buffers(n)
     r_v, uff = _loop_inputs(stage, ref, ff, bool(ctrl), sg, buf[0])
-    co, pos, meas, udac, sat, adc = _run(stage, r_v, uff, ctrl, seed, eff, M, n, buf)
+    watch = _watch(stage, ref, bool(ctrl), supervise)
+    co, pos, meas, udac, sat, adc, div = _run(stage, r_v, uff, ctrl, seed, eff, M, n, buf, watch)
     measured = np.multiply(meas, sg, out=buf[4])
-    return SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=measured, measured_v=meas,
-                     control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff, seed=seed,
-                     oversample=co.oversample, closed_loop=bool(ctrl))
+    m = n if div is None else div[0] + 1
+    res = SimResult(t=np.arange(m) * stage.dt, ref=ref[:m], position=pos[:m], measured=measured[:m],
+                    measured_v=meas[:m], control=udac[:m], saturated_samples=sat, adc_clipped_samples=adc,
+                    effects=eff, seed=seed, oversample=co.oversample, closed_loop=bool(ctrl))
+    if div is not None:
+        raise _divergence(stage, div, watch, res)
+    return res
 
 
 def simulate_drive(stage, u, *, seed=0, effects=None, oversample=None) -> SimResult:
@@ -304,7 +357,7 @@ def simulate_drive(stage, u, *, seed=0, effects=None, oversample=None) -> SimRes
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     run_eff = dict(eff, delay=False)
     buf = _buffers(n)
-    co, pos, meas, udac, sat, adc = _run(stage, None, uu, (), seed, run_eff, M, n, buf)
+    co, pos, meas, udac, sat, adc, _ = _run(stage, None, uu, (), seed, run_eff, M, n, buf)
     buf[0].fill(0.0)
     measured = np.multiply(meas, sg, out=buf[4])
     return SimResult(t=np.arange(n) * stage.dt, ref=buf[0], position=pos, measured=measured,

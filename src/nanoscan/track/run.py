@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ConfigError, DivergenceError
 from nanoscan.scan.run import ScanResult, scan_raster, scan_reference, simulate_raster
 from nanoscan.scan.trajectory import Raster
 from nanoscan.stage.model import AXES
@@ -291,7 +291,13 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
     smallest = (np.inf, 0, coef.copy())                      # by the whole measured error
     sig = signal_with(setup, coef, h.k, plan)
     while True:
-        res = scan_with(setup, sig, seed=seed + 1 + j)
+        try:
+            res = scan_with(setup, sig, seed=seed + 1 + j)
+        except DivergenceError as exc:
+            if j == 0:
+                raise                                        # the loop itself runs away: nothing to learn
+            reason = f"diverged at iteration {j}: {' '.join(str(exc).split())}"
+            break
         t0, c0 = time.perf_counter(), time.process_time()    # one update: harmonics, stop test, new signal
         E = plan.error_harmonics(aim_m - res.measured) / sg[None, :]
         rep = _repeatable_nm(E, sg)
