@@ -8,16 +8,21 @@ OUT    ?= out/paper
 OPENBLAS_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS
 
-.PHONY: run test test-all test-c test-py test-slow test-sanitize test-browser fuzz bench bench-rt rt install clean
+# The versions a commit is tested with: make install and CI install with -c $(CONSTRAINTS).
+CONSTRAINTS ?= constraints.txt
+QUICK := not slow and not browser
+comma := ,
+
+.PHONY: run test test-all test-c test-py test-slow test-sanitize test-browser test-latest test-oldest fuzz bench bench-rt rt install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet "scikit-build-core>=0.10"
+	$(PIP) install --quiet -c $(CONSTRAINTS) "scikit-build-core>=0.10"
 
 # Install the package (non-editable: the tests run against what a user gets).
 install: $(PY)
-	$(PIP) install --quiet --no-build-isolation ".[test]"
+	$(PIP) install --quiet --no-build-isolation -c $(CONSTRAINTS) ".[test]"
 
 run: install
 	$(VENV)/bin/nanoscan reproduce --out $(OUT)
@@ -34,7 +39,7 @@ test-sanitize:
 
 # The quick suite (<= 2 min on 2 cores): everything but the slow and browser tests.
 test-py: install
-	$(PY) -m pytest -q -m "not slow and not browser"
+	$(PY) -m pytest -q -m "$(QUICK)"
 
 test: test-c test-py
 
@@ -47,6 +52,25 @@ test-browser: install
 
 # Everything: what CI runs (.ci/run).
 test-all: test test-slow test-browser
+
+# The quick suite in a venv of its own (never .venv): $(1) the venv, $(2) pip's version options,
+# $(3) the extras. Wheels only (a dependency's sdist would need its own build tools); the package
+# itself is built in build/$(1), so these builds share no directory with make install's.
+define quick_suite_in
+	test -x $(1)/bin/python || $(PYTHON) -m venv $(1)
+	$(1)/bin/python -m pip install --quiet --upgrade pip "scikit-build-core>=0.10"
+	$(1)/bin/python -m pip install --quiet --only-binary=:all: --no-build-isolation --config-settings=build-dir=build/$(1) $(2) ".[$(3)]"
+	@$(1)/bin/python -c "import importlib.metadata as m; print('$(1):', ', '.join(p + ' ' + m.version(p) for p in ('numpy', 'scipy', 'control', 'matplotlib', 'distributed', 'pyarrow', 'threadpoolctl', 'pytest', 'hypothesis')))"
+	$(1)/bin/python -m pytest -q -p no:cacheprovider -m "$(QUICK)"
+endef
+
+# The quick suite on the newest releases, no constraints: the next numpy or scipy is caught at once.
+test-latest:
+	$(call quick_suite_in,.venv-latest,--upgrade --upgrade-strategy eager,test$(comma)slycot)
+
+# The quick suite on the oldest versions pyproject.toml claims (constraints-oldest.txt).
+test-oldest:
+	$(call quick_suite_in,.venv-oldest,-c constraints-oldest.txt,test$(comma)slycot)
 
 # Coverage-guided fuzzing (atheris) of the C core through _core and of the readers. The seed
 # corpora in fuzz/corpus/ are read; what the fuzzer finds goes to build/fuzz-* (libFuzzer writes
