@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from nanoscan.errors import ConfigError, DesignError
+from nanoscan.errors import ConfigError, DesignError, DivergenceError
 from nanoscan.robust import boundary, vary_stage
 from nanoscan.robust.boundary import grid_boundary
 from nanoscan.scan import run_scan
@@ -20,7 +20,7 @@ def _growth(stage, ctrl) -> float:
     n = int(0.1 * stage.fs)
     ref = np.zeros((n, 2))
     ref[10:] = [0.2e-6, 0.2e-6]
-    v = simulate(stage, ref, ctrl, effects=NO_EFFECTS).measured - ref
+    v = simulate(stage, ref, ctrl, effects=NO_EFFECTS, supervise=False).measured - ref
     a, b = v[int(0.01 * stage.fs):int(0.02 * stage.fs)], v[int(0.09 * stage.fs):]
     rb = float(np.sqrt(np.mean(b ** 2)))
     return 0.0 if rb < 1e-18 else rb / float(np.sqrt(np.mean(a ** 2)))
@@ -48,12 +48,12 @@ def test_paper_design_f1_edges_match_scans(yong2009, paper_design):
     iv = boundary(yong2009, ctrl, "f1_scale")
     assert 0.70 < iv.low < 0.80 and 1.03 < iv.high < 1.12
     for f, stable in ((iv.low * 1.015, True), (iv.low * 0.985, False), (iv.high * 0.985, True), (iv.high * 1.015, False)):
-        r = run_scan(vary_stage(yong2009, f1_scale=f), ctrl, rate_hz=100.0, lines=64, seed=0)
-        x_rms_nm = r.metrics.to_dict_nm()["x_rms_true_nm"]
         if stable:
-            assert x_rms_nm < 2000 and r.saturated_samples.sum() == 0, f
-        else:
-            assert x_rms_nm > 5000 and r.saturated_samples.sum() > 0, f
+            r = run_scan(vary_stage(yong2009, f1_scale=f), ctrl, rate_hz=100.0, lines=64, seed=0)
+            assert r.metrics.to_dict_nm()["x_rms_true_nm"] < 2000 and r.saturated_samples.sum() == 0, f
+        else:   # the simulator's supervision stops a run that runs away (saturated or off its envelope)
+            with pytest.raises(DivergenceError, match="diverged"):
+                run_scan(vary_stage(yong2009, f1_scale=f), ctrl, rate_hz=100.0, lines=64, seed=0)
 
 
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test
