@@ -286,24 +286,24 @@ def _lsb_bounds(real, rows: list, integ: tuple, e_max: int, arith: Arith) -> lis
     return bound
 
 
-def _needs(real, fs_phys: np.ndarray, lsb_in: float) -> list:
+def _needs(real, fs_phys: np.ndarray, lsb_out: float) -> list:
     """Return the bits each state needs: sign + log2(range / resolution).
 
-    The resolution is the largest move of x_i within 4 samples of a one-code error step,
-    over 2^GUARD_BITS: finer LSBs keep every state moving for the smallest error (no dead
-    zone) with rounding 1/16 of that move.
+    The resolution: one LSB of x_i may move the output it drives most by at most 2^-GUARD_BITS
+    DAC codes (its rounding stays 1/16 below what the DAC resolves). A state no output reads
+    directly needs what the states that read it need.
     """
-    x = np.zeros((real.n, 2))
-    peak = np.zeros(real.n)
-    A = real.A
-    for _ in range(4):
-        x = A @ x + real.B * lsb_in
-        peak = np.maximum(peak, np.max(np.abs(x), axis=1))
-    out = []
-    for i in range(real.n):
-        res = peak[i] / 2.0 ** GUARD_BITS
-        out.append(1 + max(1, int(math.ceil(math.log2(fs_phys[i] / res)))) if res > 0 and fs_phys[i] > 0 else 1)
-    return out
+    n = real.n
+    need = [0] * n
+    for i in range(n):
+        ratio = float(np.max(np.abs(real.C[:, i]), initial=0.0)) * fs_phys[i] / lsb_out
+        if ratio > 0:
+            need[i] = 1 + max(1, int(math.ceil(math.log2(max(ratio, 1.0) * 2.0 ** GUARD_BITS))))
+    for _ in range(n):
+        for i in range(n):
+            if need[i] == 0:
+                need[i] = max((need[k] for k in range(n) if k != i and real.Ad[k, i] != 0.0), default=0)
+    return [max(v, 2) for v in need]
 
 
 def _limits_codes(u_min, u_max, lsb: float, bits: int) -> tuple:
@@ -419,7 +419,7 @@ def fixed_realization(ctrl, stage=None, *, arith="q31", antiwindup_hz: float = 1
     u_min, u_max = output_limits(stage)
     real = realize(ctrl, antiwindup_hz=antiwindup_hz) if real is None else real
     fs_phys, integ = _state_ranges(real, e_max * lsb, max(max(map(abs, u_min)), max(map(abs, u_max))))
-    needs = _needs(real, fs_phys, lsb)
+    needs = _needs(real, fs_phys, lsb)      # converters: the same LSB in and out
     short = tuple((f"x{i}", nb) for i, nb in enumerate(needs) if nb > a.state_bits)
     if short and strict:
         i = int(short[0][0][1:])

@@ -356,3 +356,151 @@ module @P@_tb;
     end
 endmodule
 """
+
+
+def choose_lanes(fx, clock_hz: float) -> Schedule:
+    """Return the schedule with the fewest lanes (1..MAX_LANES) finishing within 1 % of the sample
+    period at ``clock_hz``, else the fastest one that finishes before the next sample.
+
+    Raises
+    ------
+    ValueError
+        The clock is too slow: even MAX_LANES lanes do not finish within one sample period.
+    """
+    period = clock_hz / fx.fs_hz
+    best = None
+    for lanes in range(1, MAX_LANES + 1):
+        sch = schedule(fx, lanes)
+        if sch.latency_cycles <= TARGET_FRACTION * period:
+            return sch
+        if best is None or sch.latency_cycles < best.latency_cycles:
+            best = sch
+    if best.latency_cycles + 1 > period:
+        need = (best.latency_cycles + 1) * fx.fs_hz
+        raise ValueError(f"clock_hz too slow for the latency: {best.latency_cycles} cycles per sample need at least "
+                         f"{need:.6g} Hz at fs = {fx.fs_hz:g} Hz; got {clock_hz:g}")
+    return best
+
+
+def synth_resources(verilog_path, top: str, *, timeout_s: float = 900.0) -> dict | None:
+    """Return {"DSP48E1", "LUT", "FF", "CARRY4", "tool"} from ``yosys synth_xilinx -family xc7``, or None
+    when yosys is not installed."""
+    exe = shutil.which("yosys")
+    if exe is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        stat = Path(tmp) / "stat.txt"
+        script = f"read_verilog {verilog_path}; synth_xilinx -family xc7 -top {top}; tee -q -o {stat} stat"
+        subprocess.run([exe, "-q", "-p", script], check=True, capture_output=True, timeout=timeout_s)
+        text = stat.read_text()
+    cells = {m.group(1): int(m.group(2)) for m in re.finditer(r"^\s+(\w+)\s+(\d+)\s*$", text, re.M)}
+    version = subprocess.run([exe, "-V"], capture_output=True, text=True).stdout.strip()
+    return {"DSP48E1": cells.get("DSP48E1", 0),
+            "LUT": sum(v for k, v in cells.items() if re.fullmatch(r"LUT\d", k)),
+            "FF": sum(v for k, v in cells.items() if re.fullmatch(r"FD\w+", k)),
+            "CARRY4": cells.get("CARRY4", 0), "tool": f"{version}: synth_xilinx -family xc7"}
+
+
+@dataclass(frozen=True)
+class HdlResult:
+    """What ``export_hdl`` wrote and its figures."""
+
+    verilog_path: Path
+    json_path: Path
+    vectors_path: Path
+    testbench_path: Path
+    prefix: str
+    schedule: Schedule
+    clock_hz: float
+    resources: dict | None
+    fixed: FixedRealization
+
+
+def _hdl_json(fx, sch, clock_hz, resources, prefix, source_name, rep) -> dict:
+    fits = None if resources is None else bool(resources["DSP48E1"] <= BUDGET["DSP48E1"] and
+                                               resources["LUT"] <= BUDGET["LUT"])
+    return {"format": "nanoscan.hdl/1", "top": f"{prefix}_controller", "source": source_name,
+            "arith": fx.arith.name, "latency_cycles": sch.latency_cycles, "clock_hz": clock_hz,
+            "latency_s": sch.latency_cycles / clock_hz, "sample_rate_hz": fx.fs_hz,
+            "fraction_of_period": sch.latency_cycles * fx.fs_hz / clock_hz, "lanes": sch.lanes,
+            "word_lengths": {"coefficient_bits": fx.arith.coef_bits, "state_bits": fx.arith.state_bits,
+                             "accumulator_bits": fx.arith.acc_bits, "adc_bits": 16, "dac_bits": 16},
+            "scales": {"adc_v_per_code": fx.lsb_in_v, "dac_v_per_code": fx.lsb_out_v,
+                       "state_lsb": list(fx.state_lsb)},
+            "output_limits_codes": {"x": [fx.u_min_code[0], fx.u_max_code[0]], "y": [fx.u_min_code[1], fx.u_max_code[1]]},
+            "rounding": "nearest, ties toward +infinity: (a + 2^(f-1)) >>> f",
+            "headroom_bits": [round(h, 3) for h in fx.headroom_bits],
+            "sqnr_db": list(rep.sqnr_db), "fr_error": rep.fr_error,
+            "resources": resources, "device": {"name": "xc7z010 (Zynq-7010)", **ZYNQ7010},
+            "budget": BUDGET, "fits_budget": fits}
+
+
+def export_hdl(ctrl, out_dir, *, prefix: str = "ns_ctrl", clock_hz: float = 125e6, stage=None,
+               antiwindup_hz: float = 10.0, vectors: int = 20000, synth: bool = True,
+               source_name: str = "controller.json") -> HdlResult:
+    """Return the ``HdlResult`` of writing ``prefix_controller.v``, ``prefix_tb.v``, ``prefix_vectors_codes.csv``
+    and ``prefix_hdl.json`` into ``out_dir`` (as one set, after everything is generated and synthesized).
+
+    Parameters
+    ----------
+    ctrl : nanoscan.controller.Controller
+        Discrete controller at the stage's sample rate.
+    out_dir : path
+        Directory (created if missing).
+    prefix : str
+        Verilog identifier prefix (the top module is ``prefix_controller``).
+    clock_hz : float
+        Fabric clock [Hz], in [1e5, 1e9].
+    stage : nanoscan.stage.Stage, optional
+        Converters and output limits (default ``yong2009``).
+    antiwindup_hz : float
+        As ``realize`` [Hz].
+    vectors : int
+        Rows of ``prefix_vectors_codes.csv`` (1 .. 1e7).
+    synth : bool
+        Run yosys (when installed) for the resource figures.
+    source_name : str
+        The controller file named in the header.
+
+    Returns
+    -------
+    HdlResult
+
+    Raises
+    ------
+    ValueError
+        A prefix that is not a Verilog identifier, a bad clock or vector count, a clock too
+        slow for the latency, a word too short for a state's dynamic range.
+    DesignError
+        The controller cannot be scaled at q31.
+    """
+    check_hdl_prefix(prefix)
+    if isinstance(clock_hz, bool) or not isinstance(clock_hz, (int, float)) or not 1e5 <= clock_hz <= 1e9:
+        raise ValueError(f"clock_hz must be in [1e5, 1e9] Hz; got {clock_hz!r}")
+    if isinstance(vectors, bool) or not isinstance(vectors, int) or not 1 <= vectors <= 10_000_000:
+        raise ValueError(f"vectors must be an integer number of samples in [1, 1e7]; got {vectors!r}")
+    stage = load_stage("yong2009") if stage is None else stage
+    check_sample_rate(ctrl, stage)
+    fx = fixed_realization(ctrl, stage, arith="q31", antiwindup_hz=antiwindup_hz)
+    sch = choose_lanes(fx, float(clock_hz))
+    rep = fixed_report(fx)
+    verilog = generate_verilog(fx, prefix, sch, clock_hz=float(clock_hz), source_name=source_name)
+    r, v = vector_codes(fx, vectors)
+    U, _ = run_fixed(fx, r, v)
+    csv = "rx,ry,vx,vy,ux,uy\n" + "".join(",".join(str(int(x)) for x in row) + "\n"
+                                          for row in np.column_stack([r, v, U]).tolist())
+    resources = None
+    if synth:
+        with tempfile.TemporaryDirectory() as tmp:
+            vp = Path(tmp) / f"{prefix}_controller.v"
+            vp.write_text(verilog)
+            resources = synth_resources(vp, f"{prefix}_controller")
+    meta = _hdl_json(fx, sch, float(clock_hz), resources, prefix, source_name, rep)
+    names = {"v": f"{prefix}_controller.v", "tb": f"{prefix}_tb.v", "csv": f"{prefix}_vectors_codes.csv",
+             "json": f"{prefix}_hdl.json"}
+    tb = _TB.replace("@P@", prefix).replace("@LAT@", str(sch.latency_cycles))
+    paths = write_file_set(out_dir, {names["v"]: verilog, names["tb"]: tb, names["csv"]: csv,
+                                     names["json"]: json.dumps(meta, indent=2) + "\n"})
+    return HdlResult(verilog_path=paths[names["v"]], json_path=paths[names["json"]], vectors_path=paths[names["csv"]],
+                     testbench_path=paths[names["tb"]], prefix=prefix, schedule=sch, clock_hz=float(clock_hz),
+                     resources=resources, fixed=fx)
