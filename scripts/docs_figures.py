@@ -422,6 +422,18 @@ def check(name: str) -> list:
     return compare(entry.make(), body)
 
 
+def update(name: str) -> str:
+    """Rewrite region ``name`` unless it still stands (then its unchecked timings stay as they are)."""
+    entry = FIGURES[name]
+    path = DOCS / entry.doc
+    fig = entry.make()
+    body = regions(path).get(name)
+    if body is not None and not compare(fig, body):
+        return "unchanged (every figure within its rounding)"
+    rewrite(path, name, fig.render())
+    return "rewritten"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="compare the docs with fresh runs; write nothing")
@@ -440,8 +452,7 @@ def main(argv=None) -> int:
             failed += bool(bad)
             print(f"{n}: " + ("ok" if not bad else "DIFFERS\n  " + "\n  ".join(bad)))
         else:
-            changed = rewrite(DOCS / FIGURES[n].doc, n, FIGURES[n].make().render())
-            print(f"{n}: docs/{FIGURES[n].doc} {'rewritten' if changed else 'unchanged'}")
+            print(f"{n}: docs/{FIGURES[n].doc} {update(n)}")
     return 1 if failed else 0
 
 
