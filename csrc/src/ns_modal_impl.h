@@ -25,12 +25,14 @@ static inline double ns_modal_step_fast(ns_modal *m, double e) {
         x[i] = p[0] * xi + p[1] * e;
         p += 3;
     }
-    x += n1;
-    for (i = 0; i < n2; ++i, p += 8, x += 2) {
-        const double x0 = x[0], x1 = x[1];
-        y1 += p[6] * x0 + p[7] * x1;
-        x[0] = (p[0] * x0 + p[1] * x1) + p[4] * e;
-        x[1] = (p[2] * x0 + p[3] * x1) + p[5] * e;
+    if (n2) {                                   /* (no arithmetic on x = NULL when n1 + n2 = 0) */
+        x += n1;
+        for (i = 0; i < n2; ++i, p += 8, x += 2) {
+            const double x0 = x[0], x1 = x[1];
+            y1 += p[6] * x0 + p[7] * x1;
+            x[0] = (p[0] * x0 + p[1] * x1) + p[4] * e;
+            x[1] = (p[2] * x0 + p[3] * x1) + p[5] * e;
+        }
     }
     return (y0 + y1) + m->d * e;                /* e enters last: one multiply-add of latency */
 }

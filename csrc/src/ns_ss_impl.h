@@ -13,7 +13,8 @@ static inline void ns_ss_step_fast(ns_ss *ss, const double *u, double *y) {
     double *restrict xn = ss->work;
     int i, j;
     for (i = 0; i < ny; ++i) {
-        const double *restrict c = C + (size_t)i * nx, *restrict d = D + (size_t)i * nu;
+        /* no pointer arithmetic on C when nx = 0: a static gain may have C = NULL (ns_ss.h) */
+        const double *restrict c = nx ? C + (size_t)i * nx : C, *restrict d = D + (size_t)i * nu;
         double acc0 = 0.0, acc1 = 0.0;
         for (j = 0; j < nu; ++j) acc1 += d[j] * u[j];
         for (j = 0; j + 1 < nx; j += 2) {   /* two independent add chains */

@@ -119,6 +119,9 @@ static inline ns_status ns_stage_sample_fast(ns_stage *st, double *v, double *p)
     p[1] = st->priv.out[3] + drift[1];
     clip = NS_SIMD_PICK2(ns_stage_adc)(&st->priv, fl, va, v);
     st->priv.adc_clip = clip;
+    /* a finite stage output can still give an infinite reading or position (a huge sensor
+     * gain, drift or delayed value): the run ends here, as ns_sim.h promises */
+    if (!isfinite(v[0]) || !isfinite(v[1]) || !isfinite(p[0]) || !isfinite(p[1])) return NS_ERR_NONFINITE;
     if ((fl & NS_FX_DRIFT) && ++st->priv.ou_j == c->drift_decim) {
         st->priv.ou[0] = st->priv.ou_next[0];
         st->priv.ou[1] = st->priv.ou_next[1];
