@@ -347,3 +347,76 @@ def export_fixed_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", arith: str = "q31"
     return QExportResult(header_path=paths[names["header"]], source_path=paths[names["source"]],
                          vectors_path=paths.get(names["vectors"]), check_path=paths.get(names["check"]),
                          prefix=prefix, arith=fx.arith.name, fixed=fx, report=rep)
+
+
+#: ARMv6-M (Cortex-M0+) cycles per instruction, from the Cortex-M0+ Technical Reference Manual
+#: (Table 3-1, single-cycle multiplier; the small multiplier option makes MULS 32 cycles).
+_M0P_CYCLES = {"ldr": 2, "str": 2, "bl": 3, "b": 2, "bx": 2, "blx": 2}
+M0PLUS_FLAGS = ("-mcpu=cortex-m0plus", "-mthumb", "-Os", "-std=c99", "-Wall", "-Wextra", "-Werror")
+
+
+def _m0p_cycles(lines) -> tuple:
+    """Return (instructions, cycles, {callee: calls}) of a disassembled function (branches taken)."""
+    n, cyc, calls = 0, 0, {}
+    for ln in lines:
+        parts = ln.split("\t")
+        if len(parts) < 3:
+            continue
+        op = parts[2].split()[0].split(".")[0]
+        args = parts[2][len(op):]
+        n += 1
+        if op in ("push", "pop", "ldmia", "stmia", "ldm", "stm"):
+            regs = args[args.find("{") + 1:args.find("}")].split(",")
+            cyc += 1 + len(regs) + (3 if op == "pop" and "pc" in args else 0)
+        elif op.startswith(("ldr", "str")):
+            cyc += 2
+        elif op == "bl":
+            cyc += 3
+            callee = parts[-1].split("<")[-1].rstrip(">").strip()
+            calls[callee] = calls.get(callee, 0) + 1
+        elif op.startswith("b") and op not in ("bic", "bics"):
+            cyc += 2
+        else:
+            cyc += 1
+    return n, cyc, calls
+
+
+def cortex_m0plus_figures(gen: QGenerated, workdir) -> dict | None:
+    """Return the Cortex-M0+ figures of ``gen`` (``arm-none-eabi-gcc`` -mcpu=cortex-m0plus -mthumb -Os),
+    or None without the toolchain: code size (arm-none-eabi-size), and cycles per step counted from
+    the disassembly of ``PREFIX_step`` plus its calls to libgcc's ``__aeabi_lmul`` (straight-line
+    code: the count is the step's cycles, its one data-dependent branch per call taken)."""
+    import shutil                                  # noqa: PLC0415  (imported lazily: a toolchain probe)
+    import subprocess                              # noqa: PLC0415
+    gcc, objdump, size = (shutil.which(f"arm-none-eabi-{t}") for t in ("gcc", "objdump", "size"))
+    if not (gcc and objdump and size):
+        return None
+    d = Path(workdir)
+    (d / f"{gen.prefix}.h").write_text(gen.header)
+    (d / f"{gen.prefix}.c").write_text(gen.source)
+    obj = d / f"{gen.prefix}_m0p.o"
+    subprocess.run([gcc, *M0PLUS_FLAGS, "-c", str(d / f"{gen.prefix}.c"), "-o", str(obj)], check=True,
+                   capture_output=True)
+    text = int(subprocess.run([size, str(obj)], check=True, capture_output=True, text=True).stdout.split("\n")[1].split()[0])
+    dis = subprocess.run([objdump, "-d", str(obj)], check=True, capture_output=True, text=True).stdout
+    n, cyc, calls = _m0p_cycles(_function(dis, f"{gen.prefix}_step"))
+    lib = subprocess.run([gcc, "-mcpu=cortex-m0plus", "-mthumb", "-print-libgcc-file-name"], check=True,
+                         capture_output=True, text=True).stdout.strip()
+    ldis = subprocess.run([objdump, "-d", lib], check=True, capture_output=True, text=True).stdout
+    ln_, lcyc, _ = _m0p_cycles(_function(ldis, "__aeabi_lmul"))
+    k = calls.get("__aeabi_lmul", 0)
+    return {"text_bytes": text, "step_instructions": n, "lmul_calls": k, "lmul_cycles": lcyc,
+            "cycles_per_step": cyc + k * lcyc, "flags": " ".join(M0PLUS_FLAGS)}
+
+
+def _function(dis: str, name: str) -> list:
+    out, on = [], False
+    for ln in dis.splitlines():
+        if ln.endswith(f"<{name}>:"):
+            on = True
+            continue
+        if on and (not ln.strip() or ln.endswith(">:")):
+            break
+        if on:
+            out.append(ln)
+    return out
