@@ -104,7 +104,7 @@ def steps(profile: Path, names: tuple) -> list:
 
 #: the steps whose cumulative time the profile lists per command
 STEPS = ("robust/boundary:boundary", "robust/boundary:pair_boundary", "robust/margins:disk_margins",
-         "robust/margins:classical_margins", "robust/mu:mu_bound", "robust/plant:spectral_radius",
+         "robust/margins:classical_margins", "robust/mu:mu_bound", "sim/loop:spectral_radius",
          "design/auto:search_bandwidth", "design/axis:choose_wu", "design/synth:hinfsyn",
          "design/verification:verify", "ident/identify:_fit_auto", "ident/refine:refine",
          "ident/subspace:subspace_basis", "experiments/reproduce:run_steps", "scan/run:simulate_raster",

@@ -22,7 +22,7 @@ from nanoscan.design import design_stage
 from nanoscan.robust import boundary, disk_margins, mu_bound
 from nanoscan.robust.boundary import grid_boundary
 from nanoscan.robust.design import parse_box, robust_design, tradeoff_table
-from nanoscan.robust.plant import controller_ss
+from nanoscan.sim.loop import controller_ss
 from nanoscan.stage import load
 
 #: grids of the reference (log spacing for scales); spans chosen around the edges found

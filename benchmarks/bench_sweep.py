@@ -28,7 +28,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from nanoscan import controller as controller_file  # noqa: E402
 from nanoscan.design import design_stage  # noqa: E402
 from nanoscan.robust.montecarlo import scan_point  # noqa: E402
-from nanoscan.robust.plant import controller_ss  # noqa: E402
+from nanoscan.sim.loop import controller_ss  # noqa: E402
 from nanoscan.stage import load  # noqa: E402
 from nanoscan.sweep import parse_spec, point_values, run_sweep  # noqa: E402
 from nanoscan.sweep.runner import connect  # noqa: E402

@@ -129,7 +129,7 @@ def _splits(runs: dict) -> None:
 
 def _robust(stage, model, ctrl, frf, rates=(100, 270, 540)) -> None:
     from nanoscan import track
-    from nanoscan.robust.plant import controller_ss, spectral_radius
+    from nanoscan.sim.loop import controller_ss, spectral_radius
     from nanoscan.track.holding import holding_controller
 
     hold = holding_controller(model, stage.fs, crossover_hz=40.0)
@@ -160,7 +160,7 @@ def _y_detuned(stage, model, ctrl, frf, gain: float = 0.5) -> None:
 
     from nanoscan import track
     from nanoscan.controller import Controller
-    from nanoscan.robust.plant import controller_ss, spectral_radius
+    from nanoscan.sim.loop import controller_ss, spectral_radius
     from nanoscan.track.run import scan_with
 
     Ky = ctrl.y * gain

@@ -2,7 +2,7 @@
 
 * loop figures on the true stage against python-control's ``stability_margins`` (FRD method on a
   dense grid of python-control's own frequency response) and closed-loop poles, on another
-  realization of the digital plant (``robust.plant.discrete_plant``: exact sampled sensor delays
+  realization of the digital plant (``sim.loop.discrete_plant``: exact sampled sensor delays
   instead of the design's Pade + ZOH), on seeds 11 and 36 too, where the library's modal FRF
   evaluation was wrong;
 * the |S| bandwidth against python-control's frequency response of 1 / (1 + L) on that plant;
@@ -30,7 +30,7 @@ import _anystage_eval as ev  # noqa: E402
 import bench_anystage as bench  # noqa: E402
 
 from nanoscan import controller as ctl  # noqa: E402
-from nanoscan.robust.plant import discrete_plant  # noqa: E402
+from nanoscan.sim.loop import discrete_plant  # noqa: E402
 from nanoscan.stage.family import random_stage  # noqa: E402
 
 SEEDS = (1, 2)

@@ -13,7 +13,7 @@ to 1 %, far outside these brackets.
 import pytest
 
 from nanoscan.robust import boundary, vary_stage
-from nanoscan.robust.plant import controller_ss, spectral_radius
+from nanoscan.sim.loop import controller_ss, spectral_radius
 
 DEFAULT_REL_TOL = 1e-4
 

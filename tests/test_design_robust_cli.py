@@ -5,7 +5,7 @@ import json
 import pytest
 
 from nanoscan import controller as ctl
-from nanoscan.robust.plant import controller_ss, spectral_radius
+from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.robust.vary import vary_stage
 from nanoscan.scan import run_scan
 from nanoscan.stage import load

@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import minimize
 
 from nanoscan.robust.margins import disk_from_alpha, disk_margins, frequency_grid, mu_diag2
-from nanoscan.robust.plant import controller_ss, discrete_plant
+from nanoscan.sim.loop import controller_ss, discrete_plant
 
 from test_robust_common import integral_controller, random_stage
 

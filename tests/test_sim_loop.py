@@ -1,9 +1,9 @@
-"""The discrete loop of nanoscan.robust.plant against the C simulator (the oracle) on random stages."""
+"""The discrete loop of nanoscan.sim.loop against the C simulator (the oracle) on random stages."""
 import numpy as np
 import pytest
 import scipy.signal as sig
 
-from nanoscan.robust.plant import chain, closed_loop_a, controller_ss, discrete_plant
+from nanoscan.sim.loop import chain, closed_loop_a, controller_ss, discrete_plant
 from nanoscan.sim import simulate, simulate_drive
 
 from test_robust_common import NO_EFFECTS, integral_controller, random_stage

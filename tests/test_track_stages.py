@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from nanoscan import track
-from nanoscan.robust.plant import controller_ss, spectral_radius
+from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.stage.loader import dumps, parse_stage
 from nanoscan.track.holding import holding_controller
 

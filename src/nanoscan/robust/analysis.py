@@ -12,7 +12,7 @@ from nanoscan.formats import jsonable
 from nanoscan.robust.boundary import Interval, boundary, pair_boundary
 from nanoscan.robust.margins import classical_margins, disk_margins
 from nanoscan.robust.mu import MuResult, mu_bound
-from nanoscan.robust.plant import controller_ss
+from nanoscan.sim.loop import controller_ss
 from nanoscan.robust.vary import PARAMETERS
 
 

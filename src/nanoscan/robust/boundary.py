@@ -2,7 +2,7 @@
 
 A parameter (``nanoscan.robust.vary.PARAMETERS``) is walked out from its nominal value in small
 steps (``step``: 2 % in the logarithm of a scale, 0.1 sample of delay) until the discrete closed
-loop (``nanoscan.robust.plant``) has an eigenvalue on or outside the unit circle, then the last
+loop (``nanoscan.sim.loop``) has an eigenvalue on or outside the unit circle, then the last
 step is bisected to ``rel_tol``. The walk finds the *first* loss of stability from the nominal
 (a stable island beyond it is not reported); the bisection makes the edge exact to the tolerance.
 Pairs are searched the same way along rays from the nominal point in the plane of two parameters,
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nanoscan.errors import DesignError
-from nanoscan.robust.plant import controller_ss, spectral_radius
+from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.robust.vary import PARAMETERS, vary_stage
 
 RHO_STABLE = 1.0 - 1e-12      # closed-loop spectral radius below which the loop counts as stable

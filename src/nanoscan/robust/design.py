@@ -33,7 +33,7 @@ from nanoscan.errors import ConfigError, DesignError
 from nanoscan.formats import AXES
 from nanoscan.robust.boundary import boundary
 from nanoscan.robust.margins import disk_margins, frequency_grid
-from nanoscan.robust.plant import controller_ss, spectral_radius
+from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.robust.vary import PARAMETERS, check_values, vary_stage
 
 ALIASES = {"f1": ("f1_scale",), "damping": ("damping_scale",), "gain": ("gain_x_scale", "gain_y_scale"),

@@ -8,7 +8,7 @@ one loop. For the 2x2 loop, the *multiloop* margin lets both channels vary indep
 *loop-at-a-time* margin varies one channel, the other closed: alpha_i = 1 / max_w |S_ii - 1/2|.
 The disk gives gain margin (1 + alpha/2) / (1 - alpha/2) (both ways, in dB) and phase margin
 2 atan(alpha/2). S = (I + K P)^-1 at the plant input, (I + P K)^-1 at the plant output, on the
-discrete loop of ``nanoscan.robust.plant`` at z = e^{j w T}, over a grid to fs/2.
+discrete loop of ``nanoscan.sim.loop`` at z = e^{j w T}, over a grid to fs/2.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nanoscan.robust.plant import controller_ss, discrete_plant
+from nanoscan.sim.loop import controller_ss, discrete_plant
 
 
 @dataclass(frozen=True)

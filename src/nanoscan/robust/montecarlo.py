@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nanoscan.errors import ConfigError, NanoscanError
-from nanoscan.robust.plant import controller_ss, spectral_radius
+from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.robust.vary import PARAMETERS, vary_stage
 from nanoscan.scan import run_scan
 

@@ -3,7 +3,7 @@
 Uncertainty (normalised, each delta real in [-1, 1]): the first-mode frequencies scale by
 1 + r_f delta_f (every first-mode oscillator's rows of [A B] scale, a repeated real scalar),
 the plant's X and Y input gains by 1 + r_g delta_x, 1 + r_g delta_y. As an LFT of the continuous
-chain (``nanoscan.robust.plant.chain``), with u_p = u + w_g the plant input:
+chain (``nanoscan.sim.loop.chain``), with u_p = u + w_g the plant input:
 
     x'  = A x + E w_f + B u_p,   z_f = r_f (A_R x + B_R u_p),   z_g = r_g u,   v = C x + D u_p
 
@@ -29,7 +29,7 @@ from scipy.optimize import minimize
 
 from nanoscan import progress
 from nanoscan.robust.margins import freq_response
-from nanoscan.robust.plant import chain, controller_ss
+from nanoscan.sim.loop import chain, controller_ss
 from nanoscan.robust.vary import first_modes
 
 

@@ -7,7 +7,7 @@ from nanoscan.formats import jsonable
 from nanoscan.robust.boundary import boundary
 from nanoscan.robust.margins import disk_margins
 from nanoscan.robust.montecarlo import Distribution, monte_carlo
-from nanoscan.robust.plant import controller_ss
+from nanoscan.sim.loop import controller_ss
 
 
 def report_section(stage, controller, *, points: int = 200, spread: float = 0.1, rate_hz: float = 100.0,

@@ -15,7 +15,7 @@ import traceback
 from nanoscan import controller as controller_file
 from nanoscan.design import design_stage
 from nanoscan.robust.montecarlo import METRICS, scan_point
-from nanoscan.robust.plant import controller_ss
+from nanoscan.sim.loop import controller_ss
 from nanoscan.robust.vary import vary_stage
 from nanoscan.stage import load as load_stage
 from nanoscan.sweep.spec import Spec, point_values
