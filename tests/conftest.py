@@ -26,7 +26,7 @@ except ImportError:  # hypothesis is a test extra; property tests importorskip i
     pass
 
 # Skip reasons that CI must not accept: the words name what .ci/run installs.
-_CI_REQUIRED = ("slycot", "chromium", "gwyddion")
+_CI_REQUIRED = ("slycot", "chromium", "gwyddion", "nbclient", "iverilog", "yosys", "arm-none-eabi", "clang")
 _ci_skips: list[str] = []
 
 

@@ -146,7 +146,7 @@ def test_design_reports_the_controllers_own_stability(paper_design):
         assert rec["controller_max_pole_abs"] == pytest.approx(np.max(np.abs(lam)), rel=1e-9)
         assert rec["controller_stable"] is True
         assert paper_design.controller.meta[ax]["controller_stable"] is True
-    assert any("controller stable" in line for line in paper_design.summary_lines())
+    assert any("controller stable" in line for line in paper_design.summary_lines)
     assert paper_design.warnings == []
 
 
@@ -156,7 +156,7 @@ def test_an_unstable_controller_is_warned_about(monkeypatch):
     res = design_stage("yong2009", weights="paper", wu=3e-4)
     assert len(res.warnings) == 2 and all("itself unstable" in w and "1.0070" in w for w in res.warnings)
     assert res.controller.meta["warnings"] == res.warnings
-    assert any("UNSTABLE" in line for line in res.summary_lines())
+    assert any("UNSTABLE" in line for line in res.summary_lines)
 
 
 # ---- item 6: a controller that does nothing --------------------------------------------------

@@ -358,7 +358,7 @@ class Stage:
         return (_rebuild_stage, (tuple((f.name, _plain(getattr(self, f.name))) for f in fields(self)),))
 
     @classmethod
-    def from_model(cls, model, settings=None) -> "Stage":
+    def from_model(cls, model, settings=None, *, name: str | None = None, measured: dict | None = None) -> "Stage":
         """Return a simulatable stage built from an identified 2x2 model plus settings.
 
         See :func:`nanoscan.stage.from_model.stage_from_model` (parameters, defaults, errors)
@@ -370,6 +370,11 @@ class Stage:
             ``nanoscan.lti/1`` model.json as ``nanoscan identify`` writes it.
         settings : None, dict, str or os.PathLike, optional
             Converter, actuator and sensor settings (a small TOML file or its dict).
+        name : str, optional
+            The stage's name (default: taken from the model).
+        measured : dict, optional
+            Values the measurement itself fixes (e.g. ``{"fs_hz": ...}`` from an FRF header);
+            a setting that contradicts one is refused.
 
         Returns
         -------
@@ -384,7 +389,7 @@ class Stage:
         # Imported here: from_model builds on the loader, which imports this module.
         from nanoscan.stage.from_model import stage_from_model
 
-        return stage_from_model(model, settings)
+        return stage_from_model(model, settings, name=name, measured=measured)
 
     # -- convenience -------------------------------------------------------------
     @property
