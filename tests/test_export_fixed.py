@@ -117,3 +117,29 @@ def test_integrator_saturates_at_its_clamp_and_antiwindup_holds_it(paper_fixed):
     assert masks[-1] & 1
     x0 = [st.step((2000, 0), (0, 0)) and int(st.x[0]) for _ in range(200)]
     assert len(set(x0)) == 1 and abs(x0[0]) <= fx.arith.state_max
+
+
+def test_stepped_stage_is_bit_identical_to_simulate_drive(yong2009):
+    from nanoscan.export.fixed_loop import SteppedStage
+    from nanoscan.sim import simulate_drive
+    u = np.random.default_rng(0).standard_normal((2000, 2)) * 0.5
+    ref = simulate_drive(yong2009, u, seed=4)
+    ss = SteppedStage(yong2009, seed=4, effects={"delay": False})
+    got = np.empty((2000, 2))
+    for k in range(2000):
+        got[k] = ss.sample()[0]
+        ss.step(u[k])
+    assert np.array_equal(got, ref.measured_v)
+
+
+def test_integer_loop_tracks_like_the_float_loop(paper_design, paper_fixed, yong2009):
+    """A 1 um step on both axes, noise and every effect on: q31 in the loop vs simulate's float64 loop."""
+    from nanoscan.export.fixed_loop import simulate_fixed
+    from nanoscan.sim import simulate
+    ref = np.zeros((6000, 2))
+    ref[1000:] = 1e-6
+    a = simulate(yong2009, ref, paper_design.controller, seed=2)
+    b = simulate_fixed(yong2009, ref, paper_fixed, seed=2)
+    late = slice(3000, None)
+    assert abs(b.position[late].mean() - a.position[late].mean()) < 2e-9
+    assert np.sqrt(np.mean((b.position - a.position) ** 2)) < 0.01e-6       # 1 % of the step
