@@ -57,3 +57,26 @@ class DivergenceError(SimulationError):
     def __init__(self, message: str, *, axis: str, time_s: float, cause: str, result=None):
         super().__init__(message)
         self.axis, self.time_s, self.cause, self.result = axis, time_s, cause, result
+
+
+class MemoryLimitError(ConfigError):
+    """A request would need more memory than the limit (``nanoscan.formats.memory``); bad input, exit 2.
+
+    Raised before anything is allocated; the message gives the estimate and the limit.
+    """
+
+
+class UnstableLoopError(SimulationError):
+    """A controller's discrete closed loop on the stage as given is unstable (``nanoscan.sim.guard``).
+
+    Raised before anything is simulated; ``--allow-unstable`` (``allow_unstable=True``) runs it anyway.
+
+    Attributes
+    ----------
+    check : object
+        The ``nanoscan.sim.guard.LoopCheck`` behind the message (spectral radius, growth per line).
+    """
+
+    def __init__(self, message: str, *, check=None):
+        super().__init__(message)
+        self.check = check

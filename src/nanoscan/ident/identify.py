@@ -19,6 +19,7 @@ from nanoscan import progress
 from nanoscan.errors import ConfigError
 from nanoscan.formats import AXES
 from nanoscan.formats.frf_csv import CHANNELS, FRF, INDEX
+from nanoscan.formats.memory import check_memory
 from nanoscan.ident.modal import ModalModel
 from nanoscan.ident.refine import RefineResult
 from nanoscan.ident.refine import refine as _refine
@@ -307,6 +308,13 @@ def _check_data(G, K, lo, hi) -> None:
                               "identify needs a measured response in all four channels")
 
 
+#: Peak memory of the subspace step per frequency point and block row [bytes], for a 2x2 FRF: the
+#: complex data matrices Y and U (q*2 x 2K each, with their broadcast temporaries) and the real
+#: stacked matrix and its transposed copy for the QR (4q x 4K each). Measured with tracemalloc:
+#: 405 bytes (K = 5,000 and 20,000; q = 10 and 33); 512 leaves room for LAPACK's workspace.
+SUBSPACE_BYTES_PER_POINT_ROW = 512
+
+
 def _check_order(order, max_order, block_rows, K, lo, hi) -> int:
     """Validate order / max_order / block_rows; return the largest order to try (or the order)."""
     nmax = max_order_for(K)
@@ -518,6 +526,9 @@ def identify(frf: FRF, *, order="auto", fmin_hz=None, fmax_hz=None, weight="none
     """
     lo, hi, f, G, W = _fit_data(frf, weight, (fmin_hz, fmax_hz, fmin, fmax))
     mo = _check_order(order, max_order, block_rows, f.size, lo, hi)
+    q = block_rows or (mo + 1 if order == "auto" else default_block_rows(mo))
+    check_memory(SUBSPACE_BYTES_PER_POINT_ROW * q * f.size,
+                 f"identify of {f.size} frequency points at {q} block rows")
     omega = 2 * np.pi * f
     if order == "auto":
         sf, rr, order_errors = _fit_auto(omega, G, W, mo, block_rows, refine)

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nanoscan.formats.memory import check_memory
+
 SHAPES = ("triangle", "smoothed", "rounded", "sine")
 DEFAULT_BANDWIDTH_FRACTION = 0.05   # "rounded" without bandwidth_hz: fs/20 (2 kHz at 40 kHz, below yong2009's 2.7 kHz mode)
 
@@ -185,6 +187,12 @@ def triangle_x(phase: np.ndarray, range_m: float, shape: str = "triangle",
     return _blend(x, d, R, (1.0 - central_fraction) / 4.0)
 
 
+#: Memory of a scan per raster sample [bytes]: the raster's own arrays (t, phase, line, x, y:
+#: ~6 doubles), the simulator's input and output block (5 x 2 doubles), and the scan's series
+#: and metrics copies (~10 doubles): ~26 doubles, rounded up to 256 bytes.
+SCAN_BYTES_PER_SAMPLE = 256
+
+
 def _check_raster_args(range_m, lines, rate_hz, fs_hz, shape, step_fraction, central_fraction, bandwidth_hz):
     """Return the validated (range_m, lines, rate_hz, fs_hz, step_fraction, central_fraction, bandwidth_hz)."""
     range_m = _check_positive("range_m", range_m)
@@ -261,6 +269,7 @@ def raster(range_m: float = 10e-6, lines: int = 256, rate_hz: float = 100.0, fs:
     n = int(round(lines * fs_hz / rate_hz))
     if n > 50_000_000:
         raise ValueError(f"lines * fs_hz / rate_hz must be at most 5e7 samples; got {n}")
+    check_memory(SCAN_BYTES_PER_SAMPLE * n, f"a raster of {lines} lines at {rate_hz:g} Hz ({n} samples)")
     idx = np.arange(n, dtype=float)
     t = idx / fs_hz
     # multiply before dividing so that whole periods land exactly on integers
