@@ -32,7 +32,12 @@ def test_resume_computes_only_missing_points(spec, tmp_path):
     assert (second.computed, second.skipped, second.table.num_rows) == (5, 3, 8)
     assert second.table["point"].to_pylist() == list(range(8))
     again = run_sweep(spec, tmp_path, serial=True, progress=False)
-    assert again.computed == 0 and again.table.equals(second.table)
+    assert again.computed == 0 and _cells(again.table) == _cells(second.table)
+
+
+def _cells(t) -> dict:
+    """The table's cells with NaN as None (pyarrow 16's Table.equals counts NaN cells as different)."""
+    return {k: [None if isinstance(v, float) and v != v else v for v in c] for k, c in t.to_pydict().items()}
 
 
 def test_left_over_parts_never_duplicate_rows(spec, tmp_path):
