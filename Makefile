@@ -13,7 +13,7 @@ CONSTRAINTS ?= constraints.txt
 QUICK := not slow and not browser
 comma := ,
 
-.PHONY: run test test-all test-c test-py test-slow test-sanitize test-browser test-latest test-oldest fuzz bench bench-rt rt install clean
+.PHONY: run test test-all test-c test-py test-slow test-sanitize test-browser test-latest test-oldest fuzz fuzz-c mutants docs-figures wheel bench bench-rt rt install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -81,6 +81,23 @@ fuzz: install
 	mkdir -p build/fuzz-core build/fuzz-readers
 	$(PY) fuzz/fuzz_core.py build/fuzz-core fuzz/corpus/core -max_total_time=$(FUZZ_SECONDS)
 	$(PY) fuzz/fuzz_readers.py build/fuzz-readers fuzz/corpus/readers -max_total_time=$(FUZZ_SECONDS)
+	scripts/fuzz_c.sh $(FUZZ_SECONDS)
+
+# libFuzzer on the C core itself (Debian's clang; ASan + UBSan); findings go to build/fuzz-c/.
+fuzz-c:
+	scripts/fuzz_c.sh $(FUZZ_SECONDS)
+
+# The mutations of docs/testing.md, each on a temporary copy of src/ with its catching tests.
+mutants: install
+	$(PY) scripts/mutants.py
+
+# Regenerate the figure tables in docs/ from runs (tests/test_docs_figures.py checks them).
+docs-figures: install
+	$(PY) scripts/docs_figures.py
+
+# A manylinux wheel from a clean tree (git archive HEAD), installed and run with no compiler on PATH.
+wheel:
+	bash scripts/build_wheel.sh dist
 
 bench: install
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
