@@ -52,7 +52,8 @@ class Harmonics:
     response: np.ndarray
 
 
-def harmonics(loop: Loop, rate_hz: float, band: Band, *, injection: str = "plant", beta: float = BETA) -> Harmonics:
+def harmonics(loop: Loop, rate_hz: float, band: Band, *, injection: str = "plant", beta: float = BETA,
+              extend_hz: float | None = None) -> Harmonics:
     """Return the :class:`Harmonics` of a raster at ``rate_hz`` learned within ``band``.
 
     Parameters
@@ -67,14 +68,18 @@ def harmonics(loop: Loop, rate_hz: float, band: Band, *, injection: str = "plant
         Where the correction enters (H = P or T).
     beta : float
         Learning gain, in (0, 1].
+    extend_hz : float, optional
+        Take the harmonics below this frequency instead of the band's stop edge (Q = 0 beyond
+        the band: the data-driven learner decides there, ``nanoscan.track.datadriven``).
 
     Returns
     -------
     Harmonics
         With K = 0 harmonics when the rate is above the band.
     """
-    k = np.arange(1, int(np.ceil(band.stop_hz / rate_hz)) + 1)
-    k = k[k * rate_hz < band.stop_hz]
+    top = band.stop_hz if extend_hz is None else max(float(extend_hz), band.stop_hz)
+    k = np.arange(1, int(np.ceil(top / rate_hz)) + 1)
+    k = k[k * rate_hz < top] if extend_hz is None else k[k * rate_hz <= top]
     f = k * float(rate_hz)
     if k.size == 0:
         empty = np.zeros((0, 2, 2), dtype=complex)
@@ -287,6 +292,9 @@ class LearnPlan:
     grid_basis: np.ndarray
     fade: np.ndarray
     fade_len: int = 0
+    parity_bins: np.ndarray | None = None
+    parity_basis: np.ndarray | None = None
+    parity_trend: np.ndarray | None = None
 
     def error_harmonics(self, error_v: np.ndarray) -> np.ndarray:
         """Return the (K, 2) harmonics of the detrended, line-averaged ``error_v`` (N, 2) [V]."""
@@ -299,6 +307,25 @@ class LearnPlan:
             sums = np.bincount(self.bins[self.u0:], weights=e[self.u0:], minlength=m)
             out[:, a] = self.basis @ (sums - self.trend @ np.append(mean, mean[-1]))
         return out
+
+    def parity_harmonics(self, error_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the (K, 2) harmonics of the even lines and of the odd lines of ``error_v`` (N, 2) [V].
+
+        The same detrending and phase binning as :meth:`error_harmonics`, each half on its own:
+        they differ by noise only, which is how the data-driven learner measures its noise.
+        """
+        cnt = np.maximum(np.bincount(self.line, minlength=self.lines), 1)
+        m2 = self.parity_basis.shape[1]
+        out = np.empty((2, self.k.size, 2), dtype=complex)
+        for a in range(2):
+            e = np.ascontiguousarray(error_v[:, a])
+            mean = np.bincount(self.line, weights=e, minlength=self.lines) / cnt
+            sums = np.bincount(self.parity_bins, weights=e[self.u0:], minlength=m2)
+            v = sums - self.parity_trend @ np.append(mean, mean[-1])
+            half = m2 // 2
+            out[0, :, a] = self.parity_basis[:, :half] @ v[:half]
+            out[1, :, a] = self.parity_basis[:, half:] @ v[half:]
+        return out[0], out[1]
 
     def synthesize(self, coef: np.ndarray, base: np.ndarray | None = None, scale=(1.0, 1.0)) -> np.ndarray:
         """Return ``base`` + scale x the (k0 + N, 2) correction with harmonics ``coef`` (K, 2), faded in.
@@ -364,5 +391,24 @@ def learn_plan(k: np.ndarray, rate_hz: float, fs_hz: float, line: np.ndarray, li
     fade[:k0 - mf] = 0.0
     if mf:
         fade[k0 - mf:k0] = 0.5 * (1.0 - np.cos(np.pi * (np.arange(mf) + 1.0) / mf))
+    pbins, pbasis, ptrend = _parity_tables(k, pb, line[u0:], left[u0:], w[u0:], u0, lines)
     return LearnPlan(k=np.asarray(k), u0=u0, bins=pb.bins, basis=basis, line=line, lines=int(lines), trend=trend,
-                     grid_i=gi, grid_w=th - gi, grid_basis=grid_basis, fade=fade, fade_len=mf)
+                     grid_i=gi, grid_w=th - gi, grid_basis=grid_basis, fade=fade, fade_len=mf,
+                     parity_bins=pbins, parity_basis=pbasis, parity_trend=ptrend)
+
+
+def _parity_tables(k, pb: PhaseBins, line, left, w, u0: int, lines: int):
+    """Return (bins, basis, trend) of the even and odd lines binned apart (bins m..2m-1: the odd lines)."""
+    m = pb.mean_theta.size
+    par = (line % 2).astype(np.int64)
+    b2 = pb.bins[u0:] + m * par
+    th = pb.theta[u0:]
+    cnt = np.bincount(b2, minlength=2 * m)
+    mean = np.bincount(b2, weights=th, minlength=2 * m) / np.maximum(cnt, 1)
+    mean[cnt == 0] = np.tile(pb.mean_theta, 2)[cnt == 0]
+    n_par = np.array([np.sum(par == 0), np.sum(par == 1)], dtype=float)
+    basis = np.exp(-2j * np.pi * np.outer(k, mean)) / np.repeat(np.maximum(n_par, 1.0), m)[None, :]
+    trend = np.zeros((2 * m, lines + 1))
+    np.add.at(trend, (b2, left), 1.0 - w)
+    np.add.at(trend, (b2, left + 1), w)
+    return b2, basis, trend

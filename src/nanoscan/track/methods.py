@@ -59,7 +59,9 @@ def _learned_from(setup: Setup, res: ILCResult, prior: dict | None = None) -> Le
               "diverged": res.diverged, "error_history_nm": hist, "convergence": res.convergence.to_dict(),
               "compute_ms": [t * 1e3 for t in res.compute_s], "compute_wall_ms": [t * 1e3 for t in res.compute_wall_s],
               "band_hz": {"inverse": [setup.band.pass_hz, setup.band.stop_hz],
-                          "learning": [setup.ilc_band.pass_hz, setup.ilc_band.stop_hz]}}
+                          "learning": [setup.ilc_band.pass_hz, setup.ilc_band.stop_hz],
+                          "learned": res.band_hz, "data_driven": res.data_driven,
+                          "confident": res.confident_hz}}
     if prior:
         record["previous"] = prior
     return LearnedSignal(signal=signal_with(setup, res.coef, res.k), coef=res.coef, k=res.k, scan=setup.scan_key(),

@@ -16,8 +16,8 @@ from nanoscan.errors import ConfigError, DivergenceError
 from nanoscan.scan.run import ScanResult, scan_raster, scan_reference, simulate_raster
 from nanoscan.scan.trajectory import Raster
 from nanoscan.stage.model import AXES
-from nanoscan.track import ilc
-from nanoscan.track.inversion import Band, Feedforward, check_drive, choose_band, inversion_feedforward
+from nanoscan.track import datadriven, ilc
+from nanoscan.track.inversion import U_MARGIN, Band, Feedforward, check_drive, choose_band, inversion_feedforward
 from nanoscan.track.loop import Loop, controller_sha256, make_loop
 
 FEEDFORWARDS = ("none", "inversion", "ilc")
@@ -25,6 +25,8 @@ DEFAULT_ITERATIONS = 10
 TOL_NM = 0.5               # stop when the repeatable in-band error is below 0.5 nm on both axes
 STALL = 0.9                # ... or when an iteration removes less than 10 % of it
 DIVERGE = 1.3              # diverged: the repeatable error is 30 % above the best seen (and above the tolerance)
+DATA_DRIVEN_FRACTION = 0.25   # the data-driven learner looks at harmonics up to fs/4 by default
+DRIVE_SHARE = 0.5          # the learned part beyond the model's band may use half of the drive the inverse leaves
 
 
 @dataclass(frozen=True)
@@ -194,6 +196,13 @@ class ILCResult:
         other processes on the machine do not count).
     compute_wall_s : list of float
         Wall-clock time of each learning update [s].
+    band_hz : float
+        The band learned in: the highest harmonic learned, in the model's band or where the
+        data-driven estimate was confident [Hz].
+    data_driven : bool
+        Whether the per-harmonic plant estimate was used.
+    confident_hz : list of float
+        The harmonics where the estimate became confident [Hz].
     """
 
     coef: np.ndarray
@@ -206,6 +215,9 @@ class ILCResult:
     convergence: object = None
     compute_s: list = field(default_factory=list)
     compute_wall_s: list = field(default_factory=list)
+    band_hz: float = float("nan")
+    data_driven: bool = False
+    confident_hz: list = field(default_factory=list)
 
 
 def _repeatable_nm(E: np.ndarray, sg: np.ndarray, weight=None) -> np.ndarray:
@@ -241,13 +253,95 @@ def _stop(rep: float, prev: float | None, best: float, j: int, iterations: int, 
     return None
 
 
+class _DataDriven:
+    """The per-harmonic plant estimate of a learning run and its record (``nanoscan.track.datadriven``)."""
+
+    def __init__(self, setup: Setup, h, plan, on: bool):
+        self.on, self.plan, self.h = on, plan, h
+        f, band = h.freq_hz, setup.band
+        delta = np.interp(np.log(np.maximum(f, 1e-9)), np.log(band.freq_hz), band.delta, right=np.inf) \
+            if band.freq_hz is not None and f.size else np.full(f.size, np.inf)
+        self.est = datadriven.prior(h.response, delta)
+        self.prev = None                                     # (coef, E) of the previous scan
+        self.confident = np.zeros(f.size, bool)
+        self.outside = h.q <= 0                              # beyond the model's learning band
+        resp = setup.loop.responses(f) if f.size else None  # the drive per unit of correction
+        self.drive = (np.broadcast_to(np.eye(2), (f.size, 2, 2)) if setup.injection == "plant" or resp is None
+                      else resp["K"] @ resp["S"])
+        self.headroom = _headroom(setup.stage, setup.inverse.drive_v) * DRIVE_SHARE
+        self.capped = 0
+
+    def cap(self, coef):
+        """Return ``coef`` with its part beyond the model's band scaled to fit the actuator's headroom.
+
+        The learner never asks the actuator for more than it has: the peak bound
+        sum_k 2 |D_k C_k| of the extension harmonics (D: drive per unit of correction) is
+        kept within ``DRIVE_SHARE`` of what the inverse leaves of the limits, per axis.
+        """
+        ext = np.where(self.outside[:, None], coef, 0)
+        peak = 2.0 * np.sum(np.abs((self.drive @ ext[:, :, None])[:, :, 0]), axis=0)
+        ratio = float(np.min(self.headroom / np.maximum(peak, 1e-300)))
+        if ratio >= 1.0:
+            return coef
+        self.capped += 1
+        return np.where(self.outside[:, None], coef * ratio, coef)
+
+    def next(self, coef, E, error_v):
+        """Return the next correction after the scan with ``coef`` measured ``E`` (model learner when off)."""
+        if not self.on:
+            return self.h.q[:, None] * (coef + (self.h.learn @ E[:, :, None])[:, :, 0])
+        if self.prev is not None:
+            even, odd = self.plan.parity_harmonics(error_v)
+            datadriven.update(self.est, coef - self.prev[0], E - self.prev[1], datadriven.noise_variance(even, odd))
+        self.prev = (coef.copy(), E.copy())
+        st = datadriven.step(self.est, coef, E, q_model=self.h.q, learn_model=self.h.learn, beta=self.beta)
+        self.confident = self.confident | st.confident
+        return self.cap(st.coef)
+
+    def weight(self) -> np.ndarray:
+        """Return the weight of each harmonic in the learner's score: Q, and 1 where the estimate is confident."""
+        return np.where(self.confident, 1.0, self.h.q)
+
+    def band_hz(self, model_band: Band) -> float:
+        """Return the band learned in: the highest harmonic learned (confident, or in the model's band) [Hz]."""
+        f = self.h.freq_hz[(self.h.q > 0) | self.confident]
+        return float(f.max()) if f.size else 0.0
+
+
+def _headroom(stage, drive_v: np.ndarray) -> np.ndarray:
+    """Return the (2,) drive [V] the inverse leaves to the actuator and DAC limits (95 %), per axis."""
+    dac = stage.converters.range_v
+    out = np.empty(2)
+    for a, ax in enumerate(AXES):
+        lo, hi = stage.axes[ax].amplifier.u_limits()
+        lo, hi = max(lo, -dac) * U_MARGIN, min(hi, dac) * U_MARGIN
+        out[a] = max(0.0, min(hi - float(drive_v[:, a].max()), float(drive_v[:, a].min()) - lo))
+    return out
+
+
+def _learn_harmonics(setup: Setup, beta: float, data_driven: bool, band_hz):
+    """Return the harmonics of a learning run: to the model's learning band, or to ``band_hz`` when data-driven."""
+    r = setup.raster
+    nyq = r.fs_hz / 2.0
+    if band_hz is None:
+        band_hz = DATA_DRIVEN_FRACTION * r.fs_hz if data_driven else setup.ilc_band.stop_hz
+    if not (isinstance(band_hz, (int, float, np.floating)) and r.rate_hz < float(band_hz) <= nyq):
+        raise ConfigError(f"band_hz (the learned band) must be in ({r.rate_hz:g}, fs/2 = {nyq:g}] Hz; got {band_hz!r}")
+    return ilc.harmonics(setup.loop, r.rate_hz, setup.ilc_band, injection=setup.injection, beta=beta,
+                         extend_hz=float(band_hz))
+
+
 def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float = TOL_NM, seed: int = 0,
-          start: np.ndarray | None = None, beta: float = ilc.BETA) -> ILCResult:
+          start: np.ndarray | None = None, beta: float = ilc.BETA, data_driven: bool = True,
+          band_hz: float | None = None) -> ILCResult:
     """Return the :class:`ILCResult` of learning a correction over repeated scans of ``setup``.
 
     Each iteration scans the whole raster (seed ``seed + 1 + j``: fresh noise every time, as
     in a lab), measures the sensor error against the aim, and updates the line-rate harmonics
-    of the correction (``nanoscan.track.ilc``). Only ``ScanResult.measured`` is read.
+    of the correction (``nanoscan.track.ilc``). Only ``ScanResult.measured`` is read. With
+    ``data_driven`` (default) the learner estimates the loop's response at every harmonic up
+    to ``band_hz`` from its own scans and learns with it where the estimate is confident
+    (``nanoscan.track.datadriven``); elsewhere the model's robust learner is kept.
 
     Parameters
     ----------
@@ -263,6 +357,11 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
         Correction to start from (a learned file's); default zero (the model inverse alone).
     beta : float
         Learning gain in (0, 1].
+    data_driven : bool
+        Learn beyond the model's band with the per-harmonic estimate.
+    band_hz : float, optional
+        Highest harmonic learned [Hz], in (rate_hz, fs/2]; default fs/4 (data-driven) or the
+        model's learning band.
 
     Returns
     -------
@@ -271,23 +370,32 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
     Raises
     ------
     ConfigError
-        For an iteration count or tolerance out of range.
+        For an iteration count, tolerance or band out of range.
     """
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or not 0 <= iterations <= 100:
         raise ConfigError(f"iterations must be an integer in [0, 100]; got {iterations!r}")
     if not (isinstance(tol_nm, (int, float)) and tol_nm > 0):
         raise ConfigError(f"tol_nm must be a number > 0 nm; got {tol_nm!r}")
     r = setup.raster
-    h = ilc.harmonics(setup.loop, r.rate_hz, setup.ilc_band, injection=setup.injection, beta=beta)
+    h = _learn_harmonics(setup, beta, data_driven, band_hz)
     conv = ilc.convergence(setup.loop, h, injection=setup.injection)
     plan = ilc.learn_plan(h.k, r.rate_hz, r.fs_hz, r.line, r.lines, setup.k0)
-    sg = np.array([setup.stage.sensor_gain(a) for a in AXES])
-    aim_m = setup.inverse.aim_m[setup.k0:]
     if start is not None and np.shape(start) != (h.k.size, 2):
         raise ConfigError(f"start correction must have shape ({h.k.size}, 2) (the harmonics of this band); "
                           f"got {np.shape(start)}: learn it again")
     coef = np.zeros((h.k.size, 2), dtype=complex) if start is None else np.array(start, dtype=complex)
-    history, compute, wall, best, prev, j = [], [], [], (np.inf, 0, coef.copy()), None, 0
+    dd = _DataDriven(setup, h, plan, data_driven)
+    dd.beta = beta
+    out = _iterate(setup, h, plan, dd, coef, iterations=iterations, tol_nm=tol_nm, seed=seed)
+    return ILCResult(convergence=conv, band_hz=dd.band_hz(setup.ilc_band), data_driven=data_driven,
+                     confident_hz=[float(f) for f in h.freq_hz[dd.confident]], **out)
+
+
+def _iterate(setup: Setup, h, plan, dd: _DataDriven, coef, *, iterations, tol_nm, seed) -> dict:
+    """Run the learning scans; return the ILCResult fields but the convergence check and the band."""
+    sg = np.array([setup.stage.sensor_gain(a) for a in AXES])
+    aim_m = setup.inverse.aim_m[setup.k0:]
+    history, compute, wall, seen, j = [], [], [], [], 0     # seen: (E, coef) of every scan
     smallest = (np.inf, 0, coef.copy())                      # by the whole measured error
     sig = signal_with(setup, coef, h.k, plan)
     while True:
@@ -299,27 +407,31 @@ def learn(setup: Setup, *, iterations: int = DEFAULT_ITERATIONS, tol_nm: float =
             reason = f"diverged at iteration {j}: {' '.join(str(exc).split())}"
             break
         t0, c0 = time.perf_counter(), time.process_time()    # one update: harmonics, stop test, new signal
-        E = plan.error_harmonics(aim_m - res.measured) / sg[None, :]
+        err_v = (aim_m - res.measured) / sg[None, :]
+        E = plan.error_harmonics(err_v)
         rep = _repeatable_nm(E, sg)
         history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
-        score = float(_repeatable_nm(E, sg, h.q).max())        # the part the learner can reach
+        seen.append((E, coef.copy()))
+        # the part the learner can reach, every scan weighed alike (the data-driven weight grows)
+        scores = [float(_repeatable_nm(e, sg, dd.weight()).max()) for e, _ in seen]
+        best = int(np.argmin(scores))
+        best = (scores[best], best, seen[best][1])
+        score, prev = scores[-1], (scores[-2] if j else None)
         total = max(history[-1]["x"], history[-1]["y"])
         total = total if np.isfinite(total) else np.inf
-        if score < best[0]:
-            best = (score, j, coef.copy())
         if total < smallest[0]:
             smallest = (total, j, coef.copy())
         reason = _diverged(total, smallest[0], j, tol_nm) or _stop(score, prev, best[0], j, iterations, tol_nm)
         if reason is not None:
             break
-        coef = h.q[:, None] * (coef + (h.learn @ E[:, :, None])[:, :, 0])
+        coef = dd.next(coef, E, err_v)
         sig = signal_with(setup, coef, h.k, plan)
         compute.append(time.process_time() - c0)
         wall.append(time.perf_counter() - t0)
-        prev, j = score, j + 1
+        j += 1
     diverged = reason.startswith("diverged")
     if diverged:
         best = smallest                                      # the iteration with the smallest measured error
         reason += f"; kept iteration {best[1]}"
-    return ILCResult(coef=best[2], k=h.k, iterations=j + 1, best_iteration=best[1], stop_reason=reason,
-                     diverged=diverged, history=history, convergence=conv, compute_s=compute, compute_wall_s=wall)
+    return dict(coef=best[2], k=h.k, iterations=j + 1, best_iteration=best[1], stop_reason=reason,
+                diverged=diverged, history=history, compute_s=compute, compute_wall_s=wall)
