@@ -17,10 +17,10 @@ relative uncertainty of the predicted change is
 
 Where 2 u_k <= ``CONFIDENT`` the step removes at least half of what it aims at even at two
 standard deviations, and the harmonic is learned with Q = 1 and L = beta H_est^-1 ("confident").
-Elsewhere, inside the model's learning band, the model's robust learner (its Q filter, L =
-beta H_model^-1) is kept; beyond it the learner takes a cautious probing step (gain
+Elsewhere the model's robust learner (its Q filter, L = beta H_model^-1) is kept in the flat
+part of the model's learning band; beyond the band the learner takes a cautious probing step (gain
 ``PROBE`` x beta with the current estimate) that excites the harmonic so the next estimate knows
-it. The noise variance of E_k comes from the data too: the harmonics of the even and of the odd
+it; in the roll-off between, the two are blended by Q. The noise variance of E_k comes from the data too: the harmonics of the even and of the odd
 lines differ by noise only (var E = |E_even - E_odd|^2 / 4), averaged over neighbouring harmonics.
 """
 from __future__ import annotations
@@ -127,7 +127,7 @@ class Step:
     confident : (K,) bool ndarray
         Harmonics learned with the estimate (Q = 1).
     probing : (K,) bool ndarray
-        Harmonics beyond the model's band stepped cautiously (estimate not yet confident).
+        Harmonics outside the model's flat band stepped cautiously (estimate not yet confident).
     """
 
     coef: np.ndarray
@@ -139,13 +139,14 @@ def step(est: PlantEstimate, coef: np.ndarray, E: np.ndarray, *, q_model: np.nda
          beta: float) -> Step:
     """Return the :class:`Step` from correction ``coef`` (K, 2) and measured error harmonics ``E`` (K, 2).
 
-    Confident harmonics: C + beta H_est^-1 E. Others inside the model's band (q_model > 0):
-    Q (C + L_model E), the model's robust learner. Others beyond it: C + PROBE beta H_est^-1 E.
+    Confident harmonics: C + beta H_est^-1 E. Others: Q (model step) + (1 - Q) (probe step),
+    the model step Q (C + L_model E) (the model's robust learner, all of it in the flat band)
+    and the probe C + PROBE beta H_est^-1 E (all of it beyond the band, where Q = 0).
     """
     d_est = beta * np.linalg.solve(est.H, E[:, :, None])[:, :, 0]
     conf = 2.0 * relative_uncertainty(est, d_est) <= CONFIDENT
-    inside = np.asarray(q_model) > 0
-    model_step = np.asarray(q_model)[:, None] * (coef + (learn_model @ E[:, :, None])[:, :, 0])
-    probing = ~conf & ~inside
-    new = np.where(conf[:, None], coef + d_est, np.where(inside[:, None], model_step, coef + PROBE * d_est))
-    return Step(coef=new, confident=conf, probing=probing)
+    q = np.asarray(q_model, dtype=float)[:, None]
+    model_step = q * (coef + (learn_model @ E[:, :, None])[:, :, 0])
+    cautious = q * model_step + (1.0 - q) * (coef + PROBE * d_est)
+    new = np.where(conf[:, None], coef + d_est, cautious)
+    return Step(coef=new, confident=conf, probing=~conf & (q[:, 0] < 1.0))
