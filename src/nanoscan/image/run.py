@@ -23,6 +23,7 @@ from nanoscan.image.gsf import write_gsf
 from nanoscan.image.merit import FiguresOfMerit, figures_of_merit, trace_retrace_shift_m
 from nanoscan.image.samples import Sample
 from nanoscan.image.trajectories import Trajectory
+from nanoscan.sim.guard import options as guard_options, require_stable
 
 IMAGE_FORMAT = "nanoscan.image/1"
 #: Names a run directory of ``nanoscan image`` owns (replaced by the next run).
@@ -55,6 +56,7 @@ class ImageRun:
     ideal: Image
     merits: dict
     trace_retrace_shift_m: float
+    stability: object = None       # nanoscan.sim.guard.LoopCheck of the closed loop (None: open loop or ideal)
 
     @property
     def main(self) -> str:
@@ -75,7 +77,7 @@ class ImageRun:
 
 def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement: str = "reference",
               seed: int = 0, effects=None, z_noise_m: float = 0.0, ideal: bool = False, feedforward: str = "none",
-              model=None) -> ImageRun:
+              model=None, allow_unstable: bool | None = None) -> ImageRun:
     """Return the :class:`ImageRun` of scanning ``sample`` along ``traj``.
 
     Parameters
@@ -98,22 +100,33 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
         Feedforward of a raster (``nanoscan.track``); needs ``model``.
     model : control.StateSpace, optional
         Identified 2x2 model for the feedforward.
+    allow_unstable : bool, optional
+        Scan even when the closed loop is unstable on ``stage`` (``nanoscan.sim.guard``;
+        default: as ``guard.options`` sets, else False).
 
     Returns
     -------
     ImageRun
+
+    Raises
+    ------
+    UnstableLoopError
+        The loop is unstable on ``stage``, checked before anything is simulated.
     """
     with progress.task(f"acquire a {traj.kind} frame of {traj.pixels} x {traj.pixels} pixels"):
+        check = None
         if ideal:
             acq = ideal_acquisition(traj, sample, z_noise_m=z_noise_m, seed=seed)
         else:
-            acq = acquire(stage, controller, traj, sample, seed=seed, effects=effects, z_noise_m=z_noise_m,
-                          feedforward=feedforward, model=model)
+            check = require_stable(stage, controller, allow_unstable=allow_unstable)
+            with guard_options(allow_unstable=True):      # checked once, here
+                acq = acquire(stage, controller, traj, sample, seed=seed, effects=effects, z_noise_m=z_noise_m,
+                              feedforward=feedforward, model=model)
     with progress.task("form the images and their figures of merit"):
         images = form_images(acq, placement)
         merits = {name: figures_of_merit(im, sample, traj.window_m) for name, im in images.items()}
     trs = trace_retrace_shift_m(merits["trace"], merits["retrace"]) if "retrace" in merits else math.nan
-    return ImageRun(traj, acq, sample, images, ideal_image(sample, traj.range_m, traj.pixels), merits, trs)
+    return ImageRun(traj, acq, sample, images, ideal_image(sample, traj.range_m, traj.pixels), merits, trs, check)
 
 
 def save_image_npz(image: Image, path) -> Path:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nanoscan.errors import ConfigError, NanoscanError
+from nanoscan.sim.guard import RHO_STABLE
 from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.robust.vary import PARAMETERS, vary_stage
 from nanoscan.scan import run_scan
@@ -26,7 +27,7 @@ LAWS = ("normal", "uniform", "lognormal")
 DIVERGED_X_RMS_NM = 20000.0       # issue 14: "X error above 20 um" marks a lost loop
 #: Metrics of one scanned point (nm; NaN when the point failed).
 METRICS = ("y_line_rms_nm", "x_rms_nm", "y_line_rms_measured_nm", "x_rms_measured_nm",
-           "saturated_samples", "spectral_radius", "diverged")
+           "saturated_samples", "spectral_radius", "loop_stable", "diverged")
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,9 @@ def scan_point(stage, controller, values: dict, *, rate_hz: float = 100.0, lines
     Returns
     -------
     dict
-        Metric values; a diverged scan has NaN RMS values and ``diverged`` True.
+        Metric values; a diverged scan has NaN RMS values and ``diverged`` True;
+        ``spectral_radius`` and ``loop_stable`` are the stability guard's verdict
+        (``nanoscan.sim.guard``) on the varied stage, recorded for every point.
 
     Raises
     ------
@@ -111,8 +114,9 @@ def scan_point(stage, controller, values: dict, *, rate_hz: float = 100.0, lines
     rho = spectral_radius(st, ctrl if ctrl is not None else controller_ss(controller))
     out = dict.fromkeys(METRICS, math.nan)
     out["spectral_radius"] = rho
-    try:
-        res = run_scan(st, controller, rate_hz=rate_hz, lines=lines, range_m=range_m, seed=seed)
+    out["loop_stable"] = bool(rho < RHO_STABLE)
+    try:                             # the guard's verdict is recorded above; the scan shows what it does
+        res = run_scan(st, controller, rate_hz=rate_hz, lines=lines, range_m=range_m, seed=seed, allow_unstable=True)
     except NanoscanError:            # SimulationError: the loop ran away to non-finite values
         out["diverged"] = True
         return out

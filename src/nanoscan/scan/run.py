@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -23,6 +23,7 @@ from nanoscan.formats.files import read_npz
 from nanoscan.scan.metrics import ScanMetrics, scan_metrics
 from nanoscan.scan.trajectory import Raster, raised_cosine_step, raster as make_raster
 from nanoscan.sim import simulate
+from nanoscan.sim.guard import require_stable
 from nanoscan.stage.model import AXES
 
 NPZ_FORMAT = "nanoscan.scan/1"
@@ -64,6 +65,7 @@ class ScanResult:
     seed: int = 0
     effects: dict = field(default_factory=dict)
     lead_in_samples: int = 0
+    stability: object = None          # nanoscan.sim.guard.LoopCheck of a closed loop, if checked
 
     @property
     def reference(self) -> np.ndarray:
@@ -122,7 +124,8 @@ def lead_in(start: np.ndarray, fs: float, lead_in_s: float, move_fraction: float
 
 def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256, range_m: float = 10e-6,
              seed: int = 0, effects=None, shape: str = "triangle", step_fraction: float | None = None,
-             lead_in_s: float = 0.05, bandwidth_hz: float | None = None) -> ScanResult:
+             lead_in_s: float = 0.05, bandwidth_hz: float | None = None,
+             allow_unstable: bool | None = None) -> ScanResult:
     """Return the :class:`ScanResult` of a simulated raster scan on ``stage``.
 
     Parameters
@@ -140,19 +143,28 @@ def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256
         Passed to ``nanoscan.sim.simulate`` (None: all effects on).
     lead_in_s : float
         Duration of the approach and hold before the raster [s], in [0, 10].
+    allow_unstable : bool, optional
+        Scan even when the closed loop is unstable on ``stage`` (default: as
+        ``nanoscan.sim.guard.options`` sets, else False).
 
     Returns
     -------
     ScanResult
+        ``stability`` holds the loop's ``LoopCheck`` (None in open loop).
 
     Raises
     ------
     ValueError
         For a range beyond the stage's limit, a bad controller or lead-in, or a bad raster.
+    UnstableLoopError
+        The loop is unstable on ``stage`` (``nanoscan.sim.guard``), checked before simulating.
     """
+    _check_controller(stage, controller)
+    check = require_stable(stage, controller, allow_unstable=allow_unstable, rate_hz=rate_hz)
     r = scan_raster(stage, controller, rate_hz=rate_hz, lines=lines, range_m=range_m, shape=shape,
                     step_fraction=step_fraction, lead_in_s=lead_in_s, bandwidth_hz=bandwidth_hz)
-    return simulate_raster(stage, controller, r, seed=seed, effects=effects, lead_in_s=lead_in_s)
+    res = simulate_raster(stage, controller, r, seed=seed, effects=effects, lead_in_s=lead_in_s)
+    return res if check is None else replace(res, stability=check)
 
 
 def scan_raster(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256, range_m: float = 10e-6,

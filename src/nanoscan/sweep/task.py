@@ -98,6 +98,7 @@ def run_point(doc: dict, index: int) -> dict:
         last = traceback.extract_tb(exc.__traceback__)[-1]
         row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''} ({last.name})"
     row["diverged"] = _flag(row["diverged"])
+    row["loop_stable"] = _flag(row["loop_stable"])
     row["time_s"] = time.perf_counter() - t0
     row["spec_hash"] = spec.hash
     return row
