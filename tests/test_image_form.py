@@ -1,4 +1,5 @@
 """Image formation and figures of merit (nanoscan.image.form / merit / register)."""
+import dataclasses
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -179,11 +180,17 @@ def test_sensor_placed_image_is_displaced_by_the_sensor_lag_times_the_scan_speed
     sample = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
     traj = make_trajectory("raster", frame_time_s, 64, R, stage.fs)
     speed = 2 * R * traj.raster.rate_hz
-    ims = form_images(acquire(stage, controller, traj, sample, seed=0), "sensor")
+    acq = acquire(stage, controller, traj, sample, seed=0)
+    assert acq.sensor_lag_s[0] == pytest.approx(lag_s, rel=1e-6)      # the compensation's lag is the oracle's
+    raw = form_images(dataclasses.replace(acq, sensor_lag_s=(0.0, 0.0)), "sensor")
+    ims = form_images(acq, "sensor")
     for name, sign in (("trace", 1), ("retrace", -1)):
-        shift = figures_of_merit(ims[name], sample, traj.window_m).shift_m
-        # the sensor reads where the tip was lag_s ago: the tip is ahead of where the image puts it
+        shift = figures_of_merit(raw[name], sample, traj.window_m).shift_m
+        # uncompensated, the sensor reads where the tip was lag_s ago: the tip is ahead of where the image puts it
         assert shift[0] == pytest.approx(sign * speed * lag_s, abs=2e-9) and abs(shift[1]) < 2e-9
+        # compensated from the stage file's sensor model (issue 25), the image sits where the tip was
+        shift = figures_of_merit(ims[name], sample, traj.window_m).shift_m
+        assert abs(shift[0]) < 2e-9 and abs(shift[1]) < 2e-9
 
 
 def test_reference_placed_closed_loop_image_is_displaced_by_the_loops_ramp_lag(stage, controller):

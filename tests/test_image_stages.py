@@ -1,4 +1,6 @@
 """Images on the random stage family (nanoscan.stage.family), not only yong2009."""
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import signal
@@ -26,11 +28,16 @@ def test_closed_loop_images_on_random_stages(seed):
     traj = make_trajectory("raster", 2.56, 64, R, stage.fs)           # 25 Hz lines, 64 px
     speed = 2 * R * traj.raster.rate_hz
     smooth = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
-    ims = form_images(acquire(stage, controller, traj, smooth, seed=0), "sensor")
+    acq = acquire(stage, controller, traj, smooth, seed=0)
+    assert acq.sensor_lag_s[0] == pytest.approx(_sensor_lag_s(stage), rel=1e-6)
+    raw = form_images(dataclasses.replace(acq, sensor_lag_s=(0.0, 0.0)), "sensor")
+    ims = form_images(acq, "sensor")
     for name, sign in (("trace", 1), ("retrace", -1)):
-        shift = figures_of_merit(ims[name], smooth, traj.window_m).shift_m
-        # placed by the sensor, the image is displaced by the sensor lag times the scan speed
+        # placed by the raw sensor reading, the image is displaced by the sensor lag times the scan speed
+        shift = figures_of_merit(raw[name], smooth, traj.window_m).shift_m
         assert shift[0] == pytest.approx(sign * speed * _sensor_lag_s(stage), abs=2e-9)
+        # the lag compensated from the stage's sensor model: in place
+        assert abs(figures_of_merit(ims[name], smooth, traj.window_m).shift_m[0]) < 2e-9
     lines = grating(2e-6, 0.5, 20e-9, "x", 1.5 * R, R / 1024)
     for im in form_images(acquire(stage, controller, traj, lines, seed=0), "sensor").values():
         assert grating_pitch_fft(im, traj.window_m) == pytest.approx(2e-6, rel=5e-3)

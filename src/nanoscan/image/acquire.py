@@ -42,6 +42,10 @@ class Acquisition:
         Height seen by the tip: the sample at ``position_m`` plus Z noise.
     loop : str
         "open", "closed" or "ideal".
+    sensor_lag_s : (2,) tuple
+        Low-frequency lag of each axis' sensor chain [s] (the stage file's sensor model:
+        transport delay + the Butterworth low-pass's group delay at DC; 0 on the ideal stage):
+        the reading at t is the position at t - lag.
     """
 
     trajectory: Trajectory
@@ -49,11 +53,25 @@ class Acquisition:
     measured_m: np.ndarray
     height_m: np.ndarray
     loop: str
+    sensor_lag_s: tuple = (0.0, 0.0)
 
     @property
     def reference_m(self) -> np.ndarray:
         """Return the (N, 2) reference [m]."""
         return self.trajectory.reference_m
+
+
+def sensor_lag_s(stage) -> tuple:
+    """Return the (x, y) low-frequency lag [s] of the stage's sensor chains.
+
+    The Butterworth low-pass of order n at f_c delays a slow signal by its group delay at DC,
+    1 / (2 pi f_c sin(pi / 2n)); the transport delay adds to it.
+    """
+    out = []
+    for ax in ("x", "y"):
+        sen = stage.axes[ax].sensor
+        out.append(1.0 / (2 * math.pi * sen.lowpass_hz * math.sin(math.pi / (2 * sen.lowpass_order))) + sen.delay_s)
+    return tuple(out)
 
 
 def tip_heights(sample: Sample, position_m: np.ndarray, z_noise_m: float = 0.0, seed: int = 0) -> np.ndarray:
@@ -144,7 +162,7 @@ def acquire(stage, controller, traj: Trajectory, sample: Sample, *, seed: int = 
     else:
         pos, meas = _simulate_path(stage, controller, traj, seed, effects, lead_in_s)
     return Acquisition(traj, pos, meas, tip_heights(sample, pos, z_noise_m, seed),
-                       "open" if controller is None else "closed")
+                       "open" if controller is None else "closed", sensor_lag_s(stage))
 
 
 def ideal_acquisition(traj: Trajectory, sample: Sample, *, z_noise_m: float = 0.0, seed: int = 0) -> Acquisition:

@@ -7,12 +7,13 @@ raster's first line). Two placements:
 - ``"reference"`` (most instruments): a sample is put where the reference says the tip is.
   On a raster, row j is line j and, along it, the heights are linearly interpolated at the
   pixel centres from the samples' reference X (trace: X rising; retrace: X falling);
-- ``"sensor"``: a sample is put where the position sensor says it is, and the image is
-  re-gridded from these scattered points (``scipy.interpolate.griddata``, linear).
+- ``"sensor"``: a sample is put where the position sensor says it is, its lag compensated
+  from the stage file's sensor model (the reading at t + lag: :func:`sensor_positions`), and
+  the image is re-gridded from these scattered points (``scipy.interpolate.griddata``, linear).
 
 Spiral and Lissajous images are always re-gridded from scattered points (at the reference
-or the sensor positions). Pixels outside the points' convex hull take the nearest sample
-and are marked invalid.
+or the sensor positions). A pixel with no sample within ``VALID_RADIUS_PX`` pixels of its
+centre is invalid: NaN, never filled from far samples (``valid`` False).
 """
 from __future__ import annotations
 
@@ -20,12 +21,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import griddata
+from scipy.spatial import cKDTree
 
 from nanoscan.errors import ConfigError
 from nanoscan.image.acquire import Acquisition
 from nanoscan.image.samples import Sample
 
 PLACEMENTS = ("reference", "sensor")
+#: A pixel is valid when a sample lies within this many pixel sides of its centre (our choice:
+#: one pixel side, the distance between neighbouring pixel centres).
+VALID_RADIUS_PX = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,7 +46,7 @@ class Image:
     title : str
         "trace", "retrace", "image" or "ideal".
     valid : (ny, nx) bool array
-        False where no sample lies around the pixel (filled from the nearest one).
+        False where no sample lies within ``VALID_RADIUS_PX`` pixels (the height is NaN there).
     placement : str
         "reference", "sensor" or "ideal".
     """
@@ -57,6 +62,11 @@ class Image:
     def pixel_m(self) -> tuple[float, float]:
         """Return the pixel size (dx, dy) [m]."""
         return float(self.x_m[1] - self.x_m[0]), float(self.y_m[1] - self.y_m[0])
+
+    @property
+    def valid_fraction(self) -> float:
+        """Return the fraction of pixels that are valid (a sample within ``VALID_RADIUS_PX``)."""
+        return float(np.mean(self.valid))
 
     @property
     def size_m(self) -> tuple[float, float]:
@@ -125,13 +135,33 @@ def _by_reference(acq: Acquisition, mask: np.ndarray, x_c: np.ndarray) -> np.nda
     return out
 
 
+def sensor_positions(acq: Acquisition) -> np.ndarray:
+    """Return the (N, 2) positions the sensor says, its lag compensated: the reading at t + lag.
+
+    Each axis' reading is interpolated at t + ``acq.sensor_lag_s`` (the stage file's sensor
+    model, :func:`nanoscan.image.acquire.sensor_lag_s`); the last samples hold the last reading.
+    """
+    m = np.asarray(acq.measured_m, dtype=float)
+    fs = acq.trajectory.fs_hz
+    n = np.arange(m.shape[0], dtype=float)
+    out = np.empty_like(m)
+    for a in range(2):
+        out[:, a] = np.interp(n + float(acq.sensor_lag_s[a]) * fs, n, m[:, a])
+    return out
+
+
 def _regrid(points_m: np.ndarray, values: np.ndarray, x_c: np.ndarray, y_c: np.ndarray):
-    """Return (heights, valid) of scattered points linearly interpolated on the grid (x_c, y_c)."""
+    """Return (heights, valid) of scattered points linearly interpolated on the grid (x_c, y_c).
+
+    A pixel with no point within ``VALID_RADIUS_PX`` pixel sides is invalid and NaN.
+    """
     X, Y = np.meshgrid(x_c, y_c)
     lin = griddata(points_m, values, (X, Y), method="linear")
-    valid = np.isfinite(lin)
-    if not valid.all():
-        lin[~valid] = griddata(points_m, values, (X[~valid], Y[~valid]), method="nearest")
+    radius = VALID_RADIUS_PX * max(abs(x_c[1] - x_c[0]), abs(y_c[1] - y_c[0]))
+    dist, _ = cKDTree(points_m).query(np.column_stack([X.ravel(), Y.ravel()]), k=1,
+                                      distance_upper_bound=radius * (1 + 1e-9))
+    valid = np.isfinite(lin) & np.isfinite(dist.reshape(X.shape))
+    lin[~valid] = np.nan
     return lin, valid
 
 
@@ -163,8 +193,9 @@ def raster_images(acq: Acquisition, placement: str = "reference", pixels_x: int 
         if placement == "reference":
             h, valid = _by_reference(acq, mask, x_c), np.ones((lines, x_c.size), bool)
         else:
-            sel = mask & (np.abs(acq.measured_m[:, 0]) <= R / 2 + 2 * (R / x_c.size))
-            h, valid = _regrid(acq.measured_m[sel], acq.height_m[sel], x_c, y_c)
+            pts = sensor_positions(acq)
+            sel = mask & (np.abs(pts[:, 0]) <= R / 2 + 2 * (R / x_c.size))
+            h, valid = _regrid(pts[sel], acq.height_m[sel], x_c, y_c)
         out[name] = Image(h, x_c, y_c, name, valid, placement)
     return out
 
@@ -187,7 +218,7 @@ def scattered_image(acq: Acquisition, placement: str = "reference") -> Image:
     _check_placement(placement)
     traj = acq.trajectory
     c = pixel_centres(traj.range_m, traj.pixels)
-    pts = acq.reference_m if placement == "reference" else acq.measured_m
+    pts = acq.reference_m if placement == "reference" else sensor_positions(acq)
     h, valid = _regrid(pts, acq.height_m, c, c)
     return Image(h, c, c.copy(), "image", valid, placement)
 

@@ -8,6 +8,11 @@ a spiral's disc) and the valid pixels only:
   one pixel (:func:`nanoscan.image.register.register_on_sample`);
 - ``distortion``: RMS length of the displacements of ``blocks`` x ``blocks`` tiles, each
   registered on the sample on its own (the global shift included: it is lateral error too);
+- ``ncc``: the normalized cross-correlation of the registered image with the sample (the
+  pixel-averaged sample at the pixel centres moved by the global shift): 1 for a perfect image
+  wherever it sits, lower for an image whose heights are wrong (a Lissajous checkerboard). It
+  scores the picture a microscopist sees, with the lateral error left to ``shift`` and
+  ``distortion``; :func:`rank` orders images by it.
 - trace-retrace shift: the difference of the trace's and the retrace's global shifts.
 """
 from __future__ import annotations
@@ -16,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from nanoscan.image.form import Image
 from nanoscan.image.register import register_on_sample
@@ -46,6 +52,10 @@ class FiguresOfMerit:
         Whether the sample determines dx, dy.
     window_m : float
         Side of the window used.
+    ncc : float
+        Normalized cross-correlation of the registered image with the sample, in [-1, 1].
+    valid_fraction : float
+        Fraction of the image's pixels that are valid.
     """
 
     rms_height_error_m: float
@@ -54,6 +64,8 @@ class FiguresOfMerit:
     block_shift_m: np.ndarray
     identified: tuple
     window_m: float
+    ncc: float = math.nan
+    valid_fraction: float = 1.0
 
     def to_dict_nm(self) -> dict:
         """Return the figures in nm (JSON-ready; an unidentified component is null)."""
@@ -61,7 +73,9 @@ class FiguresOfMerit:
             return float(v) * 1e9 if ok and math.isfinite(v) else None
         return {"rms_height_error_nm": nm(self.rms_height_error_m), "distortion_nm": nm(self.distortion_m),
                 "shift_x_nm": nm(self.shift_m[0], self.identified[0]),
-                "shift_y_nm": nm(self.shift_m[1], self.identified[1]), "window_nm": nm(self.window_m)}
+                "shift_y_nm": nm(self.shift_m[1], self.identified[1]), "window_nm": nm(self.window_m),
+                "ncc_registered": float(self.ncc) if math.isfinite(self.ncc) else None,
+                "valid_fraction": float(self.valid_fraction)}
 
 
 def window_mask(image: Image, window_m: float) -> np.ndarray:
@@ -92,6 +106,38 @@ def _blocks(mask: np.ndarray, blocks: int):
             yield j, i, slice(re[j], re[j + 1]), slice(ce[i], ce[i + 1])
 
 
+def filled(image: Image) -> np.ndarray:
+    """Return the image's heights with each invalid (NaN) pixel given its nearest valid pixel's height.
+
+    For the registration's low-pass only: the figures of merit themselves skip invalid pixels.
+    """
+    h = np.asarray(image.height_m, dtype=float)
+    bad = ~image.valid | ~np.isfinite(h)
+    if not bad.any() or bad.all():
+        return np.where(bad, 0.0, h)
+    idx = distance_transform_edt(bad, return_distances=False, return_indices=True)
+    return h[tuple(idx)]
+
+
+def ncc(a: np.ndarray, b: np.ndarray) -> float:
+    """Return the normalized cross-correlation sum((a - mean a)(b - mean b)) / sqrt(sum (a - mean a)^2 sum (b - mean b)^2).
+
+    NaN when either has no spread.
+    """
+    a = np.asarray(a, float) - np.mean(a)
+    b = np.asarray(b, float) - np.mean(b)
+    den = math.sqrt(float(np.sum(a * a)) * float(np.sum(b * b)))
+    return float(np.sum(a * b)) / den if den > 0 else math.nan
+
+
+def rank(merits: dict) -> list:
+    """Return the names of ``merits`` (name -> FiguresOfMerit) best first: by ``ncc``, then the height error."""
+    def key(name):
+        f = merits[name]
+        return (-(f.ncc if math.isfinite(f.ncc) else -2.0), f.rms_height_error_m)
+    return sorted(merits, key=key)
+
+
 def figures_of_merit(image: Image, sample: Sample, window_m: float, *, blocks: int = DISTORTION_BLOCKS) -> FiguresOfMerit:
     """Return the :class:`FiguresOfMerit` of ``image`` against ``sample`` over the window.
 
@@ -116,14 +162,18 @@ def figures_of_merit(image: Image, sample: Sample, window_m: float, *, blocks: i
     pix = image.pixel_m
     # Registered on the sample averaged over a pixel: the cost is then smooth in the shift.
     smooth = sample.blurred(*pix)
-    glob = register_on_sample(image.height_m, image.x_m, image.y_m, smooth, mask=mask)
+    img = filled(image)
+    glob = register_on_sample(img, image.x_m, image.y_m, smooth, mask=mask)
+    moved = smooth.height_at(X + glob.shift_m[0], Y + glob.shift_m[1])
+    score = ncc(image.height_m[mask], moved[mask])
     local = np.zeros((blocks, blocks, 2))
     for j, i, rs, cs in _blocks(mask, blocks):
-        reg = register_on_sample(image.height_m[rs, cs], image.x_m[cs], image.y_m[rs], smooth, mask=mask[rs, cs],
+        reg = register_on_sample(img[rs, cs], image.x_m[cs], image.y_m[rs], smooth, mask=mask[rs, cs],
                                  search_m=(BLOCK_SEARCH_PX * pix[0], BLOCK_SEARCH_PX * pix[1]), centre_m=glob.shift_m)
         local[j, i] = reg.shift_m
     dist = float(np.sqrt(np.mean(np.sum(local ** 2, axis=2)))) if any(glob.identified) else math.nan
-    return FiguresOfMerit(rms, glob.shift_m, dist, local, glob.identified, float(window_m))
+    return FiguresOfMerit(rms, glob.shift_m, dist, local, glob.identified, float(window_m), score,
+                          image.valid_fraction)
 
 
 def trace_retrace_shift_m(trace: FiguresOfMerit, retrace: FiguresOfMerit) -> float:
