@@ -17,7 +17,9 @@ import contextlib
 import importlib
 import importlib.util
 import os
+import signal
 import sys
+import warnings
 
 from nanoscan import progress
 from nanoscan.errors import ConfigError, NanoscanError
@@ -156,6 +158,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version="nanoscan 0.1.0")
     parser.add_argument("-q", "--quiet", action="store_true",
                         help="no progress display on stderr (progress is shown only on a terminal anyway)")
+    parser.add_argument("--max-memory", metavar="SIZE", default=None,
+                        help="refuse a request whose memory estimate exceeds SIZE (e.g. 8G, 512M; default: "
+                             "half of the available memory, or NANOSCAN_MAX_MEMORY)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     command = _command_of(argv or [])
     # Only the named command's part is looked for: find_spec imports each part's package
@@ -171,13 +176,16 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def _accept_quiet_after_the_command(sub) -> None:
-    """Give every (sub)command ``-q/--quiet`` too, so it may follow the command's words."""
+    """Give every (sub)command ``-q/--quiet`` and ``--max-memory`` too, so they may follow the command's words."""
     for parser in sub.choices.values():
         if "--quiet" not in parser._option_string_actions:
             flags = ["--quiet"] + (["-q"] if "-q" not in parser._option_string_actions else [])
             # SUPPRESS: not given after the command keeps what was given before it
             parser.add_argument(*flags, action="store_true", default=argparse.SUPPRESS,
                                 help="no progress display")
+        if "--max-memory" not in parser._option_string_actions:
+            parser.add_argument("--max-memory", metavar="SIZE", default=argparse.SUPPRESS,
+                                help="memory limit of the request (e.g. 8G)")
         for action in parser._actions:
             if isinstance(action, argparse._SubParsersAction):
                 _accept_quiet_after_the_command(action)
@@ -201,9 +209,58 @@ def main(argv: list[str] | None = None) -> int:
     OutputError and other ValueErrors; a path that does not exist, exists already, is a
     directory or cannot be read or written; input nested too deep to read); 1 work that could
     not be done (DesignError, SimulationError, another OSError such as a full disk); 130
-    interrupted. Every error is one line on stderr, never a traceback.
+    interrupted (SIGINT), 143 terminated (SIGTERM), at any moment from start-up on: the command's
+    ``with`` blocks unwind, so no staging directory is left and an old output stays whole.
+    Every error and warning is one line on stderr, never a traceback.
     """
     argv = sys.argv[1:] if argv is None else list(argv)
+    old_term = _catch_sigterm()
+    try:
+        return _main(argv)
+    except (KeyboardInterrupt, Terminated) as exc:   # while the parser and the command's modules load
+        return _interrupted(_command_of(argv) or "", exc)
+    finally:
+        _restore_sigterm(old_term)
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the process is (as SIGINT raises KeyboardInterrupt), so that every
+    ``with`` block unwinds: staging directories are removed and the old output stays whole."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _catch_sigterm():
+    """Make SIGTERM raise :class:`Terminated` (main thread only); return the old handler."""
+    try:
+        return signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:            # not the main thread (an in-process caller's worker thread)
+        return None
+
+
+def _restore_sigterm(old) -> None:
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _interrupted(command: str, exc: BaseException) -> int:
+    """Say in one line that the run was interrupted; return 130 (SIGINT) or 143 (SIGTERM)."""
+    name, code = ("SIGTERM", 143) if isinstance(exc, Terminated) else ("SIGINT", 130)
+    print(f"nanoscan{' ' + command if command else ''}: interrupted ({name}); nothing was written "
+          f"beyond what was complete before", file=sys.stderr)
+    return code
+
+
+def _one_line_warnings(command: str):
+    """Return a ``warnings.showwarning`` that prints ``nanoscan CMD: warning: ...`` on one line."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"nanoscan {command}: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
+    return show
+
+
+def _main(argv: list[str]) -> int:
     try:
         threads = limit_threads()     # before any command module loads numpy
     except ConfigError as exc:
@@ -214,7 +271,15 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if args.max_memory is not None:
+        from nanoscan.formats import memory   # imported lazily: only with --max-memory
+        try:
+            memory.set_limit(memory.parse_size(args.max_memory, "--max-memory"))
+        except ValueError as exc:
+            return _fail(args, f"error: {_one_line(exc)}", 2)
     progress.configure(enabled=False if args.quiet else None)
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warnings(args.command)
     try:
         with _thread_pools(threads):
             rc = args.func(args)
@@ -231,9 +296,8 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(args, f"{type(exc).__name__}: {_one_line(exc)}", 1)
     except OSError as exc:
         return _fail(args, f"error: {_os_error_line(exc)}", 1)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except (KeyboardInterrupt, Terminated) as exc:
+        return _interrupted(args.command, exc)
     except BrokenPipeError:
         # `nanoscan ... | head`: the reader left; say nothing more (Python's documented remedy:
         # point stdout at devnull so the interpreter's final flush does not fail again)
@@ -241,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
         return 141
     finally:
         progress.configure(enabled=False)   # a caller of main() in-process is left as it was
+        warnings.showwarning = shown
+        if args.max_memory is not None:
+            from nanoscan.formats import memory   # imported lazily: as above
+            memory.set_limit(None)
     return int(rc or 0)
 
 
