@@ -13,6 +13,9 @@ from nanoscan.export.realize import realize
 from nanoscan.export.sos import generate_sos, realize_sos
 from nanoscan.export.stagegen import generate_stage_c
 from nanoscan.export.vectors import check_source, vector_inputs, vectors_text, write_check_source, write_vectors
+from nanoscan.export.watchdog import add_watchdog, design_watchdog
+from nanoscan.errors import ConfigError
+from nanoscan.sim.guard import options as guard_options, require_stable
 from nanoscan.stage import load as load_stage
 
 FORMS = ("ss", "sos")
@@ -37,6 +40,8 @@ class ExportResult:
     u_max: tuple
     realization: object
     error_bound: object | None
+    watchdog: object = None          # nanoscan.export.watchdog.Watchdog, when generated
+    loop: object = None              # nanoscan.sim.guard.LoopCheck of the controller on the stage
 
 
 def output_limits(stage) -> tuple:
@@ -108,6 +113,15 @@ def _generate(ctrl, form, prefix, single, u_min, u_max, gains, antiwindup_hz, so
     return real, gen, bound, real.n
 
 
+def _watchdog(ctrl, stage, u_min, u_max, loop, safe_state, e_max_v):
+    """Return the derived ``Watchdog``; refuse one for a loop that is unstable on ``stage``."""
+    if loop is not None and not loop.stable:
+        raise ConfigError("the watchdog's thresholds come from the nominal loop on the stage, which is unstable "
+                          f"(spectral radius {loop.spectral_radius:.5g}): export it with --no-watchdog")
+    with guard_options(allow_unstable=False):
+        return design_watchdog(ctrl, stage, u_min, u_max, safe_state=safe_state, e_max_v=e_max_v)
+
+
 def export_files(prefix: str) -> dict:
     """Return ``{role: file name}`` of every file ``export_c`` may write for ``prefix``.
 
@@ -160,7 +174,8 @@ def write_file_set(out_dir, texts: dict, stale=(), *, inputs=()) -> dict:
 
 def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, form: str = "ss",
              stage=None, antiwindup_hz: float = 10.0, vectors: int = 0, sim_stage: bool = False,
-             source_name: str = "controller.json") -> ExportResult:
+             source_name: str = "controller.json", watchdog: bool = False, safe_state: str = "ramp",
+             watchdog_e_max_v=None, allow_unstable: bool = True) -> ExportResult:
     # One piece: over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the ``ExportResult`` of writing ``out_dir/prefix.h`` and ``out_dir/prefix.c``.
 
@@ -192,6 +207,18 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
         reference real-time loop's in-process backend (csrc/rt).
     source_name : str
         The controller file named in the generated header.
+    watchdog : bool
+        Wrap the step in the watchdog (``nanoscan.export.watchdog``): ``P_fault``,
+        ``P_clear_fault``, thresholds derived from the nominal loop on ``stage``. False: the
+        code is exactly the unsupervised one.
+    safe_state : {"ramp", "hold"}
+        The watchdog's safe state.
+    watchdog_e_max_v : float or pair, optional
+        The error envelope [V] instead of the derived one; refused if the nominal loop reaches it.
+    allow_unstable : bool
+        True (the library's default): a loop unstable on ``stage`` is exported and reported in
+        ``ExportResult.loop``; False (the CLI without ``--allow-unstable``): it raises
+        ``UnstableLoopError`` before anything is written.
 
     Returns
     -------
@@ -211,14 +238,18 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
         stage = load_stage("yong2009")
     check_sample_rate(ctrl, stage)
     u_min, u_max = output_limits(stage)
+    loop = require_stable(stage, ctrl, allow_unstable=allow_unstable, controller_name=source_name)
     gains = (stage.sensor_gain("x"), stage.sensor_gain("y"))
     real, gen, bound, n_states = _generate(ctrl, form, prefix, single, u_min, u_max, gains, antiwindup_hz, source_name)
+    wd = _watchdog(ctrl, stage, u_min, u_max, loop, safe_state, watchdog_e_max_v) if watchdog else None
+    if wd is not None:
+        gen = add_watchdog(gen, wd)
     names = export_files(prefix)
     texts = {names["header"]: gen.header, names["source"]: gen.source}
     if vectors:
         tol_abs, tol = _tolerance(single, u_min, u_max)
         texts[names["vectors"]] = vectors_text(real, prefix, u_min, u_max, vectors, single=single, tolerance=tol,
-                                               form=form, code_id=code_id(gen))
+                                               form=form, code_id=code_id(gen), watchdog=wd)
         texts[names["check"]] = check_source(prefix, tol_abs, tol)
     if sim_stage:
         ss = generate_stage_c(stage, prefix)
@@ -228,4 +259,4 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
                         vectors_path=paths.get(names["vectors"]),
                         stage_paths=(paths[names["stage_header"]], paths[names["stage_source"]]) if sim_stage else None,
                         prefix=prefix, single=single, form=form, n_states=n_states, u_min=tuple(u_min),
-                        u_max=tuple(u_max), realization=real, error_bound=bound)
+                        u_max=tuple(u_max), realization=real, error_bound=bound, watchdog=wd, loop=loop)

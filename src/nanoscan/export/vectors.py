@@ -15,6 +15,7 @@ from nanoscan._io import write_text_atomic
 from nanoscan.errors import DesignError
 from nanoscan.export.reference import run_reference
 from nanoscan.export.sos import run_sos_reference
+from nanoscan.export.watchdog import reference_watchdog
 
 _WIDE = (-np.inf, -np.inf), (np.inf, np.inf)
 
@@ -94,7 +95,7 @@ def _require_finite(u, real, what: str) -> None:
 
 
 def vectors_text(real, prefix: str, u_min, u_max, n_samples: int, *, single: bool, tolerance: str,
-                 form: str = "ss", code_id: str | None = None) -> str:
+                 form: str = "ss", code_id: str | None = None, watchdog=None) -> str:
     """Return the test-vector CSV text: inputs and expected outputs of the exported step from reset.
 
     Parameters
@@ -115,6 +116,10 @@ def vectors_text(real, prefix: str, u_min, u_max, n_samples: int, *, single: boo
         The exported form.
     code_id : str, optional
         Identity of the generated code (``NAME_CODE_ID``); the checker refuses vectors of other code.
+    watchdog : nanoscan.export.watchdog.Watchdog, optional
+        The exported step is supervised: the expected rows follow it through its trip (the
+        saturating tail holds the outputs at their limits long enough to trip it), and the
+        mask column is -2 (``P_EFAULT``) from the trip on.
 
     Returns
     -------
@@ -142,11 +147,16 @@ def vectors_text(real, prefix: str, u_min, u_max, n_samples: int, *, single: boo
     with np.errstate(over="ignore", invalid="ignore"):
         ref = run(real, r, v, u_min, u_max)
     _require_finite(ref.u, real, "its output over the test vectors")
+    u_exp, sat_exp = ref.u, ref.sat
+    if watchdog is not None:
+        u_exp, sat_exp, fault, trip = reference_watchdog(watchdog, r, v, ref.u, ref.sat, u_min, u_max)
+        lines.append(f"# watchdog: trips at row {trip} (fault {fault}); rows after it are its safe state, mask -2"
+                     if trip is not None else "# watchdog: does not trip on these rows")
     lines.append(f"# fs_hz = {real.fs_hz:.10g}; expected u: float64 reference of the exported step; tolerance: {tolerance}")
     lines.append("k,r_x,r_y,v_x,v_y,u_x,u_y,sat")
-    rows = np.column_stack([r, v, ref.u]).tolist()      # Python floats: repr round-trips
+    rows = np.column_stack([r, v, u_exp]).tolist()      # Python floats: repr round-trips
     for k, row in enumerate(rows):
-        lines.append(f"{k}," + ",".join(repr(x) for x in row) + f",{int(ref.sat[k])}")
+        lines.append(f"{k}," + ",".join(repr(x) for x in row) + f",{int(sat_exp[k])}")
     return "\n".join(lines) + "\n"
 
 
