@@ -164,7 +164,7 @@ def figures_of_merit(image: Image, sample: Sample, window_m: float, *, blocks: i
     smooth = sample.blurred(*pix)
     img = filled(image)
     glob = register_on_sample(img, image.x_m, image.y_m, smooth, mask=mask)
-    moved = smooth.height_at(X + glob.shift_m[0], Y + glob.shift_m[1])
+    moved = sample.height_at(X + glob.shift_m[0], Y + glob.shift_m[1])      # as the ideal image samples it
     score = ncc(image.height_m[mask], moved[mask])
     local = np.zeros((blocks, blocks, 2))
     for j, i, rs, cs in _blocks(mask, blocks):

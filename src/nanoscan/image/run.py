@@ -20,7 +20,9 @@ from nanoscan.image import plots as image_plots
 from nanoscan.image.acquire import Acquisition, acquire, ideal_acquisition
 from nanoscan.image.form import Image, form_images, ideal_image
 from nanoscan.image.gsf import write_gsf
-from nanoscan.image.merit import FiguresOfMerit, figures_of_merit, trace_retrace_shift_m
+from nanoscan.errors import ConfigError
+from nanoscan.image.merit import FiguresOfMerit, figures_of_merit, rank, trace_retrace_shift_m
+from nanoscan.image.pitch import image_pitch
 from nanoscan.image.samples import Sample
 from nanoscan.image.trajectories import Trajectory
 from nanoscan.sim.guard import options as guard_options, require_stable
@@ -28,6 +30,9 @@ from nanoscan.sim.guard import options as guard_options, require_stable
 IMAGE_FORMAT = "nanoscan.image/1"
 #: Names a run directory of ``nanoscan image`` owns (replaced by the next run).
 OWNED = ("*.gsf", "*.png", "*.npz", "image.json")
+#: An image whose samples cover less than this fraction of its pixels is refused (our choice: half;
+#: a spiral's disc covers pi / 4 = 79 % of its square).
+MIN_VALID_FRACTION = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +52,8 @@ class ImageRun:
         One per image.
     trace_retrace_shift_m : float
         NaN where there is no retrace.
+    pitches : dict
+        Image name -> :class:`nanoscan.image.pitch.Pitch` on a line grating (else None).
     """
 
     trajectory: Trajectory
@@ -57,6 +64,7 @@ class ImageRun:
     merits: dict
     trace_retrace_shift_m: float
     stability: object = None       # nanoscan.sim.guard.LoopCheck of the closed loop (None: open loop or ideal)
+    pitches: dict | None = None    # image name -> nanoscan.image.pitch.Pitch on a line grating (else None)
 
     @property
     def main(self) -> str:
@@ -72,7 +80,15 @@ class ImageRun:
                 "trace_retrace_shift_nm": trs * 1e9 if math.isfinite(trs) else None, "pixels": t.pixels,
                 "frame_time_s": t.frame_time_s, "scan": t.kind, "loop": self.acquisition.loop,
                 "range_m": t.range_m, "window_nm": m["window_nm"], "samples_per_pixel": t.samples_per_pixel,
-                "images": {name: f.to_dict_nm() for name, f in self.merits.items()}}
+                "images": {name: f.to_dict_nm() for name, f in self.merits.items()},
+                "valid_fraction": m["valid_fraction"], "ncc_registered": m["ncc_registered"],
+                "ranking": rank(self.merits), **self._pitch_keys()}
+
+    def _pitch_keys(self) -> dict:
+        """Return ``pitch_m`` and ``pitch_sigma_m`` of the main image (None off a line grating)."""
+        p = (self.pitches or {}).get(self.main)
+        return {"pitch_m": p.pitch_m if p else None, "pitch_sigma_m": p.sigma_m if p else None,
+                "pitches_m": {k: (v.to_dict() if v else None) for k, v in (self.pitches or {}).items()}}
 
 
 def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement: str = "reference",
@@ -124,9 +140,23 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
                               feedforward=feedforward, model=model)
     with progress.task("form the images and their figures of merit"):
         images = form_images(acq, placement)
+        check_coverage(images, traj)
         merits = {name: figures_of_merit(im, sample, traj.window_m) for name, im in images.items()}
+        pitches = {name: image_pitch(im, sample, traj.window_m) for name, im in images.items()}
     trs = trace_retrace_shift_m(merits["trace"], merits["retrace"]) if "retrace" in merits else math.nan
-    return ImageRun(traj, acq, sample, images, ideal_image(sample, traj.range_m, traj.pixels), merits, trs, check)
+    return ImageRun(traj, acq, sample, images, ideal_image(sample, traj.range_m, traj.pixels), merits, trs, check,
+                    pitches)
+
+
+def check_coverage(images: dict, traj: Trajectory, minimum: float = MIN_VALID_FRACTION) -> None:
+    """Raise a one-line ConfigError when an image's samples cover less than ``minimum`` of its pixels."""
+    from nanoscan.image.form import VALID_RADIUS_PX
+
+    for name, im in images.items():
+        if im.valid_fraction < minimum:
+            raise ConfigError(f"the {traj.kind} scan's samples cover {im.valid_fraction:.1%} of the {name} image's "
+                              f"{im.valid.size} pixels (a sample within {VALID_RADIUS_PX:g} pixel of the centre), "
+                              f"below the {minimum:.0%} an image needs; use fewer --pixels or a longer --frame-time")
 
 
 def save_image_npz(image: Image, path) -> Path:
