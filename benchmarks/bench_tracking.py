@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 RATES = (40, 60, 100, 270, 540)
-TARGETS = {100: (10.0, 2.0), 270: (25.0, 4.5), 540: (100.0, 10.0)}     # issue 12: X, Y RMS true [nm]
+TARGETS = {100: (3.0, 2.0), 270: (15.0, 3.0), 540: (40.0, 4.5)}     # issue 25, smoothed raster: X, Y RMS true [nm]
+SHAPES = ("smoothed", "rounded")      # the paper's raster (linear over the central 90 %) first
 METHODS = ("open", "none", "inversion", "ilc")
 LABEL = {"open": "open loop", "none": "H-inf", "inversion": "H-inf+inversion", "ilc": "H-inf+ILC"}
 
@@ -67,8 +68,20 @@ def _table(runs: dict, shape: str) -> None:
     print("  (* = actuator saturated; measured X is against the reference, so it carries the sensor lag)")
 
 
+def _side_by_side(runs: dict) -> None:
+    print("\n== H-inf + ILC (data-driven), smoothed beside rounded: X RMS / Y line RMS true [nm], learned band ==")
+    print(f"{'rate':>6s} " + " ".join(f"{sh:>34s}" for sh in SHAPES))
+    for rate in runs[SHAPES[0]]["ilc"]:
+        cells = []
+        for sh in SHAPES:
+            tr = runs[sh]["ilc"][rate]
+            x, y, _, _, sat = _row(tr)
+            cells.append(f"{x:7.2f} / {y:5.2f}{'*' if sat else ' '} ({tr.ilc.iterations - 1} upd, {tr.ilc.band_hz:5.0f} Hz)")
+        print(f"{rate:5g}  " + " ".join(f"{c:>34s}" for c in cells))
+
+
 def _targets(runs: dict) -> None:
-    print("\n== issue 12 targets (rounded raster, true position) ==")
+    print("\n== issue 25 targets (smoothed raster, true position) ==")
     for rate, (xt, yt) in TARGETS.items():
         tr = runs["ilc"][rate]
         x, y, _, _, sat = _row(tr)
@@ -117,7 +130,7 @@ def _split(setup_tr, seeds=(0, 1)) -> tuple:
 
 
 def _splits(runs: dict) -> None:
-    print("\n== error split (rounded raster): repeatable / noise, true position [nm] (seeds 0 and 1) ==")
+    print("\n== error split (smoothed raster): repeatable / noise, true position [nm] (seeds 0 and 1) ==")
     print(f"{'rate':>6s} " + " ".join(f"{LABEL[m]:>28s}" for m in ("none", "inversion", "ilc")))
     for rate in TARGETS:
         cells = []
@@ -146,7 +159,7 @@ def _robust(stage, model, ctrl, frf, rates=(100, 270, 540)) -> None:
                     continue
                 vals = []
                 for ff in ("none", "inversion", "ilc"):
-                    tr = track.track_scan(st, K, model, feedforward=ff, rate_hz=rate, shape="rounded", frf=frf)
+                    tr = track.track_scan(st, K, model, feedforward=ff, rate_hz=rate, shape="smoothed", frf=frf)
                     vals.append(f"{tr.scan.metrics.x_rms_true * 1e9:.0f}/{tr.scan.metrics.y_line_rms_true * 1e9:.1f}")
                 cells.append(" -> ".join(vals))
             print(f"  f1 x {fsc:.1f}, gains x {gsc:.1f}, {name:10s} rho {rho:.4f}: "
@@ -170,7 +183,7 @@ def _y_detuned(stage, model, ctrl, frf, gain: float = 0.5) -> None:
     print(f"\n== Y loop gain x {gain:g} (H-inf X loop unchanged), + ILC; closed-loop spectral radius {rho:.5f} ==")
     for rate in TARGETS:
         for name, K in (("H-inf", ctrl), (f"H-inf, Y x {gain:g}", K2)):
-            tr = track.track_scan(stage, K, model, feedforward="ilc", rate_hz=rate, shape="rounded", frf=frf)
+            tr = track.track_scan(stage, K, model, feedforward="ilc", rate_hz=rate, shape="smoothed", frf=frf)
             ys = [tr.scan.metrics.y_line_rms_true * 1e9] + [
                 scan_with(tr.setup, tr.learned.signal, seed=s).metrics.y_line_rms_true * 1e9 for s in (1, 2, 3)]
             print(f"  {rate:3d} Hz {name:14s} + ILC: X {tr.scan.metrics.x_rms_true * 1e9:6.2f} nm, Y line "
@@ -190,14 +203,15 @@ def main() -> int:
     stage = load("yong2009")
     print(f"inputs: {d} (model order {model.nstates}, controller {ctrl.meta.get('method', '?')})")
     t0 = time.perf_counter()
-    runs = {shape: track.beyond_runs(stage, ctrl, model, RATES, shape=shape, frf=frf) for shape in ("rounded", "triangle")}
-    setup = runs["rounded"]["ilc"][100].setup
+    runs = {shape: track.beyond_runs(stage, ctrl, model, RATES, shape=shape, frf=frf) for shape in SHAPES + ("triangle",)}
+    setup = runs["smoothed"]["ilc"][100].setup
     print(f"band of the inverse: flat to {setup.band.pass_hz:.0f} Hz, 0 at {setup.band.stop_hz:.0f} Hz "
           f"({setup.band.reason}); learning band to {setup.ilc_band.stop_hz:.0f} Hz ({setup.ilc_band.reason})")
-    for shape in ("rounded", "triangle"):
+    for shape in SHAPES + ("triangle",):
         _table(runs[shape], shape)
-    _targets(runs["rounded"])
-    _splits(runs["rounded"])
+    _side_by_side(runs)
+    _targets(runs["smoothed"])
+    _splits(runs["smoothed"])
     _y_detuned(stage, model, ctrl, frf)
     if not args.no_robust:
         _robust(stage, model, ctrl, frf)
