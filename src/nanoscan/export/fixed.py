@@ -477,12 +477,21 @@ class FixedStep:
         """The state X [LSB] (a copy)."""
         return self.opv[2:].copy()
 
-    def step(self, r, v) -> tuple:
-        """Return (U, mask): the DAC codes (2,) and the saturation mask after one sample of codes r, v."""
+    def step(self, r, v, ff_codes=None) -> tuple:
+        """Return (U, mask): the DAC codes (2,) and the saturation mask after one sample of codes r, v.
+
+        ``ff_codes`` (optional, 2 floats): a feedforward [DAC codes] added to the output rows'
+        accumulators at their own resolution (``rint(ff 2^g_j)``), before their rounding and the
+        saturation: a target that adds its feedforward inside the step (not in the generated C).
+        """
         opv = self.opv
         opv[0] = int(r[0]) - int(v[0])
         opv[1] = int(r[1]) - int(v[1])
-        val = (self._ma @ opv + self._half) >> self._sh
+        acc = self._ma @ opv
+        if ff_codes is not None:
+            for j in range(2):
+                acc[self._iy[j]] += int(np.rint(ff_codes[j] * 2.0 ** int(self._sh[self._iy[j]])))
+        val = (acc + self._half) >> self._sh
         y = val[self._iy]
         u = np.minimum(np.maximum(y, self._lo), self._hi)
         direction = np.where(y > self._hi, 1, np.where(y < self._lo, -1, 0))

@@ -133,11 +133,12 @@ def _codes(x: np.ndarray, lsb: float) -> np.ndarray:
 
 
 def simulate_fixed(stage, reference, fx: FixedRealization, *, seed=0, effects=None, oversample=None,
-                   u_ff=None) -> SimResult:
+                   u_ff=None, ff_in_step: bool = True) -> SimResult:
     """Return the ``SimResult`` of tracking ``reference`` on ``stage`` with the integer controller ``fx``.
 
     As ``nanoscan.sim.simulate`` (same stage, effects, seed streams and computation delay), with
-    ``u = U lsb + u_ff`` from the exact integer step in place of the float controller.
+    ``u = U lsb`` from the exact integer step in place of the float controller (``u_ff`` added
+    inside the step, see ``ff_in_step``).
 
     Parameters
     ----------
@@ -149,6 +150,10 @@ def simulate_fixed(stage, reference, fx: FixedRealization, *, seed=0, effects=No
         The integer controller (``nanoscan.export.fixed.fixed_realization``).
     seed, effects, oversample, u_ff
         As ``simulate``.
+    ff_in_step : bool
+        True: ``u_ff`` enters the integer step's output rows before their rounding (one rounding,
+        as the float loop's DAC does once); False: it is added to the step's DAC code in volts,
+        so the DAC rounds the sum again (two roundings: +0.2 codes rms of drive noise measured).
 
     Returns
     -------
@@ -178,8 +183,12 @@ def simulate_fixed(stage, reference, fx: FixedRealization, *, seed=0, effects=No
     for k in range(n):
         v, p = ss.sample()
         meas[k], pos[k] = v, p
-        U, _ = ctl.step(R[k], _codes(v, lsb))
-        c = U * lsb + (ff[k] if ff is not None else 0.0)
+        if ff is None or ff_in_step:
+            U, _ = ctl.step(R[k], _codes(v, lsb), None if ff is None else ff[k] / lsb)
+            c = U * lsb
+        else:
+            U, _ = ctl.step(R[k], _codes(v, lsb))
+            c = U * lsb + ff[k]
         applied, pending = (pending, c) if delay else (c, pending)
         ud, s = ss.step(applied)
         udac[k] = ud

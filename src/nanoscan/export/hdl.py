@@ -98,9 +98,12 @@ def _assign(nodes, lanes: int) -> list:
     units = {}
     for nd in nodes:
         units.setdefault(nd.name if nd.kind in ("y", "du") else f"b{nd.block}", []).append(nd)
-    units = sorted(units.values(), key=lambda u: -sum(len(d.terms) for d in u))
     total = sum(len(d.terms) for d in nodes)
     target = -(-total // max(lanes, 1))
+    split = []
+    for u in units.values():        # a block larger than a lane's share goes row by row
+        split += [u] if sum(len(d.terms) for d in u) <= target else [[d] for d in u]
+    units = sorted(split, key=lambda u: -sum(len(d.terms) for d in u))
     load, seen = [0] * lanes, [set() for _ in range(lanes)]
     out = [[] for _ in range(lanes)]
     for u in units:
