@@ -3,8 +3,8 @@
 ``export_c(controller, out_dir)`` writes ``NAME.h`` / ``NAME.c``; ``realize`` gives the
 modal delta-form realization behind them; ``run_reference`` models the generated step in
 Python; ``running_error_bound`` bounds the float32 error. ``nanoscan export-c`` is the CLI.
-``fixed_realization`` is the q31/q15 integer controller (``export_fixed_c``: its C,
-``export_hdl``: its Verilog, ``simulate_fixed`` / ``integer_loop``: it in the closed loop).
+The q31/q15 integer controller lives in ``nanoscan.export.fixed`` (its C in ``.qformat``, its
+Verilog in ``.hdl``, the closed loop with it in ``.fixed_loop``); import it from those modules.
 """
 # Not in __all__, imported here only for callers that still import them from the package
 # (undocumented helpers: import them from their modules): stacked_ss.
