@@ -38,7 +38,7 @@ def _pipeline(args) -> int:
     if (args.stage is None) == (args.frf is None):
         raise ConfigError("pipeline needs exactly one of STAGE (a preset or a stage TOML) and --frf FRF.csv")
     m = pipeline(args.out, stage=args.stage, frf=args.frf, settings=args.settings, weights=args.weights,
-                 rates=args.rates, seed=args.seed, fast=args.fast)
+                 rates=args.rates, seed=args.seed, fast=args.fast, range_m=args.range)
     print(f"stage first resonance {m['stage']['first_resonance_hz']:.1f} Hz; design "
           + ", ".join(f"{ax}: gamma {m['design'][ax]['gamma']:.3f}, GM {_f(m['design'][ax]['gain_margin_db'])} dB, "
                       f"PM {_f(m['design'][ax]['phase_margin_deg'])} deg, |S| bandwidth "
@@ -78,6 +78,9 @@ def register(sub) -> None:
     q.add_argument("--weights", choices=("auto", "paper"), default="auto", help="design weights (default auto)")
     q.add_argument("--rates", default="1%,2%,4%",
                    help="scan rates in Hz or as %% of the first resonance, comma-separated (default 1%%,2%%,4%%)")
+    q.add_argument("--range", type=float, default=None, metavar="M",
+                   help="scan range in metres (default: the paper's 10e-6 where the travel allows it, else 80 %% of "
+                        "the largest centred raster); checked against the travel before any work")
     q.add_argument("--out", required=True, help="output directory (replaced as a whole; nothing written on failure)")
     q.add_argument("--fast", action="store_true", help="shorter FRF and noise records")
     q.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")

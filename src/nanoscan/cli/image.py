@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 
 from nanoscan.errors import ConfigError
+from nanoscan.cli.scan import add_allow_unstable
 
 SCANS = ("raster", "spiral", "lissajous")
 FEEDFORWARD = ("none", "inversion", "ilc")
@@ -151,13 +152,19 @@ def _image(args) -> int:
     from nanoscan.cli.scan import replaced_line
     from nanoscan.image.run import run_image, save_run   # imported lazily (module docstring)
 
+    from nanoscan.cli.scan import loop_check, loop_fields
+    from nanoscan.sim import guard
+
     stage, ctrl, traj, sample, effects, model = _prepare(args)
     out = Path(args.out)
     earlier = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
-    run = run_image(stage, ctrl, traj, sample, placement=args.placement, seed=args.seed, effects=effects,
-                    z_noise_m=args.z_noise, ideal=args.ideal, feedforward=args.feedforward, model=model)
+    check = None if args.ideal else loop_check(args, stage, ctrl, rate_hz=getattr(traj, "line_rate_hz", None))
+    with guard.options(allow_unstable=True):                       # checked once, above
+        run = run_image(stage, ctrl, traj, sample, placement=args.placement, seed=args.seed, effects=effects,
+                        z_noise_m=args.z_noise, ideal=args.ideal, feedforward=args.feedforward, model=model)
     header = {"stage": stage.name, "ideal_stage": bool(args.ideal), "controller": args.controller, "sample": args.sample,
               "placement": args.placement, "feedforward": args.feedforward, "seed": args.seed}
+    header.update(loop_fields(check))
     doc = save_run(run, out, header=header, with_plots=not args.no_plots)
     replaced = [name for name in earlier if name in doc["files"]]
     doc["replaced"] = [str(out / name) for name in replaced]
@@ -217,6 +224,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--disable", action="append", metavar="EFFECT", help="switch a simulator effect off")
     p.add_argument("--ideal", action="store_true", help="perfect stage: the tip follows the reference exactly")
+    add_allow_unstable(p)
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the image files")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG files")
     p.add_argument("--json", action="store_true", help="print image.json")

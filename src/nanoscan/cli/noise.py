@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from nanoscan.cli.scan import add_allow_unstable
 from nanoscan.formats import check_outputs, jsonable
 
 # The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
@@ -23,7 +24,9 @@ def _noise(args) -> int:
     stage = load(args.stage)
     ctrl = controller.load(args.controller)
     from nanoscan import progress
+    from nanoscan.cli.scan import loop_check, loop_fields
 
+    check = loop_check(args, stage, ctrl)
     with progress.task(f"noise: {args.seconds:g} s records at rest, open and closed loop"):
         res = noise_analysis(stage, ctrl, seconds=args.seconds, seed=args.seed, range_m=args.range, axis=args.axis)
     fig = None
@@ -34,6 +37,7 @@ def _noise(args) -> int:
     doc = res.to_dict_nm()
     doc["stage"] = stage.name
     doc["figure"] = fig
+    doc.update(loop_fields(check))
     if args.json:
         # strict JSON: a non-finite figure is null, never the Infinity/NaN that json.dumps allows
         print(json.dumps(jsonable(doc), indent=2, allow_nan=False))
@@ -67,4 +71,5 @@ def register(subparsers) -> None:
     p.add_argument("--axis", choices=("x", "y"), default="y", help="axis of the headline figures (default y)")
     p.add_argument("--plot", metavar="PNG", help="write the Fig. 17 style figure here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_allow_unstable(p)
     p.set_defaults(func=_noise)

@@ -104,20 +104,23 @@ def _scan(args) -> int:
     outputs = {"--out": out}
     if not args.no_plots:
         outputs.update(zip(("raster figure", "traces figure"), figure_paths(out)))
-    if args.learned and not Path(args.learned).exists():
+    learned_in = args.learned if args.learned and Path(args.learned).exists() else None
+    if args.learned and learned_in is None:
         outputs["--learned"] = args.learned
     # before the work: an output that cannot be written, or that is an input, is refused now
     check_outputs(outputs, inputs=[args.stage, args.controller, getattr(args, "model", None),
-                                   getattr(args, "frf", None)])
+                                   getattr(args, "frf", None), learned_in])
     earlier = earlier_files(outputs.values())
     stage = load(args.stage)
     ctrl = load_controller_arg(args.controller)
     effects = parse_effects(args.disable)
     from nanoscan import progress
+    from nanoscan.sim import guard
 
+    check = loop_check(args, stage, ctrl)
     what = {"none": "scan", "inversion": "scan with the model inverse",
             "ilc": "scan, learning over repeated scans (ILC)"}[args.feedforward]
-    with progress.task(what):
+    with progress.task(what), guard.options(allow_unstable=True):      # checked once, above
         tr = _run_tracked(args, stage, ctrl, effects)
     res = tr.scan
     save_scan(res, out)
@@ -132,12 +135,47 @@ def _scan(args) -> int:
         fr, ft = figure_paths(out)
         figs = [str(plots.plot_raster(res, fr)), str(plots.plot_traces(res, ft))]
     doc = _scan_doc(args, stage, tr, out, figs)
+    doc.update(loop_fields(check))
     doc["replaced"] = earlier
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
     _print_scan(args, stage, tr, doc)
     return 0
+
+
+def loop_check(args, stage, ctrl, rate_hz: float | None = None):
+    """Check the closed loop of ``ctrl`` on ``stage`` before anything is simulated (issue 22).
+
+    Returns the ``LoopCheck`` (None in open loop). An unstable loop raises ``UnstableLoopError``
+    (exit 1, one line naming the stage, the controller, the spectral radius, its growth per line
+    and the f1 interval the controller keeps) unless ``--allow-unstable``; the simulator's own
+    supervision then still stops a run that diverges, and says where.
+    """
+    if ctrl is None:
+        return None
+    from nanoscan.robust.drift import tolerance_text
+    from nanoscan.sim import guard
+
+    with guard.options(controller_name=Path(args.controller).name, tolerance=tolerance_text):
+        return guard.require_stable(stage, ctrl, allow_unstable=args.allow_unstable,
+                                    rate_hz=rate_hz if rate_hz is not None else getattr(args, "rate", None))
+
+
+def loop_fields(check) -> dict:
+    """Return the JSON fields of a loop check: ``loop_stable``, ``loop_spectral_radius``, ``loop_growth_per_line``
+    (None in open loop). ``loop`` itself stays the string "open"/"closed" it always was."""
+    if check is None:
+        return {"loop_stable": None, "loop_spectral_radius": None, "loop_growth_per_line": None}
+    return {"loop_stable": bool(check.stable), "loop_spectral_radius": float(check.spectral_radius),
+            "loop_growth_per_line": float(check.growth_per_line)}
+
+
+def add_allow_unstable(p) -> None:
+    """Add ``--allow-unstable`` to a command that closes a loop on a stage."""
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="run even when the closed loop is unstable on the stage (for studies; a run that "
+                        "diverges is still stopped by the simulator and said)")
 
 
 def earlier_files(paths) -> list:
@@ -198,6 +236,9 @@ def _print_scan(args, stage, tr, doc) -> None:
     ff = "" if args.feedforward == "none" else f", feedforward {args.feedforward}"
     print(f"{res.loop}-loop raster on {stage.name}: {r.lines} lines x {r.range_m * 1e6:g} um at {r.rate_hz:g} Hz "
           f"({r.n_samples} samples, lines {r.pitch_m * 1e9:.1f} nm apart, {args.shape}{ff})")
+    if doc.get("loop_stable") is False:
+        print(f"  the loop is UNSTABLE on this stage (spectral radius {doc['loop_spectral_radius']:.5g}, "
+              f"x{doc['loop_growth_per_line']:.3g} per line): run with --allow-unstable")
     print(f"  window: X reference in the central {r.central_fraction * 100:g} % ({m['samples_used']} samples)")
     if tr.setup is not None:
         spl = r.samples_per_line
@@ -256,6 +297,7 @@ def register(subparsers) -> None:
                    help="approach from rest to the start corner and hold, in s, before the raster (default 0.05)")
     p.add_argument("--disable", action="append", metavar="EFFECT",
                    help="switch a simulator effect off (repeatable or comma-separated: hysteresis, creep, ...)")
+    add_allow_unstable(p)
     p.add_argument("--out", default=DEFAULT_OUT, metavar="FILE.npz",
                    help=f"NPZ file of the time series, figures <stem>_raster.png and <stem>_traces.png beside it "
                         f"(default {DEFAULT_OUT} in the current directory; an earlier scan there is replaced, and said)")

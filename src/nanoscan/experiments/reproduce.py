@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import time
 import traceback
@@ -138,7 +139,8 @@ def step_measure_frf(st: State) -> str:
     stage = st.data["stage"]
     frf = frf_experiment(stage, seconds=st.settings.frf_seconds, seed=st.settings.seed)
     st.data["frf"] = frf
-    write_frf_csv(st.dir / "frf.csv", frf)
+    # the header as measure-frf writes it (fs_hz among it), so `pipeline --frf` on this file decides from it
+    write_frf_csv(st.dir / "frf.csv", frf, comments=[f"{k}: {json.dumps(v)}" for k, v in frf.meta.items()])
     fig = st.figdir / "frf_measured.png"
     plot_stage_frf(stage, fig, measured=frf)
     coh = frf.coherence
