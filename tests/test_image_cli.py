@@ -66,7 +66,9 @@ def test_non_raster_scans_write_one_image(run_cli, tmp_path, scan, extra):
     doc = json.loads((out / "image.json").read_text())
     assert doc["trace_retrace_shift_nm"] is None and doc["loop"] == "open" and doc["rms_height_error_nm"] > 0
     data, _ = gsffile.read_gsf(out / "image.gsf")
-    assert data.shape == (64, 64) and np.all(np.isfinite(data))
+    assert data.shape == (64, 64)
+    # pixels no sample comes near are NaN (a spiral's corners), never filled: as image.json counts them
+    assert np.isfinite(data).mean() == pytest.approx(json.loads((out / "image.json").read_text())["valid_fraction"])
 
 
 @pytest.mark.slow

@@ -25,9 +25,9 @@ def register(subparsers) -> None:
     p.add_argument("--weights", choices=["paper", "auto"], default="paper",
                    help="paper: Eq. (4)-(6) verbatim; auto: band-pass placed on the coupling resonances (Fig. 12) and "
                         "the highest W_p crossover that meets --gm-db, --pm-deg and --s-peak-db")
-    p.add_argument("--gm-db", type=float, default=6.0, help="--weights auto: gain margin target [dB] (default 6)")
-    p.add_argument("--pm-deg", type=float, default=45.0, help="--weights auto: phase margin target [deg] (default 45)")
-    p.add_argument("--s-peak-db", type=float, default=6.0, help="--weights auto: |S| peak target [dB] (default 6)")
+    p.add_argument("--gm-db", type=float, default=None, help="--weights auto: gain margin target [dB] (default 6)")
+    p.add_argument("--pm-deg", type=float, default=None, help="--weights auto: phase margin target [deg] (default 45)")
+    p.add_argument("--s-peak-db", type=float, default=None, help="--weights auto: |S| peak target [dB] (default 6)")
     p.add_argument("--wu", type=_positive, default=None,
                    help="constant control-effort weight W_u (> 0); default: chosen by the documented W_u rule")
     p.add_argument("--method", choices=["hinf", "pi", "notch-pi", "hinf-mimo"], default="hinf")
@@ -65,9 +65,14 @@ def run(args) -> int:
     # Everything the run will write is checked before the design work (issue 15, item 3).
     check_outputs({"--out": args.out}, inputs=[args.source, args.stage, args.frf],
                   dirs={"--figures": args.figures} if args.figures else ())
+    _refuse_ignored_options(args)
     if args.robust is not None:
         return _run_robust(args)
-    targets = MarginTargets(gain_margin_db=args.gm_db, phase_margin_deg=args.pm_deg, s_peak_db=args.s_peak_db)
+    defaults = MarginTargets()
+    targets = MarginTargets(
+        gain_margin_db=defaults.gain_margin_db if args.gm_db is None else args.gm_db,
+        phase_margin_deg=defaults.phase_margin_deg if args.pm_deg is None else args.pm_deg,
+        s_peak_db=defaults.s_peak_db if args.s_peak_db is None else args.s_peak_db)
     stage = load_stage(args.stage) if args.stage else None
     from nanoscan import progress
     from nanoscan.cli.scan import earlier_files, replaced_line
@@ -95,6 +100,30 @@ def run(args) -> int:
                          ("design_closed_loop.png", plots.plot_closed_loop)):
             print(f"wrote {fn(res, d / name)}")
     return 0
+
+
+#: Options that only one route reads: given where that route does not run, they would be ignored.
+_AUTO_ONLY = (("gm_db", "--gm-db"), ("pm_deg", "--pm-deg"), ("s_peak_db", "--s-peak-db"), ("frf", "--frf"))
+
+
+def _refuse_ignored_options(args) -> None:
+    """Refuse an option the chosen route would ignore, naming it (issue 21 item 6): never silent."""
+    from nanoscan.errors import ConfigError
+
+    if args.weights != "auto":
+        given = [flag for attr, flag in _AUTO_ONLY if getattr(args, attr) is not None]
+        if given:
+            raise ConfigError(f"{given[0]} applies to --weights auto only; got it with --weights {args.weights}")
+    if args.method in ("pi", "notch-pi"):
+        for attr, flag in (("wu", "--wu"), ("order", "--order"), ("robust", "--robust")):
+            if getattr(args, attr) is not None:
+                raise ConfigError(f"{flag} applies to the H-infinity methods only; got it with --method {args.method} "
+                                  "(a PI design has no W_u, no order to reduce and no uncertainty weights)")
+    if args.robust is not None:
+        for attr, flag in (("wu", "--wu"), ("order", "--order"), ("figures", "--figures")):
+            if getattr(args, attr) is not None:
+                raise ConfigError(f"{flag} is not used by --robust (it chooses W_u itself and writes no figures); "
+                                  f"drop {flag} or --robust")
 
 
 def _run_robust(args) -> int:

@@ -30,12 +30,18 @@ def _fraction(text: str) -> float:
 
 
 def _parameters(text: str | None) -> tuple:
-    if not text:
+    if text is None:
         return tuple(PARAMETERS)
     names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise ValueError(f"--parameters: give at least one of {', '.join(PARAMETERS)}; got {text!r} "
+                         "(leave the option out for all of them)")
     bad = [n for n in names if n not in PARAMETERS]
     if bad:
         raise ValueError(f"--parameters: unknown parameter {bad[0]!r}; allowed: {', '.join(PARAMETERS)}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--parameters: {twice[0]} is given twice; give each parameter once")
     return names
 
 
