@@ -40,6 +40,11 @@ def _cells(t) -> dict:
     return {k: [None if isinstance(v, float) and v != v else v for v in c] for k, c in t.to_pydict().items()}
 
 
+def _cells_of_rows(rows) -> dict:
+    """Rows (dicts) as columns with NaN as None, to compare with :func:`_cells`."""
+    return {k: [None if isinstance(r[k], float) and r[k] != r[k] else r[k] for r in rows] for k in rows[0]}
+
+
 def test_left_over_parts_never_duplicate_rows(spec, tmp_path):
     """A kill after compaction but before the parts were deleted leaves parts that are in the table."""
     run_sweep(spec, tmp_path, serial=True, progress=False)
@@ -98,4 +103,4 @@ def test_command_killed_mid_sweep_resumes_without_loss(raw, tmp_path):
     assert res.skipped == len(done) and res.computed == 30 - len(done)
     want = [run_batch(spec.doc, [i])[0] for i in range(30)]
     assert res.table["point"].to_pylist() == list(range(30))
-    assert res.table["y_line_rms_nm"].to_pylist() == [r["y_line_rms_nm"] for r in want]
+    assert _cells(res.table)["y_line_rms_nm"] == _cells_of_rows(want)["y_line_rms_nm"]

@@ -3,32 +3,45 @@
 Runs (or resumes) the sweep of SPEC into DIR: ``results.parquet`` (one row per point),
 ``summary.html`` and the summary plots. Bad input (an unknown parameter, a negative spread, an
 unreachable scheduler, DIR holding another spec's sweep) fails in one line with exit 2 and leaves
-DIR as it was.
+DIR as it was. DIR follows the output rules of every command (``nanoscan.formats.check_outputs``),
+checked before any cluster starts: a symbolic link, a folder that cannot be written, an empty
+path, the file system root, the current folder (or a parent of it) and a DIR holding the spec, its
+stage or its controller file are refused. DIR is resumed in place (never swapped as a whole).
 """
 from __future__ import annotations
 
 import argparse
 import json
 
-from nanoscan.formats import jsonable
-from nanoscan.sweep.runner import run_sweep
+from nanoscan.formats import check_outputs, jsonable
+from nanoscan.sweep.runner import SERIAL_BELOW, run_sweep, tune_malloc
 from nanoscan.sweep.spec import load_spec
 from nanoscan.sweep.summary import write_summary
 
 
+_HOW = {"serial": "in this process", "serial-small": "in this process, too few points for a cluster",
+        "local": "LocalCluster", "scheduler": "on the scheduler's cluster", "client": "on the given client"}
+
+
 def _run(args) -> int:
     spec = load_spec(args.spec)
+    inputs = [args.spec, spec.doc["stage"], spec.doc["controller"]]   # a preset name is no path: ignored
+    check_outputs((), inputs=inputs, dirs={"--out": args.out})       # before any cluster starts
+    tune_malloc()             # a scan's arrays reused from the heap: -17 % CPU a point (docs/sweeps.md)
     res = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, limit=args.limit,
-                    serial=args.serial, connect_timeout_s=args.connect_timeout)
+                    serial=args.serial, connect_timeout_s=args.connect_timeout, serial_below=args.serial_below)
     summ = write_summary(spec, res.table, res.out, plots=not args.no_plots)
     doc = {"spec": str(args.spec), "spec_hash": spec.hash, "out": str(res.out), "points": res.table.num_rows,
            "computed": res.computed, "skipped": res.skipped, "missing": res.missing, "workers": res.workers,
-           "dashboard": res.dashboard, "elapsed_s": res.elapsed_s, "summary": summ}
+           "mode": res.mode, "startup_s": res.startup_s, "dashboard": res.dashboard, "elapsed_s": res.elapsed_s,
+           "summary": summ}
     if args.json:
         print(json.dumps(jsonable(doc), indent=2))
     else:
+        start = f", cluster start-up {res.startup_s:.1f} s" if res.mode == "local" else ""
         print(f"sweep {spec.doc['name'] or args.spec}: {res.table.num_rows} points in {res.out} "
-              f"({res.computed} computed now, {res.skipped} already there; {res.elapsed_s:.1f} s, {res.workers} workers)")
+              f"({res.computed} computed now, {res.skipped} already there; {res.elapsed_s:.1f} s{start}, "
+              f"{res.workers} workers, {_HOW[res.mode]})")
         y = summ.get("y_line_rms_nm") or {}
         if y:
             print(f"  Y line RMS median {y['median']:.2f} nm (p95 {y['p95']:.2f}); "
@@ -51,6 +64,9 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: cores)")
     p.add_argument("--limit", type=int, default=None, help="run only the first N points of the spec")
     p.add_argument("--serial", action="store_true", help="run in this process, without dask")
+    p.add_argument("--serial-below", type=int, default=SERIAL_BELOW, metavar="N",
+                   help=f"fewer points than N to compute run in this process, without starting a LocalCluster "
+                        f"(default {SERIAL_BELOW}; 0: always start one)")
     p.add_argument("--connect-timeout", type=float, default=3.0, metavar="S",
                    help="seconds to reach --scheduler (default 3)")
     p.add_argument("--no-plots", action="store_true", help="do not draw the summary plots")
