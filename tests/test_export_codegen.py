@@ -408,9 +408,14 @@ def test_slow_poles_need_the_delta_form_in_float32(run_cli, tmp_path):
     ctrl = examples.slow_lags()
     cf = tmp_path / "lags.json"
     ctl.save(ctrl, cf)
-    p = run_cli("export-c", cf, "--out", tmp_path / "g", "--form", "sos", "--float32", check=True)
+    # issue 22: this example's loop on yong2009 is unstable (spectral radius 1.00026), so export-c
+    # refuses it unless --allow-unstable; its watchdog cannot be derived (--no-watchdog). The
+    # realization is what this test is about.
+    unstable = ("--allow-unstable", "--no-watchdog")
+    assert run_cli("export-c", cf, "--out", tmp_path / "g0", "--float32").returncode == 1
+    p = run_cli("export-c", cf, "--out", tmp_path / "g", "--form", "sos", "--float32", *unstable, check=True)
     assert "warning: second-order sections lose accuracy" in p.stdout and "--form ss" in p.stdout
-    p = run_cli("export-c", cf, "--out", tmp_path / "g2", "--float32", check=True)
+    p = run_cli("export-c", cf, "--out", tmp_path / "g2", "--float32", *unstable, check=True)
     assert "warning" not in p.stdout
     r, v, y = _linear_inputs(ctrl, n=40_000)
     u, _ = build_harness(tmp_path / "g2", "ns_ctrl").run(r, v, wide=True)

@@ -108,9 +108,15 @@ def test_export_refuses_vectors_of_a_diverging_controller_and_writes_nothing(tmp
 def test_cli_export_c_vectors_of_a_diverging_controller_exits_1_without_nan_rows(tmp_path):
     cf = tmp_path / "k.json"
     ctl.save(_diverging(), cf)
+    # issue 22: the stability guard refuses this controller first (its loop on yong2009 is unstable);
+    # --allow-unstable --no-watchdog reaches the vectors' own divergence check, which this test is about
     p = run_nanoscan("export-c", cf, "--out", tmp_path / "g", "--vectors", "2000", timeout=120)
+    assert p.returncode == 1 and p.stderr.count("\n") == 1 and "the loop is unstable on yong2009" in p.stderr
+    p = run_nanoscan("export-c", cf, "--out", tmp_path / "g", "--vectors", "2000", "--allow-unstable", "--no-watchdog",
+                     timeout=120)
     assert p.returncode == 1, p.stderr
-    assert p.stderr.count("\n") == 1 and "controller diverges" in p.stderr
+    assert p.stderr.count("\n") == 2 and "controller diverges" in p.stderr.splitlines()[-1]
+    assert "warning: the loop is unstable" in p.stderr.splitlines()[0]
     assert not (tmp_path / "g" / "ns_ctrl_vectors.csv").exists()
 
 
