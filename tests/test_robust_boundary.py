@@ -51,9 +51,11 @@ def test_paper_design_f1_edges_match_scans(yong2009, paper_design):
         if stable:
             r = run_scan(vary_stage(yong2009, f1_scale=f), ctrl, rate_hz=100.0, lines=64, seed=0)
             assert r.metrics.to_dict_nm()["x_rms_true_nm"] < 2000 and r.saturated_samples.sum() == 0, f
-        else:   # the simulator's supervision stops a run that runs away (saturated or off its envelope)
+        else:   # the simulator's supervision stops a run that runs away (saturated or off its envelope);
+            # the guard (the same linear loop as the boundary) is waived: the simulator is the oracle here
             with pytest.raises(DivergenceError, match="diverged"):
-                run_scan(vary_stage(yong2009, f1_scale=f), ctrl, rate_hz=100.0, lines=64, seed=0)
+                run_scan(vary_stage(yong2009, f1_scale=f), ctrl, rate_hz=100.0, lines=64, seed=0,
+                         allow_unstable=True)
 
 
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test
