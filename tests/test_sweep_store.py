@@ -1,4 +1,6 @@
 """The results directory: atomic parts, one row per point after a kill, resume computes only the missing."""
+import os
+
 import pyarrow.parquet as pq
 import pytest
 
@@ -104,3 +106,39 @@ def test_command_killed_mid_sweep_resumes_without_loss(raw, tmp_path):
     want = [run_batch(spec.doc, [i])[0] for i in range(30)]
     assert res.table["point"].to_pylist() == list(range(30))
     assert _cells(res.table)["y_line_rms_nm"] == _cells_of_rows(want)["y_line_rms_nm"]
+
+
+def _spec_file(raw, where):
+    where.mkdir(parents=True, exist_ok=True)
+    path = where / "s.toml"
+    path.write_text(f'format = "nanoscan.sweep/1"\nstage = "yong2009"\ncontroller = "{raw["controller"]}"\n'
+                    'mode = "grid"\n[scan]\nlines = 8\n[parameters.f1_scale]\nvalues = [1.0]\n')
+    return path
+
+
+@pytest.mark.parametrize("case", ["symlink", "read-only", "empty", "root", "cwd", "input-inside"])
+def test_cli_refuses_a_bad_out_before_anything_starts(run_cli, raw, tmp_path, monkeypatch, case):
+    """--out follows check_outputs' rules: exit 2, one line naming --out, nothing written, no cluster."""
+    from nanoscan.sweep import runner
+
+    monkeypatch.setattr(runner, "LocalCluster", lambda **kw: pytest.fail("a cluster was started"))
+    spec = _spec_file(raw, tmp_path / "in")
+    if case == "symlink":
+        (tmp_path / "real").mkdir()
+        out = tmp_path / "link"
+        out.symlink_to(tmp_path / "real")
+    elif case == "read-only":
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        out = ro / "out" if os.geteuid() != 0 else "/sys/nanoscan-sweep-out"   # root writes a 0555 folder; not /sys
+    elif case == "input-inside":
+        out, spec = tmp_path / "res", _spec_file(raw, tmp_path / "res")
+    else:
+        out = {"empty": "", "root": "/", "cwd": "."}[case]
+        monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    proc = run_cli("sweep", spec, "--out", out, "--workers", "2", "--serial-below", "0", "--no-plots")
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "--out" in proc.stderr, proc.stderr
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
