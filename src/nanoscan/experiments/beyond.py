@@ -58,19 +58,29 @@ def step_images(st) -> str:
 
 
 def step_tracking(st) -> str:
-    """Feedforward (stable inversion) and ILC beside feedback alone and the open loop, at BEYOND_RATES_HZ."""
-    table = beyond_table(st.data["stage"], st.data["design"].controller, st.data["ident"].model, BEYOND_RATES_HZ,
-                         seed=st.settings.seed, frf=st.data.get("frf"))
-    st.metrics["beyond"] = jsonable(table)
+    """Feedforward (stable inversion) and ILC beside feedback alone and the open loop, at BEYOND_RATES_HZ,
+    on the paper's raster (``smoothed``: linear over the central 90 %, pixels evenly spaced) first, then on
+    the ``rounded`` raster (turnarounds as wide as the feedforward's band: the curved central lines make
+    tracking easier, so its figures are not figures of the paper's raster)."""
+    args = (st.data["stage"], st.data["design"].controller, st.data["ident"].model, BEYOND_RATES_HZ)
+    tables = {shape: beyond_table(*args, shape=shape, seed=st.settings.seed, frf=st.data.get("frf"))
+              for shape in ("smoothed", "rounded")}
+    st.metrics["beyond"] = jsonable(tables["rounded"])              # the key's meaning since issue 12
+    st.metrics["beyond_smoothed"] = jsonable(tables["smoothed"])
     sec = st.report.section("Feedforward and learning control (beyond the paper)")
     sec.text("The same raster with the H-infinity loop alone, with a stable-inversion feedforward of the "
              "identified model, and with iterative learning control (nanoscan.track, docs/tracking.md), beside "
-             "the open loop. True motion (only simulation knows it); Table 1's reading for Y.")
-    rates = list(next(iter(table.values())))
-    for key, title in (("x_rms_true_nm", "X tracking RMS, true [nm]"), ("y_line_rms_true_nm", "Y line RMS, true [nm]")):
-        rows = [[method] + [f"{table[method][r][key]:.1f}" for r in rates] for method in table]
-        sec.table([title] + [f"{r} Hz" for r in rates], rows)
-    return f"{len(table)} methods x {len(rates)} rates"
+             "the open loop. True motion (only simulation knows it); Table 1's reading for Y. First the paper's "
+             "raster (smoothed: linear over the central 90 %, its pixels evenly spaced), then the rounded raster, "
+             "whose turnarounds curve part of each central line.")
+    for shape, what in (("smoothed", "smoothed raster: the paper's, pixels evenly spaced"),
+                        ("rounded", "rounded raster: curved turnarounds")):
+        table = tables[shape]
+        rates = list(next(iter(table.values())))
+        for key, title in (("x_rms_true_nm", "X tracking RMS, true [nm]"), ("y_line_rms_true_nm", "Y line RMS, true [nm]")):
+            rows = [[method] + [f"{table[method][r][key]:.1f}" for r in rates] for method in table]
+            sec.table([f"{title} ({what})"] + [f"{r} Hz" for r in rates], rows)
+    return f"{len(tables['smoothed'])} methods x {len(BEYOND_RATES_HZ)} rates x 2 rasters"
 
 
 def step_robust(st) -> str:
