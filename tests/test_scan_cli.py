@@ -202,3 +202,23 @@ def test_a_recorded_source_is_found_beside_its_record_when_used_from_elsewhere(t
     (elsewhere / "out" / "paper").mkdir(parents=True)
     (elsewhere / "out" / "paper" / "model.json").write_text("{}")
     assert _beside("out/paper/model.json", run_dir / "controller.json") == "out/paper/model.json"
+
+
+def test_controller_arith_q31_runs_the_integer_controller_in_the_loop(tmp_path, paper_design):
+    """Issue 23 item 4: scan --controller-arith q31 replays the exact integer step in the loop; Table 1's
+    Y figure comes within 2 % of float64, and q15 (16-bit states) is measurably worse."""
+    from nanoscan.formats import controller_json
+    c = tmp_path / "c.json"
+    controller_json.save(paper_design.controller, c)
+    y = {}
+    for arith in ("float64", "q31", "q15"):
+        r = run_nanoscan("scan", "yong2009", "--controller", c, "--lines", "64", "--no-plots", "--json",
+                         "--controller-arith", arith, "--out", tmp_path / f"{arith}.npz")
+        assert r.returncode == 0, r.stderr
+        doc = json.loads(r.stdout)
+        assert doc["controller_arith"] == arith
+        y[arith] = doc["metrics_nm"]["y_line_rms_measured_nm"]
+    assert y["q31"] == pytest.approx(y["float64"], rel=0.02)
+    assert y["q15"] > 1.1 * y["float64"]              # 15.8 vs 14.0 nm at 64 lines, seed 0
+    r = run_nanoscan("scan", "yong2009", "--controller-arith", "q31", "--out", tmp_path / "o.npz")
+    assert r.returncode == 2 and "--controller-arith q31 needs a --controller" in r.stderr

@@ -120,8 +120,8 @@ def _scan(args) -> int:
     check = loop_check(args, stage, ctrl)
     what = {"none": "scan", "inversion": "scan with the model inverse",
             "ilc": "scan, learning over repeated scans (ILC)"}[args.feedforward]
-    with progress.task(what), guard.options(allow_unstable=True):      # checked once, above
-        tr = _run_tracked(args, stage, ctrl, effects)
+    with progress.task(what), guard.options(allow_unstable=True), _controller_arith(args, stage, ctrl):
+        tr = _run_tracked(args, stage, ctrl, effects)                  # (the loop was checked once, above)
     res = tr.scan
     save_scan(res, out)
     if args.learned and tr.learned is not None and tr.ilc is not None:
@@ -142,6 +142,22 @@ def _scan(args) -> int:
         return 0
     _print_scan(args, stage, tr, doc)
     return 0
+
+
+def _controller_arith(args, stage, ctrl):
+    """Return the context in which the scan's controller runs as ``--controller-arith`` asks: float64
+    (the controller itself), or the exact integer step of ``export-c --arith q31|q15`` in the loop."""
+    import contextlib
+
+    if args.controller_arith == "float64":
+        return contextlib.nullcontext()
+    from nanoscan.errors import ConfigError
+    if ctrl is None:
+        raise ConfigError(f"--controller-arith {args.controller_arith} needs a --controller; got none (open loop)")
+    from nanoscan.export.fixed import fixed_realization
+    from nanoscan.export.fixed_loop import integer_loop
+
+    return integer_loop(fixed_realization(ctrl, stage, arith=args.controller_arith, strict=False))
 
 
 def loop_check(args, stage, ctrl, rate_hz: float | None = None):
@@ -217,7 +233,8 @@ def _scan_doc(args, stage, tr, out, figs) -> dict:
     doc = {"stage": stage.name, "loop": res.loop, "rate_hz": args.rate, "lines": args.lines, "range_m": args.range,
            "shape": args.shape, "seed": args.seed, "samples": res.raster.n_samples,
            "saturated_samples": [int(v) for v in res.saturated_samples], "metrics_nm": res.metrics.to_dict_nm(),
-           "out": str(out), "figures": figs, "feedforward": args.feedforward}
+           "out": str(out), "figures": figs, "feedforward": args.feedforward,
+           "controller_arith": args.controller_arith}
     if tr.setup is not None:
         b = tr.setup.band
         doc["band_hz"] = {"pass": b.pass_hz, "stop": b.stop_hz, "reason": b.reason}
@@ -298,6 +315,9 @@ def register(subparsers) -> None:
     p.add_argument("--disable", action="append", metavar="EFFECT",
                    help="switch a simulator effect off (repeatable or comma-separated: hysteresis, creep, ...)")
     add_allow_unstable(p)
+    p.add_argument("--controller-arith", default="float64", choices=["float64", "q31", "q15"],
+                   help="run the controller in the loop as float64 (default) or as the exact integer step of "
+                        "export-c --arith q31|q15 (16-bit converter codes in and out)")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="FILE.npz",
                    help=f"NPZ file of the time series, figures <stem>_raster.png and <stem>_traces.png beside it "
                         f"(default {DEFAULT_OUT} in the current directory; an earlier scan there is replaced, and said)")

@@ -27,6 +27,7 @@ from nanoscan import _core
 from nanoscan.errors import ConfigError, SimulationError
 from nanoscan.export.fixed import FixedRealization, FixedStep
 from nanoscan.formats import AXES
+from nanoscan.scan.run import closed_loop_simulator
 from nanoscan.sim import SimResult
 from nanoscan.sim import core as simcore
 
@@ -203,15 +204,7 @@ def integer_loop(fx: FixedRealization):
     """Within the block, every closed-loop scan of ``nanoscan.scan.run`` (``run_scan``,
     ``simulate_raster``, hence Table 1 and the ILC's iterations) runs ``simulate_fixed`` with ``fx``
     in place of its float controller; open-loop scans are unchanged."""
-    from nanoscan.scan import run as scan_run     # noqa: PLC0415  (imported lazily: the scan layer is only patched here)
-    original = scan_run.simulate
-
-    def patched(stage, reference, controller=None, **kw):
-        if controller is None:
-            return original(stage, reference, controller, **kw)
+    def fixed(stage, reference, controller=None, **kw):
         return simulate_fixed(stage, reference, fx, **kw)
-    scan_run.simulate = patched
-    try:
+    with closed_loop_simulator(fixed):
         yield fx
-    finally:
-        scan_run.simulate = original

@@ -7,6 +7,8 @@ raster in one go; the result keeps the raster's N samples only (``docs/scanning.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import json
 import math
 from dataclasses import dataclass, field, replace
@@ -217,11 +219,31 @@ def scan_reference(r: Raster, lead_in_s: float = 0.05) -> tuple[np.ndarray, int]
     return np.ascontiguousarray(np.vstack([pre, r.reference])), int(pre.shape[0])
 
 
+# The closed-loop simulator of the scans (``closed_loop_simulator``): a command sets it once and every
+# scan inside (Table 1, an image's raster, the ILC's iterations) runs with it.
+_CLOSED_LOOP_SIM = contextvars.ContextVar("nanoscan_closed_loop_simulator", default=None)
+
+
+@contextlib.contextmanager
+def closed_loop_simulator(fn):
+    """Within the block, closed-loop scans run ``fn(stage, reference, controller, seed=, effects=[, u_ff=])``
+    in place of ``nanoscan.sim.simulate`` (e.g. the exact integer controller of
+    ``nanoscan.export.fixed_loop.simulate_fixed``, for ``scan --controller-arith q31``); open loop
+    is unchanged."""
+    token = _CLOSED_LOOP_SIM.set(fn)
+    try:
+        yield fn
+    finally:
+        _CLOSED_LOOP_SIM.reset(token)
+
+
 def _simulate(stage, reference, controller, *, seed, effects, u_ff=None):
-    """Run ``nanoscan.sim.simulate`` (with the plant-input feedforward ``u_ff`` [V] when given)."""
+    """Run ``nanoscan.sim.simulate``, or the simulator of ``closed_loop_simulator`` in closed loop (with
+    the plant-input feedforward ``u_ff`` [V] when given)."""
+    sim = (_CLOSED_LOOP_SIM.get() if controller is not None else None) or simulate
     if u_ff is None:
-        return simulate(stage, reference, controller, seed=seed, effects=effects)
-    return simulate(stage, reference, controller, seed=seed, effects=effects, u_ff=u_ff)
+        return sim(stage, reference, controller, seed=seed, effects=effects)
+    return sim(stage, reference, controller, seed=seed, effects=effects, u_ff=u_ff)
 
 
 def simulate_raster(stage, controller, r: Raster, *, seed: int = 0, effects=None, lead_in_s: float = 0.05,
