@@ -22,6 +22,7 @@ import numpy as np
 
 from nanoscan.errors import ConfigError
 from nanoscan.image.form import Image
+from nanoscan.image.merit import grating_pitch_fft
 
 
 @dataclass(frozen=True)
@@ -106,8 +107,6 @@ def edge_pitch(image: Image, window_m: float, axis: str = "x", *, guess_m: float
     ConfigError
         When fewer than three edges of a kind lie in a row (no pitch to fit).
     """
-    from nanoscan.image.merit import grating_pitch_fft
-
     h, x = _window(image, window_m, axis)
     fin = h[np.isfinite(h)]
     mean = float(np.mean(fin))

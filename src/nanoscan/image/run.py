@@ -18,9 +18,9 @@ from nanoscan import progress
 from nanoscan.formats import atomic_path, jsonable, run_set, write_json_atomic
 from nanoscan.image import plots as image_plots
 from nanoscan.image.acquire import Acquisition, acquire, ideal_acquisition
-from nanoscan.image.form import Image, form_images, ideal_image
-from nanoscan.image.gsf import write_gsf
+from nanoscan.image.form import VALID_RADIUS_PX, Image, form_images, ideal_image
 from nanoscan.errors import ConfigError
+from nanoscan.image.gsf import write_gsf
 from nanoscan.image.merit import FiguresOfMerit, figures_of_merit, rank, trace_retrace_shift_m
 from nanoscan.image.pitch import image_pitch
 from nanoscan.image.samples import Sample
@@ -150,8 +150,6 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
 
 def check_coverage(images: dict, traj: Trajectory, minimum: float = MIN_VALID_FRACTION) -> None:
     """Raise a one-line ConfigError when an image's samples cover less than ``minimum`` of its pixels."""
-    from nanoscan.image.form import VALID_RADIUS_PX
-
     for name, im in images.items():
         if im.valid_fraction < minimum:
             raise ConfigError(f"the {traj.kind} scan's samples cover {im.valid_fraction:.1%} of the {name} image's "
