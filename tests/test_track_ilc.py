@@ -94,6 +94,25 @@ def test_learning_reads_only_the_sensor_and_shrinks_the_error(setup_540, monkeyp
     assert np.all(np.isfinite(res.coef))
 
 
+def test_learning_reports_its_iterations_as_a_progress_task(setup_540, monkeypatch):
+    """The learning loop is one progress task, "ILC learning", advanced once per update (nanoscan.progress)."""
+    from nanoscan import progress
+
+    seen = []
+    real = progress.task
+
+    def spy(name, total=None, unit="", start=0):
+        t = real(name, total, unit, start)
+        seen.append(t)
+        return t
+
+    monkeypatch.setattr(progress, "task", spy)
+    res = trun.learn(setup_540, iterations=2)
+    tasks = [t for t in seen if t.name == "ILC learning"]
+    assert len(tasks) == 1 and tasks[0].total == 2 and tasks[0].unit == "iterations"
+    assert tasks[0].done == res.iterations - 1          # updates: one fewer than the scans
+
+
 def test_a_wrong_model_diverges_stops_and_keeps_the_best_iteration(yong2009, paper_design, setup_540):
     """Learning filter built on the model with the wrong sign: the error grows; iteration 0 is kept."""
     wrong = dataclasses.replace(setup_540, loop=dataclasses.replace(setup_540.loop, gain_scale=-1.0))

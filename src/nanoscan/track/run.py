@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nanoscan import progress
 from nanoscan.errors import ConfigError, DivergenceError
 from nanoscan.scan.run import ScanResult, scan_raster, scan_reference, simulate_raster
 from nanoscan.scan.trajectory import Raster
@@ -398,37 +399,39 @@ def _iterate(setup: Setup, h, plan, dd: _DataDriven, coef, *, iterations, tol_nm
     history, compute, wall, seen, j = [], [], [], [], 0     # seen: (E, coef) of every scan
     smallest = (np.inf, 0, coef.copy())                      # by the whole measured error
     sig = signal_with(setup, coef, h.k, plan)
-    while True:
-        try:
-            res = scan_with(setup, sig, seed=seed + 1 + j)
-        except DivergenceError as exc:
-            if j == 0:
-                raise                                        # the loop itself runs away: nothing to learn
-            reason = f"diverged at iteration {j}: {' '.join(str(exc).split())}"
-            break
-        t0, c0 = time.perf_counter(), time.process_time()    # one update: harmonics, stop test, new signal
-        err_v = (aim_m - res.measured) / sg[None, :]
-        E = plan.error_harmonics(err_v)
-        rep = _repeatable_nm(E, sg)
-        history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
-        seen.append((E, coef.copy()))
-        # the part the learner can reach, every scan weighed alike (the data-driven weight grows)
-        scores = [float(_repeatable_nm(e, sg, dd.weight()).max()) for e, _ in seen]
-        best = int(np.argmin(scores))
-        best = (scores[best], best, seen[best][1])
-        score, prev = scores[-1], (scores[-2] if j else None)
-        total = max(history[-1]["x"], history[-1]["y"])
-        total = total if np.isfinite(total) else np.inf
-        if total < smallest[0]:
-            smallest = (total, j, coef.copy())
-        reason = _diverged(total, smallest[0], j, tol_nm) or _stop(score, prev, best[0], j, iterations, tol_nm)
-        if reason is not None:
-            break
-        coef = dd.next(coef, E, err_v)
-        sig = signal_with(setup, coef, h.k, plan)
-        compute.append(time.process_time() - c0)
-        wall.append(time.perf_counter() - t0)
-        j += 1
+    with progress.task("ILC learning", total=iterations, unit="iterations") as t:
+        while True:
+            try:
+                res = scan_with(setup, sig, seed=seed + 1 + j)
+            except DivergenceError as exc:
+                if j == 0:
+                    raise                                        # the loop itself runs away: nothing to learn
+                reason = f"diverged at iteration {j}: {' '.join(str(exc).split())}"
+                break
+            t0, c0 = time.perf_counter(), time.process_time()    # one update: harmonics, stop test, new signal
+            err_v = (aim_m - res.measured) / sg[None, :]
+            E = plan.error_harmonics(err_v)
+            rep = _repeatable_nm(E, sg)
+            history.append(dict(aim_errors_nm(setup, res), x_repeatable=float(rep[0]), y_repeatable=float(rep[1])))
+            seen.append((E, coef.copy()))
+            # the part the learner can reach, every scan weighed alike (the data-driven weight grows)
+            scores = [float(_repeatable_nm(e, sg, dd.weight()).max()) for e, _ in seen]
+            best = int(np.argmin(scores))
+            best = (scores[best], best, seen[best][1])
+            score, prev = scores[-1], (scores[-2] if j else None)
+            total = max(history[-1]["x"], history[-1]["y"])
+            total = total if np.isfinite(total) else np.inf
+            if total < smallest[0]:
+                smallest = (total, j, coef.copy())
+            reason = _diverged(total, smallest[0], j, tol_nm) or _stop(score, prev, best[0], j, iterations, tol_nm)
+            if reason is not None:
+                break
+            coef = dd.next(coef, E, err_v)
+            sig = signal_with(setup, coef, h.k, plan)
+            compute.append(time.process_time() - c0)
+            wall.append(time.perf_counter() - t0)
+            j += 1
+            t.advance()
     diverged = reason.startswith("diverged")
     if diverged:
         best = smallest                                      # the iteration with the smallest measured error
