@@ -1,137 +1,235 @@
-"""Speed of nanoscan sweeps on dask.distributed, side by side with a plain serial loop.
+"""Speed of ``nanoscan sweep``: ``--serial`` against 2 workers, as a user runs it, side by side.
 
-A Monte Carlo of 64-line 100 Hz scans on yong2009 with the paper design (f1 and both input
-gains +-10 % uniform, ``examples/sweeps/montecarlo_yong2009.toml`` with the designed controller in
-a file). Prints, for N points (default 1000, ``--points``):
-  1. the plain serial loop (``nanoscan.robust.montecarlo.scan_point`` per point, nothing else):
-     points/s;
-  2. ``run_sweep`` in-process (``serial=True``: parts, Parquet, resume bookkeeping);
-  3. ``run_sweep`` on a LocalCluster of 1 and of 2 worker processes (cluster started before the
-     timing; its start-up time printed apart): points/s, the 2-vs-1 scaling (target >= 1.7x on 2
-     free cores) and the per-task overhead against the serial loop (target <= 10 %).
-Wall-clock times: the machine may be shared; ``os.getloadavg`` is printed before and after, so a
-reading taken under load says so.
+Three parts (all by default; ``--only modes|profile|scaling``):
 
-    PYTHONPATH=src OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_sweep.py [--points 200]
+1. **modes** -- the command ``nanoscan sweep examples/sweeps/montecarlo_yong2009.toml`` (1,000
+   points, the paper design made by the sweep) run as a subprocess, ``--serial`` and
+   ``--workers 2``, alternating, ``--repeats`` times each: the command's wall time (interpreter
+   start to exit), the sweep's own time, the cluster's start-up (stated apart, also included),
+   CPU seconds of the command and its workers per point, and a size below ``SERIAL_BELOW`` run
+   with ``--workers 2`` to show it runs without a cluster. Target: 2 workers >= 1.7x in wall.
+2. **profile** -- where a worker's time goes: CPU (user, system), minor page faults per point of
+   the same points in this process and as one task on a 1-worker LocalCluster under dask's
+   defaults, each setting of nanoscan's changed alone, and nanoscan's settings.
+3. **scaling** -- the scheduler's cost per task (``batch_size`` 1 against 50 on 1 worker) and the
+   sweep on LocalClusters of 1, 2 and 4 workers (4 on 2 cores shows the overhead, not a speed-up).
+
+Wall-clock times depend on the machine being free: the load average is printed before and after,
+and every figure is the median with its range over the repeats.
+
+    PYTHONPATH=src .venv/bin/python benchmarks/bench_sweep.py [--points 1000] [--repeats 3]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from nanoscan import controller as controller_file  # noqa: E402
-from nanoscan.design import design_stage  # noqa: E402
-from nanoscan.robust.montecarlo import scan_point  # noqa: E402
-from nanoscan.sim.loop import controller_ss  # noqa: E402
-from nanoscan.stage import load  # noqa: E402
-from nanoscan.sweep import parse_spec, point_values, run_sweep  # noqa: E402
-from nanoscan.sweep.runner import connect  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "sweeps" / "montecarlo_yong2009.toml"
 
 
-def spec_for(ctrl_path: Path, n: int):
-    """The Monte Carlo spec of the example, with the controller from a file."""
-    law = {"nominal": 1.0, "spread": 0.1, "law": "uniform"}
-    return parse_spec({"format": "nanoscan.sweep/1", "name": "bench", "stage": "yong2009",
-                       "controller": str(ctrl_path), "mode": "random", "points": n, "seed": 1,
-                       "scan": {"rate_hz": 100.0, "lines": 64, "range_m": 10e-6, "seed": 0},
-                       "parameters": {"f1_scale": law, "gain_x_scale": law, "gain_y_scale": law}})
-
-
-def _cpu_s() -> float:
-    """CPU seconds of this process (all threads: the LocalCluster's scheduler runs here)."""
-    r = resource.getrusage(resource.RUSAGE_SELF)
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
 
 
-def serial_loop(spec, stage, ctrl) -> tuple:
-    """(wall s, CPU s) of the plain loop over the spec's points."""
-    K = controller_ss(ctrl)
-    t0, c0 = time.perf_counter(), _cpu_s()
-    for i in range(spec.n_points()):
-        scan_point(stage, ctrl, point_values(spec, i), rate_hz=100.0, lines=64, range_m=10e-6, seed=0, ctrl=K)
-    return time.perf_counter() - t0, _cpu_s() - c0
+def run_command(args: list, out: Path) -> dict:
+    """Run ``nanoscan sweep EXAMPLE --out OUT ARGS --json --no-plots``; return wall, CPU and its JSON."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    c0, t0 = _children_cpu(), time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "nanoscan", "sweep", str(EXAMPLE), "--out", str(out), "--json",
+                           "--no-plots", "--quiet", *args], capture_output=True, text=True, env=env)
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    if proc.returncode != 0:
+        raise RuntimeError(f"nanoscan sweep {' '.join(args)} failed: {proc.stderr.strip()}")
+    return {"wall_s": wall, "cpu_s": cpu, **json.loads(proc.stdout)}
 
 
-def _loop_in_worker(ctrl_path: str, n: int) -> tuple:
-    """The plain loop run inside a worker process (same process kind as the tasks)."""
-    spec = spec_for(Path(ctrl_path), n)
-    return serial_loop(spec, load("yong2009"), controller_file.load(ctrl_path))
+def _spread(values) -> str:
+    v = sorted(values)
+    return f"{statistics.median(v):6.2f} ({v[0]:.2f}-{v[-1]:.2f})"
 
 
-def on_cluster(spec, workers: int, tmp: Path, repeats: int = 2) -> dict:
-    """Time the sweep on a LocalCluster of ``workers`` processes, and the plain loop in one worker.
-
-    Returns best-of-``repeats`` figures: start-up s, sweep wall s, sweep CPU s (workers + this
-    process, which runs the scheduler), and the loop's wall and CPU s inside a worker (1 worker only).
-    """
-    t0 = time.perf_counter()
-    client, cluster = connect(None, workers)          # the LocalCluster the command starts
-    client.wait_for_workers(workers)
-    ctrl_path = spec.doc["controller"]
-    # warm each worker (imports, the controller file): a sweep of its own, not timed
-    run_sweep(spec_for(Path(ctrl_path), 2 * workers), tmp / f"warm{workers}", client=client, progress=False)
-    out = {"startup_s": time.perf_counter() - t0, "wall_s": float("inf"), "cpu_s": float("inf"),
-           "loop_wall_s": float("inf"), "loop_cpu_s": float("inf")}
+def modes(n: int, repeats: int, tmp: Path) -> None:
+    """Part 1: the command, --serial against --workers 2, alternating; then a small sweep."""
+    runs = {"--serial": [], "--workers 2": []}
     for k in range(repeats):
-        if workers == 1:
-            (lw, lc), = client.run(_loop_in_worker, ctrl_path, spec.n_points()).values()
-            out["loop_wall_s"], out["loop_cpu_s"] = min(out["loop_wall_s"], lw), min(out["loop_cpu_s"], lc)
-        w0, c0 = sum(client.run(_cpu_s).values()), _cpu_s()
-        t1 = time.perf_counter()
-        res = run_sweep(spec, tmp / f"w{workers}-{k}", client=client, progress=False)
-        wall = time.perf_counter() - t1
-        cpu = sum(client.run(_cpu_s).values()) - w0 + _cpu_s() - c0
-        assert res.table.num_rows == spec.n_points() and res.missing == 0
-        out["wall_s"], out["cpu_s"] = min(out["wall_s"], wall), min(out["cpu_s"], cpu)
-    client.close()
-    cluster.close()
-    return out
+        for name in (runs if k % 2 == 0 else reversed(list(runs))):
+            runs[name].append(run_command([*name.split(), "--limit", str(n)], tmp / f"m{k}{name.strip('-')[:3]}"))
+    print(f"\n1. nanoscan sweep {EXAMPLE.relative_to(ROOT)} --limit {n} (the sweep designs), "
+          f"{repeats} runs each, alternating; median (min-max)")
+    print(f"  {'mode':14s} {'command wall [s]':>22s} {'sweep [s]':>20s} {'start-up [s]':>20s} {'CPU ms/point':>22s}")
+    for name, rs in runs.items():
+        assert all(r["computed"] == n for r in rs)
+        print(f"  {name:14s} {_spread([r['wall_s'] for r in rs]):>22s} {_spread([r['elapsed_s'] for r in rs]):>20s} "
+              f"{_spread([r['startup_s'] for r in rs]):>20s} {_spread([r['cpu_s'] / n * 1e3 for r in rs]):>22s}")
+    ratio = [s["wall_s"] / w["wall_s"] for s, w in zip(runs["--serial"], runs["--workers 2"])]
+    sweep_ratio = [s["elapsed_s"] / w["elapsed_s"] for s, w in zip(runs["--serial"], runs["--workers 2"])]
+    print(f"  2 workers vs --serial, pairwise: command wall {_spread(ratio)}x, sweep {_spread(sweep_ratio)}x "
+          "(target >= 1.7x on 2 free cores, start-up included)")
+    from nanoscan.sweep.runner import SERIAL_BELOW
+
+    small = run_command(["--workers", "2", "--limit", str(SERIAL_BELOW - 1)], tmp / "small")
+    print(f"  --workers 2 --limit {SERIAL_BELOW - 1} (< SERIAL_BELOW {SERIAL_BELOW}): mode {small['mode']}, "
+          f"{small['workers']} worker, start-up {small['startup_s']:.2f} s, command wall {small['wall_s']:.2f} s")
+
+
+def _usage() -> tuple:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime, r.ru_stime, r.ru_minflt
+
+
+def _thread_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_THREAD)
+    return r.ru_utime + r.ru_stime
+
+
+def loop_usage(doc: dict, n: int) -> tuple:
+    """(user s, system s, minor faults, CPU s of the process's other threads) of points 2..n+1 of
+    ``doc`` run here (2 warm-up points first); in a worker the other threads are dask's."""
+    from nanoscan.sweep.task import run_batch
+
+    run_batch(doc, [0, 1])
+    a, t = _usage(), _thread_cpu()
+    run_batch(doc, list(range(2, n + 2)))
+    d = [y - x for x, y in zip(a, _usage())]
+    return (*d, d[0] + d[1] - (_thread_cpu() - t))
+
+
+PROFILE_CASES = (
+    ("dask defaults (spawn, profiler on, MALLOC_TRIM_THRESHOLD_=65536)", {}, False),
+    ("  statistical profiler off, 1 s tick", "quiet", False),
+    ("  memory monitor every 10 s (was 100 ms)", "memory", False),
+    ("  without MALLOC_TRIM_THRESHOLD_", "env", False),
+    ("  2 BLAS threads in the worker (dask's default: 1)", "blas2", False),
+    ("nanoscan's LocalCluster (fork, quiet, env, malloc tuned)", "nanoscan", True),
+)
+
+
+def _case_config(which) -> dict:
+    import dask
+
+    from nanoscan.sweep import runner
+
+    cfg = {"quiet": runner.QUIET_WORKERS, "nanoscan": runner.local_config(),
+           "memory": {"distributed.worker.memory.monitor-interval": "10s"},
+           "env": {"distributed.nanny.pre-spawn-environ": runner.WORKER_ENV},
+           "blas2": {"distributed.nanny.pre-spawn-environ": {**dask.config.get("distributed.nanny.pre-spawn-environ"),
+                                                              "OPENBLAS_NUM_THREADS": 2, "OMP_NUM_THREADS": 2}}}
+    return cfg.get(which, {}) if which else {}
+
+
+def profile(n: int, doc: dict) -> None:
+    """Part 2: CPU and page faults per point, this process vs a task in 1 worker, setting by setting."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from nanoscan.sweep import runner
+
+    rows = [("this process (no malloc tuning)", loop_usage(doc, n))]
+    for name, which, tuned in PROFILE_CASES:
+        os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)     # a nanny writes its pre-spawn environment here too
+        with dask.config.set(_case_config(which)):
+            with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as c, \
+                    Client(c) as client:
+                if tuned:
+                    client.register_plugin(runner.SweepWorkerPlugin())
+                rows.append((name, client.submit(loop_usage, doc, n, pure=False).result()))
+    runner.tune_malloc()
+    rows.append(("this process, malloc tuned (the CLI)", loop_usage(doc, n)))
+    base = sum(rows[0][1][:2])
+    print(f"\n2. Where a worker's time goes: {n} points of the example (64-line 100 Hz scans), one BLAS thread")
+    print(f"  {'where the points run':64s} {'user ms':>8s} {'sys ms':>7s} {'CPU vs here':>11s} {'faults':>7s} "
+          f"{'dask threads ms':>15s}  (per point)")
+    for name, (u, s, f, other) in rows:
+        print(f"  {name:64s} {u / n * 1e3:8.2f} {s / n * 1e3:7.2f} {((u + s) / base - 1) * 100:+10.0f}% {f / n:7.0f} "
+              f"{other / n * 1e3:15.2f}")
+
+
+def _sweep_usage(client, spec, out: Path) -> tuple:
+    """(wall s, CPU s of the workers, CPU s of this process: scheduler, client, part files) of ``run_sweep``."""
+    from nanoscan.sweep import run_sweep
+
+    def cpu():
+        return sum(client.run(lambda: sum(_usage()[:2])).values()), sum(_usage()[:2])
+
+    (w0, m0), t0 = cpu(), time.perf_counter()
+    res = run_sweep(spec, out, client=client, progress=False)
+    assert res.missing == 0
+    w1, m1 = cpu()
+    return time.perf_counter() - t0, w1 - w0, m1 - m0
+
+
+def scaling(n: int, doc: dict, tmp: Path) -> None:
+    """Part 3: the scheduler's cost per task, and 1, 2, 4 workers."""
+    from nanoscan.sweep import parse_spec, runner
+
+    def spec(batch):
+        return parse_spec({**_raw(doc), "points": n, "batch_size": batch})
+
+    print(f"\n3. Scaling: {n} points, LocalCluster (nanoscan's settings), wall and CPU (workers + scheduler)")
+    per_task = {}
+    for workers in (1, 2, 4):
+        client, cluster = runner.connect(None, workers)
+        try:
+            client.run(loop_usage, doc, 2)                        # warm: imports, the design
+            for batch in ((1, 50) if workers == 1 else (50,)):
+                wall, wcpu, mcpu = _sweep_usage(client, spec(batch), tmp / f"s{workers}-{batch}")
+                per_task[(workers, batch)] = (wall, wcpu, mcpu)
+                print(f"  {workers} worker(s), batch {batch:2d} ({-(-n // batch):4d} tasks): wall {wall:6.2f} s, "
+                      f"CPU workers {wcpu:6.2f} s ({wcpu / n * 1e3:5.2f} ms/point), scheduler+client {mcpu:5.2f} s")
+        finally:
+            client.close()
+            cluster.close()
+    import pickle
+
+    task_bytes = len(pickle.dumps((doc, list(range(50)))))
+    (t1, w1, m1), (t50, w50, m50) = per_task[(1, 1)], per_task[(1, 50)]
+    dn = n - -(-n // 50)
+    print(f"  cost of a task (batch 1 vs 50, 1 worker): worker {(w1 - w50) / dn * 1e3:.2f} ms CPU, scheduler+client "
+          f"{(m1 - m50) / dn * 1e3:.2f} ms CPU, {(t1 - t50) / dn * 1e3:.2f} ms wall (a task's arguments: {task_bytes} "
+          f"bytes pickled); a point {w50 / n * 1e3:.2f} ms CPU")
+
+
+def _raw(doc: dict) -> dict:
+    """The example's spec as written (its TOML), for parse_spec with changed points and batch size."""
+    import tomllib
+
+    with open(EXAMPLE, "rb") as f:
+        return tomllib.load(f)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=1000)
+    ap.add_argument("--points", type=int, default=1000, help="points of part 1 (default 1000)")
+    ap.add_argument("--profile-points", type=int, default=200, help="points per case of part 2")
+    ap.add_argument("--scaling-points", type=int, default=400, help="points of part 3")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only", choices=("modes", "profile", "scaling"))
     args = ap.parse_args()
-    n = args.points
-    stage = load("yong2009")
-    ctrl = design_stage(stage, weights="paper").controller
+    from nanoscan.sweep import load_spec
+
+    doc = load_spec(EXAMPLE).doc
+    print(f"load average before: {os.getloadavg()[0]:.2f} (cores: {os.cpu_count()})")
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as d:
-        tmp = Path(d)
-        controller_file.save(ctrl, tmp / "controller.json")
-        spec = spec_for(tmp / "controller.json", n)
-        print(f"load average before: {os.getloadavg()[0]:.2f} (cores: {os.cpu_count()})")
-        t_loop, c_loop = serial_loop(spec, stage, ctrl)
-        t0, c0 = time.perf_counter(), _cpu_s()
-        run_sweep(spec, tmp / "serial", serial=True, progress=False)
-        t_inproc, c_inproc = time.perf_counter() - t0, _cpu_s() - c0
-        one = on_cluster(spec, 1, tmp)
-        two = on_cluster(spec, 2, tmp)
-        print(f"load average after: {os.getloadavg()[0]:.2f}")
-    print(f"{n} points, 64-line 100 Hz scans on yong2009, paper design (best of 2 for the cluster rows)")
-    print(f"  {'method':38s} {'wall [s]':>9s} {'points/s':>9s} {'CPU [s]':>8s}")
-    rows = (("plain serial loop (this process)", t_loop, c_loop),
-            ("run_sweep serial=True (this process)", t_inproc, c_inproc),
-            ("plain serial loop inside a worker", one["loop_wall_s"], one["loop_cpu_s"]),
-            ("LocalCluster, 1 worker", one["wall_s"], one["cpu_s"]),
-            ("LocalCluster, 2 workers", two["wall_s"], two["cpu_s"]))
-    for name, t, c in rows:
-        print(f"  {name:38s} {t:9.2f} {n / t:9.1f} {c:8.2f}")
-    print(f"  cluster start-up + warm-up: 1 worker {one['startup_s']:.1f} s, 2 workers {two['startup_s']:.1f} s "
-          "(not in the times above)")
-    print(f"  scaling 2 vs 1 worker: {one['wall_s'] / two['wall_s']:.2f}x (target >= 1.7x on 2 free cores; "
-          f"load average {os.getloadavg()[0]:.1f})")
-    n_tasks = -(-n // max(1, min(50, -(-n // 8))))
-    over_cpu = one["cpu_s"] / one["loop_cpu_s"] - 1
-    print(f"  overhead of the sweep on 1 worker vs the same loop in a worker: CPU {over_cpu * 100:+.1f} %, wall "
-          f"{(one['wall_s'] / one['loop_wall_s'] - 1) * 100:+.1f} % (target <= 10 %); "
-          f"{(one['cpu_s'] - one['loop_cpu_s']) / n_tasks * 1e3:.1f} ms CPU per task of ~{-(-n // n_tasks)} points")
-    print(f"  run_sweep serial=True vs the loop in this process: CPU {(c_inproc / c_loop - 1) * 100:+.1f} %")
+        if args.only in (None, "modes"):
+            modes(args.points, args.repeats, Path(d))
+        if args.only in (None, "profile"):
+            profile(args.profile_points, doc)
+        if args.only in (None, "scaling"):
+            scaling(args.scaling_points, doc, Path(d))
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+
 
 if __name__ == "__main__":
     main()

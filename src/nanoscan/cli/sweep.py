@@ -41,7 +41,7 @@ def _run(args) -> int:
         start = f", cluster start-up {res.startup_s:.1f} s" if res.mode == "local" else ""
         print(f"sweep {spec.doc['name'] or args.spec}: {res.table.num_rows} points in {res.out} "
               f"({res.computed} computed now, {res.skipped} already there; {res.elapsed_s:.1f} s{start}, "
-              f"{res.workers} workers, {_HOW[res.mode]})")
+              f"{res.workers} worker{'s' if res.workers != 1 else ''}, {_HOW[res.mode]})")
         y = summ.get("y_line_rms_nm") or {}
         if y:
             print(f"  Y line RMS median {y['median']:.2f} nm (p95 {y['p95']:.2f}); "

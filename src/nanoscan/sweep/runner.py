@@ -190,11 +190,20 @@ def dashboard_of(client) -> str | None:
     return client.dashboard_link if "dashboard" in services else None
 
 
+#: Points per task at most, by default: 50, or ``BATCH_PER_WORKER`` x the workers where more. The
+#: scheduler and the client (part files) spend ~4 ms a task in the command's process, a point ~8 ms
+#: in a worker: W workers keep that process below 5 % busy with batches of 20 x 4 / 8 x W ~ 11 W
+#: points (docs/sweeps.md, "Scaling past one machine").
+BATCH_CAP, BATCH_PER_WORKER = 50, 11
+
+
 def batches(points: list, n_workers: int, batch_size: int = 0) -> list:
-    """Return ``points`` cut into batches: ``batch_size`` each, or by default about 8 per worker (1..50)."""
+    """Return ``points`` cut into batches: ``batch_size`` each, or by default about 8 per worker
+    (1..max(``BATCH_CAP``, ``BATCH_PER_WORKER`` x workers) points)."""
     if not points:
         return []
-    size = batch_size or max(1, min(50, math.ceil(len(points) / (8 * max(1, n_workers)))))
+    w = max(1, n_workers)
+    size = batch_size or max(1, min(max(BATCH_CAP, BATCH_PER_WORKER * w), math.ceil(len(points) / (8 * w))))
     return [points[i:i + size] for i in range(0, len(points), size)]
 
 
