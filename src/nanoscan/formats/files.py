@@ -90,7 +90,7 @@ def _labelled(outputs, default: str) -> list[tuple[str, Path]]:
         if p is None:
             continue
         if str(p) == "":
-            raise OutputError(f"{label}: the output path is empty; give a file name")
+            raise OutputError(f"{label}: the output path is empty; give a path")
         out.append((label, Path(p)))
     return out
 
@@ -180,9 +180,9 @@ def check_outputs(outputs, inputs: Iterable = (), *, dirs=(), what: str = "--out
 def _check_run_dir(label: str, folder: Path, inputs: list[Path]) -> None:
     """Refuse a run directory that a run cannot replace as a whole.
 
-    A run directory is renamed away and replaced at the end of a run (:class:`run_set`), so it
-    must not be the file system root, the current folder or one of its parents, nor hold one of
-    the run's inputs (a parent of an input).
+    A run directory is renamed away and replaced at the end of a run (:class:`run_set`), or
+    filled and resumed (a sweep's results), so it must not be the file system root, the current
+    folder or one of its parents, nor hold one of the run's inputs (a parent of an input).
     """
     real = Path(os.path.realpath(folder))
     if real == Path(real.anchor):
@@ -190,8 +190,8 @@ def _check_run_dir(label: str, folder: Path, inputs: list[Path]) -> None:
     cwd = Path(os.path.realpath(os.getcwd()))
     if cwd == real or real in cwd.parents:
         what = "the current folder" if cwd == real else "a parent of the current folder"
-        raise OutputError(f"{label}: {display(folder)} is {what}, which a run replaces as a whole; "
-                          f"give a new directory such as {display(folder)}/run")
+        raise OutputError(f"{label}: {display(folder)} is {what}; give a directory of its own, "
+                          f"such as {display(folder)}/run")
     for inp in inputs:
         if _inside(inp, folder):
             raise OutputError(f"{label}: the input {display(inp)} lies inside the output directory "
