@@ -368,7 +368,7 @@ def design_acceptance() -> Figure:
 
 
 def sweep_example() -> Figure:
-    """docs/sweeps.md: ``nanoscan sweep examples/sweeps/montecarlo_yong2009.toml --out /tmp/mc --limit 40 --workers 2``.
+    """docs/sweeps.md: ``nanoscan sweep examples/sweeps/montecarlo_yong2009.toml --out /tmp/mc --limit 40 --workers 2 --serial-below 0``.
 
     Run through the library calls the CLI makes (a LocalCluster of 2 workers), into a scratch
     folder printed as ``/tmp/mc``; the progress bar's rate and the elapsed time are not checked.
@@ -378,11 +378,12 @@ def sweep_example() -> Figure:
     from nanoscan.sweep.summary import write_summary
     spec, t = load_spec(ROOT / "examples" / "sweeps" / "montecarlo_yong2009.toml"), Text()
     with tempfile.TemporaryDirectory() as tmp:
-        res = run_sweep(spec, Path(tmp) / "mc", workers=2, limit=40, progress=False)
+        res = run_sweep(spec, Path(tmp) / "mc", workers=2, limit=40, serial_below=0, progress=False)
         summ = write_summary(spec, res.table, res.out, plots=False)
     n, y = res.table.num_rows, summ["y_line_rms_nm"]
     template = (
-        "```\n$ nanoscan sweep examples/sweeps/montecarlo_yong2009.toml --out /tmp/mc --limit 40 --workers 2\n"
+        "```\n$ nanoscan sweep examples/sweeps/montecarlo_yong2009.toml --out /tmp/mc --limit 40 --workers 2 "
+        "--serial-below 0\n"
         f"[##############################] {t(n, '.0f')}/{t(n, '.0f')} points  "
         f"{t(n / res.elapsed_s, '.1f', check=False)} points/s  ETA 0:00\n"
         f"sweep {spec.doc['name']}: {t(n, '.0f')} points in /tmp/mc ({t(res.computed, '.0f')} computed now, "
