@@ -41,3 +41,18 @@ def test_a_window_without_edges_is_refused_in_one_line():
     flat = Image(np.zeros((32, 32)), c, c.copy(), "image", np.ones((32, 32), bool), "ideal")
     with pytest.raises(ConfigError, match=r"^edge_pitch: the window holds 0 grating edges along x; at least 3"):
         edge_pitch(flat, 0.9 * R, guess_m=2e-6)
+
+
+@pytest.mark.parametrize("kind", ["raster", "spiral-cav", "lissajous"])
+def test_closed_loop_sensor_placement_pitch_within_0_3_percent(yong2009, paper_design, kind):
+    """Issue 25 item 4: in closed loop (yong2009, the paper's design, every effect on, seed 0),
+    128 px and 4.5 periods at 100 lines/s, sensor placement. Measured: raster -0.15 %, spiral
+    +0.04 %, Lissajous -0.09 % (reference placement: -0.44, +0.18, -4.6 %)."""
+    from nanoscan.image.run import run_image
+
+    s = grating(2e-6, 0.5, 20e-9, "x", 1.5 * R, R / 1024)
+    traj = make_trajectory(kind, 1.28, 128, R, yong2009.fs)
+    run = run_image(yong2009, paper_design.controller, traj, s, placement="sensor", seed=0)
+    p = run.pitches[run.main]
+    assert abs(p.pitch_m / 2e-6 - 1) <= 3e-3
+    assert run.summary_nm()["pitch_m"] == p.pitch_m

@@ -88,7 +88,7 @@ def test_an_image_its_samples_do_not_cover_is_refused_in_one_line(pillars, tmp_p
     valid[: N // 3] = True
     im = _image(np.where(valid, 0.0, np.nan), valid)
     traj = make_trajectory("spiral-cav", 0.64, N, R, 40000.0)
-    with pytest.raises(ConfigError, match=r"^the spiral-cav scan's samples cover 32\.8% of the image image's 4096 "
+    with pytest.raises(ConfigError, match=r"^the spiral-cav scan's samples cover 32\.8% of the image's 4096 "
                                           r"pixels .* below the 50% an image needs") as exc:
         check_coverage({"image": im}, traj)
     assert "\n" not in str(exc.value)

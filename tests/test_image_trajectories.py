@@ -63,3 +63,35 @@ def test_refuses_a_pixel_count_the_scan_cannot_fill(kind):
 def test_refuses_a_non_positive_or_non_finite_frame_time(bad):
     with pytest.raises(ConfigError, match="frame_time_s must be a time > 0 s"):
         make_trajectory("spiral-cav", bad, 64, R, FS)
+
+
+def test_a_raster_whose_linear_part_is_shorter_than_the_window_is_refused_before_any_scan():
+    """Issue 25, bad input: a ``rounded`` raster curves inside the central window at 100 Hz with a
+    2 kHz band (linear over 8.63 of the 9 um); an image on it is refused in one line, both lengths named."""
+    from nanoscan.image.trajectories import raster_trajectory
+
+    with pytest.raises(ConfigError, match=r"^raster shape 'rounded' at 100 Hz is linear over 8\.63 um of X, "
+                                          r"shorter than its 9\.00 um central window: an image") as exc:
+        raster_trajectory(0.64, 64, 10e-6, 40000.0, shape="rounded", bandwidth_hz=2000.0)
+    assert "\n" not in str(exc.value)
+    assert make_trajectory("raster", 0.64, 64, 10e-6, 40000.0, shape="smoothed").raster.shape == "smoothed"
+    slow = raster_trajectory(1.6, 64, 10e-6, 40000.0, shape="rounded", bandwidth_hz=2000.0)   # 40 Hz: 9.19 um
+    assert slow.raster.shape == "rounded"
+
+
+def test_raster_images_refuse_a_hand_made_trajectory_on_a_curved_raster():
+    from nanoscan.image import grating, ideal_acquisition, raster_images
+    from nanoscan.image.trajectories import Trajectory
+    from nanoscan.scan.trajectory import raster
+
+    r = raster(range_m=10e-6, lines=16, rate_hz=270.0, fs_hz=40000.0, shape="rounded", bandwidth_hz=1319.0)
+    traj = Trajectory("raster", r.reference, 40000.0, r.duration_s, 10e-6, 16, 9e-6, r)
+    acq = ideal_acquisition(traj, grating(2e-6, 0.5, 20e-9, "x", 15e-6, 10e-6 / 1024))
+    with pytest.raises(ConfigError, match=r"^raster shape 'rounded' at 270 Hz is linear over 2\.58 um of X"):
+        raster_images(acq)
+
+
+def test_a_shape_for_a_scan_that_is_not_a_raster_is_refused():
+    with pytest.raises(ConfigError, match=r"^shape is the raster's X waveform; a lissajous scan has none; got shape "
+                                          r"'smoothed'$"):
+        make_trajectory("lissajous", 0.64, 64, 10e-6, 40000.0, shape="smoothed")

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from nanoscan.errors import ConfigError
 from nanoscan.image.acquire import Acquisition
 from nanoscan.image.samples import Sample
+from nanoscan.track.shape import check_linear_window
 
 PLACEMENTS = ("reference", "sensor")
 #: A pixel is valid when a sample lies within this many pixel sides of its centre (our choice:
@@ -186,6 +187,7 @@ def raster_images(acq: Acquisition, placement: str = "reference", pixels_x: int 
     traj = acq.trajectory
     if traj.raster is None:
         raise ConfigError(f"raster_images needs a raster acquisition; got a {traj.kind} scan")
+    check_linear_window(traj.raster, "an image")
     R, lines = traj.range_m, traj.raster.lines
     x_c, y_c = pixel_centres(R, pixels_x or lines), pixel_centres(R, lines)
     out = {}

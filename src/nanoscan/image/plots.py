@@ -14,6 +14,9 @@ import numpy as np
 
 from nanoscan.formats import save_figure
 
+#: Colour of invalid (NaN) pixels: a grey-blue that afmhot (black-red-yellow-white) never draws.
+INVALID_COLOUR = "#8899aa"
+
 
 def _pyplot():
     import matplotlib
@@ -70,7 +73,10 @@ def _draw(ax, image, vmin_nm=None, vmax_nm=None, title: str = ""):
     dx, dy = image.pixel_m
     ext = [(image.x_m[0] - dx / 2) * 1e6, (image.x_m[-1] + dx / 2) * 1e6,
            (image.y_m[0] - dy / 2) * 1e6, (image.y_m[-1] + dy / 2) * 1e6]
-    im = ax.imshow(image.height_m * 1e9, origin="lower", extent=ext, cmap="afmhot", vmin=vmin_nm, vmax=vmax_nm,
+    import matplotlib
+
+    cmap = matplotlib.colormaps["afmhot"].with_extremes(bad=INVALID_COLOUR)   # NaN: no sample near, not a height
+    im = ax.imshow(image.height_m * 1e9, origin="lower", extent=ext, cmap=cmap, vmin=vmin_nm, vmax=vmax_nm,
                    interpolation="nearest", aspect="equal")
     _scale_bar(ax, ext, nice_length_m(image.size_m[0]))
     ax.set_xticks([])
@@ -118,14 +124,16 @@ def plot_panels(panels: list, path, *, columns: int = 2, suptitle: str = "") -> 
     """
     plt = _pyplot()
     rows = int(math.ceil(len(panels) / columns))
-    lo = min(float(np.min(im.height_m)) for im, _ in panels) * 1e9
-    hi = max(float(np.max(im.height_m)) for im, _ in panels) * 1e9
+    lo = min(float(np.nanmin(im.height_m)) for im, _ in panels) * 1e9      # invalid pixels are NaN
+    hi = max(float(np.nanmax(im.height_m)) for im, _ in panels) * 1e9
     fig, axes = plt.subplots(rows, columns, figsize=(3.6 * columns + 1.2, 3.5 * rows), squeeze=False)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
     for ax, (image, caption) in zip(axes.ravel(), panels):
         last = _draw(ax, image, lo, hi, caption)
-    fig.subplots_adjust(left=0.04, right=0.84, top=0.92 if suptitle else 0.96, bottom=0.03, hspace=0.28, wspace=0.12)
+    height_in = 3.5 * rows             # room for the suptitle and two caption lines, in inches
+    fig.subplots_adjust(left=0.04, right=0.84, top=1 - (0.8 if suptitle else 0.5) / height_in, bottom=0.03,
+                        hspace=0.28, wspace=0.12)
     fig.colorbar(last, cax=fig.add_axes([0.88, 0.25, 0.025, 0.5]), label="height [nm]")
     if suptitle:
         fig.suptitle(suptitle, fontsize=10)

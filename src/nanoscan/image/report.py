@@ -5,6 +5,13 @@ raster (10 um, 256 lines at 100 Hz, Sec. 6) in open and in closed loop, forms th
 retrace images (placed by the reference, as the instrument does) and writes one PNG of the
 four images on one colour scale (two more per feedforward method when the identified model is
 given), the ideal image, and a GSF file of each image.
+
+``scans_section(stage, controller, out_dir)`` puts the raster beside the spiral and the
+Lissajous scan of the same grating in the same frame time, closed loop, each placed by the
+reference and by the lag-compensated sensor (small images: 64 px), with their scores
+(normalized cross-correlation with the sample, height error, distortion, valid fraction),
+ranked by the NCC (:func:`nanoscan.image.merit.rank`); and the pitch of a line grating
+scanned the same three ways at 128 px with sensor placement (``nanoscan.image.pitch``).
 """
 from __future__ import annotations
 
@@ -13,12 +20,13 @@ from pathlib import Path
 
 from nanoscan.image import plots
 from nanoscan.image.acquire import acquire
-from nanoscan.image.form import Image, raster_images
+from nanoscan.image.form import Image, form_images, raster_images
 from nanoscan.image.gsf import write_gsf
-from nanoscan.image.merit import figures_of_merit, trace_retrace_shift_m
+from nanoscan.image.merit import figures_of_merit, rank, trace_retrace_shift_m
+from nanoscan.image.pitch import image_pitch
 from nanoscan.image.samples import MAP_MARGIN, MAP_NODES
 from nanoscan.image.spec import parse_sample
-from nanoscan.image.trajectories import raster_trajectory
+from nanoscan.image.trajectories import make_trajectory, raster_trajectory
 
 #: The report's sample: a 2 um-pitch, 20 nm grating with square pillars (both axes register).
 REPORT_SAMPLE = "grating:pitch=2e-6,height=20e-9,axis=xy"
@@ -109,3 +117,86 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
             "metrics": metrics, "settings": {"sample": sample_spec, "rate_hz": rate_hz, "lines": lines,
                                              "range_m": range_m, "pixels_x": pixels_x, "seed": seed,
                                              "placement": "reference", "frame_time_s": traj.frame_time_s}}
+
+
+#: The scans compared in the report, and the pitch sample (a line grating: its lines cross X).
+REPORT_SCANS = ("raster", "spiral-cav", "lissajous")
+PITCH_SAMPLE = "grating:pitch=2e-6,height=20e-9,axis=x"
+PLACEMENT_ORDER = ("reference", "sensor")
+
+
+def _scan_images(stage, controller, kind: str, sample, frame_time_s: float, pixels: int, range_m: float, seed: int):
+    """Return ({placement: Image}, {placement: FiguresOfMerit}, trajectory) of one closed-loop scan."""
+    traj = make_trajectory(kind, frame_time_s, pixels, range_m, stage.fs)
+    acq = acquire(stage, controller, traj, sample, seed=seed)
+    images = {pl: next(iter(form_images(acq, pl).values())) for pl in PLACEMENT_ORDER}
+    return images, {pl: figures_of_merit(im, sample, traj.window_m) for pl, im in images.items()}, traj
+
+
+def _pitches(stage, controller, range_m: float, pixels: int, seed: int, rate_hz: float) -> dict:
+    """Return {scan: {placement: Pitch.to_dict() + error_percent}} of the line grating at ``pixels`` px."""
+    sample = parse_sample(PITCH_SAMPLE, MAP_MARGIN * range_m, range_m / MAP_NODES)
+    nominal = sample.period_m[0]
+    out = {}
+    for kind in REPORT_SCANS:
+        images, _, traj = _scan_images(stage, controller, kind, sample, pixels / rate_hz, pixels, range_m, seed)
+        out[kind] = {}
+        for pl, im in images.items():
+            p = image_pitch(im, sample, traj.window_m)
+            out[kind][pl] = None if p is None else {**p.to_dict(), "error_percent": (p.pitch_m / nominal - 1) * 100,
+                                                   "sigma_percent": p.sigma_m / nominal * 100}
+    return out
+
+
+def scans_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMPLE, rate_hz: float = 100.0,
+                  pixels: int = 64, pitch_pixels: int = 128, range_m: float = 10e-6, seed: int = 0) -> dict:
+    """Return the raster / spiral / Lissajous comparison of the report after drawing its figure in ``out_dir``.
+
+    Parameters
+    ----------
+    stage : nanoscan.stage.Stage
+    controller : nanoscan.controller.Controller
+        The closed loop every scan runs in.
+    out_dir : str or Path
+        Directory for ``scans.png`` (scans side by side, reference and sensor placement).
+    sample_spec : str
+        The imaged sample (default the report's pillar grating).
+    rate_hz : float
+        Line rate of the raster; every scan takes the raster's frame time, ``pixels / rate_hz``.
+    pixels, pitch_pixels : int
+        Image size of the comparison (64) and of the pitch scans (128: the issue's case).
+    range_m : float
+    seed : int
+
+    Returns
+    -------
+    dict
+        ``{"figure": path, "metrics": {scan: {placement: figures in nm}}, "ranking": ["scan/placement", ...]
+        (best first, by NCC), "pitch": {scan: {placement: {pitch_m, sigma_m, edges, rows, error_percent,
+        sigma_percent}}}, "settings": {...}}``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sample = parse_sample(sample_spec, MAP_MARGIN * range_m, range_m / MAP_NODES)
+    frame_time_s = pixels / rate_hz
+    images, merits = {}, {}
+    for kind in REPORT_SCANS:
+        ims, ms, _ = _scan_images(stage, controller, kind, sample, frame_time_s, pixels, range_m, seed)
+        for pl in PLACEMENT_ORDER:
+            images[f"{kind}/{pl}"], merits[f"{kind}/{pl}"] = ims[pl], ms[pl]
+    order = rank(merits)
+    panels = []
+    for pl in PLACEMENT_ORDER:                      # one row a placement, one column a scan
+        for kind in REPORT_SCANS:
+            key = f"{kind}/{pl}"
+            m = merits[key].to_dict_nm()
+            panels.append((images[key], f"{kind}, {pl} placement: #{order.index(key) + 1}\nNCC {m['ncc_registered']:.3f}, "
+                                        f"height {m['rms_height_error_nm']:.1f} nm, distortion {m['distortion_nm']:.0f} nm"))
+    fig = plots.plot_panels(panels, out / "scans.png", columns=len(REPORT_SCANS),
+                            suptitle=f"closed loop, {pixels} px, {frame_time_s:g} s a frame; # = rank by NCC")
+    metrics = {kind: {pl: merits[f"{kind}/{pl}"].to_dict_nm() for pl in PLACEMENT_ORDER} for kind in REPORT_SCANS}
+    return {"figure": str(fig), "metrics": metrics, "ranking": order,
+            "pitch": _pitches(stage, controller, range_m, pitch_pixels, seed, rate_hz),
+            "settings": {"sample": sample_spec, "pitch_sample": PITCH_SAMPLE, "pixels": pixels,
+                         "pitch_pixels": pitch_pixels, "frame_time_s": frame_time_s, "rate_hz": rate_hz,
+                         "range_m": range_m, "seed": seed, "loop": "closed"}}

@@ -152,7 +152,8 @@ def check_coverage(images: dict, traj: Trajectory, minimum: float = MIN_VALID_FR
     """Raise a one-line ConfigError when an image's samples cover less than ``minimum`` of its pixels."""
     for name, im in images.items():
         if im.valid_fraction < minimum:
-            raise ConfigError(f"the {traj.kind} scan's samples cover {im.valid_fraction:.1%} of the {name} image's "
+            what = "image" if name == "image" else f"{name} image"
+            raise ConfigError(f"the {traj.kind} scan's samples cover {im.valid_fraction:.1%} of the {what}'s "
                               f"{im.valid.size} pixels (a sample within {VALID_RADIUS_PX:g} pixel of the centre), "
                               f"below the {minimum:.0%} an image needs; use fewer --pixels or a longer --frame-time")
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from nanoscan.errors import ConfigError
 from nanoscan.scan import Raster, raster
+from nanoscan.track.shape import check_linear_window
 
 KINDS = ("raster", "spiral-cav", "spiral-clv", "lissajous")
 #: Radius of the spiral-clv's inner constant-angular-velocity disc, as a fraction of the outer radius
@@ -90,7 +91,8 @@ def _check(frame_time_s, pixels, range_m, fs_hz) -> tuple[float, int, float, flo
     return float(frame_time_s), int(pixels), float(range_m), float(fs_hz)
 
 
-def raster_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz: float) -> Trajectory:
+def raster_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz: float, *, shape: str = "triangle",
+                      bandwidth_hz: float | None = None) -> Trajectory:
     """Return the raster of ``pixels`` lines at ``pixels / frame_time_s`` Hz (triangle X, staircase Y).
 
     Parameters
@@ -103,13 +105,25 @@ def raster_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz: f
         Side of the scan [m].
     fs_hz : float
         Sample rate [Hz].
+    shape : {"triangle", "smoothed", "rounded", "sine"}
+        X waveform (``nanoscan.scan.raster``); one whose linear part is shorter than the
+        central window is refused (its pixels would not be evenly spaced).
+    bandwidth_hz : float, optional
+        Band of a ``"rounded"`` raster (default fs/20).
 
     Returns
     -------
     Trajectory
+
+    Raises
+    ------
+    ConfigError
+        A bad number, or a raster not linear over its central window (one line, both lengths).
     """
     T, n, R, fs = _check(frame_time_s, pixels, range_m, fs_hz)
-    r = raster(range_m=R, lines=n, rate_hz=n / T, fs=fs, central_fraction=CENTRAL_FRACTION)
+    r = raster(range_m=R, lines=n, rate_hz=n / T, fs=fs, shape=shape, central_fraction=CENTRAL_FRACTION,
+               bandwidth_hz=bandwidth_hz)
+    check_linear_window(r, "an image")
     return Trajectory("raster", r.reference, fs, r.duration_s, R, n, CENTRAL_FRACTION * R, r)
 
 
@@ -176,7 +190,8 @@ def lissajous_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz
     return Trajectory("lissajous", ref, fs, t.size / fs, R, n, CENTRAL_FRACTION * R)
 
 
-def make_trajectory(kind: str, frame_time_s: float, pixels: int, range_m: float, fs_hz: float) -> Trajectory:
+def make_trajectory(kind: str, frame_time_s: float, pixels: int, range_m: float, fs_hz: float, *,
+                    shape: str | None = None) -> Trajectory:
     """Return the trajectory of ``kind`` (one of ``KINDS``), refusing one that cannot fill its pixels.
 
     Parameters
@@ -185,6 +200,8 @@ def make_trajectory(kind: str, frame_time_s: float, pixels: int, range_m: float,
         "raster", "spiral-cav", "spiral-clv" or "lissajous".
     frame_time_s, pixels, range_m, fs_hz
         As :func:`raster_trajectory`.
+    shape : str, optional
+        The raster's X waveform (raster only; default "triangle"; see :func:`raster_trajectory`).
 
     Returns
     -------
@@ -193,16 +210,19 @@ def make_trajectory(kind: str, frame_time_s: float, pixels: int, range_m: float,
     Raises
     ------
     ConfigError
-        Unknown kind, a bad number, or fewer than one sample per pixel along the path.
+        Unknown kind, a bad number, a raster not linear over its central window, or fewer
+        than one sample per pixel along the path.
     """
     if kind == "raster":
-        traj = raster_trajectory(frame_time_s, pixels, range_m, fs_hz)
+        traj = raster_trajectory(frame_time_s, pixels, range_m, fs_hz, shape=shape or "triangle")
     elif kind in ("spiral-cav", "spiral-clv"):
         traj = spiral_trajectory(frame_time_s, pixels, range_m, fs_hz, "angular" if kind == "spiral-cav" else "linear")
     elif kind == "lissajous":
         traj = lissajous_trajectory(frame_time_s, pixels, range_m, fs_hz)
     else:
         raise ConfigError(f"scan kind must be one of {', '.join(KINDS)}; got {kind!r}")
+    if shape is not None and kind != "raster":
+        raise ConfigError(f"shape is the raster's X waveform; a {kind} scan has none; got shape {shape!r}")
     spp = traj.samples_per_pixel
     if spp < 1.0:
         raise ConfigError(f"pixels: a {kind} scan of {traj.frame_time_s:g} s at {fs_hz:g} Hz has {spp:.2f} samples "

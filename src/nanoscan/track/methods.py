@@ -1,4 +1,5 @@
-"""One call per method: ``track_scan`` (none, inversion, ilc), ``beyond_runs`` / ``beyond_table`` for the report.
+"""One call per method: ``track_scan`` (none, inversion, ilc), ``beyond_runs`` / ``beyond_table`` for the report
+(``raster_shapes``: the shape of each raster and its linear span beside the central window).
 
 ``perturbed_stage`` makes the robustness stages of issue 12: first resonances and gains
 scaled, by editing the stage's TOML text (``nanoscan.stage.loader.dumps``) and loading it back.
@@ -14,6 +15,7 @@ from nanoscan.stage.loader import dumps, parse_stage
 from nanoscan.track.learned import LearnedSignal
 from nanoscan.track.run import DEFAULT_ITERATIONS, FEEDFORWARDS, TOL_NM, ILCResult, Setup, base_signal, learn
 from nanoscan.track.run import prepare, scan_with, signal_with
+from nanoscan.track.shape import is_linear_over_window, linear_span_m, window_span_m
 
 BEYOND_RATES_HZ = (40, 60, 100, 270, 540)      # issue 12: the paper's rates, 10 % and 20 % of the first mode
 BEYOND_KEYS = ("x_rms_true_nm", "y_line_rms_true_nm", "x_rms_measured_nm", "y_line_rms_measured_nm")
@@ -216,6 +218,22 @@ def beyond_table(stage, controller, model, rates=BEYOND_RATES_HZ, *, runs: dict 
             m = tr.scan.metrics.to_dict_nm()
             table[method][f"{float(rate):g}"] = {key: float(m[key]) for key in BEYOND_KEYS}
     return table
+
+
+def raster_shapes(runs: dict) -> dict:
+    """Return ``{rate: {"shape", "linear_m", "window_m", "linear_over_window"}}`` of the rasters of ``runs``.
+
+    The label every tracking figure carries (``nanoscan.track.shape``): a ``rounded`` raster
+    curves inside the central window at high rates, so its figures are not those of a raster
+    with evenly spaced pixels. ``runs`` is the output of :func:`beyond_runs`; rate keys as
+    :func:`beyond_table`'s.
+    """
+    out = {}
+    for rate, tr in runs["none"].items():
+        r = tr.setup.raster
+        out[f"{float(rate):g}"] = {"shape": r.shape, "linear_m": linear_span_m(r), "window_m": window_span_m(r),
+                                   "linear_over_window": is_linear_over_window(r)}
+    return out
 
 
 def perturbed_stage(stage, *, freq_scale: float = 1.0, gain_scale: float = 1.0, name: str | None = None):
