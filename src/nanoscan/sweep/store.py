@@ -32,7 +32,7 @@ def schema(spec: Spec) -> pa.Schema:
         vals = p.get("values", [])
         fields.append(pa.field(name, pa.string() if any(isinstance(v, str) for v in vals) else pa.float64()))
     for m in METRICS:
-        fields.append(pa.field(m, pa.bool_() if m == "diverged" else pa.float64()))
+        fields.append(pa.field(m, pa.bool_() if m in ("diverged", "loop_stable") else pa.float64()))
     fields += [pa.field("error", pa.string()), pa.field("time_s", pa.float64()), pa.field("spec_hash", pa.string())]
     return pa.schema(fields)
 
