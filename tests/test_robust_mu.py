@@ -1,5 +1,6 @@
 """The D-G upper bound of mu: an upper bound of exact real mu, and against the exact bisection."""
 import io
+import itertools
 
 import numpy as np
 import pytest
@@ -8,6 +9,8 @@ from nanoscan import progress
 from nanoscan.robust import boundary
 from nanoscan.robust.margins import mu_diag2
 from nanoscan.robust.mu import mu_bound, mu_upper_dg
+from nanoscan.robust.vary import vary_stage
+from nanoscan.sim.loop import controller_ss, spectral_radius
 
 
 def _real_mu_two_scalars(M: np.ndarray) -> float:
@@ -52,19 +55,72 @@ def test_one_real_scalar_of_a_complex_gain_is_not_destabilising():
     assert mu_upper_dg(np.array([[-0.7 + 0j]]))[0] == pytest.approx(0.7, rel=1e-6)
 
 
-@pytest.mark.slow   # in make test-all (CI), out of the quick make test
-def test_mu_bound_against_bisection_on_paper_design(yong2009, paper_design):
-    """1/mu scales the box to the one the bound guarantees: inside the exact (bisection) interval."""
-    ctrl = paper_design.controller
-    iv = boundary(yong2009, ctrl, "f1_scale")
-    exact_half_width = min(1 - iv.low, iv.high - 1)
-    mu_f = mu_bound(yong2009, ctrl, f1_range=0.1, gain_range=0.0)
-    guaranteed = 0.1 / mu_f.peak
-    assert guaranteed <= exact_half_width * 1.02               # an upper bound of mu (the emulation approximation: 2 %)
-    assert guaranteed >= 0.6 * exact_half_width                # and not far off
-    g = boundary(yong2009, ctrl, "gain_x_scale")
-    mu_g = mu_bound(yong2009, ctrl, f1_range=0.0, gain_range=0.1)
-    assert 0.1 / mu_g.peak <= (g.high - 1) * 1.02
+def _box_points(rng, n: int, active: list) -> np.ndarray:
+    """n points of the box surface [-1, 1]^d (one coordinate at +-1): where a scaled box first loses stability."""
+    p = rng.uniform(-1.0, 1.0, (n, len(active)))
+    p[np.arange(n), rng.integers(0, len(active), n)] = rng.choice([-1.0, 1.0], n)
+    return p
+
+
+_NAMES = {"f1": ("f1_scale",), "gain": ("gain_x_scale", "gain_y_scale")}
+
+
+def _check_never_past_the_loop(stage, ctrl, f1_range, gain_range, n_points=40, seed=0):
+    """1/peak (the guaranteed box scale) is <= every exact edge of boundary() on the axes, and the loop
+    (nanoscan.sim.loop.spectral_radius, the discrete closed loop: an oracle independent of the LFT) is stable
+    at every vertex and at random surface points of the box scaled by it."""
+    res = mu_bound(stage, ctrl, f1_range=f1_range, gain_range=gain_range)
+    s = res.guaranteed_box_scale
+    active = [(n, r) for key, r in (("f1", f1_range), ("gain", gain_range)) if r for n in _NAMES[key]]
+    for name, r in active:
+        iv = boundary(stage, ctrl, name)
+        assert 1 + r * s <= iv.high * (1 + 1e-4) and 1 - r * s >= iv.low * (1 - 1e-4), (name, s, iv)
+    cs = controller_ss(ctrl)
+    pts = np.vstack([np.array(list(itertools.product((-1.0, 1.0), repeat=len(active)))),
+                     _box_points(np.random.default_rng(seed), n_points, active)])
+    for p in pts:
+        values = {name: 1 + r * s * x for (name, r), x in zip(active, p)}
+        assert spectral_radius(vary_stage(stage, **values), cs) < 1.0, values
+    return res
+
+
+@pytest.mark.parametrize("f1_range, gain_range", [(0.1, 0.0), (0.0, 0.1), (0.1, 0.1)])
+def test_paper_design_bound_never_claims_past_the_exact_edges(yong2009, paper_design, f1_range, gain_range):
+    res = _check_never_past_the_loop(yong2009, paper_design.controller, f1_range, gain_range)
+    assert res.converged.any() and res.peak >= res.grid_peak * (1 - 1e-12)
+    if gain_range and not f1_range:
+        # the gain edges x 2.106 (X, 1686 Hz) and x 2.091 (Y, 1429 Hz): mu >= 0.1 / 1.0913; a plain converged
+        # grid reported 0.0072 at 7807 Hz (the spikes lie between grid points)
+        assert res.peak >= 0.1 / 1.0913 * (1 - 1e-3)
+        assert res.guaranteed_box_scale == pytest.approx(8.0)   # stable to the walk's end (x 0.2) on the - side
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_family_bound_never_claims_past_the_exact_edges(seed):
+    from nanoscan.design import design_stage
+    from nanoscan.stage.family import random_stage
+
+    stage = random_stage(seed)
+    ctrl = design_stage(stage, weights="auto", method="hinf").controller
+    for f1_range, gain_range in ((0.1, 0.0), (0.0, 0.1), (0.1, 0.1)):
+        _check_never_past_the_loop(stage, ctrl, f1_range, gain_range, seed=seed)
+
+
+def test_paper_design_peak_is_bracketed_and_converged(yong2009, paper_design):
+    res = mu_bound(yong2009, paper_design.controller)
+    ok = np.isfinite(res.lower)
+    assert np.all(res.lower[ok] <= res.upper[ok] * (1 + 1e-9))
+    assert res.converged[np.argmax(res.upper)]
+    # the exact vertex (f1 +, gains +, -) loses the loop at t = 0.63655 (3038.6 Hz): mu >= 1.5710; the converged
+    # grid bound without the crossings on its grid reported 1.5388 (claiming past it), L-BFGS-B unconverged 1.61
+    assert 1.571 <= res.peak < 1.58
+    assert res.peak_lower >= 1.5709
+    from nanoscan.robust.mu import closed_loop_m        # at the f1-only crossing (det(I - 0.679 M_f) = 0 at 3040.53 Hz)
+    from nanoscan.robust.mu_dg import real_lower
+    M, _ = closed_loop_m(yong2009, paper_design.controller, [3040.53])
+    assert 0.9 * res.peak < real_lower(M[0], np.array([0] * 8 + [1, 2])).value <= res.peak
+    assert 0.1 / res.peak <= 0.0679                    # never guarantees past the exact f1 edge x 1.0679
 
 
 class _Terminal(io.StringIO):

@@ -15,8 +15,18 @@ which is why the bound is compared with the exact eigenvalue bisection (``docs/r
 Bound (Fan, Tits & Doyle 1991; Young, Newlin & Doyle 1995, the D-G scaling): mu(M) <= beta if
 there are D > 0 and G = G^H, both commuting with the structure, with
 M^H D M + j (G M - M^H G) - beta^2 D <= 0. Here D and G are diagonal (a subset of the allowed
-scalings, so still an upper bound), beta^2 = min over (log D, G) of the largest generalized
-eigenvalue of (M^H D M + j (G M - M^H G), D), found by L-BFGS with the analytic gradient.
+scalings, so still an upper bound), converged per frequency by ``nanoscan.robust.mu_dg`` and
+certified there (the LMI recomputed at the returned D, G).
+
+The grid. Real mu is non-zero only near the frequencies where a pole can cross, so a converged
+bound on a plain grid misses the peak (``nanoscan.robust.crossings``). The grid therefore holds,
+besides 300 log-spaced points, the exact crossing frequency of every ray of the box (each
+parameter alone and each vertex, walked on the discrete loop) and the emulation model's crossing
+along the same ray. The reported peak is the larger of the grid's bound and the exact lower bound
+1/t_e of those rays, so 1/peak never exceeds a stability edge found along them; a ray stable to
+the walk's end (scales 0.2 .. 5) caps the guaranteed box scale there. Points are screened: each
+gets the Osborne-balanced sigma_max first, then the crossings are converged, then the others in
+decreasing order of their screen, each stopped as soon as it is certified below the running peak.
 """
 from __future__ import annotations
 
@@ -24,11 +34,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
-from scipy.optimize import minimize
 
 from nanoscan import progress
 from nanoscan.robust.margins import freq_response
+from nanoscan.robust.crossings import Crossing, directions, emulation_crossing, ray_crossing
+from nanoscan.robust.mu_dg import dg_bound, osborne, real_lower
 from nanoscan.sim.loop import chain, controller_ss
 from nanoscan.robust.vary import first_modes
 
@@ -43,11 +53,25 @@ class MuResult:
     upper: np.ndarray
     ranges: dict
     blocks: dict
+    lower: np.ndarray | None = None
+    converged: np.ndarray | None = None
+    peak_lower: float = math.nan
+    crossings: tuple = ()
+    grid_peak: float = math.nan
+
+    @property
+    def guaranteed_box_scale(self) -> float:
+        """Return 1/peak, capped by the walk's end on any ray that stayed stable to it."""
+        cap = min((c.t_checked for c in self.crossings), default=math.inf)
+        return min((1.0 / self.peak) if self.peak > 0 else math.inf, cap)
 
     def to_dict(self) -> dict:
-        """Return the JSON form (peak, peak_hz, the normalisation ranges, the guaranteed box scale 1/peak)."""
+        """Return the JSON form (peak, peak_hz, the best lower bound, the ranges, the rays, the guaranteed box scale)."""
         return {"peak": self.peak, "peak_hz": self.peak_hz, "ranges": self.ranges, "blocks": self.blocks,
-                "guaranteed_box_scale": (1.0 / self.peak) if self.peak > 0 else math.inf}
+                "grid_peak": None if math.isnan(self.grid_peak) else self.grid_peak,
+                "peak_lower": None if math.isnan(self.peak_lower) else self.peak_lower,
+                "crossings": [c.to_dict() for c in self.crossings],
+                "guaranteed_box_scale": self.guaranteed_box_scale}
 
 
 def uncertain_plant(stage, *, f1_range: float, gain_range: float):
@@ -99,44 +123,68 @@ def closed_loop_m(stage, controller, freq_hz, *, f1_range: float = 0.1, gain_ran
     return np.array(out), blocks
 
 
-def _dg_value(p: np.ndarray, M: np.ndarray, X0: np.ndarray):
-    """Return (lambda_max, gradient) of the generalized eigenproblem of the D-G bound."""
-    k = M.shape[0]
-    x, g = p[:k], p[k:]
-    d = np.exp(x)
-    DM = d[:, None] * M
-    X = M.conj().T @ DM + 1j * (g[:, None] * M - M.conj().T * g[None, :])
-    X = 0.5 * (X + X.conj().T)
-    lam, V = sla.eigh(X, np.diag(d), subset_by_index=[k - 1, k - 1])
-    v = V[:, 0]                               # normalised v^H D v = 1
-    Mv = M @ v
-    grad_x = d * (np.abs(Mv) ** 2 - lam[0] * np.abs(v) ** 2)
-    grad_g = -2.0 * np.imag(np.conj(v) * Mv)
-    return float(lam[0]), np.concatenate([grad_x, grad_g])
+def mu_upper_dg(M: np.ndarray, start=None) -> tuple:
+    """Return (beta, DGBound): the converged, certified D-G bound of one matrix (real scalar channels)."""
+    r = dg_bound(M, start=start)
+    return r.beta, r
 
 
-def mu_upper_dg(M: np.ndarray, start: np.ndarray | None = None) -> tuple:
-    """Return (upper bound of mu for real scalar blocks, optimal scaling parameters) of one matrix ``M``.
+def _screened_bounds(M: np.ndarray, param: np.ndarray, t, first=(), floor: float = 0.0) -> tuple:
+    """Return (upper, converged, lower) over the frequencies of M (n, k, k).
 
-    Parameters
-    ----------
-    M : (k, k) complex array
-    start : array, optional
-        Initial [log D, G] (length 2k), e.g. the previous frequency's optimum.
-
-    Returns
-    -------
-    tuple
-        (beta, p): beta >= mu(M) for any real diagonal (repeated or not) uncertainty.
+    Every point first gets the complex-mu bound of its Osborne-balanced matrix (sigma_max, D only:
+    a valid but loose upper bound). The points ``first`` (the crossings) are converged, then the
+    others in decreasing order of their screen until the next screen is below the running peak;
+    each of those stops as soon as it is certified below the running peak (``stop_below``), and
+    counts as converged only if it did not stop there. ``floor`` starts the running peak.
     """
-    k = M.shape[0]
-    p0 = np.zeros(2 * k) if start is None else np.asarray(start, dtype=float)
-    bounds = [(-25.0, 25.0)] * k + [(-1e4, 1e4)] * k
-    res = minimize(_dg_value, p0, args=(M, None), jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"maxiter": 200, "ftol": 1e-10, "gtol": 1e-9})
-    lam = min(res.fun, _dg_value(p0, M, None)[0])
-    smax = float(np.linalg.norm(M, 2))
-    return min(math.sqrt(max(lam, 0.0)), smax), res.x
+    n = M.shape[0]
+    upper = np.empty(n)
+    for i in range(n):
+        s = np.exp(osborne(M[i]))
+        upper[i] = float(np.linalg.norm(s[:, None] * M[i] / s[None, :], 2))
+        t.advance()
+    conv = np.zeros(n, bool)
+    lower = np.full(n, np.nan)
+    sol: dict = {}
+    best = floor
+    order = list(dict.fromkeys([int(i) for i in first] + [int(i) for i in np.argsort(-upper)]))
+    for i in order:
+        if i not in first and upper[i] <= best:
+            break                              # the screens are in decreasing order from here
+        near = [j for j in (i - 1, i + 1) if j in sol]
+        r = dg_bound(M[i], start=sol[near[0]] if near else None, rel_tol=1e-4,
+                     stop_below=0.0 if i in first else best)
+        upper[i], sol[i] = min(upper[i], r.beta), r
+        conv[i] = i in first or upper[i] > best
+        if conv[i]:
+            lower[i] = real_lower(M[i], param).value
+        best = max(best, upper[i])
+    return upper, conv, lower
+
+
+def _param_labels(blocks: dict) -> np.ndarray:
+    """Return the real parameter of each channel: 0 for the repeated f1 block, 1, 2 the gains."""
+    return np.array([0] * blocks["f1"] + list(range(1, 1 + blocks["gain"])))
+
+
+def box_crossings(stage, controller, *, f1_range: float, gain_range: float, blocks: dict) -> tuple:
+    """Return the :class:`~nanoscan.robust.crossings.Crossing` of every ray of the box (module docstring)."""
+    active = tuple(p for p, on in ((0, blocks["f1"] > 0), (1, blocks["gain"] > 0), (2, blocks["gain"] > 0)) if on)
+    r = (f1_range, gain_range, gain_range)
+    ctrl = controller_ss(controller)
+    return tuple(ray_crossing(stage, ctrl, v, r) for v in directions(active))
+
+
+def _crossing_freqs(stage, controller, crossings, param, *, f1_range, gain_range) -> np.ndarray:
+    """Return the exact and the emulation crossing frequencies [Hz] of the rays that reached an edge."""
+    m_at = lambda f: closed_loop_m(stage, controller, f, f1_range=f1_range, gain_range=gain_range)[0]  # noqa: E731
+    out = []
+    for c in crossings:
+        if not math.isinf(c.t_edge) and 0 < c.freq_hz < 0.5 * stage.fs:
+            out += [c.freq_hz, emulation_crossing(m_at, param, c)]
+    f = np.asarray([x for x in out if 0 < x < 0.5 * stage.fs], dtype=float)
+    return np.unique(np.round(f, 9))
 
 
 def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.1, freq_hz=None) -> MuResult:
@@ -151,32 +199,45 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
         (default +-10 %); mu < 1 means robust stability over that box, 1/mu scales the box to the
         largest one the bound guarantees.
     freq_hz : array, optional
-        Grid [Hz] (default 300 log-spaced points from 10 Hz to fs/2, refined around the peak).
+        Grid [Hz] (default 300 log-spaced points from 10 Hz to fs/2, the rays' crossing
+        frequencies, and 41 points refined around the peak).
 
     Returns
     -------
     MuResult
+        ``upper`` holds a certified bound at every frequency: converged (``converged``) wherever it
+        could hold the peak, screened elsewhere; ``lower`` a real-mu lower bound where converged;
+        ``peak`` = max(grid peak, 1/t_e of the rays), ``crossings`` the rays.
     """
-    f = np.geomspace(10.0, 0.4999 * stage.fs, 300) if freq_hz is None else np.asarray(freq_hz, dtype=float)
-    M, blocks = closed_loop_m(stage, controller, f, f1_range=f1_range, gain_range=gain_range)
-    ub = np.zeros(f.size)
-    p = None
-    with progress.task("mu upper bound", total=f.size + (41 if freq_hz is None else 0), unit="frequencies") as t:
-        for i in range(f.size):
-            ub[i], p = mu_upper_dg(M[i], p)
-            t.advance()
-        i = int(np.argmax(ub))
-        if freq_hz is None:
-            fine = np.linspace(f[max(i - 1, 0)], f[min(i + 1, f.size - 1)], 41)
-            Mf, _ = closed_loop_m(stage, controller, fine, f1_range=f1_range, gain_range=gain_range)
-            uf = np.zeros(fine.size)
-            for j, Mk in enumerate(Mf):
-                uf[j] = mu_upper_dg(Mk, p)[0]
-                t.advance()
+    blocks = closed_loop_m(stage, controller, [1.0], f1_range=f1_range, gain_range=gain_range)[1]
+    param = _param_labels(blocks)
+    cross = box_crossings(stage, controller, f1_range=f1_range, gain_range=gain_range, blocks=blocks)
+    kw = {"f1_range": f1_range, "gain_range": gain_range}
     if freq_hz is None:
-        f, ub = np.concatenate([f, fine]), np.concatenate([ub, uf])
-        order = np.argsort(f)
-        f, ub = f[order], ub[order]
-        i = int(np.argmax(ub))
-    return MuResult(peak=float(ub[i]), peak_hz=float(f[i]), freq_hz=f, upper=ub,
-                    ranges={"f1_scale": f1_range, "gain_scale": gain_range}, blocks=blocks)
+        fc = _crossing_freqs(stage, controller, cross, param, **kw)
+        f = np.unique(np.concatenate([np.geomspace(10.0, 0.4999 * stage.fs, 300), fc]))
+        first = np.searchsorted(f, fc)
+    else:
+        f, first = np.asarray(freq_hz, dtype=float), np.array([], int)
+    M, _ = closed_loop_m(stage, controller, f, **kw)
+    with progress.task("mu upper bound", total=f.size + (41 if freq_hz is None else 0), unit="frequencies") as t:
+        ub, conv, lb = _screened_bounds(M, param, t, first=set(first.tolist()))
+        if freq_hz is None:
+            i = int(np.argmax(ub))
+            fine = np.linspace(f[max(i - 1, 0)], f[min(i + 1, f.size - 1)], 41)
+            Mf, _ = closed_loop_m(stage, controller, fine, **kw)
+            uf, cf, lf = _screened_bounds(Mf, param, t, floor=float(ub.max()))
+            f, ub, conv, lb = (np.concatenate(p) for p in ((f, fine), (ub, uf), (conv, cf), (lb, lf)))
+            order = np.argsort(f, kind="stable")
+            f, ub, conv, lb = f[order], ub[order], conv[order], lb[order]
+    i = int(np.argmax(ub))
+    loop = max((1.0 / c.t_edge for c in cross if not math.isinf(c.t_edge)), default=0.0)
+    grid_lower = float(np.nanmax(lb)) if np.any(np.isfinite(lb)) else math.nan
+    peak, peak_hz = float(ub[i]), float(f[i])
+    if loop > peak:                            # the exact loop lost stability inside the grid's box: trust it
+        c = max((c for c in cross if not math.isinf(c.t_edge)), key=lambda c: 1.0 / c.t_edge)
+        peak, peak_hz = loop, c.freq_hz
+    return MuResult(peak=peak, peak_hz=peak_hz, freq_hz=f, upper=ub,
+                    ranges={"f1_scale": f1_range, "gain_scale": gain_range}, blocks=blocks,
+                    lower=lb, converged=conv, peak_lower=float(np.nanmax([grid_lower, loop])),
+                    crossings=cross, grid_peak=float(ub[i]))

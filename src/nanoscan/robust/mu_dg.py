@@ -135,6 +135,8 @@ def _center(y, A, nd, ng, c, mu, weights):
             dy = np.linalg.solve(K, rhs)[:nv]
         except np.linalg.LinAlgError:          # a degenerate centring (no real channel left to move): stop here
             return y, step_no
+        if not np.all(np.isfinite(dy)) or not np.abs(dy).max() < 1e150:   # a singular KKT system, numerically
+            return y, step_no
         dec = float(-grad @ dy)
         ev = np.linalg.eigvalsh((dy @ B).reshape(k, k))      # L^-1 dF L^-H: the largest feasible step
         t = 1.0 if ev[0] >= 0 else min(1.0, -0.99 / ev[0])
@@ -152,8 +154,11 @@ def _center(y, A, nd, ng, c, mu, weights):
     return y, step_no
 
 
-def _dinkelbach(R, Gb, E, y_d, y_g, *, c, rel_tol, max_levels, mu0=1e-5):
-    """Return (t, y_d, y_g, steps): t = beta^2 after barrier levels with t updated after each."""
+def _dinkelbach(R, Gb, E, y_d, y_g, *, c, rel_tol, max_levels, mu0=1e-5, stop_t=-1.0):
+    """Return (t, y_d, y_g, steps): t = beta^2 after barrier levels with t updated after each.
+
+    Stops early once t <= ``stop_t`` (every iterate is a valid certificate).
+    """
     nd, ng, k = R.shape[0], Gb.shape[0], R.shape[1]
     sizes = np.einsum("jii->j", E)
     t = _gen_lam(y_d, y_g, R, Gb, E)
@@ -171,14 +176,15 @@ def _dinkelbach(R, Gb, E, y_d, y_g, *, c, rel_tol, max_levels, mu0=1e-5):
         t_new = _gen_lam(y_d, y_g, R, Gb, E)
         done = t - t_new <= rel_tol * t and mu <= rel_tol * t
         t = min(t, t_new)
-        if done or t <= 0:
+        if done or t <= 0 or t <= stop_t:
             break
         mu = max(0.05 * mu, 1e-3 * rel_tol * t / (2 * k + ng))
     return t, y_d, y_g, steps
 
 
 def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = None,
-             rel_tol: float = 1e-6, g_cap: float = 1e3, max_levels: int = 400) -> DGBound:
+             rel_tol: float = 1e-6, g_cap: float = 1e3, max_levels: int = 400,
+             stop_below: float = 0.0) -> DGBound:
     """Return the certified :class:`DGBound` of mu(M) for the structure (``groups``, ``real``).
 
     Parameters
@@ -198,6 +204,9 @@ def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = N
         eigenvalue); a few give a cheap valid bound.
     g_cap : float
         |g| bound in balanced coordinates (a restriction of the scalings: the bound stays valid).
+    stop_below : float
+        Stop as soon as the bound is <= this (a screening threshold: the result is still a
+        certified upper bound, only not converged); 0 converges fully.
     """
     M = np.asarray(M, dtype=complex)
     k = M.shape[0]
@@ -221,7 +230,8 @@ def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = N
     cold = _gen_lam(np.ones(nd), np.zeros(y_g.size), R, Gb, E)
     if start is not None and not _gen_lam(y_d, y_g, R, Gb, E) <= 1.5 * cold:
         y_d, y_g = np.ones(nd), np.zeros(y_g.size)
-    _, y_d, y_g, steps = _dinkelbach(R, Gb, E, y_d, y_g, c=g_cap, rel_tol=rel_tol, max_levels=max_levels)
+    _, y_d, y_g, steps = _dinkelbach(R, Gb, E, y_d, y_g, c=g_cap, rel_tol=rel_tol, max_levels=max_levels,
+                                     stop_t=stop_below * stop_below * (1 - 1e-9))
     d = y_d[groups] * s ** 2                   # back to the caller's coordinates
     g = np.zeros(k)
     g[real] = y_g
