@@ -66,6 +66,10 @@ def _table(runs: dict, shape: str) -> None:
         print(f"{rate:5g}  " + " ".join(f"{c:>26s}" for c in cells)
               + f" {hinf[0] / ilc[0]:8.1f} {hinf[1] / ilc[1]:8.2f}  {it.iterations - 1} updates ({it.stop_reason[:9]})")
     print("  (* = actuator saturated; measured X is against the reference, so it carries the sensor lag)")
+    from nanoscan.track.shape import shape_note
+
+    for rate in runs["none"]:
+        print(f"  {shape_note(runs['none'][rate].setup.raster)}")
 
 
 def _side_by_side(runs: dict) -> None:
