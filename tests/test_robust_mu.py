@@ -65,11 +65,11 @@ def _box_points(rng, n: int, active: list) -> np.ndarray:
 _NAMES = {"f1": ("f1_scale",), "gain": ("gain_x_scale", "gain_y_scale")}
 
 
-def _check_never_past_the_loop(stage, ctrl, f1_range, gain_range, n_points=40, seed=0):
+def _check_never_past_the_loop(stage, ctrl, f1_range, gain_range, n_points=40, seed=0, res=None):
     """1/peak (the guaranteed box scale) is <= every exact edge of boundary() on the axes, and the loop
     (nanoscan.sim.loop.spectral_radius, the discrete closed loop: an oracle independent of the LFT) is stable
     at every vertex and at random surface points of the box scaled by it."""
-    res = mu_bound(stage, ctrl, f1_range=f1_range, gain_range=gain_range)
+    res = res if res is not None else mu_bound(stage, ctrl, f1_range=f1_range, gain_range=gain_range)
     s = res.guaranteed_box_scale
     active = [(n, r) for key, r in (("f1", f1_range), ("gain", gain_range)) if r for n in _NAMES[key]]
     for name, r in active:
@@ -84,9 +84,16 @@ def _check_never_past_the_loop(stage, ctrl, f1_range, gain_range, n_points=40, s
     return res
 
 
+@pytest.fixture(scope="module")
+def paper_box_mu(yong2009, paper_design):
+    """mu_bound of the paper design over the default box (f1 and gains +-10 %), computed once."""
+    return mu_bound(yong2009, paper_design.controller)
+
+
 @pytest.mark.parametrize("f1_range, gain_range", [(0.1, 0.0), (0.0, 0.1), (0.1, 0.1)])
-def test_paper_design_bound_never_claims_past_the_exact_edges(yong2009, paper_design, f1_range, gain_range):
-    res = _check_never_past_the_loop(yong2009, paper_design.controller, f1_range, gain_range)
+def test_paper_design_bound_never_claims_past_the_exact_edges(yong2009, paper_design, paper_box_mu, f1_range, gain_range):
+    box = paper_box_mu if (f1_range, gain_range) == (0.1, 0.1) else None
+    res = _check_never_past_the_loop(yong2009, paper_design.controller, f1_range, gain_range, res=box)
     assert res.converged.any() and res.peak >= res.grid_peak * (1 - 1e-12)
     if gain_range and not f1_range:
         # the gain edges x 2.106 (X, 1686 Hz) and x 2.091 (Y, 1429 Hz): mu >= 0.1 / 1.0913; a plain converged
@@ -107,8 +114,8 @@ def test_family_bound_never_claims_past_the_exact_edges(seed):
         _check_never_past_the_loop(stage, ctrl, f1_range, gain_range, seed=seed)
 
 
-def test_paper_design_peak_is_bracketed_and_converged(yong2009, paper_design):
-    res = mu_bound(yong2009, paper_design.controller)
+def test_paper_design_peak_is_bracketed_and_converged(yong2009, paper_design, paper_box_mu):
+    res = paper_box_mu
     ok = np.isfinite(res.lower)
     assert np.all(res.lower[ok] <= res.upper[ok] * (1 + 1e-9))
     assert res.converged[np.argmax(res.upper)]
