@@ -265,16 +265,16 @@ def robust_mu() -> Figure:
     gain_edge = min(b["gain_x_scale"].high, b["gain_y_scale"].high)
     pair = min(p["t"] for p in rep.pairs["f1_scale,gain_x_scale"])
     rows = [
-        f"| f1 +-10 % alone | {t(f1.peak, '.2f')} at {t(f1.peak_hz, '.0f')} Hz | f1 within +-{t(10 / f1.peak, '.1f')} % "
+        f"| f1 +-10 % alone | {t(f1.peak, '.2f')} at {t(f1.peak_hz, '.0f')} Hz | f1 within +-{t(10 * f1.guaranteed_box_scale, '.1f')} % "
         f"| {t(b['f1_scale'].low, '.3f')} .. {t(b['f1_scale'].high, '.3f')} (+-{t(exact_f1 * 100, '.1f')} % about 1) |",
-        f"| gains +-10 % alone | {t(gains.peak, '.2f')} | gains within +-{t(10 / gains.peak, '.0f')} % "
+        f"| gains +-10 % alone | {t(gains.peak, '.3f')} | gains within +-{t(10 * gains.guaranteed_box_scale, '.0f')} % "
         f"| {t(gain_edge, '.2f')}x on either gain |",
         f"| f1 and gains +-10 % | {t(both.peak, '.2f')} at {t(both.peak_hz, '.0f')} Hz "
-        f"| all within +-{t(10 / both.peak, '.1f')} % | pair f1/gain x: {t(pair, '.2f')} of the edges |",
+        f"| all within +-{t(10 * both.guaranteed_box_scale, '.1f')} % | pair f1/gain x: {t(pair, '.2f')} of the edges |",
     ]
     conservative = exact_f1 * 100 / (10 / f1.peak) - 1
     template = ("| structure | mu peak | guaranteed by 1/mu | exact (bisection) |\n|---|---|---|---|\n" + "\n".join(rows)
-                + f"\n\nThe bound is below the exact edge (it is an upper bound of mu) and {t(conservative * 100, '.0f')} % "
+                + f"\n\nThe bound is below the exact edge (it is an upper bound of mu) and {t(conservative * 100, '.1f')} % "
                   "conservative for f1.\n")
     return Figure(template, t)
 
