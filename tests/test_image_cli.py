@@ -1,4 +1,6 @@
 """``nanoscan image`` as a user runs it: files written, figures of merit, bad input refused."""
+import contextlib
+import io
 import json
 
 import gsffile
@@ -120,3 +122,19 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(capsys, tmp_path, args
 def test_bad_input_from_the_shell_exits_2(run_cli, tmp_path):
     proc = run_cli("image", "yong2009", "--pixels", "256", "--out", tmp_path / "never")
     assert proc.returncode == 2 and "0.78 samples per pixel" in proc.stderr and not (tmp_path / "never").exists()
+
+
+def test_image_shape_is_refused_where_the_raster_curves_inside_its_window(tmp_path):
+    """Issue 25 bad input: an image on a raster that is not linear over its pixel window is refused in
+    one line naming both lengths; a smoothed raster is imaged; a spiral takes no shape."""
+    out = tmp_path / "img"
+    base = ["image", "yong2009", "--sample", "grating:pitch=2e-6,height=20e-9", "--pixels", "32", "--out", str(out)]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = main(base + ["--shape", "rounded", "--rate", "270"])
+    assert rc == 2 and not out.exists()
+    assert "raster shape 'rounded' at 270 Hz is linear over 5.72 um of X, shorter than its 9.00 um central window" \
+        in err.getvalue()
+    assert main(base + ["--shape", "smoothed"]) == 0 and (out / "image.json").is_file()
+    with contextlib.redirect_stderr(io.StringIO()):
+        assert main(base[:-1] + [str(tmp_path / "s"), "--scan", "spiral", "--shape", "smoothed"]) == 2

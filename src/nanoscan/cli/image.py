@@ -19,6 +19,7 @@ from pathlib import Path
 
 from nanoscan.errors import ConfigError
 from nanoscan.cli.scan import add_allow_unstable
+from nanoscan.scan.trajectory import SHAPES as RASTER_SHAPES
 
 SCANS = ("raster", "spiral", "lissajous")
 FEEDFORWARD = ("none", "inversion", "ilc")
@@ -134,7 +135,8 @@ def _prepare(args):
 
     T = frame_time_of(args.rate, args.frame_time, args.pixels)
     stage = load_stage(args.stage)
-    traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, stage.fs)
+    traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, stage.fs,
+                           shape=args.shape)
     sample = parse_sample(args.sample, MAP_MARGIN * args.range, args.range / MAP_NODES,
                           map_min_extent_m=args.range)
     ctrl = load_controller_arg(args.controller)
@@ -224,6 +226,9 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--disable", action="append", metavar="EFFECT", help="switch a simulator effect off")
     p.add_argument("--ideal", action="store_true", help="perfect stage: the tip follows the reference exactly")
+    p.add_argument("--shape", choices=RASTER_SHAPES, default=None,
+                   help="raster X waveform (raster scans only): triangle (default) or smoothed; a raster curved "
+                        "inside its central window (rounded at high rates, sine) is refused")
     add_allow_unstable(p)
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the image files")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG files")
