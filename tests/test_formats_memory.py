@@ -92,3 +92,22 @@ def test_a_raster_above_the_limit_is_refused_before_its_arrays():
     assert SCAN_BYTES_PER_SAMPLE * n > 100 * 2**20
     r = raster(range_m=10e-6, lines=16, rate_hz=100.0, fs_hz=40e3)   # 6,400 samples: fine
     assert r.reference.shape == (6400, 2)
+
+
+def test_the_discrete_loop_estimates_its_matrices_before_building_them(yong2009):
+    from nanoscan.robust.vary import vary_stage
+    from nanoscan.sim.loop import LOOP_BYTES_PER_STATE2, discrete_plant
+    st = vary_stage(yong2009, extra_delay_samples=40)
+    A = discrete_plant(st)[0]
+    memory.set_limit(LOOP_BYTES_PER_STATE2 * A.shape[0] ** 2 // 2)
+    with pytest.raises(MemoryLimitError, match=r"the discrete loop of stage .* states with its delays in samples\) "
+                                               r"needs about"):
+        discrete_plant(st)
+
+
+def test_a_robust_box_beyond_the_parameter_bracket_is_refused():
+    from nanoscan.robust.design import parse_box
+    with pytest.raises(ConfigError, match=r"extra_delay_samples must lie within \[-inf, 40\]; got 0:1e\+09"):
+        parse_box("delay=0:1e9")
+    with pytest.raises(ConfigError, match=r"f1_scale is given twice"):
+        parse_box("f1=0.9:1.1,f1=0.8:1.2")

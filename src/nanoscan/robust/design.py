@@ -67,6 +67,12 @@ def parse_box(text: str) -> dict:
                 raise ConfigError(f"--robust {item!r}: the range must be finite and contain the nominal {nominal:g}")
             check_values({n: lo})
             check_values({n: hi})
+            b_lo, b_hi = PARAMETERS[n]["bracket"]
+            if (b_lo is not None and lo < b_lo) or hi > b_hi:
+                raise ConfigError(f"--robust {item!r}: {n} must lie within [{b_lo if b_lo is not None else '-inf'}, "
+                                  f"{b_hi:g}]; got {lo:g}:{hi:g}")
+            if n in box:
+                raise ConfigError(f"--robust {item!r}: {n} is given twice; give each parameter once")
             box[n] = (lo, hi)
     if not box:
         raise ConfigError("--robust: give at least one NAME=LOW:HIGH")

@@ -20,6 +20,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from nanoscan.formats import AXES
+from nanoscan.formats.memory import check_memory
 from nanoscan.stage.model import butterworth_ss
 
 
@@ -151,6 +152,11 @@ def _sampled_outputs(ch: Chain, fs_hz: float):
     return Phi, Gam, Cw, Dw, lags
 
 
+#: Memory of the loop's matrices per state squared [bytes]: the plant's A, the closed loop's A and
+#: LAPACK's eigenvalue workspace (a few copies of an N x N double matrix).
+LOOP_BYTES_PER_STATE2 = 64
+
+
 def discrete_plant(stage, *, computation_delay_samples: int | None = None):
     """Return (A, B, C, D) of the discrete plant from the controller output c[k] [V] to v[k] [V].
 
@@ -170,6 +176,9 @@ def discrete_plant(stage, *, computation_delay_samples: int | None = None):
     ch = chain(stage)
     Phi, Gam, Cw, Dw, lags = _sampled_outputs(ch, stage.fs)
     n = Phi.shape[0]
+    states = n + sum(lags) + 2 * max(c, 0)
+    check_memory(LOOP_BYTES_PER_STATE2 * states**2,
+                 f"the discrete loop of stage {stage.name!r} ({states} states with its delays in samples)")
     # Per-output delay lines of lags[a] samples, driven by w_a.
     blocks = [_delay_line(L, 1) for L in lags]
     nd = sum(b[0].shape[0] for b in blocks)
