@@ -35,7 +35,7 @@ from nanoscan.errors import ConfigError, DesignError, FormatError
 from nanoscan.formats import AXES
 from nanoscan.robust.boundary import boundary
 from nanoscan.robust.vary import first_modes, vary_stage
-from nanoscan.sim.coeffs import discrete_frf
+from nanoscan.sim.coeffs import stage_coefficients
 from nanoscan.sim.guard import RHO_STABLE
 from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.stage import load as load_stage
@@ -44,12 +44,19 @@ from nanoscan.stage import load as load_stage
 CSV_COLUMNS = ("t", "r_x", "r_y", "v_x", "v_y", "u_x", "u_y")
 #: Band of the fit, as factors of the design's first resonance.
 BAND = (0.4, 2.0)
-#: Harmonic bins used by the fit (the strongest of the reference in the band).
-MAX_BINS = 48
 #: Shortest log: this many line periods (the harmonics' bins must be clean of the record's ends).
 MIN_LINES = 16
 #: Default margin [% of the design f1] below which ``nanoscan check`` exits 1.
 DEFAULT_MIN_MARGIN_PERCENT = 2.0
+#: The dither's period [s] (its tones 1 / period apart) and the shortest dithered log, in periods.
+DITHER_PERIOD_S = 0.1
+MIN_DITHER_PERIODS = 5
+#: The dither's default rms per axis [V] (20 mV: about 1 nm rms of motion at the first resonance).
+DITHER_RMS_V = 0.02
+#: A bin counts as excited when the drive there is this many times its median in the band.
+EXCITED_FACTOR = 30.0
+#: An axis whose f1 estimate is less certain than this (1 sigma, %) is not resolved by the log.
+MAX_SIGMA_PERCENT = 0.25
 
 
 @dataclass(frozen=True)
@@ -75,11 +82,21 @@ class AxisDrift:
     margin_percent: float
     damping: float
     gain_scale: float
+    sigma_percent: float = 0.0
+    bins: int = 0
+
+    @property
+    def resolved(self) -> bool:
+        """True when the log pins f1 to ``MAX_SIGMA_PERCENT`` (1 sigma)."""
+        return bool(self.sigma_percent <= MAX_SIGMA_PERCENT)
 
     def to_dict(self) -> dict:
-        """Return the JSON record ``axes.<axis>``."""
-        return {"f1_hz": self.f1_hz, "design_f1_hz": self.design_f1_hz, "drift_percent": self.drift_percent,
-                "margin_percent": self.margin_percent, "damping": self.damping, "gain_scale": self.gain_scale}
+        """Return the JSON record ``axes.<axis>`` (f1_hz, drift_percent, margin_percent None when not resolved)."""
+        ok = self.resolved
+        return {"f1_hz": self.f1_hz if ok else None, "design_f1_hz": self.design_f1_hz,
+                "drift_percent": self.drift_percent if ok else None, "margin_percent": self.margin_percent if ok else None,
+                "sigma_percent": self.sigma_percent, "resolved": ok, "damping": self.damping,
+                "gain_scale": self.gain_scale, "bins": self.bins}
 
 
 @dataclass(frozen=True)
@@ -94,8 +111,8 @@ class DriftReport:
 
     @property
     def ok(self) -> bool:
-        """True when every axis keeps at least ``min_margin_percent`` to the boundary."""
-        return all(a.margin_percent >= self.min_margin_percent for a in self.axes.values())
+        """True when every axis is resolved and keeps at least ``min_margin_percent`` to the boundary."""
+        return all(a.resolved and a.margin_percent >= self.min_margin_percent for a in self.axes.values())
 
     def to_dict(self) -> dict:
         """Return the ``--json`` document."""
@@ -200,21 +217,47 @@ def write_csv_log(path, t, r, v, u) -> None:
     np.savetxt(path, arr, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.10g")
 
 
-def _line_rate(log: Log, f_lo: float) -> float:
-    """Return the line rate [Hz]: the log's own, else the strongest reference bin below ``f_lo``."""
-    if log.line_rate_hz:
-        return log.line_rate_hz
-    R = np.abs(np.fft.rfft(log.r[:, 0] - log.r[:, 0].mean()))
-    f = np.fft.rfftfreq(log.r.shape[0], 1.0 / log.fs_hz)
-    keep = (f > 0) & (f < f_lo)
-    if not np.any(keep) or R[keep].max() == 0.0:
-        raise FormatError(f"{log.source}: the X reference does not move: no scan to excite the stage")
-    return float(f[keep][np.argmax(R[keep])])
+def dither(n: int, fs_hz: float, f1_hz: float, *, rms_v: float = DITHER_RMS_V) -> np.ndarray:
+    """Return the (n, 2) drive dither [V] that lets the monitor see both axes' first resonance.
+
+    A multisine of period ``DITHER_PERIOD_S`` over ``BAND`` x ``f1_hz``: X on the even, Y on the
+    odd multiples of 1 / period, Schroeder phases (phi_k = -pi k (k - 1) / K, low crest factor),
+    ``rms_v`` per axis. Added to the controller's output (the logged u includes it); the RT loop's
+    ``--dither-mv`` generates the same signal.
+    """
+    per = int(round(DITHER_PERIOD_S * fs_hz))
+    k = np.arange(1, per // 2)
+    f = k * fs_hz / per
+    inb = (f >= BAND[0] * f1_hz) & (f <= min(BAND[1] * f1_hz, 0.45 * fs_hz))
+    t = np.arange(int(n)) % per
+    out = np.zeros((int(n), 2))
+    for a in range(2):
+        ks = k[inb & (k % 2 == a)]
+        phase = -np.pi * np.arange(ks.size) * (np.arange(ks.size) - 1) / max(ks.size, 1)
+        amp = rms_v * math.sqrt(2.0 / max(ks.size, 1))
+        one = (amp * np.cos(2 * np.pi * np.outer(np.arange(per), ks) / per + phase)).sum(axis=1)
+        out[:, a] = one[t]
+    return out
 
 
-def min_log_seconds(line_rate_hz: float) -> float:
-    """Return the shortest log [s] that resolves the first resonance: ``MIN_LINES`` line periods."""
-    return MIN_LINES / line_rate_hz
+def _record(log: Log, f1_hz: float) -> int:
+    """Return the samples of the analysed record: whole dither periods, or whole line periods of a scan log."""
+    n = log.r.shape[0]
+    per = int(round(DITHER_PERIOD_S * log.fs_hz))
+    if n >= MIN_DITHER_PERIODS * per:
+        return (n // per) * per
+    rate = log.line_rate_hz
+    if rate is None:
+        R = np.abs(np.fft.rfft(log.r[:, 0] - log.r[:, 0].mean()))
+        f = np.fft.rfftfreq(n, 1.0 / log.fs_hz)
+        keep = (f > 0) & (f < BAND[0] * f1_hz)
+        rate = float(f[keep][np.argmax(R[keep])]) if np.any(keep) and R[keep].max() > 0 else None
+    need = MIN_DITHER_PERIODS * per
+    if rate is None or n * rate / log.fs_hz < MIN_LINES:
+        raise ConfigError(f"{log.source}: the log is {n / log.fs_hz:.3g} s ({n} samples); it must be at least "
+                          f"{need / log.fs_hz:.3g} s ({need} samples at {log.fs_hz:g} Hz, {MIN_DITHER_PERIODS} dither "
+                          f"periods) to resolve the first resonance")
+    return int(round(int(n * rate / log.fs_hz) * log.fs_hz / rate))
 
 
 def _noise_floor(X: np.ndarray, keep: np.ndarray, width: int = 25) -> np.ndarray:
@@ -225,35 +268,36 @@ def _noise_floor(X: np.ndarray, keep: np.ndarray, width: int = 25) -> np.ndarray
     for k in range(mag.shape[0]):
         lo, hi = max(0, k - width), min(mag.shape[0], k + width + 1)
         out[k] = np.nanmedian(mag[lo:hi], axis=0)
-    return out
+    return np.where(np.isfinite(out) & (out > 0), out, np.nanmax(mag))
 
 
 def _spectra(log: Log, f1_hz: float):
-    """Return (f, U, V, noise of V) at the fit's bins: the reference's harmonics within ``BAND``."""
-    rate = _line_rate(log, BAND[0] * f1_hz)
-    per = log.fs_hz / rate
-    lines = int(log.r.shape[0] // per)
-    if lines < MIN_LINES:
-        need = min_log_seconds(rate)
-        raise ConfigError(f"{log.source}: the log is {log.r.shape[0] / log.fs_hz:.3g} s ({lines} line periods at "
-                          f"{rate:g} Hz); it must be at least {need:.3g} s ({MIN_LINES} line periods, "
-                          f"{int(math.ceil(need * log.fs_hz))} samples) to resolve the first resonance")
-    n = int(round(lines * per))
+    """Return (f, U, V, noise of V, excited bins per axis) at the bins where the drive u stands out in ``BAND``."""
+    n = _record(log, f1_hz)
     fft = lambda x: np.fft.rfft(x[:n] - x[:n].mean(axis=0), axis=0)  # noqa: E731
-    R, U, V = fft(log.r), fft(log.u), fft(log.v)
+    U, V = fft(log.u), fft(log.v)
     f = np.fft.rfftfreq(n, 1.0 / log.fs_hz)
     band = (f >= BAND[0] * f1_hz) & (f <= min(BAND[1] * f1_hz, 0.45 * log.fs_hz))
-    excited = np.zeros(f.size, bool)
-    for a in range(2):                      # each axis's harmonics: well above its reference's floor
-        ra = np.abs(R[:, a])
-        floor = np.median(ra[band]) if np.any(band) else 0.0
-        excited |= band & (ra > max(100.0 * floor, 1e-9 * ra.max()))
+    excited, per_axis = np.zeros(f.size, bool), []
+    step = n // int(round(DITHER_PERIOD_S * log.fs_hz))          # bins per dither tone (0: no dither record)
+    k = np.arange(f.size)
+    for a in range(2):
+        ua = np.abs(U[:, a])
+        hit = band & (ua > EXCITED_FACTOR * np.percentile(ua[band], 20)) if np.any(band) else band
+        if step and n % int(round(DITHER_PERIOD_S * log.fs_hz)) == 0:   # the dither's tones of this axis
+            grid = band & (k % step == 0) & ((k // max(step, 1)) % 2 == a)
+            off = band & (k % step != 0)
+            if np.any(grid) and np.median(ua[grid]) > 3.0 * np.median(ua[off]):
+                hit = grid
+        per_axis.append(int(hit.sum()))
+        excited |= hit
     pick = np.flatnonzero(excited)
     if pick.size < 8:
-        raise ConfigError(f"{log.source}: the reference excites only {pick.size} bins near the first resonance "
-                          f"({BAND[0] * f1_hz:.4g} .. {BAND[1] * f1_hz:.4g} Hz); at least 8 are needed")
+        raise ConfigError(f"{log.source}: the drive excites only {pick.size} bins near the first resonance "
+                          f"({BAND[0] * f1_hz:.4g} .. {BAND[1] * f1_hz:.4g} Hz); at least 8 are needed: record the "
+                          f"log with the dither (docs/safety.md)")
     noise = _noise_floor(V, excited)
-    return f[pick], U[pick], V[pick], noise[pick]
+    return f[pick], U[pick], V[pick], noise[pick], tuple(per_axis)
 
 
 def _axis_modes(stage) -> dict:
@@ -280,34 +324,88 @@ def varied_axes(stage, f1_scale: dict, damping_scale: dict, gain_scale: dict):
     return dataclasses.replace(st, modes=modes)
 
 
-def _model(stage, theta, f, delay: int) -> np.ndarray:
-    s = np.exp(theta)
-    st = varied_axes(stage, {"x": s[0], "y": s[1]}, {"x": s[2], "y": s[3]}, {"x": s[4], "y": s[5]})
-    return discrete_frf(st, f) * np.exp(-2j * np.pi * f * delay / stage.fs)[:, None, None]
+def _modal(stage):
+    """Return (poles, [(C V, V^-1 Gamma, poles) per block], coefficients) of the ZOH stage (``sim.coeffs``)."""
+    co = stage_coefficients(stage, oversample=1)
+    blocks, off, poff = [], 0, 0
+    for m in co.block_size:
+        lam, vec = np.linalg.eig(co.phi[poff:poff + m * m].reshape(m, m))
+        blocks.append((co.c_v[:, off:off + m] @ vec, np.linalg.solve(vec, co.gamma[off:off + m]), lam))
+        off, poff = off + m, poff + m * m
+    return np.concatenate([b[2] for b in blocks]), blocks, co
 
 
-def _residual(theta, stage, f, U, V, noise, delay: int) -> np.ndarray:
-    P = _model(stage, theta, f, delay)
-    pred = np.einsum("kab,kb->ka", P, U)
-    rel = (V - pred) / noise                     # in units of the bin's noise level
-    return np.concatenate([rel.real.ravel(), rel.imag.ravel()])
+def _frf(stage, z) -> tuple:
+    """Return (H (n, 2, 2), poles): ``nanoscan.sim.discrete_frf`` at z = exp(j w T), vectorized over the modes."""
+    lam, blocks, co = _modal(stage)
+    H = np.zeros((z.size, 2, 2), complex)
+    for cv, vg, l in blocks:
+        H += np.einsum("am,km,mb->kab", cv, 1.0 / (z[:, None] - l[None, :]), vg)
+    H += co.d_v[None] / z[:, None, None]
+    return H * (z[:, None, None] ** -np.array(co.delay_sub, float)[None, :, None]), lam
+
+
+class _Fit:
+    """The model V = P(theta) U + T at the picked bins (module docstring), P linear in the two first modes.
+
+    The ZOH discretization is linear in the continuous system, so P(theta) = (P_rest + P_x1(theta)
+    + P_y1(theta)) diag(gain): only the two single-mode stages are rebuilt per evaluation. T is
+    the record's transient (its end state differs from its start: the Y staircase): per output,
+    a combination of z / (z - lambda) over the stage's poles and z^-j, j < 4 (the delay line),
+    projected out of the residual by linear least squares.
+    """
+
+    def __init__(self, stage, f, U, V, noise):
+        self.stage, self.U, self.V, self.w = stage, U, V, 1.0 / noise
+        self.z = np.exp(2j * np.pi * f / stage.fs)
+        names = _axis_modes(stage)
+        self.m1 = [next(m for m in stage.modes if m.name == names[ax]) for ax in AXES]
+        full, lam = _frf(stage, self.z)
+        rest = [_frf(self._one(m), self.z) for m in self.m1]
+        self.base = full - rest[0][0] - rest[1][0]
+        keep = np.ones(lam.size, bool)
+        for _, l1 in rest:                 # the first modes' poles move with theta; the others are fixed
+            for p in l1:
+                keep[np.argmin(np.abs(lam - p) + ~keep * 1e9)] = False
+        self.fixed = np.column_stack([self.z / (self.z - p) for p in lam[keep]] + [self.z ** -j for j in range(4)])
+
+    def _one(self, mode):
+        return dataclasses.replace(self.stage, modes=(mode,), feedthrough=((0.0, 0.0), (0.0, 0.0)))
+
+    def residual(self, theta) -> np.ndarray:
+        s = np.exp(theta)
+        P, cols = self.base.copy(), [self.fixed]
+        for i, m in enumerate(self.m1):
+            H, lam = _frf(self._one(dataclasses.replace(m, freq_hz=m.freq_hz * s[i], damping=m.damping * s[2 + i])), self.z)
+            P += H
+            cols.append(np.column_stack([self.z / (self.z - p) for p in lam]))
+        P = P * s[None, None, 4:6]
+        e = self.V - np.einsum("kab,kb->ka", P, self.U)
+        B, out = np.hstack(cols), []
+        for a in range(2):
+            Bw, ew = B * self.w[:, a, None], e[:, a] * self.w[:, a]
+            coef = np.linalg.lstsq(Bw, ew, rcond=None)[0]
+            out.append(ew - Bw @ coef)
+        r = np.concatenate(out)
+        return np.concatenate([r.real, r.imag])
 
 
 def fit_first_modes(log: Log, stage) -> tuple:
-    """Return (theta, bins): the fitted log-scales (f1 x, f1 y, damping x, y, gain x, y) of ``stage``."""
+    """Return (theta, sigma, bins): fitted log-scales (f1 x, y, damping x, y, gain x, y), their 1-sigma, bins per axis."""
     f1 = min(m.freq_hz for m in stage.modes if m.name in _axis_modes(stage).values())
-    f, U, V, noise = _spectra(log, f1)
-    best = None
-    for delay in (0, 1, 2):               # the log's u is the controller's output or the DAC's (0-2 samples)
-        x0 = np.zeros(6)
-        coarse = min((np.array([a, a, 0, 0, 0, 0]) for a in np.log(np.linspace(0.7, 1.4, 29))),
-                     key=lambda t: float(np.sum(_residual(t, stage, f, U, V, noise, delay) ** 2)))
-        x0[:2] = coarse[:2]
-        sol = least_squares(_residual, x0, args=(stage, f, U, V, noise, delay), x_scale=0.05,
-                            bounds=(np.log([0.5, 0.5, 0.1, 0.1, 0.3, 0.3]), np.log([2, 2, 10, 10, 3, 3])))
-        if best is None or sol.cost < best.cost:
-            best = sol
-    return best.x, f.size
+    f, U, V, noise, per_axis = _spectra(log, f1)
+    fit = _Fit(stage, f, U, V, noise)
+    cost = lambda t: float(np.sum(fit.residual(t) ** 2))  # noqa: E731
+    start = min((np.array([a, a, 0, 0, 0, 0]) for a in np.log(np.linspace(0.7, 1.4, 15))), key=cost)
+    sol = least_squares(fit.residual, start, x_scale=0.05, xtol=1e-7,
+                        bounds=(np.log([0.5, 0.5, 0.1, 0.1, 0.3, 0.3]), np.log([2, 2, 10, 10, 3, 3])))
+    dof = max(sol.fun.size - sol.x.size, 1)
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * (2.0 * sol.cost / dof)
+        sigma = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    except np.linalg.LinAlgError:
+        sigma = np.full(sol.x.size, np.inf)
+    return sol.x, sigma, per_axis
 
 
 def drift_report(log: Log, controller, stage, *, min_margin_percent: float = DEFAULT_MIN_MARGIN_PERCENT) -> DriftReport:
@@ -326,7 +424,8 @@ def drift_report(log: Log, controller, stage, *, min_margin_percent: float = DEF
     edges = _f1_edges(stage, controller)
     if edges is None:
         raise DesignError(f"the controller's loop is unstable on the design stage {stage.name}: no f1 boundary")
-    theta, bins = fit_first_modes(log, stage)
+    theta, sigma, per_axis = fit_first_modes(log, stage)
+    bins = int(sum(per_axis))
     s = np.exp(theta)
     names = _axis_modes(stage)
     axes = {}
@@ -335,6 +434,6 @@ def drift_report(log: Log, controller, stage, *, min_margin_percent: float = DEF
         margin = min(edges[1] - s[i], s[i] - edges[0]) * 100.0
         zeta = next(m.damping for m in stage.modes if m.name == names[ax]) * s[2 + i]
         axes[ax] = AxisDrift(ax, float(f_design * s[i]), float(f_design), float((s[i] - 1.0) * 100.0), float(margin),
-                             float(zeta), float(s[4 + i]))
+                             float(zeta), float(s[4 + i]), sigma_percent=float(sigma[i] * 100.0), bins=per_axis[i])
     return DriftReport(axes=axes, boundary=edges, min_margin_percent=float(min_margin_percent),
                        stage_name=stage.name, bins=bins)
