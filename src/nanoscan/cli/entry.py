@@ -37,6 +37,7 @@ _PARTS = [
     "nanoscan.cli.image",
     "nanoscan.cli.robust",
     "nanoscan.cli.sweep",
+    "nanoscan.cli.check",
 ]
 
 
@@ -59,6 +60,7 @@ _COMMANDS = {
     "image": "nanoscan.cli.image",
     "robust": "nanoscan.cli.robust",
     "sweep": "nanoscan.cli.sweep",
+    "check": "nanoscan.cli.check",
 }
 
 #: The variable that sets the CLI's BLAS/OpenMP threads (docs/performance.md, "Threads").
