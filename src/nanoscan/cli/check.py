@@ -12,6 +12,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+# The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
+# numpy, scipy, python-control and matplotlib.
+
 
 def register(subparsers) -> None:
     """Add the ``check`` subcommand."""
