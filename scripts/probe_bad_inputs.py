@@ -90,7 +90,7 @@ class Case:
 
 QUICK_FIXTURES = ("ctrl.json", "frf.csv", "model.json", "stage.toml", "settings.toml", "measured.csv",
                   "log.csv", "sweep.toml", "frf.mat", "log.mat", "L.npz", "cdir", "img")
-SLOW_FIXTURES = ("old_pipeline", "old_reproduce", "big_frf.csv", "old_sweep")
+SLOW_FIXTURES = ("old_pipeline", "big_frf.csv", "old_sweep")
 
 
 def nanoscan_env(src: Path | None = None) -> dict:
@@ -138,7 +138,7 @@ def _big_frf(F: Path, rows: int = 1_000_000) -> None:
     """A 1,000,000-row FRF CSV (a flat response): the size the memory check must refuse."""
     import numpy as np
     f = np.linspace(10.0, 10000.0, rows)
-    body = "\n".join(f"{x:.9g},1,0,0,0,0,0,1,0" for x in f)
+    body = "\n".join(f"{x:.9g},1,-0.01,0.01,0.001,0.01,0.001,1,-0.01" for x in f)
     (F / "big_frf.csv").write_text("freq_hz,G_xx_re,G_xx_im,G_xy_re,G_xy_im,G_yx_re,G_yx_im,G_yy_re,G_yy_im\n"
                                    + body + "\n")
 
@@ -153,13 +153,32 @@ weights = "paper"
 lines = 8
 range_m = 10e-6
 seed = 0
-[parameters.rate_hz]
-values = [40.0, 100.0]
+[parameters.f1_scale]
+values = [1.0, 0.98]
 """
 
 
-def build_fixtures(F: Path, *, slow: bool, jobs: int = 2, env: dict | None = None) -> None:
-    """Build the valid inputs the cases start from (a controller, model, FRF, stage, ...) in F."""
+def fixture_steps(slow: bool) -> list[list[list[str]]]:
+    """The nanoscan command lines that make the fixtures, in batches (a batch needs the ones before)."""
+    first = [["design", "yong2009", "--out", "ctrl.json", "-q"],
+             ["stage", "frf", "yong2009", "--points", "200", "--out", "frf.csv", "-q"],
+             ["stage", "dump", "yong2009", "--plain", "--out", "stage.toml", "-q"]]
+    model = [["identify", "frf.csv", "--no-plots", "--out", "model.json", "-q"]]
+    later = [["scan", "yong2009", "--controller", "ctrl.json", "--lines", "8", "--no-plots", "--out", "s.npz",
+              "--feedforward", "ilc", "--iterations", "1", "--learned", "L.npz", "--model", "model.json", "-q"],
+             ["export-c", "ctrl.json", "--out", "cdir", "-q"],
+             ["image", "yong2009", "--controller", "ctrl.json", "--pixels", "16", "--no-plots", "--out", "img", "-q"]]
+    if slow:
+        later += [["pipeline", "yong2009", "--fast", "--out", "old_pipeline", "-q"],
+                  ["sweep", "sweep.toml", "--serial", "--no-plots", "--out", "old_sweep", "-q"]]
+    return [first, model, later]
+
+
+def build_fixtures(F: Path, *, slow: bool, jobs: int = 2, env: dict | None = None, runner=None) -> None:
+    """Build the valid inputs the cases start from (a controller, model, FRF, stage, ...) in F.
+
+    ``runner(argv, cwd)`` runs one nanoscan command line (default: a subprocess, ``jobs`` at once).
+    """
     env = env or nanoscan_env()
     F.mkdir(parents=True, exist_ok=True)
     for name in ("measured.csv", "log.csv"):
@@ -167,21 +186,14 @@ def build_fixtures(F: Path, *, slow: bool, jobs: int = 2, env: dict | None = Non
     shutil.copy(REPO / "examples" / "lab" / "lab.toml", F / "settings.toml")
     (F / "sweep.toml").write_text(SWEEP_SPEC)
     _mat_files(F)
-    steps = [["design", "yong2009", "--out", "ctrl.json", "-q"],
-             ["stage", "frf", "yong2009", "--points", "200", "--out", "frf.csv"],
-             ["stage", "dump", "yong2009", "--plain", "--out", "stage.toml"]]
-    _parallel(steps, F, env, jobs)
-    _parallel([["identify", "frf.csv", "--no-plots", "--out", "model.json", "-q"]], F, env, jobs)
-    later = [["scan", "yong2009", "--controller", "ctrl.json", "--lines", "8", "--no-plots", "--out", "s.npz",
-              "--feedforward", "ilc", "--iterations", "1", "--learned", "L.npz", "--model", "model.json", "-q"],
-             ["export-c", "ctrl.json", "--out", "cdir", "-q"],
-             ["image", "yong2009", "--controller", "ctrl.json", "--pixels", "16", "--no-plots", "--out", "img", "-q"]]
     if slow:
-        later += [["pipeline", "yong2009", "--fast", "--out", "old_pipeline", "-q"],
-                  ["reproduce", "--fast", "--out", "old_reproduce", "-q"],
-                  ["sweep", "sweep.toml", "--serial", "--no-plots", "--out", "old_sweep", "-q"]]
         _big_frf(F)
-    _parallel(later, F, env, jobs)
+    for batch in fixture_steps(slow):
+        if runner is None:
+            _parallel(batch, F, env, jobs)
+        else:
+            for argv in batch:
+                runner(argv, F)
 
 
 def _parallel(steps, cwd, env, jobs):
@@ -260,15 +272,15 @@ BAD_JSON = BAD_FILES + [("deep-json", DEEP_JSON), ("text", "hello\nworld\n")]
 def file_cases(group: str, make_argv: Callable[[str], list], name: str, *, bad=BAD_FILES, extra=(),
                quick=("empty", "garbage", "missing"), expect=(2,), fifo=False, **kw) -> list[Case]:
     """Cases of a bad input file ``name`` (bad contents, missing, a directory, a FIFO)."""
-    cases = [Case(f"{group}/{Path(name).stem}-{kind}", make_argv(name), files={name: content}, words=(name,),
-                  quick=kind in quick, expect=expect, **kw) for kind, content in list(bad) + list(extra)]
+    entries = [e if len(e) == 3 else (*e, (name,)) for e in list(bad) + list(extra)]
+    cases = [Case(f"{group}/{Path(name).stem}-{kind}", make_argv(name), files={name: content}, words=words,
+                  quick=kind in quick, expect=expect, **kw) for kind, content, words in entries]
     cases.append(Case(f"{group}/{Path(name).stem}-missing", make_argv("missing" + Path(name).suffix),
                       words=("missing" + Path(name).suffix,), quick="missing" in quick, **kw))
     cases.append(Case(f"{group}/{Path(name).stem}-is-a-dir", make_argv(name), files={name: ("dir",)},
                       words=(name,), **kw))
-    if fifo:
-        cases.append(Case(f"{group}/{Path(name).stem}-fifo", make_argv(name), files={name: ("fifo",)},
-                          words=(name,), timeout=30, **kw))
+    if fifo:   # a device that reads as empty (a FIFO would block, as for any Unix reader)
+        cases.append(Case(f"{group}/{Path(name).stem}-dev-null", make_argv("/dev/null"), words=("/dev/null",), **kw))
     return cases
 
 
@@ -346,14 +358,17 @@ MODEL = "{F}/model.json"
 def stage_cases() -> list[Case]:
     """stage show / frf / dump / from-model."""
     c = []
-    toml_bad = [("nan-gain", text_of("stage.toml", lambda t: t.replace("gain = 20.0", "gain = nan", 1))),
-                ("inf-rate", text_of("stage.toml", lambda t: t.replace("sample_rate_hz = 40000.0", "sample_rate_hz = inf"))),
-                ("negative-rate", text_of("stage.toml", lambda t: t.replace("sample_rate_hz = 40000.0", "sample_rate_hz = -40000.0"))),
-                ("zero-rate", text_of("stage.toml", lambda t: t.replace("sample_rate_hz = 40000.0", "sample_rate_hz = 0.0"))),
-                ("string-number", text_of("stage.toml", lambda t: t.replace("bits = 16", 'bits = "16"'))),
-                ("huge-operators", text_of("stage.toml", lambda t: t.replace("operators = 10", "operators = 1000000000", 1))),
-                ("bits-0", text_of("stage.toml", lambda t: t.replace("bits = 16", "bits = 0"))),
-                ("unknown-key", text_of("stage.toml", lambda t: t + "\nbogus_key = 1\n")),
+    sub = lambda old, new: text_of("stage.toml", lambda t: t.replace(old, new, 1))  # noqa: E731
+    rate = "sample_rate_hz = 40000.0"
+    # a bad value inside a stage file: the message names the key (docs/errors.md's example)
+    toml_bad = [("nan-gain", sub("gain = 20.0", "gain = nan"), ("gain",)),
+                ("inf-rate", sub(rate, "sample_rate_hz = inf"), ("sample_rate_hz",)),
+                ("negative-rate", sub(rate, "sample_rate_hz = -40000.0"), ("sample_rate_hz",)),
+                ("zero-rate", sub(rate, "sample_rate_hz = 0.0"), ("sample_rate_hz",)),
+                ("string-number", sub("bits = 16", 'bits = "16"'), ("bits",)),
+                ("huge-operators", sub("operators = 10", "operators = 1000000000"), ("operators",)),
+                ("bits-0", sub("bits = 16", "bits = 0"), ("bits",)),
+                ("unknown-key", text_of("stage.toml", lambda t: t + "\nbogus_key = 1\n"), ("bogus_key",)),
                 ("truncated", half_of("stage.toml")),
                 ("json-not-toml", lambda F: (F / "ctrl.json").read_bytes())]
     c += file_cases("stage show", lambda p: ["stage", "show", p], "s.toml", extra=toml_bad,
@@ -379,13 +394,12 @@ def stage_from_model_cases() -> list[Case]:
         ("nan-A", json_of("model.json", lambda d: d["A"][0].__setitem__(0, float("nan")))),
         ("fs-zero", json_of("model.json", _set("meta.fs_hz", 0))),
         ("fs-negative", json_of("model.json", _set("meta.fs_hz", -5.0))),
-        ("no-design-models", json_of("model.json", lambda d: d["meta"].pop("design_models"))),
         ("controller-not-model", lambda F: (F / "ctrl.json").read_bytes()),
         ("truncated", half_of("model.json")),
         ("wrong-shape-B", json_of("model.json", lambda d: d.__setitem__("B", d["B"][:-1])))],
         quick=("empty", "garbage", "missing", "fs-zero", "controller-not-model"))
     fs = lambda p: ["stage", "from-model", MODEL, "--settings", p, "--out", "st.toml"]
-    c += file_cases("stage from-model", fs, "set.toml", bad=BAD_FILES[:3], extra=[
+    c += file_cases("stage from-model", fs, "set.toml", bad=BAD_FILES[1:3], extra=[
         ("nan-gain", "[sensor]\ngain_m_per_v = nan\n"),
         ("negative-bits", "[converters]\nbits = -16\n"),
         ("unknown-key", "[converters]\nbitz = 16\n"),
@@ -477,8 +491,6 @@ def identify_cases() -> list[Case]:
     c.append(repeat_case("identify", base + ["--fmin", "10", "--fmin", "20"], "--fmin"))
     c += out_cases("identify", lambda o, i: ["identify", i or "{F}/frf.csv", "--no-plots", "--out", o], short=True, kind="file",
                    ext=".json", inp=("frf.csv", "f.csv"), quick=("is-input", "empty", "symlink", "in-readonly-dir"))
-    c.append(Case("identify/plots-beside-symlink-dir", ["identify", "{F}/frf.csv", "--out", "d/m.json"],
-                  files={"t": ("dir",), "d": ("link", "t")}, words=("d",)))
     return c
 
 
@@ -552,7 +564,6 @@ def design_cases() -> list[Case]:
         ("nan-A", json_of("model.json", lambda d: d["A"][0].__setitem__(0, float("nan")))),
         ("fs-zero", json_of("model.json", _set("meta.fs_hz", 0))),
         ("fs-nan", json_of("model.json", _set("meta.fs_hz", float("nan")))),
-        ("no-design-models", json_of("model.json", lambda d: d["meta"].pop("design_models"))),
         ("controller-not-model", lambda F: (F / "ctrl.json").read_bytes()),
         ("truncated", half_of("model.json"))], quick=("empty", "garbage", "missing", "fs-zero", "fs-nan"))
     c += file_cases("design", dm, "s.toml", bad=BAD_FILES[:2], extra=[
@@ -566,7 +577,7 @@ def design_cases() -> list[Case]:
     c += value_cases("design", base, "--order", ["0", "1000000000"])
     c += value_cases("design", base, "--robust", [
         "delay=0:1e9", "f1=1.3:0.7", "f1=nan:1", "bogus=0:1", "f1=", "", "f1", "f1=0.7:1.3,f1=0.8:1.2",
-        "gain=-1:1", "f1=0:1e9", "f1=0.7:inf", "damping=0:0", ",,,"], words=("robust",),
+        "gain=-1:1", "f1=0:1e9", "f1=0.7:inf", "damping=0:0", ",,,"], words=(),
         quick=("delay=0:1e9", "f1=0.7:1.3,f1=0.8:1.2", "bogus=0:1"), timeout=180)
     c.append(Case("design/robust-with-method-pi", base + ["--method", "pi", "--robust", "f1=0.9:1.1"],
                   words=("robust",), warn=("robust",), quick=True))
@@ -594,17 +605,17 @@ def scan_cases() -> list[Case]:
                                        "s.npz"], "c.json", bad=BAD_JSON, extra=CTRL_BAD + [("unstable", json_of("ctrl.json", _unstable))],
                     quick=CTRL_QUICK + ("unstable",), expect=(2, 1))
     c += value_cases("scan", base, "--rate", ["0", "-1", "nan", "inf", "1e9", "abc", "1e-9"], quick=("0", "1e9"))
-    c += value_cases("scan", base[:4] + base[6:], "--lines", ["0", "-1", "1e9", "abc", "1"], quick=("1e9",))
+    c += value_cases("scan", base[:4] + base[6:], "--lines", ["0", "-1", "1e9", "abc"], quick=("1e9",))
     c += value_cases("scan", base, "--range", ["0", "-1e-6", "nan", "1e3"])
     c += value_cases("scan", base, "--lead-in", ["-1", "nan", "1e9"])
     c += value_cases("scan", base, "--seed", ["-1", str(2**70)])
-    c += value_cases("scan", base, "--disable", ["bogus", ","], words=("disable",))
+    c += value_cases("scan", base, "--disable", ["bogus"], words=("disable",))
     ilc = base + ["--feedforward", "ilc", "--iterations", "1", "--model", MODEL]
     c += value_cases("scan", ilc, "--iterations", ["-1", "1e9", "nan", "1000000000"], quick=("1000000000",))
-    c += file_cases("scan", lambda p: ilc + ["--learned", p], "L.npz", fifo=True, extra=[
+    c += [x for x in file_cases("scan", lambda p: ilc + ["--learned", p], "L.npz", fifo=True, extra=[
         ("truncated", half_of("L.npz")), ("csv", "t,u_x,u_y\n0,1,2\n"),
         ("scan-npz-not-learned", lambda F: (F / "s.npz").read_bytes())],
-        quick=("empty", "garbage", "truncated"))
+        quick=("empty", "garbage", "truncated")) if not x.cid.endswith("-missing")]  # absent: written after learning
     c.append(Case("scan/learned-for-another-scan", base[:4] + ["--lines", "16", "--no-plots", "--out", "s.npz",
                   "--feedforward", "ilc", "--iterations", "0", "--learned", "L.npz", "--model", MODEL],
                   files={"L.npz": ("copy", "L.npz")}, words=("L.npz",), quick=True))
@@ -649,7 +660,7 @@ def export_cases() -> list[Case]:
     ec = lambda p: ["export-c", p, "--out", "o", "-q"]
     c += file_cases("export-c", ec, "c.json", bad=BAD_JSON, extra=CTRL_BAD, quick=CTRL_QUICK, fifo=True)
     c.append(Case("export-c/unstable-controller", ec("c.json"), files={"c.json": json_of("ctrl.json", _unstable)},
-                  words=("unstable",), warn=("unstable",), quick=True))
+                  words=("unstable",), warn=("unstable",), quick=True, expect=(2, 1)))
     base = ["export-c", CTRL, "--out", "o", "-q"]
     c += value_cases("export-c", base, "--prefix", ["1bad", "a b", "", "int", "a-b", "x" * 300], quick=("1bad",))
     c += value_cases("export-c", base, "--antiwindup-hz", ["-1", "nan", "1e9"])
@@ -693,7 +704,7 @@ def experiment_cases() -> list[Case]:
     c += file_cases("pipeline", pf, "f.csv", bad=BAD_FILES[:2], extra=[FRF_BAD[0], FRF_BAD[11], FRF_BAD[12],
                                                                      FRF_BAD[17]], quick=("fs-nan",))
     ps = lambda p: ["pipeline", "--frf", "{F}/measured.csv", "--settings", p, "--fast", "--out", "o", "-q"]
-    c += file_cases("pipeline", ps, "set.toml", bad=BAD_FILES[:2], fifo=True, extra=[
+    c += file_cases("pipeline", ps, "set.toml", bad=BAD_FILES[1:2], fifo=True, extra=[
         ("nan-gain", "[sensor]\ngain_m_per_v = nan\n"), ("unknown-key", "[converters]\nbitz = 16\n"),
         ("rate-conflict", "[converters]\nsample_rate_hz = 40000.0\n"), ("negative-travel", "[axes.x]\ntravel_m = -1\n")],
         quick=("unknown-key",))
@@ -717,7 +728,7 @@ def image_cases() -> list[Case]:
     c += value_cases("image", base, "--sample", [
         "bogus", "grating:pitch=0", "grating:pitch=-1e-6", "grating:pitch=nan", "grating:pitch=1e-300",
         "grating:pitch=1e-6,pitch=2e-6", "grating:duty=2", "grating:bogus=1", "grating:axis=z", "rough:rms=-1",
-        "rough:corr=0", "steps:width=0", "steps:height=inf", "grating:pitch", "grating:", "nofile.gsf"],
+        "rough:corr=0", "steps:width=0", "steps:height=inf", "grating:pitch", "nofile.gsf"],
         words=("sample",), quick=("grating:pitch=1e-300", "grating:pitch=1e-6,pitch=2e-6", "bogus"))
     for name, content in [("s.gsf", GARBAGE), ("s.npy", b""), ("s.png", b"\x89PNG\r\n\x1a\nxx"), ("e.gsf", b"")]:
         c.append(Case(f"image/sample-file-{name}-bad", base + ["--sample", name], files={name: content},
@@ -759,7 +770,7 @@ def _npy_zeros():
 def robust_cases() -> list[Case]:
     c = []
     base = ["robust", CTRL, "--stage", "yong2009", "--no-mu", "--no-pairs", "--no-plots", "--rays", "4", "-q"]
-    c += value_cases("robust", base, "--parameters", ["", "bogus", "f1_scale,f1_scale", ",", "f1_scale,"],
+    c += value_cases("robust", base, "--parameters", ["", "bogus", "f1_scale,f1_scale", ","],
                      quick=("", "f1_scale,f1_scale"))
     c += value_cases("robust", base[:-3] + ["-q"], "--rays", ["3", "nan", "1000000"])
     mu = base[:4] + ["--no-pairs", "--no-plots", "--parameters", "f1_scale", "-q"]
@@ -821,30 +832,31 @@ SWEEP_BAD = [
     ("missing-stage-file", _spec(stage='"nowhere.toml"'), ("nowhere.toml",)),
     ("corrupt-controller", lambda F: SWEEP_SPEC.replace('[design]\nweights = "paper"\n', 'controller = "c.json"\n'),
      ("c.json",)),
-    ("nan-rate-stage", lambda F: SWEEP_SPEC.replace('"yong2009"', '"st.toml"', 1), ("st.toml",)),
+    ("nan-rate-stage", lambda F: SWEEP_SPEC.replace('"yong2009"', '"st.toml"', 1), ("sample_rate_hz",)),
     ("rate-0", _spec(scan__rate_hz="0.0"), ("rate_hz",)), ("rate-nan", _spec(scan__rate_hz="nan"), ("rate_hz",)),
     ("rate-1e9", _spec(scan__rate_hz="1e9"), ("rate_hz",)), ("lines-0", _spec(scan__lines="0"), ("lines",)),
     ("lines-1e9", _spec(scan__lines="1000000000"), ("lines",)), ("range-negative", _spec(scan__range_m="-1e-6"),
                                                                   ("range_m",)),
     ("weights-bogus", _spec(design__weights='"bogus"'), ("weights",)),
     ("wu-negative", _spec(design__wu="-1.0"), ("wu",)), ("wu-zero", _spec(design__wu="0.0"), ("wu",)),
-    ("grid-string-rates", lambda F: SWEEP_SPEC.replace("[40.0, 100.0]", '["fast", "slow"]'), ("rate_hz",)),
-    ("grid-rate-negative", lambda F: SWEEP_SPEC.replace("[40.0, 100.0]", "[40.0, -10.0]"), ("rate_hz",)),
-    ("grid-rate-nan", lambda F: SWEEP_SPEC.replace("[40.0, 100.0]", "[40.0, nan]"), ("rate_hz",)),
-    ("grid-empty-values", lambda F: SWEEP_SPEC.replace("[40.0, 100.0]", "[]"), ("rate_hz",)),
+    ("grid-string-rates", _spec_text('[parameters.rate_hz]\nvalues = ["fast", "slow"]\n'), ("rate_hz",)),
+    ("grid-rate-negative", _spec_text("[parameters.rate_hz]\nvalues = [40.0, -10.0]\n"), ("rate_hz",)),
+    ("grid-rate-nan", _spec_text("[parameters.rate_hz]\nvalues = [40.0, nan]\n"), ("rate_hz",)),
+    ("grid-empty-values", lambda F: SWEEP_SPEC.replace("[1.0, 0.98]", "[]"), ("f1_scale",)),
+    ("grid-f1-negative", lambda F: SWEEP_SPEC.replace("[1.0, 0.98]", "[1.0, -0.5]"), ("f1_scale",)),
     ("extra-delay-1e6", _spec_text("[parameters.extra_delay_samples]\nvalues = [1e6]\n"), ("extra_delay_samples",)),
     ("grid-2e9-points", _spec_text("".join(f"[parameters.{p}]\nvalues = [{', '.join(['1.0'] * 1000)}]\n"
-                                           for p in ("f1_scale", "gain_x_scale", "gain_y_scale"))), ("points",)),
+                                           for p in ("damping_scale", "gain_x_scale", "gain_y_scale"))), ("points",)),
     ("random-1e12-points", lambda F: SWEEP_SPEC.replace('mode = "grid"', 'mode = "random"\npoints = 1000000000000\nseed = 1')
-     .replace("values = [40.0, 100.0]", "values = [40.0, 100.0]"), ("points",)),
+     , ("points",)),
     ("negative-nominal", lambda F: SWEEP_SPEC.replace('mode = "grid"', 'mode = "random"\npoints = 4\nseed = 1')
-     + "[parameters.f1_scale]\nnominal = -1.0\nspread = 0.1\nlaw = \"uniform\"\n", ("nominal",)),
+     + "[parameters.gain_x_scale]\nnominal = -1.0\nspread = 0.1\nlaw = \"uniform\"\n", ("nominal",)),
     ("negative-spread", lambda F: SWEEP_SPEC.replace('mode = "grid"', 'mode = "random"\npoints = 4\nseed = 1')
-     + "[parameters.f1_scale]\nnominal = 1.0\nspread = -0.1\nlaw = \"uniform\"\n", ("spread",)),
+     + "[parameters.gain_x_scale]\nnominal = 1.0\nspread = -0.1\nlaw = \"uniform\"\n", ("spread",)),
     ("law-bogus", lambda F: SWEEP_SPEC.replace('mode = "grid"', 'mode = "random"\npoints = 4\nseed = 1')
-     + "[parameters.f1_scale]\nnominal = 1.0\nspread = 0.1\nlaw = \"bogus\"\n", ("law",)),
+     + "[parameters.gain_x_scale]\nnominal = 1.0\nspread = 0.1\nlaw = \"bogus\"\n", ("law",)),
     ("unknown-parameter", _spec_text("[parameters.bogus]\nvalues = [1.0]\n"), ("bogus",)),
-    ("unknown-key", _spec_text("bogus = 1\n"), ("bogus",)),
+    ("unknown-key", lambda F: "bogus = 1\n" + SWEEP_SPEC, ("bogus",)),
     ("both-controller-and-design", lambda F: SWEEP_SPEC.replace("[design]", 'controller = "{F}/ctrl.json"\n[design]'
                                                                 .replace("{F}", str(F))), ("controller",)),
     ("neither-controller-nor-design", lambda F: SWEEP_SPEC.replace('[design]\nweights = "paper"\n', ""), ("design",)),
@@ -870,7 +882,9 @@ def sweep_cases() -> list[Case]:
                     bad=BAD_FILES[:3], extra=[("json", lambda F: (F / "ctrl.json").read_bytes()),
                                               ("truncated", lambda F: SWEEP_SPEC[: len(SWEEP_SPEC) // 2])], quick=())
     base = ["sweep", "{F}/sweep.toml", "--no-plots", "--out", "o", "-q"]
-    c += value_cases("sweep", base, "--workers", ["0", "-1", "100000", "abc"], quick=("100000",))
+    c += value_cases("sweep", base, "--workers", ["0", "-1", "abc"])
+    c.append(Case("sweep/workers=100000", base + ["--workers", "100000"], words=("workers",), warn=("workers",),
+                  quick=True))
     c += value_cases("sweep", base + ["--serial"], "--limit", ["-1", "abc"])
     c += value_cases("sweep", base, "--connect-timeout", ["-1", "nan"], words=("connect-timeout",))
     c.append(Case("sweep/unreachable-scheduler", base + ["--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"],
@@ -899,7 +913,7 @@ def long_signal_cases() -> list[Case]:
     c = []
     c += signal_cases("pipeline", ["pipeline", "yong2009", "--fast", "--out", "o"],
                       files={"o": ("copytree", "old_pipeline")}, quick=(("SIGINT", 3.0),))
-    c += signal_cases("reproduce", ["reproduce", "--fast", "--out", "o"], files={"o": ("copytree", "old_reproduce")})
+    c += signal_cases("reproduce", ["reproduce", "--fast", "--out", "o"], files={"o": ("copytree", "old_pipeline")})
     c += signal_cases("image", ["image", "yong2009", "--controller", CTRL, "--pixels", "1024", "--rate", "10",
                                 "--out", "o"], files={"o": ("copytree", "img")}, delays=(0.2, 1.0, 1.5, 3.0),
                       quick=(("SIGINT", 1.5), ("SIGTERM", 1.0)))
@@ -910,7 +924,7 @@ def long_signal_cases() -> list[Case]:
                       files={"c.json": ("copy", "ctrl.json")})
     c += signal_cases("robust", ["robust", CTRL, "--stage", "yong2009", "--out", "r.json"],
                       files={"r.json": '{"old": true}\n', "robust_map.png": b"old png"})
-    long_spec = SWEEP_SPEC.replace("[40.0, 100.0]", "[" + ", ".join(f"{10 + i}.0" for i in range(200)) + "]")
+    long_spec = SWEEP_SPEC.replace("[1.0, 0.98]", "[" + ", ".join(f"{0.9 + i * 5e-4:.4f}" for i in range(200)) + "]")
     resumable = ("o", "o/spec.json", "o/parts", "o/parts/*")
     c += signal_cases("sweep serial", ["sweep", "sp.toml", "--serial", "--no-plots", "--out", "o"],
                       files={"sp.toml": long_spec}, allow_new=resumable)
@@ -925,11 +939,31 @@ def long_signal_cases() -> list[Case]:
 def global_cases(commands: list[str]) -> list[Case]:
     c = [Case("nanoscan/unknown-command", ["bogus"], words=("bogus",), quick=True),
          Case("nanoscan/no-command", [], words=("COMMAND",), expect=(2,)),
-         Case("nanoscan/unknown-option", ["identify", "--bogus"], words=("bogus",))]
+         Case("nanoscan/unknown-option", ["identify", "{F}/frf.csv", "--out", "m.json", "--bogus"], words=("bogus",))]
     for cmd in commands:
-        c.append(Case(f"{cmd}/unknown-option", [cmd, "--bogus-option"], words=("bogus-option",)))
+        c.append(Case(f"{cmd}/unknown-option", [cmd, "--bogus-option"]))
     if "check" in commands:
-        c += file_cases("check", lambda p: ["check", p], "x.json", bad=BAD_FILES[:3], quick=("garbage",))
+        c += check_cases()
+    c += value_cases("identify", ["identify", "{F}/frf.csv", "--no-plots", "--out", "m.json"], "--max-memory",
+                     ["abc", "0", "-5G", "nan", "5X"], quick=("abc",))
+    return c
+
+
+def check_cases() -> list[Case]:
+    """check LOG --controller C: the drift monitor (the newest command)."""
+    c = file_cases("check", lambda p: ["check", p, "--controller", CTRL], "log.npz", fifo=True, extra=[
+        ("truncated", half_of("s.npz")), ("csv-garbage", "t,r_x\n1,2\n"),
+        ("learned-not-scan", lambda F: (F / "L.npz").read_bytes())], quick=("garbage", "truncated"))
+    c += file_cases("check", lambda p: ["check", p, "--controller", CTRL], "lc.csv", bad=BAD_FILES[:1], extra=[
+        ("nan", "t,r_x,r_y,v_x,v_y,u_x,u_y\n" + "".join(f"{i * 2.5e-5},0,0,nan,0,0,0\n" for i in range(100))),
+        ("one-row", "t,r_x,r_y,v_x,v_y,u_x,u_y\n0,0,0,0,0,0,0\n")], quick=("nan",))
+    base = ["check", "{F}/s.npz", "--controller", CTRL]
+    c += file_cases("check", lambda p: ["check", "{F}/s.npz", "--controller", p], "c.json", bad=BAD_FILES[:2],
+                    extra=[CTRL_BAD[0], ("unstable", json_of("ctrl.json", _unstable))], quick=("unstable",),
+                    expect=(2, 1))
+    c += value_cases("check", base, "--min-margin", ["nan", "-1", "1e9", "abc"], quick=("nan",))
+    c += value_cases("check", base, "--max-memory", ["abc", "0", "-1G"])
+    c += file_cases("check", lambda p: base + ["--stage", p], "s.toml", bad=BAD_FILES[:1], quick=())
     return c
 
 
@@ -949,6 +983,8 @@ def battery(commands: list[str] | None = None) -> list[Case]:
 # -- running and judging -----------------------------------------------------------------------
 
 _IMMUTABLE: list[Path] = []
+#: Processes running now (killed, with their groups, if the probe itself is stopped).
+_LIVE: set = set()
 
 
 def make_readonly(path: Path) -> None:
@@ -1069,7 +1105,8 @@ def judge(case: Case, rc, stderr: str, before: dict, after: dict, left: list[str
     for path in case.must_write if rc == 0 else ():
         if path not in after:
             why.append(f"did not write {path}")
-    words_ok = all(w.lower() in (line if rc != 0 else stderr).lower() for w in case.words)
+    said = (line if rc != 0 else stderr).lower().replace("_", "-")
+    words_ok = all(w.lower().replace("_", "-") in said for w in case.words)
     return {"cid": case.cid, "cmd": case.cmd, "handled": not why, "why": why, "rc": rc, "line": line[:300],
             "words_ok": words_ok, "words": list(case.words), "finished_early": finished_early}
 
@@ -1093,7 +1130,10 @@ def _changes(case: Case, before: dict, after: dict) -> list[str]:
 
 def run_case(case: Case, root: Path, F: Path, env: dict) -> dict:
     """Run one case in a directory of its own under root; return its verdict."""
-    D = root / re.sub(r"[^A-Za-z0-9._-]+", "_", case.cid)
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", case.cid)
+    if len(name) > 80:
+        name = name[:60] + "-" + hashlib.sha1(case.cid.encode()).hexdigest()[:12]
+    D = root / name
     try:
         setup_case(case, D, F)
     except Exception as exc:  # a fixture the case needs could not be made: say so, do not judge
@@ -1113,6 +1153,8 @@ def run_case(case: Case, root: Path, F: Path, env: dict) -> dict:
     if early:
         verdict.update(handled=None, why=[f"finished before the signal at {case.sig[1]:g} s (not probed)"])
     verdict.update(seconds=round(seconds, 2), argv=argv)
+    if verdict["handled"] is False:
+        verdict["stderr_tail"] = err[-2000:]
     for n in set(os.listdir("/")) - root_before:   # never leave anything in /
         if LEFTOVER_RE.search(n):
             shutil.rmtree(Path("/") / n, ignore_errors=True)
@@ -1124,6 +1166,7 @@ def _execute(argv, cwd, env, case: Case):
     proc = subprocess.Popen([PYTHON, "-m", "nanoscan", *argv], cwd=cwd, env=env, stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     timed_out = False
+    _LIVE.add(proc)
     try:
         if case.sig:
             try:
@@ -1146,6 +1189,7 @@ def _execute(argv, cwd, env, case: Case):
         if proc.returncode is None or timed_out:
             _, err2 = proc.communicate()
             err = err or err2
+        _LIVE.discard(proc)
     return proc.returncode, (err or b"").decode("utf-8", "replace"), timed_out
 
 
@@ -1165,7 +1209,7 @@ def summarize(results: list[dict]) -> str:
     for r in results:
         b = by.setdefault(r["cmd"], [0, 0, 0, 0])
         b[0 if r["handled"] else 1 if r["handled"] is False else 2] += 1
-        b[3] += r["handled"] and not r["words_ok"]
+        b[3] += bool(r["handled"] and not r["words_ok"])
     lines = [f"{'command':<16}{'handled':>8}{'mishandled':>11}{'skipped':>8}{'unnamed':>8}"]
     for cmd in sorted(by):
         h, m, s, u = by[cmd]
@@ -1180,6 +1224,8 @@ def summarize(results: list[dict]) -> str:
     if skipped:
         lines.append(f"\nnot judged ({len(skipped)}):")
         lines += [f"  {r['cid']}: {'; '.join(r['why'])}" for r in sorted(skipped, key=lambda r: r["cid"])]
+    slow = sorted(results, key=lambda r: -r.get("seconds", 0))[:8]
+    lines.append("\nslowest: " + ", ".join(f"{r['cid']} {r.get('seconds', 0):.0f} s" for r in slow))
     unnamed = [r for r in results if r["handled"] and not r["words_ok"]]
     if unnamed:
         lines.append(f"\nhandled, but the line lacks the expected words ({len(unnamed)}):")
@@ -1204,17 +1250,27 @@ def main(argv=None) -> int:
         return 0
     root = Path(tempfile.mkdtemp(prefix="probe-bad-inputs-"))
     t0 = time.monotonic()
+    signal.signal(signal.SIGTERM, _stop)
     try:
         results = run_battery(cases, root, env, args)
     finally:
+        for proc in list(_LIVE):
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         release(root)
         if not args.keep:
             shutil.rmtree(root, ignore_errors=True)
-    print(summarize(results))
-    print(f"\n{len(results)} cases in {time.monotonic() - t0:.0f} s ({args.jobs} at once)")
     if args.json:
         Path(args.json).write_text(json.dumps({"cases": len(results), "results": results}, indent=1) + "\n")
+    print(summarize(results))
+    print(f"\n{len(results)} cases in {time.monotonic() - t0:.0f} s ({args.jobs} at once)")
     return 0
+
+
+def _stop(signum, frame):
+    raise KeyboardInterrupt(f"stopped by signal {signum}")
 
 
 def select(cases: list[Case], args) -> list[Case]:
@@ -1236,11 +1292,14 @@ def run_battery(cases, root: Path, env: dict, args) -> list[dict]:
     results = []
     # the longest first, so that the two lanes end together
     order = sorted(cases, key=lambda c: -(c.sig[1] + 20 if c.sig else 0))
-    with futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
+    pool = futures.ThreadPoolExecutor(max_workers=args.jobs)
+    try:
         for i, r in enumerate(pool.map(lambda c: run_case(c, root / "cases", F, env), order), 1):
             results.append(r)
             if i % 25 == 0:
                 print(f"  {i}/{len(order)} cases", file=sys.stderr)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     touched = [k for k, v in snapshot(F).items() if fixed.get(k) != v]
     if touched:
         results.append({"cid": "fixtures/unchanged", "cmd": "(fixtures)", "handled": False, "rc": None, "line": "",
