@@ -1,7 +1,7 @@
 """Robust design over a box: parsing the box, verifying a controller over it (against scans)."""
 import pytest
 
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ConfigError, DivergenceError
 from nanoscan.robust import vary_stage
 from nanoscan.robust.design import parse_box, robust_design, verify_box
 from nanoscan.scan import run_scan
@@ -31,10 +31,11 @@ def test_verify_box_of_the_paper_design(yong2009, paper_design):
     assert not ok and "disk margin" in why
     ok, why, vertices, _ = verify_box(yong2009, ctrl, {"f1_scale": (0.7, 1.3)})
     assert not ok and "unstable" in why
-    # the vertex it calls unstable loses the loop in a scan with every effect on
+    # the vertex it calls unstable loses the loop in a scan with every effect on (the guard, which uses
+    # the same linear loop, waived: the simulator's own supervision is the independent witness)
     bad = next(v for v in vertices if v["spectral_radius"] >= 1)
-    r = run_scan(vary_stage(yong2009, **bad["values"]), ctrl, rate_hz=100.0, lines=32)
-    assert r.saturated_samples.sum() > 0
+    with pytest.raises(DivergenceError, match="the loop diverged"):
+        run_scan(vary_stage(yong2009, **bad["values"]), ctrl, rate_hz=100.0, lines=32, allow_unstable=True)
 
 
 @pytest.mark.slow
