@@ -23,6 +23,8 @@ PY=$(python3 -c 'import sys; print(sys.executable)')   # the real interpreter, n
 SCRATCH=$(mktemp -d /tmp/nanoscan-wheel.XXXXXX)
 cleanup() { [ "${KEEP_SCRATCH:-0}" = 1 ] && echo "scratch kept: $SCRATCH" || rm -rf "$SCRATCH"; }
 trap cleanup EXIT
+# the fresh venv must see only itself: a PYTHONPATH of the caller (a source tree) would shadow the wheel
+unset PYTHONPATH PYTHONHOME
 export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1} PIP_DISABLE_PIP_VERSION_CHECK=1
 now() { date +%s.%N; }
 since() { python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$1" "$(now)"; }
