@@ -42,7 +42,20 @@ def old_pipeline(tmp_path_factory):
     return cwd
 
 
+def _interpreter_start_s() -> float:
+    """The time this machine's interpreter takes to start (median of 3 ``python -c pass``): before it,
+    no Python code (nanoscan's or Python's own signal handlers) can run at all."""
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"], check=True)
+        times.append(time.perf_counter() - t0)
+    return sorted(times)[1]
+
+
 def _interrupt(cwd, args, sig, after_s):
+    # "from start-up on": at after_s, or once the interpreter can have started (a loaded machine)
+    after_s = max(after_s, 2 * _interpreter_start_s())
     p = subprocess.Popen([sys.executable, "-m", "nanoscan", *args], cwd=cwd, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     time.sleep(after_s)
