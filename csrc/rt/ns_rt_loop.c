@@ -22,9 +22,24 @@
  *   SCHED_FIFO at --priority, optional --cpu affinity. Needs root or CAP_SYS_NICE and
  *   CAP_IPC_LOCK (or rtprio / memlock limits in /etc/security/limits.conf).
  *
- * --replay IN --out OUT runs the simulated backend without sleeping over a reference file
- * (N x 2 float64 r in sensor volts) and writes N x 8 float64 rows
- * [pos_x pos_y v_x v_y u_x u_y udac_x udac_y]: the closed loop with the generated code in it.
+ * --replay IN [--out OUT] [--repeat R] runs the simulated backend without sleeping over a
+ * reference file (N x 2 float64 r in sensor volts, replayed R times back to back) and writes
+ * N R x 11 float64 rows [pos_x pos_y v_x v_y u_x u_y udac_x udac_y d_x d_y fault]: the closed
+ * loop with the generated code in it (d: the dither added to u; fault: PREFIX_fault, 0 without
+ * a watchdog). --clear-at K calls PREFIX_clear_fault before the step of sample K (replay only).
+ * Without --out it prints the samples, the first fault and its sample.
+ *
+ * --csv FILE (timed run and replay) writes the drift monitor's log (docs/safety.md):
+ *     t,r_x,r_y,v_x,v_y,u_x,u_y,fault
+ * t [s] from the first sample, r and v in sensor volts, u the drive written (dither included)
+ * [V], fault the watchdog's latched code after the step; `nanoscan check FILE --controller C.json`
+ * reads it. The timed run keeps it in a preallocated buffer and writes it after the loop.
+ *
+ * --dither-mv RMS adds the drift monitor's drive dither (nanoscan.robust.drift.dither: a
+ * multisine of period 0.1 s, X on the even and Y on the odd 10 Hz tones, RMS mV per axis) to
+ * the drive: one period is generated at export into PREFIX_dither_table (PREFIX_stage.c) and
+ * scaled here, an O(1) table read per sample. The sum is clipped to the controller's output
+ * limits; after a watchdog trip no dither is added (the safe state's drive is written as is).
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -108,7 +123,9 @@ static void usage(const char *argv0)
     fprintf(stderr,
             "usage: %s [--seconds S] [--backend sim|card] [--scan-hz F] [--amp-um A] [--log FILE]\n"
             "          [--priority P] [--cpu N] [--no-rt] [--spin-us U] [--seed N] [--effects MASK] [--delay 0|1]\n"
-            "       %s --replay IN.bin --out OUT.bin [--seed N] [--effects MASK] [--delay 0|1]\n",
+            "          [--csv FILE] [--dither-mv RMS]\n"
+            "       %s --replay IN.bin [--out OUT.bin] [--repeat R] [--clear-at K] [--csv FILE] [--dither-mv RMS]\n"
+            "          [--seed N] [--effects MASK] [--delay 0|1]\n",
             argv0, argv0);
 }
 
@@ -124,65 +141,77 @@ static int step_ctrl(ctrl_t *c, const double r[2], const double v[2], double u[2
     return st;
 }
 
-static int replay(const char *in, const char *out, uint64_t seed, unsigned flags, int delay)
+/* The watchdog's latched fault code after the step (0 when the controller has none). */
+static int ctrl_fault(const ctrl_t *c)
 {
-    static ctrl_t c;
-    ns_rt_sim sim;
-    ns_rt_io io;
-    FILE *fi, *fo;
-    double r[2], row[8], u[2];
-    long k = 0;
-    int st;
-    if (ns_rt_sim_init(&sim, &io, CTRL(_stage_cfg)(), seed, flags, delay) != NS_RT_OK) {
-        fprintf(stderr, "ns_rt_loop: the simulated stage configuration is invalid\n");
+#if CTRLU(_WATCHDOG)
+    return CTRL(_fault)(c);
+#else
+    (void)c;
+    return 0;
+#endif
+}
+
+/* Add the dither of sample k (scale x one period of the table) to u, clipped to the controller's
+ * output limits; d receives the dither added (0 after a trip, or with scale 0). O(1), no libm. */
+static void add_dither(const ctrl_t *c, long k, double scale, int fault, double u[2], double d[2])
+{
+    int j;
+    const long i = k % CTRLU(_DITHER_PERIOD);
+    for (j = 0; j < 2; j++) {
+        double w;
+        d[j] = (scale != 0.0 && !fault) ? scale * CTRL(_dither_table)[i][j] : 0.0;
+        w = u[j] + d[j];
+        if (d[j] != 0.0) u[j] = w > (double)c->u_max[j] ? (double)c->u_max[j]
+                                  : (w < (double)c->u_min[j] ? (double)c->u_min[j] : w);
+    }
+}
+
+/* With the dither on, the watchdog's envelope is the one derived with the dither (PREFIX_WD_E_MAX_DITHER_*);
+ * called after PREFIX_init and after each PREFIX_clear_fault (which restores the plain envelope). */
+static void dither_envelope(ctrl_t *c, double dither_v)
+{
+#if CTRLU(_WATCHDOG)
+    if (dither_v > 0.0) {
+        c->wd_e_max[0] = CTRLU(_WD_E_MAX_DITHER_X);
+        c->wd_e_max[1] = CTRLU(_WD_E_MAX_DITHER_Y);
+    }
+#else
+    (void)c;
+    (void)dither_v;
+#endif
+}
+
+/* The dither the watchdog admits: 0, or 2 with the message. */
+static int check_dither(double dither_v)
+{
+#if CTRLU(_WATCHDOG)
+    if (dither_v > CTRLU(_WD_DITHER_RMS_V) * (1.0 + 1e-9)) {
+        fprintf(stderr, "ns_rt_loop: --dither-mv must be in [0, %g] mV rms with this watchdog (its envelope is "
+                "derived with that dither); got %g\n", CTRLU(_WD_DITHER_RMS_V) * 1e3, dither_v * 1e3);
         return 2;
     }
-    if (io.open(io.ctx, CTRLU(_FS_HZ)) != NS_RT_OK) {
-        fprintf(stderr, "ns_rt_loop: controller rate %g Hz is not the stage's\n", (double)CTRLU(_FS_HZ));
-        ns_rt_sim_free(&sim);
-        return 2;
-    }
-    fi = fopen(in, "rb");
-    fo = fi ? fopen(out, "wb") : NULL;
-    if (!fi || !fo) {
-        fprintf(stderr, "ns_rt_loop: cannot open %s or %s: %s\n", in, out, strerror(errno));
-        if (fi) fclose(fi);
-        ns_rt_sim_free(&sim);
-        return 2;
-    }
-    CTRL(_init)(&c);
-    st = NS_RT_OK;
-    while (fread(r, sizeof(double), 2, fi) == 2) {
-        if ((st = io.read_sensors(io.ctx, row + 2)) != NS_RT_OK) break;
-        row[0] = sim.pos[0];
-        row[1] = sim.pos[1];
-        step_ctrl(&c, r, row + 2, u);
-        row[4] = u[0];
-        row[5] = u[1];
-        row[6] = k > 0 ? sim.u_dac[0] : 0.0;  /* DAC value converted over the previous period */
-        row[7] = k > 0 ? sim.u_dac[1] : 0.0;
-        if ((st = io.write_drives(io.ctx, u)) != NS_RT_OK) break;
-        if (fwrite(row, sizeof(double), 8, fo) != 8) { st = NS_RT_EIO; break; }
-        k++;
-    }
-    fclose(fi);
-    fclose(fo);
-    io.close(io.ctx);
-    ns_rt_sim_free(&sim);
-    if (st != NS_RT_OK) {
-        fprintf(stderr, "ns_rt_loop: replay stopped at sample %ld (status %d)\n", k, st);
-        return 1;
-    }
-    printf("replayed %ld samples\n", k);
+#else
+    (void)dither_v;
+#endif
     return 0;
 }
+
+/* One row of the drift monitor's CSV log (the module comment). */
+static void csv_row(FILE *f, double t, const double r[2], const double v[2], const double u[2], int fault)
+{
+    fprintf(f, "%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%d\n", t, r[0], r[1], v[0], v[1], u[0], u[1], fault);
+}
+
+static const char CSV_HEADER[] = "t,r_x,r_y,v_x,v_y,u_x,u_y,fault\n";
 
 /* The command line. */
 typedef struct {
     double seconds, scan_hz, amp_um;
-    const char *backend, *log_path, *replay_in, *replay_out;
+    const char *backend, *log_path, *replay_in, *replay_out, *csv_path;
     int priority, cpu, try_rt, delay;
-    long spin_ns;
+    long spin_ns, repeat, clear_at;
+    double dither_v;
     uint64_t seed;
     unsigned flags;
 } rt_opts;
@@ -190,6 +219,7 @@ typedef struct {
 /* The per-cycle log (preallocated, pre-faulted) and the overrun counts. */
 typedef struct {
     int64_t *lat, *comp, *work;
+    double *rows;            /* with --csv: 7 per cycle (r, v, u, fault) */
     long n, k, overruns, missed;
 } rt_log;
 
@@ -198,7 +228,8 @@ static int parse_args(int argc, char **argv, rt_opts *o)
 {
     int i;
     o->seconds = 10.0; o->scan_hz = 100.0; o->amp_um = 4.5;
-    o->backend = "sim"; o->log_path = o->replay_in = o->replay_out = NULL;
+    o->backend = "sim"; o->log_path = o->replay_in = o->replay_out = o->csv_path = NULL;
+    o->repeat = 1; o->clear_at = -1; o->dither_v = 0.0;
     o->priority = 80; o->cpu = -1; o->try_rt = 1; o->delay = 1;
     o->spin_ns = 0; o->seed = 0; o->flags = NS_FX_ALL & ~NS_FX_DELAY;
     for (i = 1; i < argc; i++) {
@@ -219,10 +250,146 @@ static int parse_args(int argc, char **argv, rt_opts *o)
         else if (!strcmp(a, "--spin-us")) o->spin_ns = (long)llround(atof(val) * 1e3);
         else if (!strcmp(a, "--replay")) o->replay_in = val;
         else if (!strcmp(a, "--out")) o->replay_out = val;
+        else if (!strcmp(a, "--csv")) o->csv_path = val;
+        else if (!strcmp(a, "--dither-mv")) o->dither_v = atof(val) * 1e-3;
+        else if (!strcmp(a, "--repeat")) o->repeat = atol(val);
+        else if (!strcmp(a, "--clear-at")) o->clear_at = atol(val);
         else { usage(argv[0]); return 2; }
         i++;
     }
-    if ((o->replay_in || o->replay_out) && !(o->replay_in && o->replay_out)) { usage(argv[0]); return 2; }
+    if (o->replay_out && !o->replay_in) { usage(argv[0]); return 2; }
+    if (!(o->dither_v >= 0.0 && o->dither_v <= 1.0)) {
+        fprintf(stderr, "ns_rt_loop: --dither-mv must be in [0, 1000] mV rms; got %g\n", o->dither_v * 1e3);
+        return 2;
+    }
+    if (!(o->repeat >= 1)) {
+        fprintf(stderr, "ns_rt_loop: --repeat must be >= 1; got %ld\n", o->repeat);
+        return 2;
+    }
+    return 0;
+}
+
+/* The replay's files: the reference (read whole), the binary trajectories, the CSV log. */
+typedef struct {
+    double *ref;
+    long n;
+    FILE *fo, *fc;
+} replay_io;
+
+/* Open the replay's files (all before the loop): 0, or 2 with the message. */
+static int replay_open(const rt_opts *o, replay_io *f)
+{
+    FILE *fi = fopen(o->replay_in, "rb");
+    long cap = 1 << 16;
+    memset(f, 0, sizeof *f);
+    if (!fi) {
+        fprintf(stderr, "ns_rt_loop: cannot open %s: %s\n", o->replay_in, strerror(errno));
+        return 2;
+    }
+    f->ref = (double *)malloc(sizeof(double) * 2 * (size_t)cap);
+    while (f->ref) {
+        const size_t got = fread(f->ref + 2 * f->n, sizeof(double) * 2, (size_t)(cap - f->n), fi);
+        f->n += (long)got;
+        if (f->n < cap) break;
+        cap *= 2;
+        f->ref = (double *)realloc(f->ref, sizeof(double) * 2 * (size_t)cap);
+    }
+    fclose(fi);
+    if (!f->ref) {
+        fprintf(stderr, "ns_rt_loop: cannot hold the reference %s in memory\n", o->replay_in);
+        return 2;
+    }
+    f->fo = o->replay_out ? fopen(o->replay_out, "wb") : NULL;
+    f->fc = o->csv_path ? fopen(o->csv_path, "w") : NULL;
+    if ((o->replay_out && !f->fo) || (o->csv_path && !f->fc)) {
+        fprintf(stderr, "ns_rt_loop: cannot write %s: %s\n", f->fo ? o->csv_path : o->replay_out, strerror(errno));
+        return 2;
+    }
+    if (f->fc) fputs(CSV_HEADER, f->fc);
+    return 0;
+}
+
+static void replay_close(replay_io *f)
+{
+    if (f->fo) fclose(f->fo);
+    if (f->fc) fclose(f->fc);
+    free(f->ref);
+}
+
+/* The replay's closed loop (module comment): the status; *k samples run, *trip the first fault's sample. */
+static int replay_loop(const rt_opts *o, const replay_io *f, ns_rt_sim *sim, ns_rt_io *io, long *k, long *trip,
+                       int *first)
+{
+    static ctrl_t c;
+    const double scale = o->dither_v / CTRLU(_DITHER_RMS_V), fs = CTRLU(_FS_HZ);
+    double row[11], u[2];
+    int st = NS_RT_OK;
+    long rep, i;
+    CTRL(_init)(&c);
+    dither_envelope(&c, o->dither_v);
+    *k = 0; *trip = -1; *first = 0;
+    for (rep = 0; rep < o->repeat && st == NS_RT_OK; rep++)
+        for (i = 0; i < f->n; i++) {
+            const double *r = f->ref + 2 * i;
+            int fault;
+#if CTRLU(_WATCHDOG)
+            if (*k == o->clear_at) {
+                CTRL(_clear_fault)(&c);
+                dither_envelope(&c, o->dither_v);
+            }
+#endif
+            if ((st = io->read_sensors(io->ctx, row + 2)) != NS_RT_OK) break;
+            row[0] = sim->pos[0];
+            row[1] = sim->pos[1];
+            step_ctrl(&c, r, row + 2, u);
+            fault = ctrl_fault(&c);
+            add_dither(&c, *k, scale, fault, u, row + 8);
+            if (fault && *trip < 0) { *trip = *k; *first = fault; }
+            row[4] = u[0];
+            row[5] = u[1];
+            row[6] = *k > 0 ? sim->u_dac[0] : 0.0;  /* DAC value converted over the previous period */
+            row[7] = *k > 0 ? sim->u_dac[1] : 0.0;
+            row[10] = (double)fault;
+            if ((st = io->write_drives(io->ctx, u)) != NS_RT_OK) break;
+            if (f->fo && fwrite(row, sizeof(double), 11, f->fo) != 11) { st = NS_RT_EIO; break; }
+            if (f->fc) csv_row(f->fc, (double)*k / fs, r, row + 2, u, fault);
+            ++*k;
+        }
+    return st;
+}
+
+static int replay(const rt_opts *o)
+{
+    ns_rt_sim sim;
+    ns_rt_io io;
+    replay_io f;
+    long k, trip;
+    int st, first;
+    if (ns_rt_sim_init(&sim, &io, CTRL(_stage_cfg)(), o->seed, o->flags, o->delay) != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: the simulated stage configuration is invalid\n");
+        return 2;
+    }
+    if (io.open(io.ctx, CTRLU(_FS_HZ)) != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: controller rate %g Hz is not the stage's\n", (double)CTRLU(_FS_HZ));
+        ns_rt_sim_free(&sim);
+        return 2;
+    }
+    if ((st = replay_open(o, &f)) != 0) {
+        replay_close(&f);
+        ns_rt_sim_free(&sim);
+        return st;
+    }
+    st = replay_loop(o, &f, &sim, &io, &k, &trip, &first);
+    replay_close(&f);
+    io.close(io.ctx);
+    ns_rt_sim_free(&sim);
+    if (st != NS_RT_OK) {
+        fprintf(stderr, "ns_rt_loop: replay stopped at sample %ld (status %d)\n", k, st);
+        return 1;
+    }
+    printf("replayed %ld samples\n", k);
+    printf("summary samples=%ld fault=%d trip=%ld saturated_x=%ld saturated_y=%ld\n", k, first, trip,
+           sim.saturated[0], sim.saturated[1]);
     return 0;
 }
 
@@ -259,9 +426,10 @@ static int bind_backend(const rt_opts *o, ns_rt_sim *sim, ns_rt_io *io)
 }
 
 /* Allocate and pre-fault the log of n cycles: 0, or -1. */
-static int log_alloc(rt_log *g, long n)
+static int log_alloc(rt_log *g, long n, int rows)
 {
     memset(g, 0, sizeof *g);
+    if (rows && !(g->rows = (double *)malloc(sizeof(double) * 7 * (size_t)n))) return -1;
     g->n = n;
     g->lat = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
     g->comp = (int64_t *)malloc(sizeof(int64_t) * (size_t)n);
@@ -275,6 +443,7 @@ static void log_prefault(rt_log *g)
     memset(g->lat, 0, sizeof(int64_t) * (size_t)g->n);
     memset(g->comp, 0, sizeof(int64_t) * (size_t)g->n);
     memset(g->work, 0, sizeof(int64_t) * (size_t)g->n);
+    if (g->rows) memset(g->rows, 0, sizeof(double) * 7 * (size_t)g->n);
 }
 
 static void log_free(rt_log *g)
@@ -282,6 +451,7 @@ static void log_free(rt_log *g)
     free(g->lat);
     free(g->comp);
     free(g->work);
+    free(g->rows);
 }
 
 /* Real-time setup (mlockall, CPU affinity, SCHED_FIFO), each step reported when refused. */
@@ -336,7 +506,8 @@ static int run_cycles(ctrl_t *c, ns_rt_io *io, const rt_opts *o, double fs, rt_l
     const long period_ns = (long)llround(1e9 / fs);
     const double ax = o->amp_um * 1e-6 / CTRLU(_SENSOR_GAIN_X_M_PER_V);
     const double per = fs / o->scan_hz;
-    double r[2] = {0.0, 0.0}, v[2], u[2];
+    const double scale = o->dither_v / CTRLU(_DITHER_RMS_V);
+    double r[2] = {0.0, 0.0}, v[2], u[2], d[2];
     struct timespec next;
     int st = NS_RT_OK;
     clock_gettime(CLOCK_MONOTONIC, &next);
@@ -345,17 +516,24 @@ static int run_cycles(ctrl_t *c, ns_rt_io *io, const rt_opts *o, double fs, rt_l
         const int64_t t_dead = ts_ns(&next), t_wake = wait_deadline(&next, o->spin_ns);
         int64_t t0, t1, t_end;
         double ph;
+        int fault;
         if ((st = io->read_sensors(io->ctx, v)) != NS_RT_OK) break;
         ph = fmod((double)g->k / per, 1.0);
         r[0] = ax * (ph < 0.5 ? 4.0 * ph - 1.0 : 3.0 - 4.0 * ph);
         t0 = now_ns();
         step_ctrl(c, r, v, u);
+        fault = ctrl_fault(c);
+        add_dither(c, g->k, scale, fault, u, d);
         t1 = now_ns();
         if ((st = io->write_drives(io->ctx, u)) != NS_RT_OK) break;
         t_end = now_ns();
         g->lat[g->k] = t_wake - t_dead;
         g->comp[g->k] = t1 - t0;
         g->work[g->k] = t_end - t_wake;
+        if (g->rows) {
+            double *w = g->rows + 7 * g->k;
+            w[0] = r[0]; w[1] = r[1]; w[2] = v[0]; w[3] = v[1]; w[4] = u[0]; w[5] = u[1]; w[6] = (double)fault;
+        }
         ts_add(&next, period_ns);
         if (t_end > ts_ns(&next)) {
             /* overrun: skip the deadlines already past (keep the phase of the time base) */
@@ -379,6 +557,22 @@ static void write_log(const char *path, const rt_log *g)
     fprintf(f, "k,latency_ns,compute_ns,work_ns\n");
     for (i = 0; i < g->k; i++)
         fprintf(f, "%ld,%lld,%lld,%lld\n", i, (long long)g->lat[i], (long long)g->comp[i], (long long)g->work[i]);
+    fclose(f);
+}
+
+static void write_csv(const char *path, const rt_log *g, double fs)
+{
+    FILE *f = fopen(path, "w");
+    long i;
+    if (!f) {
+        fprintf(stderr, "ns_rt_loop: cannot write %s: %s\n", path, strerror(errno));
+        return;
+    }
+    fputs(CSV_HEADER, f);
+    for (i = 0; i < g->k; i++) {
+        const double *w = g->rows + 7 * i;
+        csv_row(f, (double)i / fs, w, w + 2, w + 4, (int)w[6]);
+    }
     fclose(f);
 }
 
@@ -411,6 +605,7 @@ static int timed_run(const rt_opts *o, ns_rt_io *io, const ns_rt_sim *sim, rt_lo
         return 1;
     }
     CTRL(_init)(&c);
+    dither_envelope(&c, o->dither_v);
     printf("ns_rt_loop: controller %s (%s, %d states), backend %s, %.0f Hz, %.3g s = %ld cycles\n",
            NS_RT_STR(NS_RT_PREFIX), CTRLU(_SINGLE) ? "float32" : "float64", (int)CTRLU(_NX), io->name, fs,
            o->seconds, g->n);
@@ -424,6 +619,7 @@ static int timed_run(const rt_opts *o, ns_rt_io *io, const ns_rt_sim *sim, rt_lo
     }
     io->close(io->ctx);
     if (o->log_path) write_log(o->log_path, g);
+    if (o->csv_path) write_csv(o->csv_path, g, fs);
     print_report(g, io, sim, fifo, locked);
     return st == NS_RT_OK ? 0 : 1;
 }
@@ -437,11 +633,12 @@ int main(int argc, char **argv)
     long n;
     int st;
     if ((st = parse_args(argc, argv, &o)) != 0) return st;
-    if (o.replay_in) return replay(o.replay_in, o.replay_out, o.seed, o.flags, o.delay);
+    if ((st = check_dither(o.dither_v)) != 0) return st;
+    if (o.replay_in) return replay(&o);
     if ((st = check_opts(&o)) != 0) return st;
     n = (long)llround(o.seconds * CTRLU(_FS_HZ));
     if ((st = bind_backend(&o, &sim, &io)) != 0) return st;
-    if (log_alloc(&g, n) != 0) {
+    if (log_alloc(&g, n, o.csv_path != NULL) != 0) {
         fprintf(stderr, "ns_rt_loop: cannot allocate the log for %ld cycles\n", n);
         st = 2;
     } else {

@@ -26,12 +26,31 @@ from nanoscan.sim.core import EFFECTS
 
 @dataclass(frozen=True)
 class ReplayResult:
-    """Closed-loop trajectories of a replay, (N, 2) each: true position [m], ADC [V], controller output [V]."""
+    """Closed-loop trajectories of a replay, (N, 2) each: true position [m], ADC [V], drive written [V],
+    DAC value of the previous period [V], the dither added to the drive [V]; and (N,) the watchdog's
+    latched fault code after each step (0: none, or no watchdog)."""
 
     position: np.ndarray
     measured_v: np.ndarray
     control: np.ndarray
     dac: np.ndarray
+    dither: np.ndarray = None
+    fault: np.ndarray = None
+
+    def trip(self):
+        """Return the first sample with a fault latched, or None."""
+        k = np.flatnonzero(self.fault != 0) if self.fault is not None else np.array([])
+        return int(k[0]) if k.size else None
+
+
+@dataclass(frozen=True)
+class ReplaySummary:
+    """What a replay without trajectories printed: samples, the first fault (0: none) and its sample (-1: none)."""
+
+    samples: int
+    fault: int
+    trip: int
+    saturated: tuple
 
 
 @dataclass(frozen=True)
@@ -55,21 +74,36 @@ class RtLoop:
 
     exe: Path
 
-    def replay(self, reference_v, *, seed: int = 0, flags: int | None = None, delay: bool = True) -> ReplayResult:
-        """Return the ``ReplayResult`` of the closed loop over ``reference_v`` (N, 2) sensor volts."""
+    def replay(self, reference_v, *, seed: int = 0, flags: int | None = None, delay: bool = True,
+               dither_mv: float = 0.0, csv=None, clear_at: int | None = None, repeat: int = 1,
+               trajectories: bool = True):
+        """Return the ``ReplayResult`` of the closed loop over ``reference_v`` (N, 2) sensor volts.
+
+        ``dither_mv``: the drift monitor's dither [mV rms] (``--dither-mv``); ``csv``: also write the
+        drift monitor's CSV log there (``--csv``); ``clear_at``: call ``P_clear_fault`` before the
+        step of that sample; ``repeat``: replay the reference this many times back to back.
+        ``trajectories=False`` writes none and returns the :class:`ReplaySummary` the loop prints.
+        """
         ref = np.ascontiguousarray(np.asarray(reference_v, dtype="<f8"))
         if ref.ndim != 2 or ref.shape[1] != 2:
             raise ValueError(f"reference_v must have shape (N, 2); got {ref.shape}")
         with tempfile.TemporaryDirectory() as td:
             fi, fo = Path(td) / "r.bin", Path(td) / "o.bin"
             ref.tofile(fi)
-            cmd = [str(self.exe), "--replay", str(fi), "--out", str(fo), "--seed", str(int(seed)),
-                   "--delay", "1" if delay else "0"]
-            if flags is not None:
-                cmd += ["--effects", str(int(flags))]
-            subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=900)
-            out = np.fromfile(fo, dtype="<f8").reshape(-1, 8)
-        return ReplayResult(position=out[:, 0:2], measured_v=out[:, 2:4], control=out[:, 4:6], dac=out[:, 6:8])
+            cmd = [str(self.exe), "--replay", str(fi), "--seed", str(int(seed)), "--delay", "1" if delay else "0",
+                   "--dither-mv", repr(float(dither_mv)), "--repeat", str(int(repeat))]
+            cmd += ["--out", str(fo)] if trajectories else []
+            cmd += ["--effects", str(int(flags))] if flags is not None else []
+            cmd += ["--csv", str(csv)] if csv is not None else []
+            cmd += ["--clear-at", str(int(clear_at))] if clear_at is not None else []
+            p = subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=3600)
+            if not trajectories:
+                v = {m.group(1): int(m.group(2)) for m in re.finditer(r"(\w+)=(-?\d+)", p.stdout)}
+                return ReplaySummary(samples=v["samples"], fault=v["fault"], trip=v["trip"],
+                                     saturated=(v["saturated_x"], v["saturated_y"]))
+            out = np.fromfile(fo, dtype="<f8").reshape(-1, 11)
+        return ReplayResult(position=out[:, 0:2], measured_v=out[:, 2:4], control=out[:, 4:6], dac=out[:, 6:8],
+                            dither=out[:, 8:10], fault=out[:, 10].astype(int))
 
     def run(self, seconds: float = 10.0, *, extra=()) -> RtRun:
         """Return the ``RtRun`` of a real-time run of ``seconds`` on the simulated backend."""
@@ -111,6 +145,26 @@ def build_rt(gen_dir, prefix: str, csrc_dir, out_dir=None, *, opt: str = "-O2") 
     if p.returncode != 0:
         raise RuntimeError(f"building the RT loop failed:\n{' '.join(cmd)}\n{p.stderr}")
     return RtLoop(exe=exe)
+
+
+def build_rt_on_plant(ctrl, design_stage, plant, out_dir, prefix: str, csrc_dir, *, single: bool = False,
+                      watchdog: bool = True, safe_state: str = "ramp") -> RtLoop:
+    """Return the ``RtLoop`` of ``ctrl`` exported for ``design_stage`` (watchdog thresholds, limits) run on ``plant``.
+
+    The controller is exported as ``export-c --sim-stage`` would on the design stage; the
+    simulated stage is then regenerated from ``plant`` (a drifted stage), its dither table
+    still on the design stage's first X mode, as a lab's loop would run on a drifted stage.
+    """
+    from nanoscan.export import export_c
+    from nanoscan.export.stagegen import generate_stage_c
+
+    out_dir = Path(out_dir)
+    export_c(ctrl, out_dir, prefix=prefix, single=single, stage=design_stage, sim_stage=True, watchdog=watchdog,
+             safe_state=safe_state)
+    ss = generate_stage_c(plant, prefix, dither_f1_hz=design_stage.modes_of("x")[0].freq_hz)
+    (out_dir / f"{prefix}_stage.h").write_text(ss.header)
+    (out_dir / f"{prefix}_stage.c").write_text(ss.source)
+    return build_rt(out_dir, prefix, csrc_dir)
 
 
 @dataclass(frozen=True)

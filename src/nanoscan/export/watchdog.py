@@ -9,6 +9,9 @@ Each sample, after the controller's step (O(1): two counters per axis, no alloca
   ``e_max_v`` = 2 x the nominal loop's peak |e| on the design raster (``scan_rate_hz``,
   ``scan_range_m``, every effect on, seed 0) + 6 x the error's noise sigma (the noise analysis:
   the closed loop's H2 response to the sensor noise and the DAC's quantization, ``nanoscan.noise``).
+  With the drift monitor's drive dither on (the RT loop's ``--dither-mv``, at most
+  ``drift.DITHER_RMS_V``) the loop runs with ``e_max_dither_v``: the same rule on the nominal
+  raster with the dither added (the dither alone moves |e| to 3.5 x the scan's peak on X).
 
 A trip latches a fault code (1/2: saturation x/y, 3/4: envelope x/y) read by ``P_fault`` and
 cleared only by ``P_clear_fault`` (which also resets the controller's state). From the trip on,
@@ -29,7 +32,9 @@ from nanoscan.errors import ConfigError
 from nanoscan.export.codegen import Generated, _lit, with_code_id
 from nanoscan.formats import AXES
 from nanoscan.noise.analysis import h2_sigma, noise_model
-from nanoscan.scan.run import run_scan
+from nanoscan.robust.drift import DITHER_RMS_V, dither
+from nanoscan.scan.run import lead_in, make_raster, run_scan
+from nanoscan.sim.core import simulate
 from nanoscan.sim.coeffs import discrete_frf
 
 SAFE_STATES = ("ramp", "hold")
@@ -54,12 +59,17 @@ class Watchdog:
     nominal_peak_v: tuple
     noise_sigma_v: tuple
     fs_hz: float
+    e_max_dither_v: tuple = None
+    dither_peak_v: tuple = None
 
     def lines(self) -> list:
         """Return the derivation, as comment lines."""
         return [f"e_max = 2 x nominal peak |e| + 6 sigma_noise: x 2 x {self.nominal_peak_v[0]:.4g} + 6 x "
                 f"{self.noise_sigma_v[0]:.3g} = {self.e_max_v[0]:.4g} V, y 2 x {self.nominal_peak_v[1]:.4g} + 6 x "
                 f"{self.noise_sigma_v[1]:.3g} = {self.e_max_v[1]:.4g} V",
+                f"with the dither ({DITHER_RMS_V * 1e3:g} mV rms, --dither-mv): e_max = 2 x {self.dither_peak_v[0]:.4g} + 6 x "
+                f"{self.noise_sigma_v[0]:.3g} = {self.e_max_dither_v[0]:.4g} V, y 2 x {self.dither_peak_v[1]:.4g} + 6 x "
+                f"{self.noise_sigma_v[1]:.3g} = {self.e_max_dither_v[1]:.4g} V",
                 f"sat_trip = {SAT_TRIP_S * 1e3:g} ms x fs = {self.sat_trip} samples (leaky count); env_trip = "
                 f"{self.env_trip} consecutive samples",
                 f"ramp: |u| falls by the larger limit / {self.ramp_samples} samples ({self.ramp_samples / self.fs_hz * 1e3:g} ms)"
@@ -74,6 +84,16 @@ def _noise_sigma_v(stage, controller) -> np.ndarray:
     out = h2_sigma(model, np.array(sig + [q, q]))
     g = np.array([stage.sensor_gain(a) for a in AXES])
     return np.asarray(out[2:4]) / g                     # the reading y (noise included), in sensor volts
+
+
+def _dither_peak_v(controller, stage, rate_hz: float, range_m: float, lines: int) -> np.ndarray:
+    """Return the nominal loop's peak |e| per axis [V] on ``run_scan``'s raster with the drive dither added."""
+    r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs=stage.fs)
+    ref = np.vstack([lead_in(r.reference[0], stage.fs, 0.05), r.reference])
+    d = dither(ref.shape[0], stage.fs, stage.modes_of("x")[0].freq_hz, rms_v=DITHER_RMS_V)
+    sim = simulate(stage, ref, controller, seed=0, u_ff=d)
+    g = np.array([stage.sensor_gain(a) for a in AXES])
+    return np.max(np.abs(ref - sim.measured), axis=0) / g
 
 
 def design_watchdog(controller, stage, u_min, u_max, *, safe_state: str = "ramp", e_max_v=None,
@@ -101,6 +121,8 @@ def design_watchdog(controller, stage, u_min, u_max, *, safe_state: str = "ramp"
                 raise ConfigError(f"watchdog error limit {ax}: {e_max[j]:.4g} V; the nominal loop already reaches "
                                   f"{floor[j]:.4g} V (peak |e| {peak[j]:.4g} V on the {scan_rate_hz:g} Hz raster + "
                                   f"6 sigma noise {6 * sigma[j]:.3g} V)")
+    dpeak = _dither_peak_v(controller, stage, scan_rate_hz, scan_range_m, lines)
+    e_dither = np.maximum(e_max, 2.0 * dpeak + 6.0 * sigma)
     n_ramp = max(1, int(math.floor(RAMP_S * stage.fs)))
     big = max(max(abs(x) for x in u_min), max(abs(x) for x in u_max))
     dc = discrete_frf(stage, [0.0])[0].real
@@ -108,7 +130,8 @@ def design_watchdog(controller, stage, u_min, u_max, *, safe_state: str = "ramp"
     return Watchdog(e_max_v=tuple(float(x) for x in e_max), sat_trip=int(round(SAT_TRIP_S * stage.fs)),
                     env_trip=ENV_TRIP_SAMPLES, ramp_step_v=(big / n_ramp, big / n_ramp), ramp_samples=n_ramp,
                     safe_state=safe_state, hold_ki=ki, nominal_peak_v=tuple(float(x) for x in peak),
-                    noise_sigma_v=tuple(float(x) for x in sigma), fs_hz=float(stage.fs))
+                    noise_sigma_v=tuple(float(x) for x in sigma), fs_hz=float(stage.fs),
+                    e_max_dither_v=tuple(float(x) for x in e_dither), dither_peak_v=tuple(float(x) for x in dpeak))
 
 
 def _c_header_part(PU: str, P: str, wd: Watchdog, L) -> list:
@@ -122,6 +145,9 @@ def _c_header_part(PU: str, P: str, wd: Watchdog, L) -> list:
                " * of an output held saturated; after a trip the drive magnitude never grows. */",
                f"#define {PU}_WD_E_MAX_X {L(wd.e_max_v[0])}   /* [V] error envelope */",
                f"#define {PU}_WD_E_MAX_Y {L(wd.e_max_v[1])}",
+               f"#define {PU}_WD_E_MAX_DITHER_X {L(wd.e_max_dither_v[0])}   /* [V] the envelope with the dither on */",
+               f"#define {PU}_WD_E_MAX_DITHER_Y {L(wd.e_max_dither_v[1])}",
+               f"#define {PU}_WD_DITHER_RMS_V {_lit(DITHER_RMS_V, False)}   /* the largest dither it admits [V rms] */",
                f"#define {PU}_WD_SAT_TRIP {wd.sat_trip}", f"#define {PU}_WD_ENV_TRIP {wd.env_trip}",
                f"#define {PU}_WD_RAMP_STEP_X {L(wd.ramp_step_v[0])}   /* [V per sample] */",
                f"#define {PU}_WD_RAMP_STEP_Y {L(wd.ramp_step_v[1])}",
