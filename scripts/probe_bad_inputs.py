@@ -918,13 +918,12 @@ def long_signal_cases() -> list[Case]:
                                 "--out", "o"], files={"o": ("copytree", "img")}, delays=(0.2, 1.0, 1.5, 3.0),
                       quick=(("SIGINT", 1.5), ("SIGTERM", 1.0)))
     c += signal_cases("scan", ["scan", "yong2009", "--controller", CTRL, "--lines", "1024", "--rate", "20", "--out",
-                               "s.npz", "--learned", "L.npz", "--feedforward", "ilc", "--model", MODEL],
-                      files={"s.npz": ("copy", "L.npz"), "L.npz": ("copy", "L.npz")}, quick=(("SIGINT", 0.2),))
+                               "s.npz"], files={"s.npz": ("copy", "s.npz")}, quick=(("SIGINT", 0.2),))
     c += signal_cases("design", ["design", "yong2009", "--weights", "auto", "--out", "c.json"],
                       files={"c.json": ("copy", "ctrl.json")})
     c += signal_cases("robust", ["robust", CTRL, "--stage", "yong2009", "--out", "r.json"],
                       files={"r.json": '{"old": true}\n', "robust_map.png": b"old png"})
-    long_spec = SWEEP_SPEC.replace("[1.0, 0.98]", "[" + ", ".join(f"{0.9 + i * 5e-4:.4f}" for i in range(200)) + "]")
+    long_spec = SWEEP_SPEC.replace("[1.0, 0.98]", "[" + ", ".join(f"{0.9 + i * 1e-4:.4f}" for i in range(1000)) + "]")
     resumable = ("o", "o/spec.json", "o/parts", "o/parts/*")
     c += signal_cases("sweep serial", ["sweep", "sp.toml", "--serial", "--no-plots", "--out", "o"],
                       files={"sp.toml": long_spec}, allow_new=resumable)
@@ -970,7 +969,7 @@ def check_cases() -> list[Case]:
 def battery(commands: list[str] | None = None) -> list[Case]:
     """Return every case of the battery (``commands``: the CLI's command list, for ``check``)."""
     commands = commands or ["stage", "measure-frf", "frf-from-logs", "identify", "design", "scan", "noise",
-                            "export-c", "export-hdl", "reproduce", "pipeline", "image", "robust", "sweep"]
+                            "export-c", "export-hdl", "reproduce", "pipeline", "image", "robust", "sweep", "check"]
     cases = (stage_cases() + identify_cases() + frf_cases() + design_cases() + scan_cases() + noise_cases()
              + export_cases() + experiment_cases() + image_cases() + robust_cases() + sweep_cases()
              + long_signal_cases() + global_cases(commands))
@@ -1251,6 +1250,9 @@ def main(argv=None) -> int:
     root = Path(tempfile.mkdtemp(prefix="probe-bad-inputs-"))
     t0 = time.monotonic()
     signal.signal(signal.SIGTERM, _stop)
+    # a shell's background job has SIGINT ignored, and children inherit that: the probed runs must
+    # get SIGINT's default action (a Python handler here becomes the default in an exec'd child)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         results = run_battery(cases, root, env, args)
     finally:

@@ -50,8 +50,13 @@ ISSUE = [
     "robust/parameters=empty", "robust/parameters=f1_scale,f1_scale",
     "image/sample=grating:pitch=1e-6,pitch=2e-6", "image/sample=grating:pitch=1e-300",
     "export-c/unstable-controller",
-    # 6. repeated options
-    "scan/repeated-rate", "identify/repeated-order", "image/repeated-pixels",
+    # 6. repeated and ignored options
+    "scan/repeated-rate", "identify/repeated-order", "image/repeated-pixels", "design/repeated-wu",
+    "export-c/repeated-prefix", "frf-from-logs/mat-option-on-csv", "sweep/serial-and-workers",
+    # found by the probe's battery (a12a258)
+    "export-hdl/writes-a-manifest", "design --figures/out-empty", "design/wu=1e300", "identify/fs-hz=1e300",
+    "identify/f-fs-huge", "scan/f-missing", "scan/m-fs-zero", "stage from-model/m-fs-negative",
+    "sweep/workers=0", "sweep/workers=-1", "sweep/connect-timeout=nan", "nanoscan/no-command",
 ]
 #: 3. sweep specs accepted although bad (checked before the first point).
 SWEEP = [f"sweep/spec-{kind}" for kind, _, _ in probe.SWEEP_BAD]
@@ -66,23 +71,38 @@ GUARDS = [
     "image/sample=bogus", "image/pixels=100000", "image/inversion-without-model", "image/out-contains-input",
     "image/old-output-kept-on-failure", "robust/rays=3", "sweep/unreachable-scheduler", "sweep/workers=100000",
     "nanoscan/unknown-command", "pipeline/stage-and-frf", "pipeline/neither-stage-nor-frf",
+    "check/log-truncated", "check/c-nan-A", "check/min-margin=nan", "check/lc-nan", "identify/max-memory=abc",
+    "identify/f-dev-null", "scan/L-dev-null", "export-c/c-dev-null",
 ]
 
 #: Cases that fail today: the reason (issue 21).
 KNOWN = {
-    "design/robust=delay=0:1e9": "a 1e9-sample delay box builds a 1e9 x 1e9 delay line (MemoryError traceback, "
-                                 "sim/loop.py _delay_line via robust/design.py verify_box): no size check up front",
     "stage from-model/m-fs-zero": "a model whose meta.fs_hz is 0 is accepted (stage/from_model.py)",
     "reproduce/seed=-1": "--seed -1 fails after the work started (exit 1) and writes the run set",
     "export-c/out-contains-input": "an input inside --out is accepted (cli/export_c.py: check_outputs without dirs=)",
     "export-hdl/out-contains-input": "an input inside --out is accepted (cli/export_hdl.py: check_outputs without "
                                      "dirs=)",
     "identify/mat-frf-given-a-csv": "--mat-frf with a CSV input is ignored without a word",
-    "design/robust=f1=0.7:1.3,f1=0.8:1.2": "a parameter given twice in --robust: the last wins silently",
     "scan/repeated-rate": "a repeated --rate: the last wins silently",
     "identify/repeated-order": "a repeated --order: the last wins silently",
     "image/repeated-pixels": "a repeated --pixels: the last wins silently",
     "sweep/workers=100000": "--workers 100000 is accepted without a word",
+    "design/repeated-wu": "a repeated --wu: the last wins silently",
+    "export-c/repeated-prefix": "a repeated --prefix: the last wins silently",
+    "frf-from-logs/mat-option-on-csv": "--mat-u with a CSV log is ignored without a word",
+    "sweep/serial-and-workers": "--workers with --serial is ignored without a word",
+    "export-hdl/writes-a-manifest": "export-hdl writes its file set without .nanoscan-run.json (no run_set)",
+    "design --figures/out-empty": "--figures '' is accepted (cli/design.py: not in check_outputs dirs=)",
+    "design/wu=1e300": "--wu 1e300 fails in the design (exit 1) instead of a range check (exit 2)",
+    "identify/fs-hz=1e300": "--fs-hz 1e300 is accepted (the stage loader's range is [100, 1e7])",
+    "identify/f-fs-huge": "an FRF header fs_hz: 1e300 is accepted",
+    "scan/f-missing": "scan --feedforward inversion --frf of a missing file is accepted",
+    "scan/m-fs-zero": "scan --model with meta.fs_hz 0 is accepted",
+    "stage from-model/m-fs-negative": "a model whose meta.fs_hz is -5 is accepted (stage/from_model.py)",
+    "sweep/workers=0": "--workers 0 is accepted",
+    "sweep/workers=-1": "--workers -1 is accepted",
+    "sweep/connect-timeout=nan": "--connect-timeout nan is accepted (unused without --scheduler, never checked)",
+    "nanoscan/no-command": "no command: help on stdout, exit 2, no one-line error on stderr",
 }
 
 #: Cases that take more than 2 s in-process (measured: a design or export runs before the verdict).
