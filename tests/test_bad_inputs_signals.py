@@ -19,11 +19,14 @@ from test_bad_inputs_cli import BATTERY, probe
 
 pytestmark = pytest.mark.slow
 
-#: The signal cases kept here: start-up, the middle and later, in the set-writing commands.
+#: The signal cases kept here: start-up, the middle and later, in the set-writing commands. SIGINT at
+#: 0.2 s is left out: sent to the process group (as Ctrl-C is) it hits the interpreter's start-up
+#: and its outcome depends on the moment (exit 130, death by SIGINT, or an ImportError traceback from
+#: a C extension's init; scripts/probe_bad_inputs.py probes it); SIGTERM goes to the PID and is kept.
 SIGNALS = [
-    "image/SIGINT-at-0.2s", "image/SIGINT-at-1.5s", "image/SIGTERM-at-1s", "image/SIGINT-at-3s",
-    "pipeline/SIGINT-at-3s", "pipeline/SIGTERM-at-1s", "pipeline/SIGINT-at-0.2s",
-    "scan/SIGINT-at-0.2s", "scan/SIGTERM-at-3s", "design/SIGINT-at-1s", "sweep serial/SIGINT-at-3s",
+    "image/SIGTERM-at-0.2s", "image/SIGINT-at-1.5s", "image/SIGTERM-at-1s", "image/SIGINT-at-3s",
+    "pipeline/SIGINT-at-3s", "pipeline/SIGTERM-at-1s", "pipeline/SIGTERM-at-0.2s",
+    "scan/SIGTERM-at-0.2s", "scan/SIGTERM-at-3s", "design/SIGINT-at-1s", "sweep serial/SIGINT-at-3s",
     "sweep serial/SIGTERM-at-1s",
 ]
 
