@@ -178,7 +178,8 @@ def test_check_reads_the_csv_the_rt_loop_wrote(ctrl, yong2009, tmp_path_factory,
     ctl.save(ctrl, cf)
     rep = loop.replay(_reference_v(plant, lines=64), seed=1, flags=ALL, dither_mv=20.0, csv=log)
     assert rep.trip() is None
-    p = run_nanoscan(["check", str(log), "--controller", str(cf), "--json"])
+    p = run_nanoscan("check", log, "--controller", cf, "--json")
+    assert p.returncode in (0, 1), p.stderr          # 1: the margin to the x1.072 boundary is near 2 %
     out = json.loads(p.stdout)
     for a in "xy":
         true = yong2009.modes_of(a)[0].freq_hz * 1.05

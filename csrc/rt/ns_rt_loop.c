@@ -31,8 +31,10 @@
  *
  * --csv FILE (timed run and replay) writes the drift monitor's log (docs/safety.md):
  *     t,r_x,r_y,v_x,v_y,u_x,u_y,fault
- * t [s] from the first sample, r and v in sensor volts, u the drive written (dither included)
- * [V], fault the watchdog's latched code after the step; `nanoscan check FILE --controller C.json`
+ * t [s] from the first sample, r and v in sensor volts, u the drive the converter holds over
+ * this sample's period [V] (dither included): the value written at the previous sample with the
+ * one-sample computation delay (--delay 1, the card's timing contract), the one written now with
+ * --delay 0; the convention of `scan --out` (its control), which the drift model assumes. fault the watchdog's latched code after the step; `nanoscan check FILE --controller C.json`
  * reads it. The timed run keeps it in a preallocated buffer and writes it after the loop.
  *
  * --dither-mv RMS adds the drift monitor's drive dither (nanoscan.robust.drift.dither: a
@@ -322,7 +324,7 @@ static int replay_loop(const rt_opts *o, const replay_io *f, ns_rt_sim *sim, ns_
 {
     static ctrl_t c;
     const double scale = o->dither_v / CTRLU(_DITHER_RMS_V), fs = CTRLU(_FS_HZ);
-    double row[11], u[2];
+    double row[11], u[2], held[2] = {0.0, 0.0};
     int st = NS_RT_OK;
     long rep, i;
     CTRL(_init)(&c);
@@ -352,7 +354,9 @@ static int replay_loop(const rt_opts *o, const replay_io *f, ns_rt_sim *sim, ns_
             row[10] = (double)fault;
             if ((st = io->write_drives(io->ctx, u)) != NS_RT_OK) break;
             if (f->fo && fwrite(row, sizeof(double), 11, f->fo) != 11) { st = NS_RT_EIO; break; }
-            if (f->fc) csv_row(f->fc, (double)*k / fs, r, row + 2, u, fault);
+            if (f->fc) csv_row(f->fc, (double)*k / fs, r, row + 2, o->delay ? held : u, fault);
+            held[0] = u[0];
+            held[1] = u[1];
             ++*k;
         }
     return st;
@@ -507,7 +511,7 @@ static int run_cycles(ctrl_t *c, ns_rt_io *io, const rt_opts *o, double fs, rt_l
     const double ax = o->amp_um * 1e-6 / CTRLU(_SENSOR_GAIN_X_M_PER_V);
     const double per = fs / o->scan_hz;
     const double scale = o->dither_v / CTRLU(_DITHER_RMS_V);
-    double r[2] = {0.0, 0.0}, v[2], u[2], d[2];
+    double r[2] = {0.0, 0.0}, v[2], u[2], d[2], held[2] = {0.0, 0.0};
     struct timespec next;
     int st = NS_RT_OK;
     clock_gettime(CLOCK_MONOTONIC, &next);
@@ -532,8 +536,11 @@ static int run_cycles(ctrl_t *c, ns_rt_io *io, const rt_opts *o, double fs, rt_l
         g->work[g->k] = t_end - t_wake;
         if (g->rows) {
             double *w = g->rows + 7 * g->k;
-            w[0] = r[0]; w[1] = r[1]; w[2] = v[0]; w[3] = v[1]; w[4] = u[0]; w[5] = u[1]; w[6] = (double)fault;
+            const double *h = o->delay ? held : u;   /* the drive held over this period (module comment) */
+            w[0] = r[0]; w[1] = r[1]; w[2] = v[0]; w[3] = v[1]; w[4] = h[0]; w[5] = h[1]; w[6] = (double)fault;
         }
+        held[0] = u[0];
+        held[1] = u[1];
         ts_add(&next, period_ns);
         if (t_end > ts_ns(&next)) {
             /* overrun: skip the deadlines already past (keep the phase of the time base) */
