@@ -194,7 +194,7 @@ def _periodic_reference(stage, lines=64):
     return ref / np.array([stage.sensor_gain(a) for a in "xy"])
 
 
-@pytest.mark.slow   # 1e7 samples (250 s of loop time): measured about 40 s here
+@pytest.mark.slow   # 1e7 samples (250 s of loop time): the replay itself measured about 5 s here (build 10 s)
 def test_nominal_plant_never_trips_in_1e7_samples_with_every_effect_and_noise(nominal):
     plant, loop = nominal
     ref = _periodic_reference(plant)

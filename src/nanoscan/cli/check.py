@@ -71,7 +71,7 @@ def _print(rep) -> None:
     for ax, a in rep.axes.items():
         if not a.resolved:
             print(f"{ax}: not resolved by this log (f1 uncertain by {a.sigma_percent:.2g} %, 1 sigma): record it "
-                  f"with the drive dither (ns_rt_loop --dither-mv 20, docs/safety.md)")
+                  f"with the drive dither (ns_rt_loop --dither-mv 20 --csv LOG.csv, docs/safety.md)")
             continue
         print(f"{ax}: f1 {a.f1_hz:.1f} Hz (design {a.design_f1_hz:.1f} Hz): drift {a.drift_percent:+.2f} % "
               f"(+-{a.sigma_percent:.2g} %), margin {a.margin_percent:.2f} % to the boundary")
