@@ -18,7 +18,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from nanoscan.export.exporter import export_c
 from nanoscan.export.harness import STRICT_FLAGS, find_cc
+from nanoscan.export.stagegen import generate_stage_c
 from nanoscan.scan.metrics import scan_metrics
 from nanoscan.scan.run import lead_in, make_raster
 from nanoscan.sim.core import EFFECTS
@@ -155,9 +157,6 @@ def build_rt_on_plant(ctrl, design_stage, plant, out_dir, prefix: str, csrc_dir,
     simulated stage is then regenerated from ``plant`` (a drifted stage), its dither table
     still on the design stage's first X mode, as a lab's loop would run on a drifted stage.
     """
-    from nanoscan.export import export_c
-    from nanoscan.export.stagegen import generate_stage_c
-
     out_dir = Path(out_dir)
     export_c(ctrl, out_dir, prefix=prefix, single=single, stage=design_stage, sim_stage=True, watchdog=watchdog,
              safe_state=safe_state)
