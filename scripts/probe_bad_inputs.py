@@ -619,7 +619,8 @@ def scan_cases() -> list[Case]:
     c.append(Case("scan/learned-for-another-scan", base[:4] + ["--lines", "16", "--no-plots", "--out", "s.npz",
                   "--feedforward", "ilc", "--iterations", "0", "--learned", "L.npz", "--model", MODEL],
                   files={"L.npz": ("copy", "L.npz")}, words=("L.npz",), quick=True))
-    c.append(Case("scan/learned-is-out", ilc + ["--learned", "L.npz", "--out", "L.npz"],
+    ilc_no_out = [a for i, a in enumerate(ilc) if a != "--out" and (i == 0 or ilc[i - 1] != "--out")]
+    c.append(Case("scan/learned-is-out", ilc_no_out + ["--learned", "L.npz", "--out", "L.npz"],
                   files={"L.npz": ("copy", "L.npz")}, words=("L.npz",), quick=True))
     c.append(Case("scan/learned-without-ilc", base + ["--learned", "L.npz"], files={"L.npz": ("copy", "L.npz")},
                   words=("learned",), warn=("learned",), quick=True))

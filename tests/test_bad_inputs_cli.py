@@ -78,19 +78,8 @@ GUARDS = [
 #: Cases that fail today: the reason (issue 21).
 KNOWN = {
     "stage from-model/m-fs-zero": "a model whose meta.fs_hz is 0 is accepted (stage/from_model.py)",
-    "reproduce/seed=-1": "--seed -1 fails after the work started (exit 1) and writes the run set",
-    "export-c/out-contains-input": "an input inside --out is accepted (cli/export_c.py: check_outputs without dirs=)",
-    "export-hdl/out-contains-input": "an input inside --out is accepted (cli/export_hdl.py: check_outputs without "
-                                     "dirs=)",
     "identify/mat-frf-given-a-csv": "--mat-frf with a CSV input is ignored without a word",
-    "scan/repeated-rate": "a repeated --rate: the last wins silently",
-    "identify/repeated-order": "a repeated --order: the last wins silently",
-    "image/repeated-pixels": "a repeated --pixels: the last wins silently",
-    "sweep/workers=100000": "--workers 100000 is accepted without a word",
-    "design/repeated-wu": "a repeated --wu: the last wins silently",
-    "export-c/repeated-prefix": "a repeated --prefix: the last wins silently",
     "frf-from-logs/mat-option-on-csv": "--mat-u with a CSV log is ignored without a word",
-    "sweep/serial-and-workers": "--workers with --serial is ignored without a word",
     "export-hdl/writes-a-manifest": "export-hdl writes its file set without .nanoscan-run.json (no run_set)",
     "design --figures/out-empty": "--figures '' is accepted (cli/design.py: not in check_outputs dirs=)",
     "design/wu=1e300": "--wu 1e300 fails in the design (exit 1) instead of a range check (exit 2)",
@@ -99,10 +88,6 @@ KNOWN = {
     "scan/f-missing": "scan --feedforward inversion --frf of a missing file is accepted",
     "scan/m-fs-zero": "scan --model with meta.fs_hz 0 is accepted",
     "stage from-model/m-fs-negative": "a model whose meta.fs_hz is -5 is accepted (stage/from_model.py)",
-    "sweep/workers=0": "--workers 0 is accepted",
-    "sweep/workers=-1": "--workers -1 is accepted",
-    "sweep/connect-timeout=nan": "--connect-timeout nan is accepted (unused without --scheduler, never checked)",
-    "nanoscan/no-command": "no command: help on stdout, exit 2, no one-line error on stderr",
 }
 
 #: Cases that take more than 2 s in-process (measured: a design or export runs before the verdict).

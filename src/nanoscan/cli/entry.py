@@ -193,6 +193,35 @@ def _accept_quiet_after_the_command(sub) -> None:
                 _accept_quiet_after_the_command(action)
 
 
+def _option_actions(parser) -> dict:
+    """Return {option string: action} of ``parser`` and of every subcommand parser below it."""
+    out = dict(parser._option_string_actions)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out.update(_option_actions(sub))
+    return out
+
+
+def _repeated_option(parser, argv) -> str | None:
+    """Return the first option that ``argv`` gives twice where a second value would replace the first
+    (store actions; repeatable ones such as ``--disable`` append and are fine), else None."""
+    actions = _option_actions(parser)
+    seen = {}
+    for word in argv:
+        if word == "--":
+            break
+        name = word.split("=", 1)[0]
+        action = actions.get(name) if name.startswith("-") else None
+        if action is None or isinstance(action, (argparse._AppendAction, argparse._CountAction,
+                                                 argparse._HelpAction, argparse._VersionAction)):
+            continue
+        if action.dest in seen and seen[action.dest] != "-q":
+            return f"{seen[action.dest]} / {name}" if seen[action.dest] != name else name
+        seen[action.dest] = name
+    return None
+
+
 def _os_error_line(exc: OSError) -> str:
     """Return one line for an OSError: its reason and the file it names."""
     reason = exc.strerror or str(exc) or type(exc).__name__
@@ -221,6 +250,11 @@ def main(argv: list[str] | None = None) -> int:
         return _main(argv)
     except (KeyboardInterrupt, Terminated) as exc:   # while the parser and the command's modules load
         return _interrupted(_command_of(argv) or "", exc)
+    except ImportError as exc:
+        # an interrupt inside a C extension's initialization surfaces as that module's ImportError
+        if isinstance(exc.__context__, (KeyboardInterrupt, Terminated)):
+            return _interrupted(_command_of(argv) or "", exc.__context__)
+        raise
     finally:
         _restore_sigterm(old_term)
 
@@ -270,8 +304,12 @@ def _main(argv: list[str]) -> int:
         return 2
     parser = build_parser(argv)
     args = parser.parse_args(argv)
+    twice = _repeated_option(parser, argv)
+    if twice and getattr(args, "func", None):
+        return _fail(args, f"error: {twice} is given twice; give each option once (the last would win silently)", 2)
     if not getattr(args, "func", None):
         parser.print_help()
+        print("nanoscan: error: give a COMMAND (listed above)", file=sys.stderr)
         return 2
     if args.max_memory is not None:
         from nanoscan.formats import memory   # imported lazily: only with --max-memory

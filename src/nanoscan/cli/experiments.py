@@ -13,9 +13,23 @@ from nanoscan.errors import ConfigError
 # numpy, scipy, python-control and matplotlib.
 
 
+#: Seeds every random source accepts (numpy's SeedSequence, the C core's splitmix64 state).
+SEED_MAX = 2**63 - 1
+
+
+def _check_run_args(args, inputs) -> None:
+    """Refuse, before any work, a seed out of range and an --out that holds an input (one line each)."""
+    from nanoscan.formats import check_outputs
+
+    if not 0 <= args.seed <= SEED_MAX:
+        raise ConfigError(f"--seed must be an integer in [0, 2**63 - 1]; got {args.seed}")
+    check_outputs((), inputs=[p for p in inputs if p], dirs={"--out": args.out})
+
+
 def _reproduce(args) -> int:
     from nanoscan.experiments.reproduce import reproduce
 
+    _check_run_args(args, [])
     if args.stage is not None and args.stage != "yong2009":
         raise ConfigError(f"reproduce runs the paper on its stage yong2009 only; got --stage {args.stage}. "
                           f"For another stage: nanoscan pipeline {args.stage} --weights paper --rates 40,60,100 --out DIR")
@@ -37,6 +51,7 @@ def _pipeline(args) -> int:
 
     if (args.stage is None) == (args.frf is None):
         raise ConfigError("pipeline needs exactly one of STAGE (a preset or a stage TOML) and --frf FRF.csv")
+    _check_run_args(args, [args.stage, args.frf, args.settings])
     m = pipeline(args.out, stage=args.stage, frf=args.frf, settings=args.settings, weights=args.weights,
                  rates=args.rates, seed=args.seed, fast=args.fast, range_m=args.range)
     print(f"stage first resonance {m['stage']['first_resonance_hz']:.1f} Hz; design "

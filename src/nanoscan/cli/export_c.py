@@ -71,7 +71,7 @@ def _run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out must be a directory; got the existing file {out}")
-    check_outputs((), dirs={"--out": out})             # writable, before the work
+    check_outputs((), inputs=[args.controller, args.stage], dirs={"--out": out})   # writable, not an input's folder
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     if arith in ("q31", "q15") and args.watchdog:

@@ -37,7 +37,7 @@ def _run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out must be a directory; got the existing file {out}")
-    check_outputs((), dirs={"--out": out})
+    check_outputs((), inputs=[args.controller, args.stage], dirs={"--out": out})
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     res = export_hdl(ctrl, out, prefix=args.prefix, clock_hz=args.clock_hz, stage=stage,

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
+from nanoscan.errors import ConfigError
 from nanoscan.formats import check_outputs, jsonable
 from nanoscan.sweep.runner import SERIAL_BELOW, run_sweep, tune_malloc
 from nanoscan.sweep.spec import load_spec
@@ -23,7 +25,18 @@ _HOW = {"serial": "in this process", "serial-small": "in this process, too few p
         "local": "LocalCluster", "scheduler": "on the scheduler's cluster", "client": "on the given client"}
 
 
+def _check_cluster_args(args) -> None:
+    """Refuse a worker count or a connection timeout out of range, before the spec is even read."""
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise ConfigError(f"--workers must be an integer in [1, 1024]; got {args.workers}")
+    if not (math.isfinite(args.connect_timeout) and 0 < args.connect_timeout <= 3600):
+        raise ConfigError(f"--connect-timeout must be a number of seconds in (0, 3600]; got {args.connect_timeout}")
+    if args.serial and (args.workers is not None or args.scheduler is not None):
+        raise ConfigError("--serial runs in this process: it takes no --workers or --scheduler")
+
+
 def _run(args) -> int:
+    _check_cluster_args(args)
     spec = load_spec(args.spec)
     inputs = [args.spec, spec.doc["stage"], spec.doc["controller"]]   # a preset name is no path: ignored
     check_outputs((), inputs=inputs, dirs={"--out": args.out})       # before any cluster starts
