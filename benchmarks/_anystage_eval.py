@@ -1,6 +1,6 @@
 """What ``bench_anystage`` measures of one controller on the TRUE stage, and the routes that design it.
 
-Routes (each ends in a ``controller.json`` that is read back with ``nanoscan.controller.load``):
+Routes (each ends in a ``controller.json`` that is read back with ``nanoscan.formats.controller_json.load``):
 
 * ``model``: ``design_stage(stage, weights="auto")`` on the stage's exact linear model (no
   measurement); the reference the measured routes are compared with.
@@ -63,7 +63,7 @@ from types import SimpleNamespace
 import control as ct
 import numpy as np
 
-from nanoscan import controller as ctl
+from nanoscan.formats import controller_json as ctl
 from nanoscan.design import design_stage
 from nanoscan.design.frequency import digital_plant, grid_hz
 from nanoscan.design.stage_design import siso_of
@@ -72,7 +72,7 @@ from nanoscan.experiments.pipeline import pipeline
 from nanoscan.experiments.reproduce import Settings, first_resonance_hz
 from nanoscan.formats import AXES
 from nanoscan.ident import frf_experiment
-from nanoscan.ident.frf_io import write_frf_csv
+from nanoscan.formats.frf_csv import write_frf_csv
 from nanoscan.scan.metrics import scan_metrics
 from nanoscan.scan.run import run_scan, stage_scan_range_limit
 
@@ -267,7 +267,7 @@ def loop_figures(stage, controller, true2=None) -> dict:
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         Per-axis SISO, discrete at ``stage.fs``.
     true2 : control.StateSpace, optional
         ``stage.linear()`` when already built.
@@ -333,7 +333,7 @@ def scan_figures(stage, controller, *, lines: int = 256, seed: int = 0, open_loo
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
     lines : int
         Raster lines (256: the pipeline's).
     seed : int
@@ -387,7 +387,7 @@ def evaluate(stage, controller_json, *, lines: int = 256, seed: int = 0, scans: 
     stage : nanoscan.stage.Stage
         The true stage.
     controller_json : path
-        The route's ``controller.json`` (read with ``nanoscan.controller.load``).
+        The route's ``controller.json`` (read with ``nanoscan.formats.controller_json.load``).
     lines, seed
         As ``scan_figures``.
     scans : bool

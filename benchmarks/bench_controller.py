@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from nanoscan import paper
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.design import hinf_axis
 from nanoscan.export import examples, export_c, stacked_ss
 from nanoscan.export.harness import build_harness, find_cc

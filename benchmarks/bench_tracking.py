@@ -32,8 +32,8 @@ LABEL = {"open": "open loop", "none": "H-inf", "inversion": "H-inf+inversion", "
 
 
 def _inputs(run_dir: str | None):
-    from nanoscan import controller, lti
-    from nanoscan.ident.frf_io import read_frf_csv
+    from nanoscan.formats import controller_json as controller, lti_json as lti
+    from nanoscan.formats.frf_csv import read_frf_csv
 
     if run_dir is None:
         run_dir = tempfile.mkdtemp(prefix="bench_tracking_")
@@ -176,7 +176,7 @@ def _y_detuned(stage, model, ctrl, frf, gain: float = 0.5) -> None:
     import control as ct
 
     from nanoscan import track
-    from nanoscan.controller import Controller
+    from nanoscan.formats.controller_json import Controller
     from nanoscan.sim.loop import controller_ss, spectral_radius
     from nanoscan.track.run import scan_with
 

@@ -11,7 +11,7 @@ import argparse
 import dataclasses
 
 import nanoscan.stage as st
-from nanoscan import controller as C
+from nanoscan.formats import controller_json as C
 from nanoscan import paper
 from nanoscan.scan import run_scan
 

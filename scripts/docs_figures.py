@@ -147,7 +147,7 @@ def paper_controller():
     The round trip matters: the mu bound of the in-memory controller and of its file differ in the
     third digit (1.610 vs 1.603 on 06f2bcf), and the docs quote what the CLI prints.
     """
-    from nanoscan import controller as controller_file
+    from nanoscan.formats import controller_json as controller_file
     from nanoscan.design import design_stage
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "controller.json"

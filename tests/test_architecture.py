@@ -20,7 +20,7 @@ MAX_LINES = 60
 
 # Rank of each package: a module may import packages of its own rank or lower only.
 LAYERS = {
-    "errors": 0, "progress": 0, "formats": 0, "_io": 0, "lti": 0, "controller": 0, "paper": 0, "_core": 0,
+    "errors": 0, "progress": 0, "formats": 0, "paper": 0, "_core": 0,
     "stage": 1,
     "sim": 2,
     "ident": 3,

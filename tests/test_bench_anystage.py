@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import _anystage_eval as ev  # noqa: E402
 import bench_anystage as bench  # noqa: E402
 
-from nanoscan import controller as ctl  # noqa: E402
+from nanoscan.formats import controller_json as ctl  # noqa: E402
 from nanoscan.sim.loop import discrete_plant  # noqa: E402
 from nanoscan.stage.family import random_stage  # noqa: E402
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from nanoscan import controller as ctl
+from nanoscan.formats import controller_json as ctl
 from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.robust.vary import vary_stage
 from nanoscan.scan import run_scan

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import control as ct
 
-from nanoscan import controller as ctl
-from nanoscan import lti
+from nanoscan.formats import controller_json as ctl
+from nanoscan.formats import lti_json as lti
 from nanoscan import paper
 from nanoscan.design import design_stage, DesignResult
 from nanoscan.design.stage_design import siso_of

@@ -156,7 +156,7 @@ def test_auto_weights_from_a_measured_frf_csv(tmp_path, run_cli):
     out = tmp_path / "c.json"
     proc = run_cli("design", "yong2009", "--weights", "auto", "--frf", tmp_path / "frf.csv", "--wu", "1e-3", "--out", out)
     assert proc.returncode == 0, proc.stderr
-    from nanoscan.controller import load as load_controller
+    from nanoscan.formats.controller_json import load as load_controller
 
     ctrl = load_controller(out)                  # a valid nanoscan.controller/1 file: both axes, at the stage's rate
     assert ctrl.fs_hz == pytest.approx(st.fs)

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-import nanoscan.controller as ctl
+import nanoscan.formats.controller_json as ctl
 from nanoscan.errors import ConfigError
 from nanoscan.robust import drift
 from nanoscan.robust.vary import vary_stage

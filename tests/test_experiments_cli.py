@@ -89,7 +89,7 @@ def test_reproduce_into_an_unwritable_directory_fails_before_the_work(unwritable
 
 
 def test_export_c_into_an_unwritable_directory_is_one_line_exit_2(unwritable_dir, tmp_path):
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from nanoscan.export import examples
 
     cf = tmp_path / "k.json"
@@ -99,7 +99,7 @@ def test_export_c_into_an_unwritable_directory_is_one_line_exit_2(unwritable_dir
 
 
 def test_noise_plot_into_an_unwritable_directory_fails_before_the_analysis(unwritable_dir, tmp_path):
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from nanoscan.export import examples
 
     cf = tmp_path / "k.json"

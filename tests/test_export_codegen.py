@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.signal as sps
 
-import nanoscan.controller as ctl
+import nanoscan.formats.controller_json as ctl
 import nanoscan.stage as st
 from nanoscan.export import examples, export_c, realize, run_reference, running_error_bound, stacked_ss
 from nanoscan.export.harness import STRICT_FLAGS, build_harness, find_cc

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.signal as sps
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.errors import DesignError
 from nanoscan.export import examples, stacked_ss
 from nanoscan.export.fixed import FixedStep, fixed_realization, fixed_report, quantized_ss, rnd, run_fixed

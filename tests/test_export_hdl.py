@@ -77,7 +77,7 @@ def test_yosys_synth_xilinx_fits_half_the_dsps_and_15_percent_of_the_luts(paper_
 
 
 def test_cli_export_hdl_one_line_errors(run_cli, tmp_path):
-    from nanoscan.controller import save
+    from nanoscan.formats.controller_json import save
     from nanoscan.export import examples
     k = tmp_path / "k.json"
     save(examples.integral_notch(), k)

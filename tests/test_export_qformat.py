@@ -83,7 +83,7 @@ def test_cross_compiles_for_cortex_m0plus_and_reports_size_and_cycles(paper_desi
 
 def test_cli_export_c_arith_q31_and_one_line_refusals(run_cli, tmp_path):
     from nanoscan.export import examples
-    from nanoscan.controller import save
+    from nanoscan.formats.controller_json import save
     k = tmp_path / "k.json"
     save(examples.integral_notch(), k)
     proc = run_cli("export-c", k, "--out", tmp_path / "o", "--prefix", "kq", "--arith", "q31", "--vectors", "300")

@@ -156,7 +156,7 @@ def test_antiwindup_on_the_paper_design_settles_faster_with_less_undershoot(stag
     undershoot against 21.6 ms and 741 nm without anti-windup."""
     design = pytest.importorskip("nanoscan.design")
     from nanoscan import paper
-    from nanoscan.controller import Controller
+    from nanoscan.formats.controller_json import Controller
 
     dx = design.hinf_axis(paper.gxx(), axis="x")
     dy = design.hinf_axis(paper.gyy(), axis="y")
@@ -170,7 +170,7 @@ def test_antiwindup_on_the_paper_design_settles_faster_with_less_undershoot(stag
 def hinf_loop32(stage, tmp_path_factory):
     design = pytest.importorskip("nanoscan.design")
     from nanoscan import paper
-    from nanoscan.controller import Controller
+    from nanoscan.formats.controller_json import Controller
 
     dx = design.hinf_axis(paper.gxx(), axis="x")
     dy = design.hinf_axis(paper.gyy(), axis="y")

@@ -10,7 +10,7 @@ import control as ct
 import numpy as np
 import pytest
 
-import nanoscan.controller as ctl
+import nanoscan.formats.controller_json as ctl
 from nanoscan.errors import DesignError
 from nanoscan.export import examples, export_c
 from nanoscan.export.harness import STRICT_FLAGS, find_cc

@@ -169,7 +169,7 @@ def test_timed_run_writes_the_csv_log(nominal, tmp_path):
 
 @pytest.mark.slow   # the drift fit: several seconds on 2 shared cores
 def test_check_reads_the_csv_the_rt_loop_wrote(ctrl, yong2009, tmp_path_factory, tmp_path):
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from _cli import run_nanoscan
     import json
 

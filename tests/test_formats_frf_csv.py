@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from nanoscan.errors import FormatError
-from nanoscan.ident.frf_io import FRF, read_frf_csv, write_frf_csv
+from nanoscan.formats.frf_csv import FRF, read_frf_csv, write_frf_csv
 
 
 def _frf(coh=True):

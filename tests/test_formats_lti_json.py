@@ -5,8 +5,6 @@ import control as ct
 import numpy as np
 import pytest
 
-from nanoscan import controller as old_controller_path
-from nanoscan import lti as old_lti_path
 from nanoscan.errors import FormatError
 from nanoscan.formats import controller_json, lti_json
 
@@ -88,19 +86,23 @@ def test_deep_nesting_bom_and_encoding(tmp_path, reader, what):
     assert reader(bom) is not None
 
 
-def test_old_import_paths_are_the_same_objects():
-    assert old_lti_path.load is lti_json.load and old_lti_path.FORMAT == "nanoscan.lti/1"
-    assert old_controller_path.Controller is controller_json.Controller
-    from nanoscan import _io, ident
-    from nanoscan.formats import files, frf_csv
-    from nanoscan.ident import frf_io
-    assert _io.atomic_path is files.atomic_path and _io.read_json is files.read_json
-    assert ident.read_frf_csv is frf_csv.read_frf_csv and frf_io.FRF is frf_csv.FRF
+@pytest.mark.parametrize("old", ["nanoscan.lti", "nanoscan._io", "nanoscan.controller", "nanoscan.ident.frf_io"])
+def test_the_old_shim_paths_are_gone(old):
+    # Issue 20 item 1: nanoscan was never released; the defining modules are the only paths.
+    import importlib
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(old)
+
+
+def test_the_documented_reexports_are_the_defining_objects():
+    from nanoscan import ident
+    from nanoscan.formats import Controller, files, frf_csv
+    assert ident.read_frf_csv is frf_csv.read_frf_csv and Controller is controller_json.Controller
     from nanoscan.stage import model
     from nanoscan.cli.stage import stage_summary
     from nanoscan.stage.summary import stage_summary as lib_summary
     import nanoscan.formats as fm
-    assert model.AXES is fm.AXES and stage_summary is lib_summary
+    assert model.AXES is fm.AXES and stage_summary is lib_summary and files.read_json is fm.read_json
 
 
 @pytest.mark.parametrize("reader,doc", [(lti_json.from_dict, _model), (controller_json.from_dict, _ctrl_doc)])

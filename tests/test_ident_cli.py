@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from nanoscan import lti, paper
+from nanoscan import paper
+from nanoscan.formats import lti_json as lti
 from nanoscan.ident import read_frf_csv
 from _cli import run_nanoscan
 

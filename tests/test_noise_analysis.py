@@ -3,7 +3,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.noise import h2_sigma, noise_model, project
 from nanoscan.noise.analysis import _floor_pow2
 from nanoscan.stage import load
@@ -145,7 +145,7 @@ def test_noise_analysis_rejects_bad_arguments(stage):
         noise_analysis(stage, K, seconds=0)
     with pytest.raises(ValueError, match=r"axis must be 'x' or 'y'; got 'z'"):
         noise_analysis(stage, K, axis="z")
-    with pytest.raises(ValueError, match=r"controller must be a nanoscan.controller.Controller; got NoneType"):
+    with pytest.raises(ValueError, match=r"controller must be a nanoscan.formats.Controller; got NoneType"):
         noise_analysis(stage, None)
 
 

@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from nanoscan import controller as controller_file
+from nanoscan.formats import controller_json as controller_file
 
 
 @pytest.fixture(scope="module")

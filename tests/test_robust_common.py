@@ -6,7 +6,7 @@ import dataclasses
 import control as ct
 import numpy as np
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.formats import AXES
 
 NO_EFFECTS = {"hysteresis": False, "creep": False, "drift": False, "noise": False, "quantization": False,

@@ -7,7 +7,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from nanoscan import controller as ctl
+from nanoscan.formats import controller_json as ctl
 from nanoscan.stage import load
 from _cli import run_nanoscan
 

@@ -11,7 +11,7 @@ import matplotlib
 import numpy as np
 import pytest
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.scan import plots, run_scan
 from nanoscan.sim import EFFECTS
 from nanoscan.stage import load

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.scan import ScanResult, load_scan, raster, run_scan, save_scan, scan_metrics
 from nanoscan.scan.run import lead_in, stage_scan_range_limit
 from nanoscan.sim import EFFECTS

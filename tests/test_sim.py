@@ -11,8 +11,8 @@ import scipy.signal as sig
 
 import nanoscan.stage as stage_mod
 from nanoscan import _core
-from nanoscan import controller as ctrl_mod
-from nanoscan.controller import Controller
+from nanoscan.formats import controller_json as ctrl_mod
+from nanoscan.formats.controller_json import Controller
 from nanoscan.errors import SimulationError
 from nanoscan.sim import (EFFECTS, default_oversample, discrete_frf, pi_apply, pi_operators, simulate, simulate_drive,
                           stage_coefficients)

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from nanoscan import controller as controller_file
+from nanoscan.formats import controller_json as controller_file
 from nanoscan.sweep import run_sweep
 from nanoscan.sweep.spec import parse_spec
 from nanoscan.sweep.task import run_point

@@ -4,7 +4,7 @@ import os
 import pyarrow.parquet as pq
 import pytest
 
-from nanoscan import controller as controller_file
+from nanoscan.formats import controller_json as controller_file
 from nanoscan.errors import ConfigError
 from nanoscan.sweep import run_sweep
 from nanoscan.sweep.spec import parse_spec

@@ -93,7 +93,7 @@ def test_reference_injection_inverts_T_on_the_model(yong2009, paper_design):
 
 def test_band_stops_where_the_coherence_drops(yong2009, paper_design):
     """FRF data whose coherence falls below 0.8 from 600 Hz cannot vouch for the model there."""
-    from nanoscan.ident.frf_io import FRF
+    from nanoscan.formats.frf_csv import FRF
 
     model = yong2009.linear(pade_order=6)
     loop = tloop.make_loop(model, paper_design.controller, yong2009)

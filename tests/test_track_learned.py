@@ -51,7 +51,7 @@ def test_a_scan_file_is_not_a_learned_file(tmp_path):
 
 @pytest.mark.slow
 def test_cli_learns_reuses_and_refuses(run_cli, tmp_path, yong2009, paper_design):
-    from nanoscan import controller, lti
+    from nanoscan.formats import controller_json as controller, lti_json as lti
 
     ctrl, model = tmp_path / "c.json", tmp_path / "m.json"
     controller.save(paper_design.controller, ctrl)

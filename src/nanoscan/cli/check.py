@@ -46,7 +46,7 @@ def _load_log(path: Path, stage):
 
 
 def _run(args) -> int:
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from nanoscan import stage as st
     from nanoscan.robust import drift
 

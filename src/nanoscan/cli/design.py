@@ -52,7 +52,7 @@ def run(args) -> int:
     """Run ``nanoscan design``; return the exit code."""
     # Imported here, not at module level: the CLI registers every subcommand at start-up, and
     # `nanoscan --help` should not pay for python-control and the design package.
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from nanoscan.design.auto import MarginTargets
     from nanoscan.design.stage_design import design_stage
     from nanoscan.formats import check_outputs
@@ -129,7 +129,7 @@ def _refuse_ignored_options(args) -> None:
 def _run_robust(args) -> int:
     """``design --robust BOX``: a controller verified over the box (nanoscan.robust.design)."""
     # imported lazily, as above: the robustness package loads the design and the simulator
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from nanoscan.robust.design import parse_box, robust_design, tradeoff_table
     from nanoscan.stage import load as load_stage
 

@@ -60,7 +60,7 @@ def _add_safety_args(p) -> None:
 
 
 def _run(args) -> int:
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from nanoscan import stage as st
     from nanoscan.export.codegen import check_prefix
     from nanoscan.export.exporter import check_sample_rate

@@ -29,7 +29,7 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
-    from nanoscan import controller as ctl
+    from nanoscan.formats import controller_json as ctl
     from nanoscan import stage as st
     from nanoscan.export.hdl import BUDGET, check_hdl_prefix, export_hdl
 

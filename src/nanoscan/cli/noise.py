@@ -16,7 +16,7 @@ from nanoscan.formats import check_outputs, jsonable
 
 
 def _noise(args) -> int:
-    from nanoscan import controller
+    from nanoscan.formats import controller_json as controller
     from nanoscan.noise.analysis import noise_analysis
     from nanoscan.stage import load
 

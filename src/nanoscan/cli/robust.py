@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from nanoscan import controller as controller_file
+from nanoscan.formats import controller_json as controller_file
 from nanoscan import progress
 from nanoscan.formats import check_outputs, write_json_atomic
 from nanoscan.robust.analysis import robustness

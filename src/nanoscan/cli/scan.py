@@ -23,7 +23,7 @@ def load_controller_arg(value: str):
     """Return None for ``none`` (open loop), else the controller loaded from the path ``value``."""
     if value.strip().lower() in ("none", "open", "open-loop"):
         return None
-    from nanoscan import controller
+    from nanoscan.formats import controller_json as controller
 
     return controller.load(value)
 
@@ -58,9 +58,9 @@ def _beside(recorded, anchor):
 
 def _model_and_frf(args, ctrl):
     """Return (model, frf) for a feedforward scan: --model/--frf, else the files the controller was designed from."""
-    from nanoscan import lti
+    from nanoscan.formats import lti_json as lti
     from nanoscan.errors import ConfigError
-    from nanoscan.ident.frf_io import read_frf_csv
+    from nanoscan.formats.frf_csv import read_frf_csv
 
     path = args.model or _beside(ctrl.meta.get("source") if ctrl is not None else None, args.controller)
     if not path or not Path(path).is_file():

@@ -8,7 +8,7 @@ from __future__ import annotations
 import control as ct
 import numpy as np
 
-from nanoscan._io import save_figure
+from nanoscan.formats.files import save_figure
 from nanoscan.design.frequency import frf, loop_frf
 from nanoscan.formats import AXES
 

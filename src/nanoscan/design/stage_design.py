@@ -22,8 +22,9 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.signal import find_peaks
 
-from nanoscan import lti, paper
-from nanoscan.controller import Controller
+from nanoscan import paper
+from nanoscan.formats import lti_json as lti
+from nanoscan.formats.controller_json import Controller
 from nanoscan.design.auto import PREWARP, MarginTargets, search_bandwidth
 from nanoscan.design.axis import WuRule, choose_wu, first_resonance_hz, hinf_axis, rule_from_stage
 from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis

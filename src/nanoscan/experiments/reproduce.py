@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan import controller as ctl
-from nanoscan import lti, paper
+from nanoscan.formats import controller_json as ctl
+from nanoscan import paper
+from nanoscan.formats import lti_json as lti
 from nanoscan import progress as _progress
 from nanoscan.design import design_stage
 from nanoscan.design import plots as dplots
@@ -37,7 +38,7 @@ from nanoscan.experiments import beyond
 from nanoscan.formats import AXES, run_set, write_json_atomic
 from nanoscan.ident import frf_experiment, identify, reduce_to_design
 from nanoscan.ident import plots as iplots
-from nanoscan.ident.frf_io import write_frf_csv
+from nanoscan.formats.frf_csv import write_frf_csv
 from nanoscan.ident.meta import result_meta
 from nanoscan.noise import noise_analysis
 from nanoscan.noise import plots as nplots

@@ -12,7 +12,7 @@ import math
 import control as ct
 import numpy as np
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 # scipy's realizations whatever is installed: python-control's ss(tf) switches to SLICOT TD04AD
 # (other coordinates) when slycot imports, and the tests of the exported code rely on these
 from nanoscan.design.realize import as_ss

@@ -185,7 +185,7 @@ def export_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", single: bool = False, fo
 
     Parameters
     ----------
-    ctrl : nanoscan.controller.Controller
+    ctrl : nanoscan.formats.Controller
         Discrete controller; its sample rate must be the stage's.
     out_dir : path
         Directory for the sources (created if missing).

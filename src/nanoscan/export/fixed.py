@@ -386,7 +386,7 @@ def fixed_realization(ctrl, stage=None, *, arith="q31", antiwindup_hz: float = 1
 
     Parameters
     ----------
-    ctrl : nanoscan.controller.Controller
+    ctrl : nanoscan.formats.Controller
         Discrete controller, input e [V] (sensor volts), output u [V].
     stage : nanoscan.stage.Stage, optional
         Its converters (bits, range) and output limits; default preset ``yong2009``.

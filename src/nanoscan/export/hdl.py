@@ -446,7 +446,7 @@ def export_hdl(ctrl, out_dir, *, prefix: str = "ns_ctrl", clock_hz: float = 125e
 
     Parameters
     ----------
-    ctrl : nanoscan.controller.Controller
+    ctrl : nanoscan.formats.Controller
         Discrete controller at the stage's sample rate.
     out_dir : path
         Directory (created if missing).

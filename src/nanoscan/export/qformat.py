@@ -301,7 +301,7 @@ def export_fixed_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", arith: str = "q31"
 
     Parameters
     ----------
-    ctrl : nanoscan.controller.Controller
+    ctrl : nanoscan.formats.Controller
         Discrete controller at the stage's sample rate.
     out_dir : path
         Directory (created if missing).

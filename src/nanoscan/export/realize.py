@@ -379,11 +379,11 @@ def _realize_one(K, fs_hz, antiwindup_hz, axis):
 
 
 def realize(ctrl, *, antiwindup_hz: float = 10.0) -> Realization:
-    """Return the modal delta-form ``Realization`` of a ``nanoscan.controller.Controller``.
+    """Return the modal delta-form ``Realization`` of a ``nanoscan.formats.Controller``.
 
     Parameters
     ----------
-    ctrl : nanoscan.controller.Controller
+    ctrl : nanoscan.formats.Controller
         Discrete per-axis SISO or 2x2 controller.
     antiwindup_hz : float
         The anti-windup holds the integrators and every real pole whose continuous-time
@@ -436,7 +436,7 @@ def stacked_ss(ctrl):
 
     Parameters
     ----------
-    ctrl : nanoscan.controller.Controller
+    ctrl : nanoscan.formats.Controller
         Per-axis (stacked x then y) or 2x2.
 
     Returns

@@ -123,11 +123,11 @@ def _channel_gain(abcd, zeros, poles, j, i) -> float:
 
 
 def realize_sos(ctrl, *, antiwindup_hz: float = 10.0) -> SosRealization:
-    """Return the ``SosRealization`` of a per-axis ``nanoscan.controller.Controller``.
+    """Return the ``SosRealization`` of a per-axis ``nanoscan.formats.Controller``.
 
     Parameters
     ----------
-    ctrl : nanoscan.controller.Controller
+    ctrl : nanoscan.formats.Controller
         Discrete per-axis (x, y) controller.
     antiwindup_hz : float
         As ``realize`` [Hz].

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import write_text_atomic
+from nanoscan.formats.files import write_text_atomic
 from nanoscan.errors import DesignError
 from nanoscan.export.reference import run_reference
 from nanoscan.export.sos import run_sos_reference

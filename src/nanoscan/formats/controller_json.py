@@ -107,7 +107,7 @@ class Controller:
 
         Examples
         --------
-        >>> K = nanoscan.controller.load("controller.json")          # doctest: +SKIP
+        >>> K = nanoscan.formats.controller_json.load("controller.json")          # doctest: +SKIP
         >>> control.bode_plot(K.to_control("x"))                      # doctest: +SKIP
         """
         import control as ct  # lazily: python-control takes about a second to import

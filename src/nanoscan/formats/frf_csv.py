@@ -23,7 +23,6 @@ from nanoscan.formats.files import atomic_path, display, read_text
 CHANNELS = ("xx", "xy", "yx", "yy")
 #: (a, b) matrix index of each channel.
 INDEX = {"xx": (0, 0), "xy": (0, 1), "yx": (1, 0), "yy": (1, 1)}
-_INDEX = INDEX  # the earlier private name, still imported by ident
 _KNOWN = frozenset({"freq_hz"} | {f"{p}_{ab}{q}" for ab in CHANNELS
                                   for p, q in (("G", "_re"), ("G", "_im"), ("G", "_db"), ("G", "_deg"), ("coh", ""))})
 

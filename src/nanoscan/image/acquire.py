@@ -131,7 +131,7 @@ def acquire(stage, controller, traj: Trajectory, sample: Sample, *, seed: int = 
     ----------
     stage : nanoscan.stage.Stage
         Its sample rate must equal ``traj.fs_hz``.
-    controller : None or nanoscan.controller.Controller
+    controller : None or nanoscan.formats.Controller
         None scans in open loop.
     traj : Trajectory
     sample : Sample
@@ -146,7 +146,7 @@ def acquire(stage, controller, traj: Trajectory, sample: Sample, *, seed: int = 
     feedforward : {"none", "inversion", "ilc"}
         Feedforward of ``nanoscan.track.track_scan`` (raster scans only; needs ``model``).
     model : control.StateSpace, optional
-        Identified 2x2 model (``nanoscan.lti.load("model.json")``) for the feedforward.
+        Identified 2x2 model (``nanoscan.formats.lti_json.load("model.json")``) for the feedforward.
 
     Returns
     -------

@@ -2,7 +2,7 @@
 
 matplotlib is imported lazily, inside the functions only (Agg backend; ``import nanoscan.image``
 stays free of it); every figure is written
-atomically (``nanoscan._io.save_figure``). Images are drawn with Y up (row 0 at the bottom,
+atomically (``nanoscan.formats.files.save_figure``). Images are drawn with Y up (row 0 at the bottom,
 the raster's first line); Gwyddion draws the same GSF file with row 0 at the top.
 """
 from __future__ import annotations

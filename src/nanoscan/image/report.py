@@ -71,7 +71,7 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         The closed-loop controller (the open loop is scanned too).
     out_dir : str or Path
         Directory for ``images.png`` (open/closed x trace/retrace), ``ideal.png`` and the
@@ -85,7 +85,7 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
     seed : int
         Simulator noise seed.
     model : control.StateSpace, optional
-        Identified 2x2 model (``nanoscan.lti.load("model.json")``); when given, the closed loop
+        Identified 2x2 model (``nanoscan.formats.lti_json.load("model.json")``); when given, the closed loop
         with each ``feedforward`` method (``nanoscan.track``) is shown beside the others.
     feedforward : tuple of str
         Feedforward methods shown when ``model`` is given ("inversion", "ilc").
@@ -155,7 +155,7 @@ def scans_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMPL
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         The closed loop every scan runs in.
     out_dir : str or Path
         Directory for ``scans.png`` (scans side by side, reference and sensor placement).

@@ -100,7 +100,7 @@ def run_image(stage, controller, traj: Trajectory, sample: Sample, *, placement:
     ----------
     stage : nanoscan.stage.Stage or None
         None only with ``ideal=True``.
-    controller : None or nanoscan.controller.Controller
+    controller : None or nanoscan.formats.Controller
     traj : Trajectory
     sample : Sample
     placement : {"reference", "sensor"}

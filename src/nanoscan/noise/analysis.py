@@ -20,7 +20,7 @@ import control as ct
 import numpy as np
 from scipy.linalg import matrix_balance
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.formats import AXES
 from nanoscan.sim import EFFECTS, simulate
 
@@ -158,7 +158,7 @@ def noise_model(stage, controller, *, pade_order: int = 6):
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         Sampled at ``stage.fs``; acts as u = K e on e = r/sensor_gain - v.
     pade_order : int
         Order of the Pade approximants of the sensor delays.
@@ -212,7 +212,7 @@ def noise_model(stage, controller, *, pade_order: int = 6):
 
 def _check_controller(stage, controller) -> None:
     if not isinstance(controller, Controller):
-        raise ValueError(f"controller must be a nanoscan.controller.Controller; got {type(controller).__name__}")
+        raise ValueError(f"controller must be a nanoscan.formats.Controller; got {type(controller).__name__}")
     if not math.isclose(controller.fs_hz, stage.fs, rel_tol=1e-9):
         raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {controller.fs_hz:g}")
 
@@ -323,7 +323,7 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     ----------
     stage : nanoscan.stage.Stage
         The stage (simulated at rest, open and closed loop).
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         Discrete controller sampled at the stage's rate.
     seconds : float
         Length of each record [s], in (0, 60].

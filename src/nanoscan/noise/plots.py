@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from nanoscan._io import save_figure
+from nanoscan.formats.files import save_figure
 from nanoscan.formats import AXES
 
 

@@ -80,7 +80,7 @@ def robustness(stage, controller, *, parameters=tuple(PARAMETERS), pairs: bool =
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         Its ``fs_hz`` must be the stage's sample rate.
     parameters : sequence of str
         The parameters whose boundaries are searched (default all of ``PARAMETERS``).

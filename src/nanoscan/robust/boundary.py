@@ -103,7 +103,7 @@ def boundary(stage, controller, name: str, *, rel_tol: float = 1e-4, step: float
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
     name : str
         One of ``PARAMETERS``.
     rel_tol : float

@@ -113,7 +113,7 @@ def disk_margins(stage, controller, *, freq_hz=None) -> dict:
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
     freq_hz : array, optional
         Frequency grid [Hz] (default :func:`frequency_grid`); the peak is refined around its
         grid point.

@@ -90,7 +90,7 @@ def scan_point(stage, controller, values: dict, *, rate_hz: float = 100.0, lines
     ----------
     stage : nanoscan.stage.Stage
         The nominal stage; ``values`` vary it (``vary_stage``).
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
     values : dict
         Stage parameter values.
     rate_hz, lines, range_m, seed
@@ -170,7 +170,7 @@ def monte_carlo(stage, controller, dists, n: int, *, seed: int = 0, rate_hz: flo
     ----------
     stage : nanoscan.stage.Stage
         The nominal stage.
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
     dists : sequence of Distribution
     n : int
         Number of stages (>= 1).

@@ -193,7 +193,7 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
     f1_range, gain_range : float
         Relative ranges of the first-mode frequency and input gains that delta = +-1 stands for
         (default +-10 %); mu < 1 means robust stability over that box, 1/mu scales the box to the

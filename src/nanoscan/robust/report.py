@@ -17,7 +17,7 @@ def report_section(stage, controller, *, points: int = 200, spread: float = 0.1,
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
     points : int
         Stages of the Monte Carlo (default 200: about 5 s of scans on one core).
     spread : float

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import save_figure
+from nanoscan.formats.files import save_figure
 
 #: The simulator effects that leave an open-loop line off its reference (the piezo's hysteresis
 #: and creep; see docs/simulator.md): the note names those that were on in the run.

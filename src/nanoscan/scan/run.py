@@ -18,8 +18,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from nanoscan import progress
-from nanoscan._io import atomic_path
-from nanoscan.controller import Controller
+from nanoscan.formats.files import atomic_path
+from nanoscan.formats.controller_json import Controller
 from nanoscan.errors import FormatError
 from nanoscan.formats.files import read_npz
 from nanoscan.scan.metrics import ScanMetrics, scan_metrics
@@ -104,7 +104,7 @@ def _check_controller(stage, controller):
         return                       # {"x": Kx, "y": Ky}: the simulator checks it
     if hasattr(controller, "dt") and hasattr(controller, "A"):
         return                       # one 2x2 StateSpace: the simulator checks it
-    raise ValueError(f"controller must be None, a nanoscan.controller.Controller, a dict of "
+    raise ValueError(f"controller must be None, a nanoscan.formats.Controller, a dict of "
                      f"per-axis StateSpace or a 2x2 StateSpace; got {type(controller).__name__}")
 
 
@@ -134,7 +134,7 @@ def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256
     ----------
     stage : nanoscan.stage.Stage
         The stage to scan.
-    controller : None or nanoscan.controller.Controller
+    controller : None or nanoscan.formats.Controller
         None scans in open loop (the simulator drives u = r / DC gain).
     rate_hz, lines, range_m, shape, step_fraction, bandwidth_hz
         The raster (see :func:`nanoscan.scan.raster`); ``range_m`` at most
@@ -254,7 +254,7 @@ def simulate_raster(stage, controller, r: Raster, *, seed: int = 0, effects=None
     ----------
     stage : nanoscan.stage.Stage
         The stage.
-    controller : None or nanoscan.controller.Controller
+    controller : None or nanoscan.formats.Controller
         The feedback controller (None: open loop).
     r : Raster
         The raster; the metrics compare the motion with ``r.reference``.

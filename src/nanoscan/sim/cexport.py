@@ -17,7 +17,7 @@ import re
 
 import numpy as np
 
-from nanoscan._io import write_text_atomic
+from nanoscan.formats.files import write_text_atomic
 from nanoscan.sim.coeffs import StageCoefficients, stage_coefficients
 
 _AXIS_SCALARS = (

@@ -259,7 +259,7 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
         The stage; its sample rate ``stage.fs`` [Hz] is the controller rate.
     reference : (N, 2) array_like of float
         X/Y target positions [m], one row per controller sample (N >= 1), real and finite.
-    controller : None, dict, control.StateSpace or nanoscan.controller.Controller, optional
+    controller : None, dict, control.StateSpace or nanoscan.formats.Controller, optional
         None: open loop, u = r / (sensor_gain * G_aa(0)) per axis (diagonal DC inversion).
         ``{"x": Kx, "y": Ky}``: discrete SISO controllers; a 2x2 discrete StateSpace; or a
         ``Controller``. Their period must equal ``stage.dt`` [s] (``Controller.fs_hz`` the

@@ -109,7 +109,7 @@ def check_loop(stage, controller, *, rate_hz: float | None = None, ctrl=None, co
     ----------
     stage : nanoscan.stage.Stage
         The stage as given (delays included).
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         Sampled at ``stage.fs``.
     rate_hz : float, optional
         Line rate of the growth figure (default 100 Hz), > 0.

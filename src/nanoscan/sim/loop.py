@@ -206,7 +206,7 @@ def controller_ss(controller):
 
     Parameters
     ----------
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         Per-axis SISO (block diagonal) or one 2x2.
 
     Returns

@@ -1,7 +1,7 @@
 """Controllers as the C core runs them: per-axis modal form (ns_modal) or Hessenberg state space (ns_ss).
 
 ``controller_tuples`` turns what ``simulate`` accepts (None, ``{"x": Kx, "y": Ky}``, a 2x2
-discrete ``StateSpace``, a ``nanoscan.controller.Controller``) into the tuples
+discrete ``StateSpace``, a ``nanoscan.formats.Controller``) into the tuples
 ``nanoscan._core.sim_run`` reads. A SISO pair goes into real modal form when its
 eigenvector basis is well conditioned and the transformed impulse response agrees with the
 original's (``modal_form``), else into upper Hessenberg form; a 2x2 controller always into
@@ -17,7 +17,7 @@ import math
 import numpy as np
 import scipy.linalg as sla
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.errors import ConfigError
 
 MODAL_COND_MAX = 1e8     # eigenvector condition number accepted for the modal form
@@ -193,7 +193,7 @@ def controller_tuples(controller, dt: float) -> tuple:
 
     Parameters
     ----------
-    controller : None, dict, control.StateSpace or nanoscan.controller.Controller
+    controller : None, dict, control.StateSpace or nanoscan.formats.Controller
         None (open loop), ``{"x": Kx, "y": Ky}`` (discrete SISO), a 2x2 discrete system, or a
         ``Controller`` (its ``fs_hz`` must be the stage's sample rate).
     dt : float
@@ -230,4 +230,4 @@ def controller_tuples(controller, dt: float) -> tuple:
     if isinstance(controller, (ct.StateSpace, ct.TransferFunction)):
         return (ss_tuple(*as_discrete_ss(controller, "controller", dt, (2, 2))),)
     raise ConfigError("controller must be None, {'x': Kx, 'y': Ky} (SISO), a 2x2 discrete StateSpace, "
-                      f"or a nanoscan.controller.Controller; got {type(controller).__name__}")
+                      f"or a nanoscan.formats.Controller; got {type(controller).__name__}")

@@ -12,7 +12,7 @@ import math
 import time
 import traceback
 
-from nanoscan import controller as controller_file
+from nanoscan.formats import controller_json as controller_file
 from nanoscan.design import design_stage
 from nanoscan.robust.montecarlo import METRICS, scan_point
 from nanoscan.sim.loop import controller_ss

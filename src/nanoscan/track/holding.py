@@ -17,13 +17,13 @@ import math
 import control as ct
 import numpy as np
 
-from nanoscan.controller import Controller
+from nanoscan.formats.controller_json import Controller
 from nanoscan.errors import ConfigError
 from nanoscan.track.loop import continuous_frf
 
 
 def holding_controller(model, fs_hz: float, *, crossover_hz: float = 40.0) -> Controller:
-    """Return a per-axis integral :class:`~nanoscan.controller.Controller` with crossover ``crossover_hz``.
+    """Return a per-axis integral :class:`~nanoscan.formats.Controller` with crossover ``crossover_hz``.
 
     Parameters
     ----------

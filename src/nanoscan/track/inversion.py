@@ -101,7 +101,7 @@ def model_error(loop: Loop, freq_hz, *, frf=None, injection: str = "plant") -> n
         The loop model.
     freq_hz : (n,) array
         Frequencies [Hz].
-    frf : nanoscan.ident.frf_io.FRF, optional
+    frf : nanoscan.formats.FRF, optional
         The measured FRF the model was fitted to (without it only the spread counts).
     injection : {"plant", "reference"}
         Which response the inverse inverts.

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import atomic_path
+from nanoscan.formats.files import atomic_path
 from nanoscan.errors import ConfigError, FormatError
 from nanoscan.formats.files import read_npz
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nanoscan import controller as ctrl_io
+from nanoscan.formats import controller_json as ctrl_io
 from nanoscan.errors import ConfigError
 from nanoscan.stage.model import AXES, butterworth_frf
 
@@ -82,11 +82,11 @@ def discrete_frf(sys, freq_hz, dt_s: float) -> np.ndarray:
 
 
 def controller_frf(controller, freq_hz) -> np.ndarray:
-    """Return the (n, 2, 2) response of a ``nanoscan.controller.Controller`` (diagonal if per axis).
+    """Return the (n, 2, 2) response of a ``nanoscan.formats.Controller`` (diagonal if per axis).
 
     Parameters
     ----------
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         Per-axis SISO or 2x2 discrete controller.
     freq_hz : (n,) array_like
         Frequencies [Hz].
@@ -134,7 +134,7 @@ def controller_sha256(controller) -> str:
 
     Parameters
     ----------
-    controller : nanoscan.controller.Controller or None
+    controller : nanoscan.formats.Controller or None
         None (open loop) hashes as the string ``"open-loop"``.
 
     Returns
@@ -157,7 +157,7 @@ class Loop:
     ----------
     model : control.StateSpace
         Continuous 2x2 model u [V] -> v [V] (``nanoscan.lti/1``, as identified).
-    controller : nanoscan.controller.Controller or None
+    controller : nanoscan.formats.Controller or None
         The feedback controller (None: open loop, only ``plant`` is defined).
     fs_hz : float
         Sample rate [Hz].
@@ -208,8 +208,8 @@ def make_loop(model, controller, stage, *, effects=None) -> Loop:
     Parameters
     ----------
     model : control.StateSpace
-        Continuous 2x2 identified model (u -> v, volts), e.g. ``nanoscan.lti.load("model.json")``.
-    controller : nanoscan.controller.Controller or None
+        Continuous 2x2 identified model (u -> v, volts), e.g. ``nanoscan.formats.lti_json.load("model.json")``.
+    controller : nanoscan.formats.Controller or None
         The feedback controller.
     stage : nanoscan.stage.Stage
         The stage (its sample rate and computation delay; the plant itself comes from ``model``).

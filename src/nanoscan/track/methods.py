@@ -80,10 +80,10 @@ def track_scan(stage, controller, model=None, *, feedforward: str = "none", rate
     ----------
     stage : nanoscan.stage.Stage
         The stage scanned.
-    controller : nanoscan.controller.Controller or None
+    controller : nanoscan.formats.Controller or None
         Feedback controller (None only with ``feedforward="none"``: open loop).
     model : control.StateSpace, optional
-        Identified continuous 2x2 model (``nanoscan.lti.load("model.json")``); needed for
+        Identified continuous 2x2 model (``nanoscan.formats.lti_json.load("model.json")``); needed for
         "inversion" and "ilc".
     feedforward : {"none", "inversion", "ilc"}
         The method.

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan._io import save_figure
+from nanoscan.formats.files import save_figure
 
 LABELS = {"open": "open loop", "none": "H-inf", "inversion": "H-inf + inversion", "ilc": "H-inf + ILC"}
 

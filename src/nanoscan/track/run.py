@@ -84,7 +84,7 @@ def prepare(stage, controller, model, *, rate_hz=100.0, lines=256, range_m=10e-6
     ----------
     stage : nanoscan.stage.Stage
         The stage that is scanned.
-    controller : nanoscan.controller.Controller
+    controller : nanoscan.formats.Controller
         The feedback controller (feedforward needs a closed loop).
     model : control.StateSpace
         The identified continuous 2x2 model (u -> v, volts) the inverse is built from.
@@ -92,7 +92,7 @@ def prepare(stage, controller, model, *, rate_hz=100.0, lines=256, range_m=10e-6
         The raster (see :func:`nanoscan.scan.run.run_scan`); ``"rounded"`` follows the band.
     effects : dict or None
         Simulator effects.
-    frf : nanoscan.ident.frf_io.FRF, optional
+    frf : nanoscan.formats.FRF, optional
         The identification's FRF data: its fit error and coherence limit the band.
     injection : {"plant", "reference"}
         Where the feedforward enters.
