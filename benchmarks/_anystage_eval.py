@@ -74,7 +74,7 @@ from nanoscan.formats import AXES
 from nanoscan.ident import frf_experiment
 from nanoscan.formats.frf_csv import write_frf_csv
 from nanoscan.scan.metrics import scan_metrics
-from nanoscan.scan.run import run_scan, stage_scan_range_limit
+from nanoscan.scan.raster_scan import run_scan, stage_scan_range_limit
 
 ROUTES = ("model", "stage", "frf")
 #: The frf route's FRF record is measured with seed ``seed + FRF_SEED_OFFSET`` (another record than the stage route's).

@@ -47,7 +47,7 @@ import numpy as np
 import nanoscan
 from nanoscan.formats import write_frf_csv
 from nanoscan.ident import FRF, frf_experiment, identify, reduce_to_design
-from nanoscan.ident.identify import fit_metrics
+from nanoscan.ident.identification import fit_metrics
 from nanoscan.stage import load
 from nanoscan.stage.family import random_stage as family_stage
 

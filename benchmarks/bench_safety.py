@@ -33,7 +33,7 @@ from nanoscan.errors import DivergenceError
 from nanoscan.export.rt import build_rt_on_plant
 from nanoscan.robust import drift
 from nanoscan.robust.vary import vary_stage
-from nanoscan.scan.run import lead_in, make_raster
+from nanoscan.scan.raster_scan import lead_in, make_raster
 from nanoscan.sim.core import EFFECTS, simulate
 from nanoscan.sim.guard import check_loop
 from nanoscan.stage import load

@@ -107,12 +107,12 @@ def _targets(runs: dict) -> None:
 
 def _split(setup_tr, seeds=(0, 1)) -> tuple:
     """Return (repeatable, noise) RMS [nm] of X and Y-line true errors from two seeds of the same scan."""
-    from nanoscan.track.run import scan_with
+    from nanoscan.track.feedforward_scan import scan_with
 
     tr = setup_tr
     sig = None
     if tr.feedforward == "inversion":
-        from nanoscan.track.run import base_signal
+        from nanoscan.track.feedforward_scan import base_signal
         sig = base_signal(tr.setup)
     elif tr.feedforward == "ilc":
         sig = tr.learned.signal
@@ -178,7 +178,7 @@ def _y_detuned(stage, model, ctrl, frf, gain: float = 0.5) -> None:
     from nanoscan import track
     from nanoscan.formats.controller_json import Controller
     from nanoscan.sim.loop import controller_ss, spectral_radius
-    from nanoscan.track.run import scan_with
+    from nanoscan.track.feedforward_scan import scan_with
 
     Ky = ctrl.y * gain
     K2 = Controller(fs_hz=ctrl.fs_hz, x=ctrl.x, y=ct.ss(Ky.A, Ky.B, Ky.C, Ky.D, ctrl.y.dt),

@@ -309,7 +309,7 @@ def robust_report_text() -> Figure:
 @functools.lru_cache(maxsize=None)
 def scan_metrics(closed: bool, rate_hz: float) -> dict:
     """``nanoscan scan yong2009 --rate R [--controller paper.json]``: seed 0, 256 lines over 10 um."""
-    from nanoscan.scan.run import run_scan
+    from nanoscan.scan.raster_scan import run_scan
     m = run_scan(stage(), paper_controller() if closed else None, rate_hz=rate_hz, seed=0).metrics
     return m.to_dict_nm() if hasattr(m, "to_dict_nm") else {k + "_nm": v * 1e9 for k, v in dict(m).items()}
 

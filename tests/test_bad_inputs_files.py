@@ -7,7 +7,7 @@ import pytest
 
 from nanoscan.errors import FormatError
 from nanoscan.formats.files import read_npz
-from nanoscan.scan.run import load_scan
+from nanoscan.scan.raster_scan import load_scan
 from nanoscan.track.learned import load_learned
 
 

@@ -255,7 +255,7 @@ def test_frf_of_a_zoh_stage_with_entries_down_to_1e44_matches_the_continuous_sta
     # matches to O((pi f / fs)^2) well below fs.
     import control as ct
     from nanoscan.design.frequency import FrfEvaluator
-    from nanoscan.design.realize import as_ss
+    from nanoscan.design.slycot_free import as_ss
     from nanoscan.stage.family import random_stage
 
     st = random_stage(seed)

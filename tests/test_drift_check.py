@@ -13,7 +13,7 @@ import nanoscan.formats.controller_json as ctl
 from nanoscan.errors import ConfigError
 from nanoscan.robust import drift
 from nanoscan.robust.vary import vary_stage
-from nanoscan.scan.run import lead_in, make_raster
+from nanoscan.scan.raster_scan import lead_in, make_raster
 from nanoscan.sim.core import simulate
 from _cli import run_nanoscan
 

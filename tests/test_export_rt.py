@@ -42,7 +42,7 @@ def loop(request, ctrl, stage, tmp_path_factory):
 
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test
 def test_replay_of_float64_export_reproduces_the_python_simulator(ctrl, stage, tmp_path):
-    from nanoscan.scan.run import run_scan
+    from nanoscan.scan.raster_scan import run_scan
 
     export_c(ctrl, tmp_path, prefix="kc", single=False, stage=stage, sim_stage=True)
     rt = build_rt(tmp_path, "kc", CSRC)
@@ -59,7 +59,7 @@ def test_replay_of_float64_export_reproduces_the_python_simulator(ctrl, stage, t
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test
 @pytest.mark.parametrize("rate_hz", [40.0, 60.0, 100.0])       # Table 1's scan rates
 def test_closed_loop_scan_with_generated_controller_gives_same_table1_figures_within_1pct(loop, ctrl, stage, rate_hz):
-    from nanoscan.scan.run import run_scan
+    from nanoscan.scan.raster_scan import run_scan
 
     single, rt = loop
     py = run_scan(stage, ctrl, rate_hz=rate_hz, seed=1).metrics
@@ -183,7 +183,7 @@ def hinf_loop32(stage, tmp_path_factory):
 @pytest.mark.slow   # in make test-all (CI), out of the quick make test
 @pytest.mark.parametrize("rate_hz", [40.0, 60.0, 100.0])
 def test_paper_design_in_float32_c_gives_the_same_table1_figures_within_1pct(hinf_loop32, stage, rate_hz):
-    from nanoscan.scan.run import run_scan
+    from nanoscan.scan.raster_scan import run_scan
 
     ctrl, rt = hinf_loop32
     py = run_scan(stage, ctrl, rate_hz=rate_hz, seed=2).metrics

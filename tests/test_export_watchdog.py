@@ -21,7 +21,7 @@ from nanoscan.export.harness import find_cc
 from nanoscan.export.rt import build_rt_on_plant
 from nanoscan.robust import drift
 from nanoscan.robust.vary import vary_stage
-from nanoscan.scan.run import lead_in, make_raster
+from nanoscan.scan.raster_scan import lead_in, make_raster
 from nanoscan.sim.core import EFFECTS
 from nanoscan.sim.guard import check_loop
 

@@ -71,7 +71,7 @@ def test_identify_of_a_million_points_is_refused_before_it_allocates(monkeypatch
 
 def test_identify_estimate_bounds_the_subspace_steps_measured_peak():
     # The estimate (SUBSPACE_BYTES_PER_POINT_ROW) against tracemalloc's count of the step itself.
-    from nanoscan.ident.identify import SUBSPACE_BYTES_PER_POINT_ROW
+    from nanoscan.ident.identification import SUBSPACE_BYTES_PER_POINT_ROW
     from nanoscan.ident.subspace import subspace_basis
     k, q = 4000, 21
     frf = _frf(k)

@@ -20,7 +20,7 @@ from nanoscan.formats import FRF, read_frf_csv, write_frf_csv
 from nanoscan.formats.lti_json import save as lti_save
 from nanoscan.formats.lti_json import to_dict
 from nanoscan.ident import identify, reduce_to_design, result_meta
-from nanoscan.ident.identify import StateArrays, design_model_arrays
+from nanoscan.ident.identification import StateArrays, design_model_arrays
 from nanoscan.ident.meta import lti_dict
 from nanoscan.ident.plots import _decade_label, model_frf
 from nanoscan.stage import load

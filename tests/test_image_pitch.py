@@ -48,7 +48,7 @@ def test_closed_loop_sensor_placement_pitch_within_0_3_percent(yong2009, paper_d
     """Issue 25 item 4: in closed loop (yong2009, the paper's design, every effect on, seed 0),
     128 px and 4.5 periods at 100 lines/s, sensor placement. Measured: raster -0.15 %, spiral
     +0.04 %, Lissajous -0.09 % (reference placement: -0.44, +0.18, -4.6 %)."""
-    from nanoscan.image.run import run_image
+    from nanoscan.image.imaging_run import run_image
 
     s = grating(2e-6, 0.5, 20e-9, "x", 1.5 * R, R / 1024)
     traj = make_trajectory(kind, 1.28, 128, R, yong2009.fs)

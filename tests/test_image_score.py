@@ -9,7 +9,7 @@ from nanoscan.errors import ConfigError
 from nanoscan.image import figures_of_merit, form_images, grating, ideal_acquisition, make_trajectory, read_gsf, write_gsf
 from nanoscan.image.form import Image, ideal_image, pixel_centres
 from nanoscan.image.merit import ncc, rank
-from nanoscan.image.run import check_coverage, run_image
+from nanoscan.image.imaging_run import check_coverage, run_image
 
 R, N = 10e-6, 64
 

@@ -8,7 +8,7 @@ from scipy import signal
 
 from nanoscan.formats.controller_json import Controller
 from nanoscan.scan import ScanResult, load_scan, raster, run_scan, save_scan, scan_metrics
-from nanoscan.scan.run import lead_in, stage_scan_range_limit
+from nanoscan.scan.raster_scan import lead_in, stage_scan_range_limit
 from nanoscan.sim import EFFECTS
 from nanoscan.stage import load
 

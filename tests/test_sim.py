@@ -17,7 +17,7 @@ from nanoscan.errors import SimulationError
 from nanoscan.sim import (EFFECTS, default_oversample, discrete_frf, pi_apply, pi_operators, simulate, simulate_drive,
                           stage_coefficients)
 from nanoscan.sim import core as sim_core
-from nanoscan.sim import realize as sim_realize
+from nanoscan.sim import controller_forms as sim_realize
 from nanoscan.sim.coeffs import creep_terms
 
 OFF = {k: False for k in EFFECTS}

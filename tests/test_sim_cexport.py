@@ -45,7 +45,7 @@ def test_header_work_len_matches_the_c_core(st):
 
 
 def test_header_rejects_a_bad_prefix(st):
-    with pytest.raises(ValueError, match=r"prefix must be a C identifier; got '9lives'"):
+    with pytest.raises(ValueError, match=r"prefix must be a C identifier \(\[A-Za-z_\]\[A-Za-z0-9_\]\*\); got '9lives'"):
         c_header(st, prefix="9lives")
 
 

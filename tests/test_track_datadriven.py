@@ -4,7 +4,7 @@ import pytest
 
 from nanoscan.errors import ConfigError
 from nanoscan.track import datadriven
-from nanoscan.track import run as trun
+from nanoscan.track import feedforward_scan as trun
 
 
 def test_rls_estimate_reaches_the_true_response_from_two_independent_steps():

@@ -7,7 +7,8 @@ import control as ct
 import numpy as np
 import pytest
 
-from nanoscan.track import ilc, inversion, loop as tloop, run as trun
+from nanoscan.track import ilc, inversion, loop as tloop
+from nanoscan.track import feedforward_scan as trun
 
 FS = 40e3
 

@@ -39,7 +39,7 @@ def _load_log(path: Path, stage):
     if not path.exists():
         raise FileNotFoundError(f"LOG: {path} not found")
     if path.suffix.lower() == ".npz":
-        from nanoscan.scan.run import load_scan
+        from nanoscan.scan.raster_scan import load_scan
 
         return drift.scan_log(load_scan(path), stage)
     return drift.read_csv_log(path)

@@ -62,10 +62,10 @@ def _add_safety_args(p) -> None:
 def _run(args) -> int:
     from nanoscan.formats import controller_json as ctl
     from nanoscan import stage as st
-    from nanoscan.export.codegen import check_prefix
+    from nanoscan.formats.c_names import check_c_prefix
     from nanoscan.export.exporter import check_sample_rate
 
-    check_prefix(args.prefix)
+    check_c_prefix(args.prefix)
     arith = _arith(args)
     e_max = _e_max(args.watchdog_e_max)
     out = Path(args.out)

@@ -18,7 +18,7 @@ import numpy as np
 from nanoscan import progress
 from nanoscan.errors import ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
-from nanoscan.ident.identify import design_model_arrays, identify, state_arrays
+from nanoscan.ident.identification import design_model_arrays, identify, state_arrays
 from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
 from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES
 from nanoscan.ident.meta import result_meta, save_model

@@ -152,7 +152,7 @@ def _prepare(args):
 
 def _image(args) -> int:
     from nanoscan.cli.scan import replaced_line
-    from nanoscan.image.run import run_image, save_run   # imported lazily (module docstring)
+    from nanoscan.image.imaging_run import run_image, save_run   # imported lazily (module docstring)
 
     from nanoscan.cli.scan import loop_check, loop_fields
     from nanoscan.sim import guard

@@ -97,7 +97,7 @@ def _run_tracked(args, stage, ctrl, effects):
 
 def _scan(args) -> int:
     from nanoscan.formats import check_outputs
-    from nanoscan.scan.run import save_scan
+    from nanoscan.scan.raster_scan import save_scan
     from nanoscan.stage import load
 
     out = Path(args.out)

@@ -55,7 +55,7 @@ import numpy as np
 from nanoscan import progress
 from nanoscan.design.axis import WuRule, choose_wu
 from nanoscan.design.frequency import frf
-from nanoscan.design.realize import tf2ss
+from nanoscan.design.slycot_free import tf2ss
 from nanoscan.design.weights import DEFAULT_WU, Weights
 from nanoscan.errors import DesignError
 

@@ -15,7 +15,7 @@ import numpy as np
 from nanoscan.design.discretize import discretize
 from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, frf, resolve_fs
 from nanoscan.design.plant import DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model, default_eps
-from nanoscan.design.realize import as_ss
+from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.synth import SynthesisResult, hinfsyn
 from nanoscan.design.verification import Verification, controller_stability, siso_loop, verify
 from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights

@@ -21,7 +21,7 @@ import numpy as np
 from nanoscan.design.axis import first_resonance_hz
 from nanoscan.design.discretize import discretize
 from nanoscan.design.frequency import resolve_fs
-from nanoscan.design.realize import as_ss, tf2ss
+from nanoscan.design.slycot_free import as_ss, tf2ss
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.synth import hinfsyn
 from nanoscan.design.plant import DEFAULT_EPS, check_siso_model, default_eps, pade_ss

@@ -14,7 +14,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
-from nanoscan.design.realize import as_ss
+from nanoscan.design.slycot_free import as_ss
 
 
 def discretize(K, fs_hz: float, *, method: str = "tustin", prewarp_hz: float | None = None):

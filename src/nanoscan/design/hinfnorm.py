@@ -21,7 +21,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
-from nanoscan.design.realize import as_ss
+from nanoscan.design.slycot_free import as_ss
 from scipy.optimize import minimize_scalar
 
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
-from nanoscan.design.realize import as_ss, tf2ss
+from nanoscan.design.slycot_free import as_ss, tf2ss
 
 #: Integrator shift eps of the "shift" route [rad/s] when W_p has no pole to take it from.
 DEFAULT_EPS = 20.0

@@ -19,7 +19,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from nanoscan.design.lyapunov import continuous_lyapunov_factor, discrete_lyapunov_factor
-from nanoscan.design.realize import as_ss
+from nanoscan.design.slycot_free import as_ss
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from nanoscan.design.axis import WuRule, choose_wu, first_resonance_hz, hinf_axi
 from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
 from nanoscan.design.frequency import DigitalPlant, digital_plant, grid_hz, loop_frf, resolve_fs
 from nanoscan.design.frequency import frf as frf_eval
-from nanoscan.design.realize import as_ss
+from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.verification import _first_crossing, controller_stability, margins, require_stable, siso_loop
 from nanoscan.design.weights import DEFAULT_WU, Weights, auto_bandpass, paper_weights, paper_weights_hint

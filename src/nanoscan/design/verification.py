@@ -24,7 +24,7 @@ import numpy as np
 from nanoscan.design.frequency import (DigitalPlant, FrfEvaluator, _hessenberg_solve, digital_plant, frf,  # noqa: F401
                                        grid_hz, loop_frf, mode_points_hz, resolve_fs)
 from nanoscan.design.hinfnorm import hinf_norm, refine_peaks
-from nanoscan.design.realize import as_ss
+from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.synth import lft_lower
 from nanoscan.errors import DesignError
 

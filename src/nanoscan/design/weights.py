@@ -15,7 +15,7 @@ import numpy as np
 from scipy.signal import find_peaks
 
 from nanoscan import paper
-from nanoscan.design.realize import as_ss, zeros
+from nanoscan.design.slycot_free import as_ss, zeros
 
 #: W_u used when none is given and no rule is run (the value checked in issue #5).
 DEFAULT_WU = 1e-3

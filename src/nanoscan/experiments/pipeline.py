@@ -34,7 +34,7 @@ from nanoscan.formats import AXES, read_frf_csv
 from nanoscan.formats.frf_csv import check_nyquist
 from nanoscan.formats.meta import DefaultUsedWarning
 from nanoscan.report import Report
-from nanoscan.scan.run import stage_scan_range_limit
+from nanoscan.scan.raster_scan import stage_scan_range_limit
 from nanoscan.stage import Stage, load, stage_summary
 from nanoscan.stage.from_model import (
     DEFAULTS, MODE_DAMPING_MAX, _check_settings, _read_settings, _resolve, stage_from_model,

@@ -17,44 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-#: C keywords and standard names a prefix must not collide with.
-_C_RESERVED = {
-    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
-    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
-    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch",
-    "typedef", "union", "unsigned", "void", "volatile", "while", "_Bool", "_Complex",
-    "_Imaginary", "main", "errno", "assert", "isfinite",
-}
-_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-
-
-def check_prefix(prefix: str) -> str:
-    """Return ``prefix`` if it is a usable C identifier prefix.
-
-    Parameters
-    ----------
-    prefix : str
-        The prefix of every exported C name.
-
-    Returns
-    -------
-    str
-        ``prefix``.
-
-    Raises
-    ------
-    ValueError
-        Not a C identifier, a C keyword or standard name, reserved (``__``, ``_X``), or over 40 characters.
-    """
-    if not isinstance(prefix, str) or not _IDENT.match(prefix):
-        raise ValueError(f"prefix must be a C identifier ([A-Za-z_][A-Za-z0-9_]*); got {prefix!r}")
-    if prefix in _C_RESERVED:
-        raise ValueError(f"prefix must not be a C keyword or standard name; got {prefix!r}")
-    if prefix.startswith("__") or (prefix.startswith("_") and prefix[1:2].isupper()):
-        raise ValueError(f"prefix must not start with '__' or '_' + capital (reserved in C); got {prefix!r}")
-    if len(prefix) > 40:
-        raise ValueError(f"prefix must be at most 40 characters; got {len(prefix)}")
-    return prefix
+from nanoscan.formats.c_names import check_c_prefix
 
 
 def _lit(x: float, single: bool) -> str:
@@ -165,7 +128,7 @@ class _Ctx:
 
 
 def _ctx(prefix: str, single: bool) -> _Ctx:
-    check_prefix(prefix)
+    check_c_prefix(prefix)
     return _Ctx(P=prefix, PU=prefix.upper(), T="float" if single else "double", single=single)
 
 

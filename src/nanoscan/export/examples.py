@@ -15,7 +15,7 @@ import numpy as np
 from nanoscan.formats.controller_json import Controller
 # scipy's realizations whatever is installed: python-control's ss(tf) switches to SLICOT TD04AD
 # (other coordinates) when slycot imports, and the tests of the exported code rely on these
-from nanoscan.design.realize import as_ss
+from nanoscan.design.slycot_free import as_ss
 
 
 def _axis_8(f_res_hz: float, sign: float, ki: float):

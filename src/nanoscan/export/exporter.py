@@ -8,7 +8,8 @@ from pathlib import Path
 
 from nanoscan.formats import AXES, atomic_path, check_outputs
 from nanoscan.export.bounds import float32_error_bound
-from nanoscan.export.codegen import check_prefix, code_id, generate_ss
+from nanoscan.export.codegen import code_id, generate_ss
+from nanoscan.formats.c_names import check_c_prefix
 from nanoscan.export.realize import realize
 from nanoscan.export.sos import generate_sos, realize_sos
 from nanoscan.export.stagegen import generate_stage_c
@@ -82,7 +83,7 @@ def check_sample_rate(ctrl, stage) -> None:
 
 
 def _check_args(prefix, form, vectors) -> None:
-    check_prefix(prefix)
+    check_c_prefix(prefix)
     if form not in FORMS:
         raise ValueError(f"form must be one of {', '.join(FORMS)}; got {form!r}")
     if isinstance(vectors, bool) or not isinstance(vectors, int) or not 0 <= vectors <= 10_000_000:

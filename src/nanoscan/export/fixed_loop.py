@@ -13,7 +13,7 @@ Python one sample at a time, so the integer step sits in the loop exactly as on 
                as ``simulate`` applies its controller's output.
 
 Same stage, effects and seed as ``simulate`` (the noise and drift streams are the same).
-``integer_loop(fx)`` makes every scan (``nanoscan.scan.run``: Table 1's, the ILC's iterations)
+``integer_loop(fx)`` makes every scan (``nanoscan.scan.raster_scan``: Table 1's, the ILC's iterations)
 run with this loop for as long as the ``with`` block lasts.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ from nanoscan import _core
 from nanoscan.errors import ConfigError, SimulationError
 from nanoscan.export.fixed import FixedRealization, FixedStep
 from nanoscan.formats import AXES
-from nanoscan.scan.run import closed_loop_simulator
+from nanoscan.scan.raster_scan import closed_loop_simulator
 from nanoscan.sim import SimResult
 from nanoscan.sim import core as simcore
 
@@ -201,7 +201,7 @@ def simulate_fixed(stage, reference, fx: FixedRealization, *, seed=0, effects=No
 
 @contextlib.contextmanager
 def integer_loop(fx: FixedRealization):
-    """Within the block, every closed-loop scan of ``nanoscan.scan.run`` (``run_scan``,
+    """Within the block, every closed-loop scan of ``nanoscan.scan.raster_scan`` (``run_scan``,
     ``simulate_raster``, hence Table 1 and the ILC's iterations) runs ``simulate_fixed`` with ``fx``
     in place of its float controller; open-loop scans are unchanged."""
     def fixed(stage, reference, controller=None, **kw):

@@ -22,7 +22,7 @@ from nanoscan.export.exporter import export_c
 from nanoscan.export.harness import STRICT_FLAGS, find_cc
 from nanoscan.export.stagegen import generate_stage_c
 from nanoscan.scan.metrics import scan_metrics
-from nanoscan.scan.run import lead_in, make_raster
+from nanoscan.scan.raster_scan import lead_in, make_raster
 from nanoscan.sim.core import EFFECTS
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from nanoscan.export.codegen import check_prefix
+from nanoscan.formats.c_names import check_c_prefix
 from nanoscan.robust.drift import DITHER_PERIOD_S, DITHER_RMS_V, dither
 from nanoscan.sim import stage_coefficients
 from nanoscan.sim.cexport import cfg_source
@@ -71,7 +71,7 @@ def generate_stage_c(stage, prefix: str, *, oversample=None, dither_f1_hz=None) 
     ValueError
         A bad prefix or a non-finite coefficient.
     """
-    check_prefix(prefix)
+    check_c_prefix(prefix)
     co = stage_coefficients(stage, oversample=oversample)
     P, PU = prefix, prefix.upper()
     f1 = float(stage.modes_of("x")[0].freq_hz if dither_f1_hz is None else dither_f1_hz)

@@ -33,7 +33,7 @@ from nanoscan.export.codegen import Generated, _lit, with_code_id
 from nanoscan.formats import AXES
 from nanoscan.noise.analysis import h2_sigma, noise_model
 from nanoscan.robust.drift import DITHER_RMS_V, dither
-from nanoscan.scan.run import lead_in, make_raster, run_scan
+from nanoscan.scan.raster_scan import lead_in, make_raster, run_scan
 from nanoscan.sim.core import simulate
 from nanoscan.sim.coeffs import discrete_frf
 

@@ -11,9 +11,7 @@ which ``nanoscan identify`` on a measured FRF does not need (issue 11 item 6).
 import importlib
 
 from nanoscan.formats import FRF, read_frf_csv, write_frf_csv
-# identify's names are imported at once: imported lazily, the submodule nanoscan.ident.identify
-# (set on this package when first imported) would shadow the function identify.
-from nanoscan.ident.identify import IdentResult, check_model, fit_metrics, identify, reduce_to_design
+from nanoscan.ident.identification import IdentResult, check_model, fit_metrics, identify, reduce_to_design
 from nanoscan.ident.meta import result_meta
 from nanoscan.ident.readers import read_frf, read_log
 

@@ -30,7 +30,7 @@ def result_meta(result, *, source=None, design_models=None) -> dict:
         Where the FRF came from (a path).
     design_models : dict, optional
         {"x": ss, "y": ss} from :func:`nanoscan.ident.reduce_to_design` (or its arrays,
-        :func:`~nanoscan.ident.identify.design_model_arrays`); stored under
+        :func:`~nanoscan.ident.identification.design_model_arrays`); stored under
         ``design_models`` as ``nanoscan.lti/1`` dicts.
 
     Returns

@@ -4,7 +4,7 @@ The tip sees the sample at the TRUE position of the stage (bilinear interpolatio
 height map) plus an optional white Z noise; the instrument knows only the reference and the
 sensor reading. A raster runs through ``nanoscan.scan.run_scan`` (lead-in from rest included);
 a spiral or Lissajous scan runs through ``nanoscan.sim.simulate`` after the same lead-in
-(``nanoscan.scan.run.lead_in``); a raster with feedforward (model inversion or ILC) through
+(``nanoscan.scan.raster_scan.lead_in``); a raster with feedforward (model inversion or ILC) through
 ``nanoscan.track.track_scan``. ``ideal_acquisition`` is the perfect stage: the true and
 measured positions are the reference itself.
 """
@@ -19,7 +19,7 @@ from nanoscan.errors import ConfigError
 from nanoscan.image.samples import Sample
 from nanoscan.image.trajectories import Trajectory
 from nanoscan.scan import run_scan
-from nanoscan.scan.run import lead_in, stage_scan_range_limit
+from nanoscan.scan.raster_scan import lead_in, stage_scan_range_limit
 from nanoscan.sim import simulate
 from nanoscan.track import track_scan
 

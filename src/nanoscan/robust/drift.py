@@ -205,7 +205,7 @@ def read_csv_log(path, fs_hz: float | None = None) -> Log:
 
 
 def scan_log(scan, stage) -> Log:
-    """Return the :class:`Log` of a ``ScanResult`` (``nanoscan.scan.run.load_scan``), in sensor volts."""
+    """Return the :class:`Log` of a ``ScanResult`` (``nanoscan.scan.raster_scan.load_scan``), in sensor volts."""
     g = np.array([stage.sensor_gain(a) for a in AXES])
     return Log(r=np.asarray(scan.reference) / g, v=np.asarray(scan.measured) / g, u=np.asarray(scan.control),
                fs_hz=float(scan.raster.fs_hz), source=f"scan of {scan.stage_name}", line_rate_hz=float(scan.raster.rate_hz))

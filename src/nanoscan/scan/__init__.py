@@ -5,7 +5,7 @@ closed loop), ``scan_metrics(...)`` scores it over the central 90 % of X; the fi
 live in ``nanoscan.scan.plots`` (matplotlib imported there only).
 """
 from nanoscan.scan.metrics import ScanMetrics, scan_metrics
-from nanoscan.scan.run import ScanResult, load_scan, run_scan, save_scan, simulate_raster
+from nanoscan.scan.raster_scan import ScanResult, load_scan, run_scan, save_scan, simulate_raster
 from nanoscan.scan.trajectory import Raster, raster
 
 __all__ = [

@@ -13,9 +13,10 @@ reference real-time loop, a test, a benchmark) runs exactly the stage ``nanoscan
 from __future__ import annotations
 
 import math
-import re
 
 import numpy as np
+
+from nanoscan.formats.c_names import check_c_prefix
 
 from nanoscan.formats.files import write_text_atomic
 from nanoscan.sim.coeffs import StageCoefficients, stage_coefficients
@@ -106,13 +107,6 @@ def cfg_source(co: StageCoefficients, p: str) -> str:
             out.append(f"    cfg->axis[{i}].{key} = {p + '_' + key + '_' + str(i) if n else 'NULL'};\n")
     out.append("}\n")
     return "".join(out)
-
-
-def check_c_prefix(p: str) -> str:
-    """Return ``p`` if it is a C identifier, else raise ValueError."""
-    if not isinstance(p, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", p):
-        raise ValueError(f"prefix must be a C identifier; got {p!r}")
-    return p
 
 
 def c_header(stage, *, prefix: str | None = None, oversample: int | None = None) -> str:

@@ -9,9 +9,7 @@ from nanoscan import _core
 from nanoscan.errors import ConfigError, DivergenceError, SimulationError
 from nanoscan.formats import AXES
 from nanoscan.sim.coeffs import stage_coefficients
-from nanoscan.sim.realize import (  # noqa: F401  (old names of nanoscan.sim.core, kept working)
-    MODAL_CHECK_RTOL, MODAL_CHECK_SAMPLES, MODAL_COND_MAX, as_discrete_ss as _as_discrete_ss,
-    controller_tuples as _controller, modal_form, ss_tuple as _ss_tuple)
+from nanoscan.sim.controller_forms import MODAL_CHECK_RTOL, MODAL_CHECK_SAMPLES, MODAL_COND_MAX, as_discrete_ss as _as_discrete_ss, controller_tuples as _controller, modal_form, ss_tuple as _ss_tuple
 from nanoscan.stage.model import Stage
 
 EFFECTS = ("hysteresis", "creep", "drift", "noise", "quantization", "saturation", "delay")

@@ -227,7 +227,7 @@ def _number(where: str, v, lo: float, hi: float, *, integer: bool = False, lo_op
 
 
 def _check_scan_values(spec: Spec, stage) -> None:
-    from nanoscan.scan.run import stage_scan_range_limit   # imported lazily: scan loads the simulator
+    from nanoscan.scan.raster_scan import stage_scan_range_limit   # imported lazily: scan loads the simulator
     fs = float(stage.fs_hz)
     rates = [_number(f"{_where(spec, 'rate_hz')}", v, 0.0, fs / 10.0) for v in _values_of(spec, "rate_hz")]
     lines = [_number(f"{_where(spec, 'lines')}", v, 1, 65536, integer=True, lo_open=False)

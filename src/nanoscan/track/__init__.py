@@ -11,7 +11,7 @@ from nanoscan.track.inversion import Band, Feedforward, inversion_feedforward
 from nanoscan.track.learned import LearnedSignal, load_learned, save_learned
 from nanoscan.track.loop import Loop
 from nanoscan.track.methods import BEYOND_RATES_HZ, TrackResult, beyond_runs, beyond_table, perturbed_stage, track_scan
-from nanoscan.track.run import FEEDFORWARDS, ILCResult, Setup, learn, prepare
+from nanoscan.track.feedforward_scan import FEEDFORWARDS, ILCResult, Setup, learn, prepare
 
 __all__ = [
     "BEYOND_RATES_HZ", "Band", "Convergence", "FEEDFORWARDS", "Feedforward", "ILCResult", "LearnedSignal",

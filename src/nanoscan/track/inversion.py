@@ -208,7 +208,7 @@ def inversion_feedforward(loop: Loop, stage, reference_m, band: Band, *, injecti
     stage : nanoscan.stage.Stage
         The stage (its sensor chain defines the aim; its sensor gains convert metres to volts).
     reference_m : (M, 2) array
-        The whole scan reference, lead-in first [m] (``nanoscan.scan.run.scan_reference``).
+        The whole scan reference, lead-in first [m] (``nanoscan.scan.raster_scan.scan_reference``).
     band : Band
         Band of the inverse (:func:`choose_band`).
     injection : {"plant", "reference"}

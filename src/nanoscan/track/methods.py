@@ -10,11 +10,11 @@ import tomllib
 from dataclasses import dataclass
 
 from nanoscan.errors import ConfigError
-from nanoscan.scan.run import ScanResult, run_scan, simulate_raster
+from nanoscan.scan.raster_scan import ScanResult, run_scan, simulate_raster
 from nanoscan.stage.loader import dumps, parse_stage
 from nanoscan.track.learned import LearnedSignal
-from nanoscan.track.run import DEFAULT_ITERATIONS, FEEDFORWARDS, TOL_NM, ILCResult, Setup, base_signal, learn
-from nanoscan.track.run import prepare, scan_with, signal_with
+from nanoscan.track.feedforward_scan import DEFAULT_ITERATIONS, FEEDFORWARDS, TOL_NM, ILCResult, Setup, base_signal, learn
+from nanoscan.track.feedforward_scan import prepare, scan_with, signal_with
 from nanoscan.track.shape import is_linear_over_window, linear_span_m, window_span_m
 
 BEYOND_RATES_HZ = (40, 60, 100, 270, 540)      # issue 12: the paper's rates, 10 % and 20 % of the first mode
@@ -88,7 +88,7 @@ def track_scan(stage, controller, model=None, *, feedforward: str = "none", rate
     feedforward : {"none", "inversion", "ilc"}
         The method.
     rate_hz, lines, range_m, shape, seed, effects, lead_in_s
-        The scan (as :func:`nanoscan.scan.run.run_scan`; ``shape="rounded"`` follows the band).
+        The scan (as :func:`nanoscan.scan.raster_scan.run_scan`; ``shape="rounded"`` follows the band).
     iterations : int, optional
         ILC cap (default 10; 0 when ``learned`` is given: replay it).
     tol_nm : float

@@ -14,7 +14,7 @@ import numpy as np
 
 from nanoscan import progress
 from nanoscan.errors import ConfigError, DivergenceError
-from nanoscan.scan.run import ScanResult, scan_raster, scan_reference, simulate_raster
+from nanoscan.scan.raster_scan import ScanResult, scan_raster, scan_reference, simulate_raster
 from nanoscan.scan.trajectory import Raster
 from nanoscan.stage.model import AXES
 from nanoscan.track import datadriven, ilc
@@ -89,7 +89,7 @@ def prepare(stage, controller, model, *, rate_hz=100.0, lines=256, range_m=10e-6
     model : control.StateSpace
         The identified continuous 2x2 model (u -> v, volts) the inverse is built from.
     rate_hz, lines, range_m, shape, lead_in_s
-        The raster (see :func:`nanoscan.scan.run.run_scan`); ``"rounded"`` follows the band.
+        The raster (see :func:`nanoscan.scan.raster_scan.run_scan`); ``"rounded"`` follows the band.
     effects : dict or None
         Simulator effects.
     frf : nanoscan.formats.FRF, optional
