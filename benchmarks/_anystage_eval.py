@@ -283,7 +283,7 @@ def loop_figures(stage, controller, true2=None) -> dict:
         ``fraction_of_f1``, from ``meta.<axis>.weights_auto``).
     """
     true2 = stage.linear() if true2 is None else true2
-    fs, d = float(stage.fs), int(stage.converters.computation_delay_samples)
+    fs, d = float(stage.fs_hz), int(stage.converters.computation_delay_samples)
     if controller.is_mimo:
         raise ValueError("bench_anystage evaluates per-axis controllers (x, y); got a 2x2 one")
     f = grid_hz(fs, n=EVAL_GRID_POINTS)

@@ -72,7 +72,7 @@ def _paper_row(stage) -> dict:
 def stage_row(seed: int, opts: dict) -> dict:
     """Return the row of stage ``seed``: every route run and evaluated on the true stage."""
     stage = random_stage(seed)
-    row = {"seed": seed, "fs_hz": float(stage.fs), "f1_hz": {ax: ev.first_mode_hz(stage, ax) for ax in AXES},
+    row = {"seed": seed, "fs_hz": float(stage.fs_hz), "f1_hz": {ax: ev.first_mode_hz(stage, ax) for ax in AXES},
            "delay_s": {ax: float(stage.axes[ax].sensor.delay_s) for ax in AXES}, "routes": {}}
     true2 = stage.linear()
     ol = ev.open_loop_scan(stage, lines=opts["lines"], seed=seed) if opts["scan"] else None

@@ -202,7 +202,7 @@ def random_stage(seed, base):
     0.03); sensor delay 0-3 samples, sensor low-pass 5-15 kHz; feed-through within +-0.2 V/V.
     """
     rng = np.random.default_rng(seed)
-    fs = base.fs
+    fs = base.fs_hz
     f1 = rng.uniform(800.0, fs / 10)
     z1 = np.exp(rng.uniform(np.log(0.002), np.log(0.05)))
     th = np.radians(rng.uniform(0.5, 12.0))

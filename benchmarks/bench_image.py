@@ -41,7 +41,7 @@ FRAME_TIMES_S = (0.25, 0.5, 1.0, 2.0, 4.0)
 
 
 def _row(stage, ctrl, sample, kind, frame_time_s, pixels):
-    traj = make_trajectory(kind, frame_time_s, pixels, RANGE_M, stage.fs)
+    traj = make_trajectory(kind, frame_time_s, pixels, RANGE_M, stage.fs_hz)
     t0 = time.perf_counter()
     acq = acquire(stage, ctrl, traj, sample, seed=0)
     window = SPIRAL_WINDOW * RANGE_M
@@ -96,7 +96,7 @@ def _placed(acq, placement: str):
 
 def _acquisitions(stage, ctrl, sample, kind: str, pixels: int):
     """Yield (stage label, trajectory, acquisition): the ideal stage, then the closed loop (seed 0)."""
-    traj = make_trajectory(kind, pixels / RATE_HZ, pixels, RANGE_M, stage.fs)
+    traj = make_trajectory(kind, pixels / RATE_HZ, pixels, RANGE_M, stage.fs_hz)
     yield "ideal", traj, ideal_acquisition(traj, sample)
     yield "closed", traj, acquire(stage, ctrl, traj, sample, seed=0)
 

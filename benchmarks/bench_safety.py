@@ -47,8 +47,8 @@ CASES = [("nominal", {}), ("f1 x0.7", {"f1_scale": 0.7}), ("f1 x0.9", {"f1_scale
 
 
 def _reference(stage, lines: int) -> np.ndarray:
-    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs=stage.fs)
-    return np.vstack([lead_in(r.reference[0], stage.fs, 0.05), r.reference])
+    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs_hz=stage.fs_hz)
+    return np.vstack([lead_in(r.reference[0], stage.fs_hz, 0.05), r.reference])
 
 
 def _simulated(plant, ref, ctrl, seed: int) -> str:
@@ -76,7 +76,7 @@ def _row(name, vary, stage, ctrl, lines, seed, td):
             r = drift.drift_report(drift.read_csv_log(log), ctrl, stage)
             est = {a: r.axes[a].f1_hz / plant.modes_of(a)[0].freq_hz - 1.0 for a in "xy"}
     return dict(name=name, stable=chk.stable, rho=chk.spectral_radius, sim=sim,
-                trip_ms=None if trip is None else trip / stage.fs * 1e3,
+                trip_ms=None if trip is None else trip / stage.fs_hz * 1e3,
                 fault=0 if trip is None else int(rep.fault[trip]), est=est)
 
 

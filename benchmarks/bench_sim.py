@@ -58,8 +58,8 @@ def raster(st, lines: int = 256, rate_hz: float = 100.0, range_m: float = 9e-6):
     step per line.
 
     Both from 0 (the stage at rest at its bias) to range_m, so the scan starts where it is."""
-    n = int(round(lines / rate_hz * st.fs))                  # 256 lines at 100 Hz: 2.56 s
-    t = np.arange(n) / st.fs
+    n = int(round(lines / rate_hz * st.fs_hz))                  # 256 lines at 100 Hz: 2.56 s
+    t = np.arange(n) / st.fs_hz
     ph = (t * rate_hz) % 1.0
     x = range_m * (1 - np.abs(2 * ph - 1))
     y = np.floor(t * rate_hz) / lines * range_m
@@ -82,7 +82,7 @@ def core_call(st, ref, K, effects, seed=0):
     eff = sim_core._effects(effects)
     co = stage_coefficients(st)
     cfg = co.cfg_dict()
-    ctrl = sim_core._controller(K, st.dt)
+    ctrl = sim_core._controller(K, st.dt_s)
     sg = np.array([st.sensor_gain("x"), st.sensor_gain("y")])
     r_v = np.ascontiguousarray(ref / sg)
     n = ref.shape[0]
@@ -94,7 +94,7 @@ def core_call(st, ref, K, effects, seed=0):
 
 
 def closed_loop_ss(st, Kx, Ky, delay: bool):
-    dt = st.dt
+    dt = st.dt_s
     G = ct.c2d(st.linear(pade_order=0), dt, method="zoh")
     d = [round(st.axes[a].sensor.delay_s / dt) for a in ("x", "y")]
     zinv = lambda k: ct.ss(ct.tf([1.0], [1.0] + [0.0] * k, dt))
@@ -149,7 +149,7 @@ def setup_table(st):
         n_states = stage_coefficients(sm).n_states
         if m <= 300:
             G = sm.linear(pade_order=0)
-            tp = best(lambda: ct.c2d(G, sm.dt, method="zoh"), 1)
+            tp = best(lambda: ct.c2d(G, sm.dt_s, method="zoh"), 1)
             print(f"  {m:5d}  {n_states:6d}  {t:10.3f}  {tp:12.3f}  {tp / t:5.1f}x")
         else:
             print(f"  {m:5d}  {n_states:6d}  {t:10.3f}  {'(skipped)':>12s}")
@@ -157,14 +157,14 @@ def setup_table(st):
 
 def main():
     st = stage_mod.load("yong2009")
-    dt = st.dt
+    dt = st.dt_s
     ref = raster(st)
     n = ref.shape[0]
     K = {"x": controller_8(dt, 0.004), "y": controller_8(dt, -0.004)}
     res = simulate(st, ref, K)                               # sanity: it tracks, nothing diverges
     err = ref - res.position
     print(f"yong2009 closed loop, 8-state SISO controller per axis, {n} samples "
-          f"(256-line raster at 100 Hz, {n / st.fs:.2f} s), controller form: {sim_core._controller(K, dt)[0][0]}")
+          f"(256-line raster at 100 Hz, {n / st.fs_hz:.2f} s), controller form: {sim_core._controller(K, dt)[0][0]}")
     print(f"  sanity: RMS error X {np.sqrt(np.mean(err[:, 0] ** 2)) * 1e9:.0f} nm (a ~40 Hz loop on a 100 Hz triangle), "
           f"Y {np.sqrt(np.mean(err[:, 1] ** 2)) * 1e9:.1f} nm; saturated samples {res.saturated_samples.tolist()}")
 
@@ -172,7 +172,7 @@ def main():
     t_core = best(run_all, 15)
     t_py = best(lambda: simulate(st, ref, K), 7)
     print(f"  all effects on : C core {t_core * 1e3:7.2f} ms = {t_core / n * 1e9:6.1f} ns/sample "
-          f"= {n / st.fs / t_core:6.0f}x real time   (target <= 5 ms, >= 500x)")
+          f"= {n / st.fs_hz / t_core:6.0f}x real time   (target <= 5 ms, >= 500x)")
     print(f"                   simulate() {t_py * 1e3:7.2f} ms (with validation and result arrays)")
 
     run_lin, _ = core_call(st, ref, K, OFF)

@@ -149,7 +149,7 @@ def _robust(stage, model, ctrl, frf, rates=(100, 270, 540)) -> None:
     from nanoscan.sim.loop import controller_ss, spectral_radius
     from nanoscan.track.holding import holding_controller
 
-    hold = holding_controller(model, stage.fs, crossover_hz=40.0)
+    hold = holding_controller(model, stage.fs_hz, crossover_hz=40.0)
     print("\n== robustness: feedforward and ILC from the identified (nominal) model on perturbed stages ==")
     print("   X / Y line RMS true [nm]; rho = closed-loop spectral radius (>= 1: the feedback loop is unstable)")
     for fsc, gsc in ((0.9, 0.9), (0.9, 1.1), (1.1, 0.9), (1.1, 1.1)):

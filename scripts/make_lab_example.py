@@ -39,7 +39,7 @@ def frf_text(frf, stage) -> str:
     """Return the FRF CSV text (re/im and coherence, 7 significant digits) with the header lines."""
     lines = ["# nanoscan FRF, G_ab = v_a / u_b (docs/frf-format.md)",
              f"# measured on {stage.name} ({stage.description}), simulated; scripts/make_lab_example.py",
-             f"# fs_hz: {stage.fs!r}", '# units: "V/V"', '# inputs: ["u_x", "u_y"]', '# outputs: ["v_x", "v_y"]',
+             f"# fs_hz: {stage.fs_hz!r}", '# units: "V/V"', '# inputs: ["u_x", "u_y"]', '# outputs: ["v_x", "v_y"]',
              f"# estimator: \"H1\"", f"# seed: {MEASURE_SEED}",
              "freq_hz," + ",".join(f"G_{ab}_re,G_{ab}_im" for ab in CHANNELS) + "," + ",".join(f"coh_{ab}" for ab in CHANNELS)]
     for k, f in enumerate(frf.freq_hz):
@@ -55,9 +55,9 @@ def frf_text(frf, stage) -> str:
 def log_text(stage) -> str:
     """Return the log CSV text t,u_x,u_y,v_x,v_y of both inputs driven at once."""
     rng = np.random.default_rng(LOG_SEED)
-    u = np.column_stack([band_limited_noise(LOG_SAMPLES, stage.fs, (10.0, 10e3), 0.03, rng) for _ in range(2)])
+    u = np.column_stack([band_limited_noise(LOG_SAMPLES, stage.fs_hz, (10.0, 10e3), 0.03, rng) for _ in range(2)])
     sim = simulate_drive(stage, u, seed=LOG_SEED)
-    t = np.arange(LOG_SAMPLES) / stage.fs
+    t = np.arange(LOG_SAMPLES) / stage.fs_hz
     lines = [f"# time log of {stage.name}, both inputs driven with band-limited noise (seed {LOG_SEED}); "
              "scripts/make_lab_example.py", "t,u_x,u_y,v_x,v_y"]
     for k in range(LOG_SAMPLES):

@@ -26,6 +26,6 @@ def notch_case(seed: int, axis: str, frac: float, w_u: float) -> NotchCase:
     G = su.dms[axis]
     f1 = first_resonance_hz(G)
     W = variant_weights(frac * f1, W0[axis].w_bp, notch=True, w_u=w_u)
-    tau = su.delay_samples / su.fs + 0.5 / su.fs
+    tau = su.delay_samples / su.fs_hz + 0.5 / su.fs_hz
     gp = axis_plant(G, W, integrator="shift", eps_rad_s=default_eps(W), delay_s=tau, pade_order=2)
     return NotchCase(su=su, G=G, f1=f1, W=W, tau=tau, gp=gp)

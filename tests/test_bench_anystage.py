@@ -66,7 +66,7 @@ def designed(tmp_path_factory):
 def _exact_channel(stage, i: int):
     """Return the discrete plant u_i -> v_i of the exact sampled chain (python-control StateSpace)."""
     A, B, C, D = discrete_plant(stage)
-    return ct.ss(A, B[:, [i]], C[[i], :], D[[i]][:, [i]], 1.0 / stage.fs)
+    return ct.ss(A, B[:, [i]], C[[i], :], D[[i]][:, [i]], 1.0 / stage.fs_hz)
 
 
 @pytest.mark.slow
@@ -79,8 +79,8 @@ def test_margins_match_python_control_on_exact_plant(designed, seed):
         L = ct.series(K.x if ax == "x" else K.y, _exact_channel(stage, i))
         # python-control's 'poly' method is inaccurate at this order (it warns and falls back to a
         # coarse grid): its FRD method on a dense grid of the exact loop instead.
-        w = 2 * np.pi * np.geomspace(1.0, 0.4999 * stage.fs, 5000)
-        gm, pm, *_ = ct.stability_margins(ct.frd(L(np.exp(1j * w / stage.fs)), w))
+        w = 2 * np.pi * np.geomspace(1.0, 0.4999 * stage.fs_hz, 5000)
+        gm, pm, *_ = ct.stability_margins(ct.frd(L(np.exp(1j * w / stage.fs_hz)), w))
         assert lp[ax]["gm_db"] == pytest.approx(20 * math.log10(gm), abs=0.1)
         assert lp[ax]["pm_deg"] == pytest.approx(abs(pm), abs=0.5)
         cl = ct.feedback(L, 1)
@@ -94,10 +94,10 @@ def test_loop_at_a_time_margins_match_python_control(designed, seed):
     K = ctl.load(path)
     lp = ev.loop_figures(stage, K)
     A, B, C, D = discrete_plant(stage)
-    P = ct.ss(A, B, C, D, 1.0 / stage.fs)
-    zero = ct.ss([], [], [], [[0.0]], 1.0 / stage.fs)
-    w = 2 * np.pi * np.geomspace(1.0, 0.4999 * stage.fs, 5000)
-    z = np.exp(1j * w / stage.fs)
+    P = ct.ss(A, B, C, D, 1.0 / stage.fs_hz)
+    zero = ct.ss([], [], [], [[0.0]], 1.0 / stage.fs_hz)
+    w = 2 * np.pi * np.geomspace(1.0, 0.4999 * stage.fs_hz, 5000)
+    z = np.exp(1j * w / stage.fs_hz)
     for i, ax in enumerate("xy"):
         other = ct.append(zero, K.y) if ax == "x" else ct.append(K.x, zero)
         closed = ct.feedback(P, other)                         # the other loop closed, this one open
@@ -115,7 +115,7 @@ def test_mimo_stability_matches_closed_loop_poles(designed, seed):
     K = ctl.load(path)
     lp = ev.loop_figures(stage, K)
     A, B, C, D = discrete_plant(stage)
-    P = ct.ss(A, B, C, D, 1.0 / stage.fs)
+    P = ct.ss(A, B, C, D, 1.0 / stage.fs_hz)
     cl = ct.feedback(ct.series(ct.append(K.x, K.y), P), np.eye(2))
     rho = float(np.max(np.abs(cl.poles())))
     assert lp["mimo"]["stable"] == (rho < 1.0)
@@ -131,8 +131,8 @@ def test_s_bandwidth_matches_frequency_response(designed, seed):
     lp = ev.loop_figures(stage, K)
     for i, ax in enumerate("xy"):
         L = ct.series(K.x if ax == "x" else K.y, _exact_channel(stage, i))
-        f = np.geomspace(1.0, 0.45 * stage.fs, 20000)
-        S = np.abs(1.0 / (1.0 + L(np.exp(2j * np.pi * f / stage.fs))))
+        f = np.geomspace(1.0, 0.45 * stage.fs_hz, 20000)
+        S = np.abs(1.0 / (1.0 + L(np.exp(2j * np.pi * f / stage.fs_hz))))
         k = int(np.argmax(S >= 10 ** (-3 / 20)))
         assert lp[ax]["s_bw_hz"] == pytest.approx(f[k], rel=0.02)
         assert lp[ax]["bw_over_f1"] == pytest.approx(f[k] / min(m.freq_hz for m in stage.modes_of(ax)), rel=0.02)
@@ -155,7 +155,7 @@ def test_lab_settings_read_back_by_tomllib():
     stage = random_stage(5)
     s = ev.lab_settings(stage)
     assert tomllib.loads(ev.settings_toml(s)) == s
-    assert s["converters"]["sample_rate_hz"] == stage.fs
+    assert s["converters"]["sample_rate_hz"] == stage.fs_hz
     assert s["axes"]["y"]["amplifier"]["gain"] == stage.axes["y"].amplifier.gain
 
 

@@ -43,7 +43,7 @@ def test_x_digital_loop_is_stable_with_delay_and_fast_enough(design_x):
     assert fig.phase_margin_deg > 30.0
     assert fig.gain_margin_db > 6.0
     # Re-derived outside the design: ZOH plant, one-sample delay, the discrete controller.
-    again = siso_loop(paper.gxx(), design_x.controller_d, fs=40e3, delay_samples=1, name="again")
+    again = siso_loop(paper.gxx(), design_x.controller_d, fs_hz=40e3, delay_samples=1, name="again")
     assert again.s_bandwidth_hz == pytest.approx(fig.s_bandwidth_hz, rel=1e-9)
 
 
@@ -96,7 +96,7 @@ def test_delay_in_design_makes_the_digital_loop_keep_the_designed_sensitivity():
         d = hinf_axis(paper.gxx(), "paper", axis="x", delay_samples=1 if with_delay else 0, zoh_in_design=with_delay)
         Gc = ct.series(pade_ss(d.plant.delay_s, 2), paper.gxx()) if with_delay else paper.gxx()
         predicted = siso_loop(Gc, d.controller, name="continuous design loop")
-        digital = siso_loop(paper.gxx(), d.controller_d, fs=40e3, delay_samples=1, name="digital")
+        digital = siso_loop(paper.gxx(), d.controller_d, fs_hz=40e3, delay_samples=1, name="digital")
         mismatch[with_delay] = digital.s_peak_db - predicted.s_peak_db
     assert abs(mismatch[True]) < 0.5
     assert mismatch[False] > mismatch[True] + 0.3

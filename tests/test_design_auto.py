@@ -47,7 +47,7 @@ def test_family_stages_are_valid_stage_files_within_the_documented_ranges():
         again = loads(stage_toml(st))                      # a valid stage file, read back by the loader
         f = np.array([0.0, 100.0, 1000.0])
         np.testing.assert_allclose(again.frf(f), st.frf(f), rtol=1e-6)
-        fs = st.fs
+        fs = st.fs_hz
         assert 20e3 <= fs <= 100e3
         for ax in ("x", "y"):
             modes = [m for m in st.modes if m.name.startswith(ax)]
@@ -75,17 +75,17 @@ def test_family_stages_are_valid_stage_files_within_the_documented_ranges():
 def _true_stage_oracle(stage, res):
     """Closed-loop stability and margins of each axis on the true stage, by python-control alone."""
     G = ct.ss(stage.linear())
-    Gd = ct.c2d(G, 1 / stage.fs, method="zoh")
+    Gd = ct.c2d(G, 1 / stage.fs_hz, method="zoh")
     d = stage.converters.computation_delay_samples
-    z = ct.tf([1.0], [1.0] + [0.0] * d, 1 / stage.fs) if d else 1
+    z = ct.tf([1.0], [1.0] + [0.0] * d, 1 / stage.fs_hz) if d else 1
     out = {}
     for i, ax in enumerate(("x", "y")):
-        Gaa = ct.ss(Gd.A, Gd.B[:, [i]], Gd.C[[i], :], Gd.D[[i]][:, [i]], 1 / stage.fs)
+        Gaa = ct.ss(Gd.A, Gd.B[:, [i]], Gd.C[[i], :], Gd.D[[i]][:, [i]], 1 / stage.fs_hz)
         L = ct.series(ct.ss(z), Gaa, res.designs[ax].controller_d)
         cl = ct.feedback(L, 1)
         # Margins from python-control's own state-space frequency response (its tf-based
         # stability_margins is ill-conditioned at 40 states), crossings found on a dense grid.
-        f = np.logspace(0, np.log10(0.4999 * stage.fs), 12000)
+        f = np.logspace(0, np.log10(0.4999 * stage.fs_hz), 12000)
         Lf = np.squeeze(ct.frequency_response(L, 2 * np.pi * f).complex)
         mag, ph = np.abs(Lf), np.unwrap(np.angle(Lf))
         k = np.floor((ph + np.pi) / (2 * np.pi))
@@ -223,14 +223,14 @@ def test_the_tustin_prewarp_at_the_right_mode_keeps_the_digital_loop_of_the_cont
     c = notch_case(28, "x", 0.03, 1e-3)
     su, G, tau, gp = c.su, c.G, c.tau, c.gp
     syn = hinfsyn(gp.P, 1, 1)
-    f = np.geomspace(10.0, 0.499 * su.fs, 20000)
-    K, _, _, _ = _implement(syn.controller, G, su.fs)
+    f = np.geomspace(10.0, 0.499 * su.fs_hz, 20000)
+    K, _, _, _ = _implement(syn.controller, G, su.fs_hz)
     L = frf(G, f)[:, 0, 0] * frf(K, f)[:, 0, 0] * np.exp(-2j * np.pi * f * tau)
     s_peak_c = 20 * np.log10(np.max(1 / np.abs(1 + L)))
     peaks = {}
     for rule in ("f1", "modes"):
-        _, Kd, _, pre = _implement(syn.controller, G, su.fs, prewarp=rule)
-        peaks[rule] = (siso_loop(G, Kd, fs_hz=su.fs, delay_samples=su.delay_samples).s_peak_db, pre)
+        _, Kd, _, pre = _implement(syn.controller, G, su.fs_hz, prewarp=rule)
+        peaks[rule] = (siso_loop(G, Kd, fs_hz=su.fs_hz, delay_samples=su.delay_samples).s_peak_db, pre)
     assert abs(peaks["modes"][0] - s_peak_c) < 1.0
     assert peaks["f1"][0] > s_peak_c + 3.0                        # the case is real
     assert peaks["modes"][1] == pytest.approx(5737.0, rel=0.01)   # pre-warped at the x mode
@@ -260,8 +260,8 @@ def test_recorded_margins_on_the_true_stage_hold_on_a_dense_grid(seed, axis):
     res = design_stage(stage, weights="auto")
     i = "xy".index(axis)
     rec = res.axes[axis]["loops"]["true stage"]
-    f = np.geomspace(0.1, 0.4995 * stage.fs, 40000)
-    dense = siso_loop(siso_of(stage.linear(), i, i), res.designs[axis].controller_d, fs_hz=stage.fs,
+    f = np.geomspace(0.1, 0.4995 * stage.fs_hz, 40000)
+    dense = siso_loop(siso_of(stage.linear(), i, i), res.designs[axis].controller_d, fs_hz=stage.fs_hz,
                       delay_samples=res.delay_samples, f_hz=f)
     assert rec["gain_margin_db"] == pytest.approx(dense.gain_margin_db, abs=0.05)
     assert rec["phase_margin_deg"] == pytest.approx(dense.phase_margin_deg, abs=0.1)
@@ -281,7 +281,7 @@ def test_margins_hold_with_the_other_loop_closed():
     stage = random_stage(27)
     res = design_stage(stage, weights="auto")
     assert res.axes["y"]["weights_auto"]["loop_at_a_time"]["shortfall_pm_deg"] > 0
-    f = np.geomspace(0.1, 0.4995 * stage.fs, 40000)
+    f = np.geomspace(0.1, 0.4995 * stage.fs_hz, 40000)
     Si = sensitivities(stage, res.controller, f)["input"]
     for i, ax in enumerate("xy"):
         gm, _, pm, _, _ = margins(1.0 / Si[:, i, i] - 1.0, f)

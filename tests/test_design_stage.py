@@ -46,7 +46,7 @@ def test_true_stage_stability_recomputed_independently(result, stage):
     G2 = stage.linear(pade_order=8)
     for i, ax in enumerate(("x", "y")):
         K = getattr(result.controller, ax)
-        fig = siso_loop(siso_of(G2, i, i), K, fs=stage.fs, delay_samples=stage.converters.computation_delay_samples,
+        fig = siso_loop(siso_of(G2, i, i), K, fs_hz=stage.fs_hz, delay_samples=stage.converters.computation_delay_samples,
                         name="pade 8")
         assert fig.stable
         assert fig.s_bandwidth_hz == pytest.approx(result.axes[ax]["s_bandwidth_hz"], rel=0.05)

@@ -159,9 +159,9 @@ def test_auto_weights_from_a_measured_frf_csv(tmp_path, run_cli):
     from nanoscan.formats.controller_json import load as load_controller
 
     ctrl = load_controller(out)                  # a valid nanoscan.controller/1 file: both axes, at the stage's rate
-    assert ctrl.fs_hz == pytest.approx(st.fs)
+    assert ctrl.fs_hz == pytest.approx(st.fs_hz)
     for K in (ctrl.x, ctrl.y):
-        assert K.dt == pytest.approx(1 / st.fs) and np.max(np.abs(K.poles())) <= 1 + 1e-9
+        assert K.dt == pytest.approx(1 / st.fs_hz) and np.max(np.abs(K.poles())) <= 1 + 1e-9
 
 
 def test_mimo_controller_figures(tmp_path):
@@ -259,10 +259,10 @@ def test_frf_of_a_zoh_stage_with_entries_down_to_1e44_matches_the_continuous_sta
     from nanoscan.stage.family import random_stage
 
     st = random_stage(seed)
-    Gd = ct.c2d(as_ss(st.linear()), 1.0 / st.fs, method="zoh")
+    Gd = ct.c2d(as_ss(st.linear()), 1.0 / st.fs_hz, method="zoh")
     ev = FrfEvaluator(Gd)
     assert ev.modal is None and Gd.nstates > 24          # the solve path is the one under test
     f = np.array([10.0, 50.0, 136.0, 300.0])
     got = ev(f)
-    ref = st.frf(f) * np.exp(-1j * np.pi * f / st.fs)[:, None, None]
+    ref = st.frf(f) * np.exp(-1j * np.pi * f / st.fs_hz)[:, None, None]
     assert np.max(np.abs(got - ref) / np.abs(ref)) < 2e-3

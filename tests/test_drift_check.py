@@ -19,14 +19,14 @@ from _cli import run_nanoscan
 
 
 def _log(stage, ctrl, f1=1.0, gain=1.0, *, dither=True, lines=64):
-    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs=stage.fs)
-    pre = lead_in(r.reference[0], stage.fs, 0.05)
+    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs_hz=stage.fs_hz)
+    pre = lead_in(r.reference[0], stage.fs_hz, 0.05)
     ref, k0 = np.vstack([pre, r.reference]), pre.shape[0]
     true = vary_stage(stage, f1_scale=f1, gain_x_scale=gain, gain_y_scale=gain)
-    d = drift.dither(ref.shape[0], stage.fs, stage.modes_of("x")[0].freq_hz) if dither else None
+    d = drift.dither(ref.shape[0], stage.fs_hz, stage.modes_of("x")[0].freq_hz) if dither else None
     sim = simulate(true, ref, ctrl, seed=1, u_ff=d)
     g = np.array([stage.sensor_gain(a) for a in "xy"])
-    return drift.Log(r=ref[k0:] / g, v=sim.measured[k0:] / g, u=sim.control[k0:], fs_hz=stage.fs, source="sim",
+    return drift.Log(r=ref[k0:] / g, v=sim.measured[k0:] / g, u=sim.control[k0:], fs_hz=stage.fs_hz, source="sim",
                      line_rate_hz=100.0)
 
 

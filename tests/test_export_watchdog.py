@@ -56,8 +56,8 @@ def drifted(request, ctrl, yong2009, tmp_path_factory):
 
 def _reference_v(stage, lines=16):
     """The raster ``run_scan`` scans (lead-in from rest, then the raster), in sensor volts."""
-    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs=stage.fs)
-    ref = np.vstack([lead_in(r.reference[0], stage.fs, 0.05), r.reference])
+    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs_hz=stage.fs_hz)
+    ref = np.vstack([lead_in(r.reference[0], stage.fs_hz, 0.05), r.reference])
     return ref / np.array([stage.sensor_gain(a) for a in "xy"])
 
 
@@ -143,7 +143,7 @@ def test_rt_dither_equals_the_drift_monitors_dither(nominal, yong2009):
     ref = _reference_v(plant, lines=8)
     rep = loop.replay(ref, seed=1, flags=ALL, dither_mv=20.0)
     assert rep.trip() is None
-    d = drift.dither(ref.shape[0], yong2009.fs, yong2009.modes_of("x")[0].freq_hz)
+    d = drift.dither(ref.shape[0], yong2009.fs_hz, yong2009.modes_of("x")[0].freq_hz)
     assert np.abs(rep.dither - d).max() <= 1e-12 and np.abs(d).max() > 0.02
     half = loop.replay(ref, seed=1, flags=ALL, dither_mv=10.0)
     assert np.abs(half.dither - d / 2).max() <= 1e-12
@@ -188,8 +188,8 @@ def test_check_reads_the_csv_the_rt_loop_wrote(ctrl, yong2009, tmp_path_factory,
 
 def _periodic_reference(stage, lines=64):
     """Lead-in, raster, the raster backwards, lead-in backwards: continuous when repeated."""
-    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs=stage.fs)
-    pre = lead_in(r.reference[0], stage.fs, 0.05)
+    r = make_raster(range_m=10e-6, lines=lines, rate_hz=100.0, fs_hz=stage.fs_hz)
+    pre = lead_in(r.reference[0], stage.fs_hz, 0.05)
     ref = np.vstack([pre, r.reference, r.reference[::-1], pre[::-1]])
     return ref / np.array([stage.sensor_gain(a) for a in "xy"])
 

@@ -113,7 +113,7 @@ def test_zoh_compensation_divides_out_the_dac_hold():
     stage = load("yong2009")
     a = frf_experiment(stage, signal="multisine", seconds=4, nperseg=8192, effects=LINEAR, zoh="keep")
     b = frf_experiment(stage, signal="multisine", seconds=4, nperseg=8192, effects=LINEAR)
-    np.testing.assert_allclose(a.G, b.G * zoh_response(a.freq_hz, stage.fs)[:, None, None], rtol=1e-12)
+    np.testing.assert_allclose(a.G, b.G * zoh_response(a.freq_hz, stage.fs_hz)[:, None, None], rtol=1e-12)
     # Half a sample of lag at 40 kHz: -45 deg at 10 kHz.
     np.testing.assert_allclose(np.angle(zoh_response(10000.0, 40000.0), deg=True), -45.0)
 

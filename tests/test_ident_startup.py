@@ -36,7 +36,7 @@ def _noisy_frf(stage, seed, points=1200):
     rng = np.random.default_rng(seed)
     G = stage.frf(f)
     G = G * (1 + 0.01 * (rng.normal(size=G.shape) + 1j * rng.normal(size=G.shape)))
-    return FRF(f, G, meta={"fs_hz": stage.fs})
+    return FRF(f, G, meta={"fs_hz": stage.fs_hz})
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +78,7 @@ def test_model_file_is_what_lti_json_writes_from_control_models(seed, tmp_path, 
     stage = load("yong2009") if seed is None else random_stage(seed)
     frf = _noisy_frf(stage, 1)
     path = tmp_path / "frf.csv"
-    write_frf_csv(path, frf, comments=[f"fs_hz: {stage.fs!r}"])
+    write_frf_csv(path, frf, comments=[f"fs_hz: {stage.fs_hz!r}"])
     proc = run_cli("identify", path, "--out", tmp_path / "cli.json", "--no-plots")
     assert proc.returncode == 0, proc.stderr
     # the library path with python-control objects, written by the formats module

@@ -139,7 +139,7 @@ def test_rms_height_error_is_that_of_the_image_against_the_sample():
 def test_closed_loop_grating_pitch_by_fft_within_half_a_percent(stage, controller, pitch):
     sample = grating(pitch, 0.5, 20e-9, "x", 1.5 * R, R / 1024)
     for frame_time_s, placement in ((1.28, "sensor"), (2.56, "reference")):   # 100 Hz and 50 Hz lines
-        traj = make_trajectory("raster", frame_time_s, 128, R, stage.fs)
+        traj = make_trajectory("raster", frame_time_s, 128, R, stage.fs_hz)
         acq = acquire(stage, controller, traj, sample, seed=1)
         for im in form_images(acq, placement).values():
             assert grating_pitch_fft(im, traj.window_m) == pytest.approx(pitch, rel=5e-3)
@@ -147,7 +147,7 @@ def test_closed_loop_grating_pitch_by_fft_within_half_a_percent(stage, controlle
 
 def test_open_loop_image_is_worse_than_an_ideal_one(stage):
     sample = grating(2e-6, 0.5, 20e-9, "xy", 1.5 * R, R / 1024)
-    traj = make_trajectory("raster", 1.28, 128, R, stage.fs)
+    traj = make_trajectory("raster", 1.28, 128, R, stage.fs_hz)
     ideal = figures_of_merit(form_images(ideal_acquisition(traj, sample))["trace"], sample, traj.window_m)
     opened = figures_of_merit(form_images(acquire(stage, None, traj, sample))["trace"], sample, traj.window_m)
     # open loop: hysteresis stretches the 10 um scan (true Y spans about 13 um on yong2009)
@@ -178,7 +178,7 @@ def test_sensor_placed_image_is_displaced_by_the_sensor_lag_times_the_scan_speed
     phase = np.unwrap(np.angle(signal.freqs(b, a, w)[1]))
     lag_s = sen.delay_s - (phase[1] - phase[0]) / (w[1] - w[0])
     sample = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
-    traj = make_trajectory("raster", frame_time_s, 64, R, stage.fs)
+    traj = make_trajectory("raster", frame_time_s, 64, R, stage.fs_hz)
     speed = 2 * R * traj.raster.rate_hz
     acq = acquire(stage, controller, traj, sample, seed=0)
     assert acq.sensor_lag_s[0] == pytest.approx(lag_s, rel=1e-6)      # the compensation's lag is the oracle's
@@ -200,7 +200,7 @@ def test_reference_placed_closed_loop_image_is_displaced_by_the_loops_ramp_lag(s
     # v (1 / K_v - lag). The linear stage (hysteresis, creep and drift off) and 25 Hz lines, where
     # each trace settles onto its ramp.
     f_hz = np.array([0.01])
-    loop = controller.x(np.exp(2j * np.pi * f_hz / stage.fs)) * stage.frf(f_hz)[:, 0, 0]
+    loop = controller.x(np.exp(2j * np.pi * f_hz / stage.fs_hz)) * stage.frf(f_hz)[:, 0, 0]
     kv = float(2 * np.pi * f_hz[0] * np.abs(np.ravel(loop)[0]))
     sen = stage.axes["x"].sensor
     b, a = signal.butter(sen.lowpass_order, 2 * np.pi * sen.lowpass_hz, analog=True)
@@ -208,7 +208,7 @@ def test_reference_placed_closed_loop_image_is_displaced_by_the_loops_ramp_lag(s
     phase = np.unwrap(np.angle(signal.freqs(b, a, w)[1]))
     sensor_lag_s = sen.delay_s - (phase[1] - phase[0]) / (w[1] - w[0])
     sample = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
-    traj = make_trajectory("raster", 2.56, 64, R, stage.fs)
+    traj = make_trajectory("raster", 2.56, 64, R, stage.fs_hz)
     speed = 2 * R * traj.raster.rate_hz
     acq = acquire(stage, controller, traj, sample, seed=0, effects={"hysteresis": False, "creep": False, "drift": False})
     ims = form_images(acq, "reference")

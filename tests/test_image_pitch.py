@@ -51,7 +51,7 @@ def test_closed_loop_sensor_placement_pitch_within_0_3_percent(yong2009, paper_d
     from nanoscan.image.imaging_run import run_image
 
     s = grating(2e-6, 0.5, 20e-9, "x", 1.5 * R, R / 1024)
-    traj = make_trajectory(kind, 1.28, 128, R, yong2009.fs)
+    traj = make_trajectory(kind, 1.28, 128, R, yong2009.fs_hz)
     run = run_image(yong2009, paper_design.controller, traj, s, placement="sensor", seed=0)
     p = run.pitches[run.main]
     assert abs(p.pitch_m / 2e-6 - 1) <= 3e-3

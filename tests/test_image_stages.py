@@ -25,7 +25,7 @@ def _sensor_lag_s(stage) -> float:
 def test_closed_loop_images_on_random_stages(seed):
     stage = random_stage(seed)
     controller = design_stage(stage, weights="auto").controller
-    traj = make_trajectory("raster", 2.56, 64, R, stage.fs)           # 25 Hz lines, 64 px
+    traj = make_trajectory("raster", 2.56, 64, R, stage.fs_hz)           # 25 Hz lines, 64 px
     speed = 2 * R * traj.raster.rate_hz
     smooth = rough(2e-9, 300e-9, 3, 1.5 * R, R / 1024)
     acq = acquire(stage, controller, traj, smooth, seed=0)

@@ -16,19 +16,19 @@ def stage():
 
 def integral_controller(stage, crossover_hz=50.0):
     """A plain discrete integrator per axis, k dt / (z - 1), crossing over near ``crossover_hz``."""
-    dt = stage.dt
+    dt = stage.dt_s
     dc = stage.dc_gain()
 
     def integ(k):
         return ct.ss([[1.0]], [[dt]], [[k]], [[0.0]], dt)
 
-    return Controller(fs_hz=stage.fs, x=integ(2 * np.pi * crossover_hz / dc[0, 0]),
+    return Controller(fs_hz=stage.fs_hz, x=integ(2 * np.pi * crossover_hz / dc[0, 0]),
                       y=integ(2 * np.pi * crossover_hz / dc[1, 1]))
 
 
 def test_noise_model_is_stable_and_discrete(stage):
     M = noise_model(stage, integral_controller(stage))
-    assert M.dt == pytest.approx(stage.dt)
+    assert M.dt == pytest.approx(stage.dt_s)
     assert (M.ninputs, M.noutputs) == (4, 4)
     assert np.abs(np.linalg.eigvals(M.A)).max() < 1
 
@@ -37,7 +37,7 @@ def test_sensor_reading_output_is_the_sensitivity_built_by_python_control(stage)
     # oracle: S = (I + P K z^-1)^-1 from python-control's own c2d, series and feedback
     K = integral_controller(stage)
     M = noise_model(stage, K)
-    dt = stage.dt
+    dt = stage.dt_s
     P = ct.c2d(stage.linear(pade_order=6), dt, method="zoh")
     delay = ct.tf([1.0], [1.0, 0.0], dt)
     Kd = ct.append(ct.ss(K.x), ct.ss(K.y)) * ct.append(ct.ss(delay), ct.ss(delay))
@@ -96,7 +96,7 @@ def test_measured_sigma_is_the_presets_sensor_noise(stage):
     res = noise_analysis(stage, integral_controller(stage), seconds=1.0, seed=5)
     # preset: white noise density at the ADC; sigma = density * sqrt(fs / 2)
     for ax in ("x", "y"):
-        expected = stage.axes[ax].sensor.noise_m_per_rthz * np.sqrt(stage.fs / 2)
+        expected = stage.axes[ax].sensor.noise_m_per_rthz * np.sqrt(stage.fs_hz / 2)
         assert res.per_axis[ax]["measured_sigma_m"] == pytest.approx(expected, rel=0.03)
     assert res.measured_sigma_m == res.per_axis["y"]["measured_sigma_m"]
     assert res.resolution_m == pytest.approx(6 * res.projected_sigma_m, rel=1e-12)
@@ -151,10 +151,10 @@ def test_noise_analysis_rejects_bad_arguments(stage):
 
 def test_a_2x2_controller_gives_the_same_model_as_the_same_per_axis_pair(stage):
     K = integral_controller(stage)
-    Kxy = Controller(fs_hz=stage.fs, xy=ct.append(ct.ss(K.x), ct.ss(K.y)))
+    Kxy = Controller(fs_hz=stage.fs_hz, xy=ct.append(ct.ss(K.x), ct.ss(K.y)))
     M1, M2 = noise_model(stage, K), noise_model(stage, Kxy)
     for f in (10.0, 2700.0):
-        z = np.exp(2j * np.pi * f * stage.dt)
+        z = np.exp(2j * np.pi * f * stage.dt_s)
         np.testing.assert_allclose(M2(z), M1(z), rtol=1e-10, atol=1e-18)
 
 
@@ -164,9 +164,9 @@ def test_direct_feedthrough_controller_without_computation_delay_matches_feedbac
     import dataclasses
 
     st0 = dataclasses.replace(stage, converters=dataclasses.replace(stage.converters, computation_delay_samples=0))
-    dt = stage.dt
+    dt = stage.dt_s
     pi = ct.ss([[1.0]], [[dt]], [[2.0]], [[0.05]], dt)        # PI: 0.05 + 2 dt / (z - 1)
-    K = Controller(fs_hz=stage.fs, x=pi, y=-pi)
+    K = Controller(fs_hz=stage.fs_hz, x=pi, y=-pi)
     M = noise_model(st0, K)
     P = ct.c2d(stage.linear(pade_order=6), dt, method="zoh")
     S = ct.feedback(ct.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), np.eye(2), dt),

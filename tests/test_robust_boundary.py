@@ -17,11 +17,11 @@ def _growth(stage, ctrl) -> float:
     A loop 3 % inside its edge decays over the 0.07 s between the windows (or reaches the round-off
     floor, counted as 0), one 3 % outside grows.
     """
-    n = int(0.1 * stage.fs)
+    n = int(0.1 * stage.fs_hz)
     ref = np.zeros((n, 2))
     ref[10:] = [0.2e-6, 0.2e-6]
     v = simulate(stage, ref, ctrl, effects=NO_EFFECTS, supervise=False).measured - ref
-    a, b = v[int(0.01 * stage.fs):int(0.02 * stage.fs)], v[int(0.09 * stage.fs):]
+    a, b = v[int(0.01 * stage.fs_hz):int(0.02 * stage.fs_hz)], v[int(0.09 * stage.fs_hz):]
     rb = float(np.sqrt(np.mean(b ** 2)))
     return 0.0 if rb < 1e-18 else rb / float(np.sqrt(np.mean(a ** 2)))
 

@@ -34,7 +34,7 @@ def random_stage(base, rng, *, quarter_delays: bool = True, coupled: bool = True
     for ax in AXES:
         a = base.axes[ax]
         q = int(rng.integers(0, 15)) if quarter_delays else 4 * int(rng.integers(0, 4))
-        sensor = dataclasses.replace(a.sensor, delay_s=q / 4 / base.fs)
+        sensor = dataclasses.replace(a.sensor, delay_s=q / 4 / base.fs_hz)
         axes[ax] = dataclasses.replace(a, sensor=sensor)
     return dataclasses.replace(base, name="random", modes=tuple(modes), axes=axes,
                                feedthrough=tuple(tuple(float(v) for v in row) for row in feed))
@@ -42,10 +42,10 @@ def random_stage(base, rng, *, quarter_delays: bool = True, coupled: bool = True
 
 def integral_controller(stage, crossover_hz: float = 20.0) -> Controller:
     """Return per-axis integral controllers K_a(z) = k T z / (z - 1) crossing over near ``crossover_hz``."""
-    T = 1.0 / stage.fs
+    T = 1.0 / stage.fs_hz
     g0 = np.diag(stage.dc_gain())
     parts = {}
     for i, ax in enumerate(AXES):
         k = 2 * np.pi * crossover_hz / g0[i]
         parts[ax] = ct.ss([[1.0]], [[1.0]], [[k * T]], [[k * T]], T)
-    return Controller(fs_hz=stage.fs, x=parts["x"], y=parts["y"])
+    return Controller(fs_hz=stage.fs_hz, x=parts["x"], y=parts["y"])

@@ -12,7 +12,7 @@ from nanoscan.stage.family import random_stage
 def _freqs(stage):
     """A log grid to fs/2 plus every mode frequency (where the response is steepest)."""
     modes = [m.freq_hz for m in stage.modes]
-    return np.unique(np.concatenate([np.geomspace(1.0, 0.5 * stage.fs, 60), modes, np.multiply(modes, 1.3)]))
+    return np.unique(np.concatenate([np.geomspace(1.0, 0.5 * stage.fs_hz, 60), modes, np.multiply(modes, 1.3)]))
 
 
 def _max_rel_error(stage, box, points):

@@ -65,11 +65,11 @@ def test_decoupled_loop_margins_match_python_control_siso(yong2009, seed, no_tb0
     """Decoupled stage, diagonal controller: every disk margin is the SISO one of the weaker axis."""
     st = random_stage(yong2009, np.random.default_rng(400 + seed), coupled=False)
     ctrl = integral_controller(st, 60.0)
-    f = frequency_grid(st.fs, 6000)
+    f = frequency_grid(st.fs_hz, 6000)
     dm = disk_margins(st, ctrl, freq_hz=f)
     A, B, C, D = discrete_plant(st)
     Ak, Bk, Ck, Dk = controller_ss(ctrl)
-    T = 1.0 / st.fs
+    T = 1.0 / st.fs_hz
     siso = []
     for i in range(2):
         P = ct.ss(A, B[:, i:i + 1], C[i:i + 1], D[i:i + 1, i:i + 1], T)
@@ -101,10 +101,10 @@ def test_coupled_multiloop_matches_python_control_mimo(yong2009, paper_design, n
     pytest.importorskip("slycot", reason="slycot: python-control's MIMO disk margins need AB13MD")
     ctrl = paper_design.controller
     dm = disk_margins(yong2009, ctrl)
-    T = 1.0 / yong2009.fs
+    T = 1.0 / yong2009.fs_hz
     P = ct.ss(*discrete_plant(yong2009), T)
     K = ct.ss(*controller_ss(ctrl), T)
     m = dm["input"]["multiloop"]
-    f = np.sort(np.concatenate([frequency_grid(yong2009.fs), np.linspace(m.freq_hz * 0.995, m.freq_hz * 1.005, 401)]))
+    f = np.sort(np.concatenate([frequency_grid(yong2009.fs_hz), np.linspace(m.freq_hz * 0.995, m.freq_hz * 1.005, 401)]))
     alpha, _, _ = ct.disk_margins(K * P, 2 * np.pi * f, skew=0.0)
     assert m.alpha == pytest.approx(alpha, rel=1e-3)

@@ -12,7 +12,7 @@ from nanoscan.scan import Raster, ScanMetrics, raster, scan_metrics
 
 def test_paper_raster_has_one_line_per_triangle_period():
     # issue 3: 256 lines at 100 Hz = 2.56 s = 102,400 samples at 40 kHz
-    r = raster(range_m=10e-6, lines=256, rate_hz=100, fs=40e3)
+    r = raster(range_m=10e-6, lines=256, rate_hz=100, fs_hz=40e3)
     assert isinstance(r, Raster)
     assert r.reference.shape == (102_400, 2)
     assert r.line.shape == r.x_central.shape == r.t.shape == (102_400,)
@@ -31,7 +31,7 @@ def test_lines_are_39_nm_apart_and_centred():
 
 
 def test_triangle_matches_scipy_sawtooth():
-    r = raster(range_m=8e-6, lines=20, rate_hz=60, fs=40e3)
+    r = raster(range_m=8e-6, lines=20, rate_hz=60, fs_hz=40e3)
     oracle = 4e-6 * signal.sawtooth(2 * np.pi * 60 * r.t, width=0.5)
     np.testing.assert_allclose(r.reference[:, 0], oracle, rtol=0, atol=1e-15)
 
@@ -51,7 +51,7 @@ def test_y_is_the_line_level_throughout_the_central_window():
 
 
 def test_y_step_is_spread_over_the_left_turnaround_and_monotone():
-    r = raster(lines=8, rate_hz=100, fs=40e3)
+    r = raster(lines=8, rate_hz=100, fs_hz=40e3)
     y = r.reference[:, 1]
     assert np.all(np.diff(y) >= -1e-20)
     # step 1 is centred on sample 400, spread over +-10 samples (5 % of 400)
@@ -94,7 +94,6 @@ def test_smoothed_shape_equals_triangle_in_the_window_and_rounds_the_turnarounds
         ({"range_m": 0.0}, r"range_m must be in \(0, inf\); got 0"),
         ({"range_m": float("nan")}, r"range_m must be in"),
         ({"shape": "square"}, r"shape must be one of triangle, smoothed, rounded, sine; got 'square'"),
-        ({"fs": 40e3, "fs_hz": 20e3}, r"fs and fs_hz name the same sample rate"),
         ({"shape": "rounded", "bandwidth_hz": 3e4}, r"bandwidth_hz must be in \(0, 20000\]"),
         ({"step_fraction": 0.7}, r"step_fraction must be in \[0, 0.5\]; got 0.7"),
         ({"central_fraction": 1.0}, r"central_fraction must be in \(0, 1\)"),

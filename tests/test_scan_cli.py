@@ -123,7 +123,7 @@ def test_the_sensor_lag_line_is_the_chains_group_delay():
     group = -np.diff(np.unwrap(np.angle(h)))[0] / np.diff(w)[0]
     assert sensor_lag_s(stage) == pytest.approx(group + sen.delay_s, rel=1e-6)
     assert sensor_lag_s(stage) == pytest.approx(75e-6, abs=0.1e-6)       # DESIGN.md: about 75 us on yong2009
-    text = sensor_gap_line(stage, raster(range_m=10e-6, lines=16, rate_hz=100.0, fs_hz=stage.fs))
+    text = sensor_gap_line(stage, raster(range_m=10e-6, lines=16, rate_hz=100.0, fs_hz=stage.fs_hz))
     assert "reads 75 us behind the motion (9 kHz 2nd-order low-pass + 50 us delay)" in text
     assert "150 nm at this 2 mm/s line speed" in text      # 75 us x 2 x 10 um x 100 Hz
 

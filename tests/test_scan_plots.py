@@ -33,13 +33,13 @@ def open_scan(stage):
 
 
 def integral_controller(stage, crossover_hz=50.0):
-    dt = 1.0 / stage.fs
+    dt = 1.0 / stage.fs_hz
     dc = stage.dc_gain()
 
     def integ(k):
         return ct.ss([[1.0]], [[dt]], [[k]], [[0.0]], dt)
 
-    return Controller(fs_hz=stage.fs, x=integ(2 * np.pi * crossover_hz / dc[0, 0]),
+    return Controller(fs_hz=stage.fs_hz, x=integ(2 * np.pi * crossover_hz / dc[0, 0]),
                       y=integ(2 * np.pi * crossover_hz / dc[1, 1]))
 
 

@@ -21,7 +21,7 @@ def stage():
 
 
 def integral_controller(stage, crossover_hz=50.0, fs=None):
-    fs = stage.fs if fs is None else fs
+    fs = stage.fs_hz if fs is None else fs
     dt = 1.0 / fs
     dc = stage.dc_gain()
 
@@ -45,11 +45,11 @@ def test_linear_open_loop_scan_matches_dlsim_of_the_stage_model(stage):
     # simulator drives open loop (u = r / (sensor gain * G_aa(0)) per axis)
     res = run_scan(stage, None, rate_hz=60, lines=24, range_m=10e-6, effects=ALL_OFF)
     r = res.raster
-    full = np.vstack([lead_in(r.reference[0], stage.fs, 0.05), r.reference])
+    full = np.vstack([lead_in(r.reference[0], stage.fs_hz, 0.05), r.reference])
     g = np.array([stage.sensor_gain("x"), stage.sensor_gain("y")])
     u = full / g / np.diag(stage.dc_gain())
-    P = ct.c2d(stage.linear(pade_order=8), stage.dt, method="zoh")
-    _, v, _ = signal.dlsim((P.A, P.B, P.C, P.D, stage.dt), u)
+    P = ct.c2d(stage.linear(pade_order=8), stage.dt_s, method="zoh")
+    _, v, _ = signal.dlsim((P.A, P.B, P.C, P.D, stage.dt_s), u)
     k0 = res.lead_in_samples
     oracle = scan_metrics(SimpleNamespace(position=res.position, measured=v[k0:] * g), r)
     m = res.metrics

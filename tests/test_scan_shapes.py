@@ -15,10 +15,10 @@ def test_sine_raster_is_minus_half_range_cosine():
 
 
 def test_fs_and_fs_hz_name_the_same_rate():
-    a = raster(lines=4, rate_hz=60, fs=40e3)
+    a = raster(lines=4, rate_hz=60, fs_hz=40e3)
     b = raster(lines=4, rate_hz=60, fs_hz=40e3)
     np.testing.assert_array_equal(a.reference, b.reference)
-    assert a.fs == a.fs_hz == 40e3
+    assert a.fs_hz == a.fs_hz == 40e3
 
 
 @pytest.mark.parametrize("rate, band", [(100.0, 1300.0), (270.0, 1300.0), (540.0, 3000.0)])

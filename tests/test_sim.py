@@ -59,7 +59,7 @@ def closed_loop_oracle(st, Kx, Ky, delay_samples):
     sensor's transport delay as z^-d per output (50 us = 2 samples). Loop: u = K (r - v),
     plus z^-1 on u when the computation delay is on.
     """
-    dt = st.dt
+    dt = st.dt_s
     G = ct.c2d(st.linear(pade_order=0), dt, method="zoh")
     d = [round(st.axes[a].sensor.delay_s / dt) for a in ("x", "y")]
     z_inv = lambda n: ct.ss(ct.tf([1.0], [1.0] + [0.0] * n, dt)) if n else ct.ss([], [], [], [[1.0]], dt)
@@ -76,7 +76,7 @@ def closed_loop_oracle(st, Kx, Ky, delay_samples):
 
 @pytest.mark.parametrize("delay", [False, True])
 def test_linear_closed_loop_matches_dlsim_of_independent_model(st, delay):
-    dt = st.dt
+    dt = st.dt_s
     Kx = lowpass_controller(dt, 0.05, [200.0, 3000.0])
     Ky = lowpass_controller(dt, -0.05, [150.0])
     n = 4000
@@ -97,8 +97,8 @@ def test_open_loop_drive_matches_dlsim_of_c2d_model(st):
     rng = np.random.default_rng(3)
     u = np.cumsum(rng.normal(size=(n, 2)), axis=0) * 0.01
     res = simulate_drive(st, u, effects=OFF)
-    G = ct.c2d(st.linear(pade_order=0), st.dt, method="zoh")
-    _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, st.dt), u)
+    G = ct.c2d(st.linear(pade_order=0), st.dt_s, method="zoh")
+    _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, st.dt_s), u)
     v_ref = np.zeros_like(y)
     v_ref[2:] = y[:-2]                          # 50 us sensor delay = 2 samples at 40 kHz
     np.testing.assert_allclose(res.measured_v, v_ref, rtol=0, atol=1e-9 * np.max(np.abs(v_ref)))
@@ -135,7 +135,7 @@ def test_position_is_sensor_gain_times_undelayed_sensor_signal(st):
 
 
 def test_modal_and_hessenberg_controller_paths_agree(st, monkeypatch):
-    dt = st.dt
+    dt = st.dt_s
     K = {"x": lowpass_controller(dt, 0.05, [100, 400, 900, 2000]), "y": lowpass_controller(dt, -0.05, [300, 800])}
     assert [k[0] for k in sim_core._controller(K, dt)] == ["modal", "modal"]
     n = 3000
@@ -148,19 +148,19 @@ def test_modal_and_hessenberg_controller_paths_agree(st, monkeypatch):
 
 
 def test_integrator_with_repeated_poles_falls_back_to_hessenberg(st):
-    dt = st.dt
+    dt = st.dt_s
     I2 = ct.ss(ct.tf([1e-3, 0, 0], [1, -2, 1], dt))    # double integrator: a Jordan block
     assert sim_core.modal_form(*sim_core._as_discrete_ss(I2, "k", dt, (1, 1))) is None
 
 
 def test_mimo_controller_and_controller_object_are_accepted(st):
-    dt = st.dt
+    dt = st.dt_s
     Kx, Ky = integral_controller(dt, 0.002), integral_controller(dt, -0.002)
     n = 5000
     ref = np.c_[np.full(n, 1e-6), np.full(n, -1e-6)]
     a = simulate(st, ref, {"x": Kx, "y": Ky}, effects=OFF)
     b = simulate(st, ref, ct.append(Kx, Ky), effects=OFF)
-    c = simulate(st, ref, Controller(fs_hz=st.fs, x=Kx, y=Ky), effects=OFF)
+    c = simulate(st, ref, Controller(fs_hz=st.fs_hz, x=Kx, y=Ky), effects=OFF)
     d = simulate(st, ref, {"x": ct.tf(Kx), "y": ct.tf(Ky)}, effects=OFF)
     for r in (b, c, d):
         np.testing.assert_allclose(r.control, a.control, rtol=0, atol=1e-12)
@@ -235,7 +235,7 @@ def test_creep_grows_by_per_decade_after_a_step(st):
     res = simulate_drive(st, u, effects=only("creep"))
     p0 = st.sensor_gain("x") * st.dc_gain()[0, 0] * 0.5       # the step without creep
     t = res.t
-    i1, i2 = np.searchsorted(t, 0.04), np.searchsorted(t, 4.0 - st.dt)
+    i1, i2 = np.searchsorted(t, 0.04), np.searchsorted(t, 4.0 - st.dt_s)
     per_decade = (res.position[i2, 0] - res.position[i1, 0]) / p0 / math.log10(t[i2] / t[i1])
     assert per_decade == pytest.approx(st.axes["x"].creep.per_decade, rel=0.10)
 
@@ -264,10 +264,10 @@ def test_sensor_noise_has_the_specified_density(st):
     n = 200000
     res = simulate_drive(st, np.zeros((n, 2)), seed=1, effects=only("noise"))
     for a, ax in enumerate("xy"):
-        sigma = st.axes[ax].sensor.noise_m_per_rthz * math.sqrt(st.fs / 2)
+        sigma = st.axes[ax].sensor.noise_m_per_rthz * math.sqrt(st.fs_hz / 2)
         assert np.std(res.measured[:, a]) == pytest.approx(sigma, rel=0.01)
         assert abs(np.mean(res.measured[:, a])) < 4 * sigma / math.sqrt(n)
-        f, P = sig.welch(res.measured[:, a], fs=st.fs, nperseg=4096)
+        f, P = sig.welch(res.measured[:, a], fs=st.fs_hz, nperseg=4096)
         # one-sided PSD of white noise: density^2 (the density is quoted one-sided)
         assert np.sqrt(np.median(P)) == pytest.approx(st.axes[ax].sensor.noise_m_per_rthz, rel=0.05)
     # noise is on the measurement only: the true position does not move
@@ -321,7 +321,7 @@ def test_computation_delay_shifts_the_applied_drive_by_one_sample(st):
 
 
 def test_all_effects_on_tracks_with_integral_control(st):
-    dt = st.dt
+    dt = st.dt_s
     K = {"x": integral_controller(dt, 0.002), "y": integral_controller(dt, -0.002)}
     n = 20000
     ref = np.c_[np.full(n, 2e-6), np.full(n, -1e-6)]
@@ -336,7 +336,7 @@ def test_all_effects_on_tracks_with_integral_control(st):
 # ---------------------------------------------------------------------------- errors
 
 def test_diverging_loop_stops_naming_the_sample(st):
-    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt), "y": ct.ss([], [], [], [[-50.0]], st.dt)}   # positive feedback
+    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt_s), "y": ct.ss([], [], [], [[-50.0]], st.dt_s)}   # positive feedback
     ref = np.full((200000, 2), 1e-7)
     with pytest.raises(SimulationError, match=r"diverged at sample \d+ \(t = [0-9.e-]+ s\)"):
         simulate(st, ref, K, effects=OFF, supervise=False)
@@ -356,7 +356,7 @@ def test_supervised_runaway_stops_at_the_envelope_naming_axis_and_time(st):
     the sample is found independently in the unsupervised run."""
     from nanoscan.errors import DivergenceError
     from nanoscan.sim.core import DIVERGE_HOLD_S, DIVERGE_TRAVEL_FRACTION
-    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt), "y": ct.ss([], [], [], [[-50.0]], st.dt)}
+    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt_s), "y": ct.ss([], [], [], [[-50.0]], st.dt_s)}
     ref = np.full((900, 2), 1e-7)                                 # it turns non-finite at sample ~960
     free = simulate(st, ref, K, effects=OFF, supervise=False)
     hold = int(np.ceil(DIVERGE_HOLD_S * st.fs_hz))
@@ -380,7 +380,7 @@ def test_supervised_loop_held_at_the_dac_limit_stops(st):
     it at the end of the first 5 ms block (it clips from its first few samples on)."""
     from nanoscan.errors import DivergenceError
     from nanoscan.sim.core import DIVERGE_HOLD_S
-    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt), "y": ct.ss([], [], [], [[-50.0]], st.dt)}
+    K = {"x": ct.ss([], [], [], [[-50.0]], st.dt_s), "y": ct.ss([], [], [], [[-50.0]], st.dt_s)}
     ref = np.full((4000, 2), 1e-7)
     eff = dict(OFF, saturation=True)
     free = simulate(st, ref, K, effects=eff, supervise=False)
@@ -427,7 +427,7 @@ def test_rejects_unknown_effect_listing_the_names(st):
 
 
 def test_rejects_controller_of_wrong_shape_or_rate(st):
-    dt = st.dt
+    dt = st.dt_s
     k2 = ct.ss([], [], [], np.eye(2), dt)
     with pytest.raises(ValueError, match=r"controller\['x'\] must have 1 input\(s\) and 1 output\(s\) \(1x1\); got 2x2"):
         simulate(st, np.zeros((5, 2)), {"x": k2, "y": k2})
@@ -470,20 +470,20 @@ def test_c_core_rejects_malformed_cfg_without_crashing(st):
 def test_discrete_frf_matches_c2d_model_and_is_zoh_of_stage_frf(st):
     f = np.array([1.0, 50.0, 500.0, 2682.13, 6000.0, 15000.0])
     H = discrete_frf(st, f)
-    G = ct.c2d(st.linear(pade_order=0), st.dt, method="zoh")
-    z = np.exp(2j * np.pi * f * st.dt)
+    G = ct.c2d(st.linear(pade_order=0), st.dt_s, method="zoh")
+    z = np.exp(2j * np.pi * f * st.dt_s)
     ref = np.array([G.C @ np.linalg.solve(zi * np.eye(G.nstates) - G.A, G.B) + G.D for zi in z]) * z[:, None, None] ** -2
     np.testing.assert_allclose(H, ref, rtol=1e-9, atol=1e-12)
     low = f <= 500
-    zoh = st.frf(f[low]) * np.exp(-1j * np.pi * f[low] * st.dt)[:, None, None]
+    zoh = st.frf(f[low]) * np.exp(-1j * np.pi * f[low] * st.dt_s)[:, None, None]
     np.testing.assert_allclose(H[low], zoh, rtol=2e-3, atol=1e-4)
     # and a simulated sine at 500 Hz measures it
     n = 8000
     k = np.arange(n)
-    u = np.c_[0.1 * np.sin(2 * np.pi * 500 * k * st.dt), np.zeros(n)]
+    u = np.c_[0.1 * np.sin(2 * np.pi * 500 * k * st.dt_s), np.zeros(n)]
     v = simulate_drive(st, u, effects=OFF).measured_v[4000:, 0]
-    ph = np.exp(-2j * np.pi * 500 * k[4000:] * st.dt)
-    est = 2 * np.mean(v * ph) / (0.1 * 2 * np.mean(np.sin(2 * np.pi * 500 * k[4000:] * st.dt) * ph))
+    ph = np.exp(-2j * np.pi * 500 * k[4000:] * st.dt_s)
+    est = 2 * np.mean(v * ph) / (0.1 * 2 * np.mean(np.sin(2 * np.pi * 500 * k[4000:] * st.dt_s) * ph))
     assert est == pytest.approx(H[2, 0, 0], rel=1e-6)
 
 
@@ -502,13 +502,13 @@ def variant(st, **axis_changes):
 def test_feedthrough_stage_reads_the_adc_before_the_new_dac_value(st):
     # ideal amplifier, no sensor filter, no delay: v = G(s) u has a feed-through D
     sv = variant(st, amplifier={"lowpass_hz": math.inf}, sensor={"lowpass_order": 0, "delay_s": 0.0})
-    G = ct.c2d(sv.linear(pade_order=0), sv.dt, method="zoh")
+    G = ct.c2d(sv.linear(pade_order=0), sv.dt_s, method="zoh")
     assert np.max(np.abs(G.D)) > 0.1
     n = 1500
     rng = np.random.default_rng(5)
     u = rng.normal(size=(n, 2)) * 0.1
     res = simulate_drive(sv, u, effects=OFF)
-    _, y, x = sig.dlsim((G.A, G.B, G.C, G.D, sv.dt), u)
+    _, y, x = sig.dlsim((G.A, G.B, G.C, G.D, sv.dt_s), u)
     # the sample at k sees the drive held before kT: y[k] = C x[k] + D u[k-1]
     expect = x @ G.C.T
     expect[1:] += u[:-1] @ G.D.T
@@ -524,7 +524,7 @@ def test_fractional_sensor_delay_is_resolved_by_the_default_oversampling(st):
     res = simulate_drive(sv, u, effects=OFF)
     assert res.oversample == 5
     # oracle: ZOH at T/5 with each input held for 5 substeps, delay of 6 substeps, every 5th sample
-    h = sv.dt / 5
+    h = sv.dt_s / 5
     G = ct.c2d(sv.linear(pade_order=0), h, method="zoh")
     _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, h), np.repeat(u, 5, axis=0))
     yd = np.zeros_like(y)
@@ -540,16 +540,16 @@ def test_sensor_pole_on_a_mode_falls_back_to_one_dense_block(st):
     n = 1500
     u = np.c_[triangle(n, 90, -0.3, 0.3), np.zeros(n)]
     res = simulate_drive(sv, u, effects=OFF)
-    G = ct.c2d(sv.linear(pade_order=0), sv.dt, method="zoh")
-    _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, sv.dt), u)
+    G = ct.c2d(sv.linear(pade_order=0), sv.dt_s, method="zoh")
+    _, y, _ = sig.dlsim((G.A, G.B, G.C, G.D, sv.dt_s), u)
     v_ref = np.zeros_like(y)
     v_ref[2:] = y[:-2]
     np.testing.assert_allclose(res.measured_v, v_ref, rtol=0, atol=1e-9 * np.max(np.abs(v_ref)))
 
 
 def test_controller_file_round_trip_runs_the_same_loop(st, tmp_path):
-    dt = st.dt
-    K = ctrl_mod.Controller(fs_hz=st.fs, x=lowpass_controller(dt, 0.05, [300.0]), y=lowpass_controller(dt, -0.05, [300.0]))
+    dt = st.dt_s
+    K = ctrl_mod.Controller(fs_hz=st.fs_hz, x=lowpass_controller(dt, 0.05, [300.0]), y=lowpass_controller(dt, -0.05, [300.0]))
     ctrl_mod.save(K, tmp_path / "k.json")
     n = 1000
     ref = np.c_[np.full(n, 5e-7), np.full(n, -5e-7)]

@@ -43,7 +43,7 @@ def lag(dt, gain, f_hz):
 
 def oracle(st, Kx, Ky, r_v, u_ff, delay):
     """v and u of u = z^-delay (u_ff + K (r - v)), v = z^-d G u (G: c2d ZOH of the stage)."""
-    dt = st.dt
+    dt = st.dt_s
     G = ct.c2d(st.linear(pade_order=0), dt, method="zoh")
     d = [round(st.axes[a].sensor.delay_s / dt) for a in ("x", "y")]
     zinv = lambda n: ct.ss(ct.tf([1.0], [1.0] + [0.0] * n, dt)) if n else ct.ss([], [], [], [[1.0]], dt)
@@ -64,7 +64,7 @@ def oracle(st, Kx, Ky, r_v, u_ff, delay):
 @pytest.mark.parametrize("delay", [False, True])
 def test_feedforward_input_matches_closed_loop_oracle(base, seed, delay):
     st = random_stage(base, seed) if seed else base
-    dt = st.dt
+    dt = st.dt_s
     rng = np.random.default_rng(10 + seed)
     n = 3000
     t = np.arange(n) * dt
@@ -81,7 +81,7 @@ def test_feedforward_input_matches_closed_loop_oracle(base, seed, delay):
 def test_feedforward_changes_the_applied_drive_by_itself_in_a_zero_gain_loop(base):
     # K = 0: the DAC applies u_ff exactly (no quantization), the reference does nothing. (Not a
     # loop that tracks anything: its "error" is the whole motion, so it runs unsupervised.)
-    dt = base.dt
+    dt = base.dt_s
     n = 500
     u_ff = np.c_[np.linspace(0, 1, n), -np.linspace(0, 0.5, n)]
     K0 = ct.ss([], [], [], [[0.0]], dt)
@@ -104,6 +104,6 @@ def test_open_loop_feedforward_adds_to_the_dc_inversion(base):
     (np.full((20, 2), np.nan), "u_ff must be finite"),
 ])
 def test_rejects_bad_feedforward(base, bad, match):
-    K = {"x": lag(base.dt, 0.05, 300.0), "y": lag(base.dt, 0.05, 300.0)}
+    K = {"x": lag(base.dt_s, 0.05, 300.0), "y": lag(base.dt_s, 0.05, 300.0)}
     with pytest.raises(ValueError, match=match):
         simulate(base, np.zeros((20, 2)), K, u_ff=bad)

@@ -44,7 +44,7 @@ def test_complex_string_and_object_references_are_refused_not_cast(st, bad, dtyp
 
 
 def test_complex_feedforward_and_drive_are_refused(st):
-    K = {"x": ct.ss([], [], [], [[0.0]], st.dt), "y": ct.ss([], [], [], [[0.0]], st.dt)}
+    K = {"x": ct.ss([], [], [], [[0.0]], st.dt_s), "y": ct.ss([], [], [], [[0.0]], st.dt_s)}
     with pytest.raises(ConfigError, match="u_ff must be an .* real numbers"):
         simulate(st, np.zeros((10, 2)), K, u_ff=np.zeros((10, 2), dtype=complex))
     with pytest.raises(ConfigError, match="^u must be an .* real numbers"):
@@ -52,7 +52,7 @@ def test_complex_feedforward_and_drive_are_refused(st):
 
 
 def test_unstable_controller_raises_the_divergence_without_runtime_warnings(st):
-    K = ct.ss(ct.tf([1.0, 0.0], [1.0, -2.0], st.dt))        # pole at z = 2: the loop diverges
+    K = ct.ss(ct.tf([1.0, 0.0], [1.0, -2.0], st.dt_s))        # pole at z = 2: the loop diverges
     ref = np.full((20000, 2), 1e-6)
     with warnings.catch_warnings():
         warnings.simplefilter("error")                       # any RuntimeWarning fails the test

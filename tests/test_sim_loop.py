@@ -58,6 +58,6 @@ def test_closed_loop_equals_simulator_loop(yong2009, seed):
     Bcl = np.vstack([P[1] @ K[3], K[1]])
     Ccl = np.hstack([P[2], np.zeros((2, K[0].shape[0]))])
     r_v = ref / np.array([st.sensor_gain(a) for a in ("x", "y")])
-    _, y, _ = sig.dlsim((Acl, Bcl, Ccl, np.zeros((2, 2)), 1.0 / st.fs), r_v)
+    _, y, _ = sig.dlsim((Acl, Bcl, Ccl, np.zeros((2, 2)), 1.0 / st.fs_hz), r_v)
     assert np_ > 0
     assert np.max(np.abs(y - sim.measured_v)) < 1e-8 * np.max(np.abs(sim.measured_v))

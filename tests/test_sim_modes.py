@@ -39,9 +39,9 @@ def many_modes(st, n, seed=0, f_lo=2e3, f_hi=19e3):
 
 
 def two_line_scan(st, K):
-    n = int(round(2 / 100.0 * st.fs))              # 2 lines at 100 Hz
+    n = int(round(2 / 100.0 * st.fs_hz))              # 2 lines at 100 Hz
     ref = np.zeros((n, 2))
-    ref[:, 0] = 1e-6 * (1 - np.abs(2 * ((np.arange(n) / st.fs * 100.0) % 1.0) - 1))
+    ref[:, 0] = 1e-6 * (1 - np.abs(2 * ((np.arange(n) / st.fs_hz * 100.0) % 1.0) - 1))
     t0 = time.process_time()
     res = simulate(st, ref, {"x": K, "y": K})
     return res, time.process_time() - t0
@@ -53,11 +53,11 @@ def test_many_mode_stage_is_the_zoh_equivalent_of_its_continuous_model(base, see
     # c2d of the stage's own dense continuous model, with the sensor delay as z^-d.
     st = many_modes(base, 150, seed)
     assert len(st.modes) > sim_linear.SMALL_OSCILLATORS
-    G = ct.c2d(st.linear(pade_order=0), st.dt, method="zoh")
+    G = ct.c2d(st.linear(pade_order=0), st.dt_s, method="zoh")
     f = np.array([10.0, 500.0, 2100.0, 5000.0, 9000.0, 15000.0, 19000.0])
-    z = np.exp(2j * np.pi * f * st.dt)
+    z = np.exp(2j * np.pi * f * st.dt_s)
     H_ref = np.stack([G(zk) for zk in z])                                   # (n, 2, 2)
-    d = [round(st.axes[a].sensor.delay_s * st.fs) for a in ("x", "y")]
+    d = [round(st.axes[a].sensor.delay_s * st.fs_hz) for a in ("x", "y")]
     H_ref = H_ref * (z[:, None, None] ** -np.array(d)[None, :, None])
     H = discrete_frf(st, f)
     np.testing.assert_allclose(H, H_ref, rtol=1e-7, atol=1e-9 * np.max(np.abs(H_ref)))
@@ -76,7 +76,7 @@ def test_set_up_of_1000_modes_takes_well_under_a_second_of_cpu(base):
 @pytest.mark.slow
 def test_two_line_scan_on_10000_modes_finishes_well_within_60_s(base):
     st = many_modes(base, 10000)
-    K = ct.ss(ct.tf([0.002, 0.0], [1.0, -1.0], st.dt))
+    K = ct.ss(ct.tf([0.002, 0.0], [1.0, -1.0], st.dt_s))
     res, cpu = two_line_scan(st, K)
     assert np.all(np.isfinite(res.position))
     assert cpu < 30.0, f"2-line scan on 10,000 modes took {cpu:.1f} s of CPU (measured ~2 s)"

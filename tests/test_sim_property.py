@@ -22,7 +22,7 @@ from nanoscan.errors import NanoscanError  # noqa: E402
 from nanoscan.sim import EFFECTS, SimResult, simulate  # noqa: E402
 
 STAGE = stage_mod.load("yong2009")
-DT = STAGE.dt
+DT = STAGE.dt_s
 
 floats = S.one_of(S.floats(allow_nan=True, allow_infinity=True, width=64),
                   S.sampled_from([0.0, 1e-6, -1e-6, 1e-3, 1e308, -1e308, 5e-324, math.nan, math.inf]))

@@ -20,7 +20,7 @@ from nanoscan.sim.loop import controller_ss, discrete_plant
 def test_spectral_radius_equals_python_control_feedback_poles(yong2009, paper_design, f1):
     paper_design = paper_design.controller
     st = vary_stage(yong2009, f1_scale=f1)
-    dt = 1.0 / st.fs
+    dt = 1.0 / st.fs_hz
     P = ct.ss(*discrete_plant(st), dt)
     K = ct.ss(*controller_ss(paper_design), dt)
     rho = float(np.max(np.abs(ct.poles(ct.feedback(P * K, np.eye(2))))))

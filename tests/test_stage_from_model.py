@@ -206,7 +206,7 @@ def test_a_measured_rate_fills_the_gap_and_a_contradicting_setting_is_refused(mo
 
     meas = {"converters.sample_rate_hz": (100e3, "FRF header (h.csv: fs_hz)")}
     s = stage_from_model(model_path, {}, name="out/model.json", measured=meas)
-    assert s.fs == 100e3
+    assert s.fs_hz == 100e3
     assert dict(s.provenance["converters.sample_rate_hz"]) == {"value": 100e3, "source": "FRF header (h.csv: fs_hz)"}
     assert "out/model.json" in s.description and s.provenance["fit"]["model"] == "out/model.json"
     with pytest.raises(ConfigError) as e:

@@ -103,7 +103,7 @@ def test_stage_is_immutable_and_keeps_its_read_api():
     with pytest.raises(TypeError):
         s.modes[0].gain[0][0] = 0.0
     assert s.axes["x"].sensor.gain_m_per_v == 2.5e-6 and list(s.axes) == ["x", "y"]
-    assert s.fs_hz == s.fs == 1 / s.dt == 40000.0
+    assert s.fs_hz == s.fs_hz == 1 / s.dt_s == 40000.0
     assert pickle.loads(pickle.dumps(s)) == s
     changed = dataclasses.replace(s, axes={**s.axes, "x": dataclasses.replace(
         s.axes["x"], sensor=dataclasses.replace(s.axes["x"].sensor, delay_s=0.0))})

@@ -89,6 +89,6 @@ def test_track_scan_replays_a_learned_signal_and_refuses_another_controller(yong
     again = track.track_scan(yong2009, paper_design.controller, model, feedforward="ilc", learned=first.learned, **kw)
     assert again.ilc is None
     np.testing.assert_array_equal(again.scan.position, first.scan.position)     # same signal, same seed
-    other = holding_controller(model, yong2009.fs)
+    other = holding_controller(model, yong2009.fs_hz)
     with pytest.raises(ConfigError, match="learned for controller = "):
         track.track_scan(yong2009, other, model, feedforward="ilc", learned=first.learned, **kw)

@@ -34,7 +34,7 @@ def test_ilc_on_a_random_stage_learns_from_the_sensor_and_beats_the_inverse(yong
     rng = np.random.default_rng(seed)
     stage = _random_stage(yong2009, rng)
     model = stage.linear(pade_order=6)
-    ctrl = holding_controller(model, stage.fs, crossover_hz=30.0)
+    ctrl = holding_controller(model, stage.fs_hz, crossover_hz=30.0)
     assert spectral_radius(stage, controller_ss(ctrl)) < 1.0
     f1 = min(m.freq_hz for m in stage.modes)
     rate = round(0.05 * f1)

@@ -135,7 +135,7 @@ def _prepare(args):
 
     T = frame_time_of(args.rate, args.frame_time, args.pixels)
     stage = load_stage(args.stage)
-    traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, stage.fs,
+    traj = make_trajectory(scan_kind(args.scan, args.spiral_velocity), T, args.pixels, args.range, stage.fs_hz,
                            shape=args.shape)
     sample = parse_sample(args.sample, MAP_MARGIN * args.range, args.range / MAP_NODES,
                           map_min_extent_m=args.range)

@@ -1,7 +1,7 @@
 """Per-axis H-infinity design (the paper's Sec. 5): ``hinf_axis`` and its result ``HinfDesign``.
 
 The loop delay of the digital implementation (``delay_samples`` of computation plus half a
-sample of ZOH, at ``fs``) is in the design model as a Pade approximant: designing without it
+sample of ZOH, at ``fs_hz``) is in the design model as a Pade approximant: designing without it
 and discretizing afterwards leaves |S| at the X resonance at only -6 dB (issue #5).
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ import control as ct
 import numpy as np
 
 from nanoscan.design.discretize import discretize
-from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, frf, resolve_fs
+from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, frf
 from nanoscan.design.plant import DEFAULT_W_DI, GeneralizedPlant, axis_plant, check_siso_model, default_eps
 from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.synth import SynthesisResult, hinfsyn
@@ -130,13 +130,13 @@ def _resolve_weights(weights, axis, wu):
     return w
 
 
-def _check_axis_args(axis, delay_samples, fs, wu, integrator_route):
+def _check_axis_args(axis, delay_samples, fs_hz, wu, integrator_route):
     if axis not in ("x", "y"):
         raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
     if not (isinstance(delay_samples, (int, np.integer)) and 0 <= delay_samples <= 16):
         raise ValueError(f"delay_samples must be an integer in [0, 16]; got {delay_samples!r}")
-    if not (np.isfinite(fs) and fs > 0):
-        raise ValueError(f"fs_hz must be a sample rate > 0 Hz; got {fs!r}")
+    if not (np.isfinite(fs_hz) and fs_hz > 0):
+        raise ValueError(f"fs_hz must be a sample rate > 0 Hz; got {fs_hz!r}")
     if wu is not None and (not np.isfinite(wu) or wu <= 0):
         raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized and "
                          f"D12 rank deficient); got {wu!r}")
@@ -149,17 +149,17 @@ def _integrator():
     return ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]])
 
 
-def _implement(Kh, G, fs, *, integrator=True, discretization="tustin", prewarp="f1"):
+def _implement(Kh, G, fs_hz, *, integrator=True, discretization="tustin", prewarp="f1"):
     """Return (K, Kd, f1, prewarp_hz): K = I(s) K_h and its discretization (Tustin pre-warped at f1,
     or with ``prewarp="modes"`` at the one of the lightly damped modes that keeps the loop closest, see
     ``_best_prewarp``)."""
     K = ct.series(Kh, _integrator()) if integrator else Kh
     f1 = first_resonance_hz(G)
-    pre = f1 if np.isfinite(f1) and f1 < fs / 2 else None
+    pre = f1 if np.isfinite(f1) and f1 < fs_hz / 2 else None
     if discretization == "tustin" and prewarp == "modes":
-        pre, Kd = _best_prewarp(K, G, fs, pre)
+        pre, Kd = _best_prewarp(K, G, fs_hz, pre)
         return K, Kd, f1, pre
-    Kd = discretize(K, fs, method=discretization, prewarp_hz=pre if discretization == "tustin" else None)
+    Kd = discretize(K, fs_hz, method=discretization, prewarp_hz=pre if discretization == "tustin" else None)
     return K, Kd, f1, pre
 
 
@@ -167,7 +167,7 @@ def _implement(Kh, G, fs, *, integrator=True, discretization="tustin", prewarp="
 PREWARP_MAX_DAMPING = 0.05
 
 
-def _best_prewarp(K, G, fs, f1):
+def _best_prewarp(K, G, fs_hz, f1):
     """Return (prewarp_hz, Kd): the Tustin pre-warp, among f1 and the design model's lightly damped
     modes, whose discrete controller stays closest to the continuous loop.
 
@@ -178,37 +178,37 @@ def _best_prewarp(K, G, fs, f1):
     perturbation against the distance to -1), on 4,000 points up to Nyquist.
     """
     p = as_ss(G).poles()
-    p = p[(p.imag > 0) & (-p.real / np.abs(p) < PREWARP_MAX_DAMPING) & (np.abs(p) / (2 * np.pi) < 0.45 * fs)]
+    p = p[(p.imag > 0) & (-p.real / np.abs(p) < PREWARP_MAX_DAMPING) & (np.abs(p) / (2 * np.pi) < 0.45 * fs_hz)]
     cands = [f1] + sorted({float(np.abs(x) / (2 * np.pi)) for x in p} - {f1})
-    cands = [c for c in cands if c is not None and np.isfinite(c) and 0 < c < fs / 2]
+    cands = [c for c in cands if c is not None and np.isfinite(c) and 0 < c < fs_hz / 2]
     if len(cands) <= 1:
-        return f1, discretize(K, fs, method="tustin", prewarp_hz=f1)
-    f = np.geomspace(1.0, 0.499 * fs, 4000)
+        return f1, discretize(K, fs_hz, method="tustin", prewarp_hz=f1)
+    f = np.geomspace(1.0, 0.499 * fs_hz, 4000)
     Gf, Kf = frf(G, f)[:, 0, 0], frf(K, f)[:, 0, 0]
     best = None
     for c in cands:
-        Kd = discretize(K, fs, method="tustin", prewarp_hz=c)
+        Kd = discretize(K, fs_hz, method="tustin", prewarp_hz=c)
         err = float(np.max(np.abs(Gf) * np.abs(frf(Kd, f)[:, 0, 0] - Kf) / np.abs(1.0 + Gf * Kf)))
         if best is None or err < best[0]:
             best = (err, c, Kd)
     return best[1], best[2]
 
 
-def _verify_axis(gp, syn, K, Kd, G, f1, fs, delay_samples, verify_models, rtol):
+def _verify_axis(gp, syn, K, Kd, G, f1, fs_hz, delay_samples, verify_models, rtol):
     """Return the ``Verification`` of one axis: the norm check and the digital loops (design + ``verify_models``)."""
-    loops = [dict(G=G, K=Kd, fs_hz=fs, delay_samples=delay_samples, name="design model, digital", first_resonance_hz=f1)]
+    loops = [dict(G=G, K=Kd, fs_hz=fs_hz, delay_samples=delay_samples, name="design model, digital", first_resonance_hz=f1)]
     for name, Gm in (verify_models or {}).items():
         if not isinstance(Gm, DigitalPlant):
             Gm = check_siso_model(Gm, f"verify_models[{name!r}]")
-        loops.append(dict(G=Gm, K=Kd, fs_hz=fs, delay_samples=delay_samples, name=name, first_resonance_hz=f1))
+        loops.append(dict(G=Gm, K=Kd, fs_hz=fs_hz, delay_samples=delay_samples, name=name, first_resonance_hz=f1))
     fastest_hz = float(np.max(np.abs(K.poles())) / (2 * np.pi)) if K.nstates else 0.0
     try:
         return verify(gp.P, syn.controller, syn.gamma, nmeas=gp.nmeas, ncon=gp.ncon, gamma_lower=syn.gamma_infeasible,
                       rtol=rtol, loops=loops, at_floor=syn.at_floor)
     except DesignError as exc:
-        if "closed-loop stability on" in str(exc) and fastest_hz > fs / 2:
+        if "closed-loop stability on" in str(exc) and fastest_hz > fs_hz / 2:
             raise DesignError(f"{exc}; the continuous design is stable, but its controller has poles up to "
-                              f"{fastest_hz / 1e3:.3g} kHz, above Nyquist ({fs / 2e3:g} kHz), which no discretization "
+                              f"{fastest_hz / 1e3:.3g} kHz, above Nyquist ({fs_hz / 2e3:g} kHz), which no discretization "
                               f"keeps: penalize high-frequency effort (larger W_u, or the integrator route)") from None
         raise
 
@@ -218,7 +218,7 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
               fs_hz: float | None = None, gamma_tol: float = 1e-3, gamma_max: float = 1e6, backoff: float = 1.005,
               eps: float | None = None, w_di: float = DEFAULT_W_DI, pade_order: int = 2, zoh_in_design: bool = True,
               discretization: str = "tustin", verify_models: dict | None = None,
-              rtol: float = 0.01, synthesis: SynthesisResult | None = None, fs: float | None = None,
+              rtol: float = 0.01, synthesis: SynthesisResult | None = None,
               prewarp: str = "f1") -> HinfDesign:
     # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the verified ``HinfDesign`` of one axis on the SISO design model ``model``.
@@ -240,7 +240,7 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
         Computation delay of the digital loop [samples], in [0, 16]; put into the design model with
         the ZOH half sample (``zoh_in_design``) as a Pade approximant of order ``pade_order``.
     fs_hz : float
-        Sample rate of the digital loop [Hz] (default 40e3; ``fs`` is its old name).
+        Sample rate of the digital loop [Hz] (default 40e3).
     gamma_tol, gamma_max, backoff : float
         Bisection tolerance (relative), the largest gamma tried, and the final gamma as a multiple
         of the optimum.
@@ -275,24 +275,24 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
         Bad arguments (wrong model shape, improper weight, W_u <= 0, ...).
     """
     t0 = time.perf_counter()
-    fs = resolve_fs(fs_hz, fs, 40e3)
-    _check_axis_args(axis, delay_samples, fs, wu, integrator_route)
+    fs_hz = (40e3 if fs_hz is None else fs_hz)
+    _check_axis_args(axis, delay_samples, fs_hz, wu, integrator_route)
     G = check_siso_model(model, "model")
     W = _resolve_weights(weights, axis, wu)
     route = integrator_route if integrator else "none"
-    delay_s = delay_samples / fs + (0.5 / fs if zoh_in_design else 0.0)
+    delay_s = delay_samples / fs_hz + (0.5 / fs_hz if zoh_in_design else 0.0)
     gp = axis_plant(G, W, integrator=route, eps_rad_s=default_eps(W) if eps is None else eps, delay_s=delay_s,
                     pade_order=pade_order, w_di=w_di)
     syn = synthesis if synthesis is not None else hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol,
                                                           gamma_max=gamma_max, backoff=backoff)
     if prewarp not in ("f1", "modes"):
         raise ValueError(f"prewarp must be 'f1' or 'modes'; got {prewarp!r}")
-    K, Kd, f1, pre = _implement(syn.controller, G, fs, integrator=integrator, discretization=discretization,
+    K, Kd, f1, pre = _implement(syn.controller, G, fs_hz, integrator=integrator, discretization=discretization,
                                 prewarp=prewarp)
-    ver = _verify_axis(gp, syn, K, Kd, G, f1, fs, delay_samples, verify_models, rtol)
+    ver = _verify_axis(gp, syn, K, Kd, G, f1, fs_hz, delay_samples, verify_models, rtol)
     return HinfDesign(axis=axis, controller=K, controller_d=Kd, k_hinf=syn.controller, gamma=syn.gamma,
                       gamma_opt=syn.gamma_opt, achieved_norm=ver.achieved_norm, weights=W, plant=gp, synthesis=syn,
-                      verification=ver, fs_hz=float(fs), delay_samples=int(delay_samples), first_resonance_hz=f1,
+                      verification=ver, fs_hz=float(fs_hz), delay_samples=int(delay_samples), first_resonance_hz=f1,
                       design_time_s=time.perf_counter() - t0, design_model=G,
                       extra={"discretization": discretization, "prewarp_hz": pre if discretization == "tustin" else None})
 
@@ -348,7 +348,7 @@ def triangle_drive_peak(ks_fn, rate_hz, amplitude_v, fs_hz):
     return float(np.max(np.abs(u)))
 
 
-def _drive_figures(Gp: DigitalPlant, Kd, fs, rule: "WuRule"):
+def _drive_figures(Gp: DigitalPlant, Kd, fs_hz, rule: "WuRule"):
     """Return the drive figures of the W_u rule: triangle drive peak, |KS| peak, noise-driven drive."""
     Ke = FrfEvaluator(Kd)
 
@@ -361,17 +361,17 @@ def _drive_figures(Gp: DigitalPlant, Kd, fs, rule: "WuRule"):
     Kf = Ke(f)[:, 0, 0]
     ks = np.abs(Kf / (1.0 + Gp.Gf[:, 0, 0] * Kf))
     amp = rule.scan_range_m / rule.sensor_gain_m_per_v / 2
-    return {"drive_peak_v": triangle_drive_peak(ks_fn, rule.scan_rate_hz, amp, fs), "drive_limit_v": rule.u_limit_v,
+    return {"drive_peak_v": triangle_drive_peak(ks_fn, rule.scan_rate_hz, amp, fs_hz), "drive_limit_v": rule.u_limit_v,
             "ks_peak_db": float(20 * np.log10(ks.max())),
             "noise_drive_rms_v": float(rule.noise_v_per_rthz * np.sqrt(np.trapezoid(ks**2, f)))}
 
 
-def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
+def _rule_figures(G, Kd, fs_hz, delay_samples, rule: WuRule, extra_models):
     """Return (passes, figures) of the W_u rule for the digital controller Kd (``G`` a ``DigitalPlant``)."""
     figs = {}
     ok = True
     for name, Gm in [("design model", G)] + list(extra_models.items()):
-        lf = siso_loop(Gm, Kd, fs_hz=fs, delay_samples=delay_samples, name=name)
+        lf = siso_loop(Gm, Kd, fs_hz=fs_hz, delay_samples=delay_samples, name=name)
         figs[name] = {"stable": lf.stable, "gain_margin_db": lf.gain_margin_db, "phase_margin_deg": lf.phase_margin_deg,
                       "s_bandwidth_hz": lf.s_bandwidth_hz}
         ok &= lf.stable and lf.gain_margin_db >= rule.min_gain_margin_db and lf.phase_margin_deg >= rule.min_phase_margin_deg
@@ -382,7 +382,7 @@ def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
         cs = controller_stability(Kd)
         figs.update(cs)
         ok &= cs["controller_stable"]
-    figs.update(_drive_figures(G, Kd, fs, rule))
+    figs.update(_drive_figures(G, Kd, fs_hz, rule))
     ok &= figs["drive_peak_v"] <= rule.u_limit_v and 6 * figs["noise_drive_rms_v"] <= rule.noise_fraction * rule.u_limit_v \
         and figs["ks_peak_db"] <= rule.ks_max_db
     return bool(ok), figs
@@ -391,12 +391,12 @@ def _rule_figures(G, Kd, fs, delay_samples, rule: WuRule, extra_models):
 class _WuCandidates:
     """The candidates of one W_u search: each synthesized, implemented and checked once (``table``)."""
 
-    def __init__(self, G, weights, axis, rule, extra_models, fs, delay_samples, cache, design_kw):
+    def __init__(self, G, weights, axis, rule, extra_models, fs_hz, delay_samples, cache, design_kw):
         # Discretize every verification plant once; each candidate only adds its controller.
-        self.G, self.weights, self.axis, self.rule, self.fs = G, weights, axis, rule, fs
+        self.G, self.weights, self.axis, self.rule, self.fs_hz = G, weights, axis, rule, fs_hz
         self.delay_samples, self.cache, self.kw = delay_samples, cache, design_kw
-        self.Gp = DigitalPlant(G, fs, delay_samples)
-        self.extra = {k: v if isinstance(v, DigitalPlant) else DigitalPlant(check_siso_model(v, k), fs, delay_samples)
+        self.Gp = DigitalPlant(G, fs_hz, delay_samples)
+        self.extra = {k: v if isinstance(v, DigitalPlant) else DigitalPlant(check_siso_model(v, k), fs_hz, delay_samples)
                       for k, v in (extra_models or {}).items()}
         self.grid = list(rule.grid)
         self.table = {}
@@ -411,13 +411,13 @@ class _WuCandidates:
         kw = self.kw
         W = _resolve_weights(self.weights, self.axis, wu)
         gp = axis_plant(self.G, W, integrator=kw.get("integrator_route", "shift"), eps_rad_s=kw.get("eps") or default_eps(W),
-                        delay_s=self.delay_samples / self.fs + 0.5 / self.fs, pade_order=kw.get("pade_order", 2),
+                        delay_s=self.delay_samples / self.fs_hz + 0.5 / self.fs_hz, pade_order=kw.get("pade_order", 2),
                         w_di=kw.get("w_di", DEFAULT_W_DI))
         # Same synthesis settings as hinf_axis, so the pick is exactly the controller the rule checked.
         syn = hinfsyn(gp.P, 1, 1, gamma_tol=kw.get("gamma_tol", 1e-3), backoff=kw.get("backoff", 1.005),
                       gamma_hint=self._hint(wu))
-        _, Kd, _, _ = _implement(syn.controller, self.G, self.fs, prewarp=kw.get("prewarp", "f1"))
-        ok, figs = _rule_figures(self.Gp, Kd, self.fs, self.delay_samples, self.rule, self.extra)
+        _, Kd, _, _ = _implement(syn.controller, self.G, self.fs_hz, prewarp=kw.get("prewarp", "f1"))
+        ok, figs = _rule_figures(self.Gp, Kd, self.fs_hz, self.delay_samples, self.rule, self.extra)
         figs["gamma"] = syn.gamma
         if self.cache is not None:
             self.cache[wu] = syn
@@ -437,7 +437,7 @@ class _WuCandidates:
 
 
 def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, extra_models: dict | None = None,
-              fs_hz: float | None = None, delay_samples: int = 1, cache: dict | None = None, fs: float | None = None,
+              fs_hz: float | None = None, delay_samples: int = 1, cache: dict | None = None,
               **design_kw):
     # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return ``(w_u, table)``: the W_u of the documented rule and the figures of every candidate tried.
@@ -468,7 +468,7 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
     extra_models : dict, optional
         Further verification plants {name: LTI or DigitalPlant}.
     fs_hz : float
-        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+        Sample rate [Hz] (default 40e3).
     delay_samples : int
         Computation delay [samples].
     cache : dict, optional
@@ -488,7 +488,7 @@ def choose_wu(model, weights="paper", *, axis="x", rule: WuRule | None = None, e
         Even the most conservative candidate fails the rule.
     """
     rule = rule or WuRule()
-    c = _WuCandidates(check_siso_model(model), weights, axis, rule, extra_models, resolve_fs(fs_hz, fs, 40e3),
+    c = _WuCandidates(check_siso_model(model), weights, axis, rule, extra_models, (40e3 if fs_hz is None else fs_hz),
                       delay_samples, cache, design_kw)
     # Smallest passing index by bisection over [-1, n-1] (index n-1, the most conservative, is
     # assumed to pass and checked at the end if nothing else did).

@@ -20,7 +20,6 @@ import numpy as np
 
 from nanoscan.design.axis import first_resonance_hz
 from nanoscan.design.discretize import discretize
-from nanoscan.design.frequency import resolve_fs
 from nanoscan.design.slycot_free import as_ss, tf2ss
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.synth import hinfsyn
@@ -62,18 +61,18 @@ class BaselineDesign:
         return jsonable(rec)
 
 
-def _tune_integral(G, pre, target_pm, fs, delay_samples, min_gm_db=6.0, prewarp_hz=None):
+def _tune_integral(G, pre, target_pm, fs_hz, delay_samples, min_gm_db=6.0, prewarp_hz=None):
     """Return the largest k_i with PM >= target_pm and GM >= min_gm_db for K = pre(s) k_i / s (bisection in log)."""
     dc = float(np.real(ct.evalfr(ct.series(pre, G), 1e-9j)))
     if dc == 0:
         raise DesignError("baseline: the plant has no DC gain; integral control cannot track")
     sign = np.sign(dc)
-    Gp = DigitalPlant(G, fs, delay_samples)
+    Gp = DigitalPlant(G, fs_hz, delay_samples)
 
     def ok(ki):
         K = ct.series(ct.ss([[0.0]], [[1.0]], [[sign * ki]], [[0.0]]), pre)
-        Kd = discretize(K, fs, prewarp_hz=prewarp_hz)
-        f = siso_loop(Gp, Kd, fs_hz=fs, delay_samples=delay_samples, name="t")
+        Kd = discretize(K, fs_hz, prewarp_hz=prewarp_hz)
+        f = siso_loop(Gp, Kd, fs_hz=fs_hz, delay_samples=delay_samples, name="t")
         return f.stable and f.phase_margin_deg >= target_pm and f.gain_margin_db >= min_gm_db
 
     lo, hi = 1e-1, 1e6
@@ -90,7 +89,7 @@ def _tune_integral(G, pre, target_pm, fs, delay_samples, min_gm_db=6.0, prewarp_
     return sign * lo
 
 
-def _baseline(G, axis, method, target_pm_deg, fs, delay_samples, verify_models):
+def _baseline(G, axis, method, target_pm_deg, fs_hz, delay_samples, verify_models):
     t0 = time.perf_counter()
     G = check_siso_model(G)
     f1 = first_resonance_hz(G)
@@ -103,22 +102,21 @@ def _baseline(G, axis, method, target_pm_deg, fs, delay_samples, verify_models):
     else:
         pre = ct.ss([], [], [], [[1.0]])
     pw = f1 if method == "notch-pi" else None
-    ki = _tune_integral(G, pre, target_pm_deg, fs, delay_samples, prewarp_hz=pw)
+    ki = _tune_integral(G, pre, target_pm_deg, fs_hz, delay_samples, prewarp_hz=pw)
     K = ct.series(ct.ss([[0.0]], [[1.0]], [[ki]], [[0.0]]), pre)
-    Kd = discretize(K, fs, prewarp_hz=pw)
+    Kd = discretize(K, fs_hz, prewarp_hz=pw)
     loops = {}
     for name, Gm in [("design model, digital", G)] + list((verify_models or {}).items()):
-        fig = siso_loop(Gm, Kd, fs_hz=fs, delay_samples=delay_samples, name=name, first_resonance_hz=f1)
+        fig = siso_loop(Gm, Kd, fs_hz=fs_hz, delay_samples=delay_samples, name=name, first_resonance_hz=f1)
         require_stable(fig)
         loops[name] = fig
     return BaselineDesign(axis=axis, method=method, controller=K, controller_d=Kd, ki=float(ki),
-                          target_phase_margin_deg=float(target_pm_deg), fs_hz=float(fs), delay_samples=int(delay_samples),
+                          target_phase_margin_deg=float(target_pm_deg), fs_hz=float(fs_hz), delay_samples=int(delay_samples),
                           loops=loops, notch_hz=float(f1) if method == "notch-pi" else float("nan"),
                           design_time_s=time.perf_counter() - t0)
 
 
-def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None,
-            fs=None) -> BaselineDesign:
+def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None) -> BaselineDesign:
     """Return the integral-only (PI) baseline of one axis, tuned to ``target_pm_deg`` (see module docstring).
 
     Parameters
@@ -129,7 +127,7 @@ def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, ver
     target_pm_deg : float
         Phase margin the integral gain is tuned to [deg].
     fs_hz : float
-        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+        Sample rate [Hz] (default 40e3).
     delay_samples : int
         Computation delay [samples].
     verify_models : dict, optional
@@ -144,11 +142,10 @@ def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, ver
     DesignError
         No integral gain meets the margins, or a verification loop is unstable.
     """
-    return _baseline(G, axis, "pi", target_pm_deg, resolve_fs(fs_hz, fs, 40e3), delay_samples, verify_models)
+    return _baseline(G, axis, "pi", target_pm_deg, (40e3 if fs_hz is None else fs_hz), delay_samples, verify_models)
 
 
-def notch_pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None,
-                  fs=None) -> BaselineDesign:
+def notch_pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None) -> BaselineDesign:
     """Return the notch + integral baseline of one axis, tuned to ``target_pm_deg`` (see module docstring).
 
     Parameters
@@ -159,7 +156,7 @@ def notch_pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=
     target_pm_deg : float
         Phase margin the integral gain is tuned to [deg].
     fs_hz : float
-        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+        Sample rate [Hz] (default 40e3).
     delay_samples : int
         Computation delay [samples].
     verify_models : dict, optional
@@ -174,7 +171,7 @@ def notch_pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=
     DesignError
         No integral gain meets the margins, or a verification loop is unstable.
     """
-    return _baseline(G, axis, "notch-pi", target_pm_deg, resolve_fs(fs_hz, fs, 40e3), delay_samples, verify_models)
+    return _baseline(G, axis, "notch-pi", target_pm_deg, (40e3 if fs_hz is None else fs_hz), delay_samples, verify_models)
 
 
 @dataclass(frozen=True)
@@ -220,7 +217,7 @@ def mimo_plant(G2, weights_x, weights_y, *, eps_rad_s=DEFAULT_EPS, delay_s=0.0, 
 
 
 def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs_hz=None, delay_samples=1, eps=None,
-              gamma_tol=1e-3, backoff=1.005, fs=None) -> MimoDesign:
+              gamma_tol=1e-3, backoff=1.005) -> MimoDesign:
     """Return the 2x2 H-infinity design on ``G2`` reduced to ``order`` states (see module docstring).
 
     Parameters
@@ -232,7 +229,7 @@ def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs_hz=None, delay_sa
     order : int
         States of the balanced truncation of ``G2`` the design is made on.
     fs_hz : float
-        Sample rate [Hz] (default 40e3; ``fs`` is its old name).
+        Sample rate [Hz] (default 40e3).
     delay_samples : int
         Computation delay [samples].
     eps : float, optional
@@ -252,12 +249,12 @@ def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs_hz=None, delay_sa
         ``G2`` is not a continuous 2x2 model.
     """
     t0 = time.perf_counter()
-    fs = resolve_fs(fs_hz, fs, 40e3)
+    fs_hz = (40e3 if fs_hz is None else fs_hz)
     G2 = as_ss(G2)
     if (G2.noutputs, G2.ninputs) != (2, 2) or G2.dt:
         raise ValueError(f"hinf-mimo needs a continuous 2x2 model; got {G2.noutputs}x{G2.ninputs}, dt={G2.dt}")
     Gr = balanced_truncation(G2, min(order, G2.nstates)).model if G2.nstates > order else G2
-    delay_s = delay_samples / fs + 0.5 / fs
+    delay_s = delay_samples / fs_hz + 0.5 / fs_hz
     if eps is None:
         eps = default_eps(weights_x)
     P = mimo_plant(Gr, weights_x, weights_y, eps_rad_s=eps, delay_s=delay_s)
@@ -265,11 +262,11 @@ def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs_hz=None, delay_sa
     Kh = syn.controller
     integ = ct.ss(np.zeros((2, 2)), np.eye(2), np.eye(2), np.zeros((2, 2)))
     K = ct.series(Kh, integ)
-    Kd = discretize(K, fs, prewarp_hz=None)
+    Kd = discretize(K, fs_hz, prewarp_hz=None)
     ver = verify(P, Kh, syn.gamma, nmeas=2, ncon=2, gamma_lower=syn.gamma_infeasible)
     return MimoDesign(controller=K, controller_d=Kd, gamma=syn.gamma, gamma_opt=syn.gamma_opt,
                       achieved_norm=ver.achieved_norm, design_model=Gr, synthesis=syn, verification=ver,
-                      fs_hz=float(fs), delay_samples=int(delay_samples), design_time_s=time.perf_counter() - t0)
+                      fs_hz=float(fs_hz), delay_samples=int(delay_samples), design_time_s=time.perf_counter() - t0)
 
 
 __all__ = ["BaselineDesign", "LoopFigures", "MimoDesign", "hinf_mimo", "mimo_plant", "notch_pi_axis", "pi_axis"]

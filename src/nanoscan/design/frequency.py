@@ -20,35 +20,6 @@ import scipy.linalg as sla
 from nanoscan.design.slycot_free import as_ss
 
 
-def resolve_fs(fs_hz, fs=None, default=None):
-    """Return the sample rate [Hz] given as ``fs_hz`` or under the old keyword ``fs``.
-
-    Parameters
-    ----------
-    fs_hz : float or None
-        The sample rate [Hz] under its current name.
-    fs : float or None
-        The same under the name of earlier releases (kept working).
-    default : float or None
-        Returned when neither is given.
-
-    Returns
-    -------
-    float or None
-        The sample rate [Hz].
-
-    Raises
-    ------
-    ValueError
-        Both names given with different values.
-    """
-    if fs is not None:
-        if fs_hz is not None and float(fs_hz) != float(fs):
-            raise ValueError(f"give the sample rate once: fs_hz={fs_hz!r} and the old keyword fs={fs!r} differ")
-        return fs
-    return default if fs_hz is None else fs_hz
-
-
 #: A solve whose normwise backward error exceeds this is not backward stable at that point (a stable
 #: one gives ~1e-16; the balanced Hessenberg solve of family seed 11's ZOH stage gives 0.64).
 NORMWISE_OK = 1e-12
@@ -263,13 +234,13 @@ def frf(sys, f_hz):
     return FrfEvaluator(sys)(f_hz)
 
 
-def grid_hz(fs_hz=None, f_hi=None, n=3000, *, fs=None):
+def grid_hz(fs_hz=None, f_hi=None, n=3000):
     """Return the analysis grid: log-spaced from 0.1 Hz to 0.999 Nyquist (or to ``f_hi``).
 
     Parameters
     ----------
     fs_hz : float, optional
-        Sample rate [Hz]; the grid ends at 0.999 fs_hz / 2. ``fs`` is its old name.
+        Sample rate [Hz]; the grid ends at 0.999 fs_hz / 2.
     f_hi : float, optional
         Top of the grid [Hz] when no sample rate is given (default 1e5 Hz).
     n : int
@@ -280,7 +251,6 @@ def grid_hz(fs_hz=None, f_hi=None, n=3000, *, fs=None):
     numpy.ndarray
         Frequencies [Hz], increasing.
     """
-    fs_hz = resolve_fs(fs_hz, fs)
     top = 0.999 * fs_hz / 2 if fs_hz else (f_hi or 1e5)
     return np.logspace(-1, np.log10(top), n)
 
@@ -338,7 +308,7 @@ def mode_refined_grid(G, fs_hz, n=3000):
     return np.unique(np.concatenate([base, extra])) if extra.size else base
 
 
-def _delay_line(n, delay_samples, dt):
+def _delay_line(n, delay_samples, dt_s):
     """Return the discrete ``StateSpace`` of z^-delay_samples on ``n`` channels (a shift register)."""
     A = np.zeros((delay_samples * n, delay_samples * n))
     for j in range(1, delay_samples):
@@ -347,10 +317,10 @@ def _delay_line(n, delay_samples, dt):
     B[:n] = np.eye(n)
     C = np.zeros((n, delay_samples * n))
     C[:, (delay_samples - 1) * n:] = np.eye(n)
-    return ct.ss(A, B, C, np.zeros((n, n)), dt)
+    return ct.ss(A, B, C, np.zeros((n, n)), dt_s)
 
 
-def digital_plant(G, fs_hz=None, delay_samples=0, *, fs=None):
+def digital_plant(G, fs_hz=None, delay_samples=0):
     """Return the discrete plant seen by a digital controller: ZOH of ``G`` times z^-delay_samples.
 
     Parameters
@@ -358,7 +328,7 @@ def digital_plant(G, fs_hz=None, delay_samples=0, *, fs=None):
     G : LTI
         Continuous plant (any number of inputs and outputs).
     fs_hz : float
-        Sample rate [Hz] (``fs`` is its old name).
+        Sample rate [Hz].
     delay_samples : int
         Computation delay [samples], >= 0.
 
@@ -367,17 +337,16 @@ def digital_plant(G, fs_hz=None, delay_samples=0, *, fs=None):
     control.StateSpace
         Discrete (dt = 1/fs_hz) realization.
     """
-    fs_hz = resolve_fs(fs_hz, fs)
     Gd = ct.c2d(as_ss(G), 1.0 / fs_hz, method="zoh")
     if delay_samples:
         Gd = ct.series(_delay_line(G.ninputs, delay_samples, 1.0 / fs_hz), Gd)
     return Gd
 
 
-def loop_frf(G, K, f_hz, *, fs_hz=None, delay_samples: int = 0, fs=None):
+def loop_frf(G, K, f_hz, *, fs_hz=None, delay_samples: int = 0):
     """Return ``(Gf, Kf)``: FRFs of the plant as the controller sees it and of the controller at ``f_hz``.
 
-    Digital loop (``fs`` given): Gf is the ZOH equivalent of ``G`` times e^{-j w T d} (the computation
+    Digital loop (``fs_hz`` given): Gf is the ZOH equivalent of ``G`` times e^{-j w T d} (the computation
     delay), Kf the discrete controller on the unit circle. Closed-loop FRFs are formed from these
     (S = (I + Gf Kf)^-1, ...), never from a closed-loop realization whose pole-zero cancellations
     make modal evaluation ill conditioned.
@@ -389,7 +358,7 @@ def loop_frf(G, K, f_hz, *, fs_hz=None, delay_samples: int = 0, fs=None):
     f_hz : array_like
         Frequencies [Hz].
     fs_hz : float, optional
-        Sample rate of the digital loop [Hz] (``fs`` is its old name); None: a continuous loop.
+        Sample rate of the digital loop [Hz]; None: a continuous loop.
     delay_samples : int
         Computation delay [samples].
 
@@ -398,11 +367,10 @@ def loop_frf(G, K, f_hz, *, fs_hz=None, delay_samples: int = 0, fs=None):
     (numpy.ndarray, numpy.ndarray)
         Gf and Kf, shapes (len(f_hz), ny, nu) and (len(f_hz), nu, ny).
     """
-    fs = resolve_fs(fs_hz, fs)
     f = np.asarray(f_hz, dtype=float)
-    if fs:
-        Gd = ct.c2d(as_ss(G), 1.0 / fs, method="zoh")
-        Gf = frf(Gd, f) * np.exp(-2j * np.pi * f * delay_samples / fs)[:, None, None]
+    if fs_hz:
+        Gd = ct.c2d(as_ss(G), 1.0 / fs_hz, method="zoh")
+        Gf = frf(Gd, f) * np.exp(-2j * np.pi * f * delay_samples / fs_hz)[:, None, None]
     else:
         Gf = frf(G, f)
     return Gf, frf(K, f)
@@ -416,7 +384,7 @@ class DigitalPlant:
     G : LTI
         Continuous SISO (or MIMO) plant.
     fs_hz : float
-        Sample rate [Hz] (``fs`` is its old name; the attribute stays ``fs``).
+        Sample rate [Hz].
     delay_samples : int
         Computation delay [samples].
     f_hz : array_like, optional
@@ -424,17 +392,16 @@ class DigitalPlant:
         plus points across every lightly damped mode).
     """
 
-    def __init__(self, G, fs_hz=None, delay_samples=0, f_hz=None, *, fs=None):
-        fs = resolve_fs(fs_hz, fs)
+    def __init__(self, G, fs_hz=None, delay_samples=0, f_hz=None):
         self.G = as_ss(G)
-        self.fs, self.delay_samples = fs, int(delay_samples)
-        self.fs_hz = fs
-        self.f = np.asarray(f_hz if f_hz is not None else mode_refined_grid(self.G, fs), dtype=float)
-        self.Gd = digital_plant(self.G, fs, delay_samples)
-        self._Gz = FrfEvaluator(ct.c2d(self.G, 1.0 / fs, method="zoh"))
+        self.fs_hz, self.delay_samples = fs_hz, int(delay_samples)
+        self.fs_hz = fs_hz
+        self.f = np.asarray(f_hz if f_hz is not None else mode_refined_grid(self.G, fs_hz), dtype=float)
+        self.Gd = digital_plant(self.G, fs_hz, delay_samples)
+        self._Gz = FrfEvaluator(ct.c2d(self.G, 1.0 / fs_hz, method="zoh"))
         self.Gf = self.eval(self.f)
 
     def eval(self, f_hz):
         """Return the plant's digital FRF (ZOH, times the computation delay) at ``f_hz``."""
         f = np.atleast_1d(np.asarray(f_hz, dtype=float))
-        return self._Gz(f) * np.exp(-2j * np.pi * f * self.delay_samples / self.fs)[:, None, None]
+        return self._Gz(f) * np.exp(-2j * np.pi * f * self.delay_samples / self.fs_hz)[:, None, None]

@@ -34,10 +34,10 @@ def _abcd(sys):
         A = np.zeros((0, 0))
         B = np.zeros((0, D.shape[1]))
         C = np.zeros((D.shape[0], 0))
-    dt = sys.dt
-    if dt is True:          # unspecified sample period: frequencies come out in rad/sample
-        dt = 1.0
-    return A, B, C, D, float(dt or 0.0)
+    dt_s = sys.dt
+    if dt_s is True:          # unspecified sample period: frequencies come out in rad/sample
+        dt_s = 1.0
+    return A, B, C, D, float(dt_s or 0.0)
 
 
 def _sigma_max(A, B, C, D, s_vals):
@@ -69,11 +69,11 @@ def _d2c_bilinear(A, B, C, D):
     return Ac, Bc, Cc, Dc
 
 
-def _is_stable(A, dt) -> bool:
+def _is_stable(A, dt_s) -> bool:
     if A.shape[0] == 0:
         return True
     ev = np.linalg.eigvals(A)
-    if dt:
+    if dt_s:
         return bool(np.all(np.abs(ev) < 1.0 - 1e-12))
     return bool(np.all(ev.real < 0.0))
 
@@ -136,12 +136,12 @@ def hinf_norm(sys, *, rtol: float = 1e-7):
         rad/s (physical rad/s for a discrete model, i.e. theta / dt; ``inf`` when the norm is
         reached only as w -> infinity).
     """
-    A, B, C, D, dt = _abcd(sys)
+    A, B, C, D, dt_s = _abcd(sys)
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(C)) and np.all(np.isfinite(D))):
         raise ValueError("sys has non-finite coefficients")
-    if not _is_stable(A, dt):
+    if not _is_stable(A, dt_s):
         return float("inf"), float("nan")
-    if dt:
+    if dt_s:
         try:
             Ac, Bc, Cc, Dc = _d2c_bilinear(A, B, C, D)
         except np.linalg.LinAlgError:
@@ -150,7 +150,7 @@ def hinf_norm(sys, *, rtol: float = 1e-7):
             return sweep_norm(sys)
         g, w = _bs_scaled(Ac, Bc, Cc, Dc, rtol)
         theta = np.pi if not np.isfinite(w) else 2.0 * np.arctan(w)
-        return g, float(theta / dt)
+        return g, float(theta / dt_s)
     return _bs_scaled(A, B, C, D, rtol)
 
 
@@ -228,15 +228,15 @@ def sweep_norm(sys, *, n_grid: int = 3000, refine: int = 8):
         The norm (``inf`` for an unstable model, peak ``nan``) and the peak frequency [rad/s]
         (``inf`` when the feed-through dominates).
     """
-    A, B, C, D, dt = _abcd(sys)
-    if not _is_stable(A, dt):
+    A, B, C, D, dt_s = _abcd(sys)
+    if not _is_stable(A, dt_s):
         return float("inf"), float("nan")
     n = A.shape[0]
-    if dt:
-        w_hi = np.pi / dt
+    if dt_s:
+        w_hi = np.pi / dt_s
         w_lo = w_hi * 1e-7
         w = np.concatenate([[0.0], np.logspace(np.log10(w_lo), np.log10(w_hi), n_grid)])
-        to_s = lambda ww: np.exp(1j * np.asarray(ww) * dt)  # noqa: E731
+        to_s = lambda ww: np.exp(1j * np.asarray(ww) * dt_s)  # noqa: E731
     else:
         mags = np.abs(np.linalg.eigvals(A)) if n else np.array([1.0])
         mags = mags[mags > 0] if np.any(mags > 0) else np.array([1.0])
@@ -245,6 +245,6 @@ def sweep_norm(sys, *, n_grid: int = 3000, refine: int = 8):
         w = np.unique(w)
         to_s = lambda ww: 1j * np.asarray(ww)  # noqa: E731
     g, wp = refine_peaks(lambda ww: _sigma_max(A, B, C, D, to_s(ww)), w, refine=refine)
-    if not dt and D.size and np.linalg.norm(D, 2) > g:
+    if not dt_s and D.size and np.linalg.norm(D, 2) > g:
         g, wp = float(np.linalg.norm(D, 2)), float("inf")
     return g, wp

@@ -33,10 +33,10 @@ class Reduction:
     error_bound: float            # 2 x sum of the discarded Hankel singular values (H-inf bound)
 
 
-def _split_stable(A, B, C, dt, tol=1e-9):
+def _split_stable(A, B, C, dt_s, tol=1e-9):
     """Return (As, Bs, Cs, Au, Bu, Cu): A = blockdiag(As, Au) in a similarity, As stable."""
     n = A.shape[0]
-    if dt:
+    if dt_s:
         def unstable(re, im=None):
             lam = re if im is None else re + 1j * im
             return np.abs(lam) >= 1.0 - tol
@@ -58,7 +58,7 @@ def _split_stable(A, B, C, dt, tol=1e-9):
     return T11, Bs, Cs, T22, Bu, Cu
 
 
-def _gramian_factors(A, B, C, dt):
+def _gramian_factors(A, B, C, dt_s):
     """Return (A, B, C, Lc, Lo) with P = Lc Lc', Q = Lo Lo', after an exact power-of-2 state scaling.
 
     The Hankel values sv(Lo' Lc) carry an error of about n eps ||Lc|| ||Lo||, i.e. n eps kappa sigma_1
@@ -66,7 +66,7 @@ def _gramian_factors(A, B, C, dt):
     sqrt(|Lc_i| / |Lo_i|) (row norms) changes no Hankel value and no rounding, and brings kappa down
     (2075 -> 31 on the paper's X controller).
     """
-    factor = discrete_lyapunov_factor if dt else continuous_lyapunov_factor
+    factor = discrete_lyapunov_factor if dt_s else continuous_lyapunov_factor
     Lc, Lo = factor(A, B), factor(A.T, C.T)
     lc, lo = np.linalg.norm(Lc, axis=1), np.linalg.norm(Lo, axis=1)
     if np.all(lc > 0) and np.all(lo > 0):
@@ -93,17 +93,17 @@ def balanced_truncation(sys, order: int | None = None, *, rtol: float | None = N
     sys = as_ss(sys)
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
     n = A.shape[0] if A.size else 0
-    dt = sys.dt if sys.dt and sys.dt is not True else (1.0 if sys.dt is True else 0)
+    dt_s = sys.dt if sys.dt and sys.dt is not True else (1.0 if sys.dt is True else 0)
     if order is None and rtol is None:
         raise ValueError("give order (states to keep) or rtol (relative error bound)")
     if order is not None and not (isinstance(order, (int, np.integer)) and 0 <= order <= n):
         raise ValueError(f"order must be an integer in [0, {n}]; got {order!r}")
-    As, Bs, Cs, Au, Bu, Cu = _split_stable(A, B, C, dt)
+    As, Bs, Cs, Au, Bu, Cu = _split_stable(A, B, C, dt_s)
     nu = Au.shape[0]
     ns = As.shape[0]
     if ns == 0:
         return Reduction(model=sys, order=n, n_unstable=nu, hankel=np.zeros(0), error_bound=0.0)
-    As, Bs, Cs, Lc, Lo = _gramian_factors(As, Bs, Cs, dt)
+    As, Bs, Cs, Lc, Lo = _gramian_factors(As, Bs, Cs, dt_s)
     U, sv, Vt = np.linalg.svd(Lo.T @ Lc)
     if order is not None:
         r = max(0, order - nu)

@@ -17,13 +17,13 @@ import scipy.linalg as sla
 import scipy.signal as sig
 
 
-def _siso_tf2ss(num, den, dt):
+def _siso_tf2ss(num, den, dt_s):
     num = np.atleast_1d(np.squeeze(np.asarray(num, dtype=float)))
     den = np.trim_zeros(np.atleast_1d(np.squeeze(np.asarray(den, dtype=float))), "f")
     if den.size == 1:                     # a static gain (python-control: D = num[0] / den[0])
-        return ct.ss([], [], [], [[float(num[0] / den[0])]], dt)
+        return ct.ss([], [], [], [[float(num[0] / den[0])]], dt_s)
     A, B, C, D = sig.tf2ss(num, den)
-    return ct.ss(A, B, C, D, dt)
+    return ct.ss(A, B, C, D, dt_s)
 
 
 def as_ss(sys):
@@ -46,11 +46,11 @@ def as_ss(sys):
         return ct.ss([], [], [], [[float(sys)]])
     if not isinstance(sys, ct.TransferFunction):
         return ct.ss(sys)
-    dt = sys.dt
+    dt_s = sys.dt
     if sys.ninputs == 1 and sys.noutputs == 1:
-        return _siso_tf2ss(sys.num[0][0], sys.den[0][0], dt)
+        return _siso_tf2ss(sys.num[0][0], sys.den[0][0], dt_s)
     # MIMO: one realization per entry, u_j -> y_i, summed over j (not minimal; exact).
-    blocks = [[_siso_tf2ss(sys.num[i][j], sys.den[i][j], dt) for j in range(sys.ninputs)]
+    blocks = [[_siso_tf2ss(sys.num[i][j], sys.den[i][j], dt_s) for j in range(sys.ninputs)]
               for i in range(sys.noutputs)]
     flat = [b for row in blocks for b in row]
     A = sla.block_diag(*[np.asarray(b.A) for b in flat]) if any(b.nstates for b in flat) else np.zeros((0, 0))
@@ -67,7 +67,7 @@ def as_ss(sys):
             C[i, k:k + m] = np.asarray(b.C)[0, :]
             D[i, j] = float(np.asarray(b.D)[0, 0])
             k += m
-    return ct.ss(A, B, C, D, dt)
+    return ct.ss(A, B, C, D, dt_s)
 
 
 def tf2ss(num, den):

@@ -28,7 +28,7 @@ from nanoscan.formats.controller_json import Controller
 from nanoscan.design.auto import PREWARP, MarginTargets, search_bandwidth
 from nanoscan.design.axis import WuRule, choose_wu, first_resonance_hz, hinf_axis, rule_from_stage
 from nanoscan.design.baselines import hinf_mimo, notch_pi_axis, pi_axis
-from nanoscan.design.frequency import DigitalPlant, digital_plant, grid_hz, loop_frf, resolve_fs
+from nanoscan.design.frequency import DigitalPlant, digital_plant, grid_hz, loop_frf
 from nanoscan.design.frequency import frf as frf_eval
 from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.reduce import balanced_truncation
@@ -220,16 +220,16 @@ def _reduce(G2):
     return reduce_to_design(ct.ss(A, B, C, D))
 
 
-def mimo_figures(G2, K2d, fs, delay_samples, f_hz):
+def mimo_figures(G2, K2d, fs_hz, delay_samples, f_hz):
     """Return (figures, T, Gf): stability of the digital 2x2 loop and its closed-loop FRF r -> v at ``f_hz``.
 
     figures: ``stable``, ``pole_margin`` (1 - max|z|) and loop-at-a-time margins at the plant
     inputs (break u_i with the other loop closed: l_i = 1 / [(I + K G)^-1]_ii - 1).
     """
-    Gd = digital_plant(G2, fs, delay_samples)
+    Gd = digital_plant(G2, fs_hz, delay_samples)
     cl = ct.feedback(ct.series(K2d, Gd), np.eye(2), sign=-1)
     pm = 1.0 - float(np.max(np.abs(cl.poles())))
-    Gf, Kf = loop_frf(G2, K2d, f_hz, fs_hz=fs, delay_samples=delay_samples)
+    Gf, Kf = loop_frf(G2, K2d, f_hz, fs_hz=fs_hz, delay_samples=delay_samples)
     L = Gf @ Kf
     T = np.linalg.solve(np.eye(2)[None] + L, L)
     Si = np.linalg.inv(np.eye(2)[None] + Kf @ Gf)
@@ -278,7 +278,7 @@ class _Setup:
     stage: object                 # Stage or None
     true2: object                 # the stage's true 2x2 linear model or None
     meta: dict
-    fs: float
+    fs_hz: float
     delay_samples: int
     f: np.ndarray                 # analysis grid [Hz]
     verify_models: dict = field(default_factory=dict)    # {axis: {name: DigitalPlant}}
@@ -319,7 +319,7 @@ def _auto_design_models(G2):
     return {ax: balanced_truncation(siso_of(G2, i, i), rtol=AUTO_MODEL_RTOL).model for i, ax in enumerate(AXES)}
 
 
-def _setup(src, stage, fs, delay_samples, weights="paper") -> _Setup:
+def _setup(src, stage, fs_hz, delay_samples, weights="paper") -> _Setup:
     """Return the ``_Setup`` of a design: inputs loaded, design models checked, verification plants prepared."""
     model, dms, stage, meta = _load_inputs(src, stage)
     true2 = stage.linear() if stage is not None else None
@@ -336,8 +336,8 @@ def _setup(src, stage, fs, delay_samples, weights="paper") -> _Setup:
         dms[ax] = G
     where = f"model {src}" if isinstance(src, (str, Path)) else "model"
     defaults = []
-    if fs is None:
-        fs = stage.fs if stage is not None else float(meta_value(
+    if fs_hz is None:
+        fs_hz = stage.fs_hz if stage is not None else float(meta_value(
             meta, "fs_hz", paper.SAMPLE_RATE_HZ, where=where, why="the paper's loop rate, Sec. 3", kind="positive",
             record=defaults, stacklevel=4))
     if delay_samples is None:
@@ -345,13 +345,13 @@ def _setup(src, stage, fs, delay_samples, weights="paper") -> _Setup:
                          else int(meta_value(meta, "computation_delay_samples", 1, where=where,
                                               why="one sample of compute latency", kind="integer>=0",
                                               record=defaults, stacklevel=4)))
-    su = _Setup(model=model, dms=dms, stage=stage, true2=true2, meta=meta, fs=fs, delay_samples=delay_samples,
-                f=grid_hz(fs), defaults=defaults)
+    su = _Setup(model=model, dms=dms, stage=stage, true2=true2, meta=meta, fs_hz=fs_hz, delay_samples=delay_samples,
+                f=grid_hz(fs_hz), defaults=defaults)
     # Every verification plant discretized (ZOH + delay) and its FRF computed once, reused by the
     # W_u rule, the designs and the baselines; each on the log grid refined across its own lightly
     # damped modes (``mode_refined_grid``).
     for i, ax in enumerate(AXES):
-        su.verify_models[ax] = {name: DigitalPlant(siso_of(G2, i, i), fs, delay_samples) for name, G2 in su.plants2()}
+        su.verify_models[ax] = {name: DigitalPlant(siso_of(G2, i, i), fs_hz, delay_samples) for name, G2 in su.plants2()}
     return su
 
 
@@ -394,7 +394,7 @@ def _weights(su: _Setup, weights, wu, frf_data):
         # Fig. 12: W_bp of the x loop sits on the coupling G_xy into x from the y input.
         other = 1 - i
         coup = H[:, i, other] / abs(H[0, other, other])
-        W[ax] = Weights(w_p=paper.w_p(), w_bp=_bandpass(fa, coup, first_resonance_hz(su.dms[ax]), 0.45 * su.fs),
+        W[ax] = Weights(w_p=paper.w_p(), w_bp=_bandpass(fa, coup, first_resonance_hz(su.dms[ax]), 0.45 * su.fs_hz),
                         w_u=w0, name="auto")
     return W, []
 
@@ -441,7 +441,7 @@ def _misplaced_paper_weights(fa, H, W, f1):
 def _rule_wu(su: _Setup, ax, W_ax, integrator_route, cache=None):
     """Return (W_u, table record) of the W_u rule on axis ``ax`` (the one place the rule is run)."""
     rule = rule_from_stage(su.stage, ax) if su.stage is not None else WuRule()
-    w_ax, table = choose_wu(su.dms[ax], W_ax, axis=ax, rule=rule, extra_models=su.verify_models[ax], fs_hz=su.fs,
+    w_ax, table = choose_wu(su.dms[ax], W_ax, axis=ax, rule=rule, extra_models=su.verify_models[ax], fs_hz=su.fs_hz,
                             delay_samples=su.delay_samples, integrator_route=integrator_route, cache=cache)
     return w_ax, {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
                   "rule": {k: v for k, v in rule.__dict__.items() if k != "grid"}}
@@ -459,13 +459,13 @@ def _auto_axis(su: _Setup, ax, W_ax, wu, opts, rule_tables, notes):
     if wu is not None:                        # W_u given: the search checks that one value only
         rule = dataclasses.replace(rule, grid=(float(wu),), refine_steps=0)
     ch = search_bandwidth(su.dms[ax], W_ax.w_bp, f1_hz=first_resonance_hz(su.dms[ax]), rule=rule,
-                          targets=opts["targets"], axis=ax, extra_models=su.verify_models[ax], fs_hz=su.fs,
+                          targets=opts["targets"], axis=ax, extra_models=su.verify_models[ax], fs_hz=su.fs_hz,
                           delay_samples=su.delay_samples, integrator_route=opts["integrator_route"])
     first_error = None
     for cand in [ch] + [c for _, c in ch.alternatives]:
         try:
             d = hinf_axis(su.dms[ax], cand.weights.with_wu(cand.w_u), axis=ax,
-                          integrator_route=opts["integrator_route"], fs_hz=su.fs, delay_samples=su.delay_samples,
+                          integrator_route=opts["integrator_route"], fs_hz=su.fs_hz, delay_samples=su.delay_samples,
                           verify_models=su.verify_models[ax], synthesis=cand.cache.get(cand.w_u),
                           discretization=opts["discretization"], prewarp=PREWARP)
         except DesignError as exc:
@@ -492,7 +492,7 @@ def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables, notes):
         if w_ax is None:
             w_ax, rule_tables[ax] = _rule_wu(su, ax, W_ax, opts["integrator_route"], syn_cache)
         W_ax = W_ax.with_wu(w_ax)
-        d = hinf_axis(su.dms[ax], W_ax, axis=ax, integrator_route=opts["integrator_route"], fs_hz=su.fs,
+        d = hinf_axis(su.dms[ax], W_ax, axis=ax, integrator_route=opts["integrator_route"], fs_hz=su.fs_hz,
                       delay_samples=su.delay_samples, verify_models=su.verify_models[ax],
                       synthesis=syn_cache.get(w_ax), discretization=opts["discretization"])
     if method == "hinf":
@@ -504,7 +504,7 @@ def _siso_axis(su: _Setup, ax, W_ax, wu, method, opts, rule_tables, notes):
         return d, rec, W_ax
     pm = d.verification.loops["design model, digital"].phase_margin_deg
     fn = pi_axis if method == "pi" else notch_pi_axis
-    b = fn(su.dms[ax], axis=ax, target_pm_deg=pm, fs_hz=su.fs, delay_samples=su.delay_samples,
+    b = fn(su.dms[ax], axis=ax, target_pm_deg=pm, fs_hz=su.fs_hz, delay_samples=su.delay_samples,
            verify_models=su.verify_models[ax])
     rec = b.record()
     if auto_rec is not None:
@@ -529,10 +529,10 @@ def _mimo_design(su: _Setup, W, wu, mimo_order, integrator_route, rule_tables):
     tried = []
     for st_ in steps:
         Wm = {ax: W[ax].with_wu(W[ax].w_u * 10 ** st_) for ax in AXES}
-        cand = hinf_mimo(su.model, Wm["x"], Wm["y"], order=mimo_order, fs_hz=su.fs, delay_samples=su.delay_samples)
+        cand = hinf_mimo(su.model, Wm["x"], Wm["y"], order=mimo_order, fs_hz=su.fs_hz, delay_samples=su.delay_samples)
         ok = True
         for _, G2 in su.plants2():
-            lat = mimo_figures(G2, cand.controller_d, su.fs, su.delay_samples, su.f)[0]
+            lat = mimo_figures(G2, cand.controller_d, su.fs_hz, su.delay_samples, su.f)[0]
             ok &= lat["stable"] and all(lat["loop_at_a_time"][a]["gain_margin_db"] >= 6.0
                                         and lat["loop_at_a_time"][a]["phase_margin_deg"] >= 30.0 for a in AXES)
         tried.append({"w_u": {ax: Wm[ax].w_u for ax in AXES}, "passes": bool(ok)})
@@ -549,7 +549,7 @@ def _lat_shortfall(su: _Setup, designs, targets):
     K2d = _diag_controller(designs["x"].controller_d, designs["y"].controller_d)
     short = {}
     for _, G2 in su.plants2():
-        lat = mimo_figures(G2, K2d, su.fs, su.delay_samples, su.f)[0]["loop_at_a_time"]
+        lat = mimo_figures(G2, K2d, su.fs_hz, su.delay_samples, su.f)[0]["loop_at_a_time"]
         for ax in AXES:
             dg = targets.gain_margin_db - lat[ax]["gain_margin_db"]
             dp = targets.phase_margin_deg - lat[ax]["phase_margin_deg"]
@@ -584,7 +584,7 @@ def _mimo_checks(su: _Setup, K2d):
     """Return (mimo_loops, (T, Gf, name) of the truest plant or None); an unstable 2x2 loop raises ``DesignError``."""
     mimo_loops, T_true = {}, None
     for name, G2 in su.plants2():
-        figs, T, Gf = mimo_figures(G2, K2d, su.fs, su.delay_samples, su.f)
+        figs, T, Gf = mimo_figures(G2, K2d, su.fs_hz, su.delay_samples, su.f)
         mimo_loops[name] = figs
         if not figs["stable"]:
             raise DesignError(f"check 'closed-loop stability of the 2x2 loop on the {name}' failed: largest closed-loop "
@@ -633,7 +633,7 @@ def _mimo_records(records, mimo_loops, T_true, f):
 def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
                  integrator_route: str = "shift", fs_hz: float | None = None, delay_samples: int | None = None,
                  controller_order: int | None = None, mimo_order: int = 16, frf=None,
-                 discretization: str = "tustin", margin_targets=None, fs: float | None = None) -> DesignResult:
+                 discretization: str = "tustin", margin_targets=None) -> DesignResult:
     # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the verified ``DesignResult`` of both axes.
 
@@ -657,8 +657,7 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     integrator_route : {"shift", "disturbance"}
         How the integrator enters the synthesis (``nanoscan.design.plant``).
     fs_hz : float, optional
-        Sample rate [Hz] (default: the stage's, the model's ``meta.fs_hz``, or 40 kHz); ``fs`` is
-        its old name.
+        Sample rate [Hz] (default: the stage's, the model's ``meta.fs_hz``, or 40 kHz).
     delay_samples : int, optional
         Computation delay [samples] (default: the stage's, or the model's meta, or 1).
     controller_order : int, optional
@@ -686,7 +685,7 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     """
     t0 = time.perf_counter()
     _check_args(method, discretization, weights, wu)
-    su = _setup(stage_or_model_json, stage, resolve_fs(fs_hz, fs), delay_samples, weights)
+    su = _setup(stage_or_model_json, stage, fs_hz, delay_samples, weights)
     W, notes = _weights(su, weights, wu, _read_frf(frf))
     notes = list(su.defaults) + notes
     opts = {"integrator_route": integrator_route, "discretization": discretization, "controller_order": controller_order,
@@ -760,10 +759,10 @@ def _result(su: _Setup, src, method, weights, designs, records, W, coupling, mim
         meta_out["wu_rule"] = jsonable(rule_tables)
     if notes:
         meta_out["warnings"] = list(notes)
-    ctrl = Controller(fs_hz=float(su.fs), meta=meta_out, **ctrl_parts)
+    ctrl = Controller(fs_hz=float(su.fs_hz), meta=meta_out, **ctrl_parts)
     return DesignResult(controller=ctrl, method=method, axes={ax: meta_out[ax] for ax in AXES}, designs=designs,
                         design_models=su.dms, model=su.model, stage=su.stage, weights=W, coupling=coupling,
-                        mimo_loops=mimo_loops, fs_hz=float(su.fs), delay_samples=int(su.delay_samples),
+                        mimo_loops=mimo_loops, fs_hz=float(su.fs_hz), delay_samples=int(su.delay_samples),
                         design_time_s=dt_total, wu_rule=rule_tables, warnings=list(notes))
 
 

@@ -645,5 +645,5 @@ def lft_lower(P, K, nmeas: int = 1, ncon: int = 1):
     Bcl = np.vstack([B1 + B2 @ Uw, Bk @ Yw])
     Ccl = np.hstack([C1 + D12 @ Ux, D12 @ Uk])
     Dcl = D11 + D12 @ Uw
-    dt = P.dt if P.dt else (K.dt or 0)
-    return ct.ss(Acl, Bcl, Ccl, Dcl, dt)
+    dt_s = P.dt if P.dt else (K.dt or 0)
+    return ct.ss(Acl, Bcl, Ccl, Dcl, dt_s)

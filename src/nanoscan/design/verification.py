@@ -21,8 +21,7 @@ import control as ct
 import numpy as np
 
 # The frequency evaluation moved to nanoscan.design.frequency; its names stay importable from here.
-from nanoscan.design.frequency import (DigitalPlant, FrfEvaluator, _hessenberg_solve, digital_plant, frf,  # noqa: F401
-                                       grid_hz, loop_frf, mode_points_hz, resolve_fs)
+from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, _hessenberg_solve, digital_plant, frf, grid_hz, loop_frf, mode_points_hz
 from nanoscan.design.hinfnorm import hinf_norm, refine_peaks
 from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.synth import lft_lower
@@ -140,7 +139,7 @@ def _controller_mode_points(K, f_lo, f_hi):
     return mode_points_hz(p, f_lo, f_hi)
 
 
-def _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz):
+def _loop_response(G, K, fs_hz, delay_samples, first_resonance_hz, f_hz):
     """Return (f, Gf, Kf): the grid [Hz] and the SISO FRFs of the loop, ``first_resonance_hz`` appended last."""
     f1 = first_resonance_hz if first_resonance_hz and np.isfinite(first_resonance_hz) else None
     if isinstance(G, DigitalPlant) and f_hz is None:
@@ -160,15 +159,15 @@ def _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz):
             Gfv = np.append(Gfv, G.eval([f1])[0, 0, 0])
             Kfv = np.append(Kfv, frf(K, [f1])[0, 0, 0])
         return f, Gfv, Kfv
-    f = f_hz if f_hz is not None else grid_hz(fs, f_hi=None if fs else 1e5)
+    f = f_hz if f_hz is not None else grid_hz(fs_hz, f_hi=None if fs_hz else 1e5)
     if f1 is not None:
         f = np.append(f, f1)
-    Gf, Kf = loop_frf(G.G if isinstance(G, DigitalPlant) else G, K, f, fs_hz=fs, delay_samples=delay_samples)
+    Gf, Kf = loop_frf(G.G if isinstance(G, DigitalPlant) else G, K, f, fs_hz=fs_hz, delay_samples=delay_samples)
     return f, Gf[:, 0, 0], Kf[:, 0, 0]
 
 
 def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", first_resonance_hz=None,
-              f_hz=None, fs=None) -> LoopFigures:
+              f_hz=None) -> LoopFigures:
     """Return the ``LoopFigures`` of the SISO loop G, K (digital when ``fs_hz`` is given and K discrete).
 
     Parameters
@@ -179,7 +178,7 @@ def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", f
     K : LTI
         Controller u = K e; discrete at 1/fs_hz for a digital loop.
     fs_hz : float, optional
-        Sample rate of the digital loop [Hz] (``fs`` is its old name); None: a continuous loop.
+        Sample rate of the digital loop [Hz]; None: a continuous loop.
     delay_samples : int
         Computation delay [samples] of the digital loop.
     name : str
@@ -200,22 +199,21 @@ def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", f
         A continuous controller for a digital loop, or a ``DigitalPlant`` prepared for another
         sample rate or delay.
     """
-    fs = resolve_fs(fs_hz, fs)
     K = as_ss(K)
-    if fs and not K.dt:
+    if fs_hz and not K.dt:
         raise ValueError("a digital loop needs a discrete controller (dt = 1/fs_hz)")
     if isinstance(G, DigitalPlant):
-        if not fs or G.fs != fs or G.delay_samples != delay_samples:
+        if not fs_hz or G.fs_hz != fs_hz or G.delay_samples != delay_samples:
             raise ValueError("the DigitalPlant was prepared for another fs_hz or delay")
         Gl = G.Gd
     else:
         G = as_ss(G)
-        Gl = digital_plant(G, fs, delay_samples) if fs else G
+        Gl = digital_plant(G, fs_hz, delay_samples) if fs_hz else G
     stable, pm_pole = _poles_margin(ct.feedback(ct.series(K, Gl), 1, sign=-1))
-    f, Gfv, Kfv = _loop_response(G, K, fs, delay_samples, first_resonance_hz, f_hz)
+    f, Gfv, Kfv = _loop_response(G, K, fs_hz, delay_samples, first_resonance_hz, f_hz)
     last_is_f1 = bool(first_resonance_hz and np.isfinite(first_resonance_hz))
     if f_hz is None:
-        f, Gfv, Kfv = _refine_crossings(G, K, fs, delay_samples, f, Gfv, Kfv, last_is_f1)
+        f, Gfv, Kfv = _refine_crossings(G, K, fs_hz, delay_samples, f, Gfv, Kfv, last_is_f1)
     return _figures(name, stable, pm_pole, f, Gfv, Kfv, last_is_f1)
 
 
@@ -223,7 +221,7 @@ def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", f
 CROSSING_PATCH_POINTS = 33
 
 
-def _refine_crossings(G, K, fs, delay_samples, f, Gfv, Kfv, last_is_f1):
+def _refine_crossings(G, K, fs_hz, delay_samples, f, Gfv, Kfv, last_is_f1):
     """Return the loop's grid and FRFs with a dense patch across the gain- and phase-margin crossings and
     the |S| peak of the first pass (linear interpolation between 0.43 % grid steps misplaced a phase
     crossover by 0.2 dB of gain margin: family seed 34 x, 6.85 dB on the grid, 6.65 dB on 40,000 points)."""
@@ -243,7 +241,7 @@ def _refine_crossings(G, K, fs, delay_samples, f, Gfv, Kfv, last_is_f1):
     if isinstance(G, DigitalPlant):
         Ge, Ke = G.eval(extra)[:, 0, 0], frf(K, extra)[:, 0, 0]
     else:
-        Gx, Kx = loop_frf(G, K, extra, fs_hz=fs, delay_samples=delay_samples)
+        Gx, Kx = loop_frf(G, K, extra, fs_hz=fs_hz, delay_samples=delay_samples)
         Ge, Ke = Gx[:, 0, 0], Kx[:, 0, 0]
     fa, Ga, Ka = np.concatenate([fg, extra]), np.concatenate([Gfv[:n], Ge]), np.concatenate([Kfv[:n], Ke])
     order = np.argsort(fa, kind="stable")
@@ -321,7 +319,7 @@ def lft_sweep_norm(P, K, nmeas: int = 1, ncon: int = 1, *, n_grid: int = 3000, r
     """
     nz = P.noutputs - nmeas
     nw = P.ninputs - ncon
-    dt = P.dt or 0
+    dt_s = P.dt or 0
 
     # Dense LU for P when it is not diagonalizable: the LFT cancels P11 against P12 P22^-1 P21 at low
     # frequency, and an orthogonal (Hessenberg) reduction's rounding would be amplified by it.
@@ -336,8 +334,8 @@ def lft_sweep_norm(P, K, nmeas: int = 1, ncon: int = 1, *, n_grid: int = 3000, r
         T = P11 + P12 @ np.linalg.solve(M, Kf @ P21)
         return np.linalg.svd(T, compute_uv=False)[:, 0]
 
-    if dt:
-        f = np.concatenate([[0.0], np.logspace(np.log10(0.5 / dt) - 7, np.log10(0.5 / dt), n_grid)])
+    if dt_s:
+        f = np.concatenate([[0.0], np.logspace(np.log10(0.5 / dt_s) - 7, np.log10(0.5 / dt_s), n_grid)])
     else:
         mags = np.concatenate([np.abs(np.linalg.eigvals(np.asarray(M.A))) for M in (P, K) if M.nstates])
         mags = mags[mags > 0] if mags.size and np.any(mags > 0) else np.array([1.0])
@@ -384,7 +382,7 @@ def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: fl
     rtol : float
         Relative tolerance of the achieved norm against ``gamma`` (0.01: 1 %).
     loops : list of dict, optional
-        Digital or continuous loops that must be stable: dicts with keys ``G``, ``K``, ``fs`` (or
+        Digital or continuous loops that must be stable: dicts with keys ``G``, ``K``, ``fs_hz`` (or
         ``fs_hz``) [Hz], ``delay_samples``, ``name`` and optional ``first_resonance_hz``, passed to
         ``siso_loop``.
     at_floor : bool
@@ -431,9 +429,9 @@ def _stable_loops(loops):
     """Return {name: LoopFigures} of the loop specs of ``verify``; an unstable one raises ``DesignError``."""
     figs = {}
     for spec in loops or []:
-        fs = spec.get("fs_hz", spec.get("fs"))
-        fig = siso_loop(spec["G"], spec["K"], fs_hz=fs, delay_samples=spec.get("delay_samples", 0), name=spec["name"],
+        fs_hz = spec.get("fs_hz", spec.get("fs"))
+        fig = siso_loop(spec["G"], spec["K"], fs_hz=fs_hz, delay_samples=spec.get("delay_samples", 0), name=spec["name"],
                         first_resonance_hz=spec.get("first_resonance_hz"))
-        require_stable(fig, discrete=bool(fs))
+        require_stable(fig, discrete=bool(fs_hz))
         figs[fig.name] = fig
     return figs

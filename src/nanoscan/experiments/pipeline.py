@@ -221,15 +221,15 @@ def check_inputs(*, stage=None, frf=None, settings=None, range_m=None) -> dict:
     if frf is None:
         st = stage if isinstance(stage, Stage) else load(stage)
         plan["stage"] = st
-        _used(plan, "sample_rate_hz", float(st.fs), f"the stage ({st.source or st.name})", False)
+        _used(plan, "sample_rate_hz", float(st.fs_hz), f"the stage ({st.source or st.name})", False)
         limit, what = stage_scan_range_limit(st), f"stage {st.name!r}"
     else:
         data = read_frf_csv(frf)
         raw, where = _read_settings(settings)
         checked = _check_settings(raw, where)
         plan["frf"] = data
-        fs = _frf_sample_rate(plan, frf, data, checked, where)
-        plan["measured"] = {"converters.sample_rate_hz": (fs, plan["inputs"]["sample_rate_hz"]["source"])}
+        fs_hz = _frf_sample_rate(plan, frf, data, checked, where)
+        plan["measured"] = {"converters.sample_rate_hz": (fs_hz, plan["inputs"]["sample_rate_hz"]["source"])}
         limit = _predicted_range_limit(data, checked, where)
         what = "the stage rebuilt from the FRF (travel from --settings, or what its DC gain reaches)"
     plan["range"] = choose_range(range_m, limit, what)
@@ -258,7 +258,7 @@ def check_resonance(st: State) -> None:
     """Raise ConfigError unless the identified design models resonate inside the FRF's band, below fs/4."""
     frf = st.data["frf"]
     lo, hi = float(frf.freq_hz[0]), float(frf.freq_hz[-1])
-    fs = _sample_rate(st)
+    fs_hz = _sample_rate(st)
     for ax in ("x", "y"):
         f1 = st.metrics["identification"][ax]["first_resonance_hz"]
         z1 = st.metrics["identification"][ax]["first_damping"]
@@ -266,15 +266,15 @@ def check_resonance(st: State) -> None:
             raise ConfigError(f"FRF {ax}{ax}: no resonance in its band {lo:g}-{hi:g} Hz (the 2nd-order fit puts "
                               f"one at {f1:.4g} Hz with damping {z1:.3g}); the pipeline needs a lightly damped "
                               f"first mode (damping < {MODE_DAMPING_MAX:g}) inside the measured band")
-        if f1 > fs / 4:
-            raise ConfigError(f"FRF {ax}{ax}: first resonance {f1:.4g} Hz is above fs/4 = {fs / 4:g} Hz "
-                              f"(sample rate {fs:g} Hz); sample faster or measure the stage's first mode")
+        if f1 > fs_hz / 4:
+            raise ConfigError(f"FRF {ax}{ax}: first resonance {f1:.4g} Hz is above fs/4 = {fs_hz / 4:g} Hz "
+                              f"(sample rate {fs_hz:g} Hz); sample faster or measure the stage's first mode")
 
 
 def _sample_rate(st: State) -> float:
     stage = st.data.get("stage")
     if stage is not None:
-        return float(stage.fs)
+        return float(stage.fs_hz)
     return float(st.data["plan"]["inputs"]["sample_rate_hz"]["value"])
 
 
@@ -339,7 +339,7 @@ def describe_stage(st: State, stage) -> str:
     plot_stage_frf(stage, fig)
     modes = sorted(stage.modes, key=lambda m: m.freq_hz)
     sec = st.report.section("The stage")
-    sec.text(f"Stage '{stage.name}': {stage.description}. Sample rate {stage.fs:g} Hz. {len(modes)} modes: "
+    sec.text(f"Stage '{stage.name}': {stage.description}. Sample rate {stage.fs_hz:g} Hz. {len(modes)} modes: "
              + ", ".join(f"{m.freq_hz:.1f} Hz (damping {m.damping:.3g})" for m in modes)
              + f". Cross-coupling at 100 Hz: {cc['yx']} dB (y from x), {cc['xy']} dB (x from y). How each number was "
                "chosen: the stage file, or its provenance (Stage.from_model).")

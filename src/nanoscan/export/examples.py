@@ -46,9 +46,9 @@ def integral_notch(fs_hz: float = 40000.0, *, ki: float = 300.0, method: str = "
 
 def integral(fs_hz: float = 40000.0, *, ki: float = 300.0) -> Controller:
     """Return the per-axis integral controller u = +-ki/s e (forward Euler; sign follows the stage's gain)."""
-    dt = 1.0 / fs_hz
-    kx = ct.ss([[1.0]], [[1.0]], [[ki * dt]], [[0.0]], dt)
-    ky = ct.ss([[1.0]], [[1.0]], [[-ki * dt]], [[0.0]], dt)
+    dt_s = 1.0 / fs_hz
+    kx = ct.ss([[1.0]], [[1.0]], [[ki * dt_s]], [[0.0]], dt_s)
+    ky = ct.ss([[1.0]], [[1.0]], [[-ki * dt_s]], [[0.0]], dt_s)
     return Controller(fs_hz=fs_hz, x=kx, y=ky, meta={"design": "integral ki = %g /s" % ki})
 
 

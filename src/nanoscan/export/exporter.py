@@ -77,9 +77,9 @@ def output_limits(stage) -> tuple:
 
 def check_sample_rate(ctrl, stage) -> None:
     """Raise ValueError when the controller's sample rate is not the stage's."""
-    if not math.isclose(ctrl.fs_hz, stage.fs, rel_tol=1e-9):
+    if not math.isclose(ctrl.fs_hz, stage.fs_hz, rel_tol=1e-9):
         raise ValueError(f"controller fs_hz = {ctrl.fs_hz:g} Hz differs from the stage's sample rate "
-                         f"{stage.fs:g} Hz (stage {stage.name}); re-discretize the controller at {stage.fs:g} Hz")
+                         f"{stage.fs_hz:g} Hz (stage {stage.name}); re-discretize the controller at {stage.fs_hz:g} Hz")
 
 
 def _check_args(prefix, form, vectors) -> None:

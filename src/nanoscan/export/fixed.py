@@ -181,7 +181,7 @@ def _state_ranges(real, e_max_v: float, out_range_v: float) -> tuple:
     (an unstable or marginal mode: no scaling can hold it).
     """
     n = real.n
-    fs = np.zeros(n)
+    fs_hz = np.zeros(n)
     integ = [False] * n
     for b in real.blocks:
         rows = range(b.start, b.start + b.size)
@@ -191,16 +191,16 @@ def _state_ranges(real, e_max_v: float, out_range_v: float) -> tuple:
             A = np.eye(len(sub)) + real.Ad[np.ix_(sub, sub)]
             l1 = _l1_rows(A, real.B[sub])[sub.index(i)]
             if math.isfinite(l1):
-                fs[i] = l1 * e_max_v
+                fs_hz[i] = l1 * e_max_v
                 continue
             if i not in b.integrator_states:
                 rho = max(abs(z) for z in b.poles)
                 raise DesignError(f"controller cannot be scaled: state x{i} ({b.describe(real.fs_hz)}) has no finite "
                                   f"l1 norm (pole |z| = {rho:.9g}) and is not in the anti-windup set")
             c = float(np.max(np.abs(real.C[:, i])))
-            fs[i] = INTEGRATOR_SPAN * out_range_v / c if c > 0 else float(np.max(np.abs(real.B[i]))) * e_max_v * 1e3
+            fs_hz[i] = INTEGRATOR_SPAN * out_range_v / c if c > 0 else float(np.max(np.abs(real.B[i]))) * e_max_v * 1e3
             integ[i] = True
-    return fs, tuple(integ)
+    return fs_hz, tuple(integ)
 
 
 def _row_shift(coefs: list, opnd_max: list, arith: Arith, what: str) -> tuple:

@@ -194,7 +194,7 @@ def simulate_fixed(stage, reference, fx: FixedRealization, *, seed=0, effects=No
         ud, s = ss.step(applied)
         udac[k] = ud
         sat += s
-    return SimResult(t=np.arange(n) * stage.dt, ref=ref, position=pos, measured=meas * sg, measured_v=meas,
+    return SimResult(t=np.arange(n) * stage.dt_s, ref=ref, position=pos, measured=meas * sg, measured_v=meas,
                      control=udac, saturated_samples=sat, adc_clipped_samples=np.zeros(2, dtype=np.int64),
                      effects=ss.eff, seed=ss.seed, oversample=ss.co.oversample, closed_loop=True)
 

@@ -183,8 +183,8 @@ def replay_scan(loop: RtLoop, stage, *, rate_hz: float = 100.0, lines: int = 256
     it; the loop runs the generated controller against the same C stage with the same seed,
     so the two differ only by the controller implementation.
     """
-    r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs=stage.fs)
-    pre = lead_in(r.reference[0], stage.fs, lead_in_s)
+    r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs_hz=stage.fs_hz)
+    pre = lead_in(r.reference[0], stage.fs_hz, lead_in_s)
     ref = np.vstack([pre, r.reference])
     sg = np.array([stage.sensor_gain("x"), stage.sensor_gain("y")])
     flags = (1 << len(EFFECTS)) - 1

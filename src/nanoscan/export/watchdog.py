@@ -79,7 +79,7 @@ class Watchdog:
 def _noise_sigma_v(stage, controller) -> np.ndarray:
     """Return the error's noise sigma per axis [V]: the loop's H2 response to white sensor noise and DAC LSB."""
     model = noise_model(stage, controller)
-    sig = [stage.axes[a].sensor.noise_m_per_rthz * math.sqrt(stage.fs / 2.0) / stage.sensor_gain(a) for a in AXES]
+    sig = [stage.axes[a].sensor.noise_m_per_rthz * math.sqrt(stage.fs_hz / 2.0) / stage.sensor_gain(a) for a in AXES]
     q = stage.converters.lsb_v / math.sqrt(12.0)
     out = h2_sigma(model, np.array(sig + [q, q]))
     g = np.array([stage.sensor_gain(a) for a in AXES])
@@ -88,9 +88,9 @@ def _noise_sigma_v(stage, controller) -> np.ndarray:
 
 def _dither_peak_v(controller, stage, rate_hz: float, range_m: float, lines: int) -> np.ndarray:
     """Return the nominal loop's peak |e| per axis [V] on ``run_scan``'s raster with the drive dither added."""
-    r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs=stage.fs)
-    ref = np.vstack([lead_in(r.reference[0], stage.fs, 0.05), r.reference])
-    d = dither(ref.shape[0], stage.fs, stage.modes_of("x")[0].freq_hz, rms_v=DITHER_RMS_V)
+    r = make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs_hz=stage.fs_hz)
+    ref = np.vstack([lead_in(r.reference[0], stage.fs_hz, 0.05), r.reference])
+    d = dither(ref.shape[0], stage.fs_hz, stage.modes_of("x")[0].freq_hz, rms_v=DITHER_RMS_V)
     sim = simulate(stage, ref, controller, seed=0, u_ff=d)
     g = np.array([stage.sensor_gain(a) for a in AXES])
     return np.max(np.abs(ref - sim.measured), axis=0) / g
@@ -123,14 +123,14 @@ def design_watchdog(controller, stage, u_min, u_max, *, safe_state: str = "ramp"
                                   f"6 sigma noise {6 * sigma[j]:.3g} V)")
     dpeak = _dither_peak_v(controller, stage, scan_rate_hz, scan_range_m, lines)
     e_dither = np.maximum(e_max, 2.0 * dpeak + 6.0 * sigma)
-    n_ramp = max(1, int(math.floor(RAMP_S * stage.fs)))
+    n_ramp = max(1, int(math.floor(RAMP_S * stage.fs_hz)))
     big = max(max(abs(x) for x in u_min), max(abs(x) for x in u_max))
     dc = discrete_frf(stage, [0.0])[0].real
     ki = tuple(2 * math.pi * HOLD_CROSSOVER_HZ / dc[j, j] for j in range(2))
-    return Watchdog(e_max_v=tuple(float(x) for x in e_max), sat_trip=int(round(SAT_TRIP_S * stage.fs)),
+    return Watchdog(e_max_v=tuple(float(x) for x in e_max), sat_trip=int(round(SAT_TRIP_S * stage.fs_hz)),
                     env_trip=ENV_TRIP_SAMPLES, ramp_step_v=(big / n_ramp, big / n_ramp), ramp_samples=n_ramp,
                     safe_state=safe_state, hold_ki=ki, nominal_peak_v=tuple(float(x) for x in peak),
-                    noise_sigma_v=tuple(float(x) for x in sigma), fs_hz=float(stage.fs),
+                    noise_sigma_v=tuple(float(x) for x in sigma), fs_hz=float(stage.fs_hz),
                     e_max_dither_v=tuple(float(x) for x in e_dither), dither_peak_v=tuple(float(x) for x in dpeak))
 
 

@@ -171,15 +171,15 @@ def from_dict(doc: dict, *, where: str = "controller") -> Controller:
     for key in doc:
         if key not in _ALLOWED:
             raise FormatError(f"{where}.{display(key)}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
-    fs = doc.get("fs_hz")
-    if not _finite_number(fs) or fs <= 0:
-        raise FormatError(f"{where}.fs_hz: must be a number > 0; got {fs!r}"[:300])
+    fs_hz = doc.get("fs_hz")
+    if not _finite_number(fs_hz) or fs_hz <= 0:
+        raise FormatError(f"{where}.fs_hz: must be a number > 0; got {fs_hz!r}"[:300])
     parts = {k: lti_json.from_dict(doc[k], where=f"{where}.{k}") for k in ("x", "y", "xy") if k in doc}
     meta = doc.get("meta", {})
     if not isinstance(meta, dict):
         raise FormatError(f"{where}.meta: must be an object; got {type(meta).__name__}")
     try:
-        return Controller(fs_hz=float(fs), meta=meta, **parts)
+        return Controller(fs_hz=float(fs_hz), meta=meta, **parts)
     except FormatError as exc:
         raise FormatError(f"{where}: {exc}") from None
 

@@ -78,9 +78,9 @@ def _check_header(doc, where: str) -> None:
     for key in doc:
         if key not in _ALLOWED:
             raise FormatError(f"{where}.{display(key)}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
-    dt = doc.get("dt", None)
-    if dt is not None and (not _finite_number(dt) or dt <= 0):
-        raise FormatError(f"{where}.dt: must be null (continuous) or a sample period > 0 s; got {dt!r}"[:300])
+    dt_s = doc.get("dt", None)
+    if dt_s is not None and (not _finite_number(dt_s) or dt_s <= 0):
+        raise FormatError(f"{where}.dt: must be null (continuous) or a sample period > 0 s; got {dt_s!r}"[:300])
     for key in ("inputs", "outputs"):
         names = doc.get(key)
         if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
@@ -131,8 +131,8 @@ def from_dict(doc: dict, *, where: str = "model"):
         A, B, C = np.zeros((0, 0)), np.zeros((0, ni)), np.zeros((no, 0))
     elif B.size == 0 or C.size == 0:
         raise FormatError(f"{where}.{'B' if B.size == 0 else 'C'}: expected a matrix for {n} states; got an empty one")
-    dt = doc.get("dt", None)
-    sys = ct.ss(A, B, C, D, dt if dt is not None else 0, inputs=list(doc["inputs"]), outputs=list(doc["outputs"]))
+    dt_s = doc.get("dt", None)
+    sys = ct.ss(A, B, C, D, dt_s if dt_s is not None else 0, inputs=list(doc["inputs"]), outputs=list(doc["outputs"]))
     sys.nanoscan_meta = dict(doc.get("meta", {}))
     return sys
 
@@ -167,8 +167,8 @@ def to_dict(sys, *, meta: dict | None = None) -> dict:
         import control as ct  # lazily: see the module docstring; only a non-state-space LTI needs it
 
         sys = ct.ss(sys)
-    dt = sys.dt
-    if dt is True:
+    dt_s = sys.dt
+    if dt_s is True:
         raise FormatError("a discrete model needs a numeric sample period (dt=True is unspecified)")
     A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
     for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
@@ -176,7 +176,7 @@ def to_dict(sys, *, meta: dict | None = None) -> dict:
             raise FormatError(f"model.{name}: entries must be finite")
     return {
         "format": FORMAT,
-        "dt": None if not dt else float(dt),
+        "dt": None if not dt_s else float(dt_s),
         "A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist(),
         "inputs": list(sys.input_labels), "outputs": list(sys.output_labels),
         "meta": dict(meta if meta is not None else getattr(sys, "nanoscan_meta", {})),

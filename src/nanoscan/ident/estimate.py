@@ -40,26 +40,26 @@ def _fs_from(t_or_fs, n: int) -> float:
     except (TypeError, ValueError):
         raise ConfigError(f"fs_hz must be a number or t an array of times; got {type(t_or_fs).__name__}") from None
     if arr.ndim == 0:
-        fs = float(arr)
-        if not np.isfinite(fs) or fs <= 0:
+        fs_hz = float(arr)
+        if not np.isfinite(fs_hz) or fs_hz <= 0:
             raise ConfigError(f"fs must be a finite sample rate > 0 Hz; got {t_or_fs!r}")
-        return fs
+        return fs_hz
     if arr.shape != (n,):
         raise ConfigError(f"t must have one time per sample, shape ({n},); got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ConfigError("t must be finite (no NaN or inf)")
     d = np.diff(arr)
-    dt = float(np.median(d))
-    if not dt > 0:
-        raise ConfigError(f"t must increase; median step is {dt}")
-    dev = float(np.max(np.abs(d - dt)))
-    if dev > 1e-3 * dt:
-        k = int(np.argmax(np.abs(d - dt)))
-        raise ConfigError(f"t must be uniformly sampled (step {dt:g} s); step {k} is {d[k]:g} s")
-    fs = 1.0 / dt
-    if not np.isfinite(fs):
-        raise ConfigError(f"t must have a step that gives a finite sample rate; step {dt:g} s")
-    return fs
+    dt_s = float(np.median(d))
+    if not dt_s > 0:
+        raise ConfigError(f"t must increase; median step is {dt_s}")
+    dev = float(np.max(np.abs(d - dt_s)))
+    if dev > 1e-3 * dt_s:
+        k = int(np.argmax(np.abs(d - dt_s)))
+        raise ConfigError(f"t must be uniformly sampled (step {dt_s:g} s); step {k} is {d[k]:g} s")
+    fs_hz = 1.0 / dt_s
+    if not np.isfinite(fs_hz):
+        raise ConfigError(f"t must have a step that gives a finite sample rate; step {dt_s:g} s")
+    return fs_hz
 
 
 def default_nperseg(n: int) -> int:
@@ -309,12 +309,12 @@ def estimate_frf(t_or_fs=None, u=None, v=None, *, nperseg=None, mode="auto", nov
         raise ConfigError("give the sample rate (fs_hz) or the sample times (t), exactly one")
     u, v = _check_records(u, v, mode)
     n = u.shape[0]
-    fs = _fs_from(t_or_fs if fs_hz is None else fs_hz, n)
+    fs_hz = _fs_from(t_or_fs if fs_hz is None else fs_hz, n)
     if nperseg is None:
         nperseg = default_nperseg(n)
     if isinstance(nperseg, bool) or not isinstance(nperseg, (int, np.integer)) or not 16 <= nperseg <= n:
         raise ConfigError(f"nperseg must be an integer in [16, {n}] (the record length); got {nperseg!r}")
-    f, U, V = segment_spectra(fs, u, v, nperseg=int(nperseg), noverlap=noverlap, window=window)
+    f, U, V = segment_spectra(fs_hz, u, v, nperseg=int(nperseg), noverlap=noverlap, window=window)
     code = classify_segments(U)
     counts = {k: int(np.sum(code == c)) for k, c in (("x", 0), ("y", 1), ("both", 2), ("none", -1))}
     if mode == "auto":
@@ -322,7 +322,7 @@ def estimate_frf(t_or_fs=None, u=None, v=None, *, nperseg=None, mode="auto", nov
         mode = "siso" if single else "mimo"
     G, coh, navg = h1_siso(U, V, code) if mode == "siso" else h1_mimo(U, V)
     _check_outputs_move(v)
-    meta = {"estimator": "H1", "mode": mode, "nperseg": int(nperseg), "fs_hz": fs, "window": window,
+    meta = {"estimator": "H1", "mode": mode, "nperseg": int(nperseg), "fs_hz": fs_hz, "window": window,
             "noverlap": int(nperseg // 2 if noverlap is None else noverlap), "averages": navg,
             "segments": counts}
     return FRF(freq_hz=f, G=G, coherence=coh, meta=meta)

@@ -35,14 +35,14 @@ from nanoscan.sim import simulate_drive
 MULTISINE_PERIOD = 16384
 
 
-def _rate(fs_hz, fs):
-    """Return the sample rate [Hz] from the new (``fs_hz``) or old (``fs``) argument name."""
-    if (fs_hz is None) == (fs is None):
-        raise ConfigError("give the sample rate as fs_hz (fs is its old name), exactly once")
-    return float(fs_hz if fs_hz is not None else fs)
+def _rate(fs_hz):
+    """Return the sample rate [Hz] ``fs_hz`` as a float; it must be given."""
+    if fs_hz is None:
+        raise ConfigError("give the sample rate as fs_hz")
+    return float(fs_hz)
 
 
-def band_limited_noise(n: int, fs_hz=None, band=None, amplitude: float = None, rng=None, *, fs=None) -> np.ndarray:
+def band_limited_noise(n: int, fs_hz=None, band=None, amplitude: float = None, rng=None) -> np.ndarray:
     """Return n samples of Gaussian noise band-limited to ``band`` (FFT mask), scaled to peak ``amplitude``.
 
     Parameters
@@ -50,7 +50,7 @@ def band_limited_noise(n: int, fs_hz=None, band=None, amplitude: float = None, r
     n : int
         Number of samples.
     fs_hz : float
-        Sample rate [Hz] (``fs``: its old name).
+        Sample rate [Hz].
     band : (float, float)
         Pass band [Hz].
     amplitude : float
@@ -63,7 +63,7 @@ def band_limited_noise(n: int, fs_hz=None, band=None, amplitude: float = None, r
     ndarray, shape (n,)
         The signal [V].
     """
-    fs_hz = _rate(fs_hz, fs)
+    fs_hz = _rate(fs_hz)
     x = rng.normal(size=n)
     X = np.fft.rfft(x)
     f = np.fft.rfftfreq(n, 1.0 / fs_hz)
@@ -72,8 +72,7 @@ def band_limited_noise(n: int, fs_hz=None, band=None, amplitude: float = None, r
     return amplitude * y / np.max(np.abs(y))
 
 
-def multisine(period: int, fs_hz=None, band=None, amplitude: float = None, rng=None, *,
-              fs=None) -> tuple[np.ndarray, np.ndarray]:
+def multisine(period: int, fs_hz=None, band=None, amplitude: float = None, rng=None) -> tuple[np.ndarray, np.ndarray]:
     """Return (one period of a random-phase multisine scaled to peak ``amplitude``, excited line indices).
 
     Parameters
@@ -81,7 +80,7 @@ def multisine(period: int, fs_hz=None, band=None, amplitude: float = None, rng=N
     period : int
         Period [samples].
     fs_hz : float
-        Sample rate [Hz] (``fs``: its old name).
+        Sample rate [Hz].
     band : (float, float)
         Excited band [Hz]: every DFT line of the period in it, equal amplitudes.
     amplitude : float
@@ -96,7 +95,7 @@ def multisine(period: int, fs_hz=None, band=None, amplitude: float = None, rng=N
     lines : ndarray of int
         Indices of the excited DFT lines.
     """
-    fs_hz = _rate(fs_hz, fs)
+    fs_hz = _rate(fs_hz)
     f = np.fft.rfftfreq(period, 1.0 / fs_hz)
     lines = np.nonzero((f >= band[0]) & (f <= band[1]) & (f > 0) & (f < fs_hz / 2))[0]
     X = np.zeros(f.size, complex)
@@ -105,7 +104,7 @@ def multisine(period: int, fs_hz=None, band=None, amplitude: float = None, rng=N
     return amplitude * x / np.max(np.abs(x)), lines
 
 
-def zoh_response(freq_hz, fs_hz=None, *, fs=None) -> np.ndarray:
+def zoh_response(freq_hz, fs_hz=None) -> np.ndarray:
     """Return the DAC hold's response e^{-j w T/2} sinc(w T/2) at ``freq_hz`` [Hz] (T = 1/fs_hz).
 
     Parameters
@@ -113,56 +112,56 @@ def zoh_response(freq_hz, fs_hz=None, *, fs=None) -> np.ndarray:
     freq_hz : array_like
         Frequencies [Hz].
     fs_hz : float
-        Sample rate [Hz] of the hold (``fs``: its old name).
+        Sample rate [Hz] of the hold.
 
     Returns
     -------
     ndarray
         Complex response [-] at each frequency.
     """
-    x = np.asarray(freq_hz, dtype=float) / _rate(fs_hz, fs)
+    x = np.asarray(freq_hz, dtype=float) / _rate(fs_hz)
     return np.exp(-1j * np.pi * x) * np.sinc(x)
 
 
 def _check(stage, seconds, amplitude, band, excite, signal, zoh):
-    fs = stage.fs
+    fs_hz = stage.fs_hz
     if not np.isfinite(seconds) or seconds <= 0 or seconds > 3600:
         raise ConfigError(f"seconds must be in (0, 3600]; got {seconds}")
     if not np.isfinite(amplitude) or amplitude <= 0 or amplitude > stage.converters.range_v:
         raise ConfigError(f"amplitude must be in (0, {stage.converters.range_v:g}] V (the DAC range); got {amplitude}")
     lo, hi = (float(b) for b in band)
-    if not (0 < lo < hi <= fs / 2):
-        raise ConfigError(f"band must satisfy 0 < low < high <= {fs / 2:g} Hz (Nyquist); got ({lo:g}, {hi:g})")
+    if not (0 < lo < hi <= fs_hz / 2):
+        raise ConfigError(f"band must satisfy 0 < low < high <= {fs_hz / 2:g} Hz (Nyquist); got ({lo:g}, {hi:g})")
     if excite not in EXCITE:
         raise ConfigError(f"excite must be one of {', '.join(EXCITE)}; got {excite!r}")
     if signal not in SIGNALS:
         raise ConfigError(f"signal must be one of {', '.join(SIGNALS)}; got {signal!r}")
     if zoh not in ("compensate", "keep"):
         raise ConfigError(f"zoh must be 'compensate' or 'keep'; got {zoh!r}")
-    return fs, lo, hi
+    return fs_hz, lo, hi
 
 
-def _random_runs(n_total, fs, band, amplitude, excite, rng):
+def _random_runs(n_total, fs_hz, band, amplitude, excite, rng):
     """Return the input records [V] of the random-noise experiment (one run, or one per input)."""
     if excite == "both":
-        return [np.column_stack([band_limited_noise(n_total, fs, band, amplitude, rng) for _ in range(2)])]
+        return [np.column_stack([band_limited_noise(n_total, fs_hz, band, amplitude, rng) for _ in range(2)])]
     runs = []
     n = n_total // 2
     for b in range(2):
         u = np.zeros((n, 2))
-        u[:, b] = band_limited_noise(n, fs, band, amplitude, rng)
+        u[:, b] = band_limited_noise(n, fs_hz, band, amplitude, rng)
         runs.append(u)
     return runs
 
 
-def _multisine_runs(n_total, fs, band, amplitude, excite, rng, seg, seconds):
+def _multisine_runs(n_total, fs_hz, band, amplitude, excite, rng, seg, seconds):
     """Return (input records [V], excited lines, periods per run) of the multisine experiment."""
     periods = (n_total // 2) // seg
     if periods < 3:
         raise ConfigError(f"seconds={seconds} gives {periods} multisine periods of {seg} samples per run; "
                           "need at least 3 (one is dropped as transient)")
-    sx, lines = multisine(seg, fs, band, amplitude, rng)
-    sy, _ = multisine(seg, fs, band, amplitude, rng)
+    sx, lines = multisine(seg, fs_hz, band, amplitude, rng)
+    sy, _ = multisine(seg, fs_hz, band, amplitude, rng)
     pairs = [(sx, sy), (sx, -sy)] if excite == "both" else [(sx, 0 * sy), (0 * sx, sy)]
     return [np.column_stack([np.tile(a, periods), np.tile(b, periods)]) for a, b in pairs], lines, periods
 
@@ -177,20 +176,20 @@ def _simulate(stage, runs, seed, effects, drop):
     return np.concatenate(us), np.concatenate(vs)
 
 
-def _multisine_estimate(fs, u, v, seg, lines, mode, periods):
+def _multisine_estimate(fs_hz, u, v, seg, lines, mode, periods):
     """Return (f, G, coh, meta): one rectangular-window segment per period, the excited lines only."""
-    fgrid, U, V = segment_spectra(fs, u, v, nperseg=seg, noverlap=0, window="boxcar")
+    fgrid, U, V = segment_spectra(fs_hz, u, v, nperseg=seg, noverlap=0, window="boxcar")
     code = classify_segments(U)
     U, V = U[:, lines - 1], V[:, lines - 1]    # segment_spectra drops the DC bin
     G, coh, navg = h1_mimo(U, V) if mode == "mimo" else h1_siso(U, V, code)
-    meta = {"estimator": "H1", "mode": mode, "nperseg": seg, "fs_hz": fs, "window": "boxcar",
+    meta = {"estimator": "H1", "mode": mode, "nperseg": seg, "fs_hz": fs_hz, "window": "boxcar",
             "noverlap": 0, "averages": navg, "periods_per_run": periods - 1}
     return fgrid[lines - 1], G, coh, meta
 
 
-def _random_estimate(fs, u, v, seg, mode, lo, hi):
+def _random_estimate(fs_hz, u, v, seg, mode, lo, hi):
     """Return (f, G, coh, meta): the Welch H1 estimate of the random-noise records, on the band."""
-    frf = estimate_frf(fs, u, v, nperseg=seg, mode=mode)
+    frf = estimate_frf(fs_hz, u, v, nperseg=seg, mode=mode)
     keep = (frf.freq_hz >= lo) & (frf.freq_hz <= hi)
     return frf.freq_hz[keep], frf.G[keep], frf.coherence[keep], dict(frf.meta)
 
@@ -234,21 +233,21 @@ def frf_experiment(stage, *, seconds=20.0, amplitude=0.03, band=(10.0, 10000.0),
     ConfigError
         An argument out of range (one line naming it and the range), or too few multisine periods.
     """
-    fs, lo, hi = _check(stage, seconds, amplitude, band, excite, signal, zoh)
+    fs_hz, lo, hi = _check(stage, seconds, amplitude, band, excite, signal, zoh)
     rng = np.random.default_rng(seed)
-    n_total = int(round(seconds * fs))
+    n_total = int(round(seconds * fs_hz))
     mode = "mimo" if excite == "both" else "siso"
     if signal == "random":
-        runs = _random_runs(n_total, fs, (lo, hi), amplitude, excite, rng)
+        runs = _random_runs(n_total, fs_hz, (lo, hi), amplitude, excite, rng)
         seg = nperseg if nperseg is not None else default_nperseg(sum(r.shape[0] for r in runs))
-        f, G, coh, meta = _random_estimate(fs, *_simulate(stage, runs, seed, effects, 0), int(seg), mode, lo, hi)
+        f, G, coh, meta = _random_estimate(fs_hz, *_simulate(stage, runs, seed, effects, 0), int(seg), mode, lo, hi)
     else:
         seg = int(nperseg) if nperseg is not None else MULTISINE_PERIOD
-        runs, lines, periods = _multisine_runs(n_total, fs, (lo, hi), amplitude, excite, rng, seg, seconds)
+        runs, lines, periods = _multisine_runs(n_total, fs_hz, (lo, hi), amplitude, excite, rng, seg, seconds)
         u, v = _simulate(stage, runs, seed, effects, seg)      # drop the first period: transient
-        f, G, coh, meta = _multisine_estimate(fs, u, v, seg, lines, mode, periods)
+        f, G, coh, meta = _multisine_estimate(fs_hz, u, v, seg, lines, mode, periods)
     if zoh == "compensate":
-        G = G / zoh_response(f, fs)[:, None, None]
+        G = G / zoh_response(f, fs_hz)[:, None, None]
     meta.update({"experiment": "simulated", "stage": stage.name, "seconds": float(seconds),
                  "amplitude_v": float(amplitude), "band_hz": [lo, hi], "excite": excite, "signal": signal,
                  "seed": int(seed), "zoh": zoh, "effects": effects if effects is not None else "all"})

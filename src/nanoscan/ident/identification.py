@@ -537,12 +537,12 @@ def identify(frf: FRF, *, order="auto", fmin_hz=None, fmax_hz=None, weight="none
         sf, rr, order_errors, notes = _fit_fixed(omega, G, W, order, block_rows, refine, max_order_for(f.size))
     warnings = list(sf.warnings) + notes + _refine_notes(rr)
     final = sf.model if rr is None else rr.model
-    fs = fs_hz_of(frf) if fs_hz is None else float(fs_hz)
-    first = check_model(final, lo, hi, fs)
-    return _result(sf, final, rr, G, 1j * omega / sf.w0, f, weight, refine, warnings, order_errors, first, fs)
+    fs_hz = fs_hz_of(frf) if fs_hz is None else float(fs_hz)
+    first = check_model(final, lo, hi, fs_hz)
+    return _result(sf, final, rr, G, 1j * omega / sf.w0, f, weight, refine, warnings, order_errors, first, fs_hz)
 
 
-def _result(sf, final, rr, G, s, f, weight, refine, warnings, order_errors, first, fs) -> IdentResult:
+def _result(sf, final, rr, G, s, f, weight, refine, warnings, order_errors, first, fs_hz) -> IdentResult:
     sub = sf.model
     fit_s, rel_s = fit_metrics(sub.frf(s), G)
     fit_f, rel_f = fit_metrics(final.frf(s), G)
@@ -555,7 +555,7 @@ def _result(sf, final, rr, G, s, f, weight, refine, warnings, order_errors, firs
         fmin_hz=float(f[0]), fmax_hz=float(f[-1]), weight=weight, refined=bool(refine),
         warnings=warnings, modal=final, subspace_modal=sub, order_errors=order_errors,
         block_rows=sf.block_rows, refine_cost=() if rr is None else (rr.cost_initial, rr.cost_final),
-        first_resonance_hz=first, fs_hz=fs,
+        first_resonance_hz=first, fs_hz=fs_hz,
     )
 
 

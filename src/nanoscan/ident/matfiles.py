@@ -187,13 +187,13 @@ def read_frf_mat(path, *, freq: str = "freq_hz", frf: str = "G", coherence: str 
     meta = {"source": str(path), "format": "mat", "variables": {"freq": freq, "frf": frf,
                                                                    "coherence": coherence if coh is not None else None}}
     if "fs_hz" in mats:                        # the sample rate, if the file records one: checked as a CSV's header
-        fs = mats["fs_hz"]
-        ok = isinstance(fs, np.ndarray) and fs.size == 1 and fs.dtype.kind in "iuf" and np.isfinite(fs).all()
-        if not ok or float(fs.ravel()[0]) <= 0:
-            shown = fs.ravel()[:3].tolist() if isinstance(fs, np.ndarray) and fs.dtype.kind in "iufb" else type(fs).__name__
+        fs_hz = mats["fs_hz"]
+        ok = isinstance(fs_hz, np.ndarray) and fs_hz.size == 1 and fs_hz.dtype.kind in "iuf" and np.isfinite(fs_hz).all()
+        if not ok or float(fs_hz.ravel()[0]) <= 0:
+            shown = fs_hz.ravel()[:3].tolist() if isinstance(fs_hz, np.ndarray) and fs_hz.dtype.kind in "iufb" else type(fs_hz).__name__
             raise FormatError(f"{what} {path}: variable 'fs_hz' must be one finite number > 0 (the sample rate [Hz]); "
                               f"got {shown!r}"[:300])
-        meta["fs_hz"] = float(fs.ravel()[0])
+        meta["fs_hz"] = float(fs_hz.ravel()[0])
         meta["header"] = {"fs_hz": meta["fs_hz"]}
     try:
         return FRF(freq_hz=f, G=G, coherence=coh, meta=meta)

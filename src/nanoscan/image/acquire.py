@@ -104,7 +104,7 @@ def _simulate_path(stage, controller, traj: Trajectory, seed: int, effects, lead
     peak = 2 * float(np.max(np.abs(traj.reference_m)))
     if peak > limit * (1 + 1e-12):
         raise ConfigError(f"range_m: a {traj.kind} scan spans {peak:g} m; stage {stage.name!r} allows up to {limit:g} m")
-    pre = lead_in(traj.reference_m[0], stage.fs, lead_in_s)
+    pre = lead_in(traj.reference_m[0], stage.fs_hz, lead_in_s)
     ref = np.ascontiguousarray(np.vstack([pre, traj.reference_m]))
     sim = simulate(stage, ref, controller, seed=seed, effects=effects)
     k0 = pre.shape[0]
@@ -155,8 +155,8 @@ def acquire(stage, controller, traj: Trajectory, sample: Sample, *, seed: int = 
     if feedforward != "none" and traj.raster is None:
         raise ConfigError(f"feedforward {feedforward!r} needs a raster scan (nanoscan.track learns rasters); "
                           f"got a {traj.kind} scan")
-    if not math.isclose(traj.fs_hz, stage.fs, rel_tol=1e-9):
-        raise ConfigError(f"trajectory fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {traj.fs_hz:g}")
+    if not math.isclose(traj.fs_hz, stage.fs_hz, rel_tol=1e-9):
+        raise ConfigError(f"trajectory fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {traj.fs_hz:g}")
     if traj.raster is not None:
         pos, meas = _raster_run(stage, controller, traj, seed, effects, lead_in_s, feedforward, model)
     else:

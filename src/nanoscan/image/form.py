@@ -143,11 +143,11 @@ def sensor_positions(acq: Acquisition) -> np.ndarray:
     model, :func:`nanoscan.image.acquire.sensor_lag_s`); the last samples hold the last reading.
     """
     m = np.asarray(acq.measured_m, dtype=float)
-    fs = acq.trajectory.fs_hz
+    fs_hz = acq.trajectory.fs_hz
     n = np.arange(m.shape[0], dtype=float)
     out = np.empty_like(m)
     for a in range(2):
-        out[:, a] = np.interp(n + float(acq.sensor_lag_s[a]) * fs, n, m[:, a])
+        out[:, a] = np.interp(n + float(acq.sensor_lag_s[a]) * fs_hz, n, m[:, a])
     return out
 
 

@@ -101,7 +101,7 @@ def report_section(stage, controller, out_dir, *, sample_spec: str = REPORT_SAMP
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    traj = raster_trajectory(lines / rate_hz, lines, range_m, stage.fs)
+    traj = raster_trajectory(lines / rate_hz, lines, range_m, stage.fs_hz)
     sample = parse_sample(sample_spec, MAP_MARGIN * range_m, range_m / MAP_NODES)
     runs = [("open", None, "none"), ("closed", controller, "none")]
     runs += [(f"closed+{ff}", controller, ff) for ff in (feedforward if model is not None else ())]
@@ -127,7 +127,7 @@ PLACEMENT_ORDER = ("reference", "sensor")
 
 def _scan_images(stage, controller, kind: str, sample, frame_time_s: float, pixels: int, range_m: float, seed: int):
     """Return ({placement: Image}, {placement: FiguresOfMerit}, trajectory) of one closed-loop scan."""
-    traj = make_trajectory(kind, frame_time_s, pixels, range_m, stage.fs)
+    traj = make_trajectory(kind, frame_time_s, pixels, range_m, stage.fs_hz)
     acq = acquire(stage, controller, traj, sample, seed=seed)
     images = {pl: next(iter(form_images(acq, pl).values())) for pl in PLACEMENT_ORDER}
     return images, {pl: figures_of_merit(im, sample, traj.window_m) for pl, im in images.items()}, traj

@@ -120,11 +120,11 @@ def raster_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz: f
     ConfigError
         A bad number, or a raster not linear over its central window (one line, both lengths).
     """
-    T, n, R, fs = _check(frame_time_s, pixels, range_m, fs_hz)
-    r = raster(range_m=R, lines=n, rate_hz=n / T, fs=fs, shape=shape, central_fraction=CENTRAL_FRACTION,
+    T, n, R, fs_hz = _check(frame_time_s, pixels, range_m, fs_hz)
+    r = raster(range_m=R, lines=n, rate_hz=n / T, fs_hz=fs_hz, shape=shape, central_fraction=CENTRAL_FRACTION,
                bandwidth_hz=bandwidth_hz)
     check_linear_window(r, "an image")
-    return Trajectory("raster", r.reference, fs, r.duration_s, R, n, CENTRAL_FRACTION * R, r)
+    return Trajectory("raster", r.reference, fs_hz, r.duration_s, R, n, CENTRAL_FRACTION * R, r)
 
 
 def _clv_angle(t: np.ndarray, T: float, turns: float, pitch: float, r_inner: float) -> np.ndarray:
@@ -154,10 +154,10 @@ def spiral_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz: f
     -------
     Trajectory
     """
-    T, n, R, fs = _check(frame_time_s, pixels, range_m, fs_hz)
+    T, n, R, fs_hz = _check(frame_time_s, pixels, range_m, fs_hz)
     if velocity not in ("angular", "linear"):
         raise ConfigError(f"spiral velocity must be 'angular' or 'linear'; got {velocity!r}")
-    t = np.arange(int(round(T * fs))) / fs
+    t = np.arange(int(round(T * fs_hz))) / fs_hz
     turns, pitch = n / 2.0, R / n
     if velocity == "angular":
         theta = 2 * np.pi * turns * t / T
@@ -166,7 +166,7 @@ def spiral_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz: f
     r = pitch * theta / (2 * np.pi)
     ref = np.column_stack([r * np.cos(theta), r * np.sin(theta)])
     kind = "spiral-cav" if velocity == "angular" else "spiral-clv"
-    return Trajectory(kind, ref, fs, t.size / fs, R, n, SPIRAL_WINDOW * R)
+    return Trajectory(kind, ref, fs_hz, t.size / fs_hz, R, n, SPIRAL_WINDOW * R)
 
 
 def lissajous_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz: float) -> Trajectory:
@@ -181,13 +181,13 @@ def lissajous_trajectory(frame_time_s: float, pixels: int, range_m: float, fs_hz
     -------
     Trajectory
     """
-    T, n, R, fs = _check(frame_time_s, pixels, range_m, fs_hz)
+    T, n, R, fs_hz = _check(frame_time_s, pixels, range_m, fs_hz)
     ny = int(math.ceil(math.pi * n / 4))
     nx = ny + 1
-    t = np.arange(int(round(T * fs))) / fs
+    t = np.arange(int(round(T * fs_hz))) / fs_hz
     a = R / 2
     ref = np.column_stack([a * np.sin(2 * np.pi * nx * t / T), a * np.sin(2 * np.pi * ny * t / T + np.pi / 2)])
-    return Trajectory("lissajous", ref, fs, t.size / fs, R, n, CENTRAL_FRACTION * R)
+    return Trajectory("lissajous", ref, fs_hz, t.size / fs_hz, R, n, CENTRAL_FRACTION * R)
 
 
 def make_trajectory(kind: str, frame_time_s: float, pixels: int, range_m: float, fs_hz: float, *,

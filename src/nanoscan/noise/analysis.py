@@ -70,7 +70,7 @@ class NoiseResult:
     supported_lines_exact : int
         floor(range_m / (6 line_sigma_m)).
     fs_hz : float
-        Sample rate of the records [Hz] (``fs`` is the old name, kept).
+        Sample rate of the records [Hz].
     """
 
     axis: str
@@ -97,11 +97,6 @@ class NoiseResult:
     projected_m: np.ndarray = field(default=None, repr=False)     # (N, 2) projected true position
     true_m: np.ndarray = field(default=None, repr=False)          # (N, 2) simulated true position
     settle_samples: int = 0
-
-    @property
-    def fs(self) -> float:
-        """The sample rate [Hz]; old name of ``fs_hz``."""
-        return self.fs_hz
 
     def to_dict_nm(self) -> dict:
         """Return the scalar results as a JSON-ready dict, lengths in nm (keys end in ``_nm``)."""
@@ -131,13 +126,13 @@ def _plant_with_true_output(stage, pade_order: int = 6):
     return stage.linear(pade_order=pade_order, with_motion=True)
 
 
-def _controller_ss(controller, dt: float, delay_samples: int):
+def _controller_ss(controller, dt_s: float, delay_samples: int):
     """Return the discrete 2x2 controller e -> u including ``delay_samples`` of computation delay."""
     if controller.is_mimo:
         K = ct.ss(controller.xy)
     else:
         K = ct.append(ct.ss(controller.x), ct.ss(controller.y))
-    K = ct.ss(K.A, K.B, K.C, K.D, dt)
+    K = ct.ss(K.A, K.B, K.C, K.D, dt_s)
     if delay_samples > 0:
         d = delay_samples
         # z^-d on each channel: a shift register of d samples
@@ -147,7 +142,7 @@ def _controller_ss(controller, dt: float, delay_samples: int):
         Bd[0, 0] = 1.0
         Cd = np.zeros((1, d))
         Cd[0, -1] = 1.0
-        z = ct.ss(Ad, Bd, Cd, np.zeros((1, 1)), dt)
+        z = ct.ss(Ad, Bd, Cd, np.zeros((1, 1)), dt_s)
         K = ct.series(K, ct.append(z, z))
     return K
 
@@ -159,7 +154,7 @@ def noise_model(stage, controller, *, pade_order: int = 6):
     ----------
     stage : nanoscan.stage.Stage
     controller : nanoscan.formats.Controller
-        Sampled at ``stage.fs``; acts as u = K e on e = r/sensor_gain - v.
+        Sampled at ``stage.fs_hz``; acts as u = K e on e = r/sensor_gain - v.
     pade_order : int
         Order of the Pade approximants of the sensor delays.
 
@@ -179,9 +174,9 @@ def noise_model(stage, controller, *, pade_order: int = 6):
         ``controller`` is not a Controller sampled at the stage's rate.
     """
     _check_controller(stage, controller)
-    dt = stage.dt
-    Pd = ct.c2d(_plant_with_true_output(stage, pade_order), dt, method="zoh")
-    K = _controller_ss(controller, dt, int(stage.converters.computation_delay_samples))
+    dt_s = stage.dt_s
+    Pd = ct.c2d(_plant_with_true_output(stage, pade_order), dt_s, method="zoh")
+    K = _controller_ss(controller, dt_s, int(stage.converters.computation_delay_samples))
     A, B = Pd.A, Pd.B
     Cm, Cv = Pd.C[:2], Pd.C[2:]
     Dm, Dv = Pd.D[:2], Pd.D[2:]
@@ -205,7 +200,7 @@ def noise_model(stage, controller, *, pade_order: int = 6):
     Dp = g[:, None] * (Dm @ Uw)
     Cy = g[:, None] * (Cv0 + Dv @ Ux)
     Dy = g[:, None] * (Dv @ Uw + np.hstack([I2, Z2]))
-    return ct.ss(Acl, Bcl, np.vstack([Cp, Cy]), np.vstack([Dp, Dy]), dt,
+    return ct.ss(Acl, Bcl, np.vstack([Cp, Cy]), np.vstack([Dp, Dy]), dt_s,
                  inputs=["n_x", "n_y", "d_x", "d_y"], outputs=["p_x", "p_y", "y_x", "y_y"],
                  name="noise_to_position")
 
@@ -213,8 +208,8 @@ def noise_model(stage, controller, *, pade_order: int = 6):
 def _check_controller(stage, controller) -> None:
     if not isinstance(controller, Controller):
         raise ValueError(f"controller must be a nanoscan.formats.Controller; got {type(controller).__name__}")
-    if not math.isclose(controller.fs_hz, stage.fs, rel_tol=1e-9):
-        raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {controller.fs_hz:g}")
+    if not math.isclose(controller.fs_hz, stage.fs_hz, rel_tol=1e-9):
+        raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {controller.fs_hz:g}")
 
 
 def project(model, noise_v: np.ndarray) -> np.ndarray:
@@ -368,7 +363,7 @@ def noise_analysis(stage, controller, *, seconds: float = 2.0, seed: int = 0, ra
     sig_v = noise_v[k0:].std(axis=0)
     white = {"white": h2_sigma(model, sig_v), "with_dac": h2_sigma(model, np.concatenate([sig_v, [q, q]]))}
     per_axis = _per_axis(records, white, k0)
-    return _result(per_axis[axis], axis, per_axis, records, range_m, seconds, seed, stage.fs, eff, k0, n)
+    return _result(per_axis[axis], axis, per_axis, records, range_m, seconds, seed, stage.fs_hz, eff, k0, n)
 
 
 def _check_args(stage, controller, seconds, axis, range_m, settle_fraction, effects) -> tuple:
@@ -382,9 +377,9 @@ def _check_args(stage, controller, seconds, axis, range_m, settle_fraction, effe
         raise ValueError(f"range_m must be in (0, {MAX_RANGE_M:g}] m; got {range_m!r}")
     if not (0 <= settle_fraction < 0.5):
         raise ValueError(f"settle_fraction must be in [0, 0.5); got {settle_fraction!r}")
-    n = int(round(seconds * stage.fs))
+    n = int(round(seconds * stage.fs_hz))
     if n < 100:
-        raise ValueError(f"seconds must give at least 100 samples at {stage.fs:g} Hz; got {seconds!r}")
+        raise ValueError(f"seconds must give at least 100 samples at {stage.fs_hz:g} Hz; got {seconds!r}")
     eff = {name: (name not in NONSTATIONARY_EFFECTS) for name in EFFECTS}
     if effects is not None:
         if not isinstance(effects, dict):

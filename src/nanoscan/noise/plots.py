@@ -40,7 +40,7 @@ def plot_noise(result, path, *, window_s: float = 0.2) -> Path:
 
     i = AXES.index(result.axis)
     k0 = result.settle_samples
-    k1 = min(result.t.size, k0 + max(1, int(round(window_s * result.fs))))
+    k1 = min(result.t.size, k0 + max(1, int(round(window_s * result.fs_hz))))
     t = (result.t[k0:k1] - result.t[k0]) * 1e3
     fig, (a0, a1) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True, sharey=True)
     a0.plot(t, result.measured_m[k0:k1, i] * 1e9, lw=0.6, color="C0")

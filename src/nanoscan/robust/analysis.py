@@ -66,8 +66,8 @@ class RobustReport:
 
 
 def _check(stage, controller, parameters):
-    if not math.isclose(controller.fs_hz, stage.fs, rel_tol=1e-9):
-        raise ConfigError(f"controller fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {controller.fs_hz:g}")
+    if not math.isclose(controller.fs_hz, stage.fs_hz, rel_tol=1e-9):
+        raise ConfigError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {controller.fs_hz:g}")
     for p in parameters:
         if p not in PARAMETERS:
             raise ConfigError(f"parameter {p!r}: unknown; allowed: {', '.join(PARAMETERS)}")

@@ -65,7 +65,7 @@ class _Probe:
 def _bracket(stage, name: str) -> tuple:
     lo, hi = PARAMETERS[name]["bracket"]
     if lo is None:   # delay: down to no sensor delay at all
-        lo = -min(stage.axes[a].sensor.delay_s for a in ("x", "y")) * stage.fs
+        lo = -min(stage.axes[a].sensor.delay_s for a in ("x", "y")) * stage.fs_hz
     return lo, hi
 
 

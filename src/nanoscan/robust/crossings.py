@@ -88,7 +88,7 @@ def ray_crossing(stage, ctrl, v: tuple, r: tuple) -> Crossing:
         return Crossing(v, math.inf, _t_of_u(U_MAX, v, r), math.nan)
     lam = _eigs(stage, ctrl, _values(v, r, _t_of_u(u_e + 1e-4, v, r)))
     z = lam[np.argmax(np.abs(lam))]
-    return Crossing(v, _t_of_u(u_e, v, r), _t_of_u(u_e, v, r), abs(math.atan2(z.imag, z.real)) * stage.fs / (2 * math.pi))
+    return Crossing(v, _t_of_u(u_e, v, r), _t_of_u(u_e, v, r), abs(math.atan2(z.imag, z.real)) * stage.fs_hz / (2 * math.pi))
 
 
 def emulation_crossing(m_at, labels: np.ndarray, c: Crossing, *, span: float = 0.04, n: int = 33) -> float:

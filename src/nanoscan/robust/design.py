@@ -118,7 +118,7 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
     names = list(box)
     vertices = []
     why = ""
-    f = frequency_grid(stage.fs, 800)
+    f = frequency_grid(stage.fs_hz, 800)
     for corner in itertools.product(*(box[n] for n in names)):
         values = dict(zip(names, corner))
         st = vary_stage(stage, **values)

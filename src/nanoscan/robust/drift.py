@@ -148,7 +148,7 @@ def tolerance_text(stage, controller) -> str:
     if edges is not None:
         return f"this controller keeps f1 within x{edges[0]:.3f}..{edges[1]:.3f}"
     design = _design_stage(controller, None)
-    if design is not None and math.isclose(design.fs, stage.fs, rel_tol=1e-9):
+    if design is not None and math.isclose(design.fs_hz, stage.fs_hz, rel_tol=1e-9):
         edges = _f1_edges(design, controller)
         if edges is not None:
             return f"this controller keeps f1 within x{edges[0]:.3f}..{edges[1]:.3f} of {design.name}"
@@ -197,11 +197,11 @@ def read_csv_log(path, fs_hz: float | None = None) -> Log:
             raise FormatError(f"{path}:{i + 2}: expected {len(head)} numbers; got {','.join(row)[:80]!r}") from None
     if data.shape[0] < 2 or not np.all(np.isfinite(data)):
         raise FormatError(f"{path}: needs at least 2 rows of finite numbers; got {data.shape[0]}")
-    dt = np.diff(data[:, 0])
-    fs = 1.0 / float(np.median(dt)) if fs_hz is None else float(fs_hz)
-    if not np.all(np.abs(dt * fs - 1.0) < 1e-3):
-        raise FormatError(f"{path}: column t must be evenly spaced (1/fs = {1 / fs:.6g} s)")
-    return Log(r=data[:, 1:3], v=data[:, 3:5], u=data[:, 5:7], fs_hz=fs, source=str(path))
+    dt_s = np.diff(data[:, 0])
+    fs_hz = 1.0 / float(np.median(dt_s)) if fs_hz is None else float(fs_hz)
+    if not np.all(np.abs(dt_s * fs_hz - 1.0) < 1e-3):
+        raise FormatError(f"{path}: column t must be evenly spaced (1/fs = {1 / fs_hz:.6g} s)")
+    return Log(r=data[:, 1:3], v=data[:, 3:5], u=data[:, 5:7], fs_hz=fs_hz, source=str(path))
 
 
 def scan_log(scan, stage) -> Log:
@@ -357,7 +357,7 @@ class _Fit:
 
     def __init__(self, stage, f, U, V, noise):
         self.stage, self.U, self.V, self.w = stage, U, V, 1.0 / noise
-        self.z = np.exp(2j * np.pi * f / stage.fs)
+        self.z = np.exp(2j * np.pi * f / stage.fs_hz)
         names = _axis_modes(stage)
         self.m1 = [next(m for m in stage.modes if m.name == names[ax]) for ax in AXES]
         full, lam = _frf(stage, self.z)
@@ -419,8 +419,8 @@ def drift_report(log: Log, controller, stage, *, min_margin_percent: float = DEF
     DesignError
         The controller's loop is unstable on the design stage (it has no boundary).
     """
-    if not math.isclose(log.fs_hz, stage.fs, rel_tol=1e-6):
-        raise ConfigError(f"{log.source}: sample rate {log.fs_hz:g} Hz; the design stage {stage.name} runs at {stage.fs:g} Hz")
+    if not math.isclose(log.fs_hz, stage.fs_hz, rel_tol=1e-6):
+        raise ConfigError(f"{log.source}: sample rate {log.fs_hz:g} Hz; the design stage {stage.name} runs at {stage.fs_hz:g} Hz")
     edges = _f1_edges(stage, controller)
     if edges is None:
         raise DesignError(f"the controller's loop is unstable on the design stage {stage.name}: no f1 boundary")

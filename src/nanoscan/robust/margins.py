@@ -85,8 +85,8 @@ def mu_diag2(M: np.ndarray) -> np.ndarray:
 
 def sensitivities(stage, controller, freq_hz) -> dict:
     """Return S at the plant input and output, each (n, 2, 2), on the grid ``freq_hz`` [Hz]."""
-    P = freq_response(discrete_plant(stage), freq_hz, stage.fs)
-    K = freq_response(controller_ss(controller), freq_hz, stage.fs)
+    P = freq_response(discrete_plant(stage), freq_hz, stage.fs_hz)
+    K = freq_response(controller_ss(controller), freq_hz, stage.fs_hz)
     eye = np.eye(2)[None]
     return {"input": np.linalg.inv(eye + K @ P), "output": np.linalg.inv(eye + P @ K)}
 
@@ -124,7 +124,7 @@ def disk_margins(stage, controller, *, freq_hz=None) -> dict:
         ``{"input": {"multiloop": DiskMargin, "loop_at_a_time": {"x": DiskMargin, "y": ...}},
         "output": {...}}``.
     """
-    f = frequency_grid(stage.fs) if freq_hz is None else np.asarray(freq_hz, dtype=float)
+    f = frequency_grid(stage.fs_hz) if freq_hz is None else np.asarray(freq_hz, dtype=float)
     out = {}
     for side in ("input", "output"):
         def mu_of(fr, side=side):
@@ -156,7 +156,7 @@ def classical_margins(stage, controller, *, freq_hz=None) -> dict:
         Per axis: ``gain_margin_db`` (the smallest |dB| gain change to a -1 crossing),
         ``phase_margin_deg`` (smallest over the unity-gain crossings) and their frequencies [Hz].
     """
-    f = frequency_grid(stage.fs) if freq_hz is None else np.asarray(freq_hz, dtype=float)
+    f = frequency_grid(stage.fs_hz) if freq_hz is None else np.asarray(freq_hz, dtype=float)
     S = sensitivities(stage, controller, f)["input"]
     out = {}
     for i, ax in enumerate(("x", "y")):

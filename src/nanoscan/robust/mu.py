@@ -104,9 +104,9 @@ def closed_loop_m(stage, controller, freq_hz, *, f1_range: float = 0.1, gain_ran
     A, Bw, Bu, Cz, Dzw, Dzu, C, Dw, D, delay_s, blocks = uncertain_plant(stage, f1_range=f1_range, gain_range=gain_range)
     f = np.asarray(freq_hz, dtype=float)
     s = 2j * np.pi * f
-    T = 1.0 / stage.fs
+    T = 1.0 / stage.fs_hz
     c = stage.converters.computation_delay_samples
-    Kd = freq_response(controller_ss(controller), f, stage.fs)
+    Kd = freq_response(controller_ss(controller), f, stage.fs_hz)
     hold = np.where(f > 0, (1 - np.exp(-s * T)) / np.where(f > 0, s * T, 1.0), 1.0)
     out = []
     n = A.shape[0]
@@ -181,9 +181,9 @@ def _crossing_freqs(stage, controller, crossings, param, *, f1_range, gain_range
     m_at = lambda f: closed_loop_m(stage, controller, f, f1_range=f1_range, gain_range=gain_range)[0]  # noqa: E731
     out = []
     for c in crossings:
-        if not math.isinf(c.t_edge) and 0 < c.freq_hz < 0.5 * stage.fs:
+        if not math.isinf(c.t_edge) and 0 < c.freq_hz < 0.5 * stage.fs_hz:
             out += [c.freq_hz, emulation_crossing(m_at, param, c)]
-    f = np.asarray([x for x in out if 0 < x < 0.5 * stage.fs], dtype=float)
+    f = np.asarray([x for x in out if 0 < x < 0.5 * stage.fs_hz], dtype=float)
     return np.unique(np.round(f, 9))
 
 
@@ -215,7 +215,7 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
     kw = {"f1_range": f1_range, "gain_range": gain_range}
     if freq_hz is None:
         fc = _crossing_freqs(stage, controller, cross, param, **kw)
-        f = np.unique(np.concatenate([np.geomspace(10.0, 0.4999 * stage.fs, 300), fc]))
+        f = np.unique(np.concatenate([np.geomspace(10.0, 0.4999 * stage.fs_hz, 300), fc]))
         first = np.searchsorted(f, fc)
     else:
         f, first = np.asarray(freq_hz, dtype=float), np.array([], int)

@@ -82,7 +82,7 @@ def vary_stage(stage, **values):
         The exact stage.
     **values : float
         ``f1_scale``, ``damping_scale``, ``gain_x_scale``, ``gain_y_scale`` (factors > 0, default 1)
-        and ``extra_delay_samples`` (samples of ``stage.fs``, default 0; the sensor delays stay >= 0).
+        and ``extra_delay_samples`` (samples of ``stage.fs_hz``, default 0; the sensor delays stay >= 0).
 
     Returns
     -------
@@ -103,13 +103,13 @@ def vary_stage(stage, **values):
     modes = tuple(_scaled_mode(m, names, f1, zeta, gx, gy) for m in stage.modes)
     (dxx, dxy), (dyx, dyy) = stage.feedthrough
     feed = ((dxx * gx, dxy * gy), (dyx * gx, dyy * gy))
-    extra_s = v.get("extra_delay_samples", 0.0) / stage.fs
+    extra_s = v.get("extra_delay_samples", 0.0) / stage.fs_hz
     axes = {}
     for ax in AXES:
         a = stage.axes[ax]
         delay = a.sensor.delay_s + extra_s
         if delay < -1e-15:
-            raise ConfigError(f"extra_delay_samples: must be >= {-a.sensor.delay_s * stage.fs:g} "
+            raise ConfigError(f"extra_delay_samples: must be >= {-a.sensor.delay_s * stage.fs_hz:g} "
                               f"(sensor {ax} delay {a.sensor.delay_s:g} s); got {v['extra_delay_samples']:g}")
         axes[ax] = dataclasses.replace(a, sensor=dataclasses.replace(a.sensor, delay_s=max(0.0, delay)))
     return dataclasses.replace(stage, name=f"{stage.name}~varied", modes=modes, feedthrough=feed, axes=axes)

@@ -96,8 +96,8 @@ def _check_controller(stage, controller):
     if controller is None:
         return
     if isinstance(controller, Controller):
-        if not math.isclose(controller.fs_hz, stage.fs, rel_tol=1e-9):
-            raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs:g} Hz; "
+        if not math.isclose(controller.fs_hz, stage.fs_hz, rel_tol=1e-9):
+            raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; "
                              f"got {controller.fs_hz:g}")
         return
     if isinstance(controller, dict):
@@ -108,13 +108,13 @@ def _check_controller(stage, controller):
                      f"per-axis StateSpace or a 2x2 StateSpace; got {type(controller).__name__}")
 
 
-def lead_in(start: np.ndarray, fs: float, lead_in_s: float, move_fraction: float = 0.4) -> np.ndarray:
+def lead_in(start: np.ndarray, fs_hz: float, lead_in_s: float, move_fraction: float = 0.4) -> np.ndarray:
     """Return the (M, 2) lead-in reference [m]: rest (0, 0) -> ``start``, then hold.
 
     The move is a raised cosine over the first ``move_fraction`` of ``lead_in_s``; its
     spectrum falls off far below the stage's first mode, so it rings nothing.
     """
-    m = int(round(lead_in_s * fs))
+    m = int(round(lead_in_s * fs_hz))
     if m == 0:
         return np.zeros((0, 2))
     n_move = max(1, int(round(move_fraction * m)))
@@ -197,7 +197,7 @@ def scan_raster(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 
     _check_controller(stage, controller)
     if isinstance(lead_in_s, bool) or not isinstance(lead_in_s, (int, float)) or not 0 <= lead_in_s <= 10:
         raise ValueError(f"lead_in_s must be in [0, 10] s; got {lead_in_s!r}")
-    return make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs_hz=stage.fs, shape=shape,
+    return make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs_hz=stage.fs_hz, shape=shape,
                        step_fraction=step_fraction, bandwidth_hz=bandwidth_hz)
 
 

@@ -53,11 +53,6 @@ class Raster:
     bandwidth_hz: float | None = None
 
     @property
-    def fs(self) -> float:
-        """Sample rate [Hz] (the older name of ``fs_hz``)."""
-        return self.fs_hz
-
-    @property
     def samples_per_line(self) -> float:
         """Samples per scan line, fs_hz / rate_hz (need not be a whole number)."""
         return self.fs_hz / self.rate_hz
@@ -216,9 +211,9 @@ def _check_raster_args(range_m, lines, rate_hz, fs_hz, shape, step_fraction, cen
     return range_m, int(lines), rate_hz, fs_hz, float(step_fraction), central_fraction, bandwidth_hz
 
 
-def raster(range_m: float = 10e-6, lines: int = 256, rate_hz: float = 100.0, fs: float | None = None,
+def raster(range_m: float = 10e-6, lines: int = 256, rate_hz: float = 100.0, fs_hz: float | None = None,
            shape: str = "triangle", step_fraction: float | None = None,
-           central_fraction: float = 0.9, *, fs_hz: float | None = None,
+           central_fraction: float = 0.9, *,
            bandwidth_hz: float | None = None) -> Raster:
     """Return the :class:`Raster` of a square scan: triangle (or rounded, sine) on X, staircase on Y.
 
@@ -231,8 +226,6 @@ def raster(range_m: float = 10e-6, lines: int = 256, rate_hz: float = 100.0, fs:
         Number of scan lines (one per period of the X triangle), >= 1.
     rate_hz : float
         Line (triangle) rate [Hz], in (0, fs_hz/10].
-    fs : float, optional
-        Sample rate [Hz], the older name of ``fs_hz`` (either may be given; default 40 kHz).
     shape : {"triangle", "smoothed", "rounded", "sine"}
         X waveform; "smoothed" rounds the turnarounds outside the central fraction,
         "rounded" rounds them as wide as ``bandwidth_hz`` asks (:func:`rounded_half_width`),
@@ -258,12 +251,9 @@ def raster(range_m: float = 10e-6, lines: int = 256, rate_hz: float = 100.0, fs:
     Raises
     ------
     ValueError
-        For an argument out of its range (the message names it), or ``fs`` and ``fs_hz``
-        that disagree.
+        For an argument out of its range (the message names it).
     """
-    if fs is not None and fs_hz is not None and not math.isclose(float(fs), float(fs_hz), rel_tol=1e-12):
-        raise ValueError(f"fs and fs_hz name the same sample rate; got fs = {fs!r} and fs_hz = {fs_hz!r}")
-    fs_hz = fs_hz if fs_hz is not None else (fs if fs is not None else 40e3)
+    fs_hz = 40e3 if fs_hz is None else fs_hz
     range_m, lines, rate_hz, fs_hz, step_fraction, central_fraction, bandwidth_hz = _check_raster_args(
         range_m, lines, rate_hz, fs_hz, shape, step_fraction, central_fraction, bandwidth_hz)
     n = int(round(lines * fs_hz / rate_hz))

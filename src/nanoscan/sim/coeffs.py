@@ -95,10 +95,10 @@ def default_oversample(stage) -> int:
     int
         M in 1..16.
     """
-    fs = stage.fs
+    fs_hz = stage.fs_hz
     delays = [stage.axes[a].sensor.delay_s for a in AXES]
     for M in range(1, MAX_OVERSAMPLE + 1):
-        d = [tau * fs * M for tau in delays]
+        d = [tau * fs_hz * M for tau in delays]
         if all(abs(x - round(x)) <= DELAY_TOL * max(1.0, abs(x)) for x in d):
             return M
     return MAX_OVERSAMPLE
@@ -162,18 +162,18 @@ def _oversample_of(stage, oversample) -> int:
 def _axis_cfg(stage, a: str, decim: int) -> dict:
     """Return the ns_axis_cfg fields of axis ``a`` (converters, amplifier, hysteresis, creep,
     sensor, drift; the OU wander for knots every ``decim`` samples)."""
-    dt, conv, ax = stage.dt, stage.converters, stage.axes[a]
+    dt_s, conv, ax = stage.dt_s, stage.converters, stage.axes[a]
     amp = ax.amplifier
     ops = pi_operators(ax.hysteresis.loop_width, ax.hysteresis.operators, amp.v_max - amp.v_min)
-    ca, calpha, _ = creep_terms(ax.creep.per_decade, ax.creep.tau_min_s, ax.creep.tau_max_s, dt_s=dt)
-    phi = math.exp(-decim * dt / ax.drift.tau_s)
+    ca, calpha, _ = creep_terms(ax.creep.per_decade, ax.creep.tau_min_s, ax.creep.tau_max_s, dt_s=dt_s)
+    phi = math.exp(-decim * dt_s / ax.drift.tau_s)
     return {
         "dac_range_v": conv.range_v, "dac_lsb_v": conv.lsb_v,
         "amp_gain": amp.gain, "amp_bias_v": amp.bias_v, "v_min": amp.v_min, "v_max": amp.v_max,
         "n_play": int(ops.r.size), "play_r": np.ascontiguousarray(ops.r), "play_w": np.ascontiguousarray(ops.w),
         "n_creep": int(ca.size), "creep_a": np.ascontiguousarray(ca), "creep_alpha": np.ascontiguousarray(calpha),
         "sensor_gain_m_per_v": ax.sensor.gain_m_per_v,
-        "noise_sigma_v": ax.sensor.noise_m_per_rthz * math.sqrt(stage.fs / 2.0) / ax.sensor.gain_m_per_v,
+        "noise_sigma_v": ax.sensor.noise_m_per_rthz * math.sqrt(stage.fs_hz / 2.0) / ax.sensor.gain_m_per_v,
         "adc_range_v": conv.range_v, "adc_lsb_v": conv.lsb_v,
         "drift_rate_m_per_s": ax.drift.rate_m_per_s, "drift_phi": phi,
         "drift_sigma_m": ax.drift.random_m, "drift_innov_m": ax.drift.random_m * math.sqrt(max(0.0, 1.0 - phi * phi)),
@@ -200,7 +200,7 @@ def stage_coefficients(stage, *, oversample: int | None = None) -> StageCoeffici
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-        The stage (sample period ``stage.dt`` [s]).
+        The stage (sample period ``stage.dt_s`` [s]).
     oversample : int, optional
         Substeps per controller period (1..256); default ``default_oversample(stage)``.
 
@@ -217,8 +217,8 @@ def stage_coefficients(stage, *, oversample: int | None = None) -> StageCoeffici
         The linear part cannot be realized (``nanoscan.sim.linear.linear_blocks``).
     """
     M = _oversample_of(stage, oversample)
-    dt = stage.dt
-    h = dt / M
+    dt_s = stage.dt_s
+    h = dt_s / M
     for a in AXES:
         d = stage.axes[a].sensor.delay_s / h
         if not 0 <= d <= _core.NS_STAGE_MAX_DELAY:
@@ -237,17 +237,17 @@ def stage_coefficients(stage, *, oversample: int | None = None) -> StageCoeffici
 
 
 def _assemble(stage, M: int, blocks: LinearBlocks, phis: list, gams: list) -> StageCoefficients:
-    dt = stage.dt
-    h = dt / M
+    dt_s = stage.dt_s
+    h = dt_s / M
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     delays = np.array([stage.axes[a].sensor.delay_s for a in AXES])
     dsub = np.rint(delays / h).astype(int)
     # OU knots at most tau/1e4 apart (an OU increment over that is 1.4 % of sigma; the
     # straight line between knots is then far below the sensor noise), at most 64 samples.
     tau_min_drift = min(stage.axes[a].drift.tau_s for a in AXES)
-    decim = int(max(1, min(64, math.floor(tau_min_drift / 1e4 / dt))))
+    decim = int(max(1, min(64, math.floor(tau_min_drift / 1e4 / dt_s))))
     return StageCoefficients(
-        dt_s=dt, oversample=M,
+        dt_s=dt_s, oversample=M,
         block_size=np.array([Ab.shape[0] for Ab in blocks.A], dtype=np.int32),
         phi=np.ascontiguousarray(np.concatenate([P.ravel() for P in phis])) if phis else np.zeros(0),
         gamma=np.ascontiguousarray(np.vstack(gams)) if gams else np.zeros((0, 2)),
@@ -287,11 +287,11 @@ def discrete_frf(stage, freq_hz) -> np.ndarray:
         Frequencies out of range, or sensor delays that are not whole samples.
     """
     f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
-    if f.ndim != 1 or not np.all(np.isfinite(f)) or np.any(f < 0) or np.any(f > stage.fs / 2):
-        raise ConfigError(f"freq_hz must be a 1-D array of frequencies in [0, fs/2 = {stage.fs / 2:g}] Hz")
+    if f.ndim != 1 or not np.all(np.isfinite(f)) or np.any(f < 0) or np.any(f > stage.fs_hz / 2):
+        raise ConfigError(f"freq_hz must be a 1-D array of frequencies in [0, fs/2 = {stage.fs_hz / 2:g}] Hz")
     if default_oversample(stage) != 1:
         raise ConfigError("discrete_frf needs sensor delays that are whole controller samples; "
-                         f"got {[stage.axes[a].sensor.delay_s for a in AXES]} s at fs = {stage.fs:g} Hz")
+                         f"got {[stage.axes[a].sensor.delay_s for a in AXES]} s at fs = {stage.fs_hz:g} Hz")
     co = stage_coefficients(stage, oversample=1)
     z = np.exp(2j * np.pi * f * co.dt_s)
     H = np.zeros((f.size, 2, 2), dtype=complex)

@@ -25,7 +25,7 @@ MODAL_CHECK_RTOL = 1e-9   # impulse-response agreement (relative to its peak) de
 MODAL_CHECK_SAMPLES = 2000
 
 
-def as_discrete_ss(K, name: str, dt: float, shape: tuple):
+def as_discrete_ss(K, name: str, dt_s: float, shape: tuple):
     """Return (A, B, C, D) of a discrete python-control system ``K`` with period ``dt`` [s].
 
     Parameters
@@ -34,7 +34,7 @@ def as_discrete_ss(K, name: str, dt: float, shape: tuple):
         The controller; ``K.dt`` must equal ``dt`` (python-control carries the period).
     name : str
         Its name in error messages (``"controller['x']"``).
-    dt : float
+    dt_s : float
         Sample period of the stage [s].
     shape : tuple of int
         (outputs, inputs) demanded.
@@ -60,9 +60,9 @@ def as_discrete_ss(K, name: str, dt: float, shape: tuple):
         raise ConfigError(f"{name} must have {shape[1]} input(s) and {shape[0]} output(s) ({shape[0]}x{shape[1]}); "
                           f"got {K.noutputs}x{K.ninputs}")
     if K.dt is None or K.dt is True or K.dt == 0:
-        raise ConfigError(f"{name} must be discrete time with dt = stage.dt = {dt:g} s; got dt = {K.dt!r}")
-    if not math.isclose(float(K.dt), dt, rel_tol=1e-9):
-        raise ConfigError(f"{name} must have dt = stage.dt = {dt:g} s; got dt = {float(K.dt):g} s")
+        raise ConfigError(f"{name} must be discrete time with dt = stage.dt = {dt_s:g} s; got dt = {K.dt!r}")
+    if not math.isclose(float(K.dt), dt_s, rel_tol=1e-9):
+        raise ConfigError(f"{name} must have dt = stage.dt = {dt_s:g} s; got dt = {float(K.dt):g} s")
     mats = []
     for m in "ABCD":
         M = np.asarray(getattr(K, m))
@@ -188,7 +188,7 @@ def _per_axis(kx, ky) -> tuple:
     return (ss_tuple(*kx), ss_tuple(*ky))
 
 
-def controller_tuples(controller, dt: float) -> tuple:
+def controller_tuples(controller, dt_s: float) -> tuple:
     """Return () / (kxy,) / (kx, ky): ``controller`` as the tuples ``_core.sim_run`` reads.
 
     Parameters
@@ -196,7 +196,7 @@ def controller_tuples(controller, dt: float) -> tuple:
     controller : None, dict, control.StateSpace or nanoscan.formats.Controller
         None (open loop), ``{"x": Kx, "y": Ky}`` (discrete SISO), a 2x2 discrete system, or a
         ``Controller`` (its ``fs_hz`` must be the stage's sample rate).
-    dt : float
+    dt_s : float
         Sample period of the stage [s].
 
     Returns
@@ -213,21 +213,21 @@ def controller_tuples(controller, dt: float) -> tuple:
     if controller is None:
         return ()
     if isinstance(controller, Controller):
-        if not math.isclose(controller.fs_hz * dt, 1.0, rel_tol=1e-9):
-            raise ConfigError(f"controller.fs_hz must equal the stage's sample rate {1 / dt:g} Hz; "
+        if not math.isclose(controller.fs_hz * dt_s, 1.0, rel_tol=1e-9):
+            raise ConfigError(f"controller.fs_hz must equal the stage's sample rate {1 / dt_s:g} Hz; "
                               f"got {controller.fs_hz:g} Hz")
         if controller.is_mimo:
-            return (ss_tuple(*as_discrete_ss(controller.xy, "controller.xy", dt, (2, 2))),)
-        return _per_axis(as_discrete_ss(controller.x, "controller.x", dt, (1, 1)),
-                         as_discrete_ss(controller.y, "controller.y", dt, (1, 1)))
+            return (ss_tuple(*as_discrete_ss(controller.xy, "controller.xy", dt_s, (2, 2))),)
+        return _per_axis(as_discrete_ss(controller.x, "controller.x", dt_s, (1, 1)),
+                         as_discrete_ss(controller.y, "controller.y", dt_s, (1, 1)))
     if isinstance(controller, dict):
         if set(controller) != {"x", "y"}:
             raise ConfigError(f"controller dict must have exactly the keys 'x' and 'y'; got {sorted(map(str, controller))}")
-        return _per_axis(as_discrete_ss(controller["x"], "controller['x']", dt, (1, 1)),
-                         as_discrete_ss(controller["y"], "controller['y']", dt, (1, 1)))
+        return _per_axis(as_discrete_ss(controller["x"], "controller['x']", dt_s, (1, 1)),
+                         as_discrete_ss(controller["y"], "controller['y']", dt_s, (1, 1)))
     import control as ct  # imported lazily: see the module docstring
 
     if isinstance(controller, (ct.StateSpace, ct.TransferFunction)):
-        return (ss_tuple(*as_discrete_ss(controller, "controller", dt, (2, 2))),)
+        return (ss_tuple(*as_discrete_ss(controller, "controller", dt_s, (2, 2))),)
     raise ConfigError("controller must be None, {'x': Kx, 'y': Ky} (SISO), a 2x2 discrete StateSpace, "
                       f"or a nanoscan.formats.Controller; got {type(controller).__name__}")

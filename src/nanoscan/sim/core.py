@@ -185,7 +185,7 @@ def _run(stage, r_v, uff, ctrl, seed, eff, oversample, n, buf, watch=(0, 0.0, 0.
     except (ValueError, TypeError) as e:     # validated above: the C core's own checks are the last line
         raise SimulationError(f"the C core refused the run on stage {stage.name!r}: {e}") from None
     if status == _core.NS_ERR_NONFINITE:
-        raise SimulationError(f"simulation diverged at sample {fail} (t = {fail * stage.dt:.6g} s): "
+        raise SimulationError(f"simulation diverged at sample {fail} (t = {fail * stage.dt_s:.6g} s): "
                               "a stage or controller value became non-finite")
     div = None
     if status == _core.NS_DIVERGED:
@@ -254,13 +254,13 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-        The stage; its sample rate ``stage.fs`` [Hz] is the controller rate.
+        The stage; its sample rate ``stage.fs_hz`` [Hz] is the controller rate.
     reference : (N, 2) array_like of float
         X/Y target positions [m], one row per controller sample (N >= 1), real and finite.
     controller : None, dict, control.StateSpace or nanoscan.formats.Controller, optional
         None: open loop, u = r / (sensor_gain * G_aa(0)) per axis (diagonal DC inversion).
         ``{"x": Kx, "y": Ky}``: discrete SISO controllers; a 2x2 discrete StateSpace; or a
-        ``Controller``. Their period must equal ``stage.dt`` [s] (``Controller.fs_hz`` the
+        ``Controller``. Their period must equal ``stage.dt_s`` [s] (``Controller.fs_hz`` the
         stage's rate). u = K e with e = r/sensor_gain - v [V].
     seed : int, optional
         Seed in [0, 2**64) of the noise and drift streams (splitmix64 -> xoshiro256**,
@@ -303,7 +303,7 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     ref = _array_n2(reference, "reference", "positions in metres")
     n = ref.shape[0]
     ff = _feedforward(u_ff, n)
-    ctrl = _controller(controller, stage.dt)
+    ctrl = _controller(controller, stage.dt_s)
     sg = np.array([stage.sensor_gain(a) for a in AXES])
     buf = _buffers(n)
     r_v, uff = _loop_inputs(stage, ref, ff, bool(ctrl), sg, buf[0])
@@ -311,7 +311,7 @@ def simulate(stage, reference, controller=None, *, seed=0, effects=None, oversam
     co, pos, meas, udac, sat, adc, div = _run(stage, r_v, uff, ctrl, seed, eff, M, n, buf, watch)
     measured = np.multiply(meas, sg, out=buf[4])
     m = n if div is None else div[0] + 1
-    res = SimResult(t=np.arange(m) * stage.dt, ref=ref[:m], position=pos[:m], measured=measured[:m],
+    res = SimResult(t=np.arange(m) * stage.dt_s, ref=ref[:m], position=pos[:m], measured=measured[:m],
                     measured_v=meas[:m], control=udac[:m], saturated_samples=sat, adc_clipped_samples=adc,
                     effects=eff, seed=seed, oversample=co.oversample, closed_loop=bool(ctrl))
     if div is not None:
@@ -328,7 +328,7 @@ def simulate_drive(stage, u, *, seed=0, effects=None, oversample=None) -> SimRes
     Parameters
     ----------
     stage : nanoscan.stage.Stage
-        The stage (sample period ``stage.dt`` [s]).
+        The stage (sample period ``stage.dt_s`` [s]).
     u : (N, 2) array_like of float
         DAC input [V] per sample and axis, real and finite.
     seed, effects, oversample
@@ -358,6 +358,6 @@ def simulate_drive(stage, u, *, seed=0, effects=None, oversample=None) -> SimRes
     co, pos, meas, udac, sat, adc, _ = _run(stage, None, uu, (), seed, run_eff, M, n, buf)
     buf[0].fill(0.0)
     measured = np.multiply(meas, sg, out=buf[4])
-    return SimResult(t=np.arange(n) * stage.dt, ref=buf[0], position=pos, measured=measured,
+    return SimResult(t=np.arange(n) * stage.dt_s, ref=buf[0], position=pos, measured=measured,
                      measured_v=meas, control=udac, saturated_samples=sat, adc_clipped_samples=adc, effects=eff,
                      seed=seed, oversample=co.oversample, closed_loop=False)

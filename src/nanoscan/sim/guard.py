@@ -110,7 +110,7 @@ def check_loop(stage, controller, *, rate_hz: float | None = None, ctrl=None, co
     stage : nanoscan.stage.Stage
         The stage as given (delays included).
     controller : nanoscan.formats.Controller
-        Sampled at ``stage.fs``.
+        Sampled at ``stage.fs_hz``.
     rate_hz : float, optional
         Line rate of the growth figure (default 100 Hz), > 0.
     ctrl : tuple, optional
@@ -130,11 +130,11 @@ def check_loop(stage, controller, *, rate_hz: float | None = None, ctrl=None, co
     rate = DEFAULT_RATE_HZ if rate_hz is None else float(rate_hz)
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate_hz must be > 0; got {rate_hz!r}")
-    fs = getattr(controller, "fs_hz", None)
-    if fs is not None and not math.isclose(fs, stage.fs, rel_tol=1e-9):
-        raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {fs:g}")
+    fs_hz = getattr(controller, "fs_hz", None)
+    if fs_hz is not None and not math.isclose(fs_hz, stage.fs_hz, rel_tol=1e-9):
+        raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {fs_hz:g}")
     rho = spectral_radius(stage, ctrl if ctrl is not None else controller_ss(controller))
-    with_line = stage.fs / rate
+    with_line = stage.fs_hz / rate
     growth = math.exp(min(700.0, with_line * math.log(rho))) if rho > 0 else 0.0
     return LoopCheck(stable=bool(rho < RHO_STABLE), spectral_radius=rho, growth_per_line=growth, rate_hz=rate,
                      stage_name=getattr(stage, "name", "") or "the stage",

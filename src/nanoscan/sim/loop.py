@@ -2,7 +2,7 @@
 
 Plant (what the C simulator realizes with its nonlinear effects off, ``docs/robustness.md``):
 the continuous chain amplifier -> modes -> sensor low-pass of ``stage``, driven through a
-zero-order hold at ``stage.fs``; the ADC samples the sensor output at the left limit of each
+zero-order hold at ``stage.fs_hz``; the ADC samples the sensor output at the left limit of each
 hold interval (v[k] = C x[k] + D u[k-1]); each sensor's transport delay tau_a = (m_a + f_a) T
 (m_a whole samples, 0 <= f_a < 1) is exact:
 
@@ -174,7 +174,7 @@ def discrete_plant(stage, *, computation_delay_samples: int | None = None):
     """
     c = stage.converters.computation_delay_samples if computation_delay_samples is None else int(computation_delay_samples)
     ch = chain(stage)
-    Phi, Gam, Cw, Dw, lags = _sampled_outputs(ch, stage.fs)
+    Phi, Gam, Cw, Dw, lags = _sampled_outputs(ch, stage.fs_hz)
     n = Phi.shape[0]
     states = n + sum(lags) + 2 * max(c, 0)
     check_memory(LOOP_BYTES_PER_STATE2 * states**2,

@@ -50,15 +50,15 @@ def _loguniform(rng, lo, hi):
     return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
 
 
-def _axis_doc(rng, fs, sign):
+def _axis_doc(rng, fs_hz, sign):
     charge = bool(rng.random() < 0.5)
     k = float(rng.uniform(0.0, 3.0))
-    delay = 0.0 if rng.random() < 0.1 else k / fs
+    delay = 0.0 if rng.random() < 0.1 else k / fs_hz
     return {
         "travel_m": 25e-6,
         "amplifier": {"drive": "charge" if charge else "voltage", "gain": 20.0 * sign, "bias_v": 40.0,
-                      "v_min": 0.0, "v_max": 100.0, "lowpass_hz": round(rng.uniform(0.5, 1.0) * fs, 1)},
-        "sensor": {"gain_m_per_v": 2.5e-6, "lowpass_hz": round(rng.uniform(0.2, 0.35) * fs, 1), "lowpass_order": 2,
+                      "v_min": 0.0, "v_max": 100.0, "lowpass_hz": round(rng.uniform(0.5, 1.0) * fs_hz, 1)},
+        "sensor": {"gain_m_per_v": 2.5e-6, "lowpass_hz": round(rng.uniform(0.2, 0.35) * fs_hz, 1), "lowpass_order": 2,
                    "delay_s": delay, "noise_m_per_rthz": 3.2e-11 * _loguniform(rng, 0.5, 2.0)},
         "hysteresis": {"model": "prandtl-ishlinskii",
                        "loop_width": rng.uniform(0.01, 0.02) if charge else rng.uniform(0.08, 0.15), "operators": 10},
@@ -67,13 +67,13 @@ def _axis_doc(rng, fs, sign):
     }
 
 
-def _axis_modes(rng, spec, a, f1, fs, sign, sign_other, total):
+def _axis_modes(rng, spec, a, f1, fs_hz, sign, sign_other, total):
     """Return the [[modes]] tables of axis ``a`` (0: x, 1: y), their static direct sum ``total`` [V/V]."""
     n = int(rng.integers(spec.modes_per_axis[0], spec.modes_per_axis[1] + 1))
     freqs, rel = [f1], [1.0]
     while len(freqs) < n:
         f = freqs[-1] * rng.uniform(1.6, 2.6)
-        if f >= 0.4 * fs:
+        if f >= 0.4 * fs_hz:
             break
         freqs.append(f)
         rel.append(rel[-1] * 10 ** (-rng.uniform(8.0, 30.0) / 20))
@@ -112,8 +112,8 @@ def random_stage_doc(seed, spec: FamilySpec = FamilySpec(), *, name: str | None 
         The document, as ``tomllib`` would read it from the stage file.
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    fs = round(_loguniform(rng, *spec.sample_rate_hz), -2)
-    f_hi = spec.first_mode_max_fraction_of_fs * fs
+    fs_hz = round(_loguniform(rng, *spec.sample_rate_hz), -2)
+    f_hi = spec.first_mode_max_fraction_of_fs * fs_hz
     f1x = _loguniform(rng, spec.first_mode_min_hz, f_hi)
     if rng.random() < spec.near_degenerate_probability:
         f1y = f1x * (1 + rng.uniform(-spec.near_degenerate_spread, spec.near_degenerate_spread))
@@ -123,14 +123,14 @@ def random_stage_doc(seed, spec: FamilySpec = FamilySpec(), *, name: str | None 
     signs = [float(rng.choice([-1.0, 1.0])) for _ in AXES]
     direct = [rng.uniform(*spec.direct_gain) * s for s in signs]
     ft = [d * rng.uniform(-0.1, 0.1) for d in direct]
-    modes = (_axis_modes(rng, spec, 0, f1x, fs, signs[0], signs[1], direct[0] - ft[0])
-             + _axis_modes(rng, spec, 1, f1y, fs, signs[1], signs[0], direct[1] - ft[1]))
+    modes = (_axis_modes(rng, spec, 0, f1x, fs_hz, signs[0], signs[1], direct[0] - ft[0])
+             + _axis_modes(rng, spec, 1, f1y, fs_hz, signs[1], signs[0], direct[1] - ft[1]))
     label = name or (f"family-{seed}" if not isinstance(seed, np.random.Generator) else "family")
     return {
         "format": FORMAT, "name": label,
-        "description": f"random stage of nanoscan.stage.family (f1 {f1x:.0f}/{f1y:.0f} Hz, fs {fs / 1e3:g} kHz)",
-        "converters": {"bits": 16, "range_v": 10.0, "sample_rate_hz": float(fs), "computation_delay_samples": 1},
-        "axes": {ax: _axis_doc(rng, fs, signs[i]) for i, ax in enumerate(AXES)},
+        "description": f"random stage of nanoscan.stage.family (f1 {f1x:.0f}/{f1y:.0f} Hz, fs {fs_hz / 1e3:g} kHz)",
+        "converters": {"bits": 16, "range_v": 10.0, "sample_rate_hz": float(fs_hz), "computation_delay_samples": 1},
+        "axes": {ax: _axis_doc(rng, fs_hz, signs[i]) for i, ax in enumerate(AXES)},
         "modes": modes,
         "feedthrough": {"xx": float(ft[0]), "xy": 0.0, "yx": 0.0, "yy": float(ft[1])},
     }

@@ -137,7 +137,7 @@ class Converters:
     computation_delay_samples: int
 
     @property
-    def dt(self) -> float:
+    def dt_s(self) -> float:
         """Sample period [s]."""
         return 1.0 / self.sample_rate_hz
 
@@ -393,14 +393,9 @@ class Stage:
 
     # -- convenience -------------------------------------------------------------
     @property
-    def dt(self) -> float:
+    def dt_s(self) -> float:
         """Controller sample period [s]."""
-        return self.converters.dt
-
-    @property
-    def fs(self) -> float:
-        """Controller sample rate [Hz] (the older name of :attr:`fs_hz`)."""
-        return self.converters.sample_rate_hz
+        return self.converters.dt_s
 
     @property
     def fs_hz(self) -> float:

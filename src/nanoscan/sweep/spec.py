@@ -228,8 +228,8 @@ def _number(where: str, v, lo: float, hi: float, *, integer: bool = False, lo_op
 
 def _check_scan_values(spec: Spec, stage) -> None:
     from nanoscan.scan.raster_scan import stage_scan_range_limit   # imported lazily: scan loads the simulator
-    fs = float(stage.fs_hz)
-    rates = [_number(f"{_where(spec, 'rate_hz')}", v, 0.0, fs / 10.0) for v in _values_of(spec, "rate_hz")]
+    fs_hz = float(stage.fs_hz)
+    rates = [_number(f"{_where(spec, 'rate_hz')}", v, 0.0, fs_hz / 10.0) for v in _values_of(spec, "rate_hz")]
     lines = [_number(f"{_where(spec, 'lines')}", v, 1, 65536, integer=True, lo_open=False)
              for v in _values_of(spec, "lines")]
     limit = stage_scan_range_limit(stage)
@@ -237,7 +237,7 @@ def _check_scan_values(spec: Spec, stage) -> None:
         _number(f"{_where(spec, 'range_m')} (the travel of stage {stage.name!r})", v, 0.0, limit)
     for v in _values_of(spec, "seed"):
         _number(_where(spec, "seed"), v, 0, 2**63 - 1, integer=True, lo_open=False)
-    n = max(lines) * fs / min(rates)
+    n = max(lines) * fs_hz / min(rates)
     if n > MAX_SAMPLES:
         raise ConfigError(f"scan: lines {max(lines)} at rate_hz {min(rates):g} is {n:.3g} samples a point; "
                           f"the limit is {MAX_SAMPLES:.0e}")

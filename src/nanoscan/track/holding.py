@@ -47,12 +47,12 @@ def holding_controller(model, fs_hz: float, *, crossover_hz: float = 40.0) -> Co
     if not (isinstance(crossover_hz, (int, float)) and 0 < crossover_hz <= fs_hz / 100):
         raise ConfigError(f"crossover_hz must be in (0, {fs_hz / 100:g}] Hz; got {crossover_hz!r}")
     g0 = continuous_frf(model, [0.0])[0].real
-    dt = 1.0 / fs_hz
+    dt_s = 1.0 / fs_hz
     parts = {}
     for a, ax in enumerate(("x", "y")):
         if not math.isfinite(g0[a, a]) or abs(g0[a, a]) < 1e-12:
             raise ConfigError(f"model DC gain G_{ax}{ax}(0) must be nonzero and finite; got {g0[a, a]!r}")
         ki = 2.0 * np.pi * crossover_hz / g0[a, a]
-        parts[ax] = ct.ss([[1.0]], [[dt]], [[ki]], [[ki * dt]], dt)       # u[k] = k_i T sum_{i<=k} e[i]
+        parts[ax] = ct.ss([[1.0]], [[dt_s]], [[ki]], [[ki * dt_s]], dt_s)       # u[k] = k_i T sum_{i<=k} e[i]
     return Controller(fs_hz=float(fs_hz), x=parts["x"], y=parts["y"],
                       meta={"method": "integral (holding loop for feedforward)", "crossover_hz": float(crossover_hz)})

@@ -156,9 +156,9 @@ def convergence(loop: Loop, h: Harmonics, *, injection: str = "plant") -> Conver
     key = "P" if injection == "plant" else "T"
     nominal = contraction(h.q, h.learn, h.response)
     worst = nominal.copy()
-    for fs in (1 - PERTURBATION, 1 + PERTURBATION):
+    for fs_hz in (1 - PERTURBATION, 1 + PERTURBATION):
         for gs in (1 - PERTURBATION, 1 + PERTURBATION):
-            H = loop.perturbed(fs, gs).responses(h.freq_hz)[key]
+            H = loop.perturbed(fs_hz, gs).responses(h.freq_hz)[key]
             worst = np.maximum(worst, contraction(h.q, h.learn, H))
     i = int(np.argmax(worst))
     return Convergence(nominal=float(nominal.max()), worst=float(worst[i]), worst_hz=float(h.freq_hz[i]),
@@ -193,9 +193,9 @@ def choose_ilc_band(loop: Loop, *, injection: str = "plant", beta: float = BETA,
     key = "P" if injection == "plant" else "T"
     learn = beta * np.linalg.inv(loop.responses(f)[key])
     worst = np.zeros(f.size)
-    for fs in (1 - PERTURBATION, 1 + PERTURBATION):
+    for fs_hz in (1 - PERTURBATION, 1 + PERTURBATION):
         for gs in (1 - PERTURBATION, 1 + PERTURBATION):
-            worst = np.maximum(worst, contraction(np.ones(f.size), learn, loop.perturbed(fs, gs).responses(f)[key]))
+            worst = np.maximum(worst, contraction(np.ones(f.size), learn, loop.perturbed(fs_hz, gs).responses(f)[key]))
     over = np.nonzero(worst >= contraction_max)[0]
     stop = f[over[0]] if over.size else f[-1]
     why = (f"worst-case contraction on the +-{PERTURBATION:.0%} spread reaches {contraction_max:g} at {stop:.0f} Hz"

@@ -113,9 +113,9 @@ def model_error(loop: Loop, freq_hz, *, frf=None, injection: str = "plant") -> n
     key = "P" if injection == "plant" else "T"
     nom = loop.responses(freq_hz)[key]
     worst = np.zeros(np.size(freq_hz))
-    for fs in (1 - PERTURBATION, 1 + PERTURBATION):
+    for fs_hz in (1 - PERTURBATION, 1 + PERTURBATION):
         for gs in (1 - PERTURBATION, 1 + PERTURBATION):
-            H = loop.perturbed(fs, gs).responses(freq_hz)[key]
+            H = loop.perturbed(fs_hz, gs).responses(freq_hz)[key]
             for a in range(2):
                 worst = np.maximum(worst, np.abs(1.0 - H[:, a, a] / nom[:, a, a]))
     return worst + _fit_and_coherence_error(loop.model, frf, freq_hz).max(axis=1)

@@ -95,13 +95,13 @@ def controller_frf(controller, freq_hz) -> np.ndarray:
     -------
     (n, 2, 2) complex ndarray
     """
-    dt = 1.0 / controller.fs_hz
+    dt_s = 1.0 / controller.fs_hz
     f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
     if controller.is_mimo:
-        return discrete_frf(controller.xy, f, dt)
+        return discrete_frf(controller.xy, f, dt_s)
     K = np.zeros((f.size, 2, 2), dtype=complex)
-    K[:, 0, 0] = discrete_frf(controller.x, f, dt)[:, 0, 0]
-    K[:, 1, 1] = discrete_frf(controller.y, f, dt)[:, 0, 0]
+    K[:, 0, 0] = discrete_frf(controller.x, f, dt_s)[:, 0, 0]
+    K[:, 1, 1] = discrete_frf(controller.y, f, dt_s)[:, 0, 0]
     return K
 
 
@@ -228,8 +228,8 @@ def make_loop(model, controller, stage, *, effects=None) -> Loop:
     if getattr(model, "dt", 0) not in (0, None) or (model.noutputs, model.ninputs) != (2, 2):
         raise ConfigError(f"model must be a continuous 2x2 StateSpace (u_x, u_y -> v_x, v_y); "
                           f"got {model.noutputs}x{model.ninputs}, dt = {model.dt!r}")
-    if controller is not None and not math.isclose(controller.fs_hz, stage.fs, rel_tol=1e-9):
-        raise ConfigError(f"controller fs_hz must equal the stage's sample rate {stage.fs:g} Hz; got {controller.fs_hz:g}")
+    if controller is not None and not math.isclose(controller.fs_hz, stage.fs_hz, rel_tol=1e-9):
+        raise ConfigError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {controller.fs_hz:g}")
     delay_on = True if effects is None else bool(effects.get("delay", True))
     delay = int(stage.converters.computation_delay_samples) if delay_on else 0
-    return Loop(model=model, controller=controller, fs_hz=float(stage.fs), delay_samples=delay)
+    return Loop(model=model, controller=controller, fs_hz=float(stage.fs_hz), delay_samples=delay)
