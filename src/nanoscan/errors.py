@@ -80,3 +80,27 @@ class UnstableLoopError(SimulationError):
     def __init__(self, message: str, *, check=None):
         super().__init__(message)
         self.check = check
+
+
+class ArgumentError(NanoscanError, ValueError):
+    """A public function's argument is out of its allowed range; names the argument, the range and the value."""
+
+
+class ArgumentTypeError(NanoscanError, TypeError):
+    """A public function's argument is of the wrong type; names the argument and the type given."""
+
+
+class InputNotFoundError(NanoscanError, FileNotFoundError):
+    """An input file does not exist; names the file and what it was for (bad input, exit 2)."""
+
+
+class LookupNameError(NanoscanError, KeyError):
+    """A name looked up in a nanoscan record (a node of a fixed-point realization, ...) is not there."""
+
+
+class ToolchainError(NanoscanError, RuntimeError):
+    """A C compiler needed to build and run generated code is missing or fails; the message has its output."""
+
+
+class StepError(NanoscanError, RuntimeError):
+    """A pipeline step failed; the message names the step and the cause."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from nanoscan.errors import ArgumentError, InputNotFoundError
 
 # The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
 # numpy, scipy, python-control and matplotlib.
@@ -37,7 +38,7 @@ def _load_log(path: Path, stage):
     from nanoscan.robust import drift
 
     if not path.exists():
-        raise FileNotFoundError(f"LOG: {path} not found")
+        raise InputNotFoundError(f"LOG: {path} not found")
     if path.suffix.lower() == ".npz":
         from nanoscan.scan.raster_scan import load_scan
 
@@ -52,7 +53,7 @@ def _run(args) -> int:
 
     margin = drift.DEFAULT_MIN_MARGIN_PERCENT if args.min_margin is None else float(args.min_margin)
     if not (0.0 <= margin < 100.0):
-        raise ValueError(f"--min-margin must be in [0, 100) percent; got {args.min_margin!r}")
+        raise ArgumentError(f"--min-margin must be in [0, 100) percent; got {args.min_margin!r}")
     ctrl = ctl.load(args.controller)
     name = args.stage or (getattr(ctrl, "meta", None) or {}).get("stage") or "yong2009"
     stage = st.load(name)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from nanoscan.errors import ArgumentError
 
 
 def _positive(text):
@@ -59,9 +60,9 @@ def run(args) -> int:
     from nanoscan.stage import load as load_stage
 
     if args.wu is not None and not (args.wu > 0 and args.wu < float("inf")):
-        raise ValueError(f"--wu must be a finite number > 0; got {args.wu!r}")
+        raise ArgumentError(f"--wu must be a finite number > 0; got {args.wu!r}")
     if args.order is not None and args.order < 1:
-        raise ValueError(f"--order must be an integer >= 1; got {args.order}")
+        raise ArgumentError(f"--order must be an integer >= 1; got {args.order}")
     # Everything the run will write is checked before the design work (issue 15, item 3).
     check_outputs({"--out": args.out}, inputs=[args.source, args.stage, args.frf],
                   dirs={"--figures": args.figures} if args.figures else ())
@@ -136,7 +137,7 @@ def _run_robust(args) -> int:
     box = parse_box(args.robust)
     source = args.stage or args.source
     if str(source).endswith(".json"):
-        raise ValueError("--robust varies the exact stage: give a STAGE (preset or TOML) as the source or --stage")
+        raise ArgumentError("--robust varies the exact stage: give a STAGE (preset or TOML) as the source or --stage")
     stage = load_stage(source)
     print(f"robust design of {stage.name} over " + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in box.items()),
           file=sys.stderr)

@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from nanoscan.formats import check_outputs
+from nanoscan.errors import ArgumentError
 
 # The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
 # numpy, scipy, python-control and matplotlib.
@@ -70,12 +71,12 @@ def _run(args) -> int:
     e_max = _e_max(args.watchdog_e_max)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out must be a directory; got the existing file {out}")
+        raise ArgumentError(f"--out must be a directory; got the existing file {out}")
     check_outputs((), inputs=[args.controller, args.stage], dirs={"--out": out})   # writable, not an input's folder
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     if arith in ("q31", "q15") and args.watchdog:
-        raise ValueError(f"--watchdog needs a float build (the watchdog is float C); got --arith {arith}: "
+        raise ArgumentError(f"--watchdog needs a float build (the watchdog is float C); got --arith {arith}: "
                          f"give --no-watchdog")
     check_sample_rate(ctrl, stage)
     loop = _loop_verdict(args, stage, ctrl)
@@ -86,7 +87,7 @@ def _run(args) -> int:
     args.single = arith == "float32"
     watchdog = args.watchdog is not False
     if watchdog and not loop.stable:
-        raise ValueError("--watchdog: its thresholds come from the nominal loop on the stage, which is unstable "
+        raise ArgumentError("--watchdog: its thresholds come from the nominal loop on the stage, which is unstable "
                          f"(spectral radius {loop.spectral_radius:.5g}); give --no-watchdog to export it unsupervised")
     with _run_dir(out, args.prefix) as tmp:
         res = _export_float(args, ctrl, stage, tmp, watchdog, e_max)
@@ -113,7 +114,7 @@ def _e_max(text):
     except ValueError:
         vals = []
     if len(vals) not in (1, 2) or not all(v > 0 and v < float("inf") for v in vals):
-        raise ValueError(f"--watchdog-e-max must be one or two positive volts (x[,y]); got {text!r}")
+        raise ArgumentError(f"--watchdog-e-max must be one or two positive volts (x[,y]); got {text!r}")
     return vals[0] if len(vals) == 1 else tuple(vals)
 
 
@@ -221,12 +222,12 @@ def _arith(args) -> str:
     if args.arith is None:
         return flag
     if args.single and args.arith != "float32":
-        raise ValueError(f"--arith {args.arith} contradicts --float32; give one of them")
+        raise ArgumentError(f"--arith {args.arith} contradicts --float32; give one of them")
     if args.arith in ("q31", "q15") and args.form != "ss":
-        raise ValueError(f"--form must be ss with --arith {args.arith} (the fixed-point realization is the modal "
+        raise ArgumentError(f"--form must be ss with --arith {args.arith} (the fixed-point realization is the modal "
                          f"delta form); got {args.form}")
     if args.arith in ("q31", "q15") and args.sim_stage:
-        raise ValueError(f"--sim-stage needs a float build (the simulated stage is float64 C); got --arith {args.arith}")
+        raise ArgumentError(f"--sim-stage needs a float build (the simulated stage is float64 C); got --arith {args.arith}")
     return args.arith
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from nanoscan.formats import check_outputs
+from nanoscan.errors import ArgumentError
 
 # The library is imported lazily, inside the command: `nanoscan --help` must not load numpy and scipy.
 
@@ -36,7 +37,7 @@ def _run(args) -> int:
     check_hdl_prefix(args.prefix)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out must be a directory; got the existing file {out}")
+        raise ArgumentError(f"--out must be a directory; got the existing file {out}")
     check_outputs((), inputs=[args.controller, args.stage], dirs={"--out": out})
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from nanoscan import progress
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ArgumentError, ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
 from nanoscan.ident.identification import design_model_arrays, identify, state_arrays
 from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
@@ -147,7 +147,7 @@ def _measure(args) -> int:
     check_outputs({"--out": args.out}, inputs=[args.stage])
     bad = [e for e in args.without if e not in EFFECTS or e == "delay"]
     if bad:
-        raise ValueError(f"--without: unknown effect {bad[0]!r}; allowed: "
+        raise ArgumentError(f"--without: unknown effect {bad[0]!r}; allowed: "
                          f"{', '.join(e for e in EFFECTS if e != 'delay')}")
     effects = {e: False for e in args.without} or None
     earlier = _earlier([args.out])

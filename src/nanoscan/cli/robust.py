@@ -17,15 +17,16 @@ from nanoscan.robust.analysis import robustness
 from nanoscan.robust.plots import plot_stability_map
 from nanoscan.robust.vary import PARAMETERS
 from nanoscan.stage import load as load_stage
+from nanoscan.errors import ArgumentError
 
 
 def _fraction(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise ValueError(f"must be a number in (0, 1); got {text!r}") from None
+        raise ArgumentError(f"must be a number in (0, 1); got {text!r}") from None
     if not 0 < v < 1:
-        raise ValueError(f"must be a number in (0, 1); got {text!r}")
+        raise ArgumentError(f"must be a number in (0, 1); got {text!r}")
     return v
 
 
@@ -34,25 +35,25 @@ def _parameters(text: str | None) -> tuple:
         return tuple(PARAMETERS)
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     if not names:
-        raise ValueError(f"--parameters: give at least one of {', '.join(PARAMETERS)}; got {text!r} "
+        raise ArgumentError(f"--parameters: give at least one of {', '.join(PARAMETERS)}; got {text!r} "
                          "(leave the option out for all of them)")
     bad = [n for n in names if n not in PARAMETERS]
     if bad:
-        raise ValueError(f"--parameters: unknown parameter {bad[0]!r}; allowed: {', '.join(PARAMETERS)}")
+        raise ArgumentError(f"--parameters: unknown parameter {bad[0]!r}; allowed: {', '.join(PARAMETERS)}")
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
-        raise ValueError(f"--parameters: {twice[0]} is given twice; give each parameter once")
+        raise ArgumentError(f"--parameters: {twice[0]} is given twice; give each parameter once")
     return names
 
 
 def _run(args) -> int:
     if args.rays < 4 or args.rays > 360:
-        raise ValueError(f"--rays must be an integer in [4, 360]; got {args.rays}")
+        raise ArgumentError(f"--rays must be an integer in [4, 360]; got {args.rays}")
     for opt, v in (("--mu-f1", args.mu_f1), ("--mu-gain", args.mu_gain)):
         try:
             _fraction(str(v))
         except ValueError as exc:
-            raise ValueError(f"{opt} {exc}") from None
+            raise ArgumentError(f"{opt} {exc}") from None
     params = _parameters(args.parameters)
     outs = {"--map": None if args.no_plots else args.map, "--out": args.out}
     check_outputs(outs, inputs=[args.controller, args.stage])

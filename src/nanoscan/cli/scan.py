@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from nanoscan.scan.trajectory import SHAPES
+from nanoscan.errors import ArgumentError
 
 #: Where ``scan`` writes without ``--out`` (its --help names it).
 DEFAULT_OUT = "scan.npz"
@@ -37,7 +38,7 @@ def parse_effects(disabled: list[str] | None):
     names = [n.strip() for item in disabled for n in item.split(",") if n.strip()]
     unknown = [n for n in names if n not in EFFECTS]
     if unknown:
-        raise ValueError(f"--disable: unknown effect {unknown[0]!r}; allowed: {', '.join(EFFECTS)}")
+        raise ArgumentError(f"--disable: unknown effect {unknown[0]!r}; allowed: {', '.join(EFFECTS)}")
     return {name: name not in names for name in EFFECTS}
 
 

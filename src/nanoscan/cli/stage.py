@@ -15,6 +15,7 @@ from nanoscan.formats.frf_csv import FRF, write_frf_csv
 from nanoscan.stage.loader import TEMPLATE_NAME, dumps, dumps_sourced, dumps_template, load, presets
 from nanoscan.stage.model import Stage
 from nanoscan.stage.summary import stage_summary  # noqa: F401  (nanoscan.cli.stage.stage_summary stays importable)
+from nanoscan.errors import ArgumentError
 
 
 def _show(args) -> int:
@@ -51,9 +52,9 @@ def _positive(name):
         try:
             v = float(text)
         except ValueError:
-            raise ValueError(f"--{name} must be a number; got {text!r}") from None
+            raise ArgumentError(f"--{name} must be a number; got {text!r}") from None
         if not math.isfinite(v) or v <= 0:
-            raise ValueError(f"--{name} must be a finite number > 0; got {text}")
+            raise ArgumentError(f"--{name} must be a finite number > 0; got {text}")
         return v
     return conv
 
@@ -61,9 +62,9 @@ def _positive(name):
 def _frf(args) -> int:
     fmin, fmax = _positive("fmin")(args.fmin), _positive("fmax")(args.fmax)
     if not fmin < fmax:
-        raise ValueError(f"--fmax must exceed --fmin = {fmin:g}; got {fmax:g}")
+        raise ArgumentError(f"--fmax must exceed --fmin = {fmin:g}; got {fmax:g}")
     if not 2 <= args.points <= 1_000_000:
-        raise ValueError(f"--points must be in [2, 1000000]; got {args.points}")
+        raise ArgumentError(f"--points must be in [2, 1000000]; got {args.points}")
     check_outputs({"--out": args.out}, inputs=[args.stage])
     stage = load(args.stage)
     f = np.geomspace(fmin, fmax, args.points)

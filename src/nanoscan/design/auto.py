@@ -57,7 +57,7 @@ from nanoscan.design.axis import WuRule, choose_wu
 from nanoscan.design.frequency import frf
 from nanoscan.design.slycot_free import tf2ss
 from nanoscan.design.weights import DEFAULT_WU, Weights
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 
 #: Eq. (6): W_p = (0.3162 s + 6283) / (s + 19.87) = (s/M + w_b)/(s + w_b A).
 INV_M = 0.3162
@@ -106,7 +106,7 @@ class MarginTargets:
                 and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
             if not ok:
                 lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
-                raise ValueError(f"margin target {name} must be in {lb}{lo:g}, {hi:g}{rb}; got {v!r}")
+                raise ArgumentError(f"margin target {name} must be in {lb}{lo:g}, {hi:g}{rb}; got {v!r}")
 
 
 def w_p_for_crossover(crossover_hz: float, *, inv_m: float = INV_M):
@@ -126,9 +126,9 @@ def w_p_for_crossover(crossover_hz: float, *, inv_m: float = INV_M):
         W_p = (s/M + w_b)/(s + w_b A), w_b = 2 pi crossover_hz sqrt((1 - 1/M^2)/(1 - A^2)).
     """
     if not (np.isfinite(crossover_hz) and crossover_hz > 0):
-        raise ValueError(f"crossover_hz must be > 0; got {crossover_hz!r}")
+        raise ArgumentError(f"crossover_hz must be > 0; got {crossover_hz!r}")
     if not (0 < inv_m < 1):
-        raise ValueError(f"inv_m must be in (0, 1); got {inv_m!r}")
+        raise ArgumentError(f"inv_m must be in (0, 1); got {inv_m!r}")
     wb = 2 * np.pi * crossover_hz * np.sqrt((1 - inv_m ** 2) / (1 - A_LOW ** 2))
     return tf2ss([inv_m, wb], [1.0, wb * A_LOW])
 
@@ -160,9 +160,9 @@ def w_t_for_crossover(crossover_hz: float, *, factor: float = T_CROSSOVER_FACTOR
         W_t = (h s + l w0) / (s + w0), w0 = 2 pi factor crossover_hz sqrt((h^2 - 1) / (1 - l^2)).
     """
     if not (np.isfinite(crossover_hz) and crossover_hz > 0):
-        raise ValueError(f"crossover_hz must be > 0; got {crossover_hz!r}")
+        raise ArgumentError(f"crossover_hz must be > 0; got {crossover_hz!r}")
     if not (hf_gain > 1 > lf_gain >= 0):
-        raise ValueError(f"w_t needs lf_gain < 1 < hf_gain; got lf_gain={lf_gain!r}, hf_gain={hf_gain!r}")
+        raise ArgumentError(f"w_t needs lf_gain < 1 < hf_gain; got lf_gain={lf_gain!r}, hf_gain={hf_gain!r}")
     w0 = 2 * np.pi * factor * crossover_hz * np.sqrt((hf_gain ** 2 - 1) / (1 - lf_gain ** 2))
     return tf2ss([hf_gain, lf_gain * w0], [1.0, w0])
 

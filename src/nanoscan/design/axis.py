@@ -19,7 +19,7 @@ from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.synth import SynthesisResult, hinfsyn
 from nanoscan.design.verification import Verification, controller_stability, siso_loop, verify
 from nanoscan.design.weights import DEFAULT_WU, Weights, paper_weights
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 from nanoscan.formats import jsonable
 
 
@@ -121,27 +121,27 @@ def first_resonance_hz(G) -> float:
 def _resolve_weights(weights, axis, wu):
     if isinstance(weights, str):
         if weights != "paper":
-            raise ValueError(f"weights must be 'paper' or a Weights object for hinf_axis; got {weights!r}")
+            raise ArgumentError(f"weights must be 'paper' or a Weights object for hinf_axis; got {weights!r}")
         w = paper_weights(axis, DEFAULT_WU if wu is None else wu)
     elif isinstance(weights, Weights):
         w = weights if wu is None else weights.with_wu(wu)
     else:
-        raise ValueError(f"weights must be 'paper' or a Weights object; got {type(weights).__name__}")
+        raise ArgumentError(f"weights must be 'paper' or a Weights object; got {type(weights).__name__}")
     return w
 
 
 def _check_axis_args(axis, delay_samples, fs_hz, wu, integrator_route):
     if axis not in ("x", "y"):
-        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+        raise ArgumentError(f"axis must be 'x' or 'y'; got {axis!r}")
     if not (isinstance(delay_samples, (int, np.integer)) and 0 <= delay_samples <= 16):
-        raise ValueError(f"delay_samples must be an integer in [0, 16]; got {delay_samples!r}")
+        raise ArgumentError(f"delay_samples must be an integer in [0, 16]; got {delay_samples!r}")
     if not (np.isfinite(fs_hz) and fs_hz > 0):
-        raise ValueError(f"fs_hz must be a sample rate > 0 Hz; got {fs_hz!r}")
+        raise ArgumentError(f"fs_hz must be a sample rate > 0 Hz; got {fs_hz!r}")
     if wu is not None and (not np.isfinite(wu) or wu <= 0):
-        raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized and "
+        raise ArgumentError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized and "
                          f"D12 rank deficient); got {wu!r}")
     if integrator_route not in ("shift", "disturbance"):
-        raise ValueError(f"integrator_route must be 'shift' or 'disturbance'; got {integrator_route!r}")
+        raise ArgumentError(f"integrator_route must be 'shift' or 'disturbance'; got {integrator_route!r}")
 
 
 #: The exact integrator 1/s of the implemented controller K = I(s) K_h.
@@ -286,7 +286,7 @@ def hinf_axis(model, weights="paper", *, axis: str = "x", integrator: bool = Tru
     syn = synthesis if synthesis is not None else hinfsyn(gp.P, gp.nmeas, gp.ncon, gamma_tol=gamma_tol,
                                                           gamma_max=gamma_max, backoff=backoff)
     if prewarp not in ("f1", "modes"):
-        raise ValueError(f"prewarp must be 'f1' or 'modes'; got {prewarp!r}")
+        raise ArgumentError(f"prewarp must be 'f1' or 'modes'; got {prewarp!r}")
     K, Kd, f1, pre = _implement(syn.controller, G, fs_hz, integrator=integrator, discretization=discretization,
                                 prewarp=prewarp)
     ver = _verify_axis(gp, syn, K, Kd, G, f1, fs_hz, delay_samples, verify_models, rtol)

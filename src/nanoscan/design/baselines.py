@@ -25,7 +25,7 @@ from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.synth import hinfsyn
 from nanoscan.design.plant import DEFAULT_EPS, check_siso_model, default_eps, pade_ss
 from nanoscan.design.verification import DigitalPlant, LoopFigures, require_stable, siso_loop, verify
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 from nanoscan.formats import jsonable
 
 
@@ -252,7 +252,7 @@ def hinf_mimo(G2, weights_x, weights_y, *, order: int = 12, fs_hz=None, delay_sa
     fs_hz = (40e3 if fs_hz is None else fs_hz)
     G2 = as_ss(G2)
     if (G2.noutputs, G2.ninputs) != (2, 2) or G2.dt:
-        raise ValueError(f"hinf-mimo needs a continuous 2x2 model; got {G2.noutputs}x{G2.ninputs}, dt={G2.dt}")
+        raise ArgumentError(f"hinf-mimo needs a continuous 2x2 model; got {G2.noutputs}x{G2.ninputs}, dt={G2.dt}")
     Gr = balanced_truncation(G2, min(order, G2.nstates)).model if G2.nstates > order else G2
     delay_s = delay_samples / fs_hz + 0.5 / fs_hz
     if eps is None:

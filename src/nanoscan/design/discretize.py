@@ -15,6 +15,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from nanoscan.design.slycot_free import as_ss
+from nanoscan.errors import ArgumentError
 
 
 def discretize(K, fs_hz: float, *, method: str = "tustin", prewarp_hz: float | None = None):
@@ -42,10 +43,10 @@ def discretize(K, fs_hz: float, *, method: str = "tustin", prewarp_hz: float | N
         A non-positive rate, a discrete K, an unknown method or a pre-warp outside (0, fs_hz/2).
     """
     if not (np.isfinite(fs_hz) and fs_hz > 0):
-        raise ValueError(f"fs_hz must be > 0; got {fs_hz!r}")
+        raise ArgumentError(f"fs_hz must be > 0; got {fs_hz!r}")
     K = as_ss(K)
     if K.dt:
-        raise ValueError("discretize needs a continuous-time controller (dt = 0)")
+        raise ArgumentError("discretize needs a continuous-time controller (dt = 0)")
     T = 1.0 / fs_hz
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (K.A, K.B, K.C, K.D))
     n = A.shape[0] if A.size else 0
@@ -57,12 +58,12 @@ def discretize(K, fs_hz: float, *, method: str = "tustin", prewarp_hz: float | N
         E = sla.expm(M)
         return ct.ss(E[:n, :n], E[:n, n:], C, D, T)
     if method != "tustin":
-        raise ValueError(f"method must be 'tustin' or 'zoh'; got {method!r}")
+        raise ArgumentError(f"method must be 'tustin' or 'zoh'; got {method!r}")
     if prewarp_hz is None:
         c = 2.0 / T
     else:
         if not (0 < prewarp_hz < fs_hz / 2):
-            raise ValueError(f"prewarp_hz must be in (0, fs/2 = {fs_hz / 2:g}); got {prewarp_hz!r}")
+            raise ArgumentError(f"prewarp_hz must be in (0, fs/2 = {fs_hz / 2:g}); got {prewarp_hz!r}")
         wp = 2 * np.pi * prewarp_hz
         c = wp / np.tan(wp * T / 2)
     # s = c (z - 1)/(z + 1): Ad = (cI - A)^-1 (cI + A), Bd = sqrt(2c) (cI - A)^-1 B, Cd = sqrt(2c) C (cI - A)^-1,

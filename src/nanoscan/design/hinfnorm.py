@@ -23,6 +23,7 @@ import scipy.linalg as sla
 
 from nanoscan.design.slycot_free import as_ss
 from scipy.optimize import minimize_scalar
+from nanoscan.errors import ArgumentError
 
 
 def _abcd(sys):
@@ -138,7 +139,7 @@ def hinf_norm(sys, *, rtol: float = 1e-7):
     """
     A, B, C, D, dt_s = _abcd(sys)
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(C)) and np.all(np.isfinite(D))):
-        raise ValueError("sys has non-finite coefficients")
+        raise ArgumentError("sys has non-finite coefficients")
     if not _is_stable(A, dt_s):
         return float("inf"), float("nan")
     if dt_s:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
+from nanoscan.errors import ArgumentError
 
 __all__ = ["continuous_lyapunov_factor", "discrete_lyapunov_factor"]
 
@@ -66,11 +67,11 @@ def _checked(A, B):
     B = np.asarray(B)
     B = B.reshape(-1, 1) if B.ndim == 1 else B
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        raise ValueError(f"A must be a square matrix; got shape {A.shape}")
+        raise ArgumentError(f"A must be a square matrix; got shape {A.shape}")
     if B.ndim != 2 or B.shape[0] != A.shape[0]:
-        raise ValueError(f"B must have {A.shape[0]} rows (the order of A); got shape {B.shape}")
+        raise ArgumentError(f"B must have {A.shape[0]} rows (the order of A); got shape {B.shape}")
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
-        raise ValueError("A and B must be finite; got NaN or inf")
+        raise ArgumentError("A and B must be finite; got NaN or inf")
     return A, B
 
 
@@ -83,9 +84,9 @@ def _factor(A, B, *, discrete: bool) -> np.ndarray:
     T, Q = sla.schur(A.astype(complex), output="complex")
     lam = np.diag(T)
     if discrete and np.max(np.abs(lam)) >= 1.0:
-        raise ValueError(f"A must be Schur-stable (|eigenvalues| < 1); got max |eigenvalue| {np.max(np.abs(lam)):.6g}")
+        raise ArgumentError(f"A must be Schur-stable (|eigenvalues| < 1); got max |eigenvalue| {np.max(np.abs(lam)):.6g}")
     if not discrete and np.max(lam.real) >= 0.0:
-        raise ValueError(f"A must be Hurwitz (eigenvalues with Re < 0); got max Re(eigenvalue) {np.max(lam.real):.6g}")
+        raise ArgumentError(f"A must be Hurwitz (eigenvalues with Re < 0); got max Re(eigenvalue) {np.max(lam.real):.6g}")
     U = _hammarling(T, _triangular(Q.conj().T @ B), discrete)
     M = Q @ U
     if real:

@@ -33,6 +33,7 @@ import control as ct
 import numpy as np
 
 from nanoscan.design.slycot_free import as_ss, tf2ss
+from nanoscan.errors import ArgumentError
 
 #: Integrator shift eps of the "shift" route [rad/s] when W_p has no pole to take it from.
 DEFAULT_EPS = 20.0
@@ -87,18 +88,18 @@ def check_siso_model(G, name="model"):
         num = np.trim_zeros(np.atleast_1d(np.squeeze(G.num[0][0])), "f") if G.ninputs == G.noutputs == 1 else None
         den = np.trim_zeros(np.atleast_1d(np.squeeze(G.den[0][0]))) if G.ninputs == G.noutputs == 1 else None
         if num is not None and num.size > den.size:
-            raise ValueError(f"{name} is improper (more zeros than poles)")
+            raise ArgumentError(f"{name} is improper (more zeros than poles)")
     if not isinstance(G, (ct.StateSpace, ct.TransferFunction)):
-        raise ValueError(f"{name} must be a python-control LTI model; got {type(G).__name__}")
+        raise ArgumentError(f"{name} must be a python-control LTI model; got {type(G).__name__}")
     G = as_ss(G)
     if (G.noutputs, G.ninputs) != (1, 1):
-        raise ValueError(f"{name} must be SISO (1 input, 1 output) for a per-axis design; got "
+        raise ArgumentError(f"{name} must be SISO (1 input, 1 output) for a per-axis design; got "
                          f"{G.noutputs} outputs x {G.ninputs} inputs")
     if G.dt:
-        raise ValueError(f"{name} must be continuous time (dt = 0); got dt = {G.dt}")
+        raise ArgumentError(f"{name} must be continuous time (dt = 0); got dt = {G.dt}")
     for m in ("A", "B", "C", "D"):
         if not np.all(np.isfinite(getattr(G, m))):
-            raise ValueError(f"{name}: {m} has non-finite entries")
+            raise ArgumentError(f"{name}: {m} has non-finite entries")
     return G
 
 
@@ -123,15 +124,15 @@ def axis_plant(G, weights, *, integrator: str = "shift", eps_rad_s: float = DEFA
     """
     G = check_siso_model(G)
     if integrator not in ("shift", "disturbance", "none"):
-        raise ValueError(f"integrator_route must be 'shift' or 'disturbance' (or integrator=False); got {integrator!r}")
+        raise ArgumentError(f"integrator_route must be 'shift' or 'disturbance' (or integrator=False); got {integrator!r}")
     if integrator == "shift" and not (0 < eps_rad_s <= 100):
-        raise ValueError(f"eps (integrator shift) must be in (0, 100] rad/s; got {eps_rad_s!r}")
+        raise ArgumentError(f"eps (integrator shift) must be in (0, 100] rad/s; got {eps_rad_s!r}")
     if not (np.isfinite(delay_s) and delay_s >= 0):
-        raise ValueError(f"delay_s must be >= 0; got {delay_s!r}")
+        raise ArgumentError(f"delay_s must be >= 0; got {delay_s!r}")
     if not (isinstance(pade_order, int) and 1 <= pade_order <= 8):
-        raise ValueError(f"pade_order must be an integer in [1, 8]; got {pade_order!r}")
+        raise ArgumentError(f"pade_order must be an integer in [1, 8]; got {pade_order!r}")
     if integrator == "disturbance" and not (np.isfinite(w_di) and w_di > 0):
-        raise ValueError(f"w_di must be > 0; got {w_di!r}")
+        raise ArgumentError(f"w_di must be > 0; got {w_di!r}")
     blocks = [
         _named(G, ["u_d"], ["v"]),
         _named(pade_ss(delay_s, pade_order), ["u"], ["u_d"]),

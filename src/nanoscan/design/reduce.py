@@ -20,6 +20,7 @@ import scipy.linalg as sla
 
 from nanoscan.design.lyapunov import continuous_lyapunov_factor, discrete_lyapunov_factor
 from nanoscan.design.slycot_free import as_ss
+from nanoscan.errors import ArgumentError
 
 
 @dataclass(frozen=True)
@@ -95,9 +96,9 @@ def balanced_truncation(sys, order: int | None = None, *, rtol: float | None = N
     n = A.shape[0] if A.size else 0
     dt_s = sys.dt if sys.dt and sys.dt is not True else (1.0 if sys.dt is True else 0)
     if order is None and rtol is None:
-        raise ValueError("give order (states to keep) or rtol (relative error bound)")
+        raise ArgumentError("give order (states to keep) or rtol (relative error bound)")
     if order is not None and not (isinstance(order, (int, np.integer)) and 0 <= order <= n):
-        raise ValueError(f"order must be an integer in [0, {n}]; got {order!r}")
+        raise ArgumentError(f"order must be an integer in [0, {n}]; got {order!r}")
     As, Bs, Cs, Au, Bu, Cu = _split_stable(A, B, C, dt_s)
     nu = Au.shape[0]
     ns = As.shape[0]

@@ -15,6 +15,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 import scipy.signal as sig
+from nanoscan.errors import ArgumentError
 
 
 def _siso_tf2ss(num, den, dt_s):
@@ -105,7 +106,7 @@ def zeros(sys) -> np.ndarray:
     if not s.nstates:
         return np.array([], dtype=complex)
     if C.shape[0] != D.shape[1]:
-        raise ValueError(f"zeros: the model must be square; got {C.shape[0]} outputs x {D.shape[1]} inputs")
+        raise ArgumentError(f"zeros: the model must be square; got {C.shape[0]} outputs x {D.shape[1]} inputs")
     L = np.block([[A, B], [C, D]])
     M = np.pad(np.eye(A.shape[0]), ((0, C.shape[0]), (0, B.shape[1])), "constant")
     ev = sla.eigvals(L, M)

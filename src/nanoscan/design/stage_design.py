@@ -34,7 +34,7 @@ from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.reduce import balanced_truncation
 from nanoscan.design.verification import _first_crossing, controller_stability, margins, require_stable, siso_loop
 from nanoscan.design.weights import DEFAULT_WU, Weights, auto_bandpass, paper_weights, paper_weights_hint
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 from nanoscan.formats import AXES, jsonable
 from nanoscan.formats.meta import meta_value
 from nanoscan.ident import read_frf_csv, reduce_to_design
@@ -175,18 +175,18 @@ def _load_inputs(src, stage):
         else:
             stage = load_stage(src) if stage is None else stage
     else:
-        raise ValueError(f"design input must be a Stage, a StateSpace, a preset name, a stage TOML or a model JSON; "
+        raise ArgumentError(f"design input must be a Stage, a StateSpace, a preset name, a stage TOML or a model JSON; "
                          f"got {type(src).__name__}")
     if model is not None:
         if (model.noutputs, model.ninputs) != (2, 2):
-            raise ValueError(f"the model must be the 2x2 u -> v model (2 inputs, 2 outputs); got "
+            raise ArgumentError(f"the model must be the 2x2 u -> v model (2 inputs, 2 outputs); got "
                              f"{model.noutputs} outputs x {model.ninputs} inputs")
         if model.dt:
-            raise ValueError("the 2x2 model must be continuous time (dt = null)")
+            raise ArgumentError("the 2x2 model must be continuous time (dt = null)")
         raw = meta.get("design_models")
         if raw is not None:
             if not isinstance(raw, dict) or set(raw) < {"x", "y"}:
-                raise ValueError("meta.design_models must be an object with keys 'x' and 'y' (nanoscan.lti/1 each)")
+                raise ArgumentError("meta.design_models must be an object with keys 'x' and 'y' (nanoscan.lti/1 each)")
             dms = {ax: lti.from_dict(raw[ax], where=f"meta.design_models.{ax}") for ax in AXES}
         if stage is None and isinstance(meta.get("stage"), str):
             try:
@@ -292,20 +292,20 @@ class _Setup:
 
 def _check_args(method, discretization, weights, wu):
     if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+        raise ArgumentError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
     if discretization not in ("tustin", "zoh"):
-        raise ValueError(f"discretization must be 'tustin' or 'zoh'; got {discretization!r}")
+        raise ArgumentError(f"discretization must be 'tustin' or 'zoh'; got {discretization!r}")
     if weights not in ("paper", "auto"):
-        raise ValueError(f"weights must be 'paper' or 'auto'; got {weights!r}")
+        raise ArgumentError(f"weights must be 'paper' or 'auto'; got {weights!r}")
     if wu is not None and (isinstance(wu, bool) or not np.isfinite(wu) or wu <= 0):
-        raise ValueError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized); got {wu!r}")
+        raise ArgumentError(f"wu must be a finite constant > 0 (W_u = 0 leaves the control effort unpenalized); got {wu!r}")
 
 
 def _read_frf(frf):
     if frf is not None and not hasattr(frf, "G"):
         frf = read_frf_csv(frf)
     if frf is not None and np.asarray(frf.G).shape[1:] != (2, 2):
-        raise ValueError(f"frf must be a 2x2 FRF; got shape {np.asarray(frf.G).shape}")
+        raise ArgumentError(f"frf must be a 2x2 FRF; got shape {np.asarray(frf.G).shape}")
     return frf
 
 
@@ -332,7 +332,7 @@ def _setup(src, stage, fs_hz, delay_samples, weights="paper") -> _Setup:
     for ax in AXES:
         G = as_ss(dms[ax])
         if (G.noutputs, G.ninputs) != (1, 1) or G.dt:
-            raise ValueError(f"design model {ax!r} must be continuous SISO; got {G.noutputs}x{G.ninputs}, dt={G.dt}")
+            raise ArgumentError(f"design model {ax!r} must be continuous SISO; got {G.noutputs}x{G.ninputs}, dt={G.dt}")
         dms[ax] = G
     where = f"model {src}" if isinstance(src, (str, Path)) else "model"
     defaults = []

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from nanoscan.design.slycot_free import as_ss
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ def _split(P, nmeas, ncon) -> PlantParts:
     D = np.atleast_2d(np.asarray(P.D, dtype=float))
     nw, nz = B.shape[1] - ncon, C.shape[0] - nmeas
     if nw < 1 or nz < 1:
-        raise ValueError(f"the generalized plant needs at least one exogenous input and one performance output; "
+        raise ArgumentError(f"the generalized plant needs at least one exogenous input and one performance output; "
                          f"got {B.shape[1]} inputs with ncon={ncon} and {C.shape[0]} outputs with nmeas={nmeas}")
     return PlantParts(A=A, B1=B[:, :nw], B2=B[:, nw:], C1=C[:nz], C2=C[nz:], D11=D[:nz, :nw], D12=D[:nz, nw:],
                       D21=D[nz:, :nw], D22=D[nz:, nw:])
@@ -503,13 +503,13 @@ def _check_args(P, gamma_tol, backoff, gamma_min):
     if not isinstance(P, ct.StateSpace):
         P = as_ss(P)
     if P.dt:
-        raise ValueError("hinfsyn works on continuous plants (dt = 0); discretize the controller afterwards")
+        raise ArgumentError("hinfsyn works on continuous plants (dt = 0); discretize the controller afterwards")
     if not (0 < gamma_tol <= 0.1):
-        raise ValueError(f"gamma_tol must be in (0, 0.1]; got {gamma_tol!r}")
+        raise ArgumentError(f"gamma_tol must be in (0, 0.1]; got {gamma_tol!r}")
     if not (1.0 <= backoff <= 2.0):
-        raise ValueError(f"backoff must be in [1, 2]; got {backoff!r}")
+        raise ArgumentError(f"backoff must be in [1, 2]; got {backoff!r}")
     if not (np.isfinite(gamma_min) and gamma_min > 0):
-        raise ValueError(f"gamma_min must be a finite number > 0; got {gamma_min!r}")
+        raise ArgumentError(f"gamma_min must be a finite number > 0; got {gamma_min!r}")
     return P
 
 
@@ -517,7 +517,7 @@ def _time_scale(A, time_scale_rad_s):
     if time_scale_rad_s is None:
         return max(1.0, float(np.max(np.abs(np.linalg.eigvals(A))))) if A.size else 1.0
     if not (np.isfinite(time_scale_rad_s) and time_scale_rad_s > 0):
-        raise ValueError(f"time_scale_rad_s must be > 0; got {time_scale_rad_s!r}")
+        raise ArgumentError(f"time_scale_rad_s must be > 0; got {time_scale_rad_s!r}")
     return float(time_scale_rad_s)
 
 

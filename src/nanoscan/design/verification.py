@@ -25,7 +25,7 @@ from nanoscan.design.frequency import DigitalPlant, FrfEvaluator, _hessenberg_so
 from nanoscan.design.hinfnorm import hinf_norm, refine_peaks
 from nanoscan.design.slycot_free import as_ss
 from nanoscan.design.synth import lft_lower
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 
 
 @dataclass(frozen=True)
@@ -201,10 +201,10 @@ def siso_loop(G, K, *, fs_hz=None, delay_samples: int = 0, name: str = "loop", f
     """
     K = as_ss(K)
     if fs_hz and not K.dt:
-        raise ValueError("a digital loop needs a discrete controller (dt = 1/fs_hz)")
+        raise ArgumentError("a digital loop needs a discrete controller (dt = 1/fs_hz)")
     if isinstance(G, DigitalPlant):
         if not fs_hz or G.fs_hz != fs_hz or G.delay_samples != delay_samples:
-            raise ValueError("the DigitalPlant was prepared for another fs_hz or delay")
+            raise ArgumentError("the DigitalPlant was prepared for another fs_hz or delay")
         Gl = G.Gd
     else:
         G = as_ss(G)
@@ -404,7 +404,7 @@ def verify(P, K, gamma: float, *, nmeas: int = 1, ncon: int = 1, gamma_lower: fl
         ``gamma`` not a finite number > 0.
     """
     if not (np.isfinite(gamma) and gamma > 0):
-        raise ValueError(f"gamma must be a finite number > 0; got {gamma!r}")
+        raise ArgumentError(f"gamma must be a finite number > 0; got {gamma!r}")
     cl = lft_lower(P, K, nmeas, ncon)
     stable, pmargin = _poles_margin(cl)
     if not stable:

@@ -16,6 +16,7 @@ from scipy.signal import find_peaks
 
 from nanoscan import paper
 from nanoscan.design.slycot_free import as_ss, zeros
+from nanoscan.errors import ArgumentError
 
 #: W_u used when none is given and no rule is run (the value checked in issue #5).
 DEFAULT_WU = 1e-3
@@ -46,20 +47,20 @@ def _as_ss(w, name):
     if isinstance(w, (int, float)):
         w = ct.ss([], [], [], [[float(w)]])
     if not isinstance(w, (ct.StateSpace, ct.TransferFunction)):
-        raise ValueError(f"weight {name} must be a python-control LTI model or a number; got {type(w).__name__}")
+        raise ArgumentError(f"weight {name} must be a python-control LTI model or a number; got {type(w).__name__}")
     if isinstance(w, ct.TransferFunction):
         num = np.trim_zeros(np.atleast_1d(np.squeeze(w.num[0][0])), "f")
         den = np.trim_zeros(np.atleast_1d(np.squeeze(w.den[0][0])), "f")
         if num.size > den.size:
-            raise ValueError(f"weight {name} is improper (numerator degree {num.size - 1} > denominator degree "
+            raise ArgumentError(f"weight {name} is improper (numerator degree {num.size - 1} > denominator degree "
                              f"{den.size - 1}); add poles above the frequency range of interest")
         w = as_ss(w)
     if (w.ninputs, w.noutputs) != (1, 1):
-        raise ValueError(f"weight {name} must be SISO; got {w.noutputs}x{w.ninputs}")
+        raise ArgumentError(f"weight {name} must be SISO; got {w.noutputs}x{w.ninputs}")
     if w.dt:
-        raise ValueError(f"weight {name} must be continuous time (dt = 0); got dt = {w.dt}")
+        raise ArgumentError(f"weight {name} must be continuous time (dt = 0); got dt = {w.dt}")
     if w.nstates and np.any(np.linalg.eigvals(w.A).real >= 0):
-        raise ValueError(f"weight {name} must be stable (poles in the open left half plane)")
+        raise ArgumentError(f"weight {name} must be stable (poles in the open left half plane)")
     return w
 
 
@@ -84,7 +85,7 @@ class Weights:
             object.__setattr__(self, "w_t", _as_ss(self.w_t, "w_t"))
         wu = self.w_u
         if isinstance(wu, bool) or not isinstance(wu, (int, float)) or not np.isfinite(wu) or wu <= 0:
-            raise ValueError(f"w_u must be a finite constant > 0 (it penalizes the control effort; zero makes D12 "
+            raise ArgumentError(f"w_u must be a finite constant > 0 (it penalizes the control effort; zero makes D12 "
                              f"rank deficient); got {wu!r}")
         object.__setattr__(self, "w_u", float(wu))
 
@@ -136,7 +137,7 @@ def paper_weights(axis: str = "x", w_u: float = DEFAULT_WU) -> Weights:
         An unknown axis or a W_u that is not a finite number > 0.
     """
     if axis not in ("x", "y"):
-        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+        raise ArgumentError(f"axis must be 'x' or 'y'; got {axis!r}")
     w_bp = paper.w_bpx() if axis == "x" else paper.w_bpy()
     return Weights(w_p=paper.w_p(), w_bp=w_bp, w_u=w_u, name="paper")
 
@@ -181,13 +182,13 @@ def auto_bandpass(freq_hz, coupling, *, n_peaks: int = 3, zeta: float | None = N
     f = np.asarray(freq_hz, dtype=float)
     mag = np.abs(np.asarray(coupling))
     if f.ndim != 1 or mag.shape != f.shape or f.size < 8:
-        raise ValueError("freq_hz and coupling must be 1-D arrays of the same length (at least 8 points)")
+        raise ArgumentError("freq_hz and coupling must be 1-D arrays of the same length (at least 8 points)")
     if fmax_hz is not None:
         keep = f <= fmax_hz
         f, mag = f[keep], mag[keep]
     pk, _ = find_peaks(20 * np.log10(np.maximum(mag, 1e-300)), prominence=3.0)
     if pk.size == 0:
-        raise ValueError("no coupling resonance found in the FRF (no peak with 3 dB prominence)")
+        raise ArgumentError("no coupling resonance found in the FRF (no peak with 3 dB prominence)")
     main = pk[np.argmax(mag[pk])]
     higher = np.sort(pk[f[pk] > f[main] * 1.2])
     higher = higher[np.argsort(-mag[higher])][: max(0, n_peaks - 1)] if higher.size else higher

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from nanoscan import paper
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.experiments.reproduce import (
     Settings, State, _nested_set, first_resonance_hz, run_pipeline, step_design, step_identify, step_measure_frf,
     step_noise, step_scans,
@@ -447,7 +447,7 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
     parsed = parse_rates(rates)
     for p in (frf, settings):
         if isinstance(p, (str, Path)) and not Path(p).is_file():
-            raise FileNotFoundError(f"{p}: not found (or not a file)")
+            raise InputNotFoundError(f"{p}: not found (or not a file)")
     plan = check_inputs(stage=stage, frf=frf, settings=settings, range_m=range_m)
     _used(plan, "weights", weights, "--weights" if weights != "auto" else "default: auto (weights placed on the stage)",
           weights == "auto")

@@ -33,7 +33,7 @@ from nanoscan.formats import lti_json as lti
 from nanoscan import progress as _progress
 from nanoscan.design import design_stage
 from nanoscan.design import plots as dplots
-from nanoscan.errors import NanoscanError
+from nanoscan.errors import NanoscanError, StepError
 from nanoscan.experiments import beyond
 from nanoscan.formats import AXES, run_set, write_json_atomic
 from nanoscan.ident import frf_experiment, identify, reduce_to_design
@@ -49,10 +49,6 @@ from nanoscan.stage import Stage, load, stage_summary
 from nanoscan.stage.plots import plot_stage_frf
 
 RATES_HZ = (40, 60, 100)
-
-
-class StepError(NanoscanError, RuntimeError):
-    """A pipeline step failed; the message names the step and the cause."""
 
 
 @dataclass

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal as sps
+from nanoscan.errors import ArgumentError
 
 U32 = 2.0 ** -24
 
@@ -69,7 +70,7 @@ def running_error_bound(real, r, v, *, part: str = "all", trajectory=None) -> np
         An unknown ``part``.
     """
     if part not in ("all", "stable", "integrators"):
-        raise ValueError(f"part must be 'all', 'stable' or 'integrators'; got {part!r}")
+        raise ArgumentError(f"part must be 'all', 'stable' or 'integrators'; got {part!r}")
     r = np.asarray(r, float)
     v = np.asarray(v, float)
     e = r - v

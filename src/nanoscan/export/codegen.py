@@ -18,13 +18,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from nanoscan.formats.c_names import check_c_prefix
+from nanoscan.errors import ArgumentError
 
 
 def _lit(x: float, single: bool) -> str:
     """Return a C literal that round-trips ``x`` (to float32 when ``single``)."""
     x = float(x)
     if not math.isfinite(x):
-        raise ValueError(f"coefficient must be finite; got {x!r}")
+        raise ArgumentError(f"coefficient must be finite; got {x!r}")
     if single:
         s = repr(float(np.float32(x)))
         if "e" not in s and "." not in s and "inf" not in s:
@@ -57,7 +58,7 @@ def with_code_id(gen: Generated) -> Generated:
     PU = gen.prefix.upper()
     anchor = f"#define {PU}_ENONFINITE (-1)\n"
     if anchor not in gen.header:
-        raise ValueError(f"generated header of {gen.prefix} has no {PU}_ENONFINITE line to put the code id after")
+        raise ArgumentError(f"generated header of {gen.prefix} has no {PU}_ENONFINITE line to put the code id after")
     line = f'#define {PU}_CODE_ID "{digest}"   /* identity of this code; the test vectors name it */\n'
     return replace(gen, header=gen.header.replace(anchor, anchor + line, 1))
 
@@ -66,7 +67,7 @@ def code_id(gen: Generated) -> str:
     """Return the ``PREFIX_CODE_ID`` string of a header made by ``with_code_id``."""
     m = re.search(rf'#define {gen.prefix.upper()}_CODE_ID "([0-9a-f]+)"', gen.header)
     if not m:
-        raise ValueError(f"generated header of {gen.prefix} has no code id")
+        raise ArgumentError(f"generated header of {gen.prefix} has no code id")
     return m.group(1)
 
 
@@ -147,7 +148,7 @@ def _structure(real) -> _Structure:
     """Return the ``_Structure`` of ``real``; raise ValueError on a non-finite coefficient."""
     for name in ("Ad", "B", "C", "D"):
         if not np.all(np.isfinite(getattr(real, name))):
-            raise ValueError(f"realization {name} has a non-finite coefficient")
+            raise ArgumentError(f"realization {name} has a non-finite coefficient")
     struct_b = np.abs(real.B) > 0
     struct_c = np.abs(real.C) > 0
     struct_d = np.ones((2, 2), bool) if real.mimo else np.eye(2, dtype=bool)

@@ -15,7 +15,7 @@ from nanoscan.export.sos import generate_sos, realize_sos
 from nanoscan.export.stagegen import generate_stage_c
 from nanoscan.export.vectors import check_source, vector_inputs, vectors_text, write_check_source, write_vectors
 from nanoscan.export.watchdog import add_watchdog, design_watchdog
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ArgumentError, ConfigError
 from nanoscan.sim.guard import options as guard_options, require_stable
 from nanoscan.stage import load as load_stage
 
@@ -70,7 +70,7 @@ def output_limits(stage) -> tuple:
         lo.append(max(-rng, a))
         hi.append(min(rng, b))
         if not lo[-1] < hi[-1]:
-            raise ValueError(f"stage axis {ax}: converter range +-{rng:g} V and actuator limits "
+            raise ArgumentError(f"stage axis {ax}: converter range +-{rng:g} V and actuator limits "
                              f"[{a:g}, {b:g}] V leave no output range")
     return tuple(lo), tuple(hi)
 
@@ -78,16 +78,16 @@ def output_limits(stage) -> tuple:
 def check_sample_rate(ctrl, stage) -> None:
     """Raise ValueError when the controller's sample rate is not the stage's."""
     if not math.isclose(ctrl.fs_hz, stage.fs_hz, rel_tol=1e-9):
-        raise ValueError(f"controller fs_hz = {ctrl.fs_hz:g} Hz differs from the stage's sample rate "
+        raise ArgumentError(f"controller fs_hz = {ctrl.fs_hz:g} Hz differs from the stage's sample rate "
                          f"{stage.fs_hz:g} Hz (stage {stage.name}); re-discretize the controller at {stage.fs_hz:g} Hz")
 
 
 def _check_args(prefix, form, vectors) -> None:
     check_c_prefix(prefix)
     if form not in FORMS:
-        raise ValueError(f"form must be one of {', '.join(FORMS)}; got {form!r}")
+        raise ArgumentError(f"form must be one of {', '.join(FORMS)}; got {form!r}")
     if isinstance(vectors, bool) or not isinstance(vectors, int) or not 0 <= vectors <= 10_000_000:
-        raise ValueError(f"vectors must be an integer number of samples in [0, 1e7]; got {vectors!r}")
+        raise ArgumentError(f"vectors must be an integer number of samples in [0, 1e7]; got {vectors!r}")
 
 
 def _tolerance(single: bool, u_min, u_max) -> tuple:

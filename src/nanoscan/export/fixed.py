@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError, LookupNameError
 from nanoscan.export.exporter import output_limits
 from nanoscan.export.realize import realize
 from nanoscan.stage import load as load_stage
@@ -121,7 +121,7 @@ class FixedRealization:
         for nd in self.nodes:
             if nd.name == name:
                 return nd
-        raise KeyError(name)
+        raise LookupNameError(name)
 
 
 def rnd(a: int, f: int) -> int:
@@ -376,7 +376,7 @@ def check_arith(arith) -> Arith:
     if isinstance(arith, Arith):
         return arith
     if arith not in ARITHS:
-        raise ValueError(f"arith must be one of {', '.join(ARITHS)}; got {arith!r}")
+        raise ArgumentError(f"arith must be one of {', '.join(ARITHS)}; got {arith!r}")
     return ARITHS[arith]
 
 
@@ -424,7 +424,7 @@ def fixed_realization(ctrl, stage=None, *, arith="q31", antiwindup_hz: float = 1
     if short and strict:
         i = int(short[0][0][1:])
         blk = next(b for b in real.blocks if b.start <= i < b.start + b.size)
-        raise ValueError(f"word length too short: state x{i} ({blk.describe(real.fs_hz).split(':')[0]}) needs "
+        raise ArgumentError(f"word length too short: state x{i} ({blk.describe(real.fs_hz).split(':')[0]}) needs "
                          f"{short[0][1]} bits for its dynamic range; --arith {a.name} has {a.state_bits}")
     p, rows, outs, bound = _scale(real, fs_phys, integ, lsb, lsb, e_max, a)
     nodes, aw_blocks = _nodes(real, rows, outs, bound, e_max, a)

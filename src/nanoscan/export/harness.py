@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from nanoscan.errors import ToolchainError
 
 #: Flags every generated file must compile warning-free with.
 STRICT_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
@@ -142,7 +143,7 @@ def build_harness(src_dir, prefix: str, work_dir=None, *, opt: str = "-O2", extr
     """
     cc = find_cc()
     if cc is None:
-        raise RuntimeError("no C compiler found (set CC, or install gcc)")
+        raise ToolchainError("no C compiler found (set CC, or install gcc)")
     src_dir = Path(src_dir)
     work_dir = Path(work_dir) if work_dir is not None else src_dir
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -153,5 +154,5 @@ def build_harness(src_dir, prefix: str, work_dir=None, *, opt: str = "-O2", extr
            "-o", str(exe), "-lm"]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
-        raise RuntimeError(f"compiling {prefix}.c failed:\n{' '.join(cmd)}\n{p.stderr}")
+        raise ToolchainError(f"compiling {prefix}.c failed:\n{' '.join(cmd)}\n{p.stderr}")
     return Harness(exe=exe, prefix=prefix)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 from nanoscan.export.exporter import check_sample_rate, write_file_set
 from nanoscan.export.fixed import FixedRealization, fixed_realization, fixed_report, run_fixed
 from nanoscan.export.qformat import vector_codes
@@ -61,10 +61,10 @@ MAX_LANES = 10           # 4 DSP48E1 per 32 x 32 multiplier: 40 at most
 def check_hdl_prefix(prefix: str) -> str:
     """Return ``prefix`` if ``prefix_controller`` is a Verilog identifier; raise ValueError otherwise."""
     if not isinstance(prefix, str) or not _IDENT.match(prefix) or len(prefix) > 40:
-        raise ValueError(f"prefix must be a Verilog identifier ([A-Za-z_][A-Za-z0-9_]*, at most 40 characters); "
+        raise ArgumentError(f"prefix must be a Verilog identifier ([A-Za-z_][A-Za-z0-9_]*, at most 40 characters); "
                          f"got {prefix!r}")
     if prefix in _VERILOG_KEYWORDS:
-        raise ValueError(f"prefix must not be a Verilog keyword; got {prefix!r}")
+        raise ArgumentError(f"prefix must not be a Verilog keyword; got {prefix!r}")
     return prefix
 
 
@@ -380,7 +380,7 @@ def choose_lanes(fx, clock_hz: float) -> Schedule:
             best = sch
     if best.latency_cycles + 1 > period:
         need = (best.latency_cycles + 1) * fx.fs_hz
-        raise ValueError(f"clock_hz too slow for the latency: {best.latency_cycles} cycles per sample need at least "
+        raise ArgumentError(f"clock_hz too slow for the latency: {best.latency_cycles} cycles per sample need at least "
                          f"{need:.6g} Hz at fs = {fx.fs_hz:g} Hz; got {clock_hz:g}")
     return best
 
@@ -479,9 +479,9 @@ def export_hdl(ctrl, out_dir, *, prefix: str = "ns_ctrl", clock_hz: float = 125e
     """
     check_hdl_prefix(prefix)
     if isinstance(clock_hz, bool) or not isinstance(clock_hz, (int, float)) or not 1e5 <= clock_hz <= 1e9:
-        raise ValueError(f"clock_hz must be in [1e5, 1e9] Hz; got {clock_hz!r}")
+        raise ArgumentError(f"clock_hz must be in [1e5, 1e9] Hz; got {clock_hz!r}")
     if isinstance(vectors, bool) or not isinstance(vectors, int) or not 1 <= vectors <= 10_000_000:
-        raise ValueError(f"vectors must be an integer number of samples in [1, 1e7]; got {vectors!r}")
+        raise ArgumentError(f"vectors must be an integer number of samples in [1, 1e7]; got {vectors!r}")
     stage = load_stage("yong2009") if stage is None else stage
     check_sample_rate(ctrl, stage)
     fx = fixed_realization(ctrl, stage, arith="q31", antiwindup_hz=antiwindup_hz)

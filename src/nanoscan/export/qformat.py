@@ -21,6 +21,7 @@ from nanoscan.export.exporter import check_sample_rate, export_files, write_file
 from nanoscan.export.fixed import FixedRealization, fixed_realization, fixed_report, run_fixed
 from nanoscan.export.vectors import vector_inputs
 from nanoscan.stage import load as load_stage
+from nanoscan.errors import ArgumentError
 
 
 @dataclass(frozen=True)
@@ -333,7 +334,7 @@ def export_fixed_c(ctrl, out_dir, *, prefix: str = "ns_ctrl", arith: str = "q31"
     """
     check_c_prefix(prefix)
     if isinstance(vectors, bool) or not isinstance(vectors, int) or not 0 <= vectors <= 10_000_000:
-        raise ValueError(f"vectors must be an integer number of samples in [0, 1e7]; got {vectors!r}")
+        raise ArgumentError(f"vectors must be an integer number of samples in [0, 1e7]; got {vectors!r}")
     stage = load_stage("yong2009") if stage is None else stage
     check_sample_rate(ctrl, stage)
     fx = fixed_realization(ctrl, stage, arith=arith, antiwindup_hz=antiwindup_hz)

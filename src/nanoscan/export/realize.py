@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ class Realization:
         """
         x = np.asarray(x_design, dtype=float).ravel()
         if x.size != self.n:
-            raise ValueError(f"x_design must have {self.n} entries (the design's states); got {x.size}")
+            raise ArgumentError(f"x_design must have {self.n} entries (the design's states); got {x.size}")
         return np.linalg.solve(self.T, x)
 
     @property
@@ -403,7 +403,7 @@ def realize(ctrl, *, antiwindup_hz: float = 10.0) -> Realization:
         The block decomposition fails (a cluster of poles does not separate).
     """
     if not (math.isfinite(antiwindup_hz) and 0 <= antiwindup_hz < ctrl.fs_hz / 2):
-        raise ValueError(f"antiwindup_hz must be in [0, fs/2 = {ctrl.fs_hz / 2:g}); got {antiwindup_hz!r}")
+        raise ArgumentError(f"antiwindup_hz must be in [0, fs/2 = {ctrl.fs_hz / 2:g}); got {antiwindup_hz!r}")
     if ctrl.is_mimo:
         Ad, B, C, D, T, blocks, basis, cond = _realize_one(ctrl.xy, ctrl.fs_hz, antiwindup_hz, "xy")
         n = Ad.shape[0]

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from nanoscan.errors import ArgumentError
 
 
 @dataclass(frozen=True)
@@ -25,7 +26,7 @@ def check_inputs(r, v) -> tuple:
     r = np.asarray(r, dtype=float)
     v = np.asarray(v, dtype=float)
     if r.shape != v.shape or r.ndim != 2 or r.shape[1] != 2:
-        raise ValueError(f"r and v must both have shape (N, 2); got {r.shape} and {v.shape}")
+        raise ArgumentError(f"r and v must both have shape (N, 2); got {r.shape} and {v.shape}")
     return r, v
 
 

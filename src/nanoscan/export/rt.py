@@ -24,6 +24,7 @@ from nanoscan.export.stagegen import generate_stage_c
 from nanoscan.scan.metrics import scan_metrics
 from nanoscan.scan.raster_scan import lead_in, make_raster
 from nanoscan.sim.core import EFFECTS
+from nanoscan.errors import ArgumentError, InputNotFoundError, ToolchainError
 
 
 @dataclass(frozen=True)
@@ -88,7 +89,7 @@ class RtLoop:
         """
         ref = np.ascontiguousarray(np.asarray(reference_v, dtype="<f8"))
         if ref.ndim != 2 or ref.shape[1] != 2:
-            raise ValueError(f"reference_v must have shape (N, 2); got {ref.shape}")
+            raise ArgumentError(f"reference_v must have shape (N, 2); got {ref.shape}")
         with tempfile.TemporaryDirectory() as td:
             fi, fo = Path(td) / "r.bin", Path(td) / "o.bin"
             ref.tofile(fi)
@@ -127,12 +128,12 @@ def build_rt(gen_dir, prefix: str, csrc_dir, out_dir=None, *, opt: str = "-O2") 
     """Return the ``RtLoop`` compiled from csrc/rt, the C core and the generated sources in ``gen_dir``."""
     cc = find_cc()
     if cc is None:
-        raise RuntimeError("no C compiler found (set CC, or install gcc)")
+        raise ToolchainError("no C compiler found (set CC, or install gcc)")
     gen_dir, csrc_dir = Path(gen_dir), Path(csrc_dir)
     out_dir = Path(out_dir) if out_dir is not None else gen_dir
     for f in (gen_dir / f"{prefix}.c", gen_dir / f"{prefix}_stage.c", csrc_dir / "rt" / "ns_rt_loop.c"):
         if not f.exists():
-            raise FileNotFoundError(f"{f} not found (export with --sim-stage; csrc_dir is the repository's csrc/)")
+            raise InputNotFoundError(f"{f} not found (export with --sim-stage; csrc_dir is the repository's csrc/)")
     srcs = [csrc_dir / "rt" / n for n in ("ns_rt_loop.c", "ns_rt_sim.c", "ns_rt_card.c")]
     srcs += sorted((csrc_dir / "src").glob("*.c"))
     srcs += [gen_dir / f"{prefix}.c", gen_dir / f"{prefix}_stage.c"]
@@ -145,7 +146,7 @@ def build_rt(gen_dir, prefix: str, csrc_dir, out_dir=None, *, opt: str = "-O2") 
            *map(str, srcs), "-o", str(exe), "-lm"]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
-        raise RuntimeError(f"building the RT loop failed:\n{' '.join(cmd)}\n{p.stderr}")
+        raise ToolchainError(f"building the RT loop failed:\n{' '.join(cmd)}\n{p.stderr}")
     return RtLoop(exe=exe)
 
 

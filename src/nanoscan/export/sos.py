@@ -27,7 +27,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.signal as sps
 
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 from nanoscan.export.codegen import (Generated, _Ctx, _ctx, _lit, _meta_lines, _nonfinite_guard, _saturate,
                                      with_code_id)
 from nanoscan.export.realize import realize
@@ -150,7 +150,7 @@ def realize_sos(ctrl, *, antiwindup_hz: float = 10.0) -> SosRealization:
     the modal form (``--form ss``) has no such step.
     """
     if ctrl.is_mimo:
-        raise ValueError("--form sos supports per-axis (x, y) controllers only; a 2x2 controller's channels "
+        raise ArgumentError("--form sos supports per-axis (x, y) controllers only; a 2x2 controller's channels "
                          "share modes: use --form ss")
     real = realize(ctrl, antiwindup_hz=antiwindup_hz)
     pairs = [(0, 0), (1, 1)] + ([(0, 1), (1, 0)] if real.mimo else [])

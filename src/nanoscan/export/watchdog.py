@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ArgumentError, ConfigError
 from nanoscan.export.codegen import Generated, _lit, with_code_id
 from nanoscan.formats import AXES
 from nanoscan.noise.analysis import h2_sigma, noise_model
@@ -196,7 +196,7 @@ def _c_source_part(P: str, PU: str, T: str, L) -> list:
 
 def _replace_once(text: str, old: str, new: str, what: str) -> str:
     if text.count(old) != 1:
-        raise ValueError(f"generated {what} has no single {old.strip()[:40]!r} to attach the watchdog to")
+        raise ArgumentError(f"generated {what} has no single {old.strip()[:40]!r} to attach the watchdog to")
     return text.replace(old, new, 1)
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nanoscan.errors import FormatError
+from nanoscan.errors import ArgumentError, FormatError
 from nanoscan.formats import lti_json
 from nanoscan.formats.files import display, read_json, write_json_atomic
 from nanoscan.formats.lti_json import _finite_number
@@ -114,9 +114,9 @@ class Controller:
 
         if axis is not None:
             if axis not in ("x", "y"):
-                raise ValueError(f"axis must be None, 'x' or 'y'; got {axis!r}")
+                raise ArgumentError(f"axis must be None, 'x' or 'y'; got {axis!r}")
             if self.is_mimo:
-                raise ValueError(f"axis {axis!r}: a 2x2 controller has no per-axis part; call to_control() for it")
+                raise ArgumentError(f"axis {axis!r}: a 2x2 controller has no per-axis part; call to_control() for it")
             part = getattr(self, axis)
             return ct.ss(part.A, part.B, part.C, part.D, 1.0 / self.fs_hz)
         if self.is_mimo:

@@ -38,7 +38,7 @@ from fnmatch import fnmatch
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
-from nanoscan.errors import FormatError, OutputError
+from nanoscan.errors import FormatError, InputNotFoundError, OutputError
 from nanoscan.formats.jsonvalue import jsonable
 
 #: Name of the manifest that :class:`run_set` writes into every run directory.
@@ -540,7 +540,7 @@ def read_text(path, what: str = "file") -> str:
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise FileNotFoundError(f"{what} not found: {shown}") from None
+        raise InputNotFoundError(f"{what} not found: {shown}") from None
     except IsADirectoryError:
         raise FormatError(f"{what} {shown}: is a directory, not a file") from None
     except PermissionError:
@@ -627,7 +627,7 @@ def read_npz(path, what: str = "file", *, max_bytes: int = MAX_NPZ_BYTES) -> dic
     import numpy as np  # imported lazily: formats.files is imported by light commands too
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{what} not found: {display(path)}")
+        raise InputNotFoundError(f"{what} not found: {display(path)}")
     if path.is_dir():
         raise FormatError(f"{display(path)}: is a directory, not a {what}")
     try:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan.errors import FormatError
+from nanoscan.errors import ArgumentError, FormatError
 from nanoscan.formats.files import atomic_path, display, read_text
 
 #: Channel names in matrix order: G[:, a, b] = v_a / u_b.
@@ -100,7 +100,7 @@ class FRF:
             ``ab`` is not a channel name.
         """
         if ab not in INDEX:
-            raise ValueError(f"channel must be one of {CHANNELS}; got {ab!r}")
+            raise ArgumentError(f"channel must be one of {CHANNELS}; got {ab!r}")
         a, b = INDEX[ab]
         return self.G[:, a, b]
 
@@ -154,7 +154,7 @@ def write_frf_csv(path, frf: FRF, *, form: str = "reim", comments: list[str] | N
     >>> write_frf_csv("/tmp/f.csv", frf)                       # doctest: +SKIP
     """
     if form not in ("reim", "dbdeg"):
-        raise ValueError(f"form must be 'reim' or 'dbdeg'; got {form!r}")
+        raise ArgumentError(f"form must be 'reim' or 'dbdeg'; got {form!r}")
     header, data = _columns(frf, form)
     if form == "dbdeg" and not np.all(np.isfinite(data)):
         raise FormatError("a channel is exactly zero somewhere; write it with form='reim'")

@@ -16,7 +16,7 @@ from functools import cached_property
 import numpy as np
 
 from nanoscan import progress
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ArgumentTypeError, ConfigError
 from nanoscan.formats import AXES
 from nanoscan.formats.frf_csv import CHANNELS, FRF, INDEX
 from nanoscan.formats.memory import check_memory
@@ -468,7 +468,7 @@ def check_model(md: ModalModel, fmin_hz: float, fmax_hz: float, fs_hz: float | N
 def _fit_data(frf, weight, band):
     """Return (fmin, fmax [Hz], f, G, W): the checked points of the fit band and their weights."""
     if not isinstance(frf, FRF):
-        raise TypeError(f"frf must be an nanoscan.ident.FRF; got {type(frf).__name__}")
+        raise ArgumentTypeError(f"frf must be an nanoscan.ident.FRF; got {type(frf).__name__}")
     if weight not in ("none", "coherence"):
         raise ConfigError(f"weight must be 'none' or 'coherence'; got {weight!r}")
     lo, hi = _band_edges(frf.freq_hz, *band)

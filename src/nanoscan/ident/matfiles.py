@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan.errors import FormatError
+from nanoscan.errors import FormatError, InputNotFoundError
 from nanoscan.formats import FRF
 
 #: Default variable names of an FRF .mat file.
@@ -93,7 +93,7 @@ def _load(path, what: str) -> dict:
     """Return the variables of the .mat file at ``path``; every failure is one FormatError line."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{what} not found: {path}")
+        raise InputNotFoundError(f"{what} not found: {path}")
     if path.is_dir():
         raise FormatError(f"{what} {path}: is a directory, not a file")
     try:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan.errors import FormatError
+from nanoscan.errors import FormatError, InputNotFoundError
 from nanoscan.formats import atomic_path
 
 MAGIC = b"Gwyddion Simple Field 1.0\n"
@@ -207,7 +207,7 @@ def read_gsf(path) -> GsfField:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"GSF file not found: {path}")
+        raise InputNotFoundError(f"GSF file not found: {path}")
     blob = path.read_bytes()
     fields, start = _parse_header(blob, str(path))
     nx, ny = _number(fields, "XRes", str(path), kind=int), _number(fields, "YRes", str(path), kind=int)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image as PILImage
 
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.image import samples as S
 from nanoscan.image.gsf import read_gsf
 
@@ -196,7 +196,7 @@ def load_map(path, *, pixel_m=None, zscale=None, min_extent_m: float = 0.0) -> S
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"--sample: height-map file not found: {path}")
+        raise InputNotFoundError(f"--sample: height-map file not found: {path}")
     h, dx, dy = _map_array(path, pixel_m, zscale)
     if h.ndim != 2 or min(h.shape) < 2:
         raise ConfigError(f"--sample {path}: a height map must be 2-D and at least 2 x 2; got shape {h.shape}")

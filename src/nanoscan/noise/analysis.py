@@ -23,6 +23,7 @@ from scipy.linalg import matrix_balance
 from nanoscan.formats.controller_json import Controller
 from nanoscan.formats import AXES
 from nanoscan.sim import EFFECTS, simulate
+from nanoscan.errors import ArgumentError
 
 #: Effects switched off for the records at rest: drift wanders without bound (not
 #: stationary) and creep needs a drive; everything else (noise, quantization, hysteresis,
@@ -207,9 +208,9 @@ def noise_model(stage, controller, *, pade_order: int = 6):
 
 def _check_controller(stage, controller) -> None:
     if not isinstance(controller, Controller):
-        raise ValueError(f"controller must be a nanoscan.formats.Controller; got {type(controller).__name__}")
+        raise ArgumentError(f"controller must be a nanoscan.formats.Controller; got {type(controller).__name__}")
     if not math.isclose(controller.fs_hz, stage.fs_hz, rel_tol=1e-9):
-        raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {controller.fs_hz:g}")
+        raise ArgumentError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {controller.fs_hz:g}")
 
 
 def project(model, noise_v: np.ndarray) -> np.ndarray:
@@ -235,7 +236,7 @@ def project(model, noise_v: np.ndarray) -> np.ndarray:
     A, B, C, D = (np.asarray(m, dtype=float) for m in (model.A, model.B, model.C, model.D))
     u = np.asarray(noise_v, dtype=float)
     if u.ndim != 2 or u.shape[1] not in (2, B.shape[1]):
-        raise ValueError(f"noise_v must have shape (N, 2) or (N, {B.shape[1]}); got {u.shape}")
+        raise ArgumentError(f"noise_v must have shape (N, 2) or (N, {B.shape[1]}); got {u.shape}")
     if u.shape[1] < B.shape[1]:
         u = np.hstack([u, np.zeros((u.shape[0], B.shape[1] - u.shape[1]))])
     u = np.ascontiguousarray(u)
@@ -280,7 +281,7 @@ def h2_sigma(model, noise_sigma_v, *, max_doublings: int = 60) -> np.ndarray:
     """
     A, B, C, D = (np.asarray(m, dtype=float) for m in (model.A, model.B, model.C, model.D))
     if np.max(np.abs(np.linalg.eigvals(A)), initial=0.0) >= 1.0:
-        raise ValueError("model must be stable (all poles inside the unit circle) for a noise sigma")
+        raise ArgumentError("model must be stable (all poles inside the unit circle) for a noise sigma")
     _, (scale, _) = matrix_balance(A, permute=False, separate=True)
     A = A * (1.0 / scale)[:, None] * scale[None, :]
     B = B / scale[:, None]
@@ -370,20 +371,20 @@ def _check_args(stage, controller, seconds, axis, range_m, settle_fraction, effe
     """Return (samples per record, effects dict) of valid arguments; raise ValueError otherwise."""
     _check_controller(stage, controller)
     if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not (0 < seconds <= 60):
-        raise ValueError(f"seconds must be in (0, 60]; got {seconds!r}")
+        raise ArgumentError(f"seconds must be in (0, 60]; got {seconds!r}")
     if axis not in AXES:
-        raise ValueError(f"axis must be 'x' or 'y'; got {axis!r}")
+        raise ArgumentError(f"axis must be 'x' or 'y'; got {axis!r}")
     if not (isinstance(range_m, (int, float)) and math.isfinite(range_m) and 0 < range_m <= MAX_RANGE_M):
-        raise ValueError(f"range_m must be in (0, {MAX_RANGE_M:g}] m; got {range_m!r}")
+        raise ArgumentError(f"range_m must be in (0, {MAX_RANGE_M:g}] m; got {range_m!r}")
     if not (0 <= settle_fraction < 0.5):
-        raise ValueError(f"settle_fraction must be in [0, 0.5); got {settle_fraction!r}")
+        raise ArgumentError(f"settle_fraction must be in [0, 0.5); got {settle_fraction!r}")
     n = int(round(seconds * stage.fs_hz))
     if n < 100:
-        raise ValueError(f"seconds must give at least 100 samples at {stage.fs_hz:g} Hz; got {seconds!r}")
+        raise ArgumentError(f"seconds must give at least 100 samples at {stage.fs_hz:g} Hz; got {seconds!r}")
     eff = {name: (name not in NONSTATIONARY_EFFECTS) for name in EFFECTS}
     if effects is not None:
         if not isinstance(effects, dict):
-            raise ValueError(f"effects must be None or a dict {{name: bool}}; got {type(effects).__name__}")
+            raise ArgumentError(f"effects must be None or a dict {{name: bool}}; got {type(effects).__name__}")
         eff.update(effects)          # the simulator checks the names
     return n, eff
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nanoscan.errors import DesignError
+from nanoscan.errors import ArgumentError, DesignError
 from nanoscan.sim.loop import controller_ss, spectral_radius
 from nanoscan.robust.vary import PARAMETERS, vary_stage
 
@@ -123,7 +123,7 @@ def boundary(stage, controller, name: str, *, rel_tol: float = 1e-4, step: float
         If the nominal loop is unstable (no boundary to find).
     """
     if name not in PARAMETERS:
-        raise ValueError(f"parameter {name!r}: unknown; allowed: {', '.join(PARAMETERS)}")
+        raise ArgumentError(f"parameter {name!r}: unknown; allowed: {', '.join(PARAMETERS)}")
     probe = _Probe(stage, ctrl if ctrl is not None else controller_ss(controller))
     nominal = PARAMETERS[name]["nominal"]
     if not probe.stable({}):

@@ -20,7 +20,7 @@ import numpy as np
 from nanoscan import progress
 from nanoscan.formats.files import atomic_path
 from nanoscan.formats.controller_json import Controller
-from nanoscan.errors import FormatError
+from nanoscan.errors import ArgumentError, FormatError
 from nanoscan.formats.files import read_npz
 from nanoscan.scan.metrics import ScanMetrics, scan_metrics
 from nanoscan.scan.trajectory import Raster, raised_cosine_step, raster as make_raster
@@ -97,14 +97,14 @@ def _check_controller(stage, controller):
         return
     if isinstance(controller, Controller):
         if not math.isclose(controller.fs_hz, stage.fs_hz, rel_tol=1e-9):
-            raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; "
+            raise ArgumentError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; "
                              f"got {controller.fs_hz:g}")
         return
     if isinstance(controller, dict):
         return                       # {"x": Kx, "y": Ky}: the simulator checks it
     if hasattr(controller, "dt") and hasattr(controller, "A"):
         return                       # one 2x2 StateSpace: the simulator checks it
-    raise ValueError(f"controller must be None, a nanoscan.formats.Controller, a dict of "
+    raise ArgumentError(f"controller must be None, a nanoscan.formats.Controller, a dict of "
                      f"per-axis StateSpace or a 2x2 StateSpace; got {type(controller).__name__}")
 
 
@@ -189,14 +189,14 @@ def scan_raster(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 
         As :func:`run_scan`.
     """
     if not (isinstance(range_m, (int, float)) and math.isfinite(range_m)):
-        raise ValueError(f"range_m must be a finite number; got {range_m!r}")
+        raise ArgumentError(f"range_m must be a finite number; got {range_m!r}")
     limit = stage_scan_range_limit(stage)
     if not 0 < range_m <= limit * (1 + 1e-12):
-        raise ValueError(f"range_m must be in (0, {limit:g}] m for stage {stage.name!r} (a raster centred on "
+        raise ArgumentError(f"range_m must be in (0, {limit:g}] m for stage {stage.name!r} (a raster centred on "
                          f"the bias position within the stage's travel); got {range_m:g}")
     _check_controller(stage, controller)
     if isinstance(lead_in_s, bool) or not isinstance(lead_in_s, (int, float)) or not 0 <= lead_in_s <= 10:
-        raise ValueError(f"lead_in_s must be in [0, 10] s; got {lead_in_s!r}")
+        raise ArgumentError(f"lead_in_s must be in [0, 10] s; got {lead_in_s!r}")
     return make_raster(range_m=range_m, lines=lines, rate_hz=rate_hz, fs_hz=stage.fs_hz, shape=shape,
                        step_fraction=step_fraction, bandwidth_hz=bandwidth_hz)
 
@@ -277,7 +277,7 @@ def simulate_raster(stage, controller, r: Raster, *, seed: int = 0, effects=None
     if sim_reference is not None:
         sim_reference = np.asarray(sim_reference, dtype=float)
         if sim_reference.shape != ref.shape:
-            raise ValueError(f"sim_reference must have shape {ref.shape} (lead-in + raster); got {sim_reference.shape}")
+            raise ArgumentError(f"sim_reference must have shape {ref.shape} (lead-in + raster); got {sim_reference.shape}")
         ref = np.ascontiguousarray(sim_reference)
     loop = "open" if controller is None else "closed"
     with progress.task(f"simulate {r.lines} lines, {len(ref)} samples ({loop} loop)"):

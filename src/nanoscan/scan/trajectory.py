@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nanoscan.formats.memory import check_memory
+from nanoscan.errors import ArgumentError
 
 SHAPES = ("triangle", "smoothed", "rounded", "sine")
 DEFAULT_BANDWIDTH_FRACTION = 0.05   # "rounded" without bandwidth_hz: fs/20 (2 kHz at 40 kHz, below yong2009's 2.7 kHz mode)
@@ -75,11 +76,11 @@ class Raster:
 
 def _check_positive(name: str, value, hi: float | None = None, hi_text: str = "") -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name} must be a number; got {value!r}")
+        raise ArgumentError(f"{name} must be a number; got {value!r}")
     value = float(value)
     if not math.isfinite(value) or value <= 0 or (hi is not None and value > hi):
         upper = f"{hi:g}]" if hi is not None else "inf)"
-        raise ValueError(f"{name} must be in (0, {upper}{hi_text}; got {value:g}")
+        raise ArgumentError(f"{name} must be in (0, {upper}{hi_text}; got {value:g}")
     return value
 
 
@@ -194,16 +195,16 @@ def _check_raster_args(range_m, lines, rate_hz, fs_hz, shape, step_fraction, cen
     fs_hz = _check_positive("fs_hz", fs_hz)
     rate_hz = _check_positive("rate_hz", rate_hz, fs_hz / 10.0, " (a tenth of the sample rate fs_hz)")
     if isinstance(lines, bool) or not isinstance(lines, (int, np.integer)) or not 1 <= lines <= 65536:
-        raise ValueError(f"lines must be an integer in [1, 65536]; got {lines!r}")
+        raise ArgumentError(f"lines must be an integer in [1, 65536]; got {lines!r}")
     if shape not in SHAPES:
-        raise ValueError(f"shape must be one of {', '.join(SHAPES)}; got {shape!r}")
+        raise ArgumentError(f"shape must be one of {', '.join(SHAPES)}; got {shape!r}")
     if isinstance(central_fraction, bool) or not (0.0 < float(central_fraction) < 1.0):
-        raise ValueError(f"central_fraction must be in (0, 1); got {central_fraction!r}")
+        raise ArgumentError(f"central_fraction must be in (0, 1); got {central_fraction!r}")
     central_fraction = float(central_fraction)
     if step_fraction is None:
         step_fraction = (1.0 - central_fraction) / 2.0
     if isinstance(step_fraction, bool) or not (0.0 <= float(step_fraction) <= 0.5):
-        raise ValueError(f"step_fraction must be in [0, 0.5]; got {step_fraction!r}")
+        raise ArgumentError(f"step_fraction must be in [0, 0.5]; got {step_fraction!r}")
     if bandwidth_hz is not None:
         bandwidth_hz = _check_positive("bandwidth_hz", bandwidth_hz, fs_hz / 2.0, " (the Nyquist frequency fs_hz/2)")
     elif shape == "rounded":
@@ -258,7 +259,7 @@ def raster(range_m: float = 10e-6, lines: int = 256, rate_hz: float = 100.0, fs_
         range_m, lines, rate_hz, fs_hz, shape, step_fraction, central_fraction, bandwidth_hz)
     n = int(round(lines * fs_hz / rate_hz))
     if n > 50_000_000:
-        raise ValueError(f"lines * fs_hz / rate_hz must be at most 5e7 samples; got {n}")
+        raise ArgumentError(f"lines * fs_hz / rate_hz must be at most 5e7 samples; got {n}")
     check_memory(SCAN_BYTES_PER_SAMPLE * n, f"a raster of {lines} lines at {rate_hz:g} Hz ({n} samples)")
     idx = np.arange(n, dtype=float)
     t = idx / fs_hz

@@ -20,6 +20,7 @@ from nanoscan.formats.c_names import check_c_prefix
 
 from nanoscan.formats.files import write_text_atomic
 from nanoscan.sim.coeffs import StageCoefficients, stage_coefficients
+from nanoscan.errors import ArgumentError
 
 _AXIS_SCALARS = (
     "dac_range_v", "dac_lsb_v", "amp_gain", "amp_bias_v", "v_min", "v_max", "sensor_gain_m_per_v",
@@ -32,7 +33,7 @@ def _num(x) -> str:
     """Return the C literal of a finite double (repr round-trips); ValueError otherwise."""
     x = float(x)
     if not math.isfinite(x):
-        raise ValueError(f"stage coefficient must be finite; got {x!r}")
+        raise ArgumentError(f"stage coefficient must be finite; got {x!r}")
     return repr(x)
 
 

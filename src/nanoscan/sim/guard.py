@@ -20,7 +20,7 @@ import contextvars
 import math
 from dataclasses import dataclass
 
-from nanoscan.errors import UnstableLoopError
+from nanoscan.errors import ArgumentError, UnstableLoopError
 from nanoscan.sim.loop import controller_ss, spectral_radius
 
 #: Spectral radius below which the loop counts as stable (``nanoscan.robust.boundary.RHO_STABLE``).
@@ -129,10 +129,10 @@ def check_loop(stage, controller, *, rate_hz: float | None = None, ctrl=None, co
     """
     rate = DEFAULT_RATE_HZ if rate_hz is None else float(rate_hz)
     if not (math.isfinite(rate) and rate > 0):
-        raise ValueError(f"rate_hz must be > 0; got {rate_hz!r}")
+        raise ArgumentError(f"rate_hz must be > 0; got {rate_hz!r}")
     fs_hz = getattr(controller, "fs_hz", None)
     if fs_hz is not None and not math.isclose(fs_hz, stage.fs_hz, rel_tol=1e-9):
-        raise ValueError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {fs_hz:g}")
+        raise ArgumentError(f"controller fs_hz must equal the stage's sample rate {stage.fs_hz:g} Hz; got {fs_hz:g}")
     rho = spectral_radius(stage, ctrl if ctrl is not None else controller_ss(controller))
     with_line = stage.fs_hz / rate
     growth = math.exp(min(700.0, with_line * math.log(rho))) if rho > 0 else 0.0

@@ -22,6 +22,7 @@ import scipy.linalg as sla
 from nanoscan.formats import AXES
 from nanoscan.formats.memory import check_memory
 from nanoscan.stage.model import butterworth_ss
+from nanoscan.errors import ArgumentError
 
 
 @dataclass(frozen=True)
@@ -228,7 +229,7 @@ def closed_loop_a(plant, ctrl) -> np.ndarray:
     Ap, Bp, Cp, Dp = plant
     Ak, Bk, Ck, Dk = ctrl
     if np.any(Dp):
-        raise ValueError("the plant must be strictly proper (D = 0)")
+        raise ArgumentError("the plant must be strictly proper (D = 0)")
     # u = Ck xk - Dk Cp xp ; xk+ = Ak xk - Bk Cp xp
     top = np.hstack([Ap - Bp @ Dk @ Cp, Bp @ Ck])
     bot = np.hstack([-Bk @ Cp, Ak])

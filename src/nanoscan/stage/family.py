@@ -28,6 +28,7 @@ import numpy as np
 
 from nanoscan.stage.loader import FORMAT, dumps, parse_stage
 from nanoscan.stage.model import AXES, Stage
+from nanoscan.errors import ArgumentError
 
 
 @dataclass(frozen=True)
@@ -174,5 +175,5 @@ def family(n: int, seed: int = 0, spec: FamilySpec = FamilySpec()) -> list:
     list of Stage
     """
     if not (isinstance(n, int) and n >= 1):
-        raise ValueError(f"n must be an integer >= 1; got {n!r}")
+        raise ArgumentError(f"n must be an integer >= 1; got {n!r}")
     return [random_stage(seed + i, spec) for i in range(n)]

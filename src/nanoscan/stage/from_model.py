@@ -40,7 +40,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.formats import AXES, lti_json
 from nanoscan.formats.files import display, read_text
 from nanoscan.formats.meta import DefaultUsedWarning, meta_value
@@ -118,7 +118,7 @@ def _read_settings(settings) -> tuple[dict, str]:
     if not isinstance(settings, (str, os.PathLike)):
         raise ConfigError(f"settings: must be None, a dict or the path of a TOML file; got {type(settings).__name__}")
     if not os.path.exists(settings):
-        raise FileNotFoundError(f"settings file not found: {display(settings)}")
+        raise InputNotFoundError(f"settings file not found: {display(settings)}")
     text = read_text(settings, "settings file")
     try:
         return tomllib.loads(text.removeprefix("\ufeff")), display(settings)

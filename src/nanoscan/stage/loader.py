@@ -11,7 +11,7 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.formats import AXES
 from nanoscan.formats.files import display, read_text, write_text_atomic
 from nanoscan.stage.model import Amplifier, Axis, Converters, Creep, Drift, Hysteresis, Mode, Sensor, Stage
@@ -333,7 +333,7 @@ def load(name_or_path) -> Stage:
         return loads(text, source=f"preset:{s}")
     path = Path(s)
     if not path.exists():
-        raise FileNotFoundError(f"stage {_short(s)}: neither a built-in preset ({', '.join(presets())}) nor an existing file")
+        raise InputNotFoundError(f"stage {_short(s)}: neither a built-in preset ({', '.join(presets())}) nor an existing file")
     return loads(read_text(path, "stage file"), source=str(path))
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.linalg import matrix_balance
 
 from nanoscan.formats import AXES
+from nanoscan.errors import ArgumentError
 
 
 @dataclass(frozen=True)
@@ -452,7 +453,7 @@ class Stage:
         """
         f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
         if f.ndim != 1 or not np.all(np.isfinite(f)) or np.any(f < 0):
-            raise ValueError("freq_hz must be a 1-D array of finite frequencies >= 0")
+            raise ArgumentError("freq_hz must be a 1-D array of finite frequencies >= 0")
         s = 2j * np.pi * f
         G = np.zeros((f.size, 2, 2), dtype=complex)
         for b, ax_b in enumerate(AXES):
@@ -527,7 +528,7 @@ class Stage:
         import control as ct  # lazily: python-control takes ~1 s to import; loading a stage needs none of it
 
         if not isinstance(pade_order, int) or pade_order < 0 or pade_order > 12:
-            raise ValueError(f"pade_order must be an integer in [0, 12]; got {pade_order!r}")
+            raise ArgumentError(f"pade_order must be an integer in [0, 12]; got {pade_order!r}")
         mech, sen = _linear_blocks(self.modal(), pade_order)         # u -> m, m -> v
         names = ["v_x", "v_y"]
         if with_motion:                                              # [m; v] = [I; S] m

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nanoscan.errors import ConfigError
+from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.robust.montecarlo import Distribution, parse_distribution
 from nanoscan.robust.vary import PARAMETERS
 
@@ -324,7 +324,7 @@ def load_spec(path) -> Spec:
     """
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"sweep spec not found: {path}")
+        raise InputNotFoundError(f"sweep spec not found: {path}")
     try:
         doc = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
