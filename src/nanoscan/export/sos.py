@@ -488,9 +488,3 @@ def _sos_accumulate(cx: _Ctx, ch: SosChannel, ci: int, a0: int) -> list:
     return c + ["    }"]
 
 
-def write_sos_vectors(path, real: SosRealization, prefix, u_min, u_max, n_samples: int, *, single: bool,
-                      tolerance: str):
-    """Write the test-vector CSV of the SOS export (``vectors.write_vectors`` with ``form="sos"``)."""
-    from nanoscan.export.vectors import write_vectors   # vectors imports this module
-
-    return write_vectors(path, real, prefix, u_min, u_max, n_samples, single=single, tolerance=tolerance, form="sos")

@@ -265,3 +265,8 @@ def write_check_source(path, prefix: str, tol_abs_v: float, tol_text: str) -> Pa
     """Write ``check_source(...)`` to ``path`` atomically; return the path."""
     write_text_atomic(path, check_source(prefix, tol_abs_v, tol_text))
     return Path(path)
+
+
+def write_sos_vectors(path, real, prefix, u_min, u_max, n_samples: int, *, single: bool, tolerance: str):
+    """Write the test-vector CSV of the SOS export (:func:`write_vectors` with ``form="sos"``)."""
+    return write_vectors(path, real, prefix, u_min, u_max, n_samples, single=single, tolerance=tolerance, form="sos")

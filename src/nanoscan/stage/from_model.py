@@ -45,7 +45,7 @@ from nanoscan.formats import AXES, lti_json
 from nanoscan.formats.files import display, read_text
 from nanoscan.formats.meta import DefaultUsedWarning, meta_value
 from nanoscan.stage.loader import FORMAT, SCHEMA, _check_number, parse_stage
-from nanoscan.stage.model import butterworth_frf
+from nanoscan.stage.model import Stage, butterworth_frf
 
 #: Pole pairs below this damping ratio are modes (as ``nanoscan identify`` counts resonances).
 MODE_DAMPING_MAX = 0.3
@@ -519,3 +519,40 @@ def _with_provenance(stage, prov, G, f, modes, lag, name):
                   "searched; modal gains and feed-through by linear least squares relative to each channel",
     })
     return dataclasses.replace(stage, provenance=MappingProxyType(record))
+
+
+def _stage_from_model_classmethod(cls, model, settings=None, *, name: str | None = None,
+                                  measured: dict | None = None) -> Stage:
+    """Return a simulatable stage built from an identified 2x2 model plus settings.
+
+    See :func:`nanoscan.stage.from_model.stage_from_model` (parameters, defaults, errors)
+    and ``docs/stage-format.md``.
+
+    Parameters
+    ----------
+    model : str, os.PathLike, dict or control.StateSpace
+        ``nanoscan.lti/1`` model.json as ``nanoscan identify`` writes it.
+    settings : None, dict, str or os.PathLike, optional
+        Converter, actuator and sensor settings (a small TOML file or its dict).
+    name : str, optional
+        The stage's name (default: taken from the model).
+    measured : dict, optional
+        Values the measurement itself fixes (e.g. ``{"fs_hz": ...}`` from an FRF header);
+        a setting that contradicts one is refused.
+
+    Returns
+    -------
+    Stage
+        With ``provenance`` listing every value's source and the fit's figures.
+
+    Raises
+    ------
+    ConfigError, FormatError, FileNotFoundError
+        One line naming the problem (unstable model, sensor gain 0, unreachable travel, ...).
+    """
+    return stage_from_model(model, settings, name=name, measured=measured)
+
+
+# ``Stage.from_model`` (documented API) lives here, above the model it builds, so that
+# ``stage/model.py`` does not import this module back; ``nanoscan.stage`` imports this module.
+Stage.from_model = classmethod(_stage_from_model_classmethod)

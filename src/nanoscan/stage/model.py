@@ -358,40 +358,6 @@ class Stage:
         # A mappingproxy does not pickle: rebuild from plain fields (dask sweeps ship stages).
         return (_rebuild_stage, (tuple((f.name, _plain(getattr(self, f.name))) for f in fields(self)),))
 
-    @classmethod
-    def from_model(cls, model, settings=None, *, name: str | None = None, measured: dict | None = None) -> "Stage":
-        """Return a simulatable stage built from an identified 2x2 model plus settings.
-
-        See :func:`nanoscan.stage.from_model.stage_from_model` (parameters, defaults, errors)
-        and ``docs/stage-format.md``.
-
-        Parameters
-        ----------
-        model : str, os.PathLike, dict or control.StateSpace
-            ``nanoscan.lti/1`` model.json as ``nanoscan identify`` writes it.
-        settings : None, dict, str or os.PathLike, optional
-            Converter, actuator and sensor settings (a small TOML file or its dict).
-        name : str, optional
-            The stage's name (default: taken from the model).
-        measured : dict, optional
-            Values the measurement itself fixes (e.g. ``{"fs_hz": ...}`` from an FRF header);
-            a setting that contradicts one is refused.
-
-        Returns
-        -------
-        Stage
-            With ``provenance`` listing every value's source and the fit's figures.
-
-        Raises
-        ------
-        ConfigError, FormatError, FileNotFoundError
-            One line naming the problem (unstable model, sensor gain 0, unreachable travel, ...).
-        """
-        # Imported here: from_model builds on the loader, which imports this module.
-        from nanoscan.stage.from_model import stage_from_model
-
-        return stage_from_model(model, settings, name=name, measured=measured)
-
     # -- convenience -------------------------------------------------------------
     @property
     def dt_s(self) -> float:
