@@ -116,14 +116,14 @@ def _baseline(G, axis, method, target_pm_deg, fs_hz, delay_samples, verify_model
                           design_time_s=time.perf_counter() - t0)
 
 
-def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None) -> BaselineDesign:
-    """Return the integral-only (PI) baseline of one axis, tuned to ``target_pm_deg`` (see module docstring).
+#: The docstring both baselines share (filled with what each is).
+_BASELINE_DOC = """Return the {what} baseline of one axis, tuned to ``target_pm_deg`` (see module docstring).
 
     Parameters
     ----------
     G : LTI
         SISO continuous design model u [V] -> v [V].
-    axis : {"x", "y"}
+    axis : {{"x", "y"}}
     target_pm_deg : float
         Phase margin the integral gain is tuned to [deg].
     fs_hz : float
@@ -131,7 +131,7 @@ def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, ver
     delay_samples : int
         Computation delay [samples].
     verify_models : dict, optional
-        Further SISO plants {name: LTI or DigitalPlant} the loop must be stable on.
+        Further SISO plants {{name: LTI or DigitalPlant}} the loop must be stable on.
 
     Returns
     -------
@@ -142,36 +142,22 @@ def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, ver
     DesignError
         No integral gain meets the margins, or a verification loop is unstable.
     """
+
+
+def pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None) -> BaselineDesign:
+    """Return the integral-only (PI) baseline of one axis (``_BASELINE_DOC`` has the full text)."""
     return _baseline(G, axis, "pi", target_pm_deg, (40e3 if fs_hz is None else fs_hz), delay_samples, verify_models)
 
 
+pi_axis.__doc__ = _BASELINE_DOC.format(what='integral-only (PI)')
+
+
 def notch_pi_axis(G, *, axis="x", target_pm_deg=60.0, fs_hz=None, delay_samples=1, verify_models=None) -> BaselineDesign:
-    """Return the notch + integral baseline of one axis, tuned to ``target_pm_deg`` (see module docstring).
-
-    Parameters
-    ----------
-    G : LTI
-        SISO continuous design model u [V] -> v [V].
-    axis : {"x", "y"}
-    target_pm_deg : float
-        Phase margin the integral gain is tuned to [deg].
-    fs_hz : float
-        Sample rate [Hz] (default 40e3).
-    delay_samples : int
-        Computation delay [samples].
-    verify_models : dict, optional
-        Further SISO plants {name: LTI or DigitalPlant} the loop must be stable on.
-
-    Returns
-    -------
-    BaselineDesign
-
-    Raises
-    ------
-    DesignError
-        No integral gain meets the margins, or a verification loop is unstable.
-    """
+    """Return the notch + integral baseline of one axis (``_BASELINE_DOC`` has the full text)."""
     return _baseline(G, axis, "notch-pi", target_pm_deg, (40e3 if fs_hz is None else fs_hz), delay_samples, verify_models)
+
+
+notch_pi_axis.__doc__ = _BASELINE_DOC.format(what='notch + integral')
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import numpy as np
 from nanoscan.errors import ArgumentError, FormatError
 from nanoscan.formats import lti_json
 from nanoscan.formats.files import display, read_json, write_json_atomic
-from nanoscan.formats.lti_json import _finite_number
+from nanoscan.formats.lti_json import check_document, finite_number
 
 FORMAT = "nanoscan.controller/1"
 _ALLOWED = frozenset({"format", "fs_hz", "x", "y", "xy", "meta"})
@@ -69,7 +69,7 @@ class Controller:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if not (_finite_number(self.fs_hz) and self.fs_hz > 0):
+        if not (finite_number(self.fs_hz) and self.fs_hz > 0):
             raise FormatError(f"fs_hz must be a sample rate > 0 Hz; got {self.fs_hz!r}")
         per_axis = self.x is not None or self.y is not None
         if per_axis == (self.xy is not None):
@@ -164,15 +164,9 @@ def from_dict(doc: dict, *, where: str = "controller") -> Controller:
         One line naming the key: wrong format tag, an unknown key, ``fs_hz`` not a number
         > 0, a part that is not a valid ``nanoscan.lti/1`` model or does not fit the rate.
     """
-    if not isinstance(doc, dict):
-        raise FormatError(f"{where}: must be a JSON object; got {type(doc).__name__}")
-    if doc.get("format") != FORMAT:
-        raise FormatError(f"{where}.format: must be {FORMAT!r}; got {doc.get('format')!r}"[:300])
-    for key in doc:
-        if key not in _ALLOWED:
-            raise FormatError(f"{where}.{display(key)}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
+    check_document(doc, where, FORMAT, _ALLOWED)
     fs_hz = doc.get("fs_hz")
-    if not _finite_number(fs_hz) or fs_hz <= 0:
+    if not finite_number(fs_hz) or fs_hz <= 0:
         raise FormatError(f"{where}.fs_hz: must be a number > 0; got {fs_hz!r}"[:300])
     parts = {k: lti_json.from_dict(doc[k], where=f"{where}.{k}") for k in ("x", "y", "xy") if k in doc}
     meta = doc.get("meta", {})

@@ -27,7 +27,7 @@ def _is_number(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool)
 
 
-def _finite_number(v) -> bool:
+def finite_number(v) -> bool:
     """True for an int or float (not bool) that is finite as a float."""
     try:
         return _is_number(v) and math.isfinite(v)
@@ -69,17 +69,28 @@ def _matrix(doc, key, where, rows=None, cols=None) -> np.ndarray:
     return M
 
 
-def _check_header(doc, where: str) -> None:
-    """Check the object, its format, keys, dt and signal names."""
+def check_document(doc, where: str, fmt: str, allowed) -> None:
+    """Check that ``doc`` is a JSON object with format tag ``fmt`` and only ``allowed`` keys.
+
+    Raises
+    ------
+    FormatError
+        One line naming ``where`` and the key.
+    """
     if not isinstance(doc, dict):
         raise FormatError(f"{where}: must be a JSON object; got {type(doc).__name__}")
-    if doc.get("format") != FORMAT:
-        raise FormatError(f"{where}.format: must be {FORMAT!r}; got {doc.get('format')!r}"[:300])
+    if doc.get("format") != fmt:
+        raise FormatError(f"{where}.format: must be {fmt!r}; got {doc.get('format')!r}"[:300])
     for key in doc:
-        if key not in _ALLOWED:
-            raise FormatError(f"{where}.{display(key)}: unknown key; allowed: {', '.join(sorted(_ALLOWED))}"[:300])
+        if key not in allowed:
+            raise FormatError(f"{where}.{display(key)}: unknown key; allowed: {', '.join(sorted(allowed))}"[:300])
+
+
+def _check_header(doc, where: str) -> None:
+    """Check the object, its format, keys, dt and signal names."""
+    check_document(doc, where, FORMAT, _ALLOWED)
     dt_s = doc.get("dt", None)
-    if dt_s is not None and (not _finite_number(dt_s) or dt_s <= 0):
+    if dt_s is not None and (not finite_number(dt_s) or dt_s <= 0):
         raise FormatError(f"{where}.dt: must be null (continuous) or a sample period > 0 s; got {dt_s!r}"[:300])
     for key in ("inputs", "outputs"):
         names = doc.get(key)
