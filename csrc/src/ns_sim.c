@@ -1,5 +1,5 @@
 #include "ns_simd.h"       /* first: compiler settings, SIMD builds */
-#include "ns_sim_impl.h"
+#include "ns_kernels.h"
 
 /* The SSE2 (or scalar) build of the loop; the whole call goes to the AVX build (ns_avx.c)
  * when the stage chose it at init (ns_simd.h). */

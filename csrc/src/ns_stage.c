@@ -2,7 +2,7 @@
 #include <math.h>
 #include <string.h>
 #include "nanoscan/ns_stage.h"
-#include "ns_stage_impl.h"
+#include "ns_kernels.h"
 
 static int finite_arr(const double *a, size_t n) {
     size_t i;

@@ -5,7 +5,7 @@
 #define NS_NO_SIMD 1
 #include <stdlib.h>
 #include <string.h>
-#include "../src/ns_stage_impl.h"   /* internal header: the scalar paths */
+#include "../src/ns_kernels.h"   /* internal header: the scalar paths */
 #include "ns_check.h"
 
 #define NS1 2

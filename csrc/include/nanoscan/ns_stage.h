@@ -114,7 +114,7 @@ typedef struct {
 
 /* PRIVATE: the working state and the caches of one ns_stage, set up by ns_stage_init and
  * ns_stage_reset from the cfg and the work buffer and used by the step paths
- * (csrc/src/ns_stage_impl.h). Not part of the API: its fields change with the
+ * (csrc/src/ns_kernels.h). Not part of the API: its fields change with the
  * implementation; only the core and its tests (csrc/tests) read or write them. */
 typedef struct {
     double *x;                 /* n_states */
