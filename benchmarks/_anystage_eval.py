@@ -268,7 +268,7 @@ def loop_figures(stage, controller, true2=None) -> dict:
     ----------
     stage : nanoscan.stage.Stage
     controller : nanoscan.formats.Controller
-        Per-axis SISO, discrete at ``stage.fs``.
+        Per-axis SISO, discrete at ``stage.fs_hz``.
     true2 : control.StateSpace, optional
         ``stage.linear()`` when already built.
 

@@ -3,7 +3,7 @@
 The data flow (``docs/imaging.md``)::
 
     sample = parse_sample("grating:pitch=2e-6,height=20e-9", extent_m, pixel_m)
-    traj = make_trajectory("raster", frame_time_s, pixels, range_m, stage.fs)   # or spiral-cav,
+    traj = make_trajectory("raster", frame_time_s, pixels, range_m, stage.fs_hz)   # or spiral-cav,
     acq = acquire(stage, controller, traj, sample)                              # spiral-clv, lissajous
     images = form_images(acq, placement="reference")        # {"trace", "retrace"} or {"image"}
     fom = figures_of_merit(images["trace"], sample, traj.window_m)

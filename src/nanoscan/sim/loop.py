@@ -170,7 +170,7 @@ def discrete_plant(stage, *, computation_delay_samples: int | None = None):
     Returns
     -------
     tuple of numpy arrays
-        A discrete state-space (sample time ``1 / stage.fs``) whose response at
+        A discrete state-space (sample time ``1 / stage.fs_hz``) whose response at
         z = e^{j 2 pi f / fs} is the simulator's (module docstring).
     """
     c = stage.converters.computation_delay_samples if computation_delay_samples is None else int(computation_delay_samples)
