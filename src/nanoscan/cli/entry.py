@@ -244,19 +244,28 @@ def main(argv: list[str] | None = None) -> int:
     ``with`` blocks unwind, so no staging directory is left and an old output stays whole.
     Every error and warning is one line on stderr, never a traceback.
     """
+    as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     old_term = _catch_sigterm()
     try:
-        return _main(argv)
+        rc = _main(argv)
     except (KeyboardInterrupt, Terminated) as exc:   # while the parser and the command's modules load
-        return _interrupted(_command_of(argv) or "", exc)
+        rc = _interrupted(_command_of(argv) or "", exc)
     except ImportError as exc:
         # an interrupt inside a C extension's initialization surfaces as that module's ImportError
-        if isinstance(exc.__context__, (KeyboardInterrupt, Terminated)):
-            return _interrupted(_command_of(argv) or "", exc.__context__)
-        raise
+        if not isinstance(exc.__context__, (KeyboardInterrupt, Terminated)):
+            raise
+        rc = _interrupted(_command_of(argv) or "", exc.__context__)
     finally:
         _restore_sigterm(old_term)
+    if as_program and rc in (130, 143):
+        # The with blocks have unwound (nothing half-written is left). An interrupt caught inside a
+        # C extension's initialization can leave the interpreter set to die of SIGINT at exit (seen:
+        # exit -2 after the one line was printed); end the process now with the code we said.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
 
 
 class Terminated(BaseException):
