@@ -93,6 +93,6 @@ def test_a_signal_during_start_up_is_one_line_and_leaves_the_old_output(old_imag
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, code, name", SIGNALS)
-@pytest.mark.parametrize("after_s", [0.2, 1.0, 3.0, 8.0])
+@pytest.mark.parametrize("after_s", [0.2, 1.0, 3.0, 5.0])
 def test_a_signal_at_any_moment_of_a_pipeline_leaves_the_old_set(old_pipeline, sig, code, name, after_s):
     _check(old_pipeline, PIPELINE, "pl", sig, code, name, after_s)

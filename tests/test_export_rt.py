@@ -130,7 +130,9 @@ def _unreachable_step(stage, ctrl, tmp_path):
     ref = np.zeros((16000, 2))
     ref[400:4400, 0] = 14e-6                 # u_x <= 3 V moves the stage ~12.7 um: the output saturates
     ref[4400:, 0] = 5e-6
-    plain = simulate(stage, ref, ctrl, effects=eff).position[:, 0]
+    # the reference is out of reach on purpose: the drive saturates for 0.1 s, which the simulator's
+    # supervision would stop as a runaway; this study of anti-windup runs unsupervised
+    plain = simulate(stage, ref, ctrl, effects=eff, supervise=False).position[:, 0]
     aw = rt.replay(ref / stage.sensor_gain("x"), flags=flags, delay=True).position[:, 0]
     assert plain[4000:4400].max() == pytest.approx(aw[4000:4400].max(), rel=1e-3)   # both at the limit
     return plain, aw
