@@ -78,16 +78,23 @@ def run(args) -> int:
     from nanoscan import progress
     from nanoscan.cli.scan import earlier_files, replaced_line
 
+    import warnings
+
     earlier = earlier_files([args.out])
-    with progress.task(f"design ({args.method}, weights {args.weights})"):
+    # the design's warnings are kept in res.warnings too: each is said once, as one line
+    with progress.task(f"design ({args.method}, weights {args.weights})"), \
+            warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         res = design_stage(args.source, weights=args.weights, wu=args.wu, method=args.method, stage=stage,
                            integrator_route=args.integrator_route, controller_order=args.order, frf=args.frf,
                            discretization=args.discretization, margin_targets=targets)
     ctl.save(res.controller, args.out)
     for line in res.summary_lines:
         print(line)
-    for w in res.warnings:
-        print(f"warning: {w}", file=sys.stderr)
+    said = list(res.warnings)
+    said += [text for text in (" ".join(str(w.message).split()) for w in caught) if text not in said]
+    for w in dict.fromkeys(said):
+        print(f"nanoscan design: warning: {w}", file=sys.stderr)
     print(f"wrote {args.out}")
     if earlier:
         print(replaced_line(earlier).strip())
