@@ -94,9 +94,13 @@ SLOW_FIXTURES = ("old_pipeline", "big_frf.csv", "old_sweep")
 
 
 def nanoscan_env(src: Path | None = None) -> dict:
-    """Return the environment of a probed run: the source tree first, one BLAS thread, Agg."""
+    """Return the environment of a probed run: SRC (default: the nanoscan this interpreter imports,
+    the installed package under make test; the source tree has no compiled _core) first on the
+    path, one BLAS thread, Agg."""
+    import nanoscan
+
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(src or REPO / "src")
+    env["PYTHONPATH"] = str(src or Path(nanoscan.__file__).resolve().parents[1])
     env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPLBACKEND="Agg",
                PYTHONDONTWRITEBYTECODE="1", NANOSCAN_TEST_SUBPROCESS="1")
     env.pop("CI", None)
@@ -1241,9 +1245,10 @@ def main(argv=None) -> int:
     ap.add_argument("--only", help="comma-separated command names or case-id substrings")
     ap.add_argument("--list", action="store_true", help="list the cases and exit")
     ap.add_argument("--keep", action="store_true", help="keep the temporary directory")
-    ap.add_argument("--src", default=str(REPO / "src"), help="PYTHONPATH of the probed nanoscan")
+    ap.add_argument("--src", default=None,
+                    help="PYTHONPATH of the probed nanoscan (default: the one this interpreter imports)")
     args = ap.parse_args(argv)
-    env = nanoscan_env(Path(args.src))
+    env = nanoscan_env(Path(args.src) if args.src else None)
     cases = select(battery(cli_commands(env)), args)
     if args.list:
         print("\n".join(f"{'Q' if c.quick else ' '} {c.cid}: nanoscan {' '.join(map(str, c.argv))}" for c in cases))

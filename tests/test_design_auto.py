@@ -135,7 +135,7 @@ def test_a_target_that_cannot_be_met_is_named_and_the_best_design_returned(tmp_p
     out = tmp_path / "c.json"
     assert cli.main(["design", "yong2009", "--weights", "auto", "--pm-deg", "89", "--out", str(out)]) == 0
     cap = capsys.readouterr()
-    warn = [ln for ln in cap.err.splitlines() if ln.startswith("warning:")]
+    warn = [ln for ln in cap.err.splitlines() if ln.startswith("nanoscan design: warning:")]
     assert warn and all("phase margin" in w and "< 89 deg" in w for w in warn)
     assert out.exists()
     import json

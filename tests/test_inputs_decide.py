@@ -22,9 +22,13 @@ from nanoscan.formats import FRF, read_frf_csv, write_frf_csv
 from nanoscan.formats.meta import DefaultUsedWarning, meta_value
 from nanoscan.stage import load
 from nanoscan.stage.family import random_stage
+import nanoscan
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "examples" / "lab"
+# a subprocess imports the nanoscan these tests import (the installed one under make test), never the
+# source tree, which has no compiled _core
+_PACKAGE_ROOT = str(Path(nanoscan.__file__).resolve().parents[1])
 
 
 def _frf_text(f, G, header_lines=()):
@@ -257,7 +261,7 @@ def test_make_lab_example_is_deterministic(tmp_path):
     import sys
 
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "make_lab_example.py"), "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=600, env={"PYTHONPATH": str(ROOT / "src"),
+                       capture_output=True, text=True, timeout=600, env={"PYTHONPATH": _PACKAGE_ROOT,
                                                                          "OPENBLAS_NUM_THREADS": "1"})
     assert r.returncode == 0, r.stderr
     for name in ("measured.csv", "log.csv"):
