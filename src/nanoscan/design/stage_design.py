@@ -319,8 +319,9 @@ def _auto_design_models(G2):
     return {ax: balanced_truncation(siso_of(G2, i, i), rtol=AUTO_MODEL_RTOL).model for i, ax in enumerate(AXES)}
 
 
-def _setup(src, stage, fs_hz, delay_samples, weights="paper") -> _Setup:
-    """Return the ``_Setup`` of a design: inputs loaded, design models checked, verification plants prepared."""
+def _setup(src, stage, fs_hz, delay_samples, weights="paper", verify_stages=None) -> _Setup:
+    """Return the ``_Setup`` of a design: inputs loaded, design models checked, verification plants prepared
+    (``verify_stages``: ``{name: Stage}`` verified besides the model and the stage)."""
     model, dms, stage, meta = _load_inputs(src, stage)
     true2 = stage.linear() if stage is not None else None
     if model is None:
@@ -352,6 +353,8 @@ def _setup(src, stage, fs_hz, delay_samples, weights="paper") -> _Setup:
     # damped modes (``mode_refined_grid``).
     for i, ax in enumerate(AXES):
         su.verify_models[ax] = {name: DigitalPlant(siso_of(G2, i, i), fs_hz, delay_samples) for name, G2 in su.plants2()}
+        for name, other in (verify_stages or {}).items():
+            su.verify_models[ax][name] = DigitalPlant(siso_of(other.linear(), i, i), fs_hz, delay_samples)
     return su
 
 
@@ -633,7 +636,7 @@ def _mimo_records(records, mimo_loops, T_true, f):
 def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
                  integrator_route: str = "shift", fs_hz: float | None = None, delay_samples: int | None = None,
                  controller_order: int | None = None, mimo_order: int = 16, frf=None,
-                 discretization: str = "tustin", margin_targets=None) -> DesignResult:
+                 discretization: str = "tustin", margin_targets=None, verify_stages=None) -> DesignResult:
     # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the verified ``DesignResult`` of both axes.
 
@@ -670,6 +673,11 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         Of the H-infinity controllers (Tustin pre-warped at each axis's first resonance).
     margin_targets : MarginTargets, optional
         Targets of ``weights="auto"`` (default 6 dB, 45 deg, |S| peak 6 dB; ``nanoscan.design.auto``).
+    verify_stages : dict, optional
+        ``{name: Stage}``: more stages every axis loop is verified on (each diagonal channel, ZOH
+        and the delay), e.g. the vertices of a tolerance box (``nanoscan.robust.design``). With
+        ``weights="auto"`` the bandwidth search meets ``margin_targets`` on each of them too, and
+        the W_u rule checks them; ``meta.<axis>.loops`` records each.
 
     Returns
     -------
@@ -685,7 +693,7 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     """
     t0 = time.perf_counter()
     _check_args(method, discretization, weights, wu)
-    su = _setup(stage_or_model_json, stage, fs_hz, delay_samples, weights)
+    su = _setup(stage_or_model_json, stage, fs_hz, delay_samples, weights, verify_stages)
     W, notes = _weights(su, weights, wu, _read_frf(frf))
     notes = list(su.defaults) + notes
     opts = {"integrator_route": integrator_route, "discretization": discretization, "controller_order": controller_order,

@@ -5,8 +5,16 @@ controller of ``nanoscan.design.design_stage`` (the same weights) verified over 
 closed loop stable at every vertex with the multiloop disk margin target met there, and each
 parameter's bisected stability interval (``nanoscan.robust.boundary``) containing its range.
 
-Method: *uncertainty weights* in two knobs, searched in this order, each by bisection on its
-logarithm, so the least conservative design that passes is kept:
+Method: first, with ``weights="auto"``, *the box's vertices in the bandwidth search*: every vertex
+stage is a verification model of ``design_stage`` (``verify_stages``), so the highest crossover
+kept is one that meets the margin targets (6 dB, 45 deg, |S| peak 6 dB) on each vertex, axis by
+axis. It is tried first because the two knobs below fail the auto weights: on yong2009 with
+f1 +-15 %, gains +-10 %, a damped design model makes the auto search push its crossover up until
+the loop is unstable on the exact stage, and W_u then had to take the bandwidth from 387 to 96 Hz;
+the vertex search keeps 268 Hz (x) with a 5.9 dB worst-vertex disk margin (``benchmarks/
+bench_tolerance.py``). Then (the paper weights, or when that fails) *uncertainty weights* in two
+knobs, searched in this order, each by bisection on its logarithm, so the least conservative
+design that passes is kept:
 
 1. the damping of the design model's modes is raised (``vary_stage(stage, damping_scale=d)``, up
    to a damping ratio of 0.25): a mode whose frequency is only known within +-30 % is, to a
@@ -139,13 +147,48 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
     return not why, why, vertices, intervals
 
 
-def _with_record(ctrl, box, wu, dz, bw0, margin_db):
+#: ``meta.robust.method`` of each knob
+METHOD_VERTICES = "the box's vertices in the auto bandwidth search"
+METHOD_WEIGHTS = "uncertainty weights: design-model damping, then W_u"
+
+
+def _with_record(ctrl, box, wu, dz, bw0, margin_db, method=METHOD_WEIGHTS):
     """The controller with ``meta["robust"]``: the box, the knobs chosen and the bandwidth price."""
     bw = _bandwidth_hz(ctrl)
     rec = {"box": {k: list(v) for k, v in box.items()}, "wu": wu, "design_damping_scale": dz,
            "min_disk_margin_db": margin_db, "s_bandwidth_hz": bw, "nominal_s_bandwidth_hz": bw0,
-           "bandwidth_ratio": bw / bw0, "method": "uncertainty weights: design-model damping, then W_u"}
+           "bandwidth_ratio": bw / bw0, "method": method}
     return dataclasses.replace(ctrl, meta={**ctrl.meta, "robust": rec})
+
+
+def vertex_stages(stage, box: dict) -> dict:
+    """Return ``{name: Stage}`` of every vertex of ``box`` (``vary_stage``), named by its values."""
+    names = list(box)
+    out = {}
+    for corner in itertools.product(*(box[n] for n in names)):
+        values = dict(zip(names, corner))
+        out["vertex " + ", ".join(f"{n} {v:g}" for n, v in values.items())] = vary_stage(stage, **values)
+    return out
+
+
+def _try_vertices(stage, source, weights, box, margin_db, design_kw, log):
+    """Knob 0: ``design_stage`` of ``source`` with every vertex of ``box`` verified in the auto search; log it."""
+    t0 = time.perf_counter()
+    src = stage if source is None else source
+    try:
+        ctrl = design_stage(src, stage=None if source is None else stage, weights=weights,
+                            verify_stages=vertex_stages(stage, box), **design_kw).controller
+    except (DesignError, ValueError) as exc:
+        log.append({"wu": math.nan, "damping_scale": 1.0, "bandwidth_hz": math.nan, "passed": False,
+                    "knob": "vertices", "why": f"design failed: {str(exc)[:120]}"})
+        return None
+    ok, why, vertices, intervals = verify_box(stage, ctrl, box, min_disk_margin_db=margin_db)
+    f1 = intervals.get("f1_scale")
+    wu = float(min(ctrl.meta[ax].get("wu") or math.nan for ax in AXES))
+    log.append({"wu": wu, "damping_scale": 1.0, "bandwidth_hz": _bandwidth_hz(ctrl), "passed": ok, "why": why,
+                "knob": "vertices", "f1_low": f1.low if f1 else None, "f1_high": f1.high if f1 else None,
+                "time_s": time.perf_counter() - t0})
+    return (ctrl, vertices, intervals, wu) if ok else None
 
 
 def _try(stage, weights, wu, dz, box, margin_db, design_kw, log):
@@ -181,7 +224,7 @@ def _bisect(lo: float, hi: float, hi_result, attempt, iterations: int):
 
 def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_db: float = 3.0,
                   iterations: int = 5, wu_max: float = 1.0, max_design_damping: float = 0.25,
-                  **design_kw) -> RobustDesign:
+                  source=None, vertex_search: bool = True, **design_kw) -> RobustDesign:
     """Return the least conservative :class:`RobustDesign` verified over ``box`` (module docstring).
 
     Parameters
@@ -200,6 +243,13 @@ def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_d
         Largest W_u tried.
     max_design_damping : float
         Largest damping ratio of a design-model mode (the design needs lightly damped modes, < 0.3).
+    source : path or model, optional
+        What the nominal design and the vertex search design on (e.g. an identified model's JSON,
+        with ``stage`` its verification stage); default: ``stage`` itself. The damping knob always
+        designs on ``stage`` damped.
+    vertex_search : bool
+        Try the vertex search first with ``weights="auto"`` (module docstring); False: the two
+        uncertainty-weight knobs only (the method before it, kept for comparison).
     **design_kw
         Other ``design_stage`` settings (method, controller_order, ...).
 
@@ -214,8 +264,14 @@ def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_d
     """
     t0 = time.perf_counter()
     log: list = []
-    nominal = design_stage(stage, weights=weights, **design_kw).controller
+    nominal = design_stage(stage if source is None else source, stage=None if source is None else stage,
+                           weights=weights, **design_kw).controller
     wu0, bw0 = float(nominal.meta.get("x", {}).get("wu") or 1e-3), _bandwidth_hz(nominal)
+    if vertex_search and weights == "auto":
+        r = _try_vertices(stage, source, weights, box, min_disk_margin_db, design_kw, log)
+        if r is not None:
+            return RobustDesign(_with_record(r[0], box, r[3], 1.0, bw0, min_disk_margin_db, METHOD_VERTICES), r[3],
+                                1.0, _bandwidth_hz(r[0]), bw0, box, r[1], r[2], list(log), time.perf_counter() - t0)
     trial = lambda wu, dz: _try(stage, weights, wu, dz, box, min_disk_margin_db, design_kw, log)  # noqa: E731
     done = lambda wu, dz, r: RobustDesign(_with_record(r[0], box, wu, dz, bw0, min_disk_margin_db), wu, dz,  # noqa: E731
                                           _bandwidth_hz(r[0]), bw0, box, r[1], r[2],
@@ -245,9 +301,11 @@ def tradeoff_table(result: RobustDesign) -> str:
     lines = [f"{'damping x':>9s} {'W_u':>10s} {'|S| bw [Hz]':>11s} {'f1 stable interval':>20s}  result"]
     for e in result.tradeoff:
         f1 = (f"{e['f1_low']:.3f} .. {e['f1_high']:.3f}" if e.get("f1_low") is not None else "-")
+        knob = " (vertices in the auto search)" if e.get("knob") == "vertices" else ""
         lines.append(f"{e['damping_scale']:9.3g} {e['wu']:10.3g} {e['bandwidth_hz']:11.1f} {f1:>20s}  "
-                     f"{'passes' if e['passed'] else e['why']}")
+                     f"{'passes' if e['passed'] else e['why']}{knob}")
     return "\n".join(lines)
 
 
-__all__ = ["RobustDesign", "parse_box", "robust_design", "tradeoff_table", "verify_box"]
+__all__ = ["METHOD_VERTICES", "METHOD_WEIGHTS", "RobustDesign", "parse_box", "robust_design", "tradeoff_table",
+           "verify_box", "vertex_stages"]
