@@ -4,7 +4,7 @@ import pytest
 
 from nanoscan.errors import ConfigError
 from nanoscan.robust.design import parse_box
-from nanoscan.robust.lft import uncertain_lft
+from nanoscan.robust.lft import delay_weight_gap, uncertain_lft, unmodelled_weight
 from nanoscan.robust.vary import vary_stage
 from nanoscan.stage.family import random_stage
 
@@ -62,8 +62,64 @@ def test_channels_and_centres(yong2009):
     assert np.all(lft.delta({"f1_scale": 1.1, "gain_x_scale": 0.9}) == pytest.approx([1.0] * 8 + [-1.0]))
 
 
-@pytest.mark.parametrize("text, match", [("damping=0.5:2", "damping_scale: not in the uncertain plant"),
-                                         ("delay=0:1", "extra_delay_samples: not in the uncertain plant")])
-def test_refuses_a_parameter_outside_the_lft(yong2009, text, match):
-    with pytest.raises(ConfigError, match=match):
-        uncertain_lft(yong2009, parse_box(text))
+def test_refuses_a_parameter_outside_the_lft(yong2009):
+    with pytest.raises(ConfigError, match="damping_scale: not in the uncertain plant"):
+        uncertain_lft(yong2009, parse_box("damping=0.5:2"))
+
+
+@pytest.mark.parametrize("rho", [0.0, -0.1, 1.5])
+def test_refuses_an_unmodelled_error_outside_its_range(yong2009, rho):
+    with pytest.raises(ConfigError, match=r"unmodelled: the relative error must be in \(0, 1\]; got"):
+        uncertain_lft(yong2009, {"unmodelled": (0.0, rho)})
+
+
+@pytest.mark.parametrize("tau_samples", [0.1, 0.5, 2.0, 7.0])
+def test_delay_weight_covers_every_delay_in_the_range(tau_samples):
+    fs = 40e3
+    f = np.geomspace(1.0, 0.5 * fs, 4000)
+    tau_r = tau_samples / fs
+    assert delay_weight_gap(tau_r, f) >= 0.0
+    # independent oracle: |e^{-jw t} - 1| over 201 delays |t| <= tau_r against |W_d(jw)| evaluated by numpy
+    t = np.linspace(-tau_r, tau_r, 201)
+    err = np.abs(np.exp(-2j * np.pi * f[:, None] * t[None, :]) - 1).max(axis=1)
+    s = 2j * np.pi * f
+    assert np.all(np.abs(2.2 * tau_r * s / (tau_r * s + 1)) >= err)
+
+
+def _delay_delta(lft, f, extra_samples, fs):
+    """The frequency-wise delta that stands for the delay centre + extra: (e^{-s tau'} - 1) / W_d(s)."""
+    b = next(b for b in lft.blocks if b.name == "extra_delay_samples")
+    s = 2j * np.pi * f
+    tau_r, tau = b.radius / fs, (extra_samples - b.centre) / fs
+    return (np.exp(-s * tau) - 1) / (2.2 * tau_r * s / (tau_r * s + 1))
+
+
+@pytest.mark.parametrize("seed", [None, 2])
+def test_delay_block_centre_and_its_exact_delta(yong2009, seed):
+    stage = yong2009 if seed is None else random_stage(seed)
+    box = {**parse_box("f1=0.8:1.2,delay=0:2"), "unmodelled": (0.0, 0.2)}
+    lft = uncertain_lft(stage, box)
+    f = _freqs(stage)
+    got = lft.frf(f, {"f1_scale": 1.1})                      # complex deltas 0: the centre delay, 1 sample
+    ref = vary_stage(stage, f1_scale=1.1, extra_delay_samples=1.0).frf(f)
+    assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-9
+    for extra in (0.0, 0.3, 2.0):
+        dd = _delay_delta(lft, f, extra, stage.fs_hz)
+        assert np.max(np.abs(dd)) <= 1.0                     # inside the block's unit ball: the weight covers it
+        got = lft.frf(f, {"f1_scale": 0.85}, {"extra_delay_samples": dd})
+        ref = vary_stage(stage, f1_scale=0.85, extra_delay_samples=extra).frf(f)
+        assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-9
+
+
+def test_unmodelled_block_is_the_multiplicative_input_error(yong2009):
+    box = {**parse_box("gain=0.9:1.1"), "unmodelled": (0.0, 0.3)}
+    lft = uncertain_lft(yong2009, box)
+    f = _freqs(yong2009)
+    num, den = unmodelled_weight(yong2009, 0.3)
+    wm = np.polyval(num, 2j * np.pi * f) / np.polyval(den, 2j * np.pi * f)
+    assert abs(wm[0]) == pytest.approx(0.03, rel=1e-3) and abs(wm[-1]) > 0.29      # rho/10 at DC, rho high up
+    d = 0.6 - 0.7j
+    got = lft.frf(f, {"gain_x_scale": 1.05}, {"unmodelled": d})
+    ref = vary_stage(yong2009, gain_x_scale=1.05).frf(f) * (1 + wm * d)[:, None, None]   # u_eff = (1 + W_m d) u
+    assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-9
+    assert [(b.name, b.kind) for b in lft.blocks][-1] == ("unmodelled", "complex")
