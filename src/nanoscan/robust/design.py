@@ -101,6 +101,8 @@ class RobustDesign:
     intervals: dict                     # parameter -> Interval (bisection) of the final design
     tradeoff: list = field(default_factory=list)   # every design tried: wu, bandwidth, passed, why
     time_s: float = 0.0
+    nominal: object = None              # the nominal controller (the same source and weights, no box)
+    design: object = None               # the DesignResult of the vertex search (None for the damping/W_u knobs)
 
     @property
     def bandwidth_ratio(self) -> float:
@@ -176,8 +178,9 @@ def _try_vertices(stage, source, weights, box, margin_db, design_kw, log):
     t0 = time.perf_counter()
     src = stage if source is None else source
     try:
-        ctrl = design_stage(src, stage=None if source is None else stage, weights=weights,
-                            verify_stages=vertex_stages(stage, box), **design_kw).controller
+        res = design_stage(src, stage=None if source is None else stage, weights=weights,
+                           verify_stages=vertex_stages(stage, box), **design_kw)
+        ctrl = res.controller
     except (DesignError, ValueError) as exc:
         log.append({"wu": math.nan, "damping_scale": 1.0, "bandwidth_hz": math.nan, "passed": False,
                     "knob": "vertices", "why": f"design failed: {str(exc)[:120]}"})
@@ -188,7 +191,7 @@ def _try_vertices(stage, source, weights, box, margin_db, design_kw, log):
     log.append({"wu": wu, "damping_scale": 1.0, "bandwidth_hz": _bandwidth_hz(ctrl), "passed": ok, "why": why,
                 "knob": "vertices", "f1_low": f1.low if f1 else None, "f1_high": f1.high if f1 else None,
                 "time_s": time.perf_counter() - t0})
-    return (ctrl, vertices, intervals, wu) if ok else None
+    return (ctrl, vertices, intervals, wu, res) if ok else None
 
 
 def _try(stage, weights, wu, dz, box, margin_db, design_kw, log):
@@ -271,12 +274,13 @@ def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_d
         r = _try_vertices(stage, source, weights, box, min_disk_margin_db, design_kw, log)
         if r is not None:
             return RobustDesign(_with_record(r[0], box, r[3], 1.0, bw0, min_disk_margin_db, METHOD_VERTICES), r[3],
-                                1.0, _bandwidth_hz(r[0]), bw0, box, r[1], r[2], list(log), time.perf_counter() - t0)
+                                1.0, _bandwidth_hz(r[0]), bw0, box, r[1], r[2], list(log), time.perf_counter() - t0,
+                                nominal, r[4])
     trial = lambda wu, dz: _try(stage, weights, wu, dz, box, min_disk_margin_db, design_kw, log)  # noqa: E731
     done = lambda wu, dz, r: RobustDesign(_with_record(r[0], box, wu, dz, bw0, min_disk_margin_db), wu, dz,  # noqa: E731
                                           _bandwidth_hz(r[0]), bw0, box, r[1], r[2],
                                           sorted(log, key=lambda e: (e["damping_scale"], e["wu"])),
-                                          time.perf_counter() - t0)
+                                          time.perf_counter() - t0, nominal)
     r = trial(wu0, 1.0)
     if r is not None:
         return done(wu0, 1.0, r)
