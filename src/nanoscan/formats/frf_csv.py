@@ -215,10 +215,55 @@ def _read_table(path: Path):
     return header, header_line, np.array(rows, dtype=float), np.array(linenos), comments
 
 
+#: The sample rates [Hz] nanoscan accepts wherever one is given: a stage's ``converters.sample_rate_hz``
+#: (the stage loader's range, ``nanoscan.stage.loader.SCHEMA``), a model's ``meta.fs_hz``, an FRF's
+#: ``# fs_hz:`` header or ``.mat`` variable, ``identify --fs-hz``. The one place of the range.
+SAMPLE_RATE_RANGE_HZ = (100.0, 10e6)
+
+
+def _num_text(x: float) -> str:
+    """Return ``x`` as ``%g`` with the exponent written plainly: 100, 1e7, 2.5e-6."""
+    text = f"{x:g}"
+    mant, _, exp = text.partition("e")
+    return f"{mant}e{int(exp)}" if exp else text
+
+
+#: The range as messages and documents write it: ``[100, 1e7] Hz``.
+SAMPLE_RATE_RANGE_TEXT = f"[{_num_text(SAMPLE_RATE_RANGE_HZ[0])}, {_num_text(SAMPLE_RATE_RANGE_HZ[1])}] Hz"
+
+
+def is_sample_rate(value) -> bool:
+    """Return whether ``value`` is a sample rate nanoscan accepts: a real number (not a bool) in
+    :data:`SAMPLE_RATE_RANGE_HZ` (NaN and infinities are not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        v = float(value)
+    except OverflowError:      # an integer beyond the float range
+        return False
+    lo, hi = SAMPLE_RATE_RANGE_HZ
+    return lo <= v <= hi
+
+
+def check_sample_rate(value, where: str, key: str = "fs_hz", error=FormatError) -> float:
+    """Return ``value`` as a float when it is a sample rate nanoscan accepts (:func:`is_sample_rate`).
+
+    Raises
+    ------
+    FormatError (or ``error``)
+        One line naming ``where`` (the file), ``key``, the range and the bad value.
+    """
+    if not is_sample_rate(value):
+        raise error(f"{where}: {key} must be a number in {SAMPLE_RATE_RANGE_TEXT} (the stage loader's range of "
+                    f"converters.sample_rate_hz); got {value!r}"[:300])
+    return float(value)
+
+
 #: Header comment lines (``# key: json-value``) whose values decide something: each is checked on reading,
 #: and a bad value is refused (the other comments are informational and kept as they are).
 HEADER_KEYS = {
-    "fs_hz": "the sample rate [Hz] of the measurement, a finite number > 0",
+    "fs_hz": f"the sample rate [Hz] of the measurement, a finite number > 0 in {SAMPLE_RATE_RANGE_TEXT} "
+             "(the stage loader's range)",
     "units": 'the unit of G, "V/V" (output volts per input volt, the only one this format holds)',
     "inputs": 'the names of the two inputs in column order b, e.g. ["u_x", "u_y"]',
     "outputs": 'the names of the two outputs in row order a, e.g. ["v_x", "v_y"]',
@@ -228,7 +273,7 @@ HEADER_KEYS = {
 def _header_value(key: str, value):
     """Return whether ``value`` is a valid value of the header key ``key``."""
     if key == "fs_hz":
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+        return is_sample_rate(value)
     if key == "units":
         return value == "V/V"
     return (isinstance(value, list) and len(value) == 2 and all(isinstance(v, str) and v.strip() for v in value)
@@ -393,4 +438,5 @@ def read_frf_csv(path) -> FRF:
     return FRF(freq_hz=f, G=G, coherence=coh, meta=meta)
 
 
-__all__ = ["CHANNELS", "FRF", "HEADER_KEYS", "INDEX", "check_nyquist", "parse_header", "read_frf_csv", "write_frf_csv"]
+__all__ = ["CHANNELS", "FRF", "HEADER_KEYS", "INDEX", "SAMPLE_RATE_RANGE_HZ", "SAMPLE_RATE_RANGE_TEXT", "check_nyquist",
+           "check_sample_rate", "is_sample_rate", "parse_header", "read_frf_csv", "write_frf_csv"]

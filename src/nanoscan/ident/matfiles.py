@@ -22,6 +22,7 @@ import numpy as np
 
 from nanoscan.errors import FormatError, InputNotFoundError
 from nanoscan.formats import FRF
+from nanoscan.formats.frf_csv import SAMPLE_RATE_RANGE_TEXT, is_sample_rate
 
 #: Default variable names of an FRF .mat file.
 FRF_MAT_NAMES = {"freq": "freq_hz", "frf": "G", "coherence": "coherence"}
@@ -188,11 +189,11 @@ def read_frf_mat(path, *, freq: str = "freq_hz", frf: str = "G", coherence: str 
                                                                    "coherence": coherence if coh is not None else None}}
     if "fs_hz" in mats:                        # the sample rate, if the file records one: checked as a CSV's header
         fs_hz = mats["fs_hz"]
-        ok = isinstance(fs_hz, np.ndarray) and fs_hz.size == 1 and fs_hz.dtype.kind in "iuf" and np.isfinite(fs_hz).all()
-        if not ok or float(fs_hz.ravel()[0]) <= 0:
+        ok = isinstance(fs_hz, np.ndarray) and fs_hz.size == 1 and fs_hz.dtype.kind in "iuf"
+        if not ok or not is_sample_rate(float(fs_hz.ravel()[0])):
             shown = fs_hz.ravel()[:3].tolist() if isinstance(fs_hz, np.ndarray) and fs_hz.dtype.kind in "iufb" else type(fs_hz).__name__
-            raise FormatError(f"{what} {path}: variable 'fs_hz' must be one finite number > 0 (the sample rate [Hz]); "
-                              f"got {shown!r}"[:300])
+            raise FormatError(f"{what} {path}: variable 'fs_hz' must be one finite number > 0 in {SAMPLE_RATE_RANGE_TEXT} "
+                              f"(the sample rate, the stage loader's range); got {shown!r}"[:300])
         meta["fs_hz"] = float(fs_hz.ravel()[0])
         meta["header"] = {"fs_hz": meta["fs_hz"]}
     try:

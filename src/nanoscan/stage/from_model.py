@@ -43,6 +43,7 @@ import numpy as np
 from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.formats import AXES, lti_json
 from nanoscan.formats.files import display, read_text
+from nanoscan.formats.frf_csv import check_sample_rate
 from nanoscan.formats.meta import DefaultUsedWarning, meta_value
 from nanoscan.stage.loader import FORMAT, SCHEMA, _check_number, parse_stage
 from nanoscan.stage.model import Stage, butterworth_frf
@@ -248,6 +249,9 @@ def _read_model(model):
         raise ConfigError(f"{name}: the stage model must be 2x2 (u_x, u_y -> v_x, v_y); got {sys.noutputs}x{sys.ninputs}")
     if sys.dt:
         raise ConfigError(f"{name}: the stage model must be continuous-time (dt null); got dt = {sys.dt}")
+    fs_hz = (getattr(sys, "nanoscan_meta", None) or {}).get("fs_hz")
+    if fs_hz is not None:        # the rate the model records (null: none), in the stage loader's range
+        check_sample_rate(fs_hz, name, "meta.fs_hz")
     poles = np.linalg.eigvals(np.asarray(sys.A, dtype=float)) if sys.nstates else np.zeros(0)
     if poles.size and np.max(poles.real) >= 0:
         p = poles[np.argmax(poles.real)]
@@ -458,7 +462,9 @@ def stage_from_model(model, settings=None, *, name: str | None = None, measured:
     FileNotFoundError
         The model or settings file does not exist.
     FormatError
-        The model file is not a valid ``nanoscan.lti/1`` model.
+        The model file is not a valid ``nanoscan.lti/1`` model, or the sample rate it records
+        (``meta.fs_hz``, when not null) is outside the stage loader's range
+        (``nanoscan.formats.frf_csv.SAMPLE_RATE_RANGE_HZ``).
     ConfigError
         One line: the model is not 2x2, continuous or stable, has no resonance; a setting is
         unknown or out of range (sensor gain of zero included); the travel is beyond what the

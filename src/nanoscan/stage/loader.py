@@ -14,6 +14,7 @@ from pathlib import Path
 from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.formats import AXES
 from nanoscan.formats.files import display, read_text, write_text_atomic
+from nanoscan.formats.frf_csv import SAMPLE_RATE_RANGE_HZ, SAMPLE_RATE_RANGE_TEXT
 from nanoscan.stage.model import Amplifier, Axis, Converters, Creep, Drift, Hysteresis, Mode, Sensor, Stage
 
 FORMAT = "nanoscan.stage/1"
@@ -36,7 +37,7 @@ SCHEMA = {
     "converters": {
         "bits": _spec_int(4, 32),
         "range_v": _spec_num(0, 1000, lo_open=True),
-        "sample_rate_hz": _spec_num(100, 10e6),
+        "sample_rate_hz": _spec_num(*SAMPLE_RATE_RANGE_HZ),   # the one range of every sample rate (formats)
         "computation_delay_samples": _spec_int(0, 16),
     },
     "axis": {
@@ -399,7 +400,7 @@ KEY_DOCS = {
     ("", "description"): "one line describing the stage",
     ("converters", "bits"): "integer 4..32: DAC and ADC resolution [bits]",
     ("converters", "range_v"): "(0, 1000] V: the converters span +-range_v",
-    ("converters", "sample_rate_hz"): "[100, 1e7] Hz: controller sample rate",
+    ("converters", "sample_rate_hz"): f"{SAMPLE_RATE_RANGE_TEXT}: controller sample rate",
     ("converters", "computation_delay_samples"): "integer 0..16: samples between ADC read and DAC write",
     ("axis", "travel_m"): "(0, 0.01] m: full travel of the axis",
     ("amplifier", "drive"): '"charge" or "voltage": kind of piezo drive',
