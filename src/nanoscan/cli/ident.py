@@ -39,6 +39,30 @@ def _pos_float(name):
     return conv
 
 
+def _sample_rate(text):
+    """argparse type of ``--fs-hz``: a sample rate in the stage loader's range (``SAMPLE_RATE_RANGE_TEXT``)."""
+    from nanoscan.formats.frf_csv import SAMPLE_RATE_RANGE_TEXT, is_sample_rate
+
+    try:
+        v = float(text)
+    except ValueError:
+        v = None
+    if v is None or not is_sample_rate(v):
+        raise argparse.ArgumentTypeError(f"--fs-hz must be a number in {SAMPLE_RATE_RANGE_TEXT} (the stage loader's "
+                                         f"range of sample_rate_hz); got {text!r}")
+    return v
+
+
+def _mat_only(path, options: dict) -> None:
+    """Refuse ``--mat-*`` options given with an input that is not a ``.mat`` file (they would be ignored)."""
+    from nanoscan.ident.readers import is_mat
+
+    given = [opt for opt, value in options.items() if value is not None]
+    if given and not is_mat(path):
+        raise ArgumentError(f"{given[0]} applies to .mat inputs only; got the CSV input {path} (drop "
+                            f"{' '.join(given)}, or give a .mat file)")
+
+
 def _order(text):
     if text == "auto":
         return "auto"
@@ -96,11 +120,11 @@ def _register_logs(sub) -> None:
     lg.add_argument("--zoh", choices=("compensate", "keep"), default="keep",
                     help="divide out a zero-order hold at the log's sample rate (default keep)")
     lg.add_argument("--form", choices=("reim", "dbdeg"), default="reim")
-    lg.add_argument("--mat-t", default=LOG_MAT_NAMES["t"], metavar="NAME",
+    lg.add_argument("--mat-t", default=None, metavar="NAME",
                     help=f".mat log: variable of the sample times [s] (default {LOG_MAT_NAMES['t']})")
-    lg.add_argument("--mat-u", default=LOG_MAT_NAMES["u"], metavar="NAME",
+    lg.add_argument("--mat-u", default=None, metavar="NAME",
                     help=f".mat log: variable of the inputs u_x, u_y [V], N x 2 (default {LOG_MAT_NAMES['u']})")
-    lg.add_argument("--mat-v", default=LOG_MAT_NAMES["v"], metavar="NAME",
+    lg.add_argument("--mat-v", default=None, metavar="NAME",
                     help=f".mat log: variable of the outputs v_x, v_y [V], N x 2 (default {LOG_MAT_NAMES['v']})")
     lg.set_defaults(func=_from_logs)
 
@@ -124,12 +148,12 @@ def _register_identify(sub) -> None:
     i.add_argument("--no-refine", action="store_true", help="subspace fit only")
     i.add_argument("--no-plots", action="store_true", help="do not write the figures")
     i.add_argument("--json", action="store_true", help="print the summary as JSON")
-    i.add_argument("--fs-hz", type=_pos_float("--fs-hz"), default=None,
+    i.add_argument("--fs-hz", type=_sample_rate, default=None,
                    help="sample rate [Hz] of the loop; the first resonance must be <= fs/4 "
                         "(default: the FRF's own, from its fs_hz comment, if any)")
-    i.add_argument("--mat-freq", default=FRF_MAT_NAMES["freq"], metavar="NAME",
+    i.add_argument("--mat-freq", default=None, metavar="NAME",
                    help=f".mat FRF: variable of the frequencies [Hz] (default {FRF_MAT_NAMES['freq']})")
-    i.add_argument("--mat-frf", default=FRF_MAT_NAMES["frf"], metavar="NAME",
+    i.add_argument("--mat-frf", default=None, metavar="NAME",
                    help=f".mat FRF: variable of the complex K x 2 x 2 (or 2 x 2 x K) response (default "
                         f"{FRF_MAT_NAMES['frf']})")
     i.add_argument("--mat-coherence", default=None, metavar="NAME",
@@ -188,6 +212,7 @@ def _from_logs(args) -> int:
     from nanoscan.ident.experiment import zoh_response
 
     check_outputs({"--out": args.out}, inputs=[args.log])
+    _mat_only(args.log, {"--mat-t": args.mat_t, "--mat-u": args.mat_u, "--mat-v": args.mat_v})
     if args.band is not None and args.band[1] <= args.band[0]:
         raise ConfigError(f"--band must satisfy LOW < HIGH; got {args.band[0]:g} {args.band[1]:g}")
     earlier = _earlier([args.out])
@@ -218,6 +243,8 @@ def _identify(args) -> int:
     if not args.no_plots:
         outputs |= {"--out (fit figure)": Path(f"{stem}_fit.png"), "--out (singular-value figure)": Path(f"{stem}_sv.png")}
     check_outputs(outputs, inputs=[args.frf])
+    _mat_only(args.frf, {"--mat-freq": args.mat_freq, "--mat-frf": args.mat_frf,
+                         "--mat-coherence": args.mat_coherence})
     if args.block_rows is not None and args.block_rows < 2:
         raise ConfigError(f"--block-rows must be an integer >= 2; got {args.block_rows}")
     frf = read_frf(args.frf, mat_names={"freq": args.mat_freq, "frf": args.mat_frf, "coherence": args.mat_coherence})

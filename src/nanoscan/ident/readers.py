@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nanoscan.errors import ArgumentError
 from nanoscan.formats import FRF, read_frf_csv
 from nanoscan.ident.logs import read_log_csv
 from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES, read_frf_mat, read_log_mat
@@ -17,6 +18,13 @@ from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES, read_frf_mat, 
 def is_mat(path) -> bool:
     """Return whether ``path`` names a MATLAB file (suffix ``.mat``, any case)."""
     return Path(path).suffix.lower() == ".mat"
+
+
+def _mat_names_only_for_mat(path, mat_names: dict | None) -> None:
+    """Refuse variable names (not None) given for a file that is not ``.mat``: they would be ignored."""
+    given = sorted(k for k, v in (mat_names or {}).items() if v is not None)
+    if given and not is_mat(path):
+        raise ArgumentError(f"mat_names: variable names apply to .mat files only; got {given} for {path}"[:300])
 
 
 def read_frf(path, *, mat_names: dict | None = None) -> FRF:
@@ -29,6 +37,7 @@ def read_frf(path, *, mat_names: dict | None = None) -> FRF:
     mat_names : dict, optional
         Variable names of a ``.mat`` file, keys ``freq``, ``frf``, ``coherence`` (defaults
         :data:`~nanoscan.ident.matfiles.FRF_MAT_NAMES`; a ``coherence`` given here must exist).
+        Only for a ``.mat`` file: a name (not None) given with another file is refused.
 
     Returns
     -------
@@ -39,7 +48,10 @@ def read_frf(path, *, mat_names: dict | None = None) -> FRF:
     ------
     FileNotFoundError, FormatError
         As :func:`~nanoscan.formats.read_frf_csv` / :func:`~nanoscan.ident.matfiles.read_frf_mat`.
+    ArgumentError
+        ``mat_names`` names a variable and ``path`` is not a ``.mat`` file.
     """
+    _mat_names_only_for_mat(path, mat_names)
     if is_mat(path):
         names = {**FRF_MAT_NAMES, **{k: v for k, v in (mat_names or {}).items() if v is not None}}
         required = bool(mat_names and mat_names.get("coherence"))
@@ -56,7 +68,7 @@ def read_log(path, *, mat_names: dict | None = None) -> tuple[np.ndarray, np.nda
         The log file.
     mat_names : dict, optional
         Variable names of a ``.mat`` log, keys ``t``, ``u``, ``v`` (defaults
-        :data:`~nanoscan.ident.matfiles.LOG_MAT_NAMES`).
+        :data:`~nanoscan.ident.matfiles.LOG_MAT_NAMES`). Only for a ``.mat`` file, as in :func:`read_frf`.
 
     Returns
     -------
@@ -67,7 +79,10 @@ def read_log(path, *, mat_names: dict | None = None) -> tuple[np.ndarray, np.nda
     ------
     FileNotFoundError, FormatError
         As :func:`~nanoscan.ident.logs.read_log_csv` / :func:`~nanoscan.ident.matfiles.read_log_mat`.
+    ArgumentError
+        ``mat_names`` names a variable and ``path`` is not a ``.mat`` file.
     """
+    _mat_names_only_for_mat(path, mat_names)
     if is_mat(path):
         return read_log_mat(path, **{**LOG_MAT_NAMES, **{k: v for k, v in (mat_names or {}).items() if v is not None}})
     return read_log_csv(path)
