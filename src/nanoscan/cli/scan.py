@@ -61,14 +61,20 @@ def _model_and_frf(args, ctrl):
     """Return (model, frf) for a feedforward scan: --model/--frf, else the files the controller was designed from."""
     from nanoscan.formats import lti_json as lti
     from nanoscan.errors import ConfigError
-    from nanoscan.formats.frf_csv import read_frf_csv
+    from nanoscan.formats.files import display
+    from nanoscan.formats.frf_csv import check_sample_rate, read_frf_csv
 
     path = args.model or _beside(ctrl.meta.get("source") if ctrl is not None else None, args.controller)
     if not path or not Path(path).is_file():
         raise ConfigError(f"--feedforward {args.feedforward} needs --model model.json (the identified model); "
                           f"got {path or 'none'} (the controller's meta.source)")
     model = lti.load(path)
-    frf_path = args.frf or _beside(model.nanoscan_meta.get("source"), path)
+    fs_hz = (model.nanoscan_meta or {}).get("fs_hz")
+    if fs_hz is not None:                       # a model's rate is checked as the stage loader checks a stage's
+        check_sample_rate(fs_hz, display(path), "meta.fs_hz")
+    if args.frf:                                # given: read it (a missing one was refused up front)
+        return model, read_frf_csv(args.frf)
+    frf_path = _beside(model.nanoscan_meta.get("source"), path)   # recorded: used when it is still there
     frf = read_frf_csv(frf_path) if frf_path and Path(frf_path).is_file() else None
     return model, frf
 
@@ -96,6 +102,18 @@ def _run_tracked(args, stage, ctrl, effects):
                             injection=args.injection, learned_source=str(args.learned))
 
 
+def _inputs_exist(args) -> None:
+    """Refuse, before the work, a ``--model`` or ``--frf`` file given for a feedforward that does not exist."""
+    from nanoscan.errors import InputNotFoundError
+    from nanoscan.formats.files import display
+
+    if getattr(args, "feedforward", "none") == "none":
+        return
+    for opt, path in (("--model", getattr(args, "model", None)), ("--frf", getattr(args, "frf", None))):
+        if path and not Path(path).exists():
+            raise InputNotFoundError(f"{opt}: file not found: {display(path)}")
+
+
 def _scan(args) -> int:
     from nanoscan.formats import check_outputs
     from nanoscan.scan.raster_scan import save_scan
@@ -111,6 +129,7 @@ def _scan(args) -> int:
     # before the work: an output that cannot be written, or that is an input, is refused now
     check_outputs(outputs, inputs=[args.stage, args.controller, getattr(args, "model", None),
                                    getattr(args, "frf", None), learned_in])
+    _inputs_exist(args)
     earlier = earlier_files(outputs.values())
     stage = load(args.stage)
     ctrl = load_controller_arg(args.controller)
