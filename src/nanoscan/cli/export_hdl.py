@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from nanoscan.cli.export_c import _run_dir
 from nanoscan.formats import check_outputs
 from nanoscan.errors import ArgumentError
 
@@ -41,11 +42,13 @@ def _run(args) -> int:
     check_outputs((), inputs=[args.controller, args.stage], dirs={"--out": out})
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
-    res = export_hdl(ctrl, out, prefix=args.prefix, clock_hz=args.clock_hz, stage=stage,
-                     antiwindup_hz=args.antiwindup_hz, vectors=args.vectors, synth=args.synth,
-                     source_name=Path(args.controller).name)
+    with _hdl_run_dir(out, args.prefix) as tmp:    # the file set and its manifest swapped in whole, as export-c
+        res = export_hdl(ctrl, tmp, prefix=args.prefix, clock_hz=args.clock_hz, stage=stage,
+                         antiwindup_hz=args.antiwindup_hz, vectors=args.vectors, synth=args.synth,
+                         source_name=Path(args.controller).name)
     sch = res.schedule
-    print(f"wrote {res.verilog_path}, {res.testbench_path.name}, {res.vectors_path.name}, {res.json_path.name}")
+    print(f"wrote {out / res.verilog_path.name}, {res.testbench_path.name}, {res.vectors_path.name}, "
+          f"{res.json_path.name}")
     print(f"latency {sch.latency_cycles} cycles = {sch.latency_cycles / res.clock_hz * 1e9:.1f} ns at "
           f"{res.clock_hz / 1e6:g} MHz ({100 * sch.latency_cycles * ctrl.fs_hz / res.clock_hz:.2f} % of the sample "
           f"period), {sch.lanes} multiply-accumulate lanes")
@@ -60,3 +63,17 @@ def _run(args) -> int:
               f"the Zynq-7010), {r['FF']} FF: {'within' if fits else 'beyond'} the budget of 40 DSP48E1 and 15 % LUT")
     print(f"check: iverilog -g2005 -o tb {res.verilog_path.name} {res.testbench_path.name} && vvp tb   (in {out})")
     return 0
+
+
+class _hdl_run_dir(_run_dir):
+    """``with _hdl_run_dir(out, prefix) as tmp``: export-c's output rules (``cli.export_c._run_dir``) for
+    the HDL file set: one run with its ``.nanoscan-run.json`` manifest, swapped in whole; files an
+    earlier export of another prefix (or export-c) wrote are kept, the user's own files carried over."""
+
+    def __init__(self, out: Path, prefix: str):
+        from nanoscan.export.hdl import hdl_files
+        from nanoscan.formats.files import RUN_MANIFEST, run_set
+
+        self.out, self.mine = out, set(hdl_files(prefix).values())
+        self.manifest = RUN_MANIFEST
+        self.rs = run_set(out, owned=tuple(sorted(self.mine)))

@@ -438,6 +438,16 @@ def _hdl_json(fx, sch, clock_hz, resources, prefix, source_name, rep) -> dict:
             "budget": BUDGET, "fits_budget": fits}
 
 
+def hdl_files(prefix: str) -> dict:
+    """Return ``{role: file name}`` of the files ``export_hdl`` writes for ``prefix``.
+
+    Roles: ``v`` (the controller module), ``tb`` (its testbench), ``csv`` (the integer test
+    vectors), ``json`` (latency, clock, word lengths, scales, resources).
+    """
+    return {"v": f"{prefix}_controller.v", "tb": f"{prefix}_tb.v", "csv": f"{prefix}_vectors_codes.csv",
+            "json": f"{prefix}_hdl.json"}
+
+
 def export_hdl(ctrl, out_dir, *, prefix: str = "ns_ctrl", clock_hz: float = 125e6, stage=None,
                antiwindup_hz: float = 10.0, vectors: int = 20000, synth: bool = True,
                source_name: str = "controller.json") -> HdlResult:
@@ -499,8 +509,7 @@ def export_hdl(ctrl, out_dir, *, prefix: str = "ns_ctrl", clock_hz: float = 125e
             vp.write_text(verilog)
             resources = synth_resources(vp, f"{prefix}_controller")
     meta = _hdl_json(fx, sch, float(clock_hz), resources, prefix, source_name, rep)
-    names = {"v": f"{prefix}_controller.v", "tb": f"{prefix}_tb.v", "csv": f"{prefix}_vectors_codes.csv",
-             "json": f"{prefix}_hdl.json"}
+    names = hdl_files(prefix)
     tb = _TB.replace("@P@", prefix).replace("@LAT@", str(sch.latency_cycles))
     paths = write_file_set(out_dir, {names["v"]: verilog, names["tb"]: tb, names["csv"]: csv,
                                      names["json"]: json.dumps(meta, indent=2) + "\n"})
