@@ -77,17 +77,8 @@ GUARDS = [
 
 #: Cases that fail today: the reason (issue 21).
 KNOWN = {
-    "stage from-model/m-fs-zero": "a model whose meta.fs_hz is 0 is accepted (stage/from_model.py)",
-    "identify/mat-frf-given-a-csv": "--mat-frf with a CSV input is ignored without a word",
-    "frf-from-logs/mat-option-on-csv": "--mat-u with a CSV log is ignored without a word",
-    "export-hdl/writes-a-manifest": "export-hdl writes its file set without .nanoscan-run.json (no run_set)",
     "design --figures/out-empty": "--figures '' is accepted (cli/design.py: not in check_outputs dirs=)",
     "design/wu=1e300": "--wu 1e300 fails in the design (exit 1) instead of a range check (exit 2)",
-    "identify/fs-hz=1e300": "--fs-hz 1e300 is accepted (the stage loader's range is [100, 1e7])",
-    "identify/f-fs-huge": "an FRF header fs_hz: 1e300 is accepted",
-    "scan/f-missing": "scan --feedforward inversion --frf of a missing file is accepted",
-    "scan/m-fs-zero": "scan --model with meta.fs_hz 0 is accepted",
-    "stage from-model/m-fs-negative": "a model whose meta.fs_hz is -5 is accepted (stage/from_model.py)",
 }
 
 #: Cases that take more than 2 s in-process (measured: a design or export runs before the verdict).
