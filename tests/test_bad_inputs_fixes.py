@@ -225,3 +225,32 @@ def test_export_hdl_writes_its_set_with_the_manifest_beside_an_export_c_set(tmp_
     assert proc.returncode == 2 and "too slow" in proc.stderr
     assert _snapshot(tmp_path) == before
     assert not [n for n in os.listdir(tmp_path) if "staging" in n or ".old-" in n]
+
+
+def test_export_hdl_names_the_controller_it_cannot_realize(tmp_path):
+    from nanoscan.export import examples
+    from nanoscan.formats.controller_json import to_dict
+
+    doc = to_dict(examples.integral_notch())
+    n = len(doc["x"]["A"])
+    doc["x"]["A"] = [[1.5 if i == j else 0.0 for j in range(n)] for i in range(n)]   # poles at z = 1.5
+    (tmp_path / "cu.json").write_text(json.dumps(doc))
+    proc = run_nanoscan("export-hdl", "cu.json", "--out", "o", "--no-synth", "--vectors", "100", cwd=tmp_path)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines()[-1].startswith("nanoscan export-hdl: DesignError: cu.json: controller "
+                                                           "cannot be scaled")
+    assert sorted(os.listdir(tmp_path)) == ["cu.json"]
+
+
+# -- frf-from-logs: a record the estimator refuses names its file ---------------------------------
+
+@pytest.mark.parametrize("rows,words", [(["0,0,0,0,0", "1e-4,1,0,0,0"], "the record has 2 samples"),
+                                        (["0,0,0,0,0", "1e-4,1,0,0,0", "-1,0,0,0,0"] + [f"{k}e-4,0,1,0,0" for k in
+                                                                                      range(2, 80)],
+                                         "t must")])
+def test_frf_from_logs_names_the_log_whose_record_is_refused(tmp_path, rows, words):
+    (tmp_path / "l.csv").write_text("t,u_x,u_y,v_x,v_y\n" + "\n".join(rows) + "\n")
+    proc = run_nanoscan("frf-from-logs", "l.csv", "--out", "f.csv", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith(f"nanoscan frf-from-logs: error: l.csv: {words}")
+    assert sorted(os.listdir(tmp_path)) == ["l.csv"]

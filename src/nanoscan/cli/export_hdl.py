@@ -5,7 +5,8 @@ from pathlib import Path
 
 from nanoscan.cli.export_c import _run_dir
 from nanoscan.formats import check_outputs
-from nanoscan.errors import ArgumentError
+from nanoscan.errors import ArgumentError, DesignError
+from nanoscan.formats.files import display
 
 # The library is imported lazily, inside the command: `nanoscan --help` must not load numpy and scipy.
 
@@ -43,9 +44,12 @@ def _run(args) -> int:
     ctrl = ctl.load(args.controller)
     stage = st.load(args.stage)
     with _hdl_run_dir(out, args.prefix) as tmp:    # the file set and its manifest swapped in whole, as export-c
-        res = export_hdl(ctrl, tmp, prefix=args.prefix, clock_hz=args.clock_hz, stage=stage,
-                         antiwindup_hz=args.antiwindup_hz, vectors=args.vectors, synth=args.synth,
-                         source_name=Path(args.controller).name)
+        try:
+            res = export_hdl(ctrl, tmp, prefix=args.prefix, clock_hz=args.clock_hz, stage=stage,
+                             antiwindup_hz=args.antiwindup_hz, vectors=args.vectors, synth=args.synth,
+                             source_name=Path(args.controller).name)
+        except DesignError as exc:                 # the controller cannot be realized: name its file
+            raise DesignError(f"{display(args.controller)}: {exc}") from None
     sch = res.schedule
     print(f"wrote {out / res.verilog_path.name}, {res.testbench_path.name}, {res.vectors_path.name}, "
           f"{res.json_path.name}")

@@ -18,6 +18,7 @@ import numpy as np
 from nanoscan import progress
 from nanoscan.errors import ArgumentError, ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
+from nanoscan.formats.files import display
 from nanoscan.ident.identification import design_model_arrays, identify, state_arrays
 from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
 from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES
@@ -218,7 +219,10 @@ def _from_logs(args) -> int:
     earlier = _earlier([args.out])
     t, u, v = read_log(args.log, mat_names={"t": args.mat_t, "u": args.mat_u, "v": args.mat_v})
     with progress.task(f"H1 estimate from {len(t)} samples"):
-        frf = estimate_frf(t, u, v, nperseg=args.nperseg, mode=args.mode)
+        try:
+            frf = estimate_frf(t, u, v, nperseg=args.nperseg, mode=args.mode)
+        except ConfigError as exc:    # the record's content (times, length, excitation): name the file
+            raise ConfigError(f"{display(args.log)}: {exc}") from None
     f, G, coh = frf.freq_hz, frf.G, frf.coherence
     if args.band is not None:
         lo, hi = args.band
