@@ -254,3 +254,21 @@ def test_frf_from_logs_names_the_log_whose_record_is_refused(tmp_path, rows, wor
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith(f"nanoscan frf-from-logs: error: l.csv: {words}")
     assert sorted(os.listdir(tmp_path)) == ["l.csv"]
+
+
+def test_frf_from_logs_refuses_a_log_whose_rate_no_reader_would_take_back(tmp_path):
+    # 50 Hz: its '# fs_hz: 50' header would be refused by identify; 1 kHz is in range and written
+    rng = np.random.default_rng(0)
+    for name, fs in (("slow.csv", 50.0), ("ok.csv", 1000.0)):
+        t = np.arange(2048) / fs
+        u = rng.standard_normal((t.size, 2))
+        rows = np.column_stack([t, u, 0.5 * u + 0.01 * rng.standard_normal(u.shape)])
+        (tmp_path / name).write_text("t,u_x,u_y,v_x,v_y\n" + "".join(",".join(map(repr, r)) + "\n"
+                                                                     for r in rows.tolist()))
+    proc = run_nanoscan("frf-from-logs", "slow.csv", "--out", "s.csv", cwd=tmp_path)
+    assert proc.returncode == 2 and not (tmp_path / "s.csv").exists()
+    assert re.search(rf"error: slow\.csv: the sample rate of t \[Hz\] must be a number in {RANGE} .*; got 50\.0",
+                     proc.stderr.strip().splitlines()[-1])
+    proc = run_nanoscan("frf-from-logs", "ok.csv", "--out", "o.csv", "-q", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert read_frf_csv(tmp_path / "o.csv").meta["fs_hz"] == pytest.approx(1000.0, rel=1e-9)

@@ -19,6 +19,7 @@ from nanoscan import progress
 from nanoscan.errors import ArgumentError, ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
 from nanoscan.formats.files import display
+from nanoscan.formats.frf_csv import check_sample_rate
 from nanoscan.ident.identification import design_model_arrays, identify, state_arrays
 from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
 from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES
@@ -223,6 +224,8 @@ def _from_logs(args) -> int:
             frf = estimate_frf(t, u, v, nperseg=args.nperseg, mode=args.mode)
         except ConfigError as exc:    # the record's content (times, length, excitation): name the file
             raise ConfigError(f"{display(args.log)}: {exc}") from None
+    # the rate goes into the FRF's '# fs_hz:' header, which every reader holds to the one range
+    check_sample_rate(frf.meta["fs_hz"], display(args.log), "the sample rate of t [Hz]", error=ConfigError)
     f, G, coh = frf.freq_hz, frf.G, frf.coherence
     if args.band is not None:
         lo, hi = args.band
