@@ -9,6 +9,10 @@ import argparse
 
 from nanoscan.errors import ConfigError
 
+#: ``pipeline --tolerance``'s default (``nanoscan.experiments.tolerance.DEFAULT_TOLERANCE``, which a test
+#: keeps equal: the CLI's parser must not import the numerical stack)
+DEFAULT_TOLERANCE = "f1=-15%:+15%,gain=-10%:+10%"
+
 # The commands' modules are imported lazily, inside each command: `nanoscan --help` must not load
 # numpy, scipy, python-control and matplotlib.
 
@@ -52,12 +56,19 @@ def _pipeline(args) -> int:
     if (args.stage is None) == (args.frf is None):
         raise ConfigError("pipeline needs exactly one of STAGE (a preset or a stage TOML) and --frf FRF.csv")
     _check_run_args(args, [args.stage, args.frf, args.settings])
+    from nanoscan.experiments.tolerance import parse_tolerance
+
+    parse_tolerance(args.tolerance)             # a bad --tolerance before any work (exit 2)
     m = pipeline(args.out, stage=args.stage, frf=args.frf, settings=args.settings, weights=args.weights,
-                 rates=args.rates, seed=args.seed, fast=args.fast, range_m=args.range)
+                 rates=args.rates, seed=args.seed, fast=args.fast, range_m=args.range, tolerance=args.tolerance)
     print(f"stage first resonance {m['stage']['first_resonance_hz']:.1f} Hz; design "
           + ", ".join(f"{ax}: gamma {m['design'][ax]['gamma']:.3f}, GM {_f(m['design'][ax]['gain_margin_db'])} dB, "
                       f"PM {_f(m['design'][ax]['phase_margin_deg'])} deg, |S| bandwidth "
                       f"{_f(m['design'][ax]['s_bandwidth_hz'])} Hz" for ax in ("x", "y")))
+    tol = m["design"]["x"]["tolerance"]
+    cost = ", ".join(f"{ax} {m['design'][ax]['tolerance']['bandwidth_cost_percent']:.0f} %" for ax in ("x", "y")
+                     if m["design"][ax]["tolerance"]["bandwidth_cost_percent"] is not None)
+    print(f"tolerance {tol['spec']}: {m['robust']['keeps']}" + (f"; |S| bandwidth cost {cost}" if tol["box"] else ""))
     print("Y line RMS, sensor [nm]   " + "  ".join(f"{r:>10} Hz" for r in m["scans"]))
     for loop in ("open_loop", "closed_loop"):
         print(f"  {loop.replace('_', ' '):<22}  " + "  ".join(f"{m['scans'][r][loop]['y_line_rms_measured_nm']:13.2f}"
@@ -96,6 +107,10 @@ def register(sub) -> None:
     q.add_argument("--range", type=float, default=None, metavar="M",
                    help="scan range in metres (default: the paper's 10e-6 where the travel allows it, else 80 %% of "
                         "the largest centred raster); checked against the travel before any work")
+    q.add_argument("--tolerance", default=DEFAULT_TOLERANCE, metavar="BOX",
+                   help=f"the drift from the model the design must tolerate, NAME=LOW%%:HIGH%% items (names of "
+                        f"design --robust: f1, gain, gain_x, gain_y, damping) or none for the nominal design "
+                        f"(default {DEFAULT_TOLERANCE.replace('%', '%%')}; docs/pipeline.md)")
     q.add_argument("--out", required=True, help="output directory (replaced as a whole; nothing written on failure)")
     q.add_argument("--fast", action="store_true", help="shorter FRF and noise records")
     q.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")

@@ -27,9 +27,10 @@ import numpy as np
 from nanoscan import paper
 from nanoscan.errors import ConfigError, InputNotFoundError
 from nanoscan.experiments.reproduce import (
-    Settings, State, _nested_set, first_resonance_hz, run_pipeline, step_design, step_identify, step_measure_frf,
-    step_noise, step_scans,
+    Settings, State, _nested_set, first_resonance_hz, run_pipeline, step_identify, step_measure_frf, step_noise,
+    step_scans,
 )
+from nanoscan.experiments.tolerance import DEFAULT_TOLERANCE, describe_box, parse_tolerance, step_design_tolerant
 from nanoscan.formats import AXES, read_frf_csv
 from nanoscan.formats.frf_csv import check_nyquist
 from nanoscan.formats.meta import DefaultUsedWarning
@@ -384,8 +385,8 @@ def step_inputs(st: State) -> str:
 
 def steps_for(settings: Settings) -> tuple:
     """Return the ``(title, step)`` pairs of a pipeline run (stage route or FRF route)."""
-    w = f"H-infinity design ({settings.weights} weights) and verification"
-    tail = (("inputs and the defaults used", step_inputs), (w, step_design),
+    w = f"H-infinity design ({settings.weights} weights) for the tolerance, and verification"
+    tail = (("inputs and the defaults used", step_inputs), (w, step_design_tolerant),
             ("open- and closed-loop raster scans", step_scans_at_rates), ("noise and resolution", step_noise))
     if settings.frf is not None:
         return (("read the measured FRF", step_read_frf), ("identify and reduce", step_identify_checked),
@@ -395,7 +396,8 @@ def steps_for(settings: Settings) -> tuple:
 
 
 def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto", rates: str = DEFAULT_RATES,
-             seed: int = 0, fast: bool = False, progress: bool = True, range_m: float | None = None) -> dict:
+             seed: int = 0, fast: bool = False, progress: bool = True, range_m: float | None = None,
+             tolerance: str = DEFAULT_TOLERANCE) -> dict:
     """Run the whole pipeline on a stage or a measured FRF; return the metrics (also ``out/metrics.json``).
 
     Parameters
@@ -424,6 +426,9 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
     range_m : float, optional
         Scan range [m] (default: the paper's 10 um where the travel allows it, else 80 % of the
         largest centred raster; ``choose_range``), checked against the travel before any work.
+    tolerance : str
+        The drift from the model the design must tolerate (``experiments.tolerance``): default
+        ``DEFAULT_TOLERANCE`` (f1 +-15 %, gains +-10 %), ``"none"`` for the nominal design.
 
     Returns
     -------
@@ -445,6 +450,7 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
     if weights not in ("auto", "paper"):
         raise ConfigError(f"--weights must be 'auto' or 'paper'; got {weights!r}")
     parsed = parse_rates(rates)
+    box = parse_tolerance(tolerance)
     for p in (frf, settings):
         if isinstance(p, (str, Path)) and not Path(p).is_file():
             raise InputNotFoundError(f"{p}: not found (or not a file)")
@@ -454,6 +460,9 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
     _used(plan, "rates", ",".join(_spec_text(parsed)), "--rates" if rates != DEFAULT_RATES else
           f"default: {DEFAULT_RATES} of the first resonance", rates == DEFAULT_RATES)
     _used(plan, "lines", Settings.lines, "default: the paper's 256 lines (Sec. 4)", True)
+    _used(plan, "tolerance", tolerance, "--tolerance" if tolerance != DEFAULT_TOLERANCE else
+          "default: f1 +-15 %, gains +-10 % (experiments.tolerance: a sample's mass, temperature)",
+          tolerance == DEFAULT_TOLERANCE)
     if "stage" in plan:
         resolve_rates(parsed, first_resonance_hz(plan["stage"]))       # a bad rate before the work
     s = Settings.make(out, fast=fast, seed=seed, stage=stage)
@@ -462,20 +471,21 @@ def pipeline(out, *, stage=None, frf=None, settings=None, weights: str = "auto",
     name = Path(frf).name if frf is not None else (stage.name if isinstance(stage, Stage) else str(stage))
     rep = Report(f"nanoscan pipeline: {name}",
                  subtitle=("measured FRF -> identified model -> rebuilt stage" if frf is not None else "stage")
-                 + f" -> {weights} weights -> scans at {', '.join(_spec_text(parsed))} -> noise"
+                 + f" -> {weights} weights, tolerance {'none' if box is None else describe_box(box)} -> scans at {', '.join(_spec_text(parsed))} -> noise"
                  + (" (--fast: shorter FRF and noise records)" if fast else ""))
     steps = steps_for(s)
     return run_pipeline(s, rep, steps, progress=progress, keep_failed=False,
-                        prepare=lambda st: _prepare(st, parsed, frf, weights, plan))
+                        prepare=lambda st: _prepare(st, parsed, frf, weights, plan, (str(tolerance), box)))
 
 
-def _prepare(st: State, parsed, frf, weights, plan) -> None:
+def _prepare(st: State, parsed, frf, weights, plan, tolerance) -> None:
     st.data["rates"] = parsed
     st.data["plan"] = plan
+    st.data["tolerance"] = tolerance
     st.metrics["settings"] = {"route": "frf" if frf is not None else "stage", "weights": weights,
                               "rates": _spec_text(parsed)}
     _nested_set(st.metrics, "settings.seed", int(st.settings.seed))
 
 
-__all__ = ["DEFAULT_RATES", "RANGE_TRAVEL_FRACTION", "check_inputs", "choose_range", "parse_rates", "pipeline",
+__all__ = ["DEFAULT_RATES", "DEFAULT_TOLERANCE", "RANGE_TRAVEL_FRACTION", "check_inputs", "choose_range", "parse_rates", "pipeline",
            "resolve_rates", "steps_for"]

@@ -208,8 +208,15 @@ DESIGN_KEYS = ("gamma", "achieved_norm", "gain_margin_db", "phase_margin_deg", "
 
 
 def step_design(st: State) -> str:
+    """Design on the identified model (``--weights``), verified on the stage; record it (``record_design``)."""
     s = st.settings
     res = design_stage(st.dir / "model.json", weights=s.weights, method="hinf", stage=st.data["stage"])
+    return record_design(st, res)
+
+
+def record_design(st: State, res) -> str:
+    """Save the design's controller in the run, its ``design.<axis>.*`` metrics and its report section."""
+    s = st.settings
     # the record names the model where the run ends up, not its staging directory
     res = dataclasses.replace(res, controller=dataclasses.replace(
         res.controller, meta=dict(res.controller.meta, source=str(s.out / "model.json"))))
