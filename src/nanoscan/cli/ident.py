@@ -19,14 +19,14 @@ from nanoscan import progress
 from nanoscan.errors import ArgumentError, ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
 from nanoscan.formats.files import display
-from nanoscan.formats.frf_csv import check_sample_rate
+from nanoscan.formats.frf_csv import SAMPLE_RATE_RANGE_TEXT, check_sample_rate, is_sample_rate
 from nanoscan.ident.identification import design_model_arrays, identify, state_arrays
 from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
 from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES
 from nanoscan.ident.meta import result_meta, save_model
 from nanoscan.ident.options import EXCITE, SIGNALS
 from nanoscan.ident.plots import plot_frf_fit, plot_singular_values
-from nanoscan.ident.readers import read_frf, read_log
+from nanoscan.ident.readers import is_mat, read_frf, read_log
 
 
 def _pos_float(name):
@@ -43,8 +43,6 @@ def _pos_float(name):
 
 def _sample_rate(text):
     """argparse type of ``--fs-hz``: a sample rate in the stage loader's range (``SAMPLE_RATE_RANGE_TEXT``)."""
-    from nanoscan.formats.frf_csv import SAMPLE_RATE_RANGE_TEXT, is_sample_rate
-
     try:
         v = float(text)
     except ValueError:
@@ -57,8 +55,6 @@ def _sample_rate(text):
 
 def _mat_only(path, options: dict) -> None:
     """Refuse ``--mat-*`` options given with an input that is not a ``.mat`` file (they would be ignored)."""
-    from nanoscan.ident.readers import is_mat
-
     given = [opt for opt, value in options.items() if value is not None]
     if given and not is_mat(path):
         raise ArgumentError(f"{given[0]} applies to .mat inputs only; got the CSV input {path} (drop "
