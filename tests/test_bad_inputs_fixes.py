@@ -272,3 +272,15 @@ def test_frf_from_logs_refuses_a_log_whose_rate_no_reader_would_take_back(tmp_pa
     proc = run_nanoscan("frf-from-logs", "ok.csv", "--out", "o.csv", "-q", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert read_frf_csv(tmp_path / "o.csv").meta["fs_hz"] == pytest.approx(1000.0, rel=1e-9)
+
+
+def test_identify_refuses_a_max_order_no_fit_of_the_file_could_reach(tmp_path):
+    from nanoscan.ident.identification import max_order_for
+
+    _frf_file(tmp_path / "f.csv", [])
+    top = max_order_for(60)
+    proc = run_nanoscan("identify", "f.csv", "--max-order", str(top + 1), "--no-plots", "--out", "m.json", cwd=tmp_path)
+    assert proc.returncode == 2 and not (tmp_path / "m.json").exists()
+    assert proc.stderr.strip().splitlines()[-1] == (
+        f"nanoscan identify: error: --max-order must be <= {top}, the largest order the subspace fit supports with "
+        f"the 60 frequency points of f.csv; got {top + 1}")

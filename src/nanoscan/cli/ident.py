@@ -20,7 +20,7 @@ from nanoscan.errors import ArgumentError, ConfigError
 from nanoscan.formats import FRF, check_outputs, write_frf_csv
 from nanoscan.formats.files import display
 from nanoscan.formats.frf_csv import SAMPLE_RATE_RANGE_TEXT, check_sample_rate, is_sample_rate
-from nanoscan.ident.identification import design_model_arrays, identify, state_arrays
+from nanoscan.ident.identification import design_model_arrays, identify, max_order_for, state_arrays
 from nanoscan.ident.logs import LOG_COLUMNS, read_log_csv  # noqa: F401  (old import path of the log reader)
 from nanoscan.ident.matfiles import FRF_MAT_NAMES, LOG_MAT_NAMES
 from nanoscan.ident.meta import result_meta, save_model
@@ -251,6 +251,10 @@ def _identify(args) -> int:
     if args.block_rows is not None and args.block_rows < 2:
         raise ConfigError(f"--block-rows must be an integer >= 2; got {args.block_rows}")
     frf = read_frf(args.frf, mat_names={"freq": args.mat_freq, "frf": args.mat_frf, "coherence": args.mat_coherence})
+    top = max_order_for(frf.freq_hz.size)      # beyond it the fit would cap --max-order without a word
+    if args.max_order is not None and args.max_order > top:
+        raise ConfigError(f"--max-order must be <= {top}, the largest order the subspace fit supports with the "
+                          f"{frf.freq_hz.size} frequency points of {display(args.frf)}; got {args.max_order}")
     earlier = _earlier(outputs.values())
     with progress.task(f"identify (order {args.order})"):
         res = identify(frf, order=args.order, fmin_hz=args.fmin, fmax_hz=args.fmax, weight=args.weight,
