@@ -202,3 +202,41 @@ def test_nominal_plant_never_trips_in_1e7_samples_with_every_effect_and_noise(no
     s = loop.replay(ref, seed=7, flags=ALL, repeat=repeat, trajectories=False)
     assert s.samples == repeat * ref.shape[0] >= 10_000_000
     assert s.fault == 0 and s.trip == -1
+
+
+@pytest.fixture(scope="module")
+def held(ctrl, yong2009, tmp_path_factory):
+    """The ``--safe-state hold`` export on the f1 x1.08 plant (unstable with the design controller)."""
+    d = tmp_path_factory.mktemp("wd_hold")
+    plant = vary_stage(yong2009, f1_scale=1.08)
+    return plant, build_rt_on_plant(ctrl, yong2009, plant, d, "kh", CSRC, single=True, safe_state="hold")
+
+
+@pytest.mark.slow   # a second RT build (about 20 s); in make test-all
+def test_hold_safe_state_switches_bumplessly_to_the_integral_loop_and_holds_the_drifted_stage(held):
+    plant, loop = held
+    h = (loop.exe.parent / "kh.h").read_text()
+    kit = np.array([float(re.search(rf"#define KH_WD_HOLD_KIT_{a} ([-+0-9.eE]+)f", h).group(1)) for a in "XY"],
+                   dtype=np.float32)
+    sigma = np.array([float(x) for x in re.search(r"6 x ([0-9.]+) = [0-9.]+ V, y 2 x [0-9.]+ \+ 6 x ([0-9.]+)", h).groups()])
+    ref = _reference_v(plant)
+    hold_s = 0.2                                   # then the reference stays where the raster ended
+    ref = np.vstack([ref, np.repeat(ref[-1:], int(hold_s * plant.fs_hz), axis=0)])
+    rep = loop.replay(ref, seed=1, flags=ALL)
+    trip = rep.trip()
+    assert trip is not None and trip < ref.shape[0] - int(hold_s * plant.fs_hz)
+    assert np.all(rep.fault[trip:] != 0)
+    u, v = rep.control, rep.measured_v
+    # after the trip each output is the stated law, recomputed in float32 from the logged r and v:
+    # u[k] = clamp(u[k-1] + k_i T (r[k] - v[k])), starting from the controller's output at the trip
+    r32, v32, u32 = ref.astype(np.float32), v.astype(np.float32), u.astype(np.float32)
+    law = np.clip(u32[trip:-1] + kit * (r32[trip + 1:] - v32[trip + 1:]), -3.0, 3.0)
+    assert np.max(np.abs(law - u32[trip + 1:])) <= 1e-6
+    # bumpless: the first held output moves by no more than one integral step from the controller's last
+    assert np.all(np.abs(u[trip + 1] - u[trip]) <= np.abs(kit) * np.abs(r32[trip + 1] - v32[trip + 1]) + 1e-6)
+    # the holding loop (40 Hz crossover, time constant 4 ms) keeps the drifted stage: never at the
+    # +-3 V limits, and 50 ms before the end (12 time constants into the constant reference) only the
+    # sensor noise is left in the error (sigma from the noise analysis, in the header's derivation)
+    assert np.all(np.abs(u[trip:]) < 3.0 - 1e-6)
+    tail = ref[-int(0.05 * plant.fs_hz):] - v[-int(0.05 * plant.fs_hz):]
+    assert np.all(np.sqrt(np.mean(tail ** 2, axis=0)) <= 1.5 * sigma)
