@@ -284,3 +284,26 @@ def test_identify_refuses_a_max_order_no_fit_of_the_file_could_reach(tmp_path):
     assert proc.stderr.strip().splitlines()[-1] == (
         f"nanoscan identify: error: --max-order must be <= {top}, the largest order the subspace fit supports with "
         f"the 60 frequency points of f.csv; got {top + 1}")
+
+
+# -- the stage loader: a bad field of a file names the file -----------------------------------------
+
+@pytest.mark.parametrize("old,new,words", [
+    (None, "", "the stage description is empty"),
+    ("sample_rate_hz = 40000.0", "sample_rate_hz = 0.0", "converters.sample_rate_hz: must be in [100, "),
+    ("gain = 20.0", "gain = nan", "axes.x.amplifier.gain: must be a finite number"),
+])
+def test_a_stage_file_with_a_bad_field_is_refused_naming_the_file_and_key(tmp_path, old, new, words):
+    from nanoscan.errors import ConfigError
+
+    text = st.dumps(st.load("yong2009"))
+    assert old is None or old in text
+    p = tmp_path / "s.toml"
+    p.write_text(new if old is None else text.replace(old, new, 1))
+    with pytest.raises(ConfigError) as e:
+        st.load(p)
+    assert str(e.value).startswith(f"{p}: {words}"), str(e.value)
+    p.write_text("format = ")
+    with pytest.raises(ConfigError) as e:                                  # named once, not twice
+        st.load(p)
+    assert str(e.value).startswith(f"{p}: not valid TOML") and str(e.value).count(str(p)) == 1

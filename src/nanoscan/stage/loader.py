@@ -320,7 +320,8 @@ def load(name_or_path) -> Stage:
     FormatError
         The file cannot be read or is not UTF-8 (one line naming it).
     ConfigError
-        Not valid TOML, or a field is missing, unknown or out of range.
+        Not valid TOML, or a field is missing, unknown or out of range (one line naming the file
+        and the key).
 
     Examples
     --------
@@ -335,7 +336,13 @@ def load(name_or_path) -> Stage:
     path = Path(s)
     if not path.exists():
         raise InputNotFoundError(f"stage {_short(s)}: neither a built-in preset ({', '.join(presets())}) nor an existing file")
-    return loads(read_text(path, "stage file"), source=str(path))
+    try:
+        return loads(read_text(path, "stage file"), source=str(path))
+    except ConfigError as exc:    # a bad field: the message names the key; say which file holds it
+        shown = display(path)
+        if str(exc).startswith(f"{shown}:"):
+            raise
+        raise type(exc)(f"{shown}: {exc}") from None
 
 
 def _fmt(v) -> str:
