@@ -307,3 +307,11 @@ def test_a_stage_file_with_a_bad_field_is_refused_naming_the_file_and_key(tmp_pa
     with pytest.raises(ConfigError) as e:                                  # named once, not twice
         st.load(p)
     assert str(e.value).startswith(f"{p}: not valid TOML") and str(e.value).count(str(p)) == 1
+
+
+@pytest.mark.parametrize("seed", ["-1", str(2**63)])
+def test_measure_frf_names_a_seed_out_of_range(tmp_path, seed):
+    proc = run_nanoscan("measure-frf", "yong2009", "--seconds", "0.5", "--seed", seed, "--out", "f.csv", cwd=tmp_path)
+    assert proc.returncode == 2 and os.listdir(tmp_path) == []
+    assert proc.stderr.strip().splitlines()[-1] == (f"nanoscan measure-frf: error: --seed must be an integer in "
+                                                    f"[0, 2**63 - 1]; got {seed}")

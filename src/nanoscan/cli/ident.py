@@ -167,6 +167,8 @@ def _measure(args) -> int:
     from nanoscan.stage import load as load_stage
 
     check_outputs({"--out": args.out}, inputs=[args.stage])
+    if not 0 <= args.seed <= 2**63 - 1:            # as reproduce and pipeline: numpy's own message names no option
+        raise ConfigError(f"--seed must be an integer in [0, 2**63 - 1]; got {args.seed}")
     bad = [e for e in args.without if e not in EFFECTS or e == "delay"]
     if bad:
         raise ArgumentError(f"--without: unknown effect {bad[0]!r}; allowed: "
