@@ -138,6 +138,14 @@ def test_stage_route_writes_the_report_and_every_key(stage_run):
     assert m["scans"][top]["closed_loop"]["y_line_rms_measured_nm"] < m["scans"][top]["open_loop"]["y_line_rms_measured_nm"]
     assert {"measured_sigma_nm", "projected_sigma_nm", "true_sigma_nm", "resolution_nm", "supported_lines"} <= set(m["noise"])
     assert m["runtime_s"] > 0 and "failed_step" not in m
+    # the guard's verdict on the loop the scans closed (issue 22), the controller of the run on the stage
+    from nanoscan.formats import controller_json as ctl
+    from nanoscan.sim.loop import controller_ss, spectral_radius
+    from nanoscan.stage import load
+
+    rho = spectral_radius(load("yong2009"), controller_ss(ctl.load(out / "controller.json")))
+    assert m["loop"]["stable"] is True and m["loop"]["spectral_radius"] == pytest.approx(rho, rel=1e-12) and rho < 1
+    assert m["loop"]["rate_hz"] == pytest.approx(max(rates))
     html = (out / "report.html").read_text()
     for src in re.findall(r"<img src='([^']+)'", html):
         assert (out / src).is_file(), src

@@ -45,6 +45,7 @@ from nanoscan.noise import plots as nplots
 from nanoscan.report import Report
 from nanoscan.scan import plots as splots
 from nanoscan.scan import run_scan
+from nanoscan.sim.guard import check_loop
 from nanoscan.stage import Stage, load, stage_summary
 from nanoscan.stage.plots import plot_stage_frf
 
@@ -268,6 +269,8 @@ def step_scans(st: State) -> str:
     sec = st.report.section("Raster scans and Table 1" if s.paper else "Raster scans")
     details = _run_scans(st, sec)
     st.data["scan_details"] = details
+    # the stability guard's verdict on the loop the scans closed (issue 22: loop.stable, loop.spectral_radius)
+    st.metrics["loop"] = check_loop(st.data["stage"], st.data["design"].controller, rate_hz=max(s.rates_hz)).to_dict()
     if s.paper:
         _table1(st, sec, details)
     else:
