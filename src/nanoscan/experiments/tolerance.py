@@ -47,7 +47,7 @@ def _scale(text: str, item: str) -> str:
     v = float(m.group(1))
     if not (math.isfinite(v) and v > -100.0):
         raise ConfigError(f"--tolerance {item!r}: a percentage must be a finite number > -100 %; got {text.strip()!r}")
-    return repr(1.0 + v / 100.0)
+    return repr(round(1.0 + v / 100.0, 12))      # -80 % is the scale 0.2, not 0.19999999999999996
 
 
 def parse_tolerance(text) -> dict | None:
@@ -80,9 +80,14 @@ def parse_tolerance(text) -> dict | None:
         if ("%" in lo) != ("%" in hi):
             raise ConfigError(f"--tolerance {item.strip()!r}: give both ends as percentages (f1=-15%:+15%) or both "
                               "as scales (f1=0.85:1.15)")
-        items.append(f"{name.strip()}={_scale(lo, item.strip())}:{_scale(hi, item.strip())}")
+        items.append((item.strip(), f"{name.strip()}={_scale(lo, item.strip())}:{_scale(hi, item.strip())}"))
+    for given, scales in items:                 # each item's refusal names the item as the user wrote it
+        try:
+            parse_box(scales)
+        except ConfigError as exc:
+            raise ConfigError(str(exc).replace("--robust", "--tolerance", 1).replace(repr(scales), repr(given))) from None
     try:
-        return parse_box(",".join(items))
+        return parse_box(",".join(scales for _, scales in items))
     except ConfigError as exc:
         raise ConfigError(str(exc).replace("--robust", "--tolerance", 1)) from None
 
