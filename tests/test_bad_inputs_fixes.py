@@ -72,6 +72,15 @@ def test_a_model_recording_a_rate_outside_the_range_is_refused_naming_the_file_a
                     msg), msg
 
 
+@pytest.mark.parametrize("fs", [1e300, 50.0])
+def test_design_refuses_a_model_whose_rate_is_outside_the_range(tmp_path, fs):
+    from nanoscan.design import design_stage
+
+    p = _resonant_model(tmp_path / "m.json", fs_hz=fs)
+    with pytest.raises(FormatError, match=rf"m\.json: meta\.fs_hz must be a number in {RANGE} .*; got {re.escape(repr(fs))}$"):
+        design_stage(p, weights="paper")
+
+
 def test_a_model_recording_no_rate_or_one_in_range_is_not_refused_for_it(tmp_path):
     for i, meta in enumerate(({}, {"fs_hz": None}, {"fs_hz": 40000.0})):
         stage = st.Stage.from_model(_resonant_model(tmp_path / f"m{i}.json", **meta))

@@ -339,7 +339,7 @@ def _setup(src, stage, fs_hz, delay_samples, weights="paper", verify_stages=None
     defaults = []
     if fs_hz is None:
         fs_hz = stage.fs_hz if stage is not None else float(meta_value(
-            meta, "fs_hz", paper.SAMPLE_RATE_HZ, where=where, why="the paper's loop rate, Sec. 3", kind="positive",
+            meta, "fs_hz", paper.SAMPLE_RATE_HZ, where=where, why="the paper's loop rate, Sec. 3", kind="sample_rate",
             record=defaults, stacklevel=4))
     if delay_samples is None:
         delay_samples = (int(stage.converters.computation_delay_samples) if stage is not None

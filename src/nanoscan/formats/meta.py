@@ -12,6 +12,7 @@ import math
 import warnings
 
 from nanoscan.errors import FormatError
+from nanoscan.formats.frf_csv import SAMPLE_RATE_RANGE_TEXT, is_sample_rate
 
 
 class DefaultUsedWarning(UserWarning):
@@ -34,8 +35,9 @@ def meta_value(meta, key: str, default, *, where: str = "file", why: str = "", k
         The file (or record) named in the warning and in errors.
     why : str
         Where the default comes from (``"the paper's loop rate"``), for the warning.
-    kind : {None, "positive", "integer>=0"}
-        Check of a present value: a finite number > 0, or an integer >= 0 (None: no check).
+    kind : {None, "positive", "sample_rate", "integer>=0"}
+        Check of a present value: a finite number > 0, a sample rate in ``SAMPLE_RATE_RANGE_HZ``
+        (``formats.frf_csv``), or an integer >= 0 (None: no check).
     warn : bool
         Warn when the default is used.
     record : list, optional
@@ -67,6 +69,10 @@ def meta_value(meta, key: str, default, *, where: str = "file", why: str = "", k
         if not ok:
             raise FormatError(f"{where}: meta.{key} must be a finite number > 0 (or null for the default "
                               f"{default!r}); got {value!r}"[:300])
+    elif kind == "sample_rate":
+        if not is_sample_rate(value):
+            raise FormatError(f"{where}: meta.{key} must be a number in {SAMPLE_RATE_RANGE_TEXT} (or null for the "
+                              f"default {default!r}); got {value!r}"[:300])
     elif kind == "integer>=0":
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise FormatError(f"{where}: meta.{key} must be an integer >= 0 (or null for the default "
