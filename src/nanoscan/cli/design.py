@@ -31,7 +31,11 @@ def register(subparsers) -> None:
     p.add_argument("--s-peak-db", type=float, default=None, help="--weights auto: |S| peak target [dB] (default 6)")
     p.add_argument("--wu", type=_positive, default=None,
                    help="constant control-effort weight W_u (> 0); default: chosen by the documented W_u rule")
-    p.add_argument("--method", choices=["hinf", "pi", "notch-pi", "hinf-mimo"], default="hinf")
+    p.add_argument("--method", choices=["hinf", "pi", "notch-pi", "hinf-mimo", "dk"], default="hinf",
+                   help="dk: D-G-K iteration over the 2x2 loop for the --robust box (docs/robustness.md)")
+    p.add_argument("--d-order", type=int, default=None,
+                   help="--method dk: order of each fitted D/G scaling (default 1; at most the grid's limit)")
+    p.add_argument("--dk-iterations", type=int, default=None, help="--method dk: K steps at most (default 4)")
     p.add_argument("--stage", default=None, help="true stage (preset or TOML) to verify a MODEL.json design on")
     p.add_argument("--integrator-route", choices=["shift", "disturbance"], default="shift")
     p.add_argument("--discretization", choices=["tustin", "zoh"], default="tustin",
@@ -42,9 +46,9 @@ def register(subparsers) -> None:
                    help="also write design_weights.png, design_controllers.png, design_closed_loop.png (Fig. 12-14)")
     p.add_argument("--robust", default=None, metavar="BOX",
                    help="robust design over a box of stage variations, e.g. f1=0.7:1.3,gain=0.9:1.1 (names: f1, "
-                        "damping, gain, gain_x, gain_y, delay): uncertainty weights, verified stable with a 3 dB "
-                        "disk margin at every vertex and by bisection (docs/design.md, docs/robustness.md); needs "
-                        "a STAGE (or --stage)")
+                        "damping, gain, gain_x, gain_y, delay; with --method dk also unmodelled=RHO): uncertainty "
+                        "weights (or D-K iteration with --method dk), verified stable with a 3 dB disk margin at "
+                        "every vertex and by bisection (docs/design.md, docs/robustness.md); needs a STAGE (or --stage)")
     p.add_argument("--out", required=True, help="controller file to write (nanoscan.controller/1 JSON)")
     p.set_defaults(func=run)
 
@@ -127,6 +131,14 @@ def _refuse_ignored_options(args) -> None:
             if getattr(args, attr) is not None:
                 raise ConfigError(f"{flag} applies to the H-infinity methods only; got it with --method {args.method} "
                                   "(a PI design has no W_u, no order to reduce and no uncertainty weights)")
+    if args.method != "dk":
+        for attr, flag in (("d_order", "--d-order"), ("dk_iterations", "--dk-iterations")):
+            if getattr(args, attr) is not None:
+                raise ConfigError(f"{flag} applies to --method dk only; got it with --method {args.method}")
+    elif args.robust is None:
+        raise ConfigError("--method dk needs --robust BOX (the box the D-K iteration designs for)")
+    if args.dk_iterations is not None and not 1 <= args.dk_iterations <= 20:
+        raise ConfigError(f"--dk-iterations must be an integer in [1, 20]; got {args.dk_iterations}")
     if args.robust is not None:
         for attr, flag in (("wu", "--wu"), ("order", "--order"), ("figures", "--figures")):
             if getattr(args, attr) is not None:
@@ -141,6 +153,8 @@ def _run_robust(args) -> int:
     from nanoscan.robust.design import parse_box, robust_design, tradeoff_table
     from nanoscan.stage import load as load_stage
 
+    if args.method == "dk":
+        return _run_dk(args)
     box = parse_box(args.robust)
     source = args.stage or args.source
     if str(source).endswith(".json"):
@@ -158,5 +172,40 @@ def _run_robust(args) -> int:
     print(f"|S| bandwidth {res.bandwidth_hz:.0f} Hz against {res.nominal_bandwidth_hz:.0f} Hz nominal "
           f"({100 * res.bandwidth_hz / res.nominal_bandwidth_hz:.0f} %); W_u {res.wu:.3g}, design-model damping "
           f"x {res.design_damping_scale:.3g}; {res.time_s:.0f} s")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _robust_stage(args):
+    """Return the exact stage ``--robust`` varies (a STAGE source or --stage); a model JSON alone is refused."""
+    from nanoscan.stage import load as load_stage
+
+    source = args.stage or args.source
+    if str(source).endswith(".json"):
+        raise ArgumentError("--robust varies the exact stage: give a STAGE (preset or TOML) as the source or --stage")
+    return load_stage(source)
+
+
+def _run_dk(args) -> int:
+    """``design --robust BOX --method dk``: D-G-K iteration over the 2x2 loop (nanoscan.robust.dk)."""
+    from nanoscan import progress
+    from nanoscan.formats import controller_json as ctl
+    from nanoscan.robust.dk import dk_design, history_table, parse_dk_box
+
+    box = parse_dk_box(args.robust)
+    stage = _robust_stage(args)
+    print(f"D-K design of {stage.name} over " + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in box.items()),
+          file=sys.stderr)
+    with progress.task(f"D-K design of {stage.name}"):
+        res = dk_design(stage, box, weights=args.weights, d_order=1 if args.d_order is None else args.d_order,
+                        max_iterations=4 if args.dk_iterations is None else args.dk_iterations)
+    ctl.save(res.controller, args.out)
+    print(history_table(res))
+    mu = f"mu {res.mu.peak:.3g} over the box" if res.mu is not None else "no mu (no f1/gain term)"
+    worst = min(v["disk_margin_db"] for v in res.vertices) if res.vertices else float("nan")
+    print(f"|S| bandwidth {res.bandwidth_hz:.0f} Hz against {res.nominal_bandwidth_hz:.0f} Hz of the nominal 2x2 "
+          f"design ({100 * res.bandwidth_hz / res.nominal_bandwidth_hz:.0f} %); {mu}; worst-vertex disk margin "
+          f"{worst:.2f} dB; {res.random_points['n']} interior points (seed {res.random_points['seed']}) stable; "
+          f"{res.cpu_s:.0f} s CPU")
     print(f"wrote {args.out}")
     return 0

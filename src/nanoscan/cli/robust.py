@@ -2,7 +2,8 @@
 
 Prints the multiloop and loop-at-a-time disk margins at the plant input and output, the classical
 loop-at-a-time margins, "stable for f1 x 0.75 .. 1.07" for every parameter (bisection on the
-discrete closed loop's eigenvalues), the pair boundaries and the D-G mu upper bound; writes the
+discrete closed loop's eigenvalues), the pair boundaries and the D-G mu upper bound (and, for a
+``design --method dk`` controller, the bound over its design box); writes the
 stability map (``--map``, default ``robust_map.png``) unless ``--no-plots``.
 """
 from __future__ import annotations
@@ -63,6 +64,9 @@ def _run(args) -> int:
         rep = robustness(stage, ctrl, parameters=params, pairs=not args.no_pairs, rays=args.rays,
                          mu_f1_range=None if args.no_mu else args.mu_f1, mu_gain_range=args.mu_gain)
     doc = rep.to_dict()
+    box_mu = None if args.no_mu else _dk_box_mu(stage, ctrl)
+    if box_mu is not None:
+        doc["dk_box_mu"] = box_mu
     if not args.no_plots:
         doc["figure"] = str(plot_stability_map(rep, Path(args.map)))
     if args.out:
@@ -71,9 +75,29 @@ def _run(args) -> int:
         print(json.dumps(doc, indent=2))
     else:
         print(rep.text())
+        if box_mu is not None:
+            print(f"  mu upper bound (D-G) over the D-K design box (f1 +-{100 * box_mu['f1_range']:.0f} %, gains "
+                  f"+-{100 * box_mu['gain_range']:.0f} %): {box_mu['peak']:.3f} at {box_mu['peak_hz']:.0f} Hz "
+                  f"({'guaranteed' if box_mu['peak'] < 1 else 'not guaranteed'} over that box)")
         if doc.get("figure"):
             print(f"  wrote {doc['figure']}")
     return 0
+
+
+def _dk_box_mu(stage, ctrl):
+    """Return the mu bound over the box of a D-K controller (``meta.robust.method == "dk"``) as a dict, else None."""
+    rec = (ctrl.meta or {}).get("robust") or {}
+    if rec.get("method") != "dk":
+        return None
+    # imported here: only a D-K controller needs the D-K module (it loads the design package)
+    from nanoscan.robust.dk import mu_ranges  # noqa: lazily, as above
+    from nanoscan.robust.mu import mu_bound  # noqa: lazily, as above
+
+    rf, rg = mu_ranges({k: tuple(v) for k, v in rec.get("box", {}).items()})
+    if not (rf > 0 or rg > 0):
+        return None
+    mu = mu_bound(stage, ctrl, f1_range=rf, gain_range=rg)
+    return {"box": rec["box"], "f1_range": rf, "gain_range": rg, **mu.to_dict()}
 
 
 def register(subparsers) -> None:
