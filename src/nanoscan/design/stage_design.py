@@ -353,8 +353,15 @@ def _setup(src, stage, fs_hz, delay_samples, weights="paper", verify_stages=None
     # damped modes (``mode_refined_grid``).
     for i, ax in enumerate(AXES):
         su.verify_models[ax] = {name: DigitalPlant(siso_of(G2, i, i), fs_hz, delay_samples) for name, G2 in su.plants2()}
+        seen = []                    # a stage whose channel equals one already kept adds nothing (e.g. box
+        probe = np.geomspace(1.0, fs_hz / 2, 16)                # vertices that differ in the other axis's gain)
         for name, other in (verify_stages or {}).items():
-            su.verify_models[ax][name] = DigitalPlant(siso_of(other.linear(), i, i), fs_hz, delay_samples)
+            G = siso_of(other.linear(), i, i)
+            key = np.asarray(frf_eval(G, probe))
+            if any(np.allclose(key, k, rtol=1e-9, atol=0.0) for k in seen):      # equal up to rounding
+                continue
+            seen.append(key)
+            su.verify_models[ax][name] = DigitalPlant(G, fs_hz, delay_samples)
     return su
 
 
