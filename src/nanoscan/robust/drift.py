@@ -397,7 +397,9 @@ def fit_first_modes(log: Log, stage) -> tuple:
     fit = _Fit(stage, f, U, V, noise)
     cost = lambda t: float(np.sum(fit.residual(t) ** 2))  # noqa: E731
     start = min((np.array([a, a, 0, 0, 0, 0]) for a in np.log(np.linspace(0.7, 1.4, 15))), key=cost)
-    sol = least_squares(fit.residual, start, x_scale=0.05, xtol=1e-7,
+    # central differences: with the default forward ones the Jacobian is too coarse near a shifted mode and
+    # the trust region crawls (yong2009 at f1 x1.05: 178 Jacobians, 5.4 s; central: 12, 1.5 s, the same f1 to 1e-5)
+    sol = least_squares(fit.residual, start, x_scale=0.05, xtol=1e-7, jac="3-point",
                         bounds=(np.log([0.5, 0.5, 0.1, 0.1, 0.3, 0.3]), np.log([2, 2, 10, 10, 3, 3])))
     dof = max(sol.fun.size - sol.x.size, 1)
     try:
