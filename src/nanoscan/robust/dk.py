@@ -73,7 +73,9 @@ from nanoscan.sim.loop import chain, controller_ss, spectral_radius
 #: the largest D order whatever the grid
 MAX_D_ORDER = 8
 #: the performance scales tried, x the nominal 2x2 design's gamma, until the kept controller passes the box
-PERF_SCALE_STEPS = (1.0, 1.5)
+PERF_SCALE_STEPS = (1.0,)
+#: ... and when x 1 fails
+PERF_SCALE_UP = (1.5,)
 #: grid points per fitted coefficient (a fit of order n has 2n + 1)
 POINTS_PER_COEFFICIENT = 5
 
@@ -179,7 +181,8 @@ class DkPlant:
     perf_scale: float
 
 
-def dk_plant(stage, box: dict, weights_x, weights_y, *, perf_scale: float = 1.0, pade_order: int = 2) -> DkPlant:
+def dk_plant(stage, box: dict, weights_x, weights_y, *, perf_scale: float = 1.0, pade_order: int = 2,
+             bp_scale: float = 1.0) -> DkPlant:
     """Return the :class:`DkPlant` of ``stage`` over ``box`` with the weights of both axes (module docstring)."""
     lft = uncertain_lft(stage, box)
     nw = lft.nw
@@ -196,7 +199,7 @@ def dk_plant(stage, box: dict, weights_x, weights_y, *, perf_scale: float = 1.0,
             ct.ss(pade_ss(delay_in, pade_order), inputs=[f"ui_{ax}"], outputs=[f"up_{ax}"]),
             ct.ss(pade_ss(float(lft.delay_s[i]), pade_order), inputs=[f"vr_{ax}"], outputs=[f"v_{ax}"]),
             ct.ss(wp.A, wp.B, wp.C / perf_scale, wp.D / perf_scale, inputs=[f"e_{ax}"], outputs=[f"z1{ax}"]),
-            ct.ss(as_ss(W.w_bp), inputs=[f"n_{ax}"], outputs=[f"d_{ax}"]),
+            ct.ss(bp_scale * as_ss(W.w_bp), inputs=[f"n_{ax}"], outputs=[f"d_{ax}"]),
             ct.ss([], [], [], [[W.w_u / perf_scale]], inputs=[f"u_{ax}"], outputs=[f"z2{ax}"]),
             ct.summing_junction(inputs=[f"r_{ax}", f"-v_{ax}", f"-d_{ax}"], output=f"e_{ax}"),
         ]
@@ -641,6 +644,45 @@ def _final_checks(stage, box, ctrl, min_disk_margin_db, n_random, seed, clock: _
     return ok, why, vertices, intervals, rp
 
 
+def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap, min_disk_margin_db, n_random, seed, clock):
+    """Return (checks, history, stopped, kept index, final checks) of one D-K iteration at performance scale ``ps``."""
+    md = nominal.designs["xy"]
+    plant = dk_plant(stage, box, nominal.weights["x"], nominal.weights["y"], perf_scale=ps)
+    checks, history, stopped = _iterate(stage, box, plant, _ss(md.synthesis.controller), w, d_order,
+                                        max_iterations, g_cap, clock)
+    k = _pick(checks, min_disk_margin_db)
+    final = _final_checks(stage, box, checks[k]["controller"], min_disk_margin_db, n_random, seed, clock)
+    return checks, history, stopped, k, final
+
+
+def _search_perf_scale(run, gamma0: float, perf_scale):
+    """Return (best attempt, attempts): the performance scale searched from the nominal gamma (``PERF_SCALE_STEPS``).
+
+    From x 1: if the kept controller passes, the further ``PERF_SCALE_STEPS`` follow (more performance)
+    while they pass; if it fails, ``PERF_SCALE_UP`` (less). The widest passing one is kept, else the last.
+    (On yong2009 f1 +-10 %, x 1, 0.7, 0.5 kept 264.5, 264.2, 261.9 Hz: the scale does not buy bandwidth
+    there, so the downward steps are off by default; 95 s CPU against 37 s.)
+    """
+    scales = [perf_scale] if perf_scale is not None else [gamma0]
+    attempts, best = [], None
+    i = 0
+    while i < len(scales):
+        a = run(scales[i])
+        bw = a[0][a[3]]["bandwidth_hz"]
+        attempts.append({"perf_scale": scales[i], "best_iteration": a[3], "passed": a[4][0], "why": a[4][1],
+                         "s_bandwidth_hz": bw})
+        if a[4][0] and (best is None or not best[4][0] or bw > best[0][best[3]]["bandwidth_hz"]):
+            best = a
+        elif best is None or not best[4][0]:
+            best = a
+        if perf_scale is None and i == 0:
+            scales += [gamma0 * f for f in (PERF_SCALE_STEPS[1:] if a[4][0] else PERF_SCALE_UP)]
+        if perf_scale is None and i > 0 and a[4][0] != attempts[0]["passed"]:
+            break                              # the direction's first change ends the search
+        i += 1
+    return best, attempts
+
+
 def _largest_met(res: "DkResult") -> str:
     """Return what the kept controller does meet, in one clause (the intervals and mu's guaranteed box scale)."""
     parts = [iv.text() for iv in res.intervals.values()]
@@ -668,9 +710,9 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     max_iterations : int
         K steps at most.
     perf_scale : float, optional
-        The performance channels are divided by it. Default: the nominal 2x2 design's gamma x 1,
-        1.5 (:data:`PERF_SCALE_STEPS`) in turn until the kept controller passes: at x 1 the
-        nominal performance alone is about 1 in the robust-performance bound; larger trades bandwidth for margin.
+        The performance channels are divided by it. Default: searched from the nominal 2x2 design's
+        gamma (x 1: the nominal performance alone is about 1 in the robust-performance bound), then
+        x 1.5 when x 1 fails (:func:`_search_perf_scale`).
     g_cap : float
         |G| of the real channels (scaled, per frequency) is capped at this before the fits.
     min_disk_margin_db : float
@@ -696,19 +738,11 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     nominal = design_stage(stage, weights=weights, method="hinf-mimo")
     clock.add("nominal 2x2 design", t0)
     md = nominal.designs["xy"]
-    scales = [md.gamma * f for f in PERF_SCALE_STEPS] if perf_scale is None else [perf_scale]
-    attempts = []
-    for ps in scales:
-        plant = dk_plant(stage, box, nominal.weights["x"], nominal.weights["y"], perf_scale=ps)
-        checks, history, stopped = _iterate(stage, box, plant, _ss(md.synthesis.controller), w, d_order,
-                                            max_iterations, g_cap, clock)
-        k = _pick(checks, min_disk_margin_db)
-        ctrl = checks[k]["controller"]
-        final = _final_checks(stage, box, ctrl, min_disk_margin_db, n_random, seed, clock)
-        attempts.append({"perf_scale": ps, "best_iteration": k, "passed": final[0], "why": final[1],
-                         "s_bandwidth_hz": checks[k]["bandwidth_hz"]})
-        if final[0]:
-            break
+    run = lambda ps: _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap,  # noqa: E731
+                              min_disk_margin_db, n_random, seed, clock)
+    best, attempts = _search_perf_scale(run, md.gamma, perf_scale)
+    checks, history, stopped, k, final = best
+    ctrl = checks[k]["controller"]
     passed, why, vertices, intervals, rp = final
     res = DkResult(controller=ctrl, history=history, best_iteration=k, stopped=stopped, box=dict(box),
                    mu=checks[k]["mu"], vertices=vertices, intervals=intervals, random_points=rp,

@@ -59,3 +59,35 @@ def plot_stability_map(report, path):
     fig.suptitle(f"stability map on {report.stage_name}")
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_front(rows, path):
+    """Draw the tolerance x bandwidth front (``benchmarks/bench_robust_front.py`` rows) to ``path``.
+
+    ``rows``: dicts with ``tolerance`` (f1 +-fraction), ``method`` and ``bandwidth_hz`` (nan where
+    the design failed) and ``passed``; one line per method, open markers where the box was not met.
+
+    Returns
+    -------
+    pathlib.Path
+        The written file.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method in dict.fromkeys(r["method"] for r in rows):
+        rs = sorted((r for r in rows if r["method"] == method), key=lambda r: r["tolerance"])
+        x = [100 * r["tolerance"] for r in rs]
+        y = [r["bandwidth_hz"] for r in rs]
+        line, = ax.plot(x, y, "-", label=method)
+        for xi, yi, r in zip(x, y, rs):
+            ax.plot(xi, yi, "o", color=line.get_color(), mfc=line.get_color() if r["passed"] else "none")
+    ax.set_xlabel("f1 tolerance [+- %] (gains +-10 %)")
+    ax.set_ylabel("|S| bandwidth [Hz]")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    ax.set_title("tolerance x bandwidth (filled: the box met)")
+    return save_figure(fig, path)
