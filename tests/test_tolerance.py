@@ -153,3 +153,23 @@ def test_a_tolerance_no_controller_meets_is_one_line_exit_1_and_nothing_written(
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "no controller tried keeps the loop" in lines[0], p.stderr
     assert "the nominal design: this controller keeps the loop for f1 from" in lines[0] and not out.exists()
+
+
+def test_the_loop_figures_disk_margin_is_python_controls(yong2009, paper_design):
+    # design.verification.disk_gain_margin_db (the vertex check of the tolerance search) against
+    # python-control's disk_margins (skew 0) on the same grid, for the paper design's X loop
+    import control as ct
+    import numpy as np
+
+    from nanoscan.design.verification import disk_gain_margin_db
+    from nanoscan.sim.loop import controller_ss, discrete_plant
+
+    A, B, C, D = discrete_plant(yong2009)
+    Ak, Bk, Ck, Dk = controller_ss(paper_design.controller)
+    T = 1.0 / yong2009.fs_hz
+    L = ct.ss(Ak[:1, :1], Bk[:1, :1], Ck[:1, :1], Dk[:1, :1], T) * ct.ss(A, B[:, :1], C[:1], D[:1, :1], T)
+    f = np.geomspace(1.0, yong2009.fs_hz / 2 * 0.999, 4000)
+    Lf = np.squeeze(L(np.exp(2j * np.pi * f * T)))
+    _, gm_db, _ = ct.disk_margins(L, 2 * np.pi * f, skew=0.0)
+    ours = disk_gain_margin_db(1.0 / (1.0 + Lf))
+    assert ours == pytest.approx(float(gm_db), rel=1e-9) and 3.0 < ours < 20.0

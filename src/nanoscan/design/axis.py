@@ -316,6 +316,11 @@ class WuRule:
     min_phase_margin_deg: float = 30.0
     max_s_peak_db: float = float("inf")  # |S| peak bound on every verification loop (--weights auto: 6 dB)
     stable_controller: bool = False      # the controller itself stable apart from its integrator (--weights auto)
+    # Verification loops of a tolerance box's vertices (design_stage(verify_stages=)): each must be
+    # stable with this SISO disk gain margin instead of the floors above, the box's own requirement
+    # (robust.design.verify_box: 3 dB multiloop disk margin at every vertex), not the nominal targets.
+    vertex_models: tuple = ()
+    min_vertex_disk_margin_db: float = 3.0
     grid: tuple = tuple(10.0 ** np.arange(-4.5, -1.99, 0.25))    # candidate W_u, most aggressive first
     refine_steps: int = 2               # geometric bisections after the grid search (to 1/16 decade)
 
@@ -374,6 +379,10 @@ def _rule_figures(G, Kd, fs_hz, delay_samples, rule: WuRule, extra_models):
         lf = siso_loop(Gm, Kd, fs_hz=fs_hz, delay_samples=delay_samples, name=name)
         figs[name] = {"stable": lf.stable, "gain_margin_db": lf.gain_margin_db, "phase_margin_deg": lf.phase_margin_deg,
                       "s_bandwidth_hz": lf.s_bandwidth_hz}
+        if name in rule.vertex_models:
+            figs[name]["disk_margin_db"] = lf.disk_margin_db
+            ok &= lf.stable and lf.disk_margin_db >= rule.min_vertex_disk_margin_db
+            continue
         ok &= lf.stable and lf.gain_margin_db >= rule.min_gain_margin_db and lf.phase_margin_deg >= rule.min_phase_margin_deg
         if np.isfinite(rule.max_s_peak_db):
             figs[name]["s_peak_db"] = lf.s_peak_db
@@ -526,6 +535,9 @@ def _why(figs, rule):
         if isinstance(v, dict) and "gain_margin_db" in v:
             if not v["stable"]:
                 bits.append(f"{k} unstable")
+            elif k in rule.vertex_models:
+                if v["disk_margin_db"] < rule.min_vertex_disk_margin_db:
+                    bits.append(f"{k} disk margin {v['disk_margin_db']:.1f} dB")
             elif v["gain_margin_db"] < rule.min_gain_margin_db or v["phase_margin_deg"] < rule.min_phase_margin_deg:
                 bits.append(f"{k} margins {v['gain_margin_db']:.1f} dB / {v['phase_margin_deg']:.0f} deg")
             elif v.get("s_peak_db", -np.inf) > rule.max_s_peak_db:

@@ -282,6 +282,7 @@ class _Setup:
     delay_samples: int
     f: np.ndarray                 # analysis grid [Hz]
     verify_models: dict = field(default_factory=dict)    # {axis: {name: DigitalPlant}}
+    vertex_names: tuple = ()                             # the verify_stages among them (WuRule.vertex_models)
     defaults: list = field(default_factory=list)         # one line per default used for a missing/null meta value
 
     def plants2(self):
@@ -362,6 +363,7 @@ def _setup(src, stage, fs_hz, delay_samples, weights="paper", verify_stages=None
                 continue
             seen.append(key)
             su.verify_models[ax][name] = DigitalPlant(G, fs_hz, delay_samples)
+    su.vertex_names = tuple(verify_stages or ())
     return su
 
 
@@ -451,6 +453,7 @@ def _misplaced_paper_weights(fa, H, W, f1):
 def _rule_wu(su: _Setup, ax, W_ax, integrator_route, cache=None):
     """Return (W_u, table record) of the W_u rule on axis ``ax`` (the one place the rule is run)."""
     rule = rule_from_stage(su.stage, ax) if su.stage is not None else WuRule()
+    rule = dataclasses.replace(rule, vertex_models=su.vertex_names)
     w_ax, table = choose_wu(su.dms[ax], W_ax, axis=ax, rule=rule, extra_models=su.verify_models[ax], fs_hz=su.fs_hz,
                             delay_samples=su.delay_samples, integrator_route=integrator_route, cache=cache)
     return w_ax, {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
@@ -465,7 +468,8 @@ def _auto_axis(su: _Setup, ax, W_ax, wu, opts, rule_tables, notes):
     candidate is taken, and the rejection is recorded in the trace. Only when every candidate
     fails does the first failure propagate.
     """
-    rule = rule_from_stage(su.stage, ax) if su.stage is not None else WuRule()
+    rule = dataclasses.replace(rule_from_stage(su.stage, ax) if su.stage is not None else WuRule(),
+                               vertex_models=su.vertex_names)
     if wu is not None:                        # W_u given: the search checks that one value only
         rule = dataclasses.replace(rule, grid=(float(wu),), refine_steps=0)
     ch = search_bandwidth(su.dms[ax], W_ax.w_bp, f1_hz=first_resonance_hz(su.dms[ax]), rule=rule,

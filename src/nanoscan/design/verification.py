@@ -46,6 +46,7 @@ class LoopFigures:
     s_bandwidth_hz: float         # |S| first rises to -3 dB
     t_bandwidth_hz: float         # |T| first falls below -3 dB
     s_at_first_resonance_db: float = float("nan")
+    disk_margin_db: float = float("nan")  # symmetric disk gain margin: alpha = 1 / max|S - 1/2| (Seiler et al. 2020)
 
     def to_dict(self) -> dict:
         """Return the figures as a JSON-able dict (inf and nan as None)."""
@@ -115,6 +116,23 @@ def margins(L, f):
             lag = np.mod(p + np.pi, 2 * np.pi)
             dm = min(dm, lag / (2 * np.pi * fc))
     return gm, gm_f, pm, wc, float(dm)
+
+
+def disk_gain_margin_db(S) -> float:
+    """Return the symmetric (sigma = 0) disk gain margin [dB] of a SISO loop from its sensitivity ``S`` on a grid.
+
+    The loop tolerates every gain and phase change f in the disk centred on 1 with
+    |(f - 1) / (f + 1)| < alpha / 2, alpha = 1 / max|S - 1/2| (Seiler, Packard & Gahinet, IEEE
+    CSM 2020, Eq. 9 with sigma = 0); its gain part is [(1 - alpha/2) / (1 + alpha/2), (1 + alpha/2) /
+    (1 - alpha/2)], inf for alpha >= 2. The grid's largest |S - 1/2|, so an upper bound on the margin
+    between grid points; ``nanoscan.robust.margins`` computes the 2x2 loop's on a refined grid.
+    """
+    return disk_gain_db(1.0 / float(np.max(np.abs(np.asarray(S) - 0.5))))
+
+
+def disk_gain_db(alpha: float) -> float:
+    """Return the gain margin [dB] of a symmetric disk of size ``alpha``: 20 log10((1 + a/2) / (1 - a/2)), inf for a >= 2."""
+    return float(20 * np.log10((1 + alpha / 2) / (1 - alpha / 2))) if alpha < 2 else float("inf")
 
 
 def _poles_margin(sys):
@@ -264,7 +282,7 @@ def _figures(name, stable, pm_pole, f, Gfv, Kfv, last_is_f1) -> LoopFigures:
     gm, gmf, pm, wc, dm = margins(Lf, f)
     sdb = 20 * np.log10(np.abs(S))
     tdb = 20 * np.log10(np.abs(T))
-    return LoopFigures(
+    return LoopFigures(disk_margin_db=disk_gain_margin_db(S),
         name=name, stable=bool(stable), pole_margin=float(pm_pole), gain_margin_db=gm, gain_margin_hz=gmf,
         phase_margin_deg=pm, crossover_hz=wc, delay_margin_s=dm, s_peak_db=float(sdb.max()),
         t_peak_db=float(tdb.max()), ks_peak_db=float(20 * np.log10(np.max(np.abs(KS)))),

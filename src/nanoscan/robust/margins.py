@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nanoscan.design.verification import disk_gain_db
 from nanoscan.sim.loop import controller_ss, discrete_plant
 
 
@@ -36,8 +37,7 @@ class DiskMargin:
 
 def disk_from_alpha(alpha: float, freq_hz: float = math.nan) -> DiskMargin:
     """Return the :class:`DiskMargin` of a symmetric disk of size ``alpha`` (>= 2: unbounded gain margin)."""
-    gain_db = 20 * math.log10((1 + alpha / 2) / (1 - alpha / 2)) if alpha < 2 else math.inf
-    return DiskMargin(alpha, gain_db, math.degrees(2 * math.atan(alpha / 2)), freq_hz)
+    return DiskMargin(alpha, disk_gain_db(alpha), math.degrees(2 * math.atan(alpha / 2)), freq_hz)
 
 
 def freq_response(sys, freq_hz, fs_hz: float) -> np.ndarray:
