@@ -25,6 +25,7 @@ import argparse
 import json
 import math
 import time
+import warnings
 
 import numpy as np
 
@@ -74,7 +75,7 @@ def one_stage(stage, weights: str, tolerances) -> list:
                     ctrl = res.controller
                     extra = {"dk_stopped": res.stopped, "dk_kept_iteration": res.best_iteration,
                              "dk_iterations": len(res.history), "dk_profile_cpu_s": res.profile_s}
-            except DesignError as exc:
+            except (DesignError, ValueError) as exc:
                 rows.append({"tolerance": tol, "method": method, "bandwidth_hz": math.nan, "passed": False,
                              "why": str(exc)[:200], "cpu_s": time.process_time() - t0})
                 continue
@@ -139,6 +140,7 @@ def main() -> None:
     ap.add_argument("--plot", default=None, metavar="PATH", help="write the yong2009 front figure")
     ap.add_argument("--out", default=None, metavar="FILE", help="write every row as JSON")
     args = ap.parse_args()
+    warnings.simplefilter("ignore", RuntimeWarning)    # overflow warnings of failed balanced truncations (caught)
     tols = [float(t) for t in args.tolerances.split(",")]
     doc = {"tolerances": tols, "yong2009": [], "family": {}}
     if not args.no_yong2009:
@@ -154,7 +156,7 @@ def main() -> None:
         print(f"family stage seed {seed} (weights auto):")
         try:
             doc["family"][seed] = one_stage(random_stage(seed), "auto", tols)
-        except DesignError as exc:
+        except (DesignError, ValueError) as exc:
             print(f"  seed {seed}: nominal design failed: {str(exc)[:120]}")
     if doc["family"]:
         print(f"family medians over seeds {sorted(doc['family'])}:")

@@ -72,10 +72,10 @@ from nanoscan.sim.loop import chain, controller_ss, spectral_radius
 
 #: the largest D order whatever the grid
 MAX_D_ORDER = 8
-#: the performance scales tried, x the nominal 2x2 design's gamma, until the kept controller passes the box
-PERF_SCALE_STEPS = (1.0,)
-#: ... and when x 1 fails
+#: the performance scale raised by these factors when the box already has an unmodelled term and x 1 fails
 PERF_SCALE_UP = (1.5,)
+#: the unmodelled-dynamics block (relative error at high frequency) added when the first attempt fails the box
+MARGIN_UNMODELLED = 0.3
 #: grid points per fitted coefficient (a fit of order n has 2n + 1)
 POINTS_PER_COEFFICIENT = 5
 
@@ -655,32 +655,28 @@ def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap, min_dis
     return checks, history, stopped, k, final
 
 
-def _search_perf_scale(run, gamma0: float, perf_scale):
-    """Return (best attempt, attempts): the performance scale searched from the nominal gamma (``PERF_SCALE_STEPS``).
+def _search(run, gamma0: float, perf_scale, box: dict):
+    """Return (best attempt, attempts, box of the best): x 1 of the nominal gamma on ``box``, then the fallbacks.
 
-    From x 1: if the kept controller passes, the further ``PERF_SCALE_STEPS`` follow (more performance)
-    while they pass; if it fails, ``PERF_SCALE_UP`` (less). The widest passing one is kept, else the last.
-    (On yong2009 f1 +-10 %, x 1, 0.7, 0.5 kept 264.5, 264.2, 261.9 Hz: the scale does not buy bandwidth
-    there, so the downward steps are off by default; 95 s CPU against 37 s.)
+    When the kept controller fails the box (on yong2009 f1 +-30 % it missed the 3 dB disk margin:
+    2.06 dB), the disk margin is put into the iteration as an unmodelled-dynamics block
+    (``unmodelled=MARGIN_UNMODELLED``: a complex multiplicative input error, which is what a disk
+    margin tolerates) if the box has none, else the performance scale is raised x 1.5 (``PERF_SCALE_UP``).
+    The first passing attempt is kept, else the last.
     """
-    scales = [perf_scale] if perf_scale is not None else [gamma0]
-    attempts, best = [], None
-    i = 0
-    while i < len(scales):
-        a = run(scales[i])
-        bw = a[0][a[3]]["bandwidth_hz"]
-        attempts.append({"perf_scale": scales[i], "best_iteration": a[3], "passed": a[4][0], "why": a[4][1],
-                         "s_bandwidth_hz": bw})
-        if a[4][0] and (best is None or not best[4][0] or bw > best[0][best[3]]["bandwidth_hz"]):
-            best = a
-        elif best is None or not best[4][0]:
-            best = a
-        if perf_scale is None and i == 0:
-            scales += [gamma0 * f for f in (PERF_SCALE_STEPS[1:] if a[4][0] else PERF_SCALE_UP)]
-        if perf_scale is None and i > 0 and a[4][0] != attempts[0]["passed"]:
-            break                              # the direction's first change ends the search
-        i += 1
-    return best, attempts
+    plan = [(gamma0 if perf_scale is None else perf_scale, box)]
+    if "unmodelled" not in box:
+        plan.append((plan[0][0], {**box, "unmodelled": (0.0, MARGIN_UNMODELLED)}))
+    else:
+        plan += [(plan[0][0] * f, box) for f in PERF_SCALE_UP]
+    attempts, a = [], None
+    for ps, bx in plan:
+        a = run(ps, bx)
+        attempts.append({"perf_scale": ps, "unmodelled": bx.get("unmodelled", (0, None))[1], "best_iteration": a[3],
+                         "passed": a[4][0], "why": a[4][1], "s_bandwidth_hz": a[0][a[3]]["bandwidth_hz"]})
+        if a[4][0]:
+            return a, attempts, bx
+    return a, attempts, bx
 
 
 def _largest_met(res: "DkResult") -> str:
@@ -710,9 +706,9 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     max_iterations : int
         K steps at most.
     perf_scale : float, optional
-        The performance channels are divided by it. Default: searched from the nominal 2x2 design's
-        gamma (x 1: the nominal performance alone is about 1 in the robust-performance bound), then
-        x 1.5 when x 1 fails (:func:`_search_perf_scale`).
+        The performance channels are divided by it. Default: the nominal 2x2 design's gamma (the
+        nominal performance alone is then about 1 in the robust-performance bound). When the kept
+        controller fails the box, :func:`_search` adds an unmodelled block (or raises the scale).
     g_cap : float
         |G| of the real channels (scaled, per frequency) is capped at this before the fits.
     min_disk_margin_db : float
@@ -735,16 +731,20 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     d_order = check_d_order(d_order, w.size)
     check_open_loop(stage, box)
     t0 = time.process_time()
-    nominal = design_stage(stage, weights=weights, method="hinf-mimo")
+    try:
+        nominal = design_stage(stage, weights=weights, method="hinf-mimo")
+    except (DesignError, ValueError) as exc:
+        raise DesignError(f"--method dk: the nominal 2x2 design (hinf-mimo, weights {weights}) that starts the "
+                          f"iteration failed: {' '.join(str(exc).split())[:200]}") from exc
     clock.add("nominal 2x2 design", t0)
     md = nominal.designs["xy"]
-    run = lambda ps: _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap,  # noqa: E731
-                              min_disk_margin_db, n_random, seed, clock)
-    best, attempts = _search_perf_scale(run, md.gamma, perf_scale)
+    run = lambda ps, bx: _attempt(stage, bx, nominal, ps, w, d_order, max_iterations, g_cap,  # noqa: E731
+                                  min_disk_margin_db, n_random, seed, clock)
+    best, attempts, used = _search(run, md.gamma, perf_scale, box)
     checks, history, stopped, k, final = best
     ctrl = checks[k]["controller"]
     passed, why, vertices, intervals, rp = final
-    res = DkResult(controller=ctrl, history=history, best_iteration=k, stopped=stopped, box=dict(box),
+    res = DkResult(controller=ctrl, history=history, best_iteration=k, stopped=stopped, box=dict(used),
                    mu=checks[k]["mu"], vertices=vertices, intervals=intervals, random_points=rp,
                    bandwidth_hz=checks[k]["bandwidth_hz"], nominal_bandwidth_hz=s_bandwidth_hz(stage, nominal.controller),
                    passed=passed, why=why, profile_s=dict(clock.s), cpu_s=time.process_time() - t_all,
