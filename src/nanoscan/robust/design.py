@@ -5,10 +5,11 @@ controller of ``nanoscan.design.design_stage`` (the same weights) verified over 
 closed loop stable at every vertex with the multiloop disk margin target met there, and each
 parameter's bisected stability interval (``nanoscan.robust.boundary``) containing its range.
 
-Method: first, with ``weights="auto"``, *the box's vertices in the bandwidth search*: every vertex
-stage is a verification model of ``design_stage`` (``verify_stages``), so the highest crossover
-kept is one that meets the margin targets (6 dB, 45 deg, |S| peak 6 dB) on each vertex, axis by
-axis. It is tried first because the two knobs below fail the auto weights: on yong2009 with
+Method: first, with ``weights="auto"``, *the box's points in the bandwidth search*: the box's
+corners, its f1 range sampled at ``SEARCH_F1_POINTS`` values (``search_stages``), are verification
+models of ``design_stage`` (``verify_stages``), so the highest crossover kept is one that meets
+the nominal margin targets (6 dB, 45 deg, |S| peak 6 dB) on the model and the stage and the box's
+own requirement, a 3 dB disk gain margin, on each point, axis by axis. It is tried first because the two knobs below fail the auto weights: on yong2009 with
 f1 +-15 %, gains +-10 %, a damped design model makes the auto search push its crossover up until
 the loop is unstable on the exact stage, and W_u then had to take the bandwidth from 387 to 96 Hz;
 the vertex search keeps 268 Hz (x) with a 5.9 dB worst-vertex disk margin (``benchmarks/
@@ -35,6 +36,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
 
 from nanoscan.design import design_stage
 from nanoscan.errors import ConfigError, DesignError
@@ -150,7 +152,7 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
 
 
 #: ``meta.robust.method`` of each knob
-METHOD_VERTICES = "the box's vertices in the auto bandwidth search"
+METHOD_VERTICES = "the box's points in the auto bandwidth search"
 METHOD_WEIGHTS = "uncertainty weights: design-model damping, then W_u"
 
 
@@ -173,13 +175,32 @@ def vertex_stages(stage, box: dict) -> dict:
     return out
 
 
+#: Points of the f1 range the vertex search checks (ends included): the loop is not monotone in f1 (a
+#: mode passes the controller's features), so corners alone can pass a box with an unstable f1
+#: inside (examples/lab's rebuilt stage: every corner of the default box held, f1 x1.03 did not).
+SEARCH_F1_POINTS = 7
+
+
+def search_stages(stage, box: dict, *, f1_points: int = SEARCH_F1_POINTS) -> dict:
+    """Return ``{name: Stage}`` of the points the vertex search designs for: the box's corners, with the
+    f1 range (when in the box) sampled at ``f1_points`` evenly spaced values instead of its two ends."""
+    grid = {n: (tuple(float(v) for v in np.linspace(lo, hi, f1_points)) if n == "f1_scale" and hi > lo else (lo, hi))
+            for n, (lo, hi) in box.items()}
+    names = list(grid)
+    out = {}
+    for point in itertools.product(*(grid[n] for n in names)):
+        values = dict(zip(names, point))
+        out["box point " + ", ".join(f"{n} {v:.4g}" for n, v in values.items())] = vary_stage(stage, **values)
+    return out
+
+
 def _try_vertices(stage, source, weights, box, margin_db, design_kw, log):
-    """Knob 0: ``design_stage`` of ``source`` with every vertex of ``box`` verified in the auto search; log it."""
+    """Knob 0: ``design_stage`` of ``source`` with the box's points (``search_stages``) verified in the auto search."""
     t0 = time.perf_counter()
     src = stage if source is None else source
     try:
         res = design_stage(src, stage=None if source is None else stage, weights=weights,
-                           verify_stages=vertex_stages(stage, box), **design_kw)
+                           verify_stages=search_stages(stage, box), **design_kw)
         ctrl = res.controller
     except (DesignError, ValueError) as exc:
         log.append({"wu": math.nan, "damping_scale": 1.0, "bandwidth_hz": math.nan, "passed": False,
@@ -305,11 +326,11 @@ def tradeoff_table(result: RobustDesign) -> str:
     lines = [f"{'damping x':>9s} {'W_u':>10s} {'|S| bw [Hz]':>11s} {'f1 stable interval':>20s}  result"]
     for e in result.tradeoff:
         f1 = (f"{e['f1_low']:.3f} .. {e['f1_high']:.3f}" if e.get("f1_low") is not None else "-")
-        knob = " (vertices in the auto search)" if e.get("knob") == "vertices" else ""
+        knob = " (box points in the auto search)" if e.get("knob") == "vertices" else ""
         lines.append(f"{e['damping_scale']:9.3g} {e['wu']:10.3g} {e['bandwidth_hz']:11.1f} {f1:>20s}  "
                      f"{'passes' if e['passed'] else e['why']}{knob}")
     return "\n".join(lines)
 
 
 __all__ = ["METHOD_VERTICES", "METHOD_WEIGHTS", "RobustDesign", "parse_box", "robust_design", "tradeoff_table",
-           "verify_box", "vertex_stages"]
+           "search_stages", "verify_box", "vertex_stages"]
