@@ -173,3 +173,31 @@ def test_the_loop_figures_disk_margin_is_python_controls(yong2009, paper_design)
     _, gm_db, _ = ct.disk_margins(L, 2 * np.pi * f, skew=0.0)
     ours = disk_gain_margin_db(1.0 / (1.0 + Lf))
     assert ours == pytest.approx(float(gm_db), rel=1e-9) and 3.0 < ours < 20.0
+
+
+def test_verify_box_checks_the_f1_range_inside_the_box_not_only_its_corners(yong2009, paper_design, monkeypatch):
+    # the loop is not monotone in f1 (examples/lab: every corner of the default box held, f1 x1.03 did
+    # not), so verify_box checks search_stages' points too; an unstable one inside is named
+    import numpy as np
+
+    import nanoscan.robust.design as rd
+
+    grid = np.linspace(0.9, 1.02, rd.SEARCH_F1_POINTS)
+    seen, real = [], rd.spectral_radius
+    f1_0 = min(m.freq_hz for m in yong2009.modes_of("x"))
+
+    def rho(bad):
+        def f(st, K):
+            f1 = min(m.freq_hz for m in st.modes_of("x")) / f1_0
+            seen.append(f1)
+            return 1.5 if bad is not None and abs(f1 - bad) < 1e-9 else real(st, K)
+        return f
+
+    monkeypatch.setattr(rd, "spectral_radius", rho(None))
+    ok, why, _, _ = rd.verify_box(yong2009, paper_design.controller, {"f1_scale": (0.9, 1.02)})
+    assert ok, why
+    assert all(any(abs(f - g) < 1e-9 for f in seen) for g in grid)                 # every point checked
+    monkeypatch.setattr(rd, "spectral_radius", rho(grid[1]))                       # pretend f1 x0.92 loses the loop
+    ok, why, vertices, _ = rd.verify_box(yong2009, paper_design.controller, {"f1_scale": (0.9, 1.02)})
+    assert [v["spectral_radius"] < 1 for v in vertices] == [True, True]          # the corners hold
+    assert not ok and why == f"box point f1_scale {grid[1]:.4g}: unstable (inside the box)"

@@ -123,8 +123,9 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
     """Return (passed, why, vertices, intervals) of ``controller`` over ``box``.
 
     Every vertex of the box: the discrete loop stable and its multiloop disk margin at the plant
-    input >= ``min_disk_margin_db`` (on an 800-point grid); every parameter alone: the bisected
-    stable interval contains its range.
+    input >= ``min_disk_margin_db`` (on an 800-point grid); every other point of ``search_stages``
+    (the f1 range inside the box at the corners of the rest): the discrete loop stable; every
+    parameter alone: the bisected stable interval contains its range.
     """
     K = controller_ss(controller)
     names = list(box)
@@ -139,6 +140,9 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
         vertices.append({"values": values, "spectral_radius": rho, "disk_margin_db": gm})
         if not why and (rho >= 1 or gm < min_disk_margin_db):
             why = f"vertex {values}: " + ("unstable" if rho >= 1 else f"disk margin {gm:.2f} dB < {min_disk_margin_db:g}")
+    for name, st in search_stages(stage, box).items():
+        if not why and spectral_radius(st, K) >= 1:
+            why = f"{name}: unstable (inside the box)"
     intervals = {}
     for n in names:
         try:
