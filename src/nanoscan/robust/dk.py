@@ -498,13 +498,15 @@ class DkResult:
     profile_s: dict = field(default_factory=dict)   # CPU seconds per step
     cpu_s: float = 0.0
     attempts: list = field(default_factory=list)     # per performance scale tried: scale, kept iteration, passed
+    start: str = "hinf-mimo"                         # the nominal design the iteration started from
 
     def record(self) -> dict:
         """Return ``meta["robust"]`` of the controller file."""
         return jsonable({
             "method": "dk", "box": {k: list(v) for k, v in self.box.items()},
             "dk": {"history": self.history, "best_iteration": self.best_iteration, "stopped": self.stopped,
-                   "profile_cpu_s": self.profile_s, "cpu_s": self.cpu_s, "attempts": self.attempts},
+                   "profile_cpu_s": self.profile_s, "cpu_s": self.cpu_s, "attempts": self.attempts,
+                   "start": self.start},
             "mu": self.mu.to_dict() if self.mu is not None else None,
             "vertices": self.vertices, "random_points": self.random_points,
             "intervals": {k: {"low": v.low, "high": v.high, "text": v.text()} for k, v in self.intervals.items()},
@@ -644,12 +646,42 @@ def _final_checks(stage, box, ctrl, min_disk_margin_db, n_random, seed, clock: _
     return ok, why, vertices, intervals, rp
 
 
+@dataclass(frozen=True)
+class NominalStart:
+    """Where the iteration starts: the weights, K_h (e -> u before the integrators), gamma, the controller file."""
+
+    weights: dict
+    Kh: tuple
+    gamma: float
+    controller: object
+    kind: str                    # "hinf-mimo" or "per-axis hinf"
+
+
+def nominal_start(stage, weights: str) -> NominalStart:
+    """Return the nominal 2x2 design (``hinf-mimo``); where it fails, the per-axis H-infinity design side by side.
+
+    (Family stages 0 and 2 of the front: hinf-mimo failed, a NaN in a balanced truncation and no W_u
+    with a stable 2x2 loop; the per-axis designs of the same weights start the iteration there.)
+    """
+    try:
+        res = design_stage(stage, weights=weights, method="hinf-mimo")
+        md = res.designs["xy"]
+        return NominalStart(res.weights, _ss(md.synthesis.controller), float(md.gamma), res.controller, "hinf-mimo")
+    except (DesignError, ValueError) as first:
+        try:
+            res = design_stage(stage, weights=weights)
+        except (DesignError, ValueError) as exc:
+            raise DesignError(f"--method dk: no nominal design (weights {weights}) starts the iteration: hinf-mimo: "
+                              f"{' '.join(str(first).split())[:120]}; per axis: {' '.join(str(exc).split())[:120]}") from exc
+    parts = [_ss(res.designs[ax].synthesis.controller) for ax in ("x", "y")]
+    return NominalStart(res.weights, _append(*parts), float(max(res.designs[ax].gamma for ax in ("x", "y"))),
+                        res.controller, "per-axis hinf")
+
+
 def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap, min_disk_margin_db, n_random, seed, clock):
     """Return (checks, history, stopped, kept index, final checks) of one D-K iteration at performance scale ``ps``."""
-    md = nominal.designs["xy"]
     plant = dk_plant(stage, box, nominal.weights["x"], nominal.weights["y"], perf_scale=ps)
-    checks, history, stopped = _iterate(stage, box, plant, _ss(md.synthesis.controller), w, d_order,
-                                        max_iterations, g_cap, clock)
+    checks, history, stopped = _iterate(stage, box, plant, nominal.Kh, w, d_order, max_iterations, g_cap, clock)
     k = _pick(checks, min_disk_margin_db)
     final = _final_checks(stage, box, checks[k]["controller"], min_disk_margin_db, n_random, seed, clock)
     return checks, history, stopped, k, final
@@ -731,16 +763,11 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     d_order = check_d_order(d_order, w.size)
     check_open_loop(stage, box)
     t0 = time.process_time()
-    try:
-        nominal = design_stage(stage, weights=weights, method="hinf-mimo")
-    except (DesignError, ValueError) as exc:
-        raise DesignError(f"--method dk: the nominal 2x2 design (hinf-mimo, weights {weights}) that starts the "
-                          f"iteration failed: {' '.join(str(exc).split())[:200]}") from exc
+    nominal = nominal_start(stage, weights)
     clock.add("nominal 2x2 design", t0)
-    md = nominal.designs["xy"]
     run = lambda ps, bx: _attempt(stage, bx, nominal, ps, w, d_order, max_iterations, g_cap,  # noqa: E731
                                   min_disk_margin_db, n_random, seed, clock)
-    best, attempts, used = _search(run, md.gamma, perf_scale, box)
+    best, attempts, used = _search(run, nominal.gamma, perf_scale, box)
     checks, history, stopped, k, final = best
     ctrl = checks[k]["controller"]
     passed, why, vertices, intervals, rp = final
@@ -748,7 +775,7 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
                    mu=checks[k]["mu"], vertices=vertices, intervals=intervals, random_points=rp,
                    bandwidth_hz=checks[k]["bandwidth_hz"], nominal_bandwidth_hz=s_bandwidth_hz(stage, nominal.controller),
                    passed=passed, why=why, profile_s=dict(clock.s), cpu_s=time.process_time() - t_all,
-                   attempts=attempts)
+                   attempts=attempts, start=nominal.kind)
     meta = {**ctrl.meta, "stage": stage.name, "weights": weights, "x": {"s_bandwidth_hz": res.bandwidth_hz},
             "y": {"s_bandwidth_hz": res.bandwidth_hz}, "robust": res.record()}
     res = dataclasses.replace(res, controller=dataclasses.replace(ctrl, meta=meta))
