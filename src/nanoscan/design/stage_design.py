@@ -283,6 +283,7 @@ class _Setup:
     f: np.ndarray                 # analysis grid [Hz]
     verify_models: dict = field(default_factory=dict)    # {axis: {name: DigitalPlant}}
     vertex_names: tuple = ()                             # the verify_stages among them (WuRule.vertex_models)
+    vertex_disk_margin_db: float = 3.0                   # and the disk gain margin they must keep
     defaults: list = field(default_factory=list)         # one line per default used for a missing/null meta value
 
     def plants2(self):
@@ -320,7 +321,8 @@ def _auto_design_models(G2):
     return {ax: balanced_truncation(siso_of(G2, i, i), rtol=AUTO_MODEL_RTOL).model for i, ax in enumerate(AXES)}
 
 
-def _setup(src, stage, fs_hz, delay_samples, weights="paper", verify_stages=None) -> _Setup:
+def _setup(src, stage, fs_hz, delay_samples, weights="paper", verify_stages=None,
+           verify_stage_disk_margin_db=3.0) -> _Setup:
     """Return the ``_Setup`` of a design: inputs loaded, design models checked, verification plants prepared
     (``verify_stages``: ``{name: Stage}`` verified besides the model and the stage)."""
     model, dms, stage, meta = _load_inputs(src, stage)
@@ -363,7 +365,8 @@ def _setup(src, stage, fs_hz, delay_samples, weights="paper", verify_stages=None
                 continue
             seen.append(key)
             su.verify_models[ax][name] = DigitalPlant(G, fs_hz, delay_samples)
-    su.vertex_names = tuple(verify_stages or ())
+    if verify_stage_disk_margin_db is not None:
+        su.vertex_names, su.vertex_disk_margin_db = tuple(verify_stages or ()), float(verify_stage_disk_margin_db)
     return su
 
 
@@ -453,7 +456,7 @@ def _misplaced_paper_weights(fa, H, W, f1):
 def _rule_wu(su: _Setup, ax, W_ax, integrator_route, cache=None):
     """Return (W_u, table record) of the W_u rule on axis ``ax`` (the one place the rule is run)."""
     rule = rule_from_stage(su.stage, ax) if su.stage is not None else WuRule()
-    rule = dataclasses.replace(rule, vertex_models=su.vertex_names)
+    rule = dataclasses.replace(rule, vertex_models=su.vertex_names, min_vertex_disk_margin_db=su.vertex_disk_margin_db)
     w_ax, table = choose_wu(su.dms[ax], W_ax, axis=ax, rule=rule, extra_models=su.verify_models[ax], fs_hz=su.fs_hz,
                             delay_samples=su.delay_samples, integrator_route=integrator_route, cache=cache)
     return w_ax, {"chosen": w_ax, "candidates": {f"{k:.4g}": v for k, v in table.items()},
@@ -469,7 +472,7 @@ def _auto_axis(su: _Setup, ax, W_ax, wu, opts, rule_tables, notes):
     fails does the first failure propagate.
     """
     rule = dataclasses.replace(rule_from_stage(su.stage, ax) if su.stage is not None else WuRule(),
-                               vertex_models=su.vertex_names)
+                               vertex_models=su.vertex_names, min_vertex_disk_margin_db=su.vertex_disk_margin_db)
     if wu is not None:                        # W_u given: the search checks that one value only
         rule = dataclasses.replace(rule, grid=(float(wu),), refine_steps=0)
     ch = search_bandwidth(su.dms[ax], W_ax.w_bp, f1_hz=first_resonance_hz(su.dms[ax]), rule=rule,
@@ -647,7 +650,8 @@ def _mimo_records(records, mimo_loops, T_true, f):
 def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str = "hinf", stage=None,
                  integrator_route: str = "shift", fs_hz: float | None = None, delay_samples: int | None = None,
                  controller_order: int | None = None, mimo_order: int = 16, frf=None,
-                 discretization: str = "tustin", margin_targets=None, verify_stages=None) -> DesignResult:
+                 discretization: str = "tustin", margin_targets=None, verify_stages=None,
+                 verify_stage_disk_margin_db: float | None = 3.0) -> DesignResult:
     # Over 60 lines only by its numpydoc docstring; the body is a short sequence of named steps.
     """Return the verified ``DesignResult`` of both axes.
 
@@ -689,6 +693,9 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
         and the delay), e.g. the vertices of a tolerance box (``nanoscan.robust.design``). With
         ``weights="auto"`` the bandwidth search meets ``margin_targets`` on each of them too, and
         the W_u rule checks them; ``meta.<axis>.loops`` records each.
+    verify_stage_disk_margin_db : float or None
+        What each of ``verify_stages`` must keep: stable with this SISO disk gain margin [dB]
+        (default 3, a tolerance box's own requirement), or None: the nominal floors and targets.
 
     Returns
     -------
@@ -704,7 +711,7 @@ def design_stage(stage_or_model_json, *, weights="paper", wu=None, method: str =
     """
     t0 = time.perf_counter()
     _check_args(method, discretization, weights, wu)
-    su = _setup(stage_or_model_json, stage, fs_hz, delay_samples, weights, verify_stages)
+    su = _setup(stage_or_model_json, stage, fs_hz, delay_samples, weights, verify_stages, verify_stage_disk_margin_db)
     W, notes = _weights(su, weights, wu, _read_frf(frf))
     notes = list(su.defaults) + notes
     opts = {"integrator_route": integrator_route, "discretization": discretization, "controller_order": controller_order,

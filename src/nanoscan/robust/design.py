@@ -198,13 +198,14 @@ def search_stages(stage, box: dict, *, f1_points: int = SEARCH_F1_POINTS) -> dic
     return out
 
 
-def _try_vertices(stage, source, weights, box, margin_db, design_kw, log):
+def _try_vertices(stage, source, weights, box, margin_db, design_kw, log, point_margin_db=3.0):
     """Knob 0: ``design_stage`` of ``source`` with the box's points (``search_stages``) verified in the auto search."""
     t0 = time.perf_counter()
     src = stage if source is None else source
     try:
         res = design_stage(src, stage=None if source is None else stage, weights=weights,
-                           verify_stages=search_stages(stage, box), **design_kw)
+                           verify_stages=search_stages(stage, box), verify_stage_disk_margin_db=point_margin_db,
+                           **design_kw)
         ctrl = res.controller
     except (DesignError, ValueError) as exc:
         log.append({"wu": math.nan, "damping_scale": 1.0, "bandwidth_hz": math.nan, "passed": False,
@@ -295,8 +296,10 @@ def robust_design(stage, box: dict, *, weights: str = "paper", min_disk_margin_d
     nominal = design_stage(stage if source is None else source, stage=None if source is None else stage,
                            weights=weights, **design_kw).controller
     wu0, bw0 = float(nominal.meta.get("x", {}).get("wu") or 1e-3), _bandwidth_hz(nominal)
-    if vertex_search and weights == "auto":
-        r = _try_vertices(stage, source, weights, box, min_disk_margin_db, design_kw, log)
+    # the points' own floor (the box's disk margin) first; its per-axis margins leave the 2x2 loop no
+    # slack for the coupling, so then the nominal targets on every point (family seed 1: 3.08 -> passes)
+    for floor in ((min_disk_margin_db, None) if vertex_search and weights == "auto" else ()):
+        r = _try_vertices(stage, source, weights, box, min_disk_margin_db, design_kw, log, floor)
         if r is not None:
             return RobustDesign(_with_record(r[0], box, r[3], 1.0, bw0, min_disk_margin_db, METHOD_VERTICES), r[3],
                                 1.0, _bandwidth_hz(r[0]), bw0, box, r[1], r[2], list(log), time.perf_counter() - t0,
