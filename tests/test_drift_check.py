@@ -79,3 +79,50 @@ def test_cli_check_json_exit_codes_and_bad_input(yong2009, paper_design, tmp_pat
     bad.write_text("t,r_x,r_y\n0,0,0\n")
     p = run_nanoscan("check", bad, "--controller", cf)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "missing column(s) v_x, v_y, u_x, u_y" in p.stderr
+
+
+@pytest.fixture(scope="module")
+def drifted_toml(yong2009, tmp_path_factory):
+    from nanoscan.stage.family import stage_toml
+
+    path = tmp_path_factory.mktemp("drifted") / "f105.toml"
+    path.write_text(stage_toml(vary_stage(yong2009, f1_scale=1.05)))
+    return path
+
+
+def test_scan_dither_makes_its_npz_a_log_the_monitor_reads(yong2009, paper_design, drifted_toml, tmp_path):
+    # scan --dither-mv adds drift.dither (as the RT loop's --dither-mv); check reads the scan's .npz:
+    # on the stage at f1 x1.05 both axes within 1 % of the true +5 %, margin below 2 %: exit 1
+    cf = tmp_path / "c.json"
+    ctl.save(paper_design.controller, cf)
+    npz = tmp_path / "log.npz"
+    p = run_nanoscan("scan", drifted_toml, "--controller", cf, "--lines", "64", "--dither-mv", "20", "--out", npz,
+                     "--no-plots", "--quiet")
+    assert p.returncode == 0, p.stderr
+    q = run_nanoscan("check", npz, "--controller", cf, "--json")
+    assert q.returncode == 1, q.stderr
+    doc = json.loads(q.stdout)
+    for a in "xy":
+        assert abs(doc["axes"][a]["drift_percent"] - 5.0) < 1.0, doc["axes"][a]
+
+
+def test_an_undithered_scan_log_is_not_resolved_rather_than_a_confident_wrong_drift(yong2009, paper_design, tmp_path):
+    # the raster's own bins (through the hysteresis) are not the linear response the fit assumes: the
+    # nominal stage's undithered log used to give f1 x0.75 at +-4e-7 %; now neither axis is resolved
+    paper_design = paper_design.controller
+    rep = drift.drift_report(_log(yong2009, paper_design, dither=False), paper_design, yong2009)
+    assert not rep.ok and not any(rep.axes[a].resolved for a in "xy")
+    assert all(rep.axes[a].to_dict()["f1_hz"] is None for a in "xy")
+
+
+@pytest.mark.parametrize("args,words", [
+    (("--dither-mv", "0"), "must be in (0, 1000] mV rms; got 0.0"),
+    (("--dither-mv", "2000"), "must be in (0, 1000] mV rms; got 2000.0"),
+    (("--dither-mv", "nan"), "must be in (0, 1000] mV rms; got nan"),
+    (("--dither-mv", "20", "--controller", "none"), "it needs a --controller and --feedforward none"),
+])
+def test_a_bad_dither_is_refused_in_one_line_before_the_work(tmp_path, args, words):
+    out = tmp_path / "s.npz"
+    p = run_nanoscan("scan", "yong2009", *args, "--out", out, "--no-plots")
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and words in p.stderr, p.stderr
+    assert not out.exists()

@@ -71,8 +71,11 @@ def _print(rep) -> None:
     print(f"design stage {rep.stage_name}: the controller keeps f1 within x{lo:.3f}..{hi:.3f}")
     for ax, a in rep.axes.items():
         if not a.resolved:
-            print(f"{ax}: not resolved by this log (f1 uncertain by {a.sigma_percent:.2g} %, 1 sigma): record it "
-                  f"with the drive dither (ns_rt_loop --dither-mv 20 --csv LOG.csv, docs/safety.md)")
+            why = ("no drive dither on this axis" if a.sigma_percent == float("inf")
+                   else f"f1 uncertain by {a.sigma_percent:.2g} %, 1 sigma")
+            print(f"{ax}: not resolved by this log ({why}): record it "
+                  f"with the drive dither (scan --dither-mv 20 --out LOG.npz, or ns_rt_loop --dither-mv 20 --csv LOG.csv; "
+                  f"docs/safety.md)")
             continue
         print(f"{ax}: f1 {a.f1_hz:.1f} Hz (design {a.design_f1_hz:.1f} Hz): drift {a.drift_percent:+.2f} % "
               f"(+-{a.sigma_percent:.2g} %), margin {a.margin_percent:.2f} % to the boundary")

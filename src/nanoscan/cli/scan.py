@@ -89,7 +89,7 @@ def _run_tracked(args, stage, ctrl, effects):
             raise ConfigError("--learned and --iterations need --feedforward ilc; got --feedforward none")
         return track.track_scan(stage, ctrl, feedforward="none", rate_hz=args.rate, lines=args.lines,
                                 range_m=args.range, shape=args.shape, seed=args.seed, effects=effects,
-                                lead_in_s=args.lead_in)
+                                lead_in_s=args.lead_in, u_ff=_dither(args, stage, ctrl))
     if ctrl is None:
         raise ConfigError(f"--feedforward {args.feedforward} needs a --controller (closed loop); got none (open loop)")
     model, frf = _model_and_frf(args, ctrl)
@@ -100,6 +100,36 @@ def _run_tracked(args, stage, ctrl, effects):
                             range_m=args.range, shape=args.shape, seed=args.seed, effects=effects,
                             lead_in_s=args.lead_in, iterations=args.iterations, learned=learned, frf=frf,
                             injection=args.injection, learned_source=str(args.learned))
+
+
+#: ``--dither-mv``'s range [mV rms per axis], the reference RT loop's (csrc/rt/ns_rt_loop.c)
+DITHER_MV_MAX = 1000.0
+
+
+def _check_dither(args) -> None:
+    """Refuse, before the work, a ``--dither-mv`` out of range or without a closed loop (one line)."""
+    from nanoscan.errors import ConfigError
+
+    mv = args.dither_mv
+    if mv is None:
+        return
+    if not (mv > 0 and mv <= DITHER_MV_MAX):
+        raise ConfigError(f"--dither-mv must be in (0, {DITHER_MV_MAX:g}] mV rms; got {mv!r}")
+    if args.controller == "none" or args.feedforward != "none":
+        raise ConfigError("--dither-mv adds the drift monitor's dither to a feedback loop's drive: it needs a "
+                          f"--controller and --feedforward none; got --controller {args.controller}, "
+                          f"--feedforward {args.feedforward}")
+
+
+def _dither(args, stage, ctrl):
+    """Return ``u_ff(n)``: the drift monitor's dither at ``--dither-mv`` (None without it), centred on the
+    controller's design f1 of X (``meta.x.first_resonance_hz``; else the stage's), as the RT loop's."""
+    if args.dither_mv is None:
+        return None
+    from nanoscan.robust import drift
+
+    f1 = (ctrl.meta or {}).get("x", {}).get("first_resonance_hz") or stage.modes_of("x")[0].freq_hz
+    return lambda n: drift.dither(n, stage.fs_hz, float(f1), rms_v=args.dither_mv / 1000.0)
 
 
 def _inputs_exist(args) -> None:
@@ -130,6 +160,7 @@ def _scan(args) -> int:
     check_outputs(outputs, inputs=[args.stage, args.controller, getattr(args, "model", None),
                                    getattr(args, "frf", None), learned_in])
     _inputs_exist(args)
+    _check_dither(args)
     earlier = earlier_files(outputs.values())
     stage = load(args.stage)
     ctrl = load_controller_arg(args.controller)
@@ -338,6 +369,9 @@ def register(subparsers) -> None:
     p.add_argument("--controller-arith", default="float64", choices=["float64", "q31", "q15"],
                    help="run the controller in the loop as float64 (default) or as the exact integer step of "
                         "export-c --arith q31|q15 (16-bit converter codes in and out)")
+    p.add_argument("--dither-mv", type=float, default=None, metavar="RMS",
+                   help="add the drift monitor's drive dither (RMS mV per axis, as the RT loop's --dither-mv) so "
+                        "that `nanoscan check` can read the scan's .npz (closed loop, --feedforward none)")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="FILE.npz",
                    help=f"NPZ file of the time series, figures <stem>_raster.png and <stem>_traces.png beside it "
                         f"(default {DEFAULT_OUT} in the current directory; an earlier scan there is replaced, and said)")

@@ -272,13 +272,14 @@ def _noise_floor(X: np.ndarray, keep: np.ndarray, width: int = 25) -> np.ndarray
 
 
 def _spectra(log: Log, f1_hz: float):
-    """Return (f, U, V, noise of V, excited bins per axis) at the bins where the drive u stands out in ``BAND``."""
+    """Return (f, U, V, noise of V, excited bins per axis, dither found per axis) at the bins where the drive u
+    stands out in ``BAND``."""
     n = _record(log, f1_hz)
     fft = lambda x: np.fft.rfft(x[:n] - x[:n].mean(axis=0), axis=0)  # noqa: E731
     U, V = fft(log.u), fft(log.v)
     f = np.fft.rfftfreq(n, 1.0 / log.fs_hz)
     band = (f >= BAND[0] * f1_hz) & (f <= min(BAND[1] * f1_hz, 0.45 * log.fs_hz))
-    excited, per_axis = np.zeros(f.size, bool), []
+    excited, per_axis, dithered = np.zeros(f.size, bool), [], []
     step = n // int(round(DITHER_PERIOD_S * log.fs_hz))          # bins per dither tone (0: no dither record)
     k = np.arange(f.size)
     for a in range(2):
@@ -289,6 +290,7 @@ def _spectra(log: Log, f1_hz: float):
             off = band & (k % step != 0)
             if np.any(grid) and np.median(ua[grid]) > 3.0 * np.median(ua[off]):
                 hit = grid
+        dithered.append(bool(step) and n % int(round(DITHER_PERIOD_S * log.fs_hz)) == 0 and hit is grid)
         per_axis.append(int(hit.sum()))
         excited |= hit
     pick = np.flatnonzero(excited)
@@ -297,7 +299,7 @@ def _spectra(log: Log, f1_hz: float):
                           f"({BAND[0] * f1_hz:.4g} .. {BAND[1] * f1_hz:.4g} Hz); at least 8 are needed: record the "
                           f"log with the dither (docs/safety.md)")
     noise = _noise_floor(V, excited)
-    return f[pick], U[pick], V[pick], noise[pick], tuple(per_axis)
+    return f[pick], U[pick], V[pick], noise[pick], tuple(per_axis), tuple(dithered)
 
 
 def _axis_modes(stage) -> dict:
@@ -393,7 +395,7 @@ class _Fit:
 def fit_first_modes(log: Log, stage) -> tuple:
     """Return (theta, sigma, bins): fitted log-scales (f1 x, y, damping x, y, gain x, y), their 1-sigma, bins per axis."""
     f1 = min(m.freq_hz for m in stage.modes if m.name in _axis_modes(stage).values())
-    f, U, V, noise, per_axis = _spectra(log, f1)
+    f, U, V, noise, per_axis, dithered = _spectra(log, f1)
     fit = _Fit(stage, f, U, V, noise)
     cost = lambda t: float(np.sum(fit.residual(t) ** 2))  # noqa: E731
     start = min((np.array([a, a, 0, 0, 0, 0]) for a in np.log(np.linspace(0.7, 1.4, 15))), key=cost)
@@ -407,6 +409,11 @@ def fit_first_modes(log: Log, stage) -> tuple:
         sigma = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError:
         sigma = np.full(sol.x.size, np.inf)
+    # an axis without the dither's tones is not resolved, however small the fit's own sigma: the other
+    # bins (a raster's harmonics through the actuator's hysteresis) are not the linear response the fit
+    # assumes (an undithered 64-line scan of the nominal yong2009 fitted f1 x0.75 with sigma 4e-7 %)
+    for i, ok in enumerate(dithered):
+        sigma[[i, 2 + i, 4 + i]] = sigma[[i, 2 + i, 4 + i]] if ok else np.inf
     return sol.x, sigma, per_axis
 
 

@@ -127,7 +127,7 @@ def lead_in(start: np.ndarray, fs_hz: float, lead_in_s: float, move_fraction: fl
 def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256, range_m: float = 10e-6,
              seed: int = 0, effects=None, shape: str = "triangle", step_fraction: float | None = None,
              lead_in_s: float = 0.05, bandwidth_hz: float | None = None,
-             allow_unstable: bool | None = None) -> ScanResult:
+             allow_unstable: bool | None = None, u_ff=None) -> ScanResult:
     """Return the :class:`ScanResult` of a simulated raster scan on ``stage``.
 
     Parameters
@@ -148,6 +148,10 @@ def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256
     allow_unstable : bool, optional
         Scan even when the closed loop is unstable on ``stage`` (default: as
         ``nanoscan.sim.guard.options`` sets, else False).
+    u_ff : callable, optional
+        ``u_ff(n) -> (n, 2)`` plant-input signal [V] over the n samples simulated (lead-in and
+        raster), added to the controller's output: e.g. the drift monitor's dither
+        (``nanoscan.robust.drift.dither``; ``scan --dither-mv``).
 
     Returns
     -------
@@ -165,7 +169,10 @@ def run_scan(stage, controller=None, *, rate_hz: float = 100.0, lines: int = 256
     check = require_stable(stage, controller, allow_unstable=allow_unstable, rate_hz=rate_hz)
     r = scan_raster(stage, controller, rate_hz=rate_hz, lines=lines, range_m=range_m, shape=shape,
                     step_fraction=step_fraction, lead_in_s=lead_in_s, bandwidth_hz=bandwidth_hz)
-    res = simulate_raster(stage, controller, r, seed=seed, effects=effects, lead_in_s=lead_in_s)
+    signal = None
+    if u_ff is not None:
+        signal = np.ascontiguousarray(u_ff(scan_reference(r, lead_in_s)[0].shape[0]), dtype=float)
+    res = simulate_raster(stage, controller, r, seed=seed, effects=effects, lead_in_s=lead_in_s, u_ff=signal)
     return res if check is None else replace(res, stability=check)
 
 

@@ -73,7 +73,7 @@ def _learned_from(setup: Setup, res: ILCResult, prior: dict | None = None) -> Le
 def track_scan(stage, controller, model=None, *, feedforward: str = "none", rate_hz: float = 100.0, lines: int = 256,
                range_m: float = 10e-6, shape: str = "triangle", seed: int = 0, effects=None, lead_in_s: float = 0.05,
                iterations: int | None = None, tol_nm: float = TOL_NM, learned: LearnedSignal | None = None,
-               frf=None, injection: str = "plant", learned_source: str = "learned signal") -> TrackResult:
+               frf=None, injection: str = "plant", learned_source: str = "learned signal", u_ff=None) -> TrackResult:
     """Return the :class:`TrackResult` of a scan with feedforward ``feedforward``.
 
     Parameters
@@ -101,6 +101,9 @@ def track_scan(stage, controller, model=None, *, feedforward: str = "none", rate
         Where the feedforward enters.
     learned_source : str
         Name of the learned signal's file, for messages.
+    u_ff : callable, optional
+        With ``feedforward="none"``: a plant-input signal ``u_ff(n) -> (n, 2)`` [V] (``run_scan``),
+        e.g. the drift monitor's dither.
 
     Returns
     -------
@@ -118,8 +121,10 @@ def track_scan(stage, controller, model=None, *, feedforward: str = "none", rate
         if learned is not None:
             raise ConfigError("--learned needs --feedforward ilc; got --feedforward none")
         res = run_scan(stage, controller, rate_hz=rate_hz, lines=lines, range_m=range_m, seed=seed, effects=effects,
-                       shape=shape, lead_in_s=lead_in_s)
+                       shape=shape, lead_in_s=lead_in_s, u_ff=u_ff)
         return TrackResult(scan=res, feedforward="none")
+    if u_ff is not None:
+        raise ConfigError(f"a plant-input signal (--dither-mv) applies to --feedforward none only; got {feedforward}")
     if model is None:
         raise ConfigError(f"--feedforward {feedforward} needs the identified model (model.json); got none")
     setup = prepare(stage, controller, model, rate_hz=rate_hz, lines=lines, range_m=range_m, shape=shape,
