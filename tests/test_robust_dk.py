@@ -1,5 +1,6 @@
 """D-G-K iteration (robust/dk.py): the scalings, the scaled plant, the refusals, and (slow) a design verified."""
 import itertools
+import re
 
 import control as ct
 import numpy as np
@@ -166,3 +167,22 @@ def test_unmet_tolerance_names_what_the_best_controller_meets(yong2009):
     with pytest.raises(DesignError, match=r"--method dk: no controller of the iteration meets the box .*the best "
                                           r"\(iteration \d\) meets: stable for f1"):
         dk.dk_design(yong2009, dk.parse_dk_box("f1=0.55:1.45,gain=0.9:1.1"), max_iterations=2)
+
+
+# -- the command (in-process: the source tree's CLI) ------------------------------------------
+
+@pytest.mark.parametrize("args, rc, match", [
+    (["--method", "dk"], 2, "--method dk needs --robust BOX"),
+    (["--method", "dk", "--robust", "f1=0.9:1.1", "--d-order", "40"], 2, r"--d-order must be an integer in \[0, 6\]"),
+    (["--method", "dk", "--robust", "f1=0.9:1.1,unmodelled=2"], 2, r"unmodelled: the relative error must be in \(0, 1\]; got 2"),
+    (["--robust", "f1=0.9:1.1", "--d-order", "2"], 2, "--d-order applies to --method dk only"),
+    (["--method", "dk", "--robust", "f1=0.9:1.1", "--dk-iterations", "0"], 2, r"--dk-iterations must be an integer in \[1, 20\]"),
+])
+def test_design_dk_refusals_write_nothing(tmp_path, capsys, args, rc, match):
+    from nanoscan.cli.entry import main
+
+    out = tmp_path / "k.json"
+    assert main(["design", "yong2009", *args, "--out", str(out)]) == rc
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(match, err[0])
+    assert not out.exists()

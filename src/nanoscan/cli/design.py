@@ -190,14 +190,15 @@ def _run_dk(args) -> int:
     """``design --robust BOX --method dk``: D-G-K iteration over the 2x2 loop (nanoscan.robust.dk)."""
     from nanoscan import progress
     from nanoscan.formats import controller_json as ctl
-    from nanoscan.robust.dk import dk_design, history_table, parse_dk_box
+    from nanoscan.robust.dk import check_d_order, dk_design, dk_grid, history_table, parse_dk_box
 
     box = parse_dk_box(args.robust)
     stage = _robust_stage(args)
+    order = check_d_order(1 if args.d_order is None else args.d_order, dk_grid(stage, box).size)
     print(f"D-K design of {stage.name} over " + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in box.items()),
           file=sys.stderr)
     with progress.task(f"D-K design of {stage.name}"):
-        res = dk_design(stage, box, weights=args.weights, d_order=1 if args.d_order is None else args.d_order,
+        res = dk_design(stage, box, weights=args.weights, d_order=order,
                         max_iterations=4 if args.dk_iterations is None else args.dk_iterations)
     ctl.save(res.controller, args.out)
     print(history_table(res))

@@ -388,6 +388,11 @@ def k_step(plant: DkPlant, sc: Scalings, gamma_tol: float = 2e-3):
     return hinfsyn(ct.ss(A, B, C, D), 2, 2, gamma_tol=gamma_tol)
 
 
+def dk_grid(stage, box: dict) -> np.ndarray:
+    """Return the D-step grid of ``dk_design`` [rad/s]: 40 log-spaced points and 30 across the first modes' range."""
+    return design_grid(stage, box, n_log=40, n_band=30)
+
+
 def design_grid(stage, box: dict, n_log: int = 90, n_band: int = 60) -> np.ndarray:
     """Return the D-step grid [rad/s]: ``n_log`` log-spaced points 10 Hz .. 0.45 fs and ``n_band`` across the first modes' range."""
 
@@ -759,7 +764,7 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     """
 
     t_all, clock = time.process_time(), _Clock()
-    w = design_grid(stage, box, n_log=40, n_band=30)
+    w = dk_grid(stage, box)
     d_order = check_d_order(d_order, w.size)
     check_open_loop(stage, box)
     t0 = time.process_time()
@@ -799,6 +804,6 @@ def history_table(res: DkResult) -> str:
 
 
 __all__ = ["DkPlant", "DkResult", "Scalings", "check_d_order", "closed_loop_response", "dg_scalings", "dk_design",
-           "dk_plant", "fit_complex", "fit_magnitude", "fit_scalings", "history_table", "k_step", "make_controller",
+           "dk_grid", "dk_plant", "fit_complex", "fit_magnitude", "fit_scalings", "history_table", "k_step", "make_controller",
            "max_d_order", "parse_dk_box", "random_radii", "s_bandwidth_hz", "scaled_norm", "scaled_plant",
            "vertex_radii"]
