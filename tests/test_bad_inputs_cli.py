@@ -76,10 +76,7 @@ GUARDS = [
 ]
 
 #: Cases that fail today: the reason (issue 21).
-KNOWN = {
-    "design --figures/out-empty": "--figures '' is accepted (cli/design.py: not in check_outputs dirs=)",
-    "design/wu=1e300": "--wu 1e300 fails in the design (exit 1) instead of a range check (exit 2)",
-}
+KNOWN = {}
 
 #: Cases that take more than 2 s in-process (measured: a design or export runs before the verdict).
 SLOW = {"design/robust=delay=0:1e9", "design/robust=f1=0.7:1.3,f1=0.8:1.2", "export-hdl/out-contains-input"}

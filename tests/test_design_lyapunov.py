@@ -118,3 +118,15 @@ def test_refuses_unstable_or_misshaped_input():
         continuous_lyapunov_factor(np.ones((2, 3)), np.ones((2, 1)))
     with pytest.raises(ValueError, match="must be finite"):
         continuous_lyapunov_factor([[-1.0]], [[np.nan]])
+
+
+@pytest.mark.parametrize("dtype", [float, complex])
+def test_a_subnormal_diagonal_keeps_the_triangular_factor_finite(dtype):
+    # d / |d| overflows for a subnormal d; the factor of a Gramian at the stability limit became NaN
+    # (random_stage(0)'s hinf-mimo design: "array must not contain infs or NaNs")
+    from nanoscan.design.lyapunov import _triangular
+
+    M = np.array([[3e-310, 2.0], [0.0, 1.5]], dtype=dtype) * (1j if dtype is complex else 1)
+    R = _triangular(M)
+    assert np.all(np.isfinite(R)) and np.allclose(R @ R.conj().T, M @ M.conj().T, rtol=1e-12, atol=1e-300)
+    assert np.all(np.diag(R).real >= 0) and np.allclose(np.tril(R, -1), 0)

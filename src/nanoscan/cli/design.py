@@ -6,11 +6,16 @@ import sys
 from nanoscan.errors import ArgumentError
 
 
+#: ``--wu``'s range: a constant W_u above it asks |KS| below 1/1000 at every frequency, which no loop
+#: with an integrator meets on a plant whose DC gain is above 1e-3 V/V (KS(0) = 1 / G(0)).
+WU_MAX = 1e3
+
+
 def _positive(text):
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--wu must be a number > 0; got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"--wu must be a number in (0, {WU_MAX:g}]; got {text!r}") from None
     return v
 
 
@@ -63,13 +68,13 @@ def run(args) -> int:
     from nanoscan.formats import check_outputs
     from nanoscan.stage import load as load_stage
 
-    if args.wu is not None and not (args.wu > 0 and args.wu < float("inf")):
-        raise ArgumentError(f"--wu must be a finite number > 0; got {args.wu!r}")
+    if args.wu is not None and not (args.wu > 0 and args.wu <= WU_MAX):
+        raise ArgumentError(f"--wu must be a finite number in (0, {WU_MAX:g}]; got {args.wu!r}")
     if args.order is not None and args.order < 1:
         raise ArgumentError(f"--order must be an integer >= 1; got {args.order}")
     # Everything the run will write is checked before the design work (issue 15, item 3).
     check_outputs({"--out": args.out}, inputs=[args.source, args.stage, args.frf],
-                  dirs={"--figures": args.figures} if args.figures else ())
+                  dirs={"--figures": args.figures} if args.figures is not None else ())
     _refuse_ignored_options(args)
     if args.robust is not None:
         return _run_robust(args)

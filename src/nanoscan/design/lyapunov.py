@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
-from nanoscan.errors import ArgumentError
+from nanoscan.errors import ArgumentError, DesignError
 
 __all__ = ["continuous_lyapunov_factor", "discrete_lyapunov_factor"]
 
@@ -87,8 +87,11 @@ def _factor(A, B, *, discrete: bool) -> np.ndarray:
         raise ArgumentError(f"A must be Schur-stable (|eigenvalues| < 1); got max |eigenvalue| {np.max(np.abs(lam)):.6g}")
     if not discrete and np.max(lam.real) >= 0.0:
         raise ArgumentError(f"A must be Hurwitz (eigenvalues with Re < 0); got max Re(eigenvalue) {np.max(lam.real):.6g}")
-    U = _hammarling(T, _triangular(Q.conj().T @ B), discrete)
-    M = Q @ U
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        U = _hammarling(T, _triangular(Q.conj().T @ B), discrete)
+        M = Q @ U
+    if not np.all(np.isfinite(M)):
+        _no_finite_factor(T, discrete)
     if real:
         M = np.hstack([M.real, M.imag])
     return _triangular(M)
@@ -101,7 +104,9 @@ def _triangular(M: np.ndarray) -> np.ndarray:
         M = np.hstack([M, np.zeros((n, n - m), dtype=M.dtype)])
     R = sla.rq(M, mode="economic")[0]
     d = np.diag(R)
-    phase = np.where(d == 0, 1.0, d / np.where(d == 0, 1.0, np.abs(d)))
+    # the unit factor of each diagonal entry by its angle: d / |d| overflows for a subnormal d (a Gramian
+    # at the stability limit), and inf * 0 then turned the whole factor into NaN
+    phase = np.exp(1j * np.angle(d)) if np.iscomplexobj(d) else np.where(d < 0, -1.0, 1.0)
     R = R * phase.conj()[None, :]          # scale column j by a unit factor: R R^H unchanged
     if np.isrealobj(R):
         return R
@@ -129,5 +134,19 @@ def _hammarling(T: np.ndarray, R: np.ndarray, discrete: bool) -> np.ndarray:
             u = sla.solve_triangular(T1 + np.conj(tau) * np.eye(k), -(t * nu + r * np.conj(alpha)))
             y = r - alpha * u
         U[:k, k] = u
-        R = _triangular(np.hstack([R[:k, :k], y[:, None]]))
+        with np.errstate(over="ignore", invalid="ignore"):
+            R = _triangular(np.hstack([R[:k, :k], y[:, None]])) if np.all(np.isfinite(y)) else y
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(R))):
+            _no_finite_factor(T, discrete)
     return U
+
+
+def _no_finite_factor(T: np.ndarray, discrete: bool):
+    """Raise the DesignError of a Gramian that overflows: eigenvalues numerically on the stability limit."""
+    edge = "unit circle" if discrete else "imaginary axis"
+    worst = np.max(np.abs(np.diag(T))) if discrete else np.max(np.diag(T).real)
+    raise DesignError(f"the Lyapunov equation has no finite factor: A has eigenvalues too close to the {edge} "
+                      f"({'max |eigenvalue|' if discrete else 'max Re(eigenvalue)'} {worst:.6g}) for a balanced "
+                      "truncation; the model is numerically at the stability limit")
+
+
