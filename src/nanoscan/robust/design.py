@@ -12,7 +12,7 @@ the nominal margin targets (6 dB, 45 deg, |S| peak 6 dB) on the model and the st
 own requirement, a 3 dB disk gain margin, on each point, axis by axis. It is tried first because the two knobs below fail the auto weights: on yong2009 with
 f1 +-15 %, gains +-10 %, a damped design model makes the auto search push its crossover up until
 the loop is unstable on the exact stage, and W_u then had to take the bandwidth from 387 to 96 Hz;
-the vertex search keeps 268 Hz (x) with a 5.9 dB worst-vertex disk margin (``benchmarks/
+the search over the box's points keeps 318 Hz with a 3.89 dB worst-vertex disk margin (``benchmarks/
 bench_tolerance.py``). Then (the paper weights, or when that fails) *uncertainty weights* in two
 knobs, searched in this order, each by bisection on its logarithm, so the least conservative
 design that passes is kept:
