@@ -153,7 +153,7 @@ def test_cli_writes_controller_and_prints_figures(run_cli, tmp_path):
 
 def test_cli_bad_input_exits_with_one_line(run_cli, tmp_path):
     proc = run_cli("design", "yong2009", "--wu", "0", "--out", tmp_path / "c.json")
-    assert proc.returncode == 2 and "--wu must be a finite number in (0, 1000]; got 0.0" in proc.stderr
+    assert proc.returncode == 2 and "--wu must be a finite number in (0, 1e+09]; got 0.0" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     proc = run_cli("design", tmp_path / "missing.json", "--out", tmp_path / "c.json")
     assert proc.returncode == 2 and "not found" in proc.stderr

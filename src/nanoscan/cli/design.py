@@ -6,9 +6,10 @@ import sys
 from nanoscan.errors import ArgumentError
 
 
-#: ``--wu``'s range: a constant W_u above it asks |KS| below 1/1000 at every frequency, which no loop
-#: with an integrator meets on a plant whose DC gain is above 1e-3 V/V (KS(0) = 1 / G(0)).
-WU_MAX = 1e3
+#: ``--wu``'s range. Large values within it reach the design, which says why no loop results (e.g.
+#: W_u 1e6: no loop bandwidth); above it the synthesis's W_u^2 terms (> 1e18) swamp every other entry
+#: of its Riccati equations, and the value is refused as out of range (exit 2).
+WU_MAX = 1e9
 
 
 def _positive(text):
