@@ -169,16 +169,6 @@ def _with_record(ctrl, box, wu, dz, bw0, margin_db, method=METHOD_WEIGHTS):
     return dataclasses.replace(ctrl, meta={**ctrl.meta, "robust": rec})
 
 
-def vertex_stages(stage, box: dict) -> dict:
-    """Return ``{name: Stage}`` of every vertex of ``box`` (``vary_stage``), named by its values."""
-    names = list(box)
-    out = {}
-    for corner in itertools.product(*(box[n] for n in names)):
-        values = dict(zip(names, corner))
-        out["vertex " + ", ".join(f"{n} {v:g}" for n, v in values.items())] = vary_stage(stage, **values)
-    return out
-
-
 #: Points of the f1 range the vertex search checks (ends included): the loop is not monotone in f1 (a
 #: mode passes the controller's features), so corners alone can pass a box with an unstable f1
 #: inside (examples/lab's rebuilt stage: every corner of the default box held, f1 x1.03 did not).
@@ -340,4 +330,4 @@ def tradeoff_table(result: RobustDesign) -> str:
 
 
 __all__ = ["METHOD_VERTICES", "METHOD_WEIGHTS", "RobustDesign", "parse_box", "robust_design", "tradeoff_table",
-           "search_stages", "verify_box", "vertex_stages"]
+           "search_stages", "verify_box"]
