@@ -172,6 +172,8 @@ def _with_record(ctrl, box, wu, dz, bw0, margin_db, method=METHOD_WEIGHTS):
 #: Points of the f1 range the vertex search checks (ends included): the loop is not monotone in f1 (a
 #: mode passes the controller's features), so corners alone can pass a box with an unstable f1
 #: inside (examples/lab's rebuilt stage: every corner of the default box held, f1 x1.03 did not).
+#: Seven: steps of 5 % of f1 across the default +-15 % box, each point one more verification model
+#: of every candidate of the search (yong2009's design: 14.6 s of CPU with the corners, 20.5 s with 7).
 SEARCH_F1_POINTS = 7
 
 
