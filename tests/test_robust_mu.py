@@ -144,3 +144,16 @@ def test_mu_bound_shows_its_frequencies_as_progress(yong2009, paper_design):
         progress.configure(enabled=False)
     assert res.upper.size == 6
     assert "mu upper bound" in term.getvalue() and "/6 frequencies" in term.getvalue()
+
+
+def test_dg_bound_at_the_paper_peak_converges_in_a_few_hundred_newton_steps(yong2009, paper_design):
+    # issue 24 item 4: the barrier used to start each level far from its centre (about 1000 Newton steps here,
+    # most centrings stopped by their 60-step cap); now about 190. A guard on the work, not on the clock.
+    from nanoscan.robust.mu import closed_loop_m
+    from nanoscan.robust.mu_dg import certify, dg_bound
+
+    M, _ = closed_loop_m(yong2009, paper_design.controller, [3038.5276])
+    r = dg_bound(M[0], rel_tol=1e-4)
+    assert r.newton_steps < 400
+    assert r.beta == certify(M[0], r.d, r.g)
+    assert 1.5709 <= r.beta < 1.5753                   # >= the exact vertex edge's 1/t_e; the old solver's 1.57514

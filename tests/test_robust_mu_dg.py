@@ -64,3 +64,47 @@ def test_lower_bound_is_a_destabilising_delta_below_the_upper_bound():
             assert np.abs(lo.delta).max() == pytest.approx(1 / lo.value)
             assert abs(np.linalg.det(np.eye(4) - M * delta[None, :])) < 1e-8
     assert found >= 10
+
+
+def test_one_full_complex_block_is_sigma_max():
+    # one complex full block: mu = sigma_max (D = d I commutes with it and cannot lower it)
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        M = rng.standard_normal((4, 4)) + 1j * rng.standard_normal((4, 4))
+        r = dg_bound(M, groups=np.zeros(4, int), real=np.zeros(4, bool))
+        assert r.beta == pytest.approx(np.linalg.norm(M, 2), rel=1e-9)
+
+
+def test_two_full_complex_blocks_equal_the_d_scaling_optimum():
+    # two complex full blocks (2x2 and 3x3): mu = min over d of sigma_max(D M D^-1), D = diag(d I2, I3),
+    # exact for up to three full blocks (Doyle 1982); sigma_max is convex in log d: a bounded scalar search
+    from scipy.optimize import minimize_scalar
+
+    rng = np.random.default_rng(9)
+    groups = np.array([0, 0, 1, 1, 1])
+    for _ in range(5):
+        s = np.exp(rng.uniform(-3, 3, 2))[groups]
+        M = s[:, None] * (rng.standard_normal((5, 5)) + 1j * rng.standard_normal((5, 5))) / s[None, :]
+
+        def smax(x):
+            d = np.exp(np.where(groups == 0, x, 0.0))
+            return np.linalg.norm(d[:, None] * M / d[None, :], 2)
+
+        exact = minimize_scalar(smax, bounds=(-20, 20), method="bounded", options={"xatol": 1e-10}).fun
+        r = dg_bound(M, groups=groups, real=np.zeros(5, bool))
+        assert r.beta == pytest.approx(exact, rel=1e-4)
+        assert r.beta == certify(M, r.d, r.g)
+
+
+def test_repeated_real_scalar_bound_is_at_least_its_largest_real_eigenvalue():
+    # one repeated real scalar delta I: mu = the largest |real eigenvalue| (real_lower is exact there); the
+    # diagonal D-G bound is an upper bound of it, and certified
+    rng = np.random.default_rng(10)
+    for _ in range(10):
+        lam = np.concatenate([rng.uniform(-2, 2, 1), rng.standard_normal(3) + 1j * rng.standard_normal(3)])
+        V = rng.standard_normal((4, 4)) + 1j * rng.standard_normal((4, 4))
+        M = V @ np.diag(lam) @ np.linalg.inv(V)                             # one real eigenvalue, lam[0]
+        lo = real_lower(M, np.zeros(4, int))
+        assert lo.value == pytest.approx(abs(lam[0].real), rel=1e-9)
+        r = dg_bound(M)
+        assert r.beta >= lo.value * (1 - 1e-9) and r.beta == certify(M, r.d, r.g)

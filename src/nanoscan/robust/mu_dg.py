@@ -12,9 +12,18 @@ and beta^2 = min over (D, G) of the largest generalized eigenvalue of (X(D, G), 
 
 1. Osborne balancing of |M| (the complex-mu D start), which removes the 1e8 row/column spread of
    the stage's LFT, then
-2. Dinkelbach steps on t = beta^2: the convex subproblem min s s.t. s I - X(d, g) + t D(d) >= 0,
-   sum d = k, is followed by a primal log-barrier path (Newton, equality-constrained, backtracking)
-   while t drops to the generalized eigenvalue of the current (d, g) after each barrier level.
+2. scaled Dinkelbach steps on t = beta^2 (Crouzeix, Ferland & Schaible 1985): at fixed t the
+   convex subproblem min s s.t. s D_p + t D(d) - X(d, g) >= 0, sum d = k (D_p the D it starts
+   from), solved along a primal log-barrier path: mu from (the last drop of t) / nu down by 10x per
+   centring, each centring a damped equality-constrained Newton (self-concordant step 1/(1 +
+   lambda), full steps near the centre), s started at its exact centre; then t drops to the
+   generalized eigenvalue at the new (d, g).
+
+Issue 24 item 4 (``benchmarks/bench_mu.py``): the barrier used to start every level at mu = 1e-5 t
+with s just inside the boundary, thousands of barrier units from its centre, so on yong2009's
+paper design (default box) 149 of ``mu_bound``'s 210 centrings ran into their cap of 59 Newton
+steps (9,900 steps, 32,000 Cholesky factors); now about 390 centrings of 8.6 steps (3,340 steps,
+one factor per step), and the peaks lie within 2e-4 of the old ones, never above them.
 
 The value reported is never the optimiser's: it is sqrt of the largest eigenvalue of
 D^-1/2 X D^-1/2 recomputed at the returned (D, G) in the caller's coordinates (``certify``).
@@ -27,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+
+_trtri = sla.lapack.ztrtri                    # the inverse of a triangular factor
 
 
 @dataclass(frozen=True)
@@ -86,45 +97,65 @@ def _pencil(Mb: np.ndarray, groups: np.ndarray, real: np.ndarray):
     return R, Gb, E
 
 
-def _gen_lam(y_d, y_g, R, Gb, E):
-    """Return the largest generalized eigenvalue of (X, D) at group scalings y_d, real-channel y_g."""
-    X = np.tensordot(y_d, R, 1) + np.tensordot(y_g, Gb, 1)
-    s = 1.0 / np.sqrt(np.einsum("j,jii->i", y_d, E))
+def _gen_lam(y_d, y_g, R2, G2, e, k):
+    """Return the largest generalized eigenvalue of (X, D) at group scalings y_d, real-channel y_g.
+
+    ``R2`` (nd, k*k) and ``G2`` (ng, k*k) are the pencil's matrices flattened, ``e`` (nd, k) the
+    diagonal of each E_j.
+    """
+    X = (y_d @ R2 + y_g @ G2).reshape(k, k)
+    s = 1.0 / np.sqrt(y_d @ e)
     return float(np.linalg.eigvalsh(s[:, None] * X * s[None, :])[-1])
 
 
-def _barrier(y, A, nd, ng, c, mu):
-    """Return the barrier value s/mu - log det F - sum log d - sum log(c^2 - g^2), inf outside."""
-    if np.any(y[:nd] <= 0) or np.any(np.abs(y[nd:nd + ng]) >= c):
-        return math.inf
-    try:
-        L = np.linalg.cholesky(np.tensordot(y, A, 1))
-    except np.linalg.LinAlgError:
-        return math.inf
+def _factor(y, A2, k, nd, ng, c, mu):
+    """Return (L, f): the Cholesky factor of F(y) = sum y_i A_i and the barrier value
+    s/mu - log det F - sum log d - sum log(c^2 - g^2); (None, inf) outside its domain."""
     gg = y[nd:nd + ng]
-    return (y[-1] / mu - 2.0 * float(np.sum(np.log(np.real(np.diag(L)))))
-            - float(np.sum(np.log(y[:nd]))) - float(np.sum(np.log(c * c - gg * gg))))
+    if y[:nd].min() <= 0 or (ng and np.abs(gg).max() >= c):
+        return None, math.inf
+    try:
+        L = np.linalg.cholesky((y @ A2).reshape(k, k))
+    except np.linalg.LinAlgError:
+        return None, math.inf
+    f = (y[-1] / mu - 2.0 * float(np.log(L.diagonal().real).sum())
+         - float(np.log(y[:nd]).sum()) - float(np.log(c * c - gg * gg).sum()))
+    return L, f
 
 
-def _center(y, A, nd, ng, c, mu, weights):
-    """Return (y, steps): y re-centred by damped equality-constrained Newton on the barrier at mu."""
+def _center(y, A, nd, ng, c, mu, weights, *, tol=1e-6, max_steps=60):
+    """Return (y, steps): y re-centred by damped equality-constrained Newton on the barrier at mu.
+
+    The barrier is self-concordant, so the damped step 1/(1 + lambda) (lambda^2 = the Newton
+    decrement) stays inside its domain and lowers it by at least lambda - log(1 + lambda); the full
+    step is taken once lambda <= 1/4, where Newton converges quadratically. It stops at a decrement
+    below ``tol`` (the barrier is then within about tol/2 of its minimum, i.e. s within mu tol/2).
+    One Cholesky factor per step: the accepted trial point's is the next step's. Armijo
+    backtracking remains, a guard against rounding only.
+    """
     nv = y.size
     k = A.shape[1]
-    a_eq = np.concatenate([weights, np.zeros(nv - nd)])
-    K = np.zeros((nv + 1, nv + 1))
-    K[:nv, nv] = a_eq
-    K[nv, :nv] = a_eq
+    A2 = A.reshape(nv, k * k)
+    K = np.zeros((nv + 1, nv + 1))             # the KKT matrix [[H, a], [a^T, 0]] of sum w_j d_j = const
+    K[:nd, nv] = weights
+    K[nv, :nd] = weights
     rhs = np.zeros(nv + 1)
-    dg, gi = np.arange(nd), np.arange(nd, nd + ng)
-    for step_no in range(1, 60):
-        L = np.linalg.cholesky(np.tensordot(y, A, 1))
-        Li = sla.solve_triangular(L, np.eye(k), lower=True)
-        B = (Li[None] @ A @ Li.conj().T[None]).reshape(nv, -1)
-        grad = -np.real(B[:, :: k + 1].sum(1))
-        H = np.real(B.conj() @ B.T)
-        grad[dg] -= 1.0 / y[dg]
-        H[dg, dg] += 1.0 / y[dg] ** 2
-        gg = y[gi]
+    di, gi = np.arange(nd), np.arange(nd, nd + ng)
+    diag = np.arange(0, k * k, k + 1)
+    L, f = _factor(y, A2, k, nd, ng, c, mu)
+    if L is None:
+        return y, 0
+    for step_no in range(1, max_steps + 1):
+        Li, info = _trtri(L, lower=1)
+        if info:
+            return y, step_no
+        B = (Li @ A @ Li.conj().T).reshape(nv, k * k)       # L^-1 A_i L^-H
+        Br = np.concatenate([B.real, B.imag], 1)
+        H = Br @ Br.T                                       # tr(F^-1 A_i F^-1 A_j)
+        grad = -B[:, diag].real.sum(1)                      # -tr(F^-1 A_i)
+        yd, gg = y[:nd], y[nd:nd + ng]
+        grad[di] -= 1.0 / yd
+        H[di, di] += 1.0 / yd ** 2
         q = c * c - gg * gg
         grad[gi] += 2.0 * gg / q
         H[gi, gi] += 2.0 / q + 4.0 * gg * gg / q ** 2
@@ -135,51 +166,88 @@ def _center(y, A, nd, ng, c, mu, weights):
             dy = np.linalg.solve(K, rhs)[:nv]
         except np.linalg.LinAlgError:          # a degenerate centring (no real channel left to move): stop here
             return y, step_no
-        if not np.all(np.isfinite(dy)) or not np.abs(dy).max() < 1e150:   # a singular KKT system, numerically
+        if not np.abs(dy).max() < 1e150:       # a singular KKT system, numerically (or nan)
             return y, step_no
         dec = float(-grad @ dy)
-        ev = np.linalg.eigvalsh((dy @ B).reshape(k, k))      # L^-1 dF L^-H: the largest feasible step
-        t = 1.0 if ev[0] >= 0 else min(1.0, -0.99 / ev[0])
-        neg = dy[dg] < 0
-        if np.any(neg):
-            t = min(t, 0.99 * float(np.min(-y[dg][neg] / dy[dg][neg])))
-        f0 = _barrier(y, A, nd, ng, c, mu)
-        while not _barrier(y + t * dy, A, nd, ng, c, mu) <= f0 - 0.25 * t * dec:
+        if dec < tol:                          # converged: one last full step if it does not raise the barrier
+            L2, f2 = _factor(y + dy, A2, k, nd, ng, c, mu)
+            return (y + dy if f2 <= f else y), step_no
+        lam = math.sqrt(dec)
+        t = 1.0 if lam <= 0.25 else 1.0 / (1.0 + lam)
+        while True:
+            L2, f2 = _factor(y + t * dy, A2, k, nd, ng, c, mu)
+            if f2 <= f - 0.25 * t * dec:
+                break
             t *= 0.5
             if t < 1e-10:
                 return y, step_no
-        y = y + t * dy
-        if dec < 1e-9:
+        y, L, f = y + t * dy, L2, f2
+    return y, max_steps
+
+
+def _s_center(ev, mu):
+    """Return delta with sum 1/(ev + delta) = 1/mu: the barrier's minimiser over s alone (ev ascending).
+
+    Newton from the left of the root (a convex decreasing function: the iterates rise to it).
+    """
+    d = -float(ev[0]) + mu
+    for _ in range(60):
+        r = ev + d
+        step = (float(np.sum(1.0 / r)) - 1.0 / mu) / float(np.sum(1.0 / (r * r)))
+        d += step
+        if step <= 1e-9 * (abs(d) + mu):
             break
-    return y, step_no
+    return d
 
 
-def _dinkelbach(R, Gb, E, y_d, y_g, *, c, rel_tol, max_levels, mu0=1e-5, stop_t=-1.0):
-    """Return (t, y_d, y_g, steps): t = beta^2 after barrier levels with t updated after each.
+def _dinkelbach(R, Gb, E, y_d, y_g, *, c, rel_tol, max_levels, stop_t=-1.0, sigma=0.1, eps_in=0.1):
+    """Return (t, y_d, y_g, steps): t = beta^2, the lowest generalized eigenvalue met, and its (d, g).
 
-    Stops early once t <= ``stop_t`` (every iterate is a valid certificate).
+    Each outer step fixes t and solves the convex subproblem
+
+        min s  s.t.  s D_p + t D(d) - X(d, g) >= 0,  sum d = k,  |g| < c,
+
+    with D_p the D it starts from (the scaled Dinkelbach step of Crouzeix, Ferland & Schaible 1985),
+    along a barrier path: mu starts at gap / nu (gap: the last drop of t, at first t itself; nu =
+    k + nd + 2 ng, the barrier's parameter) with s at its exact centre for the starting (d, g), then
+    falls by ``sigma`` per centring until nu mu <= ``eps_in`` |s| or the floor 1e-2 rel_tol t / nu.
+    Then t drops to the generalized eigenvalue at the new (d, g). It stops when t drops by less
+    than ``rel_tol`` with mu at the floor, after ``max_levels`` centrings, or once t <= ``stop_t``
+    (checked after every centring: each iterate is a valid certificate).
     """
     nd, ng, k = R.shape[0], Gb.shape[0], R.shape[1]
     sizes = np.einsum("jii->j", E)
-    t = _gen_lam(y_d, y_g, R, Gb, E)
-    mu, steps = mu0 * max(t, 1e-300), 0
-    for _ in range(max_levels):
-        A = np.concatenate([t * E - R, -Gb, np.eye(k)[None]], 0)
-        F0 = np.tensordot(np.concatenate([y_d, y_g]), A[:-1], 1)
-        ev = np.linalg.eigvalsh(F0)
-        s0 = -float(ev[0]) + 1e-3 * max(t, 1e-6 * float(np.abs(ev).max()), 1e-300)
-        y, n = _center(np.concatenate([y_d, y_g, [s0]]), A, nd, ng, c, mu, sizes)
-        steps += n
-        y_d = y[:nd] * (k / float(sizes @ y[:nd]))
-        y_g = y[nd:nd + ng] * (k / float(sizes @ y[:nd]))
-        y_g = np.clip(y_g, -0.999 * c, 0.999 * c)
-        t_new = _gen_lam(y_d, y_g, R, Gb, E)
-        done = t - t_new <= rel_tol * t and mu <= rel_tol * t
-        t = min(t, t_new)
-        if done or t <= 0 or t <= stop_t:
+    e = np.einsum("jii->ji", E)
+    R2, G2 = R.reshape(nd, k * k), Gb.reshape(ng, k * k)
+    nu = k + nd + 2 * ng
+    t = _gen_lam(y_d, y_g, R2, G2, e, k)
+    best = (t, y_d, y_g)
+    mu_min = 1e-2 * rel_tol * max(t, 1e-300) / nu
+    gap, levels, steps = t, 0, 0
+    while levels < max_levels and t > 0:
+        dp = y_d @ e
+        A = np.concatenate([t * E - R, -Gb, np.diag(dp)[None]], 0)
+        sq = 1.0 / np.sqrt(dp)
+        F0 = (np.concatenate([y_d, y_g]) @ A[:-1].reshape(nd + ng, k * k)).reshape(k, k)
+        mu = max(gap / nu, mu_min)
+        y = np.concatenate([y_d, y_g, [_s_center(np.linalg.eigvalsh(sq[:, None] * F0 * sq[None, :]), mu)]])
+        while True:
+            y, n = _center(y, A, nd, ng, c, mu, sizes)
+            steps, levels = steps + n, levels + 1
+            w = k / float(sizes @ y[:nd])
+            y_d, y_g = y[:nd] * w, np.clip(y[nd:nd + ng] * w, -0.999 * c, 0.999 * c)
+            t_c = _gen_lam(y_d, y_g, R2, G2, e, k)
+            if t_c < best[0]:
+                best = (t_c, y_d, y_g)
+            if best[0] <= stop_t or levels >= max_levels or mu <= mu_min or nu * mu <= eps_in * abs(y[-1]):
+                break
+            mu = max(sigma * mu, mu_min)
+        done = t - t_c <= rel_tol * t and mu <= mu_min
+        gap = t - t_c if t_c < t else 0.1 * gap
+        t = min(t, t_c)
+        if done or best[0] <= stop_t:
             break
-        mu = max(0.05 * mu, 1e-3 * rel_tol * t / (2 * k + ng))
-    return t, y_d, y_g, steps
+    return best[0], best[1], best[2], steps
 
 
 def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = None,
@@ -200,8 +268,8 @@ def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = N
     rel_tol : float
         Relative accuracy of beta^2 the iteration stops at.
     max_levels : int
-        Barrier levels at most (each a Newton centring, then t drops to the generalized
-        eigenvalue); a few give a cheap valid bound.
+        Barrier centrings at most (each a damped Newton centring; every one leaves a valid
+        bound); a few give a cheap one.
     g_cap : float
         |g| bound in balanced coordinates (a restriction of the scalings: the bound stays valid).
     stop_below : float
@@ -227,9 +295,9 @@ def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = N
             sc = k / float(np.einsum("jii->j", E) @ wd)
             y_d = wd * sc
             y_g = np.clip((start.g / s ** 2)[real] * sc, -0.9 * g_cap, 0.9 * g_cap)
-    cold = _gen_lam(np.ones(nd), np.zeros(y_g.size), R, Gb, E)
-    if start is not None and not _gen_lam(y_d, y_g, R, Gb, E) <= 1.5 * cold:
-        y_d, y_g = np.ones(nd), np.zeros(y_g.size)
+        lam = lambda yd, yg: _gen_lam(yd, yg, R.reshape(nd, -1), Gb.reshape(yg.size, -1), np.einsum("jii->ji", E), k)  # noqa: E731
+        if not lam(y_d, y_g) <= 1.5 * lam(np.ones(nd), np.zeros(y_g.size)):
+            y_d, y_g = np.ones(nd), np.zeros(y_g.size)
     _, y_d, y_g, steps = _dinkelbach(R, Gb, E, y_d, y_g, c=g_cap, rel_tol=rel_tol, max_levels=max_levels,
                                      stop_t=stop_below * stop_below * (1 - 1e-9))
     d = y_d[groups] * s ** 2                   # back to the caller's coordinates
