@@ -9,6 +9,7 @@ import pytest
 from nanoscan.errors import ConfigError, DesignError
 from nanoscan.robust import dk
 from nanoscan.robust.mu_dg import certify, dg_bound
+from nanoscan.robust.scalings import sections_ss
 from nanoscan.robust.vary import vary_stage
 from nanoscan.sim.loop import controller_ss, spectral_radius
 
@@ -62,18 +63,10 @@ def test_magnitude_fit_recovers_a_minimum_phase_function():
     mag = 3.0 * np.abs((1j * w / 500 + 1) / (1j * w / 8000 + 1))        # closed form
     logk, z, p = dk.fit_magnitude(w, mag, 1)
     assert np.all(z > 0) and np.all(p > 0)                                # stable and minimum phase
-    sys = dk._sections(logk, z, p)
+    sys = sections_ss(logk, z, p)
     got = np.abs(dk._response(sys, w)[:, 0, 0])
     assert np.max(np.abs(np.log(got / mag))) < 1e-6
     assert np.all(np.linalg.eigvals(sys[0]).real < 0)
-
-
-def test_complex_fit_recovers_a_function_of_its_basis():
-    w = np.geomspace(60.0, 1e5, 120)
-    p = np.geomspace(w.min(), w.max(), 4)
-    data = 0.2 - 0.5 * p[1] / (1j * w + p[1]) + 0.3 * p[3] / (1j * w + p[3])
-    got = dk._response(dk.fit_complex(w, data, 3), w)[:, 0, 0]
-    assert np.max(np.abs(got - data)) < 1e-9
 
 
 def test_young_form_of_the_dg_bound():
@@ -118,7 +111,7 @@ def test_scaled_plant_norm_matches_the_frequency_sweep(small_setup):
     w = 2 * np.pi * np.geomspace(50.0, 15e3, 16)
     M = dk.closed_loop_response(plant, K, w)
     beta, d, g = dk.dg_scalings(M, plant.real, plant.nw)
-    sc = dk.fit_scalings(w, float(beta.max()), d, g, plant.real, 1)
+    sc, peak = dk.fit_scalings(M, w, beta, d, g, plant.real, 1)
     Ps = dk.scaled_plant(plant, sc)
     ref = dk.scaled_norm(M, sc, w)
     # oracle: the lower LFT of the scaled plant's own frequency response with K
@@ -129,6 +122,7 @@ def test_scaled_plant_norm_matches_the_frequency_sweep(small_setup):
                                                                                  Kf[i] @ P[i, m:, :m]), 2)
                     for i in range(w.size)])
     assert np.max(np.abs(got - ref) / ref) < 1e-8
+    assert abs(ref.max() - peak) < 1e-8 * peak              # the optimiser's phase-free peak is the realised one
     assert np.all(np.linalg.eigvals(Ps[0]).real < 0)        # scalings stable: the K step's plant stays stabilizable
 
 

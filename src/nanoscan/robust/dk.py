@@ -67,6 +67,7 @@ from nanoscan.robust.lft import UNMODELLED_MAX, uncertain_lft
 from nanoscan.robust.margins import disk_margins, frequency_grid, sensitivities
 from nanoscan.robust.mu import mu_bound
 from nanoscan.robust.mu_dg import dg_bound
+from nanoscan.robust.scalings import optimise_scalings, sections_ss
 from nanoscan.robust.vary import first_modes, vary_stage
 from nanoscan.sim.loop import chain, controller_ss, spectral_radius
 
@@ -252,15 +253,6 @@ def dg_scalings(M: np.ndarray, real: np.ndarray, nw: int) -> tuple:
     return beta, d, g
 
 
-def _sections(logk: float, z: np.ndarray, p: np.ndarray) -> tuple:
-    """Return (A, B, C, D) of k prod (s/z_i + 1)/(s/p_i + 1) as a series of first-order sections."""
-    sys = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[math.exp(logk)]]))
-    for zi, pi in zip(z, p):
-        sec = (np.array([[-pi]]), np.array([[1.0]]), np.array([[(pi / zi) * (zi - pi)]]), np.array([[pi / zi]]))
-        sys = _series(sys, sec)
-    return sys
-
-
 def fit_magnitude(w: np.ndarray, mag: np.ndarray, order: int) -> tuple:
     """Return (logk, zeros, poles) of the stable minimum-phase k prod (s/z + 1)/(s/p + 1) fitting |F(jw)| = ``mag``.
 
@@ -285,35 +277,6 @@ def fit_magnitude(w: np.ndarray, mag: np.ndarray, order: int) -> tuple:
     return float(sol.x[0]), np.exp(sol.x[1:1 + order]), np.exp(sol.x[1 + order:])
 
 
-def fit_complex(w: np.ndarray, data: np.ndarray, order: int, *, pairs: int = 0, band=None) -> tuple:
-    """Return (A, B, C, D) of a stable rational function with fixed poles fitting ``data`` (linear least squares).
-
-    Poles: ``order + 1`` real ones log-spaced over the grid, and ``pairs`` complex pairs (damping
-    0.3) spread over ``band`` (rad/s). (With pairs in the first modes' band the iteration on
-    yong2009 f1 +-30 % diverged: RP bound 6.5 -> 20 -> 72; real poles only stalled at 4.6.)
-    """
-    p = np.geomspace(w.min(), w.max(), order + 1)
-    lo, hi = band if band is not None else (math.sqrt(w.min() * w.max()) / 3, 3 * math.sqrt(w.min() * w.max()))
-    wc = np.geomspace(lo, hi, pairs) if pairs else np.zeros(0)
-    s = 1j * w[:, None]
-    cols = [np.ones((w.size, 1)), p[None, :] / (s + p[None, :])]
-    for wn in wc:                              # (s/wn, 1) / (s^2/wn^2 + 0.6 s/wn + 1)
-        den = (s / wn) ** 2 + 0.6 * s / wn + 1
-        cols += [(s / wn) / den, 1.0 / den]
-    basis = np.hstack(cols)
-    coef = np.linalg.lstsq(np.vstack([basis.real, basis.imag]), np.concatenate([data.real, data.imag]), rcond=None)[0]
-    nr = p.size
-    A_parts, B_parts, C_parts = [np.diag(-p)], [np.ones((nr, 1))], [coef[1:1 + nr] * p]
-    for j, wn in enumerate(wc):
-        a1, a2 = coef[1 + nr + 2 * j], coef[2 + nr + 2 * j]
-        # companion form of (a1 s/wn + a2) wn^2/(s^2 + 0.6 wn s + wn^2)
-        A_parts.append(np.array([[0.0, 1.0], [-wn * wn, -0.6 * wn]]))
-        B_parts.append(np.array([[0.0], [1.0]]))
-        C_parts.append(np.array([a2 * wn * wn, a1 * wn]))
-
-    return (sla.block_diag(*A_parts), np.vstack(B_parts), np.concatenate(C_parts)[None, :], np.array([[coef[0]]]))
-
-
 def scaled_norm(M: np.ndarray, sc: "Scalings", w: np.ndarray) -> np.ndarray:
     """Return sigma_max of the scaled closed loop per frequency: (S M R / beta + Gamma) with the fitted responses (the oracle of the K step's norm)."""
     nw = len(sc.s)
@@ -336,6 +299,7 @@ class Scalings:
     r: tuple
     gamma: tuple
     beta: float
+    channels: tuple = ()     # the ``scalings.ChannelScaling`` they realise (empty for ``unit``)
 
     @staticmethod
     def unit(nw: int) -> "Scalings":
@@ -350,25 +314,18 @@ class Scalings:
         return sum(x[0].shape[0] for part in (self.s, self.r, self.gamma) for x in part)
 
 
-def fit_scalings(w: np.ndarray, beta_peak: float, d: np.ndarray, g: np.ndarray, real: np.ndarray, order: int,
-                 g_cap: float = 10.0) -> Scalings:
-    """Return the :class:`Scalings` fitted to the frequency-wise d, g (n, k) of :func:`dg_scalings` at level ``beta_peak``."""
-    nw = real.size
-    s_fits, r_fits, g_fits = [], [], []
-    for i in range(nw):
-        si = np.sqrt(np.clip(d[:, i], 1e-12, 1e12))
-        gh = np.clip(g[:, i] / (d[:, i] * beta_peak), -g_cap, g_cap) if real[i] else np.zeros_like(si)
-        h = 1.0 / np.sqrt(1.0 + gh ** 2)
-        S = _sections(*fit_magnitude(w, si, order))
-        R = _sections(*fit_magnitude(w, h / si, order))
-        s_fits.append(S)
-        r_fits.append(R)
-        if real[i] and np.any(gh):
-            data = -1j * gh * _response(S, w)[:, 0, 0] * _response(R, w)[:, 0, 0]
-            g_fits.append(fit_complex(w, data, 2 * order + 1))
-        else:
-            g_fits.append((np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.zeros((1, 1))))
-    return Scalings(tuple(s_fits), tuple(r_fits), tuple(g_fits), float(beta_peak))
+def fit_scalings(M: np.ndarray, w: np.ndarray, beta: np.ndarray, d: np.ndarray, g: np.ndarray, real: np.ndarray,
+                 order: int, extra: tuple = (), start: "Scalings | None" = None) -> tuple:
+    """Return (Scalings, peak): rational D-G scalings valid at every frequency (``nanoscan.robust.scalings``), optimised
+    for the smallest peak over ``w`` of the scaled closed loop M (n, k, k) at level beta.max(), from the per-frequency
+    optimum (beta, d, g) of :func:`dg_scalings`; ``peak`` is that scaled norm (1 if the rational scalings reach the
+    per-frequency optimum at its peak); ``extra`` = (w, M) adds frequencies to the peak, ``start`` the previous
+    iteration's scalings as a second start (``optimise_scalings``)."""
+    channels, peak = optimise_scalings(M, w, beta, d, g, real, order, fit_magnitude, extra=extra,
+                                       start=start.channels if start is not None and start.channels else None)
+    parts = [ch.state_space() for ch in channels]
+    return Scalings(tuple(p[0] for p in parts), tuple(p[1] for p in parts), tuple(p[2] for p in parts),
+                    float(beta.max()), channels), peak
 
 
 def scaled_plant(plant: DkPlant, sc: Scalings) -> tuple:
@@ -386,6 +343,11 @@ def k_step(plant: DkPlant, sc: Scalings, gamma_tol: float = 2e-3):
 
     A, B, C, D = scaled_plant(plant, sc)
     return hinfsyn(ct.ss(A, B, C, D), 2, 2, gamma_tol=gamma_tol)
+
+
+def outer_grid(w: np.ndarray, n: int = 10) -> np.ndarray:
+    """Return ``n`` points from w.min() / 1000 up to w.min() and ``n`` from w.max() up to 30 w.max() [rad/s], ends excluded."""
+    return np.concatenate([np.geomspace(w.min() / 1000, w.min(), n + 1)[:-1], np.geomspace(w.max(), 30 * w.max(), n + 1)[1:]])
 
 
 def dk_grid(stage, box: dict) -> np.ndarray:
@@ -561,15 +523,16 @@ def worst_vertex_disk_db(stage, ctrl, box: dict) -> float:
                for c in itertools.product(*(box[n] for n in names)))
 
 
-def _d_step(plant: DkPlant, Kh, w, d_order, g_cap, clock: _Clock) -> tuple:
+def _d_step(plant: DkPlant, Kh, w, d_order, g_cap, clock: _Clock, previous: "Scalings | None" = None) -> tuple:
     """Return (beta peak, Scalings, fitted norm of K_h at them): the D-G step and its fits on the design model."""
     t0 = time.process_time()
     M = closed_loop_response(plant, Kh, w)
     beta, d, g = dg_scalings(M, plant.real, plant.nw)
     clock.add("D-G bound on the grid", t0)
     t0 = time.process_time()
-    sc = fit_scalings(w, float(beta.max()), d, g, plant.real, d_order, g_cap=g_cap)
-    fitted = float(scaled_norm(M, sc, w).max())
+    we = outer_grid(w)
+    sc, fitted = fit_scalings(M, w, beta, d, g, plant.real, d_order, extra=(we, closed_loop_response(plant, Kh, we)),
+                              start=previous)
     clock.add("fits", t0)
     return float(beta.max()), sc, fitted, float(w[int(np.argmax(beta))] / (2 * np.pi))
 
@@ -585,13 +548,13 @@ def _entry(i, gamma, beta, peak_hz, fitted, v, d_order, sc_states) -> dict:
 
 def _iterate(stage, box, plant: DkPlant, K0, w, d_order: int, max_iterations: int, g_cap: float, clock: _Clock):
     """Return (checks, history, stopped): the D-K iteration from K0 (module docstring)."""
-    Kh, gamma, best = K0, math.nan, math.inf
+    Kh, gamma, best, sc = K0, math.nan, math.inf, None
     checks, history = [], []
     stopped = f"{max_iterations} iterations (the limit)"
     with progress.task("D-K iteration", total=max_iterations + 1, unit="iterations") as t:
         for i in range(max_iterations + 1):
             v = _verify_iteration(stage, box, Kh, clock)
-            beta, sc, fitted, hz = _d_step(plant, Kh, w, d_order, g_cap, clock)
+            beta, sc, fitted, hz = _d_step(plant, Kh, w, d_order, g_cap, clock, previous=sc)
             checks.append(v)
             history.append(_entry(i, gamma, beta, hz, fitted, v, d_order, sc.nstates))
             t.advance()
@@ -683,9 +646,10 @@ def nominal_start(stage, weights: str) -> NominalStart:
                         res.controller, "per-axis hinf")
 
 
-def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap, min_disk_margin_db, n_random, seed, clock):
+def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap, min_disk_margin_db, n_random, seed, clock,
+             bp_scale=1.0):
     """Return (checks, history, stopped, kept index, final checks) of one D-K iteration at performance scale ``ps``."""
-    plant = dk_plant(stage, box, nominal.weights["x"], nominal.weights["y"], perf_scale=ps)
+    plant = dk_plant(stage, box, nominal.weights["x"], nominal.weights["y"], perf_scale=ps, bp_scale=bp_scale)
     checks, history, stopped = _iterate(stage, box, plant, nominal.Kh, w, d_order, max_iterations, g_cap, clock)
     k = _pick(checks, min_disk_margin_db)
     final = _final_checks(stage, box, checks[k]["controller"], min_disk_margin_db, n_random, seed, clock)
@@ -726,7 +690,7 @@ def _largest_met(res: "DkResult") -> str:
 
 def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max_iterations: int = 4,
               perf_scale: float | None = None, g_cap: float = 10.0, min_disk_margin_db: float = 3.0,
-              n_random: int = 200, seed: int = 0, require: bool = True) -> DkResult:
+              n_random: int = 200, seed: int = 0, require: bool = True, bp_scale: float = 1.0) -> DkResult:
     """Return the :class:`DkResult` of the D-G-K iteration over ``box`` (module docstring).
 
     Parameters
@@ -771,7 +735,7 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     nominal = nominal_start(stage, weights)
     clock.add("nominal 2x2 design", t0)
     run = lambda ps, bx: _attempt(stage, bx, nominal, ps, w, d_order, max_iterations, g_cap,  # noqa: E731
-                                  min_disk_margin_db, n_random, seed, clock)
+                                  min_disk_margin_db, n_random, seed, clock, bp_scale)
     best, attempts, used = _search(run, nominal.gamma, perf_scale, box)
     checks, history, stopped, k, final = best
     ctrl = checks[k]["controller"]
@@ -804,6 +768,6 @@ def history_table(res: DkResult) -> str:
 
 
 __all__ = ["DkPlant", "DkResult", "Scalings", "check_d_order", "closed_loop_response", "dg_scalings", "dk_design",
-           "dk_grid", "dk_plant", "fit_complex", "fit_magnitude", "fit_scalings", "history_table", "k_step", "make_controller",
+           "dk_grid", "dk_plant", "fit_magnitude", "fit_scalings", "history_table", "k_step", "make_controller",
            "max_d_order", "parse_dk_box", "random_radii", "s_bandwidth_hz", "scaled_norm", "scaled_plant",
            "vertex_radii"]
