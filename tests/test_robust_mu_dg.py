@@ -108,3 +108,40 @@ def test_repeated_real_scalar_bound_is_at_least_its_largest_real_eigenvalue():
         assert lo.value == pytest.approx(abs(lam[0].real), rel=1e-9)
         r = dg_bound(M)
         assert r.beta >= lo.value * (1 - 1e-9) and r.beta == certify(M, r.d, r.g)
+
+
+def _scan_lower(M, param, grid):
+    """mu >= 1/min max|delta| over det(I - M Delta) = 0, Delta = diag(dq on the 0 channels, x, y): four
+    determinants per grid value of dq (det is affine in x and in y), the real roots of Im y(x) = 0."""
+    k = M.shape[0]
+    c = []
+    for x, y in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        dl = np.where(param[None, :] == 0, grid[:, None], np.where(param == 1, x, y)[None, :])
+        c.append(np.linalg.det(np.eye(k)[None] - M[None] * dl[:, None, :]))
+    c0, c1, c2, c3 = c[0], c[1] - c[0], c[2] - c[0], c[3] - c[1] - c[2] + c[0]
+    qa, qb, qc = (c1 * np.conj(c3)).imag, (c0 * np.conj(c3) + c1 * np.conj(c2)).imag, (c0 * np.conj(c2)).imag
+    disc = np.sqrt(np.maximum(qb * qb - 4 * qa * qc, 0.0))
+    best = np.inf
+    for x in ((-qb + disc) / (2 * qa), (-qb - disc) / (2 * qa)):
+        y = (-(c0 + c1 * x) / (c2 + c3 * x)).real
+        ok = (qb * qb - 4 * qa * qc >= 0) & np.isfinite(x) & np.isfinite(y)
+        best = min(best, np.max(np.abs(np.stack([grid, x, y])), axis=0)[ok].min())
+    return 1.0 / best
+
+
+@pytest.mark.parametrize("defective", [False, True])
+def test_real_lower_matches_a_scan_of_determinants(defective):
+    # a repeated scalar on two channels and two single scalars; defective: the repeated block's M_QQ is a
+    # Jordan block (its eigenvectors are singular: real_lower takes its QR path)
+    rng = np.random.default_rng(12)
+    param = np.array([0, 0, 1, 2])
+    for _ in range(3):
+        M = rng.standard_normal((4, 4)) + 0.3j * rng.standard_normal((4, 4))
+        if defective:
+            M[:2, :2] = [[0.8, 1.0], [0.0, 0.8]]
+        lo = real_lower(M, param)
+        scan = _scan_lower(M, param, np.linspace(-4.0, 4.0, 80001))
+        assert lo.value >= scan * (1 - 1e-9)                  # never a worse Delta than the scan's
+        assert lo.value == pytest.approx(scan, rel=1e-3)      # and the same one (the scan's spacing 1e-4)
+        delta = lo.delta[param]
+        assert abs(np.linalg.det(np.eye(4) - M * delta[None, :])) < 1e-8

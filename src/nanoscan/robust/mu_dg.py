@@ -320,19 +320,40 @@ class LowerBound:
 
 
 def _pair_roots(M, param, q, dq, a, b):
-    """Return (n, 2, 3) candidate (delta_q, x, y) with det(I - M Delta) = 0, x, y real (nan if none)."""
+    """Return (n, 2, 3) candidate (delta_q, x, y) with det(I - M Delta) = 0, x, y real (nan if none).
+
+    With the channels ordered (q block Q; a, b), det(I - M Delta) = det(I - dq M_QQ) det(I - S Delta_ab),
+    S(dq) = M_ab,ab + dq M_ab,Q (I - dq M_QQ)^-1 M_Q,ab (the Schur complement), so up to the common
+    factor det(I - dq M_QQ), which leaves the real roots where they are, the determinant is
+    c0 + c1 x + c2 y + c3 x y with c0 = 1, c1 = -S_11, c2 = -S_22, c3 = det S. S comes from one
+    eigendecomposition of M_QQ for the whole grid (a QR per grid point when its eigenvectors are
+    ill-conditioned): the same quadratic as four determinants per point, at a fraction of the cost.
+    """
     k = M.shape[0]
-    dq = np.atleast_1d(dq)
-    base = np.zeros((dq.size, k))
-    if q is not None:
-        base[:, param == q] = dq[:, None]
-    cs = []
-    for xa, yb in ((0, 0), (1, 0), (0, 1), (1, 1)):
-        dl = base.copy()
-        dl[:, param == a] = xa
-        dl[:, param == b] = yb
-        cs.append(np.linalg.det(np.eye(k)[None] - M[None] * dl[:, None, :]))
-    c0, c1, c2, c3 = cs[0], cs[1] - cs[0], cs[2] - cs[0], cs[3] - cs[1] - cs[2] + cs[0]
+    dq = np.atleast_1d(np.asarray(dq, dtype=float))
+    ab = np.array([int(np.flatnonzero(param == a)[0]), int(np.flatnonzero(param == b)[0])])
+    Q = np.array([j for j in range(k) if j not in ab], dtype=int)    # the q block (labels: q, a, b)
+    S = np.broadcast_to(M[np.ix_(ab, ab)], (dq.size, 2, 2))
+    if Q.size:
+        lam, V = np.linalg.eig(M[np.ix_(Q, Q)])
+        if np.linalg.cond(V) < 1e8:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = dq[:, None] / (1.0 - dq[:, None] * lam[None, :])
+            S = S + np.einsum("ai,ni,ib->nab", M[np.ix_(ab, Q)] @ V, w, np.linalg.solve(V, M[np.ix_(Q, ab)]))
+        else:                                  # det[C, u, v] = kappa det(Z^H [u v]), Z the complement of C's columns
+            C = np.eye(k)[None][:, :, Q] - M[None][:, :, Q] * dq[:, None, None]
+            Z = np.linalg.qr(C, mode="complete")[0][:, :, Q.size:]
+            U = np.zeros((k, 4), complex)      # e_a, M e_a, e_b, M e_b: the a, b columns are e - x M e
+            U[ab[0], 0], U[:, 1], U[ab[1], 2], U[:, 3] = 1.0, M[:, ab[0]], 1.0, M[:, ab[1]]
+            P = Z.conj().transpose(0, 2, 1) @ U
+            det2 = lambda i, j: P[:, 0, i] * P[:, 1, j] - P[:, 1, i] * P[:, 0, j]   # noqa: E731
+            return _quad_roots(dq, det2(0, 2), -det2(1, 2), -det2(0, 3), det2(1, 3))
+    return _quad_roots(dq, np.ones(dq.size, complex), -S[:, 0, 0], -S[:, 1, 1],
+                       S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0])
+
+
+def _quad_roots(dq, c0, c1, c2, c3):
+    """Return (n, 2, 3) (dq, x, y): the real roots of c0 + c1 x + c2 y + c3 x y = 0 (Im of y(x) = 0: a quadratic in x)."""
     qa, qb, qc = np.imag(c1 * np.conj(c3)), np.imag(c0 * np.conj(c3) + c1 * np.conj(c2)), np.imag(c0 * np.conj(c2))
     disc = qb * qb - 4 * qa * qc
     out = np.full((dq.size, 2, 3), np.nan)
