@@ -145,3 +145,14 @@ def test_real_lower_matches_a_scan_of_determinants(defective):
         assert lo.value == pytest.approx(scan, rel=1e-3)      # and the same one (the scan's spacing 1e-4)
         delta = lo.delta[param]
         assert abs(np.linalg.det(np.eye(4) - M * delta[None, :])) < 1e-8
+
+
+def test_stacked_osborne_balances_each_matrix_as_alone():
+    from nanoscan.robust.mu_dg import osborne
+
+    rng = np.random.default_rng(13)
+    s = np.exp(rng.uniform(-8, 8, (6, 5)))
+    M = s[:, :, None] * (rng.standard_normal((6, 5, 5)) + 1j * rng.standard_normal((6, 5, 5))) / s[:, None, :]
+    M[2, 1, :] = 0.0                                                        # a zero row: that channel is left alone
+    for groups in (None, np.array([0, 0, 1, 2, 2])):
+        np.testing.assert_array_equal(osborne(M, groups), np.array([osborne(m, groups) for m in M]))

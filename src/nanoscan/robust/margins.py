@@ -42,18 +42,29 @@ def disk_from_alpha(alpha: float, freq_hz: float = math.nan) -> DiskMargin:
 
 def freq_response(sys, freq_hz, fs_hz: float) -> np.ndarray:
     """Return the (n, p, m) response of a discrete (A, B, C, D) at z = e^{j 2 pi f / fs_hz}."""
+    return response_function(sys, fs_hz)(freq_hz)
+
+
+def response_function(sys, fs_hz: float):
+    """Return freq_hz -> the (n, p, m) response of :func:`freq_response`, its factorisation done once."""
     A, B, C, D = sys
-    z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) / fs_hz)
     # One eigen-decomposition (diagonalizable in practice) instead of a solve per frequency;
     # fall back to direct solves when the eigenvectors are ill-conditioned.
     lam, V = np.linalg.eig(A)
+    n = A.shape[0]
     if np.linalg.cond(V) < 1e8:
         Bt = np.linalg.solve(V, B)
         Ct = C @ V
-        H = np.einsum("pk,nk,km->npm", Ct, 1.0 / (z[:, None] - lam[None, :]), Bt)
-        return H + D[None]
-    n = A.shape[0]
-    return np.array([C @ np.linalg.solve(zi * np.eye(n) - A, B) + D for zi in z])
+
+        def at(freq_hz):
+            z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) / fs_hz)
+            return np.einsum("pk,nk,km->npm", Ct, 1.0 / (z[:, None] - lam[None, :]), Bt) + D[None]
+        return at
+
+    def at_solved(freq_hz):
+        z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) / fs_hz)
+        return np.array([C @ np.linalg.solve(zi * np.eye(n) - A, B) + D for zi in z])
+    return at_solved
 
 
 def frequency_grid(fs_hz: float, n: int = 4000) -> np.ndarray:

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nanoscan import progress
-from nanoscan.robust.margins import freq_response
+from nanoscan.robust.margins import response_function
 from nanoscan.robust.crossings import Crossing, directions, emulation_crossing, ray_crossing
 from nanoscan.robust.mu_dg import dg_bound, osborne, real_lower
 from nanoscan.sim.loop import chain, controller_ss
@@ -99,28 +99,38 @@ def uncertain_plant(stage, *, f1_range: float, gain_range: float):
     return ch.A, Bw, ch.B, Cz, Dzw, Dzu, ch.C, Dw, ch.D, ch.delay_s, {"f1": nf, "gain": ng}
 
 
-def closed_loop_m(stage, controller, freq_hz, *, f1_range: float = 0.1, gain_range: float = 0.1):
-    """Return (M, blocks): M (n, k, k) from w to z with the loop closed, per frequency [Hz]."""
+def loop_m(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.1):
+    """Return (m_at, blocks): m_at(freq_hz) -> M (n, k, k) of :func:`closed_loop_m`, the plant built once.
+
+    For callers that evaluate M many times (the grid, the emulation crossings' bisections).
+    """
     A, Bw, Bu, Cz, Dzw, Dzu, C, Dw, D, delay_s, blocks = uncertain_plant(stage, f1_range=f1_range, gain_range=gain_range)
-    f = np.asarray(freq_hz, dtype=float)
-    s = 2j * np.pi * f
     T = 1.0 / stage.fs_hz
     c = stage.converters.computation_delay_samples
-    Kd = freq_response(controller_ss(controller), f, stage.fs_hz)
-    hold = np.where(f > 0, (1 - np.exp(-s * T)) / np.where(f > 0, s * T, 1.0), 1.0)
-    out = []
-    n = A.shape[0]
-    for i, si in enumerate(s):
-        R = np.linalg.solve(si * np.eye(n) - A, np.hstack([Bw, Bu]))
-        k = Bw.shape[1]
-        Pzw, Pzu = Cz @ R[:, :k] + Dzw, Cz @ R[:, k:] + Dzu
-        Sd = np.diag(np.exp(-si * delay_s))
-        Pvw, Pvu = Sd @ (C @ R[:, :k] + Dw), Sd @ (C @ R[:, k:] + D)
-        Kc = Kd[i] * np.exp(-si * c * T) * hold[i]        # controller, computation delay, hold
+    Kd_at = response_function(controller_ss(controller), stage.fs_hz)
+    Bwu = np.hstack([Bw, Bu])
+    n, k = A.shape[0], Bw.shape[1]
+
+    def m_at(freq_hz) -> np.ndarray:
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        s = 2j * np.pi * f
+        hold = np.where(f > 0, (1 - np.exp(-s * T)) / np.where(f > 0, s * T, 1.0), 1.0)
+        R = np.linalg.solve(s[:, None, None] * np.eye(n) - A, np.broadcast_to(Bwu, (f.size,) + Bwu.shape))
+        Pzw, Pzu = Cz @ R[:, :, :k] + Dzw, Cz @ R[:, :, k:] + Dzu
+        sd = np.exp(-s[:, None] * delay_s[None, :])[:, :, None]             # the sensor delays
+        Pvw, Pvu = sd * (C @ R[:, :, :k] + Dw), sd * (C @ R[:, :, k:] + D)
+        Kc = Kd_at(f) * (np.exp(-s * c * T) * hold)[:, None, None]        # controller, computation delay, hold
         # u = -Kc v,  v = Pvw w + Pvu u  ->  u = -(I + Kc Pvu)^-1 Kc Pvw w
         U = -np.linalg.solve(np.eye(2) + Kc @ Pvu, Kc @ Pvw)
-        out.append(Pzw + Pzu @ U)
-    return np.array(out), blocks
+        return Pzw + Pzu @ U
+
+    return m_at, blocks
+
+
+def closed_loop_m(stage, controller, freq_hz, *, f1_range: float = 0.1, gain_range: float = 0.1):
+    """Return (M, blocks): M (n, k, k) from w to z with the loop closed, per frequency [Hz]."""
+    m_at, blocks = loop_m(stage, controller, f1_range=f1_range, gain_range=gain_range)
+    return m_at(freq_hz), blocks
 
 
 def mu_upper_dg(M: np.ndarray, start=None) -> tuple:
@@ -139,11 +149,10 @@ def _screened_bounds(M: np.ndarray, param: np.ndarray, t, first=(), floor: float
     counts as converged only if it did not stop there. ``floor`` starts the running peak.
     """
     n = M.shape[0]
-    upper = np.empty(n)
-    for i in range(n):
-        s = np.exp(osborne(M[i]))
-        upper[i] = float(np.linalg.norm(s[:, None] * M[i] / s[None, :], 2))
-        t.advance()
+    x = osborne(M)                             # every matrix balanced on its own, in one pass
+    s = np.exp(x)
+    upper = np.linalg.svd(s[:, :, None] * M / s[:, None, :], compute_uv=False)[:, 0]
+    t.advance(n)
     conv = np.zeros(n, bool)
     lower = np.full(n, np.nan)
     sol: dict = {}
@@ -154,7 +163,7 @@ def _screened_bounds(M: np.ndarray, param: np.ndarray, t, first=(), floor: float
             break                              # the screens are in decreasing order from here
         near = [j for j in (i - 1, i + 1) if j in sol]
         r = dg_bound(M[i], start=sol[near[0]] if near else None, rel_tol=1e-4,
-                     stop_below=0.0 if i in first else best)
+                     stop_below=0.0 if i in first else best, log_scale=x[i])
         upper[i], sol[i] = min(upper[i], r.beta), r
         conv[i] = i in first or upper[i] > best
         if conv[i]:
@@ -176,9 +185,8 @@ def box_crossings(stage, controller, *, f1_range: float, gain_range: float, bloc
     return tuple(ray_crossing(stage, ctrl, v, r) for v in directions(active))
 
 
-def _crossing_freqs(stage, controller, crossings, param, *, f1_range, gain_range) -> np.ndarray:
+def _crossing_freqs(stage, m_at, crossings, param) -> np.ndarray:
     """Return the exact and the emulation crossing frequencies [Hz] of the rays that reached an edge."""
-    m_at = lambda f: closed_loop_m(stage, controller, f, f1_range=f1_range, gain_range=gain_range)[0]  # noqa: E731
     out = []
     for c in crossings:
         if not math.isinf(c.t_edge) and 0 < c.freq_hz < 0.5 * stage.fs_hz:
@@ -209,23 +217,22 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
         could hold the peak, screened elsewhere; ``lower`` a real-mu lower bound where converged;
         ``peak`` = max(grid peak, 1/t_e of the rays), ``crossings`` the rays.
     """
-    blocks = closed_loop_m(stage, controller, [1.0], f1_range=f1_range, gain_range=gain_range)[1]
+    m_at, blocks = loop_m(stage, controller, f1_range=f1_range, gain_range=gain_range)
     param = _param_labels(blocks)
     cross = box_crossings(stage, controller, f1_range=f1_range, gain_range=gain_range, blocks=blocks)
-    kw = {"f1_range": f1_range, "gain_range": gain_range}
     if freq_hz is None:
-        fc = _crossing_freqs(stage, controller, cross, param, **kw)
+        fc = _crossing_freqs(stage, m_at, cross, param)
         f = np.unique(np.concatenate([np.geomspace(10.0, 0.4999 * stage.fs_hz, 300), fc]))
         first = np.searchsorted(f, fc)
     else:
         f, first = np.asarray(freq_hz, dtype=float), np.array([], int)
-    M, _ = closed_loop_m(stage, controller, f, **kw)
+    M = m_at(f)
     with progress.task("mu upper bound", total=f.size + (41 if freq_hz is None else 0), unit="frequencies") as t:
         ub, conv, lb = _screened_bounds(M, param, t, first=set(first.tolist()))
         if freq_hz is None:
             i = int(np.argmax(ub))
             fine = np.linspace(f[max(i - 1, 0)], f[min(i + 1, f.size - 1)], 41)
-            Mf, _ = closed_loop_m(stage, controller, fine, **kw)
+            Mf = m_at(fine)
             uf, cf, lf = _screened_bounds(Mf, param, t, floor=float(ub.max()))
             f, ub, conv, lb = (np.concatenate(p) for p in ((f, fine), (ub, uf), (conv, cf), (lb, lf)))
             order = np.argsort(f, kind="stable")

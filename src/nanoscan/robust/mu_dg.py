@@ -51,24 +51,35 @@ class DGBound:
 
 
 def osborne(M: np.ndarray, groups: np.ndarray | None = None, iters: int = 40) -> np.ndarray:
-    """Return log s with diag(s) |M| diag(1/s) balanced (each group's row and column 2-norms equal)."""
-    k = M.shape[0]
-    groups = np.arange(k) if groups is None else groups
-    A = np.abs(M) ** 2
-    np.fill_diagonal(A, 0.0)
-    x = np.zeros(k)
+    """Return log s with diag(s) |M| diag(1/s) balanced (each group's row and column 2-norms equal).
+
+    ``M`` may be a stack (n, k, k): each matrix is balanced on its own (its own stop), in one pass.
+    """
+    M = np.asarray(M)
+    one = M.ndim == 2
+    Ms = M[None] if one else M
+    n, k = Ms.shape[0], Ms.shape[-1]
+    groups = np.arange(k) if groups is None else np.asarray(groups)
+    ng = int(groups.max()) + 1
+    P = np.zeros((k, ng))                       # channel -> group sums
+    P[np.arange(k), groups] = 1.0
+    A = np.abs(Ms) ** 2
+    A[:, np.arange(k), np.arange(k)] = 0.0
+    x = np.zeros((n, k))
+    act = np.arange(n)
     for _ in range(iters):
-        e = np.exp(2.0 * x)
-        B = A * (e[:, None] / e[None, :])
-        r = np.bincount(groups, B.sum(1), minlength=k)
-        c = np.bincount(groups, B.sum(0), minlength=k)
+        e = np.exp(2.0 * x[act])
+        B = A[act] * (e[:, :, None] / e[:, None, :])
+        r, c = B.sum(2) @ P, B.sum(1) @ P
         ok = (r > 0) & (c > 0)
-        step = np.where(ok, 0.25 * np.log(np.where(ok, c, 1.0) / np.where(ok, r, 1.0)), 0.0)[groups]
+        step = np.where(ok, 0.25 * np.log(np.where(ok, c, 1.0) / np.where(ok, r, 1.0)), 0.0)[:, groups]
         step = np.clip(step, -10.0, 10.0)
-        x += step
-        if np.abs(step).max() < 1e-4:
+        x[act] += step
+        act = act[np.abs(step).max(1) >= 1e-4]
+        if not act.size:
             break
-    return x - x.mean()
+    x -= x.mean(1, keepdims=True)
+    return x[0] if one else x
 
 
 def certify(M: np.ndarray, d: np.ndarray, g: np.ndarray) -> float:
@@ -252,7 +263,7 @@ def _dinkelbach(R, Gb, E, y_d, y_g, *, c, rel_tol, max_levels, stop_t=-1.0, sigm
 
 def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = None,
              rel_tol: float = 1e-6, g_cap: float = 1e3, max_levels: int = 400,
-             stop_below: float = 0.0) -> DGBound:
+             stop_below: float = 0.0, log_scale: np.ndarray | None = None) -> DGBound:
     """Return the certified :class:`DGBound` of mu(M) for the structure (``groups``, ``real``).
 
     Parameters
@@ -275,6 +286,8 @@ def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = N
     stop_below : float
         Stop as soon as the bound is <= this (a screening threshold: the result is still a
         certified upper bound, only not converged); 0 converges fully.
+    log_scale : array (k,), optional
+        ``osborne(M, groups)``, when the caller has it already (``mu_bound``'s screen).
     """
     M = np.asarray(M, dtype=complex)
     k = M.shape[0]
@@ -282,8 +295,7 @@ def dg_bound(M: np.ndarray, *, groups=None, real=None, start: DGBound | None = N
     real = np.ones(k, bool) if real is None else np.asarray(real, dtype=bool)
     if not np.all(np.isfinite(M)) or not np.any(M):
         return DGBound(0.0 if np.all(np.isfinite(M)) else math.inf, np.ones(k), np.zeros(k), 0)
-    x = osborne(M, groups)
-    s = np.exp(x)
+    s = np.exp(osborne(M, groups) if log_scale is None else np.asarray(log_scale, dtype=float))
     Mb = s[:, None] * M / s[None, :]
     R, Gb, E = _pencil(Mb, groups, real)
     nd = R.shape[0]
