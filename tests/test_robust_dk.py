@@ -180,3 +180,38 @@ def test_design_dk_refusals_write_nothing(tmp_path, capsys, args, rc, match):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(match, err[0])
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_design_dk_command_end_to_end(tmp_path):
+    """``nanoscan design --method dk`` as a user runs it (a subprocess of the installed package): exit 0, the history
+    table and the one-line summary on stdout, a controller file whose meta.robust is the D-K record, and ``nanoscan
+    robust`` then reports the bound over the design box from that file alone."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import nanoscan
+    from nanoscan.formats import controller_json
+
+    env = {**__import__("os").environ, "PYTHONPATH": str(Path(nanoscan.__file__).resolve().parents[1]),
+           "OPENBLAS_NUM_THREADS": "1"}
+    out = tmp_path / "k.json"
+    r = subprocess.run([sys.executable, "-m", "nanoscan", "design", "yong2009", "--robust", "f1=0.9:1.1,gain=0.9:1.1",
+                        "--method", "dk", "--dk-iterations", "2", "--out", str(out)],
+                       capture_output=True, text=True, env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert re.search(r"^\s+iter\s+gamma\s+mu \(model\)", r.stdout, re.M)
+    summary = re.search(r"\|S\| bandwidth (\d+) Hz against (\d+) Hz .*; mu ([\d.]+) over the box", r.stdout)
+    assert summary, r.stdout
+    ctrl = controller_json.load(out)
+    rec = ctrl.meta["robust"]
+    assert rec["method"] == "dk" and rec["passed"] and rec["box"]["f1_scale"] == [0.9, 1.1]
+    assert float(summary.group(3)) == pytest.approx(rec["mu"]["peak"], rel=1e-2)
+    assert rec["random_points"]["unstable"] == 0 and rec["random_points"]["n"] == 200
+    r2 = subprocess.run([sys.executable, "-m", "nanoscan", "robust", str(out), "--stage", "yong2009", "--json", "--no-plots"],
+                        capture_output=True, text=True, env=env, timeout=900)
+    assert r2.returncode == 0, r2.stderr[-2000:]
+    doc = json.loads(r2.stdout)
+    assert doc["dk_box_mu"]["peak"] == pytest.approx(rec["mu"]["peak"], rel=1e-6)

@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=["hinf", "pi", "notch-pi", "hinf-mimo", "dk"], default="hinf",
                    help="dk: D-G-K iteration over the 2x2 loop for the --robust box (docs/robustness.md)")
     p.add_argument("--d-order", type=int, default=None,
-                   help="--method dk: order of each fitted D/G scaling (default 1; at most the grid's limit)")
+                   help="--method dk: order of each D scaling (default 2; at most the grid's limit)")
     p.add_argument("--dk-iterations", type=int, default=None, help="--method dk: K steps at most (default 4)")
     p.add_argument("--stage", default=None, help="true stage (preset or TOML) to verify a MODEL.json design on")
     p.add_argument("--integrator-route", choices=["shift", "disturbance"], default="shift")
@@ -196,11 +196,11 @@ def _run_dk(args) -> int:
     """``design --robust BOX --method dk``: D-G-K iteration over the 2x2 loop (nanoscan.robust.dk)."""
     from nanoscan import progress
     from nanoscan.formats import controller_json as ctl
-    from nanoscan.robust.dk import check_d_order, dk_design, dk_grid, history_table, parse_dk_box
+    from nanoscan.robust.dk import DEFAULT_D_ORDER, check_d_order, dk_design, dk_grid, history_table, parse_dk_box
 
     box = parse_dk_box(args.robust)
     stage = _robust_stage(args)
-    order = check_d_order(1 if args.d_order is None else args.d_order, dk_grid(stage, box).size)
+    order = check_d_order(DEFAULT_D_ORDER if args.d_order is None else args.d_order, dk_grid(stage, box).size)
     print(f"D-K design of {stage.name} over " + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in box.items()),
           file=sys.stderr)
     with progress.task(f"D-K design of {stage.name}"):

@@ -21,15 +21,19 @@ The iteration (robust performance: the uncertainty channels and the performance 
   upper bound), G real diagonal on the real channels, one D for the full complex performance
   block (normalised to 1). With S = D^(1/2), Gh = S^-1 G S^-1 / beta the bound at level beta is
   sigma_max((S M S^-1 / beta - j Gh) (I + Gh^2)^(-1/2)) <= 1 (Young, Newlin & Doyle 1995).
-- **Fit.** Per channel, S_i(jw) and R_i(jw) ~ (1 + gh_i^2)^(-1/2) / s_i are fitted in magnitude by
-  stable minimum-phase rational functions of order ``d_order`` (products of real first-order
-  sections k prod (s/z + 1)/(s/p + 1), z, p > 0: stable and minimum phase by construction), and the
-  K-independent path -j gh_i S_i R_i by a stable rational function with fixed real poles (linear
-  least squares). The phases of the magnitude fits cancel in the loop (diagonal unitary factors),
-  so the scaled H-infinity norm stands for the bound above at the fitted scalings.
+- **Scalings.** Per channel, rational scalings valid at every frequency (``nanoscan.robust.scalings``:
+  a stable minimum-phase S_i of order ``d_order`` for D, and for G an odd rational g(w) realised as
+  H_i = D/Q, Gamma_i = N/Q with Q a Hurwitz spectral factor), optimised for the smallest peak of
+  the previous controller's scaled norm over the grid and 20 points below and above it, from the
+  per-frequency optimum. At exact scalings that norm is 1; it is recorded per iteration
+  (``fitted_norm_of_previous``).
 - **K step.** ``nanoscan.design.synth.hinfsyn`` on the scaled plant. The G term makes the real
   parameters count as real (a D-only scaling treats them as complex: a complex +-30 % on a mode of
   damping 0.01 puts its pole in the right half plane, so D-K alone has mu ~ r / zeta >> 1 for any K).
+
+Because the scalings are valid, the scaled plant's H-infinity norm gamma <= 1 certifies the
+robust-performance bound beta on the design model at all frequencies, and the previous controller
+is feasible for the K step at its scaled norm: gamma of each K step is about 1.00-1.05 here.
 
 It stops when the peak of the bound (on the design model) has not fallen by 1 % or is below 1, or
 after ``max_iterations``. Each iteration's controller is made (integrators back, balanced
@@ -73,6 +77,9 @@ from nanoscan.sim.loop import chain, controller_ss, spectral_radius
 
 #: the largest D order whatever the grid
 MAX_D_ORDER = 8
+#: the D order of ``design --method dk`` unless --d-order: on yong2009 f1 +-30 % orders 1, 2, 3 kept 278.8,
+#: 286.6, 287.3 Hz (mu 1.003, 1.015, 1.015) at 40-42 s CPU each
+DEFAULT_D_ORDER = 2
 #: the performance scale raised by these factors when the box already has an unmodelled term and x 1 fails
 PERF_SCALE_UP = (1.5,)
 #: the unmodelled-dynamics block (relative error at high frequency) added when the first attempt fails the box
@@ -523,7 +530,7 @@ def worst_vertex_disk_db(stage, ctrl, box: dict) -> float:
                for c in itertools.product(*(box[n] for n in names)))
 
 
-def _d_step(plant: DkPlant, Kh, w, d_order, g_cap, clock: _Clock, previous: "Scalings | None" = None) -> tuple:
+def _d_step(plant: DkPlant, Kh, w, d_order, clock: _Clock, previous: "Scalings | None" = None) -> tuple:
     """Return (beta peak, Scalings, fitted norm of K_h at them): the D-G step and its fits on the design model."""
     t0 = time.process_time()
     M = closed_loop_response(plant, Kh, w)
@@ -546,7 +553,7 @@ def _entry(i, gamma, beta, peak_hz, fitted, v, d_order, sc_states) -> dict:
             "s_bandwidth_hz": v["bandwidth_hz"]}
 
 
-def _iterate(stage, box, plant: DkPlant, K0, w, d_order: int, max_iterations: int, g_cap: float, clock: _Clock):
+def _iterate(stage, box, plant: DkPlant, K0, w, d_order: int, max_iterations: int, clock: _Clock):
     """Return (checks, history, stopped): the D-K iteration from K0 (module docstring)."""
     Kh, gamma, best, sc = K0, math.nan, math.inf, None
     checks, history = [], []
@@ -554,7 +561,7 @@ def _iterate(stage, box, plant: DkPlant, K0, w, d_order: int, max_iterations: in
     with progress.task("D-K iteration", total=max_iterations + 1, unit="iterations") as t:
         for i in range(max_iterations + 1):
             v = _verify_iteration(stage, box, Kh, clock)
-            beta, sc, fitted, hz = _d_step(plant, Kh, w, d_order, g_cap, clock, previous=sc)
+            beta, sc, fitted, hz = _d_step(plant, Kh, w, d_order, clock, previous=sc)
             checks.append(v)
             history.append(_entry(i, gamma, beta, hz, fitted, v, d_order, sc.nstates))
             t.advance()
@@ -646,11 +653,11 @@ def nominal_start(stage, weights: str) -> NominalStart:
                         res.controller, "per-axis hinf")
 
 
-def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, g_cap, min_disk_margin_db, n_random, seed, clock,
+def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, min_disk_margin_db, n_random, seed, clock,
              bp_scale=1.0):
     """Return (checks, history, stopped, kept index, final checks) of one D-K iteration at performance scale ``ps``."""
     plant = dk_plant(stage, box, nominal.weights["x"], nominal.weights["y"], perf_scale=ps, bp_scale=bp_scale)
-    checks, history, stopped = _iterate(stage, box, plant, nominal.Kh, w, d_order, max_iterations, g_cap, clock)
+    checks, history, stopped = _iterate(stage, box, plant, nominal.Kh, w, d_order, max_iterations, clock)
     k = _pick(checks, min_disk_margin_db)
     final = _final_checks(stage, box, checks[k]["controller"], min_disk_margin_db, n_random, seed, clock)
     return checks, history, stopped, k, final
@@ -688,8 +695,8 @@ def _largest_met(res: "DkResult") -> str:
     return "; ".join(parts) if parts else "nothing checked"
 
 
-def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max_iterations: int = 4,
-              perf_scale: float | None = None, g_cap: float = 10.0, min_disk_margin_db: float = 3.0,
+def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = DEFAULT_D_ORDER, max_iterations: int = 4,
+              perf_scale: float | None = None, min_disk_margin_db: float = 3.0,
               n_random: int = 200, seed: int = 0, require: bool = True, bp_scale: float = 1.0) -> DkResult:
     """Return the :class:`DkResult` of the D-G-K iteration over ``box`` (module docstring).
 
@@ -710,14 +717,16 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
         The performance channels are divided by it. Default: the nominal 2x2 design's gamma (the
         nominal performance alone is then about 1 in the robust-performance bound). When the kept
         controller fails the box, :func:`_search` adds an unmodelled block (or raises the scale).
-    g_cap : float
-        |G| of the real channels (scaled, per frequency) is capped at this before the fits.
     min_disk_margin_db : float
         Multiloop disk gain margin required at every vertex.
     n_random, seed : int
         Interior points checked by the spectral radius (``numpy.random.default_rng(seed)``).
     require : bool
         Raise ``DesignError`` when the kept controller fails the box (default); False returns it.
+    bp_scale : float
+        Scale of the coupling-disturbance weight W_bp in the performance channels (1: the nominal
+        design's). On yong2009 f1 +-30 % that channel sets the robust-performance peak (6.5 at
+        2698 Hz against 0.57 for robust stability alone there).
 
     Raises
     ------
@@ -734,7 +743,7 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = 1, max
     t0 = time.process_time()
     nominal = nominal_start(stage, weights)
     clock.add("nominal 2x2 design", t0)
-    run = lambda ps, bx: _attempt(stage, bx, nominal, ps, w, d_order, max_iterations, g_cap,  # noqa: E731
+    run = lambda ps, bx: _attempt(stage, bx, nominal, ps, w, d_order, max_iterations,  # noqa: E731
                                   min_disk_margin_db, n_random, seed, clock, bp_scale)
     best, attempts, used = _search(run, nominal.gamma, perf_scale, box)
     checks, history, stopped, k, final = best
