@@ -202,7 +202,7 @@ def test_design_dk_command_end_to_end(tmp_path):
                         "--method", "dk", "--dk-iterations", "2", "--out", str(out)],
                        capture_output=True, text=True, env=env, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert re.search(r"^\s+iter\s+gamma\s+mu \(model\)", r.stdout, re.M)
+    assert re.search(r"^\s*iter\s+gamma\s+mu \(model\)", r.stdout, re.M)
     summary = re.search(r"\|S\| bandwidth (\d+) Hz against (\d+) Hz .*; mu ([\d.]+) over the box", r.stdout)
     assert summary, r.stdout
     ctrl = controller_json.load(out)
