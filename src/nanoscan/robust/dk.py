@@ -82,6 +82,10 @@ MAX_D_ORDER = 8
 DEFAULT_D_ORDER = 2
 #: the performance scale raised by these factors when the box already has an unmodelled term and x 1 fails
 PERF_SCALE_UP = (1.5,)
+#: the attempt that trades a guaranteed box's room (mu < 1) for bandwidth: performance x 2, coupling weight x 0.3
+#: (``_search``; yong2009 f1 +-10 %: x 2 alone 270.7 Hz, x 0.3 alone 281.3 Hz, both 327.6 Hz)
+SLACK_PERF = 0.5
+SLACK_BP = 0.3
 #: the unmodelled-dynamics block (relative error at high frequency) added when the first attempt fails the box
 MARGIN_UNMODELLED = 0.3
 #: grid points per fitted coefficient (a fit of order n has 2n + 1)
@@ -561,7 +565,13 @@ def _iterate(stage, box, plant: DkPlant, K0, w, d_order: int, max_iterations: in
     with progress.task("D-K iteration", total=max_iterations + 1, unit="iterations") as t:
         for i in range(max_iterations + 1):
             v = _verify_iteration(stage, box, Kh, clock)
-            beta, sc, fitted, hz = _d_step(plant, Kh, w, d_order, clock, previous=sc)
+            try:
+                beta, sc, fitted, hz = _d_step(plant, Kh, w, d_order, clock, previous=sc)
+            except DesignError as exc:
+                if not checks:
+                    raise
+                stopped = f"the D step of iteration {i} failed: {str(exc)[:160]}"
+                break
             checks.append(v)
             history.append(_entry(i, gamma, beta, hz, fitted, v, d_order, sc.nstates))
             t.advance()
@@ -663,6 +673,11 @@ def _attempt(stage, box, nominal, ps, w, d_order, max_iterations, min_disk_margi
     return checks, history, stopped, k, final
 
 
+def _mu_below_one(a) -> bool:
+    mu = a[0][a[3]]["mu"]
+    return a[4][0] and mu is not None and mu.peak < 1
+
+
 def _search(run, gamma0: float, perf_scale, box: dict):
     """Return (best attempt, attempts, box of the best): x 1 of the nominal gamma on ``box``, then the fallbacks.
 
@@ -671,6 +686,14 @@ def _search(run, gamma0: float, perf_scale, box: dict):
     (``unmodelled=MARGIN_UNMODELLED``: a complex multiplicative input error, which is what a disk
     margin tolerates) if the box has none, else the performance scale is raised x 1.5 (``PERF_SCALE_UP``).
     The first passing attempt is kept, else the last.
+
+    Where that attempt meets the box with mu < 1 (a guarantee with room to spare) and the
+    performance scale is the default, the room is traded for bandwidth: one more attempt with the
+    performance channels x 1/``SLACK_PERF`` and the coupling-disturbance weight x ``SLACK_BP``,
+    kept if it also meets the box with mu < 1 and has the wider bandwidth. (On yong2009 f1 +-10 %:
+    254.4 Hz, mu 0.43 -> 327.6 Hz, mu 0.67. The coupling channel is what the uncertainty inflates:
+    it sets the robust-performance peak, 6.5 at 2698 Hz on the +-30 % box against 0.57 for
+    robust stability alone there, and costs bandwidth to reject a coupling disturbance robustly.)
     """
     plan = [(gamma0 if perf_scale is None else perf_scale, box)]
     if "unmodelled" not in box:
@@ -678,11 +701,22 @@ def _search(run, gamma0: float, perf_scale, box: dict):
     else:
         plan += [(plan[0][0] * f, box) for f in PERF_SCALE_UP]
     attempts, a = [], None
+
+    def attempt(ps, bx, bp):
+        r = run(ps, bx, bp)
+        mu = r[0][r[3]]["mu"]
+        attempts.append({"perf_scale": ps, "bp_scale": bp, "unmodelled": bx.get("unmodelled", (0, None))[1],
+                         "best_iteration": r[3], "passed": r[4][0], "why": r[4][1],
+                         "s_bandwidth_hz": r[0][r[3]]["bandwidth_hz"], "mu": None if mu is None else mu.peak})
+        return r
+
     for ps, bx in plan:
-        a = run(ps, bx)
-        attempts.append({"perf_scale": ps, "unmodelled": bx.get("unmodelled", (0, None))[1], "best_iteration": a[3],
-                         "passed": a[4][0], "why": a[4][1], "s_bandwidth_hz": a[0][a[3]]["bandwidth_hz"]})
+        a = attempt(ps, bx, 1.0)
         if a[4][0]:
+            if perf_scale is None and _mu_below_one(a):
+                b = attempt(ps * SLACK_PERF, bx, SLACK_BP)
+                if _mu_below_one(b) and b[0][b[3]]["bandwidth_hz"] > a[0][a[3]]["bandwidth_hz"]:
+                    return b, attempts, bx
             return a, attempts, bx
     return a, attempts, bx
 
@@ -743,8 +777,8 @@ def dk_design(stage, box: dict, *, weights: str = "paper", d_order: int = DEFAUL
     t0 = time.process_time()
     nominal = nominal_start(stage, weights)
     clock.add("nominal 2x2 design", t0)
-    run = lambda ps, bx: _attempt(stage, bx, nominal, ps, w, d_order, max_iterations,  # noqa: E731
-                                  min_disk_margin_db, n_random, seed, clock, bp_scale)
+    run = lambda ps, bx, bp: _attempt(stage, bx, nominal, ps, w, d_order, max_iterations,  # noqa: E731
+                                      min_disk_margin_db, n_random, seed, clock, bp_scale * bp)
     best, attempts, used = _search(run, nominal.gamma, perf_scale, box)
     checks, history, stopped, k, final = best
     ctrl = checks[k]["controller"]

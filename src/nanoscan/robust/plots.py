@@ -65,7 +65,8 @@ def plot_front(rows, path):
     """Draw the tolerance x bandwidth front (``benchmarks/bench_robust_front.py`` rows) to ``path``.
 
     ``rows``: dicts with ``tolerance`` (f1 +-fraction), ``method`` and ``bandwidth_hz`` (nan where
-    the design failed) and ``passed``; one line per method, open markers where the box was not met.
+    the design failed), ``passed`` and optionally ``mu``; one line per method, open markers where
+    the box was not met, a star where mu < 1 (stability guaranteed over the box by the bound).
 
     Returns
     -------
@@ -84,10 +85,12 @@ def plot_front(rows, path):
         y = [r["bandwidth_hz"] for r in rs]
         line, = ax.plot(x, y, "-", label=method)
         for xi, yi, r in zip(x, y, rs):
-            ax.plot(xi, yi, "o", color=line.get_color(), mfc=line.get_color() if r["passed"] else "none")
+            mark = "*" if r.get("mu", float("inf")) < 1 else "o"
+            ax.plot(xi, yi, mark, ms=11 if mark == "*" else 6, color=line.get_color(),
+                    mfc=line.get_color() if r["passed"] else "none")
     ax.set_xlabel("f1 tolerance [+- %] (gains +-10 %)")
     ax.set_ylabel("|S| bandwidth [Hz]")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    ax.set_title("tolerance x bandwidth (filled: the box met)")
+    ax.set_title("tolerance x bandwidth (filled: the box met; star: mu < 1)")
     return save_figure(fig, path)

@@ -43,6 +43,8 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.signal import tf2ss
 
+from nanoscan.errors import DesignError
+
 #: bumps in each real channel's g(w)
 G_BUMPS = 2
 #: |a_k| bound: |g| up to ~10 (h = 0.1). The roots of Q reach about c |a| and c / |a|; with c inside the grid's
@@ -91,7 +93,8 @@ def g_polynomials(a: np.ndarray, c: np.ndarray) -> tuple:
     roots = np.roots(E)
     stable = roots[roots.real < 0]
     if stable.size != (E.size - 1) // 2:
-        raise ArithmeticError("the spectral factor of D^2 - N^2 has roots on the imaginary axis")
+        raise DesignError("D-K scalings: the spectral factor of D^2 - N^2 has roots on the imaginary axis "
+                          f"(g bumps a = {np.round(a, 4).tolist()}, c = {np.round(c, 4).tolist()})")
     Q = np.real(np.poly(stable)) * math.sqrt(abs(E[0]))
     return D, N, Q
 
