@@ -208,7 +208,8 @@ def _run_dk(args) -> int:
                         max_iterations=4 if args.dk_iterations is None else args.dk_iterations)
     ctl.save(res.controller, args.out)
     print(history_table(res))
-    mu = f"mu {res.mu.peak:.3g} over the box" if res.mu is not None else "no mu (no f1/gain term)"
+    mu = (f"mu {res.mu.peak:.3g} over the box ({'stability guaranteed' if res.mu.peak < 1 else 'not a guarantee: >= 1'})"
+          if res.mu is not None else "no mu (no f1/gain term)")
     worst = min(v["disk_margin_db"] for v in res.vertices) if res.vertices else float("nan")
     print(f"|S| bandwidth {res.bandwidth_hz:.0f} Hz against {res.nominal_bandwidth_hz:.0f} Hz of the nominal 2x2 "
           f"design ({100 * res.bandwidth_hz / res.nominal_bandwidth_hz:.0f} %); {mu}; worst-vertex disk margin "
