@@ -475,7 +475,7 @@ class DkResult:
     why: str
     profile_s: dict = field(default_factory=dict)   # CPU seconds per step
     cpu_s: float = 0.0
-    attempts: list = field(default_factory=list)     # per performance scale tried: scale, kept iteration, passed
+    attempts: list = field(default_factory=list)     # per attempt: performance and W_bp scales, unmodelled, kept iteration, passed, mu, bandwidth
     start: str = "hinf-mimo"                         # the nominal design the iteration started from
 
     def record(self) -> dict:
