@@ -116,14 +116,16 @@ def targets(rows: list) -> list:
 
 
 def medians(rows: list) -> list:
-    """Return the lines of the family medians per tolerance and method (failed designs count as 0 Hz)."""
+    """Return the lines of the family medians per tolerance and method (a design that failed or misses the box
+    counts as 0 Hz: it is not a design for that box)."""
     out = []
     for tol in sorted({r["tolerance"] for r in rows}):
         for m in ("nominal", "weights", "dk"):
             rs = [r for r in rows if r["tolerance"] == tol and r["method"] == m]
             if not rs:
                 continue
-            bw = [r["bandwidth_hz"] if np.isfinite(r.get("bandwidth_hz", math.nan)) else 0.0 for r in rs]
+            bw = [r["bandwidth_hz"] if r.get("passed") and np.isfinite(r.get("bandwidth_hz", math.nan)) else 0.0
+                  for r in rs]
             met = sum(bool(r.get("passed")) for r in rs)
             disk = [r["disk_db"] for r in rs if "disk_db" in r and np.isfinite(r["disk_db"])]
             out.append(f"  +-{100 * tol:3.0f} % {m:8s} median |S| bw {np.median(bw):6.1f} Hz (p10..p90 "
