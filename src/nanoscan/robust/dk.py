@@ -71,7 +71,7 @@ from nanoscan.robust.lft import UNMODELLED_MAX, uncertain_lft
 from nanoscan.robust.margins import disk_margins, frequency_grid, sensitivities
 from nanoscan.robust.mu import mu_bound
 from nanoscan.robust.mu_dg import dg_bound
-from nanoscan.robust.scalings import optimise_scalings, sections_ss
+from nanoscan.robust.scalings import optimise_scalings
 from nanoscan.robust.vary import first_modes, vary_stage
 from nanoscan.sim.loop import chain, controller_ss, spectral_radius
 
@@ -304,20 +304,13 @@ def scaled_norm(M: np.ndarray, sc: "Scalings", w: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Scalings:
-    """The fitted scalings of every uncertainty channel: S_i (output), R_i (input), Gamma_i (direct), each (A, B, C, D)."""
+    """The scalings of every uncertainty channel: S_i (output), R_i (input), Gamma_i (direct), each (A, B, C, D)."""
 
     s: tuple
     r: tuple
     gamma: tuple
     beta: float
     channels: tuple = ()     # the ``scalings.ChannelScaling`` they realise (empty for ``unit``)
-
-    @staticmethod
-    def unit(nw: int) -> "Scalings":
-        """Return D = I, G = 0 at beta = 1 (the first K step: plain H-infinity on the plant)."""
-        one = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)))
-        zero = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.zeros((1, 1)))
-        return Scalings((one,) * nw, (one,) * nw, (zero,) * nw, 1.0)
 
     @property
     def nstates(self) -> int:
