@@ -32,9 +32,9 @@ order 5: 2.00). Here the parameters of every channel are optimised for the small
 sigma_max(N) over the grid (SLSQP on the epigraph, analytic gradient Re(u^H dN v) of the top
 singular pair), from a start fitted to the per-frequency optimum. (A reactance function for g, H =
 Ev P / P and Gamma = Od P / P with P Hurwitz, is valid as well but monotone between its poles; on
-yong2009 f1 +-30 % it stalled at a scaled norm of 6.6 on the second D step at every order.) No library offers D-G scalings of
-this kind in Python (MATLAB's ``musyn`` fits D and G with ``fitmagfrd``; python-control and
-RobustAndOptimalControl.jl have no mu synthesis), hence our own.
+yong2009 f1 +-30 % it stalled at a scaled norm of 6.6 on the second D step at every order.)
+No library offers D-G scalings of this kind in Python (MATLAB's ``musyn`` fits D and G with
+``fitmagfrd``; python-control and RobustAndOptimalControl.jl have no mu synthesis), hence our own.
 """
 from __future__ import annotations
 
