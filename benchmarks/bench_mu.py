@@ -15,7 +15,10 @@ Cases (``nanoscan.robust.mu.mu_bound``, f1 and the two input gains as real param
 "old" is a verbatim copy (below) of ``robust/mu_dg.py`` and ``robust/mu.py`` at commit 1195dc9:
 the Dinkelbach/barrier solver whose Newton started every level at mu = 1e-5 t with s just inside
 the boundary (most centrings ran into the 60-step cap), four determinants per grid point in the
-real lower bound, one Osborne balance and one plant build per frequency. "new" is the package's.
+real lower bound, one Osborne balance and one plant build per frequency. "new" is the package's
+with ``scalings="diagonal"`` (the same scaling set as the old), and "full D-G" the package's
+default (full Hermitian D and G on the repeated f1 block where the peak can be): its time, its
+peak against the diagonal one's, and against the real-mu lower bound (upper/lower: how tight).
 Both return certified bounds (``certify`` at the returned D, G); the peaks are compared
 (``rel``: (new - old) / old; both converge beta^2 to rel_tol 1e-4 at the points that can hold the
 peak, so |rel| up to about 1e-4 is the two solvers' tolerance, and a lower new peak is a tighter
@@ -462,7 +465,7 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
 #: the steps of the new mu_bound whose cumulative CPU the profile line shows: (label, function); "M" is
 #: the closed loop on the grid (its evaluations inside the emulation crossings count there)
 STEPS = (("rays", "box_crossings"), ("emul", "_crossing_freqs"), ("M", "m_at"), ("D-G", "dg_bound"),
-         ("lower", "real_lower"))
+         ("full D-G", "dg_bound_full"), ("lower", "real_lower"))
 
 
 def _cpu(fn, repeat: int):
@@ -491,15 +494,20 @@ def _where(fn) -> str:
 
 
 def run_case(name: str, stage, ctrl, f1_range: float, gain_range: float, repeat: int) -> dict:
-    """Run the old and the new mu_bound on one case; print its row; return the figures."""
+    """Run the old mu_bound, the new one with diagonal scalings and with full ones (the default); print its rows."""
     kw = {"f1_range": f1_range, "gain_range": gain_range}
     t_old, old = _cpu(lambda: mu_bound(stage, ctrl, **kw), repeat)
-    t_new, new = _cpu(lambda: new_mu.mu_bound(stage, ctrl, **kw), repeat)
+    t_new, new = _cpu(lambda: new_mu.mu_bound(stage, ctrl, scalings="diagonal", **kw), repeat)
+    t_full, full = _cpu(lambda: new_mu.mu_bound(stage, ctrl, **kw), repeat)
     rel = (new.peak - old.peak) / old.peak
     print(f"{name:34s} {t_old:7.2f} {t_new:7.2f} {t_old / t_new:6.1f}x {old.peak:10.6f} {new.peak:10.6f} "
           f"{rel:+9.1e} {old.peak_hz:9.1f} {new.peak_hz:9.1f}")
-    print(f"{'':34s} new: {_where(lambda: new_mu.mu_bound(stage, ctrl, **kw))}")
-    return {"name": name, "t_old": t_old, "t_new": t_new, "rel": rel}
+    print(f"{'':34s} full D-G: {t_full:.2f} s ({t_full / t_new:.1f}x the diagonal), peak {full.peak:.6f} at "
+          f"{full.peak_hz:.1f} Hz, {full.peak / new.peak:.3f} of the diagonal's; lower bound {full.peak_lower:.6f} "
+          f"(upper/lower {full.peak / full.peak_lower:.4f})")
+    print(f"{'':34s} full: {_where(lambda: new_mu.mu_bound(stage, ctrl, **kw))}")
+    return {"name": name, "t_old": t_old, "t_new": t_new, "t_full": t_full, "rel": rel,
+            "gap": full.peak / full.peak_lower}
 
 
 def main() -> None:
@@ -540,6 +548,8 @@ def main() -> None:
     print(f"total CPU old {sum(r['t_old'] for r in rows):.1f} s, new {sum(r['t_new'] for r in rows):.1f} s; "
           f"slowest new {max(r['t_new'] for r in rows):.2f} s; largest |rel| of the peaks {abs(worst['rel']):.1e} "
           f"({worst['name']})")
+    print(f"full D-G (the default): total {sum(r['t_full'] for r in rows):.1f} s, slowest {max(r['t_full'] for r in rows):.2f} s; "
+          f"upper/lower bound at most {max(r['gap'] for r in rows):.4f}")
 
 
 if __name__ == "__main__":

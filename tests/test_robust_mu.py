@@ -78,8 +78,12 @@ def _check_never_past_the_loop(stage, ctrl, f1_range, gain_range, n_points=40, s
     cs = controller_ss(ctrl)
     pts = np.vstack([np.array(list(itertools.product((-1.0, 1.0), repeat=len(active)))),
                      _box_points(np.random.default_rng(seed), n_points, active)])
+    # The full-block bound is tight: on random_stage(0), f1 +-10 %, its grid peak 4.908336 is 2e-6 below the exact
+    # edge 1/t_e = 4.908346 of the f1 ray (the emulation model's distance to the sampled-data loop), so the box
+    # scaled by 1/peak touches the edge, where the radius is 1 to rounding: the points are checked just inside it.
+    inside = s * (1 - 1e-5)
     for p in pts:
-        values = {name: 1 + r * s * x for (name, r), x in zip(active, p)}
+        values = {name: 1 + r * inside * x for (name, r), x in zip(active, p)}
         assert spectral_radius(vary_stage(stage, **values), cs) < 1.0, values
     return res
 
@@ -119,15 +123,16 @@ def test_paper_design_peak_is_bracketed_and_converged(yong2009, paper_design, pa
     ok = np.isfinite(res.lower)
     assert np.all(res.lower[ok] <= res.upper[ok] * (1 + 1e-9))
     assert res.converged[np.argmax(res.upper)]
-    # the exact vertex (f1 +, gains +, -) loses the loop at t = 0.63655 (3038.6 Hz): mu >= 1.5710; the converged
-    # grid bound without the crossings on its grid reported 1.5388 (claiming past it), L-BFGS-B unconverged 1.61
-    assert 1.571 <= res.peak < 1.58
-    assert res.peak_lower >= 1.5709
+    # the exact vertex (f1 +, gains +, -) loses the loop at t = 0.636729 (3038.6 Hz, bisected to 1e-9): mu >= 1.570526;
+    # the converged grid bound without the crossings on its grid reported 1.5388 (claiming past it), L-BFGS-B
+    # unconverged 1.61, the diagonal D-G bound 1.5751; the full-block bound is within 1e-4 of the edge
+    assert 1.570526 <= res.peak < 1.570526 * (1 + 1e-4)
+    assert res.peak_lower >= 1.57052
     from nanoscan.robust.mu import closed_loop_m        # at the f1-only crossing (det(I - 0.679 M_f) = 0 at 3040.53 Hz)
     from nanoscan.robust.mu_dg import real_lower
     M, _ = closed_loop_m(yong2009, paper_design.controller, [3040.53])
     assert 0.9 * res.peak < real_lower(M[0], np.array([0] * 8 + [1, 2])).value <= res.peak
-    assert 0.1 / res.peak <= 0.0679                    # never guarantees past the exact f1 edge x 1.0679
+    assert 0.1 / res.peak <= 0.06784                   # never guarantees past the exact f1 edge x 1.067838
 
 
 class _Terminal(io.StringIO):

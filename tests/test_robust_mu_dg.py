@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from nanoscan.robust.margins import mu_diag2
-from nanoscan.robust.mu_dg import certify, dg_bound, real_lower
+from nanoscan.robust.mu_dg import certify, certify_full, dg_bound, dg_bound_full, real_lower
 
 
 def _rank_one_mixed_mu(c: np.ndarray) -> float:
@@ -156,3 +156,66 @@ def test_stacked_osborne_balances_each_matrix_as_alone():
     M[2, 1, :] = 0.0                                                        # a zero row: that channel is left alone
     for groups in (None, np.array([0, 0, 1, 2, 2])):
         np.testing.assert_array_equal(osborne(M, groups), np.array([osborne(m, groups) for m in M]))
+
+
+# --- full Hermitian D and G on repeated real scalars (dg_bound_full) ------------------------------
+
+def _similar(rng, lam):
+    """M = T diag(lam) T^-1 with T a random ill-conditioned complex matrix (no diagonal D undoes it)."""
+    k = len(lam)
+    T = rng.standard_normal((k, k)) + 1j * rng.standard_normal((k, k))
+    T = T @ np.diag(np.geomspace(1.0, 30.0, k)) @ np.linalg.qr(rng.standard_normal((k, k)))[0]
+    return T @ np.diag(lam) @ np.linalg.inv(T)
+
+
+def test_full_d_makes_a_repeated_real_scalar_exact_where_diagonal_d_cannot():
+    # One real scalar repeated k times: mu(M) = the largest |real eigenvalue| (det(I - d M) = 0 needs 1/d an
+    # eigenvalue). With D = T^-H T^-1, D^1/2 M D^-1/2 is normal, so full D (and G for the complex eigenvalues)
+    # reaches it; a diagonal D cannot undo T.
+    rng = np.random.default_rng(11)
+    for _ in range(8):
+        lam = np.array([0.8, -0.3, 2.0j, 0.5 + 1.5j])
+        M = _similar(rng, lam)
+        param = np.zeros(4, int)
+        diag = dg_bound(M)
+        full = dg_bound_full(M, param, start=diag)
+        assert full.beta == pytest.approx(0.8, rel=2e-3)
+        assert full.beta >= 0.8 * (1 - 1e-9)                                  # never below the exact value
+        assert diag.beta > 1.2 * full.beta                                    # the diagonal bound is far off here
+        assert full.beta == pytest.approx(certify_full(M, full.d, full.g), rel=1e-12)
+
+
+def test_full_bound_lies_between_the_lower_bound_and_the_diagonal_bound():
+    # Mixed structure: a scalar repeated 3 times and two single scalars (the shape of mu.py's f1 and gains).
+    rng = np.random.default_rng(12)
+    param = np.array([0, 0, 0, 1, 2])
+    tighter = 0
+    for _ in range(15):
+        s = np.exp(rng.uniform(-4, 4, 5))
+        M = s[:, None] * (rng.standard_normal((5, 5)) + 0.5j * rng.standard_normal((5, 5))) / s[None, :]
+        diag = dg_bound(M)
+        full = dg_bound_full(M, param, start=diag)
+        lo = real_lower(M, param).value
+        assert lo <= full.beta * (1 + 1e-6)
+        assert full.beta <= diag.beta * (1 + 1e-12)
+        D, G = full.d, full.g
+        assert np.allclose(D, D.conj().T) and np.allclose(G, G.conj().T)
+        assert np.linalg.eigvalsh(D)[0] > 0
+        off = np.ones((5, 5), bool)
+        off[np.ix_([0, 1, 2], [0, 1, 2])] = False
+        np.fill_diagonal(off, False)
+        assert not np.any(D[off]) and not np.any(G[off])                      # commutes with the structure
+        X = M.conj().T @ D @ M + 1j * (G @ M - M.conj().T @ G) - full.beta ** 2 * D
+        assert np.linalg.eigvalsh(0.5 * (X + X.conj().T))[-1] <= 1e-8 * full.beta ** 2 * np.linalg.norm(D, 2)
+        tighter += full.beta < 0.99 * diag.beta
+    assert tighter >= 3
+
+
+def test_full_bound_of_scalar_channels_is_the_diagonal_bound():
+    # With every channel its own parameter the two scaling sets are the same: the same optimum.
+    rng = np.random.default_rng(13)
+    for _ in range(6):
+        M = rng.standard_normal((4, 4)) + 0.4j * rng.standard_normal((4, 4))
+        diag = dg_bound(M, rel_tol=1e-8)
+        full = dg_bound_full(M, np.arange(4), rel_tol=1e-8)                   # from D = I, G = 0
+        assert full.beta == pytest.approx(diag.beta, rel=1e-4)

@@ -10,7 +10,9 @@ The rays: each parameter of the box alone (both signs) and every vertex directio
 ``v`` (normalised deltas, one per parameter: f1, X gain, Y gain) the stage is
 ``vary_stage(f1_scale=1 + r_f v_f t, gain_x_scale=1 + r_g v_x t, ...)``: the very parametrisation
 of the LFT in ``nanoscan.robust.mu``. The walk is ``boundary``'s (steps of 0.03 in the largest
-|log scale|, then bisection to 1e-4 on the discrete loop's spectral radius) up to scales 0.2 .. 5.
+|log scale|, then bisection on the discrete loop's spectral radius, to 1e-9 in |log scale|: the full-block
+bound of ``mu`` is tight enough that 1e-4 (``boundary``'s) put the ray's edge past the exact one,
+random_stage(0)'s f1 edge by 6e-4 of t) up to scales 0.2 .. 5.
 At the edge t_e the eigenvalue on the unit circle gives the *exact* crossing frequency; 1/t_e is
 an exact lower bound of the sampled-data loop's mu over the box (a destabilising Delta in the
 box scaled by t_e). The LFT of ``mu`` is the emulation approximation, whose crossing along the
@@ -31,6 +33,7 @@ from nanoscan.sim.loop import closed_loop_a, discrete_plant
 
 PARAM_NAMES = ("f1_scale", "gain_x_scale", "gain_y_scale")
 U_MAX = math.log(5.0)          # the walk stops at scales 0.2 .. 5 (the f1 bracket of ``boundary``)
+EDGE_TOL = 1e-9                # bisection tolerance in |log scale| (module docstring)
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,7 @@ def _eigs(stage, ctrl, values: dict) -> np.ndarray:
 def ray_crossing(stage, ctrl, v: tuple, r: tuple) -> Crossing:
     """Return the :class:`Crossing` of ray ``v`` (ranges ``r`` per label) of ``ctrl`` (controller_ss) on ``stage``."""
     at = lambda u: float(np.max(np.abs(_eigs(stage, ctrl, _values(v, r, _t_of_u(u, v, r)))))) < RHO_STABLE  # noqa: E731
-    u_e, limited = _edge(at, 0.0, U_MAX, 0.03, False, 1e-4)
+    u_e, limited = _edge(at, 0.0, U_MAX, 0.03, False, EDGE_TOL)
     if limited:
         return Crossing(v, math.inf, _t_of_u(U_MAX, v, r), math.nan)
     lam = _eigs(stage, ctrl, _values(v, r, _t_of_u(u_e + 1e-4, v, r)))

@@ -14,9 +14,13 @@ which is why the bound is compared with the exact eigenvalue bisection (``docs/r
 
 Bound (Fan, Tits & Doyle 1991; Young, Newlin & Doyle 1995, the D-G scaling): mu(M) <= beta if
 there are D > 0 and G = G^H, both commuting with the structure, with
-M^H D M + j (G M - M^H G) - beta^2 D <= 0. Here D and G are diagonal (a subset of the allowed
-scalings, so still an upper bound), converged per frequency by ``nanoscan.robust.mu_dg`` and
-certified there (the LMI recomputed at the returned D, G).
+M^H D M + j (G M - M^H G) - beta^2 D <= 0, converged per frequency by ``nanoscan.robust.mu_dg``
+and certified there (the LMI recomputed at the returned D, G). The grid is screened with diagonal
+D and G (a subset of the allowed scalings, so still an upper bound); then, where the peak can be,
+with full Hermitian D and G on the repeated f1 block (``dg_bound_full``; ``scalings="full"``, the
+default). The repeated block is where the diagonal set loses: on yong2009's D-K controller of the
+f1 +-30 % box the diagonal bound peaks at 1.015 (1937 Hz), the full one at 0.690, equal to the
+real-mu lower bound there to 1e-4, and at 1937 Hz it is 0.116 (the lower bound 0.115).
 
 The grid. Real mu is non-zero only near the frequencies where a pole can cross, so a converged
 bound on a plain grid misses the peak (``nanoscan.robust.crossings``). The grid therefore holds,
@@ -38,7 +42,8 @@ import numpy as np
 from nanoscan import progress
 from nanoscan.robust.margins import response_function
 from nanoscan.robust.crossings import Crossing, directions, emulation_crossing, ray_crossing
-from nanoscan.robust.mu_dg import dg_bound, osborne, real_lower
+from nanoscan.errors import ConfigError
+from nanoscan.robust.mu_dg import dg_bound, dg_bound_full, osborne, real_lower
 from nanoscan.sim.loop import chain, controller_ss
 from nanoscan.robust.vary import first_modes
 
@@ -58,6 +63,7 @@ class MuResult:
     peak_lower: float = math.nan
     crossings: tuple = ()
     grid_peak: float = math.nan
+    scalings: str = "full"
 
     @property
     def guaranteed_box_scale(self) -> float:
@@ -70,7 +76,7 @@ class MuResult:
         return {"peak": self.peak, "peak_hz": self.peak_hz, "ranges": self.ranges, "blocks": self.blocks,
                 "grid_peak": None if math.isnan(self.grid_peak) else self.grid_peak,
                 "peak_lower": None if math.isnan(self.peak_lower) else self.peak_lower,
-                "crossings": [c.to_dict() for c in self.crossings],
+                "crossings": [c.to_dict() for c in self.crossings], "scalings": self.scalings,
                 "guaranteed_box_scale": self.guaranteed_box_scale}
 
 
@@ -169,7 +175,36 @@ def _screened_bounds(M: np.ndarray, param: np.ndarray, t, first=(), floor: float
         if conv[i]:
             lower[i] = real_lower(M[i], param).value
         best = max(best, upper[i])
-    return upper, conv, lower
+    return upper, conv, lower, sol
+
+
+def _refine_full(M: np.ndarray, param: np.ndarray, upper, conv, lower, sol: dict, t, floor: float = 0.0) -> None:
+    """Lower ``upper`` (in place) by the full-block D-G bound wherever it could hold the peak.
+
+    The points are taken in decreasing order of their diagonal bound until the next one is below
+    the running peak, which starts at the best real-mu lower bound found (``floor``, ``lower``):
+    the peak cannot be below it, so each point stops as soon as it is certified there. A point
+    only screened so far (not in ``sol``) gets its diagonal bound first. ``conv`` and ``lower``
+    follow the points that ran to convergence.
+    """
+    best = max([floor] + [float(v) for v in lower[np.isfinite(lower)]])
+    for i in np.argsort(-upper):
+        i = int(i)
+        if upper[i] <= best:
+            break
+        start = sol.get(i)
+        if start is None:
+            start = dg_bound(M[i], rel_tol=1e-4, stop_below=best)
+            upper[i] = min(upper[i], start.beta)
+            if upper[i] <= best:
+                continue
+        r = dg_bound_full(M[i], param, start=start, rel_tol=1e-4, stop_below=best)
+        upper[i] = min(upper[i], r.beta)
+        conv[i] = upper[i] > best
+        if conv[i] and not np.isfinite(lower[i]):
+            lower[i] = real_lower(M[i], param).value
+        best = max(best, upper[i], float(lower[i]) if np.isfinite(lower[i]) else 0.0)
+        t.advance(0)
 
 
 def _param_labels(blocks: dict) -> np.ndarray:
@@ -195,7 +230,8 @@ def _crossing_freqs(stage, m_at, crossings, param) -> np.ndarray:
     return np.unique(np.round(f, 9))
 
 
-def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.1, freq_hz=None) -> MuResult:
+def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.1, freq_hz=None,
+             scalings: str = "full") -> MuResult:
     """Return the :class:`MuResult` of the D-G upper bound over a frequency grid.
 
     Parameters
@@ -209,6 +245,10 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
     freq_hz : array, optional
         Grid [Hz] (default 300 log-spaced points from 10 Hz to fs/2, the rays' crossing
         frequencies, and 41 points refined around the peak).
+    scalings : {"full", "diagonal"}
+        ``"full"`` (default): full Hermitian D and G on the repeated f1 block where the peak can
+        be (``mu_dg.dg_bound_full``), diagonal elsewhere; ``"diagonal"``: diagonal everywhere
+        (the bound before issue 24's last step: looser, about 2x faster).
 
     Returns
     -------
@@ -217,6 +257,8 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
         could hold the peak, screened elsewhere; ``lower`` a real-mu lower bound where converged;
         ``peak`` = max(grid peak, 1/t_e of the rays), ``crossings`` the rays.
     """
+    if scalings not in ("full", "diagonal"):
+        raise ConfigError(f"scalings: must be 'full' or 'diagonal', got {scalings!r}")
     m_at, blocks = loop_m(stage, controller, f1_range=f1_range, gain_range=gain_range)
     param = _param_labels(blocks)
     cross = box_crossings(stage, controller, f1_range=f1_range, gain_range=gain_range, blocks=blocks)
@@ -228,12 +270,16 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
         f, first = np.asarray(freq_hz, dtype=float), np.array([], int)
     M = m_at(f)
     with progress.task("mu upper bound", total=f.size + (41 if freq_hz is None else 0), unit="frequencies") as t:
-        ub, conv, lb = _screened_bounds(M, param, t, first=set(first.tolist()))
+        ub, conv, lb, sol = _screened_bounds(M, param, t, first=set(first.tolist()))
+        if scalings == "full":
+            _refine_full(M, param, ub, conv, lb, sol, t)
         if freq_hz is None:
             i = int(np.argmax(ub))
             fine = np.linspace(f[max(i - 1, 0)], f[min(i + 1, f.size - 1)], 41)
             Mf = m_at(fine)
-            uf, cf, lf = _screened_bounds(Mf, param, t, floor=float(ub.max()))
+            uf, cf, lf, sf = _screened_bounds(Mf, param, t, floor=float(ub.max()))
+            if scalings == "full":
+                _refine_full(Mf, param, uf, cf, lf, sf, t, floor=float(np.nanmax(np.append(lb, 0.0))))
             f, ub, conv, lb = (np.concatenate(p) for p in ((f, fine), (ub, uf), (conv, cf), (lb, lf)))
             order = np.argsort(f, kind="stable")
             f, ub, conv, lb = f[order], ub[order], conv[order], lb[order]
@@ -247,4 +293,4 @@ def mu_bound(stage, controller, *, f1_range: float = 0.1, gain_range: float = 0.
     return MuResult(peak=peak, peak_hz=peak_hz, freq_hz=f, upper=ub,
                     ranges={"f1_scale": f1_range, "gain_scale": gain_range}, blocks=blocks,
                     lower=lb, converged=conv, peak_lower=float(np.nanmax([grid_lower, loop])),
-                    crossings=cross, grid_peak=float(ub[i]))
+                    crossings=cross, grid_peak=float(ub[i]), scalings=scalings)

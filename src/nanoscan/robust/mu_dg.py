@@ -422,3 +422,240 @@ def real_lower(M: np.ndarray, param: np.ndarray, *, reach: float = 1e3) -> Lower
     order = {p: i for i, p in enumerate([q, a, b] if q is not None else [a, b])}
     delta = np.array([arg[order[p] + (0 if q is not None else 1)] for p in labels])
     return LowerBound(1.0 / best, delta)
+
+
+# --- Full D and G on repeated real scalars -------------------------------------------------------
+#
+# For a real scalar repeated r times (delta I_r: yong2009's first-mode frequency enters the LFT
+# on the 8 rows of its four oscillators), the scalings that commute with the structure are any
+# Hermitian D > 0 and any Hermitian G on those r channels (Young, Newlin & Doyle 1995), not only
+# diagonal ones. ``dg_bound_full`` optimises over that whole set: a tighter bound than
+# ``dg_bound``'s, at r^2 real parameters per block for D and as many for G instead of r each, so it
+# is used to refine the frequencies that hold the peak (``mu.mu_bound``), started from the
+# diagonal optimum (a feasible point of the larger set: it can only go down). The solver is the
+# same scaled Dinkelbach path along a barrier; its LMIs are the main one, D_b > 0 and
+# -c I < G_b < c I per block (the last two are what ``_factor``'s log d and log(c^2 - g^2) are for
+# scalar blocks).
+
+
+def _hermitian_basis(k: int, idx) -> list:
+    """Return the real basis of the Hermitian k x k matrices supported on the channels ``idx``."""
+    out = []
+    for a in idx:
+        P = np.zeros((k, k), complex)
+        P[a, a] = 1.0
+        out.append(P)
+    for i, a in enumerate(idx):
+        for b in idx[i + 1:]:
+            P = np.zeros((k, k), complex)
+            P[a, b] = P[b, a] = 1.0
+            out.append(P)
+            P = np.zeros((k, k), complex)
+            P[a, b], P[b, a] = 1j, -1j
+            out.append(P)
+    return out
+
+
+def certify_full(M: np.ndarray, D: np.ndarray, G: np.ndarray) -> float:
+    """Return the smallest beta with M^H D M + j(GM - M^H G) - beta^2 D <= 0 at full Hermitian D > 0 and G."""
+    X = M.conj().T @ D @ M + 1j * (G @ M - M.conj().T @ G)
+    L = np.linalg.cholesky(0.5 * (D + D.conj().T))
+    Li = np.linalg.inv(L)
+    Y = Li @ X @ Li.conj().T
+    lam = float(np.linalg.eigvalsh(0.5 * (Y + Y.conj().T))[-1])
+    return math.sqrt(max(lam, 0.0))
+
+
+def _lmi_barrier(y, lmis, mu):
+    """Return (factors, value): Cholesky factors of every F_l(y) = C_l + sum y_i A_li and
+    s/mu - sum log det F_l; (None, inf) outside the domain."""
+    f = y[-1] / mu
+    Ls = []
+    for C, A2, m in lmis:
+        try:
+            L = np.linalg.cholesky((C + y @ A2).reshape(m, m))
+        except np.linalg.LinAlgError:
+            return None, math.inf
+        Ls.append(L)
+        f -= 2.0 * float(np.log(L.diagonal().real).sum())
+    return Ls, f
+
+
+def _lmi_center(y, lmis, weights, mu, *, tol=1e-6, max_steps=60):
+    """Return (y, steps): ``_center`` for a list of LMIs (C, A (nv, m*m), m): damped Newton on
+    the barrier at mu, subject to weights . y = const."""
+    nv = y.size
+    K = np.zeros((nv + 1, nv + 1))
+    K[:nv, nv] = weights
+    K[nv, :nv] = weights
+    rhs = np.zeros(nv + 1)
+    Ls, f = _lmi_barrier(y, lmis, mu)
+    if Ls is None:
+        return y, 0
+    for step_no in range(1, max_steps + 1):
+        H = np.zeros((nv, nv))
+        grad = np.zeros(nv)
+        grad[-1] = 1.0 / mu
+        for (C, A2, m), L in zip(lmis, Ls):
+            Li, info = _trtri(L, lower=1)
+            if info:
+                return y, step_no
+            B = (Li @ A2.reshape(nv, m, m) @ Li.conj().T).reshape(nv, m * m)
+            Br = np.concatenate([B.real, B.imag], 1)
+            H += Br @ Br.T
+            grad -= B[:, np.arange(0, m * m, m + 1)].real.sum(1)
+        K[:nv, :nv] = H
+        rhs[:nv] = -grad
+        try:
+            dy = np.linalg.solve(K, rhs)[:nv]
+        except np.linalg.LinAlgError:
+            return y, step_no
+        if not np.abs(dy).max() < 1e150:
+            return y, step_no
+        dec = float(-grad @ dy)
+        if dec < tol:
+            L2, f2 = _lmi_barrier(y + dy, lmis, mu)
+            return (y + dy if f2 <= f else y), step_no
+        lam = math.sqrt(dec)
+        t = 1.0 if lam <= 0.25 else 1.0 / (1.0 + lam)
+        while True:
+            L2, f2 = _lmi_barrier(y + t * dy, lmis, mu)
+            if f2 <= f - 0.25 * t * dec:
+                break
+            t *= 0.5
+            if t < 1e-10:
+                return y, step_no
+        y, Ls, f = y + t * dy, L2, f2
+    return y, max_steps
+
+
+def _full_lam(Dm: np.ndarray, X: np.ndarray) -> float:
+    """Return the largest generalized eigenvalue of (X, D) (D > 0), inf if D is not."""
+    try:
+        return float(sla.eigh(X, Dm, eigvals_only=True, subset_by_index=[X.shape[0] - 1, X.shape[0] - 1])[0])
+    except (np.linalg.LinAlgError, ValueError):
+        return math.inf
+
+
+def dg_bound_full(M: np.ndarray, param, *, start: DGBound | None = None, rel_tol: float = 1e-6,
+                  g_cap: float = 1e3, max_levels: int = 400, stop_below: float = 0.0) -> DGBound:
+    """Return the certified :class:`DGBound` of real mu(M) with full Hermitian D and G per repeated scalar.
+
+    Parameters
+    ----------
+    M : (k, k) complex array
+    param : int array (k,)
+        The real parameter of each channel; channels with one label are one repeated real scalar.
+    start : DGBound, optional
+        A diagonal optimum (``dg_bound``'s) of the same M to start from (default D = I, G = 0).
+    rel_tol, g_cap, max_levels, stop_below : as in :func:`dg_bound`.
+
+    Returns
+    -------
+    DGBound
+        ``d`` and ``g`` are the full (k, k) Hermitian scalings; ``beta`` is recomputed from them
+        (``certify_full``) and is never above the start's or sigma_max.
+    """
+    M = np.asarray(M, dtype=complex)
+    k = M.shape[0]
+    param = np.asarray(param)
+    if not np.all(np.isfinite(M)) or not np.any(M):
+        return DGBound(0.0 if np.all(np.isfinite(M)) else math.inf, np.eye(k), np.zeros((k, k)), 0)
+    s = np.exp(osborne(M))
+    Mb = s[:, None] * M / s[None, :]
+    blocks = [np.flatnonzero(param == p) for p in dict.fromkeys(param.tolist())]
+    P = [_hermitian_basis(k, list(b)) for b in blocks]
+    basis = [p for ps in P for p in ps]
+    nb = len(basis)
+    Pd = np.array(basis)                                        # D = sum y_i P_i, G = sum z_i P_i
+    R = np.einsum("ab,nbc,cd->nad", Mb.conj().T, Pd, Mb)        # Mb^H P Mb
+    Gb = 1j * (Pd @ Mb - Mb.conj().T[None] @ Pd)                # j (P Mb - Mb^H P)
+    trace = np.einsum("nii->n", Pd).real
+    y_d, y_g = trace.copy(), np.zeros(nb)                       # D = I, G = 0
+    if start is not None:
+        dd, gg = np.asarray(start.d) / s ** 2, np.asarray(start.g) / s ** 2
+        if np.all(np.isfinite(dd)) and np.all(dd > 0):
+            sc = k / float(dd.sum())
+            y_d, y_g, pos = np.zeros(nb), np.zeros(nb), 0
+            for b, ps in zip(blocks, P):           # the diagonal entries come first in each block's basis
+                y_d[pos:pos + b.size] = dd[b] * sc
+                y_g[pos:pos + b.size] = np.clip(gg[b] * sc, -0.9 * g_cap, 0.9 * g_cap)
+                pos += len(ps)
+    best = _dinkelbach_full(Mb, R, Gb, Pd, blocks, P, trace, y_d, y_g, c=g_cap, rel_tol=rel_tol,
+                            max_levels=max_levels, stop_t=stop_below * stop_below * (1 - 1e-9))
+    y_d, y_g, steps = best
+    S = np.diag(s)
+    D = S @ np.einsum("n,nab->ab", y_d, Pd) @ S                 # back to the caller's coordinates
+    G = S @ np.einsum("n,nab->ab", y_g, Pd) @ S
+    beta = certify_full(M, D, G)
+    ref = [float(np.linalg.norm(M, 2))]
+    if start is not None:
+        ref.append(certify(M, np.asarray(start.d), np.asarray(start.g)))
+    if not beta <= min(ref):                   # the start (or D = I, G = 0) certifies its own value
+        if start is not None and ref[-1] <= ref[0]:
+            return DGBound(ref[-1], np.diag(start.d), np.diag(start.g), steps)
+        return DGBound(ref[0], np.eye(k), np.zeros((k, k)), steps)
+    return DGBound(beta, D, G, steps)
+
+
+def _block_norm(y_g, Pd, blocks, P) -> float:
+    """Return the largest spectral norm of the blocks of G = sum y_g P."""
+    G = np.einsum("n,nab->ab", y_g, Pd)
+    return max(float(np.linalg.norm(G[np.ix_(b, b)], 2)) for b in blocks)
+
+
+def _dinkelbach_full(Mb, R, Gb, Pd, blocks, P, trace, y_d, y_g, *, c, rel_tol, max_levels, stop_t=-1.0,
+                     sigma=0.1, eps_in=0.1):
+    """Return (y_d, y_g, steps) of the lowest t = beta^2 met: ``_dinkelbach`` over full blocks."""
+    k = Mb.shape[0]
+    nb = Pd.shape[0]
+    nv = 2 * nb + 1
+    Dm = lambda yd: np.einsum("n,nab->ab", yd, Pd)              # noqa: E731
+    Xm = lambda yd, yg: np.einsum("n,nab->ab", yd, R) + np.einsum("n,nab->ab", yg, Gb)  # noqa: E731
+    t = _full_lam(Dm(y_d), Xm(y_d, y_g))
+    best = (t, y_d, y_g)
+    # the small LMIs: D_b > 0, c I - G_b > 0, c I + G_b > 0 per block (constant, basis over y)
+    small = []
+    pos = 0
+    for b, ps in zip(blocks, P):
+        m = b.size
+        Ab = np.zeros((nv, m, m), complex)
+        Ab[pos:pos + len(ps)] = Pd[pos:pos + len(ps)][:, b][:, :, b]
+        small.append((np.zeros(m * m), Ab.reshape(nv, m * m), m))
+        for sign in (-1.0, 1.0):
+            Ag = np.zeros((nv, m, m), complex)
+            Ag[nb + pos:nb + pos + len(ps)] = sign * Pd[pos:pos + len(ps)][:, b][:, :, b]
+            small.append(((c * np.eye(m)).reshape(-1).astype(complex), Ag.reshape(nv, m * m), m))
+        pos += len(ps)
+    weights = np.concatenate([trace, np.zeros(nb + 1)])
+    nu = k + sum(3 * b.size for b in blocks)
+    mu_min = 1e-2 * rel_tol * max(t, 1e-300) / nu
+    gap, levels, steps = t, 0, 0
+    while levels < max_levels and t > 0:
+        Dp = Dm(y_d)
+        A = np.concatenate([t * Pd - R, -Gb, Dp[None]], 0).reshape(nv, k * k)
+        Lp = np.linalg.cholesky(Dp)
+        Lpi = np.linalg.inv(Lp)
+        F0 = t * Dp - Xm(y_d, y_g)
+        mu = max(gap / nu, mu_min)
+        ev = np.linalg.eigvalsh(Lpi @ F0 @ Lpi.conj().T)
+        y = np.concatenate([y_d, y_g, [_s_center(ev, mu)]])
+        lmis = [(np.zeros(k * k, complex), A, k)] + small
+        while True:
+            y, n = _lmi_center(y, lmis, weights, mu)
+            steps, levels = steps + n, levels + 1
+            w = k / float(trace @ y[:nb])
+            y_d, y_g = y[:nb] * w, y[nb:2 * nb] * w
+            y_g = y_g * min(1.0, 0.999 * c / max(_block_norm(y_g, Pd, blocks, P), 1e-300))
+            t_c = _full_lam(Dm(y_d), Xm(y_d, y_g))
+            if t_c < best[0]:
+                best = (t_c, y_d, y_g)
+            if best[0] <= stop_t or levels >= max_levels or mu <= mu_min or nu * mu <= eps_in * abs(y[-1]):
+                break
+            mu = max(sigma * mu, mu_min)
+        done = t - t_c <= rel_tol * t and mu <= mu_min
+        gap = t - t_c if t_c < t else 0.1 * gap
+        t, y_d, y_g = best                     # the next level starts from the lowest t met, at its (D, G)
+        if done or best[0] <= stop_t:
+            break
+    return best[1], best[2], steps
