@@ -20,9 +20,13 @@ def test_parse_dk_box_adds_unmodelled_to_the_robust_syntax():
     box = dk.parse_dk_box("f1=0.7:1.3,unmodelled=0.2,gain=0.9:1.1")
     assert box == {"f1_scale": (0.7, 1.3), "gain_x_scale": (0.9, 1.1), "gain_y_scale": (0.9, 1.1),
                    "unmodelled": (0.0, 0.2)}
+    assert dk.parse_dk_box("f1=0.7:1.3,disk=3") == {"f1_scale": (0.7, 1.3), "disk_margin_db": (0.0, 3.0)}
 
 
 @pytest.mark.parametrize("text, match", [
+    ("disk=0", r"disk: the gain margin must be in \(0, 20\] dB; got 0$"),
+    ("disk=abc", r"must be disk=DB, DB a number in \(0, 20\]"),
+    ("f1=0.9:1.1,disk=3,disk=4", "disk is given twice"),
     ("unmodelled=0", r"unmodelled: the relative error must be in \(0, 1\]; got 0$"),
     ("unmodelled=1.5", r"must be in \(0, 1\]; got 1.5"),
     ("unmodelled=abc", r"must be unmodelled=RHO, RHO a number in \(0, 1\]"),

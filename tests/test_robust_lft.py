@@ -4,7 +4,7 @@ import pytest
 
 from nanoscan.errors import ConfigError
 from nanoscan.robust.design import parse_box
-from nanoscan.robust.lft import delay_weight_gap, uncertain_lft, unmodelled_weight
+from nanoscan.robust.lft import delay_weight_gap, disk_alpha, uncertain_lft, unmodelled_weight
 from nanoscan.robust.vary import vary_stage
 from nanoscan.stage.family import random_stage
 
@@ -123,3 +123,27 @@ def test_unmodelled_block_is_the_multiplicative_input_error(yong2009):
     ref = vary_stage(yong2009, gain_x_scale=1.05).frf(f) * (1 + wm * d)[:, None, None]   # u_eff = (1 + W_m d) u
     assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-9
     assert [(b.name, b.kind) for b in lft.blocks][-1] == ("unmodelled", "complex")
+
+
+def test_disk_block_is_the_symmetric_disk_of_its_gain_margin(yong2009):
+    # u_eff = f u, f = (1 + alpha d / 2) / (1 - alpha d / 2): d = +1, -1 give the gains 10^(+-DB/20) exactly,
+    # d on the unit circle the disk's edge; the LFT against the varied stage times f (the same d on both axes).
+    box = {**parse_box("f1=0.8:1.2"), "disk_margin_db": (0.0, 3.0)}
+    lft = uncertain_lft(yong2009, box)
+    assert disk_alpha(3.0) == pytest.approx(0.3420, abs=1e-4)
+    f = _freqs(yong2009)
+    a = disk_alpha(3.0)
+    for d, gain in ((1.0, 10 ** (3 / 20)), (-1.0, 10 ** (-3 / 20)), (0.6 - 0.7j, None), (np.exp(1.2j), None)):
+        fac = (1 + a * d / 2) / (1 - a * d / 2)
+        if gain is not None:
+            assert fac == pytest.approx(gain, rel=1e-12)
+        got = lft.frf(f, {"f1_scale": 0.9}, {"disk_margin_db": d})
+        ref = vary_stage(yong2009, f1_scale=0.9).frf(f) * fac
+        assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-9
+    assert [(b.name, b.kind, b.size) for b in lft.blocks][-1] == ("disk_margin_db", "complex", 2)
+
+
+@pytest.mark.parametrize("db", [0.0, -1.0, 25.0])
+def test_refuses_a_disk_margin_outside_its_range(yong2009, db):
+    with pytest.raises(ConfigError, match=r"disk: the gain margin must be in \(0, 20\] dB; got"):
+        uncertain_lft(yong2009, {"disk_margin_db": (0.0, db)})

@@ -52,7 +52,7 @@ def register(subparsers) -> None:
                    help="also write design_weights.png, design_controllers.png, design_closed_loop.png (Fig. 12-14)")
     p.add_argument("--robust", default=None, metavar="BOX",
                    help="robust design over a box of stage variations, e.g. f1=0.7:1.3,gain=0.9:1.1 (names: f1, "
-                        "damping, gain, gain_x, gain_y, delay; with --method dk also unmodelled=RHO): uncertainty "
+                        "damping, gain, gain_x, gain_y, delay; with --method dk also unmodelled=RHO, disk=DB): uncertainty "
                         "weights (or D-K iteration with --method dk), verified stable with a 3 dB disk margin at "
                         "every vertex and by bisection (docs/design.md, docs/robustness.md); needs a STAGE (or --stage)")
     p.add_argument("--out", required=True, help="controller file to write (nanoscan.controller/1 JSON)")

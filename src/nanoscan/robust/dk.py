@@ -2,11 +2,11 @@
 
 ``dk_design(stage, box)`` returns a 2x2 controller (one MIMO design over both axes, so the
 cross-coupling paths are in the uncertain loop) for the box of ``parse_dk_box`` (the ``--robust``
-syntax of ``nanoscan.robust.design.parse_box`` plus ``unmodelled=RHO``).
+syntax of ``nanoscan.robust.design.parse_box`` plus ``unmodelled=RHO`` and ``disk=DB``).
 
 The generalized plant (:func:`dk_plant`): the uncertain plant of ``nanoscan.robust.lft`` (w -> z
 the uncertainty channels: f1 as a repeated real scalar, the gains as real scalars, unmodelled
-dynamics and extra delay as complex scalars), behind the loop's delays (computation + half a
+dynamics, the disk and extra delay as complex scalars), behind the loop's delays (computation + half a
 sample of hold on u, the sensors' transport delays on v, as 2nd-order Pade approximants) and the
 integrators (shifted to -eps, put back exactly afterwards), with the performance channels of
 ``nanoscan.design.baselines.hinf_mimo``: W_p e and W_u u over r and the band-pass-shaped
@@ -67,7 +67,7 @@ from nanoscan.errors import ConfigError, DesignError
 from nanoscan.formats import jsonable
 from nanoscan.formats.controller_json import Controller
 from nanoscan.robust.design import parse_box, verify_box
-from nanoscan.robust.lft import UNMODELLED_MAX, uncertain_lft
+from nanoscan.robust.lft import DISK_MAX_DB, UNMODELLED_MAX, uncertain_lft
 from nanoscan.robust.margins import disk_margins, frequency_grid, sensitivities
 from nanoscan.robust.mu import mu_bound
 from nanoscan.robust.mu_dg import dg_bound
@@ -93,10 +93,12 @@ POINTS_PER_COEFFICIENT = 5
 
 
 def parse_dk_box(text: str) -> dict:
-    """Return the box of ``--robust`` text for ``--method dk``: ``parse_box`` plus ``unmodelled=RHO``.
+    """Return the box of ``--robust`` text for ``--method dk``: ``parse_box`` plus ``unmodelled=RHO``, ``disk=DB``.
 
     ``unmodelled=RHO`` (one number, RHO in (0, 1]: the relative error of the unmodelled dynamics
     above the first resonance, RHO/10 at DC; ``nanoscan.robust.lft``) is stored as ``(0, RHO)``.
+    ``disk=DB`` (DB in (0, 20]: the multiloop disk gain margin at the plant input, as an exact
+    complex block of the LFT) is stored as ``disk_margin_db: (0, DB)``.
 
     Raises
     ------
@@ -104,21 +106,24 @@ def parse_dk_box(text: str) -> dict:
         One line naming the bad item.
     """
 
+    terms = {"unmodelled": ("unmodelled", "RHO", UNMODELLED_MAX, "the relative error", ""),
+             "disk": ("disk_margin_db", "DB", DISK_MAX_DB, "the gain margin", " dB")}
     rest, box = [], {}
     for item in (t.strip() for t in str(text).split(",") if t.strip()):
         name, _, value = item.partition("=")
-        if name.strip() != "unmodelled":
+        if name.strip() not in terms:
             rest.append(item)
             continue
+        key, sym, top, what, unit = terms[name.strip()]
         try:
-            rho = float(value)
+            x = float(value)
         except ValueError:
-            raise ConfigError(f"--robust {item!r}: must be unmodelled=RHO, RHO a number in (0, {UNMODELLED_MAX:g}]") from None
-        if not (math.isfinite(rho) and 0.0 < rho <= UNMODELLED_MAX):
-            raise ConfigError(f"--robust unmodelled: the relative error must be in (0, {UNMODELLED_MAX:g}]; got {value.strip()}")
-        if "unmodelled" in box:
-            raise ConfigError(f"--robust {item!r}: unmodelled is given twice; give each parameter once")
-        box["unmodelled"] = (0.0, rho)
+            raise ConfigError(f"--robust {item!r}: must be {name.strip()}={sym}, {sym} a number in (0, {top:g}]") from None
+        if not (math.isfinite(x) and 0.0 < x <= top):
+            raise ConfigError(f"--robust {name.strip()}: {what} must be in (0, {top:g}]{unit}; got {value.strip()}")
+        if key in box:
+            raise ConfigError(f"--robust {item!r}: {name.strip()} is given twice; give each parameter once")
+        box[key] = (0.0, x)
     if rest:
         box = {**parse_box(",".join(rest)), **box}
     if not box:
@@ -127,8 +132,8 @@ def parse_dk_box(text: str) -> dict:
 
 
 def parametric_box(box: dict) -> dict:
-    """Return ``box`` without its complex-only terms (``unmodelled``): what a varied stage can be."""
-    return {k: v for k, v in box.items() if k != "unmodelled"}
+    """Return ``box`` without its complex-only terms (``unmodelled``, ``disk_margin_db``): what a varied stage can be."""
+    return {k: v for k, v in box.items() if k not in ("unmodelled", "disk_margin_db")}
 
 
 # ---------------------------------------------------------------------------------------------

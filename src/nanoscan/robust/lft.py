@@ -20,6 +20,13 @@ Two *complex* terms (each a complex scalar per axis, |delta| <= 1; ``Block.kind 
   W_m(s) = RHO (s + 0.1 w_1) / (s + w_1), w_1 = 2 pi x the stage's lowest first-mode frequency:
   a relative error of RHO/10 at DC rising to RHO above the first resonance (RHO/sqrt(2)*1.005 at it);
   RHO in (0, 1] (:data:`UNMODELLED_MAX`).
+- ``disk_margin_db`` (``disk=DB`` in ``design --method dk``'s box, stored as ``(0, DB)``): the
+  multiloop symmetric disk at the plant input that a gain margin of DB stands for, exactly:
+  u_eff = f u on each axis with f = (1 + alpha delta / 2) / (1 - alpha delta / 2), |delta| <= 1,
+  alpha = 2 (g - 1) / (g + 1) for g = 10^(DB/20) (3 dB: alpha = 0.342; f covers gains g^-1 .. g and
+  the phases up to 2 atan(alpha / 2)). As an LFT, u_eff = u + w_m, z_m = alpha (u + w_m / 2): a
+  static complex block with a feed-through (Blight, Dailey & Gangsaas 1994; Seiler, Packard &
+  Gahinet 2020, the disk margin's definition). DB in (0, :data:`DISK_MAX_DB`].
 - ``extra_delay_samples`` (``delay=LO:HI``): the sensors' delay becomes tau_s + tau_c + tau' with
   tau_c the centre of the range (applied exactly, as e^{-j w tau}) and |tau'| <= tau_r the radius;
   e^{-s tau'} = 1 + W_d(s) delta_d on each sensor with W_d(s) = 2.2 tau_r s / (tau_r s + 1), which
@@ -47,9 +54,11 @@ from nanoscan.sim.loop import chain
 #: the parametric (real) terms the LFT covers, in channel order
 LFT_PARAMETERS = ("f1_scale", "gain_x_scale", "gain_y_scale")
 #: the complex terms, in channel order after the real ones
-COMPLEX_TERMS = ("unmodelled", "extra_delay_samples")
+COMPLEX_TERMS = ("unmodelled", "disk_margin_db", "extra_delay_samples")
 #: the largest relative high-frequency error of ``unmodelled=``
 UNMODELLED_MAX = 1.0
+#: the largest ``disk_margin_db`` (alpha = 1.6 at 20 dB; alpha -> 2 only at an infinite margin)
+DISK_MAX_DB = 20.0
 #: W_d(s) = DELAY_WEIGHT_GAIN tau_r s / (tau_r s + 1)
 DELAY_WEIGHT_GAIN = 2.2
 
@@ -230,6 +239,29 @@ def _add_unmodelled(p: _Parts, num, den) -> _Parts:
     return _Parts(A=A, Bw=Bw, Bu=Bu, Cz=Cz, Dzw=Dzw, Dzu=Dzu, Cv=Cv, Dvw=np.hstack([p.Dvw, p.Dvu]), Dvu=p.Dvu)
 
 
+def disk_alpha(db: float) -> float:
+    """Return alpha of the symmetric disk whose gain margin is ``db`` (module docstring)."""
+    g = 10.0 ** (db / 20.0)
+    return 2.0 * (g - 1.0) / (g + 1.0)
+
+
+def _add_disk(p: _Parts, alpha: float) -> _Parts:
+    """Return ``p`` with u_eff = u + w_m (two new w columns) and z_m = alpha (u + w_m / 2) (two z rows)."""
+    n, nw = p.A.shape[0], p.Bw.shape[1]
+    Cz = np.vstack([p.Cz, np.zeros((2, n))])
+    Dzw = np.block([[p.Dzw, p.Dzu], [np.zeros((2, nw)), 0.5 * alpha * np.eye(2)]])
+    Dzu = np.vstack([p.Dzu, alpha * np.eye(2)])
+    return _Parts(A=p.A, Bw=np.hstack([p.Bw, p.Bu]), Bu=p.Bu, Cz=Cz, Dzw=Dzw, Dzu=Dzu, Cv=p.Cv,
+                  Dvw=np.hstack([p.Dvw, p.Dvu]), Dvu=p.Dvu)
+
+
+def _check_disk(box: dict) -> float:
+    lo, db = box["disk_margin_db"]
+    if lo != 0.0 or not (0.0 < db <= DISK_MAX_DB):
+        raise ConfigError(f"--robust disk: the gain margin must be in (0, {DISK_MAX_DB:g}] dB; got {db:g}")
+    return db
+
+
 def _add_delay(p: _Parts, num, den) -> _Parts:
     """Return ``p`` with v_new = v + w_d (two new w columns) and z_d = W_d v (two new states, z rows)."""
     a, b, c, d = _first_order(num, den)
@@ -263,6 +295,11 @@ def uncertain_lft(stage, box: dict) -> UncertainPlant:
         rho = _check_unmodelled(box)
         p = _add_unmodelled(p, *unmodelled_weight(stage, rho))
         blocks.append(Block("unmodelled", start, 2, 0.0, rho, "complex"))
+        start += 2
+    if "disk_margin_db" in box:
+        db = _check_disk(box)
+        p = _add_disk(p, disk_alpha(db))
+        blocks.append(Block("disk_margin_db", start, 2, 0.0, db, "complex"))
         start += 2
     delay_s = np.asarray(chain(stage).delay_s, dtype=float)
     if "extra_delay_samples" in box:
