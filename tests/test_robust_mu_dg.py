@@ -219,3 +219,25 @@ def test_full_bound_of_scalar_channels_is_the_diagonal_bound():
         diag = dg_bound(M, rel_tol=1e-8)
         full = dg_bound_full(M, np.arange(4), rel_tol=1e-8)                   # from D = I, G = 0
         assert full.beta == pytest.approx(diag.beta, rel=1e-4)
+
+
+def test_full_bound_with_complex_blocks_keeps_their_scalings_scalar():
+    # D-K's structure: a repeated real scalar (3), a real scalar, a complex scalar and a 2x2 complex full block.
+    rng = np.random.default_rng(14)
+    param = np.array([0, 0, 0, 1, 2, 3, 3])
+    real = np.array([True, True, True, True, False, False, False])
+    groups = np.array([0, 1, 2, 3, 4, 5, 5])
+    for _ in range(8):
+        M = rng.standard_normal((7, 7)) + 1j * rng.standard_normal((7, 7))
+        diag = dg_bound(M, groups=groups, real=real)
+        full = dg_bound_full(M, param, real=real, start=diag)
+        assert full.beta <= diag.beta * (1 + 1e-12)
+        D, G = full.d, full.g
+        assert np.allclose(D[5:, 5:], D[5, 5] * np.eye(2)) and D[4, 4] > 0      # d I on the complex blocks
+        assert not np.any(G[4:, :]) and not np.any(G[:, 4:])                   # no G there
+        assert not np.any(D[:3, 3:]) and not np.any(D[3:5, 5:])                 # block diagonal
+        assert full.beta == pytest.approx(certify_full(M, D, G), rel=1e-12)
+    # two complex scalars: D scaling is exact (the closed form of mu_diag2)
+    M = rng.standard_normal((10, 2, 2)) + 1j * rng.standard_normal((10, 2, 2))
+    got = [dg_bound_full(m, np.array([0, 1]), real=np.zeros(2, bool), rel_tol=1e-8).beta for m in M]
+    np.testing.assert_allclose(got, mu_diag2(M), rtol=1e-4)

@@ -537,15 +537,34 @@ def _full_lam(Dm: np.ndarray, X: np.ndarray) -> float:
         return math.inf
 
 
-def dg_bound_full(M: np.ndarray, param, *, start: DGBound | None = None, rel_tol: float = 1e-6,
+def _full_structure(k: int, param: np.ndarray, real: np.ndarray) -> list:
+    """Return per block (channels, D basis, G basis): full Hermitian D and G on a real block's
+    channels (a repeated real scalar), D = d I and no G on a complex one (a complex full block)."""
+    out = []
+    for p in dict.fromkeys(param.tolist()):
+        b = np.flatnonzero(param == p)
+        if real[b[0]]:
+            ps = _hermitian_basis(k, list(b))            # the diagonal entries first
+            out.append((b, ps, ps))
+        else:
+            P = np.zeros((k, k), complex)
+            P[b, b] = 1.0
+            out.append((b, [P], []))
+    return out
+
+
+def dg_bound_full(M: np.ndarray, param, *, real=None, start: DGBound | None = None, rel_tol: float = 1e-6,
                   g_cap: float = 1e3, max_levels: int = 400, stop_below: float = 0.0) -> DGBound:
-    """Return the certified :class:`DGBound` of real mu(M) with full Hermitian D and G per repeated scalar.
+    """Return the certified :class:`DGBound` of mu(M) with full Hermitian D and G per repeated real scalar.
 
     Parameters
     ----------
     M : (k, k) complex array
     param : int array (k,)
-        The real parameter of each channel; channels with one label are one repeated real scalar.
+        The block of each channel: channels with one label are one repeated real scalar (full
+        Hermitian D and G on them) or, if complex, one complex full block (D = d I, G = 0).
+    real : bool array (k,), optional
+        Which channels are real (default all); one value per block.
     start : DGBound, optional
         A diagonal optimum (``dg_bound``'s) of the same M to start from (default D = I, G = 0).
     rel_tol, g_cap, max_levels, stop_below : as in :func:`dg_bound`.
@@ -559,34 +578,39 @@ def dg_bound_full(M: np.ndarray, param, *, start: DGBound | None = None, rel_tol
     M = np.asarray(M, dtype=complex)
     k = M.shape[0]
     param = np.asarray(param)
+    real = np.ones(k, bool) if real is None else np.asarray(real, dtype=bool)
     if not np.all(np.isfinite(M)) or not np.any(M):
         return DGBound(0.0 if np.all(np.isfinite(M)) else math.inf, np.eye(k), np.zeros((k, k)), 0)
-    s = np.exp(osborne(M))
+    labels = {p: i for i, p in enumerate(dict.fromkeys(param.tolist()))}
+    groups = np.array([i if real[i] else k + labels[p] for i, p in enumerate(param.tolist())])
+    s = np.exp(osborne(M, np.unique(groups, return_inverse=True)[1]))   # one scale per complex block: D stays d I
     Mb = s[:, None] * M / s[None, :]
-    blocks = [np.flatnonzero(param == p) for p in dict.fromkeys(param.tolist())]
-    P = [_hermitian_basis(k, list(b)) for b in blocks]
-    basis = [p for ps in P for p in ps]
-    nb = len(basis)
-    Pd = np.array(basis)                                        # D = sum y_i P_i, G = sum z_i P_i
-    R = np.einsum("ab,nbc,cd->nad", Mb.conj().T, Pd, Mb)        # Mb^H P Mb
-    Gb = 1j * (Pd @ Mb - Mb.conj().T[None] @ Pd)                # j (P Mb - Mb^H P)
+    st = _full_structure(k, param, real)
+    Pd = np.array([p for _, pd, _ in st for p in pd])           # D = sum y_d P_d
+    Pg = np.array([p for _, _, pg in st for p in pg]).reshape(-1, k, k)   # G = sum y_g P_g
+    nd, ng = Pd.shape[0], Pg.shape[0]
     trace = np.einsum("nii->n", Pd).real
-    y_d, y_g = trace.copy(), np.zeros(nb)                       # D = I, G = 0
+    y_d = np.array([1.0 if j < b.size or not pg else 0.0 for b, pd, pg in st for j in range(len(pd))])  # D = I
+    y_g = np.zeros(ng)                                                                             # G = 0
     if start is not None:
         dd, gg = np.asarray(start.d) / s ** 2, np.asarray(start.g) / s ** 2
         if np.all(np.isfinite(dd)) and np.all(dd > 0):
             sc = k / float(dd.sum())
-            y_d, y_g, pos = np.zeros(nb), np.zeros(nb), 0
-            for b, ps in zip(blocks, P):           # the diagonal entries come first in each block's basis
-                y_d[pos:pos + b.size] = dd[b] * sc
-                y_g[pos:pos + b.size] = np.clip(gg[b] * sc, -0.9 * g_cap, 0.9 * g_cap)
-                pos += len(ps)
-    best = _dinkelbach_full(Mb, R, Gb, Pd, blocks, P, trace, y_d, y_g, c=g_cap, rel_tol=rel_tol,
-                            max_levels=max_levels, stop_t=stop_below * stop_below * (1 - 1e-9))
-    y_d, y_g, steps = best
+            y_d, y_g, pd_at, pg_at = np.zeros(nd), np.zeros(ng), 0, 0
+            for b, pd, pg in st:
+                if pg:                                  # real: the diagonal entries come first in the basis
+                    y_d[pd_at:pd_at + b.size] = dd[b] * sc
+                    y_g[pg_at:pg_at + b.size] = np.clip(gg[b] * sc, -0.9 * g_cap, 0.9 * g_cap)
+                else:
+                    y_d[pd_at] = float(dd[b].mean()) * sc
+                pd_at, pg_at = pd_at + len(pd), pg_at + len(pg)
+    R = np.einsum("ab,nbc,cd->nad", Mb.conj().T, Pd, Mb)        # Mb^H P Mb
+    Gb = 1j * (Pg @ Mb - Mb.conj().T[None] @ Pg)                # j (P Mb - Mb^H P)
+    y_d, y_g, steps = _dinkelbach_full(Mb, R, Gb, Pd, Pg, st, trace, y_d, y_g, c=g_cap, rel_tol=rel_tol,
+                                       max_levels=max_levels, stop_t=stop_below * stop_below * (1 - 1e-9))
     S = np.diag(s)
     D = S @ np.einsum("n,nab->ab", y_d, Pd) @ S                 # back to the caller's coordinates
-    G = S @ np.einsum("n,nab->ab", y_g, Pd) @ S
+    G = S @ np.einsum("n,nab->ab", y_g, Pg) @ S
     beta = certify_full(M, D, G)
     ref = [float(np.linalg.norm(M, 2))]
     if start is not None:
@@ -598,44 +622,44 @@ def dg_bound_full(M: np.ndarray, param, *, start: DGBound | None = None, rel_tol
     return DGBound(beta, D, G, steps)
 
 
-def _block_norm(y_g, Pd, blocks, P) -> float:
-    """Return the largest spectral norm of the blocks of G = sum y_g P."""
-    G = np.einsum("n,nab->ab", y_g, Pd)
-    return max(float(np.linalg.norm(G[np.ix_(b, b)], 2)) for b in blocks)
+def _block_norm(G: np.ndarray, st) -> float:
+    """Return the largest spectral norm of G's real blocks."""
+    return max([float(np.linalg.norm(G[np.ix_(b, b)], 2)) for b, _, pg in st if pg] or [0.0])
 
 
-def _dinkelbach_full(Mb, R, Gb, Pd, blocks, P, trace, y_d, y_g, *, c, rel_tol, max_levels, stop_t=-1.0,
+def _dinkelbach_full(Mb, R, Gb, Pd, Pg, st, trace, y_d, y_g, *, c, rel_tol, max_levels, stop_t=-1.0,
                      sigma=0.1, eps_in=0.1):
     """Return (y_d, y_g, steps) of the lowest t = beta^2 met: ``_dinkelbach`` over full blocks."""
     k = Mb.shape[0]
-    nb = Pd.shape[0]
-    nv = 2 * nb + 1
+    nd, ng = Pd.shape[0], Pg.shape[0]
+    nv = nd + ng + 1
     Dm = lambda yd: np.einsum("n,nab->ab", yd, Pd)              # noqa: E731
     Xm = lambda yd, yg: np.einsum("n,nab->ab", yd, R) + np.einsum("n,nab->ab", yg, Gb)  # noqa: E731
     t = _full_lam(Dm(y_d), Xm(y_d, y_g))
     best = (t, y_d, y_g)
-    # the small LMIs: D_b > 0, c I - G_b > 0, c I + G_b > 0 per block (constant, basis over y)
+    # the small LMIs: D_b > 0 per block (d > 0 for a complex one), -c I < G_b < c I per real block
     small = []
-    pos = 0
-    for b, ps in zip(blocks, P):
-        m = b.size
+    pd_at, pg_at, nu = 0, 0, k
+    for b, pd, pg in st:
+        m = b.size if pg else 1
         Ab = np.zeros((nv, m, m), complex)
-        Ab[pos:pos + len(ps)] = Pd[pos:pos + len(ps)][:, b][:, :, b]
-        small.append((np.zeros(m * m), Ab.reshape(nv, m * m), m))
-        for sign in (-1.0, 1.0):
-            Ag = np.zeros((nv, m, m), complex)
-            Ag[nb + pos:nb + pos + len(ps)] = sign * Pd[pos:pos + len(ps)][:, b][:, :, b]
-            small.append(((c * np.eye(m)).reshape(-1).astype(complex), Ag.reshape(nv, m * m), m))
-        pos += len(ps)
-    weights = np.concatenate([trace, np.zeros(nb + 1)])
-    nu = k + sum(3 * b.size for b in blocks)
+        Ab[pd_at:pd_at + len(pd)] = Pd[pd_at:pd_at + len(pd)][:, b][:, :, b] if pg else 1.0
+        small.append((np.zeros(m * m, complex), Ab.reshape(nv, m * m), m))
+        nu += m
+        if pg:
+            for sign in (-1.0, 1.0):
+                Ag = np.zeros((nv, m, m), complex)
+                Ag[nd + pg_at:nd + pg_at + len(pg)] = sign * Pg[pg_at:pg_at + len(pg)][:, b][:, :, b]
+                small.append(((c * np.eye(m)).reshape(-1).astype(complex), Ag.reshape(nv, m * m), m))
+            nu += 2 * m
+        pd_at, pg_at = pd_at + len(pd), pg_at + len(pg)
+    weights = np.concatenate([trace, np.zeros(ng + 1)])
     mu_min = 1e-2 * rel_tol * max(t, 1e-300) / nu
     gap, levels, steps = t, 0, 0
     while levels < max_levels and t > 0:
         Dp = Dm(y_d)
         A = np.concatenate([t * Pd - R, -Gb, Dp[None]], 0).reshape(nv, k * k)
-        Lp = np.linalg.cholesky(Dp)
-        Lpi = np.linalg.inv(Lp)
+        Lpi = np.linalg.inv(np.linalg.cholesky(Dp))
         F0 = t * Dp - Xm(y_d, y_g)
         mu = max(gap / nu, mu_min)
         ev = np.linalg.eigvalsh(Lpi @ F0 @ Lpi.conj().T)
@@ -644,9 +668,10 @@ def _dinkelbach_full(Mb, R, Gb, Pd, blocks, P, trace, y_d, y_g, *, c, rel_tol, m
         while True:
             y, n = _lmi_center(y, lmis, weights, mu)
             steps, levels = steps + n, levels + 1
-            w = k / float(trace @ y[:nb])
-            y_d, y_g = y[:nb] * w, y[nb:2 * nb] * w
-            y_g = y_g * min(1.0, 0.999 * c / max(_block_norm(y_g, Pd, blocks, P), 1e-300))
+            w = k / float(trace @ y[:nd])
+            y_d, y_g = y[:nd] * w, y[nd:nd + ng] * w
+            if ng:
+                y_g = y_g * min(1.0, 0.999 * c / max(_block_norm(np.einsum("n,nab->ab", y_g, Pg), st), 1e-300))
             t_c = _full_lam(Dm(y_d), Xm(y_d, y_g))
             if t_c < best[0]:
                 best = (t_c, y_d, y_g)
