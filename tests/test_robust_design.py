@@ -27,8 +27,11 @@ def test_verify_box_of_the_paper_design(yong2009, paper_design):
     ctrl = paper_design.controller
     ok, why, vertices, _ = verify_box(yong2009, ctrl, {"f1_scale": (0.9, 1.02)})
     assert ok and why == "" and len(vertices) == 2
-    ok, why, _, _ = verify_box(yong2009, ctrl, {"f1_scale": (0.9, 1.05)})     # stable, but 2.2 dB at 1.05
-    assert not ok and "disk margin" in why
+    ok, why, vertices, _ = verify_box(yong2009, ctrl, {"f1_scale": (0.9, 1.05), "gain_x_scale": (0.9, 1.2)})
+    worst = min(vertices, key=lambda v: v["disk_margin_db"])      # stable; 2.93 dB at (0.9, 1.2), 0.58 at (1.05, 1.2)
+    assert not ok and "disk margin" in why and max(v["spectral_radius"] for v in vertices) < 1
+    assert why.startswith(f"vertex {worst['values']}: disk margin {worst['disk_margin_db']:.2f} dB")   # the worst
+    assert sum(v["disk_margin_db"] < 3 for v in vertices) >= 2                # not the only failing one
     ok, why, vertices, _ = verify_box(yong2009, ctrl, {"f1_scale": (0.7, 1.3)})
     assert not ok and "unstable" in why
     # the vertex it calls unstable loses the loop in a scan with every effect on (the guard, which uses

@@ -123,7 +123,8 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
     """Return (passed, why, vertices, intervals) of ``controller`` over ``box``.
 
     Every vertex of the box: the discrete loop stable and its multiloop disk margin at the plant
-    input >= ``min_disk_margin_db`` (on an 800-point grid); every other point of ``search_stages``
+    input >= ``min_disk_margin_db`` (on an 800-point grid; ``why`` names the first unstable vertex, else
+    the worst margin); every other point of ``search_stages``
     (the f1 range inside the box at the corners of the rest): the discrete loop stable; every
     parameter alone: the bisected stable interval contains its range.
     """
@@ -138,8 +139,12 @@ def verify_box(stage, controller, box: dict, *, min_disk_margin_db: float = 3.0)
         rho = spectral_radius(st, K)
         gm = disk_margins(st, controller, freq_hz=f)["input"]["multiloop"].gain_db if rho < 1 else -math.inf
         vertices.append({"values": values, "spectral_radius": rho, "disk_margin_db": gm})
-        if not why and (rho >= 1 or gm < min_disk_margin_db):
-            why = f"vertex {values}: " + ("unstable" if rho >= 1 else f"disk margin {gm:.2f} dB < {min_disk_margin_db:g}")
+    unstable = [v for v in vertices if v["spectral_radius"] >= 1]
+    worst = min(vertices, key=lambda v: v["disk_margin_db"], default=None)
+    if unstable:
+        why = f"vertex {unstable[0]['values']}: unstable"
+    elif worst is not None and worst["disk_margin_db"] < min_disk_margin_db:    # the worst vertex, not the first
+        why = f"vertex {worst['values']}: disk margin {worst['disk_margin_db']:.2f} dB < {min_disk_margin_db:g}"
     for name, st in search_stages(stage, box).items():
         if not why and spectral_radius(st, K) >= 1:
             why = f"{name}: unstable (inside the box)"
