@@ -179,21 +179,32 @@ def _center(y, A, nd, ng, c, mu, weights, *, tol=1e-6, max_steps=60):
             return y, step_no
         if not np.abs(dy).max() < 1e150:       # a singular KKT system, numerically (or nan)
             return y, step_no
-        dec = float(-grad @ dy)
-        if dec < tol:                          # converged: one last full step if it does not raise the barrier
-            L2, f2 = _factor(y + dy, A2, k, nd, ng, c, mu)
-            return (y + dy if f2 <= f else y), step_no
-        lam = math.sqrt(dec)
-        t = 1.0 if lam <= 0.25 else 1.0 / (1.0 + lam)
-        while True:
-            L2, f2 = _factor(y + t * dy, A2, k, nd, ng, c, mu)
-            if f2 <= f - 0.25 * t * dec:
-                break
-            t *= 0.5
-            if t < 1e-10:
-                return y, step_no
-        y, L, f = y + t * dy, L2, f2
+        y, L, f, done = _damped_step(y, dy, float(-grad @ dy), f, lambda x: _factor(x, A2, k, nd, ng, c, mu), tol)
+        if done:
+            return y, step_no
     return y, max_steps
+
+
+def _damped_step(y, dy, dec, f, factor, tol):
+    """Return (y, factor, value, done): one damped Newton step of a self-concordant barrier.
+
+    ``dec`` is the Newton decrement squared, ``factor(y) -> (factor, value)`` the barrier (value
+    inf outside its domain). Below ``tol`` it is converged: one last full step if it does not raise
+    the barrier. Otherwise the step 1/(1 + lambda) (full once lambda <= 1/4), backtracked by
+    Armijo against rounding; done when even 1e-10 of the step does not descend.
+    """
+    if dec < tol:
+        L2, f2 = factor(y + dy)
+        return (y + dy if f2 <= f else y), L2, f2, True
+    lam = math.sqrt(dec)
+    t = 1.0 if lam <= 0.25 else 1.0 / (1.0 + lam)
+    while True:
+        L2, f2 = factor(y + t * dy)
+        if f2 <= f - 0.25 * t * dec:
+            return y + t * dy, L2, f2, False
+        t *= 0.5
+        if t < 1e-10:
+            return y, None, f, True
 
 
 def _s_center(ev, mu):
@@ -512,20 +523,9 @@ def _lmi_center(y, lmis, weights, mu, *, tol=1e-6, max_steps=60):
             return y, step_no
         if not np.abs(dy).max() < 1e150:
             return y, step_no
-        dec = float(-grad @ dy)
-        if dec < tol:
-            L2, f2 = _lmi_barrier(y + dy, lmis, mu)
-            return (y + dy if f2 <= f else y), step_no
-        lam = math.sqrt(dec)
-        t = 1.0 if lam <= 0.25 else 1.0 / (1.0 + lam)
-        while True:
-            L2, f2 = _lmi_barrier(y + t * dy, lmis, mu)
-            if f2 <= f - 0.25 * t * dec:
-                break
-            t *= 0.5
-            if t < 1e-10:
-                return y, step_no
-        y, Ls, f = y + t * dy, L2, f2
+        y, Ls, f, done = _damped_step(y, dy, float(-grad @ dy), f, lambda x: _lmi_barrier(x, lmis, mu), tol)
+        if done:
+            return y, step_no
     return y, max_steps
 
 
